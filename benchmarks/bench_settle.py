@@ -1,0 +1,120 @@
+#!/usr/bin/env python
+"""Settle a polydisperse bed of N particles in a box; report speed as JSON.
+
+Reports particle-steps per second of a plain run, then milliseconds per step split into
+broadphase, contact forces, integration and the run monitor from a second, synchronised
+(profiled) run, and the device memory per particle of the model and state.
+
+    python benchmarks/bench_settle.py --device cpu --particles 4000 --steps 200
+    python benchmarks/bench_settle.py --device cuda:0 --particles 1000000 --steps 500
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+import warpdem as wd
+
+
+def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0) -> wd.ModelBuilder:
+    """A loose lattice of n polydisperse spheres (radius +-20 %) above the floor of a box."""
+    rng = np.random.default_rng(seed)
+    spacing = 2.0 * radius * 1.25
+    nx = max(2, int(round((n / 0.5) ** (1 / 3))))  # bed twice as wide as it is tall
+    ny = nx
+    nz = int(np.ceil(n / (nx * ny)))
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)[:n]
+    q = (g + 0.5) * spacing + rng.uniform(-0.05, 0.05, g.shape) * spacing
+    radii = radius * rng.uniform(0.8, 1.2, n)
+    b = wd.ModelBuilder()
+    b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6,
+                               restitution=0.6, static_friction=0.6, rolling_friction=0.05))
+    b.add_particles(q, radii, "soil", velocities=rng.normal(0, 0.01, q.shape))
+    b.add_box((0, 0, 0), (nx * spacing, ny * spacing, 10.0), "soil")
+    return b
+
+
+def device_bytes(*objs) -> int:
+    total = 0
+    for o in objs:
+        for v in vars(o).values():
+            if isinstance(v, wp.array):
+                total += v.capacity
+    return total
+
+
+def run(device: str, n: int, steps: int, warmup: int) -> dict:
+    model = settled_bed_builder(n).finalize(device)
+    state = model.state()
+    dt = 0.3 * model.rayleigh_time_step
+    solver = wd.Solver(model)
+    for _ in range(warmup):  # compile, first list build, let the bed start moving
+        solver.step(state, dt)
+    wp.synchronize_device(device)
+    rebuilds0 = solver.rebuild_count
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        solver.step(state, dt)
+    wp.synchronize_device(device)
+    wall = time.perf_counter() - t0
+    rebuilds = solver.rebuild_count - rebuilds0
+
+    solver.profile = True
+    solver.timings = {k: 0.0 for k in solver.PHASES}
+    prof_steps = max(1, steps // 4)
+    for _ in range(prof_steps):
+        solver.step(state, dt)
+    split = {f"{k}_ms_per_step": 1e3 * v / prof_steps for k, v in solver.timings.items()}
+    mem = device_bytes(model, state)  # the hash grid (dim^3 cells) is excluded: fixed size
+    return {
+        "benchmark": "settle_bed",
+        "device": str(wp.get_device(device)),
+        "device_name": wp.get_device(device).name,
+        "particles": n,
+        "steps": steps,
+        "dt_s": dt,
+        "particle_steps_per_s": n * steps / wall,
+        "ms_per_step": 1e3 * wall / steps,
+        "list_rebuilds": rebuilds,
+        "max_neighbors": state.max_neighbors,
+        **split,
+        "device_bytes_per_particle": mem / n,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--particles", type=int, nargs="+", default=[4000])
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--out", help="write the JSON here as well as to stdout")
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    wp.init()
+    results = [run(args.device, n, args.steps, args.warmup) for n in args.particles]
+    doc = {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),
+        "warp_version": wp.__version__,
+        "warpdem_version": wd.__version__,
+        "host": platform.node(),
+        "results": results,
+    }
+    text = json.dumps(doc, indent=2)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as fh:
+            fh.write(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""Small model factories shared by the tests."""
+import math
+
+import numpy as np
+
+import warpdem as wd
+
+
+def soft_material(name="soil", restitution=0.5, friction=0.5, rolling=0.0, density=2500.0, shear=1.0e6,
+                  poisson=0.3):
+    return wd.Material(name, density=density, poisson_ratio=poisson, shear_modulus=shear,
+                       restitution=restitution, static_friction=friction, rolling_friction=rolling)
+
+
+def hertz_impact(m_eff, r_eff, e_eff, v):
+    """Analytic elastic Hertz impact: peak overlap (m), peak force (N), duration (s)."""
+    d_max = (15.0 * m_eff * v * v / (16.0 * e_eff * math.sqrt(r_eff))) ** 0.4
+    f_max = 4.0 / 3.0 * e_eff * math.sqrt(r_eff) * d_max**1.5
+    # duration = 2 * d_max/v * integral_0^1 dx / sqrt(1 - x^2.5) = 2.9432 d_max / v
+    return d_max, f_max, 2.94320 * d_max / v
+
+
+def run(solver, state, dt, steps, record=None):
+    out = []
+    for _ in range(steps):
+        solver.step(state, dt)
+        if record is not None:
+            out.append(record(state))
+    return np.array(out)

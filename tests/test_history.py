@@ -1,0 +1,87 @@
+"""Contact history survives every rebuild of the neighbour list."""
+import numpy as np
+import pytest
+
+import warpdem as wd
+from helpers import soft_material
+
+R = 0.01
+
+
+def _pairs(state):
+    """{(i, j): tangential displacement} of every active listed contact."""
+    k = state.max_neighbors
+    count = np.minimum(state.neighbor_count.numpy(), k)
+    nbr = state.neighbor.numpy()
+    hist = state.contact_history.numpy()
+    out = {}
+    for i, c in enumerate(count):
+        for s in range(c):
+            h = hist[i * k + s]
+            if h["active"]:
+                out[(i, int(nbr[i * k + s]))] = np.array(h["tangential_displacement"])
+    return out
+
+
+def _sheared_pile(device, skin=None):
+    """A sphere resting across two fixed spheres, pushed sideways by tilted gravity."""
+    b = wd.ModelBuilder(gravity=(1.5, 0.0, -9.81))
+    b.add_material(soft_material(restitution=0.3, friction=0.8, rolling=0.5, shear=1e7))
+    b.add_particle((-R, 0, 0), R, "soil", fixed=True)
+    b.add_particle((R, 0, 0), R, "soil", fixed=True)
+    b.add_particle((0, 0, R * np.sqrt(3) - 1e-5), R, "soil")
+    b.add_particle((3 * R, 0, 0), R, "soil", fixed=True)  # a bystander that shifts list slots
+    model = b.finalize(device)
+    return model, model.state(), wd.Solver(model, skin=skin)
+
+
+def test_rebuild_carries_history_pair_by_pair(device):
+    model, state, solver = _sheared_pile(device)
+    dt = 0.2 * model.rayleigh_time_step
+    for _ in range(500):
+        solver.step(state, dt)
+    before = _pairs(state)
+    assert before and max(np.linalg.norm(v) for v in before.values()) > 1e-7  # springs are loaded
+    state.neighbor_list_valid = False
+    solver.rebuild_neighbor_list(state)
+    after = _pairs(state)
+    assert after.keys() == before.keys()
+    for key in before:
+        np.testing.assert_array_equal(after[key], before[key])
+
+
+def test_rebuild_every_step_equals_never_rebuilding(device):
+    """A loaded frictional contact held by its tangential spring: rebuilding the list at every
+    step (tiny skin) gives the same trajectory as never rebuilding (large skin). Dropping the
+    history at a rebuild would let the upper sphere slide off."""
+    runs = {}
+    for name, skin in (("every_step", 1e-12), ("never", 0.5 * R)):
+        model, state, solver = _sheared_pile(device, skin)
+        dt = 0.2 * model.rayleigh_time_step
+        traj = []
+        for _ in range(1500):
+            solver.step(state, dt)
+            traj.append(state.particle_q.numpy()[2].copy())
+        runs[name] = (np.array(traj), solver.rebuild_count)
+    assert runs["every_step"][1] > 1000
+    assert runs["never"][1] == 1
+    np.testing.assert_allclose(runs["every_step"][0], runs["never"][0], atol=1e-9)
+    drift = np.linalg.norm(runs["never"][0][-1] - runs["never"][0][0])
+    assert drift < 0.01 * R  # held by friction
+
+
+def test_neighbor_slots_grow_on_overflow(device):
+    """More neighbours than slots: the list grows and no contact is lost."""
+    rng = np.random.default_rng(1)
+    q = rng.uniform(0, 0.03, (300, 3))
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.add_particles(q, 0.004, "soil")
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, skin=0.004)
+    solver.rebuild_neighbor_list(state)
+    d = np.linalg.norm(q[:, None] - q[None], axis=-1)
+    expected = ((d < 0.008 + 0.004) & (d > 0)).sum(1)
+    assert expected.max() > 16  # the default slot count overflowed
+    np.testing.assert_array_equal(state.neighbor_count.numpy(), expected)
+    assert state.max_neighbors >= expected.max()

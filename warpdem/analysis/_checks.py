@@ -1,0 +1,105 @@
+"""Input validation shared by the analysis routines.
+
+Every check raises :class:`ValueError` naming the offending argument and its
+value, so a bad call on a saved state fails loudly instead of returning a
+silently wrong metric. All helpers return *new* float arrays or read-only
+views; the caller's data are never written to.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "as_positions",
+    "as_radii",
+    "as_range",
+    "as_edges",
+    "positive",
+    "finite",
+    "same_length",
+]
+
+
+def _shape(a: np.ndarray) -> str:
+    return f"shape {tuple(a.shape)}"
+
+
+def as_positions(name: str, positions: object) -> np.ndarray:
+    """Return ``positions`` as a non-empty, finite (N, 3) float array [m]."""
+    a = np.asarray(positions, dtype=float)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {_shape(a)}")
+    if a.shape[0] == 0:
+        raise ValueError(f"{name} is empty ({_shape(a)}); need at least one particle")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+def as_radii(name: str, radii: object, n: int, positions_name: str) -> np.ndarray:
+    """Return ``radii`` as a positive (n,) float array [m]; a scalar is broadcast."""
+    r = np.asarray(radii, dtype=float)
+    if r.ndim == 0:
+        r = np.full(n, float(r))
+    if r.ndim != 1 or r.shape[0] != n:
+        raise ValueError(
+            f"{name} must have {n} entries to match {positions_name}, got {_shape(r)}"
+        )
+    if not np.all(np.isfinite(r)) or np.any(r <= 0.0):
+        bad = r[~(np.isfinite(r) & (r > 0.0))][0]
+        raise ValueError(f"{name} must be finite and > 0, got {bad!r}")
+    return r
+
+
+def as_range(name: str, value: Sequence[float]) -> tuple[float, float]:
+    """Return ``(lo, hi)`` with finite ``lo < hi``."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (lo, hi), got {value!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+        raise ValueError(f"{name} must satisfy lo < hi (finite), got {value!r}")
+    return lo, hi
+
+
+def as_edges(name: str, edges: object) -> np.ndarray:
+    """Return strictly increasing finite bin edges (at least two) [m]."""
+    e = np.asarray(edges, dtype=float)
+    if e.ndim != 1 or e.shape[0] < 2:
+        raise ValueError(f"{name} must be 1-D with at least 2 edges, got {_shape(e)}")
+    if not np.all(np.isfinite(e)) or np.any(np.diff(e) <= 0.0):
+        raise ValueError(f"{name} must be finite and strictly increasing, got {e!r}")
+    return e
+
+
+def positive(name: str, value: object) -> float:
+    """Return ``value`` as a finite float > 0."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0.0):
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def finite(name: str, value: object) -> float:
+    """Return ``value`` as a finite float."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def same_length(name_a: str, n_a: int, name_b: str, n_b: int) -> None:
+    """Raise if two per-particle arrays disagree in length."""
+    if n_a != n_b:
+        raise ValueError(
+            f"{name_a} has {n_a} entries but {name_b} has {n_b}; they must match"
+        )

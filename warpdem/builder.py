@@ -1,0 +1,338 @@
+"""ModelBuilder: collects materials, particles and boundaries, then ``finalize(device)``."""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from .errors import ConfigError, check_range
+from .kernels.contact_laws import PairParams
+from .materials import (
+    CONTACT_LAWS,
+    RESTITUTION_MODELS,
+    Interaction,
+    Material,
+    damping_ratio,
+    default_interaction,
+    effective_shear_modulus,
+    effective_youngs_modulus,
+)
+from .model import Model, MotionSegment, rayleigh_time_step
+
+Vec3 = Sequence[float]
+
+
+def _vec3(key: str, value: Vec3) -> np.ndarray:
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ConfigError(f"{key} = {value!r}: must be three finite numbers")
+    return v
+
+
+class ModelBuilder:
+    """Collects everything a DEM model needs; :meth:`finalize` puts it on a device.
+
+    Args:
+        gravity: gravitational acceleration (m/s^2), world frame, z up by convention.
+        restitution_model: how damping follows from restitution, "exact" (default) or "edem"
+            (see :mod:`warpdem.materials`).
+    """
+
+    def __init__(self, gravity: Vec3 = (0.0, 0.0, -9.81), restitution_model: str = "exact") -> None:
+        self.gravity = _vec3("gravity", gravity)
+        if restitution_model not in RESTITUTION_MODELS:
+            raise ConfigError(f"restitution_model = {restitution_model!r}: must be one of {RESTITUTION_MODELS}")
+        self.restitution_model = restitution_model
+        self.materials: list[Material] = []
+        self._material_index: dict[str, int] = {}
+        self._interactions: dict[tuple[int, int], Interaction] = {}
+        self._q: list[np.ndarray] = []
+        self._qd: list[np.ndarray] = []
+        self._omega: list[np.ndarray] = []
+        self._radius: list[np.ndarray] = []
+        self._material: list[np.ndarray] = []
+        self._tag: list[np.ndarray] = []
+        self._fixed: list[np.ndarray] = []
+        self._planes: list[tuple[np.ndarray, np.ndarray, int]] = []
+        self._meshes: list[dict] = []
+
+    # -- materials ---------------------------------------------------------------------------
+    def add_material(self, material: Material) -> int:
+        """Register a material; returns its index."""
+        if material.name in self._material_index:
+            raise ConfigError(f"material '{material.name}' is already defined")
+        self._material_index[material.name] = len(self.materials)
+        self.materials.append(material)
+        return len(self.materials) - 1
+
+    def material_index(self, material: str | int) -> int:
+        """Index of a material given by name or index."""
+        if isinstance(material, (int, np.integer)) and 0 <= int(material) < len(self.materials):
+            return int(material)
+        if isinstance(material, str) and material in self._material_index:
+            return self._material_index[material]
+        raise ConfigError(f"material = {material!r}: unknown; defined are {list(self._material_index)}")
+
+    def set_interaction(
+        self,
+        material_a: str | int,
+        material_b: str | int,
+        restitution: float,
+        static_friction: float,
+        rolling_friction: float = 0.0,
+        law: str = "hertz_mindlin",
+        **params: float,
+    ) -> None:
+        """Set the properties of a material pair explicitly (symmetric)."""
+        a, b = self.material_index(material_a), self.material_index(material_b)
+        it = Interaction(restitution, static_friction, rolling_friction, law, dict(params))
+        it.validate(f"interaction {self.materials[a].name}-{self.materials[b].name}")
+        self._interactions[(a, b)] = it
+        self._interactions[(b, a)] = it
+
+    # -- particles ---------------------------------------------------------------------------
+    def add_particles(
+        self,
+        positions: np.ndarray,
+        radii: float | np.ndarray,
+        material: str | int,
+        velocities: np.ndarray | None = None,
+        angular_velocities: np.ndarray | None = None,
+        tags: int | np.ndarray = 0,
+        fixed: bool = False,
+    ) -> range:
+        """Add spheres: positions (m, shape (n, 3)), radii (m), velocities (m/s), angular
+        velocities (rad/s), integer tags (layer or tracer). ``fixed`` particles never move.
+        Returns the range of their indices."""
+        q = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        n = len(q)
+        if not np.all(np.isfinite(q)):
+            raise ConfigError("particle positions: must be finite")
+        r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
+        if n and not (np.all(np.isfinite(r)) and r.min() > 0.0):
+            bad = r[~(np.isfinite(r) & (r > 0))][0]
+            raise ConfigError(f"particle radius = {bad!r} m: must be > 0")
+        mat = self.material_index(material)
+
+        def vec_or_zero(key: str, v: np.ndarray | None) -> np.ndarray:
+            if v is None:
+                return np.zeros((n, 3))
+            a = np.broadcast_to(np.asarray(v, dtype=np.float64), (n, 3)).copy()
+            if not np.all(np.isfinite(a)):
+                raise ConfigError(f"particle {key}: must be finite")
+            return a
+
+        first = sum(len(x) for x in self._q)
+        self._q.append(q)
+        self._qd.append(vec_or_zero("velocities", velocities))
+        self._omega.append(vec_or_zero("angular_velocities", angular_velocities))
+        self._radius.append(r)
+        self._material.append(np.full(n, mat, dtype=np.int32))
+        self._tag.append(np.broadcast_to(np.asarray(tags, dtype=np.int32), (n,)).copy())
+        self._fixed.append(np.full(n, bool(fixed)))
+        return range(first, first + n)
+
+    def add_particle(
+        self,
+        position: Vec3,
+        radius: float,
+        material: str | int,
+        velocity: Vec3 = (0.0, 0.0, 0.0),
+        angular_velocity: Vec3 = (0.0, 0.0, 0.0),
+        tag: int = 0,
+        fixed: bool = False,
+    ) -> int:
+        """Add one sphere; returns its index. Units as in :meth:`add_particles`."""
+        return self.add_particles(
+            [_vec3("position", position)], radius, material, [_vec3("velocity", velocity)],
+            [_vec3("angular_velocity", angular_velocity)], tag, fixed,
+        ).start
+
+    @property
+    def particle_count(self) -> int:
+        return sum(len(x) for x in self._q)
+
+    # -- boundaries --------------------------------------------------------------------------
+    def add_plane(self, point: Vec3, normal: Vec3, material: str | int) -> int:
+        """Infinite plane through ``point`` (m) with ``normal`` pointing into the domain.
+        Returns its boundary id."""
+        n = _vec3("plane normal", normal)
+        length = np.linalg.norm(n)
+        if length == 0.0:
+            raise ConfigError(f"plane normal = {normal!r}: must be non-zero")
+        self._planes.append((_vec3("plane point", point), n / length, self.material_index(material)))
+        return len(self._planes) - 1
+
+    def add_box(self, lower: Vec3, upper: Vec3, material: str | int, top: bool = False) -> list[int]:
+        """Floor and four side walls (and optionally a lid) of an axis-aligned box (m)."""
+        lo, hi = _vec3("box lower", lower), _vec3("box upper", upper)
+        if np.any(hi <= lo):
+            raise ConfigError(f"box upper = {upper!r}: must exceed lower = {lower!r} on every axis")
+        ids = [self.add_plane(lo, (0, 0, 1), material)]
+        for axis in (0, 1):
+            e = np.eye(3)[axis]
+            ids.append(self.add_plane(lo, e, material))
+            ids.append(self.add_plane(hi, -e, material))
+        if top:
+            ids.append(self.add_plane(hi, (0, 0, -1), material))
+        return ids
+
+    def add_mesh(
+        self,
+        vertices: np.ndarray,
+        indices: np.ndarray,
+        material: str | int,
+        position: Vec3 = (0.0, 0.0, 0.0),
+        rotation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        motion: Sequence[MotionSegment] = (),
+        name: str = "",
+    ) -> int:
+        """Rigid triangle mesh boundary (a tool). Vertices (m) are in the mesh's own frame; the
+        frame starts at ``position`` (m) with ``rotation`` (quaternion x, y, z, w) and moves with
+        the piecewise-constant velocities of ``motion`` (none: it stays put). Returns its mesh
+        index (its boundary id is ``plane_count + index``)."""
+        v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        key = f"mesh '{name or len(self._meshes)}'"
+        if idx.size == 0 or idx.size % 3:
+            raise ConfigError(f"{key}: indices hold {idx.size} entries: need a positive multiple of 3 (triangles)")
+        if not np.all(np.isfinite(v)):
+            raise ConfigError(f"{key}: vertices must be finite")
+        if idx.min() < 0 or idx.max() >= len(v):
+            raise ConfigError(f"{key}: triangle index {int(idx.max())} out of range [0, {len(v) - 1}]")
+        q = np.asarray(rotation, dtype=np.float64)
+        if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) == 0:
+            raise ConfigError(f"{key}: rotation = {rotation!r}: must be a non-zero quaternion (x, y, z, w)")
+        segments = sorted(motion, key=lambda s: s.start)
+        for s in segments:
+            check_range(f"{key}: motion start", s.start, 0.0, None, unit="s")
+            _vec3(f"{key}: motion linear_velocity", s.linear_velocity)
+            _vec3(f"{key}: motion angular_velocity", s.angular_velocity)
+        self._meshes.append(
+            dict(
+                vertices=v, indices=idx.astype(np.int32), material=self.material_index(material),
+                position=_vec3(f"{key}: position", position), rotation=q / np.linalg.norm(q),
+                motion=segments or [MotionSegment(0.0)], name=name,
+            )
+        )
+        return len(self._meshes) - 1
+
+    # -- finalize ----------------------------------------------------------------------------
+    def _pair_interaction(self, a: int, b: int) -> Interaction:
+        it = self._interactions.get((a, b))
+        return it if it is not None else default_interaction(self.materials[a], self.materials[b])
+
+    def finalize(self, device: str | None = None) -> Model:
+        """Check everything and copy it to ``device`` ("cpu", "cuda:0", ...; None = Warp's
+        default). Raises :class:`ConfigError` before any kernel runs."""
+        n = self.particle_count
+        if n == 0:
+            raise ConfigError("model has no particles: add some with add_particles()")
+        if not self.materials:
+            raise ConfigError("model has no materials: add one with add_material()")
+        try:
+            dev = wp.get_device(device)
+        except Exception as exc:  # Warp raises a bare RuntimeError/ValueError
+            raise ConfigError(f"device = {device!r}: not available ({exc})") from None
+
+        m = Model()
+        m.device = dev
+        m.gravity = wp.vec3(*self.gravity)
+        m.restitution_model = self.restitution_model
+        m.materials = list(self.materials)
+
+        q = np.concatenate(self._q)
+        radius = np.concatenate(self._radius)
+        mat = np.concatenate(self._material)
+        fixed = np.concatenate(self._fixed)
+        density = np.array([self.materials[k].density for k in mat])
+        mass = 4.0 / 3.0 * math.pi * radius**3 * density
+        inertia = 0.4 * mass * radius**2
+        inv_mass = np.where(fixed, 0.0, 1.0 / mass)
+        inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
+
+        m.particle_count = n
+        m.initial_particle_q = q.astype(np.float32)
+        m.initial_particle_qd = np.concatenate(self._qd).astype(np.float32)
+        m.initial_particle_omega = np.concatenate(self._omega).astype(np.float32)
+        m.particle_radius = wp.array(radius, dtype=float, device=dev)
+        m.particle_mass = wp.array(mass, dtype=float, device=dev)
+        m.particle_inv_mass = wp.array(inv_mass, dtype=float, device=dev)
+        m.particle_inv_inertia = wp.array(inv_inertia, dtype=float, device=dev)
+        m.particle_material = wp.array(mat, dtype=wp.int32, device=dev)
+        m.particle_tag = wp.array(np.concatenate(self._tag), dtype=wp.int32, device=dev)
+        m.max_radius = float(radius.max())
+        m.min_radius = float(radius.min())
+
+        # Rayleigh step: the smallest over the materials present, each at its smallest particle
+        m.rayleigh_time_step = min(
+            rayleigh_time_step(radius[mat == k].min(), self.materials[k].density, self.materials[k].shear_modulus,
+                               self.materials[k].poisson_ratio)
+            for k in np.unique(mat)
+        )
+
+        nmat = len(self.materials)
+        table = []
+        for a in range(nmat):
+            for b in range(nmat):
+                it = self._pair_interaction(a, b)
+                m.interactions[(a, b)] = it
+                p = PairParams()
+                p.law = CONTACT_LAWS[it.law]
+                p.youngs_modulus_eff = effective_youngs_modulus(self.materials[a], self.materials[b])
+                p.shear_modulus_eff = effective_shear_modulus(self.materials[a], self.materials[b])
+                p.damping_ratio = damping_ratio(float(it.restitution), self.restitution_model)
+                p.static_friction = it.static_friction
+                p.rolling_friction = it.rolling_friction
+                table.append(p)
+        m.pair_params = wp.array(table, dtype=PairParams, device=dev)
+        m.num_materials = nmat
+
+        m.plane_count = len(self._planes)
+        pts = np.array([p[0] for p in self._planes]).reshape(-1, 3)
+        nrm = np.array([p[1] for p in self._planes]).reshape(-1, 3)
+        m.plane_point = wp.array(pts, dtype=wp.vec3, device=dev)
+        m.plane_normal = wp.array(nrm, dtype=wp.vec3, device=dev)
+        m.plane_material = wp.array(np.array([p[2] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
+
+        m.mesh_count = len(self._meshes)
+        m.meshes = [
+            wp.Mesh(
+                points=wp.array(d["vertices"], dtype=wp.vec3, device=dev),
+                indices=wp.array(d["indices"], dtype=wp.int32, device=dev),
+            )
+            for d in self._meshes
+        ]
+        m.mesh_names = [d["name"] for d in self._meshes]
+        m.mesh_id = wp.array(np.array([mesh.id for mesh in m.meshes], dtype=np.uint64), dtype=wp.uint64, device=dev)
+        m.mesh_material = wp.array(np.array([d["material"] for d in self._meshes], dtype=np.int32), dtype=wp.int32,
+                                   device=dev)
+        m.mesh_lower = wp.array(np.array([d["vertices"].min(0) for d in self._meshes]).reshape(-1, 3), dtype=wp.vec3,
+                                device=dev)
+        m.mesh_upper = wp.array(np.array([d["vertices"].max(0) for d in self._meshes]).reshape(-1, 3), dtype=wp.vec3,
+                                device=dev)
+        m.mesh_vertices = [d["vertices"] for d in self._meshes]
+        m.mesh_indices = [d["indices"] for d in self._meshes]
+        offsets, counts, starts, lin, ang = [], [], [], [], []
+        for d in self._meshes:
+            offsets.append(len(starts))
+            counts.append(len(d["motion"]))
+            for s in d["motion"]:
+                starts.append(s.start)
+                lin.append(s.linear_velocity)
+                ang.append(s.angular_velocity)
+        m.mesh_motion = [d["motion"] for d in self._meshes]
+        m.mesh_initial_position = wp.array(np.array([d["position"] for d in self._meshes]).reshape(-1, 3),
+                                           dtype=wp.vec3d, device=dev)
+        m.mesh_initial_rotation = wp.array(np.array([d["rotation"] for d in self._meshes]).reshape(-1, 4),
+                                           dtype=wp.quatd, device=dev)
+        m.mesh_segment_offset = wp.array(np.array(offsets, dtype=np.int32), dtype=wp.int32, device=dev)
+        m.mesh_segment_count = wp.array(np.array(counts, dtype=np.int32), dtype=wp.int32, device=dev)
+        m.mesh_segment_start = wp.array(np.array(starts, dtype=np.float64), dtype=wp.float64, device=dev)
+        m.mesh_segment_linear_velocity = wp.array(np.array(lin, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
+                                                  device=dev)
+        m.mesh_segment_angular_velocity = wp.array(np.array(ang, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
+                                                   device=dev)
+        return m

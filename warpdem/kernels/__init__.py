@@ -1,0 +1,9 @@
+"""Every Warp ``@wp.kernel`` and ``@wp.func`` of warpdem, grouped by job.
+
+- :mod:`.contact_laws` -- contact laws (one ``@wp.func`` signature each) and the dispatcher
+- :mod:`.broadphase`   -- neighbour (Verlet) list build with contact-history remap
+- :mod:`.contact`      -- the single pair loop: particle-particle, particle-plane, particle-mesh
+- :mod:`.integration`  -- symplectic Euler, boundary kinematics, run monitor
+
+Python orchestration lives in :mod:`warpdem.solver`; nothing here allocates or decides.
+"""

@@ -1,0 +1,175 @@
+"""Materials and the interaction table (SI units throughout).
+
+A :class:`Material` carries bulk properties (density, elastic moduli) and the default contact
+coefficients it brings to a pair; an :class:`Interaction` sets a material pair explicitly, as in
+EDEM's interaction table. Pair values not set explicitly default to the mean of the two
+materials' values.
+
+Damping from restitution
+------------------------
+EDEM damps Hertz-Mindlin with beta = -ln e / sqrt(ln^2 e + pi^2) (a formula from the *linear*
+spring-dashpot). With the Hertz spring and the no-tension clamp that beta does not give back the
+restitution e that was asked for: with the no-tension clamp, e = 0.3 asked gives 0.397 and
+e = 0.9 gives 0.902 (see ``hertz_restitution``). warpdem by
+default solves the dimensionless Hertz impact for the beta that reproduces e exactly
+(``restitution_model="exact"``); ``"edem"`` uses EDEM's formula literally, to match an EDEM
+calibration.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+
+from .errors import ConfigError, check_range
+
+CONTACT_LAWS = {"hertz_mindlin": 0}
+"""Contact law names and their ids in :mod:`warpdem.kernels.contact_laws`."""
+
+RESTITUTION_MODELS = ("exact", "edem")
+
+
+@dataclass(frozen=True)
+class Material:
+    """Bulk material.
+
+    Args:
+        name: unique name used to refer to the material.
+        density: particle (solid) density rho (kg/m^3), > 0.
+        poisson_ratio: nu, in (-1, 0.5).
+        shear_modulus: G (Pa), > 0; give this or ``youngs_modulus`` (the other follows from
+            E = 2 G (1 + nu)).
+        youngs_modulus: E (Pa), > 0.
+        restitution: default coefficient of restitution e in (0, 1] for pairs with this material.
+        static_friction: default sliding friction coefficient mu_s >= 0.
+        rolling_friction: default rolling friction coefficient mu_r >= 0 (CDT model).
+    """
+
+    name: str
+    density: float
+    poisson_ratio: float
+    shear_modulus: float | None = None
+    youngs_modulus: float | None = None
+    restitution: float = 0.5
+    static_friction: float = 0.5
+    rolling_friction: float = 0.0
+
+    def __post_init__(self) -> None:
+        key = f"material '{self.name}'"
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"material name = {self.name!r}: must be a non-empty string")
+        check_range(f"{key}: density", self.density, 0.0, None, low_inclusive=False, unit="kg/m^3")
+        nu = check_range(f"{key}: poisson_ratio", self.poisson_ratio, -1.0, 0.5, False, False)
+        if self.shear_modulus is None and self.youngs_modulus is None:
+            raise ConfigError(f"{key}: give shear_modulus or youngs_modulus (Pa)")
+        if self.shear_modulus is not None:
+            g = check_range(f"{key}: shear_modulus", self.shear_modulus, 0.0, None, False, unit="Pa")
+            e = 2.0 * g * (1.0 + nu)
+            if self.youngs_modulus is not None and not math.isclose(self.youngs_modulus, e, rel_tol=1e-6):
+                raise ConfigError(
+                    f"{key}: youngs_modulus = {self.youngs_modulus!r} Pa disagrees with "
+                    f"2 G (1 + nu) = {e:g} Pa; give only one of the two"
+                )
+            object.__setattr__(self, "youngs_modulus", e)
+        else:
+            e = check_range(f"{key}: youngs_modulus", self.youngs_modulus, 0.0, None, False, unit="Pa")
+            object.__setattr__(self, "shear_modulus", e / (2.0 * (1.0 + nu)))
+        check_range(f"{key}: restitution", self.restitution, 0.0, 1.0, low_inclusive=False)
+        check_range(f"{key}: static_friction", self.static_friction, 0.0, None)
+        check_range(f"{key}: rolling_friction", self.rolling_friction, 0.0, None)
+
+
+@dataclass(frozen=True)
+class Interaction:
+    """Explicit properties of one material pair (EDEM-style interaction table entry).
+
+    Args:
+        restitution: coefficient of restitution e in (0, 1].
+        static_friction: Coulomb sliding friction coefficient mu_s >= 0.
+        rolling_friction: rolling friction coefficient mu_r >= 0 (constant directional torque).
+        law: contact law name, one of :data:`CONTACT_LAWS`.
+    """
+
+    restitution: float
+    static_friction: float
+    rolling_friction: float = 0.0
+    law: str = "hertz_mindlin"
+    params: dict = field(default_factory=dict)
+
+    def validate(self, key: str) -> None:
+        check_range(f"{key}: restitution", self.restitution, 0.0, 1.0, low_inclusive=False)
+        check_range(f"{key}: static_friction", self.static_friction, 0.0, None)
+        check_range(f"{key}: rolling_friction", self.rolling_friction, 0.0, None)
+        if self.law not in CONTACT_LAWS:
+            raise ConfigError(f"{key}: law = {self.law!r}: must be one of {sorted(CONTACT_LAWS)}")
+
+
+def default_interaction(a: Material, b: Material) -> Interaction:
+    """Pair values from the two materials' defaults (arithmetic means)."""
+    return Interaction(
+        restitution=0.5 * (a.restitution + b.restitution),
+        static_friction=0.5 * (a.static_friction + b.static_friction),
+        rolling_friction=0.5 * (a.rolling_friction + b.rolling_friction),
+    )
+
+
+def effective_youngs_modulus(a: Material, b: Material) -> float:
+    """E* = 1 / ((1 - nu_a^2)/E_a + (1 - nu_b^2)/E_b)  (Pa)."""
+    return 1.0 / ((1.0 - a.poisson_ratio**2) / a.youngs_modulus + (1.0 - b.poisson_ratio**2) / b.youngs_modulus)
+
+
+def effective_shear_modulus(a: Material, b: Material) -> float:
+    """G* = 1 / ((2 - nu_a)/G_a + (2 - nu_b)/G_b)  (Pa), as in EDEM's Hertz-Mindlin."""
+    return 1.0 / ((2.0 - a.poisson_ratio) / a.shear_modulus + (2.0 - b.poisson_ratio) / b.shear_modulus)
+
+
+def edem_damping_ratio(restitution: float) -> float:
+    """EDEM's beta (as a positive number): -ln e / sqrt(ln^2 e + pi^2)."""
+    ln_e = math.log(restitution)
+    return -ln_e / math.sqrt(ln_e * ln_e + math.pi * math.pi)
+
+
+def hertz_restitution(damping_ratio: float) -> float:
+    """Restitution of a Hertz-Mindlin normal impact with damping ratio beta (no tension).
+
+    Solves the dimensionless impact X'' = -max(X^1.5 + sqrt(5) beta X^0.25 X', 0) with X(0) = 0,
+    X'(0) = 1; the restitution is -X' when X returns to 0. It depends on beta alone.
+    """
+    from scipy.integrate import solve_ivp
+
+    c = math.sqrt(5.0) * damping_ratio
+
+    def rhs(_t, y):
+        x = max(y[0], 0.0)
+        return [y[1], -max(x**1.5 + c * x**0.25 * y[1], 0.0)]
+
+    def exit_(_t, y):
+        return y[0]
+
+    exit_.terminal = True
+    exit_.direction = -1
+    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 1.0], events=exit_, rtol=1e-10, atol=1e-12, max_step=0.01)
+    if not sol.t_events[0].size:
+        return 0.0
+    return float(-sol.y_events[0][0][1])
+
+
+@lru_cache(maxsize=256)
+def damping_ratio(restitution: float, model: str = "exact") -> float:
+    """Damping ratio beta for a pair of restitution e under ``model`` ("exact" or "edem")."""
+    if model not in RESTITUTION_MODELS:
+        raise ConfigError(f"restitution_model = {model!r}: must be one of {RESTITUTION_MODELS}")
+    if restitution >= 1.0:
+        return 0.0
+    if model == "edem":
+        return edem_damping_ratio(restitution)
+    from scipy.optimize import brentq
+
+    hi = 1.0
+    while hertz_restitution(hi) > restitution:
+        hi *= 2.0
+    return float(brentq(lambda b: hertz_restitution(b) - restitution, 0.0, hi, xtol=1e-9))
+
+
+def material_record(m: Material) -> dict:
+    return asdict(m)

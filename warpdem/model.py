@@ -1,0 +1,146 @@
+"""Model (static device data) and State (what changes), as built by :class:`ModelBuilder`."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .kernels.contact_laws import ContactHistory, PairParams
+from .materials import Interaction, Material
+
+
+@dataclass
+class MotionSegment:
+    """From ``start`` (s) until the next segment the body moves with ``linear_velocity`` (m/s)
+    and rotates about its own origin with world-frame ``angular_velocity`` (rad/s)."""
+
+    start: float
+    linear_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    angular_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson_ratio: float) -> float:
+    """Rayleigh time step pi R sqrt(rho/G) / (0.1631 nu + 0.8766) (s) of a particle of radius R (m)."""
+    return math.pi * radius * math.sqrt(density / shear_modulus) / (0.1631 * poisson_ratio + 0.8766)
+
+
+class Model:
+    """Everything that does not change during a run, on one device.
+
+    Particle arrays (length ``particle_count``): ``particle_radius`` (m), ``particle_inv_mass``
+    (1/kg, 0 for fixed particles), ``particle_inv_inertia`` (1/(kg m^2)), ``particle_material``,
+    ``particle_tag`` (layer/tracer tag). ``pair_params`` is the num_materials^2 interaction table.
+    Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
+    ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
+    motion). Boundary ids: planes first, then meshes.
+    """
+
+    def __init__(self) -> None:
+        self.device: wp.context.Device | None = None
+        self.gravity = wp.vec3(0.0, 0.0, -9.81)
+        self.materials: list[Material] = []
+        self.interactions: dict[tuple[int, int], Interaction] = {}
+        self.restitution_model = "exact"
+        self.particle_count = 0
+        self.plane_count = 0
+        self.mesh_count = 0
+        self.meshes: list[wp.Mesh] = []
+        self.initial_particle_q: np.ndarray | None = None
+        self.initial_particle_qd: np.ndarray | None = None
+        self.initial_particle_omega: np.ndarray | None = None
+        self.rayleigh_time_step = math.inf
+        self.max_radius = 0.0
+        self.min_radius = 0.0
+
+    @property
+    def boundary_count(self) -> int:
+        return self.plane_count + self.mesh_count
+
+    def state(self) -> State:
+        """A new :class:`State` at the builder's initial conditions."""
+        return State(self)
+
+    def describe(self) -> dict:
+        """JSON-ready record of every physical setting of this model (what was switched on)."""
+        names = [m.name for m in self.materials]
+        return {
+            "gravity_m_per_s2": [float(g) for g in self.gravity],
+            "restitution_model": self.restitution_model,
+            "materials": [
+                {
+                    "name": m.name,
+                    "density_kg_per_m3": m.density,
+                    "poisson_ratio": m.poisson_ratio,
+                    "shear_modulus_Pa": m.shear_modulus,
+                    "youngs_modulus_Pa": m.youngs_modulus,
+                }
+                for m in self.materials
+            ],
+            "interactions": [
+                {
+                    "materials": [names[a], names[b]],
+                    "law": it.law,
+                    "restitution": it.restitution,
+                    "static_friction": it.static_friction,
+                    "rolling_friction": it.rolling_friction,
+                    "rolling_model": "constant_directional_torque_relative",
+                    **it.params,
+                }
+                for (a, b), it in sorted(self.interactions.items())
+                if a <= b
+            ],
+            "particle_count": self.particle_count,
+            "plane_count": self.plane_count,
+            "mesh_count": self.mesh_count,
+            "rayleigh_time_step_s": self.rayleigh_time_step,
+        }
+
+
+class State:
+    """What changes during a run.
+
+    Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
+    ``particle_f`` (N), ``particle_torque`` (N m). Contacts: the neighbour list
+    (``neighbor_count``, ``neighbor``, ``max_neighbors`` slots per particle) with aligned
+    ``contact_history``, boundary contact slots (``wall_id``, ``wall_history``), and
+    ``reference_q``, the positions at the last list build. Boundaries: pose and velocity of each
+    mesh at ``time``, and the force (N) and torque (N m, about the boundary's origin) the particles
+    exert on each boundary during the last step (``boundary_force``, ``boundary_torque``).
+    """
+
+    def __init__(self, model: Model, max_neighbors: int = 16) -> None:
+        dev = model.device
+        n = model.particle_count
+        self.time = 0.0
+        self.step_count = 0
+        self.particle_q = wp.array(model.initial_particle_q, dtype=wp.vec3, device=dev)
+        self.particle_qd = wp.array(model.initial_particle_qd, dtype=wp.vec3, device=dev)
+        self.particle_omega = wp.array(model.initial_particle_omega, dtype=wp.vec3, device=dev)
+        self.particle_f = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.particle_torque = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.max_neighbors = max_neighbors
+        self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.neighbor = wp.zeros(n * max_neighbors, dtype=wp.int32, device=dev)
+        self.contact_history = wp.zeros(n * max_neighbors, dtype=ContactHistory, device=dev)
+        self.wall_slots = min(model.boundary_count, 8)
+        self.wall_id = wp.full(max(n * self.wall_slots, 1), -1, dtype=wp.int32, device=dev)
+        self.wall_history = wp.zeros(max(n * self.wall_slots, 1), dtype=ContactHistory, device=dev)
+        nb = max(model.boundary_count, 1)
+        self.boundary_force = wp.zeros(nb, dtype=wp.vec3, device=dev)
+        self.boundary_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
+        nm = max(model.mesh_count, 1)
+        self.mesh_transform = wp.array([wp.transform_identity()] * nm, dtype=wp.transform, device=dev)
+        self.mesh_linear_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
+        self.mesh_angular_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
+        self.neighbor_list_valid = False
+
+    def mesh_force(self, model: Model) -> np.ndarray:
+        """Force (N) the particles exert on each mesh during the last step, shape (meshes, 3)."""
+        return self.boundary_force.numpy()[model.plane_count : model.boundary_count]
+
+    def mesh_torque(self, model: Model) -> np.ndarray:
+        """Torque (N m) on each mesh about its origin during the last step, shape (meshes, 3)."""
+        return self.boundary_torque.numpy()[model.plane_count : model.boundary_count]

@@ -1,0 +1,828 @@
+"""Parametric, watertight furrow-opener meshes (trimesh) and mesh loading for the DEM engine.
+
+Frame and units
+---------------
+All lengths are metres, all angles in public parameters are degrees (names end in ``_deg``);
+internally radians.  Every opener mesh is built in its own *mesh frame*:
+
+* ``+x`` is the direction of travel, ``y`` is lateral (``+y`` to the left looking forward),
+  ``z`` is vertical, up;
+* the origin is the opener's **tip**: its lowest, front-most point, on the symmetry plane
+  ``y = 0`` (the half core-share opener has its cut face on ``y = 0`` and lies in ``y >= 0``);
+* the whole mesh lies in ``z >= 0`` and, for forward-raked tools, ``x <= 0`` (it trails the tip).
+
+So to work an opener at depth ``d`` below a soil surface at height ``surface_z`` with its tip
+at ``(x0, y0)``, translate the mesh by ``(x0, y0, surface_z - d)``
+(:func:`place_at_depth` does this).
+
+Rake angle
+----------
+The standard tillage definition (Godwin & Spoor; used by the narrow-opener paper, seed 003, and
+the tine paper, seed 001, "rake angle (α), edge of tine furrow opener and the ground surface"):
+the rake angle ``α`` is the angle between the tool's front (soil-engaging) face and the
+horizontal soil surface ahead of the tool, in the vertical plane of travel.  ``α = 90°`` is a
+vertical face; ``α < 90°`` means the face rises from the tip towards the rear, so the tip leads
+(soil is lifted up the face); ``α > 90°`` leans the top forward.  In the mesh frame the front
+face runs from the tip in direction ``(-cos α, 0, sin α)`` and its outward normal is
+``(sin α, 0, cos α)``, i.e. ``α = atan2(n_x, n_z)``.
+
+Construction
+------------
+No 2-D polygon library (shapely) or boolean engine (manifold3d) is required.  Each opener is a
+union of a few *cells* (prisms, convex polyhedra or a loft of horizontal sections) that meet
+face to face with identical vertices; every planar face polygon is triangulated canonically
+(ear clipping from its smallest vertex id), so a face shared by two cells gives the same two
+triangles with opposite orientation and both are dropped.  What is left is one closed,
+consistently outward-wound 2-manifold, checked before it is returned.
+
+The defaults follow the seed papers where they give dimensions, and are documented per class
+where the papers are silent.
+"""
+from __future__ import annotations
+
+import math
+import os
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+import trimesh
+
+from ..errors import ConfigError
+
+__all__ = [
+    "CorePloughshareOpener",
+    "HoeOpener",
+    "SlidingCutEdge",
+    "SlidingCutOpener",
+    "TineOpener",
+    "load_opener_mesh",
+    "mesh_arrays",
+    "place_at_depth",
+    "sliding_cut_edge",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# parameter validation
+# --------------------------------------------------------------------------------------------
+
+
+def _num(opener: str, name: str, value: object, unit: str) -> float:
+    """``float(value)`` or :class:`ConfigError` (a ``ValueError``) naming opener and parameter."""
+    if isinstance(value, bool):
+        raise ConfigError(f"{opener}: {name} = {value!r}, must be a number ({unit})")
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{opener}: {name} = {value!r}, must be a number ({unit})") from None
+    if not math.isfinite(v):
+        raise ConfigError(f"{opener}: {name} = {value!r} {unit}, must be finite")
+    return v
+
+
+def _fail(opener: str, name: str, value: float, unit: str, rule: str) -> None:
+    raise ConfigError(f"{opener}: {name} = {value:g} {unit}, must be {rule}")
+
+
+def _positive(opener: str, name: str, value: object, unit: str = "m") -> float:
+    v = _num(opener, name, value, unit)
+    if not v > 0.0:
+        _fail(opener, name, v, unit, "> 0")
+    return v
+
+
+def _in_range(
+    opener: str, name: str, value: object, low: float, high: float, unit: str = "deg",
+    low_open: bool = False, high_open: bool = False,
+) -> float:
+    v = _num(opener, name, value, unit)
+    ok_lo = v > low if low_open else v >= low
+    ok_hi = v < high if high_open else v <= high
+    if not (ok_lo and ok_hi):
+        lo = ("(" if low_open else "[") + f"{low:g}"
+        hi = f"{high:g}" + (")" if high_open else "]")
+        _fail(opener, name, v, unit, f"in {lo}, {hi}")
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# face-soup builder: cells meeting face to face -> one watertight mesh
+# --------------------------------------------------------------------------------------------
+
+
+def _newell_normal(p: np.ndarray) -> np.ndarray:
+    """Area-weighted normal of a (possibly non-convex) polygon, right-handed to its vertex order."""
+    q = np.roll(p, -1, axis=0)
+    return np.array([
+        np.sum((p[:, 1] - q[:, 1]) * (p[:, 2] + q[:, 2])),
+        np.sum((p[:, 2] - q[:, 2]) * (p[:, 0] + q[:, 0])),
+        np.sum((p[:, 0] - q[:, 0]) * (p[:, 1] + q[:, 1])),
+    ])
+
+
+def _ear_clip(p3: np.ndarray) -> list[tuple[int, int, int]]:
+    """Triangulate a simple planar polygon (3-D points, any orientation) by ear clipping.
+
+    Collinear vertices are allowed (they are needed where a cell edge is split to meet a
+    neighbour); an ear is accepted only if no other vertex lies inside *or on* it, so no
+    T-junction is created.  Among the valid ears the best-shaped one is clipped first, which
+    keeps the result deterministic and free of slivers.  Triangles keep the polygon's
+    orientation.
+    """
+    k = len(p3)
+    if k == 3:
+        return [(0, 1, 2)]
+    n = _newell_normal(p3)
+    drop = int(np.argmax(np.abs(n)))
+    uv = p3[:, [i for i in range(3) if i != drop]]
+    area2 = float(np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1]))
+    sgn = 1.0 if area2 > 0.0 else -1.0
+    scale = float(np.ptp(uv, axis=0).max()) or 1.0
+    eps = 1e-12 * scale * scale
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+        return sgn * float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    def min_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+        best = math.pi
+        for o, x, y in ((a, b, c), (b, c, a), (c, a, b)):
+            u, v = x - o, y - o
+            cosang = float(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)))
+            best = min(best, math.acos(max(-1.0, min(1.0, cosang))))
+        return best
+
+    idx = list(range(k))
+    tris: list[tuple[int, int, int]] = []
+    while len(idx) > 3:
+        m = len(idx)
+        best: tuple[float, int] | None = None
+        for i in range(m):
+            a, b, c = idx[i - 1], idx[i], idx[(i + 1) % m]
+            if cross(uv[a], uv[b], uv[c]) <= eps:
+                continue  # reflex or straight vertex: not an ear
+            blocked = False
+            for j in idx:
+                if j in (a, b, c):
+                    continue
+                pj = uv[j]
+                if (cross(uv[a], uv[b], pj) >= -eps and cross(uv[b], uv[c], pj) >= -eps
+                        and cross(uv[c], uv[a], pj) >= -eps):
+                    blocked = True
+                    break
+            if blocked:
+                continue
+            q = min_angle(uv[a], uv[b], uv[c])
+            if best is None or q > best[0] + 1e-12:
+                best = (q, i)
+        if best is None:
+            raise RuntimeError("opener mesh: face polygon is not simple, cannot triangulate")
+        i = best[1]
+        tris.append((idx[i - 1], idx[i], idx[(i + 1) % m]))
+        idx.pop(i)
+    tris.append((idx[0], idx[1], idx[2]))
+    return tris
+
+
+def _parity(t: tuple[int, int, int]) -> bool:
+    """True if the cyclic order of ``t`` equals that of ``sorted(t)``."""
+    a, b, c = t
+    return (a < b < c) or (b < c < a) or (c < a < b)
+
+
+class _FaceSoup:
+    """Collects outward-oriented planar face polygons of cells and fuses them into one mesh."""
+
+    def __init__(self, quantum: float = 1e-10) -> None:
+        self._q = quantum
+        self._ids: dict[tuple[int, int, int], int] = {}
+        self._verts: list[tuple[float, float, float]] = []
+        self._polys: list[list[int]] = []
+
+    def _vid(self, p: Sequence[float]) -> int:
+        key = (round(p[0] / self._q), round(p[1] / self._q), round(p[2] / self._q))
+        i = self._ids.get(key)
+        if i is None:
+            i = len(self._verts)
+            self._ids[key] = i
+            self._verts.append((float(p[0]), float(p[1]), float(p[2])))
+        return i
+
+    def add(self, points: Iterable[Sequence[float]], outward: Sequence[float]) -> None:
+        """Add one planar face; ``outward`` is any vector on the outer side of the face."""
+        ids: list[int] = []
+        for p in points:
+            i = self._vid(p)
+            if not ids or ids[-1] != i:
+                ids.append(i)
+        if len(ids) > 1 and ids[0] == ids[-1]:
+            ids.pop()
+        if len(ids) < 3:
+            return  # degenerate (zero-area) face of a cell: nothing to add
+        pts = np.array([self._verts[i] for i in ids])
+        if float(np.dot(_newell_normal(pts), outward)) < 0.0:
+            ids.reverse()
+        self._polys.append(ids)
+
+    def mesh(self, what: str) -> trimesh.Trimesh:
+        verts = np.array(self._verts, dtype=np.float64)
+        tris: list[tuple[int, int, int]] = []
+        for ids in self._polys:
+            # canonical vertex cycle (start at the smallest id, step to the smaller neighbour) so
+            # a face shared by two cells is split into the same triangles from both sides
+            j = ids.index(min(ids))
+            fwd = ids[j:] + ids[:j]
+            rev = [fwd[0]] + fwd[:0:-1]
+            cyc, flipped = (fwd, False) if fwd[1] < rev[1] else (rev, True)
+            for a, b, c in _ear_clip(verts[cyc]):
+                t = (cyc[a], cyc[b], cyc[c])
+                tris.append((t[0], t[2], t[1]) if flipped else t)
+        groups: dict[tuple[int, int, int], list[tuple[int, int, int]]] = defaultdict(list)
+        for t in tris:
+            groups[tuple(sorted(t))].append(t)  # type: ignore[arg-type]
+        keep: list[tuple[int, int, int]] = []
+        for ts in groups.values():
+            if len(ts) == 1:
+                keep.append(ts[0])
+            elif not (len(ts) == 2 and _parity(ts[0]) != _parity(ts[1])):
+                raise RuntimeError(f"{what}: cells overlap, mesh is not a 2-manifold")
+            # a pair with opposite orientation is an internal face between two cells: dropped
+        faces = np.array(keep, dtype=np.int64)
+        used, inverse = np.unique(faces, return_inverse=True)
+        mesh = trimesh.Trimesh(verts[used], inverse.reshape(-1, 3), process=False)
+        if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0.0):
+            raise RuntimeError(f"{what}: generated mesh is not closed and outward wound")
+        return mesh
+
+
+def _shoelace(poly: np.ndarray) -> float:
+    """Signed area of a 2-D polygon (positive counter-clockwise)."""
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _add_prism_y(soup: _FaceSoup, poly_xz: np.ndarray, y0: float, y1: float) -> None:
+    """Extrude a simple polygon of the x-z plane over ``y0 <= y <= y1`` (side-view prism)."""
+    p = np.asarray(poly_xz, dtype=np.float64)
+    sgn = 1.0 if _shoelace(p) > 0.0 else -1.0
+    k = len(p)
+    soup.add([(x, y1, z) for x, z in p], (0.0, 1.0, 0.0))
+    soup.add([(x, y0, z) for x, z in p], (0.0, -1.0, 0.0))
+    for i in range(k):
+        (ax, az), (bx, bz) = p[i], p[(i + 1) % k]
+        # outward normal of a counter-clockwise edge (dx, dz) is (dz, -dx)
+        out = (sgn * (bz - az), 0.0, -sgn * (bx - ax))
+        soup.add([(ax, y0, az), (bx, y0, bz), (bx, y1, bz), (ax, y1, az)], out)
+
+
+def _add_convex_cell(soup: _FaceSoup, faces: Sequence[Sequence[Sequence[float]]]) -> None:
+    """Add a convex polyhedron given as its planar faces (vertex lists, any orientation)."""
+    pts = np.array([p for f in faces for p in f], dtype=np.float64)
+    centre = np.unique(pts.round(12), axis=0).mean(axis=0)
+    for f in faces:
+        fa = np.asarray(f, dtype=np.float64)
+        soup.add(fa, fa.mean(axis=0) - centre)
+
+
+# --------------------------------------------------------------------------------------------
+# hoe / narrow opener (seed 003)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HoeOpener:
+    """Straight narrow (hoe) opener: a flat tine of constant section raked at ``rake_angle_deg``.
+
+    Seed 003 (Barr et al., narrow opener DEM) varies the rake angle 35-90° but the text available
+    here gives no tine dimensions; the defaults are a typical Australian narrow point
+    (12 mm wide, 25 mm thick tine, 200 mm tall).
+
+    Side view (x-z) is a parallelogram: the bottom is horizontal (``z = 0``) from the tip
+    ``(0, 0)`` back to ``(-thickness / sin α, 0)``; the front face rises from the tip at the rake
+    angle ``α`` to ``z = height``; the rear face is parallel to it.  It is extruded over
+    ``|y| <= width / 2``.
+
+    Parameters
+    ----------
+    width : lateral (y) width of the tine, m.
+    thickness : plate thickness measured normal to the front face, m.
+    rake_angle_deg : angle of the front face to the horizontal, deg, in [10, 170].
+    height : vertical height of the tine above the tip, m.
+    """
+
+    width: float = 0.012
+    thickness: float = 0.025
+    rake_angle_deg: float = 45.0
+    height: float = 0.20
+
+    def __post_init__(self) -> None:
+        who = "hoe opener"
+        _positive(who, "width", self.width)
+        _positive(who, "thickness", self.thickness)
+        _in_range(who, "rake_angle_deg", self.rake_angle_deg, 10.0, 170.0)
+        _positive(who, "height", self.height)
+
+    def profile_xz(self) -> np.ndarray:
+        """Side-view polygon ``(4, 2)`` in the mesh frame, m."""
+        a = math.radians(self.rake_angle_deg)
+        base = self.thickness / math.sin(a)  # horizontal chord of the tine
+        run = self.height / math.tan(a)  # how far the face top trails the tip
+        return np.array([(0.0, 0.0), (-base, 0.0), (-base - run, self.height), (-run, self.height)])
+
+    @property
+    def volume(self) -> float:
+        """Analytic solid volume, m^3."""
+        return self.width * self.height * self.thickness / math.sin(math.radians(self.rake_angle_deg))
+
+    def mesh(self) -> trimesh.Trimesh:
+        """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
+        soup = _FaceSoup()
+        # two halves meeting on y = 0 so the tip (origin) is a vertex of the mesh
+        _add_prism_y(soup, self.profile_xz(), -0.5 * self.width, 0.0)
+        _add_prism_y(soup, self.profile_xz(), 0.0, 0.5 * self.width)
+        return soup.mesh("hoe opener")
+
+
+# --------------------------------------------------------------------------------------------
+# tine opener (seed 001)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TineOpener:
+    """Tine furrow opener with cutting edge, shovel handle (shank) and retaining plates (seed 001).
+
+    From seed 001 (Song et al. 2022, Fig. 1): height ``h`` 540 mm, shovel-handle length ``L``
+    100 mm, opener width 40 mm, rake angle ``α`` 55° (cutting edge to ground surface),
+    penetration clearance angle ``β`` 5° (bottom of the opener to ground surface).
+
+    Side view (x-z), tip at the origin:
+
+    * the cutting edge rises from the tip at the rake angle to ``cutting_edge_height``, where
+      the vertical front of the shank begins;
+    * the shank (shovel handle) is ``shank_length`` long in the travel direction and reaches
+      ``height``;
+    * the bottom rises from the tip towards the rear at the clearance angle, so only the tip
+      touches the furrow floor.
+
+    The whole side profile is ``width`` wide (lateral).  Two retaining plates (soil guards that
+    keep the furrow walls apart behind the shank, where seed falls) trail the shank's rear face,
+    flush with its sides: each ``plate_thickness`` thick, ``plate_length`` long, their bottom
+    continuing the clearance line and their top at ``plate_height`` above the tip.
+    ``plate_length = 0`` gives the bare tine.
+
+    The paper gives no cutting-edge or plate dimensions.  Assumed: cutting-edge height 80 mm
+    (the paper reports the edge alone working at 50 mm depth and the shovel handle also
+    engaging soil at 100 mm), plates 60 mm long, 4 mm thick, top at 100 mm.
+
+    Parameters (m, deg)
+    -------------------
+    height, shank_length, width, rake_angle_deg (in [10, 90]), clearance_angle_deg
+    (in [0, 45), below the rake angle), cutting_edge_height, plate_length, plate_thickness,
+    plate_height.
+    """
+
+    height: float = 0.54
+    shank_length: float = 0.10
+    width: float = 0.04
+    rake_angle_deg: float = 55.0
+    clearance_angle_deg: float = 5.0
+    cutting_edge_height: float = 0.08
+    plate_length: float = 0.06
+    plate_thickness: float = 0.004
+    plate_height: float = 0.10
+
+    def __post_init__(self) -> None:
+        who = "tine opener"
+        h = _positive(who, "height", self.height)
+        _positive(who, "shank_length", self.shank_length)
+        w = _positive(who, "width", self.width)
+        a = _in_range(who, "rake_angle_deg", self.rake_angle_deg, 10.0, 90.0)
+        b = _in_range(who, "clearance_angle_deg", self.clearance_angle_deg, 0.0, 45.0, high_open=True)
+        if not b < a:
+            _fail(who, "clearance_angle_deg", b, "deg", f"< rake_angle_deg ({a:g} deg)")
+        e = _positive(who, "cutting_edge_height", self.cutting_edge_height)
+        if not e < h:
+            _fail(who, "cutting_edge_height", e, "m", f"< height ({h:g} m)")
+        x_r = self._rear_x()
+        z4 = -x_r * math.tan(math.radians(b))
+        if not z4 < e:
+            _fail(who, "clearance_angle_deg", b, "deg",
+                  f"small enough that the shank's rear bottom ({z4:g} m) stays below "
+                  f"cutting_edge_height ({e:g} m)")
+        lp = _num(who, "plate_length", self.plate_length, "m")
+        if lp < 0.0:
+            _fail(who, "plate_length", lp, "m", ">= 0 (0 = no retaining plates)")
+        if lp > 0.0:
+            t = _positive(who, "plate_thickness", self.plate_thickness)
+            if not 2.0 * t < w:
+                _fail(who, "plate_thickness", t, "m", f"< width / 2 ({0.5 * w:g} m)")
+            ph = _num(who, "plate_height", self.plate_height, "m")
+            z_low = (lp - x_r) * math.tan(math.radians(b))
+            if not (z_low < ph < h):
+                _fail(who, "plate_height", ph, "m",
+                      f"in ({z_low:g}, {h:g}) m (above the plate's rear bottom, below height)")
+
+    def _rear_x(self) -> float:
+        """x of the shank's rear face, m (negative)."""
+        a = math.radians(self.rake_angle_deg)
+        return -self.cutting_edge_height / math.tan(a) - self.shank_length
+
+    def profiles_xz(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """Side-view polygons (tine, retaining plate or ``None``) in the mesh frame, m."""
+        a = math.radians(self.rake_angle_deg)
+        tb = math.tan(math.radians(self.clearance_angle_deg))
+        x_f = -self.cutting_edge_height / math.tan(a)  # shank front face
+        x_r = self._rear_x()
+        z4 = -x_r * tb
+        tine = [(0.0, 0.0), (x_r, z4)]
+        plate = None
+        if self.plate_length > 0.0:
+            # the rear face is split where the plate top meets it, so the cells conform
+            ps = (x_r, self.plate_height)
+            tine.append(ps)
+            x_p = x_r - self.plate_length
+            plate = np.array([(x_r, z4), (x_p, -x_p * tb), (x_p, self.plate_height), ps])
+        tine += [(x_r, self.height), (x_f, self.height), (x_f, self.cutting_edge_height)]
+        return np.array(tine), plate
+
+    @property
+    def volume(self) -> float:
+        """Solid volume from the side-view areas, m^3."""
+        tine, plate = self.profiles_xz()
+        v = abs(_shoelace(tine)) * self.width
+        if plate is not None:
+            v += 2.0 * abs(_shoelace(plate)) * self.plate_thickness
+        return v
+
+    def mesh(self) -> trimesh.Trimesh:
+        """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
+        tine, plate = self.profiles_xz()
+        hw = 0.5 * self.width
+        soup = _FaceSoup()
+        # lateral slabs meet on y = 0 so the tip (origin) is a vertex of the mesh
+        if plate is None:
+            _add_prism_y(soup, tine, -hw, 0.0)
+            _add_prism_y(soup, tine, 0.0, hw)
+        else:
+            t = self.plate_thickness
+            # plate | channel half | channel half | plate: tine in all, plates in the outer two
+            for y0, y1 in ((-hw, -hw + t), (-hw + t, 0.0), (0.0, hw - t), (hw - t, hw)):
+                _add_prism_y(soup, tine, y0, y1)
+            _add_prism_y(soup, plate, -hw, -hw + t)
+            _add_prism_y(soup, plate, hw - t, hw)
+        return soup.mesh("tine opener")
+
+
+# --------------------------------------------------------------------------------------------
+# core ploughshare opener (seed 000)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CorePloughshareOpener:
+    """Core-ploughshare (core share) furrow opener, complete or half (seed 000).
+
+    Seed 000 (black loam, glass soil bin) models a complete opener for force measurement and a
+    half opener cut on its symmetry plane, run against the bin's glass wall, but gives **no
+    dimensions**.  The shape and defaults here are assumptions typical of a core-share opener:
+
+    * a pointed share ``share_length`` (90 mm) long and ``share_width`` (56 mm) wide at its rear,
+      its cutting edges running from the tip back to the rear corners on ``z = 0``;
+    * a central core (ridge) strip ``core_width`` (12 mm) wide whose top rises from the tip at
+      the ridge angle ``atan(ridge_height / share_length)`` to ``ridge_height`` (40 mm) at the
+      share's rear;
+    * two wings, the share's upper faces, sloping from the core's edges down to the cutting
+      edges;
+    * a vertical shank ``core_width`` thick, standing on the rear ``shank_length`` (50 mm) of
+      the core, its rear face flush with the share's rear, up to ``height`` (300 mm).
+
+    The rear of the share is open (flat, at ``x = -share_length``); no trailing side plates.
+    ``half=True`` keeps only the ``y >= 0`` half: its flat cut face on ``y = 0`` is the face
+    that runs against the glass wall.
+    """
+
+    share_length: float = 0.09
+    share_width: float = 0.056
+    ridge_height: float = 0.04
+    core_width: float = 0.012
+    shank_length: float = 0.05
+    height: float = 0.30
+    half: bool = False
+
+    def __post_init__(self) -> None:
+        who = "core ploughshare opener"
+        ls = _positive(who, "share_length", self.share_length)
+        w = _positive(who, "share_width", self.share_width)
+        hr = _positive(who, "ridge_height", self.ridge_height)
+        c = _positive(who, "core_width", self.core_width)
+        if not c < w:
+            _fail(who, "core_width", c, "m", f"< share_width ({w:g} m)")
+        lk = _positive(who, "shank_length", self.shank_length)
+        if not lk < ls:
+            _fail(who, "shank_length", lk, "m", f"< share_length ({ls:g} m)")
+        h = _num(who, "height", self.height, "m")
+        if not h > hr:
+            _fail(who, "height", h, "m", f"> ridge_height ({hr:g} m)")
+        if not isinstance(self.half, (bool, np.bool_)):
+            raise ConfigError(f"{who}: half = {self.half!r}, must be True or False")
+
+    @property
+    def ridge_angle_deg(self) -> float:
+        """Angle of the core (ridge) top to the horizontal, deg."""
+        return math.degrees(math.atan2(self.ridge_height, self.share_length))
+
+    @property
+    def volume(self) -> float:
+        """Analytic solid volume (of the half when ``half``), m^3."""
+        ls, hr, c, lk = self.share_length, self.ridge_height, self.core_width, self.shank_length
+        z_sf = hr * (ls - lk) / ls
+        core = 0.5 * ls * hr * c
+        shank = (self.height - 0.5 * (z_sf + hr)) * lk * c  # trapezoid above the ridge
+        wings = 2.0 * (0.5 * ls * hr) * (0.5 * self.share_width - 0.5 * c) / 3.0  # two tetrahedra
+        full = core + shank + wings
+        return 0.5 * full if self.half else full
+
+    def mesh(self) -> trimesh.Trimesh:
+        """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
+        ls, hr, h = self.share_length, self.ridge_height, self.height
+        hc, hw = 0.5 * self.core_width, 0.5 * self.share_width
+        x_sf = -ls + self.shank_length  # shank front face
+        z_sf = hr * (ls - self.shank_length) / ls  # ridge height there
+        # core strip side profile; M = (x_sf, z_sf) splits the ridge line where the shank starts
+        core = np.array([(0.0, 0.0), (-ls, 0.0), (-ls, hr), (x_sf, z_sf)])
+        shank = np.array([(x_sf, z_sf), (-ls, hr), (-ls, h), (x_sf, h)])
+        soup = _FaceSoup()
+        for side in ((1.0,) if self.half else (1.0, -1.0)):
+            y0, y1 = sorted((0.0, side * hc))
+            _add_prism_y(soup, core, y0, y1)
+            _add_prism_y(soup, shank, y0, y1)
+            yc, yw = side * hc, side * hw
+            t1, c1, r1, m1 = (0.0, yc, 0.0), (-ls, yc, 0.0), (-ls, yc, hr), (x_sf, yc, z_sf)
+            b = (-ls, yw, 0.0)  # rear corner of the cutting edge
+            _add_convex_cell(soup, [
+                [t1, c1, r1, m1],  # against the core strip (internal, cancels)
+                [t1, c1, b],  # bottom
+                [c1, b, r1],  # rear
+                [t1, m1, r1, b],  # wing surface
+            ])
+        return soup.mesh("core ploughshare opener")
+
+
+# --------------------------------------------------------------------------------------------
+# sliding-cut opener (seed 002)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SlidingCutEdge:
+    """Parabolic sliding-cut edge ``z = a x^2`` of seed 002 (Eq. 12-13), sampled.
+
+    Paper frame: ``x`` along the travel axis (increasing towards the opener's rear in the mesh
+    frame), ``z`` up, parabola vertex at the origin.  The slip-cutting angle at abscissa ``x`` is
+    ``θ(x) = π/2 - atan(2 a x)`` (Eq. 13: ``z' = tan(π/2 - θ)``), the angle between the edge
+    normal and the direction of travel; equivalently the edge tangent makes ``90° - θ`` with the
+    horizontal.  ``B`` (``x_b``, terminal angle ``θ2``, flatter) is the bottom end at the tip;
+    ``A`` (``x_a``, initial angle ``θ1 < θ2``, steeper) is the top end.
+
+    Fields: ``a`` (1/m), ``x_a``, ``x_b`` (m), ``x``, ``z`` (m, ``(n,)`` from B to A).
+    """
+
+    a: float
+    x_a: float
+    x_b: float
+    x: np.ndarray
+    z: np.ndarray
+
+    def slip_angle_deg(self, x: np.ndarray | float) -> np.ndarray:
+        """Slip-cutting angle at paper abscissa ``x``, deg."""
+        return np.degrees(0.5 * math.pi - np.arctan(2.0 * self.a * np.asarray(x, dtype=float)))
+
+    def opener_frame(self) -> np.ndarray:
+        """Edge points ``(n, 2)`` as ``(X, Z)`` in the mesh frame: tip (B) at the origin, m.
+
+        ``X = x_b - x`` (the edge trails the tip as it rises), ``Z = z - a x_b^2``.
+        """
+        # a (x - x_b)(x + x_b) rather than z - a x_b^2: the tip lands exactly on Z = 0
+        return np.column_stack([self.x_b - self.x, self.a * (self.x - self.x_b) * (self.x + self.x_b)])
+
+
+def sliding_cut_edge(
+    initial_slip_angle_deg: float,
+    terminal_slip_angle_deg: float,
+    height: float,
+    n: int = 65,
+) -> SlidingCutEdge:
+    """Sample the sliding-cut edge ``z = a x^2`` between slip-cutting angles θ1 and θ2.
+
+    Derivation (seed 002, Eq. 12-14).  With ``z' = 2 a x`` and Eq. 13,
+    ``x_A = cot θ1 / (2a)``, ``x_B = cot θ2 / (2a)``; the edge (opener) height is
+    ``z_AB = a (x_A^2 - x_B^2) = (cot^2 θ1 - cot^2 θ2) / (4 a)``, hence
+
+        a = (cot^2 θ1 - cot^2 θ2) / (4 z_AB).
+
+    (The paper's printed Eq. 14, ``a = (cot θ1 - cot θ2) / z_AB``, is not consistent with its
+    Eq. 12-13; the form above is, and reproduces θ1 and θ2 exactly at the ends.)
+
+    Parameters
+    ----------
+    initial_slip_angle_deg : θ1, deg, at the top end A; ``0 < θ1 < θ2``.
+    terminal_slip_angle_deg : θ2, deg, at the bottom end B (the tip); ``θ2 < 90``.
+    height : z_AB, vertical extent of the edge, m.
+    n : number of samples (>= 2), uniform in ``x``.
+    """
+    who = "sliding-cut edge"
+    t1 = _in_range(who, "initial_slip_angle_deg", initial_slip_angle_deg, 0.0, 90.0,
+                   low_open=True, high_open=True)
+    t2 = _in_range(who, "terminal_slip_angle_deg", terminal_slip_angle_deg, 0.0, 90.0,
+                   low_open=True, high_open=True)
+    if not t1 < t2:
+        _fail(who, "initial_slip_angle_deg", t1, "deg",
+              f"< terminal_slip_angle_deg ({t2:g} deg)")
+    z_ab = _positive(who, "height", height)
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ConfigError(f"{who}: n = {n!r}, must be an integer >= 2")
+    c1, c2 = 1.0 / math.tan(math.radians(t1)), 1.0 / math.tan(math.radians(t2))
+    a = (c1 * c1 - c2 * c2) / (4.0 * z_ab)
+    x_a, x_b = c1 / (2.0 * a), c2 / (2.0 * a)
+    x = np.linspace(x_b, x_a, int(n))
+    return SlidingCutEdge(a=a, x_a=x_a, x_b=x_b, x=x, z=a * x * x)
+
+
+@dataclass(frozen=True)
+class SlidingCutOpener:
+    """Sliding-cut (soil-returning liquid-fertiliser) opener with a parabolic leading edge (seed 002).
+
+    Seed 002 (Zhou et al. 2022): the head is a symmetric wedge whose leading sliding-cut edge
+    follows ``z = a x^2`` (:func:`sliding_cut_edge`) between the initial and terminal
+    slip-cutting angles θ1 and θ2 over the opener height ``z_AB``; width ``l`` studied
+    20-60 mm, θ2 25-65°, optimum ``l = 37.52 mm``, ``θ2 = 43.27°``; working depth 80 mm.
+
+    Simplified body: at every height the horizontal section is a pentagon: a sharp nose on the
+    edge (``y = 0``), flanks widening over ``wedge_length`` to the full ``width``, then parallel
+    sides back to a flat vertical tail ``tail_length`` behind the shoulder at the top.  The
+    disturbed/extruded/shaping surfaces of the paper are collapsed into those flat flanks and
+    sides.
+
+    Assumed where the paper is silent: θ1 = 20° (θ1 < θ2 for all θ2 studied), height 100 mm,
+    wedge length 40 mm, tail length 30 mm.
+
+    Parameters (m, deg): width, initial_slip_angle_deg, terminal_slip_angle_deg, height,
+    wedge_length, tail_length, segments (sections along the height, >= 2).
+    """
+
+    width: float = 0.03752
+    initial_slip_angle_deg: float = 20.0
+    terminal_slip_angle_deg: float = 43.27
+    height: float = 0.10
+    wedge_length: float = 0.04
+    tail_length: float = 0.03
+    segments: int = 48
+
+    def __post_init__(self) -> None:
+        who = "sliding-cut opener"
+        _positive(who, "width", self.width)
+        t1 = _in_range(who, "initial_slip_angle_deg", self.initial_slip_angle_deg, 0.0, 90.0,
+                       low_open=True, high_open=True)
+        t2 = _in_range(who, "terminal_slip_angle_deg", self.terminal_slip_angle_deg, 0.0, 90.0,
+                       low_open=True, high_open=True)
+        if not t1 < t2:
+            _fail(who, "initial_slip_angle_deg", t1, "deg",
+                  f"< terminal_slip_angle_deg ({t2:g} deg)")
+        _positive(who, "height", self.height)
+        _positive(who, "wedge_length", self.wedge_length)
+        _positive(who, "tail_length", self.tail_length)
+        s = self.segments
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 2:
+            raise ConfigError(f"{who}: segments = {s!r}, must be an integer >= 2")
+
+    def edge(self, n: int | None = None) -> SlidingCutEdge:
+        """The leading sliding-cut edge, ``segments + 1`` samples unless ``n`` is given."""
+        return sliding_cut_edge(self.initial_slip_angle_deg, self.terminal_slip_angle_deg,
+                                self.height, self.segments + 1 if n is None else n)
+
+    def _tail_x(self) -> float:
+        e = self.edge(2)
+        x_top = e.x_b - e.x_a  # the edge's rear-most point (at the top)
+        return x_top - self.wedge_length - self.tail_length
+
+    @property
+    def volume(self) -> float:
+        """Analytic volume with the exact parabola, m^3.
+
+        Section area at height Z: ``l (X_e(Z) - X_tail - wedge_length / 2)`` with
+        ``X_e(Z) = x_b - sqrt(Z / a + x_b^2)``.
+        """
+        e = self.edge(2)
+        a, xb, hgt = e.a, e.x_b, self.height
+        # integral of sqrt(Z/a + xb^2) dZ from 0 to H
+        integ = (2.0 * a / 3.0) * ((hgt / a + xb * xb) ** 1.5 - xb**3)
+        int_xe = xb * hgt - integ
+        return self.width * (int_xe - (self._tail_x() + 0.5 * self.wedge_length) * hgt)
+
+    def mesh(self) -> trimesh.Trimesh:
+        """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
+        pts = self.edge().opener_frame()
+        hw, wl, xt = 0.5 * self.width, self.wedge_length, self._tail_x()
+        sections = [
+            np.array([(xe, 0.0, z), (xe - wl, hw, z), (xt, hw, z), (xt, -hw, z), (xe - wl, -hw, z)])
+            for xe, z in pts
+        ]
+        soup = _FaceSoup()
+        soup.add(sections[0], (0.0, 0.0, -1.0))
+        soup.add(sections[-1], (0.0, 0.0, 1.0))
+        k = len(sections[0])
+        for lo, hi in zip(sections[:-1], sections[1:]):
+            for i in range(k):
+                j = (i + 1) % k
+                d = lo[j] - lo[i]  # sections run counter-clockwise seen from +z
+                soup.add([lo[i], lo[j], hi[j], hi[i]], (d[1], -d[0], 0.0))
+        return soup.mesh("sliding-cut opener")
+
+
+# --------------------------------------------------------------------------------------------
+# loading, placing, handing over to the engine
+# --------------------------------------------------------------------------------------------
+
+
+_MESH_SUFFIXES = (".stl", ".obj", ".ply")
+
+
+def _vec3(name: str, value: Sequence[float]) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f"opener mesh: {name} = {value!r}, must be three numbers") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ConfigError(f"opener mesh: {name} = {value!r}, must be three finite numbers")
+    return v
+
+
+def load_opener_mesh(
+    path: str | os.PathLike[str],
+    scale: float = 1.0,
+    translation: Sequence[float] = (0.0, 0.0, 0.0),
+    rotation_deg: Sequence[float] = (0.0, 0.0, 0.0),
+) -> trimesh.Trimesh:
+    """Load an opener from an STL, OBJ or PLY file and place it in the simulation frame.
+
+    The file's coordinates are multiplied by ``scale`` (e.g. 0.001 for a CAD export in mm), then
+    rotated about the origin by ``rotation_deg = (rx, ry, rz)`` degrees about the fixed x, y and
+    z axes in that order, then translated by ``translation`` (m).  Multi-body files are merged.
+
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` (:class:`ConfigError`)
+    for an unsupported suffix, bad placement arguments or a file with no triangles.  The mesh
+    is not required to be watertight; check ``mesh.is_watertight`` where that matters.
+    """
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"opener mesh: file not found: {p!r}")
+    suffix = os.path.splitext(p)[1].lower()
+    if suffix not in _MESH_SUFFIXES:
+        raise ConfigError(f"opener mesh: {p!r} has suffix {suffix!r}, must be one of "
+                          f"{', '.join(_MESH_SUFFIXES)}")
+    s = _num("opener mesh", "scale", scale, "")
+    if not s > 0.0:
+        raise ConfigError(f"opener mesh: scale = {s:g}, must be > 0")
+    t = _vec3("translation", translation)
+    r = np.radians(_vec3("rotation_deg", rotation_deg))
+    try:
+        loaded = trimesh.load(p, force="mesh")
+    except Exception as exc:  # trimesh raises assorted types on unreadable files
+        raise ConfigError(f"opener mesh: cannot read {p!r}: {exc}") from exc
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise ConfigError(f"opener mesh: {p!r} contains no triangles")
+    mesh = loaded.copy()
+    m = np.eye(4)
+    m[:3, :3] *= s
+    m = trimesh.transformations.euler_matrix(r[0], r[1], r[2], "sxyz") @ m
+    m[:3, 3] = t
+    mesh.apply_transform(m)
+    return mesh
+
+
+def place_at_depth(
+    mesh: trimesh.Trimesh, depth: float, surface_z: float = 0.0, x0: float = 0.0, y0: float = 0.0,
+) -> trimesh.Trimesh:
+    """Copy of a mesh-frame opener translated so its tip is at ``(x0, y0, surface_z - depth)``, m."""
+    d = _num("opener placement", "depth", depth, "m")
+    shift = (_num("opener placement", "x0", x0, "m"), _num("opener placement", "y0", y0, "m"),
+             _num("opener placement", "surface_z", surface_z, "m") - d)
+    out = mesh.copy()
+    out.apply_translation(shift)
+    return out
+
+
+def mesh_arrays(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``float32 (N, 3)`` and flat triangle indices ``int32 (3 M,)`` for the engine.
+
+    Both arrays are C-contiguous copies; indices keep the mesh's outward winding.
+    """
+    v = np.ascontiguousarray(np.asarray(mesh.vertices, dtype=np.float32).reshape(-1, 3))
+    f = np.asarray(mesh.faces)
+    if len(v) == 0 or f.size == 0:
+        raise ConfigError("opener mesh: mesh has no triangles")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ConfigError("opener mesh: triangle indices out of range")
+    return v, np.ascontiguousarray(f.astype(np.int32).reshape(-1))
