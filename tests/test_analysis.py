@@ -254,7 +254,8 @@ def test_layer_mixing_after_swap():
     # Zone = swapped box (160 layer-0 tracers) + 30-40 mm of layer 1 (160).
     assert mix.total == 320
     assert dict(zip(mix.layers.tolist(), mix.proportions.tolist())) == {0: 0.5, 1: 0.5, 2: 0.0}
-    by_depth = layer_mixing(depth, after, (-0.01, 0.01, -0.05, -0.03), depth_edges=[0, 0.02, 0.04, 0.06])
+    edges = [0.0, 0.02, 0.04, 0.06]
+    by_depth = layer_mixing(depth, after, (-0.01, 0.01, -0.05, -0.03), depth_edges=edges)
     np.testing.assert_array_equal(by_depth.counts, mix.counts)
 
 
@@ -372,27 +373,34 @@ def test_inputs_are_not_modified():
 # --------------------------------------------------------------- bad input
 
 P3 = bed()[:10]
+T5 = np.linspace(0.0, 1.0, 5)
+EMPTY = np.zeros((0, 3))
+
+
+def _fail(**kw):
+    return soil_failure(P3, kw.pop("current", P3), R, tool_tip_x=0.0, surface_z=0.0, **kw)
 
 
 @pytest.mark.parametrize(
     "call, pattern",
     [
         (lambda: surface_profile(P3, np.full(9, R), Y_EDGES, X_RANGE), r"radii.*10"),
-        (lambda: surface_profile(np.zeros((0, 3)), R, Y_EDGES, X_RANGE), r"positions is empty"),
+        (lambda: surface_profile(EMPTY, R, Y_EDGES, X_RANGE), r"positions is empty"),
         (lambda: surface_profile(P3, R, Y_EDGES[::-1], X_RANGE), r"y_edges"),
         (lambda: surface_profile(P3, R, Y_EDGES, (0.08, 0.02)), r"x_range.*0\.08"),
         (lambda: surface_profile(P3, -R, Y_EDGES, X_RANGE), r"radii.*-0\.0025"),
-        (lambda: furrow_profile(P3, R, np.zeros((0, 3)), R, Y_EDGES, X_RANGE), r"after_positions is empty"),
+        (lambda: furrow_profile(P3, R, EMPTY, R, Y_EDGES, X_RANGE), r"after_positions is empty"),
         (lambda: loosened_area(P3, R, P3, R, 0.0, X_RANGE, 0.0), r"cell_width must be > 0, got 0\.0"),
         (lambda: loosened_area(P3, R, P3, R, -0.01, X_RANGE, 0.0), r"cell_width.*-0\.01"),
-        (lambda: tool_force_statistics(np.linspace(0, 1, 5), np.zeros((5, 3)), (0.5, 2.0)), r"window \(0\.5, 2\.0\)"),
-        (lambda: tool_force_statistics(np.linspace(0, 1, 5), np.zeros((4, 3)), (0.0, 1.0)), r"time has 5.*force has 4"),
-        (lambda: layer_mixing(np.zeros(9, int), P3, (-1, 1, -1, 1)), r"original_layers has 9.*final_positions has 10"),
+        (lambda: tool_force_statistics(T5, np.zeros((5, 3)), (0.5, 2.0)), r"window \(0\.5, 2\.0\)"),
+        (lambda: tool_force_statistics(T5, np.zeros((4, 3)), (0.0, 1.0)), r"time has 5.*force has 4"),
+        (lambda: layer_mixing(np.zeros(9, int), P3, (-1, 1, -1, 1)),
+         r"original_layers has 9.*final_positions has 10"),
         (lambda: layer_mixing(np.zeros(10, int), P3, (1, -1, -1, 1)), r"seed_zone"),
         (lambda: mean_velocity_by_layer(np.zeros((10, 3)), np.zeros(9, int)), r"layer_tags.*\(9,\)"),
-        (lambda: mean_velocity_by_layer(np.zeros((0, 3)), np.zeros(0, int)), r"velocities is empty"),
-        (lambda: soil_failure(P3, P3[:9], R, tool_tip_x=0, tool_depth=0.04, surface_z=0), r"current_positions has 9"),
-        (lambda: soil_failure(P3, P3, R, tool_tip_x=0, tool_depth=0.0, surface_z=0), r"tool_depth must be > 0"),
+        (lambda: mean_velocity_by_layer(EMPTY, np.zeros(0, int)), r"velocities is empty"),
+        (lambda: _fail(current=P3[:9], tool_depth=0.04), r"current_positions has 9"),
+        (lambda: _fail(tool_depth=0.0), r"tool_depth must be > 0, got 0\.0"),
         (lambda: broken_bond_fraction(5, 0), r"total.*0"),
         (lambda: broken_bond_fraction(5, 4), r"broken.*5"),
     ],

@@ -94,9 +94,19 @@ def test_rotating_paddle_hits_at_its_surface_speed(device):
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model)
     dt = 0.05 * model.rayleigh_time_step
+    angular_impulse = np.zeros(3)
     for _ in range(3000):
         solver.step(state, dt)
+        angular_impulse += state.mesh_torque(model)[0] * dt
     speed = np.linalg.norm(state.particle_qd.numpy()[0])
+    # the torque reported on the paddle (about its axis) is what the particle's angular
+    # momentum about that axis gained, with the sign reversed
+    x, v, wp_ = (a.numpy()[0].astype(float) for a in (state.particle_q, state.particle_qd, state.particle_omega))
+    mass = model.particle_mass.numpy()[0]
+    spin = 0.4 * mass * R * R * wp_
+    momentum = mass * np.cross(x, v) + spin
+    assert np.abs(momentum[2]) > 0
+    np.testing.assert_allclose(angular_impulse, -momentum, atol=2e-3 * np.abs(momentum).max())
     # the contact point sits at r - (R) from the axis along the face; the particle's centre is at r
     assert speed == pytest.approx((1 + e) * w * r, rel=0.03)
     # pose: rotation angle equals w t exactly (quaternion about z)

@@ -112,8 +112,8 @@ class FurrowMetrics:
             where the after-profile crosses the original surface.
         operating_depth_m: t, 001 Fig. 5 / Table 4 -- depth of the *visible*
             furrow below the original surface, max(-delta). After backfill this
-            is smaller than the opener depth (001 Table 4: 3.42 cm visible for a
-            5 cm set depth); see ``cut_depth_m`` for the opener-cut depth.
+            is smaller than the opener depth (001 Table 4: t = 3.42 cm at a
+            50 mm set trenching depth); see ``cut_depth_m`` for the opener-cut depth.
         cut_width_m: width of the furrow contour (undisturbed-soil bottom) at
             the original surface, the gully width d of 002 Eq. (1).
         cut_depth_m: depth of the furrow contour below the original surface,

@@ -128,7 +128,8 @@ def layer_mixing(
 
     Args:
         original_layers: integer layer tag per particle (N,), or original depths
-            [m, positive downward] when ``depth_edges`` is given.
+            [m, positive downward] when ``depth_edges`` is given (depths beyond
+            the edges go to the nearest end layer).
         final_positions: particle centres after the pass [m], (N, 3), same order.
         seed_zone: :class:`SeedZone` or (y_min, y_max, z_min, z_max[, x_min, x_max]) [m].
         depth_edges: layer boundaries in depth [m] (tag i = [edges[i], edges[i+1])).
@@ -297,10 +298,14 @@ def soil_failure(
     x_tip = finite("tool_tip_x", tool_tip_x)
     d = positive("tool_depth", tool_depth)
     zs = finite("surface_z", surface_z)
-    thr = positive("displacement_threshold", r_med if displacement_threshold is None else displacement_threshold)
-    vthr = positive("vertical_threshold", r_med if vertical_threshold is None else vertical_threshold)
-    dz = positive("depth_bin", 2.0 * r_med if depth_bin is None else depth_bin)
-    t_s = positive("surface_thickness", 2.0 * r_med if surface_thickness is None else surface_thickness)
+
+    def opt(name: str, value: float | None, default: float) -> float:
+        return positive(name, default if value is None else value)
+
+    thr = opt("displacement_threshold", displacement_threshold, r_med)
+    vthr = opt("vertical_threshold", vertical_threshold, r_med)
+    dz = opt("depth_bin", depth_bin, 2.0 * r_med)
+    t_s = opt("surface_thickness", surface_thickness, 2.0 * r_med)
     frac = positive("min_rising_fraction", min_rising_fraction)
 
     u = p1 - p0
@@ -317,12 +322,15 @@ def soil_failure(
     d_c = 0.0
     rising = u[:, 2] > vthr
     for k in range(int(np.ceil(d / dz))):
-        in_layer = moved & (depth >= k * dz) & (depth < (k + 1) * dz)
+        # The top layer also takes centres sitting slightly above surface_z.
+        in_layer = moved & (depth < (k + 1) * dz) & ((depth >= k * dz) | (k == 0))
         n = np.count_nonzero(in_layer)
         if n == 0 or np.count_nonzero(rising & in_layer) < frac * n:
             break
         d_c = min((k + 1) * dz, d)
-    return SoilFailure(critical_depth_m=d_c, forward_rupture_distance_m=f, rupture_distance_ratio=f / d)
+    return SoilFailure(
+        critical_depth_m=d_c, forward_rupture_distance_m=f, rupture_distance_ratio=f / d
+    )
 
 
 def tool_force_statistics(
