@@ -52,7 +52,9 @@ def test_sphere_on_mesh_plane_matches_analytic_plane(device):
     assert np.abs(plane[:, 3:6]).max() > 0.1  # it moved and bounced
     np.testing.assert_allclose(mesh[:, :3], plane[:, :3], atol=1e-6)
     np.testing.assert_allclose(mesh[:, 3:], plane[:, 3:], atol=1e-4 * np.abs(plane[:, 3:]).max())
-    np.testing.assert_allclose(f_mesh, f_plane, rtol=1e-4, atol=1e-7)
+    # float32: the mesh path rounds differently (barycentric closest point), so compare at the
+    # force scale; on an H100 the largest difference seen was 1.6e-7 N against 0.1 N
+    np.testing.assert_allclose(f_mesh, f_plane, rtol=1e-4, atol=1e-5 * np.abs(f_plane).max())
 
 
 @pytest.mark.parametrize("e", [0.6, 1.0])

@@ -10,6 +10,7 @@ import warp as wp
 from .errors import ConfigError, check_range
 from .kernels.contact_laws import PairParams
 from .materials import (
+    BOND_PARAMETERS,
     CONTACT_LAWS,
     RESTITUTION_MODELS,
     Interaction,
@@ -18,6 +19,7 @@ from .materials import (
     default_interaction,
     effective_shear_modulus,
     effective_youngs_modulus,
+    jkr_separation_overlap,
 )
 from .model import Model, MotionSegment, rayleigh_time_step
 
@@ -286,7 +288,18 @@ class ModelBuilder:
                 p.damping_ratio = damping_ratio(float(it.restitution), self.restitution_model)
                 p.static_friction = it.static_friction
                 p.rolling_friction = it.rolling_friction
+                p.surface_energy = it.param("surface_energy")
+                p.loading_stiffness = it.param("loading_stiffness")
+                p.unloading_stiffness = p.loading_stiffness / it.restitution**2  # e = sqrt(k1/k2)
+                p.tangential_stiffness = it.param("tangential_stiffness_ratio") * p.loading_stiffness
+                p.cohesion_energy_density = it.param("cohesion_energy_density")
+                for name in BOND_PARAMETERS:
+                    setattr(p, name, it.param(name))
                 table.append(p)
+                if it.law == "jkr":
+                    # how far a JKR contact reaches in tension; a wall contact has R* = R_i
+                    reach = -jkr_separation_overlap(m.max_radius, p.youngs_modulus_eff, p.surface_energy)
+                    m.max_tension_range = max(m.max_tension_range, reach)
         m.pair_params = wp.array(table, dtype=PairParams, device=dev)
         m.num_materials = nmat
 

@@ -23,8 +23,41 @@ from functools import lru_cache
 
 from .errors import ConfigError, check_range
 
-CONTACT_LAWS = {"hertz_mindlin": 0}
+CONTACT_LAWS = {"hertz_mindlin": 0, "jkr": 1, "hysteretic_spring": 2}
 """Contact law names and their ids in :mod:`warpdem.kernels.contact_laws`."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One law parameter: unit, lower bound (exclusive unless ``low_inclusive``), default
+    (None = required)."""
+
+    unit: str
+    low: float = 0.0
+    low_inclusive: bool = False
+    default: float | None = None
+
+
+LAW_PARAMETERS: dict[str, dict[str, ParamSpec]] = {
+    "hertz_mindlin": {},
+    "jkr": {"surface_energy": ParamSpec("J/m^2", 0.0, True)},
+    "hysteretic_spring": {
+        "loading_stiffness": ParamSpec("N/m"),
+        "cohesion_energy_density": ParamSpec("J/m^3", 0.0, True, 0.0),
+        "tangential_stiffness_ratio": ParamSpec("-", 0.0, False, 1.0),
+    },
+}
+"""Parameters each contact law takes (SI units), beyond restitution and friction."""
+
+BOND_PARAMETERS: dict[str, ParamSpec] = {
+    "bond_radius": ParamSpec("m"),
+    "bond_normal_stiffness": ParamSpec("N/m^3"),
+    "bond_shear_stiffness": ParamSpec("N/m^3"),
+    "bond_critical_normal_stress": ParamSpec("Pa"),
+    "bond_critical_shear_stress": ParamSpec("Pa"),
+}
+"""Bonded-particle parameters: any law can carry them (all or none); bonds form only when
+:meth:`warpdem.Solver.form_bonds` is called."""
 
 RESTITUTION_MODELS = ("exact", "edem")
 
@@ -102,6 +135,30 @@ class Interaction:
         check_range(f"{key}: rolling_friction", self.rolling_friction, 0.0, None)
         if self.law not in CONTACT_LAWS:
             raise ConfigError(f"{key}: law = {self.law!r}: must be one of {sorted(CONTACT_LAWS)}")
+        specs = {**LAW_PARAMETERS[self.law], **BOND_PARAMETERS}
+        for name, value in self.params.items():
+            if name not in specs:
+                raise ConfigError(f"{key}: unknown parameter {name!r} for law {self.law!r}; allowed: {sorted(specs)}")
+            sp = specs[name]
+            check_range(f"{key}: {name}", value, sp.low, None, sp.low_inclusive, unit=sp.unit)
+        for name, sp in LAW_PARAMETERS[self.law].items():
+            if sp.default is None and name not in self.params:
+                raise ConfigError(f"{key}: law {self.law!r} needs {name} ({sp.unit})")
+        given = [n for n in BOND_PARAMETERS if n in self.params]
+        if given and len(given) != len(BOND_PARAMETERS):
+            missing = [n for n in BOND_PARAMETERS if n not in self.params]
+            raise ConfigError(f"{key}: bonding needs all of {list(BOND_PARAMETERS)}; missing {missing}")
+
+    def param(self, name: str) -> float:
+        """A law or bond parameter with its default (0 for absent bond parameters)."""
+        spec = LAW_PARAMETERS[self.law].get(name)
+        if name in self.params:
+            return float(self.params[name])
+        return float(spec.default) if spec is not None and spec.default is not None else 0.0
+
+    @property
+    def bonded(self) -> bool:
+        return "bond_radius" in self.params
 
 
 def default_interaction(a: Material, b: Material) -> Interaction:
@@ -121,6 +178,14 @@ def effective_youngs_modulus(a: Material, b: Material) -> float:
 def effective_shear_modulus(a: Material, b: Material) -> float:
     """G* = 1 / ((2 - nu_a)/G_a + (2 - nu_b)/G_b)  (Pa), as in EDEM's Hertz-Mindlin."""
     return 1.0 / ((2.0 - a.poisson_ratio) / a.shear_modulus + (2.0 - b.poisson_ratio) / b.shear_modulus)
+
+
+def jkr_separation_overlap(radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
+    """Overlap d_c < 0 (m) at which a JKR contact separates: the minimum of
+    d(a) = a^2/R* - 2 sqrt(pi gamma a/E*), i.e. -(3/4) (4 pi^2 gamma^2 R*/E*^2)^(1/3).
+    (Host twin of :func:`warpdem.kernels.contact_laws.jkr_separation_overlap`.)"""
+    s = math.pi * surface_energy / youngs_eff
+    return -0.75 * (4.0 * radius_eff * s * s) ** (1.0 / 3.0)
 
 
 def edem_damping_ratio(restitution: float) -> float:

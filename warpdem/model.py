@@ -53,6 +53,7 @@ class Model:
         self.rayleigh_time_step = math.inf
         self.max_radius = 0.0
         self.min_radius = 0.0
+        self.max_tension_range = 0.0  # m: how far beyond touching a cohesive contact can reach
 
     @property
     def boundary_count(self) -> int:

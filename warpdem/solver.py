@@ -39,7 +39,12 @@ class Solver:
         profile: bool = False,
     ) -> None:
         self.model = model
-        self.skin = 0.5 * model.min_radius if skin is None else check_range("skin", skin, 0.0, None, False, unit="m")
+        # a cohesive contact stays listed while in tension only if the skin covers its reach
+        reach = model.max_tension_range
+        if skin is None:
+            self.skin = max(0.5 * model.min_radius, 1.5 * reach)
+        else:
+            self.skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.profile = profile
         self.timings = {k: 0.0 for k in self.PHASES}
@@ -134,7 +139,8 @@ class Solver:
                     state.particle_q, state.particle_qd, state.particle_omega,
                     state.max_neighbors, state.neighbor_count, state.neighbor, state.contact_history,
                     model.plane_point, model.plane_normal, model.plane_material,
-                    model.mesh_id, model.mesh_material, model.mesh_lower, model.mesh_upper, state.mesh_transform,
+                    model.mesh_id, model.mesh_material, model.mesh_lower, model.mesh_upper, model.max_tension_range,
+                    state.mesh_transform,
                     state.mesh_linear_velocity, state.mesh_angular_velocity,
                     state.wall_slots, state.wall_id, state.wall_history, dt],
             outputs=[state.particle_f, state.particle_torque, state.boundary_force, state.boundary_torque],

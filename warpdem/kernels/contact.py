@@ -123,6 +123,7 @@ def compute_contact_forces(
     mesh_material: wp.array(dtype=wp.int32),
     mesh_lower: wp.array(dtype=wp.vec3),
     mesh_upper: wp.array(dtype=wp.vec3),
+    tension_range: float,
     mesh_transform: wp.array(dtype=wp.transform),
     mesh_linear_velocity: wp.array(dtype=wp.vec3),
     mesh_angular_velocity: wp.array(dtype=wp.vec3),
@@ -208,12 +209,13 @@ def compute_contact_forces(
             overlap = float(0.0)
             n = wp.vec3(0.0, 0.0, 1.0)
             # cheap bounding-box rejection first: most particles are nowhere near the tool
-            lo = mesh_lower[m] - wp.vec3(r_i)
-            hi = mesh_upper[m] + wp.vec3(r_i)
+            reach = r_i + tension_range  # cohesive contacts hold beyond touching
+            lo = mesh_lower[m] - wp.vec3(reach)
+            hi = mesh_upper[m] + wp.vec3(reach)
             near = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
             near = near and x_local[0] < hi[0] and x_local[1] < hi[1] and x_local[2] < hi[2]
             if near:
-                query = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, r_i)
+                query = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
                 if query.result:
                     closest = wp.mesh_eval_position(mesh_id[m], query.face, query.u, query.v)
                     gap = x_local - closest

@@ -22,6 +22,8 @@ import warp as wp
 
 # Law identifiers: keep in sync with warpdem.materials.CONTACT_LAWS.
 LAW_HERTZ_MINDLIN = wp.constant(0)
+LAW_JKR = wp.constant(1)
+LAW_HYSTERETIC_SPRING = wp.constant(2)
 
 
 @wp.struct
@@ -34,6 +36,16 @@ class PairParams:
     damping_ratio: wp.float32  # beta >= 0, dimensionless, solved from the restitution
     static_friction: wp.float32  # mu_s (-)
     rolling_friction: wp.float32  # mu_r (-)
+    surface_energy: wp.float32  # JKR gamma (J/m^2)
+    loading_stiffness: wp.float32  # hysteretic spring k1 (N/m)
+    unloading_stiffness: wp.float32  # hysteretic spring k2 = k1/e^2 (N/m)
+    tangential_stiffness: wp.float32  # hysteretic spring k_t (N/m)
+    cohesion_energy_density: wp.float32  # linear cohesion k_c (J/m^3): F = k_c * contact area
+    bond_radius: wp.float32  # R_B (m); 0 = this pair never bonds
+    bond_normal_stiffness: wp.float32  # per unit area (N/m^3)
+    bond_shear_stiffness: wp.float32  # per unit area (N/m^3)
+    bond_critical_normal_stress: wp.float32  # (Pa)
+    bond_critical_shear_stress: wp.float32  # (Pa)
 
 
 @wp.struct
@@ -41,6 +53,7 @@ class ContactHistory:
     """Per-contact memory carried between steps."""
 
     tangential_displacement: wp.vec3  # accumulated tangential spring displacement (m)
+    max_overlap: wp.float32  # largest overlap so far (m): the plastic memory of hysteretic laws
     active: wp.int32  # 1 while the contact exists
 
 
@@ -109,6 +122,33 @@ def rolling_resistance_cdt(
 
 
 @wp.func
+def mindlin_and_rolling(
+    p: PairParams,
+    normal_force: float,
+    friction_load: float,
+    contact_radius: float,
+    normal: wp.vec3,
+    v_rel: wp.vec3,
+    w_rel: wp.vec3,
+    radius_eff: float,
+    mass_eff: float,
+    inertia_eff: float,
+    history: ContactHistory,
+    dt: float,
+) -> ContactResult:
+    """Mindlin tangential force (S_t = 8 G* a, EDEM damping), Coulomb limit mu * friction_load,
+    CDT rolling torque under friction_load; the normal force along ``normal`` added."""
+    kt = 8.0 * p.shear_modulus_eff * contact_radius
+    eta_t = DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kt * mass_eff)
+    v_t = v_rel - wp.dot(v_rel, normal) * normal
+    out = tangential_coulomb(kt, eta_t, history.tangential_displacement, v_t, normal,
+                             p.static_friction * friction_load, dt)
+    out.force = out.force + normal_force * normal
+    out.torque = rolling_resistance_cdt(p.rolling_friction, friction_load, radius_eff, w_rel, inertia_eff, dt)
+    return out
+
+
+@wp.func
 def hertz_mindlin(
     p: PairParams,
     overlap: float,
@@ -127,20 +167,119 @@ def hertz_mindlin(
     F_t = -S_t xi - 2 sqrt(5/6) beta sqrt(S_t m*) v_t,                  S_t = 8 G* sqrt(R* d)
     with |F_t| <= mu_s F_n, F_n >= 0 (no tension) and CDT rolling resistance.
     """
+    if overlap <= 0.0:
+        return ContactResult()  # separated: zero force, history cleared (active = 0)
+    a = wp.sqrt(radius_eff * overlap)
+    kn = 2.0 * p.youngs_modulus_eff * a
+    vn = wp.dot(v_rel, normal)
+    fn = wp.max(kn * overlap * (2.0 / 3.0) - DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kn * mass_eff) * vn, 0.0)
+    return mindlin_and_rolling(p, fn, fn, a, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+
+
+@wp.func
+def jkr_separation_overlap(radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
+    """d_c < 0 (m): the overlap at which a JKR contact separates, the minimum of d(a)."""
+    s = wp.pi * surface_energy / youngs_eff
+    return -1.1905507889761495 * wp.pow(radius_eff * s * s, 1.0 / 3.0)
+
+
+@wp.func
+def jkr_contact_radius(overlap: float, radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
+    """Contact radius a (m) of the stable JKR branch for overlap d (m), d >= d_c.
+
+    In units of a_c = (pi gamma R*^2 / (4 E*))^(1/3) and |d_c| = (3/4)(4 pi^2 gamma^2 R*/E*^2)^(1/3)
+    EDEM's relation d = a^2/R* - 2 sqrt(pi gamma a/E*) reads d/|d_c| = (x^4 - 4 x)/3 with
+    x = sqrt(a/a_c): convex in x, so Newton from a point right of the root converges monotonically
+    (and stays well scaled in float32).
+    """
+    a_c = wp.pow(wp.pi * surface_energy * radius_eff * radius_eff / (4.0 * youngs_eff), 1.0 / 3.0)
+    d_c = jkr_separation_overlap(radius_eff, youngs_eff, surface_energy)
+    target = overlap / (-d_c)
+    x = 1.0 + wp.pow(wp.max(3.0 * (target + 1.0), 0.0), 0.25)
+    for _ in range(12):
+        g = (x * x * x * x - 4.0 * x) / 3.0 - target
+        x = x - g / ((4.0 * x * x * x - 4.0) / 3.0)
+        x = wp.max(x, 1.0)
+    return a_c * x * x
+
+
+@wp.func
+def jkr(
+    p: PairParams,
+    overlap: float,
+    normal: wp.vec3,
+    v_rel: wp.vec3,
+    w_rel: wp.vec3,
+    radius_eff: float,
+    mass_eff: float,
+    inertia_eff: float,
+    history: ContactHistory,
+    dt: float,
+) -> ContactResult:
+    """Hertz-Mindlin with JKR cohesion as EDEM writes it.
+
+    F_n = 4 E* a^3/(3 R*) - 4 sqrt(pi gamma E*) a^1.5 with d = a^2/R* - 2 sqrt(pi gamma a/E*);
+    the contact forms at d = 0 and holds in tension down to d_c (jkr_separation_overlap). The
+    largest tensile force is 3 pi gamma R* (gamma is EDEM's surface energy: work of adhesion
+    2 gamma). Damping as Hertz-Mindlin with S_n = 2 E* a; friction and rolling resistance act on
+    the load F_n + 2 * 3 pi gamma R* (Thornton & Yin), which is zero at pull-off.
+    """
+    out = ContactResult()
+    if p.surface_energy <= 0.0:
+        return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+    if overlap <= jkr_separation_overlap(radius_eff, p.youngs_modulus_eff, p.surface_energy):
+        return out
+    if overlap <= 0.0 and history.active == 0:
+        return out  # a new contact forms only on touching
+    a = jkr_contact_radius(overlap, radius_eff, p.youngs_modulus_eff, p.surface_energy)
+    e = p.youngs_modulus_eff
+    f_elastic = 4.0 * e * a * a * a / (3.0 * radius_eff) - 4.0 * wp.sqrt(wp.pi * p.surface_energy * e) * wp.pow(a, 1.5)
+    kn = 2.0 * e * a
+    vn = wp.dot(v_rel, normal)
+    fn = f_elastic - DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kn * mass_eff) * vn
+    pull_off = 3.0 * wp.pi * p.surface_energy * radius_eff
+    return mindlin_and_rolling(p, fn, wp.max(fn + 2.0 * pull_off, 0.0), a, normal, v_rel, w_rel,
+                               radius_eff, mass_eff, inertia_eff, history, dt)
+
+
+@wp.func
+def hysteretic_spring(
+    p: PairParams,
+    overlap: float,
+    normal: wp.vec3,
+    v_rel: wp.vec3,
+    w_rel: wp.vec3,
+    radius_eff: float,
+    mass_eff: float,
+    inertia_eff: float,
+    history: ContactHistory,
+    dt: float,
+) -> ContactResult:
+    """Walton-Braun elastic-plastic hysteretic spring with linear cohesion.
+
+    Loading (d at its maximum so far): F = k1 d. Unloading and reloading below the maximum:
+    F = k2 (d - d0), d0 = d_max (1 - k1/k2) the plastic overlap, F >= 0. Restitution
+    e = sqrt(k1/k2). Linear cohesion subtracts k_c A with A = pi R* d the contact area.
+    Tangential: linear spring k_t with the Coulomb limit on the repulsive part; CDT rolling.
+    """
     out = ContactResult()
     if overlap <= 0.0:
-        return out  # separated: zero force, history cleared (active = 0)
-    sqrt_rd = wp.sqrt(radius_eff * overlap)
-    kn = 2.0 * p.youngs_modulus_eff * sqrt_rd
-    kt = 8.0 * p.shear_modulus_eff * sqrt_rd
-    vn = wp.dot(v_rel, normal)
-    v_t = v_rel - vn * normal
-    eta_n = DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kn * mass_eff)
-    eta_t = DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kt * mass_eff)
-    fn = wp.max(kn * overlap * (2.0 / 3.0) - eta_n * vn, 0.0)
-    out = tangential_coulomb(kt, eta_t, history.tangential_displacement, v_t, normal, p.static_friction * fn, dt)
+        return out
+    k1 = p.loading_stiffness
+    k2 = p.unloading_stiffness
+    d_max = wp.max(history.max_overlap, overlap)
+    f_elastic = float(0.0)
+    if overlap >= d_max:
+        f_elastic = k1 * overlap
+    else:
+        f_elastic = wp.max(k2 * (overlap - d_max * (1.0 - k1 / k2)), 0.0)
+    fn = f_elastic - p.cohesion_energy_density * wp.pi * radius_eff * overlap
+    v_t = v_rel - wp.dot(v_rel, normal) * normal
+    out = tangential_coulomb(p.tangential_stiffness, 0.0, history.tangential_displacement, v_t, normal,
+                             p.static_friction * f_elastic, dt)
     out.force = out.force + fn * normal
-    out.torque = rolling_resistance_cdt(p.rolling_friction, fn, radius_eff, w_rel, inertia_eff, dt)
+    out.torque = rolling_resistance_cdt(p.rolling_friction, f_elastic, radius_eff, w_rel, inertia_eff, dt)
+    out.history.max_overlap = d_max
     return out
 
 
@@ -158,6 +297,8 @@ def evaluate_contact(
     dt: float,
 ) -> ContactResult:
     """Dispatch to the law of this material pair (one branch per law)."""
-    if p.law == LAW_HERTZ_MINDLIN:
-        return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
-    return ContactResult()
+    if p.law == LAW_JKR:
+        return jkr(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+    if p.law == LAW_HYSTERETIC_SPRING:
+        return hysteretic_spring(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+    return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)

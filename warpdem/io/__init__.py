@@ -1,0 +1,33 @@
+"""Writers and checkpoints of a run: HDF5 results, USD trajectory, forces.csv, checkpoints.
+
+h5py and pxr are imported only by the functions that use them, so the engine (and this package)
+imports on machines without them.
+"""
+from .checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    latest_checkpoint,
+    list_checkpoints,
+    read_checkpoint,
+    restore_checkpoint,
+    write_checkpoint,
+)
+from .csv import read_forces_csv, write_forces_csv
+from .hdf5 import ResultsFile, block_means
+from .usd import UsdTrajectory, check_compliance
+
+__all__ = [
+    "Checkpoint",
+    "CheckpointError",
+    "ResultsFile",
+    "UsdTrajectory",
+    "block_means",
+    "check_compliance",
+    "latest_checkpoint",
+    "list_checkpoints",
+    "read_checkpoint",
+    "read_forces_csv",
+    "restore_checkpoint",
+    "write_checkpoint",
+    "write_forces_csv",
+]

@@ -1,0 +1,263 @@
+"""HDF5 results file of one run (h5py, imported lazily).
+
+Layout (SI units; ``S`` steps, ``F`` frames, ``N`` particles, ``M`` tool meshes)::
+
+    /                         attrs: format, warpdem_version, warp_version, h5py_version,
+                                     scene_name, device, dt_s, frame_stride, force_average_steps,
+                                     status ("running" | "interrupted" | "failed" | "complete"),
+                                     steps_completed, config_json (the full scene configuration),
+                                     model_json (Model.describe()), experiment_json
+                                     (Experiment.describe()), options_json, metrics_json
+    /tools                    attrs: names (M mesh names), primary (the tool the metrics use)
+      step_time     (S,)      f8  time at the start of each step (s): the force of a step is
+                                  computed from the positions at that time
+      step_force    (S, M, 3) f4  force the soil exerts on each mesh, every step (N)
+      step_torque   (S, M, 3) f4  torque about each mesh's origin, every step (N m)
+      time          (T,)      f8  mean of step_time over each block of force_average_steps steps
+      force         (T, M, 3) f8  mean force over the block (N)   -- what forces.csv holds
+      torque        (T, M, 3) f8  mean torque over the block (N m)
+      mesh{i}/vertices, mesh{i}/indices   tool geometry in the mesh's own frame (attr name)
+    /particles                static: radius (N,) f4 (m), tag (N,) i4, material (N,) i4, mass (N,) f4 (kg)
+    /frames                   one row per frame (every frame_stride steps, frame 0 = start of the pass)
+      step (F,) i8, time (F,) f8 (s)
+      position (F, N, 3) f4 (m), velocity (F, N, 3) f4 (m/s), angular_velocity (F, N, 3) f4 (rad/s)
+                                  chunked one frame (up to 65536 particles) per chunk, gzip + shuffle
+      tool_position (F, M, 3) f8 (m), tool_orientation (F, M, 4) f8 (quaternion x, y, z, w)
+      bonds_broken (F,) i8        only when the model has bonds (attr bonds_total)
+    /final                    position, velocity, angular_velocity of the last state; attrs time_s, step
+    /metrics                  attrs: every metric of analysis.compute_all (NaN where undefined)
+
+``time``/``force``/``torque`` and ``/metrics`` are written when the run completes; the per-step
+series and the frames grow as the run goes and are flushed at every checkpoint.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "warpdem-results/1"
+_STEP_CHUNK = 4096
+_MAX_CHUNK_PARTICLES = 65536
+
+
+def _h5py():
+    try:
+        import h5py
+    except ImportError:
+        from ..errors import ConfigError
+
+        raise ConfigError("h5py is not installed: pip install h5py (needed for the results file)") from None
+    return h5py
+
+
+def _json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, default=_json_default)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+class ResultsFile:
+    """Writer of the results file. Use :meth:`create` for a new run, :meth:`reopen` to continue
+    after a checkpoint. Only reads the arrays it is given."""
+
+    def __init__(self, path: str | os.PathLike, handle: Any) -> None:
+        self.path = Path(path)
+        self._f = handle
+
+    # -- opening ---------------------------------------------------------------------------
+    @classmethod
+    def create(
+        cls,
+        path: str | os.PathLike,
+        *,
+        attrs: dict[str, Any],
+        json_attrs: dict[str, Any],
+        tool_names: list[str],
+        tool_vertices: list[np.ndarray],
+        tool_indices: list[np.ndarray],
+        primary_tool: str,
+        particles: dict[str, np.ndarray],
+        bonds_total: int | None = None,
+    ) -> ResultsFile:
+        h5py = _h5py()
+        f = h5py.File(path, "w", libver=("v108", "latest"))  # v108: attributes above 64 kB allowed
+        try:
+            f.attrs["format"] = FORMAT
+            f.attrs["h5py_version"] = h5py.__version__
+            f.attrs["status"] = "running"
+            f.attrs["steps_completed"] = 0
+            for k, v in attrs.items():
+                f.attrs[k] = v
+            for k, v in json_attrs.items():
+                f.attrs[f"{k}_json"] = _json(v)
+            n = len(next(iter(particles.values())))
+            m = len(tool_names)
+            g = f.create_group("particles")
+            for k, v in particles.items():
+                g.create_dataset(k, data=v)
+            t = f.create_group("tools")
+            t.attrs["names"] = list(tool_names)
+            t.attrs["primary"] = primary_tool
+            for i, (name, v, ix) in enumerate(zip(tool_names, tool_vertices, tool_indices)):
+                mg = t.create_group(f"mesh{i}")
+                mg.attrs["name"] = name
+                mg.create_dataset("vertices", data=np.asarray(v, dtype=np.float64))
+                mg.create_dataset("indices", data=np.asarray(ix, dtype=np.int32).reshape(-1, 3))
+            t.create_dataset("step_time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(_STEP_CHUNK,))
+            for k in ("step_force", "step_torque"):
+                t.create_dataset(k, shape=(0, m, 3), maxshape=(None, m, 3), dtype="f4",
+                                 chunks=(_STEP_CHUNK, max(m, 1), 3), compression="gzip", shuffle=True)
+            fr = f.create_group("frames")
+            fr.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+            fr.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+            chunk = (1, max(1, min(n, _MAX_CHUNK_PARTICLES)), 3)
+            for k in ("position", "velocity", "angular_velocity"):
+                fr.create_dataset(k, shape=(0, n, 3), maxshape=(None, n, 3), dtype="f4", chunks=chunk,
+                                  compression="gzip", compression_opts=4, shuffle=True)
+            fr.create_dataset("tool_position", shape=(0, m, 3), maxshape=(None, m, 3), dtype="f8",
+                              chunks=(256, max(m, 1), 3))
+            fr.create_dataset("tool_orientation", shape=(0, m, 4), maxshape=(None, m, 4), dtype="f8",
+                              chunks=(256, max(m, 1), 4))
+            if bonds_total:
+                d = fr.create_dataset("bonds_broken", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+                d.attrs["bonds_total"] = int(bonds_total)
+            f.flush()
+        except BaseException:
+            f.close()
+            raise
+        return cls(path, f)
+
+    @classmethod
+    def reopen(cls, path: str | os.PathLike, steps: int, frames: int) -> ResultsFile:
+        """Open an existing results file to continue a run whose checkpoint holds ``steps``
+        steps and ``frames`` frames: anything written after that checkpoint is cut off."""
+        h5py = _h5py()
+        f = h5py.File(path, "r+")
+        try:
+            t = f["tools"]
+            for k in ("step_time", "step_force", "step_torque"):
+                if t[k].shape[0] < steps:
+                    raise OSError(f"{path}: holds {t[k].shape[0]} steps of {k}, the checkpoint needs {steps}")
+                t[k].resize(steps, axis=0)
+            for k in ("time", "force", "torque"):
+                if k in t:
+                    del t[k]
+            for k, d in f["frames"].items():
+                if d.shape[0] < frames:
+                    raise OSError(f"{path}: holds {d.shape[0]} frames of {k}, the checkpoint needs {frames}")
+                d.resize(frames, axis=0)
+            for k in ("final", "metrics"):
+                if k in f:
+                    del f[k]
+            f.attrs["status"] = "running"
+            f.attrs["steps_completed"] = steps
+            if "metrics_json" in f.attrs:
+                del f.attrs["metrics_json"]
+            f.flush()
+        except BaseException:
+            f.close()
+            raise
+        return cls(path, f)
+
+    # -- writing ---------------------------------------------------------------------------
+    @staticmethod
+    def _append(d: Any, rows: np.ndarray) -> None:
+        n = d.shape[0]
+        d.resize(n + len(rows), axis=0)
+        d[n:] = rows
+
+    def append_steps(self, time: np.ndarray, force: np.ndarray, torque: np.ndarray) -> None:
+        """Append per-step tool data: time (k,) s, force and torque (k, M, 3)."""
+        if len(time) == 0:
+            return
+        t = self._f["tools"]
+        self._append(t["step_time"], np.asarray(time, dtype=np.float64))
+        self._append(t["step_force"], np.asarray(force, dtype=np.float32))
+        self._append(t["step_torque"], np.asarray(torque, dtype=np.float32))
+        self._f.attrs["steps_completed"] = t["step_time"].shape[0]
+
+    def append_frame(self, frame: dict[str, Any]) -> None:
+        """Append one frame: keys step, time, position, velocity, angular_velocity,
+        tool_position, tool_orientation (and bonds_broken when the file has bonds)."""
+        fr = self._f["frames"]
+        for k, d in fr.items():
+            self._append(d, np.asarray(frame[k])[None])
+
+    def write_means(self, time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int) -> None:
+        t = self._f["tools"]
+        for k, v in (("time", time), ("force", force), ("torque", torque)):
+            if k in t:
+                del t[k]
+            d = t.create_dataset(k, data=np.asarray(v, dtype=np.float64))
+            d.attrs["steps_per_sample"] = int(steps)
+
+    def write_final(self, step: int, time: float, arrays: dict[str, np.ndarray]) -> None:
+        if "final" in self._f:
+            del self._f["final"]
+        g = self._f.create_group("final")
+        g.attrs["step"] = int(step)
+        g.attrs["time_s"] = float(time)
+        for k, v in arrays.items():
+            g.create_dataset(k, data=v, compression="gzip", shuffle=True)
+
+    def write_metrics(self, metrics: dict[str, Any]) -> None:
+        if "metrics" in self._f:
+            del self._f["metrics"]
+        g = self._f.create_group("metrics")
+        for k, v in metrics.items():
+            if isinstance(v, (int, float, np.integer, np.floating)) or v is None:
+                g.attrs[k] = np.nan if v is None else float(v)
+            else:
+                g.attrs[k] = str(v)
+        self._f.attrs["metrics_json"] = _json(metrics)
+
+    def set_status(self, status: str, **attrs: Any) -> None:
+        self._f.attrs["status"] = status
+        for k, v in attrs.items():
+            self._f.attrs[k] = v
+
+    # -- reading back (for the end of the run) -----------------------------------------------
+    def step_series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = self._f["tools"]
+        return t["step_time"][()], t["step_force"][()], t["step_torque"][()]
+
+    def frame0_position(self) -> np.ndarray:
+        return self._f["frames/position"][0]
+
+    @property
+    def frame_count(self) -> int:
+        return int(self._f["frames/step"].shape[0])
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None and self._f.id.valid:
+            self._f.flush()
+            self._f.close()
+        self._f = None
+
+
+def block_means(time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int):
+    """Means over consecutive blocks of ``steps`` steps (a last incomplete block is dropped).
+    Forces fluctuate strongly step to step; the mean over a block is what a load cell with
+    that bandwidth would read."""
+    k = len(time) // steps
+    n = k * steps
+    m = force.shape[1]
+    t = np.asarray(time[:n], dtype=np.float64).reshape(k, steps).mean(axis=1)
+    f = np.asarray(force[:n], dtype=np.float64).reshape(k, steps, m, 3).mean(axis=1)
+    q = np.asarray(torque[:n], dtype=np.float64).reshape(k, steps, m, 3).mean(axis=1)
+    return t, f, q
