@@ -106,7 +106,9 @@ class ModelBuilder:
         fixed: bool = False,
     ) -> range:
         """Add spheres: positions (m, shape (n, 3)), radii (m), velocities (m/s), angular
-        velocities (rad/s), integer tags (layer or tracer). ``fixed`` particles never move.
+        velocities (rad/s), integer tags (layer or tracer). ``fixed`` particles are kinematic:
+        they keep their initial velocity (zero by default) whatever the forces, which are still
+        computed and reported on them.
         Returns the range of their indices."""
         q = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         n = len(q)

@@ -1,21 +1,38 @@
-"""Command line: ``warpdem info`` and ``warpdem demo`` (``python -m warpdem ...``)."""
+"""Command line (``warpdem ...`` or ``python -m warpdem ...``).
+
+    warpdem info                         Warp version and the devices available
+    warpdem run SCENE.toml [options]     run a scene; every output goes into --out DIR
+    warpdem resume DIR                   continue an interrupted run from its newest checkpoint
+    warpdem demo [--device] [--out]      the default scene (same options as run)
+
+Errors a user can cause (missing file, bad key, unknown device, unwritable output directory)
+print one line ``warpdem: error: ...`` and exit with status 2; ``--traceback`` (or
+``WARPDEM_TRACEBACK=1``) shows the traceback instead. A solver failure exits with 3, an
+interrupted run (SIGINT, SIGTERM) with 128 + the signal number (130, 143) after saying how to
+resume it.
+"""
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
+EXIT_CONFIG = 2
+EXIT_SIMULATION = 3
+
+
+def _quiet_warp():
+    import warp as wp
+
+    wp.config.quiet = True
+    return wp
 
 
 def _info(_args: argparse.Namespace) -> int:
-    import warp as wp
-
+    wp = _quiet_warp()
     import warpdem
 
-    wp.config.quiet = True
     wp.init()
     print(f"warpdem {warpdem.__version__}, warp-lang {wp.__version__}")
     for d in wp.get_devices():
@@ -23,84 +40,207 @@ def _info(_args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo(args: argparse.Namespace) -> int:
-    import warp as wp
-
-    import warpdem as wd
-    from warpdem.scenes.demo import DemoScene, build, describe
-
-    wp.config.quiet = True
-    scene = DemoScene()
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise wd.ConfigError(f"--out = {str(out)!r}: cannot create ({exc.strerror})") from None
-    model = build(scene).finalize(args.device)
-    state = model.state()
-    solver = wd.Solver(model)
-    dt = 0.3 * model.rayleigh_time_step
-    steps = int(np.ceil(scene.end_time / dt))
-    record_every = max(1, int(round(1e-3 / dt)))  # tool forces at ~1 kHz
-    print(f"demo: {model.particle_count} particles, {steps} steps of {dt:.3g} s on {model.device}")
-    rows = []
-    settled = None
-    t0 = time.perf_counter()
-    force = np.zeros(3)
-    for k in range(steps):
-        solver.step(state, dt)
-        force += state.mesh_force(model)[0]
-        if (k + 1) % record_every == 0:
-            f = force / record_every  # mean over the interval: forces fluctuate step to step
-            rows.append((state.time, *f, -f[0]))
-            force[:] = 0.0
-        if settled is None and state.time >= scene.settle_time:
-            settled = state.particle_q.numpy().copy()
-    wall = time.perf_counter() - t0
-    forces_csv = out / "forces.csv"
-    np.savetxt(forces_csv, np.array(rows), delimiter=",", fmt="%.6g",
-               header="time_s,force_x_N,force_y_N,force_z_N,draught_N", comments="")
-    particles = out / "particles.npz"
-    np.savez_compressed(
-        particles, settled_positions_m=settled, final_positions_m=state.particle_q.numpy(),
-        final_velocities_m_per_s=state.particle_qd.numpy(), radii_m=model.particle_radius.numpy(),
-        tags=model.particle_tag.numpy(),
+def _run_options(args: argparse.Namespace) -> dict:
+    return dict(
+        device=args.device, frame_stride=args.frame_stride, checkpoint_every=args.checkpoint_every,
+        force_average=args.force_average, usd=not args.no_usd, usd_color=args.usd_color,
+        progress=not args.no_progress, overwrite=args.overwrite, cache_dir=args.cache_dir,
     )
-    arr = np.array(rows)
-    travel = arr[:, 0] > scene.settle_time + scene.entry_time + 0.05
-    summary = {
-        "wall_time_s": wall,
-        "steps": steps,
-        "particle_steps_per_s": model.particle_count * steps / wall,
-        "steady_draught_N": float(arr[travel, 4].mean()) if travel.any() else None,
-        "steady_vertical_force_N": float(arr[travel, 3].mean()) if travel.any() else None,
-    }
-    run_json = out / "run.json"
-    run_json.write_text(json.dumps({"scene": describe(scene), "model": model.describe(), "dt_s": dt,
-                                    "device": str(model.device), "summary": summary}, indent=2))
-    print(f"done in {wall:.1f} s ({summary['particle_steps_per_s']:.3g} particle-steps/s); "
-          f"steady draught {summary['steady_draught_N']:.3g} N")
-    for p in (forces_csv, particles, run_json):
-        print(f"  wrote {p}")
+
+
+def _load_scene(path: str, overrides: list[str]):
+    from warpdem.errors import ConfigError
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"scene file {path!r}: not found" if not p.exists() else f"scene file {path!r}: not a file")
+    for o in overrides:
+        if "=" not in o or not o.split("=", 1)[0].strip():
+            raise ConfigError(f"--set {o!r}: must be KEY=VALUE (e.g. --set tool.speed_m_per_s=0.8)")
+    try:
+        from warpdem.scenes import load_scene
+    except ImportError:
+        try:
+            from warpdem.scenes.experiment import load_scene
+        except ImportError as exc:
+            raise ConfigError(f"the scene-file loader is not available in this version ({exc})") from None
+    return load_scene(p, overrides)
+
+
+def _report(result) -> None:
+    print(result.summary(), flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from warpdem.run import check_device, run_experiment
+
+    _quiet_warp()
+    check_device(args.device)  # before the scene is built: a bad device is reported at once
+    exp = _load_scene(args.scene, args.set or [])
+    out = args.out or os.path.join("out", str(exp.name))
+    _report(run_experiment(exp, out, **_run_options(args)))
     return 0
 
 
+def _resume(args: argparse.Namespace) -> int:
+    from warpdem.run import resume
+
+    _quiet_warp()
+    _report(resume(args.dir, device=args.device, progress=not args.no_progress))
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """The default scene through the same runner as ``run``."""
+    _quiet_warp()
+    try:
+        from warpdem.scenes import DEFAULT_SCENE
+    except ImportError:
+        DEFAULT_SCENE = None
+    if DEFAULT_SCENE is not None and Path(DEFAULT_SCENE).is_file():
+        args.scene = str(DEFAULT_SCENE)
+        if args.out is None:
+            args.out = "out/demo"
+        return _run(args)
+    # Until the scene-file loader lands: the built-in demo scene (scenes/demo.py).
+    from warpdem.run import check_device, run_experiment
+
+    check_device(args.device)
+    _report(run_experiment(BuiltinDemo(), args.out or "out/demo", **_run_options(args)))
+    return 0
+
+
+class BuiltinDemo:
+    """The ``Experiment`` interface around :mod:`warpdem.scenes.demo` (the hoe pass of
+    ``make demo`` before scene files): ``prepare`` settles the bed for ``settle_time``, the run
+    is the opener's entry and travel."""
+
+    factory = "warpdem.cli:BuiltinDemo.from_config"
+    name = "demo_hoe"
+    tool_names = ["hoe"]
+
+    def __init__(self, config: dict | None = None) -> None:
+        from dataclasses import asdict
+
+        import warpdem as wd
+        from warpdem.scenes.demo import DemoScene
+
+        self.scene = DemoScene(**(config or {}))
+        self.config = asdict(self.scene)
+        s = self.scene
+        # the demo's dt: 0.3 of the soil's Rayleigh step at the smallest radius
+        self.dt = 0.3 * wd.rayleigh_time_step(s.radius_min, 2550.0, 1.0e6, 0.38)
+        self.settle_steps = int(round(s.settle_time / self.dt))
+        self.duration = s.end_time - self.settle_steps * self.dt
+        self._surface_z = s.bed_depth
+
+    @classmethod
+    def from_config(cls, config: dict) -> "BuiltinDemo":
+        return cls(config)
+
+    def prepare(self, device: str = "cpu", cache_dir=None, log=None):
+        import numpy as np
+
+        import warpdem as wd
+        from warpdem.scenes.demo import build
+
+        model = build(self.scene).finalize(device)
+        state, solver = model.state(), wd.Solver(model)
+        if log:
+            log(f"demo: settling the bed ({self.settle_steps} steps)")
+        for _ in range(self.settle_steps):
+            solver.step(state, self.dt)
+        q = np.array(state.particle_q.numpy(), copy=True)
+        r = np.array(model.particle_radius.numpy(), copy=True)
+        self._surface_z = float(np.quantile(q[:, 2] + r, 0.98))
+        return model, state, solver
+
+    def analysis_parameters(self) -> dict:
+        import numpy as np
+
+        s = self.scene
+        x_full_depth = 0.06 + s.speed * s.entry_time
+        x_end = 0.06 + s.speed * (s.end_time - s.settle_time)
+        return {
+            "y_edges": np.linspace(0.0, s.bin_width, 25),
+            "x_range": (x_full_depth + 0.01, x_end - 0.02),
+            "surface_z": self._surface_z,
+            "opener_width": s.opener_width,
+            "y_center": 0.5 * s.bin_width,
+            "cell_width": 4.0 * s.radius_max,
+            "force_window": (s.settle_time + s.entry_time + 0.05, s.end_time - 0.01),
+        }
+
+    def describe(self) -> dict:
+        from warpdem.scenes.demo import describe
+
+        return describe(self.scene)
+
+
+def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> None:
+    p.add_argument("--device", default="cpu", help="Warp device: cpu (default), cuda:0, ...")
+    p.add_argument("--out", default=out_default, metavar="DIR",
+                   help="output directory (default: out/<scene name>)")
+    p.add_argument("--frame-stride", type=int, metavar="STEPS",
+                   help="steps between frames of the USD and HDF5 particle data (default: 10 ms simulated)")
+    p.add_argument("--checkpoint-every", type=int, metavar="STEPS",
+                   help="steps between checkpoints (default: a tenth of the run; 0: only on interrupt)")
+    p.add_argument("--force-average", type=int, metavar="STEPS",
+                   help="steps per tool-force sample in forces.csv and the metrics (default: 1 ms)")
+    p.add_argument("--usd-color", choices=("tag", "speed"), default="tag",
+                   help="particle colour in the USD file: layer tag (default) or speed")
+    p.add_argument("--no-usd", action="store_true", help="do not write the USD trajectory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
+    p.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the scene's)")
+
+
 def main(argv: list[str] | None = None) -> int:
+    _quiet_warp()  # before warpdem is imported: no banner, no module-load lines
     from warpdem.errors import ConfigError, SimulationError
 
-    ap = argparse.ArgumentParser(prog="warpdem", description="DEM soil-tool simulation on NVIDIA Warp")
-    ap.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
+                        help="show the full traceback on errors")
+    ap = argparse.ArgumentParser(prog="warpdem", description="DEM soil-tool simulation on NVIDIA Warp",
+                                 parents=[common])
     sub = ap.add_subparsers(dest="command", required=True)
-    sub.add_parser("info", help="Warp version and available devices").set_defaults(func=_info)
-    demo = sub.add_parser("demo", help="run the default scene (hoe opener pass) and write its outputs")
-    demo.add_argument("--device", default="cpu")
-    demo.add_argument("--out", default="out/demo")
+    sub.add_parser("info", help="Warp version and available devices", parents=[common]).set_defaults(func=_info)
+
+    run = sub.add_parser("run", help="run a scene file and write its outputs", parents=[common])
+    run.add_argument("scene", metavar="SCENE.toml")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scene setting (dotted key), may be repeated")
+    _add_run_options(run, None)
+    run.set_defaults(func=_run)
+
+    res = sub.add_parser("resume", help="continue an interrupted run", parents=[common])
+    res.add_argument("dir", metavar="DIR")
+    res.add_argument("--device", default=None, help="device to continue on (default: the run's)")
+    res.add_argument("--no-progress", action="store_true", help="no progress bar")
+    res.set_defaults(func=_resume)
+
+    demo = sub.add_parser("demo", help="run the default scene (hoe opener pass) and write its outputs",
+                          parents=[common])
+    _add_run_options(demo, None)
+    demo.add_argument("--set", action="append", metavar="KEY=VALUE", help=argparse.SUPPRESS)
     demo.set_defaults(func=_demo)
+
     args = ap.parse_args(argv)
+    show_tb = getattr(args, "traceback", False) or os.environ.get("WARPDEM_TRACEBACK", "") not in ("", "0")
+    from warpdem.run import RunInterrupted
+
     try:
         return args.func(args)
-    except (ConfigError, SimulationError) as exc:
-        if args.traceback:
+    except RunInterrupted as exc:
+        print(f"warpdem: {exc}", file=sys.stderr, flush=True)
+        return exc.exit_code
+    except (ConfigError, SimulationError, OSError) as exc:
+        if show_tb:
             raise
-        print(f"warpdem: error: {exc}", file=sys.stderr)
-        return 2
+        msg = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
+        print(f"warpdem: error: {msg}", file=sys.stderr, flush=True)
+        return EXIT_SIMULATION if isinstance(exc, SimulationError) else EXIT_CONFIG
+    except KeyboardInterrupt:
+        print("warpdem: interrupted", file=sys.stderr, flush=True)
+        return 130

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .kernels.contact_laws import ContactHistory, PairParams
+from .kernels.bonds import BondState
+from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
 
@@ -106,7 +107,9 @@ class State:
     ``particle_f`` (N), ``particle_torque`` (N m). Contacts: the neighbour list
     (``neighbor_count``, ``neighbor``, ``max_neighbors`` slots per particle) with aligned
     ``contact_history``, boundary contact slots (``wall_id``, ``wall_history``), and
-    ``reference_q``, the positions at the last list build. Boundaries: pose and velocity of each
+    ``reference_q``, the positions at the last list build. Bonds: per-particle slots
+    (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots) and
+    ``bond_broken_count`` (bonds broken so far, on the device). Boundaries: pose and velocity of each
     mesh at ``time``, and the force (N) and torque (N m, about the boundary's origin) the particles
     exert on each boundary during the last step (``boundary_force``, ``boundary_torque``).
     """
@@ -137,6 +140,22 @@ class State:
         self.mesh_linear_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         self.mesh_angular_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         self.neighbor_list_valid = False
+        # bonds: formed by Solver.form_bonds, then only ever broken
+        self.max_bonds = 0
+        self.bond_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.bond_partner = wp.zeros(0, dtype=wp.int32, device=dev)
+        self.bond_state = wp.zeros(0, dtype=BondState, device=dev)
+        self.bond_broken_count = wp.zeros(1, dtype=wp.int32, device=dev)
+
+    @property
+    def bond_total(self) -> int:
+        """Bonds formed (intact or broken)."""
+        return int(self.bond_count.numpy().sum()) // 2
+
+    @property
+    def bonds_broken(self) -> int:
+        """Bonds broken so far."""
+        return int(self.bond_broken_count.numpy()[0])
 
     def mesh_force(self, model: Model) -> np.ndarray:
         """Force (N) the particles exert on each mesh during the last step, shape (meshes, 3)."""

@@ -8,6 +8,7 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError, SimulationError, check_range
+from .kernels import bonds as bond_kernels
 from .kernels.broadphase import build_neighbor_list
 from .kernels.contact import compute_contact_forces
 from .kernels.contact_laws import ContactHistory
@@ -109,6 +110,34 @@ class Solver:
         state.neighbor_list_valid = True
         self.rebuild_count += 1
 
+    def form_bonds(self, state: State, gap: float = 0.0) -> int:
+        """Bond every pair of particles whose surfaces are closer than ``gap`` (m; 0 = touching
+        or overlapping) and whose material pair has bond parameters (EDEM forms bonds at a
+        chosen time, typically after settling). Replaces existing bonds; returns the count."""
+        model = self.model
+        gap = check_range("bond gap", gap, 0.0, self.skin, unit="m")
+        if not any(it.bonded for it in model.interactions.values()):
+            raise ConfigError("form_bonds: no material pair has bond parameters (set_interaction(..., bond_radius=...))")
+        if not state.neighbor_list_valid:
+            self.rebuild_neighbor_list(state)
+        n = model.particle_count
+        k = max(state.max_neighbors, 1)
+        while True:
+            count = wp.zeros(n, dtype=wp.int32, device=model.device)
+            partner = wp.zeros(n * k, dtype=wp.int32, device=model.device)
+            bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
+            wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
+                      inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
+                              model.num_materials, state.max_neighbors, state.neighbor_count, state.neighbor, gap, k],
+                      outputs=[count, partner, bonds])
+            most = int(count.numpy().max())
+            if most <= k:
+                break
+            k = most
+        state.max_bonds, state.bond_count, state.bond_partner, state.bond_state = k, count, partner, bonds
+        state.bond_broken_count.zero_()
+        return state.bond_total
+
     def step(self, state: State, dt: float) -> None:
         """Advance ``state`` by ``dt`` (s) in place."""
         model = self.model
@@ -145,6 +174,14 @@ class Solver:
                     state.wall_slots, state.wall_id, state.wall_history, dt],
             outputs=[state.particle_f, state.particle_torque, state.boundary_force, state.boundary_torque],
         )
+        if state.max_bonds:
+            wp.launch(
+                bond_kernels.compute_bond_forces, dim=n, device=dev,
+                inputs=[state.particle_q, state.particle_qd, state.particle_omega, model.particle_radius,
+                        model.particle_material, model.pair_params, model.num_materials, state.max_bonds,
+                        state.bond_count, state.bond_partner, state.bond_state, dt],
+                outputs=[state.particle_f, state.particle_torque, state.bond_broken_count],
+            )
         t0 = self._tick("contact", t0)
 
         wp.launch(

@@ -10,7 +10,9 @@ from .checkpoint import (
     list_checkpoints,
     read_checkpoint,
     restore_checkpoint,
+    snapshot,
     write_checkpoint,
+    write_snapshot,
 )
 from .csv import read_forces_csv, write_forces_csv
 from .hdf5 import ResultsFile, block_means
@@ -28,6 +30,8 @@ __all__ = [
     "read_checkpoint",
     "read_forces_csv",
     "restore_checkpoint",
+    "snapshot",
     "write_checkpoint",
     "write_forces_csv",
+    "write_snapshot",
 ]

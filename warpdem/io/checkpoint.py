@@ -131,27 +131,33 @@ def list_checkpoints(folder: str | os.PathLike) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
-def write_checkpoint(
-    folder: str | os.PathLike,
+def snapshot(
     step: int,
     state: Any,
     solver: Any = None,
     extra: dict | None = None,
     extra_arrays: dict[str, np.ndarray] | None = None,
-    keep: int = 2,
-) -> Path:
-    """Write ``state`` (and ``solver``) atomically as checkpoint ``step``; keep the newest
-    ``keep`` checkpoints. Returns the path. Reads ``state`` and ``solver`` only."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+) -> dict[str, np.ndarray]:
+    """Host copy of everything a checkpoint holds (reads ``state`` and ``solver`` only); write
+    it with :func:`write_snapshot`, possibly from another thread while the run goes on."""
     s_arrays, s_meta = capture(state)
-    v_arrays, v_meta = capture(solver, skip=("model", "profile")) if solver is not None else ({}, {"arrays": {}, "scalars": {}})
+    empty: tuple[dict, dict] = ({}, {"arrays": {}, "scalars": {}})
+    v_arrays, v_meta = capture(solver, skip=("model", "profile")) if solver is not None else empty
     payload: dict[str, np.ndarray] = {}
     payload.update({f"state/{k}": v for k, v in s_arrays.items()})
     payload.update({f"solver/{k}": v for k, v in v_arrays.items()})
-    payload.update({f"extra/{k}": np.asarray(v) for k, v in (extra_arrays or {}).items()})
+    payload.update({f"extra/{k}": np.array(v, copy=True) for k, v in (extra_arrays or {}).items()})
     meta = {"format": FORMAT, "step": int(step), "state": s_meta, "solver": v_meta, "extra": extra or {}}
     payload["meta"] = np.array(json.dumps(meta))
+    return payload
+
+
+def write_snapshot(folder: str | os.PathLike, payload: dict[str, np.ndarray], keep: int = 2) -> Path:
+    """Write a :func:`snapshot` atomically (temporary file, fsync, rename); keep the newest
+    ``keep`` checkpoints in ``folder``. Returns the path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    step = json.loads(str(payload["meta"][()]))["step"]
     final = checkpoint_path(folder, step)
     tmp = folder / f".{final.name}.{os.getpid()}.tmp"
     try:
@@ -171,9 +177,24 @@ def write_checkpoint(
             os.close(fd)
     except OSError:
         pass
-    for old in list_checkpoints(folder)[:-keep] if keep > 0 else []:
-        old.unlink(missing_ok=True)
+    if keep > 0:
+        for old in list_checkpoints(folder)[:-keep]:
+            old.unlink(missing_ok=True)
     return final
+
+
+def write_checkpoint(
+    folder: str | os.PathLike,
+    step: int,
+    state: Any,
+    solver: Any = None,
+    extra: dict | None = None,
+    extra_arrays: dict[str, np.ndarray] | None = None,
+    keep: int = 2,
+) -> Path:
+    """Write ``state`` (and ``solver``) atomically as checkpoint ``step``; keep the newest
+    ``keep`` checkpoints. Returns the path. Reads ``state`` and ``solver`` only."""
+    return write_snapshot(folder, snapshot(step, state, solver, extra, extra_arrays), keep)
 
 
 def read_checkpoint(path: str | os.PathLike) -> Checkpoint:

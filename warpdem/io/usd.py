@@ -222,10 +222,22 @@ class UsdTrajectory:
 
 
 def check_compliance(path: str | os.PathLike) -> list[str]:
-    """Errors and failed checks of usd-core's ``UsdUtils.ComplianceChecker`` (empty = compliant)."""
-    from pxr import UsdUtils
+    """Problems usd-core's own checker finds in ``path`` (empty = compliant).
 
-    checker = UsdUtils.ComplianceChecker(arkit=False, skipARKitRootLayerCheck=False, rootPackageOnly=False,
-                                         skipVariants=False, verbose=False)
-    checker.CheckCompliance(str(path))
-    return list(checker.GetErrors()) + list(checker.GetFailedChecks())
+    usd-core before 25.x has ``UsdUtils.ComplianceChecker`` (what ``usdchecker`` ran); newer
+    releases replaced it by the ``UsdValidation`` framework, run here with every registered
+    validator (``usdchecker``'s default). Errors and warnings are reported, infos are not."""
+    from pxr import Usd, UsdUtils
+
+    if hasattr(UsdUtils, "ComplianceChecker"):
+        checker = UsdUtils.ComplianceChecker(arkit=False, skipARKitRootLayerCheck=False, rootPackageOnly=False,
+                                             skipVariants=False, verbose=False)
+        checker.CheckCompliance(str(path))
+        return list(checker.GetErrors()) + list(checker.GetFailedChecks())
+    from pxr import UsdValidation
+
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    stage = Usd.Stage.Open(str(path))
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    bad = (UsdValidation.ValidationErrorType.Error, UsdValidation.ValidationErrorType.Warn)
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors if e.GetType() in bad]

@@ -160,29 +160,29 @@ def compute_contact_forces(
         dist = wp.length(d)
         overlap = r_i + r_j - dist
         if (overlap > 0.0 or history.active != 0) and dist > 0.0:
+            # between two kinematic particles m* = 0: no damping, but the force is still reported
             mass_eff = effective(inv_m_i, particle_inv_mass[j])
-            if mass_eff > 0.0:
-                n = d / dist
-                lever_i = -(r_i - 0.5 * overlap) * n
-                lever_j = (r_j - 0.5 * overlap) * n
-                w_j = particle_omega[j]
-                v_rel = (v_i + wp.cross(w_i, lever_i)) - (particle_qd[j] + wp.cross(w_j, lever_j))
-                p = pair_params[mat_i * num_materials + particle_material[j]]
-                res = evaluate_contact(
-                    p,
-                    overlap,
-                    n,
-                    v_rel,
-                    w_i - w_j,
-                    r_i * r_j / (r_i + r_j),
-                    mass_eff,
-                    effective(inv_I_i, particle_inv_inertia[j]),
-                    history,
-                    dt,
-                )
-                f = f + res.force
-                t = t + wp.cross(lever_i, res.force) + res.torque
-                history = res.history
+            n = d / dist
+            lever_i = -(r_i - 0.5 * overlap) * n
+            lever_j = (r_j - 0.5 * overlap) * n
+            w_j = particle_omega[j]
+            v_rel = (v_i + wp.cross(w_i, lever_i)) - (particle_qd[j] + wp.cross(w_j, lever_j))
+            p = pair_params[mat_i * num_materials + particle_material[j]]
+            res = evaluate_contact(
+                p,
+                overlap,
+                n,
+                v_rel,
+                w_i - w_j,
+                r_i * r_j / (r_i + r_j),
+                mass_eff,
+                effective(inv_I_i, particle_inv_inertia[j]),
+                history,
+                dt,
+            )
+            f = f + res.force
+            t = t + wp.cross(lever_i, res.force) + res.torque
+            history = res.history
         else:
             history = ContactHistory()
         contact_history[slot] = history

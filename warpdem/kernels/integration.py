@@ -14,11 +14,14 @@ def integrate_particles(
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
 ):
-    """Symplectic (semi-implicit) Euler: v += a dt, then x += v dt; spheres spin freely."""
+    """Symplectic (semi-implicit) Euler: v += a dt, then x += v dt; spheres spin freely.
+
+    Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces."""
     i = wp.tid()
     inv_m = particle_inv_mass[i]
     if inv_m == 0.0:
-        return  # fixed particle: prescribed, never integrated
+        particle_q[i] = particle_q[i] + particle_qd[i] * dt
+        return
     v = particle_qd[i] + (particle_f[i] * inv_m + gravity) * dt
     particle_qd[i] = v
     particle_q[i] = particle_q[i] + v * dt

@@ -1,0 +1,128 @@
+"""Bonded-particle model: breakage at the critical stress, and a bonded beam that bends as the
+discrete beam of its bonds predicts."""
+import math
+
+import numpy as np
+import pytest
+
+import warpdem as wd
+from helpers import soft_material
+
+R = 0.002
+BOND = dict(bond_radius=0.001, bond_normal_stiffness=2.0e10, bond_shear_stiffness=1.0e10,
+            bond_critical_normal_stress=5.0e4, bond_critical_shear_stress=2.5e4)
+
+
+def _pulled_pair(device, velocity, steps):
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+    b.add_particle((0, 0, 0), R, "soil", fixed=True)
+    b.add_particle((2 * R, 0, 0), R, "soil", fixed=True, velocity=velocity)
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model)
+    assert solver.form_bonds(state) == 1
+    dt = 0.2 * model.rayleigh_time_step
+    force, broken = [], []
+    for _ in range(steps):
+        solver.step(state, dt)
+        force.append(state.particle_f.numpy()[1].copy())
+        broken.append(state.bonds_broken)
+    return np.array(force), np.array(broken)
+
+
+def test_bond_breaks_in_tension_at_the_critical_force(device):
+    area = math.pi * BOND["bond_radius"] ** 2
+    critical = BOND["bond_critical_normal_stress"] * area
+    force, broken = _pulled_pair(device, (2e-4, 0, 0), 800)
+    assert broken[-1] == 1
+    k = int(np.argmax(broken))  # the step in which it broke
+    peak = -force[:k, 0].min()  # tension pulls particle 1 back (-x)
+    assert peak == pytest.approx(critical, rel=0.02)
+    assert np.all(-force[:k, 0] < critical)  # never above before breaking
+    assert np.all(force[k:] == 0.0)  # and gone for good
+
+
+def test_bond_breaks_in_shear_at_the_critical_force(device):
+    area = math.pi * BOND["bond_radius"] ** 2
+    critical = BOND["bond_critical_shear_stress"] * area
+    force, broken = _pulled_pair(device, (0, 2e-4, 0), 800)
+    assert broken[-1] == 1
+    k = int(np.argmax(broken))
+    peak = np.linalg.norm(force[:k, :2], axis=1).max()
+    assert peak == pytest.approx(critical, rel=0.02)
+    assert np.all(force[k:] == 0.0)
+
+
+def discrete_cantilever(loads, spacing, k_bend, k_shear):
+    """Static tip deflection of a chain of particles joined by bonds acting as rotational springs
+    k_bend (N m/rad) and shear springs k_shear (N/m) at the bond centres; particle 0 clamped;
+    loads[m] (N) transverse on particle m. Small deflections."""
+    n = len(loads)
+    x = spacing * np.arange(n)
+    w, theta = np.zeros(n), np.zeros(n)
+    for k in range(n - 1):
+        xc = x[k] + 0.5 * spacing
+        shear = loads[k + 1 :].sum()
+        moment = (loads[k + 1 :] * (x[k + 1 :] - xc)).sum()
+        theta[k + 1] = theta[k] + moment / k_bend
+        w[k + 1] = w[k] + 0.5 * spacing * (theta[k] + theta[k + 1]) + shear / k_shear
+    return w
+
+
+def test_bonded_cantilever_deflects_like_its_discrete_beam(device):
+    """A chain of 8 bonded particles, clamped at one end, under its own weight with a heavy tip
+    particle (an end load): the tip deflection averaged over whole periods (the bonds have no
+    damping, so the beam vibrates about its static shape) matches the discrete-beam solution
+    within 1 %."""
+    n, g = 8, 9.81
+    stiff = dict(BOND, bond_normal_stiffness=1.0e12, bond_shear_stiffness=5.0e11,
+                 bond_critical_normal_stress=1e12, bond_critical_shear_stress=1e12)
+    b = wd.ModelBuilder(gravity=(0, 0, -g))
+    b.add_material(soft_material("soil"))
+    b.add_material(soft_material("tip", density=20 * 2500.0))
+    for a in ("soil", "tip"):
+        for c in ("soil", "tip"):
+            b.set_interaction(a, c, 0.5, 0.5, **stiff)
+    gap = 1e-6  # the particles do not touch: the bonds alone carry the load
+    spacing = 2 * R + gap
+    b.add_particle((0, 0, 0), R, "soil", fixed=True)
+    b.add_particles([(k * spacing, 0, 0) for k in range(1, n - 1)], R, "soil")
+    b.add_particle(((n - 1) * spacing, 0, 0), R, "tip")
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, max_rayleigh_fraction=1.0)
+    assert solver.form_bonds(state, gap=2 * gap) == n - 1
+    rb = stiff["bond_radius"]
+    k_bend = stiff["bond_normal_stiffness"] * math.pi * rb**4 / 4
+    k_shear = stiff["bond_shear_stiffness"] * math.pi * rb**2
+    loads = model.particle_mass.numpy().astype(float) * g
+    loads[0] = 0.0
+    expected = discrete_cantilever(loads, spacing, k_bend, k_shear)[-1]
+    assert expected < 0.002 * (n - 1) * spacing  # small deflection: 0.2 % of the span
+    k_axial = stiff["bond_normal_stiffness"] * math.pi * rb**2
+    dt = 0.3 * math.sqrt(model.particle_mass.numpy()[1] / k_axial)  # stable for the stiffest mode
+    tip = []
+    for _ in range(17000):
+        solver.step(state, dt)
+        tip.append(-state.particle_q.numpy()[-1, 2])
+    tip = np.array(tip)
+    assert state.bonds_broken == 0
+    # released from rest, the tip swings about its static deflection and comes back to rest
+    # once every fundamental period; averaging over whole periods gives the static value
+    rest = np.where(tip < 0.03 * tip.max())[0]
+    returns = [int(r.mean()) for r in np.split(rest, np.where(np.diff(rest) > 1)[0] + 1)]
+    assert len(returns) >= 3  # start, and two full periods
+    mean = tip[: returns[-1]].mean()
+    assert tip.max() == pytest.approx(2 * expected, rel=0.05)  # a step load overshoots to twice
+    assert mean == pytest.approx(expected, rel=0.01)
+
+
+def test_bad_bond_parameters():
+    b = wd.ModelBuilder()
+    b.add_material(soft_material())
+    with pytest.raises(wd.ConfigError, match=r"bond_critical_normal_stress = 0.0 Pa: must be in \(0, inf\)"):
+        b.set_interaction("soil", "soil", 0.5, 0.5, **{**BOND, "bond_critical_normal_stress": 0.0})
+    with pytest.raises(wd.ConfigError, match="bond_radius = -0.001 m"):
+        b.set_interaction("soil", "soil", 0.5, 0.5, **{**BOND, "bond_radius": -0.001})
+    with pytest.raises(wd.ConfigError, match="bonding needs all of"):
+        b.set_interaction("soil", "soil", 0.5, 0.5, bond_radius=0.001)

@@ -1,0 +1,135 @@
+"""A tiny experiment with the ``warpdem.scenes.Experiment`` interface, for the run/io/cli tests.
+
+A few hundred particles on a jittered lattice in a box, and a box-shaped tool that enters from
+-x and ploughs through the top layers at 0.5 m/s. ``ToyExperiment.from_config`` rebuilds it from
+its ``config`` (what ``warpdem resume`` calls through ``factory``).
+"""
+from __future__ import annotations
+
+import copy
+import os
+import signal
+
+import numpy as np
+
+import warpdem as wd
+
+R = 0.0025
+SPACING = 2.05 * R
+
+
+def box_mesh(lo, hi):
+    """Closed, outward-wound box (12 triangles), as in test_mesh.py."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+    f = [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+         [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]]
+    return v, np.array(f).reshape(-1)
+
+
+DEFAULT = {"name": "toy", "nx": 16, "ny": 8, "nz": 3, "duration": 0.04, "speed": 0.5, "seed": 0,
+           "dt_fraction": 0.3, "tools": 1}
+
+
+class HookedSolver(wd.Solver):
+    """A Solver that records the state after every step (``record[step_count] = (positions,
+    velocities, mesh forces)``) and sends itself ``signum`` once ``step_count`` reaches
+    ``interrupt_at`` -- an interruption at a known step."""
+
+    def __init__(self, model, record=None, interrupt_at=None, signum=signal.SIGINT):
+        super().__init__(model)
+        self.record = record
+        self.interrupt_at = interrupt_at
+        self.signum = int(signum)
+
+    def step(self, state, dt):
+        super().step(state, dt)
+        if self.record is not None:
+            self.record[state.step_count] = snapshot(self.model, state)
+        if self.interrupt_at is not None and state.step_count == self.interrupt_at:
+            os.kill(os.getpid(), self.signum)
+
+
+def snapshot(model, state):
+    return (np.array(state.particle_q.numpy(), copy=True), np.array(state.particle_qd.numpy(), copy=True),
+            np.array(state.mesh_force(model), copy=True))
+
+
+class ToyExperiment:
+    factory = "test_io_toy:ToyExperiment.from_config"
+
+    def __init__(self, record=None, interrupt_at=None, signum=signal.SIGINT, **overrides):
+        self.record, self.interrupt_at, self.signum = record, interrupt_at, signum
+        cfg = copy.deepcopy(DEFAULT)
+        cfg.update(overrides)
+        self.config = cfg
+        self.name = cfg["name"]
+        self.duration = float(cfg["duration"])
+        self.tool_names = ["blade"] + [f"blade{k}" for k in range(1, cfg["tools"])]
+        self.prepare_calls = 0
+        # the Rayleigh step of the soil at R (the model recomputes the same number)
+        self.dt = cfg["dt_fraction"] * wd.rayleigh_time_step(R, 2550.0, 1.0e6, 0.38)
+
+    @classmethod
+    def from_config(cls, config):
+        return cls(**config)
+
+    @property
+    def size(self):
+        c = self.config
+        return c["nx"] * SPACING, c["ny"] * SPACING, c["nz"] * SPACING
+
+    def builder(self):
+        c = self.config
+        rng = np.random.default_rng(c["seed"])
+        g = np.stack(np.meshgrid(np.arange(c["nx"]), np.arange(c["ny"]), np.arange(c["nz"]), indexing="ij"),
+                     -1).reshape(-1, 3)
+        q = (g + 0.5) * SPACING + rng.uniform(-0.02, 0.02, g.shape) * SPACING
+        length, width, height = self.size
+        b = wd.ModelBuilder(gravity=(0, 0, -9.81))
+        b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6))
+        b.add_material(wd.Material("steel", density=7865.0, poisson_ratio=0.3, shear_modulus=7.9e10))
+        b.set_interaction("soil", "soil", restitution=0.6, static_friction=0.6, rolling_friction=0.4)
+        b.set_interaction("soil", "steel", restitution=0.6, static_friction=0.6, rolling_friction=0.05)
+        b.add_particles(q, R, "soil", tags=np.where(q[:, 2] < 1.5 * SPACING, 2, 1),
+                        velocities=rng.normal(0.0, 0.01, q.shape))
+        b.add_box((0, 0, 0), (length, width, 1.0), "steel")
+        v, f = box_mesh((-0.005, -0.006, 0.0), (0.005, 0.006, 0.05))
+        for k, name in enumerate(self.tool_names):
+            y = width * (k + 1) / (len(self.tool_names) + 1)
+            b.add_mesh(v, f, "steel", position=(-0.006, y, height - 1.2 * SPACING), name=name,
+                       motion=[wd.MotionSegment(0.0, (c["speed"], 0.0, 0.0))])
+        return b
+
+    def prepare(self, device="cpu", cache_dir=None, log=None):
+        self.prepare_calls += 1
+        model = self.builder().finalize(device)
+        state = model.state()
+        solver = HookedSolver(model, self.record, self.interrupt_at, self.signum)
+        if self.record is not None:
+            self.record[state.step_count] = snapshot(model, state)
+        return model, state, solver
+
+    def analysis_parameters(self):
+        length, width, height = self.size
+        return {
+            "y_edges": np.linspace(0.0, width, 9),
+            "x_range": (0.2 * length, 0.5 * length),
+            "surface_z": height,
+            "opener_width": 0.012,
+            "y_center": 0.5 * width,
+            "cell_width": 2.0 * SPACING,
+            "force_window": (0.25 * self.duration, 0.9 * self.duration),
+        }
+
+    def describe(self):
+        return {"scene": "toy", **self.config}
+
+
+def test_toy_experiment_builds_and_steps():
+    exp = ToyExperiment(nx=4, ny=4, nz=2)
+    model, state, solver = exp.prepare("cpu")
+    assert model.particle_count == 32
+    assert exp.dt <= 0.4 * model.rayleigh_time_step
+    solver.step(state, exp.dt)
+    assert ToyExperiment.from_config(exp.config).config == exp.config

@@ -1,0 +1,330 @@
+"""Declarative config schema: dataclasses whose fields carry their unit and allowed range.
+
+A scene file (TOML) is read into a tree of dataclasses by :func:`from_dict`. Each field is
+declared with :func:`setting`, which records the unit, the allowed range or choices and a short
+doc string in the field's metadata; the same metadata drives
+
+* type conversion (ints are accepted for floats, nothing else is coerced),
+* range and choice checks (:func:`validate`),
+* error messages: every :class:`~warpdem.errors.ConfigError` names the *dotted key*
+  (``layers.1.depth_range_m``, the same spelling an override uses), the value given and the
+  allowed range,
+* the schema listing in the docs (:func:`schema_table`).
+
+Cross-field rules (a layer deeper than the bin, ...) live in a ``check(self, key)`` method of the
+dataclass, called by :func:`validate` after its fields passed. :func:`to_dict` turns a validated
+tree back into plain, JSON-able data; ``from_dict(cls, to_dict(obj))`` rebuilds an equal object.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from collections.abc import Sequence
+from functools import lru_cache
+from typing import Any, Union
+
+from ..errors import ConfigError, check_range
+
+__all__ = ["REQUIRED", "apply_overrides", "convert", "flatten", "from_dict", "parse_override", "join", "schema_table", "set_dotted", "setting",
+           "to_dict", "validate"]
+
+REQUIRED: Any = dataclasses.MISSING
+"""Default of a setting that must be given."""
+
+
+def setting(
+    default: Any = REQUIRED,
+    *,
+    unit: str = "",
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    choices: Sequence[str] | None = None,
+    length: int | None = None,
+    doc: str = "",
+) -> Any:
+    """A dataclass field with its unit, range (``low``/``high``, open or closed ends, applied to
+    every element of a list), ``choices`` (strings), fixed list ``length`` and ``doc``."""
+    md = dict(unit=unit, low=low, high=high, low_open=low_open, high_open=high_open,
+              choices=tuple(choices) if choices is not None else None, length=length, doc=doc)
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda d=default: copy.deepcopy(d), metadata=md)
+    return dataclasses.field(default=default, metadata=md)
+
+
+def join(key: str, name: str | int) -> str:
+    """Dotted key of a child: ``join("layers", 1) == "layers.1"``."""
+    return f"{key}.{name}" if key else str(name)
+
+
+@lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _strip_optional(tp: Any) -> tuple[Any, bool]:
+    if typing.get_origin(tp) in (Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(args) < len(typing.get_args(tp)):
+            return args[0], True
+    return tp, False
+
+
+def _type_name(tp: Any) -> str:
+    tp, _ = _strip_optional(tp)
+    origin = typing.get_origin(tp)
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(tp)[0])}s"
+    if origin is dict:
+        return "a table"
+    if dataclasses.is_dataclass(tp):
+        return "a table"
+    return {float: "number", int: "integer", bool: "boolean (true/false)", str: "string"}.get(tp, "value")
+
+
+def _suggest(name: str, allowed: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, list(allowed), n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+# --------------------------------------------------------------------------------------------
+# raw data -> dataclasses
+# --------------------------------------------------------------------------------------------
+
+
+def convert(value: Any, tp: Any, key: str, unit: str = "") -> Any:
+    tp, optional = _strip_optional(tp)
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"{key}: must be given ({_type_name(tp)})")
+    origin = typing.get_origin(tp)
+    u = f" ({unit})" if unit else ""
+    if tp is Any:
+        return copy.deepcopy(value)
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, key)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} = {value!r}: must be {_type_name(tp)}{u}")
+        (inner,) = typing.get_args(tp)
+        return [convert(v, inner, join(key, i), unit) for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} = {value!r}: must be a table")
+        _, inner = typing.get_args(tp)
+        return {str(k): convert(v, inner, join(key, k), unit) for k, v in value.items()}
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} = {value!r}: must be a number{u}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} = {value!r}: must be finite{u}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} = {value!r}: must be an integer{u}")
+        return int(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: must be true or false")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} = {value!r}: must be a string")
+        return value
+    raise TypeError(f"schema: unsupported field type {tp!r} at {key}")  # a bug in a schema class
+
+
+def from_dict(cls: type, data: Any, key: str = "") -> Any:
+    """Build and :func:`validate` the dataclass ``cls`` from a TOML/JSON table ``data``.
+
+    Unknown keys, missing required keys, wrong types and out-of-range values raise
+    :class:`ConfigError` naming the dotted key (``key`` is this table's own dotted key)."""
+    where = key or "the scene"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} = {data!r}: must be a table")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for name in data:
+        if name not in fields:
+            allowed = ", ".join(fields)
+            raise ConfigError(f"{join(key, name)}: unknown key{_suggest(str(name), list(fields))}; "
+                              f"allowed in {where}: {allowed}")
+    hints = _hints(cls)
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            kwargs[name] = convert(data[name], hints[name], join(key, name), f.metadata.get("unit", ""))
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{join(key, name)}: missing required key ({_type_name(hints[name])}"
+                              f"{', ' + f.metadata['unit'] if f.metadata.get('unit') else ''})")
+    obj = cls(**kwargs)
+    validate(obj, key)
+    return obj
+
+
+def _check_value(value: Any, key: str, md: dict) -> None:
+    if value is None:
+        return
+    if isinstance(value, list):
+        if md.get("length") is not None and len(value) != md["length"]:
+            raise ConfigError(f"{key} = {value!r}: must hold exactly {md['length']} values")
+        for i, v in enumerate(value):
+            _check_value(v, join(key, i), {**md, "length": None})
+        return
+    if isinstance(value, bool) or dataclasses.is_dataclass(value) or isinstance(value, dict):
+        return
+    if md.get("choices") is not None and isinstance(value, str) and value not in md["choices"]:
+        raise ConfigError(f"{key} = {value!r}: must be one of {', '.join(repr(c) for c in md['choices'])}"
+                          f"{_suggest(value, md['choices'])}")
+    if isinstance(value, (int, float)) and (md.get("low") is not None or md.get("high") is not None):
+        check_range(key, value, md.get("low"), md.get("high"), not md.get("low_open"), not md.get("high_open"),
+                    unit=md.get("unit", ""))
+
+
+def validate(obj: Any, key: str = "") -> Any:
+    """Check every field's range/choices (recursively), then each dataclass's ``check(key)``."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        fkey = join(key, f.name)
+        _check_value(value, fkey, dict(f.metadata))
+        children = value if isinstance(value, list) else list(value.values()) if isinstance(value, dict) else [value]
+        names = range(len(children)) if isinstance(value, list) else list(value) if isinstance(value, dict) else [None]
+        for name, child in zip(names, children):
+            if dataclasses.is_dataclass(child):
+                validate(child, fkey if name is None else join(fkey, name))
+    check = getattr(obj, "check", None)
+    if callable(check):
+        check(key)
+    return obj
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain JSON-able data (dicts, lists, numbers, strings, booleans, None) of a dataclass tree."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_dict(v) for k, v in obj.items()}
+    return copy.deepcopy(obj)
+
+
+# --------------------------------------------------------------------------------------------
+# overrides: "dotted.key=value"
+# --------------------------------------------------------------------------------------------
+
+
+def set_dotted(config: dict, key: str, value: Any) -> None:
+    """Set ``config[a][b][...] = value`` for ``key = "a.b..."``; a numeric part indexes a list
+    (the next free index appends a new table). Missing tables are created."""
+    parts = [p.strip() for p in key.split(".")]
+    if not all(parts):
+        raise ConfigError(f"override key {key!r}: empty part")
+    node: Any = config
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        where = ".".join(parts[:depth]) or "the scene"
+        if isinstance(node, list):
+            if not part.isdigit():
+                raise ConfigError(f"override {key}: {where} is a list, index it with a number, not {part!r}")
+            i = int(part)
+            if i > len(node):
+                raise ConfigError(f"override {key}: index {i} out of range, {where} holds {len(node)} entries")
+            if i == len(node):
+                node.append({})
+            if last:
+                node[i] = copy.deepcopy(value)
+            else:
+                node = node[i]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = copy.deepcopy(value)
+            else:
+                if node.get(part) is None:
+                    node[part] = {}
+                node = node[part]
+        else:
+            raise ConfigError(f"override {key}: {where} = {node!r} is not a table")
+
+
+def flatten(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"a": {"b": 1}} -> [("a.b", 1)]``: dotted keys of a (nested) override table."""
+    out: list[tuple[str, Any]] = []
+    for k, v in table.items():
+        key = join(prefix, k)
+        if isinstance(v, dict) and v:
+            out.extend(flatten(v, key))
+        else:
+            out.append((key, v))
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"opener.speed_m_per_s=0.8" -> ("opener.speed_m_per_s", 0.8)``; the value is parsed as a
+    TOML value, and taken as a plain string when it is not one (``preset=cpu``)."""
+    import tomllib
+
+    if not isinstance(text, str) or "=" not in text:
+        raise ConfigError(f"override {text!r}: must be 'dotted.key=value'")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    if not key:
+        raise ConfigError(f"override {text!r}: empty key")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(config: dict, overrides: Sequence[str]) -> dict:
+    """Copy of ``config`` with each ``"dotted.key=value"`` override applied in order."""
+    out = copy.deepcopy(config)
+    for text in overrides:
+        set_dotted(out, *parse_override(text))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# documentation
+# --------------------------------------------------------------------------------------------
+
+
+def schema_table(cls: type, key: str = "") -> list[tuple[str, str, str, str, str]]:
+    """Rows (dotted key, type, unit, allowed, default) of a schema, for the docs."""
+    rows = []
+    hints = _hints(cls)
+    for f in dataclasses.fields(cls):
+        tp, _ = _strip_optional(hints[f.name])
+        md = f.metadata
+        fkey = join(key, f.name)
+        inner = tp
+        suffix = ""
+        if typing.get_origin(tp) is list:
+            inner, suffix = typing.get_args(tp)[0], ".N"
+        elif typing.get_origin(tp) is dict:
+            inner, suffix = typing.get_args(tp)[1], ".NAME"
+        if dataclasses.is_dataclass(inner):
+            rows.extend(schema_table(inner, fkey + suffix))
+            continue
+        if md.get("choices"):
+            allowed = " | ".join(md["choices"])
+        elif md.get("low") is not None or md.get("high") is not None:
+            lo = "(-inf" if md.get("low") is None else ("(" if md["low_open"] else "[") + f"{md['low']:g}"
+            hi = "inf)" if md.get("high") is None else f"{md['high']:g}" + (")" if md["high_open"] else "]")
+            allowed = f"{lo}, {hi}"
+        else:
+            allowed = ""
+        if f.default is not dataclasses.MISSING:
+            default = repr(f.default)
+        elif f.default_factory is not dataclasses.MISSING:
+            default = repr(f.default_factory())
+        else:
+            default = "required"
+        rows.append((fkey, _type_name(hints[f.name]), md.get("unit", ""), allowed, default))
+    return rows

@@ -1,0 +1,821 @@
+"""Soil bins: layered particle beds made by a particle factory, settled, cached and reused.
+
+Frame (as everywhere in warpdem): the bin's floor is ``z = 0``, its inside spans
+``0 <= x <= length`` (x is the direction of travel), ``0 <= y <= width``; the bed's nominal
+surface is ``z = height``. Layer depth ranges are measured down from that surface, so a layer
+``depth_range_m = [0.025, 0.05]`` holds the particles whose centres lie in
+``height - 0.05 <= z <= height - 0.025``.
+
+Particle factory
+----------------
+The bed is filled and settled **layer by layer from the bottom** (the way EDEM factories fill
+layered bins, and the only way the depth ranges can hold for the *settled* bed):
+
+1. draw the layer's particle diameters from its size distribution (enough particles for the
+   layer's volume at ``settle.packing_estimate``, plus ``settle.overfill``);
+2. insert them at random, without overlap (rejection against a k-d tree), in a column above the
+   settled part at the loose ``settle.insertion_packing`` (RSA-like packings jam near 0.38, so
+   the column is taller than the layer);
+3. settle everything under gravity, with zero initial velocities, until the kinetic energy per
+   unit mass falls below ``settle.kinetic_energy_threshold_J_per_kg`` (after at least the free
+   fall time of the column); ``settle.velocity_damping_per_s`` optionally damps all velocities
+   while settling only -- it is never applied during a tool pass;
+4. optionally compact the layer with a rigid plate pressed to the height at which the layer's
+   mass has the target bulk density, hold, lift and let it settle again;
+5. trim: remove the particles whose centre lies above the layer's top; top up (repeat 2-5 for
+   the missing volume) if the settled layer did not reach its top.
+
+Bonding after settling and multi-sphere templates need engine support (issue 3); the schema
+accepts their settings and refuses to switch them on.
+
+A settled bed is saved as ``.npz`` under a cache folder, keyed by a hash of everything that
+affects it (:meth:`SoilBin.cache_key`): building the same bin again loads the file.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from ..builder import ModelBuilder
+from ..errors import ConfigError, check_range
+from ..materials import Interaction, Material
+from ..model import Model, MotionSegment
+from ..solver import Solver
+from .schema import REQUIRED, join, setting, validate
+
+__all__ = [
+    "BED_ALGORITHM_VERSION",
+    "Bonding",
+    "Compaction",
+    "Layer",
+    "LayerReport",
+    "SettleSettings",
+    "SettledBed",
+    "SizeDistribution",
+    "SoilBin",
+    "default_cache_dir",
+    "insert_spheres",
+    "layer_report",
+]
+
+BED_ALGORITHM_VERSION = 1
+"""Part of every cache key: bump it when the particle factory changes, so old beds are not reused."""
+
+NOT_YET = "not available yet: needs issue 3"
+
+Log = Callable[[str], None]
+
+
+def _quiet(_msg: str) -> None:
+    pass
+
+
+# --------------------------------------------------------------------------------------------
+# settings (also the scene-file schema: see warpdem.scenes.experiment)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SizeDistribution:
+    """Particle diameters of one layer (m, before the scene's ``particle_scale``).
+
+    ``distribution`` selects which keys apply:
+
+    * ``"uniform"``: diameters uniform in [``min_diameter_m``, ``max_diameter_m``] (EDEM's
+      "random" size). Seed 000: 2.25-3.75 mm.
+    * ``"discrete"``: ``diameters_m`` with ``fractions`` (sum 1), by ``fraction_basis``
+      ``"number"`` or ``"mass"`` (sieve analyses are by mass, e.g. seed 001 Table 2). The counts
+      are allotted exactly (largest remainder), then shuffled.
+    * ``"normal"``: normal in diameter, ``mean_diameter_m``, ``std_diameter_m``, truncated to
+      [``min_diameter_m``, ``max_diameter_m``] (default mean -/+ 3 std, which must stay > 0).
+    """
+
+    distribution: str = setting("uniform", choices=("uniform", "discrete", "normal"), doc="size law")
+    min_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True)
+    max_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True)
+    mean_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True)
+    std_diameter_m: float | None = setting(None, unit="m", low=0.0)
+    diameters_m: list[float] | None = setting(None, unit="m", low=0.0, low_open=True)
+    fractions: list[float] | None = setting(None, low=0.0, high=1.0)
+    fraction_basis: str = setting("number", choices=("number", "mass"))
+
+    _KEYS = {
+        "uniform": ("min_diameter_m", "max_diameter_m"),
+        "discrete": ("diameters_m", "fractions"),
+        "normal": ("mean_diameter_m", "std_diameter_m"),
+    }
+    _OPTIONAL = {"normal": ("min_diameter_m", "max_diameter_m"), "discrete": ("fraction_basis",)}
+
+    def check(self, key: str) -> None:
+        need = self._KEYS[self.distribution]
+        allowed = set(need) | set(self._OPTIONAL.get(self.distribution, ()))
+        for f in dataclasses.fields(self):
+            if f.name in ("distribution", "fraction_basis") and f.name not in allowed:
+                continue
+            v = getattr(self, f.name)
+            if f.name in need and v is None:
+                raise ConfigError(f"{join(key, f.name)}: missing, distribution '{self.distribution}' needs "
+                                  f"{', '.join(need)}")
+            if f.name not in allowed and f.name != "distribution" and v is not None:
+                raise ConfigError(f"{join(key, f.name)} = {v!r}: not used by distribution "
+                                  f"'{self.distribution}' (it takes {', '.join(sorted(allowed))})")
+        if self.distribution == "discrete":
+            d, p = self.diameters_m, self.fractions
+            if not d:
+                raise ConfigError(f"{join(key, 'diameters_m')} = {d!r}: must hold at least one diameter")
+            if len(p) != len(d):
+                raise ConfigError(f"{join(key, 'fractions')} = {p!r}: must hold one fraction per diameter "
+                                  f"({len(d)})")
+            if not math.isclose(sum(p), 1.0, abs_tol=1e-6):
+                raise ConfigError(f"{join(key, 'fractions')} = {p!r}: must sum to 1 (sum {sum(p):g})")
+        lo, hi = self.bounds
+        if self.distribution == "uniform" and not lo < hi:
+            raise ConfigError(f"{join(key, 'max_diameter_m')} = {hi!r} m: must exceed min_diameter_m = {lo!r} m")
+        if self.distribution == "normal":
+            if lo <= 0.0:
+                raise ConfigError(f"{join(key, 'std_diameter_m')} = {self.std_diameter_m!r} m: mean - 3 std = "
+                                  f"{lo:g} m is not > 0; give min_diameter_m (> 0)")
+            if not lo < hi:
+                raise ConfigError(f"{join(key, 'max_diameter_m')} = {hi!r} m: must exceed min_diameter_m = {lo!r} m")
+            if self.std_diameter_m == 0.0:
+                raise ConfigError(f"{join(key, 'std_diameter_m')} = 0.0 m: must be > 0 (use a discrete size)")
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """Smallest and largest diameter that can be drawn (m)."""
+        if self.distribution == "uniform":
+            return self.min_diameter_m, self.max_diameter_m
+        if self.distribution == "discrete":
+            return min(self.diameters_m), max(self.diameters_m)
+        m, s = self.mean_diameter_m, self.std_diameter_m
+        lo = m - 3.0 * s if self.min_diameter_m is None else self.min_diameter_m
+        hi = m + 3.0 * s if self.max_diameter_m is None else self.max_diameter_m
+        return lo, hi
+
+    def scaled(self, factor: float) -> SizeDistribution:
+        """The same distribution with every diameter multiplied by ``factor`` (coarse graining)."""
+        kw = {}
+        for name in ("min_diameter_m", "max_diameter_m", "mean_diameter_m", "std_diameter_m"):
+            v = getattr(self, name)
+            kw[name] = None if v is None else v * factor
+        kw["diameters_m"] = None if self.diameters_m is None else [d * factor for d in self.diameters_m]
+        return dataclasses.replace(self, **kw)
+
+    def _number_fractions(self) -> np.ndarray:
+        d = np.asarray(self.diameters_m, dtype=np.float64)
+        p = np.asarray(self.fractions, dtype=np.float64)
+        if self.fraction_basis == "mass":  # one density per layer: mass fraction ~ n d^3
+            p = p / d**3
+        return p / p.sum()
+
+    def mean_cube(self) -> float:
+        """E[d^3] by number (m^3): the mean particle volume is pi/6 of it."""
+        lo, hi = self.bounds
+        if self.distribution == "uniform":
+            return (hi**4 - lo**4) / (4.0 * (hi - lo))
+        if self.distribution == "discrete":
+            return float(np.sum(self._number_fractions() * np.asarray(self.diameters_m) ** 3))
+        from scipy.stats import truncnorm
+
+        m, s = self.mean_diameter_m, self.std_diameter_m
+        return float(truncnorm((lo - m) / s, (hi - m) / s, loc=m, scale=s).moment(3))
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` diameters (m)."""
+        lo, hi = self.bounds
+        if self.distribution == "uniform":
+            return rng.uniform(lo, hi, n)
+        if self.distribution == "discrete":
+            p = self._number_fractions()
+            exact = p * n
+            counts = np.floor(exact).astype(np.int64)
+            rest = np.argsort(-(exact - counts), kind="stable")[: n - counts.sum()]
+            counts[rest] += 1
+            d = np.repeat(np.asarray(self.diameters_m, dtype=np.float64), counts)
+            return rng.permutation(d)
+        m, s = self.mean_diameter_m, self.std_diameter_m
+        out = np.empty(0)
+        while out.size < n:  # rejection keeps the truncated normal exact
+            x = rng.normal(m, s, 2 * (n - out.size) + 16)
+            out = np.concatenate([out, x[(x >= lo) & (x <= hi)]])
+        return out[:n]
+
+
+@dataclass(frozen=True)
+class Compaction:
+    """A rigid plate pressed onto a freshly settled layer, down to the height at which the
+    layer's particle mass has ``target_bulk_density_kg_per_m3``, held, lifted; the layer then
+    settles again (soil bins are compacted in lifts before tests, e.g. seed 001 Sec. 2.2)."""
+
+    target_bulk_density_kg_per_m3: float = setting(REQUIRED, unit="kg/m^3", low=0.0,
+                                                   low_open=True)
+    plate_speed_m_per_s: float = setting(0.1, unit="m/s", low=0.0, high=2.0, low_open=True)
+    hold_time_s: float = setting(0.02, unit="s", low=0.0, high=5.0)
+
+
+@dataclass(frozen=True)
+class Layer:
+    """One soil layer.
+
+    ``depth_range_m`` = [top, bottom], m below the nominal bed surface; the layers of a bin tile
+    0 .. bin height. ``tag`` is an integer carried by every particle of the layer (colouring and
+    layer mixing, e.g. seed 003's P_ti). ``material`` names a material (default: the scene's
+    ``soil_material``). ``template`` is the particle shape: ``"sphere"`` (multi-sphere templates:
+    not available yet, issue 3).
+    """
+
+    name: str = setting(REQUIRED)
+    tag: int = setting(REQUIRED, low=0, high=2**31 - 1)
+    depth_range_m: list[float] = setting(REQUIRED, unit="m", low=0.0, length=2)
+    size: SizeDistribution = setting(REQUIRED)
+    material: str | None = setting(None)
+    template: str = setting("sphere")
+    compaction: Compaction | None = setting(None)
+
+    def check(self, key: str) -> None:
+        top, bottom = self.depth_range_m
+        if not bottom > top:
+            raise ConfigError(f"{join(key, 'depth_range_m')} = {self.depth_range_m!r} m: must be [top, bottom] "
+                              f"with bottom > top")
+        if self.template != "sphere":
+            raise ConfigError(f"{join(key, 'template')} = {self.template!r}: {NOT_YET} (multi-sphere templates); "
+                              f"use 'sphere'")
+
+    @property
+    def thickness(self) -> float:
+        return self.depth_range_m[1] - self.depth_range_m[0]
+
+
+@dataclass(frozen=True)
+class Bonding:
+    """Bonds between touching particles, made after settling (EDEM "Hertz-Mindlin with bonding",
+    seed 000 Table 1). Accepted by the schema; ``enabled = true`` needs issue 3."""
+
+    enabled: bool = setting(False)
+    bond_radius_ratio: float | None = setting(None, low=0.0, low_open=True, doc="bond disc radius / particle radius")
+    contact_radius_ratio: float | None = setting(None, low=1.0, doc="pairs closer than this x (R_i + R_j) bond")
+    normal_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
+    shear_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
+    critical_normal_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+    critical_shear_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+
+    def check(self, key: str) -> None:
+        if self.enabled:
+            raise ConfigError(f"{join(key, 'enabled')} = true: bonded particles are {NOT_YET}; set enabled = false "
+                              f"(the other bonding settings are kept for when it is)")
+
+
+@dataclass(frozen=True)
+class SettleSettings:
+    """How the particle factory fills and settles the bed (see the module docs)."""
+
+    time_step_fraction: float = setting(0.35, low=0.0, high=0.5, low_open=True,
+                                        doc="settling dt / Rayleigh time step")
+    kinetic_energy_threshold_J_per_kg: float = setting(1e-5, unit="J/kg", low=0.0, low_open=True,
+                                                       doc="settled when kinetic energy / mass is below")
+    min_time_s: float = setting(0.05, unit="s", low=0.0, doc="settle at least this long (plus the fall time)")
+    max_time_s: float = setting(2.0, unit="s", low=0.0, low_open=True, doc="give up (and say so) after")
+    check_interval_s: float = setting(0.005, unit="s", low=0.0, low_open=True)
+    velocity_damping_per_s: float = setting(0.0, unit="1/s", low=0.0, high=1000.0,
+                                            doc="global damping while settling only (v *= exp(-c dt))")
+    insertion_packing: float = setting(0.3, low=0.01, high=0.45, doc="solids fraction of the insertion column")
+    packing_estimate: float = setting(0.55, low=0.2, high=0.74, doc="settled solids fraction, sizes the count")
+    overfill: float = setting(0.08, low=0.0, high=1.0, doc="extra particles per layer, trimmed")
+    max_top_ups: int = setting(3, low=0, high=20)
+
+
+# --------------------------------------------------------------------------------------------
+# insertion
+# --------------------------------------------------------------------------------------------
+
+
+def insert_spheres(
+    radii: np.ndarray,
+    lower: Sequence[float],
+    upper: Sequence[float],
+    rng: np.random.Generator,
+    obstacles: tuple[np.ndarray, np.ndarray] | None = None,
+    max_rounds: int = 300,
+    grow_z: bool = True,
+) -> np.ndarray:
+    """Random non-overlapping centres (m) for spheres of ``radii`` (m) in the box
+    [``lower``, ``upper``] (each sphere wholly inside), clear of the ``obstacles``
+    (centres, radii). Rounds of candidates, larger spheres first; a candidate is kept if it
+    overlaps no kept sphere (k-d tree). When a round keeps under 2 %, the box grows 5 % in +z
+    (``grow_z``). Deterministic for a given ``rng`` state."""
+    from scipy.spatial import cKDTree
+
+    radii = np.asarray(radii, dtype=np.float64)
+    n = radii.size
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64).copy()
+    out = np.full((n, 3), np.nan)
+    if obstacles is not None and len(obstacles[0]):
+        kept_q, kept_r = [np.asarray(obstacles[0], np.float64)], [np.asarray(obstacles[1], np.float64)]
+    else:
+        kept_q, kept_r = [np.zeros((0, 3))], [np.zeros(0)]
+    remaining = np.argsort(-radii, kind="stable")
+    for _ in range(max_rounds):
+        if remaining.size == 0:
+            return out
+        r = radii[remaining]
+        span = hi - lo - 2.0 * r[:, None]
+        if np.any(span <= 0.0):
+            raise ConfigError(f"insertion box {hi - lo} m is smaller than a particle diameter {2 * r.max():g} m")
+        cand = lo + r[:, None] + rng.random((r.size, 3)) * span
+        ok = np.ones(r.size, dtype=bool)
+        q_all, r_all = np.concatenate(kept_q), np.concatenate(kept_r)
+        ctree = cKDTree(cand)
+        if len(q_all):
+            pairs = ctree.sparse_distance_matrix(cKDTree(q_all), r.max() + r_all.max(), output_type="ndarray")
+            bad = pairs["v"] < r[pairs["i"]] + r_all[pairs["j"]]
+            ok[pairs["i"][bad]] = False
+        pairs = ctree.query_pairs(2.0 * r.max(), output_type="ndarray")
+        if len(pairs):
+            d = np.linalg.norm(cand[pairs[:, 0]] - cand[pairs[:, 1]], axis=1)
+            clash = pairs[d < r[pairs[:, 0]] + r[pairs[:, 1]]]
+            clash = clash[np.lexsort((clash[:, 1], clash[:, 0]))]
+            for i, j in clash:  # greedy in order: the larger (earlier) candidate wins
+                if ok[i]:
+                    ok[j] = False
+        out[remaining[ok]] = cand[ok]
+        kept_q.append(cand[ok])
+        kept_r.append(r[ok])
+        if ok.mean() < 0.02 and grow_z:
+            hi[2] += 0.05 * (hi[2] - lo[2])
+        remaining = remaining[~ok]
+    raise ConfigError(f"could not insert {remaining.size} of {n} particles without overlap in {max_rounds} rounds; "
+                      f"lower settle.insertion_packing")
+
+
+# --------------------------------------------------------------------------------------------
+# per-layer report
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LayerReport:
+    """What the settled bed achieved in one layer's depth range (centres counted).
+
+    bulk density = mass of the particles whose centres lie in the range / (length x width x
+    thickness); porosity = 1 - solids fraction (sum of those particles' volumes / the same
+    volume); ``tag_purity`` = fraction of them that carry the layer's tag."""
+
+    name: str
+    tag: int
+    depth_range_m: tuple[float, float]
+    particle_count: int
+    tagged_count: int
+    mass_kg: float
+    bulk_density_kg_per_m3: float
+    solids_fraction: float
+    porosity: float
+    tag_purity: float
+
+
+def layer_report(
+    positions: np.ndarray,
+    radii: np.ndarray,
+    densities: np.ndarray,
+    tags: np.ndarray,
+    length: float,
+    width: float,
+    height: float,
+    layers: Sequence[Layer],
+) -> list[LayerReport]:
+    """:class:`LayerReport` of each layer for particles (m, m, kg/m^3, tags) in a bin."""
+    z = np.asarray(positions)[:, 2]
+    vol = 4.0 / 3.0 * math.pi * np.asarray(radii, dtype=np.float64) ** 3
+    mass = vol * densities
+    out = []
+    for i, layer in enumerate(layers):
+        top, bottom = layer.depth_range_m
+        z_lo, z_hi = height - bottom, height - top
+        # each boundary belongs to one layer: the top of the bed takes centres up to its surface
+        inside = (z >= z_lo) & ((z < z_hi) if i else (z <= z_hi))
+        v = length * width * layer.thickness
+        n = int(inside.sum())
+        solids = float(vol[inside].sum()) / v
+        out.append(LayerReport(
+            name=layer.name, tag=int(layer.tag), depth_range_m=(float(top), float(bottom)), particle_count=n,
+            tagged_count=int(np.sum(tags == layer.tag)), mass_kg=float(mass[inside].sum()),
+            bulk_density_kg_per_m3=float(mass[inside].sum()) / v, solids_fraction=solids, porosity=1.0 - solids,
+            tag_purity=float(np.mean(tags[inside] == layer.tag)) if n else 0.0,
+        ))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# settled bed (what the cache holds)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SettledBed:
+    """Particles of a settled bin: centres (m, float32), radii (m, float32), tags, the index of
+    the layer each particle was made for, its material (index into ``material_names``), the
+    per-layer report and ``info`` (how it was made: settle times, steps, wall time, device,
+    cache key, ...)."""
+
+    positions: np.ndarray
+    radii: np.ndarray
+    tags: np.ndarray
+    layer_index: np.ndarray
+    material_index: np.ndarray
+    material_names: list[str]
+    report: list[LayerReport]
+    info: dict = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return int(len(self.radii))
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write an ``.npz`` atomically (a temporary file, then renamed)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"info": self.info, "material_names": self.material_names,
+                "report": [dataclasses.asdict(r) for r in self.report]}
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+        np.savez_compressed(tmp, positions=self.positions, radii=self.radii, tags=self.tags,
+                            layer_index=self.layer_index, material_index=self.material_index,
+                            meta=np.array(json.dumps(meta)))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> SettledBed:
+        with np.load(path, allow_pickle=False) as f:
+            meta = json.loads(str(f["meta"]))
+            report = [LayerReport(**{**r, "depth_range_m": tuple(r["depth_range_m"])}) for r in meta["report"]]
+            return cls(positions=f["positions"], radii=f["radii"], tags=f["tags"], layer_index=f["layer_index"],
+                       material_index=f["material_index"], material_names=list(meta["material_names"]),
+                       report=report, info=meta["info"])
+
+
+def default_cache_dir() -> Path:
+    """``$WARPDEM_CACHE`` if set, else ``~/.cache/warpdem/beds``."""
+    env = os.environ.get("WARPDEM_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "warpdem" / "beds"
+
+
+# --------------------------------------------------------------------------------------------
+# the bin
+# --------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def _damp_velocities(qd: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), factor: float):
+    i = wp.tid()
+    qd[i] = qd[i] * factor
+    omega[i] = omega[i] * factor
+
+
+def _box_mesh(lower: Sequence[float], upper: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Closed, outward-wound box (vertices m, flat triangle indices) -- the compaction plate."""
+    (x0, y0, z0), (x1, y1, z1) = lower, upper
+    v = np.array([(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0),
+                  (x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)], dtype=np.float64)
+    f = [(0, 2, 1), (0, 3, 2), (4, 5, 6), (4, 6, 7), (0, 1, 5), (0, 5, 4),
+         (1, 2, 6), (1, 6, 5), (2, 3, 7), (2, 7, 6), (3, 0, 4), (3, 4, 7)]
+    return v, np.array(f, dtype=np.int32).reshape(-1)
+
+
+@dataclass
+class SoilBin:
+    """A rectangular soil bin (m) with layers, ready to be filled by the particle factory.
+
+    ``materials`` maps names to :class:`~warpdem.Material` (it may hold more than the bin uses,
+    e.g. the tools'); ``interactions`` maps sorted material-name pairs to
+    :class:`~warpdem.Interaction`. Every layer's ``material`` must be set (a name in
+    ``materials``). Walls (floor and four sides) are planes of ``wall_material``.
+    """
+
+    length_m: float
+    width_m: float
+    height_m: float
+    layers: list[Layer]
+    materials: dict[str, Material]
+    interactions: dict[tuple[str, str], Interaction]
+    wall_material: str
+    settle: SettleSettings = field(default_factory=SettleSettings)
+    seed: int = 0
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    restitution_model: str = "exact"
+
+    def __post_init__(self) -> None:
+        for k, v in (("length_m", self.length_m), ("width_m", self.width_m), ("height_m", self.height_m)):
+            check_range(f"bin.{k}", v, 0.0, None, low_inclusive=False, unit="m")
+        validate(self.settle, "settle")
+        for i, layer in enumerate(self.layers):
+            validate(layer, join("layers", i))
+        check_layers(self.layers, self.height_m, self.materials)
+        if self.wall_material not in self.materials:
+            raise ConfigError(f"bin.wall_material = {self.wall_material!r}: unknown, defined are {sorted(self.materials)}")
+
+    # -- materials ---------------------------------------------------------------------------
+    @property
+    def soil_materials(self) -> list[str]:
+        return sorted({layer.material for layer in self.layers})
+
+    def used_materials(self, extra: Sequence[str] = ()) -> list[str]:
+        """Material names in a stable order: soils, the wall, then ``extra`` (tools)."""
+        out = list(self.soil_materials)
+        for m in (self.wall_material, *extra):
+            if m not in out:
+                out.append(m)
+        return out
+
+    def interaction(self, a: str, b: str) -> Interaction:
+        it = self.interactions.get(tuple(sorted((a, b))))
+        if it is None:
+            raise ConfigError(f"interactions: no entry for materials [{a!r}, {b!r}]; add one "
+                              f"([[interactions]] materials = [{a!r}, {b!r}])")
+        return it
+
+    def builder(self, bed: SettledBed | None = None, extra_materials: Sequence[str] = (),
+                particles: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None) -> ModelBuilder:
+        """A :class:`ModelBuilder` with the used materials, their interactions (every pair of a
+        particle material with any used material must be defined), the bin walls and the
+        particles of ``bed`` (or ``particles`` = (positions, radii, tags, material index into
+        :attr:`soil_materials`))."""
+        names = self.used_materials(extra_materials)
+        b = ModelBuilder(gravity=self.gravity, restitution_model=self.restitution_model)
+        for n in names:
+            b.add_material(self.materials[n])
+        for i, a in enumerate(names):
+            for c in names[i:]:
+                if a in self.soil_materials or c in self.soil_materials:
+                    it = self.interaction(a, c)
+                    b.set_interaction(a, c, it.restitution, it.static_friction, it.rolling_friction, it.law,
+                                      **it.params)
+        if bed is not None:
+            particles = (bed.positions, bed.radii, bed.tags,
+                         np.array([self.soil_materials.index(bed.material_names[k]) for k in bed.material_index]))
+        if particles is not None:
+            q, r, tags, mat = particles
+            for k, name in enumerate(self.soil_materials):
+                sel = np.asarray(mat) == k
+                if np.any(sel):
+                    b.add_particles(q[sel], r[sel], name, tags=tags[sel])
+        b.add_box((0.0, 0.0, 0.0), (self.length_m, self.width_m, self.height_m + 1.0), self.wall_material)
+        return b
+
+    # -- cache ---------------------------------------------------------------------------------
+    def cache_key(self) -> str:
+        """SHA-256 of everything that affects the settled bed: geometry, layers (with their
+        scaled sizes), the materials and interactions the bed uses, settle settings, seed,
+        gravity, restitution model and :data:`BED_ALGORITHM_VERSION` (not the device)."""
+        names = self.used_materials()
+        record = {
+            "version": BED_ALGORITHM_VERSION,
+            "bin": [self.length_m, self.width_m, self.height_m, self.wall_material],
+            "layers": [dataclasses.asdict(layer) for layer in self.layers],
+            "materials": {n: dataclasses.asdict(self.materials[n]) for n in names},
+            "interactions": {f"{a}|{c}": dataclasses.asdict(self.interaction(a, c))
+                             for i, a in enumerate(names) for c in names[i:]
+                             if a in self.soil_materials or c in self.soil_materials},
+            "settle": dataclasses.asdict(self.settle),
+            "seed": self.seed,
+            "gravity": list(self.gravity),
+            "restitution_model": self.restitution_model,
+        }
+        return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+
+    def cache_path(self, cache_dir: str | os.PathLike | None = None) -> Path:
+        return Path(cache_dir or default_cache_dir()) / f"bed-{self.cache_key()[:24]}.npz"
+
+    # -- generation ----------------------------------------------------------------------------
+    def generate(self, device: str = "cpu", cache_dir: str | os.PathLike | None = None, log: Log | None = None,
+                 settle: bool = True, use_cache: bool = True) -> SettledBed:
+        """The settled bed: loaded from the cache when a bed with the same :meth:`cache_key`
+        exists there, else made by the particle factory on ``device`` and saved.
+
+        ``settle=False`` only inserts every layer (stacked loose columns, nothing run, nothing
+        cached) -- for checking a scene quickly."""
+        log = log or _quiet
+        if not settle:
+            return self._fill(device, log, settle=False)
+        path = self.cache_path(cache_dir)
+        key = self.cache_key()
+        if use_cache and path.exists():
+            try:
+                bed = SettledBed.load(path)
+            except (OSError, ValueError, KeyError) as exc:
+                log(f"soil bin: cached bed {path} unreadable ({exc}); settling again")
+            else:
+                if bed.info.get("cache_key") == key:
+                    log(f"soil bin: loaded settled bed {path} ({bed.count} particles)")
+                    bed.info["loaded_from_cache"] = True
+                    return bed
+        bed = self._fill(device, log, settle=True)
+        bed.info["cache_key"] = key
+        if use_cache:
+            bed.save(path)
+            bed.info["cache_path"] = str(path)
+            log(f"soil bin: saved settled bed {path}")
+        bed.info["loaded_from_cache"] = False
+        return bed
+
+    def _layer_count(self, layer: Layer, volume: float) -> int:
+        density = self.materials[layer.material].density
+        fraction = (layer.compaction.target_bulk_density_kg_per_m3 / density if layer.compaction
+                    else self.settle.packing_estimate)
+        return max(1, math.ceil(fraction * volume / (math.pi / 6.0 * layer.size.mean_cube())))
+
+    def _fill(self, device: str, log: Log, settle: bool) -> SettledBed:
+        s = self.settle
+        area = self.length_m * self.width_m
+        q = np.zeros((0, 3))
+        r = np.zeros(0)
+        tags = np.zeros(0, dtype=np.int32)
+        layer_of = np.zeros(0, dtype=np.int32)
+        mat = np.zeros(0, dtype=np.int32)
+        info: dict = {"device": str(device), "layers": [], "settled": settle}
+        t_start = time.perf_counter()
+        order = sorted(range(len(self.layers)), key=lambda i: -self.layers[i].depth_range_m[1])  # bottom first
+        z_floor = 0.0  # top of the settled part (loose columns stack when not settling)
+        for li in order:
+            layer = self.layers[li]
+            z_lo = self.height_m - layer.depth_range_m[1]
+            z_hi = self.height_m - layer.depth_range_m[0]
+            mat_k = self.soil_materials.index(layer.material)
+            layer_info = {"name": layer.name, "rounds": []}
+            missing = self._layer_count(layer, area * layer.thickness)
+            for round_ in range(s.max_top_ups + 1):
+                rng = np.random.default_rng([self.seed, li, round_])
+                n = math.ceil(missing * (1.0 + s.overfill))
+                d = layer.size.sample(n, rng)
+                column = n * math.pi / 6.0 * layer.size.mean_cube() / (s.insertion_packing * area)
+                z0 = z_lo if settle else max(z_lo, z_floor)
+                t0 = time.perf_counter()
+                new_q = insert_spheres(0.5 * d, (0.0, 0.0, z0), (self.length_m, self.width_m, z0 + column), rng,
+                                       obstacles=(q, r))
+                q = np.concatenate([q, new_q])
+                r = np.concatenate([r, 0.5 * d])
+                tags = np.concatenate([tags, np.full(n, layer.tag, dtype=np.int32)])
+                layer_of = np.concatenate([layer_of, np.full(n, li, dtype=np.int32)])
+                mat = np.concatenate([mat, np.full(n, mat_k, dtype=np.int32)])
+                rinfo = {"inserted": n, "insert_wall_s": time.perf_counter() - t0,
+                         "column_top_m": float(new_q[:, 2].max() + 0.5 * d.max())}
+                log(f"soil bin: layer '{layer.name}' (tag {layer.tag}): inserted {n} particles "
+                    f"(d {d.min() * 1e3:.3g}-{d.max() * 1e3:.3g} mm) in {rinfo['insert_wall_s']:.2f} s")
+                if not settle:
+                    z_floor = rinfo["column_top_m"]
+                    layer_info["rounds"].append(rinfo)
+                    break
+                q, settle_info = self._settle(q, r, tags, mat, device, rinfo["column_top_m"] - z_lo, log, layer.name)
+                rinfo.update(settle_info)
+                if layer.compaction is not None:
+                    fresh = layer_of == li
+                    m_new = float(np.sum(4 / 3 * math.pi * r[fresh] ** 3) * self.materials[layer.material].density)
+                    z_plate = z_lo + m_new / (layer.compaction.target_bulk_density_kg_per_m3 * area)
+                    q, cinfo = self._compact(q, r, tags, mat, device, z_plate, layer.compaction, log, layer.name)
+                    rinfo["compaction"] = cinfo
+                # fill level: median over columns of the highest centre, before trimming
+                level = self._fill_level(q, r, z_lo)
+                keep = q[:, 2] <= z_hi
+                rinfo["trimmed"] = int((~keep).sum())
+                rinfo["fill_level_m"] = level
+                q, r, tags, layer_of, mat = q[keep], r[keep], tags[keep], layer_of[keep], mat[keep]
+                layer_info["rounds"].append(rinfo)
+                gap = z_hi - level
+                if gap <= 0.5 * float(np.mean(d)):
+                    break
+                if round_ == s.max_top_ups:
+                    log(f"soil bin: WARNING layer '{layer.name}' stays {gap * 1e3:.3g} mm below its top after "
+                        f"{s.max_top_ups} top-ups")
+                    layer_info["underfilled_m"] = gap
+                    break
+                missing = self._layer_count(layer, area * gap)
+                log(f"soil bin: layer '{layer.name}' settled {gap * 1e3:.3g} mm short of its top: topping up")
+            info["layers"].append(layer_info)
+        info["wall_time_s"] = time.perf_counter() - t_start
+        info["simulated_time_s"] = sum(ri.get("simulated_s", 0.0) for li_ in info["layers"] for ri in li_["rounds"])
+        info["steps"] = sum(ri.get("steps", 0) for li_ in info["layers"] for ri in li_["rounds"])
+        info["converged"] = all(ri.get("converged", True) for li_ in info["layers"] for ri in li_["rounds"])
+        dens = np.array([self.materials[self.soil_materials[k]].density for k in mat])
+        report = layer_report(q, r, dens, tags, self.length_m, self.width_m, self.height_m, self.layers)
+        return SettledBed(positions=q.astype(np.float32), radii=r.astype(np.float32), tags=tags,
+                          layer_index=layer_of, material_index=mat, material_names=list(self.soil_materials),
+                          report=report, info=info)
+
+    def _fill_level(self, q: np.ndarray, r: np.ndarray, z_lo: float) -> float:
+        """Median over a grid of columns (2 max diameters wide) of the highest centre above
+        ``z_lo`` (m); empty columns count as ``z_lo``."""
+        cell = 4.0 * float(r.max())
+        nx = max(1, int(self.length_m / cell))
+        ny = max(1, int(self.width_m / cell))
+        ix = np.clip((q[:, 0] / self.length_m * nx).astype(int), 0, nx - 1)
+        iy = np.clip((q[:, 1] / self.width_m * ny).astype(int), 0, ny - 1)
+        top = np.full(nx * ny, z_lo)
+        np.maximum.at(top, ix * ny + iy, q[:, 2])
+        return float(np.median(top))
+
+    def _run(self, builder: ModelBuilder, device: str, t_min: float, log: Log, what: str) -> tuple[np.ndarray, dict]:
+        """Settle a model until at rest; returns the particle centres (m) and what happened."""
+        s = self.settle
+        model: Model = builder.finalize(device)
+        frac = s.time_step_fraction
+        solver = Solver(model, max_rayleigh_fraction=max(0.4, frac))
+        state = model.state()
+        dt = frac * model.rayleigh_time_step
+        mass = model.particle_mass.numpy().astype(np.float64)
+        total_mass = float(mass.sum())
+        every = max(1, round(s.check_interval_s / dt))
+        factor = math.exp(-s.velocity_damping_per_s * dt)
+        t_min = max(t_min, s.min_time_s)
+        t0 = time.perf_counter()
+        ke = math.inf
+        converged = False
+        while True:
+            for _ in range(every):
+                solver.step(state, dt)
+                if factor < 1.0:
+                    wp.launch(_damp_velocities, dim=model.particle_count, device=model.device,
+                              inputs=[state.particle_qd, state.particle_omega, factor])
+            v = state.particle_qd.numpy().astype(np.float64)
+            ke = 0.5 * float(np.sum(mass * np.einsum("ij,ij->i", v, v))) / total_mass
+            if state.time >= t_min and ke < s.kinetic_energy_threshold_J_per_kg:
+                converged = True
+                break
+            if state.time >= s.max_time_s:
+                break
+        wall = time.perf_counter() - t0
+        log(f"soil bin: {what}: {model.particle_count} particles, {state.step_count} steps of {dt:.3g} s "
+            f"({state.time:.3g} s simulated) in {wall:.1f} s; kinetic energy {ke:.2g} J/kg"
+            + ("" if converged else f" -- NOT below {s.kinetic_energy_threshold_J_per_kg:g} J/kg by "
+                                    f"settle.max_time_s = {s.max_time_s:g} s"))
+        q = state.particle_q.numpy().astype(np.float64)
+        return q, {"steps": state.step_count, "simulated_s": state.time, "settle_wall_s": wall, "dt_s": dt,
+                   "kinetic_energy_J_per_kg": ke, "converged": converged, "particles": model.particle_count}
+
+    def _settle(self, q, r, tags, mat, device, fall_height, log, name) -> tuple[np.ndarray, dict]:
+        g = float(np.linalg.norm(self.gravity)) or 9.81
+        t_fall = math.sqrt(2.0 * max(fall_height, 0.0) / g)  # before it the bed is not yet at rest
+        return self._run(self.builder(particles=(q, r, tags, mat)), device, 1.2 * t_fall, log, f"settle '{name}'")
+
+    def _compact(self, q, r, tags, mat, device, z_plate, comp: Compaction, log, name) -> tuple[np.ndarray, dict]:
+        top = float(np.max(q[:, 2] + r))
+        z_start = max(top, z_plate) + 0.002
+        v = comp.plate_speed_m_per_s
+        t_down = (z_start - z_plate) / v
+        lift = 3.0 * 2.0 * float(r.max())
+        t_up = t_down + comp.hold_time_s
+        b = self.builder(particles=(q, r, tags, mat))
+        margin = 0.05 * max(self.length_m, self.width_m)
+        verts, idx = _box_mesh((-margin, -margin, 0.0), (self.length_m + margin, self.width_m + margin, 0.01))
+        b.add_mesh(verts, idx, self.wall_material, position=(0.0, 0.0, z_start), name="compaction plate",
+                   motion=[MotionSegment(0.0, (0.0, 0.0, -v)), MotionSegment(t_down),
+                           MotionSegment(t_up, (0.0, 0.0, v)), MotionSegment(t_up + lift / v)])
+        touched = top > z_plate
+        if not touched:
+            log(f"soil bin: compaction of '{name}': the settled layer is already below the plate's target "
+                f"height (denser than the target)")
+        q, info = self._run(b, device, t_up + lift / v, log, f"compact '{name}'")
+        info.update(plate_height_m=z_plate, plate_touched=touched)
+        return q, info
+
+
+def check_layers(layers: Sequence[Layer], height: float, materials: dict | None = None, key: str = "layers") -> None:
+    """Layers must tile 0 .. ``height`` (m) from the top without gaps or overlaps, with unique
+    tags and names, and (given ``materials``) known materials."""
+    if not layers:
+        raise ConfigError(f"{key}: at least one layer is needed")
+    order = sorted(range(len(layers)), key=lambda i: layers[i].depth_range_m[0])
+    expected = 0.0
+    tol = 1e-9 + 1e-9 * height
+    for i in order:
+        top, bottom = layers[i].depth_range_m
+        k = join(join(key, i), "depth_range_m")
+        if abs(top - expected) > tol:
+            what = "the bed surface (0 m)" if expected == 0.0 else f"where the layer above ends ({expected:g} m)"
+            raise ConfigError(f"{k} = {layers[i].depth_range_m!r} m: its top must be {what}; layers must tile "
+                              f"0 .. bin.height_m = {height:g} m without gaps or overlaps")
+        if bottom > height + tol:
+            raise ConfigError(f"{k} = {layers[i].depth_range_m!r} m: deeper than the bin; depths must be in "
+                              f"[0, {height:g}] m (bin.height_m)")
+        expected = bottom
+    if abs(expected - height) > tol:
+        raise ConfigError(f"{join(join(key, order[-1]), 'depth_range_m')} = {layers[order[-1]].depth_range_m!r} m: "
+                          f"the deepest layer must reach the floor, bin.height_m = {height:g} m")
+    seen: dict = {}
+    for i, layer in enumerate(layers):
+        for attr in ("tag", "name"):
+            v = getattr(layer, attr)
+            if (attr, v) in seen:
+                raise ConfigError(f"{join(join(key, i), attr)} = {v!r}: already used by {key}.{seen[(attr, v)]}; "
+                                  f"each layer needs its own {attr}")
+            seen[(attr, v)] = i
+        if materials is not None and layer.material not in materials:
+            raise ConfigError(f"{join(join(key, i), 'material')} = {layer.material!r}: unknown, defined are "
+                              f"{sorted(materials)}")
