@@ -3,10 +3,12 @@
 
 Reports particle-steps per second of a plain run, then milliseconds per step split into
 broadphase, contact forces, integration and the run monitor from a second, synchronised
-(profiled) run, and the device memory per particle of the model and state.
+(profiled) run, and the device memory per particle of the model and state. ``--laws`` runs the
+same bed with each soil-soil contact law (``bonded`` = Hertz-Mindlin with bonds formed after the
+warm-up), so the cost of cohesion and bonds is measured on identical work.
 
     python benchmarks/bench_settle.py --device cpu --particles 4000 --steps 200
-    python benchmarks/bench_settle.py --device cuda:0 --particles 1000000 --steps 500
+    python benchmarks/bench_settle.py --device cuda:0 --particles 1000000 --steps 500 --laws hertz_mindlin jkr
 """
 from __future__ import annotations
 
@@ -23,7 +25,17 @@ import warp as wp
 import warpdem as wd
 
 
-def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0) -> wd.ModelBuilder:
+LAWS = {
+    "hertz_mindlin": {},
+    "jkr": {"law": "jkr", "surface_energy": 5.5},  # seed 002, Table 1
+    "hysteretic_spring": {"law": "hysteretic_spring", "loading_stiffness": 3.0e3, "cohesion_energy_density": 2.0e4},
+    # seed 000, Table 1 critical stresses; stiffness per area chosen stiff enough to hold the bed
+    "bonded": {"bond_radius": 0.00125, "bond_normal_stiffness": 1.0e9, "bond_shear_stiffness": 7.0e8,
+               "bond_critical_normal_stress": 5.0e4, "bond_critical_shear_stress": 2.5e4},
+}
+
+
+def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str = "hertz_mindlin") -> wd.ModelBuilder:
     """A loose lattice of n polydisperse spheres (radius +-20 %) above the floor of a box."""
     rng = np.random.default_rng(seed)
     spacing = 2.0 * radius * 1.25
@@ -36,6 +48,7 @@ def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0) -> wd.Mod
     b = wd.ModelBuilder()
     b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6,
                                restitution=0.6, static_friction=0.6, rolling_friction=0.05))
+    b.set_interaction("soil", "soil", 0.6, 0.6, 0.05, **LAWS[law])
     b.add_particles(q, radii, "soil", velocities=rng.normal(0, 0.01, q.shape))
     b.add_box((0, 0, 0), (nx * spacing, ny * spacing, 10.0), "soil")
     return b
@@ -50,13 +63,14 @@ def device_bytes(*objs) -> int:
     return total
 
 
-def run(device: str, n: int, steps: int, warmup: int) -> dict:
-    model = settled_bed_builder(n).finalize(device)
+def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin") -> dict:
+    model = settled_bed_builder(n, law=law).finalize(device)
     state = model.state()
     dt = 0.3 * model.rayleigh_time_step
     solver = wd.Solver(model)
     for _ in range(warmup):  # compile, first list build, let the bed start moving
         solver.step(state, dt)
+    bonds = solver.form_bonds(state, gap=solver.skin) if law == "bonded" else 0
     wp.synchronize_device(device)
     rebuilds0 = solver.rebuild_count
     t0 = time.perf_counter()
@@ -75,6 +89,8 @@ def run(device: str, n: int, steps: int, warmup: int) -> dict:
     mem = device_bytes(model, state)  # the hash grid (dim^3 cells) is excluded: fixed size
     return {
         "benchmark": "settle_bed",
+        "law": law,
+        "bonds": bonds,
         "device": str(wp.get_device(device)),
         "device_name": wp.get_device(device).name,
         "particles": n,
@@ -95,11 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--particles", type=int, nargs="+", default=[4000])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--laws", nargs="+", default=["hertz_mindlin"], choices=sorted(LAWS))
     ap.add_argument("--out", help="write the JSON here as well as to stdout")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    results = [run(args.device, n, args.steps, args.warmup) for n in args.particles]
+    results = [run(args.device, n, args.steps, args.warmup, law) for n in args.particles for law in args.laws]
     doc = {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),

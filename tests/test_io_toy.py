@@ -11,6 +11,7 @@ import os
 import signal
 
 import numpy as np
+import warp as wp
 
 import warpdem as wd
 
@@ -28,7 +29,7 @@ def box_mesh(lo, hi):
 
 
 DEFAULT = {"name": "toy", "nx": 16, "ny": 8, "nz": 3, "duration": 0.04, "speed": 0.5, "seed": 0,
-           "dt_fraction": 0.3, "tools": 1}
+           "dt_fraction": 0.3, "tools": 1, "bonds": 0}
 
 
 class HookedSolver(wd.Solver):
@@ -38,16 +39,20 @@ class HookedSolver(wd.Solver):
 
     def __init__(self, model, record=None, interrupt_at=None, signum=signal.SIGINT):
         super().__init__(model)
-        self.record = record
-        self.interrupt_at = interrupt_at
-        self.signum = int(signum)
+        # in a dict: checkpoints restore the solver's scalars, not its containers
+        self.hooks = {"record": record, "interrupt_at": interrupt_at, "signum": int(signum)}
 
     def step(self, state, dt):
         super().step(state, dt)
-        if self.record is not None:
-            self.record[state.step_count] = snapshot(self.model, state)
-        if self.interrupt_at is not None and state.step_count == self.interrupt_at:
-            os.kill(os.getpid(), self.signum)
+        h = self.hooks
+        bonds = getattr(state, "bond_broken", None)
+        if bonds is not None:  # a stand-in for bond breakage: one more bond breaks every 20 steps
+            flags = bonds.numpy()  # a view on the CPU
+            flags[: min(len(flags), state.step_count // 20)] = 1
+        if h["record"] is not None:
+            h["record"][state.step_count] = snapshot(self.model, state)
+        if h["interrupt_at"] is not None and state.step_count == h["interrupt_at"]:
+            os.kill(os.getpid(), h["signum"])
 
 
 def snapshot(model, state):
@@ -105,6 +110,9 @@ class ToyExperiment:
         self.prepare_calls += 1
         model = self.builder().finalize(device)
         state = model.state()
+        if self.config["bonds"]:  # an engine with bonds: a State array the writers must pick up
+            model.bond_count = int(self.config["bonds"])
+            state.bond_broken = wp.zeros(model.bond_count, dtype=wp.int32, device=model.device)
         solver = HookedSolver(model, self.record, self.interrupt_at, self.signum)
         if self.record is not None:
             self.record[state.step_count] = snapshot(model, state)
@@ -124,6 +132,10 @@ class ToyExperiment:
 
     def describe(self):
         return {"scene": "toy", **self.config}
+
+
+def quiet(_msg):
+    """A ``log`` that says nothing."""
 
 
 def test_toy_experiment_builds_and_steps():

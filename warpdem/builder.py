@@ -22,6 +22,7 @@ from .materials import (
     jkr_separation_overlap,
 )
 from .model import Model, MotionSegment, rayleigh_time_step
+from .shapes import MultiSphereTemplate, quat_from_matrix
 
 Vec3 = Sequence[float]
 
@@ -57,6 +58,9 @@ class ModelBuilder:
         self._material: list[np.ndarray] = []
         self._tag: list[np.ndarray] = []
         self._fixed: list[np.ndarray] = []
+        self._body: list[np.ndarray] = []  # body index per particle, -1 for free spheres
+        self._offset: list[np.ndarray] = []  # component offset in its body's principal frame (m)
+        self._bodies: list[dict] = []
         self._planes: list[tuple[np.ndarray, np.ndarray, int]] = []
         self._meshes: list[dict] = []
 
@@ -116,7 +120,7 @@ class ModelBuilder:
             raise ConfigError("particle positions: must be finite")
         r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
         if n and not (np.all(np.isfinite(r)) and r.min() > 0.0):
-            bad = r[~(np.isfinite(r) & (r > 0))][0]
+            bad = float(r[~(np.isfinite(r) & (r > 0))][0])
             raise ConfigError(f"particle radius = {bad!r} m: must be > 0")
         mat = self.material_index(material)
 
@@ -136,6 +140,8 @@ class ModelBuilder:
         self._material.append(np.full(n, mat, dtype=np.int32))
         self._tag.append(np.broadcast_to(np.asarray(tags, dtype=np.int32), (n,)).copy())
         self._fixed.append(np.full(n, bool(fixed)))
+        self._body.append(np.full(n, -1, dtype=np.int32))
+        self._offset.append(np.zeros((n, 3)))
         return range(first, first + n)
 
     def add_particle(
@@ -153,6 +159,52 @@ class ModelBuilder:
             [_vec3("position", position)], radius, material, [_vec3("velocity", velocity)],
             [_vec3("angular_velocity", angular_velocity)], tag, fixed,
         ).start
+
+    def add_bodies(
+        self,
+        template: MultiSphereTemplate,
+        positions: np.ndarray,
+        material: str | int,
+        rotations: np.ndarray | None = None,
+        velocities: np.ndarray | None = None,
+        angular_velocities: np.ndarray | None = None,
+        tags: int | np.ndarray = 0,
+    ) -> range:
+        """Add rigid multi-sphere bodies: the template's centre of mass at ``positions`` (m,
+        (n, 3)), rotated by ``rotations`` (quaternions x, y, z, w, template frame to world),
+        moving with ``velocities`` (m/s) and ``angular_velocities`` (rad/s). Their component
+        spheres are appended to the particles (tags per body). Returns the body indices."""
+        mat = self.material_index(material)
+        props = template.mass_properties(self.materials[mat].density)
+        x = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        n = len(x)
+        if not np.all(np.isfinite(x)):
+            raise ConfigError(f"body positions of '{template.name}': must be finite")
+        rot = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if rotations is None else np.asarray(rotations, float).reshape(n, 4)
+        v = np.zeros((n, 3)) if velocities is None else np.broadcast_to(np.asarray(velocities, float), (n, 3))
+        w = np.zeros((n, 3)) if angular_velocities is None else np.broadcast_to(np.asarray(angular_velocities, float), (n, 3))
+        tag = np.broadcast_to(np.asarray(tags, dtype=np.int32), (n,))
+        from scipy.spatial.transform import Rotation
+
+        principal = Rotation.from_quat(quat_from_matrix(props.principal_axes))
+        first = len(self._bodies)
+        k = len(template.radii)
+        for b in range(n):
+            user = Rotation.from_quat(rot[b] / np.linalg.norm(rot[b]))
+            body_rot = user * principal  # principal frame -> world
+            world_offsets = body_rot.apply(props.principal_offsets)
+            self.add_particles(x[b] + world_offsets, template.radii, mat, velocities=v[b] + np.cross(w[b], world_offsets),
+                               angular_velocities=w[b], tags=tag[b])
+            self._body[-1][:] = first + b
+            self._offset[-1][:] = props.principal_offsets
+            R = body_rot.as_matrix()
+            inertia_world = R @ np.diag(props.principal_moments) @ R.T
+            self._bodies.append(dict(
+                template=template.name, q=x[b], rot=body_rot.as_quat(), qd=v[b], omega=w[b],
+                angular_momentum=inertia_world @ w[b],
+                mass=props.mass, moments=props.principal_moments, components=k,
+            ))
+        return range(first, first + n)
 
     @property
     def particle_count(self) -> int:
@@ -254,6 +306,11 @@ class ModelBuilder:
         density = np.array([self.materials[k].density for k in mat])
         mass = 4.0 / 3.0 * math.pi * radius**3 * density
         inertia = 0.4 * mass * radius**2
+        body = np.concatenate(self._body)
+        if self._bodies:  # components contact with their body's mass and smallest inertia
+            comp = body >= 0
+            mass[comp] = np.array([d["mass"] for d in self._bodies])[body[comp]]
+            inertia[comp] = np.array([d["moments"].min() for d in self._bodies])[body[comp]]
         inv_mass = np.where(fixed, 0.0, 1.0 / mass)
         inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
 
@@ -267,6 +324,23 @@ class ModelBuilder:
         m.particle_inv_inertia = wp.array(inv_inertia, dtype=float, device=dev)
         m.particle_material = wp.array(mat, dtype=wp.int32, device=dev)
         m.particle_tag = wp.array(np.concatenate(self._tag), dtype=wp.int32, device=dev)
+        m.particle_body = wp.array(body, dtype=wp.int32, device=dev)
+        m.particle_offset = wp.array(np.concatenate(self._offset), dtype=wp.vec3, device=dev)
+        nb = len(self._bodies)
+        m.body_count = nb
+        m.body_templates = sorted({d["template"] for d in self._bodies})
+        first = np.searchsorted(body, np.arange(nb)) if nb else np.zeros(0, int)
+        m.body_first = wp.array(first.astype(np.int32), dtype=wp.int32, device=dev)
+        m.body_components = wp.array(np.array([d["components"] for d in self._bodies], dtype=np.int32), dtype=wp.int32,
+                                      device=dev)
+        m.body_mass = wp.array(np.array([d["mass"] for d in self._bodies], dtype=np.float32), dtype=float, device=dev)
+        m.body_inv_mass = wp.array(np.array([1.0 / d["mass"] for d in self._bodies], dtype=np.float32), dtype=float,
+                                   device=dev)
+        m.body_inertia = wp.array(np.array([d["moments"] for d in self._bodies]).reshape(-1, 3), dtype=wp.vec3, device=dev)
+        m.body_inv_inertia = wp.array(np.array([1.0 / d["moments"] for d in self._bodies]).reshape(-1, 3), dtype=wp.vec3,
+                                      device=dev)
+        m.initial_body = {key: np.array([d[key] for d in self._bodies]).reshape(nb, width).astype(np.float32)
+                          for key, width in (("q", 3), ("rot", 4), ("qd", 3), ("angular_momentum", 3), ("omega", 3))}
         m.max_radius = float(radius.max())
         m.min_radius = float(radius.min())
 

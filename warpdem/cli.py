@@ -26,6 +26,8 @@ def _quiet_warp():
     import warp as wp
 
     wp.config.quiet = True
+    if hasattr(wp, "LOG_WARNING") and hasattr(wp.config, "log_level"):  # Warp >= 1.1x: module-load lines
+        wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
     return wp
 
 
@@ -91,90 +93,20 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    """The default scene through the same runner as ``run``."""
+    """``run`` on the default scene (``scenes/demo_hoe.toml``), into out/demo by default."""
     _quiet_warp()
     try:
         from warpdem.scenes import DEFAULT_SCENE
     except ImportError:
         DEFAULT_SCENE = None
-    if DEFAULT_SCENE is not None and Path(DEFAULT_SCENE).is_file():
-        args.scene = str(DEFAULT_SCENE)
-        if args.out is None:
-            args.out = "out/demo"
-        return _run(args)
-    # Until the scene-file loader lands: the built-in demo scene (scenes/demo.py).
-    from warpdem.run import check_device, run_experiment
+    if DEFAULT_SCENE is None or not Path(DEFAULT_SCENE).is_file():
+        from warpdem.errors import ConfigError
 
-    check_device(args.device)
-    _report(run_experiment(BuiltinDemo(), args.out or "out/demo", **_run_options(args)))
-    return 0
-
-
-class BuiltinDemo:
-    """The ``Experiment`` interface around :mod:`warpdem.scenes.demo` (the hoe pass of
-    ``make demo`` before scene files): ``prepare`` settles the bed for ``settle_time``, the run
-    is the opener's entry and travel."""
-
-    factory = "warpdem.cli:BuiltinDemo.from_config"
-    name = "demo_hoe"
-    tool_names = ["hoe"]
-
-    def __init__(self, config: dict | None = None) -> None:
-        from dataclasses import asdict
-
-        import warpdem as wd
-        from warpdem.scenes.demo import DemoScene
-
-        self.scene = DemoScene(**(config or {}))
-        self.config = asdict(self.scene)
-        s = self.scene
-        # the demo's dt: 0.3 of the soil's Rayleigh step at the smallest radius
-        self.dt = 0.3 * wd.rayleigh_time_step(s.radius_min, 2550.0, 1.0e6, 0.38)
-        self.settle_steps = int(round(s.settle_time / self.dt))
-        self.duration = s.end_time - self.settle_steps * self.dt
-        self._surface_z = s.bed_depth
-
-    @classmethod
-    def from_config(cls, config: dict) -> "BuiltinDemo":
-        return cls(config)
-
-    def prepare(self, device: str = "cpu", cache_dir=None, log=None):
-        import numpy as np
-
-        import warpdem as wd
-        from warpdem.scenes.demo import build
-
-        model = build(self.scene).finalize(device)
-        state, solver = model.state(), wd.Solver(model)
-        if log:
-            log(f"demo: settling the bed ({self.settle_steps} steps)")
-        for _ in range(self.settle_steps):
-            solver.step(state, self.dt)
-        q = np.array(state.particle_q.numpy(), copy=True)
-        r = np.array(model.particle_radius.numpy(), copy=True)
-        self._surface_z = float(np.quantile(q[:, 2] + r, 0.98))
-        return model, state, solver
-
-    def analysis_parameters(self) -> dict:
-        import numpy as np
-
-        s = self.scene
-        x_full_depth = 0.06 + s.speed * s.entry_time
-        x_end = 0.06 + s.speed * (s.end_time - s.settle_time)
-        return {
-            "y_edges": np.linspace(0.0, s.bin_width, 25),
-            "x_range": (x_full_depth + 0.01, x_end - 0.02),
-            "surface_z": self._surface_z,
-            "opener_width": s.opener_width,
-            "y_center": 0.5 * s.bin_width,
-            "cell_width": 4.0 * s.radius_max,
-            "force_window": (s.settle_time + s.entry_time + 0.05, s.end_time - 0.01),
-        }
-
-    def describe(self) -> dict:
-        from warpdem.scenes.demo import describe
-
-        return describe(self.scene)
+        raise ConfigError(f"the default scene {DEFAULT_SCENE!r} is missing (it ships with the source checkout)")
+    args.scene = str(DEFAULT_SCENE)
+    if args.out is None:
+        args.out = "out/demo"
+    return _run(args)
 
 
 def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> None:

@@ -55,6 +55,8 @@ class Model:
         self.max_radius = 0.0
         self.min_radius = 0.0
         self.max_tension_range = 0.0  # m: how far beyond touching a cohesive contact can reach
+        self.body_count = 0
+        self.body_templates: list[str] = []
 
     @property
     def boundary_count(self) -> int:
@@ -94,6 +96,8 @@ class Model:
                 if a <= b
             ],
             "particle_count": self.particle_count,
+            "multi_sphere_bodies": self.body_count,
+            "multi_sphere_templates": self.body_templates,
             "plane_count": self.plane_count,
             "mesh_count": self.mesh_count,
             "rayleigh_time_step_s": self.rayleigh_time_step,
@@ -109,7 +113,10 @@ class State:
     ``contact_history``, boundary contact slots (``wall_id``, ``wall_history``), and
     ``reference_q``, the positions at the last list build. Bonds: per-particle slots
     (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots) and
-    ``bond_broken_count`` (bonds broken so far, on the device). Boundaries: pose and velocity of each
+    ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere bodies:
+    ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd`` (m/s),
+    ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived), ``body_f``,
+    ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose and velocity of each
     mesh at ``time``, and the force (N) and torque (N m, about the boundary's origin) the particles
     exert on each boundary during the last step (``boundary_force``, ``boundary_torque``).
     """
@@ -146,6 +153,16 @@ class State:
         self.bond_partner = wp.zeros(0, dtype=wp.int32, device=dev)
         self.bond_state = wp.zeros(0, dtype=BondState, device=dev)
         self.bond_broken_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        # rigid multi-sphere bodies (their component spheres are particles above)
+        nb = model.body_count
+        init = model.initial_body
+        self.body_q = wp.array(init["q"], dtype=wp.vec3, device=dev)
+        self.body_rot = wp.array(init["rot"], dtype=wp.quat, device=dev)
+        self.body_qd = wp.array(init["qd"], dtype=wp.vec3, device=dev)
+        self.body_angular_momentum = wp.array(init["angular_momentum"], dtype=wp.vec3, device=dev)
+        self.body_omega = wp.array(init["omega"], dtype=wp.vec3, device=dev)
+        self.body_f = wp.zeros(nb, dtype=wp.vec3, device=dev)
+        self.body_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
 
     @property
     def bond_total(self) -> int:

@@ -211,6 +211,14 @@ def _default_steps(dt: float, interval: float) -> int:
     return max(1, int(round(interval / dt)))
 
 
+def _record_interval(experiment: Any) -> float:
+    """The scene's ``run.record_interval_s`` when it has one, else 1 ms."""
+    cfg = getattr(experiment, "config", None)
+    run = cfg.get("run") if isinstance(cfg, dict) else None
+    v = run.get("record_interval_s") if isinstance(run, dict) else None
+    return float(v) if isinstance(v, (int, float)) and v > 0 else 1e-3
+
+
 def _step_count(duration: float, dt: float) -> int:
     n = duration / dt
     return max(1, int(round(n)) if abs(n - round(n)) < 1e-6 else int(math.ceil(n)))
@@ -637,7 +645,7 @@ class _Run:
         self.h5.write_final(self.pass_step, st.time, {
             "position": after, "velocity": _host(st.particle_qd), "angular_velocity": _host(st.particle_omega)})
         before = self.h5.frame0_position()
-        t, f, q = block_means(*self.h5.step_series(), self.force_average)
+        t, f, q = block_means(*self.h5.step_series(), self.force_average, self.dt)
         self.h5.write_means(t, f, q, self.force_average)
         files["forces_csv"] = write_forces_csv(self._path("forces_csv"), self.mesh_names, t, f, q)
 
@@ -687,13 +695,19 @@ class _Run:
             broken, total = _bond_counts(self.model, self.state)
             params.setdefault("broken_bonds", broken)
             params.setdefault("total_bonds", total)
+        window = params.get("force_window")
+        if window is not None and len(t):
+            # the last sample ends up to one block before the end of the pass: keep the window
+            # inside the series (the statistics are over the samples inside it anyway)
+            w0, w1 = max(float(window[0]), float(t[0])), min(float(window[1]), float(t[-1]))
+            if w1 > w0:
+                window = params["force_window"] = (w0, w1)
         error = None
         metrics: dict = {}
         try:
             metrics = compute_all(before, radii, after, radii, **params)
         except (ValueError, TypeError) as exc:
             error = f"compute_all: {exc}"
-        window = params.get("force_window")
         if window is not None and len(t):
             for j, name in enumerate(self.mesh_names):
                 if j == i:
@@ -804,7 +818,7 @@ def run_experiment(
         "device": device,
         "frame_stride": int(frame_stride or _default_steps(dt, 0.01)),
         "checkpoint_every": int(max(1, math.ceil(total / 10)) if checkpoint_every is None else checkpoint_every),
-        "force_average": int(force_average or _default_steps(dt, 1e-3)),
+        "force_average": int(force_average or _default_steps(dt, _record_interval(experiment))),
         "usd": bool(usd),
         "usd_color": usd_color,
         "keep_checkpoints": int(keep_checkpoints),

@@ -8,6 +8,7 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError, SimulationError, check_range
+from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
 from .kernels.broadphase import build_neighbor_list
 from .kernels.contact import compute_contact_forces
@@ -96,7 +97,8 @@ class Solver:
             history = wp.empty(n * k_new, dtype=ContactHistory, device=dev)
             wp.launch(
                 build_neighbor_list, dim=n, device=dev,
-                inputs=[self.grid.id, state.particle_q, model.particle_radius, self.grid_cell, self.skin, k_new,
+                inputs=[self.grid.id, state.particle_q, model.particle_radius, model.particle_body, self.grid_cell,
+                        self.skin, k_new,
                         state.neighbor_count, state.neighbor, state.contact_history, k_old],
                 outputs=[count, neighbor, history],
             )
@@ -137,6 +139,22 @@ class Solver:
         state.max_bonds, state.bond_count, state.bond_partner, state.bond_state = k, count, partner, bonds
         state.bond_broken_count.zero_()
         return state.bond_total
+
+    def _integrate_bodies(self, state: State, dt: float) -> None:
+        model = self.model
+        dev = model.device
+        wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,
+                  inputs=[model.body_first, model.body_components, state.body_q, state.particle_q,
+                          state.particle_f, state.particle_torque],
+                  outputs=[state.body_f, state.body_torque])
+        wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
+                  inputs=[model.body_inv_mass, model.body_inv_inertia, model.gravity, dt, state.body_f,
+                          state.body_torque],
+                  outputs=[state.body_q, state.body_rot, state.body_qd, state.body_angular_momentum, state.body_omega])
+        wp.launch(body_kernels.place_components, dim=model.particle_count, device=dev,
+                  inputs=[model.particle_body, model.particle_offset, state.body_q, state.body_rot, state.body_qd,
+                          state.body_omega],
+                  outputs=[state.particle_q, state.particle_qd, state.particle_omega])
 
     def step(self, state: State, dt: float) -> None:
         """Advance ``state`` by ``dt`` (s) in place."""
@@ -186,10 +204,12 @@ class Solver:
 
         wp.launch(
             integrate_particles, dim=n, device=dev,
-            inputs=[model.particle_inv_mass, model.particle_inv_inertia, model.gravity, dt,
+            inputs=[model.particle_body, model.particle_inv_mass, model.particle_inv_inertia, model.gravity, dt,
                     state.particle_f, state.particle_torque],
             outputs=[state.particle_q, state.particle_qd, state.particle_omega],
         )
+        if model.body_count:
+            self._integrate_bodies(state, dt)
         state.time += dt
         state.step_count += 1
         t0 = self._tick("integration", t0)

@@ -13,7 +13,7 @@ Layout (SI units; ``S`` steps, ``F`` frames, ``N`` particles, ``M`` tool meshes)
                                   computed from the positions at that time
       step_force    (S, M, 3) f4  force the soil exerts on each mesh, every step (N)
       step_torque   (S, M, 3) f4  torque about each mesh's origin, every step (N m)
-      time          (T,)      f8  mean of step_time over each block of force_average_steps steps
+      time          (T,)      f8  end of each block of force_average_steps steps (s)
       force         (T, M, 3) f8  mean force over the block (N)   -- what forces.csv holds
       torque        (T, M, 3) f8  mean torque over the block (N m)
       mesh{i}/vertices, mesh{i}/indices   tool geometry in the mesh's own frame (attr name)
@@ -250,14 +250,16 @@ class ResultsFile:
         self._f = None
 
 
-def block_means(time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int):
-    """Means over consecutive blocks of ``steps`` steps (a last incomplete block is dropped).
-    Forces fluctuate strongly step to step; the mean over a block is what a load cell with
-    that bandwidth would read."""
+def block_means(time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int, dt: float):
+    """Means over consecutive blocks of ``steps`` steps (a last incomplete block is dropped),
+    stamped with the time at the end of each block (the state's time after its last step, as
+    :class:`warpdem.scenes.PassRecord` does). ``time`` holds the start of each step, ``dt`` (s)
+    its length. Forces fluctuate strongly step to step; the mean over a block is what a load
+    cell of that bandwidth would read."""
     k = len(time) // steps
     n = k * steps
     m = force.shape[1]
-    t = np.asarray(time[:n], dtype=np.float64).reshape(k, steps).mean(axis=1)
+    t = np.asarray(time[:n], dtype=np.float64).reshape(k, steps)[:, -1] + dt
     f = np.asarray(force[:n], dtype=np.float64).reshape(k, steps, m, 3).mean(axis=1)
     q = np.asarray(torque[:n], dtype=np.float64).reshape(k, steps, m, 3).mean(axis=1)
     return t, f, q

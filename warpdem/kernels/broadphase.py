@@ -16,6 +16,7 @@ def build_neighbor_list(
     grid: wp.uint64,
     particle_q: wp.array(dtype=wp.vec3),
     particle_radius: wp.array(dtype=float),
+    particle_body: wp.array(dtype=wp.int32),
     query_radius: float,
     skin: float,
     max_neighbors: int,
@@ -27,7 +28,8 @@ def build_neighbor_list(
     new_neighbor: wp.array(dtype=wp.int32),
     new_history: wp.array(dtype=ContactHistory),
 ):
-    """List every j with |x_i - x_j| < R_i + R_j + skin; copy i-j history from the old list.
+    """List every j with |x_i - x_j| < R_i + R_j + skin (never two components of one body);
+    copy i-j history from the old list.
 
     ``new_count[i]`` is the true neighbour count even when it exceeds ``max_neighbors``, so the
     caller can detect overflow, enlarge the slots and build again.
@@ -35,12 +37,13 @@ def build_neighbor_list(
     i = wp.tid()
     x_i = particle_q[i]
     r_i = particle_radius[i]
+    body_i = particle_body[i]
     n_old = wp.min(old_count[i], old_max_neighbors)
     count = int(0)
     query = wp.hash_grid_query(grid, x_i, query_radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        if j != i:
+        if j != i and (body_i < 0 or particle_body[j] != body_i):
             cutoff = r_i + particle_radius[j] + skin
             if wp.length_sq(x_i - particle_q[j]) < cutoff * cutoff:
                 if count < max_neighbors:

@@ -198,8 +198,9 @@ def jkr_contact_radius(overlap: float, radius_eff: float, youngs_eff: float, sur
     x = 1.0 + wp.pow(wp.max(3.0 * (target + 1.0), 0.0), 0.25)
     for _ in range(12):
         g = (x * x * x * x - 4.0 * x) / 3.0 - target
-        x = x - g / ((4.0 * x * x * x - 4.0) / 3.0)
-        x = wp.max(x, 1.0)
+        if wp.abs(g) < 1.0e-6 * (wp.abs(target) + 1.0):
+            break
+        x = wp.max(x - g / ((4.0 * x * x * x - 4.0) / 3.0), 1.0)
     return a_c * x * x
 
 

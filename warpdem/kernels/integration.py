@@ -4,6 +4,7 @@ import warp as wp
 
 @wp.kernel
 def integrate_particles(
+    particle_body: wp.array(dtype=wp.int32),
     particle_inv_mass: wp.array(dtype=float),
     particle_inv_inertia: wp.array(dtype=float),
     gravity: wp.vec3,
@@ -16,8 +17,11 @@ def integrate_particles(
 ):
     """Symplectic (semi-implicit) Euler: v += a dt, then x += v dt; spheres spin freely.
 
-    Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces."""
+    Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces.
+    Components of multi-sphere bodies are moved with their body instead."""
     i = wp.tid()
+    if particle_body[i] >= 0:
+        return
     inv_m = particle_inv_mass[i]
     if inv_m == 0.0:
         particle_q[i] = particle_q[i] + particle_qd[i] * dt

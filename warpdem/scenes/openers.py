@@ -47,7 +47,11 @@ from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
-import trimesh
+
+try:
+    import trimesh
+except ImportError:  # e.g. the GPU machines: the parametric openers build without trimesh
+    from . import _mesh as trimesh  # type: ignore[no-redef]
 
 from ..errors import ConfigError
 

@@ -262,7 +262,7 @@ class Bonding:
     seed 000 Table 1). Accepted by the schema; ``enabled = true`` needs issue 3."""
 
     enabled: bool = setting(False)
-    bond_radius_ratio: float | None = setting(None, low=0.0, low_open=True, doc="bond disc radius / particle radius")
+    bond_radius_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="bonded disc radius")
     contact_radius_ratio: float | None = setting(None, low=1.0, doc="pairs closer than this x (R_i + R_j) bond")
     normal_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
     shear_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)

@@ -1,0 +1,96 @@
+"""Checkpoints: generic capture of State and Solver, byte-exact restore, atomic writes, rotation."""
+import numpy as np
+import pytest
+import warp as wp
+
+from test_io_toy import ToyExperiment
+from warpdem.io import checkpoint as ck
+from warpdem.kernels.contact_laws import ContactHistory
+
+
+def _stepped(steps=60):
+    model, state, solver = ToyExperiment(nx=6, ny=4, nz=2).prepare("cpu")
+    dt = ToyExperiment().dt
+    for _ in range(steps):
+        solver.step(state, dt)
+    return model, state, solver, dt
+
+
+def _same(a, b):
+    """Equal content, field by field for struct arrays (padding bytes are not data)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.names:
+        return a.shape == b.shape and all(_same(a[n], b[n]) for n in a.dtype.names)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_every_state_array_and_scalar_round_trips_and_the_run_continues_bit_identically(tmp_path):
+    model, state, solver, dt = _stepped()
+    path = ck.write_checkpoint(tmp_path, 60, state, solver, extra={"note": "x"})
+    fresh_state, fresh_solver = model.state(), type(solver)(model)
+    ckpt = ck.read_checkpoint(path)
+    assert ckpt.step == 60 and ckpt.extra == {"note": "x"}
+    ck.restore_checkpoint(ckpt, fresh_state, fresh_solver)
+    for name, value in vars(state).items():
+        if isinstance(value, wp.array):
+            assert _same(value.numpy(), getattr(fresh_state, name).numpy()), name
+        elif isinstance(value, (bool, int, float)):
+            assert getattr(fresh_state, name) == value and type(getattr(fresh_state, name)) is type(value), name
+    assert state.contact_history.numpy().dtype.names  # an array of Warp structs was among them
+    assert fresh_state.neighbor_list_valid == state.neighbor_list_valid
+    assert fresh_solver.rebuild_count == solver.rebuild_count
+    assert fresh_solver._dt_checked == solver._dt_checked
+    for _ in range(40):
+        solver.step(state, dt)
+        fresh_solver.step(fresh_state, dt)
+    for name in ("particle_q", "particle_qd", "particle_omega", "boundary_force"):
+        assert getattr(state, name).numpy().tobytes() == getattr(fresh_state, name).numpy().tobytes(), name
+
+
+def test_arrays_added_to_the_state_later_are_picked_up(tmp_path):
+    model, state, solver, _ = _stepped(5)
+    rng = np.random.default_rng(1)
+    hist = np.zeros(7, dtype=ContactHistory.numpy_dtype())
+    hist["active"] = rng.integers(0, 2, 7)
+    hist["tangential_displacement"] = rng.normal(size=(7, 3))
+    state.bond_history = wp.array(hist, dtype=ContactHistory, device="cpu")
+    state.body_q = wp.array(rng.normal(size=(3, 7)).astype(np.float32), dtype=wp.transform, device="cpu")
+    state.bond_count_broken = 4
+    ck.write_checkpoint(tmp_path, 5, state, solver)
+    fresh = model.state()
+    fresh.bond_history = wp.zeros(7, dtype=ContactHistory, device="cpu")
+    fresh.body_q = wp.zeros(3, dtype=wp.transform, device="cpu")
+    ck.restore_checkpoint(ck.latest_checkpoint(tmp_path), fresh)
+    assert _same(fresh.bond_history.numpy(), hist)
+    assert _same(fresh.body_q.numpy(), state.body_q.numpy())
+    assert fresh.bond_count_broken == 4
+    # a State of an engine without those arrays cannot take this checkpoint
+    with pytest.raises(ck.CheckpointError, match="bond_history"):
+        ck.restore_checkpoint(ck.latest_checkpoint(tmp_path), model.state())
+
+
+def test_keeps_the_newest_two_and_skips_temporary_and_damaged_files(tmp_path):
+    model, state, solver, _ = _stepped(2)
+    for step in (10, 20, 30, 40):
+        ck.write_checkpoint(tmp_path, step, state, solver)
+    assert [p.name for p in ck.list_checkpoints(tmp_path)] == ["step_000000000030.npz", "step_000000000040.npz"]
+    (tmp_path / ".step_000000000050.npz.123.tmp").write_bytes(b"half a checkpoint")  # killed mid-write
+    assert ck.latest_checkpoint(tmp_path).step == 40
+    ck.checkpoint_path(tmp_path, 40).write_bytes(b"garbage")  # damaged newest: fall back
+    assert ck.latest_checkpoint(tmp_path).step == 30
+
+
+def test_a_write_that_fails_leaves_the_previous_checkpoint_intact(tmp_path, monkeypatch):
+    model, state, solver, _ = _stepped(2)
+    ck.write_checkpoint(tmp_path, 10, state, solver)
+
+    def boom(f, **arrays):
+        f.write(b"PK partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ck.np, "savez", boom)
+    with pytest.raises(OSError):
+        ck.write_checkpoint(tmp_path, 20, state, solver)
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.iterdir()] == ["step_000000000010.npz"]  # no temp file left
+    assert ck.latest_checkpoint(tmp_path).step == 10

@@ -1,0 +1,101 @@
+"""Rigid multi-sphere bodies: component forces summed to the body, body integration, and the
+component spheres placed back on the moved body.
+
+A body's components are contiguous particles; the contact loop treats them as spheres (pairs of
+one body are never listed). Rotation uses the angular momentum L (world frame) as the state
+variable: a torque kick L += T dt, then the free rotation by the symplectic splitting of
+Dullweber, Leimkuhler & McLachlan (1997) -- rotations about the principal axes x, y, z, y, x by
+the angles (L_body,k / I_k) h with h = dt/2, dt/2, dt, dt/2, dt/2 -- which keeps L exactly and the
+kinetic energy of a free tumbling body bounded without drift.
+"""
+import warp as wp
+
+
+@wp.kernel
+def accumulate_body_wrench(
+    body_first: wp.array(dtype=wp.int32),
+    body_components: wp.array(dtype=wp.int32),
+    body_q: wp.array(dtype=wp.vec3),
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_f: wp.array(dtype=wp.vec3),
+    particle_torque: wp.array(dtype=wp.vec3),
+    body_f: wp.array(dtype=wp.vec3),
+    body_torque: wp.array(dtype=wp.vec3),
+):
+    """Force (N) and torque about the centre of mass (N m) of each body from its components."""
+    b = wp.tid()
+    x = body_q[b]
+    f = wp.vec3(0.0)
+    t = wp.vec3(0.0)
+    first = body_first[b]
+    for k in range(body_components[b]):
+        c = first + k
+        fc = particle_f[c]
+        f = f + fc
+        t = t + wp.cross(particle_q[c] - x, fc) + particle_torque[c]
+    body_f[b] = f
+    body_torque[b] = t
+
+
+@wp.func
+def rotate_about_body_axis(q: wp.quat, angular_momentum: wp.vec3, inv_inertia: wp.vec3, axis: int, h: float) -> wp.quat:
+    lb = wp.quat_rotate_inv(q, angular_momentum)
+    e = wp.vec3(0.0)
+    e[axis] = 1.0
+    return wp.normalize(q * wp.quat_from_axis_angle(e, lb[axis] * inv_inertia[axis] * h))
+
+
+@wp.kernel
+def integrate_bodies(
+    body_inv_mass: wp.array(dtype=float),
+    body_inv_inertia: wp.array(dtype=wp.vec3),
+    gravity: wp.vec3,
+    dt: float,
+    body_f: wp.array(dtype=wp.vec3),
+    body_torque: wp.array(dtype=wp.vec3),
+    body_q: wp.array(dtype=wp.vec3),
+    body_rot: wp.array(dtype=wp.quat),
+    body_qd: wp.array(dtype=wp.vec3),
+    body_angular_momentum: wp.array(dtype=wp.vec3),
+    body_omega: wp.array(dtype=wp.vec3),
+):
+    b = wp.tid()
+    v = body_qd[b] + (body_f[b] * body_inv_mass[b] + gravity) * dt
+    body_qd[b] = v
+    body_q[b] = body_q[b] + v * dt
+    L = body_angular_momentum[b] + body_torque[b] * dt
+    inv_i = body_inv_inertia[b]
+    q = body_rot[b]
+    q = rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
+    q = rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
+    q = rotate_about_body_axis(q, L, inv_i, 2, dt)
+    q = rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
+    q = rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
+    body_rot[b] = q
+    body_angular_momentum[b] = L
+    lb = wp.quat_rotate_inv(q, L)
+    body_omega[b] = wp.quat_rotate(q, wp.cw_mul(lb, inv_i))
+
+
+@wp.kernel
+def place_components(
+    particle_body: wp.array(dtype=wp.int32),
+    particle_offset: wp.array(dtype=wp.vec3),
+    body_q: wp.array(dtype=wp.vec3),
+    body_rot: wp.array(dtype=wp.quat),
+    body_qd: wp.array(dtype=wp.vec3),
+    body_omega: wp.array(dtype=wp.vec3),
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_qd: wp.array(dtype=wp.vec3),
+    particle_omega: wp.array(dtype=wp.vec3),
+):
+    """Component spheres follow their body: x = x_b + R p, v = v_b + w x (R p), w = w_b."""
+    i = wp.tid()
+    b = particle_body[i]
+    if b < 0:
+        return
+    r = wp.quat_rotate(body_rot[b], particle_offset[i])
+    w = body_omega[b]
+    particle_q[i] = body_q[b] + r
+    particle_qd[i] = body_qd[b] + wp.cross(w, r)
+    particle_omega[i] = w

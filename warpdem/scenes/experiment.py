@@ -1,0 +1,775 @@
+"""Scene files: a TOML description of one paper experiment -> a validated :class:`Experiment`.
+
+An experiment is a soil bin (:mod:`warpdem.scenes.soil_bin`) plus one or more openers
+(:mod:`warpdem.scenes.openers`) carried by one frame: the openers enter the soil to the working
+depth, then travel along +x at constant speed. :func:`load_scene` reads and validates a file;
+:meth:`Experiment.prepare` settles the bed (or loads it from the cache) and returns a model whose
+tool motion starts at t = 0; :meth:`Experiment.run_pass` runs the pass and records tool forces.
+
+Validation: unknown keys, wrong types and out-of-range values raise
+:class:`~warpdem.errors.ConfigError` naming the file, the dotted key (``layers.1.depth_range_m``,
+spelled as an override), the value and the allowed range. The schema is the dataclasses below
+(and those of :mod:`~warpdem.scenes.soil_bin`); ``scenes/README.md`` lists every key.
+
+Presets, overrides, sweeps
+--------------------------
+* ``[presets.NAME]`` tables hold dotted-key settings (e.g. the reduced ``cpu`` and ``smoke``
+  sizes); ``preset = "NAME"`` (in the file or as an override) applies one.
+* overrides ``"dotted.key=value"`` (value parsed as TOML) are applied after the preset and before
+  validation; a numeric part indexes a list (``openers.1.lateral_offset_m=0.1``).
+* ``[sweep]`` lists values of dotted keys (``mode`` ``one_at_a_time`` around the file's values,
+  or the full ``grid``); :meth:`Experiment.cases` expands it (the paper's factor levels).
+
+Geometry (z up, +x travel): bin floor at z = 0, inside 0..length x 0..width; the nominal bed
+surface is z = bin height (the trim level of the top layer's particle centres), the reference of
+every depth. ``scale`` multiplies the bin's length and width only (depths, particle sizes,
+openers and their offsets are kept); ``particle_scale`` multiplies every particle diameter.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+import math
+import os
+import re
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, check_range
+from ..materials import RESTITUTION_MODELS, Interaction, Material
+from ..model import Model, MotionSegment, State, rayleigh_time_step
+from .schema import REQUIRED, convert, flatten, from_dict, join, parse_override, set_dotted, setting, to_dict
+from .soil_bin import NOT_YET, Bonding, Layer, SettledBed, SettleSettings, SoilBin
+
+__all__ = [
+    "AnalysisSpec",
+    "BinSpec",
+    "Experiment",
+    "InteractionSpec",
+    "MaterialSpec",
+    "OpenerSpec",
+    "OpenerUnitSpec",
+    "PassRecord",
+    "RunSpec",
+    "SceneSpec",
+    "SweepSpec",
+    "Tool",
+    "load_scene",
+    "load_scene_dict",
+]
+
+Log = Callable[[str], None]
+
+SUPPORTED_LAWS = ("hertz_mindlin",)
+"""Contact laws scene files may switch on. The schema also accepts "jkr" (with
+``surface_energy_J_per_m2``) and refuses it until the engine's JKR law (issue 3) is released
+here: add it to this tuple then."""
+
+OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
+ENTRY_MODES = ("inclined", "vertical", "horizontal")
+
+
+# --------------------------------------------------------------------------------------------
+# schema
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class MaterialSpec:
+    """Bulk material: particle (solid) density, Poisson's ratio and one elastic modulus."""
+
+    density_kg_per_m3: float = setting(REQUIRED, unit="kg/m^3", low=0.0, low_open=True)
+    poisson_ratio: float = setting(REQUIRED, low=-1.0, high=0.5, low_open=True, high_open=True)
+    shear_modulus_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+    youngs_modulus_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+
+    def check(self, key: str) -> None:
+        if (self.shear_modulus_Pa is None) == (self.youngs_modulus_Pa is None):
+            raise ConfigError(f"{key}: give exactly one of shear_modulus_Pa and youngs_modulus_Pa")
+
+    def material(self, name: str) -> Material:
+        return Material(name, density=self.density_kg_per_m3, poisson_ratio=self.poisson_ratio,
+                        shear_modulus=self.shear_modulus_Pa, youngs_modulus=self.youngs_modulus_Pa)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InteractionSpec:
+    """One material pair. ``rolling_friction`` is EDEM's rolling friction coefficient -- what the
+    Chinese EDEM papers (seeds 000-002) call the "dynamic friction" coefficient. ``law``:
+    ``hertz_mindlin``; ``jkr`` (with ``surface_energy_J_per_m2``) is accepted by the schema and
+    used once the engine has it (issue 3)."""
+
+    materials: list[str] = setting(REQUIRED, length=2)
+    restitution: float = setting(REQUIRED, low=0.0, high=1.0, low_open=True)
+    static_friction: float = setting(REQUIRED, low=0.0)
+    rolling_friction: float = setting(0.0, low=0.0)
+    law: str = setting("hertz_mindlin", choices=("hertz_mindlin", "jkr"))
+    surface_energy_J_per_m2: float | None = setting(None, unit="J/m^2", low=0.0)
+
+    def check(self, key: str) -> None:
+        if self.law not in SUPPORTED_LAWS:
+            raise ConfigError(f"{join(key, 'law')} = {self.law!r}: {NOT_YET} (JKR cohesion); scenes use "
+                              f"{', '.join(SUPPORTED_LAWS)} for now")
+        if self.law == "jkr" and self.surface_energy_J_per_m2 is None:
+            raise ConfigError(f"{join(key, 'surface_energy_J_per_m2')}: law 'jkr' needs it (J/m^2)")
+        if self.law != "jkr" and self.surface_energy_J_per_m2 is not None:
+            raise ConfigError(f"{join(key, 'surface_energy_J_per_m2')} = {self.surface_energy_J_per_m2!r}: only used "
+                              f"by law 'jkr' (law is {self.law!r})")
+
+    def interaction(self) -> Interaction:
+        # engine parameter names: warpdem.materials.LAW_PARAMETERS
+        params = {} if self.surface_energy_J_per_m2 is None else {"surface_energy": self.surface_energy_J_per_m2}
+        return Interaction(self.restitution, self.static_friction, self.rolling_friction, self.law, params)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BinSpec:
+    """The soil bin at paper size (the scene's ``scale`` multiplies length and width)."""
+
+    length_m: float = setting(REQUIRED, unit="m", low=0.0, high=50.0, low_open=True)
+    width_m: float = setting(REQUIRED, unit="m", low=0.0, high=20.0, low_open=True)
+    height_m: float = setting(REQUIRED, unit="m", low=0.0, high=5.0, low_open=True, doc="settled bed depth")
+    wall_material: str = setting("steel", doc="floor and side walls (planes)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OpenerSpec:
+    """The tool carrier: the opener shape shared by every unit and the motion of them all.
+
+    Motion (``entry``): ``inclined`` -- from ``start_clearance_m`` above the surface the tips move
+    down at ``entry_speed_m_per_s`` while travelling at ``speed_m_per_s``, until at ``depth_m``;
+    ``vertical`` -- straight down first, then travel; ``horizontal`` -- the tips start at working
+    depth at ``start_x_m`` (outside the bin, x < 0, EDEM style) and drive in. The pass ends when
+    the front-most tip is ``stop_before_wall_m`` from the far wall. ``shape`` holds the opener
+    parameters of ``type`` (:mod:`warpdem.scenes.openers`; lengths with ``_m``, angles ``_deg``;
+    ``mesh``: ``path``, ``unit_scale``, ``rotation_deg``, ``translation_m``, tip at the origin
+    after that transform).
+    """
+
+    type: str = setting(REQUIRED, choices=OPENER_TYPES)
+    shape: dict[str, Any] = setting({})
+    material: str = setting("steel")
+    depth_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True, doc="working depth of the tip")
+    speed_m_per_s: float = setting(REQUIRED, unit="m/s", low=0.0, high=20.0, low_open=True)
+    entry: str = setting("inclined", choices=ENTRY_MODES)
+    entry_speed_m_per_s: float = setting(0.2, unit="m/s", low=0.0, high=20.0, low_open=True,
+                                         doc="vertical speed while entering (inclined, vertical)")
+    start_x_m: float = setting(0.05, unit="m", doc="x of the reference tip at t = 0 (from the front wall)")
+    start_clearance_m: float = setting(0.005, unit="m", low=0.0, doc="tip above the surface at t = 0")
+    stop_before_wall_m: float = setting(0.05, unit="m", low=0.0, doc="front-most tip's final gap to the far wall")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OpenerUnitSpec:
+    """One opener on the carrier: a name, its offset from the reference tip (lateral from the
+    bin's centreline, or from the y = 0 wall with ``y_reference = "wall"``; longitudinal,
+    negative = behind) and optional ``type``/``shape`` overrides (``shape`` keys are merged over
+    the carrier's when the type is the same)."""
+
+    name: str = setting(REQUIRED)
+    type: str | None = setting(None, choices=OPENER_TYPES)
+    shape: dict[str, Any] = setting({})
+    lateral_offset_m: float = setting(0.0, unit="m")
+    longitudinal_offset_m: float = setting(0.0, unit="m")
+    y_reference: str = setting("center", choices=("center", "wall"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunSpec:
+    """The tool pass: dt = ``time_step_fraction`` x Rayleigh step unless ``time_step_s`` is
+    given (e.g. seed 000's 5e-5 s); tool forces averaged over ``record_interval_s``."""
+
+    time_step_fraction: float = setting(0.3, low=0.0, high=0.4, low_open=True)
+    time_step_s: float | None = setting(None, unit="s", low=0.0, low_open=True)
+    record_interval_s: float = setting(1e-3, unit="s", low=0.0, low_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeedZoneSpec:
+    """Seed zone of seed 003's layer mixing: |y - y_center| <= half_width_m, depth (below the
+    nominal surface) from ``depth_top_m`` to ``depth_bottom_m``."""
+
+    half_width_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True)
+    depth_top_m: float = setting(REQUIRED, unit="m")
+    depth_bottom_m: float = setting(REQUIRED, unit="m")
+
+    def check(self, key: str) -> None:
+        if not self.depth_bottom_m > self.depth_top_m:
+            raise ConfigError(f"{join(key, 'depth_bottom_m')} = {self.depth_bottom_m!r} m: must exceed depth_top_m = "
+                              f"{self.depth_top_m!r} m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AnalysisSpec:
+    """Inputs of :func:`warpdem.analysis.compute_all` the paper fixes (None: derived)."""
+
+    half_width_m: float | None = setting(None, unit="m", low=0.0, low_open=True,
+                                         doc="profile half-width across the first furrow")
+    bin_width_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="lateral profile bin")
+    cell_width_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="voidage grid cell (003)")
+    row_spacing_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="row spacing d (001 Eq. 2)")
+    seed_zone: SeedZoneSpec | None = setting(None)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSpec:
+    """Factor levels: ``values`` maps dotted keys to lists; ``one_at_a_time`` varies one key at a
+    time around the file's values (plus the base case), ``grid`` runs every combination."""
+
+    values: dict[str, list[Any]] = setting(REQUIRED)
+    mode: str = setting("one_at_a_time", choices=("one_at_a_time", "grid"))
+
+    def check(self, key: str) -> None:
+        if not self.values:
+            raise ConfigError(f"{join(key, 'values')}: give at least one dotted key with a list of values")
+        for k, v in self.values.items():
+            if not v:
+                raise ConfigError(f"{join(key, 'values')}.{k}: must list at least one value")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneSpec:
+    """A whole scene file. ``scale`` (0, 1] multiplies the bin's length and width;
+    ``particle_scale`` multiplies every particle diameter (coarse graining)."""
+
+    name: str = setting(REQUIRED)
+    description: str = setting("")
+    reference: str = setting("", doc="paper and table the scene reproduces")
+    seed: int = setting(0, low=0, high=2**63 - 1, doc="random seed of the particle factory")
+    scale: float = setting(1.0, low=0.0, high=1.0, low_open=True)
+    particle_scale: float = setting(1.0, low=0.25, high=10.0)
+    soil_material: str = setting("soil", doc="material of layers that name none")
+    gravity_m_per_s2: list[float] = setting([0.0, 0.0, -9.81], unit="m/s^2", length=3)
+    restitution_model: str = setting("exact", choices=RESTITUTION_MODELS)
+    bin: BinSpec = setting(REQUIRED)
+    layers: list[Layer] = setting(REQUIRED)
+    materials: dict[str, MaterialSpec] = setting(REQUIRED)
+    interactions: list[InteractionSpec] = setting(REQUIRED)
+    bonding: Bonding = setting(Bonding())
+    settle: SettleSettings = setting(SettleSettings())
+    run: RunSpec = setting(RunSpec())
+    opener: OpenerSpec = setting(REQUIRED)
+    openers: list[OpenerUnitSpec] = setting([])
+    analysis: AnalysisSpec = setting(AnalysisSpec())
+    sweep: SweepSpec | None = setting(None)
+    applied_preset: str = setting("", doc="record: the preset that was applied")
+    case: str = setting("", doc="record: the sweep case")
+
+    def check(self, key: str) -> None:
+        for i, it in enumerate(self.interactions):
+            for j, m in enumerate(it.materials):
+                if m not in self.materials:
+                    raise ConfigError(f"interactions.{i}.materials.{j} = {m!r}: unknown material, defined are "
+                                      f"{sorted(self.materials)}")
+        pairs: dict = {}
+        for i, it in enumerate(self.interactions):
+            p = tuple(sorted(it.materials))
+            if p in pairs:
+                raise ConfigError(f"interactions.{i}.materials = {it.materials!r}: already set by "
+                                  f"interactions.{pairs[p]}")
+            pairs[p] = i
+        for k, m in (("soil_material", self.soil_material), ("bin.wall_material", self.bin.wall_material),
+                     ("opener.material", self.opener.material)):
+            if m not in self.materials:
+                raise ConfigError(f"{k} = {m!r}: unknown material, defined are {sorted(self.materials)}")
+        names = [u.name for u in self.openers]
+        for i, n in enumerate(names):
+            if names.index(n) != i:
+                raise ConfigError(f"openers.{i}.name = {n!r}: already used by openers.{names.index(n)}")
+
+
+# --------------------------------------------------------------------------------------------
+# opener shapes (parameters of warpdem.scenes.openers, keys with units)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeshShapeSpec:
+    """An opener from a mesh file: coordinates x ``unit_scale`` (0.001 for mm), rotated by
+    ``rotation_deg`` (about fixed x, y, z), translated by ``translation_m``; the tip must then be
+    at the origin, travel +x, z up. A relative ``path`` is relative to the scene file."""
+
+    path: str = setting(REQUIRED)
+    unit_scale: float = setting(1.0, low=0.0, low_open=True)
+    rotation_deg: list[float] = setting([0.0, 0.0, 0.0], unit="deg", length=3)
+    translation_m: list[float] = setting([0.0, 0.0, 0.0], unit="m", length=3)
+
+
+def _opener_classes() -> dict[str, type]:
+    from . import openers as op
+
+    return {"hoe": op.HoeOpener, "tine": op.TineOpener, "core_ploughshare": op.CorePloughshareOpener,
+            "sliding_cut": op.SlidingCutOpener}
+
+
+def _shape_keys(cls: type) -> dict[str, tuple[str, type]]:
+    """Config key -> (class field, type): float lengths get ``_m``, ``*_deg`` stay."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        tp = {"float": float, "bool": bool, "int": int}[str(f.type)]
+        name = f.name + "_m" if tp is float and not f.name.endswith("_deg") else f.name
+        out[name] = (f.name, tp)
+    return out
+
+
+def resolve_shape(kind: str, shape: dict, key: str, base_dir: Path | None) -> dict:
+    """Validated, complete shape table of opener ``kind`` (defaults filled, mesh path absolute)."""
+    if kind == "mesh":
+        spec = from_dict(MeshShapeSpec, shape, key)
+        p = Path(spec.path).expanduser()
+        if not p.is_absolute():
+            p = (base_dir or Path.cwd()) / p
+        if not p.is_file():
+            raise ConfigError(f"{join(key, 'path')} = {spec.path!r}: file not found ({p})")
+        return {**to_dict(spec), "path": str(p.resolve())}
+    cls = _opener_classes()[kind]
+    keys = _shape_keys(cls)
+    for k in shape:
+        if k not in keys:
+            raise ConfigError(f"{join(key, k)}: unknown key for a {kind} opener; allowed: {', '.join(keys)}")
+    out = {}
+    for k, (fname, tp) in keys.items():
+        default = next(f.default for f in dataclasses.fields(cls) if f.name == fname)
+        out[k] = convert(shape[k], tp, join(key, k), "m" if k.endswith("_m") else "") if k in shape else default
+    try:
+        cls(**{keys[k][0]: v for k, v in out.items()})
+    except ConfigError as exc:  # "<opener>: <field> = <value> <unit>, must be ..." -> name the dotted key
+        m = re.match(r"^[^:]+: (\w+) = (.*)$", str(exc))
+        names = {fname: k for k, (fname, _) in keys.items()}
+        if m and m.group(1) in names:
+            raise ConfigError(f"{join(key, names[m.group(1)])} = {m.group(2)}") from None
+        raise ConfigError(f"{key}: {exc}") from None
+    return out
+
+
+def opener_mesh(kind: str, shape: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Mesh-frame vertices (m, float32) and flat triangle indices of a resolved shape."""
+    from . import openers as op
+
+    if kind == "mesh":
+        mesh = op.load_opener_mesh(shape["path"], scale=shape["unit_scale"], translation=shape["translation_m"],
+                                   rotation_deg=shape["rotation_deg"])
+    else:
+        cls = _opener_classes()[kind]
+        keys = _shape_keys(cls)
+        mesh = cls(**{keys[k][0]: v for k, v in shape.items()}).mesh()
+    return op.mesh_arrays(mesh)
+
+
+def _extent_below(vertices: np.ndarray, indices: np.ndarray, z_cut: float) -> tuple[float, float]:
+    """x range (m) of the part of a mesh at or below ``z_cut``: vertices below it and the points
+    where triangle edges cross it."""
+    v = np.asarray(vertices, dtype=np.float64)
+    tri = np.asarray(indices).reshape(-1, 3)
+    xs = [v[v[:, 2] <= z_cut, 0]]
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        p, q = v[tri[:, a]], v[tri[:, b]]
+        cross = (p[:, 2] - z_cut) * (q[:, 2] - z_cut) < 0.0
+        t = (z_cut - p[cross, 2]) / (q[cross, 2] - p[cross, 2])
+        xs.append(p[cross, 0] + t * (q[cross, 0] - p[cross, 0]))
+    x = np.concatenate(xs)
+    return float(x.min()), float(x.max())
+
+
+@dataclass
+class Tool:
+    """One placed opener: mesh (mesh frame, tip at the origin), where its tip starts at t = 0
+    (m) and how it moves; ``width_m`` its lateral extent, ``y_m`` its centreline,
+    ``submerged_length_m`` the x extent of the part below the surface at working depth."""
+
+    name: str
+    type: str
+    material: str
+    shape: dict
+    vertices: np.ndarray
+    indices: np.ndarray
+    start: tuple[float, float, float]
+    motion: list[MotionSegment]
+    y_m: float
+    y_extent_m: tuple[float, float]
+    height_m: float
+    submerged_length_m: float
+
+    @property
+    def width_m(self) -> float:
+        return self.y_extent_m[1] - self.y_extent_m[0]
+
+    def describe(self) -> dict:
+        return {"name": self.name, "type": self.type, "material": self.material, "shape": self.shape,
+                "tip_start_m": list(self.start), "y_m": self.y_m, "width_m": self.width_m,
+                "height_m": self.height_m, "submerged_length_m": self.submerged_length_m,
+                "motion": [dataclasses.asdict(s) for s in self.motion]}
+
+
+@dataclass
+class PassRecord:
+    """Tool forces of a pass: ``time`` (s, end of each record interval), ``force`` and
+    ``torque`` (N, N m; shape (samples, tools, 3)), each the mean over the interval of the force
+    the soil exerts on the tool. Draught (N) is -F_x (travel +x)."""
+
+    time: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    tool_names: list[str]
+    wall_time_s: float
+    steps: int
+
+    @property
+    def draught(self) -> np.ndarray:
+        """(samples, tools), N."""
+        return -self.force[:, :, 0]
+
+
+# --------------------------------------------------------------------------------------------
+# the experiment
+# --------------------------------------------------------------------------------------------
+
+
+class Experiment:
+    """A validated scene: soil bin, openers, their motion, time step and analysis inputs.
+
+    Attributes: ``name``, ``config`` (the fully resolved config, JSON-able;
+    ``load_scene_dict(exp.config)`` rebuilds it), ``spec`` (the dataclass tree), ``soil_bin``
+    (:class:`~warpdem.scenes.soil_bin.SoilBin` at the scene's scale), ``tools``
+    (:class:`Tool`), ``tool_names``, ``dt`` (s), ``duration`` (s), ``entry_time`` (s),
+    ``surface_z`` (m), ``bed`` (the :class:`SettledBed` once prepared).
+    """
+
+    def __init__(self, spec: SceneSpec, source: str = "<dict>", base_dir: Path | None = None) -> None:
+        self.spec = spec
+        self.source = source
+        self.name = spec.name
+        s = spec
+        materials = {n: m.material(n) for n, m in s.materials.items()}
+        interactions = {tuple(sorted(it.materials)): it.interaction() for it in s.interactions}
+        layers = [dataclasses.replace(layer, material=layer.material or s.soil_material,
+                                      size=layer.size.scaled(s.particle_scale)) for layer in s.layers]
+        self.soil_bin = SoilBin(
+            length_m=s.bin.length_m * s.scale, width_m=s.bin.width_m * s.scale, height_m=s.bin.height_m,
+            layers=layers, materials=materials, interactions=interactions, wall_material=s.bin.wall_material,
+            settle=s.settle, seed=s.seed, gravity=tuple(s.gravity_m_per_s2), restitution_model=s.restitution_model,
+        )
+        for m in self.soil_bin.used_materials([s.opener.material]):
+            for soil in self.soil_bin.soil_materials:
+                self.soil_bin.interaction(soil, m)  # every pair that can touch must be defined
+        self.surface_z = s.bin.height_m
+        self.d_max = max(layer.size.bounds[1] for layer in layers)
+        self.d_median_top = float(np.mean(min(layers, key=lambda la: la.depth_range_m[0]).size.bounds))
+        self.rayleigh_time_step = min(
+            rayleigh_time_step(0.5 * layer.size.bounds[0], materials[layer.material].density,
+                               materials[layer.material].shear_modulus, materials[layer.material].poisson_ratio)
+            for layer in layers)
+        if s.run.time_step_s is not None:
+            limit = 0.4 * self.rayleigh_time_step
+            check_range("run.time_step_s", s.run.time_step_s, 0.0, limit, low_inclusive=False, unit="s")
+            self.dt = s.run.time_step_s
+        else:
+            self.dt = s.run.time_step_fraction * self.rayleigh_time_step
+        carrier_shape = resolve_shape(s.opener.type, s.opener.shape, "opener.shape", base_dir)
+        self.config = to_dict(s)
+        self.config["opener"]["shape"] = carrier_shape
+        self._plan_tools(carrier_shape, base_dir)
+        self.tool_names = [t.name for t in self.tools]
+        self.bed: SettledBed | None = None
+
+    # -- tools and motion --------------------------------------------------------------------
+    def _plan_tools(self, carrier_shape: dict, base_dir: Path | None) -> None:
+        s, o = self.spec, self.spec.opener
+        length, width, depth = self.soil_bin.length_m, self.soil_bin.width_m, o.depth_m
+        floor_gap = self.d_max
+        if not depth < s.bin.height_m - floor_gap:
+            raise ConfigError(f"opener.depth_m = {depth!r} m: deeper than the bin allows; must be in "
+                              f"(0, {s.bin.height_m - floor_gap:g}) m (bin.height_m = {s.bin.height_m:g} m less one "
+                              f"particle diameter above the floor)")
+        units = s.openers or [OpenerUnitSpec(name=o.type)]
+        self.entry_time = 0.0 if o.entry == "horizontal" else (o.start_clearance_m + depth) / o.entry_speed_m_per_s
+        z_start = self.surface_z - depth if o.entry == "horizontal" else self.surface_z + o.start_clearance_m
+        x_front0 = o.start_x_m + max(u.longitudinal_offset_m for u in units)
+        travel_start = self.entry_time if o.entry == "vertical" else 0.0
+        x_stop = length - o.stop_before_wall_m
+        x_front_at_depth = x_front0 + (0.0 if o.entry == "vertical" else o.speed_m_per_s * self.entry_time)
+        if not x_stop > x_front_at_depth:
+            raise ConfigError(
+                f"opener.stop_before_wall_m = {o.stop_before_wall_m!r} m: the front-most tip reaches working depth "
+                f"at x = {x_front_at_depth:.4g} m and would have to stop at x = {x_stop:.4g} m (bin length "
+                f"{length:.4g} m at scale {s.scale:g}); must be < {length - x_front_at_depth:.4g} m, or lengthen "
+                f"bin.length_m / scale, or lower opener.start_x_m")
+        self.duration = travel_start + (x_stop - x_front0) / o.speed_m_per_s
+        self.travel_start = travel_start
+        motion = {
+            "inclined": [MotionSegment(0.0, (o.speed_m_per_s, 0.0, -o.entry_speed_m_per_s)),
+                         MotionSegment(self.entry_time, (o.speed_m_per_s, 0.0, 0.0))],
+            "vertical": [MotionSegment(0.0, (0.0, 0.0, -o.entry_speed_m_per_s)),
+                         MotionSegment(self.entry_time, (o.speed_m_per_s, 0.0, 0.0))],
+            "horizontal": [MotionSegment(0.0, (o.speed_m_per_s, 0.0, 0.0))],
+        }[o.entry] + [MotionSegment(self.duration)]  # the carrier stops at the end of the pass
+        self.tools: list[Tool] = []
+        for i, u in enumerate(units):
+            ukey = f"openers.{i}" if s.openers else "opener"
+            kind = u.type or o.type
+            if s.openers and (u.shape or u.type):
+                merged = {**(s.opener.shape if kind == o.type else {}), **u.shape}
+                shape = resolve_shape(kind, merged, f"{ukey}.shape", base_dir)
+            else:
+                shape = carrier_shape
+            verts, idx = opener_mesh(kind, shape)
+            y_ref = 0.0 if u.y_reference == "wall" else 0.5 * width
+            y = y_ref + u.lateral_offset_m
+            y_lo, y_hi = float(verts[:, 1].min()), float(verts[:, 1].max())
+            lo_ok, hi_ok = -y_lo - y_ref, width - y_hi - y_ref
+            if not (y + y_lo >= -1e-9 and y + y_hi <= width + 1e-9):
+                raise ConfigError(
+                    f"{ukey}.lateral_offset_m = {u.lateral_offset_m!r} m: the opener ({y_hi - y_lo:.4g} m wide) "
+                    f"would stick out of the bin ({width:.4g} m wide at scale {s.scale:g}); must be in "
+                    f"[{lo_ok:.4g}, {hi_ok:.4g}] m from the {'y = 0 wall' if u.y_reference == 'wall' else 'centreline'}")
+            height = float(verts[:, 2].max())
+            if not height > depth + o.start_clearance_m:
+                raise ConfigError(f"{ukey}.shape: the opener is {height:.4g} m tall, not taller than opener.depth_m + "
+                                  f"opener.start_clearance_m = {depth + o.start_clearance_m:.4g} m")
+            x_lo, x_hi = _extent_below(verts, idx, depth)
+            self.tools.append(Tool(
+                name=u.name, type=kind, material=o.material, shape=shape, vertices=verts, indices=idx,
+                start=(o.start_x_m + u.longitudinal_offset_m, y, z_start), motion=motion, y_m=y,
+                y_extent_m=(y + y_lo, y + y_hi), height_m=height, submerged_length_m=x_hi - x_lo,
+            ))
+        # steady state of the first opener (the analysed one)
+        first = self.tools[0]
+        v = o.speed_m_per_s
+        x0 = first.start[0]
+        t_in = self.entry_time if o.entry != "horizontal" else max(0.0, -x0 / v)  # tip at depth, inside the bin
+        self.steady_start = t_in + (first.submerged_length_m + 2.0 * depth) / v
+        if not self.steady_start < self.duration - 10 * s.run.record_interval_s:
+            raise ConfigError(
+                f"bin.length_m = {s.bin.length_m!r} m: at scale {s.scale:g} the pass ({self.duration:.3g} s) ends before "
+                f"the first opener is steady ({self.steady_start:.3g} s): lengthen the bin, raise scale or lower "
+                f"opener.start_x_m")
+        x_at = lambda t: x0 + v * max(0.0, t - self.travel_start)  # noqa: E731  tip x at time t
+        # soil cut after the steady start, and already left behind the opener's rear at the end
+        self.x_range = (x_at(self.steady_start), x_at(self.duration) - first.submerged_length_m - depth)
+        if not self.x_range[1] > self.x_range[0]:
+            raise ConfigError(f"bin.length_m = {s.bin.length_m!r} m: too short at scale {s.scale:g} for a steady "
+                              f"furrow section behind the first opener")
+
+    # -- build -------------------------------------------------------------------------------
+    def prepare(self, device: str = "cpu", cache_dir: str | os.PathLike | None = None, log: Log | None = None,
+                *, settle: bool = True) -> tuple[Model, State, "Solver"]:
+        """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`), then return
+        the pass model (settled particles at rest, walls, openers with motion from t = 0), a
+        fresh state at t = 0 and a solver. ``settle=False`` skips settling (loose columns; for
+        checking that a scene builds). Deterministic for a given config."""
+        from ..solver import Solver
+
+        log = log or (lambda _m: None)
+        t0 = time.perf_counter()
+        self.bed = self.soil_bin.generate(device, cache_dir=cache_dir, log=log, settle=settle)
+        b = self.soil_bin.builder(self.bed, extra_materials=[self.spec.opener.material])
+        for t in self.tools:
+            b.add_mesh(t.vertices, t.indices, t.material, position=t.start, motion=t.motion, name=t.name)
+        model = b.finalize(device)
+        log(f"{self.name}: {model.particle_count} particles, {len(self.tools)} opener(s), dt {self.dt:.3g} s, "
+            f"{self.steps} steps for {self.duration:.3g} s (prepared in {time.perf_counter() - t0:.1f} s)")
+        return model, model.state(), Solver(model)
+
+    @property
+    def steps(self) -> int:
+        """Steps of the pass."""
+        return int(math.ceil(self.duration / self.dt - 1e-9))
+
+    def run_pass(self, model: Model, state: State, solver: Any, log: Log | None = None,
+                 record_interval_s: float | None = None, end_time: float | None = None) -> PassRecord:
+        """Run the pass to ``end_time`` (default :attr:`duration`), recording the mean tool
+        force and torque over each ``record_interval_s`` (default ``run.record_interval_s``)."""
+        log = log or (lambda _m: None)
+        every = max(1, int(round((record_interval_s or self.spec.run.record_interval_s) / self.dt)))
+        steps = int(math.ceil(((end_time or self.duration) - state.time) / self.dt - 1e-9))
+        times, forces, torques = [], [], []
+        f_sum = np.zeros((model.mesh_count, 3))
+        m_sum = np.zeros((model.mesh_count, 3))
+        t0 = time.perf_counter()
+        for k in range(steps):
+            solver.step(state, self.dt)
+            f_sum += state.mesh_force(model)
+            m_sum += state.mesh_torque(model)
+            if (k + 1) % every == 0:
+                times.append(state.time)
+                forces.append(f_sum / every)
+                torques.append(m_sum / every)
+                f_sum[:] = 0.0
+                m_sum[:] = 0.0
+            if (k + 1) % max(1, steps // 10) == 0:
+                log(f"{self.name}: t = {state.time:.3f} s, step {k + 1}/{steps}, draught "
+                    f"{-forces[-1][0][0] if forces else 0.0:.3g} N")
+        wall = time.perf_counter() - t0
+        shape = (0, model.mesh_count, 3)
+        return PassRecord(time=np.array(times), force=np.array(forces).reshape(-1, *shape[1:]),
+                          torque=np.array(torques).reshape(-1, *shape[1:]), tool_names=list(self.tool_names),
+                          wall_time_s=wall, steps=steps)
+
+    # -- analysis and records ----------------------------------------------------------------
+    def analysis_parameters(self) -> dict:
+        """Keyword arguments of :func:`warpdem.analysis.compute_all` besides the particle arrays,
+        for the first opener's furrow: ``y_edges`` (m), ``x_range`` (m, the finished steady
+        furrow), ``surface_z`` (m, the nominal surface: the trim level of the top layer),
+        ``opener_width``, ``row_spacing`` (if the paper gives one), ``y_center``, ``cell_width``,
+        ``seed_zone`` (if configured), ``force_window`` (s, steady travel)."""
+        from ..analysis import SeedZone
+
+        a, first = self.spec.analysis, self.tools[0]
+        depth = self.spec.opener.depth_m
+        half = a.half_width_m or (0.5 * first.width_m + 2.5 * depth)
+        others = [abs(t.y_m - first.y_m) for t in self.tools[1:] if abs(t.y_m - first.y_m) > 0.5 * first.width_m]
+        if others:  # stop half-way to the next furrow
+            half = min(half, 0.5 * min(others))
+        y_lo = max(first.y_m - half, self.d_max)
+        y_hi = min(first.y_m + half, self.soil_bin.width_m - self.d_max)
+        bw = a.bin_width_m or self.d_median_top
+        n = max(2, int(round((y_hi - y_lo) / bw)))
+        out = {
+            "y_edges": np.linspace(y_lo, y_hi, n + 1),
+            "x_range": tuple(float(x) for x in self.x_range),
+            "surface_z": float(self.surface_z),
+            "opener_width": float(first.width_m),
+            "y_center": float(first.y_m),
+            "cell_width": float(a.cell_width_m or 2.0 * self.d_max),
+            "force_window": (float(self.steady_start), float(self.duration)),
+        }
+        if a.row_spacing_m is not None:
+            out["row_spacing"] = float(a.row_spacing_m)
+        if a.seed_zone is not None:
+            z = a.seed_zone
+            out["seed_zone"] = SeedZone(y_min=first.y_m - z.half_width_m, y_max=first.y_m + z.half_width_m,
+                                        z_min=self.surface_z - z.depth_bottom_m, z_max=self.surface_z - z.depth_top_m,
+                                        x_min=self.x_range[0], x_max=self.x_range[1])
+        return out
+
+    def describe(self) -> dict:
+        """JSON-able record: the resolved config plus what follows from it (and, once prepared,
+        the bed: particle count and achieved bulk density and porosity per layer)."""
+        b = self.soil_bin
+        out = {
+            "scene": self.name,
+            "source": self.source,
+            "config": copy.deepcopy(self.config),
+            "bin_m": {"length": b.length_m, "width": b.width_m, "height": b.height_m},
+            "dt_s": self.dt,
+            "rayleigh_time_step_s": self.rayleigh_time_step,
+            "dt_rayleigh_fraction": self.dt / self.rayleigh_time_step,
+            "duration_s": self.duration,
+            "entry_time_s": self.entry_time,
+            "steps": self.steps,
+            "force_window_s": [self.steady_start, self.duration],
+            "furrow_x_range_m": list(self.x_range),
+            "surface_z_m": self.surface_z,
+            "tools": [t.describe() for t in self.tools],
+            "settling_damping_during_pass": False,
+            "bed_cache_key": b.cache_key(),
+        }
+        if self.bed is not None:
+            out["bed"] = {
+                "particle_count": self.bed.count,
+                "layers": [dataclasses.asdict(r) for r in self.bed.report],
+                "settle": self.bed.info,
+            }
+        return out
+
+    # -- sweeps ------------------------------------------------------------------------------
+    def cases(self) -> list[Experiment]:
+        """The experiments of the ``[sweep]`` (just ``[self]`` without one), each with a
+        ``case`` label and name ``<name>__<label>``; all share this config otherwise."""
+        sw = self.spec.sweep
+        if sw is None:
+            return [self]
+        keys = list(sw.values)
+        if sw.mode == "grid":
+            combos = [list(zip(keys, vals)) for vals in itertools.product(*(sw.values[k] for k in keys))]
+        else:
+            combos = [[]] + [[(k, v)] for k in keys for v in sw.values[k] if v != _get_dotted(self.config, k)]
+        out = []
+        for combo in combos:
+            cfg = copy.deepcopy(self.config)
+            cfg["sweep"] = None
+            for k, v in combo:
+                set_dotted(cfg, k, v)
+            label = "__".join(f"{k.rsplit('.', 1)[-1]}_{v}" for k, v in combo) or "base"
+            label = re.sub(r"[^A-Za-z0-9._-]+", "_", label)
+            cfg["case"] = label
+            cfg["name"] = f"{self.name}__{label}"
+            out.append(_build(cfg, f"{self.source} [sweep case {label}]", None))
+        return out
+
+
+def _get_dotted(config: dict, key: str) -> Any:
+    node: Any = config
+    for part in key.split("."):
+        node = node[int(part)] if isinstance(node, list) else node.get(part) if isinstance(node, dict) else None
+        if node is None:
+            return None
+    return node
+
+
+# --------------------------------------------------------------------------------------------
+# loading
+# --------------------------------------------------------------------------------------------
+
+
+def _build(data: dict, source: str, base_dir: Path | None) -> Experiment:
+    try:
+        return Experiment(from_dict(SceneSpec, data), source, base_dir)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def _resolve(data: dict, source: str, base_dir: Path | None, overrides: Sequence[str]) -> Experiment:
+    data = copy.deepcopy(data)
+    try:
+        parsed = [parse_override(o) for o in overrides]
+        presets = data.pop("presets", {}) or {}
+        preset = data.pop("preset", None)
+        for k, v in parsed:
+            if k == "preset":
+                preset = v
+        if not isinstance(presets, dict) or not all(isinstance(p, dict) for p in presets.values()):
+            raise ConfigError("presets: must be tables of settings ([presets.NAME])")
+        if preset is not None:
+            if preset not in presets:
+                raise ConfigError(f"preset = {preset!r}: must be one of {sorted(presets) or 'none (no [presets])'}")
+            for k, v in flatten(presets[preset]):
+                set_dotted(data, k, v)
+            data["applied_preset"] = preset
+        for k, v in parsed:
+            if k != "preset":
+                set_dotted(data, k, v)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    exp = _build(data, source, base_dir)
+    if exp.spec.sweep is not None:
+        exp.cases()  # every case must validate too: a bad level fails at load, naming its key
+    return exp
+
+
+def load_scene(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Experiment:
+    """Read and validate a scene file (TOML); ``overrides`` are ``"dotted.key=value"`` strings
+    applied (after ``preset``) before validation. Raises :class:`ConfigError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"scene file {str(p)!r}: not found")
+    try:
+        with p.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return _resolve(data, str(p), p.parent, overrides)
+
+
+def load_scene_dict(config: dict, source: str = "<dict>") -> Experiment:
+    """:func:`load_scene` from an already parsed table (e.g. ``exp.config``, to resume)."""
+    if not isinstance(config, dict):
+        raise ConfigError(f"{source}: a scene must be a table, got {type(config).__name__}")
+    return _resolve(config, source, None, ())
