@@ -53,19 +53,19 @@ def test_arrays_added_to_the_state_later_are_picked_up(tmp_path):
     hist = np.zeros(7, dtype=ContactHistory.numpy_dtype())
     hist["active"] = rng.integers(0, 2, 7)
     hist["tangential_displacement"] = rng.normal(size=(7, 3))
-    state.bond_history = wp.array(hist, dtype=ContactHistory, device="cpu")
-    state.body_q = wp.array(rng.normal(size=(3, 7)).astype(np.float32), dtype=wp.transform, device="cpu")
-    state.bond_count_broken = 4
+    state.extra_history = wp.array(hist, dtype=ContactHistory, device="cpu")
+    state.extra_pose = wp.array(rng.normal(size=(3, 7)).astype(np.float32), dtype=wp.transform, device="cpu")
+    state.extra_counter = 4
     ck.write_checkpoint(tmp_path, 5, state, solver)
     fresh = model.state()
-    fresh.bond_history = wp.zeros(7, dtype=ContactHistory, device="cpu")
-    fresh.body_q = wp.zeros(3, dtype=wp.transform, device="cpu")
+    fresh.extra_history = wp.zeros(7, dtype=ContactHistory, device="cpu")
+    fresh.extra_pose = wp.zeros(3, dtype=wp.transform, device="cpu")
     ck.restore_checkpoint(ck.latest_checkpoint(tmp_path), fresh)
-    assert _same(fresh.bond_history.numpy(), hist)
-    assert _same(fresh.body_q.numpy(), state.body_q.numpy())
-    assert fresh.bond_count_broken == 4
+    assert _same(fresh.extra_history.numpy(), hist)
+    assert _same(fresh.extra_pose.numpy(), state.extra_pose.numpy())
+    assert fresh.extra_counter == 4
     # a State of an engine without those arrays cannot take this checkpoint
-    with pytest.raises(ck.CheckpointError, match="bond_history"):
+    with pytest.raises(ck.CheckpointError, match="extra_history"):
         ck.restore_checkpoint(ck.latest_checkpoint(tmp_path), model.state())
 
 

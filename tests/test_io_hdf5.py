@@ -17,7 +17,7 @@ STRIDE, AVG = 25, 4
 @pytest.fixture(scope="module")
 def toy_run(tmp_path_factory):
     record = {}
-    exp = ToyExperiment(record=record, tools=2, bonds=12)
+    exp = ToyExperiment(record=record, tools=2, bonds=True)
     result = run_experiment(exp, tmp_path_factory.mktemp("h5") / "run", frame_stride=STRIDE, force_average=AVG,
                             checkpoint_every=100, progress=False, log=quiet)
     return exp, record, result
@@ -89,11 +89,15 @@ def test_frames_are_chunked_compressed_and_equal_the_solver_state(toy_run):
 
 def test_bond_breakage_counts_per_frame(toy_run):
     exp, _, result = toy_run
+    model, state, solver = exp.prepare("cpu")
     with h5py.File(result.files["hdf5"], "r") as f:
         d = f["frames/bonds_broken"]
-        assert d.attrs["bonds_total"] == 12
-        np.testing.assert_array_equal(d[()], np.minimum(f["frames/step"][()] // 20, 12))
-    assert result.metrics["broken_bond_fraction"] == 1.0  # all 12 broken by step 240
+        assert d.attrs["bonds_total"] == state.bond_total > 0
+        broken = d[()]
+        assert broken[0] == 0 and broken[-1] > 0 and np.all(np.diff(broken) >= 0)  # the tool breaks bonds
+    assert result.metrics["broken_bond_fraction"] == pytest.approx(
+        json.loads((result.out_dir / "metrics.json").read_text())["broken_bond_fraction"])
+    assert 0.0 < result.metrics["broken_bond_fraction"] <= 1.0
 
 
 def test_metrics_in_hdf5_and_metrics_json_agree(toy_run):

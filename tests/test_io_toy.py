@@ -11,7 +11,6 @@ import os
 import signal
 
 import numpy as np
-import warp as wp
 
 import warpdem as wd
 
@@ -28,8 +27,10 @@ def box_mesh(lo, hi):
     return v, np.array(f).reshape(-1)
 
 
+BOND = dict(bond_radius=0.5 * R, bond_normal_stiffness=1.0e8, bond_shear_stiffness=5.0e7,
+            bond_critical_normal_stress=5.0e3, bond_critical_shear_stress=5.0e3)
 DEFAULT = {"name": "toy", "nx": 16, "ny": 8, "nz": 3, "duration": 0.04, "speed": 0.5, "seed": 0,
-           "dt_fraction": 0.3, "tools": 1, "bonds": 0}
+           "dt_fraction": 0.3, "tools": 1, "bonds": False}
 
 
 class HookedSolver(wd.Solver):
@@ -45,10 +46,6 @@ class HookedSolver(wd.Solver):
     def step(self, state, dt):
         super().step(state, dt)
         h = self.hooks
-        bonds = getattr(state, "bond_broken", None)
-        if bonds is not None:  # a stand-in for bond breakage: one more bond breaks every 20 steps
-            flags = bonds.numpy()  # a view on the CPU
-            flags[: min(len(flags), state.step_count // 20)] = 1
         if h["record"] is not None:
             h["record"][state.step_count] = snapshot(self.model, state)
         if h["interrupt_at"] is not None and state.step_count == h["interrupt_at"]:
@@ -94,7 +91,8 @@ class ToyExperiment:
         b = wd.ModelBuilder(gravity=(0, 0, -9.81))
         b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6))
         b.add_material(wd.Material("steel", density=7865.0, poisson_ratio=0.3, shear_modulus=7.9e10))
-        b.set_interaction("soil", "soil", restitution=0.6, static_friction=0.6, rolling_friction=0.4)
+        bonds = BOND if c["bonds"] else {}
+        b.set_interaction("soil", "soil", restitution=0.6, static_friction=0.6, rolling_friction=0.4, **bonds)
         b.set_interaction("soil", "steel", restitution=0.6, static_friction=0.6, rolling_friction=0.05)
         b.add_particles(q, R, "soil", tags=np.where(q[:, 2] < 1.5 * SPACING, 2, 1),
                         velocities=rng.normal(0.0, 0.01, q.shape))
@@ -110,10 +108,9 @@ class ToyExperiment:
         self.prepare_calls += 1
         model = self.builder().finalize(device)
         state = model.state()
-        if self.config["bonds"]:  # an engine with bonds: a State array the writers must pick up
-            model.bond_count = int(self.config["bonds"])
-            state.bond_broken = wp.zeros(model.bond_count, dtype=wp.int32, device=model.device)
         solver = HookedSolver(model, self.record, self.interrupt_at, self.signum)
+        if self.config["bonds"]:  # weak bonds between touching soil particles, broken by the tool
+            solver.form_bonds(state, gap=0.2 * R)
         if self.record is not None:
             self.record[state.step_count] = snapshot(model, state)
         return model, state, solver

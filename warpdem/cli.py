@@ -106,6 +106,7 @@ def _demo(args: argparse.Namespace) -> int:
     args.scene = str(DEFAULT_SCENE)
     if args.out is None:
         args.out = "out/demo"
+    args.overwrite = True  # `make demo` again starts the demo again (`warpdem resume out/demo` continues one)
     return _run(args)
 
 
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
 
     demo = sub.add_parser("demo", help="run the default scene (hoe opener pass) and write its outputs",
                           parents=[common])
-    _add_run_options(demo, None)
+    _add_run_options(demo, "out/demo")
     demo.add_argument("--set", action="append", metavar="KEY=VALUE", help=argparse.SUPPRESS)
     demo.set_defaults(func=_demo)
 

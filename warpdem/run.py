@@ -224,25 +224,13 @@ def _step_count(duration: float, dt: float) -> int:
     return max(1, int(round(n)) if abs(n - round(n)) < 1e-6 else int(math.ceil(n)))
 
 
-def _bond_counts(model: Any, state: Any) -> tuple[int, int] | None:
-    """(broken, total) bonds when the model has cohesive bonds, else None. Looks for
-    ``state.bond_broken_count(model)``, or ``model.bond_count`` with a per-bond
-    ``state.bond_broken`` (non-zero = broken) or ``state.bond_active`` (non-zero = intact) array."""
-    fn = getattr(state, "bond_broken_count", None)
-    total = int(getattr(model, "bond_count", 0) or 0)
-    if callable(fn):
-        broken = int(fn(model))
-        return (broken, total) if total else None
-    if not total:
+def _bond_counts(state: Any) -> tuple[int, int] | None:
+    """(broken, formed) bonds when the state has bonds (``State.bonds_broken``,
+    ``State.bond_total``), else None."""
+    total, broken = getattr(state, "bond_total", None), getattr(state, "bonds_broken", None)
+    if total is None or broken is None or int(total) <= 0:
         return None
-    for name, broken_if in (("bond_broken", True), ("bond_active", False)):
-        arr = getattr(state, name, None)
-        if isinstance(arr, wp.array):
-            flags = np.asarray(arr.numpy())
-            flags = flags.reshape(len(flags), -1)[:, 0] if flags.dtype.names is None else flags[flags.dtype.names[0]]
-            nz = int(np.count_nonzero(flags[:total]))
-            return (nz if broken_if else total - nz), total
-    return None
+    return int(broken), int(total)
 
 
 def _host(a: wp.array) -> np.ndarray:
@@ -334,6 +322,7 @@ class _Progress:
         self._log = log
         self._t0 = _time.perf_counter()
         self._steps0: int | None = None
+        self._steps = 0
         self._last = 0.0
         self._n = 0.0
         if enabled:
@@ -347,13 +336,14 @@ class _Progress:
                                        "[{elapsed}<{remaining}{postfix}]")
             self._n = round(done, 6)
 
-    def update(self, sim_done: float, steps: int) -> None:
+    def update(self, sim_done: float, steps: int, force: bool = False) -> None:
         if self.bar is None:
             return
         now = _time.perf_counter()
         if self._steps0 is None:
-            self._steps0, self._t0 = steps, now
-        if now - self._last < 0.25:
+            self._steps0, self._t0 = steps - 1, now - 1e-9  # the first step is the one just done
+        self._steps = steps
+        if now - self._last < 0.25 and not force:
             return
         self._last = now
         rate = (steps - self._steps0) / max(now - self._t0, 1e-9)
@@ -370,8 +360,8 @@ class _Progress:
 
     def close(self, sim_done: float | None = None) -> None:
         if self.bar is not None:
-            if sim_done is not None:
-                self.bar.update(min(round(sim_done, 6), self.bar.total) - self._n)
+            if sim_done is not None and self._steps0 is not None:
+                self.update(sim_done, self._steps, force=True)
             self.bar.close()
             self.bar = None
 
@@ -402,7 +392,7 @@ class _Run:
         self._buf_f = np.empty((_STEP_BLOCK, self.m, 3), dtype=np.float32)
         self._buf_q = np.empty((_STEP_BLOCK, self.m, 3), dtype=np.float32)
         self._nbuf = 0
-        self.bonds = _bond_counts(model, state)
+        self.bonds = _bond_counts(state)
         if self.m:
             dev = model.device
             self._pose = wp.zeros(self.m, dtype=wp.transform, device=dev)
@@ -499,7 +489,7 @@ class _Run:
             "tool_position": pos, "tool_orientation": rot,
         }
         if self.bonds:
-            frame["bonds_broken"] = _bond_counts(self.model, st)[0]
+            frame["bonds_broken"] = _bond_counts(st)[0]
         self.writer.submit(self._write_frame, frame)
         self.frames += 1
 
@@ -692,7 +682,7 @@ class _Run:
         if params.get("seed_zone") is not None:
             params.setdefault("original_layers", tags)
         if self.bonds:
-            broken, total = _bond_counts(self.model, self.state)
+            broken, total = _bond_counts(self.state)
             params.setdefault("broken_bonds", broken)
             params.setdefault("total_bonds", total)
         window = params.get("force_window")
@@ -756,6 +746,18 @@ def _check_writers(usd: bool) -> None:
     _h5py()
     if usd:
         _pxr()
+
+
+def _opening(run: _Run, fn: Callable, *args: Any) -> None:
+    """Open the run's files; if that fails half way, close what was opened."""
+    try:
+        fn(*args)
+    except BaseException:
+        try:
+            run._close_files("failed")
+        except Exception:  # noqa: BLE001 - the first error is the one to report
+            pass
+        raise
 
 
 def run_experiment(
@@ -851,7 +853,7 @@ def run_experiment(
                 f"a checkpoint every {options['checkpoint_every'] or 'interrupt only'} steps")
             run = _Run(experiment, model, state, solver, out, record, progress, say, background_writes, signals)
             record["status"] = "running"
-            run.open_new()
+            _opening(run, run.open_new)
             _write_json(out / FILES["run_json"], record)
         except KeyboardInterrupt as exc:
             signum = int(exc.args[0]) if exc.args and isinstance(exc.args[0], int) else int(signal.SIGINT)
@@ -905,7 +907,7 @@ def resume(
                 raise ConfigError(f"{ckpt.path}: {exc}") from None
             rec["device"] = str(model.device)
             run = _Run(experiment, model, state, solver, out, rec, progress, say, background_writes, signals)
-            run.open_resume(ckpt)
+            _opening(run, run.open_resume, ckpt)
             rec["status"] = "running"
             rec.setdefault("resumes", []).append({"from_step": ckpt.step, "device": str(model.device),
                                                   "at": _time.strftime("%Y-%m-%dT%H:%M:%S")})

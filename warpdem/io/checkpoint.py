@@ -94,7 +94,11 @@ def restore(obj: Any, arrays: dict[str, np.ndarray], meta: dict, strict: bool = 
                     raise CheckpointError(f"checkpoint array {kind}.{name} has no counterpart here")
                 continue
             shape = tuple(info["shape"])
-            new = wp.array(data, dtype=current.dtype, shape=shape, device=current.device)
+            try:
+                new = wp.array(data, dtype=current.dtype, shape=shape, device=current.device)
+            except Exception as exc:  # Warp raises RuntimeError/ValueError on a dtype/shape mismatch
+                raise CheckpointError(f"checkpoint array {kind}.{name} (shape {list(data.shape)}) does not fit "
+                                      f"this engine's {wp.types.type_repr(current.dtype)} array ({exc})") from None
             if tuple(current.shape) == shape:
                 current.assign(new)  # in place: anything holding the array sees the restored data
             else:

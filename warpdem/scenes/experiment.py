@@ -17,6 +17,8 @@ Presets, overrides, sweeps
   sizes); ``preset = "NAME"`` (in the file or as an override) applies one.
 * overrides ``"dotted.key=value"`` (value parsed as TOML) are applied after the preset and before
   validation; a numeric part indexes a list (``openers.1.lateral_offset_m=0.1``).
+* ``extends = "other.toml"`` takes another scene file as the base (tables merge, arrays and
+  values replace) -- the layouts of one paper share their bin this way.
 * ``[sweep]`` lists values of dotted keys (``mode`` ``one_at_a_time`` around the file's values,
   or the full ``grid``); :meth:`Experiment.cases` expands it (the paper's factor levels).
 
@@ -544,7 +546,8 @@ class Experiment:
         v = o.speed_m_per_s
         x0 = first.start[0]
         t_in = self.entry_time if o.entry != "horizontal" else max(0.0, -x0 / v)  # tip at depth, inside the bin
-        self.steady_start = t_in + (first.submerged_length_m + 2.0 * depth) / v
+        # the whole submerged body in the soil, plus one depth of travel for the soil wedge ahead
+        self.steady_start = t_in + (first.submerged_length_m + depth) / v
         if not self.steady_start < self.duration - 10 * s.run.record_interval_s:
             raise ConfigError(
                 f"bin.length_m = {s.bin.length_m!r} m: at scale {s.scale:g} the pass ({self.duration:.3g} s) ends before "
@@ -552,7 +555,7 @@ class Experiment:
                 f"opener.start_x_m")
         x_at = lambda t: x0 + v * max(0.0, t - self.travel_start)  # noqa: E731  tip x at time t
         # soil cut after the steady start, and already left behind the opener's rear at the end
-        self.x_range = (x_at(self.steady_start), x_at(self.duration) - first.submerged_length_m - depth)
+        self.x_range = (x_at(self.steady_start), x_at(self.duration) - first.submerged_length_m - 0.5 * depth)
         if not self.x_range[1] > self.x_range[0]:
             raise ConfigError(f"bin.length_m = {s.bin.length_m!r} m: too short at scale {s.scale:g} for a steady "
                               f"furrow section behind the first opener")
@@ -754,18 +757,40 @@ def _resolve(data: dict, source: str, base_dir: Path | None, overrides: Sequence
     return exp
 
 
+def _merge(base: dict, top: dict) -> dict:
+    """``top`` over ``base``: tables merge key by key, anything else (arrays too) replaces."""
+    out = copy.deepcopy(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """A scene file's table, with ``extends = "other.toml"`` (relative to the file) resolved:
+    the file's keys are merged over the other file's (:func:`_merge`)."""
+    if not path.is_file():
+        raise ConfigError(f"scene file {str(path)!r}: not found" + (f" (extended by {chain[-1]})" if chain else ""))
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: extends = {base!r}: must be the path of a scene file (string)")
+    base_path = (path.parent / base).resolve()
+    if base_path in chain or base_path == path.resolve():
+        raise ConfigError(f"{path}: extends = {base!r}: files extend each other in a loop")
+    return _merge(_read_toml(base_path, (*chain, path.resolve())), data)
+
+
 def load_scene(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Experiment:
     """Read and validate a scene file (TOML); ``overrides`` are ``"dotted.key=value"`` strings
     applied (after ``preset``) before validation. Raises :class:`ConfigError`."""
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"scene file {str(p)!r}: not found")
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    return _resolve(data, str(p), p.parent, overrides)
+    return _resolve(_read_toml(p), str(p), p.parent, overrides)
 
 
 def load_scene_dict(config: dict, source: str = "<dict>") -> Experiment:

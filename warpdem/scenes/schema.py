@@ -79,12 +79,11 @@ def _type_name(tp: Any) -> str:
     tp, _ = _strip_optional(tp)
     origin = typing.get_origin(tp)
     if origin is list:
-        return f"a list of {_type_name(typing.get_args(tp)[0])}s"
-    if origin is dict:
+        inner = _type_name(typing.get_args(tp)[0]).removeprefix("a ").removeprefix("an ")
+        return f"a list of {inner}s"
+    if origin is dict or dataclasses.is_dataclass(tp):
         return "a table"
-    if dataclasses.is_dataclass(tp):
-        return "a table"
-    return {float: "number", int: "integer", bool: "boolean (true/false)", str: "string"}.get(tp, "value")
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(tp, "a value")
 
 
 def _suggest(name: str, allowed: Sequence[str]) -> str:
@@ -245,8 +244,8 @@ def set_dotted(config: dict, key: str, value: Any) -> None:
             if last:
                 node[part] = copy.deepcopy(value)
             else:
-                if node.get(part) is None:
-                    node[part] = {}
+                if node.get(part) is None:  # a numeric next part makes a list ("openers.0.name")
+                    node[part] = [] if parts[depth + 1].isdigit() else {}
                 node = node[part]
         else:
             raise ConfigError(f"override {key}: {where} = {node!r} is not a table")

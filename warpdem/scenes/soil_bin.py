@@ -221,6 +221,8 @@ class Compaction:
                                                    low_open=True)
     plate_speed_m_per_s: float = setting(0.1, unit="m/s", low=0.0, high=2.0, low_open=True)
     hold_time_s: float = setting(0.02, unit="s", low=0.0, high=5.0)
+    max_presses: int = setting(4, low=1, high=20, doc="presses, each deeper, until the target is reached")
+    tolerance: float = setting(0.02, low=0.0, high=0.5, doc="relative shortfall of bulk density accepted")
 
 
 @dataclass(frozen=True)
@@ -401,8 +403,9 @@ def layer_report(
     for i, layer in enumerate(layers):
         top, bottom = layer.depth_range_m
         z_lo, z_hi = height - bottom, height - top
-        # each boundary belongs to one layer: the top of the bed takes centres up to its surface
-        inside = (z >= z_lo) & ((z < z_hi) if i else (z <= z_hi))
+        # each boundary belongs to one layer (the one below it); the top layer also takes
+        # centres right at the surface
+        inside = (z >= z_lo) & ((z <= z_hi) if top == 0.0 else (z < z_hi))
         v = length * width * layer.thickness
         n = int(inside.sum())
         solids = float(vol[inside].sum()) / v
@@ -676,11 +679,11 @@ class SoilBin:
                 q, settle_info = self._settle(q, r, tags, mat, device, rinfo["column_top_m"] - z_lo, log, layer.name)
                 rinfo.update(settle_info)
                 if layer.compaction is not None:
-                    fresh = layer_of == li
-                    m_new = float(np.sum(4 / 3 * math.pi * r[fresh] ** 3) * self.materials[layer.material].density)
-                    z_plate = z_lo + m_new / (layer.compaction.target_bulk_density_kg_per_m3 * area)
-                    q, cinfo = self._compact(q, r, tags, mat, device, z_plate, layer.compaction, log, layer.name)
+                    q, cinfo = self._compact(q, r, tags, mat, layer_of == li, z_lo, z_hi, device, layer.compaction,
+                                             self.materials[layer.material].density, log, layer.name)
                     rinfo["compaction"] = cinfo
+                    rinfo["steps"] += cinfo["steps"]
+                    rinfo["simulated_s"] += cinfo["simulated_s"]
                 # fill level: median over columns of the highest centre, before trimming
                 level = self._fill_level(q, r, z_lo)
                 keep = q[:, 2] <= z_hi
@@ -704,8 +707,10 @@ class SoilBin:
         info["steps"] = sum(ri.get("steps", 0) for li_ in info["layers"] for ri in li_["rounds"])
         info["converged"] = all(ri.get("converged", True) for li_ in info["layers"] for ri in li_["rounds"])
         dens = np.array([self.materials[self.soil_materials[k]].density for k in mat])
-        report = layer_report(q, r, dens, tags, self.length_m, self.width_m, self.height_m, self.layers)
-        return SettledBed(positions=q.astype(np.float32), radii=r.astype(np.float32), tags=tags,
+        q, r = q.astype(np.float32), r.astype(np.float32)  # as saved and as the engine holds them
+        report = layer_report(q.astype(np.float64), r.astype(np.float64), dens, tags, self.length_m, self.width_m,
+                              self.height_m, self.layers)
+        return SettledBed(positions=q, radii=r, tags=tags,
                           layer_index=layer_of, material_index=mat, material_names=list(self.soil_materials),
                           report=report, info=info)
 
@@ -764,26 +769,50 @@ class SoilBin:
         t_fall = math.sqrt(2.0 * max(fall_height, 0.0) / g)  # before it the bed is not yet at rest
         return self._run(self.builder(particles=(q, r, tags, mat)), device, 1.2 * t_fall, log, f"settle '{name}'")
 
-    def _compact(self, q, r, tags, mat, device, z_plate, comp: Compaction, log, name) -> tuple[np.ndarray, dict]:
-        top = float(np.max(q[:, 2] + r))
-        z_start = max(top, z_plate) + 0.002
-        v = comp.plate_speed_m_per_s
-        t_down = (z_start - z_plate) / v
-        lift = 3.0 * 2.0 * float(r.max())
-        t_up = t_down + comp.hold_time_s
-        b = self.builder(particles=(q, r, tags, mat))
-        margin = 0.05 * max(self.length_m, self.width_m)
-        verts, idx = _box_mesh((-margin, -margin, 0.0), (self.length_m + margin, self.width_m + margin, 0.01))
-        b.add_mesh(verts, idx, self.wall_material, position=(0.0, 0.0, z_start), name="compaction plate",
-                   motion=[MotionSegment(0.0, (0.0, 0.0, -v)), MotionSegment(t_down),
-                           MotionSegment(t_up, (0.0, 0.0, v)), MotionSegment(t_up + lift / v)])
-        touched = top > z_plate
-        if not touched:
-            log(f"soil bin: compaction of '{name}': the settled layer is already below the plate's target "
-                f"height (denser than the target)")
-        q, info = self._run(b, device, t_up + lift / v, log, f"compact '{name}'")
-        info.update(plate_height_m=z_plate, plate_touched=touched)
-        return q, info
+    def _compact(self, q, r, tags, mat, fresh, z_lo, z_hi, device, comp: Compaction, density, log, name):
+        """Press the fresh layer with a plate until its bulk density -- as the report will count
+        it: mass of the centres in [z_lo, top] over the volume below top, top = the layer's top
+        or its fill level if lower -- is within ``comp.tolerance`` of the target; each press goes
+        deeper by the density still missing (a frictional bed springs back)."""
+        area = self.length_m * self.width_m
+        m_new = float(np.sum(4.0 / 3.0 * math.pi * r[fresh] ** 3) * density)
+        rho_t = comp.target_bulk_density_kg_per_m3
+        r_mean = float(np.mean(r[fresh]))
+        # the plate rests on the particle tops: half a diameter above the centres' fill height
+        z_plate = z_lo + m_new / (rho_t * area) + r_mean
+        presses = []
+        for k in range(comp.max_presses):
+            top = float(np.max(q[:, 2] + r))
+            if top <= z_plate:
+                log(f"soil bin: compaction of '{name}': the layer is already below the plate's target height")
+                break
+            z_start = top + 0.002
+            v = comp.plate_speed_m_per_s
+            t_down = (z_start - z_plate) / v
+            t_up = t_down + comp.hold_time_s
+            lift = 6.0 * float(r.max())
+            b = self.builder(particles=(q, r, tags, mat))
+            margin = 0.05 * max(self.length_m, self.width_m)
+            verts, idx = _box_mesh((-margin, -margin, 0.0), (self.length_m + margin, self.width_m + margin, 0.01))
+            b.add_mesh(verts, idx, self.wall_material, position=(0.0, 0.0, z_start), name="compaction plate",
+                       motion=[MotionSegment(0.0, (0.0, 0.0, -v)), MotionSegment(t_down),
+                               MotionSegment(t_up, (0.0, 0.0, v)), MotionSegment(t_up + lift / v)])
+            q, info = self._run(b, device, t_up + lift / v, log, f"compact '{name}' (press {k + 1})")
+            top_c = min(z_hi, self._fill_level(q[fresh], r[fresh], z_lo))
+            inside = (q[:, 2] >= z_lo) & (q[:, 2] <= top_c)
+            rho = float(np.sum(4.0 / 3.0 * math.pi * r[inside] ** 3)) * density / (area * max(top_c - z_lo, 1e-12))
+            info.update(plate_height_m=z_plate, bulk_density_kg_per_m3=rho)
+            presses.append(info)
+            log(f"soil bin: compaction of '{name}': plate to {z_plate * 1e3:.4g} mm, bulk density {rho:.4g} "
+                f"kg/m^3 (target {rho_t:.4g})")
+            if rho >= rho_t * (1.0 - comp.tolerance):
+                break
+            if k == comp.max_presses - 1:
+                log(f"soil bin: WARNING compaction of '{name}' reached {rho:.4g} kg/m^3 of {rho_t:.4g} after "
+                    f"{comp.max_presses} presses (raise compaction.max_presses or lower the target)")
+            z_plate = z_lo + (z_plate - z_lo) * rho / rho_t
+        return q, {"presses": presses, "steps": sum(p["steps"] for p in presses),
+                   "simulated_s": sum(p["simulated_s"] for p in presses)}
 
 
 def check_layers(layers: Sequence[Layer], height: float, materials: dict | None = None, key: str = "layers") -> None:

@@ -1,0 +1,145 @@
+"""The run loop: resumed runs equal uninterrupted ones bit for bit (CPU), interrupted runs leave
+files that open, and what cannot be resumed says so."""
+import json
+import signal
+
+import numpy as np
+import pytest
+
+from test_io_toy import ToyExperiment, quiet
+from warpdem.errors import ConfigError
+from warpdem.run import RunInterrupted, resume, run_experiment
+
+h5py = pytest.importorskip("h5py")
+OPTS = dict(frame_stride=20, checkpoint_every=100, force_average=8, progress=False, log=quiet)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run (with bonds: their State arrays must be checkpointed too)."""
+    return run_experiment(ToyExperiment(bonds=True), tmp_path_factory.mktemp("ref") / "run", **OPTS)
+
+
+def _datasets(path):
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+        out["@metrics_json"] = f.attrs["metrics_json"]
+        out["@status"] = f.attrs["status"]
+    return out
+
+
+def _usd_samples(path):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(path))
+    out = {}
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            for t in attr.GetTimeSamples():
+                v = attr.Get(t)
+                if hasattr(v, "GetReal"):  # Gf.Quatd
+                    v = [v.GetReal(), *v.GetImaginary()]
+                out[(str(attr.GetPath()), t)] = np.array(v, dtype=np.float64)
+    return out, stage.GetEndTimeCode()
+
+
+def assert_same_run(a, b):
+    da, db = _datasets(a.files["hdf5"]), _datasets(b.files["hdf5"])
+    assert sorted(da) == sorted(db)
+    for k in da:
+        if isinstance(da[k], np.ndarray):
+            assert da[k].shape == db[k].shape and da[k].tobytes() == db[k].tobytes(), k
+        else:
+            assert da[k] == db[k], k
+    assert a.files["forces_csv"].read_text() == b.files["forces_csv"].read_text()
+    assert a.files["metrics_json"].read_text() == b.files["metrics_json"].read_text()
+    pytest.importorskip("pxr")
+    ua, ea = _usd_samples(a.files["usd"])
+    ub, eb = _usd_samples(b.files["usd"])
+    assert ea == eb and sorted(ua) == sorted(ub)
+    for k in ua:
+        assert ua[k].tobytes() == ub[k].tobytes(), k
+
+
+@pytest.mark.parametrize("lose_last_checkpoint", [False, True], ids=["from-interrupt-checkpoint", "from-older"])
+def test_resumed_run_equals_uninterrupted_run(tmp_path, reference, lose_last_checkpoint):
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted) as info:
+        run_experiment(ToyExperiment(bonds=True, interrupt_at=150), out, **OPTS)
+    e = info.value
+    assert e.exit_code == 130 and e.step == 150 and e.resumable
+    assert f"warpdem resume {out}" in str(e)
+    # the interrupted files open and hold what was done so far
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f.attrs["status"] == "interrupted"
+        assert f["tools/step_force"].shape[0] == 150 and f["frames/position"].shape[0] == 150 // 20 + 1
+    samples, end = _usd_samples(out / "trajectory.usd")
+    assert end == 150 // 20
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    ckpts = sorted(p.name for p in (out / "checkpoints").iterdir())
+    assert ckpts == ["step_000000000100.npz", "step_000000000150.npz"]  # periodic + the one at the interrupt
+    if lose_last_checkpoint:  # as if killed before the interrupt checkpoint: files hold 50 steps too many
+        (out / "checkpoints" / ckpts[-1]).unlink()
+    resumed = resume(out, experiment=ToyExperiment(bonds=True), progress=False, log=quiet)
+    assert resumed.status == "complete" and resumed.resumed_from_step == (100 if lose_last_checkpoint else 150)
+    assert resumed.steps == reference.steps
+    assert_same_run(reference, resumed)
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["status"] == "complete" and rec["resumes"][0]["from_step"] == resumed.resumed_from_step
+
+
+def test_resume_rebuilds_the_experiment_through_its_recorded_factory(tmp_path, reference):
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted):
+        run_experiment(ToyExperiment(bonds=True, interrupt_at=230), out, **OPTS)
+    assert json.loads((out / "run.json").read_text())["factory"] == "test_io_toy:ToyExperiment.from_config"
+    assert_same_run(reference, resume(out, progress=False, log=quiet))
+
+
+def test_what_cannot_be_resumed_says_why(tmp_path, reference):
+    with pytest.raises(ConfigError, match="already complete"):
+        resume(reference.out_dir, progress=False, log=quiet)
+    with pytest.raises(ConfigError, match="holds no warpdem run"):
+        resume(tmp_path, progress=False, log=quiet)
+    with pytest.raises(ConfigError, match="no such directory"):
+        resume(tmp_path / "nowhere", progress=False, log=quiet)
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted):
+        run_experiment(ToyExperiment(interrupt_at=50), out, **OPTS)
+    with pytest.raises(ConfigError, match="no longer builds the model"):
+        resume(out, experiment=ToyExperiment(nx=15), progress=False, log=quiet)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        run_experiment(ToyExperiment(), out, **OPTS)
+    for p in (out / "checkpoints").iterdir():
+        p.unlink()
+    with pytest.raises(ConfigError, match="before its first checkpoint"):
+        resume(out, progress=False, log=quiet)
+
+
+def test_sigterm_sets_exit_code_143_and_checkpoints_without_periodic_checkpoints(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted) as info:
+        run_experiment(ToyExperiment(duration=0.01, interrupt_at=33, signum=signal.SIGTERM), out,
+                       **{**OPTS, "checkpoint_every": 0})
+    assert info.value.exit_code == 143 and "SIGTERM" in str(info.value)
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["step_000000000033.npz"]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers are put back
+
+
+def test_bad_options_are_config_errors(tmp_path):
+    for kw, match in ((dict(frame_stride=0), "frame_stride"), (dict(checkpoint_every=-1), "checkpoint_every"),
+                      (dict(usd_color="rainbow"), "usd colour"), (dict(device="cuda:9"), "cuda:9")):
+        with pytest.raises(ConfigError, match=match):
+            run_experiment(ToyExperiment(), tmp_path / "x", **{**OPTS, **kw})
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ConfigError, match="not writable|not a directory"):
+        run_experiment(ToyExperiment(), tmp_path / "file" / "out", **OPTS)
+
+
+def test_progress_bar_shows_simulated_time_and_steps_per_second(tmp_path, capsys):
+    run_experiment(ToyExperiment(duration=0.01), tmp_path / "run", **{**OPTS, "progress": True})
+    err = capsys.readouterr().err
+    assert "simulated" in err and "0.0100/0.0100 s" in err and "100%" in err
+    rate = float(err.rsplit(", ", 1)[1].split(" steps/s")[0])
+    assert rate > 0

@@ -1,0 +1,221 @@
+"""Soil-bin particle factory: layers and tags, no overlap, bulk density, cached reuse (CPU, tiny bins)."""
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import warpdem as wd
+from warpdem.errors import ConfigError
+from warpdem.scenes.schema import from_dict
+from warpdem.scenes.soil_bin import (
+    Compaction,
+    Layer,
+    SettledBed,
+    SettleSettings,
+    SizeDistribution,
+    SoilBin,
+    insert_spheres,
+    layer_report,
+)
+
+SOIL = wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
+STEEL = wd.Material("steel", density=7865.0, poisson_ratio=0.3, shear_modulus=7.9e10)
+PAIRS = {("soil", "soil"): wd.Interaction(0.6, 0.6, 0.4), ("soil", "steel"): wd.Interaction(0.6, 0.6, 0.05)}
+FAST = SettleSettings(min_time_s=0.02, kinetic_energy_threshold_J_per_kg=2e-5)
+
+
+def tiny_bin(seed=0, layers=None, settle=FAST, height=0.03):
+    layers = layers or [
+        Layer(name="top", tag=7, depth_range_m=[0.0, 0.015], material="soil",
+              size=SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)),
+        Layer(name="bottom", tag=3, depth_range_m=[0.015, height], material="soil",
+              size=SizeDistribution("discrete", diameters_m=[0.0045, 0.0055], fractions=[0.5, 0.5],
+                                    fraction_basis="mass")),
+    ]
+    return SoilBin(length_m=0.08, width_m=0.05, height_m=height, layers=layers, materials={"soil": SOIL, "steel": STEEL},
+                   interactions=PAIRS, wall_material="steel", settle=settle, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("beds")
+
+
+@pytest.fixture(scope="module")
+def bed(cache):
+    return tiny_bin().generate("cpu", cache_dir=cache)
+
+
+def test_layer_bounds_and_tags(bed):
+    b = tiny_bin()
+    z = bed.positions[:, 2]
+    d_max = 2.0 * float(bed.radii.max())
+    assert set(np.unique(bed.tags)) == {7, 3}
+    for layer in b.layers:
+        top, bottom = layer.depth_range_m
+        z_lo, z_hi = b.height_m - bottom, b.height_m - top
+        mine = bed.tags == layer.tag
+        # trimmed exactly at the top; a few particles may have settled into the gaps below
+        assert z[mine].max() <= z_hi + 1e-6
+        assert z[mine].min() >= z_lo - d_max
+        assert np.mean((z[mine] >= z_lo) & (z[mine] <= z_hi)) > 0.9
+    purity = {r.name: r.tag_purity for r in bed.report}
+    assert purity["top"] > 0.99 and purity["bottom"] > 0.9
+    # layer sizes: the top layer's particles come from its own distribution
+    top = bed.tags == 7
+    assert 0.002 - 1e-7 <= bed.radii[top].min() and bed.radii[top].max() <= 0.0025 + 1e-7
+    assert set(np.round(bed.radii[~top] * 2e4).astype(int)) <= {45, 55}  # diameters 4.5 and 5.5 mm only
+    assert bed.info["converged"]
+
+
+def test_no_overlap_beyond_tolerance(bed):
+    q, r = bed.positions.astype(np.float64), bed.radii.astype(np.float64)
+    pairs = cKDTree(q).query_pairs(2.0 * r.max(), output_type="ndarray")
+    gap = np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1) - r[pairs[:, 0]] - r[pairs[:, 1]]
+    rel = -gap / np.minimum(r[pairs[:, 0]], r[pairs[:, 1]])
+    assert rel.max() < 0.05  # settled under gravity: Hertz overlaps stay a few % of a radius
+    # and inside the walls
+    assert np.all(q[:, :2] >= r[:, None] * 0.98) and np.all(q[:, 0] <= 0.08 - 0.98 * r)
+    assert np.all(q[:, 2] >= 0.98 * r)
+
+
+def test_insertion_is_overlap_free_and_inside():
+    rng = np.random.default_rng(1)
+    r = rng.uniform(0.002, 0.003, 800)
+    obst_q = np.array([[0.02, 0.02, 0.01]])
+    obst_r = np.array([0.008])
+    q = insert_spheres(r, (0, 0, 0), (0.06, 0.04, 0.04), rng, obstacles=(obst_q, obst_r))
+    allq, allr = np.vstack([q, obst_q]), np.concatenate([r, obst_r])
+    pairs = cKDTree(allq).query_pairs(2 * allr.max(), output_type="ndarray")
+    gap = np.linalg.norm(allq[pairs[:, 0]] - allq[pairs[:, 1]], axis=1) - allr[pairs[:, 0]] - allr[pairs[:, 1]]
+    assert gap.min() >= 0.0
+    assert np.all(q - r[:, None] >= 0.0) and np.all(q[:, :2] + r[:, None] <= (0.06, 0.04))
+
+
+def test_reported_bulk_density_matches_mass_over_volume(bed):
+    b = tiny_bin()
+    q, r = bed.positions.astype(np.float64), bed.radii.astype(np.float64)
+    mass = 4.0 / 3.0 * math.pi * r**3 * SOIL.density
+    for i, rep in enumerate(bed.report):
+        top, bottom = b.layers[i].depth_range_m
+        z_lo, z_hi = b.height_m - bottom, b.height_m - top
+        inside = (q[:, 2] >= z_lo) & ((q[:, 2] <= z_hi) if top == 0.0 else (q[:, 2] < z_hi))
+        volume = 0.08 * 0.05 * (bottom - top)
+        assert rep.bulk_density_kg_per_m3 == pytest.approx(mass[inside].sum() / volume, rel=1e-9)
+        assert rep.porosity == pytest.approx(1.0 - mass[inside].sum() / SOIL.density / volume, rel=1e-9)
+        assert rep.particle_count == inside.sum()
+        # a settled loose bed of frictional spheres
+        assert 0.45 < rep.solids_fraction < 0.64
+    # and from a built model's own arrays (masses the engine computed)
+    model = b.builder(bed).finalize("cpu")
+    m = model.particle_mass.numpy()
+    zq = model.initial_particle_q[:, 2]
+    r0 = bed.report[0]
+    inside = (zq >= b.height_m - 0.015) & (zq <= b.height_m)
+    assert r0.bulk_density_kg_per_m3 == pytest.approx(m[inside].sum() / (0.08 * 0.05 * 0.015), rel=1e-5)
+
+
+def test_reuse_loads_identical_particles(bed, cache, tmp_path):
+    again = tiny_bin().generate("cpu", cache_dir=cache)
+    assert again.info["loaded_from_cache"] and not bed.info["loaded_from_cache"]
+    for k in ("positions", "radii", "tags", "layer_index", "material_index"):
+        assert np.array_equal(getattr(again, k), getattr(bed, k))
+    assert again.report == bed.report
+    # deterministic: settling afresh elsewhere gives the very same particles
+    fresh = tiny_bin().generate("cpu", cache_dir=tmp_path)
+    assert not fresh.info["loaded_from_cache"]
+    assert np.array_equal(fresh.positions, bed.positions)
+    # everything that affects settling is in the key (the seed here); the device is not
+    assert tiny_bin(seed=1).cache_key() != tiny_bin().cache_key()
+    assert tiny_bin(settle=SettleSettings(min_time_s=0.03)).cache_key() != tiny_bin().cache_key()
+
+
+def test_saved_bed_roundtrip(bed, tmp_path):
+    p = tmp_path / "b.npz"
+    bed.save(p)
+    back = SettledBed.load(p)
+    assert np.array_equal(back.positions, bed.positions) and back.report == bed.report
+    assert back.material_names == ["soil"]
+
+
+def test_compaction_reaches_the_target_bulk_density():
+    size = SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)
+
+    def one(compaction):
+        layer = Layer(name="only", tag=1, depth_range_m=[0.0, 0.025], material="soil", size=size, compaction=compaction)
+        b = SoilBin(length_m=0.05, width_m=0.04, height_m=0.025, layers=[layer], materials={"soil": SOIL, "steel": STEEL},
+                    interactions=PAIRS, wall_material="steel", settle=FAST)
+        return b.generate("cpu", use_cache=False)
+
+    loose = one(None).report[0].bulk_density_kg_per_m3
+    target = 1.08 * loose
+    bed = one(Compaction(target_bulk_density_kg_per_m3=target, plate_speed_m_per_s=0.2, hold_time_s=0.01))
+    dense = bed.report[0].bulk_density_kg_per_m3
+    assert dense > 1.04 * loose
+    assert dense == pytest.approx(target, rel=0.03)
+    presses = bed.info["layers"][0]["rounds"][0]["compaction"]["presses"]
+    assert presses and presses[-1]["bulk_density_kg_per_m3"] == pytest.approx(dense, rel=0.02)
+
+
+def test_unsettled_fill_stacks_layers_without_overlap():
+    b = tiny_bin()
+    bed = b.generate("cpu", settle=False)
+    q, r = bed.positions.astype(np.float64), bed.radii.astype(np.float64)
+    pairs = cKDTree(q).query_pairs(2 * r.max(), output_type="ndarray")
+    gap = np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1) - r[pairs[:, 0]] - r[pairs[:, 1]]
+    assert gap.min() >= -1e-6
+    assert q[bed.tags == 7, 2].min() > q[bed.tags == 3, 2].min()  # the bottom layer lies below
+
+
+def test_size_distributions():
+    rng = np.random.default_rng(0)
+    d = SizeDistribution("discrete", diameters_m=[0.002, 0.004], fractions=[0.25, 0.75]).sample(1000, rng)
+    assert np.sum(d == 0.002) == 250 and np.sum(d == 0.004) == 750  # number fractions exactly
+    m = SizeDistribution("discrete", diameters_m=[0.002, 0.004], fractions=[0.5, 0.5], fraction_basis="mass")
+    d = m.sample(900, rng)
+    assert np.sum(d == 0.002) == 800  # equal mass: 8 small particles per large one
+    n = SizeDistribution("normal", mean_diameter_m=0.005, std_diameter_m=0.001, min_diameter_m=0.004)
+    d = n.sample(5000, rng)
+    assert d.min() >= 0.004 and d.max() <= 0.008
+    assert n.mean_cube() == pytest.approx(np.mean(d**3), rel=0.02)
+    u = SizeDistribution("uniform", min_diameter_m=0.002, max_diameter_m=0.003)
+    assert u.scaled(2.0).bounds == (0.004, 0.006)
+
+
+@pytest.mark.parametrize("table, key", [
+    ({"distribution": "uniform", "min_diameter_m": 0.003}, "size.max_diameter_m"),
+    ({"distribution": "uniform", "min_diameter_m": 0.003, "max_diameter_m": 0.002}, "size.max_diameter_m"),
+    ({"distribution": "uniform", "min_diameter_m": -0.003, "max_diameter_m": 0.002}, "size.min_diameter_m"),
+    ({"distribution": "discrete", "diameters_m": [0.003], "fractions": [0.5]}, "size.fractions"),
+    ({"distribution": "normal", "mean_diameter_m": 0.003, "std_diameter_m": 0.002}, "size.std_diameter_m"),
+    ({"distribution": "uniform", "min_diameter_m": 0.002, "max_diameter_m": 0.003, "mean_diameter_m": 0.0025},
+     "size.mean_diameter_m"),
+    ({"distribution": "lognormal"}, "size.distribution"),
+])
+def test_bad_size_distribution_names_the_key(table, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        from_dict(SizeDistribution, table, "size")
+
+
+def test_layers_must_tile_the_bin():
+    size = SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)
+    gap = [Layer(name="a", tag=1, depth_range_m=[0.0, 0.01], material="soil", size=size),
+           Layer(name="b", tag=2, depth_range_m=[0.012, 0.03], material="soil", size=size)]
+    with pytest.raises(ConfigError, match=r"layers\.1\.depth_range_m"):
+        tiny_bin(layers=gap)
+    deep = [Layer(name="a", tag=1, depth_range_m=[0.0, 0.04], material="soil", size=size)]
+    with pytest.raises(ConfigError, match=r"layers\.0\.depth_range_m.*deeper than the bin"):
+        tiny_bin(layers=deep)
+    with pytest.raises(ConfigError, match=r"layers\.0\.template.*needs issue 3"):
+        tiny_bin(layers=[Layer(name="a", tag=1, depth_range_m=[0.0, 0.03], material="soil", size=size,
+                               template="dual_sphere")])
+
+
+def test_layer_report_counts_each_boundary_once():
+    layers = [Layer(name="a", tag=1, depth_range_m=[0.0, 0.01], size=SizeDistribution("uniform", 0.001, 0.002)),
+              Layer(name="b", tag=2, depth_range_m=[0.01, 0.02], size=SizeDistribution("uniform", 0.001, 0.002))]
+    q = np.array([[0.5, 0.5, 0.02], [0.5, 0.5, 0.01], [0.5, 0.5, 0.0], [0.5, 0.5, 0.005]])
+    rep = layer_report(q, np.full(4, 0.001), np.full(4, 1000.0), np.array([1, 2, 2, 2]), 1.0, 1.0, 0.02, layers)
+    assert [r.particle_count for r in rep] == [2, 2]
+    assert rep[0].tag_purity == 0.5
