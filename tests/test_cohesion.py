@@ -133,3 +133,53 @@ def test_bad_cohesion_parameters():
         b.set_interaction("soil", "soil", 0.5, 0.5, surface_energy=1.0)
     with pytest.raises(wd.ConfigError, match="loading_stiffness = 0"):
         b.set_interaction("soil", "soil", 0.5, 0.5, law="hysteretic_spring", loading_stiffness=0)
+
+
+def test_laws_compose_per_material_pair(device):
+    """soil-soil JKR holds in tension while soil-steel Hertz-Mindlin lets go at touching: two
+    kinematic soil spheres leave a soil sphere and a steel sphere at the same speed."""
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material("soil"))
+    b.add_material(soft_material("steel", shear=1e6))
+    b.set_interaction("soil", "soil", 0.5, 0.5, law="jkr", surface_energy=GAMMA)
+    b.set_interaction("soil", "steel", 0.5, 0.5)
+    b.add_particle((0, 0, 0), R, "soil", fixed=True)
+    b.add_particle((2 * R - 1e-5, 0, 0), R, "soil", fixed=True, velocity=(0.02, 0, 0))
+    b.add_particle((0, 0.1, 0), R, "steel", fixed=True)
+    b.add_particle((2 * R - 1e-5, 0.1, 0), R, "soil", fixed=True, velocity=(0.02, 0, 0))
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model)
+    dt = 0.2 * model.rayleigh_time_step
+    tension = np.zeros(2)
+    for _ in range(60):
+        solver.step(state, dt)
+        f = state.particle_f.numpy()
+        tension = np.maximum(tension, [-f[1, 0], -f[3, 0]])
+    assert tension[0] == pytest.approx(3 * np.pi * GAMMA * R / 2, rel=0.01)  # JKR pull-off, R* = R/2
+    assert tension[1] == 0.0  # Hertz-Mindlin never pulls
+
+
+@pytest.mark.parametrize("load, stays", [(0.5, True), (1.1, False)])
+def test_jkr_holds_a_particle_on_a_wall_against_a_pull(device, load, stays):
+    """A sphere stuck to a JKR plane, pulled away by a body force of ``load`` x the pull-off
+    force 3 pi gamma R (R* = R for a wall): held below it, released above it."""
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    mat = soft_material(restitution=0.3)
+    b.add_material(mat)
+    b.set_interaction("soil", "soil", 0.3, 0.5, law="jkr", surface_energy=GAMMA)
+    b.add_particle((0, 0, R - 1e-7), R, "soil")  # touching: the contact forms
+    b.add_plane((0, 0, 0), (0, 0, 1), "soil")
+    model = b.finalize(device)
+    mass = model.particle_mass.numpy()[0]
+    pull = load * 3 * np.pi * GAMMA * R / mass
+    b.gravity = np.array([0.0, 0.0, pull])
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model)
+    dt = 0.2 * model.rayleigh_time_step
+    for _ in range(3000):
+        solver.step(state, dt)
+    lifted = state.particle_q.numpy()[0, 2] - R
+    if stays:
+        assert lifted < 0.05 * R
+    else:
+        assert lifted > R
