@@ -140,7 +140,7 @@ BASE = Path(DEFAULT_SCENE).read_text()
     (("restitution = 0.6", "restitution = 1.6"), r"interactions\.0\.restitution = 1\.6: must be in \(0, 1\]"),
     (('materials = ["soil", "steel"]', 'materials = ["soil", "iron"]'), r"interactions\.1\.materials\.1 = 'iron': unknown"),
     (("seed = 0", "seed = 0.5"), r"seed = 0\.5: must be an integer"),
-    (("time_step_fraction = 0.3", "time_step_fraction = 0.6"), r"run\.time_step_fraction = 0\.6: must be in \(0, 0\.4\]"),
+    (("time_step_fraction = 0.3\n", "time_step_fraction = 0.6\n"), r"run\.time_step_fraction = 0\.6: must be in \(0, 0\.4\]"),
 ])
 def test_bad_scene_file_names_the_key(tmp_path, edit, key):
     old, new = edit

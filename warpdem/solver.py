@@ -51,6 +51,7 @@ class Solver:
         self.profile = profile
         self.timings = {k: 0.0 for k in self.PHASES}
         self.rebuild_count = 0
+        self._dt_checked: float | None = None  # the last dt that passed check_time_step
         dev = model.device
         self.grid_cell = 2.0 * model.max_radius + self.skin
         dim = int(min(128, max(8, math.ceil((2.0 * model.particle_count) ** (1.0 / 3.0)))))
@@ -161,7 +162,7 @@ class Solver:
         model = self.model
         dev = model.device
         n = model.particle_count
-        if state.step_count == 0 or not hasattr(self, "_dt_checked") or self._dt_checked != dt:
+        if dt != self._dt_checked:
             self.check_time_step(dt)
             self._dt_checked = dt
         t0 = _time.perf_counter()

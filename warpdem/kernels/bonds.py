@@ -15,7 +15,7 @@ stay exactly equal and opposite and break in the same step); contact forces act 
 """
 import warp as wp
 
-from .contact_laws import PairParams, rotate_onto_tangent_plane
+from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
 
 
 @wp.struct
@@ -95,15 +95,10 @@ def compute_bond_forces(
             continue
         j = bond_partner[slot]
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]
-        r_j = particle_radius[j]
-        d = x_i - particle_q[j]
-        dist = wp.length(d)
-        n = d / dist
-        overlap = r_i + r_j - dist
-        lever_i = -(r_i - 0.5 * overlap) * n
-        lever_j = (r_j - 0.5 * overlap) * n
+        g = pair_geometry(x_i, v_i, w_i, r_i, particle_q[j], particle_qd[j], particle_omega[j], particle_radius[j])
+        n = g.normal
+        v_rel = g.v_rel
         w_rel = w_i - particle_omega[j]
-        v_rel = (v_i + wp.cross(w_i, lever_i)) - (particle_qd[j] + wp.cross(particle_omega[j], lever_j))
         v_n = wp.dot(v_rel, n)
         w_n = wp.dot(w_rel, n)
         rb = p.bond_radius
@@ -127,7 +122,7 @@ def compute_bond_forces(
         else:
             force = b.tangential_force - b.normal_force * n
             f = f + force
-            t = t + wp.cross(lever_i, force) + b.twisting_moment * n + b.bending_moment
+            t = t + wp.cross(g.lever, force) + b.twisting_moment * n + b.bending_moment
         bond_state[slot] = b
     particle_f[i] = particle_f[i] + f
     particle_torque[i] = particle_torque[i] + t

@@ -5,13 +5,13 @@ One thread per particle visits its neighbour slots, then the planes, then the me
 particle's force and torque are written once (no float atomics on particles); boundary reaction
 forces are atomically summed per boundary (few threads touch a boundary at once).
 
-Lever arms are written symmetrically (r_i = -(R_i - d/2) n, r_j = +(R_j - d/2) n) so that thread
-j computes exactly the negated relative velocity of thread i: pair forces are equal and opposite
-to the last bit, which conserves linear momentum exactly and angular momentum to rounding.
+Pair kinematics come from :func:`~warpdem.kernels.contact_laws.pair_geometry`, symmetric in
+i and j: pair forces are equal and opposite to the last bit, which conserves linear momentum
+exactly and angular momentum to rounding.
 """
 import warp as wp
 
-from .contact_laws import ContactHistory, PairParams, evaluate_contact
+from .contact_laws import ContactHistory, PairParams, evaluate_contact, pair_geometry
 
 
 @wp.func
@@ -156,32 +156,26 @@ def compute_contact_forces(
         history = contact_history[slot]
         x_j = particle_q[j]
         r_j = particle_radius[j]
-        d = x_i - x_j
-        dist = wp.length(d)
+        dist = wp.length(x_i - x_j)
         overlap = r_i + r_j - dist
         if (overlap > 0.0 or history.active != 0) and dist > 0.0:
-            # between two kinematic particles m* = 0: no damping, but the force is still reported
-            mass_eff = effective(inv_m_i, particle_inv_mass[j])
-            n = d / dist
-            lever_i = -(r_i - 0.5 * overlap) * n
-            lever_j = (r_j - 0.5 * overlap) * n
-            w_j = particle_omega[j]
-            v_rel = (v_i + wp.cross(w_i, lever_i)) - (particle_qd[j] + wp.cross(w_j, lever_j))
+            g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
             p = pair_params[mat_i * num_materials + particle_material[j]]
+            # between two kinematic particles m* = 0: no damping, but the force is still reported
             res = evaluate_contact(
                 p,
-                overlap,
-                n,
-                v_rel,
-                w_i - w_j,
+                g.overlap,
+                g.normal,
+                g.v_rel,
+                w_i - particle_omega[j],
                 r_i * r_j / (r_i + r_j),
-                mass_eff,
+                effective(inv_m_i, particle_inv_mass[j]),
                 effective(inv_I_i, particle_inv_inertia[j]),
                 history,
                 dt,
             )
             f = f + res.force
-            t = t + wp.cross(lever_i, res.force) + res.torque
+            t = t + wp.cross(g.lever, res.force) + res.torque
             history = res.history
         else:
             history = ContactHistory()

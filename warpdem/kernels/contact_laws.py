@@ -64,6 +64,35 @@ class ContactResult:
     history: ContactHistory
 
 
+@wp.struct
+class PairGeometry:
+    """Where and how fast two spheres meet, seen from sphere i."""
+
+    normal: wp.vec3  # unit, from j towards i
+    overlap: wp.float32  # R_i + R_j - |x_i - x_j| (m)
+    lever: wp.vec3  # from the centre of i to the contact point (m)
+    v_rel: wp.vec3  # velocity of i's contact point relative to j's (m/s)
+
+
+@wp.func
+def pair_geometry(
+    x_i: wp.vec3, v_i: wp.vec3, w_i: wp.vec3, r_i: float,
+    x_j: wp.vec3, v_j: wp.vec3, w_j: wp.vec3, r_j: float,
+) -> PairGeometry:
+    """Contact point halfway through the overlap. The lever arms are written symmetrically
+    (-(R_i - d/2) n and +(R_j - d/2) n), so evaluating (j, i) gives exactly the negated normal
+    and relative velocity: pair forces come out equal and opposite to the last bit."""
+    g = PairGeometry()
+    d = x_i - x_j
+    dist = wp.length(d)
+    g.normal = d / dist
+    g.overlap = r_i + r_j - dist
+    g.lever = -(r_i - 0.5 * g.overlap) * g.normal
+    lever_j = (r_j - 0.5 * g.overlap) * g.normal
+    g.v_rel = (v_i + wp.cross(w_i, g.lever)) - (v_j + wp.cross(w_j, lever_j))
+    return g
+
+
 # 2*sqrt(5/6): EDEM's damping prefactor for Hertz-Mindlin
 DAMPING_PREFACTOR = wp.constant(1.8257418583505538)
 
