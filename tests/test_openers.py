@@ -335,8 +335,8 @@ def test_bad_parameters_raise_naming_parameter(cls, kwargs, name):
 def test_error_message_format():
     with pytest.raises(ValueError) as err:
         HoeOpener(width=-0.01)
-    assert str(err.value) == "hoe opener: width = -0.01 m, must be > 0"
-    with pytest.raises(ValueError, match=r"initial_slip_angle_deg = 50 deg, must be < terminal"):
+    assert str(err.value) == "hoe opener: width = -0.01 m: must be in (0, inf)"
+    with pytest.raises(ValueError, match=r"initial_slip_angle_deg = 50 deg: must be < terminal"):
         sliding_cut_edge(50.0, 43.27, 0.1)
     with pytest.raises(ValueError, match=r"height"):
         sliding_cut_edge(20.0, 43.27, -0.1)

@@ -1,4 +1,5 @@
 """Errors a user can cause, each naming what was wrong."""
+import math
 
 
 class ConfigError(ValueError):
@@ -19,11 +20,13 @@ def check_range(
     unit: str = "",
 ) -> float:
     """Return ``float(value)`` or raise :class:`ConfigError` naming key, value and range."""
+    if isinstance(value, bool):
+        raise ConfigError(f"{key} = {value!r}: must be a number")
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise ConfigError(f"{key} = {value!r}: must be a number") from None
-    ok = v == v  # NaN fails every range
+    ok = math.isfinite(v)  # NaN and inf fail every range
     if low is not None:
         ok = ok and (v >= low if low_inclusive else v > low)
     if high is not None:

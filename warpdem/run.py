@@ -467,16 +467,7 @@ class _Run:
     def _tool_poses(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         if not self.m:
             return np.zeros((0, 3)), np.zeros((0, 4))
-        from .kernels.integration import boundary_kinematics
-
-        m = self.model
-        wp.launch(
-            boundary_kinematics, dim=m.mesh_count, device=m.device,
-            inputs=[wp.float64(t), m.mesh_initial_position, m.mesh_initial_rotation, m.mesh_segment_offset,
-                    m.mesh_segment_count, m.mesh_segment_start, m.mesh_segment_linear_velocity,
-                    m.mesh_segment_angular_velocity],
-            outputs=[self._pose, self._lin, self._ang],
-        )
+        self.solver.boundary_kinematics(t, self._pose, self._lin, self._ang)
         x = _host(self._pose).astype(np.float64)
         return x[:, :3], x[:, 3:7]
 

@@ -157,6 +157,19 @@ class Solver:
                           state.body_omega],
                   outputs=[state.particle_q, state.particle_qd, state.particle_omega])
 
+    def boundary_kinematics(self, time: float, transform: wp.array, linear_velocity: wp.array,
+                            angular_velocity: wp.array) -> None:
+        """Pose and velocity of every mesh at ``time`` (s), from its motion segments, into the
+        given device arrays (one entry per mesh)."""
+        model = self.model
+        wp.launch(
+            boundary_kinematics, dim=model.mesh_count, device=model.device,
+            inputs=[wp.float64(time), model.mesh_initial_position, model.mesh_initial_rotation,
+                    model.mesh_segment_offset, model.mesh_segment_count, model.mesh_segment_start,
+                    model.mesh_segment_linear_velocity, model.mesh_segment_angular_velocity],
+            outputs=[transform, linear_velocity, angular_velocity],
+        )
+
     def step(self, state: State, dt: float) -> None:
         """Advance ``state`` by ``dt`` (s) in place."""
         model = self.model
@@ -171,13 +184,8 @@ class Solver:
         t0 = self._tick("broadphase", t0)
 
         if model.mesh_count:
-            wp.launch(
-                boundary_kinematics, dim=model.mesh_count, device=dev,
-                inputs=[wp.float64(state.time), model.mesh_initial_position, model.mesh_initial_rotation,
-                        model.mesh_segment_offset, model.mesh_segment_count, model.mesh_segment_start,
-                        model.mesh_segment_linear_velocity, model.mesh_segment_angular_velocity],
-                outputs=[state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity],
-            )
+            self.boundary_kinematics(state.time, state.mesh_transform, state.mesh_linear_velocity,
+                                     state.mesh_angular_velocity)
         state.boundary_force.zero_()
         state.boundary_torque.zero_()
         wp.launch(

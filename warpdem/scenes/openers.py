@@ -53,7 +53,7 @@ try:
 except ImportError:  # e.g. the GPU machines: the parametric openers build without trimesh
     from . import _mesh as trimesh  # type: ignore[no-redef]
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_range
 
 __all__ = [
     "CorePloughshareOpener",
@@ -73,42 +73,23 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 
 
-def _num(opener: str, name: str, value: object, unit: str) -> float:
-    """``float(value)`` or :class:`ConfigError` (a ``ValueError``) naming opener and parameter."""
-    if isinstance(value, bool):
-        raise ConfigError(f"{opener}: {name} = {value!r}, must be a number ({unit})")
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ConfigError(f"{opener}: {name} = {value!r}, must be a number ({unit})") from None
-    if not math.isfinite(v):
-        raise ConfigError(f"{opener}: {name} = {value!r} {unit}, must be finite")
-    return v
-
-
-def _fail(opener: str, name: str, value: float, unit: str, rule: str) -> None:
-    raise ConfigError(f"{opener}: {name} = {value:g} {unit}, must be {rule}")
-
-
 def _positive(opener: str, name: str, value: object, unit: str = "m") -> float:
-    v = _num(opener, name, value, unit)
-    if not v > 0.0:
-        _fail(opener, name, v, unit, "> 0")
-    return v
+    return check_range(f"{opener}: {name}", value, 0.0, None, low_inclusive=False, unit=unit)
 
 
 def _in_range(
     opener: str, name: str, value: object, low: float, high: float, unit: str = "deg",
     low_open: bool = False, high_open: bool = False,
 ) -> float:
-    v = _num(opener, name, value, unit)
-    ok_lo = v > low if low_open else v >= low
-    ok_hi = v < high if high_open else v <= high
-    if not (ok_lo and ok_hi):
-        lo = ("(" if low_open else "[") + f"{low:g}"
-        hi = f"{high:g}" + (")" if high_open else "]")
-        _fail(opener, name, v, unit, f"in {lo}, {hi}")
-    return v
+    return check_range(f"{opener}: {name}", value, low, high, not low_open, not high_open, unit=unit)
+
+
+def _num(opener: str, name: str, value: object, unit: str) -> float:
+    return check_range(f"{opener}: {name}", value, unit=unit)
+
+
+def _fail(opener: str, name: str, value: float, unit: str, rule: str) -> None:
+    raise ConfigError(f"{opener}: {name} = {value:g} {unit}: must be {rule}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -530,7 +511,7 @@ class CorePloughshareOpener:
         if not h > hr:
             _fail(who, "height", h, "m", f"> ridge_height ({hr:g} m)")
         if not isinstance(self.half, (bool, np.bool_)):
-            raise ConfigError(f"{who}: half = {self.half!r}, must be True or False")
+            raise ConfigError(f"{who}: half = {self.half!r}: must be True or False")
 
     @property
     def ridge_angle_deg(self) -> float:
@@ -646,7 +627,7 @@ def sliding_cut_edge(
               f"< terminal_slip_angle_deg ({t2:g} deg)")
     z_ab = _positive(who, "height", height)
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ConfigError(f"{who}: n = {n!r}, must be an integer >= 2")
+        raise ConfigError(f"{who}: n = {n!r}: must be an integer >= 2")
     c1, c2 = 1.0 / math.tan(math.radians(t1)), 1.0 / math.tan(math.radians(t2))
     a = (c1 * c1 - c2 * c2) / (4.0 * z_ab)
     x_a, x_b = c1 / (2.0 * a), c2 / (2.0 * a)
@@ -699,7 +680,7 @@ class SlidingCutOpener:
         _positive(who, "tail_length", self.tail_length)
         s = self.segments
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 2:
-            raise ConfigError(f"{who}: segments = {s!r}, must be an integer >= 2")
+            raise ConfigError(f"{who}: segments = {s!r}: must be an integer >= 2")
 
     def edge(self, n: int | None = None) -> SlidingCutEdge:
         """The leading sliding-cut edge, ``segments + 1`` samples unless ``n`` is given."""
@@ -757,9 +738,9 @@ def _vec3(name: str, value: Sequence[float]) -> np.ndarray:
     try:
         v = np.asarray(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
-        raise ConfigError(f"opener mesh: {name} = {value!r}, must be three numbers") from None
+        raise ConfigError(f"opener mesh: {name} = {value!r}: must be three numbers") from None
     if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ConfigError(f"opener mesh: {name} = {value!r}, must be three finite numbers")
+        raise ConfigError(f"opener mesh: {name} = {value!r}: must be three finite numbers")
     return v
 
 
@@ -784,11 +765,11 @@ def load_opener_mesh(
         raise FileNotFoundError(f"opener mesh: file not found: {p!r}")
     suffix = os.path.splitext(p)[1].lower()
     if suffix not in _MESH_SUFFIXES:
-        raise ConfigError(f"opener mesh: {p!r} has suffix {suffix!r}, must be one of "
+        raise ConfigError(f"opener mesh: {p!r} has suffix {suffix!r}: must be one of "
                           f"{', '.join(_MESH_SUFFIXES)}")
     s = _num("opener mesh", "scale", scale, "")
     if not s > 0.0:
-        raise ConfigError(f"opener mesh: scale = {s:g}, must be > 0")
+        raise ConfigError(f"opener mesh: scale = {s:g}: must be > 0")
     t = _vec3("translation", translation)
     r = np.radians(_vec3("rotation_deg", rotation_deg))
     try:
