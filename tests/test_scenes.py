@@ -172,9 +172,9 @@ def test_missing_interaction_and_missing_file(tmp_path):
 
 
 @pytest.mark.parametrize("override, key", [
-    ('interactions.0.law="jkr"', r"interactions\.0\.law = 'jkr': not available yet: needs issue 3"),
-    ('layers.0.template="dual_sphere"', r"layers\.0\.template = 'dual_sphere': not available yet: needs issue 3"),
-    ("bonding.enabled=true", r"bonding\.enabled = true: bonded particles are not available yet: needs issue 3"),
+    ('interactions.0.law="jkr"', r"interactions\.0\.surface_energy_J_per_m2: law 'jkr' needs it"),
+    ('layers.0.template="dual_sphere"', r"layers\.0\.template = 'dual_sphere': not available in scene files yet"),
+    ("bonding.enabled=true", r"bonding\.enabled = true: bonded particles are not available in scene files yet"),
     ("interactions.0.surface_energy_J_per_m2=5.5", r"interactions\.0\.surface_energy_J_per_m2 = 5\.5: only used by"),
 ])
 def test_future_engine_features_are_accepted_but_refused(override, key):
@@ -250,3 +250,11 @@ def test_fallback_mesh_matches_trimesh():
     broken = _mesh.Trimesh(real.vertices, real.faces[:-1])
     assert not broken.is_watertight
     assert trimesh  # the real one is what the tests above compared with
+
+
+def test_readme_lists_every_key():
+    from warpdem.scenes.experiment import keys_markdown
+
+    text = (SCENES_DIR / "README.md").read_text()
+    # regenerate with: python -c "from warpdem.scenes.experiment import keys_markdown; print(keys_markdown())"
+    assert text.endswith("## Keys\n\n" + keys_markdown()), "scenes/README.md's key table is out of date"

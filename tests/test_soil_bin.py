@@ -22,7 +22,7 @@ from warpdem.scenes.soil_bin import (
 SOIL = wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
 STEEL = wd.Material("steel", density=7865.0, poisson_ratio=0.3, shear_modulus=7.9e10)
 PAIRS = {("soil", "soil"): wd.Interaction(0.6, 0.6, 0.4), ("soil", "steel"): wd.Interaction(0.6, 0.6, 0.05)}
-FAST = SettleSettings(min_time_s=0.02, kinetic_energy_threshold_J_per_kg=2e-5)
+FAST = SettleSettings(min_time_s=0.02, kinetic_energy_threshold_J_per_kg=2e-5)  # tight: tiny beds reach it
 
 
 def tiny_bin(seed=0, layers=None, settle=FAST, height=0.03):
@@ -154,7 +154,7 @@ def test_compaction_reaches_the_target_bulk_density():
     dense = bed.report[0].bulk_density_kg_per_m3
     assert dense > 1.04 * loose
     assert dense == pytest.approx(target, rel=0.03)
-    presses = bed.info["layers"][0]["rounds"][0]["compaction"]["presses"]
+    presses = bed.info["deposits"][0]["rounds"][0]["compaction"]["presses"]
     assert presses and presses[-1]["bulk_density_kg_per_m3"] == pytest.approx(dense, rel=0.02)
 
 
@@ -207,7 +207,7 @@ def test_layers_must_tile_the_bin():
     deep = [Layer(name="a", tag=1, depth_range_m=[0.0, 0.04], material="soil", size=size)]
     with pytest.raises(ConfigError, match=r"layers\.0\.depth_range_m.*deeper than the bin"):
         tiny_bin(layers=deep)
-    with pytest.raises(ConfigError, match=r"layers\.0\.template.*needs issue 3"):
+    with pytest.raises(ConfigError, match=r"layers\.0\.template.*not available in scene files yet"):
         tiny_bin(layers=[Layer(name="a", tag=1, depth_range_m=[0.0, 0.03], material="soil", size=size,
                                template="dual_sphere")])
 
@@ -219,3 +219,38 @@ def test_layer_report_counts_each_boundary_once():
     rep = layer_report(q, np.full(4, 0.001), np.full(4, 1000.0), np.array([1, 2, 2, 2]), 1.0, 1.0, 0.02, layers)
     assert [r.particle_count for r in rep] == [2, 2]
     assert rep[0].tag_purity == 0.5
+
+
+def test_underfilled_layer_is_topped_up():
+    import dataclasses
+
+    size = SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)
+    layer = Layer(name="only", tag=1, depth_range_m=[0.0, 0.02], material="soil", size=size)
+    thin = dataclasses.replace(FAST, packing_estimate=0.3, overfill=0.0)  # far too few particles at first
+    b = SoilBin(length_m=0.05, width_m=0.04, height_m=0.02, layers=[layer], materials={"soil": SOIL, "steel": STEEL},
+                interactions=PAIRS, wall_material="steel", settle=thin)
+    bed = b.generate("cpu", use_cache=False)
+    rounds = bed.info["deposits"][0]["rounds"]
+    assert len(rounds) >= 2 and "underfilled_m" not in bed.info["deposits"][0]
+    assert bed.positions[:, 2].max() > 0.02 - 0.5 * 0.0045  # filled up to its top
+    assert bed.report[0].solids_fraction > 0.45
+
+
+def test_layers_of_one_soil_are_one_deposit_tagged_by_settled_depth():
+    size = SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)
+    layers = [Layer(name=f"l{k}", tag=10 + k, depth_range_m=[0.01 * k, 0.01 * (k + 1)], material="soil", size=size)
+              for k in range(3)]
+    layers.append(Layer(name="coarse", tag=99, depth_range_m=[0.03, 0.04], material="soil",
+                        size=SizeDistribution("uniform", min_diameter_m=0.005, max_diameter_m=0.006)))
+    b = SoilBin(length_m=0.06, width_m=0.04, height_m=0.04, layers=layers, materials={"soil": SOIL, "steel": STEEL},
+                interactions=PAIRS, wall_material="steel", settle=FAST)
+    assert b.deposits() == [[3], [2, 1, 0]]  # bottom first; the three equal layers together
+    bed = b.generate("cpu", use_cache=False)
+    z = bed.positions[:, 2]
+    for k in range(3):  # tags of one soil follow the settled depth exactly
+        top, bottom = layers[k].depth_range_m
+        inside = (z > 0.04 - bottom + 1e-6) & (z < 0.04 - top - 1e-6)
+        assert np.all(bed.tags[inside] == 10 + k)
+    assert [r.tag_purity for r in bed.report[:2]] == [1.0, 1.0]
+    coarse = bed.tags == 99
+    assert np.all(bed.radii[coarse] >= 0.0025 - 1e-7) and np.all(bed.radii[~coarse] <= 0.0025 + 1e-7)

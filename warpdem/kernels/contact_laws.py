@@ -93,6 +93,10 @@ def pair_geometry(
     return g
 
 
+# The rolling-torque cap per contact is the stopping torque divided by this (see
+# rolling_resistance_cdt): stable for up to 16 simultaneous contacts of a particle.
+ROLLING_CAP_SHARE = wp.constant(8.0)
+
 # 2*sqrt(5/6): EDEM's damping prefactor for Hertz-Mindlin
 DAMPING_PREFACTOR = wp.constant(1.8257418583505538)
 
@@ -139,13 +143,16 @@ def rolling_resistance_cdt(
 ) -> wp.vec3:
     """Constant directional torque: M = -mu_r |F_n| R* w_rel/|w_rel|.
 
-    Capped at the torque that stops the relative rotation within one step, which removes the
-    step-to-step reversal CDT is known for once the rotation is nearly stopped.
+    Capped at 1/ROLLING_CAP_SHARE of the torque that stops the relative rotation within one
+    step. Near rest CDT then acts as a rotational damper instead of reversing the rotation each
+    step; the share keeps the sum over up to 2 x ROLLING_CAP_SHARE simultaneous contacts from
+    overshooting (a cap of the full stopping torque per contact let beds with six or more
+    contacts per particle gain energy at rest).
     """
     w_mag = wp.length(w_rel)
     torque = wp.vec3(0.0)
     if w_mag > 1.0e-12 and mu_r > 0.0:
-        tau = wp.min(mu_r * normal_force * radius_eff, inertia_eff * w_mag / dt)
+        tau = wp.min(mu_r * normal_force * radius_eff, inertia_eff * w_mag / (ROLLING_CAP_SHARE * dt))
         torque = -tau / w_mag * w_rel
     return torque
 

@@ -36,15 +36,15 @@ import math
 import os
 import re
 import time
-import tomllib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import ConfigError, check_range
+from .schema import tomllib
 from ..materials import RESTITUTION_MODELS, Interaction, Material
 from ..model import Model, MotionSegment, State, rayleigh_time_step
 from .schema import REQUIRED, convert, flatten, from_dict, join, parse_override, set_dotted, setting, to_dict
@@ -67,9 +67,12 @@ __all__ = [
     "load_scene_dict",
 ]
 
+if TYPE_CHECKING:
+    from ..solver import Solver
+
 Log = Callable[[str], None]
 
-SUPPORTED_LAWS = ("hertz_mindlin",)
+SUPPORTED_LAWS = ("hertz_mindlin", "jkr")
 """Contact laws scene files may switch on. The schema also accepts "jkr" (with
 ``surface_energy_J_per_m2``) and refuses it until the engine's JKR law (issue 3) is released
 here: add it to this tuple then."""
@@ -105,8 +108,8 @@ class MaterialSpec:
 class InteractionSpec:
     """One material pair. ``rolling_friction`` is EDEM's rolling friction coefficient -- what the
     Chinese EDEM papers (seeds 000-002) call the "dynamic friction" coefficient. ``law``:
-    ``hertz_mindlin``; ``jkr`` (with ``surface_energy_J_per_m2``) is accepted by the schema and
-    used once the engine has it (issue 3)."""
+    ``hertz_mindlin`` or ``jkr`` (with ``surface_energy_J_per_m2``, EDEM's surface energy:
+    docs/physics.md)."""
 
     materials: list[str] = setting(REQUIRED, length=2)
     restitution: float = setting(REQUIRED, low=0.0, high=1.0, low_open=True)
@@ -463,7 +466,8 @@ class Experiment:
                 self.soil_bin.interaction(soil, m)  # every pair that can touch must be defined
         self.surface_z = s.bin.height_m
         self.d_max = max(layer.size.bounds[1] for layer in layers)
-        self.d_median_top = float(np.mean(min(layers, key=lambda la: la.depth_range_m[0]).size.bounds))
+        # typical diameter of the top layer (mid-range): the lateral bin of the furrow profile
+        self.d_top = float(np.mean(min(layers, key=lambda la: la.depth_range_m[0]).size.bounds))
         self.rayleigh_time_step = min(
             rayleigh_time_step(0.5 * layer.size.bounds[0], materials[layer.material].density,
                                materials[layer.material].shear_modulus, materials[layer.material].poisson_ratio)
@@ -530,7 +534,8 @@ class Experiment:
                 raise ConfigError(
                     f"{ukey}.lateral_offset_m = {u.lateral_offset_m!r} m: the opener ({y_hi - y_lo:.4g} m wide) "
                     f"would stick out of the bin ({width:.4g} m wide at scale {s.scale:g}); must be in "
-                    f"[{lo_ok:.4g}, {hi_ok:.4g}] m from the {'y = 0 wall' if u.y_reference == 'wall' else 'centreline'}")
+                    f"[{lo_ok:.4g}, {hi_ok:.4g}] m from the "
+                    f"{'y = 0 wall' if u.y_reference == 'wall' else 'centreline'}")
             height = float(verts[:, 2].max())
             if not height > depth + o.start_clearance_m:
                 raise ConfigError(f"{ukey}.shape: the opener is {height:.4g} m tall, not taller than opener.depth_m + "
@@ -550,9 +555,9 @@ class Experiment:
         self.steady_start = t_in + (first.submerged_length_m + depth) / v
         if not self.steady_start < self.duration - 10 * s.run.record_interval_s:
             raise ConfigError(
-                f"bin.length_m = {s.bin.length_m!r} m: at scale {s.scale:g} the pass ({self.duration:.3g} s) ends before "
-                f"the first opener is steady ({self.steady_start:.3g} s): lengthen the bin, raise scale or lower "
-                f"opener.start_x_m")
+                f"bin.length_m = {s.bin.length_m!r} m: at scale {s.scale:g} the pass ({self.duration:.3g} s) ends "
+                f"before the first opener is steady ({self.steady_start:.3g} s): lengthen the bin, raise scale or "
+                f"lower opener.start_x_m")
         x_at = lambda t: x0 + v * max(0.0, t - self.travel_start)  # noqa: E731  tip x at time t
         # soil cut after the steady start, and already left behind the opener's rear at the end
         self.x_range = (x_at(self.steady_start), x_at(self.duration) - first.submerged_length_m - 0.5 * depth)
@@ -562,7 +567,7 @@ class Experiment:
 
     # -- build -------------------------------------------------------------------------------
     def prepare(self, device: str = "cpu", cache_dir: str | os.PathLike | None = None, log: Log | None = None,
-                *, settle: bool = True) -> tuple[Model, State, "Solver"]:
+                *, settle: bool = True) -> tuple[Model, State, Solver]:
         """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`), then return
         the pass model (settled particles at rest, walls, openers with motion from t = 0), a
         fresh state at t = 0 and a solver. ``settle=False`` skips settling (loose columns; for
@@ -576,6 +581,10 @@ class Experiment:
         for t in self.tools:
             b.add_mesh(t.vertices, t.indices, t.material, position=t.start, motion=t.motion, name=t.name)
         model = b.finalize(device)
+        for r in self.bed.report:
+            log(f"{self.name}: layer '{r.name}' (tag {r.tag}, {r.depth_range_m[0]:g}-{r.depth_range_m[1]:g} m): "
+                f"{r.particle_count} particles, bulk density {r.bulk_density_kg_per_m3:.4g} kg/m^3, "
+                f"porosity {r.porosity:.3f}")
         log(f"{self.name}: {model.particle_count} particles, {len(self.tools)} opener(s), dt {self.dt:.3g} s, "
             f"{self.steps} steps for {self.duration:.3g} s (prepared in {time.perf_counter() - t0:.1f} s)")
         return model, model.state(), Solver(model)
@@ -632,7 +641,7 @@ class Experiment:
             half = min(half, 0.5 * min(others))
         y_lo = max(first.y_m - half, self.d_max)
         y_hi = min(first.y_m + half, self.soil_bin.width_m - self.d_max)
-        bw = a.bin_width_m or self.d_median_top
+        bw = a.bin_width_m or self.d_top
         n = max(2, int(round((y_hi - y_lo) / bw)))
         out = {
             "y_edges": np.linspace(y_lo, y_hi, n + 1),
@@ -798,3 +807,25 @@ def load_scene_dict(config: dict, source: str = "<dict>") -> Experiment:
     if not isinstance(config, dict):
         raise ConfigError(f"{source}: a scene must be a table, got {type(config).__name__}")
     return _resolve(config, source, None, ())
+
+
+def keys_markdown() -> str:
+    """The "Keys" section of ``scenes/README.md``: every key with type, unit, range, default,
+    and the ``shape`` keys of each opener type (a test keeps the README in step)."""
+    from .schema import schema_table
+
+    lines = ["| key | type | unit | allowed | default |", "| --- | --- | --- | --- | --- |"]
+    for key, tp, unit, allowed, default in schema_table(SceneSpec):
+        tp = tp.removeprefix("a ").removeprefix("an ")
+        lines.append(f"| `{key}` | {tp} | {unit} | {allowed.replace(' | ', ' / ')} | {default} |")
+    lines += ["", "Opener `shape` keys and defaults (`warpdem/scenes/openers.py`; lengths m, angles deg):", ""]
+    for kind, cls in _opener_classes().items():
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        lines.append(f"- `{kind}`: " + ", ".join(f"`{k}` ({defaults[f]!r})" for k, (f, _) in _shape_keys(cls).items()))
+    mesh = []
+    for f in dataclasses.fields(MeshShapeSpec):
+        d = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else "required")
+        mesh.append(f"`{f.name}` ({d})")
+    lines.append("- `mesh`: " + ", ".join(mesh))
+    return "\n".join(lines) + "\n"

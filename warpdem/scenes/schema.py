@@ -29,8 +29,13 @@ from typing import Any, Union
 
 from ..errors import ConfigError, check_range
 
-__all__ = ["REQUIRED", "apply_overrides", "convert", "flatten", "from_dict", "parse_override", "join", "schema_table", "set_dotted", "setting",
-           "to_dict", "validate"]
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI (pyproject pins it there only)
+    import tomli as tomllib  # type: ignore[no-redef]
+
+__all__ = ["REQUIRED", "apply_overrides", "convert", "flatten", "from_dict", "join", "parse_override",
+           "schema_table", "set_dotted", "setting", "to_dict", "validate"]
 
 REQUIRED: Any = dataclasses.MISSING
 """Default of a setting that must be given."""
@@ -266,8 +271,6 @@ def flatten(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
 def parse_override(text: str) -> tuple[str, Any]:
     """``"opener.speed_m_per_s=0.8" -> ("opener.speed_m_per_s", 0.8)``; the value is parsed as a
     TOML value, and taken as a plain string when it is not one (``preset=cpu``)."""
-    import tomllib
-
     if not isinstance(text, str) or "=" not in text:
         raise ConfigError(f"override {text!r}: must be 'dotted.key=value'")
     key, raw = text.split("=", 1)

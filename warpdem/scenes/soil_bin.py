@@ -8,22 +8,28 @@ surface is ``z = height``. Layer depth ranges are measured down from that surfac
 
 Particle factory
 ----------------
-The bed is filled and settled **layer by layer from the bottom** (the way EDEM factories fill
-layered bins, and the only way the depth ranges can hold for the *settled* bed):
+The bed is filled and settled **deposit by deposit from the bottom** (the way EDEM factories
+fill layered bins). A deposit is one layer, or a run of adjacent layers of the same soil (same
+size distribution, material and template, no compaction): such layers are one soil the papers
+only *colour* by depth (seed 001 "the soil was divided into five layers", seed 003's original
+depth layers), so they are deposited together and their particles get the tag of the layer
+their settled centre lies in. Layers that differ physically keep the tag they were made with
+(later deposits compact the ones below, so such a boundary ends up within about a particle
+diameter of its nominal depth; ``LayerReport.tag_purity`` says how well). Per deposit:
 
-1. draw the layer's particle diameters from its size distribution (enough particles for the
-   layer's volume at ``settle.packing_estimate``, plus ``settle.overfill``);
+1. draw the particle diameters from its size distribution (enough particles for its volume at
+   ``settle.packing_estimate``, plus ``settle.overfill``);
 2. insert them at random, without overlap (rejection against a k-d tree), in a column above the
    settled part at the loose ``settle.insertion_packing`` (RSA-like packings jam near 0.38, so
-   the column is taller than the layer);
+   the column is taller than the deposit);
 3. settle everything under gravity, with zero initial velocities, until the kinetic energy per
    unit mass falls below ``settle.kinetic_energy_threshold_J_per_kg`` (after at least the free
    fall time of the column); ``settle.velocity_damping_per_s`` optionally damps all velocities
    while settling only -- it is never applied during a tool pass;
-4. optionally compact the layer with a rigid plate pressed to the height at which the layer's
-   mass has the target bulk density, hold, lift and let it settle again;
-5. trim: remove the particles whose centre lies above the layer's top; top up (repeat 2-5 for
-   the missing volume) if the settled layer did not reach its top.
+4. optionally compact the layer with a rigid plate, pressed (repeatedly, deeper each time) until
+   the layer has the target bulk density, lifted, and let it settle again;
+5. trim: remove the particles whose centre lies above the deposit's top; top up (repeat 2-5 for
+   the missing volume) if the settled deposit did not reach its top.
 
 Bonding after settling and multi-sphere templates need engine support (issue 3); the schema
 accepts their settings and refuses to switch them on.
@@ -68,10 +74,10 @@ __all__ = [
     "layer_report",
 ]
 
-BED_ALGORITHM_VERSION = 1
+BED_ALGORITHM_VERSION = 2
 """Part of every cache key: bump it when the particle factory changes, so old beds are not reused."""
 
-NOT_YET = "not available yet: needs issue 3"
+NOT_YET = "not available in scene files yet (the engine has it: use the Python API)"
 
 Log = Callable[[str], None]
 
@@ -261,7 +267,8 @@ class Layer:
 @dataclass(frozen=True)
 class Bonding:
     """Bonds between touching particles, made after settling (EDEM "Hertz-Mindlin with bonding",
-    seed 000 Table 1). Accepted by the schema; ``enabled = true`` needs issue 3."""
+    seed 000 Table 1). Accepted by the schema; ``enabled = true`` is not wired into scene files
+    yet (the engine has it: ``Solver.form_bonds``)."""
 
     enabled: bool = setting(False)
     bond_radius_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="bonded disc radius")
@@ -283,7 +290,10 @@ class SettleSettings:
 
     time_step_fraction: float = setting(0.35, low=0.0, high=0.5, low_open=True,
                                         doc="settling dt / Rayleigh time step")
-    kinetic_energy_threshold_J_per_kg: float = setting(1e-5, unit="J/kg", low=0.0, low_open=True,
+    # 5e-5 J/kg = rms speed 1 cm/s: micrometre oscillations in place. Resting beds in the engine
+    # keep a residue of 1-3e-5 J/kg with rolling friction or heavy damping, so lower values may
+    # never be reached (the factory then stops at max_time_s and says so).
+    kinetic_energy_threshold_J_per_kg: float = setting(5e-5, unit="J/kg", low=0.0, low_open=True,
                                                        doc="settled when kinetic energy / mass is below")
     min_time_s: float = setting(0.05, unit="s", low=0.0, doc="settle at least this long (plus the fall time)")
     max_time_s: float = setting(2.0, unit="s", low=0.0, low_open=True, doc="give up (and say so) after")
@@ -323,7 +333,9 @@ def insert_spheres(
     hi = np.asarray(upper, dtype=np.float64).copy()
     out = np.full((n, 3), np.nan)
     if obstacles is not None and len(obstacles[0]):
-        kept_q, kept_r = [np.asarray(obstacles[0], np.float64)], [np.asarray(obstacles[1], np.float64)]
+        oq, orad = np.asarray(obstacles[0], np.float64), np.asarray(obstacles[1], np.float64)
+        near = oq[:, 2] >= lo[2] - radii.max() - orad.max()  # only those that can touch the box matter
+        kept_q, kept_r = [oq[near]], [orad[near]]
     else:
         kept_q, kept_r = [np.zeros((0, 3))], [np.zeros(0)]
     remaining = np.argsort(-radii, kind="stable")
@@ -403,7 +415,7 @@ def layer_report(
     for i, layer in enumerate(layers):
         top, bottom = layer.depth_range_m
         z_lo, z_hi = height - bottom, height - top
-        # each boundary belongs to one layer (the one below it); the top layer also takes
+        # each boundary belongs to one layer (the one above it); the top layer also takes
         # centres right at the surface
         inside = (z >= z_lo) & ((z <= z_hi) if top == 0.0 else (z < z_hi))
         v = length * width * layer.thickness
@@ -523,7 +535,8 @@ class SoilBin:
             validate(layer, join("layers", i))
         check_layers(self.layers, self.height_m, self.materials)
         if self.wall_material not in self.materials:
-            raise ConfigError(f"bin.wall_material = {self.wall_material!r}: unknown, defined are {sorted(self.materials)}")
+            raise ConfigError(f"bin.wall_material = {self.wall_material!r}: unknown, defined are "
+                              f"{sorted(self.materials)}")
 
     # -- materials ---------------------------------------------------------------------------
     @property
@@ -635,52 +648,71 @@ class SoilBin:
                     else self.settle.packing_estimate)
         return max(1, math.ceil(fraction * volume / (math.pi / 6.0 * layer.size.mean_cube())))
 
+    def deposits(self) -> list[list[int]]:
+        """Layer indices grouped into deposits, bottom first (see the module docs): adjacent
+        layers of the same soil -- equal size distribution, material and template, neither
+        compacted -- form one deposit, listed bottom layer first."""
+        order = sorted(range(len(self.layers)), key=lambda i: -self.layers[i].depth_range_m[1])
+        groups: list[list[int]] = []
+        for i in order:
+            a = self.layers[i]
+            if groups:
+                b = self.layers[groups[-1][-1]]
+                if (a.compaction is None and b.compaction is None and a.size == b.size and a.material == b.material
+                        and a.template == b.template):
+                    groups[-1].append(i)
+                    continue
+            groups.append([i])
+        return groups
+
     def _fill(self, device: str, log: Log, settle: bool) -> SettledBed:
         s = self.settle
         area = self.length_m * self.width_m
         q = np.zeros((0, 3))
         r = np.zeros(0)
-        tags = np.zeros(0, dtype=np.int32)
-        layer_of = np.zeros(0, dtype=np.int32)
+        layer_of = np.zeros(0, dtype=np.int32)  # the deposit's bottom layer until tagged by depth
         mat = np.zeros(0, dtype=np.int32)
-        info: dict = {"device": str(device), "layers": [], "settled": settle}
+        info: dict = {"device": str(device), "deposits": [], "settled": settle}
         t_start = time.perf_counter()
-        order = sorted(range(len(self.layers)), key=lambda i: -self.layers[i].depth_range_m[1])  # bottom first
-        z_floor = 0.0  # top of the settled part (loose columns stack when not settling)
-        for li in order:
-            layer = self.layers[li]
-            z_lo = self.height_m - layer.depth_range_m[1]
-            z_hi = self.height_m - layer.depth_range_m[0]
+        z_floor = 0.0  # top of what is already there (loose columns stack when not settling)
+        groups = self.deposits()
+        for group in groups:
+            bottom, top = self.layers[group[0]], self.layers[group[-1]]
+            z_lo = self.height_m - bottom.depth_range_m[1]
+            z_hi = self.height_m - top.depth_range_m[0]
+            layer = bottom  # the deposit's soil (all its layers are equal but for name and tag)
+            name = "+".join(self.layers[i].name for i in group)
             mat_k = self.soil_materials.index(layer.material)
-            layer_info = {"name": layer.name, "rounds": []}
-            missing = self._layer_count(layer, area * layer.thickness)
+            dep_info = {"layers": [self.layers[i].name for i in group], "rounds": []}
+            missing = self._layer_count(layer, area * (z_hi - z_lo))
+            level = z_lo  # fill level reached so far
             for round_ in range(s.max_top_ups + 1):
-                rng = np.random.default_rng([self.seed, li, round_])
+                rng = np.random.default_rng([self.seed, group[0], round_])
                 n = math.ceil(missing * (1.0 + s.overfill))
                 d = layer.size.sample(n, rng)
-                column = n * math.pi / 6.0 * layer.size.mean_cube() / (s.insertion_packing * area)
-                z0 = z_lo if settle else max(z_lo, z_floor)
+                column = max(n * math.pi / 6.0 * layer.size.mean_cube() / (s.insertion_packing * area), 2.0 * d.max())
+                # a top-up starts at the fill level reached; loose columns (no settling) stack
+                z0 = level if settle else max(z_lo, z_floor)
                 t0 = time.perf_counter()
                 new_q = insert_spheres(0.5 * d, (0.0, 0.0, z0), (self.length_m, self.width_m, z0 + column), rng,
                                        obstacles=(q, r))
                 q = np.concatenate([q, new_q])
                 r = np.concatenate([r, 0.5 * d])
-                tags = np.concatenate([tags, np.full(n, layer.tag, dtype=np.int32)])
-                layer_of = np.concatenate([layer_of, np.full(n, li, dtype=np.int32)])
+                layer_of = np.concatenate([layer_of, np.full(n, group[0], dtype=np.int32)])
                 mat = np.concatenate([mat, np.full(n, mat_k, dtype=np.int32)])
                 rinfo = {"inserted": n, "insert_wall_s": time.perf_counter() - t0,
                          "column_top_m": float(new_q[:, 2].max() + 0.5 * d.max())}
-                log(f"soil bin: layer '{layer.name}' (tag {layer.tag}): inserted {n} particles "
-                    f"(d {d.min() * 1e3:.3g}-{d.max() * 1e3:.3g} mm) in {rinfo['insert_wall_s']:.2f} s")
+                log(f"soil bin: deposit '{name}': inserted {n} particles (d {d.min() * 1e3:.3g}-{d.max() * 1e3:.3g} "
+                    f"mm) in {rinfo['insert_wall_s']:.2f} s")
                 if not settle:
                     z_floor = rinfo["column_top_m"]
-                    layer_info["rounds"].append(rinfo)
+                    dep_info["rounds"].append(rinfo)
                     break
-                q, settle_info = self._settle(q, r, tags, mat, device, rinfo["column_top_m"] - z_lo, log, layer.name)
+                q, settle_info = self._settle(q, r, mat, device, rinfo["column_top_m"] - z_lo, log, name)
                 rinfo.update(settle_info)
                 if layer.compaction is not None:
-                    q, cinfo = self._compact(q, r, tags, mat, layer_of == li, z_lo, z_hi, device, layer.compaction,
-                                             self.materials[layer.material].density, log, layer.name)
+                    q, cinfo = self._compact(q, r, mat, layer_of == group[0], z_lo, z_hi, device, layer.compaction,
+                                             self.materials[layer.material].density, log, name)
                     rinfo["compaction"] = cinfo
                     rinfo["steps"] += cinfo["steps"]
                     rinfo["simulated_s"] += cinfo["simulated_s"]
@@ -689,23 +721,33 @@ class SoilBin:
                 keep = q[:, 2] <= z_hi
                 rinfo["trimmed"] = int((~keep).sum())
                 rinfo["fill_level_m"] = level
-                q, r, tags, layer_of, mat = q[keep], r[keep], tags[keep], layer_of[keep], mat[keep]
-                layer_info["rounds"].append(rinfo)
+                q, r, layer_of, mat = q[keep], r[keep], layer_of[keep], mat[keep]
+                dep_info["rounds"].append(rinfo)
                 gap = z_hi - level
                 if gap <= 0.5 * float(np.mean(d)):
                     break
                 if round_ == s.max_top_ups:
-                    log(f"soil bin: WARNING layer '{layer.name}' stays {gap * 1e3:.3g} mm below its top after "
+                    log(f"soil bin: WARNING deposit '{name}' stays {gap * 1e3:.3g} mm below its top after "
                         f"{s.max_top_ups} top-ups")
-                    layer_info["underfilled_m"] = gap
+                    dep_info["underfilled_m"] = gap
                     break
                 missing = self._layer_count(layer, area * gap)
-                log(f"soil bin: layer '{layer.name}' settled {gap * 1e3:.3g} mm short of its top: topping up")
-            info["layers"].append(layer_info)
+                log(f"soil bin: deposit '{name}' settled {gap * 1e3:.3g} mm short of its top: topping up")
+            info["deposits"].append(dep_info)
+        # layers of one deposit: the layer the settled centre lies in (clamped to the deposit)
+        for group in groups:
+            if len(group) > 1:
+                mine = layer_of == group[0]
+                depth = self.height_m - q[mine, 2]
+                bottoms = np.array([self.layers[i].depth_range_m[1] for i in group[::-1]])  # top layer first
+                k = np.minimum(np.searchsorted(bottoms, depth, side="left"), len(group) - 1)
+                layer_of[mine] = np.asarray(group[::-1])[k]
+        tags = np.array([self.layers[i].tag for i in layer_of], dtype=np.int32)
+        rounds = [ri for dep in info["deposits"] for ri in dep["rounds"]]
         info["wall_time_s"] = time.perf_counter() - t_start
-        info["simulated_time_s"] = sum(ri.get("simulated_s", 0.0) for li_ in info["layers"] for ri in li_["rounds"])
-        info["steps"] = sum(ri.get("steps", 0) for li_ in info["layers"] for ri in li_["rounds"])
-        info["converged"] = all(ri.get("converged", True) for li_ in info["layers"] for ri in li_["rounds"])
+        info["simulated_time_s"] = sum(ri.get("simulated_s", 0.0) for ri in rounds)
+        info["steps"] = sum(ri.get("steps", 0) for ri in rounds)
+        info["converged"] = all(ri.get("converged", True) for ri in rounds)
         dens = np.array([self.materials[self.soil_materials[k]].density for k in mat])
         q, r = q.astype(np.float32), r.astype(np.float32)  # as saved and as the engine holds them
         report = layer_report(q.astype(np.float64), r.astype(np.float64), dens, tags, self.length_m, self.width_m,
@@ -764,12 +806,13 @@ class SoilBin:
         return q, {"steps": state.step_count, "simulated_s": state.time, "settle_wall_s": wall, "dt_s": dt,
                    "kinetic_energy_J_per_kg": ke, "converged": converged, "particles": model.particle_count}
 
-    def _settle(self, q, r, tags, mat, device, fall_height, log, name) -> tuple[np.ndarray, dict]:
+    def _settle(self, q, r, mat, device, fall_height, log, name) -> tuple[np.ndarray, dict]:
         g = float(np.linalg.norm(self.gravity)) or 9.81
         t_fall = math.sqrt(2.0 * max(fall_height, 0.0) / g)  # before it the bed is not yet at rest
-        return self._run(self.builder(particles=(q, r, tags, mat)), device, 1.2 * t_fall, log, f"settle '{name}'")
+        return self._run(self.builder(particles=(q, r, np.zeros(len(r), np.int32), mat)), device, 1.2 * t_fall, log,
+                         f"settle '{name}'")
 
-    def _compact(self, q, r, tags, mat, fresh, z_lo, z_hi, device, comp: Compaction, density, log, name):
+    def _compact(self, q, r, mat, fresh, z_lo, z_hi, device, comp: Compaction, density, log, name):
         """Press the fresh layer with a plate until its bulk density -- as the report will count
         it: mass of the centres in [z_lo, top] over the volume below top, top = the layer's top
         or its fill level if lower -- is within ``comp.tolerance`` of the target; each press goes
@@ -791,7 +834,7 @@ class SoilBin:
             t_down = (z_start - z_plate) / v
             t_up = t_down + comp.hold_time_s
             lift = 6.0 * float(r.max())
-            b = self.builder(particles=(q, r, tags, mat))
+            b = self.builder(particles=(q, r, np.zeros(len(r), np.int32), mat))
             margin = 0.05 * max(self.length_m, self.width_m)
             verts, idx = _box_mesh((-margin, -margin, 0.0), (self.length_m + margin, self.width_m + margin, 0.01))
             b.add_mesh(verts, idx, self.wall_material, position=(0.0, 0.0, z_start), name="compaction plate",
