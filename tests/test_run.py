@@ -143,3 +143,18 @@ def test_progress_bar_shows_simulated_time_and_steps_per_second(tmp_path, capsys
     assert "simulated" in err and "0.0100/0.0100 s" in err and "100%" in err
     rate = float(err.rsplit(", ", 1)[1].split(" steps/s")[0])
     assert rate > 0
+
+
+def test_metrics_can_be_recomputed_from_the_saved_results(reference):
+    """What a notebook does: the same analysis functions on a saved run folder give back
+    metrics.json (first and last frame), and other frames give the metrics part-way."""
+    from warpdem.run import metrics_from_results
+
+    saved = json.loads((reference.out_dir / "metrics.json").read_text())
+    again = metrics_from_results(reference.out_dir)
+    assert saved and again.keys() == saved.keys()
+    for key, value in saved.items():
+        assert again[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    assert "broken_bond_fraction" in again
+    midway = metrics_from_results(reference.out_dir, after_frame=1)
+    assert midway.keys() == saved.keys()

@@ -623,8 +623,10 @@ class _Run:
         after = _host(st.particle_q)
         radii = _host(model.particle_radius)
         tags = _host(model.particle_tag)
+        bonds = _bond_counts(st) if self.bonds else None
         self.h5.write_final(self.pass_step, st.time, {
-            "position": after, "velocity": _host(st.particle_qd), "angular_velocity": _host(st.particle_omega)})
+            "position": after, "velocity": _host(st.particle_qd), "angular_velocity": _host(st.particle_omega)},
+            **({"bonds_broken": bonds[0], "bonds_total": bonds[1]} if bonds else {}))
         before = self.h5.frame0_position()
         t, f, q = block_means(*self.h5.step_series(), self.force_average, self.dt)
         self.h5.write_means(t, f, q, self.force_average)
@@ -657,50 +659,9 @@ class _Run:
             return {}
 
     def _metrics(self, before, after, radii, tags, t, f) -> tuple[dict, str | None]:
-        from .analysis import compute_all, tool_force_statistics
-
-        params = self._params()
-        accepted = inspect.signature(compute_all).parameters
-        dropped = sorted(k for k in params if k not in accepted)
-        if dropped:
-            self.log(f"warpdem: analysis parameters not used by compute_all: {dropped}")
-        params = {k: v for k, v in params.items() if k in accepted}
         primary = self.rec["primary_tool"]
-        i = self.mesh_names.index(primary) if primary in self.mesh_names else 0
-        if self.m and len(t):
-            params.setdefault("time", t)
-            params.setdefault("force", f[:, i])
-        if params.get("seed_zone") is not None:
-            params.setdefault("original_layers", tags)
-        if self.bonds:
-            broken, total = _bond_counts(self.state)
-            params.setdefault("broken_bonds", broken)
-            params.setdefault("total_bonds", total)
-        window = params.get("force_window")
-        if window is not None and len(t):
-            # the last sample ends up to one block before the end of the pass: keep the window
-            # inside the series (the statistics are over the samples inside it anyway)
-            w0, w1 = max(float(window[0]), float(t[0])), min(float(window[1]), float(t[-1]))
-            if w1 > w0:
-                window = params["force_window"] = (w0, w1)
-        error = None
-        metrics: dict = {}
-        try:
-            metrics = compute_all(before, radii, after, radii, **params)
-        except (ValueError, TypeError) as exc:
-            error = f"compute_all: {exc}"
-        if window is not None and len(t):
-            for j, name in enumerate(self.mesh_names):
-                if j == i:
-                    continue
-                try:
-                    stats = tool_force_statistics(t, f[:, j], window)
-                    metrics.update({f"{name}_{k}": v for k, v in stats.items()})
-                except ValueError as exc:
-                    error = error or f"tool_force_statistics({name}): {exc}"
-        if error:
-            self.log(f"warpdem: warning: metrics incomplete: {error}")
-        return metrics, error
+        return compute_metrics(self._params(), before, after, radii, tags, t, f, self.mesh_names,
+                               primary, _bond_counts(self.state) if self.bonds else None, self.log)
 
     def _plots(self, before, after, radii, t, f) -> dict[str, Path]:
         from . import plots
@@ -723,6 +684,101 @@ class _Run:
         except (ValueError, TypeError) as exc:
             self.log(f"warpdem: warning: a plot failed ({exc})")
         return out
+
+
+def compute_metrics(
+    params: dict,
+    before: np.ndarray,
+    after: np.ndarray,
+    radii: np.ndarray,
+    tags: np.ndarray,
+    t: np.ndarray,
+    f: np.ndarray,
+    tool_names: list[str],
+    primary: str,
+    bonds: tuple[int, int] | None = None,
+    log: Callable[[str], None] = lambda msg: None,
+) -> tuple[dict, str | None]:
+    """The metrics of a pass (``metrics.json``): :func:`warpdem.analysis.compute_all` of the
+    particles before and after it with the experiment's analysis parameters, the primary tool's
+    force statistics, and every other tool's. ``t`` (s) and ``f`` (N, (T, tools, 3)) are the
+    block-mean tool forces; ``bonds`` is (broken, total). Returns (metrics, first error)."""
+    from .analysis import compute_all, tool_force_statistics
+
+    accepted = inspect.signature(compute_all).parameters
+    dropped = sorted(k for k in params if k not in accepted)
+    if dropped:
+        log(f"warpdem: analysis parameters not used by compute_all: {dropped}")
+    params = {k: v for k, v in params.items() if k in accepted}
+    i = tool_names.index(primary) if primary in tool_names else 0
+    if tool_names and len(t):
+        params.setdefault("time", t)
+        params.setdefault("force", f[:, i])
+    if params.get("seed_zone") is not None:
+        params.setdefault("original_layers", tags)
+    if bonds is not None:
+        params.setdefault("broken_bonds", bonds[0])
+        params.setdefault("total_bonds", bonds[1])
+    window = params.get("force_window")
+    if window is not None and len(t):
+        # the last sample ends up to one block before the end of the pass: keep the window
+        # inside the series (the statistics are over the samples inside it anyway)
+        w0, w1 = max(float(window[0]), float(t[0])), min(float(window[1]), float(t[-1]))
+        if w1 > w0:
+            window = params["force_window"] = (w0, w1)
+    error = None
+    metrics: dict = {}
+    try:
+        metrics = compute_all(before, radii, after, radii, **params)
+    except (ValueError, TypeError) as exc:
+        error = f"compute_all: {exc}"
+    if window is not None and len(t):
+        for j, name in enumerate(tool_names):
+            if j == i:
+                continue
+            try:
+                stats = tool_force_statistics(t, f[:, j], window)
+                metrics.update({f"{name}_{k}": v for k, v in stats.items()})
+            except ValueError as exc:
+                error = error or f"tool_force_statistics({name}): {exc}"
+    if error:
+        log(f"warpdem: warning: metrics incomplete: {error}")
+    return metrics, error
+
+
+def metrics_from_results(out_dir: str | os.PathLike, before_frame: int = 0, after_frame: int = -1) -> dict:
+    """Recompute the metrics of a finished (or interrupted) run from its folder: the particles of
+    two saved frames of ``results.h5`` (default the first and the last), the saved tool forces,
+    and the analysis parameters of the recorded experiment. With the defaults on a complete run
+    this gives back ``metrics.json``; other frames give the metrics part-way through the pass
+    (for notebooks)."""
+    from .io.hdf5 import _h5py
+
+    out = Path(out_dir)
+    rec = _read_run_json(out)
+    experiment = _resolve(rec["factory"])(rec["config"])
+    h5py = _h5py()
+    with h5py.File(out / FILES["hdf5"], "r") as h5:
+        frames = h5["frames/position"]
+        before = np.asarray(frames[before_frame])
+        after = np.asarray(h5["final/position"]) if after_frame == -1 and "final" in h5 else np.asarray(frames[after_frame])
+        radii = np.asarray(h5["particles/radius"])
+        tags = np.asarray(h5["particles/tag"])
+        tools = h5["tools"]
+        names = [str(n.decode() if isinstance(n, bytes) else n) for n in tools.attrs["names"]]
+        primary = tools.attrs.get("primary", names[0] if names else "")
+        primary = primary.decode() if isinstance(primary, bytes) else str(primary)
+        t = np.asarray(tools["time"]) if "time" in tools else np.zeros(0)
+        f = np.asarray(tools["force"]) if "force" in tools else np.zeros((0, len(names), 3))
+        bonds = None
+        if after_frame == -1 and "final" in h5 and "bonds_broken" in h5["final"].attrs:
+            bonds = (int(h5["final"].attrs["bonds_broken"]), int(h5["final"].attrs["bonds_total"]))
+        elif "bonds_broken" in h5["frames"]:
+            d = h5["frames/bonds_broken"]
+            bonds = (int(d[after_frame]), int(d.attrs.get("bonds_total", 0)))
+    metrics, _ = compute_metrics(dict(experiment.analysis_parameters()), before, after, radii, tags, t, f, names,
+                                 primary, bonds)
+    return metrics
 
 
 # -- public entry points ------------------------------------------------------------------------

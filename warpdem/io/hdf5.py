@@ -203,12 +203,14 @@ class ResultsFile:
             d = t.create_dataset(k, data=np.asarray(v, dtype=np.float64))
             d.attrs["steps_per_sample"] = int(steps)
 
-    def write_final(self, step: int, time: float, arrays: dict[str, np.ndarray]) -> None:
+    def write_final(self, step: int, time: float, arrays: dict[str, np.ndarray], **attrs: int | float) -> None:
         if "final" in self._f:
             del self._f["final"]
         g = self._f.create_group("final")
         g.attrs["step"] = int(step)
         g.attrs["time_s"] = float(time)
+        for k, v in attrs.items():
+            g.attrs[k] = v
         for k, v in arrays.items():
             g.create_dataset(k, data=v, compression="gzip", shuffle=True)
 
