@@ -1,6 +1,5 @@
 """Contact history survives every rebuild of the neighbour list."""
 import numpy as np
-import pytest
 
 import warpdem as wd
 from helpers import soft_material

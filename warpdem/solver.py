@@ -4,7 +4,6 @@ from __future__ import annotations
 import math
 import time as _time
 
-import numpy as np
 import warp as wp
 
 from .errors import ConfigError, SimulationError, check_range

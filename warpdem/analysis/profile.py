@@ -132,7 +132,7 @@ def _envelope(
     blocks come out exact and steps are not widened by the bin. Particles are
     assigned to x-slices by centroid.
     """
-    n_s, n_b = x_edges.size - 1, y_edges.size - 1
+    n_s = x_edges.size - 1
     pts, owner = _sample_points(y_edges, spacing)
     grid = np.full((n_s, pts.size), -np.inf)
     x, y, z = positions[:, 0], positions[:, 1], positions[:, 2]
