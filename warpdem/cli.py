@@ -52,21 +52,12 @@ def _run_options(args: argparse.Namespace) -> dict:
 
 def _load_scene(path: str, overrides: list[str]):
     from warpdem.errors import ConfigError
+    from warpdem.scenes import load_scene
 
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"scene file {path!r}: not found" if not p.exists() else f"scene file {path!r}: not a file")
-    for o in overrides:
+    for o in overrides:  # the loader checks this too; here the message names the flag
         if "=" not in o or not o.split("=", 1)[0].strip():
             raise ConfigError(f"--set {o!r}: must be KEY=VALUE (e.g. --set tool.speed_m_per_s=0.8)")
-    try:
-        from warpdem.scenes import load_scene
-    except ImportError:
-        try:
-            from warpdem.scenes.experiment import load_scene
-        except ImportError as exc:
-            raise ConfigError(f"the scene-file loader is not available in this version ({exc})") from None
-    return load_scene(p, overrides)
+    return load_scene(path, overrides)
 
 
 def _report(result) -> None:
