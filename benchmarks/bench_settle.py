@@ -55,6 +55,7 @@ def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str 
 
 
 def device_bytes(*objs) -> int:
+    """Bytes of every ``wp.array`` attribute of the objects (the hash grid excluded)."""
     total = 0
     for o in objs:
         for v in vars(o).values():
@@ -68,14 +69,13 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
     state = model.state()
     dt = 0.3 * model.rayleigh_time_step
     solver = wd.Solver(model)
-    for _ in range(warmup):  # compile, first list build, let the bed start moving
-        solver.step(state, dt)
+    solver.advance(state, dt, warmup)  # compile, first list build, let the bed start moving
     bonds = solver.form_bonds(state, gap=solver.skin) if law == "bonded" else 0
+    solver.advance(state, dt, 20)  # capture the graphs of the final arrays outside the timing
     wp.synchronize_device(device)
     rebuilds0 = solver.rebuild_count
     t0 = time.perf_counter()
-    for _ in range(steps):
-        solver.step(state, dt)
+    solver.advance(state, dt, steps)
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
     rebuilds = solver.rebuild_count - rebuilds0
@@ -83,10 +83,9 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
     solver.profile = True
     solver.timings = {k: 0.0 for k in solver.PHASES}
     prof_steps = max(1, steps // 4)
-    for _ in range(prof_steps):
-        solver.step(state, dt)
+    solver.advance(state, dt, prof_steps)
     split = {f"{k}_ms_per_step": 1e3 * v / prof_steps for k, v in solver.timings.items()}
-    mem = device_bytes(model, state)  # the hash grid (dim^3 cells) is excluded: fixed size
+    mem = device_bytes(model, state, solver)  # the hash grid (dim^3 cells) is excluded: fixed size
     return {
         "benchmark": "settle_bed",
         "law": law,
@@ -99,7 +98,7 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
         "particle_steps_per_s": n * steps / wall,
         "ms_per_step": 1e3 * wall / steps,
         "list_rebuilds": rebuilds,
-        "max_neighbors": state.max_neighbors,
+        "max_contacts": state.max_contacts,
         **split,
         "device_bytes_per_particle": mem / n,
     }

@@ -37,9 +37,9 @@ def test_linear_and_angular_momentum_conserved(device):
     contacts = 0
     for _ in range(1500):
         solver.step(state, dt)
-        contacts = max(contacts, int(np.minimum(state.neighbor_count.numpy(), state.max_neighbors).sum()))
+        contacts = max(contacts, int(state.contact_list()[2].sum()))  # contacts in force
     p1, L1, _, _, ke1 = momenta()
     assert ke1 < 0.8 * ke0  # collisions happened and dissipated energy
-    assert contacts > 100
+    assert contacts > 40  # at least 20 pairs in contact at once (each listed by both)
     np.testing.assert_allclose(p1, p0, atol=2e-6 * sp)
     np.testing.assert_allclose(L1, L0, atol=2e-5 * sL)

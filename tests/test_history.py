@@ -9,17 +9,9 @@ R = 0.01
 
 def _pairs(state):
     """{(i, j): tangential displacement} of every active listed contact."""
-    k = state.max_neighbors
-    count = np.minimum(state.neighbor_count.numpy(), k)
-    nbr = state.neighbor.numpy()
-    hist = state.contact_history.numpy()
-    out = {}
-    for i, c in enumerate(count):
-        for s in range(c):
-            h = hist[i * k + s]
-            if h["active"]:
-                out[(i, int(nbr[i * k + s]))] = np.array(h["tangential_displacement"])
-    return out
+    i, partner, active, hist = state.contact_list()
+    return {(int(a), int(b)): np.array(h["tangential_displacement"])
+            for a, b, on, h in zip(i, partner, active, hist) if on}
 
 
 def _sheared_pile(device, skin=None):
@@ -41,7 +33,6 @@ def test_rebuild_carries_history_pair_by_pair(device):
         solver.step(state, dt)
     before = _pairs(state)
     assert before and max(np.linalg.norm(v) for v in before.values()) > 1e-7  # springs are loaded
-    state.neighbor_list_valid = False
     solver.rebuild_neighbor_list(state)
     after = _pairs(state)
     assert after.keys() == before.keys()
@@ -78,9 +69,10 @@ def test_neighbor_slots_grow_on_overflow(device):
     b.add_particles(q, 0.004, "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
+    slots = state.max_contacts
     solver.rebuild_neighbor_list(state)
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
     expected = ((d < 0.008 + 0.004) & (d > 0)).sum(1)
-    assert expected.max() > 16  # the default slot count overflowed
-    np.testing.assert_array_equal(state.neighbor_count.numpy(), expected)
-    assert state.max_neighbors >= expected.max()
+    assert expected.max() > 2 * slots  # the default slot count overflowed
+    np.testing.assert_array_equal(state.contact_count.numpy(), expected)
+    assert state.max_contacts >= expected.max()

@@ -37,7 +37,7 @@ def test_every_state_array_and_scalar_round_trips_and_the_run_continues_bit_iden
         elif isinstance(value, (bool, int, float)):
             assert getattr(fresh_state, name) == value and type(getattr(fresh_state, name)) is type(value), name
     assert state.contact_history.numpy().dtype.names  # an array of Warp structs was among them
-    assert fresh_state.neighbor_list_valid == state.neighbor_list_valid
+    np.testing.assert_array_equal(fresh_state.need_rebuild.numpy(), state.need_rebuild.numpy())
     assert fresh_solver.rebuild_count == solver.rebuild_count
     assert fresh_solver._dt_checked == solver._dt_checked
     for _ in range(40):
@@ -51,7 +51,7 @@ def test_arrays_added_to_the_state_later_are_picked_up(tmp_path):
     model, state, solver, _ = _stepped(5)
     rng = np.random.default_rng(1)
     hist = np.zeros(7, dtype=ContactHistory.numpy_dtype())
-    hist["active"] = rng.integers(0, 2, 7)
+    hist["max_overlap"] = rng.uniform(0, 1e-5, 7)
     hist["tangential_displacement"] = rng.normal(size=(7, 3))
     state.extra_history = wp.array(hist, dtype=ContactHistory, device="cpu")
     state.extra_pose = wp.array(rng.normal(size=(3, 7)).astype(np.float32), dtype=wp.transform, device="cpu")

@@ -13,18 +13,10 @@ import signal
 import numpy as np
 
 import warpdem as wd
+from helpers import box_mesh
 
 R = 0.0025
 SPACING = 2.05 * R
-
-
-def box_mesh(lo, hi):
-    """Closed, outward-wound box (12 triangles), as in test_mesh.py."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
-    f = [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
-         [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]]
-    return v, np.array(f).reshape(-1)
 
 
 BOND = dict(bond_radius=0.5 * R, bond_normal_stiffness=1.0e8, bond_shear_stiffness=5.0e7,
@@ -43,13 +35,19 @@ class HookedSolver(wd.Solver):
         # in a dict: checkpoints restore the solver's scalars, not its containers
         self.hooks = {"record": record, "interrupt_at": interrupt_at, "signum": int(signum)}
 
-    def step(self, state, dt):
-        super().step(state, dt)
-        h = self.hooks
-        if h["record"] is not None:
-            h["record"][state.step_count] = snapshot(self.model, state)
-        if h["interrupt_at"] is not None and state.step_count == h["interrupt_at"]:
-            os.kill(os.getpid(), h["signum"])
+    def advance(self, state, dt, steps, log=None):
+        for k in range(steps):  # one step at a time, each with its hooks
+            one = wd.BoundaryLog(self.model, 1) if log is not None else None
+            super().advance(state, dt, 1, one)
+            if log is not None:
+                log.force.numpy()[k] = one.force.numpy()[0]
+                log.torque.numpy()[k] = one.torque.numpy()[0]
+            h = self.hooks
+            if h["record"] is not None:
+                h["record"][state.step_count] = snapshot(self.model, state)
+            if h["interrupt_at"] is not None and state.step_count == h["interrupt_at"]:
+                os.kill(os.getpid(), h["signum"])
+                return  # the runner answers the signal once this call returns
 
 
 def snapshot(model, state):

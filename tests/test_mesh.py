@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import warpdem as wd
-from helpers import soft_material
+from helpers import box_mesh, soft_material
 
 R = 0.01
 
@@ -15,15 +15,6 @@ def square_mesh(half: float, axis: int = 2):
     v = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], dtype=float)
     v = np.roll(v, axis - 2, axis=1)
     return v, np.array([0, 1, 2, 0, 2, 3])
-
-
-def box_mesh(lo, hi):
-    """Closed, outward-wound box (12 triangles)."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
-    f = [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
-         [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]]
-    return v, np.array(f).reshape(-1)
 
 
 def _bounce(device, use_mesh: bool):

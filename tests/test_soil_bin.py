@@ -56,8 +56,10 @@ def test_layer_bounds_and_tags(bed):
         top, bottom = layer.depth_range_m
         z_lo, z_hi = b.height_m - bottom, b.height_m - top
         mine = bed.tags == layer.tag
-        # trimmed exactly at the top; a few particles may have settled into the gaps below
-        assert z[mine].max() <= z_hi + 1e-6
+        # trimmed exactly at the top; a few particles may have settled into the gaps below. A
+        # buried layer's particles can be nudged up a little while the layer above settles on it
+        lifted = 1e-6 if top == 0.0 else 0.05 * d_max
+        assert z[mine].max() <= z_hi + lifted
         assert z[mine].min() >= z_lo - d_max
         assert np.mean((z[mine] >= z_lo) & (z[mine] <= z_hi)) > 0.9
     purity = {r.name: r.tag_purity for r in bed.report}

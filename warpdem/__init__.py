@@ -7,7 +7,7 @@ from .builder import ModelBuilder
 from .errors import ConfigError, SimulationError
 from .materials import Interaction, Material
 from .model import Model, MotionSegment, State, rayleigh_time_step
-from .solver import Solver
+from .solver import BoundaryLog, Solver
 
 __version__ = "0.1.0"
 
@@ -19,6 +19,7 @@ __all__ = [
     "ModelBuilder",
     "MotionSegment",
     "SimulationError",
+    "BoundaryLog",
     "Solver",
     "State",
     "__version__",

@@ -61,8 +61,11 @@ class ModelBuilder:
         self._body: list[np.ndarray] = []  # body index per particle, -1 for free spheres
         self._offset: list[np.ndarray] = []  # component offset in its body's principal frame (m)
         self._bodies: list[dict] = []
-        self._planes: list[tuple[np.ndarray, np.ndarray, int]] = []
+        self._world: list[np.ndarray] = []  # world index per particle
+        self._planes: list[tuple[np.ndarray, np.ndarray, int, int]] = []  # point, normal, material, world
         self._meshes: list[dict] = []
+        self.world_count = 1  # what is added directly belongs to world 0
+        self._current_world = 0
 
     # -- materials ---------------------------------------------------------------------------
     def add_material(self, material: Material) -> int:
@@ -142,6 +145,7 @@ class ModelBuilder:
         self._fixed.append(np.full(n, bool(fixed)))
         self._body.append(np.full(n, -1, dtype=np.int32))
         self._offset.append(np.zeros((n, 3)))
+        self._world.append(np.full(n, self._current_world, dtype=np.int32))
         return range(first, first + n)
 
     def add_particle(
@@ -218,7 +222,8 @@ class ModelBuilder:
         length = np.linalg.norm(n)
         if length == 0.0:
             raise ConfigError(f"plane normal = {normal!r}: must be non-zero")
-        self._planes.append((_vec3("plane point", point), n / length, self.material_index(material)))
+        self._planes.append((_vec3("plane point", point), n / length, self.material_index(material),
+                             self._current_world))
         return len(self._planes) - 1
 
     def add_box(self, lower: Vec3, upper: Vec3, material: str | int, top: bool = False) -> list[int]:
@@ -270,10 +275,64 @@ class ModelBuilder:
             dict(
                 vertices=v, indices=idx.astype(np.int32), material=self.material_index(material),
                 position=_vec3(f"{key}: position", position), rotation=q / np.linalg.norm(q),
-                motion=segments or [MotionSegment(0.0)], name=name,
+                motion=segments or [MotionSegment(0.0)], name=name, world=self._current_world,
             )
         )
         return len(self._meshes) - 1
+
+    # -- many worlds -------------------------------------------------------------------------
+    def add_builder(self, other: ModelBuilder, offset: Vec3 = (0.0, 0.0, 0.0)) -> int:
+        """Add everything ``other`` holds as a new, independent world, shifted by ``offset`` (m).
+
+        Particles of different worlds never interact (the hash grid is grouped by world, so the
+        worlds may even overlap in space) and a world's planes and meshes touch only its own
+        particles: many small simulations (calibration runs, parameter sweeps) then run as one
+        model. Materials are matched by name (an equal definition is shared, a different one is
+        an error); ``other``'s interactions are added the same way. Returns the world index.
+        The first world added to an empty builder is world 0. Prefer the default offset: worlds
+        in the same place keep their coordinates where float32 resolves them best."""
+        if other.world_count != 1:
+            raise ConfigError("add_builder: the added builder holds several worlds already; add its worlds one by one")
+        if not np.allclose(other.gravity, self.gravity):
+            raise ConfigError(f"add_builder: gravity {tuple(other.gravity)} differs from {tuple(self.gravity)}")
+        shift = _vec3("add_builder offset", offset)
+        empty = self.particle_count == 0 and not self._planes and not self._meshes
+        world = 0 if empty else self.world_count
+        remap = []
+        for mat in other.materials:
+            if mat.name in self._material_index:
+                if self.materials[self._material_index[mat.name]] != mat:
+                    raise ConfigError(f"add_builder: material '{mat.name}' is defined differently in the two builders")
+                remap.append(self._material_index[mat.name])
+            else:
+                remap.append(self.add_material(mat))
+        for (a, b), it in other._interactions.items():
+            key = (remap[a], remap[b])
+            if key in self._interactions and self._interactions[key] != it:
+                raise ConfigError(f"add_builder: interaction {other.materials[a].name}-{other.materials[b].name} "
+                                  "is set differently in the two builders")
+            self._interactions[key] = it
+        body_shift = len(self._bodies)
+        for k in range(len(other._q)):
+            self._q.append(other._q[k] + shift)
+            self._qd.append(other._qd[k].copy())
+            self._omega.append(other._omega[k].copy())
+            self._radius.append(other._radius[k].copy())
+            self._material.append(np.asarray(remap, dtype=np.int32)[other._material[k]])
+            self._tag.append(other._tag[k].copy())
+            self._fixed.append(other._fixed[k].copy())
+            self._body.append(np.where(other._body[k] >= 0, other._body[k] + body_shift, -1).astype(np.int32))
+            self._offset.append(other._offset[k].copy())
+            self._world.append(np.full(len(other._q[k]), world, dtype=np.int32))
+        for body in other._bodies:
+            self._bodies.append({**body, "q": body["q"] + shift})
+        for point, normal, mat, _ in other._planes:
+            self._planes.append((point + shift, normal, remap[mat], world))
+        for mesh in other._meshes:
+            self._meshes.append({**mesh, "material": remap[mesh["material"]], "position": mesh["position"] + shift,
+                                 "world": world})
+        self.world_count = world + 1
+        return world
 
     # -- finalize ----------------------------------------------------------------------------
     def _pair_interaction(self, a: int, b: int) -> Interaction:
@@ -325,7 +384,11 @@ class ModelBuilder:
         m.particle_material = wp.array(mat, dtype=wp.int32, device=dev)
         m.particle_tag = wp.array(np.concatenate(self._tag), dtype=wp.int32, device=dev)
         m.particle_body = wp.array(body, dtype=wp.int32, device=dev)
-        m.particle_offset = wp.array(np.concatenate(self._offset), dtype=wp.vec3, device=dev)
+        # component offsets are read for components only: no per-particle array without bodies
+        offsets = np.concatenate(self._offset) if self._bodies else np.zeros((1, 3))
+        m.particle_offset = wp.array(offsets, dtype=wp.vec3, device=dev)
+        m.world_count = self.world_count
+        m.particle_world = wp.array(np.concatenate(self._world), dtype=wp.int32, device=dev)
         nb = len(self._bodies)
         m.body_count = nb
         m.body_templates = sorted({d["template"] for d in self._bodies})
@@ -385,6 +448,7 @@ class ModelBuilder:
         m.plane_point = wp.array(pts, dtype=wp.vec3, device=dev)
         m.plane_normal = wp.array(nrm, dtype=wp.vec3, device=dev)
         m.plane_material = wp.array(np.array([p[2] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
+        m.plane_world = wp.array(np.array([p[3] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
 
         m.mesh_count = len(self._meshes)
         m.meshes = [
@@ -402,6 +466,12 @@ class ModelBuilder:
                                 device=dev)
         m.mesh_upper = wp.array(np.array([d["vertices"].max(0) for d in self._meshes]).reshape(-1, 3), dtype=wp.vec3,
                                 device=dev)
+        m.mesh_world = wp.array(np.array([d["world"] for d in self._meshes], dtype=np.int32), dtype=wp.int32,
+                                device=dev)
+        # how far a mesh vertex lies from the mesh origin at most: bounds the motion of any
+        # mesh point under a rotation (list-rebuild trigger)
+        m.mesh_radius = wp.array(np.array([np.linalg.norm(d["vertices"], axis=1).max() for d in self._meshes],
+                                          dtype=np.float32), dtype=float, device=dev)
         m.mesh_vertices = [d["vertices"] for d in self._meshes]
         m.mesh_indices = [d["indices"] for d in self._meshes]
         offsets, counts, starts, lin, ang = [], [], [], [], []

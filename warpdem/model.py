@@ -32,10 +32,12 @@ class Model:
 
     Particle arrays (length ``particle_count``): ``particle_radius`` (m), ``particle_inv_mass``
     (1/kg, 0 for fixed particles), ``particle_inv_inertia`` (1/(kg m^2)), ``particle_material``,
-    ``particle_tag`` (layer/tracer tag). ``pair_params`` is the num_materials^2 interaction table.
+    ``particle_tag`` (layer/tracer tag), ``particle_world`` (independent world, see
+    :meth:`ModelBuilder.add_builder`). ``pair_params`` is the num_materials^2 interaction table.
     Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
     ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
-    motion). Boundary ids: planes first, then meshes.
+    motion); each boundary touches only the particles of its world (``plane_world``,
+    ``mesh_world``). Boundary ids: planes first, then meshes.
     """
 
     def __init__(self) -> None:
@@ -57,6 +59,7 @@ class Model:
         self.max_tension_range = 0.0  # m: how far beyond touching a cohesive contact can reach
         self.body_count = 0
         self.body_templates: list[str] = []
+        self.world_count = 1
 
     @property
     def boundary_count(self) -> int:
@@ -108,20 +111,23 @@ class State:
     """What changes during a run.
 
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
-    ``particle_f`` (N), ``particle_torque`` (N m). Contacts: the neighbour list
-    (``neighbor_count``, ``neighbor``, ``max_neighbors`` slots per particle) with aligned
-    ``contact_history``, boundary contact slots (``wall_id``, ``wall_history``), and
-    ``reference_q``, the positions at the last list build. Bonds: per-particle slots
-    (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots) and
-    ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere bodies:
-    ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd`` (m/s),
-    ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived), ``body_f``,
-    ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose and velocity of each
-    mesh at ``time``, and the force (N) and torque (N m, about the boundary's origin) the particles
-    exert on each boundary during the last step (``boundary_force``, ``boundary_torque``).
+    ``particle_f`` (N), ``particle_torque`` (N m). Contacts: the contact list
+    (``contact_count``, ``contact``, ``contact_history``; ``max_contacts`` slots per particle,
+    slot-major: slot k of particle i at ``k * n + i``; entries as
+    :mod:`warpdem.kernels.broadphase` describes) holding particle and boundary partners alike,
+    ``reference_q`` and ``mesh_reference_transform``, the positions and tool poses at the last
+    list build, and ``need_rebuild`` (device flag, 1 until the list is built). Bonds:
+    per-particle slots (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots,
+    slot-major) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
+    bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd``
+    (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
+    ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose
+    and velocity of each mesh at ``time``, and the force (N) and torque (N m, about the
+    boundary's origin) the particles exert on each boundary during the last step
+    (``boundary_force``, ``boundary_torque``).
     """
 
-    def __init__(self, model: Model, max_neighbors: int = 16) -> None:
+    def __init__(self, model: Model, max_contacts: int = 8) -> None:
         dev = model.device
         n = model.particle_count
         self.time = 0.0
@@ -132,21 +138,19 @@ class State:
         self.particle_f = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.particle_torque = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.max_neighbors = max_neighbors
-        self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        self.neighbor = wp.zeros(n * max_neighbors, dtype=wp.int32, device=dev)
-        self.contact_history = wp.zeros(n * max_neighbors, dtype=ContactHistory, device=dev)
-        self.wall_slots = min(model.boundary_count, 8)
-        self.wall_id = wp.full(max(n * self.wall_slots, 1), -1, dtype=wp.int32, device=dev)
-        self.wall_history = wp.zeros(max(n * self.wall_slots, 1), dtype=ContactHistory, device=dev)
+        self.max_contacts = max_contacts
+        self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.contact = wp.zeros(n * max_contacts, dtype=wp.int32, device=dev)
+        self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
+        self.need_rebuild = wp.ones(1, dtype=wp.int32, device=dev)
         nb = max(model.boundary_count, 1)
         self.boundary_force = wp.zeros(nb, dtype=wp.vec3, device=dev)
         self.boundary_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
         nm = max(model.mesh_count, 1)
         self.mesh_transform = wp.array([wp.transform_identity()] * nm, dtype=wp.transform, device=dev)
+        self.mesh_reference_transform = wp.array([wp.transform_identity()] * nm, dtype=wp.transform, device=dev)
         self.mesh_linear_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         self.mesh_angular_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
-        self.neighbor_list_valid = False
         # bonds: formed by Solver.form_bonds, then only ever broken
         self.max_bonds = 0
         self.bond_count = wp.zeros(n, dtype=wp.int32, device=dev)
@@ -163,6 +167,18 @@ class State:
         self.body_omega = wp.array(init["omega"], dtype=wp.vec3, device=dev)
         self.body_f = wp.zeros(nb, dtype=wp.vec3, device=dev)
         self.body_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
+
+    def contact_list(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The listed partners on the host: ``(i, partner, active, history)``, one row per
+        entry; ``partner >= particle count`` is boundary ``partner - particle count``."""
+        n = self.particle_q.shape[0]
+        k = self.max_contacts
+        count = np.minimum(self.contact_count.numpy(), k)
+        entry = self.contact.numpy().reshape(k, n)
+        hist = self.contact_history.numpy().reshape(k, n)
+        slot, i = np.nonzero(np.arange(k)[:, None] < count[None, :])
+        e = entry[slot, i]
+        return i, e >> 1, (e & 1).astype(bool), np.array(hist[slot, i], copy=True)
 
     @property
     def bond_total(self) -> int:

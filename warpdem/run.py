@@ -50,6 +50,7 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
+from .solver import BoundaryLog
 from .io.checkpoint import CheckpointError, latest_checkpoint, restore_checkpoint, snapshot, write_snapshot
 
 RUN_FORMAT = "warpdem-run/1"
@@ -65,6 +66,7 @@ FILES = {
     "checkpoints": "checkpoints",
 }
 _STEP_BLOCK = 1024  # per-step tool data go to the writer in blocks of this many steps
+_MAX_CHUNK = 256  # steps per Solver.advance call: signals are answered between calls
 
 
 class RunInterrupted(Exception):
@@ -392,6 +394,7 @@ class _Run:
         self._buf_f = np.empty((_STEP_BLOCK, self.m, 3), dtype=np.float32)
         self._buf_q = np.empty((_STEP_BLOCK, self.m, 3), dtype=np.float32)
         self._nbuf = 0
+        self._log = BoundaryLog(model, _STEP_BLOCK) if self.m else None
         self.bonds = _bond_counts(state)
         if self.m:
             dev = model.device
@@ -544,16 +547,27 @@ class _Run:
         self.signals.in_loop = True
         status = "failed"
         try:
+            lo, hi = self.model.plane_count, self.model.boundary_count
             while self.pass_step < self.total_steps:
-                t_k = st.time
-                solver.step(st, dt)
-                self.pass_step += 1
+                # run up to the next frame, checkpoint or full block of step data in one call
+                chunk = min(self.total_steps - self.pass_step, _STEP_BLOCK - self._nbuf, _MAX_CHUNK,
+                            self.frame_stride - self.pass_step % self.frame_stride)
+                if self.checkpoint_every:
+                    chunk = min(chunk, self.checkpoint_every - self.pass_step % self.checkpoint_every)
                 k = self._nbuf
-                self._buf_t[k] = t_k
-                if self.m:
-                    self._buf_f[k] = st.mesh_force(self.model)
-                    self._buf_q[k] = st.mesh_torque(self.model)
-                self._nbuf = k + 1
+                t = st.time
+                for row in range(chunk):  # the time before each step, summed as the device sums it
+                    self._buf_t[k + row] = t
+                    t += dt
+                before = st.step_count
+                solver.advance(st, dt, chunk, self._log)
+                done = st.step_count - before  # a solver may stop early (e.g. a test's interrupt hook)
+                if self.m and done:
+                    force, torque = solver.reaction_log(self._log, done)
+                    self._buf_f[k:k + done] = force[:, lo:hi]
+                    self._buf_q[k:k + done] = torque[:, lo:hi]
+                self.pass_step += done
+                self._nbuf = k + done
                 if self._nbuf == _STEP_BLOCK:
                     self._flush_steps()
                 if self.pass_step % self.frame_stride == 0:

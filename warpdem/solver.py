@@ -1,42 +1,89 @@
-"""Solver: advances a :class:`State` of a :class:`Model` by one time step."""
+"""Solver: advances a :class:`State` of a :class:`Model` step by step.
+
+Every decision inside a step is taken on the device: whether the contact list needs a rebuild
+(some particle or tool moved half the skin), whether the list overflowed its slots, whether the
+state stayed finite. :meth:`Solver.advance` can therefore run many steps without reading
+anything back; on CUDA it replays captured CUDA graphs whose rebuild is a conditional node. The
+host looks at the device flags once per call (and grows the slots or raises, as needed).
+"""
 from __future__ import annotations
 
 import math
 import time as _time
 
+import numpy as np
 import warp as wp
 
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
-from .kernels.broadphase import build_neighbor_list
-from .kernels.contact import compute_contact_forces
+from .kernels.broadphase import rebuild_contact_list, rebuild_contact_list_grouped
+from .kernels.contact import REACTION_BUCKETS, compute_contact_forces, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
-from .kernels.integration import boundary_kinematics, integrate_particles, step_monitor
+from .kernels.integration import (
+    advance_clock,
+    boundary_kinematics,
+    check_tool_displacement,
+    finish_list_rebuild,
+    integrate_particles,
+)
 from .model import Model, State
 
 
+@wp.kernel
+def _rebuild_wanted(need_rebuild: wp.array(dtype=wp.int32), running: wp.array(dtype=wp.int32),
+                    do_rebuild: wp.array(dtype=wp.int32)):
+    do_rebuild[0] = need_rebuild[0] * running[0]
+
+
+@wp.kernel
+def _record_boundary_reactions(step: wp.array(dtype=wp.int32), boundary_force: wp.array(dtype=wp.vec3),
+                               boundary_torque: wp.array(dtype=wp.vec3), log_force: wp.array2d(dtype=wp.vec3),
+                               log_torque: wp.array2d(dtype=wp.vec3)):
+    b = wp.tid()
+    row = step[0]
+    if row < log_force.shape[0]:
+        log_force[row, b] = boundary_force[b]
+        log_torque[row, b] = boundary_torque[b]
+
+
+class BoundaryLog:
+    """Device buffers for the force (N) and torque (N m) on every boundary at every step of one
+    :meth:`Solver.advance` call (row k = the k-th step of the call), read once afterwards."""
+
+    def __init__(self, model: Model, capacity: int) -> None:
+        nb = max(model.boundary_count, 1)
+        self.capacity = int(check_range("boundary log capacity", capacity, 1, None))
+        self.force = wp.zeros((self.capacity, nb), dtype=wp.vec3, device=model.device)
+        self.torque = wp.zeros((self.capacity, nb), dtype=wp.vec3, device=model.device)
+
+
 class Solver:
-    """Explicit DEM solver: neighbour list, contact forces, symplectic Euler.
+    """Explicit DEM solver: contact list, contact forces, symplectic Euler.
 
     Args:
         model: the finalized model.
-        skin: Verlet skin (m): pairs closer than R_i + R_j + skin are listed; the list is rebuilt
-            once any particle has moved skin/2 since the last build, so no contact is missed.
-            Default 0.5 x the smallest radius.
+        skin: Verlet skin (m): partners closer than R_i + R_j + skin (a boundary: R_i + skin)
+            are listed; the list is rebuilt once any particle or any point of a tool has moved
+            skin/2 since the last build, so no contact is missed. Default 0.5 x the smallest
+            radius (at least 1.5 x the reach of cohesive contacts).
         max_rayleigh_fraction: the largest allowed dt as a fraction of the Rayleigh time step
             (EDEM recommends 0.2-0.4). Default 0.4.
+        use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
+            whose driver supports conditional graph nodes). Results are identical either way.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
-            (s) -- for benchmarks only, it slows CUDA runs.
+            (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
 
-    PHASES = ("broadphase", "contact", "integration", "monitor")
+    PHASES = ("broadphase", "contact", "integration")
+    GRAPH_STEPS = 16  # steps per captured graph (remainders replay a one-step graph)
 
     def __init__(
         self,
         model: Model,
         skin: float | None = None,
         max_rayleigh_fraction: float = 0.4,
+        use_graph: bool | None = None,
         profile: bool = False,
     ) -> None:
         self.model = model
@@ -49,18 +96,41 @@ class Solver:
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.profile = profile
         self.timings = {k: 0.0 for k in self.PHASES}
-        self.rebuild_count = 0
-        self._dt_checked: float | None = None  # the last dt that passed check_time_step
         dev = model.device
+        n = model.particle_count
+        if use_graph is None:
+            use_graph = dev.is_cuda and wp.is_conditional_graph_supported()
+        self.use_graph = bool(use_graph) and dev.is_cuda
+        self._dt_checked: float | None = None  # the last dt that passed check_time_step
         self.grid_cell = 2.0 * model.max_radius + self.skin
-        dim = int(min(128, max(8, math.ceil((2.0 * model.particle_count) ** (1.0 / 3.0)))))
+        dim = int(min(256, max(8, math.ceil((2.0 * n) ** (1.0 / 3.0)))))
         self.grid = wp.HashGrid(dim, dim, dim, device=dev)
-        self._max_disp_sq = wp.zeros(1, dtype=float, device=dev)
-        self._first_bad = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._grouped = model.world_count > 1
+        if dev.is_cuda:
+            self.grid.reserve(n, with_groups=self._grouped)  # no allocation inside a captured graph
+        self._rebuild_kernel = rebuild_contact_list_grouped if self._grouped else rebuild_contact_list
+        # device flags and counters (one int32 each: conditional graph nodes read element 0)
+        self._running = wp.ones(1, dtype=wp.int32, device=dev)
+        self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
+        self._most_contacts = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
+        nb = max(model.boundary_count, 1)
+        self._reaction_force = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
+        self._reaction_torque = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
+        self._graphs: dict = {}
+        self._log: BoundaryLog | None = None
 
     @property
     def rayleigh_time_step(self) -> float:
         return self.model.rayleigh_time_step
+
+    @property
+    def rebuild_count(self) -> int:
+        """Contact-list rebuilds so far (reads the device counter)."""
+        return int(self._rebuilds.numpy()[0])
 
     def check_time_step(self, dt: float) -> float:
         """Return dt or raise if it exceeds the allowed fraction of the Rayleigh time step."""
@@ -74,7 +144,7 @@ class Solver:
             )
         return dt
 
-    # -- phases ------------------------------------------------------------------------------
+    # -- the contact list --------------------------------------------------------------------
     def _tick(self, phase: str, t0: float) -> float:
         if not self.profile:
             return t0
@@ -83,35 +153,60 @@ class Solver:
         self.timings[phase] += t1 - t0
         return t1
 
-    def rebuild_neighbor_list(self, state: State) -> None:
-        """Build the neighbour list now, carrying every pair's history over."""
+    def _rebuild_launches(self, state: State) -> None:
+        """Rebuild the list in place on the device (capturable): existing contacts keep their
+        history; on slot overflow the run is stopped for the host to widen the slots."""
         model = self.model
-        dev = model.device
-        n = model.particle_count
-        self.grid.build(state.particle_q, self.grid_cell)
-        k_old = state.max_neighbors
-        k_new = k_old
-        while True:
-            count = wp.empty(n, dtype=wp.int32, device=dev)
-            neighbor = wp.empty(n * k_new, dtype=wp.int32, device=dev)
-            history = wp.empty(n * k_new, dtype=ContactHistory, device=dev)
-            wp.launch(
-                build_neighbor_list, dim=n, device=dev,
-                inputs=[self.grid.id, state.particle_q, model.particle_radius, model.particle_body, self.grid_cell,
-                        self.skin, k_new,
-                        state.neighbor_count, state.neighbor, state.contact_history, k_old],
-                outputs=[count, neighbor, history],
-            )
-            most = int(count.numpy().max())
-            if most <= k_new:
-                break
-            k_new = 8 * math.ceil(most * 1.25 / 8)  # overflow: enlarge the slots and build again
-        state.max_neighbors = k_new
-        state.neighbor_count, state.neighbor, state.contact_history = count, neighbor, history
+        t0 = _time.perf_counter()
+        self.grid.build(state.particle_q, self.grid_cell, groups=model.particle_world if self._grouped else None)
+        self._most_contacts.zero_()
+        wp.launch(
+            self._rebuild_kernel, dim=model.particle_count, device=model.device,
+            inputs=[self.grid.id, state.particle_q, model.particle_radius, model.particle_inv_mass,
+                    model.particle_body, model.particle_world, self.grid_cell, self.skin,
+                    model.plane_point, model.plane_normal, model.plane_world,
+                    model.mesh_id, model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform,
+                    state.max_contacts],
+            outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts],
+        )
+        wp.launch(finish_list_rebuild, dim=1, device=model.device,
+                  inputs=[self._most_contacts, state.max_contacts],
+                  outputs=[state.need_rebuild, self._running, self._rebuilds])
         wp.copy(state.reference_q, state.particle_q)
-        state.neighbor_list_valid = True
-        self.rebuild_count += 1
+        wp.copy(state.mesh_reference_transform, state.mesh_transform)
+        self._tick("broadphase", t0)
 
+    def _widen_contact_slots(self, state: State, most: int) -> None:
+        """More slots per particle: slot-major storage makes this a copy into a longer array."""
+        dev = self.model.device
+        n = self.model.particle_count
+        k = max(most + 2, math.ceil(1.2 * most))
+        contact = wp.zeros(n * k, dtype=wp.int32, device=dev)
+        history = wp.zeros(n * k, dtype=ContactHistory, device=dev)
+        wp.copy(contact, state.contact, count=state.contact.size)
+        wp.copy(history, state.contact_history, count=state.contact_history.size)
+        state.max_contacts, state.contact, state.contact_history = k, contact, history
+
+    def rebuild_neighbor_list(self, state: State) -> None:
+        """Rebuild the contact list now (growing its slots as needed), carrying every existing
+        contact's history over."""
+        self._set_mesh_pose(state)
+        state.need_rebuild.fill_(1)
+        while True:
+            self._running.fill_(1)
+            self._rebuild_launches(state)
+            most = int(self._most_contacts.numpy()[0])
+            if most <= state.max_contacts:
+                return
+            self._widen_contact_slots(state, most)
+
+    def _set_mesh_pose(self, state: State) -> None:
+        if self.model.mesh_count:
+            self._clock.fill_(state.time)
+            self._boundary_kinematics_launch(self._clock, state.mesh_transform, state.mesh_linear_velocity,
+                                             state.mesh_angular_velocity)
+
+    # -- bonds ---------------------------------------------------------------------------------
     def form_bonds(self, state: State, gap: float = 0.0) -> int:
         """Bond every pair of particles whose surfaces are closer than ``gap`` (m; 0 = touching
         or overlapping) and whose material pair has bond parameters (EDEM forms bonds at a
@@ -120,17 +215,16 @@ class Solver:
         gap = check_range("bond gap", gap, 0.0, self.skin, unit="m")
         if not any(it.bonded for it in model.interactions.values()):
             raise ConfigError("form_bonds: no material pair has bond parameters (set_interaction(..., bond_radius=...))")
-        if not state.neighbor_list_valid:
-            self.rebuild_neighbor_list(state)
+        self.rebuild_neighbor_list(state)
         n = model.particle_count
-        k = max(state.max_neighbors, 1)
-        while True:
+        k = 1
+        while True:  # the first pass counts; the second fills slots of exactly the largest count
             count = wp.zeros(n, dtype=wp.int32, device=model.device)
             partner = wp.zeros(n * k, dtype=wp.int32, device=model.device)
             bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
             wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
-                              model.num_materials, state.max_neighbors, state.neighbor_count, state.neighbor, gap, k],
+                              model.num_materials, state.max_contacts, state.contact_count, state.contact, gap, k],
                       outputs=[count, partner, bonds])
             most = int(count.numpy().max())
             if most <= k:
@@ -140,66 +234,51 @@ class Solver:
         state.bond_broken_count.zero_()
         return state.bond_total
 
-    def _integrate_bodies(self, state: State, dt: float) -> None:
-        model = self.model
-        dev = model.device
-        wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,
-                  inputs=[model.body_first, model.body_components, state.body_q, state.particle_q,
-                          state.particle_f, state.particle_torque],
-                  outputs=[state.body_f, state.body_torque])
-        wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
-                  inputs=[model.body_inv_mass, model.body_inv_inertia, model.gravity, dt, state.body_f,
-                          state.body_torque],
-                  outputs=[state.body_q, state.body_rot, state.body_qd, state.body_angular_momentum, state.body_omega])
-        wp.launch(body_kernels.place_components, dim=model.particle_count, device=dev,
-                  inputs=[model.particle_body, model.particle_offset, state.body_q, state.body_rot, state.body_qd,
-                          state.body_omega],
-                  outputs=[state.particle_q, state.particle_qd, state.particle_omega])
-
-    def boundary_kinematics(self, time: float, transform: wp.array, linear_velocity: wp.array,
-                            angular_velocity: wp.array) -> None:
-        """Pose and velocity of every mesh at ``time`` (s), from its motion segments, into the
-        given device arrays (one entry per mesh)."""
+    # -- boundaries ------------------------------------------------------------------------------
+    def _boundary_kinematics_launch(self, clock: wp.array, transform: wp.array, linear_velocity: wp.array,
+                                    angular_velocity: wp.array) -> None:
         model = self.model
         wp.launch(
             boundary_kinematics, dim=model.mesh_count, device=model.device,
-            inputs=[wp.float64(time), model.mesh_initial_position, model.mesh_initial_rotation,
+            inputs=[clock, model.mesh_initial_position, model.mesh_initial_rotation,
                     model.mesh_segment_offset, model.mesh_segment_count, model.mesh_segment_start,
                     model.mesh_segment_linear_velocity, model.mesh_segment_angular_velocity],
             outputs=[transform, linear_velocity, angular_velocity],
         )
 
-    def step(self, state: State, dt: float) -> None:
-        """Advance ``state`` by ``dt`` (s) in place."""
+    def boundary_kinematics(self, time: float, transform: wp.array, linear_velocity: wp.array,
+                            angular_velocity: wp.array) -> None:
+        """Pose and velocity of every mesh at ``time`` (s), from its motion segments, into the
+        given device arrays (one entry per mesh)."""
+        clock = wp.array([time], dtype=wp.float64, device=self.model.device)
+        self._boundary_kinematics_launch(clock, transform, linear_velocity, angular_velocity)
+
+    # -- stepping ------------------------------------------------------------------------------
+    def _physics_launches(self, state: State, dt: float) -> None:
+        """Forces, integration and the clock of one step (all on the device)."""
         model = self.model
         dev = model.device
         n = model.particle_count
-        if dt != self._dt_checked:
-            self.check_time_step(dt)
-            self._dt_checked = dt
         t0 = _time.perf_counter()
-        if not state.neighbor_list_valid:
-            self.rebuild_neighbor_list(state)
-        t0 = self._tick("broadphase", t0)
-
-        if model.mesh_count:
-            self.boundary_kinematics(state.time, state.mesh_transform, state.mesh_linear_velocity,
-                                     state.mesh_angular_velocity)
-        state.boundary_force.zero_()
-        state.boundary_torque.zero_()
         wp.launch(
             compute_contact_forces, dim=n, device=dev,
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,
-                    state.max_neighbors, state.neighbor_count, state.neighbor, state.contact_history,
+                    state.max_contacts, state.contact_count, state.contact, state.contact_history,
                     model.plane_point, model.plane_normal, model.plane_material,
-                    model.mesh_id, model.mesh_material, model.mesh_lower, model.mesh_upper, model.max_tension_range,
-                    state.mesh_transform,
-                    state.mesh_linear_velocity, state.mesh_angular_velocity,
-                    state.wall_slots, state.wall_id, state.wall_history, dt],
-            outputs=[state.particle_f, state.particle_torque, state.boundary_force, state.boundary_torque],
+                    model.mesh_id, model.mesh_material, model.max_tension_range,
+                    state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity, dt],
+            outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
         )
+        if model.boundary_count:
+            wp.launch(sum_boundary_reactions, dim=model.boundary_count, device=dev,
+                      inputs=[self._reaction_force, self._reaction_torque],
+                      outputs=[state.boundary_force, state.boundary_torque])
+        if self._log is not None:
+            wp.launch(_record_boundary_reactions, dim=max(model.boundary_count, 1), device=dev,
+                      inputs=[self._steps, state.boundary_force, state.boundary_torque],
+                      outputs=[self._log.force, self._log.torque])
         if state.max_bonds:
             wp.launch(
                 bond_kernels.compute_bond_forces, dim=n, device=dev,
@@ -209,33 +288,128 @@ class Solver:
                 outputs=[state.particle_f, state.particle_torque, state.bond_broken_count],
             )
         t0 = self._tick("contact", t0)
-
+        limit_sq = (0.5 * self.skin) ** 2
         wp.launch(
             integrate_particles, dim=n, device=dev,
             inputs=[model.particle_body, model.particle_inv_mass, model.particle_inv_inertia, model.gravity, dt,
-                    state.particle_f, state.particle_torque],
-            outputs=[state.particle_q, state.particle_qd, state.particle_omega],
+                    state.particle_f, state.particle_torque, state.reference_q, limit_sq],
+            outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild, self._first_bad],
         )
         if model.body_count:
-            self._integrate_bodies(state, dt)
-        state.time += dt
-        state.step_count += 1
-        t0 = self._tick("integration", t0)
+            wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,
+                      inputs=[model.body_first, model.body_components, state.body_q, state.particle_q,
+                              state.particle_f, state.particle_torque],
+                      outputs=[state.body_f, state.body_torque])
+            wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
+                      inputs=[model.body_inv_mass, model.body_inv_inertia, model.gravity, dt, state.body_f,
+                              state.body_torque],
+                      outputs=[state.body_q, state.body_rot, state.body_qd, state.body_angular_momentum,
+                               state.body_omega])
+            wp.launch(body_kernels.place_components, dim=n, device=dev,
+                      inputs=[model.particle_body, model.particle_offset, state.body_q, state.body_rot,
+                              state.body_qd, state.body_omega, state.reference_q, limit_sq],
+                      outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild,
+                               self._first_bad])
+        wp.launch(advance_clock, dim=1, device=dev,
+                  inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
+        self._tick("integration", t0)
 
-        self._max_disp_sq.zero_()
-        self._first_bad.fill_(n)
-        wp.launch(
-            step_monitor, dim=n, device=dev,
-            inputs=[state.particle_q, state.particle_qd, state.particle_omega, state.reference_q],
-            outputs=[self._max_disp_sq, self._first_bad],
-        )
-        bad = int(self._first_bad.numpy()[0])
-        if bad < n:
-            raise SimulationError(
-                f"step {state.step_count} (t = {state.time:.6g} s): particle {bad} has a non-finite position, "
-                f"velocity or angular velocity; the time step {dt:g} s is probably too large for the contact "
-                f"stiffness or speed"
-            )
-        if float(self._max_disp_sq.numpy()[0]) > (0.5 * self.skin) ** 2:
-            state.neighbor_list_valid = False
-        self._tick("monitor", t0)
+    def _step_launches(self, state: State, dt: float) -> None:
+        """One step: tool poses, the rebuild if wanted, then the physics -- each gated by the
+        device flags, so that a captured sequence of steps stops where the host must act."""
+        model = self.model
+        dev = model.device
+        if model.mesh_count:
+            self._boundary_kinematics_launch(self._clock, state.mesh_transform, state.mesh_linear_velocity,
+                                             state.mesh_angular_velocity)
+            wp.launch(check_tool_displacement, dim=model.mesh_count, device=dev,
+                      inputs=[state.mesh_transform, state.mesh_reference_transform, model.mesh_radius,
+                              0.5 * self.skin],
+                      outputs=[state.need_rebuild])
+        wp.launch(_rebuild_wanted, dim=1, device=dev, inputs=[state.need_rebuild, self._running],
+                  outputs=[self._do_rebuild])
+        wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))
+        wp.capture_if(self._running, on_true=lambda: self._physics_launches(state, dt))
+
+    def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
+        """The captured graph of ``steps`` steps for this state's current arrays."""
+        arrays = (state.particle_q, state.contact, state.contact_history, state.bond_state, state.reference_q,
+                  state.need_rebuild, state.boundary_force, state.mesh_transform)
+        key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_contacts, state.max_bonds)
+        graph = self._graphs.get(key)
+        if graph is None:
+            if len(self._graphs) > 8:
+                self._graphs.clear()
+            with wp.ScopedCapture(device=self.model.device) as capture:
+                for _ in range(steps):
+                    self._step_launches(state, dt)
+            graph = self._graphs[key] = capture.graph
+        return graph
+
+    def advance(self, state: State, dt: float, steps: int, log: BoundaryLog | None = None) -> None:
+        """Advance ``state`` by ``steps`` steps of ``dt`` (s) in place; the same as calling
+        :meth:`step` ``steps`` times. With ``log``, the force and torque on every boundary at
+        each of these steps are written to it (``steps <= log.capacity``).
+
+        Raises :class:`SimulationError` (the state stays at the failed step) when a position,
+        velocity or angular velocity stops being finite."""
+        if dt != self._dt_checked:
+            self.check_time_step(dt)
+            self._dt_checked = dt
+        steps = int(check_range("steps", steps, 0, None))
+        if log is not None and steps > log.capacity:
+            raise ConfigError(f"steps = {steps}: more than the boundary log holds ({log.capacity})")
+        if steps == 0:
+            return
+        model = self.model
+        n = model.particle_count
+        self._log = log
+        self._clock.fill_(state.time)
+        self._steps.zero_()
+        self._running.fill_(1)
+        graphs = self.use_graph and model.device.is_cuda and not self.profile
+        done = 0
+        while done < steps:
+            if graphs:
+                left = steps - done
+                for _ in range(left // self.GRAPH_STEPS):
+                    wp.capture_launch(self._graph(state, dt, self.GRAPH_STEPS))
+                for _ in range(left % self.GRAPH_STEPS):
+                    wp.capture_launch(self._graph(state, dt, 1))
+            else:
+                for _ in range(steps - done):
+                    self._step_launches(state, dt)
+                    if self._flag(self._running) == 0:
+                        break
+            done = self._flag(self._steps)
+            if self._flag(self._running) == 0:
+                bad = self._flag(self._first_bad)
+                if bad < n:
+                    self._sync_clock(state, done)
+                    raise SimulationError(
+                        f"step {state.step_count} (t = {state.time:.6g} s): particle {bad} has a non-finite "
+                        f"position, velocity or angular velocity; the time step {dt:g} s is probably too large "
+                        f"for the contact stiffness or speed"
+                    )
+                # the list outgrew its slots at a rebuild: widen and go on (the rebuild is redone)
+                self._widen_contact_slots(state, self._flag(self._most_contacts))
+                self._running.fill_(1)
+        self._sync_clock(state, done)
+
+    def _flag(self, a: wp.array) -> int:
+        return int(a.numpy()[0])
+
+    def _sync_clock(self, state: State, done: int) -> None:
+        state.time = float(self._clock.numpy()[0])
+        state.step_count += done
+        self._log = None
+
+    def step(self, state: State, dt: float) -> None:
+        """Advance ``state`` by ``dt`` (s) in place."""
+        self.advance(state, dt, 1)
+
+    def reaction_log(self, log: BoundaryLog, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``steps`` rows of ``log`` on the host: force (steps, boundaries, 3) in N and
+        torque in N m."""
+        return (np.array(log.force.numpy()[:steps], copy=True), np.array(log.torque.numpy()[:steps], copy=True))
+

@@ -10,6 +10,8 @@ kinetic energy of a free tumbling body bounded without drift.
 """
 import warp as wp
 
+from .integration import monitor_particle
+
 
 @wp.kernel
 def accumulate_body_wrench(
@@ -85,17 +87,25 @@ def place_components(
     body_rot: wp.array(dtype=wp.quat),
     body_qd: wp.array(dtype=wp.vec3),
     body_omega: wp.array(dtype=wp.vec3),
+    reference_q: wp.array(dtype=wp.vec3),
+    rebuild_distance_sq: float,
     particle_q: wp.array(dtype=wp.vec3),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
+    need_rebuild: wp.array(dtype=wp.int32),
+    first_non_finite: wp.array(dtype=wp.int32),
 ):
-    """Component spheres follow their body: x = x_b + R p, v = v_b + w x (R p), w = w_b."""
+    """Component spheres follow their body: x = x_b + R p, v = v_b + w x (R p), w = w_b; then
+    the run monitor as for free spheres."""
     i = wp.tid()
     b = particle_body[i]
     if b < 0:
         return
     r = wp.quat_rotate(body_rot[b], particle_offset[i])
     w = body_omega[b]
-    particle_q[i] = body_q[b] + r
-    particle_qd[i] = body_qd[b] + wp.cross(w, r)
+    x = body_q[b] + r
+    v = body_qd[b] + wp.cross(w, r)
+    particle_q[i] = x
+    particle_qd[i] = v
     particle_omega[i] = w
+    monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, need_rebuild, first_non_finite)

@@ -9,12 +9,14 @@ S_n, S_t in N/m^3):
     A = pi R_B^2,  J = pi R_B^4 / 2,
 
 and it breaks for good once sigma = F_n/A + |M_t| R_B/(J/2) >= sigma_c or
-tau = |F_t|/A + |M_n| R_B/J >= tau_c. Bonds are a persistent per-particle slot list (each bond
+tau = |F_t|/A + |M_n| R_B/J >= tau_c. Bonds are a persistent per-particle slot list, stored
+slot-major like the contact list (slot k of particle i at ``k * n + i``; each bond
 appears in both particles' slots, written symmetrically like the contacts, so the two halves
 stay exactly equal and opposite and break in the same step); contact forces act on top.
 """
 import warp as wp
 
+from .broadphase import entry_partner
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
 
 
@@ -34,9 +36,9 @@ def form_bonds(
     particle_material: wp.array(dtype=wp.int32),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
-    max_neighbors: int,
-    neighbor_count: wp.array(dtype=wp.int32),
-    neighbor: wp.array(dtype=wp.int32),
+    max_contacts: int,
+    contact_count: wp.array(dtype=wp.int32),
+    contact: wp.array(dtype=wp.int32),
     gap: float,
     max_bonds: int,
     bond_count: wp.array(dtype=wp.int32),
@@ -46,15 +48,18 @@ def form_bonds(
     """Bond every listed pair whose surface gap is at most ``gap`` (m) and whose material pair
     has a bond radius. ``bond_count`` is the true count (may exceed max_bonds: the caller grows)."""
     i = wp.tid()
+    n = particle_q.shape[0]
     count = int(0)
-    for k in range(wp.min(neighbor_count[i], max_neighbors)):
-        j = neighbor[i * max_neighbors + k]
+    for k in range(wp.min(contact_count[i], max_contacts)):
+        j = entry_partner(contact[k * n + i])
+        if j >= n:
+            continue  # a boundary
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]
         if p.bond_radius > 0.0:
             if wp.length(particle_q[i] - particle_q[j]) <= particle_radius[i] + particle_radius[j] + gap:
                 if count < max_bonds:
-                    bond_partner[i * max_bonds + count] = j
-                    bond_state[i * max_bonds + count] = BondState()
+                    bond_partner[count * n + i] = j
+                    bond_state[count * n + i] = BondState()
                 count += 1
     bond_count[i] = count
 
@@ -88,8 +93,9 @@ def compute_bond_forces(
     r_i = particle_radius[i]
     f = wp.vec3(0.0)
     t = wp.vec3(0.0)
+    num = particle_q.shape[0]
     for k in range(n_bonds):
-        slot = i * max_bonds + k
+        slot = k * num + i
         b = bond_state[slot]
         if b.broken != 0:
             continue

@@ -1,58 +1,149 @@
-"""Broadphase: a Verlet neighbour list from a hash grid, with contact history carried over.
+"""Broadphase: one Verlet contact list per particle, particles and boundaries alike.
 
-Each particle owns ``max_neighbors`` slots (a full list: the pair i-j appears in both i's and
-j's slots), so the force kernel gathers per particle without atomics. A pair enters the list
-when its gap is below the skin; the list is rebuilt only when some particle has moved more than
-half the skin since the last build (checked by
-:func:`warpdem.kernels.integration.step_monitor`).
+Each particle owns ``max_contacts`` slots, stored slot-major (slot k of particle i at
+``k * n + i``) so that a warp of threads reads consecutive memory. A full list: the pair i-j is
+listed by both i and j, so the force kernel gathers per particle without float atomics. An entry
+is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
+(planes first, then meshes); the low bit says whether the contact exists, so the force kernel
+reads a slot's history only for contacts that exist or start.
+
+A partner is listed when its gap is below the skin. The list is rebuilt in place when some
+particle or tool has moved more than half the skin since the last build (see
+:mod:`warpdem.kernels.integration`), so no contact can start unlisted. Existing contacts keep
+their slot contents and history across a rebuild: they are compacted to the front and newly
+found partners appended behind them.
 """
 import warp as wp
 
 from .contact_laws import ContactHistory
 
 
-@wp.kernel
-def build_neighbor_list(
-    grid: wp.uint64,
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_radius: wp.array(dtype=float),
-    particle_body: wp.array(dtype=wp.int32),
-    query_radius: float,
-    skin: float,
-    max_neighbors: int,
-    old_count: wp.array(dtype=wp.int32),
-    old_neighbor: wp.array(dtype=wp.int32),
-    old_history: wp.array(dtype=ContactHistory),
-    old_max_neighbors: int,
-    new_count: wp.array(dtype=wp.int32),
-    new_neighbor: wp.array(dtype=wp.int32),
-    new_history: wp.array(dtype=ContactHistory),
-):
-    """List every j with |x_i - x_j| < R_i + R_j + skin (never two components of one body);
-    copy i-j history from the old list.
+@wp.func
+def entry_partner(entry: wp.int32) -> wp.int32:
+    """Particle index, or particle count + boundary id, of a contact-list entry."""
+    return entry >> 1
 
-    ``new_count[i]`` is the true neighbour count even when it exceeds ``max_neighbors``, so the
-    caller can detect overflow, enlarge the slots and build again.
-    """
-    i = wp.tid()
-    x_i = particle_q[i]
-    r_i = particle_radius[i]
-    body_i = particle_body[i]
-    n_old = wp.min(old_count[i], old_max_neighbors)
-    count = int(0)
-    query = wp.hash_grid_query(grid, x_i, query_radius)
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
-        if j != i and (body_i < 0 or particle_body[j] != body_i):
-            cutoff = r_i + particle_radius[j] + skin
-            if wp.length_sq(x_i - particle_q[j]) < cutoff * cutoff:
-                if count < max_neighbors:
-                    slot = i * max_neighbors + count
-                    new_neighbor[slot] = j
-                    carried = ContactHistory()
-                    for k in range(n_old):
-                        if old_neighbor[i * old_max_neighbors + k] == j:
-                            carried = old_history[i * old_max_neighbors + k]
-                    new_history[slot] = carried
-                count += 1
-    new_count[i] = count
+
+@wp.func
+def entry_active(entry: wp.int32) -> bool:
+    return (entry & 1) != 0
+
+
+@wp.func
+def make_entry(partner: wp.int32, active: bool) -> wp.int32:
+    e = partner * 2
+    if active:
+        e = e + 1
+    return e
+
+
+@wp.func
+def already_listed(contact: wp.array(dtype=wp.int32), i: int, n: int, kept: int, partner: int) -> bool:
+    for k in range(kept):
+        if entry_partner(contact[k * n + i]) == partner:
+            return True
+    return False
+
+
+@wp.func
+def append_entry(
+    contact: wp.array(dtype=wp.int32),
+    history: wp.array(dtype=ContactHistory),
+    i: int, n: int, count: int, max_contacts: int, partner: int,
+) -> int:
+    if count < max_contacts:
+        contact[count * n + i] = make_entry(partner, False)
+        history[count * n + i] = ContactHistory()
+    return count + 1
+
+
+def make_rebuild_kernel(grouped: bool):
+    """The list-rebuild kernel; ``grouped`` queries a hash grid built with per-world groups."""
+
+    @wp.kernel(module="unique")
+    def rebuild_contact_list(
+        grid: wp.uint64,
+        particle_q: wp.array(dtype=wp.vec3),
+        particle_radius: wp.array(dtype=float),
+        particle_inv_mass: wp.array(dtype=float),
+        particle_body: wp.array(dtype=wp.int32),
+        particle_world: wp.array(dtype=wp.int32),
+        query_radius: float,
+        skin: float,
+        plane_point: wp.array(dtype=wp.vec3),
+        plane_normal: wp.array(dtype=wp.vec3),
+        plane_world: wp.array(dtype=wp.int32),
+        mesh_id: wp.array(dtype=wp.uint64),
+        mesh_world: wp.array(dtype=wp.int32),
+        mesh_lower: wp.array(dtype=wp.vec3),
+        mesh_upper: wp.array(dtype=wp.vec3),
+        mesh_transform: wp.array(dtype=wp.transform),
+        max_contacts: int,
+        contact_count: wp.array(dtype=wp.int32),
+        contact: wp.array(dtype=wp.int32),
+        history: wp.array(dtype=ContactHistory),
+        most_contacts: wp.array(dtype=wp.int32),
+    ):
+        """Rebuild particle i's list: keep its existing contacts, append every particle and
+        boundary within the skin (never two components of one body, never another world).
+
+        ``contact_count[i]`` is the true count even above ``max_contacts``; the largest count is
+        atomically kept in ``most_contacts[0]`` so the caller can detect overflow and grow."""
+        i = wp.tid()
+        n = particle_q.shape[0]
+        x_i = particle_q[i]
+        r_i = particle_radius[i]
+        body_i = particle_body[i]
+        world_i = particle_world[i]
+        # existing contacts first, in their order (c <= k: compacting in place is safe)
+        kept = int(0)
+        for k in range(wp.min(contact_count[i], max_contacts)):
+            e = contact[k * n + i]
+            if entry_active(e):
+                if kept != k:
+                    contact[kept * n + i] = e
+                    history[kept * n + i] = history[k * n + i]
+                kept += 1
+        count = kept
+        if wp.static(grouped):
+            query = wp.hash_grid_query(grid, x_i, query_radius, world_i)
+        else:
+            query = wp.hash_grid_query(grid, x_i, query_radius)
+        j = int(0)
+        while wp.hash_grid_query_next(query, j):
+            if j != i and (body_i < 0 or particle_body[j] != body_i):
+                cutoff = r_i + particle_radius[j] + skin
+                if wp.length_sq(x_i - particle_q[j]) < cutoff * cutoff:
+                    if not already_listed(contact, i, n, kept, j):
+                        count = append_entry(contact, history, i, n, count, max_contacts, j)
+        # boundaries act on free particles only (kinematic particles ignore them)
+        if particle_inv_mass[i] > 0.0:
+            num_planes = plane_point.shape[0]
+            reach = r_i + skin
+            for w in range(num_planes):
+                if plane_world[w] < 0 or plane_world[w] == world_i:
+                    if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach:
+                        if not already_listed(contact, i, n, kept, n + w):
+                            count = append_entry(contact, history, i, n, count, max_contacts, n + w)
+            for m in range(mesh_id.shape[0]):
+                if mesh_world[m] < 0 or mesh_world[m] == world_i:
+                    x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+                    lo = mesh_lower[m] - wp.vec3(reach)
+                    hi = mesh_upper[m] + wp.vec3(reach)
+                    near = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
+                    near = near and x_local[0] < hi[0] and x_local[1] < hi[1] and x_local[2] < hi[2]
+                    if near:
+                        q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
+                        if q.result:
+                            b = n + num_planes + m
+                            if not already_listed(contact, i, n, kept, b):
+                                count = append_entry(contact, history, i, n, count, max_contacts, b)
+        contact_count[i] = count
+        if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
+            wp.atomic_max(most_contacts, 0, count)
+
+    return rebuild_contact_list
+
+
+rebuild_contact_list = make_rebuild_kernel(False)
+rebuild_contact_list_grouped = make_rebuild_kernel(True)

@@ -13,7 +13,7 @@ Every law has the signature::
 - ``radius_eff`` R* (m), ``mass_eff`` m* (kg), ``inertia_eff`` I* (kg m^2);
 - ``history`` what the contact remembered from the previous step;
 - returns the force on this body (N) applied at the contact point, an extra torque on this
-  body (N m, rolling resistance), and the updated history (``active = 0`` ends the contact).
+  body (N m, rolling resistance), and the updated history (an empty history ends the contact).
 
 The pair loop in :mod:`warpdem.kernels.contact` calls :func:`evaluate_contact`, which dispatches
 on ``PairParams.law``; a new law is one ``@wp.func`` here plus one branch there.
@@ -50,11 +50,19 @@ class PairParams:
 
 @wp.struct
 class ContactHistory:
-    """Per-contact memory carried between steps."""
+    """Per-contact memory carried between steps (16 bytes: one aligned load).
+
+    A contact exists while ``max_overlap > 0``: every contact starts by touching (overlap > 0),
+    and every law returns an empty history when its contact ends."""
 
     tangential_displacement: wp.vec3  # accumulated tangential spring displacement (m)
     max_overlap: wp.float32  # largest overlap so far (m): the plastic memory of hysteretic laws
-    active: wp.int32  # 1 while the contact exists
+
+
+@wp.func
+def contact_active(history: ContactHistory) -> bool:
+    """True while the contact exists (see :class:`ContactHistory`)."""
+    return history.max_overlap > 0.0
 
 
 @wp.struct
@@ -133,7 +141,6 @@ def tangential_coulomb(
             xi = -ft / kt
     out.force = ft
     out.history.tangential_displacement = xi
-    out.history.active = 1
     return out
 
 
@@ -204,12 +211,14 @@ def hertz_mindlin(
     with |F_t| <= mu_s F_n, F_n >= 0 (no tension) and CDT rolling resistance.
     """
     if overlap <= 0.0:
-        return ContactResult()  # separated: zero force, history cleared (active = 0)
+        return ContactResult()  # separated: zero force, empty history ends the contact
     a = wp.sqrt(radius_eff * overlap)
     kn = 2.0 * p.youngs_modulus_eff * a
     vn = wp.dot(v_rel, normal)
     fn = wp.max(kn * overlap * (2.0 / 3.0) - DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kn * mass_eff) * vn, 0.0)
-    return mindlin_and_rolling(p, fn, fn, a, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+    out = mindlin_and_rolling(p, fn, fn, a, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+    out.history.max_overlap = wp.max(history.max_overlap, overlap)
+    return out
 
 
 @wp.func
@@ -266,7 +275,7 @@ def jkr(
         return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
     if overlap <= jkr_separation_overlap(radius_eff, p.youngs_modulus_eff, p.surface_energy):
         return out
-    if overlap <= 0.0 and history.active == 0:
+    if overlap <= 0.0 and not contact_active(history):
         return out  # a new contact forms only on touching
     a = jkr_contact_radius(overlap, radius_eff, p.youngs_modulus_eff, p.surface_energy)
     e = p.youngs_modulus_eff
@@ -275,8 +284,10 @@ def jkr(
     vn = wp.dot(v_rel, normal)
     fn = f_elastic - DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kn * mass_eff) * vn
     pull_off = 3.0 * wp.pi * p.surface_energy * radius_eff
-    return mindlin_and_rolling(p, fn, wp.max(fn + 2.0 * pull_off, 0.0), a, normal, v_rel, w_rel,
-                               radius_eff, mass_eff, inertia_eff, history, dt)
+    out = mindlin_and_rolling(p, fn, wp.max(fn + 2.0 * pull_off, 0.0), a, normal, v_rel, w_rel,
+                              radius_eff, mass_eff, inertia_eff, history, dt)
+    out.history.max_overlap = wp.max(history.max_overlap, overlap)
+    return out
 
 
 @wp.func

@@ -1,5 +1,25 @@
-"""Time integration, boundary kinematics and the per-step run monitor."""
+"""Time integration, boundary kinematics, the run monitor and the device-side clock."""
 import warp as wp
+
+
+@wp.func
+def monitor_particle(
+    i: int,
+    x: wp.vec3,
+    v: wp.vec3,
+    w: wp.vec3,
+    reference: wp.vec3,
+    rebuild_distance_sq: float,
+    need_rebuild: wp.array(dtype=wp.int32),
+    first_non_finite: wp.array(dtype=wp.int32),
+):
+    """Ask for a list rebuild once the particle has moved half the skin since the last build;
+    keep the lowest index of a particle whose state is not finite. Only those few threads
+    write, so the many threads of a quiet bed never contend for one address."""
+    if not (wp.isfinite(x) and wp.isfinite(v) and wp.isfinite(w)):
+        wp.atomic_min(first_non_finite, 0, i)
+    elif wp.length_sq(x - reference) > rebuild_distance_sq:
+        need_rebuild[0] = 1
 
 
 @wp.kernel
@@ -11,11 +31,16 @@ def integrate_particles(
     dt: float,
     particle_f: wp.array(dtype=wp.vec3),
     particle_torque: wp.array(dtype=wp.vec3),
+    reference_q: wp.array(dtype=wp.vec3),
+    rebuild_distance_sq: float,
     particle_q: wp.array(dtype=wp.vec3),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
+    need_rebuild: wp.array(dtype=wp.int32),
+    first_non_finite: wp.array(dtype=wp.int32),
 ):
-    """Symplectic (semi-implicit) Euler: v += a dt, then x += v dt; spheres spin freely.
+    """Symplectic (semi-implicit) Euler: v += a dt, then x += v dt; spheres spin freely; then
+    :func:`monitor_particle`.
 
     Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces.
     Components of multi-sphere bodies are moved with their body instead."""
@@ -23,38 +48,75 @@ def integrate_particles(
     if particle_body[i] >= 0:
         return
     inv_m = particle_inv_mass[i]
-    if inv_m == 0.0:
-        particle_q[i] = particle_q[i] + particle_qd[i] * dt
-        return
-    v = particle_qd[i] + (particle_f[i] * inv_m + gravity) * dt
-    particle_qd[i] = v
-    particle_q[i] = particle_q[i] + v * dt
-    particle_omega[i] = particle_omega[i] + particle_torque[i] * (particle_inv_inertia[i] * dt)
+    v = particle_qd[i]
+    w = particle_omega[i]
+    if inv_m > 0.0:
+        v = v + (particle_f[i] * inv_m + gravity) * dt
+        w = w + particle_torque[i] * (particle_inv_inertia[i] * dt)
+        particle_qd[i] = v
+        particle_omega[i] = w
+    x = particle_q[i] + v * dt
+    particle_q[i] = x
+    monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, need_rebuild, first_non_finite)
 
 
 @wp.kernel
-def step_monitor(
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_omega: wp.array(dtype=wp.vec3),
-    reference_q: wp.array(dtype=wp.vec3),
-    max_displacement_sq: wp.array(dtype=float),
-    first_non_finite: wp.array(dtype=wp.int32),
+def check_tool_displacement(
+    mesh_transform: wp.array(dtype=wp.transform),
+    reference_transform: wp.array(dtype=wp.transform),
+    mesh_radius: wp.array(dtype=float),
+    rebuild_distance: float,
+    need_rebuild: wp.array(dtype=wp.int32),
 ):
-    """Largest squared displacement since the last list build, and the lowest particle index
-    whose position, velocity or angular velocity is not finite (atomic max / min)."""
-    i = wp.tid()
-    q = particle_q[i]
-    finite = wp.isfinite(q) and wp.isfinite(particle_qd[i]) and wp.isfinite(particle_omega[i])
-    if not finite:
-        wp.atomic_min(first_non_finite, 0, i)
-        return
-    wp.atomic_max(max_displacement_sq, 0, wp.length_sq(q - reference_q[i]))
+    """Ask for a list rebuild once any point of a mesh may have moved half the skin since the
+    last build: |dp| + 2 sin(theta/2) r_max bounds the displacement of every point within r_max
+    of the mesh origin after a translation dp and a rotation by theta."""
+    m = wp.tid()
+    X = mesh_transform[m]
+    R = reference_transform[m]
+    c = wp.abs(wp.dot(wp.transform_get_rotation(X), wp.transform_get_rotation(R)))
+    chord = 2.0 * wp.sqrt(wp.max(1.0 - c * c, 0.0))
+    moved = wp.length(wp.transform_get_translation(X) - wp.transform_get_translation(R)) + chord * mesh_radius[m]
+    if moved > rebuild_distance:
+        need_rebuild[0] = 1
+
+
+@wp.kernel
+def finish_list_rebuild(
+    most_contacts: wp.array(dtype=wp.int32),
+    max_contacts: int,
+    need_rebuild: wp.array(dtype=wp.int32),
+    running: wp.array(dtype=wp.int32),
+    rebuild_count: wp.array(dtype=wp.int32),
+):
+    """After a rebuild: on slot overflow stop the run (the host widens the slots and rebuilds;
+    no step runs with a truncated list), else clear the request and count the rebuild."""
+    if most_contacts[0] > max_contacts:
+        running[0] = 0
+    else:
+        need_rebuild[0] = 0
+        rebuild_count[0] = rebuild_count[0] + 1
+
+
+@wp.kernel
+def advance_clock(
+    dt: wp.float64,
+    time: wp.array(dtype=wp.float64),
+    step_count: wp.array(dtype=wp.int32),
+    first_non_finite: wp.array(dtype=wp.int32),
+    particle_count: int,
+    running: wp.array(dtype=wp.int32),
+):
+    """time += dt (float64, as the host would add), count the step; stop on a non-finite state."""
+    time[0] = time[0] + dt
+    step_count[0] = step_count[0] + 1
+    if first_non_finite[0] < particle_count:
+        running[0] = 0
 
 
 @wp.kernel
 def boundary_kinematics(
-    time: wp.float64,
+    clock: wp.array(dtype=wp.float64),
     initial_position: wp.array(dtype=wp.vec3d),
     initial_rotation: wp.array(dtype=wp.quatd),
     segment_offset: wp.array(dtype=wp.int32),
@@ -66,7 +128,7 @@ def boundary_kinematics(
     linear_velocity: wp.array(dtype=wp.vec3),
     angular_velocity: wp.array(dtype=wp.vec3),
 ):
-    """Pose and velocity at ``time`` of a body moving with piecewise-constant velocities.
+    """Pose and velocity at ``clock[0]`` (s) of a body moving with piecewise-constant velocities.
 
     Segment k starts at ``segment_start[k]`` (s) and lasts until the next one; within it the body
     translates with v_k (m/s) and rotates about its own origin with the world-frame angular
@@ -74,6 +136,7 @@ def boundary_kinematics(
     do not accumulate drift; it is then rounded to float32 for the contact kernels.
     """
     m = wp.tid()
+    time = clock[0]
     pos = initial_position[m]
     rot = initial_rotation[m]
     v = wp.vec3d(0.0, 0.0, 0.0)

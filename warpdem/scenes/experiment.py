@@ -601,22 +601,24 @@ class Experiment:
         log = log or (lambda _m: None)
         every = max(1, int(round((record_interval_s or self.spec.run.record_interval_s) / self.dt)))
         steps = int(math.ceil(((end_time or self.duration) - state.time) / self.dt - 1e-9))
+        from ..solver import BoundaryLog
+
         times, forces, torques = [], [], []
-        f_sum = np.zeros((model.mesh_count, 3))
-        m_sum = np.zeros((model.mesh_count, 3))
+        lo, hi = model.plane_count, model.boundary_count
+        reactions = BoundaryLog(model, every)
         t0 = time.perf_counter()
-        for k in range(steps):
-            solver.step(state, self.dt)
-            f_sum += state.mesh_force(model)
-            m_sum += state.mesh_torque(model)
-            if (k + 1) % every == 0:
+        done = 0
+        while done < steps:
+            chunk = min(every, steps - done)
+            solver.advance(state, self.dt, chunk, reactions)
+            done += chunk
+            if chunk == every:  # the mean over each whole interval
+                f, m = solver.reaction_log(reactions, chunk)
                 times.append(state.time)
-                forces.append(f_sum / every)
-                torques.append(m_sum / every)
-                f_sum[:] = 0.0
-                m_sum[:] = 0.0
-            if (k + 1) % max(1, steps // 10) == 0:
-                log(f"{self.name}: t = {state.time:.3f} s, step {k + 1}/{steps}, draught "
+                forces.append(f[:, lo:hi].astype(np.float64).mean(0))
+                torques.append(m[:, lo:hi].astype(np.float64).mean(0))
+            if done % max(1, steps // 10) < chunk:
+                log(f"{self.name}: t = {state.time:.3f} s, step {done}/{steps}, draught "
                     f"{-forces[-1][0][0] if forces else 0.0:.3g} N")
         wall = time.perf_counter() - t0
         shape = (0, model.mesh_count, 3)

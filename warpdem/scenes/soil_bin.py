@@ -785,11 +785,13 @@ class SoilBin:
         ke = math.inf
         converged = False
         while True:
-            for _ in range(every):
-                solver.step(state, dt)
-                if factor < 1.0:
+            if factor < 1.0:
+                for _ in range(every):
+                    solver.step(state, dt)
                     wp.launch(_damp_velocities, dim=model.particle_count, device=model.device,
                               inputs=[state.particle_qd, state.particle_omega, factor])
+            else:
+                solver.advance(state, dt, every)
             v = state.particle_qd.numpy().astype(np.float64)
             ke = 0.5 * float(np.sum(mass * np.einsum("ij,ij->i", v, v))) / total_mass
             if state.time >= t_min and ke < s.kinetic_energy_threshold_J_per_kg:

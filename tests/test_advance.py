@@ -1,0 +1,205 @@
+"""The fast paths give the results of the plain path: many steps per call, device-side rebuild
+decisions (particles and tools), slot growth mid-run, particle order, many worlds in one model,
+and CUDA graphs."""
+import numpy as np
+import pytest
+
+import warpdem as wd
+from helpers import box_mesh, soft_material
+from warpdem.io.checkpoint import capture, restore
+
+R = 0.004
+
+
+def _bed_builder(seed=0, order=None, gravity=(0.0, 0.0, -9.81), tool_speed=0.4):
+    """A loose polydisperse bed in a box with a box-shaped tool driven through it."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(8), np.arange(5), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
+    q = (g + 0.5) * 2.3 * R + rng.uniform(-0.1, 0.1, g.shape) * R
+    radii = R * rng.uniform(0.8, 1.1, len(q))
+    qd = rng.normal(0.0, 0.05, q.shape)
+    if order is not None:
+        q, radii, qd = q[order], radii[order], qd[order]
+    b = wd.ModelBuilder(gravity=gravity)
+    b.add_material(soft_material(friction=0.6, rolling=0.1))
+    b.add_material(wd.Material("steel", density=7800.0, poisson_ratio=0.3, shear_modulus=7.0e10, restitution=0.5,
+                               static_friction=0.5, rolling_friction=0.05))
+    b.add_particles(q, radii, "soil", velocities=qd)
+    b.add_box((0, 0, 0), (8 * 2.3 * R, 5 * 2.3 * R, 1.0), "steel")
+    v, f = box_mesh((-0.004, -0.006, 0.0), (0.004, 0.006, 0.03))
+    b.add_mesh(v, f, "steel", position=(-0.004, 2.5 * 2.3 * R, 0.003),
+               motion=[wd.MotionSegment(0.0, linear_velocity=(tool_speed, 0.0, 0.0))], name="tool")
+    return b, len(q)
+
+
+def _trajectory(model, state, solver, dt, steps, every=1, advance=False):
+    out = []
+    for _ in range(steps // every):
+        if advance:
+            solver.advance(state, dt, every)
+        else:
+            for _ in range(every):
+                solver.step(state, dt)
+        out.append((state.particle_q.numpy().copy(), state.mesh_force(model).copy()))
+    return out
+
+
+def test_advance_equals_single_steps():
+    """One advance call of many steps, with rebuilds decided on the device, is bit for bit
+    the same as stepping one at a time."""
+    runs = []
+    for advance in (False, True):
+        model = _bed_builder()[0].finalize("cpu")
+        state, solver = model.state(), wd.Solver(model)
+        dt = 0.3 * model.rayleigh_time_step
+        runs.append((_trajectory(model, state, solver, dt, 400, every=100, advance=advance), solver.rebuild_count,
+                     state.time, state.step_count))
+    (a, rebuilds_a, t_a, n_a), (b, rebuilds_b, t_b, n_b) = runs
+    assert rebuilds_a == rebuilds_b > 5 and n_a == n_b == 400 and t_a == t_b
+    for (qa, fa), (qb, fb) in zip(a, b):
+        np.testing.assert_array_equal(qa, qb)
+        np.testing.assert_array_equal(fa, fb)
+    assert np.abs(a[-1][1][0][0]) > 0.0  # the tool pushed soil
+
+
+def test_boundary_log_holds_every_step():
+    model = _bed_builder()[0].finalize("cpu")
+    state, solver = model.state(), wd.Solver(model)
+    dt = 0.3 * model.rayleigh_time_step
+    solver.advance(state, dt, 150)
+    expected = []
+    twin = model.state()
+    restore(twin, *capture(state))
+    twin_solver = wd.Solver(model)
+    for _ in range(40):
+        twin_solver.step(twin, dt)
+        expected.append(twin.boundary_force.numpy().copy())
+    log = wd.BoundaryLog(model, 64)
+    solver.advance(state, dt, 40, log)
+    force, _ = solver.reaction_log(log, 40)
+    np.testing.assert_array_equal(force, np.array(expected))
+    assert np.abs(force[:, model.plane_count]).max() > 0.0  # the tool is in the bed
+
+
+def test_a_tool_moving_into_resting_particles_is_never_missed():
+    """Nothing but the tool moves: the particles never ask for a rebuild, so only the tool's
+    own displacement check can list the contact before the tool arrives. The particle must be
+    hit when the tool face reaches it, whatever the skin."""
+    hits = {}
+    for skin in (0.2 * R, 2.0 * R):
+        b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        b.add_material(soft_material(restitution=0.5))
+        b.add_particle((0.05, 0.0, 0.0), R, "soil")
+        v, f = box_mesh((-0.01, -0.01, -0.01), (0.0, 0.01, 0.01))  # face at x = 0 of its frame
+        speed = 2.0
+        b.add_mesh(v, f, "soil", motion=[wd.MotionSegment(0.0, linear_velocity=(speed, 0.0, 0.0))])
+        model = b.finalize("cpu")
+        state, solver = model.state(), wd.Solver(model, skin=skin)
+        dt = 0.1 * model.rayleigh_time_step
+        t_contact = (0.05 - R) / speed
+        touched = None
+        while state.time < 1.5 * t_contact:
+            solver.advance(state, dt, 10)
+            if touched is None and state.particle_qd.numpy()[0][0] > 0.0:
+                touched = state.time
+        hits[skin] = touched
+        assert solver.rebuild_count > 1  # the tool asked for rebuilds
+        assert state.particle_qd.numpy()[0][0] > speed  # launched ahead of the tool
+    for touched in hits.values():
+        assert touched is not None and abs(touched - t_contact) < 12 * dt
+
+
+def test_slots_grow_mid_run_without_changing_the_result():
+    """A state that starts with two contact slots per particle overflows at its first list
+    builds; the run stops there on the device, widens and goes on: same result as ample slots."""
+    runs = []
+    for slots in (2, 48):
+        model = _bed_builder()[0].finalize("cpu")
+        state, solver = wd.State(model, max_contacts=slots), wd.Solver(model)
+        dt = 0.3 * model.rayleigh_time_step
+        solver.advance(state, dt, 200)
+        runs.append((state.particle_q.numpy().copy(), state.max_contacts, state.step_count))
+    assert runs[0][1] < 48 and runs[0][2] == runs[1][2] == 200
+    np.testing.assert_allclose(runs[0][0], runs[1][0], atol=1e-7)
+
+
+def test_particle_order_does_not_change_the_physics():
+    """The same bed stored in another particle order (as a spatial sort would store it): the
+    same forces on every particle, up to float32 summation order."""
+    n = _bed_builder()[1]
+    perm = np.random.default_rng(3).permutation(n)
+    forces = []
+    for order in (None, perm):
+        model = _bed_builder(order=order)[0].finalize("cpu")
+        state, solver = model.state(), wd.Solver(model)
+        dt = 0.3 * model.rayleigh_time_step
+        solver.advance(state, dt, 60)
+        f = state.particle_f.numpy().copy()
+        q = state.particle_q.numpy().copy()
+        if order is not None:  # back to the first order
+            inverse = np.argsort(order)
+            f, q = f[inverse], q[inverse]
+        forces.append((f, q, state.mesh_force(model).copy()))
+    (f0, q0, m0), (f1, q1, m1) = forces
+    np.testing.assert_allclose(q1, q0, atol=1e-7)
+    scale = np.abs(f0).max()
+    np.testing.assert_allclose(f1, f0, atol=1e-3 * scale)
+    np.testing.assert_allclose(m1, m0, atol=1e-3 * np.abs(m0).max())
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0)], ids=["overlapping", "side-by-side"])
+def test_many_worlds_run_as_each_alone(offset):
+    """Three copies of the bed (with its box and tool) in one model, in the same place or side
+    by side: each world evolves as the bed alone -- no particle or boundary of one world
+    touches another's. Side by side, coordinates near 1 m round differently in float32 than
+    near 0, and a granular bed amplifies rounding, so that case is compared over fewer steps."""
+    steps = 150 if offset[0] == 0.0 else 30
+    single, n = _bed_builder()
+    model = single.finalize("cpu")
+    state, solver = model.state(), wd.Solver(model)
+    dt = 0.3 * model.rayleigh_time_step
+    solver.advance(state, dt, steps)
+    alone = state.particle_q.numpy().copy()
+    alone_force = state.mesh_force(model).copy()
+
+    many = wd.ModelBuilder()
+    worlds = [many.add_builder(_bed_builder()[0], offset=np.multiply(offset, w)) for w in range(3)]
+    assert worlds == [0, 1, 2]
+    model = many.finalize("cpu")
+    assert model.world_count == 3 and model.particle_count == 3 * n and model.mesh_count == 3
+    state, solver = model.state(), wd.Solver(model)
+    solver.advance(state, dt, steps)
+    q = state.particle_q.numpy()
+    force = state.mesh_force(model)
+    for w in range(3):
+        np.testing.assert_allclose(q[w * n:(w + 1) * n] - np.multiply(offset, w), alone, atol=2e-6)
+        if offset[0] == 0.0:  # the tool's first touch is not resolved to float32 at 1 m from the origin
+            np.testing.assert_allclose(force[w], alone_force[0], atol=2e-3 * np.abs(alone_force).max())
+
+
+def test_add_builder_refuses_a_different_material_of_the_same_name():
+    a, _ = _bed_builder()
+    b = wd.ModelBuilder()
+    b.add_material(soft_material(shear=2.0e6))
+    with pytest.raises(wd.ConfigError, match="material 'soil' is defined differently"):
+        b.add_builder(a)
+
+
+@pytest.mark.gpu
+def test_cuda_graphs_give_the_plain_launch_results():
+    """advance() replaying captured CUDA graphs (conditional rebuild nodes) against plain
+    launches on the same GPU: identical bits, rebuilds and step count."""
+    runs = []
+    for use_graph in (True, False):
+        model = _bed_builder()[0].finalize("cuda:0")
+        state, solver = wd.State(model, max_contacts=2), wd.Solver(model, use_graph=use_graph)
+        assert solver.use_graph == use_graph
+        dt = 0.3 * model.rayleigh_time_step
+        log = wd.BoundaryLog(model, 300)
+        solver.advance(state, dt, 300, log)
+        runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count,
+                     state.step_count, state.time, state.max_contacts))
+    (qa, fa, ra, na, ta, ka), (qb, fb, rb, nb, tb, kb) = runs
+    assert ra == rb > 5 and na == nb == 300 and ta == tb and ka == kb > 2
+    np.testing.assert_array_equal(qa, qb)
+    np.testing.assert_array_equal(fa, fb)
