@@ -373,7 +373,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
         "ms_per_step": 1e3 * wall / timed,
         "ns_per_particle_step": 1e9 * wall / (n * timed),
         "list_rebuilds": rebuilds,
-        "max_neighbors": getattr(state, "max_neighbors", None),
+        "max_contacts": state.max_contacts,
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
         "device_bytes_per_particle_split": {"model": bytes_model / n, "state": bytes_state / n,
                                             "solver": bytes_solver / n},
