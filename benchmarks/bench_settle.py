@@ -55,7 +55,7 @@ def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str 
 
 
 def device_bytes(*objs) -> int:
-    """Bytes of every ``wp.array`` attribute of the objects (the hash grid excluded)."""
+    """Bytes of every ``wp.array`` attribute of the objects."""
     total = 0
     for o in objs:
         for v in vars(o).values():
@@ -85,7 +85,7 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
     prof_steps = max(1, steps // 4)
     solver.advance(state, dt, prof_steps)
     split = {f"{k}_ms_per_step": 1e3 * v / prof_steps for k, v in solver.timings.items()}
-    mem = device_bytes(model, state, solver)  # the hash grid (dim^3 cells) is excluded: fixed size
+    mem = device_bytes(model, state, solver, solver.grid)  # every buffer, the cell grid included
     return {
         "benchmark": "settle_bed",
         "law": law,

@@ -284,7 +284,7 @@ class ModelBuilder:
     def add_builder(self, other: ModelBuilder, offset: Vec3 = (0.0, 0.0, 0.0)) -> int:
         """Add everything ``other`` holds as a new, independent world, shifted by ``offset`` (m).
 
-        Particles of different worlds never interact (the hash grid is grouped by world, so the
+        Particles of different worlds never interact (the cell grid keeps worlds apart, so the
         worlds may even overlap in space) and a world's planes and meshes touch only its own
         particles: many small simulations (calibration runs, parameter sweeps) then run as one
         model. Materials are matched by name (an equal definition is shared, a different one is

@@ -17,7 +17,8 @@ import warp as wp
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
-from .kernels.broadphase import rebuild_contact_list, rebuild_contact_list_grouped
+from .grid import CellGrid
+from .kernels.broadphase import rebuild_contact_list
 from .kernels.contact import REACTION_BUCKETS, compute_contact_forces, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
@@ -104,11 +105,7 @@ class Solver:
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
         self.grid_cell = 2.0 * model.max_radius + self.skin
         dim = int(min(256, max(8, math.ceil((2.0 * n) ** (1.0 / 3.0)))))
-        self.grid = wp.HashGrid(dim, dim, dim, device=dev)
-        self._grouped = model.world_count > 1
-        if dev.is_cuda:
-            self.grid.reserve(n, with_groups=self._grouped)  # no allocation inside a captured graph
-        self._rebuild_kernel = rebuild_contact_list_grouped if self._grouped else rebuild_contact_list
+        self.grid = CellGrid(n, dim, dev)
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -158,12 +155,14 @@ class Solver:
         history; on slot overflow the run is stopped for the host to widen the slots."""
         model = self.model
         t0 = _time.perf_counter()
-        self.grid.build(state.particle_q, self.grid_cell, groups=model.particle_world if self._grouped else None)
+        grid = self.grid
+        grid.build(state.particle_q, model.particle_world, self.grid_cell)
         self._most_contacts.zero_()
         wp.launch(
-            self._rebuild_kernel, dim=model.particle_count, device=model.device,
-            inputs=[self.grid.id, state.particle_q, model.particle_radius, model.particle_inv_mass,
-                    model.particle_body, model.particle_world, self.grid_cell, self.skin,
+            rebuild_contact_list, dim=model.particle_count, device=model.device,
+            inputs=[grid.sorted_particles, grid.bucket_start, grid.bucket_count, grid.dim, self.grid_cell,
+                    state.particle_q, model.particle_radius, model.particle_inv_mass,
+                    model.particle_body, model.particle_world, self.skin,
                     model.plane_point, model.plane_normal, model.plane_world,
                     model.mesh_id, model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform,
                     state.max_contacts],

@@ -16,6 +16,7 @@ found partners appended behind them.
 import warp as wp
 
 from .contact_laws import ContactHistory
+from .grid import bucket, cell_coordinates
 
 
 @wp.func
@@ -57,93 +58,92 @@ def append_entry(
     return count + 1
 
 
-def make_rebuild_kernel(grouped: bool):
-    """The list-rebuild kernel; ``grouped`` queries a hash grid built with per-world groups."""
+@wp.kernel
+def rebuild_contact_list(
+    sorted_particles: wp.array(dtype=wp.int32),
+    bucket_start: wp.array(dtype=wp.int32),
+    bucket_count: wp.array(dtype=wp.int32),
+    grid_dim: int,
+    cell: float,
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_radius: wp.array(dtype=float),
+    particle_inv_mass: wp.array(dtype=float),
+    particle_body: wp.array(dtype=wp.int32),
+    particle_world: wp.array(dtype=wp.int32),
+    skin: float,
+    plane_point: wp.array(dtype=wp.vec3),
+    plane_normal: wp.array(dtype=wp.vec3),
+    plane_world: wp.array(dtype=wp.int32),
+    mesh_id: wp.array(dtype=wp.uint64),
+    mesh_world: wp.array(dtype=wp.int32),
+    mesh_lower: wp.array(dtype=wp.vec3),
+    mesh_upper: wp.array(dtype=wp.vec3),
+    mesh_transform: wp.array(dtype=wp.transform),
+    max_contacts: int,
+    contact_count: wp.array(dtype=wp.int32),
+    contact: wp.array(dtype=wp.int32),
+    history: wp.array(dtype=ContactHistory),
+    most_contacts: wp.array(dtype=wp.int32),
+):
+    """Rebuild particle i's list: keep its existing contacts, append every particle and
+    boundary within the skin (never two components of one body, never another world).
 
-    @wp.kernel(module="unique")
-    def rebuild_contact_list(
-        grid: wp.uint64,
-        particle_q: wp.array(dtype=wp.vec3),
-        particle_radius: wp.array(dtype=float),
-        particle_inv_mass: wp.array(dtype=float),
-        particle_body: wp.array(dtype=wp.int32),
-        particle_world: wp.array(dtype=wp.int32),
-        query_radius: float,
-        skin: float,
-        plane_point: wp.array(dtype=wp.vec3),
-        plane_normal: wp.array(dtype=wp.vec3),
-        plane_world: wp.array(dtype=wp.int32),
-        mesh_id: wp.array(dtype=wp.uint64),
-        mesh_world: wp.array(dtype=wp.int32),
-        mesh_lower: wp.array(dtype=wp.vec3),
-        mesh_upper: wp.array(dtype=wp.vec3),
-        mesh_transform: wp.array(dtype=wp.transform),
-        max_contacts: int,
-        contact_count: wp.array(dtype=wp.int32),
-        contact: wp.array(dtype=wp.int32),
-        history: wp.array(dtype=ContactHistory),
-        most_contacts: wp.array(dtype=wp.int32),
-    ):
-        """Rebuild particle i's list: keep its existing contacts, append every particle and
-        boundary within the skin (never two components of one body, never another world).
-
-        ``contact_count[i]`` is the true count even above ``max_contacts``; the largest count is
-        atomically kept in ``most_contacts[0]`` so the caller can detect overflow and grow."""
-        i = wp.tid()
-        n = particle_q.shape[0]
-        x_i = particle_q[i]
-        r_i = particle_radius[i]
-        body_i = particle_body[i]
-        world_i = particle_world[i]
-        # existing contacts first, in their order (c <= k: compacting in place is safe)
-        kept = int(0)
-        for k in range(wp.min(contact_count[i], max_contacts)):
-            e = contact[k * n + i]
-            if entry_active(e):
-                if kept != k:
-                    contact[kept * n + i] = e
-                    history[kept * n + i] = history[k * n + i]
-                kept += 1
-        count = kept
-        if wp.static(grouped):
-            query = wp.hash_grid_query(grid, x_i, query_radius, world_i)
-        else:
-            query = wp.hash_grid_query(grid, x_i, query_radius)
-        j = int(0)
-        while wp.hash_grid_query_next(query, j):
-            if j != i and (body_i < 0 or particle_body[j] != body_i):
-                cutoff = r_i + particle_radius[j] + skin
-                if wp.length_sq(x_i - particle_q[j]) < cutoff * cutoff:
-                    if not already_listed(contact, i, n, kept, j):
-                        count = append_entry(contact, history, i, n, count, max_contacts, j)
-        # boundaries act on free particles only (kinematic particles ignore them)
-        if particle_inv_mass[i] > 0.0:
-            num_planes = plane_point.shape[0]
-            reach = r_i + skin
-            for w in range(num_planes):
-                if plane_world[w] < 0 or plane_world[w] == world_i:
-                    if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach:
-                        if not already_listed(contact, i, n, kept, n + w):
-                            count = append_entry(contact, history, i, n, count, max_contacts, n + w)
-            for m in range(mesh_id.shape[0]):
-                if mesh_world[m] < 0 or mesh_world[m] == world_i:
-                    x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
-                    lo = mesh_lower[m] - wp.vec3(reach)
-                    hi = mesh_upper[m] + wp.vec3(reach)
-                    near = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
-                    near = near and x_local[0] < hi[0] and x_local[1] < hi[1] and x_local[2] < hi[2]
-                    if near:
-                        q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
-                        if q.result:
-                            b = n + num_planes + m
-                            if not already_listed(contact, i, n, kept, b):
-                                count = append_entry(contact, history, i, n, count, max_contacts, b)
-        contact_count[i] = count
-        if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
-            wp.atomic_max(most_contacts, 0, count)
-
-    return rebuild_contact_list
-
-
-rebuild_contact_list = make_rebuild_kernel(False)
-rebuild_contact_list_grouped = make_rebuild_kernel(True)
+    Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
+    in memory. The grid's cells (edge ``cell`` >= the largest cutoff) are those of
+    :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true count even above
+    ``max_contacts``; the largest count is kept in ``most_contacts[0]`` so the caller can detect
+    overflow and grow."""
+    i = sorted_particles[wp.tid()]
+    n = particle_q.shape[0]
+    x_i = particle_q[i]
+    r_i = particle_radius[i]
+    body_i = particle_body[i]
+    world_i = particle_world[i]
+    # existing contacts first, in their order (kept <= k: compacting in place is safe)
+    kept = int(0)
+    for k in range(wp.min(contact_count[i], max_contacts)):
+        e = contact[k * n + i]
+        if entry_active(e):
+            if kept != k:
+                contact[kept * n + i] = e
+                history[kept * n + i] = history[k * n + i]
+            kept += 1
+    count = kept
+    home = cell_coordinates(x_i, 1.0 / cell)
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                b = bucket(home + wp.vec3i(dx, dy, dz), world_i, grid_dim)
+                start = bucket_start[b]
+                for s in range(start, start + bucket_count[b]):
+                    j = sorted_particles[s]
+                    if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
+                        cutoff = r_i + particle_radius[j] + skin
+                        if wp.length_sq(x_i - particle_q[j]) < cutoff * cutoff:
+                            if not already_listed(contact, i, n, kept, j):
+                                count = append_entry(contact, history, i, n, count, max_contacts, j)
+    # boundaries act on free particles only (kinematic particles ignore them)
+    if particle_inv_mass[i] > 0.0:
+        num_planes = plane_point.shape[0]
+        reach = r_i + skin
+        for w in range(num_planes):
+            if plane_world[w] < 0 or plane_world[w] == world_i:
+                if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach:
+                    if not already_listed(contact, i, n, kept, n + w):
+                        count = append_entry(contact, history, i, n, count, max_contacts, n + w)
+        for m in range(mesh_id.shape[0]):
+            if mesh_world[m] < 0 or mesh_world[m] == world_i:
+                x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+                lo = mesh_lower[m] - wp.vec3(reach)
+                hi = mesh_upper[m] + wp.vec3(reach)
+                near = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
+                near = near and x_local[0] < hi[0] and x_local[1] < hi[1] and x_local[2] < hi[2]
+                if near:
+                    q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
+                    if q.result:
+                        b = n + num_planes + m
+                        if not already_listed(contact, i, n, kept, b):
+                            count = append_entry(contact, history, i, n, count, max_contacts, b)
+    contact_count[i] = count
+    if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
+        wp.atomic_max(most_contacts, 0, count)

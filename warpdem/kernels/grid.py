@@ -1,0 +1,74 @@
+"""A cell grid built by counting sort, from kernels only.
+
+``wp.HashGrid`` sorts with a radix sort that allocates scratch memory, which a conditional node
+of a CUDA graph cannot hold; this grid is built by an atomic count per cell, an exclusive scan
+(tile scans, recursively over the tile totals) and a scatter, so a rebuild can sit inside the
+captured step and run only when the device decides. Cells are cubes of ``cell`` (m) hashed into
+``dim^3`` buckets by wrapping their integer coordinates; each world is shifted through the table
+(different worlds rarely share a bucket, and never interact: queries filter by world).
+"""
+import warp as wp
+
+SCAN_TILE = wp.constant(1024)
+WORLD_SHIFT = wp.constant(7919)  # buckets between worlds (a prime)
+
+
+@wp.func
+def wrap(a: int, dim: int) -> int:
+    return ((a % dim) + dim) % dim
+
+
+@wp.func
+def cell_coordinates(x: wp.vec3, inv_cell: float) -> wp.vec3i:
+    return wp.vec3i(int(wp.floor(x[0] * inv_cell)), int(wp.floor(x[1] * inv_cell)), int(wp.floor(x[2] * inv_cell)))
+
+
+@wp.func
+def bucket(c: wp.vec3i, world: int, dim: int) -> int:
+    """Bucket of integer cell ``c`` of ``world``."""
+    h = (wrap(c[0], dim) * dim + wrap(c[1], dim)) * dim + wrap(c[2], dim)
+    n = dim * dim * dim
+    return (h + wrap(world * WORLD_SHIFT, n)) % n
+
+
+@wp.kernel
+def count_cells(
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_world: wp.array(dtype=wp.int32),
+    inv_cell: float,
+    dim: int,
+    particle_bucket: wp.array(dtype=wp.int32),
+    particle_rank: wp.array(dtype=wp.int32),
+    bucket_count: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    b = bucket(cell_coordinates(particle_q[i], inv_cell), particle_world[i], dim)
+    particle_bucket[i] = b
+    particle_rank[i] = wp.atomic_add(bucket_count, b, 1)
+
+
+@wp.kernel
+def scan_tiles(values: wp.array(dtype=wp.int32), scanned: wp.array(dtype=wp.int32),
+               tile_totals: wp.array(dtype=wp.int32)):
+    """Exclusive scan within each tile of SCAN_TILE values; the tile's total into tile_totals."""
+    b, _lane = wp.tid()
+    t = wp.tile_load(values, shape=SCAN_TILE, offset=b * SCAN_TILE)
+    wp.tile_store(scanned, wp.tile_scan_exclusive(t), offset=b * SCAN_TILE)
+    wp.tile_store(tile_totals, wp.tile_sum(t), offset=b)
+
+
+@wp.kernel
+def add_tile_offsets(scanned: wp.array(dtype=wp.int32), tile_offsets: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    scanned[i] = scanned[i] + tile_offsets[i // SCAN_TILE]
+
+
+@wp.kernel
+def scatter_particles(
+    particle_bucket: wp.array(dtype=wp.int32),
+    particle_rank: wp.array(dtype=wp.int32),
+    bucket_start: wp.array(dtype=wp.int32),
+    sorted_particles: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    sorted_particles[bucket_start[particle_bucket[i]] + particle_rank[i]] = i
