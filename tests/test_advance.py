@@ -203,3 +203,15 @@ def test_cuda_graphs_give_the_plain_launch_results():
     assert ra == rb > 5 and na == nb == 300 and ta == tb and ka == kb > 2
     np.testing.assert_array_equal(qa, qb)
     np.testing.assert_array_equal(fa, fb)
+
+
+def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():
+    from warpdem.grid import spatial_order
+
+    rng = np.random.default_rng(0)
+    q = rng.uniform(0.0, 0.1, (4000, 3))
+    order = spatial_order(q, 0.01)
+    assert np.array_equal(np.sort(order), np.arange(len(q)))
+    step = np.linalg.norm(np.diff(q[order], axis=0), axis=1)
+    random_step = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    assert np.median(step) < 0.25 * np.median(random_step)  # consecutive particles are near in space

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import warp as wp
 
 from .kernels import grid as k
@@ -62,3 +63,22 @@ class CellGrid:
         wp.launch(k.scatter_particles, dim=n, device=self.device,
                   inputs=[self.particle_bucket, self.particle_rank, self.bucket_start],
                   outputs=[self.sorted_particles])
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between the low 21 bits of v (for a 3-D Morton code)."""
+    v = v.astype(np.uint64) & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
+
+
+def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
+    """Permutation that puts points (m, (n, 3)) in Morton (Z-curve) order of cells of edge
+    ``cell`` (m): particles stored in this order have their neighbours near in memory, which the
+    contact kernels read far faster than a random order. The physics does not depend on it."""
+    p = np.asarray(points, dtype=np.float64)
+    c = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+    key = _spread_bits(c[:, 0]) | (_spread_bits(c[:, 1]) << np.uint64(1)) | (_spread_bits(c[:, 2]) << np.uint64(2))
+    return np.argsort(key, kind="stable")

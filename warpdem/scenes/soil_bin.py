@@ -56,6 +56,7 @@ from ..builder import ModelBuilder
 from ..errors import ConfigError, check_range
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
+from ..grid import spatial_order
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
 
@@ -748,6 +749,9 @@ class SoilBin:
         info["simulated_time_s"] = sum(ri.get("simulated_s", 0.0) for ri in rounds)
         info["steps"] = sum(ri.get("steps", 0) for ri in rounds)
         info["converged"] = all(ri.get("converged", True) for ri in rounds)
+        # store the bed in cell order: the contact kernels then read neighbours near in memory
+        order = spatial_order(q, 2.0 * float(r.max()))
+        q, r, tags, layer_of, mat = q[order], r[order], tags[order], layer_of[order], mat[order]
         dens = np.array([self.materials[self.soil_materials[k]].density for k in mat])
         q, r = q.astype(np.float32), r.astype(np.float32)  # as saved and as the engine holds them
         report = layer_report(q.astype(np.float64), r.astype(np.float64), dens, tags, self.length_m, self.width_m,
