@@ -21,6 +21,8 @@ class CellGrid:
     particles (neighbours in space are near in it)."""
 
     def __init__(self, particle_count: int, dim: int, device: wp.context.Device) -> None:
+        if dim < 4 or dim & (dim - 1):
+            raise ValueError(f"cell grid dim = {dim}: must be a power of two >= 4")
         self.dim = dim
         self.device = device
         buckets = dim**3

@@ -99,6 +99,7 @@ class Model:
                 if a <= b
             ],
             "particle_count": self.particle_count,
+            "world_count": self.world_count,
             "multi_sphere_bodies": self.body_count,
             "multi_sphere_templates": self.body_templates,
             "plane_count": self.plane_count,

@@ -104,7 +104,8 @@ class Solver:
         self.use_graph = bool(use_graph) and dev.is_cuda
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
         self.grid_cell = 2.0 * model.max_radius + self.skin
-        dim = int(min(256, max(8, math.ceil((2.0 * n) ** (1.0 / 3.0)))))
+        # about two buckets per particle, a power of two per axis (bucket hashing by masks)
+        dim = int(min(256, max(8, 2 ** math.ceil(math.log2((2.0 * n) ** (1.0 / 3.0))))))
         self.grid = CellGrid(n, dim, dev)
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)

@@ -4,7 +4,7 @@
 of a CUDA graph cannot hold; this grid is built by an atomic count per cell, an exclusive scan
 (tile scans, recursively over the tile totals) and a scatter, so a rebuild can sit inside the
 captured step and run only when the device decides. Cells are cubes of ``cell`` (m) hashed into
-``dim^3`` buckets by wrapping their integer coordinates; each world is shifted through the table
+``dim^3`` buckets (``dim`` a power of two) by wrapping their integer coordinates; each world is shifted through the table
 (different worlds rarely share a bucket, and never interact: queries filter by world).
 """
 import warp as wp
@@ -15,7 +15,8 @@ WORLD_SHIFT = wp.constant(7919)  # buckets between worlds (a prime)
 
 @wp.func
 def wrap(a: int, dim: int) -> int:
-    return ((a % dim) + dim) % dim
+    """a mod dim for a power-of-two dim, negative a included (two's complement)."""
+    return a & (dim - 1)
 
 
 @wp.func
@@ -27,8 +28,7 @@ def cell_coordinates(x: wp.vec3, inv_cell: float) -> wp.vec3i:
 def bucket(c: wp.vec3i, world: int, dim: int) -> int:
     """Bucket of integer cell ``c`` of ``world``."""
     h = (wrap(c[0], dim) * dim + wrap(c[1], dim)) * dim + wrap(c[2], dim)
-    n = dim * dim * dim
-    return (h + wrap(world * WORLD_SHIFT, n)) % n
+    return wrap(h + world * WORLD_SHIFT, dim * dim * dim)
 
 
 @wp.kernel
