@@ -95,11 +95,12 @@ def lattice_dims(n: int, radius: float) -> tuple[int, int, int, float]:
 
 
 def auto_settle_steps(n: int, radius: float) -> int:
-    """max(1500, 1.5 x the free-fall time of the top layer onto the expected surface / dt)."""
+    """max(3000, 4 x the free-fall time of the top layer onto the expected surface / dt): the
+    lattice collapses in about one fall time, then the bed needs a few more to come to rest."""
     _, _, nz, spacing = lattice_dims(n, radius)
     fall = max(0.0, nz * spacing - bin_geometry(n, radius)["expected_depth"])
     dt = 0.3 * wd.rayleigh_time_step(0.8 * radius, SOIL["density"], SOIL["shear_modulus"], SOIL["poisson_ratio"])
-    return max(1500, int(math.ceil(1.5 * math.sqrt(2.0 * fall / 9.81) / dt)))
+    return max(3000, int(math.ceil(4.0 * math.sqrt(2.0 * fall / 9.81) / dt)))
 
 
 def lattice(n: int, radius: float, seed: int) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
@@ -299,7 +300,7 @@ def device_bytes(*objs) -> list[int]:
 
 
 def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: int, profile_steps: int,
-            numpy_mesh: bool, lead_in: float, log) -> tuple[dict, float]:
+            numpy_mesh: bool, lead_in: float, log, skin: float | None = None) -> tuple[dict, float]:
     n = len(bed["q"])
     length, width, surface = bed["box_length_m"], bed["box_width_m"], bed["surface_m"]
     depth = 0.5 * surface  # tool working depth: half the bed depth (floor at z = 0)
@@ -313,7 +314,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
                motion=[wd.MotionSegment(0.0, linear_velocity=(TOOL_SPEED, 0.0, 0.0))], name="hoe")
     model = b.finalize(device)
     state = model.state()
-    solver = wd.Solver(model)
+    solver = wd.Solver(model, skin=skin)
     dt = 0.3 * model.rayleigh_time_step
 
     samples = max(1, min(samples, steps))
@@ -373,6 +374,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
         "ms_per_step": 1e3 * wall / timed,
         "ns_per_particle_step": 1e9 * wall / (n * timed),
         "list_rebuilds": rebuilds,
+        "skin_m": solver.skin,
         "max_contacts": state.max_contacts,
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
         "device_bytes_per_particle_split": {"model": bytes_model / n, "state": bytes_state / n,
@@ -449,6 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile-steps", type=int, default=-1,
                     help="steps of the synchronised phase-split run per law (default steps/4; 0: none)")
     ap.add_argument("--laws", nargs="+", default=["hertz_mindlin"], choices=sorted(LAWS))
+    ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default the engine's")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference kernel pair")
     ap.add_argument("--no-graph", action="store_true", help="reference: plain launches even on CUDA")
     ap.add_argument("--lead-in", type=float, default=0.01,
@@ -476,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = []
         for law in args.laws:
             res, dt = run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps,
-                              args.numpy_mesh, args.lead_in, log)
+                              args.numpy_mesh, args.lead_in, log, args.skin)
             runs.append(res)
         ref = None
         if not args.no_reference:

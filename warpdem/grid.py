@@ -17,8 +17,9 @@ class CellGrid:
     """Buckets of particles by cell, rebuilt by :meth:`build` from device launches alone.
 
     After a build, the particles of bucket b are ``sorted_particles[bucket_start[b] :
-    bucket_start[b] + bucket_count[b]]``; ``sorted_particles`` is also a cell order of all
-    particles (neighbours in space are near in it)."""
+    bucket_start[b] + bucket_count[b]]``, their centres and radii ``sorted_sphere`` at the same
+    places; ``sorted_particles`` is also a cell order of all particles (neighbours in space are
+    near in it)."""
 
     def __init__(self, particle_count: int, dim: int, device: wp.context.Device) -> None:
         if dim < 4 or dim & (dim - 1):
@@ -32,6 +33,7 @@ class CellGrid:
         self.particle_bucket = wp.zeros(n, dtype=wp.int32, device=device)
         self.particle_rank = wp.zeros(n, dtype=wp.int32, device=device)
         self.sorted_particles = wp.zeros(n, dtype=wp.int32, device=device)
+        self.sorted_sphere = wp.zeros(n, dtype=wp.vec4, device=device)
         # one (scanned, totals) pair per level of the recursive scan
         self._levels = []
         size = self.bucket_count.size
@@ -54,7 +56,7 @@ class CellGrid:
             self._scan(totals, totals_scanned, level + 1)
             wp.launch(k.add_tile_offsets, dim=scanned.size, inputs=[scanned, totals_scanned], device=self.device)
 
-    def build(self, particle_q: wp.array, particle_world: wp.array, cell: float) -> None:
+    def build(self, particle_q: wp.array, particle_radius: wp.array, particle_world: wp.array, cell: float) -> None:
         """Bucket every particle by its cell of edge ``cell`` (m)."""
         n = particle_q.shape[0]
         self.bucket_count.zero_()
@@ -63,8 +65,8 @@ class CellGrid:
                   outputs=[self.particle_bucket, self.particle_rank, self.bucket_count])
         self._scan(self.bucket_count, self.bucket_start, 0)
         wp.launch(k.scatter_particles, dim=n, device=self.device,
-                  inputs=[self.particle_bucket, self.particle_rank, self.bucket_start],
-                  outputs=[self.sorted_particles])
+                  inputs=[particle_q, particle_radius, self.particle_bucket, self.particle_rank, self.bucket_start],
+                  outputs=[self.sorted_particles, self.sorted_sphere])
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
 from .grid import CellGrid
 from .kernels.broadphase import rebuild_contact_list
-from .kernels.contact import REACTION_BUCKETS, compute_contact_forces, sum_boundary_reactions
+from .kernels.contact import REACTION_BUCKETS, contact_kernel, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
     advance_clock,
@@ -28,6 +28,7 @@ from .kernels.integration import (
     finish_list_rebuild,
     integrate_particles,
 )
+from .materials import CONTACT_LAWS
 from .model import Model, State
 
 
@@ -120,6 +121,8 @@ class Solver:
         self._reaction_torque = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
         self._graphs: dict = {}
         self._log: BoundaryLog | None = None
+        laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
+        self._contact_kernel = contact_kernel(laws, model.mesh_count > 0)
 
     @property
     def rayleigh_time_step(self) -> float:
@@ -157,11 +160,12 @@ class Solver:
         model = self.model
         t0 = _time.perf_counter()
         grid = self.grid
-        grid.build(state.particle_q, model.particle_world, self.grid_cell)
+        grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
         self._most_contacts.zero_()
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
-            inputs=[grid.sorted_particles, grid.bucket_start, grid.bucket_count, grid.dim, self.grid_cell,
+            inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dim,
+                    self.grid_cell,
                     state.particle_q, model.particle_radius, model.particle_inv_mass,
                     model.particle_body, model.particle_world, self.skin,
                     model.plane_point, model.plane_normal, model.plane_world,
@@ -261,7 +265,7 @@ class Solver:
         n = model.particle_count
         t0 = _time.perf_counter()
         wp.launch(
-            compute_contact_forces, dim=n, device=dev,
+            self._contact_kernel, dim=n, device=dev,
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,

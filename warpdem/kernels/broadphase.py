@@ -61,6 +61,7 @@ def append_entry(
 @wp.kernel
 def rebuild_contact_list(
     sorted_particles: wp.array(dtype=wp.int32),
+    sorted_sphere: wp.array(dtype=wp.vec4),
     bucket_start: wp.array(dtype=wp.int32),
     bucket_count: wp.array(dtype=wp.int32),
     grid_dim: int,
@@ -116,10 +117,12 @@ def rebuild_contact_list(
                 b = bucket(home + wp.vec3i(dx, dy, dz), world_i, grid_dim)
                 start = bucket_start[b]
                 for s in range(start, start + bucket_count[b]):
-                    j = sorted_particles[s]
-                    if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
-                        cutoff = r_i + particle_radius[j] + skin
-                        if wp.length_sq(x_i - particle_q[j]) < cutoff * cutoff:
+                    sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
+                    cutoff = r_i + sphere[3] + skin
+                    d = x_i - wp.vec3(sphere[0], sphere[1], sphere[2])
+                    if wp.length_sq(d) < cutoff * cutoff:
+                        j = sorted_particles[s]
+                        if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
                             if not already_listed(contact, i, n, kept, j):
                                 count = append_entry(contact, history, i, n, count, max_contacts, j)
     # boundaries act on free particles only (kinematic particles ignore them)

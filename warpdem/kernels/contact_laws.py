@@ -15,8 +15,9 @@ Every law has the signature::
 - returns the force on this body (N) applied at the contact point, an extra torque on this
   body (N m, rolling resistance), and the updated history (an empty history ends the contact).
 
-The pair loop in :mod:`warpdem.kernels.contact` calls :func:`evaluate_contact`, which dispatches
-on ``PairParams.law``; a new law is one ``@wp.func`` here plus one branch there.
+The pair loop in :mod:`warpdem.kernels.contact` calls the dispatcher made by
+:func:`make_evaluate_contact`, which branches on ``PairParams.law``; a new law is one
+``@wp.func`` here plus one branch there.
 """
 import warp as wp
 
@@ -331,22 +332,33 @@ def hysteretic_spring(
     return out
 
 
-@wp.func
-def evaluate_contact(
-    p: PairParams,
-    overlap: float,
-    normal: wp.vec3,
-    v_rel: wp.vec3,
-    w_rel: wp.vec3,
-    radius_eff: float,
-    mass_eff: float,
-    inertia_eff: float,
-    history: ContactHistory,
-    dt: float,
-) -> ContactResult:
-    """Dispatch to the law of this material pair (one branch per law)."""
-    if p.law == LAW_JKR:
-        return jkr(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
-    if p.law == LAW_HYSTERETIC_SPRING:
-        return hysteretic_spring(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
-    return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+def make_evaluate_contact(laws: frozenset[int]):
+    """The law dispatcher for a model whose material pairs use only ``laws`` (law ids): the
+    code of absent laws is left out of the kernel (fewer registers, more threads in flight)."""
+    has_jkr = LAW_JKR in laws
+    has_hysteretic = LAW_HYSTERETIC_SPRING in laws
+
+    @wp.func
+    def evaluate_contact(
+        p: PairParams,
+        overlap: float,
+        normal: wp.vec3,
+        v_rel: wp.vec3,
+        w_rel: wp.vec3,
+        radius_eff: float,
+        mass_eff: float,
+        inertia_eff: float,
+        history: ContactHistory,
+        dt: float,
+    ) -> ContactResult:
+        """Dispatch to the law of this material pair (one branch per law)."""
+        if wp.static(has_jkr):
+            if p.law == LAW_JKR:
+                return jkr(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+        if wp.static(has_hysteretic):
+            if p.law == LAW_HYSTERETIC_SPRING:
+                return hysteretic_spring(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff,
+                                         history, dt)
+        return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
+
+    return evaluate_contact

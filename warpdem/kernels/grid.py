@@ -65,10 +65,18 @@ def add_tile_offsets(scanned: wp.array(dtype=wp.int32), tile_offsets: wp.array(d
 
 @wp.kernel
 def scatter_particles(
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_radius: wp.array(dtype=float),
     particle_bucket: wp.array(dtype=wp.int32),
     particle_rank: wp.array(dtype=wp.int32),
     bucket_start: wp.array(dtype=wp.int32),
     sorted_particles: wp.array(dtype=wp.int32),
+    sorted_sphere: wp.array(dtype=wp.vec4),
 ):
+    """Particle ids in bucket order, with their centre and radius beside them (x, y, z, R):
+    a query then reads each bucket's candidates from contiguous memory."""
     i = wp.tid()
-    sorted_particles[bucket_start[particle_bucket[i]] + particle_rank[i]] = i
+    s = bucket_start[particle_bucket[i]] + particle_rank[i]
+    x = particle_q[i]
+    sorted_particles[s] = i
+    sorted_sphere[s] = wp.vec4(x[0], x[1], x[2], particle_radius[i])
