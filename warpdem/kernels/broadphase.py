@@ -47,14 +47,10 @@ def already_listed(contact: wp.array(dtype=wp.int32), i: int, n: int, kept: int,
 
 
 @wp.func
-def append_entry(
-    contact: wp.array(dtype=wp.int32),
-    history: wp.array(dtype=ContactHistory),
-    i: int, n: int, count: int, max_contacts: int, partner: int,
-) -> int:
+def append_entry(contact: wp.array(dtype=wp.int32), i: int, n: int, count: int, max_contacts: int, partner: int) -> int:
+    """Append a partner not in contact (its history slot is not read until the contact starts)."""
     if count < max_contacts:
         contact[count * n + i] = make_entry(partner, False)
-        history[count * n + i] = ContactHistory()
     return count + 1
 
 
@@ -124,7 +120,7 @@ def rebuild_contact_list(
                         j = sorted_particles[s]
                         if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
                             if not already_listed(contact, i, n, kept, j):
-                                count = append_entry(contact, history, i, n, count, max_contacts, j)
+                                count = append_entry(contact, i, n, count, max_contacts, j)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
         num_planes = plane_point.shape[0]
@@ -133,7 +129,7 @@ def rebuild_contact_list(
             if plane_world[w] < 0 or plane_world[w] == world_i:
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach:
                     if not already_listed(contact, i, n, kept, n + w):
-                        count = append_entry(contact, history, i, n, count, max_contacts, n + w)
+                        count = append_entry(contact, i, n, count, max_contacts, n + w)
         for m in range(mesh_id.shape[0]):
             if mesh_world[m] < 0 or mesh_world[m] == world_i:
                 x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
@@ -146,7 +142,7 @@ def rebuild_contact_list(
                     if q.result:
                         b = n + num_planes + m
                         if not already_listed(contact, i, n, kept, b):
-                            count = append_entry(contact, history, i, n, count, max_contacts, b)
+                            count = append_entry(contact, i, n, count, max_contacts, b)
     contact_count[i] = count
     if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
         wp.atomic_max(most_contacts, 0, count)

@@ -136,8 +136,8 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool):
                 j = partner
                 x_j = particle_q[j]
                 r_j = particle_radius[j]
-                dist = wp.length(x_i - x_j)
-                if (dist < r_i + r_j or was_active) and dist > 0.0:
+                dist_sq = wp.length_sq(x_i - x_j)
+                if (dist_sq < (r_i + r_j) * (r_i + r_j) or was_active) and dist_sq > 0.0:
                     if was_active:
                         history = contact_history[slot]
                     g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
