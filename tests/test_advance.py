@@ -188,7 +188,9 @@ def test_add_builder_refuses_a_different_material_of_the_same_name():
 @pytest.mark.gpu
 def test_cuda_graphs_give_the_plain_launch_results():
     """advance() replaying captured CUDA graphs (conditional rebuild nodes) against plain
-    launches on the same GPU: identical bits, rebuilds and step count."""
+    launches on the same GPU: identical particle states, rebuilds and step count. Boundary
+    reactions are float atomic sums (their order varies from run to run), so they agree to
+    rounding only."""
     runs = []
     for use_graph in (True, False):
         model = _bed_builder()[0].finalize("cuda:0")
@@ -202,7 +204,7 @@ def test_cuda_graphs_give_the_plain_launch_results():
     (qa, fa, ra, na, ta, ka), (qb, fb, rb, nb, tb, kb) = runs
     assert ra == rb > 5 and na == nb == 300 and ta == tb and ka == kb > 2
     np.testing.assert_array_equal(qa, qb)
-    np.testing.assert_array_equal(fa, fb)
+    np.testing.assert_allclose(fa, fb, rtol=1e-5, atol=1e-6 * np.abs(fa).max())
 
 
 def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():

@@ -67,6 +67,8 @@ class CellGrid:
         wp.launch(k.scatter_particles, dim=n, device=self.device,
                   inputs=[particle_q, particle_radius, self.particle_bucket, self.particle_rank, self.bucket_start],
                   outputs=[self.sorted_particles, self.sorted_sphere])
+        wp.launch(k.order_buckets, dim=self.dim**3, device=self.device,
+                  inputs=[self.bucket_start, self.bucket_count], outputs=[self.sorted_particles, self.sorted_sphere])
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:

@@ -184,7 +184,7 @@ class Solver:
         """More slots per particle: slot-major storage makes this a copy into a longer array."""
         dev = self.model.device
         n = self.model.particle_count
-        k = max(most + 2, math.ceil(1.2 * most))
+        k = most + max(2, most // 10)  # small headroom: growing again later is cheap
         contact = wp.zeros(n * k, dtype=wp.int32, device=dev)
         history = wp.zeros(n * k, dtype=ContactHistory, device=dev)
         wp.copy(contact, state.contact, count=state.contact.size)

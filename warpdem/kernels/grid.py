@@ -80,3 +80,28 @@ def scatter_particles(
     x = particle_q[i]
     sorted_particles[s] = i
     sorted_sphere[s] = wp.vec4(x[0], x[1], x[2], particle_radius[i])
+
+
+@wp.kernel
+def order_buckets(
+    bucket_start: wp.array(dtype=wp.int32),
+    bucket_count: wp.array(dtype=wp.int32),
+    sorted_particles: wp.array(dtype=wp.int32),
+    sorted_sphere: wp.array(dtype=wp.vec4),
+):
+    """Sort each bucket's particles by index (insertion sort: buckets hold a few): the atomic
+    ranks of count_cells come in whatever order the threads ran, and the contact lists -- and
+    with them the order of every force sum -- must not depend on it. The GPU then repeats a
+    run bit for bit, as the CPU does."""
+    b = wp.tid()
+    start = bucket_start[b]
+    for k in range(start + 1, start + bucket_count[b]):
+        j = sorted_particles[k]
+        sphere = sorted_sphere[k]
+        m = k
+        while m > start and sorted_particles[m - 1] > j:
+            sorted_particles[m] = sorted_particles[m - 1]
+            sorted_sphere[m] = sorted_sphere[m - 1]
+            m -= 1
+        sorted_particles[m] = j
+        sorted_sphere[m] = sphere
