@@ -269,7 +269,7 @@ def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.nd
 
 def _arrays(obj, seen: set, depth: int = 0):
     """wp.arrays reachable from obj's attributes (and lists/tuples/dicts of them; warpdem-owned
-    sub-objects to depth 3); the hash grid (wp.HashGrid, not a wp.array) is excluded."""
+    sub-objects to depth 3, the solver's cell grid among them)."""
     if depth > 3:
         return
     values = vars(obj).values() if hasattr(obj, "__dict__") else ()

@@ -26,8 +26,8 @@ thread while the solver goes on (at most a few frames queued).
 Checkpoints are written every ``checkpoint_every`` steps and when the run is interrupted
 (SIGINT/Ctrl-C, SIGTERM): the files are flushed first, the checkpoint is written atomically,
 the files are closed and :class:`RunInterrupted` says how to resume. :func:`resume` rebuilds the
-experiment from ``run.json``, restores the newest checkpoint (the complete State: neighbour
-list, contact histories, ``neighbor_list_valid``, and the solver's scalars), cuts whatever the
+experiment from ``run.json``, restores the newest checkpoint (the complete State: contact
+list, contact histories, the rebuild flag, and the solver's scalars and counters), cuts whatever the
 files hold beyond it and goes on; on the CPU the result is bit-identical to an uninterrupted run.
 """
 from __future__ import annotations

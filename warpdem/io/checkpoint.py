@@ -5,14 +5,14 @@ changing this module:
 
 - every ``wp.array`` attribute (copied to the host; arrays of Warp structs become structured
   numpy arrays) with its Warp shape, restored onto the array of the fresh object's dtype and
-  device (in place when the shape is unchanged, replaced when it grew, e.g. the neighbour list);
+  device (in place when the shape is unchanged, replaced when it grew, e.g. the contact list);
 - every ``np.ndarray`` attribute;
 - every scalar attribute (``bool``, ``int``, ``float``, ``str``, ``None``: ``time``,
-  ``step_count``, ``max_neighbors``, ``neighbor_list_valid``, the solver's ``_dt_checked`` and
-  ``rebuild_count``, ...). Floats are stored as float64 and come back bit for bit.
+  ``step_count``, ``max_contacts``, the solver's ``_dt_checked``, ...). Floats are stored as
+  float64 and come back bit for bit.
 
-Anything else (the model, a ``wp.HashGrid``, dictionaries of timings) is not state and is left
-alone: the hash grid is rebuilt from the positions whenever the neighbour list is.
+Anything else (the model, the solver's cell grid, captured graphs, dictionaries of timings) is
+not state and is left alone: the grid is rebuilt from the positions whenever the list is.
 
 A checkpoint is one ``.npz`` file (``allow_pickle=False``), written to a temporary file in the
 same folder, flushed to disk and renamed over, so a process killed while writing never leaves a
