@@ -37,9 +37,11 @@ def test_linear_and_angular_momentum_conserved(device):
     contacts = 0
     for _ in range(1500):
         solver.step(state, dt)
-        contacts = max(contacts, int(state.contact_list()[2].sum()))  # contacts in force
+        i, partner, active, _ = state.contact_list()
+        pairs = {(min(a, b), max(a, b)) for a, b in zip(i[active], partner[active])}
+        contacts = max(contacts, len(pairs))  # particle pairs in contact at once
     p1, L1, _, _, ke1 = momenta()
     assert ke1 < 0.8 * ke0  # collisions happened and dissipated energy
-    assert contacts > 40  # at least 20 pairs in contact at once (each listed by both)
+    assert contacts > 20
     np.testing.assert_allclose(p1, p0, atol=2e-6 * sp)
     np.testing.assert_allclose(L1, L0, atol=2e-5 * sL)

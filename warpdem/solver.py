@@ -122,7 +122,9 @@ class Solver:
         self._graphs: dict = {}
         self._log: BoundaryLog | None = None
         laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
-        self._contact_kernel = contact_kernel(laws, model.mesh_count > 0)
+        # one thread runs a CPU launch: there each pair is evaluated once (see make_contact_kernel)
+        self._pairs_once = dev.is_cpu
+        self._contact_kernel = contact_kernel(laws, model.mesh_count > 0, self._pairs_once)
 
     @property
     def rayleigh_time_step(self) -> float:
@@ -264,6 +266,9 @@ class Solver:
         dev = model.device
         n = model.particle_count
         t0 = _time.perf_counter()
+        if self._pairs_once:
+            state.particle_f.zero_()
+            state.particle_torque.zero_()
         wp.launch(
             self._contact_kernel, dim=n, device=dev,
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,

@@ -109,10 +109,24 @@ def rebuild_contact_list(
     home = cell_coordinates(x_i, 1.0 / cell)
     for dx in range(-1, 2):
         for dy in range(-1, 2):
-            for dz in range(-1, 2):
-                b = bucket(home + wp.vec3i(dx, dy, dz), world_i, grid_dim)
-                start = bucket_start[b]
-                for s in range(start, start + bucket_count[b]):
+            # the three buckets along z are usually consecutive: one contiguous run of particles
+            b_lo = bucket(home + wp.vec3i(dx, dy, -1), world_i, grid_dim)
+            b_mid = bucket(home + wp.vec3i(dx, dy, 0), world_i, grid_dim)
+            b_hi = bucket(home + wp.vec3i(dx, dy, 1), world_i, grid_dim)
+            runs = int(3)
+            if b_mid == b_lo + 1 and b_hi == b_mid + 1:
+                runs = 1
+            for r in range(runs):
+                first = b_lo
+                last = b_hi
+                if runs == 3:
+                    first = b_lo
+                    if r == 1:
+                        first = b_mid
+                    if r == 2:
+                        first = b_hi
+                    last = first
+                for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
                     sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
                     cutoff = r_i + sphere[3] + skin
                     d = x_i - wp.vec3(sphere[0], sphere[1], sphere[2])

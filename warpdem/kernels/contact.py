@@ -31,9 +31,15 @@ def effective(a_inv: float, b_inv: float) -> float:
     return 0.0
 
 
-def make_contact_kernel(laws: frozenset[int], has_meshes: bool):
+def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool):
     """The contact kernel for a model whose pairs use ``laws`` (law ids) and that has tool
-    meshes or not: code the model cannot reach is left out (see make_evaluate_contact)."""
+    meshes or not: code the model cannot reach is left out (see make_evaluate_contact).
+
+    ``pairs_once`` (for the CPU, where Warp runs a launch on one thread, so nothing races):
+    each particle pair is evaluated once, by its lower index, which also writes the partner's
+    equal and opposite force and torque; ``particle_f`` and ``particle_torque`` must then be
+    zero before the launch and are accumulated. Otherwise (GPU) every thread gathers all its
+    pairs and writes only its own particle: each pair is evaluated twice, without atomics."""
     evaluate_contact = make_evaluate_contact(laws)
 
     @wp.func
@@ -134,6 +140,9 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool):
             touched = False
             if partner < n:
                 j = partner
+                if wp.static(pairs_once):
+                    if j < i:
+                        continue  # evaluated by j
                 x_j = particle_q[j]
                 r_j = particle_radius[j]
                 dist_sq = wp.length_sq(x_i - x_j)
@@ -148,6 +157,10 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool):
                         effective(inv_m_i, particle_inv_mass[j]), effective(inv_I_i, particle_inv_inertia[j]),
                         history, dt,
                     )
+                    if wp.static(pairs_once):
+                        lever_j = (r_j - 0.5 * g.overlap) * g.normal
+                        particle_f[j] = particle_f[j] - res.force
+                        particle_torque[j] = particle_torque[j] - wp.cross(lever_j, res.force) - res.torque
                     res.torque = wp.cross(g.lever, res.force) + res.torque
                     touched = True
             else:
@@ -203,8 +216,12 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool):
                 if now_active != was_active:
                     contact[slot] = make_entry(partner, now_active)
 
-        particle_f[i] = f
-        particle_torque[i] = t
+        if wp.static(pairs_once):
+            particle_f[i] = particle_f[i] + f
+            particle_torque[i] = particle_torque[i] + t
+        else:
+            particle_f[i] = f
+            particle_torque[i] = t
 
     return compute_contact_forces
 
@@ -212,9 +229,9 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool):
 _kernels: dict = {}
 
 
-def contact_kernel(laws: frozenset[int], has_meshes: bool):
+def contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool):
     """The (cached) contact kernel of :func:`make_contact_kernel`."""
-    key = (frozenset(laws), bool(has_meshes))
+    key = (frozenset(laws), bool(has_meshes), bool(pairs_once))
     if key not in _kernels:
         _kernels[key] = make_contact_kernel(*key)
     return _kernels[key]
