@@ -217,3 +217,28 @@ def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():
     step = np.linalg.norm(np.diff(q[order], axis=0), axis=1)
     random_step = np.linalg.norm(np.diff(q, axis=0), axis=1)
     assert np.median(step) < 0.25 * np.median(random_step)  # consecutive particles are near in space
+
+
+def test_pairs_once_on_the_cpu_agree_with_the_gpu_algorithm():
+    """The CPU evaluates each pair once and writes both particles; gathering every pair per
+    particle (the GPU algorithm, run here on the CPU) gives the same forces to rounding."""
+    runs = []
+    for gather in (False, True):
+        model = _bed_builder()[0].finalize("cpu")
+        state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
+        dt = 0.3 * model.rayleigh_time_step
+        solver.advance(state, dt, 100)
+        runs.append((state.particle_q.numpy().copy(), state.particle_f.numpy().copy(),
+                     state.particle_torque.numpy().copy(), state.mesh_force(model).copy()))
+    (q0, f0, t0, m0), (q1, f1, t1, m1) = runs
+    np.testing.assert_allclose(q1, q0, atol=1e-7)
+    np.testing.assert_allclose(f1, f0, atol=1e-4 * np.abs(f0).max())
+    np.testing.assert_allclose(t1, t0, atol=1e-4 * np.abs(t0).max())
+    np.testing.assert_allclose(m1, m0, atol=1e-4 * np.abs(m0).max())
+
+
+def test_pairs_once_is_refused_on_a_gpu():
+    model = _bed_builder()[0].finalize("cpu")
+    model.device = type("FakeCuda", (), {"is_cpu": False, "is_cuda": True, "__str__": lambda s: "cuda:0"})()
+    with pytest.raises(wd.ConfigError, match="gather_pairs = False: only on the CPU"):
+        wd.Solver(model, gather_pairs=False)

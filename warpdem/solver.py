@@ -73,6 +73,10 @@ class Solver:
             (EDEM recommends 0.2-0.4). Default 0.4.
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
+        gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
+            twice, no atomics: the GPU algorithm); False evaluates each pair once and writes
+            both particles, which only a single-threaded CPU launch may do. Default: gather on
+            GPUs, once on the CPU. The two agree to rounding.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
             (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
@@ -86,9 +90,17 @@ class Solver:
         skin: float | None = None,
         max_rayleigh_fraction: float = 0.4,
         use_graph: bool | None = None,
+        gather_pairs: bool | None = None,
         profile: bool = False,
     ) -> None:
         self.model = model
+        dev = model.device
+        # one thread runs a CPU launch: there each pair can be evaluated once (make_contact_kernel)
+        if gather_pairs is None:
+            gather_pairs = not dev.is_cpu
+        if not gather_pairs and not dev.is_cpu:
+            raise ConfigError(f"gather_pairs = False: only on the CPU (device {dev} runs threads in parallel)")
+        self._pairs_once = not gather_pairs
         # a cohesive contact stays listed while in tension only if the skin covers its reach
         reach = model.max_tension_range
         if skin is None:
@@ -98,7 +110,6 @@ class Solver:
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.profile = profile
         self.timings = {k: 0.0 for k in self.PHASES}
-        dev = model.device
         n = model.particle_count
         if use_graph is None:
             use_graph = dev.is_cuda and wp.is_conditional_graph_supported()
@@ -122,8 +133,6 @@ class Solver:
         self._graphs: dict = {}
         self._log: BoundaryLog | None = None
         laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
-        # one thread runs a CPU launch: there each pair is evaluated once (see make_contact_kernel)
-        self._pairs_once = dev.is_cpu
         self._contact_kernel = contact_kernel(laws, model.mesh_count > 0, self._pairs_once)
 
     @property
