@@ -16,9 +16,7 @@ excluded from both by a warm-up run of the same shapes.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import platform
 import sys
 import time
 
@@ -26,6 +24,7 @@ import numpy as np
 import warp as wp
 
 import warpdem as wd
+from common import emit, run_header
 
 
 def heap_world(n: int, seed: int, radius: float = 0.0025) -> wd.ModelBuilder:
@@ -109,24 +108,16 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(results[-1]), file=sys.stderr)
     doc = {
         "benchmark": "many_worlds",
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),
-        "warp_version": wp.__version__,
-        "warpdem_version": wd.__version__,
+        **run_header(),
         "device": str(wp.get_device(device)),
         "device_name": wp.get_device(device).name,
-        "host": platform.node(),
         "particles_per_world": args.particles,
         "steps": args.steps,
         "one_by_one_wall_s_per_simulation": single,
         "one_by_one_measured": k,
         "results": results,
     }
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
+    emit(doc, args.out)
     return 0
 
 

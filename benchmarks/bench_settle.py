@@ -13,9 +13,6 @@ warm-up), so the cost of cohesion and bonds is measured on identical work.
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
-import platform
 import sys
 import time
 
@@ -23,6 +20,7 @@ import numpy as np
 import warp as wp
 
 import warpdem as wd
+from common import device_bytes, emit, run_header
 
 
 LAWS = {
@@ -54,16 +52,6 @@ def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str 
     return b
 
 
-def device_bytes(*objs) -> int:
-    """Bytes of every ``wp.array`` attribute of the objects."""
-    total = 0
-    for o in objs:
-        for v in vars(o).values():
-            if isinstance(v, wp.array):
-                total += v.capacity
-    return total
-
-
 def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin") -> dict:
     model = settled_bed_builder(n, law=law).finalize(device)
     state = model.state()
@@ -85,7 +73,7 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
     prof_steps = max(1, steps // 4)
     solver.advance(state, dt, prof_steps)
     split = {f"{k}_ms_per_step": 1e3 * v / prof_steps for k, v in solver.timings.items()}
-    mem = device_bytes(model, state, solver, solver.grid)  # every buffer, the cell grid included
+    mem = sum(device_bytes(model, state, solver))  # every buffer, the cell grid included
     return {
         "benchmark": "settle_bed",
         "law": law,
@@ -117,18 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     wp.init()
     results = [run(args.device, n, args.steps, args.warmup, law) for n in args.particles for law in args.laws]
     doc = {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),
-        "warp_version": wp.__version__,
-        "warpdem_version": wd.__version__,
-        "host": platform.node(),
+        **run_header(),
         "results": results,
     }
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
+    emit(doc, args.out)
     return 0
 
 

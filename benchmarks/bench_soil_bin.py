@@ -38,12 +38,10 @@ The ``scaling`` entry gives ns per particle-step at each N relative to the small
 from __future__ import annotations
 
 import argparse
-import datetime
 import gc
 import json
 import math
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -55,6 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
+from common import device_bytes, emit, run_header  # noqa: E402
 from reference_kernels import run_reference  # noqa: E402
 
 BED_RECIPE = "soil_bin_v1"  # bump when the bed recipe changes (invalidates the cache)
@@ -267,38 +266,6 @@ def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.nd
 # ---------------------------------------------------------------------------------------------
 
 
-def _arrays(obj, seen: set, depth: int = 0):
-    """wp.arrays reachable from obj's attributes (and lists/tuples/dicts of them; warpdem-owned
-    sub-objects to depth 3, the solver's cell grid among them)."""
-    if depth > 3:
-        return
-    values = vars(obj).values() if hasattr(obj, "__dict__") else ()
-    stack = list(values)
-    while stack:
-        v = stack.pop()
-        if isinstance(v, wp.array):
-            key = (v.ptr, v.capacity) if v.ptr else id(v)
-            if key not in seen:
-                seen.add(key)
-                yield v
-        elif isinstance(v, (list, tuple)):
-            stack.extend(v)
-        elif isinstance(v, dict):
-            stack.extend(v.values())
-        elif isinstance(v, wp.HashGrid):
-            continue
-        elif type(v).__module__.startswith(("warpdem", "__main__")) and hasattr(v, "__dict__"):
-            yield from _arrays(v, seen, depth + 1)
-
-
-def device_bytes(*objs) -> list[int]:
-    """Bytes (sum of ``capacity``) of the device arrays of each object, each array counted once
-    (first object wins). Like bench_settle.device_bytes, but also arrays kept in containers or
-    warpdem sub-objects."""
-    seen: set = set()
-    return [sum(a.capacity for a in _arrays(o, seen)) for o in objs]
-
-
 def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: int, profile_steps: int,
             numpy_mesh: bool, lead_in: float, log, skin: float | None = None) -> tuple[dict, float]:
     n = len(bed["q"])
@@ -500,11 +467,7 @@ def main(argv: list[str] | None = None) -> int:
         gc.collect()
 
     doc = {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),
-        "warp_version": wp.__version__,
-        "warpdem_version": wd.__version__,
-        "host": platform.node(),
+        **run_header(),
         "device": args.device,
         "beds": beds,
         "results": results,
@@ -514,11 +477,7 @@ def main(argv: list[str] | None = None) -> int:
             **({"reference": scaling(references)} if references else {}),
         },
     }
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
+    emit(doc, args.out)
     return 0
 
 
