@@ -386,41 +386,43 @@ class Solver:
         self._steps.zero_()
         self._running.fill_(1)
         graphs = self.use_graph and model.device.is_cuda and not self.profile
-        done = 0
-        while done < steps:
-            if graphs:
-                left = steps - done
-                for _ in range(left // self.GRAPH_STEPS):
-                    wp.capture_launch(self._graph(state, dt, self.GRAPH_STEPS))
-                for _ in range(left % self.GRAPH_STEPS):
-                    wp.capture_launch(self._graph(state, dt, 1))
-            else:
-                for _ in range(steps - done):
-                    self._step_launches(state, dt)
-                    if self._flag(self._running) == 0:
+        failed = None
+        try:
+            done = 0
+            while done < steps:
+                if graphs:
+                    left = steps - done
+                    for _ in range(left // self.GRAPH_STEPS):
+                        wp.capture_launch(self._graph(state, dt, self.GRAPH_STEPS))
+                    for _ in range(left % self.GRAPH_STEPS):
+                        wp.capture_launch(self._graph(state, dt, 1))
+                else:
+                    for _ in range(steps - done):
+                        self._step_launches(state, dt)
+                        if self._flag(self._running) == 0:
+                            break
+                done = self._flag(self._steps)
+                if self._flag(self._running) == 0:
+                    bad = self._flag(self._first_bad)
+                    if bad < n:
+                        failed = bad
                         break
-            done = self._flag(self._steps)
-            if self._flag(self._running) == 0:
-                bad = self._flag(self._first_bad)
-                if bad < n:
-                    self._sync_clock(state, done)
-                    raise SimulationError(
-                        f"step {state.step_count} (t = {state.time:.6g} s): particle {bad} has a non-finite "
-                        f"position, velocity or angular velocity; the time step {dt:g} s is probably too large "
-                        f"for the contact stiffness or speed"
-                    )
-                # the list outgrew its slots at a rebuild: widen and go on (the rebuild is redone)
-                self._widen_contact_slots(state, self._flag(self._most_contacts))
-                self._running.fill_(1)
-        self._sync_clock(state, done)
+                    # the list outgrew its slots at a rebuild: widen and go on (the rebuild is redone)
+                    self._widen_contact_slots(state, self._flag(self._most_contacts))
+                    self._running.fill_(1)
+        finally:  # the host's clock follows the device's, whatever stopped the loop
+            self._log = None
+            state.time = float(self._clock.numpy()[0])
+            state.step_count += self._flag(self._steps)
+        if failed is not None:
+            raise SimulationError(
+                f"step {state.step_count} (t = {state.time:.6g} s): particle {failed} has a non-finite "
+                f"position, velocity or angular velocity; the time step {dt:g} s is probably too large "
+                f"for the contact stiffness or speed"
+            )
 
     def _flag(self, a: wp.array) -> int:
         return int(a.numpy()[0])
-
-    def _sync_clock(self, state: State, done: int) -> None:
-        state.time = float(self._clock.numpy()[0])
-        state.step_count += done
-        self._log = None
 
     def step(self, state: State, dt: float) -> None:
         """Advance ``state`` by ``dt`` (s) in place."""
