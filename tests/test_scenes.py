@@ -174,10 +174,10 @@ def test_missing_interaction_and_missing_file(tmp_path):
 @pytest.mark.parametrize("override, key", [
     ('interactions.0.law="jkr"', r"interactions\.0\.surface_energy_J_per_m2: law 'jkr' needs it"),
     ('layers.0.template="dual_sphere"', r"layers\.0\.template = 'dual_sphere': not available in scene files yet"),
-    ("bonding.enabled=true", r"bonding\.enabled = true: bonded particles are not available in scene files yet"),
+    ("bonding.enabled=true", r"bonding\.bond_radius_m: bonding\.enabled = true needs it"),
     ("interactions.0.surface_energy_J_per_m2=5.5", r"interactions\.0\.surface_energy_J_per_m2 = 5\.5: only used by"),
 ])
-def test_future_engine_features_are_accepted_but_refused(override, key):
+def test_features_refused_or_incomplete_name_the_key(override, key):
     with pytest.raises(ConfigError, match=key):
         load_scene(DEFAULT_SCENE, [override])
     # the settings themselves are part of the schema
@@ -258,3 +258,29 @@ def test_readme_lists_every_key():
     text = (SCENES_DIR / "README.md").read_text()
     # regenerate with: python -c "from warpdem.scenes.experiment import keys_markdown; print(keys_markdown())"
     assert text.endswith("## Keys\n\n" + keys_markdown()), "scenes/README.md's key table is out of date"
+
+
+BONDED = ["preset=smoke", "bonding.enabled=true", "bonding.bond_radius_m=0.001", "bonding.gap_m=0.0001",
+          "bonding.normal_stiffness_N_per_m3=1e9", "bonding.shear_stiffness_N_per_m3=7e8",
+          "bonding.critical_normal_stress_Pa=5e4", "bonding.critical_shear_stress_Pa=2.5e4"]
+
+
+def test_bonded_scene_bonds_the_settled_bed(tmp_path):
+    """bonding.enabled: every soil pair within the gap is bonded at the start of the pass, with
+    the scene's parameters, and the run records it."""
+    exp = load_scene(DEFAULT_SCENE, BONDED)
+    model, state, solver = exp.prepare("cpu", cache_dir=tmp_path)
+    assert state.bond_total > 0.5 * model.particle_count  # a settled bed: most particles touch
+    soil = [it for (a, b), it in model.interactions.items()
+            if model.materials[a].name in exp.soil_bin.soil_materials and model.materials[b].name in exp.soil_bin.soil_materials]
+    assert soil and all(it.params["bond_radius"] == 0.001 and it.params["bond_critical_shear_stress"] == 2.5e4
+                        for it in soil)
+    assert not any(it.bonded for (a, b), it in model.interactions.items()
+                   if "steel" in (model.materials[a].name, model.materials[b].name))
+    solver.advance(state, exp.dt, 20)
+    assert state.bonds_broken < state.bond_total  # the bed holds together at rest
+
+
+def test_bond_gap_beyond_the_skin_is_refused_before_settling():
+    with pytest.raises(ConfigError, match=r"bonding\.gap_m = 0\.01 m: must be at most the contact skin"):
+        load_scene(DEFAULT_SCENE, [*BONDED, "bonding.gap_m=0.01"])

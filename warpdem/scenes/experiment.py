@@ -466,6 +466,11 @@ class Experiment:
                 self.soil_bin.interaction(soil, m)  # every pair that can touch must be defined
         self.surface_z = s.bin.height_m
         self.d_max = max(layer.size.bounds[1] for layer in layers)
+        # bonds form between listed partners only: the gap must stay within the default skin
+        skin = 0.25 * min(layer.size.bounds[0] for layer in layers)
+        if s.bonding.enabled and s.bonding.gap_m > skin:
+            raise ConfigError(f"bonding.gap_m = {s.bonding.gap_m!r} m: must be at most the contact skin, half the "
+                              f"smallest particle radius = {skin:.4g} m")
         # typical diameter of the top layer (mid-range): the lateral bin of the furrow profile
         self.d_top = float(np.mean(min(layers, key=lambda la: la.depth_range_m[0]).size.bounds))
         self.rayleigh_time_step = min(
@@ -570,8 +575,9 @@ class Experiment:
                 *, settle: bool = True) -> tuple[Model, State, Solver]:
         """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`), then return
         the pass model (settled particles at rest, walls, openers with motion from t = 0), a
-        fresh state at t = 0 and a solver. ``settle=False`` skips settling (loose columns; for
-        checking that a scene builds). Deterministic for a given config."""
+        fresh state at t = 0 (bonded where ``bonding.enabled``) and a solver. ``settle=False``
+        skips settling (loose columns; for checking that a scene builds). Deterministic for a
+        given config."""
         from ..solver import Solver
 
         log = log or (lambda _m: None)
@@ -580,14 +586,26 @@ class Experiment:
         b = self.soil_bin.builder(self.bed, extra_materials=[self.spec.opener.material])
         for t in self.tools:
             b.add_mesh(t.vertices, t.indices, t.material, position=t.start, motion=t.motion, name=t.name)
+        bonding = self.spec.bonding
+        if bonding.enabled:
+            soil = self.soil_bin.soil_materials
+            for i, a in enumerate(soil):
+                for c in soil[i:]:
+                    it = self.soil_bin.interaction(a, c)
+                    b.set_interaction(a, c, it.restitution, it.static_friction, it.rolling_friction, it.law,
+                                      **it.params, **bonding.parameters())
         model = b.finalize(device)
+        state, solver = model.state(), Solver(model)
+        if bonding.enabled:
+            bonds = solver.form_bonds(state, gap=bonding.gap_m)
+            log(f"{self.name}: {bonds} bonds between soil particles closer than {bonding.gap_m:g} m")
         for r in self.bed.report:
             log(f"{self.name}: layer '{r.name}' (tag {r.tag}, {r.depth_range_m[0]:g}-{r.depth_range_m[1]:g} m): "
                 f"{r.particle_count} particles, bulk density {r.bulk_density_kg_per_m3:.4g} kg/m^3, "
                 f"porosity {r.porosity:.3f}")
         log(f"{self.name}: {model.particle_count} particles, {len(self.tools)} opener(s), dt {self.dt:.3g} s, "
             f"{self.steps} steps for {self.duration:.3g} s (prepared in {time.perf_counter() - t0:.1f} s)")
-        return model, model.state(), Solver(model)
+        return model, state, solver
 
     @property
     def steps(self) -> int:

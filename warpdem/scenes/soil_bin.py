@@ -31,8 +31,8 @@ diameter of its nominal depth; ``LayerReport.tag_purity`` says how well). Per de
 5. trim: remove the particles whose centre lies above the deposit's top; top up (repeat 2-5 for
    the missing volume) if the settled deposit did not reach its top.
 
-Bonding after settling and multi-sphere templates need engine support (issue 3); the schema
-accepts their settings and refuses to switch them on.
+Multi-sphere templates are accepted by the schema but not yet wired into scene files (the
+engine has them); bonding (:class:`Bonding`) is made by the experiment at the start of the pass.
 
 A settled bed is saved as ``.npz`` under a cache folder, keyed by a hash of everything that
 affects it (:meth:`SoilBin.cache_key`): building the same bin again loads the file.
@@ -267,13 +267,14 @@ class Layer:
 
 @dataclass(frozen=True)
 class Bonding:
-    """Bonds between touching particles, made after settling (EDEM "Hertz-Mindlin with bonding",
-    seed 000 Table 1). Accepted by the schema; ``enabled = true`` is not wired into scene files
-    yet (the engine has it: ``Solver.form_bonds``)."""
+    """Bonds between the soil particles of the settled bed, made at the start of the pass (EDEM
+    "Hertz-Mindlin with bonding", seed 000 Table 1; the engine's bonded-particle model,
+    docs/physics.md): every soil-soil pair whose surfaces are closer than ``gap_m`` bonds, with
+    these parameters for every soil material pair."""
 
     enabled: bool = setting(False)
     bond_radius_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="bonded disc radius")
-    contact_radius_ratio: float | None = setting(None, low=1.0, doc="pairs closer than this x (R_i + R_j) bond")
+    gap_m: float = setting(0.0, unit="m", low=0.0, doc="pairs whose surfaces are closer than this bond (0: touching)")
     normal_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
     shear_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
     critical_normal_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
@@ -281,8 +282,18 @@ class Bonding:
 
     def check(self, key: str) -> None:
         if self.enabled:
-            raise ConfigError(f"{join(key, 'enabled')} = true: bonded particles are {NOT_YET}; set enabled = false "
-                              f"(the other bonding settings are kept for when it is)")
+            missing = [f.name for f in dataclasses.fields(self)
+                       if f.name not in ("enabled", "gap_m") and getattr(self, f.name) is None]
+            if missing:
+                raise ConfigError(f"{join(key, missing[0])}: bonding.enabled = true needs it (and all of "
+                                  f"{', '.join(missing)})")
+
+    def parameters(self) -> dict[str, float]:
+        """The engine's bond parameters (``ModelBuilder.set_interaction`` keywords, SI)."""
+        return {"bond_radius": self.bond_radius_m, "bond_normal_stiffness": self.normal_stiffness_N_per_m3,
+                "bond_shear_stiffness": self.shear_stiffness_N_per_m3,
+                "bond_critical_normal_stress": self.critical_normal_stress_Pa,
+                "bond_critical_shear_stress": self.critical_shear_stress_Pa}
 
 
 @dataclass(frozen=True)
