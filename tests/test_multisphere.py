@@ -132,3 +132,35 @@ def test_bad_templates():
         MultiSphereTemplate("empty", np.zeros((0, 3)), [])
     with pytest.raises(wd.ConfigError, match=r"radius = -0.001 m: must be > 0"):
         MultiSphereTemplate("bad", [(0, 0, 0), (1, 0, 0)], [0.002, -0.001])
+
+
+def test_bodies_in_many_worlds_move_as_each_alone():
+    """add_builder carries multi-sphere bodies over (body indices shifted): two worlds of a
+    tilted dual sphere falling on a plane, each exactly as the world alone."""
+    dual = MultiSphereTemplate("dual", [(-0.0015, 0, 0), (0.0015, 0, 0)], [R, R])
+
+    def world():
+        b = wd.ModelBuilder()
+        b.add_material(soft_material(density=RHO, restitution=0.3, friction=0.5, rolling=0.05, shear=1e7))
+        b.add_bodies(dual, [(0, 0, 0.006)], "soil", rotations=[[0.0, math.sin(0.15), 0.0, math.cos(0.15)]])
+        b.add_plane((0, 0, 0), (0, 0, 1), "soil")
+        return b
+
+    runs = []
+    for builder in (world(), None):
+        if builder is None:
+            builder = wd.ModelBuilder()
+            builder.add_builder(world())
+            builder.add_builder(world())
+        model = builder.finalize("cpu")
+        state, solver = model.state(), wd.Solver(model)
+        dt = 0.3 * model.rayleigh_time_step
+        solver.advance(state, dt, int(0.1 / dt))
+        runs.append((model, state.body_q.numpy().copy(), state.particle_q.numpy().copy()))
+    (m1, b1, q1), (m2, b2, q2) = runs
+    assert m2.body_count == 2 and m2.world_count == 2
+    np.testing.assert_array_equal(b2[0], b1[0])
+    np.testing.assert_array_equal(b2[1], b1[0])
+    np.testing.assert_array_equal(q2[:2], q1)
+    np.testing.assert_array_equal(q2[2:], q1)
+    assert b1[0][2] < 0.006 - 0.002  # it fell
