@@ -1,4 +1,5 @@
 """Checkpoints: generic capture of State and Solver, byte-exact restore, atomic writes, rotation."""
+import json
 import numpy as np
 import pytest
 import warp as wp
@@ -94,3 +95,15 @@ def test_a_write_that_fails_leaves_the_previous_checkpoint_intact(tmp_path, monk
     monkeypatch.undo()
     assert [p.name for p in tmp_path.iterdir()] == ["step_000000000010.npz"]  # no temp file left
     assert ck.latest_checkpoint(tmp_path).step == 10
+
+
+def test_solver_configuration_is_not_checkpointed(tmp_path):
+    """How a solver runs on its device (graphs, pair evaluation) belongs to the solver that a
+    checkpoint is restored into: a CPU checkpoint resumed on a GPU must gather its pairs there."""
+    model, state, solver, _ = _stepped(5)
+    payload = ck.snapshot(5, state, solver)
+    saved = {k.split("/", 1)[1] for k in payload if k.startswith("solver/")}
+    meta = json.loads(str(payload["meta"]))
+    saved |= set(meta["solver"]["scalars"])
+    assert "_rebuilds" in saved and "_dt_checked" in saved
+    assert not saved & set(solver.CONFIGURATION)

@@ -82,6 +82,8 @@ class Solver:
     """
 
     PHASES = ("broadphase", "contact", "integration")
+    # attributes that configure this solver on its device: not part of a checkpoint
+    CONFIGURATION = ("profile", "use_graph", "_pairs_once")
     GRAPH_STEPS = 16  # steps per captured graph (remainders replay a one-step graph)
 
     def __init__(

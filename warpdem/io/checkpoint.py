@@ -146,7 +146,10 @@ def snapshot(
     it with :func:`write_snapshot`, possibly from another thread while the run goes on."""
     s_arrays, s_meta = capture(state)
     empty: tuple[dict, dict] = ({}, {"arrays": {}, "scalars": {}})
-    v_arrays, v_meta = capture(solver, skip=("model", "profile", "use_graph")) if solver is not None else empty
+    # the solver's configuration belongs to the solver it is restored into (another device may
+    # run other kernels); only its counters and scalars are state
+    skip = ("model", *getattr(solver, "CONFIGURATION", ()))
+    v_arrays, v_meta = capture(solver, skip=skip) if solver is not None else empty
     payload: dict[str, np.ndarray] = {}
     payload.update({f"state/{k}": v for k, v in s_arrays.items()})
     payload.update({f"solver/{k}": v for k, v in v_arrays.items()})
