@@ -27,26 +27,11 @@ from .kernels.integration import (
     check_tool_displacement,
     finish_list_rebuild,
     integrate_particles,
+    rebuild_wanted,
+    record_boundary_reactions,
 )
 from .materials import CONTACT_LAWS
 from .model import Model, State
-
-
-@wp.kernel
-def _rebuild_wanted(need_rebuild: wp.array(dtype=wp.int32), running: wp.array(dtype=wp.int32),
-                    do_rebuild: wp.array(dtype=wp.int32)):
-    do_rebuild[0] = need_rebuild[0] * running[0]
-
-
-@wp.kernel
-def _record_boundary_reactions(step: wp.array(dtype=wp.int32), boundary_force: wp.array(dtype=wp.vec3),
-                               boundary_torque: wp.array(dtype=wp.vec3), log_force: wp.array2d(dtype=wp.vec3),
-                               log_torque: wp.array2d(dtype=wp.vec3)):
-    b = wp.tid()
-    row = step[0]
-    if row < log_force.shape[0]:
-        log_force[row, b] = boundary_force[b]
-        log_torque[row, b] = boundary_torque[b]
 
 
 class BoundaryLog:
@@ -296,7 +281,7 @@ class Solver:
                       inputs=[self._reaction_force, self._reaction_torque],
                       outputs=[state.boundary_force, state.boundary_torque])
         if self._log is not None:
-            wp.launch(_record_boundary_reactions, dim=max(model.boundary_count, 1), device=dev,
+            wp.launch(record_boundary_reactions, dim=max(model.boundary_count, 1), device=dev,
                       inputs=[self._steps, state.boundary_force, state.boundary_torque],
                       outputs=[self._log.force, self._log.torque])
         if state.max_bonds:
@@ -346,7 +331,7 @@ class Solver:
                       inputs=[state.mesh_transform, state.mesh_reference_transform, model.mesh_radius,
                               0.5 * self.skin],
                       outputs=[state.need_rebuild])
-        wp.launch(_rebuild_wanted, dim=1, device=dev, inputs=[state.need_rebuild, self._running],
+        wp.launch(rebuild_wanted, dim=1, device=dev, inputs=[state.need_rebuild, self._running],
                   outputs=[self._do_rebuild])
         wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))
         wp.capture_if(self._running, on_true=lambda: self._physics_launches(state, dt))

@@ -163,3 +163,30 @@ def boundary_kinematics(
     )
     linear_velocity[m] = wp.vec3(float(v[0]), float(v[1]), float(v[2]))
     angular_velocity[m] = wp.vec3(float(w[0]), float(w[1]), float(w[2]))
+
+
+@wp.kernel
+def rebuild_wanted(need_rebuild: wp.array(dtype=wp.int32), running: wp.array(dtype=wp.int32),
+                   do_rebuild: wp.array(dtype=wp.int32)):
+    """The condition of the graph's rebuild node: a rebuild is asked for and the run goes on."""
+    do_rebuild[0] = need_rebuild[0] * running[0]
+
+
+@wp.kernel
+def record_boundary_reactions(step: wp.array(dtype=wp.int32), boundary_force: wp.array(dtype=wp.vec3),
+                              boundary_torque: wp.array(dtype=wp.vec3), log_force: wp.array2d(dtype=wp.vec3),
+                              log_torque: wp.array2d(dtype=wp.vec3)):
+    """Row ``step[0]`` of the boundary log: this step's force and torque on every boundary."""
+    b = wp.tid()
+    row = step[0]
+    if row < log_force.shape[0]:
+        log_force[row, b] = boundary_force[b]
+        log_torque[row, b] = boundary_torque[b]
+
+
+@wp.kernel
+def damp_velocities(qd: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), factor: float):
+    """Scale every velocity and angular velocity by ``factor`` (settling only, never a pass)."""
+    i = wp.tid()
+    qd[i] = qd[i] * factor
+    omega[i] = omega[i] * factor

@@ -57,6 +57,7 @@ from ..errors import ConfigError, check_range
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
 from ..grid import spatial_order
+from ..kernels.integration import damp_velocities
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
 
@@ -500,13 +501,6 @@ def default_cache_dir() -> Path:
 # --------------------------------------------------------------------------------------------
 
 
-@wp.kernel
-def _damp_velocities(qd: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), factor: float):
-    i = wp.tid()
-    qd[i] = qd[i] * factor
-    omega[i] = omega[i] * factor
-
-
 def _box_mesh(lower: Sequence[float], upper: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """Closed, outward-wound box (vertices m, flat triangle indices) -- the compaction plate."""
     (x0, y0, z0), (x1, y1, z1) = lower, upper
@@ -803,7 +797,7 @@ class SoilBin:
             if factor < 1.0:
                 for _ in range(every):
                     solver.step(state, dt)
-                    wp.launch(_damp_velocities, dim=model.particle_count, device=model.device,
+                    wp.launch(damp_velocities, dim=model.particle_count, device=model.device,
                               inputs=[state.particle_qd, state.particle_omega, factor])
             else:
                 solver.advance(state, dt, every)
