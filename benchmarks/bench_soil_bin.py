@@ -266,20 +266,27 @@ def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.nd
 # ---------------------------------------------------------------------------------------------
 
 
-def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: int, profile_steps: int,
-            numpy_mesh: bool, lead_in: float, log, skin: float | None = None) -> tuple[dict, float]:
-    n = len(bed["q"])
-    length, width, surface = bed["box_length_m"], bed["box_width_m"], bed["surface_m"]
+def bin_model(bed: dict, law: str, device: str, numpy_mesh: bool, lead_in: float) -> tuple[wd.Model, dict]:
+    """The timed model: the settled bed in its box and the hoe, with the tool's description."""
+    width, surface = bed["box_width_m"], bed["surface_m"]
     depth = 0.5 * surface  # tool working depth: half the bed depth (floor at z = 0)
     tool_height = max(0.2, 1.2 * surface)
     verts, idx, mesh_source = hoe_mesh(tool_height, numpy_only=numpy_mesh)
-
     b = soil_builder(law)
     b.add_particles(bed["q"], bed["r"], "soil")
-    b.add_box((0.0, 0.0, 0.0), (length, width, max(10.0, 4.0 * surface)), "soil")
+    b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], width, max(10.0, 4.0 * surface)), "soil")
     b.add_mesh(verts, idx, "steel", position=(-lead_in, 0.5 * width, surface - depth),
                motion=[wd.MotionSegment(0.0, linear_velocity=(TOOL_SPEED, 0.0, 0.0))], name="hoe")
-    model = b.finalize(device)
+    tool = {"mesh": mesh_source, "triangles": len(idx) // 3, "height_m": tool_height, "depth_m": depth,
+            "speed_m_per_s": TOOL_SPEED, **TOOL, "tip_start_m": [-lead_in, 0.5 * width, surface - depth],
+            "enters_bin_at_s": lead_in / TOOL_SPEED}
+    return b.finalize(device), tool
+
+
+def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: int, profile_steps: int,
+            numpy_mesh: bool, lead_in: float, log, skin: float | None = None) -> tuple[dict, float]:
+    n = len(bed["q"])
+    model, tool = bin_model(bed, law, device, numpy_mesh, lead_in)
     state = model.state()
     solver = wd.Solver(model, skin=skin)
     dt = 0.3 * model.rayleigh_time_step
@@ -346,11 +353,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
         "device_bytes_per_particle_split": {"model": bytes_model / n, "state": bytes_state / n,
                                             "solver": bytes_solver / n},
-        "tool": {"mesh": mesh_source, "triangles": len(idx) // 3, "height_m": tool_height,
-                 "depth_m": depth, "speed_m_per_s": TOOL_SPEED, **TOOL,
-                 "tip_start_m": [-lead_in, 0.5 * width, surface - depth],
-                 "tip_end_m": [TOOL_SPEED * state.time - lead_in, 0.5 * width, surface - depth],
-                 "enters_bin_at_s": lead_in / TOOL_SPEED},
+        "tool": {**tool, "tip_end_m": [TOOL_SPEED * state.time - lead_in, *tool["tip_start_m"][1:]]},
         "draught_trace": {"time_s": times, "draught_N": draught, "vertical_N": vertical},
         "steady_mean_draught_N": float(np.mean(draught[half:])) if draught else float("nan"),
         "steady_mean_vertical_N": float(np.mean(vertical[half:])) if vertical else float("nan"),

@@ -117,7 +117,9 @@ class State:
     slot-major: slot k of particle i at ``k * n + i``; entries as
     :mod:`warpdem.kernels.broadphase` describes) holding particle and boundary partners alike,
     ``reference_q`` and ``mesh_reference_transform``, the positions and tool poses at the last
-    list build, and ``need_rebuild`` (device flag, 1 until the list is built). Bonds:
+    list build, ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the
+    particles that build found near a tool mesh) and ``need_rebuild`` (device flag, 1 until the
+    list is built). Bonds:
     per-particle slots (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots,
     slot-major) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
     bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd``
@@ -144,6 +146,9 @@ class State:
         self.contact = wp.zeros(n * max_contacts, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.ones(1, dtype=wp.int32, device=dev)
+        # particles the last build found near a tool mesh (the first mesh_candidate_count[0])
+        self.mesh_candidates = wp.zeros(n if model.mesh_count else 0, dtype=wp.int32, device=dev)
+        self.mesh_candidate_count = wp.zeros(1, dtype=wp.int32, device=dev)
         nb = max(model.boundary_count, 1)
         self.boundary_force = wp.zeros(nb, dtype=wp.vec3, device=dev)
         self.boundary_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)

@@ -18,8 +18,8 @@ from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
 from .grid import CellGrid
-from .kernels.broadphase import rebuild_contact_list
-from .kernels.contact import REACTION_BUCKETS, contact_kernel, sum_boundary_reactions
+from .kernels.broadphase import list_mesh_contacts, rebuild_contact_list
+from .kernels.contact import REACTION_BUCKETS, contact_kernel, mesh_contact_kernel, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
     advance_clock,
@@ -120,7 +120,8 @@ class Solver:
         self._graphs: dict = {}
         self._log: BoundaryLog | None = None
         laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
-        self._contact_kernel = contact_kernel(laws, model.mesh_count > 0, self._pairs_once)
+        self._contact_kernel = contact_kernel(laws, self._pairs_once)
+        self._mesh_contact_kernel = mesh_contact_kernel(laws) if model.mesh_count else None
 
     @property
     def rayleigh_time_step(self) -> float:
@@ -160,6 +161,7 @@ class Solver:
         grid = self.grid
         grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
         self._most_contacts.zero_()
+        state.mesh_candidate_count.zero_()
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
             inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dim,
@@ -167,10 +169,19 @@ class Solver:
                     state.particle_q, model.particle_radius, model.particle_inv_mass,
                     model.particle_body, model.particle_world, self.skin,
                     model.plane_point, model.plane_normal, model.plane_world,
-                    model.mesh_id, model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform,
+                    model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform,
                     state.max_contacts],
-            outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts],
+            outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts,
+                     state.mesh_candidates, state.mesh_candidate_count],
         )
+        if model.mesh_count:
+            wp.launch(
+                list_mesh_contacts, dim=model.particle_count, device=model.device,
+                inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
+                        model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
+                        model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
+                outputs=[state.contact_count, state.contact, self._most_contacts],
+            )
         wp.launch(finish_list_rebuild, dim=1, device=model.device,
                   inputs=[self._most_contacts, state.max_contacts],
                   outputs=[state.need_rebuild, self._running, self._rebuilds])
@@ -271,11 +282,21 @@ class Solver:
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,
                     state.max_contacts, state.contact_count, state.contact, state.contact_history,
-                    model.plane_point, model.plane_normal, model.plane_material,
-                    model.mesh_id, model.mesh_material, model.max_tension_range,
-                    state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity, dt],
+                    model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
         )
+        if model.mesh_count:
+            wp.launch(
+                self._mesh_contact_kernel, dim=n, device=dev,
+                inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
+                        model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
+                        model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
+                        state.particle_omega, state.max_contacts, state.contact_count, state.contact,
+                        state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
+                        model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
+                        state.mesh_angular_velocity, dt],
+                outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
+            )
         if model.boundary_count:
             wp.launch(sum_boundary_reactions, dim=model.boundary_count, device=dev,
                       inputs=[self._reaction_force, self._reaction_torque],

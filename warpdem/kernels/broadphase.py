@@ -7,6 +7,11 @@ is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` 
 (planes first, then meshes); the low bit says whether the contact exists, so the force kernel
 reads a slot's history only for contacts that exist or start.
 
+Tool meshes are listed in a second pass (:func:`list_mesh_contacts`) over only the particles the
+first marks as near a tool (``mesh_candidates``): the BVH query that finds them is large code,
+and kept out of the kernel every particle runs it stays cheap. The force kernels use the same
+split (:mod:`warpdem.kernels.contact`).
+
 A partner is listed when its gap is below the skin. The list is rebuilt in place when some
 particle or tool has moved more than half the skin since the last build (see
 :mod:`warpdem.kernels.integration`), so no contact can start unlisted. Existing contacts keep
@@ -54,6 +59,21 @@ def append_entry(contact: wp.array(dtype=wp.int32), i: int, n: int, count: int, 
     return count + 1
 
 
+@wp.func
+def near_mesh_box(x: wp.vec3, mesh_transform: wp.transform, lower: wp.vec3, upper: wp.vec3, reach: float) -> bool:
+    """Whether x (world) lies within ``reach`` (m) of the mesh's bounding box (its own frame)."""
+    x_local = wp.transform_point(wp.transform_inverse(mesh_transform), x)
+    lo = lower - wp.vec3(reach)
+    hi = upper + wp.vec3(reach)
+    inside = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
+    return inside and x_local[0] < hi[0] and x_local[1] < hi[1] and x_local[2] < hi[2]
+
+
+@wp.func
+def mesh_in_world(mesh_world: int, world: int) -> bool:
+    return mesh_world < 0 or mesh_world == world
+
+
 @wp.kernel
 def rebuild_contact_list(
     sorted_particles: wp.array(dtype=wp.int32),
@@ -71,7 +91,6 @@ def rebuild_contact_list(
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
-    mesh_id: wp.array(dtype=wp.uint64),
     mesh_world: wp.array(dtype=wp.int32),
     mesh_lower: wp.array(dtype=wp.vec3),
     mesh_upper: wp.array(dtype=wp.vec3),
@@ -81,9 +100,13 @@ def rebuild_contact_list(
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
     most_contacts: wp.array(dtype=wp.int32),
+    mesh_candidates: wp.array(dtype=wp.int32),
+    mesh_candidate_count: wp.array(dtype=wp.int32),
 ):
-    """Rebuild particle i's list: keep its existing contacts, append every particle and
-    boundary within the skin (never two components of one body, never another world).
+    """Rebuild particle i's list: keep its existing contacts, append every particle and plane
+    within the skin (never two components of one body, never another world); mark i as a mesh
+    candidate (for :func:`list_mesh_contacts`) if it is in contact with a mesh or within the
+    skin of a mesh's bounding box.
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff) are those of
@@ -96,8 +119,10 @@ def rebuild_contact_list(
     r_i = particle_radius[i]
     body_i = particle_body[i]
     world_i = particle_world[i]
+    num_planes = plane_point.shape[0]
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
+    touches_mesh = bool(False)
     for k in range(wp.min(contact_count[i], max_contacts)):
         e = contact[k * n + i]
         if entry_active(e):
@@ -105,6 +130,8 @@ def rebuild_contact_list(
                 contact[kept * n + i] = e
                 history[kept * n + i] = history[k * n + i]
             kept += 1
+            if entry_partner(e) >= n + num_planes:
+                touches_mesh = True
     count = kept
     home = cell_coordinates(x_i, 1.0 / cell)
     for dx in range(-1, 2):
@@ -137,26 +164,64 @@ def rebuild_contact_list(
                                 count = append_entry(contact, i, n, count, max_contacts, j)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
-        num_planes = plane_point.shape[0]
         reach = r_i + skin
         for w in range(num_planes):
             if plane_world[w] < 0 or plane_world[w] == world_i:
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach:
                     if not already_listed(contact, i, n, kept, n + w):
                         count = append_entry(contact, i, n, count, max_contacts, n + w)
-        for m in range(mesh_id.shape[0]):
-            if mesh_world[m] < 0 or mesh_world[m] == world_i:
-                x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
-                lo = mesh_lower[m] - wp.vec3(reach)
-                hi = mesh_upper[m] + wp.vec3(reach)
-                near = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
-                near = near and x_local[0] < hi[0] and x_local[1] < hi[1] and x_local[2] < hi[2]
-                if near:
-                    q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
-                    if q.result:
-                        b = n + num_planes + m
-                        if not already_listed(contact, i, n, kept, b):
-                            count = append_entry(contact, i, n, count, max_contacts, b)
+        near = bool(touches_mesh)
+        for m in range(mesh_world.shape[0]):
+            if mesh_in_world(mesh_world[m], world_i):
+                if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach):
+                    near = True
+        if near:
+            mesh_candidates[wp.atomic_add(mesh_candidate_count, 0, 1)] = i
     contact_count[i] = count
     if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
+        wp.atomic_max(most_contacts, 0, count)
+
+
+@wp.kernel
+def list_mesh_contacts(
+    mesh_candidates: wp.array(dtype=wp.int32),
+    mesh_candidate_count: wp.array(dtype=wp.int32),
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_radius: wp.array(dtype=float),
+    particle_world: wp.array(dtype=wp.int32),
+    skin: float,
+    num_planes: int,
+    mesh_id: wp.array(dtype=wp.uint64),
+    mesh_world: wp.array(dtype=wp.int32),
+    mesh_lower: wp.array(dtype=wp.vec3),
+    mesh_upper: wp.array(dtype=wp.vec3),
+    mesh_transform: wp.array(dtype=wp.transform),
+    max_contacts: int,
+    contact_count: wp.array(dtype=wp.int32),
+    contact: wp.array(dtype=wp.int32),
+    most_contacts: wp.array(dtype=wp.int32),
+):
+    """The second pass of a rebuild (launched over all particles; the first
+    ``mesh_candidate_count[0]`` threads work): append every mesh whose surface is within the
+    skin of a candidate particle and that its list does not hold yet."""
+    t = wp.tid()
+    if t >= mesh_candidate_count[0]:
+        return
+    i = mesh_candidates[t]
+    n = particle_q.shape[0]
+    x_i = particle_q[i]
+    reach = particle_radius[i] + skin
+    count = contact_count[i]
+    listed = wp.min(count, max_contacts)
+    for m in range(mesh_id.shape[0]):
+        if mesh_in_world(mesh_world[m], particle_world[i]):
+            if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach):
+                x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+                q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
+                if q.result:
+                    b = n + num_planes + m
+                    if not already_listed(contact, i, n, listed, b):
+                        count = append_entry(contact, i, n, count, max_contacts, b)
+    contact_count[i] = count
+    if count > most_contacts[0]:
         wp.atomic_max(most_contacts, 0, count)

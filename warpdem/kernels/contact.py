@@ -1,13 +1,14 @@
 """The single pair loop: every contact force of a particle, gathered by one thread.
 
-One thread per particle visits the entries of its contact list (particles and boundaries, see
+One thread per particle visits the entries of its contact list (particles and planes, see
 :mod:`warpdem.kernels.broadphase`) and calls
 :func:`~warpdem.kernels.contact_laws.make_evaluate_contact`'s dispatcher with the law of the
-material pair. The
-particle's force and torque are written once (no float atomics on particles). Boundary reactions
-are summed with atomics spread over ``REACTION_BUCKETS`` partial sums per boundary (a floor
-touched by every bottom particle would otherwise serialise on one address), then reduced by
-:func:`sum_boundary_reactions`.
+material pair. The particle's force and torque are written once (no float atomics on
+particles). Tool meshes are a second pass over only the particles near a tool: a BVH query is
+large code, and kept out of the kernel every particle runs it leaves that kernel fewer registers
+and more threads in flight. Boundary reactions are summed with atomics spread over
+``REACTION_BUCKETS`` partial sums per boundary (a floor touched by every bottom particle would
+otherwise serialise on one address), then reduced by :func:`sum_boundary_reactions`.
 
 Pair kinematics come from :func:`~warpdem.kernels.contact_laws.pair_geometry`, symmetric in
 i and j: pair forces are equal and opposite to the last bit, which conserves linear momentum
@@ -31,15 +32,31 @@ def effective(a_inv: float, b_inv: float) -> float:
     return 0.0
 
 
-def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool):
-    """The contact kernel for a model whose pairs use ``laws`` (law ids) and that has tool
-    meshes or not: code the model cannot reach is left out (see make_evaluate_contact).
+@wp.func
+def keep_contact(
+    contact: wp.array(dtype=wp.int32),
+    contact_history: wp.array(dtype=ContactHistory),
+    slot: int,
+    partner: int,
+    was_active: bool,
+    history: ContactHistory,
+):
+    """Store a contact's new history (if it goes on) and its entry's active bit (if it changed)."""
+    now_active = contact_active(history)
+    if now_active:
+        contact_history[slot] = history
+    if now_active != was_active:
+        contact[slot] = make_entry(partner, now_active)
 
-    ``pairs_once`` (for the CPU, where Warp runs a launch on one thread, so nothing races):
-    each particle pair is evaluated once, by its lower index, which also writes the partner's
-    equal and opposite force and torque; ``particle_f`` and ``particle_torque`` must then be
-    zero before the launch and are accumulated. Otherwise (GPU) every thread gathers all its
-    pairs and writes only its own particle: each pair is evaluated twice, without atomics."""
+
+_boundary_contacts: dict = {}
+
+
+def boundary_contact_func(laws: frozenset[int]):
+    """The (cached) contact of a particle with a boundary moving rigidly, for ``laws``."""
+    laws = frozenset(laws)
+    if laws in _boundary_contacts:
+        return _boundary_contacts[laws]
     evaluate_contact = make_evaluate_contact(laws)
 
     @wp.func
@@ -79,6 +96,21 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
         res.torque = wp.cross(lever, res.force) + res.torque
         return res
 
+    _boundary_contacts[laws] = (evaluate_contact, boundary_contact)
+    return evaluate_contact, boundary_contact
+
+
+def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
+    """The contact kernel of particle pairs and planes for a model whose pairs use ``laws`` (law
+    ids): code the model cannot reach is left out (see make_evaluate_contact). Mesh entries are
+    skipped: :func:`make_mesh_contact_kernel` adds their forces afterwards.
+
+    ``pairs_once`` (for the CPU, where Warp runs a launch on one thread, so nothing races):
+    each particle pair is evaluated once, by its lower index, which also writes the partner's
+    equal and opposite force and torque; ``particle_f`` and ``particle_torque`` must then be
+    zero before the launch and are accumulated. Otherwise (GPU) every thread gathers all its
+    pairs and writes only its own particle: each pair is evaluated twice, without atomics."""
+    evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
     @wp.kernel(module="unique")
     def compute_contact_forces(
@@ -102,13 +134,6 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
         plane_point: wp.array(dtype=wp.vec3),
         plane_normal: wp.array(dtype=wp.vec3),
         plane_material: wp.array(dtype=wp.int32),
-        # meshes: boundary ids num_planes .. num_planes+num_meshes-1
-        mesh_id: wp.array(dtype=wp.uint64),
-        mesh_material: wp.array(dtype=wp.int32),
-        tension_range: float,
-        mesh_transform: wp.array(dtype=wp.transform),
-        mesh_linear_velocity: wp.array(dtype=wp.vec3),
-        mesh_angular_velocity: wp.array(dtype=wp.vec3),
         dt: float,
         # outputs
         particle_f: wp.array(dtype=wp.vec3),
@@ -126,7 +151,6 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
         inv_I_i = particle_inv_inertia[i]
         mat_i = particle_material[i]
         num_planes = plane_point.shape[0]
-        bucket = i % REACTION_BUCKETS
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
 
@@ -135,9 +159,6 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
             e = contact[slot]
             partner = entry_partner(e)
             was_active = entry_active(e)
-            history = ContactHistory()
-            res = ContactResult()
-            touched = False
             if partner < n:
                 j = partner
                 if wp.static(pairs_once):
@@ -147,6 +168,7 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
                 r_j = particle_radius[j]
                 dist_sq = wp.length_sq(x_i - x_j)
                 if (dist_sq < (r_i + r_j) * (r_i + r_j) or was_active) and dist_sq > 0.0:
+                    history = ContactHistory()
                     if was_active:
                         history = contact_history[slot]
                     g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
@@ -161,60 +183,26 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
                         lever_j = (r_j - 0.5 * g.overlap) * g.normal
                         particle_f[j] = particle_f[j] - res.force
                         particle_torque[j] = particle_torque[j] - wp.cross(lever_j, res.force) - res.torque
-                    res.torque = wp.cross(g.lever, res.force) + res.torque
-                    touched = True
-            else:
+                    f = f + res.force
+                    t = t + wp.cross(g.lever, res.force) + res.torque
+                    keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+            elif partner < n + num_planes:
                 b = partner - n
-                overlap = float(0.0)
-                normal = wp.vec3(0.0, 0.0, 1.0)
-                v_wall = wp.vec3(0.0)
-                w_wall = wp.vec3(0.0)
-                reference = wp.vec3(0.0)
-                material = int(0)
-                if b < num_planes:
-                    normal = plane_normal[b]
-                    reference = plane_point[b]
-                    overlap = r_i - wp.dot(x_i - reference, normal)
-                    material = plane_material[b]
-                elif wp.static(has_meshes):
-                    m = b - num_planes
-                    X = mesh_transform[m]
-                    reference = wp.transform_get_translation(X)
-                    v_wall = mesh_linear_velocity[m]
-                    w_wall = mesh_angular_velocity[m]
-                    material = mesh_material[m]
-                    reach = r_i + tension_range  # cohesive contacts hold beyond touching
-                    overlap = -reach  # nothing within reach: any contact ends
-                    x_local = wp.transform_point(wp.transform_inverse(X), x_i)
-                    query = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
-                    if query.result:
-                        gap = x_local - wp.mesh_eval_position(mesh_id[m], query.face, query.u, query.v)
-                        dist = wp.length(gap)
-                        if dist > 0.0:
-                            # inside a watertight tool the centre has passed the surface: push it back out
-                            if query.sign < 0.0:
-                                normal = wp.transform_vector(X, -gap / dist)
-                                overlap = r_i + dist
-                            else:
-                                normal = wp.transform_vector(X, gap / dist)
-                                overlap = r_i - dist
+                normal = plane_normal[b]
+                overlap = r_i - wp.dot(x_i - plane_point[b], normal)
                 if overlap > 0.0 or was_active:
+                    history = ContactHistory()
                     if was_active:
                         history = contact_history[slot]
-                    p = pair_params[mat_i * num_materials + material]
+                    p = pair_params[mat_i * num_materials + plane_material[b]]
                     res = boundary_contact(
-                        b, overlap, normal, v_wall, w_wall, reference, p, x_i, v_i, w_i, r_i,
-                        1.0 / inv_m_i, 1.0 / inv_I_i, history, bucket, reaction_force, reaction_torque, dt,
+                        b, overlap, normal, wp.vec3(0.0), wp.vec3(0.0), plane_point[b], p, x_i, v_i, w_i, r_i,
+                        1.0 / inv_m_i, 1.0 / inv_I_i, history, i % REACTION_BUCKETS, reaction_force,
+                        reaction_torque, dt,
                     )
-                    touched = True
-            if touched:
-                f = f + res.force
-                t = t + res.torque
-                now_active = contact_active(res.history)
-                if now_active:
-                    contact_history[slot] = res.history
-                if now_active != was_active:
-                    contact[slot] = make_entry(partner, now_active)
+                    f = f + res.force
+                    t = t + res.torque
+                    keep_contact(contact, contact_history, slot, partner, was_active, res.history)
 
         if wp.static(pairs_once):
             particle_f[i] = particle_f[i] + f
@@ -226,14 +214,115 @@ def make_contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool
     return compute_contact_forces
 
 
+def make_mesh_contact_kernel(laws: frozenset[int]):
+    """The kernel that adds the forces of tool meshes, launched over all particles after the
+    contact kernel: the first ``mesh_candidate_count[0]`` threads take the particles that the
+    last rebuild found near a mesh (see :mod:`warpdem.kernels.broadphase`) and add their mesh
+    contacts to ``particle_f`` and ``particle_torque``."""
+    _evaluate, boundary_contact = boundary_contact_func(laws)
+
+    @wp.kernel(module="unique")
+    def compute_mesh_contact_forces(
+        mesh_candidates: wp.array(dtype=wp.int32),
+        mesh_candidate_count: wp.array(dtype=wp.int32),
+        particle_radius: wp.array(dtype=float),
+        particle_inv_mass: wp.array(dtype=float),
+        particle_inv_inertia: wp.array(dtype=float),
+        particle_material: wp.array(dtype=wp.int32),
+        pair_params: wp.array(dtype=PairParams),
+        num_materials: int,
+        particle_q: wp.array(dtype=wp.vec3),
+        particle_qd: wp.array(dtype=wp.vec3),
+        particle_omega: wp.array(dtype=wp.vec3),
+        max_contacts: int,
+        contact_count: wp.array(dtype=wp.int32),
+        contact: wp.array(dtype=wp.int32),
+        contact_history: wp.array(dtype=ContactHistory),
+        num_planes: int,
+        # meshes: boundary ids num_planes .. num_planes+num_meshes-1
+        mesh_id: wp.array(dtype=wp.uint64),
+        mesh_material: wp.array(dtype=wp.int32),
+        tension_range: float,
+        mesh_transform: wp.array(dtype=wp.transform),
+        mesh_linear_velocity: wp.array(dtype=wp.vec3),
+        mesh_angular_velocity: wp.array(dtype=wp.vec3),
+        dt: float,
+        particle_f: wp.array(dtype=wp.vec3),
+        particle_torque: wp.array(dtype=wp.vec3),
+        reaction_force: wp.array(dtype=wp.vec3),
+        reaction_torque: wp.array(dtype=wp.vec3),
+    ):
+        tid = wp.tid()
+        if tid >= mesh_candidate_count[0]:
+            return
+        i = mesh_candidates[tid]
+        n = particle_q.shape[0]
+        x_i = particle_q[i]
+        r_i = particle_radius[i]
+        first_mesh = n + num_planes
+        f = wp.vec3(0.0)
+        t = wp.vec3(0.0)
+        for k in range(wp.min(contact_count[i], max_contacts)):
+            slot = k * n + i
+            e = contact[slot]
+            partner = entry_partner(e)
+            if partner < first_mesh:
+                continue
+            was_active = entry_active(e)
+            m = partner - first_mesh
+            X = mesh_transform[m]
+            normal = wp.vec3(0.0, 0.0, 1.0)
+            reach = r_i + tension_range  # cohesive contacts hold beyond touching
+            overlap = -reach  # nothing within reach: any contact ends
+            x_local = wp.transform_point(wp.transform_inverse(X), x_i)
+            query = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
+            if query.result:
+                gap = x_local - wp.mesh_eval_position(mesh_id[m], query.face, query.u, query.v)
+                dist = wp.length(gap)
+                if dist > 0.0:
+                    # inside a watertight tool the centre has passed the surface: push it back out
+                    if query.sign < 0.0:
+                        normal = wp.transform_vector(X, -gap / dist)
+                        overlap = r_i + dist
+                    else:
+                        normal = wp.transform_vector(X, gap / dist)
+                        overlap = r_i - dist
+            if overlap > 0.0 or was_active:
+                history = ContactHistory()
+                if was_active:
+                    history = contact_history[slot]
+                p = pair_params[particle_material[i] * num_materials + mesh_material[m]]
+                res = boundary_contact(
+                    partner - n, overlap, normal, mesh_linear_velocity[m], mesh_angular_velocity[m],
+                    wp.transform_get_translation(X), p, x_i, particle_qd[i], particle_omega[i], r_i,
+                    1.0 / particle_inv_mass[i], 1.0 / particle_inv_inertia[i], history, i % REACTION_BUCKETS,
+                    reaction_force, reaction_torque, dt,
+                )
+                f = f + res.force
+                t = t + res.torque
+                keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+        particle_f[i] = particle_f[i] + f
+        particle_torque[i] = particle_torque[i] + t
+
+    return compute_mesh_contact_forces
+
+
 _kernels: dict = {}
 
 
-def contact_kernel(laws: frozenset[int], has_meshes: bool, pairs_once: bool):
+def contact_kernel(laws: frozenset[int], pairs_once: bool):
     """The (cached) contact kernel of :func:`make_contact_kernel`."""
-    key = (frozenset(laws), bool(has_meshes), bool(pairs_once))
+    key = ("pairs", frozenset(laws), bool(pairs_once))
     if key not in _kernels:
-        _kernels[key] = make_contact_kernel(*key)
+        _kernels[key] = make_contact_kernel(frozenset(laws), bool(pairs_once))
+    return _kernels[key]
+
+
+def mesh_contact_kernel(laws: frozenset[int]):
+    """The (cached) mesh contact kernel of :func:`make_mesh_contact_kernel`."""
+    key = ("meshes", frozenset(laws))
+    if key not in _kernels:
+        _kernels[key] = make_mesh_contact_kernel(frozenset(laws))
     return _kernels[key]
 
 

@@ -1,0 +1,158 @@
+#!/usr/bin/env python
+"""Where a step's time goes: GPU time per kernel, registers and local memory per kernel, and the
+contact-list statistics, for the soil bin with a moving hoe of ``bench_soil_bin.py``; JSON out.
+
+The same settled bed and tool as ``bench_soil_bin.py`` (same cache). After ``--warmup`` steps,
+``--steps`` steps run with plain launches (no CUDA graph, so that every kernel is recorded
+separately) inside ``wp.timing_begin`` (CUDA activity timing); the kernels are aggregated by
+name into ms per step. Then the same number of steps runs with ``Solver.advance`` (graphs) for
+the undisturbed speed. On the CPU only the list statistics and the graph-free speed are given.
+
+    python benchmarks/profile_step.py --device cuda:0 --particles 1000000 --out profile_1m.json
+    python benchmarks/profile_step.py --device cpu --particles 5000 --steps 50 --settle-steps 300
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import warpdem as wd  # noqa: E402
+from bench_settle import LAWS  # noqa: E402
+from bench_soil_bin import auto_settle_steps, bin_model, settled_bed  # noqa: E402
+from common import device_bytes, emit, run_header  # noqa: E402
+
+
+def list_statistics(state) -> dict:
+    """Listed and touching partners per particle (mean, max) of the current contact list."""
+    n = len(state.particle_q)
+    k = state.max_contacts
+    count = np.minimum(state.contact_count.numpy(), k)
+    entries = state.contact.numpy().reshape(k, n)
+    used = np.arange(k)[:, None] < count[None, :]
+    active = ((entries & 1) != 0) & used
+    per_particle = active.sum(axis=0)
+    return {"slots": k, "listed_mean": float(count.mean()), "listed_max": int(count.max()),
+            "active_mean": float(per_particle.mean()), "active_max": int(per_particle.max())}
+
+
+def kernel_properties(kernels: dict, device) -> dict:
+    out = {}
+    for name, kernel in kernels.items():
+        try:
+            out[name] = wp.get_cuda_kernel_properties(kernel, device)
+        except Exception as exc:  # noqa: BLE001 -- a missing property must not lose the profile
+            out[name] = {"error": f"{type(exc).__name__}: {exc}"}
+    return out
+
+
+def solver_kernels(solver) -> dict:
+    """The kernels a step of this solver may launch, by key."""
+    from warpdem.kernels import broadphase, contact, grid, integration
+
+    found = {"contact": solver._contact_kernel}
+    for mod in (broadphase, contact, grid, integration):
+        for v in vars(mod).values():
+            if isinstance(v, wp.Kernel) and not v.is_generic:
+                found[v.key] = v
+    for name in ("mesh_kernel", "_mesh_kernel", "_boundary_kernel"):
+        k = getattr(solver, name, None)
+        if isinstance(k, wp.Kernel):
+            found[name] = k
+    return found
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--particles", type=int, default=1_000_000)
+    ap.add_argument("--radius", type=float, default=0.0025)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--settle-steps", type=int, default=None)
+    ap.add_argument("--law", default="hertz_mindlin", choices=sorted(LAWS))
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--warmup", type=int, default=150, help="untimed steps first (the tool enters after 100)")
+    ap.add_argument("--skin", type=float, default=None)
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    wp.init()
+    device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    n = args.particles
+    settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
+    bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
+    model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=0.01)
+    state = model.state()
+    plain = wd.Solver(model, skin=args.skin, use_graph=False)
+    dt = 0.3 * model.rayleigh_time_step
+    plain.advance(state, dt, args.warmup)
+    wp.synchronize_device(device)
+
+    kernels_ms: dict = {}
+    r0 = plain.rebuild_count
+    if device.is_cuda:
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
+    t0 = time.perf_counter()
+    plain.advance(state, dt, args.steps)
+    wp.synchronize_device(device)
+    plain_wall = time.perf_counter() - t0
+    rebuilds = plain.rebuild_count - r0
+    if device.is_cuda:
+        totals: dict = defaultdict(lambda: [0, 0.0])
+        for r in wp.timing_end():
+            totals[r.name][0] += 1
+            totals[r.name][1] += r.elapsed
+        kernels_ms = {name: {"calls": c, "ms_per_step": ms / args.steps, "ms_per_call": ms / c}
+                      for name, (c, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
+    stats = list_statistics(state)
+
+    graphs = wd.Solver(model, skin=args.skin)
+    graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    graphs.advance(state, dt, args.steps)
+    wp.synchronize_device(device)
+    wall = time.perf_counter() - t0
+    bytes_model, bytes_state, bytes_solver = device_bytes(model, state, graphs)
+
+    doc = {
+        **run_header(),
+        "benchmark": "profile_step",
+        "device": str(device),
+        "device_name": device.name,
+        "particles": n,
+        "law": args.law,
+        "dt_s": dt,
+        "steps": args.steps,
+        "tool": tool,
+        "rebuilds_in_profiled_steps": rebuilds,
+        "list": stats,
+        "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,
+        "graph_ms_per_step": 1e3 * wall / args.steps,
+        "particle_steps_per_s": n * args.steps / wall,
+        "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
+        "kernel_gpu_ms": kernels_ms,
+        "kernel_gpu_ms_per_step_total": sum(v["ms_per_step"] for v in kernels_ms.values()),
+        "kernel_properties": kernel_properties(solver_kernels(graphs), device) if device.is_cuda else {},
+    }
+    log(f"N={n}: {doc['particle_steps_per_s']:.3g} particle-steps/s, {doc['graph_ms_per_step']:.3f} ms/step "
+        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds in {args.steps} steps, list {stats}")
+    emit(doc, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
