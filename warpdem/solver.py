@@ -24,11 +24,10 @@ from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
     advance_clock,
     boundary_kinematics,
-    check_tool_displacement,
     finish_list_rebuild,
     integrate_particles,
+    move_tools,
     rebuild_wanted,
-    record_boundary_reactions,
 )
 from .materials import CONTACT_LAWS
 from .model import Model, State
@@ -117,6 +116,7 @@ class Solver:
         nb = max(model.boundary_count, 1)
         self._reaction_force = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
         self._reaction_torque = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
+        self._no_log = wp.zeros((0, nb), dtype=wp.vec3, device=dev)  # a log of no rows: nothing recorded
         self._graphs: dict = {}
         self._log: BoundaryLog | None = None
         laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
@@ -167,7 +167,7 @@ class Solver:
             inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dim,
                     self.grid_cell,
                     state.particle_q, model.particle_radius, model.particle_inv_mass,
-                    model.particle_body, model.particle_world, self.skin,
+                    model.particle_body, model.particle_world, model.max_radius, self.skin,
                     model.plane_point, model.plane_normal, model.plane_world,
                     model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform,
                     state.max_contacts],
@@ -248,16 +248,16 @@ class Solver:
         return state.bond_total
 
     # -- boundaries ------------------------------------------------------------------------------
+    def _motion_inputs(self, clock: wp.array) -> list:
+        model = self.model
+        return [clock, model.mesh_initial_position, model.mesh_initial_rotation, model.mesh_segment_offset,
+                model.mesh_segment_count, model.mesh_segment_start, model.mesh_segment_linear_velocity,
+                model.mesh_segment_angular_velocity]
+
     def _boundary_kinematics_launch(self, clock: wp.array, transform: wp.array, linear_velocity: wp.array,
                                     angular_velocity: wp.array) -> None:
-        model = self.model
-        wp.launch(
-            boundary_kinematics, dim=model.mesh_count, device=model.device,
-            inputs=[clock, model.mesh_initial_position, model.mesh_initial_rotation,
-                    model.mesh_segment_offset, model.mesh_segment_count, model.mesh_segment_start,
-                    model.mesh_segment_linear_velocity, model.mesh_segment_angular_velocity],
-            outputs=[transform, linear_velocity, angular_velocity],
-        )
+        wp.launch(boundary_kinematics, dim=self.model.mesh_count, device=self.model.device,
+                  inputs=self._motion_inputs(clock), outputs=[transform, linear_velocity, angular_velocity])
 
     def boundary_kinematics(self, time: float, transform: wp.array, linear_velocity: wp.array,
                             angular_velocity: wp.array) -> None:
@@ -298,13 +298,10 @@ class Solver:
                 outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
             )
         if model.boundary_count:
-            wp.launch(sum_boundary_reactions, dim=model.boundary_count, device=dev,
-                      inputs=[self._reaction_force, self._reaction_torque],
-                      outputs=[state.boundary_force, state.boundary_torque])
-        if self._log is not None:
-            wp.launch(record_boundary_reactions, dim=max(model.boundary_count, 1), device=dev,
-                      inputs=[self._steps, state.boundary_force, state.boundary_torque],
-                      outputs=[self._log.force, self._log.torque])
+            log = (self._log.force, self._log.torque) if self._log is not None else (self._no_log, self._no_log)
+            wp.launch_tiled(sum_boundary_reactions, dim=[model.boundary_count], block_dim=REACTION_BUCKETS,
+                            device=dev, inputs=[self._reaction_force, self._reaction_torque, self._steps],
+                            outputs=[state.boundary_force, state.boundary_torque, *log])
         if state.max_bonds:
             wp.launch(
                 bond_kernels.compute_bond_forces, dim=n, device=dev,
@@ -346,12 +343,11 @@ class Solver:
         model = self.model
         dev = model.device
         if model.mesh_count:
-            self._boundary_kinematics_launch(self._clock, state.mesh_transform, state.mesh_linear_velocity,
-                                             state.mesh_angular_velocity)
-            wp.launch(check_tool_displacement, dim=model.mesh_count, device=dev,
-                      inputs=[state.mesh_transform, state.mesh_reference_transform, model.mesh_radius,
+            wp.launch(move_tools, dim=model.mesh_count, device=dev,
+                      inputs=[*self._motion_inputs(self._clock), state.mesh_reference_transform, model.mesh_radius,
                               0.5 * self.skin],
-                      outputs=[state.need_rebuild])
+                      outputs=[state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity,
+                               state.need_rebuild])
         wp.launch(rebuild_wanted, dim=1, device=dev, inputs=[state.need_rebuild, self._running],
                   outputs=[self._do_rebuild])
         wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))

@@ -87,6 +87,7 @@ def rebuild_contact_list(
     particle_inv_mass: wp.array(dtype=float),
     particle_body: wp.array(dtype=wp.int32),
     particle_world: wp.array(dtype=wp.int32),
+    max_radius: float,
     skin: float,
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
@@ -109,7 +110,8 @@ def rebuild_contact_list(
     skin of a mesh's bounding box.
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
-    in memory. The grid's cells (edge ``cell`` >= the largest cutoff) are those of
+    in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
+    ``skin``) are those of
     :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true count even above
     ``max_contacts``; the largest count is kept in ``most_contacts[0]`` so the caller can detect
     overflow and grow."""
@@ -133,25 +135,36 @@ def rebuild_contact_list(
             if entry_partner(e) >= n + num_planes:
                 touches_mesh = True
     count = kept
-    home = cell_coordinates(x_i, 1.0 / cell)
+    inv_cell = 1.0 / cell
+    home = cell_coordinates(x_i, inv_cell)
+    # every partner lies within reach of x_i (padded against rounding at cell faces); of the 3x3
+    # columns of cells around home, visit only the cells that sphere touches
+    reach = (r_i + max_radius + skin) * 1.0001
     for dx in range(-1, 2):
         for dy in range(-1, 2):
-            # the three buckets along z are usually consecutive: one contiguous run of particles
-            b_lo = bucket(home + wp.vec3i(dx, dy, -1), world_i, grid_dim)
-            b_mid = bucket(home + wp.vec3i(dx, dy, 0), world_i, grid_dim)
-            b_hi = bucket(home + wp.vec3i(dx, dy, 1), world_i, grid_dim)
-            runs = int(3)
-            if b_mid == b_lo + 1 and b_hi == b_mid + 1:
+            cx = home[0] + dx
+            cy = home[1] + dy
+            ex = wp.max(wp.max(float(cx) * cell - x_i[0], x_i[0] - float(cx + 1) * cell), 0.0)
+            ey = wp.max(wp.max(float(cy) * cell - x_i[1], x_i[1] - float(cy + 1) * cell), 0.0)
+            left_sq = reach * reach - ex * ex - ey * ey
+            if left_sq < 0.0:
+                continue
+            h = wp.sqrt(left_sq)
+            z_lo = wp.max(int(wp.floor((x_i[2] - h) * inv_cell)), home[2] - 1)
+            z_hi = wp.min(int(wp.floor((x_i[2] + h) * inv_cell)), home[2] + 1)
+            b_lo = bucket(wp.vec3i(cx, cy, z_lo), world_i, grid_dim)
+            b_hi = bucket(wp.vec3i(cx, cy, z_hi), world_i, grid_dim)
+            # the cells of a column are consecutive buckets unless the table wraps between them:
+            # then one contiguous run of particles, else one run per cell
+            contiguous = b_hi - b_lo == z_hi - z_lo
+            runs = z_hi - z_lo + 1
+            if contiguous:
                 runs = 1
             for r in range(runs):
                 first = b_lo
                 last = b_hi
-                if runs == 3:
-                    first = b_lo
-                    if r == 1:
-                        first = b_mid
-                    if r == 2:
-                        first = b_hi
+                if not contiguous:
+                    first = bucket(wp.vec3i(cx, cy, z_lo + r), world_i, grid_dim)
                     last = first
                 for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
                     sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
@@ -164,16 +177,16 @@ def rebuild_contact_list(
                                 count = append_entry(contact, i, n, count, max_contacts, j)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
-        reach = r_i + skin
+        reach_boundary = r_i + skin
         for w in range(num_planes):
             if plane_world[w] < 0 or plane_world[w] == world_i:
-                if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach:
+                if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
                     if not already_listed(contact, i, n, kept, n + w):
                         count = append_entry(contact, i, n, count, max_contacts, n + w)
         near = bool(touches_mesh)
         for m in range(mesh_world.shape[0]):
             if mesh_in_world(mesh_world[m], world_i):
-                if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach):
+                if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach_boundary):
                     near = True
         if near:
             mesh_candidates[wp.atomic_add(mesh_candidate_count, 0, 1)] = i

@@ -330,18 +330,25 @@ def mesh_contact_kernel(laws: frozenset[int]):
 def sum_boundary_reactions(
     reaction_force: wp.array(dtype=wp.vec3),
     reaction_torque: wp.array(dtype=wp.vec3),
+    step: wp.array(dtype=wp.int32),
     boundary_force: wp.array(dtype=wp.vec3),
     boundary_torque: wp.array(dtype=wp.vec3),
+    log_force: wp.array2d(dtype=wp.vec3),
+    log_torque: wp.array2d(dtype=wp.vec3),
 ):
-    """Force and torque on each boundary: the sum of its partial sums (which are cleared)."""
-    b = wp.tid()
-    f = wp.vec3(0.0)
-    t = wp.vec3(0.0)
-    for k in range(REACTION_BUCKETS):
-        s = b * REACTION_BUCKETS + k
-        f = f + reaction_force[s]
-        t = t + reaction_torque[s]
-        reaction_force[s] = wp.vec3(0.0)
-        reaction_torque[s] = wp.vec3(0.0)
-    boundary_force[b] = f
-    boundary_torque[b] = t
+    """Force and torque on each boundary (one tile of REACTION_BUCKETS threads per boundary,
+    launched with ``wp.launch_tiled``): the sum of its partial sums, which are cleared; also
+    row ``step[0]`` of the boundary log when the log has that row (a log of 0 rows: none)."""
+    b, _lane = wp.tid()
+    offset = b * REACTION_BUCKETS
+    f = wp.tile_sum(wp.tile_load(reaction_force, shape=REACTION_BUCKETS, offset=offset))
+    t = wp.tile_sum(wp.tile_load(reaction_torque, shape=REACTION_BUCKETS, offset=offset))
+    zero = wp.tile_zeros(shape=REACTION_BUCKETS, dtype=wp.vec3)
+    wp.tile_store(reaction_force, zero, offset=offset)
+    wp.tile_store(reaction_torque, zero, offset=offset)
+    wp.tile_store(boundary_force, f, offset=b)
+    wp.tile_store(boundary_torque, t, offset=b)
+    row = step[0]
+    if row < log_force.shape[0]:
+        log_force[row, b] = f[0]
+        log_torque[row, b] = t[0]

@@ -61,27 +61,6 @@ def integrate_particles(
 
 
 @wp.kernel
-def check_tool_displacement(
-    mesh_transform: wp.array(dtype=wp.transform),
-    reference_transform: wp.array(dtype=wp.transform),
-    mesh_radius: wp.array(dtype=float),
-    rebuild_distance: float,
-    need_rebuild: wp.array(dtype=wp.int32),
-):
-    """Ask for a list rebuild once any point of a mesh may have moved half the skin since the
-    last build: |dp| + 2 sin(theta/2) r_max bounds the displacement of every point within r_max
-    of the mesh origin after a translation dp and a rotation by theta."""
-    m = wp.tid()
-    X = mesh_transform[m]
-    R = reference_transform[m]
-    c = wp.abs(wp.dot(wp.transform_get_rotation(X), wp.transform_get_rotation(R)))
-    chord = 2.0 * wp.sqrt(wp.max(1.0 - c * c, 0.0))
-    moved = wp.length(wp.transform_get_translation(X) - wp.transform_get_translation(R)) + chord * mesh_radius[m]
-    if moved > rebuild_distance:
-        need_rebuild[0] = 1
-
-
-@wp.kernel
 def finish_list_rebuild(
     most_contacts: wp.array(dtype=wp.int32),
     max_contacts: int,
@@ -114,9 +93,19 @@ def advance_clock(
         running[0] = 0
 
 
-@wp.kernel
-def boundary_kinematics(
-    clock: wp.array(dtype=wp.float64),
+@wp.struct
+class RigidMotion:
+    """Pose and velocity of a rigid boundary at one instant (float32, for the contact kernels)."""
+
+    transform: wp.transform
+    linear_velocity: wp.vec3  # m/s
+    angular_velocity: wp.vec3  # rad/s, world frame
+
+
+@wp.func
+def rigid_motion(
+    m: int,
+    time: wp.float64,
     initial_position: wp.array(dtype=wp.vec3d),
     initial_rotation: wp.array(dtype=wp.quatd),
     segment_offset: wp.array(dtype=wp.int32),
@@ -124,19 +113,14 @@ def boundary_kinematics(
     segment_start: wp.array(dtype=wp.float64),
     segment_linear_velocity: wp.array(dtype=wp.vec3d),
     segment_angular_velocity: wp.array(dtype=wp.vec3d),
-    transform: wp.array(dtype=wp.transform),
-    linear_velocity: wp.array(dtype=wp.vec3),
-    angular_velocity: wp.array(dtype=wp.vec3),
-):
-    """Pose and velocity at ``clock[0]`` (s) of a body moving with piecewise-constant velocities.
+) -> RigidMotion:
+    """Pose and velocity at ``time`` (s) of body m moving with piecewise-constant velocities.
 
     Segment k starts at ``segment_start[k]`` (s) and lasts until the next one; within it the body
     translates with v_k (m/s) and rotates about its own origin with the world-frame angular
     velocity w_k (rad/s). The pose is integrated exactly in float64 from the start, so long runs
     do not accumulate drift; it is then rounded to float32 for the contact kernels.
     """
-    m = wp.tid()
-    time = clock[0]
     pos = initial_position[m]
     rot = initial_rotation[m]
     v = wp.vec3d(0.0, 0.0, 0.0)
@@ -157,12 +141,75 @@ def boundary_kinematics(
             w_mag = wp.length(w)
             if w_mag > wp.float64(0.0):
                 rot = wp.normalize(wp.quat_from_axis_angle(w / w_mag, w_mag * duration) * rot)
-    transform[m] = wp.transform(
+    out = RigidMotion()
+    out.transform = wp.transform(
         wp.vec3(float(pos[0]), float(pos[1]), float(pos[2])),
         wp.quat(float(rot[0]), float(rot[1]), float(rot[2]), float(rot[3])),
     )
-    linear_velocity[m] = wp.vec3(float(v[0]), float(v[1]), float(v[2]))
-    angular_velocity[m] = wp.vec3(float(w[0]), float(w[1]), float(w[2]))
+    out.linear_velocity = wp.vec3(float(v[0]), float(v[1]), float(v[2]))
+    out.angular_velocity = wp.vec3(float(w[0]), float(w[1]), float(w[2]))
+    return out
+
+
+@wp.kernel
+def boundary_kinematics(
+    clock: wp.array(dtype=wp.float64),
+    initial_position: wp.array(dtype=wp.vec3d),
+    initial_rotation: wp.array(dtype=wp.quatd),
+    segment_offset: wp.array(dtype=wp.int32),
+    segment_count: wp.array(dtype=wp.int32),
+    segment_start: wp.array(dtype=wp.float64),
+    segment_linear_velocity: wp.array(dtype=wp.vec3d),
+    segment_angular_velocity: wp.array(dtype=wp.vec3d),
+    transform: wp.array(dtype=wp.transform),
+    linear_velocity: wp.array(dtype=wp.vec3),
+    angular_velocity: wp.array(dtype=wp.vec3),
+):
+    """Pose and velocity of every mesh at ``clock[0]`` (s): :func:`rigid_motion`."""
+    m = wp.tid()
+    motion = rigid_motion(m, clock[0], initial_position, initial_rotation, segment_offset, segment_count,
+                          segment_start, segment_linear_velocity, segment_angular_velocity)
+    transform[m] = motion.transform
+    linear_velocity[m] = motion.linear_velocity
+    angular_velocity[m] = motion.angular_velocity
+
+
+@wp.kernel
+def move_tools(
+    clock: wp.array(dtype=wp.float64),
+    initial_position: wp.array(dtype=wp.vec3d),
+    initial_rotation: wp.array(dtype=wp.quatd),
+    segment_offset: wp.array(dtype=wp.int32),
+    segment_count: wp.array(dtype=wp.int32),
+    segment_start: wp.array(dtype=wp.float64),
+    segment_linear_velocity: wp.array(dtype=wp.vec3d),
+    segment_angular_velocity: wp.array(dtype=wp.vec3d),
+    reference_transform: wp.array(dtype=wp.transform),
+    mesh_radius: wp.array(dtype=float),
+    rebuild_distance: float,
+    transform: wp.array(dtype=wp.transform),
+    linear_velocity: wp.array(dtype=wp.vec3),
+    angular_velocity: wp.array(dtype=wp.vec3),
+    need_rebuild: wp.array(dtype=wp.int32),
+):
+    """The meshes' pose and velocity at the start of a step (as :func:`boundary_kinematics`),
+    and a list rebuild asked for once any point of a mesh may have moved ``rebuild_distance``
+    (half the skin) since the last build: |dp| + 2 sin(theta/2) r_max bounds the displacement
+    of every point within r_max of the mesh origin after a translation dp and a rotation by
+    theta."""
+    m = wp.tid()
+    motion = rigid_motion(m, clock[0], initial_position, initial_rotation, segment_offset, segment_count,
+                          segment_start, segment_linear_velocity, segment_angular_velocity)
+    transform[m] = motion.transform
+    linear_velocity[m] = motion.linear_velocity
+    angular_velocity[m] = motion.angular_velocity
+    X = motion.transform
+    R = reference_transform[m]
+    c = wp.abs(wp.dot(wp.transform_get_rotation(X), wp.transform_get_rotation(R)))
+    chord = 2.0 * wp.sqrt(wp.max(1.0 - c * c, 0.0))
+    moved = wp.length(wp.transform_get_translation(X) - wp.transform_get_translation(R)) + chord * mesh_radius[m]
+    if moved > rebuild_distance:
+        need_rebuild[0] = 1
 
 
 @wp.kernel
@@ -170,18 +217,6 @@ def rebuild_wanted(need_rebuild: wp.array(dtype=wp.int32), running: wp.array(dty
                    do_rebuild: wp.array(dtype=wp.int32)):
     """The condition of the graph's rebuild node: a rebuild is asked for and the run goes on."""
     do_rebuild[0] = need_rebuild[0] * running[0]
-
-
-@wp.kernel
-def record_boundary_reactions(step: wp.array(dtype=wp.int32), boundary_force: wp.array(dtype=wp.vec3),
-                              boundary_torque: wp.array(dtype=wp.vec3), log_force: wp.array2d(dtype=wp.vec3),
-                              log_torque: wp.array2d(dtype=wp.vec3)):
-    """Row ``step[0]`` of the boundary log: this step's force and torque on every boundary."""
-    b = wp.tid()
-    row = step[0]
-    if row < log_force.shape[0]:
-        log_force[row, b] = boundary_force[b]
-        log_torque[row, b] = boundary_torque[b]
 
 
 @wp.kernel

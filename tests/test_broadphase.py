@@ -1,0 +1,59 @@
+"""The contact list holds exactly the partners within the skin: checked against all pairs
+(brute force) for a polydisperse cloud that spans more cells than the grid's table (so buckets
+wrap), sits partly at negative coordinates and touches planes and a tool mesh."""
+import numpy as np
+import pytest
+
+import warpdem as wd
+from helpers import box_mesh, soft_material
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_list_holds_exactly_the_partners_within_the_skin(seed):
+    rng = np.random.default_rng(seed)
+    n = 600
+    r_mean = 0.003
+    radii = r_mean * rng.uniform(0.5, 1.5, n)
+    # a long thin cloud: ~45 cells along x against a table of 16 per axis
+    q = np.column_stack([rng.uniform(-0.15, 0.25, n), rng.uniform(-0.01, 0.02, n), rng.uniform(0.0, 0.03, n)])
+    b = wd.ModelBuilder()
+    b.add_material(soft_material())
+    b.add_particles(q, radii, "soil")
+    b.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "soil")
+    b.add_plane((0.0, 0.02, 0.0), (0.0, -1.0, 0.0), "soil")
+    v, f = box_mesh((-0.02, -0.005, 0.005), (0.02, 0.005, 0.02))
+    b.add_mesh(v, f, "soil", position=(0.05, 0.0, 0.0), name="tool")
+    model = b.finalize("cpu")
+    state = model.state()
+    solver = wd.Solver(model, skin=0.002)
+    assert solver.grid.dim * solver.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
+    solver.rebuild_neighbor_list(state)
+    i, partner, _active, _history = state.contact_list()
+    assert len(set(zip(i.tolist(), partner.tolist()))) == len(i)  # nobody listed twice
+
+    # particle pairs: both directions of every pair within R_i + R_j + skin, nothing else
+    d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
+    within = d < radii[:, None] + radii[None, :] + solver.skin
+    np.fill_diagonal(within, False)
+    expected = set(zip(*np.nonzero(within)))
+    got = {(a, p) for a, p in zip(i.tolist(), partner.tolist()) if p < n}
+    # pairs within float32 rounding of the cutoff may go either way
+    margin = np.abs(d - (radii[:, None] + radii[None, :] + solver.skin)) < 1e-6
+    disagree = {pq for pq in expected ^ got if not margin[pq]}
+    assert not disagree and len(expected) > 2 * n
+
+    # planes: every particle closer than R + skin to the plane
+    for w, (point, normal) in enumerate([((0, 0, 0), (0, 0, 1)), ((0, 0.02, 0), (0, -1, 0))]):
+        gap = (q - np.array(point)) @ np.array(normal, dtype=float)
+        exp_w = set(np.nonzero(gap < radii + solver.skin)[0].tolist())
+        got_w = {a for a, p in zip(i.tolist(), partner.tolist()) if p == n + w}
+        assert got_w == exp_w and exp_w
+
+    # the box-shaped tool: every particle whose centre is within R + skin of the box's surface
+    lo, hi = np.array([0.03, -0.005, 0.005]), np.array([0.07, 0.005, 0.02])
+    outside = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
+    inside_depth = np.minimum(q - lo, hi - q).min(axis=1)
+    dist = np.where(outside > 0, outside, inside_depth)
+    exp_m = set(np.nonzero(dist < radii + solver.skin)[0].tolist())
+    got_m = {a for a, p in zip(i.tolist(), partner.tolist()) if p == n + 2}
+    assert got_m == exp_m and exp_m
