@@ -31,7 +31,7 @@ from bench_soil_bin import auto_settle_steps, bin_model, settled_bed  # noqa: E4
 from common import device_bytes, emit, run_header  # noqa: E402
 
 
-def list_statistics(state) -> dict:
+def list_statistics(model, state) -> dict:
     """Listed and touching partners per particle (mean, max) of the current contact list."""
     n = len(state.particle_q)
     k = state.max_contacts
@@ -40,8 +40,13 @@ def list_statistics(state) -> dict:
     used = np.arange(k)[:, None] < count[None, :]
     active = ((entries & 1) != 0) & used
     per_particle = active.sum(axis=0)
-    return {"slots": k, "listed_mean": float(count.mean()), "listed_max": int(count.max()),
-            "active_mean": float(per_particle.mean()), "active_max": int(per_particle.max())}
+    mesh_entry = ((entries >> 1) >= n + model.plane_count) & used
+    out = {"slots": k, "listed_mean": float(count.mean()), "listed_max": int(count.max()),
+           "active_mean": float(per_particle.mean()), "active_max": int(per_particle.max()),
+           "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
+    if hasattr(state, "mesh_candidate_count"):
+        out["mesh_candidates"] = int(state.mesh_candidate_count.numpy()[0])
+    return out
 
 
 def kernel_properties(kernels: dict, device) -> dict:
@@ -117,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
             totals[r.name][1] += r.elapsed
         kernels_ms = {name: {"calls": c, "ms_per_step": ms / args.steps, "ms_per_call": ms / c}
                       for name, (c, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
-    stats = list_statistics(state)
+    stats = list_statistics(model, state)
 
     graphs = wd.Solver(model, skin=args.skin)
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture

@@ -33,6 +33,11 @@ from .materials import CONTACT_LAWS
 from .model import Model, State
 
 
+# threads per block of the kernels in which only the first few threads work (the particles near
+# a tool): small blocks spread those threads over many multiprocessors
+SPARSE_BLOCK = 32
+
+
 class BoundaryLog:
     """Device buffers for the force (N) and torque (N m) on every boundary at every step of one
     :meth:`Solver.advance` call (row k = the k-th step of the call), read once afterwards."""
@@ -176,7 +181,7 @@ class Solver:
         )
         if model.mesh_count:
             wp.launch(
-                list_mesh_contacts, dim=model.particle_count, device=model.device,
+                list_mesh_contacts, dim=model.particle_count, device=model.device, block_dim=SPARSE_BLOCK,
                 inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
                         model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
                         model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
@@ -287,7 +292,7 @@ class Solver:
         )
         if model.mesh_count:
             wp.launch(
-                self._mesh_contact_kernel, dim=n, device=dev,
+                self._mesh_contact_kernel, dim=n, device=dev, block_dim=SPARSE_BLOCK,
                 inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
                         model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
                         model.pair_params, model.num_materials, state.particle_q, state.particle_qd,

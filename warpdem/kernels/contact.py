@@ -21,6 +21,8 @@ from .contact_laws import ContactHistory, ContactResult, PairParams, contact_act
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
+# registers per thread of the pair kernel on CUDA
+CONTACT_KERNEL_REGISTERS = 64
 
 
 @wp.func
@@ -112,7 +114,9 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     pairs and writes only its own particle: each pair is evaluated twice, without atomics."""
     evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
-    @wp.kernel(module="unique")
+    # the register cap (measured on an H100: 82 registers uncapped, 1.25x slower than 64 with a
+    # small spill) keeps more threads in flight to hide the gathers' latency
+    @wp.kernel(module="unique", cuda_max_registers=CONTACT_KERNEL_REGISTERS)
     def compute_contact_forces(
         # particles (model)
         particle_radius: wp.array(dtype=float),
