@@ -3,6 +3,7 @@ decisions (particles and tools), slot growth mid-run, particle order, many world
 and CUDA graphs."""
 import numpy as np
 import pytest
+import warp as wp
 
 import warpdem as wd
 from helpers import box_mesh, soft_material
@@ -121,6 +122,29 @@ def test_slots_grow_mid_run_without_changing_the_result():
         runs.append((state.particle_q.numpy().copy(), state.max_contacts, state.step_count))
     assert runs[0][1] < 48 and runs[0][2] == runs[1][2] == 200
     np.testing.assert_allclose(runs[0][0], runs[1][0], atol=1e-7)
+
+
+def test_mesh_candidate_list_grows_mid_run_without_changing_the_result():
+    """Room for one particle near the tool: the first build that finds more stops the run, the
+    list grows and the rebuild is redone -- the tool force is that of a roomy list, bit for bit."""
+    runs = []
+    for room in (1, None):
+        model = _bed_builder()[0].finalize("cpu")
+        state, solver = model.state(), wd.Solver(model)
+        if room is not None:
+            state.mesh_candidates = wp.zeros(room, dtype=wp.int32, device=model.device)
+        dt = 0.3 * model.rayleigh_time_step
+        forces = []
+        for _ in range(4):
+            solver.advance(state, dt, 100)
+            forces.append(state.mesh_force(model).copy())
+        runs.append((np.array(forces), state.particle_q.numpy().copy(), state.mesh_candidates.size,
+                     int(state.mesh_candidate_count.numpy()[0])))
+    (f_small, q_small, size_small, count_small), (f_roomy, q_roomy, size_roomy, _) = runs
+    assert np.abs(f_roomy[-1]).max() > 0.0  # the tool is in the bed
+    assert 1 < count_small <= size_small < size_roomy
+    np.testing.assert_array_equal(f_small, f_roomy)
+    np.testing.assert_array_equal(q_small, q_roomy)
 
 
 def test_particle_order_does_not_change_the_physics():

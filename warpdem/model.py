@@ -146,8 +146,9 @@ class State:
         self.contact = wp.zeros(n * max_contacts, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.ones(1, dtype=wp.int32, device=dev)
-        # particles the last build found near a tool mesh (the first mesh_candidate_count[0])
-        self.mesh_candidates = wp.zeros(n if model.mesh_count else 0, dtype=wp.int32, device=dev)
+        # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
+        # the solver grows the list when a build finds more
+        self.mesh_candidates = wp.zeros(min(n, 1024) if model.mesh_count else 0, dtype=wp.int32, device=dev)
         self.mesh_candidate_count = wp.zeros(1, dtype=wp.int32, device=dev)
         nb = max(model.boundary_count, 1)
         self.boundary_force = wp.zeros(nb, dtype=wp.vec3, device=dev)

@@ -181,42 +181,52 @@ class Solver:
         )
         if model.mesh_count:
             wp.launch(
-                list_mesh_contacts, dim=model.particle_count, device=model.device, block_dim=SPARSE_BLOCK,
+                list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
                 inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
                         model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
                         model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
                 outputs=[state.contact_count, state.contact, self._most_contacts],
             )
         wp.launch(finish_list_rebuild, dim=1, device=model.device,
-                  inputs=[self._most_contacts, state.max_contacts],
+                  inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
+                          state.mesh_candidates.size],
                   outputs=[state.need_rebuild, self._running, self._rebuilds])
         wp.copy(state.reference_q, state.particle_q)
         wp.copy(state.mesh_reference_transform, state.mesh_transform)
         self._tick("broadphase", t0)
 
-    def _widen_contact_slots(self, state: State, most: int) -> None:
-        """More slots per particle: slot-major storage makes this a copy into a longer array."""
+    def _grow_list(self, state: State) -> bool:
+        """After a rebuild: grow what it overflowed -- the slots per particle (slot-major storage
+        makes this a copy into a longer array) or the mesh-candidate list. Returns whether
+        anything grew (the rebuild must then be redone)."""
         dev = self.model.device
         n = self.model.particle_count
-        k = most + max(2, most // 10)  # small headroom: growing again later is cheap
-        contact = wp.zeros(n * k, dtype=wp.int32, device=dev)
-        history = wp.zeros(n * k, dtype=ContactHistory, device=dev)
-        wp.copy(contact, state.contact, count=state.contact.size)
-        wp.copy(history, state.contact_history, count=state.contact_history.size)
-        state.max_contacts, state.contact, state.contact_history = k, contact, history
+        grew = False
+        most = self._flag(self._most_contacts)
+        if most > state.max_contacts:
+            k = most + max(2, most // 10)  # small headroom: growing again later is cheap
+            contact = wp.zeros(n * k, dtype=wp.int32, device=dev)
+            history = wp.zeros(n * k, dtype=ContactHistory, device=dev)
+            wp.copy(contact, state.contact, count=state.contact.size)
+            wp.copy(history, state.contact_history, count=state.contact_history.size)
+            state.max_contacts, state.contact, state.contact_history = k, contact, history
+            grew = True
+        candidates = self._flag(state.mesh_candidate_count)
+        if candidates > state.mesh_candidates.size:
+            state.mesh_candidates = wp.zeros(min(n, candidates + candidates // 2), dtype=wp.int32, device=dev)
+            grew = True
+        return grew
 
     def rebuild_neighbor_list(self, state: State) -> None:
-        """Rebuild the contact list now (growing its slots as needed), carrying every existing
+        """Rebuild the contact list now (growing its storage as needed), carrying every existing
         contact's history over."""
         self._set_mesh_pose(state)
         state.need_rebuild.fill_(1)
         while True:
             self._running.fill_(1)
             self._rebuild_launches(state)
-            most = int(self._most_contacts.numpy()[0])
-            if most <= state.max_contacts:
+            if not self._grow_list(state):
                 return
-            self._widen_contact_slots(state, most)
 
     def _set_mesh_pose(self, state: State) -> None:
         if self.model.mesh_count:
@@ -292,7 +302,7 @@ class Solver:
         )
         if model.mesh_count:
             wp.launch(
-                self._mesh_contact_kernel, dim=n, device=dev, block_dim=SPARSE_BLOCK,
+                self._mesh_contact_kernel, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
                 inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
                         model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
                         model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
@@ -361,7 +371,7 @@ class Solver:
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         arrays = (state.particle_q, state.contact, state.contact_history, state.bond_state, state.reference_q,
-                  state.need_rebuild, state.boundary_force, state.mesh_transform)
+                  state.need_rebuild, state.boundary_force, state.mesh_transform, state.mesh_candidates)
         key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_contacts, state.max_bonds)
         graph = self._graphs.get(key)
         if graph is None:
@@ -416,8 +426,8 @@ class Solver:
                     if bad < n:
                         failed = bad
                         break
-                    # the list outgrew its slots at a rebuild: widen and go on (the rebuild is redone)
-                    self._widen_contact_slots(state, self._flag(self._most_contacts))
+                    # the list outgrew its storage at a rebuild: grow it and go on (the rebuild is redone)
+                    self._grow_list(state)
                     self._running.fill_(1)
         finally:  # the host's clock follows the device's, whatever stopped the loop
             self._log = None

@@ -189,7 +189,9 @@ def rebuild_contact_list(
                 if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach_boundary):
                     near = True
         if near:
-            mesh_candidates[wp.atomic_add(mesh_candidate_count, 0, 1)] = i
+            c = wp.atomic_add(mesh_candidate_count, 0, 1)
+            if c < mesh_candidates.shape[0]:  # beyond: the true count tells the caller to grow
+                mesh_candidates[c] = i
     contact_count[i] = count
     if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
         wp.atomic_max(most_contacts, 0, count)
@@ -214,9 +216,9 @@ def list_mesh_contacts(
     contact: wp.array(dtype=wp.int32),
     most_contacts: wp.array(dtype=wp.int32),
 ):
-    """The second pass of a rebuild (launched over all particles; the first
-    ``mesh_candidate_count[0]`` threads work): append every mesh whose surface is within the
-    skin of a candidate particle and that its list does not hold yet."""
+    """The second pass of a rebuild (one thread per entry of ``mesh_candidates``; the first
+    ``mesh_candidate_count[0]`` work): append every mesh whose surface is within the skin of a
+    candidate particle and that its list does not hold yet."""
     t = wp.tid()
     if t >= mesh_candidate_count[0]:
         return

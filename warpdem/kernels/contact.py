@@ -219,10 +219,11 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
 
 
 def make_mesh_contact_kernel(laws: frozenset[int]):
-    """The kernel that adds the forces of tool meshes, launched over all particles after the
-    contact kernel: the first ``mesh_candidate_count[0]`` threads take the particles that the
-    last rebuild found near a mesh (see :mod:`warpdem.kernels.broadphase`) and add their mesh
-    contacts to ``particle_f`` and ``particle_torque``."""
+    """The kernel that adds the forces of tool meshes, launched after the contact kernel with
+    one thread per entry of ``mesh_candidates``: the first ``mesh_candidate_count[0]`` threads
+    take the particles that the last rebuild found near a mesh (see
+    :mod:`warpdem.kernels.broadphase`) and add their mesh contacts to ``particle_f`` and
+    ``particle_torque``."""
     _evaluate, boundary_contact = boundary_contact_func(laws)
 
     @wp.kernel(module="unique")

@@ -64,13 +64,16 @@ def integrate_particles(
 def finish_list_rebuild(
     most_contacts: wp.array(dtype=wp.int32),
     max_contacts: int,
+    mesh_candidate_count: wp.array(dtype=wp.int32),
+    mesh_candidate_capacity: int,
     need_rebuild: wp.array(dtype=wp.int32),
     running: wp.array(dtype=wp.int32),
     rebuild_count: wp.array(dtype=wp.int32),
 ):
-    """After a rebuild: on slot overflow stop the run (the host widens the slots and rebuilds;
-    no step runs with a truncated list), else clear the request and count the rebuild."""
-    if most_contacts[0] > max_contacts:
+    """After a rebuild: if the slots or the mesh-candidate list overflowed, stop the run (the
+    host grows them and rebuilds; no step runs with a truncated list), else clear the request
+    and count the rebuild."""
+    if most_contacts[0] > max_contacts or mesh_candidate_count[0] > mesh_candidate_capacity:
         running[0] = 0
     else:
         need_rebuild[0] = 0
