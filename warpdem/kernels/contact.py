@@ -344,7 +344,7 @@ def sum_boundary_reactions(
     """Force and torque on each boundary (one tile of REACTION_BUCKETS threads per boundary,
     launched with ``wp.launch_tiled``): the sum of its partial sums, which are cleared; also
     row ``step[0]`` of the boundary log when the log has that row (a log of 0 rows: none)."""
-    b, _lane = wp.tid()
+    b, lane = wp.tid()
     offset = b * REACTION_BUCKETS
     f = wp.tile_sum(wp.tile_load(reaction_force, shape=REACTION_BUCKETS, offset=offset))
     t = wp.tile_sum(wp.tile_load(reaction_torque, shape=REACTION_BUCKETS, offset=offset))
@@ -354,6 +354,8 @@ def sum_boundary_reactions(
     wp.tile_store(boundary_force, f, offset=b)
     wp.tile_store(boundary_torque, t, offset=b)
     row = step[0]
-    if row < log_force.shape[0]:
-        log_force[row, b] = f[0]
-        log_torque[row, b] = t[0]
+    f_b = wp.tile_extract(f, 0)  # every thread of the block gets the sum
+    t_b = wp.tile_extract(t, 0)
+    if lane == 0 and row < log_force.shape[0]:
+        log_force[row, b] = f_b
+        log_torque[row, b] = t_b
