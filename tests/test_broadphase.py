@@ -18,15 +18,18 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed):
     q = np.column_stack([rng.uniform(-0.15, 0.25, n), rng.uniform(-0.01, 0.02, n), rng.uniform(0.0, 0.03, n)])
     b = wd.ModelBuilder()
     b.add_material(soft_material())
-    b.add_particles(q, radii, "soil")
+    # built as a cloud ten times smaller, so the grid's table is sized for that: the real cloud
+    # (set below) spans more cells than the table has along x, and buckets wrap
+    b.add_particles(0.1 * q, radii, "soil")
     b.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "soil")
     b.add_plane((0.0, 0.02, 0.0), (0.0, -1.0, 0.0), "soil")
     v, f = box_mesh((-0.02, -0.005, 0.005), (0.02, 0.005, 0.02))
     b.add_mesh(v, f, "soil", position=(0.05, 0.0, 0.0), name="tool")
     model = b.finalize("cpu")
     state = model.state()
+    state.particle_q.assign(q.astype(np.float32))
     solver = wd.Solver(model, skin=0.002)
-    assert solver.grid.dim * solver.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
+    assert solver.grid.dims[0] * solver.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
     solver.rebuild_neighbor_list(state)
     i, partner, _active, _history = state.contact_list()
     assert len(set(zip(i.tolist(), partner.tolist()))) == len(i)  # nobody listed twice

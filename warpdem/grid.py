@@ -21,12 +21,12 @@ class CellGrid:
     places; ``sorted_particles`` is also a cell order of all particles (neighbours in space are
     near in it)."""
 
-    def __init__(self, particle_count: int, dim: int, device: wp.context.Device) -> None:
-        if dim < 4 or dim & (dim - 1):
-            raise ValueError(f"cell grid dim = {dim}: must be a power of two >= 4")
-        self.dim = dim
+    def __init__(self, particle_count: int, dims: tuple[int, int, int], device: wp.context.Device) -> None:
+        if any(d < 4 or d & (d - 1) for d in dims):
+            raise ValueError(f"cell grid dims = {tuple(dims)}: each must be a power of two >= 4")
+        self.dims = wp.vec3i(*(int(d) for d in dims))
         self.device = device
-        buckets = dim**3
+        buckets = int(np.prod(dims))
         n = particle_count
         self.bucket_count = wp.zeros(_padded(buckets), dtype=wp.int32, device=device)
         self.bucket_start = wp.zeros(_padded(buckets), dtype=wp.int32, device=device)
@@ -61,14 +61,30 @@ class CellGrid:
         n = particle_q.shape[0]
         self.bucket_count.zero_()
         wp.launch(k.count_cells, dim=n, device=self.device,
-                  inputs=[particle_q, particle_world, 1.0 / cell, self.dim],
+                  inputs=[particle_q, particle_world, 1.0 / cell, self.dims],
                   outputs=[self.particle_bucket, self.particle_rank, self.bucket_count])
         self._scan(self.bucket_count, self.bucket_start, 0)
         wp.launch(k.scatter_particles, dim=n, device=self.device,
                   inputs=[particle_q, particle_radius, self.particle_bucket, self.particle_rank, self.bucket_start],
                   outputs=[self.sorted_particles, self.sorted_sphere])
-        wp.launch(k.order_buckets, dim=self.dim**3, device=self.device,
+        wp.launch(k.order_buckets, dim=self.bucket_count.size, device=self.device,
                   inputs=[self.bucket_start, self.bucket_count], outputs=[self.sorted_particles, self.sorted_sphere])
+
+
+def table_dims(points: np.ndarray, cell: float, particle_count: int) -> tuple[int, int, int]:
+    """Buckets per axis (powers of two) for cells of edge ``cell`` (m): enough to cover the
+    extent of ``points`` (m, the particles as built) without two cells sharing a bucket, at most
+    about four buckets per particle (halving the longest axis first); particles that later leave
+    that extent wrap around the table, which costs only extra candidates."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    extent = p.max(axis=0) - p.min(axis=0) if len(p) else np.zeros(3)
+    # +3 cells: the stencil's rims; at least 4 per axis, so that the 3 x 3 x 3 cells around any
+    # cell fall in 27 different buckets (a query never visits a bucket twice)
+    dims = [max(4, 2 ** math.ceil(math.log2(e / cell + 3.0))) for e in extent]
+    budget = max(64, 4 * particle_count)
+    while int(np.prod(dims)) > budget and max(dims) > 4:
+        dims[int(np.argmax(dims))] //= 2
+    return dims[0], dims[1], dims[2]
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:

@@ -8,7 +8,6 @@ host looks at the device flags once per call (and grows the slots or raises, as 
 """
 from __future__ import annotations
 
-import math
 import time as _time
 
 import numpy as np
@@ -17,7 +16,7 @@ import warp as wp
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
-from .grid import CellGrid
+from .grid import CellGrid, table_dims
 from .kernels.broadphase import list_mesh_contacts, rebuild_contact_list
 from .kernels.contact import REACTION_BUCKETS, contact_kernel, mesh_contact_kernel, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
@@ -107,9 +106,7 @@ class Solver:
         self.use_graph = bool(use_graph) and dev.is_cuda
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
         self.grid_cell = 2.0 * model.max_radius + self.skin
-        # about two buckets per particle, a power of two per axis (bucket hashing by masks)
-        dim = int(min(256, max(8, 2 ** math.ceil(math.log2((2.0 * n) ** (1.0 / 3.0))))))
-        self.grid = CellGrid(n, dim, dev)
+        self.grid = CellGrid(n, table_dims(model.initial_particle_q, self.grid_cell, n), dev)
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -169,7 +166,7 @@ class Solver:
         state.mesh_candidate_count.zero_()
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
-            inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dim,
+            inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dims,
                     self.grid_cell,
                     state.particle_q, model.particle_radius, model.particle_inv_mass,
                     model.particle_body, model.particle_world, model.max_radius, self.skin,

@@ -80,7 +80,7 @@ def rebuild_contact_list(
     sorted_sphere: wp.array(dtype=wp.vec4),
     bucket_start: wp.array(dtype=wp.int32),
     bucket_count: wp.array(dtype=wp.int32),
-    grid_dim: int,
+    grid_dims: wp.vec3i,
     cell: float,
     particle_q: wp.array(dtype=wp.vec3),
     particle_radius: wp.array(dtype=float),
@@ -152,8 +152,8 @@ def rebuild_contact_list(
             h = wp.sqrt(left_sq)
             z_lo = wp.max(int(wp.floor((x_i[2] - h) * inv_cell)), home[2] - 1)
             z_hi = wp.min(int(wp.floor((x_i[2] + h) * inv_cell)), home[2] + 1)
-            b_lo = bucket(wp.vec3i(cx, cy, z_lo), world_i, grid_dim)
-            b_hi = bucket(wp.vec3i(cx, cy, z_hi), world_i, grid_dim)
+            b_lo = bucket(wp.vec3i(cx, cy, z_lo), world_i, grid_dims)
+            b_hi = bucket(wp.vec3i(cx, cy, z_hi), world_i, grid_dims)
             # the cells of a column are consecutive buckets unless the table wraps between them:
             # then one contiguous run of particles, else one run per cell
             contiguous = b_hi - b_lo == z_hi - z_lo
@@ -164,7 +164,7 @@ def rebuild_contact_list(
                 first = b_lo
                 last = b_hi
                 if not contiguous:
-                    first = bucket(wp.vec3i(cx, cy, z_lo + r), world_i, grid_dim)
+                    first = bucket(wp.vec3i(cx, cy, z_lo + r), world_i, grid_dims)
                     last = first
                 for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
                     sphere = sorted_sphere[s]  # contiguous: the cheap distance test first

@@ -35,6 +35,14 @@ def effective(a_inv: float, b_inv: float) -> float:
 
 
 @wp.func
+def load_history(contact_history: wp.array(dtype=ContactHistory), slot: int, was_active: bool) -> ContactHistory:
+    """A contact's history; an empty one for a contact that starts now (its slot is not read)."""
+    if was_active:
+        return contact_history[slot]
+    return ContactHistory()
+
+
+@wp.func
 def keep_contact(
     contact: wp.array(dtype=wp.int32),
     contact_history: wp.array(dtype=ContactHistory),
@@ -172,9 +180,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 r_j = particle_radius[j]
                 dist_sq = wp.length_sq(x_i - x_j)
                 if (dist_sq < (r_i + r_j) * (r_i + r_j) or was_active) and dist_sq > 0.0:
-                    history = ContactHistory()
-                    if was_active:
-                        history = contact_history[slot]
+                    history = load_history(contact_history, slot, was_active)
                     g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
                     p = pair_params[mat_i * num_materials + particle_material[j]]
                     # between two kinematic particles m* = 0: no damping, but the force is still reported
@@ -195,9 +201,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 normal = plane_normal[b]
                 overlap = r_i - wp.dot(x_i - plane_point[b], normal)
                 if overlap > 0.0 or was_active:
-                    history = ContactHistory()
-                    if was_active:
-                        history = contact_history[slot]
+                    history = load_history(contact_history, slot, was_active)
                     p = pair_params[mat_i * num_materials + plane_material[b]]
                     res = boundary_contact(
                         b, overlap, normal, wp.vec3(0.0), wp.vec3(0.0), plane_point[b], p, x_i, v_i, w_i, r_i,
@@ -293,9 +297,7 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
                         normal = wp.transform_vector(X, gap / dist)
                         overlap = r_i - dist
             if overlap > 0.0 or was_active:
-                history = ContactHistory()
-                if was_active:
-                    history = contact_history[slot]
+                history = load_history(contact_history, slot, was_active)
                 p = pair_params[particle_material[i] * num_materials + mesh_material[m]]
                 res = boundary_contact(
                     partner - n, overlap, normal, mesh_linear_velocity[m], mesh_angular_velocity[m],

@@ -4,8 +4,9 @@
 of a CUDA graph cannot hold; this grid is built by an atomic count per cell, an exclusive scan
 (tile scans, recursively over the tile totals) and a scatter, so a rebuild can sit inside the
 captured step and run only when the device decides. Cells are cubes of ``cell`` (m) hashed into
-``dim^3`` buckets (``dim`` a power of two) by wrapping their integer coordinates; each world is shifted through the table
-(different worlds rarely share a bucket, and never interact: queries filter by world).
+``dims[0] x dims[1] x dims[2]`` buckets (each a power of two, z varying fastest) by wrapping their
+integer coordinates; each world is shifted through the table (different worlds rarely share a
+bucket, and never interact: queries filter by world).
 """
 import warp as wp
 
@@ -25,10 +26,10 @@ def cell_coordinates(x: wp.vec3, inv_cell: float) -> wp.vec3i:
 
 
 @wp.func
-def bucket(c: wp.vec3i, world: int, dim: int) -> int:
+def bucket(c: wp.vec3i, world: int, dims: wp.vec3i) -> int:
     """Bucket of integer cell ``c`` of ``world``."""
-    h = (wrap(c[0], dim) * dim + wrap(c[1], dim)) * dim + wrap(c[2], dim)
-    return wrap(h + world * WORLD_SHIFT, dim * dim * dim)
+    h = (wrap(c[0], dims[0]) * dims[1] + wrap(c[1], dims[1])) * dims[2] + wrap(c[2], dims[2])
+    return wrap(h + world * WORLD_SHIFT, dims[0] * dims[1] * dims[2])
 
 
 @wp.kernel
@@ -36,13 +37,13 @@ def count_cells(
     particle_q: wp.array(dtype=wp.vec3),
     particle_world: wp.array(dtype=wp.int32),
     inv_cell: float,
-    dim: int,
+    dims: wp.vec3i,
     particle_bucket: wp.array(dtype=wp.int32),
     particle_rank: wp.array(dtype=wp.int32),
     bucket_count: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
-    b = bucket(cell_coordinates(particle_q[i], inv_cell), particle_world[i], dim)
+    b = bucket(cell_coordinates(particle_q[i], inv_cell), particle_world[i], dims)
     particle_bucket[i] = b
     particle_rank[i] = wp.atomic_add(bucket_count, b, 1)
 
