@@ -30,7 +30,6 @@ class CellGrid:
         n = particle_count
         self.bucket_count = wp.zeros(_padded(buckets), dtype=wp.int32, device=device)
         self.bucket_start = wp.zeros(_padded(buckets), dtype=wp.int32, device=device)
-        self.particle_bucket = wp.zeros(n, dtype=wp.int32, device=device)
         self.particle_rank = wp.zeros(n, dtype=wp.int32, device=device)
         self.sorted_particles = wp.zeros(n, dtype=wp.int32, device=device)
         self.sorted_sphere = wp.zeros(n, dtype=wp.vec4, device=device)
@@ -62,10 +61,11 @@ class CellGrid:
         self.bucket_count.zero_()
         wp.launch(k.count_cells, dim=n, device=self.device,
                   inputs=[particle_q, particle_world, 1.0 / cell, self.dims],
-                  outputs=[self.particle_bucket, self.particle_rank, self.bucket_count])
+                  outputs=[self.particle_rank, self.bucket_count])
         self._scan(self.bucket_count, self.bucket_start, 0)
         wp.launch(k.scatter_particles, dim=n, device=self.device,
-                  inputs=[particle_q, particle_radius, self.particle_bucket, self.particle_rank, self.bucket_start],
+                  inputs=[particle_q, particle_radius, particle_world, 1.0 / cell, self.dims, self.particle_rank,
+                          self.bucket_start],
                   outputs=[self.sorted_particles, self.sorted_sphere])
         wp.launch(k.order_buckets, dim=self.bucket_count.size, device=self.device,
                   inputs=[self.bucket_start, self.bucket_count], outputs=[self.sorted_particles, self.sorted_sphere])

@@ -160,7 +160,7 @@ class State:
         self.mesh_angular_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         # bonds: formed by Solver.form_bonds, then only ever broken
         self.max_bonds = 0
-        self.bond_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.bond_count = wp.zeros(0, dtype=wp.int32, device=dev)  # one per particle once bonds form
         self.bond_partner = wp.zeros(0, dtype=wp.int32, device=dev)
         self.bond_state = wp.zeros(0, dtype=BondState, device=dev)
         self.bond_broken_count = wp.zeros(1, dtype=wp.int32, device=dev)

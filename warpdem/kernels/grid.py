@@ -38,13 +38,11 @@ def count_cells(
     particle_world: wp.array(dtype=wp.int32),
     inv_cell: float,
     dims: wp.vec3i,
-    particle_bucket: wp.array(dtype=wp.int32),
     particle_rank: wp.array(dtype=wp.int32),
     bucket_count: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
     b = bucket(cell_coordinates(particle_q[i], inv_cell), particle_world[i], dims)
-    particle_bucket[i] = b
     particle_rank[i] = wp.atomic_add(bucket_count, b, 1)
 
 
@@ -68,7 +66,9 @@ def add_tile_offsets(scanned: wp.array(dtype=wp.int32), tile_offsets: wp.array(d
 def scatter_particles(
     particle_q: wp.array(dtype=wp.vec3),
     particle_radius: wp.array(dtype=float),
-    particle_bucket: wp.array(dtype=wp.int32),
+    particle_world: wp.array(dtype=wp.int32),
+    inv_cell: float,
+    dims: wp.vec3i,
     particle_rank: wp.array(dtype=wp.int32),
     bucket_start: wp.array(dtype=wp.int32),
     sorted_particles: wp.array(dtype=wp.int32),
@@ -77,8 +77,8 @@ def scatter_particles(
     """Particle ids in bucket order, with their centre and radius beside them (x, y, z, R):
     a query then reads each bucket's candidates from contiguous memory."""
     i = wp.tid()
-    s = bucket_start[particle_bucket[i]] + particle_rank[i]
     x = particle_q[i]
+    s = bucket_start[bucket(cell_coordinates(x, inv_cell), particle_world[i], dims)] + particle_rank[i]
     sorted_particles[s] = i
     sorted_sphere[s] = wp.vec4(x[0], x[1], x[2], particle_radius[i])
 
