@@ -60,3 +60,18 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed):
     exp_m = set(np.nonzero(dist < radii + solver.skin)[0].tolist())
     got_m = {a for a, p in zip(i.tolist(), partner.tolist()) if p == n + 2}
     assert got_m == exp_m and exp_m
+
+
+def test_table_dims_cover_the_built_extent_within_the_budget():
+    from warpdem.grid import table_dims
+
+    cell = 0.007
+    # a 1.33 x 0.66 x 0.13 m bin of 1 M particles: every cell its own bucket, z fastest
+    box = np.array([[0.0, 0.0, 0.0], [1.33, 0.66, 0.133]])
+    dims = table_dims(box, cell, 1_000_000)
+    assert dims == (256, 128, 32)
+    assert all(d >= e / cell + 3 for d, e in zip(dims, box[1]))
+    # few particles: the budget (4 per particle) shrinks the longest axis first, never below 4
+    dims = table_dims(box, cell, 1000)
+    assert np.prod(dims) <= 4000 and min(dims) >= 4
+    assert table_dims(np.zeros((1, 3)), cell, 1) == (4, 4, 4)
