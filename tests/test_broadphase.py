@@ -75,3 +75,6 @@ def test_table_dims_cover_the_built_extent_within_the_budget():
     dims = table_dims(box, cell, 1000)
     assert np.prod(dims) <= 4000 and min(dims) >= 4
     assert table_dims(np.zeros((1, 3)), cell, 1) == (4, 4, 4)
+    # a heap built in a small column that will spread: still a bucket per particle at least
+    dims = table_dims(np.array([[0.0, 0.0, 0.0], [0.02, 0.02, 0.2]]), cell, 100_000)
+    assert 100_000 <= np.prod(dims) <= 400_000

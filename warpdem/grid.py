@@ -72,15 +72,23 @@ class CellGrid:
 
 
 def table_dims(points: np.ndarray, cell: float, particle_count: int) -> tuple[int, int, int]:
-    """Buckets per axis (powers of two) for cells of edge ``cell`` (m): enough to cover the
-    extent of ``points`` (m, the particles as built) without two cells sharing a bucket, at most
-    about four buckets per particle (halving the longest axis first); particles that later leave
-    that extent wrap around the table, which costs only extra candidates."""
+    """Buckets per axis (powers of two) for cells of edge ``cell`` (m).
+
+    Enough to cover the extent of ``points`` (m, the particles as built) without two cells
+    sharing a bucket, then grown to at least one bucket per particle (doubling the axis the
+    particles fill most), so that a bed that spreads beyond where it was built still finds few
+    strangers in a bucket; at most about four buckets per particle (halving the longest axis
+    first). Particles outside the covered extent wrap around the table: correct, at the cost of
+    extra candidates."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     extent = p.max(axis=0) - p.min(axis=0) if len(p) else np.zeros(3)
-    # +3 cells: the stencil's rims; at least 4 per axis, so that the 3 x 3 x 3 cells around any
-    # cell fall in 27 different buckets (a query never visits a bucket twice)
-    dims = [max(4, 2 ** math.ceil(math.log2(e / cell + 3.0))) for e in extent]
+    cells = extent / cell + 3.0  # +3 cells: the stencil's rims
+    # at least 4 per axis, so that the 3 x 3 x 3 cells around any cell fall in 27 different
+    # buckets (a query never visits a bucket twice)
+    dims = [max(4, 2 ** math.ceil(math.log2(c))) for c in cells]
+    while int(np.prod(dims)) < particle_count:
+        a = int(np.argmax(cells / np.array(dims)))
+        dims[a] *= 2
     budget = max(64, 4 * particle_count)
     while int(np.prod(dims)) > budget and max(dims) > 4:
         dims[int(np.argmax(dims))] //= 2

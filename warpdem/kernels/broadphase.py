@@ -70,8 +70,9 @@ def near_mesh_box(x: wp.vec3, mesh_transform: wp.transform, lower: wp.vec3, uppe
 
 
 @wp.func
-def mesh_in_world(mesh_world: int, world: int) -> bool:
-    return mesh_world < 0 or mesh_world == world
+def boundary_in_world(boundary_world: int, world: int) -> bool:
+    """A boundary of world -1 belongs to every world."""
+    return boundary_world < 0 or boundary_world == world
 
 
 @wp.kernel
@@ -179,13 +180,13 @@ def rebuild_contact_list(
     if particle_inv_mass[i] > 0.0:
         reach_boundary = r_i + skin
         for w in range(num_planes):
-            if plane_world[w] < 0 or plane_world[w] == world_i:
+            if boundary_in_world(plane_world[w], world_i):
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
                     if not already_listed(contact, i, n, kept, n + w):
                         count = append_entry(contact, i, n, count, max_contacts, n + w)
         near = bool(touches_mesh)
         for m in range(mesh_world.shape[0]):
-            if mesh_in_world(mesh_world[m], world_i):
+            if boundary_in_world(mesh_world[m], world_i):
                 if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach_boundary):
                     near = True
         if near:
@@ -229,7 +230,7 @@ def list_mesh_contacts(
     count = contact_count[i]
     listed = wp.min(count, max_contacts)
     for m in range(mesh_id.shape[0]):
-        if mesh_in_world(mesh_world[m], particle_world[i]):
+        if boundary_in_world(mesh_world[m], particle_world[i]):
             if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach):
                 x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
                 q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)

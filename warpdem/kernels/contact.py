@@ -59,14 +59,17 @@ def keep_contact(
         contact[slot] = make_entry(partner, now_active)
 
 
-_boundary_contacts: dict = {}
+# kernels and functions specialised to a set of laws (and the pair evaluation), made once each
+_kernels: dict = {}
 
 
 def boundary_contact_func(laws: frozenset[int]):
-    """The (cached) contact of a particle with a boundary moving rigidly, for ``laws``."""
+    """The (cached) law dispatcher for ``laws`` and, built on it, the contact of a particle with
+    a boundary moving rigidly: ``(evaluate_contact, boundary_contact)``."""
     laws = frozenset(laws)
-    if laws in _boundary_contacts:
-        return _boundary_contacts[laws]
+    key = ("boundary", laws)
+    if key in _kernels:
+        return _kernels[key]
     evaluate_contact = make_evaluate_contact(laws)
 
     @wp.func
@@ -106,7 +109,7 @@ def boundary_contact_func(laws: frozenset[int]):
         res.torque = wp.cross(lever, res.force) + res.torque
         return res
 
-    _boundary_contacts[laws] = (evaluate_contact, boundary_contact)
+    _kernels[key] = (evaluate_contact, boundary_contact)
     return evaluate_contact, boundary_contact
 
 
@@ -312,9 +315,6 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         particle_torque[i] = particle_torque[i] + t
 
     return compute_mesh_contact_forces
-
-
-_kernels: dict = {}
 
 
 def contact_kernel(laws: frozenset[int], pairs_once: bool):
