@@ -78,3 +78,35 @@ def test_table_dims_cover_the_built_extent_within_the_budget():
     # a heap built in a small column that will spread: still a bucket per particle at least
     dims = table_dims(np.array([[0.0, 0.0, 0.0], [0.02, 0.02, 0.2]]), cell, 100_000)
     assert 100_000 <= np.prod(dims) <= 400_000
+
+
+@pytest.mark.parametrize("gather", [False, True], ids=["pairs-once", "gather"])
+def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
+    """A rebuild in a bed full of touching particles (a moving tool, gravity), after either
+    pair evaluation (each pair once: the CPU's; gathered by both particles: the GPU's, run here
+    on the CPU): the list is again exactly the partners within the skin, nobody twice, and
+    every contact kept."""
+    from test_advance import _bed_builder
+
+    model = _bed_builder()[0].finalize("cpu")
+    state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
+    dt = 0.3 * model.rayleigh_time_step
+    solver.advance(state, dt, 300)
+    n = model.particle_count
+    i0, p0, active0, _ = state.contact_list()
+    before = {(a, p) for a, p, act in zip(i0.tolist(), p0.tolist(), active0.tolist()) if act}
+    solver.rebuild_neighbor_list(state)
+    i, partner, _active, _history = state.contact_list()
+    pairs = list(zip(i.tolist(), partner.tolist()))
+    assert len(set(pairs)) == len(pairs)
+    assert before <= set(pairs) and len(before) > n // 2  # every contact kept (and there are many)
+    q = state.particle_q.numpy().astype(np.float64)
+    r = model.particle_radius.numpy().astype(np.float64)
+    d = np.linalg.norm(q[:, None] - q[None, :], axis=-1)
+    cut = r[:, None] + r[None, :] + solver.skin
+    within = d < cut
+    np.fill_diagonal(within, False)
+    margin = np.abs(d - cut) < 1e-6
+    expected = set(zip(*np.nonzero(within)))
+    got = {(a, p) for a, p in pairs if p < n}
+    assert not {pq for pq in expected ^ got if not margin[pq]}
