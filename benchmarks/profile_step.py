@@ -33,16 +33,13 @@ from common import device_bytes, emit, run_header  # noqa: E402
 
 def list_statistics(model, state) -> dict:
     """Listed and touching partners per particle (mean, max) of the current contact list."""
-    n = len(state.particle_q)
-    k = state.max_contacts
-    count = np.minimum(state.contact_count.numpy(), k)
-    entries = state.contact.numpy().reshape(k, n)
-    used = np.arange(k)[:, None] < count[None, :]
-    active = ((entries & 1) != 0) & used
-    per_particle = active.sum(axis=0)
-    mesh_entry = ((entries >> 1) >= n + model.plane_count) & used
-    out = {"slots": k, "listed_mean": float(count.mean()), "listed_max": int(count.max()),
-           "active_mean": float(per_particle.mean()), "active_max": int(per_particle.max()),
+    n = model.particle_count
+    i, partner, active, _history = state.contact_list()
+    listed = np.bincount(i, minlength=n)
+    touching = np.bincount(i[active], minlength=n)
+    mesh_entry = partner >= n + model.plane_count
+    out = {"slots": state.max_contacts, "listed_mean": float(listed.mean()), "listed_max": int(listed.max()),
+           "active_mean": float(touching.mean()), "active_max": int(touching.max()),
            "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
     if hasattr(state, "mesh_candidate_count"):
         out["mesh_candidates"] = int(state.mesh_candidate_count.numpy()[0])
@@ -64,14 +61,13 @@ def solver_kernels(solver) -> dict:
     from warpdem.kernels import broadphase, contact, grid, integration
 
     found = {"contact": solver._contact_kernel}
+    mesh_kernel = getattr(solver, "_mesh_contact_kernel", None)  # absent in engines before the split
+    if isinstance(mesh_kernel, wp.Kernel):
+        found["mesh_contact"] = mesh_kernel
     for mod in (broadphase, contact, grid, integration):
         for v in vars(mod).values():
             if isinstance(v, wp.Kernel) and not v.is_generic:
                 found[v.key] = v
-    for name in ("mesh_kernel", "_mesh_kernel", "_boundary_kernel"):
-        k = getattr(solver, name, None)
-        if isinstance(k, wp.Kernel):
-            found[name] = k
     return found
 
 

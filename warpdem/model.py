@@ -121,7 +121,7 @@ class State:
     particles that build found near a tool mesh) and ``need_rebuild`` (device flag, 1 until the
     list is built). Bonds:
     per-particle slots (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots,
-    slot-major) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
+    slot-major; empty until :meth:`Solver.form_bonds`) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
     bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd``
     (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
     ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose

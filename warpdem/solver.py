@@ -1,10 +1,10 @@
 """Solver: advances a :class:`State` of a :class:`Model` step by step.
 
 Every decision inside a step is taken on the device: whether the contact list needs a rebuild
-(some particle or tool moved half the skin), whether the list overflowed its slots, whether the
-state stayed finite. :meth:`Solver.advance` can therefore run many steps without reading
+(some particle or tool moved half the skin), whether the list overflowed its storage, whether
+the state stayed finite. :meth:`Solver.advance` can therefore run many steps without reading
 anything back; on CUDA it replays captured CUDA graphs whose rebuild is a conditional node. The
-host looks at the device flags once per call (and grows the slots or raises, as needed).
+host looks at the device flags once per call (and grows the storage or raises, as needed).
 """
 from __future__ import annotations
 
@@ -132,7 +132,7 @@ class Solver:
     @property
     def rebuild_count(self) -> int:
         """Contact-list rebuilds so far (reads the device counter)."""
-        return int(self._rebuilds.numpy()[0])
+        return self._flag(self._rebuilds)
 
     def check_time_step(self, dt: float) -> float:
         """Return dt or raise if it exceeds the allowed fraction of the Rayleigh time step."""
@@ -157,7 +157,8 @@ class Solver:
 
     def _rebuild_launches(self, state: State) -> None:
         """Rebuild the list in place on the device (capturable): existing contacts keep their
-        history; on slot overflow the run is stopped for the host to widen the slots."""
+        history; on overflow (slots or mesh candidates) the run is stopped for the host to grow
+        the storage (:meth:`_grow_list`)."""
         model = self.model
         t0 = _time.perf_counter()
         grid = self.grid

@@ -60,9 +60,8 @@ def append_entry(contact: wp.array(dtype=wp.int32), i: int, n: int, count: int, 
 
 
 @wp.func
-def near_mesh_box(x: wp.vec3, mesh_transform: wp.transform, lower: wp.vec3, upper: wp.vec3, reach: float) -> bool:
-    """Whether x (world) lies within ``reach`` (m) of the mesh's bounding box (its own frame)."""
-    x_local = wp.transform_point(wp.transform_inverse(mesh_transform), x)
+def near_mesh_box(x_local: wp.vec3, lower: wp.vec3, upper: wp.vec3, reach: float) -> bool:
+    """Whether ``x_local`` (the mesh's frame) lies within ``reach`` (m) of its bounding box."""
     lo = lower - wp.vec3(reach)
     hi = upper + wp.vec3(reach)
     inside = x_local[0] > lo[0] and x_local[1] > lo[1] and x_local[2] > lo[2]
@@ -187,7 +186,8 @@ def rebuild_contact_list(
         near = bool(touches_mesh)
         for m in range(mesh_world.shape[0]):
             if boundary_in_world(mesh_world[m], world_i):
-                if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach_boundary):
+                x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+                if near_mesh_box(x_local, mesh_lower[m], mesh_upper[m], reach_boundary):
                     near = True
         if near:
             c = wp.atomic_add(mesh_candidate_count, 0, 1)
@@ -231,8 +231,8 @@ def list_mesh_contacts(
     listed = wp.min(count, max_contacts)
     for m in range(mesh_id.shape[0]):
         if boundary_in_world(mesh_world[m], particle_world[i]):
-            if near_mesh_box(x_i, mesh_transform[m], mesh_lower[m], mesh_upper[m], reach):
-                x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+            x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+            if near_mesh_box(x_local, mesh_lower[m], mesh_upper[m], reach):
                 q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
                 if q.result:
                     b = n + num_planes + m
