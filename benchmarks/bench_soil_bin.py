@@ -313,6 +313,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
     warm_wall = time.perf_counter() - t_w
 
     rebuilds0 = solver.rebuild_count
+    relists0 = getattr(solver, "mesh_relist_count", 0)  # the reference solver and older engines: none
     times, draught, vertical = [], [], []
     t0 = time.perf_counter()
     for _ in range(samples):
@@ -324,6 +325,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
     wall = time.perf_counter() - t0
     timed = samples * chunk
     rebuilds = solver.rebuild_count - rebuilds0
+    relists = getattr(solver, "mesh_relist_count", 0) - relists0
     bytes_model, bytes_state, bytes_solver = device_bytes(model, state, solver)
 
     q = state.particle_q.numpy()
@@ -348,6 +350,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: 
         "ms_per_step": 1e3 * wall / timed,
         "ns_per_particle_step": 1e9 * wall / (n * timed),
         "list_rebuilds": rebuilds,
+        "mesh_relists": relists,
         "skin_m": solver.skin,
         "max_contacts": state.max_contacts,
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,

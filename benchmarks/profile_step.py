@@ -104,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
     kernels_ms: dict = {}
     r0 = plain.rebuild_count
+    m0 = getattr(plain, "mesh_relist_count", 0)  # engines before the mesh relist have none
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
     t0 = time.perf_counter()
@@ -111,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     wp.synchronize_device(device)
     plain_wall = time.perf_counter() - t0
     rebuilds = plain.rebuild_count - r0
+    relists = getattr(plain, "mesh_relist_count", 0) - m0
     if device.is_cuda:
         totals: dict = defaultdict(lambda: [0, 0.0])
         for r in wp.timing_end():
@@ -140,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": args.steps,
         "tool": tool,
         "rebuilds_in_profiled_steps": rebuilds,
+        "mesh_relists_in_profiled_steps": relists,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,
         "graph_ms_per_step": 1e3 * wall / args.steps,
@@ -150,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         "kernel_properties": kernel_properties(solver_kernels(graphs), device) if device.is_cuda else {},
     }
     log(f"N={n}: {doc['particle_steps_per_s']:.3g} particle-steps/s, {doc['graph_ms_per_step']:.3f} ms/step "
-        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds in {args.steps} steps, list {stats}")
+        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds and {relists} mesh relists in {args.steps} steps, list {stats}")
     emit(doc, args.out)
     return 0
 

@@ -52,14 +52,59 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed):
         got_w = {a for a, p in zip(i.tolist(), partner.tolist()) if p == n + w}
         assert got_w == exp_w and exp_w
 
-    # the box-shaped tool: every particle whose centre is within R + skin of the box's surface
-    lo, hi = np.array([0.03, -0.005, 0.005]), np.array([0.07, 0.005, 0.02])
+    # the box-shaped tool: every particle whose centre is within R + 1.5 skins of its surface
+    assert got_mesh_partners(state, n, n + 2) == box_partners(q, radii, (0.03, -0.005, 0.005),
+                                                               (0.07, 0.005, 0.02), 1.5 * solver.skin)
+
+
+def box_partners(q, radii, lo, hi, skin):
+    """The particles whose centres lie within R + skin (m) of the surface of the box lo-hi."""
+    lo, hi = np.asarray(lo), np.asarray(hi)
     outside = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
     inside_depth = np.minimum(q - lo, hi - q).min(axis=1)
     dist = np.where(outside > 0, outside, inside_depth)
-    exp_m = set(np.nonzero(dist < radii + solver.skin)[0].tolist())
-    got_m = {a for a, p in zip(i.tolist(), partner.tolist()) if p == n + 2}
-    assert got_m == exp_m and exp_m
+    found = set(np.nonzero(dist < radii + skin)[0].tolist())
+    assert found
+    return found
+
+
+def got_mesh_partners(state, n, partner_id):
+    i, partner, _active, _history = state.contact_list()
+    return {a for a, p in zip(i.tolist(), partner.tolist()) if p == partner_id}
+
+
+def test_a_moving_tool_is_relisted_alone_and_no_contact_is_missed():
+    """A tool that moves over resting particles: only the mesh entries are relisted (no full
+    rebuild), at every moment each particle within R + skin of the tool is listed with it (the
+    Verlet guarantee), and the particle entries stay as they were."""
+    rng = np.random.default_rng(3)
+    spacing = 0.0068  # gaps of 0.2-1.4 mm: neighbours listed, none touching, nothing moves
+    g = np.stack(np.meshgrid(np.arange(30), np.arange(3), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
+    q = g * spacing + np.array([-0.05, -0.0068, 0.0])
+    n = len(q)
+    radii = 0.003 * rng.uniform(0.9, 1.1, n)
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_material(soft_material())
+    b.add_particles(q, radii, "soil")
+    top = q[:, 2].max() + 0.0033 + 0.001  # the tool passes 1 mm above the highest particle
+    v, f = box_mesh((-0.01, -0.005, top), (0.01, 0.005, top + 0.01))
+    speed = 0.5
+    b.add_mesh(v, f, "soil", name="tool", motion=[wd.MotionSegment(0.0, linear_velocity=(speed, 0.0, 0.0))])
+    model = b.finalize("cpu")
+    state = model.state()
+    solver = wd.Solver(model, skin=0.002)
+    dt = 1e-4  # the tool moves 0.05 mm per step: a relist every 20 steps
+    solver.advance(state, dt, 1)
+    pairs0 = {(a, p) for a, p in zip(*state.contact_list()[:2]) if p < n}
+    assert len(pairs0) > 2 * n
+    for _ in range(8):
+        solver.advance(state, dt, 37)
+        x = speed * state.time
+        within = box_partners(q, radii, (x - 0.01, -0.005, top), (x + 0.01, 0.005, top + 0.01), solver.skin)
+        assert within <= got_mesh_partners(state, n, n)
+    assert solver.rebuild_count == 1 and solver.mesh_relist_count >= 12
+    assert np.array_equal(state.particle_q.numpy(), q.astype(np.float32))  # nothing moved or touched
+    assert {(a, p) for a, p in zip(*state.contact_list()[:2]) if p < n} == pairs0
 
 
 def test_table_dims_cover_the_built_extent_within_the_budget():

@@ -116,10 +116,11 @@ class State:
     (``contact_count``, ``contact``, ``contact_history``; ``max_contacts`` slots per particle,
     slot-major: slot k of particle i at ``k * n + i``; entries as
     :mod:`warpdem.kernels.broadphase` describes) holding particle and boundary partners alike,
-    ``reference_q`` and ``mesh_reference_transform``, the positions and tool poses at the last
-    list build, ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the
-    particles that build found near a tool mesh) and ``need_rebuild`` (device flag, 1 until the
-    list is built). Bonds:
+    ``reference_q``, the positions at the last list build, ``mesh_reference_transform``, the tool
+    poses at the last build or mesh relist, ``mesh_candidates`` (the first
+    ``mesh_candidate_count[0]`` entries: the particles that listing found near a tool mesh),
+    ``need_rebuild`` (device flag, 1 until the list is built) and ``need_mesh_relist`` (device
+    flag: a tool has moved half the skin since its last listing). Bonds:
     per-particle slots (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots,
     slot-major; empty until :meth:`Solver.form_bonds`) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
     bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd``
@@ -146,6 +147,7 @@ class State:
         self.contact = wp.zeros(n * max_contacts, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.ones(1, dtype=wp.int32, device=dev)
+        self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
         # the solver grows the list when a build finds more
         self.mesh_candidates = wp.zeros(min(n, 1024) if model.mesh_count else 0, dtype=wp.int32, device=dev)

@@ -1,7 +1,8 @@
 """Solver: advances a :class:`State` of a :class:`Model` step by step.
 
 Every decision inside a step is taken on the device: whether the contact list needs a rebuild
-(some particle or tool moved half the skin), whether the list overflowed its storage, whether
+(some particle moved half the skin) or only its tool-mesh entries a relist (a tool moved half
+the skin), whether the list overflowed its storage, whether
 the state stayed finite. :meth:`Solver.advance` can therefore run many steps without reading
 anything back; on CUDA it replays captured CUDA graphs whose rebuild is a conditional node. The
 host looks at the device flags once per call (and grows the storage or raises, as needed).
@@ -17,7 +18,7 @@ from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
 from .grid import CellGrid, table_dims
-from .kernels.broadphase import list_mesh_contacts, rebuild_contact_list
+from .kernels.broadphase import list_mesh_contacts, mark_mesh_candidates, rebuild_contact_list
 from .kernels.contact import REACTION_BUCKETS, contact_kernel, mesh_contact_kernel, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
@@ -25,8 +26,8 @@ from .kernels.integration import (
     boundary_kinematics,
     finish_list_rebuild,
     integrate_particles,
+    list_updates_wanted,
     move_tools,
-    rebuild_wanted,
 )
 from .materials import CONTACT_LAWS
 from .model import Model, State
@@ -55,7 +56,9 @@ class Solver:
         model: the finalized model.
         skin: Verlet skin (m): partners closer than R_i + R_j + skin (a boundary: R_i + skin)
             are listed; the list is rebuilt once any particle or any point of a tool has moved
-            skin/2 since the last build, so no contact is missed. Default 0.5 x the smallest
+            skin/2 since the last build, so no contact is missed; a tool that has moved skin/2
+            while no particle has only relists the tool meshes (see
+            :mod:`warpdem.kernels.broadphase`). Default 0.5 x the smallest
             radius (at least 1.5 x the reach of cohesive contacts).
         max_rayleigh_fraction: the largest allowed dt as a fraction of the Rayleigh time step
             (EDEM recommends 0.2-0.4). Default 0.4.
@@ -110,9 +113,11 @@ class Solver:
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._do_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
         self._most_contacts = wp.zeros(1, dtype=wp.int32, device=dev)
         self._rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._mesh_relists = wp.zeros(1, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
         nb = max(model.boundary_count, 1)
@@ -133,6 +138,11 @@ class Solver:
     def rebuild_count(self) -> int:
         """Contact-list rebuilds so far (reads the device counter)."""
         return self._flag(self._rebuilds)
+
+    @property
+    def mesh_relist_count(self) -> int:
+        """Relists of the tool meshes alone so far (reads the device counter)."""
+        return self._flag(self._mesh_relists)
 
     def check_time_step(self, dt: float) -> float:
         """Return dt or raise if it exceeds the allowed fraction of the Rayleigh time step."""
@@ -177,6 +187,18 @@ class Solver:
             outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts,
                      state.mesh_candidates, state.mesh_candidate_count],
         )
+        self._list_mesh_launches(state)
+        wp.launch(finish_list_rebuild, dim=1, device=model.device,
+                  inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
+                          state.mesh_candidates.size],
+                  outputs=[state.need_rebuild, state.need_mesh_relist, self._running, self._rebuilds])
+        wp.copy(state.reference_q, state.particle_q)
+        wp.copy(state.mesh_reference_transform, state.mesh_transform)
+        self._tick("broadphase", t0)
+
+    def _list_mesh_launches(self, state: State) -> None:
+        """The BVH pass of a rebuild or relist over the mesh candidates marked before it."""
+        model = self.model
         if model.mesh_count:
             wp.launch(
                 list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
@@ -185,11 +207,27 @@ class Solver:
                         model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
                 outputs=[state.contact_count, state.contact, self._most_contacts],
             )
+
+    def _mesh_relist_launches(self, state: State) -> None:
+        """Relist the tool meshes alone in place on the device (capturable), when the tools have
+        moved but no particle has: the candidates near each tool are marked again and meshes
+        newly within reach appended; particle and plane entries, and existing mesh entries with
+        their history, stay. On overflow the run stops and a full rebuild is asked for."""
+        model = self.model
+        t0 = _time.perf_counter()
+        self._most_contacts.zero_()
+        state.mesh_candidate_count.zero_()
+        wp.launch(
+            mark_mesh_candidates, dim=model.particle_count, device=model.device,
+            inputs=[state.particle_q, model.particle_radius, model.particle_inv_mass, model.particle_world, self.skin,
+                    model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform],
+            outputs=[state.mesh_candidates, state.mesh_candidate_count],
+        )
+        self._list_mesh_launches(state)
         wp.launch(finish_list_rebuild, dim=1, device=model.device,
                   inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
                           state.mesh_candidates.size],
-                  outputs=[state.need_rebuild, self._running, self._rebuilds])
-        wp.copy(state.reference_q, state.particle_q)
+                  outputs=[state.need_rebuild, state.need_mesh_relist, self._running, self._mesh_relists])
         wp.copy(state.mesh_reference_transform, state.mesh_transform)
         self._tick("broadphase", t0)
 
@@ -351,7 +389,7 @@ class Solver:
         self._tick("integration", t0)
 
     def _step_launches(self, state: State, dt: float) -> None:
-        """One step: tool poses, the rebuild if wanted, then the physics -- each gated by the
+        """One step: tool poses, the rebuild or mesh relist if wanted, then the physics -- each gated by the
         device flags, so that a captured sequence of steps stops where the host must act."""
         model = self.model
         dev = model.device
@@ -360,16 +398,19 @@ class Solver:
                       inputs=[*self._motion_inputs(self._clock), state.mesh_reference_transform, model.mesh_radius,
                               0.5 * self.skin],
                       outputs=[state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity,
-                               state.need_rebuild])
-        wp.launch(rebuild_wanted, dim=1, device=dev, inputs=[state.need_rebuild, self._running],
-                  outputs=[self._do_rebuild])
+                               state.need_mesh_relist])
+        wp.launch(list_updates_wanted, dim=1, device=dev, inputs=[state.need_rebuild, state.need_mesh_relist, self._running],
+                  outputs=[self._do_rebuild, self._do_mesh_relist])
         wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))
+        if model.mesh_count:
+            wp.capture_if(self._do_mesh_relist, on_true=lambda: self._mesh_relist_launches(state))
         wp.capture_if(self._running, on_true=lambda: self._physics_launches(state, dt))
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         arrays = (state.particle_q, state.contact, state.contact_history, state.bond_state, state.reference_q,
-                  state.need_rebuild, state.boundary_force, state.mesh_transform, state.mesh_candidates)
+                  state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
+                  state.mesh_candidates)
         key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_contacts, state.max_bonds)
         graph = self._graphs.get(key)
         if graph is None:

@@ -13,15 +13,26 @@ and kept out of the kernel every particle runs it stays cheap. The force kernels
 split (:mod:`warpdem.kernels.contact`).
 
 A partner is listed when its gap is below the skin. The list is rebuilt in place when some
-particle or tool has moved more than half the skin since the last build (see
+particle has moved more than half the skin since the last build (see
 :mod:`warpdem.kernels.integration`), so no contact can start unlisted. Existing contacts keep
 their slot contents and history across a rebuild: they are compacted to the front and newly
 found partners appended behind them.
+
+A tool that has moved half the skin while no particle has needs only its own entries renewed:
+the mesh relist (:func:`mark_mesh_candidates`, then :func:`list_mesh_contacts`) re-marks the
+particles near each tool and appends the meshes newly within reach, leaving every particle and
+plane entry, and every existing mesh entry with its history, where it is. Mesh entries are
+therefore listed within ``MESH_SKIN_FACTOR`` skins: a particle may have moved up to half a skin
+between the last full build and a relist, and half a skin after it, while the tool moves half a
+skin, so 1.5 skins bound the approach of a particle and a tool between two listings.
 """
 import warp as wp
 
 from .contact_laws import ContactHistory
 from .grid import bucket, cell_coordinates
+
+# mesh entries are listed within this many skins (see the module docstring)
+MESH_SKIN_FACTOR = wp.constant(1.5)
 
 
 @wp.func
@@ -74,6 +85,34 @@ def boundary_in_world(boundary_world: int, world: int) -> bool:
     return boundary_world < 0 or boundary_world == world
 
 
+@wp.func
+def near_a_tool(
+    x_i: wp.vec3,
+    world_i: int,
+    reach: float,
+    mesh_world: wp.array(dtype=wp.int32),
+    mesh_lower: wp.array(dtype=wp.vec3),
+    mesh_upper: wp.array(dtype=wp.vec3),
+    mesh_transform: wp.array(dtype=wp.transform),
+) -> bool:
+    """Whether ``x_i`` lies within ``reach`` (m) of the bounding box of a mesh of its world. A
+    particle touching a mesh, or in tension with it, always is (``reach`` covers R_i and the
+    tension range)."""
+    for m in range(mesh_world.shape[0]):
+        if boundary_in_world(mesh_world[m], world_i):
+            x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
+            if near_mesh_box(x_local, mesh_lower[m], mesh_upper[m], reach):
+                return True
+    return False
+
+
+@wp.func
+def add_mesh_candidate(i: int, mesh_candidates: wp.array(dtype=wp.int32), mesh_candidate_count: wp.array(dtype=wp.int32)):
+    c = wp.atomic_add(mesh_candidate_count, 0, 1)
+    if c < mesh_candidates.shape[0]:  # beyond: the true count tells the caller to grow
+        mesh_candidates[c] = i
+
+
 @wp.kernel
 def rebuild_contact_list(
     sorted_particles: wp.array(dtype=wp.int32),
@@ -106,8 +145,8 @@ def rebuild_contact_list(
 ):
     """Rebuild particle i's list: keep its existing contacts, append every particle and plane
     within the skin (never two components of one body, never another world); mark i as a mesh
-    candidate (for :func:`list_mesh_contacts`) if it is in contact with a mesh or within the
-    skin of a mesh's bounding box.
+    candidate (for :func:`list_mesh_contacts`) if it lies within ``MESH_SKIN_FACTOR`` skins of
+    a mesh's bounding box (:func:`near_a_tool`).
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
@@ -124,7 +163,6 @@ def rebuild_contact_list(
     num_planes = plane_point.shape[0]
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
-    touches_mesh = bool(False)
     for k in range(wp.min(contact_count[i], max_contacts)):
         e = contact[k * n + i]
         if entry_active(e):
@@ -132,8 +170,6 @@ def rebuild_contact_list(
                 contact[kept * n + i] = e
                 history[kept * n + i] = history[k * n + i]
             kept += 1
-            if entry_partner(e) >= n + num_planes:
-                touches_mesh = True
     count = kept
     inv_cell = 1.0 / cell
     home = cell_coordinates(x_i, inv_cell)
@@ -183,16 +219,9 @@ def rebuild_contact_list(
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
                     if not already_listed(contact, i, n, kept, n + w):
                         count = append_entry(contact, i, n, count, max_contacts, n + w)
-        near = bool(touches_mesh)
-        for m in range(mesh_world.shape[0]):
-            if boundary_in_world(mesh_world[m], world_i):
-                x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
-                if near_mesh_box(x_local, mesh_lower[m], mesh_upper[m], reach_boundary):
-                    near = True
-        if near:
-            c = wp.atomic_add(mesh_candidate_count, 0, 1)
-            if c < mesh_candidates.shape[0]:  # beyond: the true count tells the caller to grow
-                mesh_candidates[c] = i
+        if near_a_tool(x_i, world_i, r_i + MESH_SKIN_FACTOR * skin, mesh_world, mesh_lower, mesh_upper,
+                       mesh_transform):
+            add_mesh_candidate(i, mesh_candidates, mesh_candidate_count)
     contact_count[i] = count
     if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
         wp.atomic_max(most_contacts, 0, count)
@@ -217,16 +246,17 @@ def list_mesh_contacts(
     contact: wp.array(dtype=wp.int32),
     most_contacts: wp.array(dtype=wp.int32),
 ):
-    """The second pass of a rebuild (one thread per entry of ``mesh_candidates``; the first
-    ``mesh_candidate_count[0]`` work): append every mesh whose surface is within the skin of a
-    candidate particle and that its list does not hold yet."""
+    """The second pass of a rebuild or a mesh relist (one thread per entry of
+    ``mesh_candidates``; the first ``mesh_candidate_count[0]`` work): append every mesh whose
+    surface is within ``MESH_SKIN_FACTOR`` skins of a candidate particle and that its list does
+    not hold yet."""
     t = wp.tid()
     if t >= mesh_candidate_count[0]:
         return
     i = mesh_candidates[t]
     n = particle_q.shape[0]
     x_i = particle_q[i]
-    reach = particle_radius[i] + skin
+    reach = particle_radius[i] + MESH_SKIN_FACTOR * skin
     count = contact_count[i]
     listed = wp.min(count, max_contacts)
     for m in range(mesh_id.shape[0]):
@@ -241,3 +271,27 @@ def list_mesh_contacts(
     contact_count[i] = count
     if count > most_contacts[0]:
         wp.atomic_max(most_contacts, 0, count)
+
+
+@wp.kernel
+def mark_mesh_candidates(
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_radius: wp.array(dtype=float),
+    particle_inv_mass: wp.array(dtype=float),
+    particle_world: wp.array(dtype=wp.int32),
+    skin: float,
+    mesh_world: wp.array(dtype=wp.int32),
+    mesh_lower: wp.array(dtype=wp.vec3),
+    mesh_upper: wp.array(dtype=wp.vec3),
+    mesh_transform: wp.array(dtype=wp.transform),
+    mesh_candidates: wp.array(dtype=wp.int32),
+    mesh_candidate_count: wp.array(dtype=wp.int32),
+):
+    """The first pass of a mesh relist: every free particle within ``MESH_SKIN_FACTOR`` skins of
+    a mesh's bounding box becomes a candidate (the same test as :func:`rebuild_contact_list`'s;
+    its list is not read)."""
+    i = wp.tid()
+    if particle_inv_mass[i] > 0.0:
+        if near_a_tool(particle_q[i], particle_world[i], particle_radius[i] + MESH_SKIN_FACTOR * skin, mesh_world,
+                       mesh_lower, mesh_upper, mesh_transform):
+            add_mesh_candidate(i, mesh_candidates, mesh_candidate_count)

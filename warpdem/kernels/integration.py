@@ -67,17 +67,20 @@ def finish_list_rebuild(
     mesh_candidate_count: wp.array(dtype=wp.int32),
     mesh_candidate_capacity: int,
     need_rebuild: wp.array(dtype=wp.int32),
+    need_mesh_relist: wp.array(dtype=wp.int32),
     running: wp.array(dtype=wp.int32),
-    rebuild_count: wp.array(dtype=wp.int32),
+    update_count: wp.array(dtype=wp.int32),
 ):
-    """After a rebuild: if the slots or the mesh-candidate list overflowed, stop the run (the
-    host grows them and rebuilds; no step runs with a truncated list), else clear the request
-    and count the rebuild."""
+    """After a rebuild or a mesh relist: if the slots or the mesh-candidate list overflowed,
+    stop the run and ask for a full rebuild (the host grows the storage; no step runs with a
+    truncated list), else clear the request (a rebuild relists the meshes too) and count it."""
     if most_contacts[0] > max_contacts or mesh_candidate_count[0] > mesh_candidate_capacity:
         running[0] = 0
+        need_rebuild[0] = 1
     else:
         need_rebuild[0] = 0
-        rebuild_count[0] = rebuild_count[0] + 1
+        need_mesh_relist[0] = 0
+        update_count[0] = update_count[0] + 1
 
 
 @wp.kernel
@@ -189,17 +192,17 @@ def move_tools(
     segment_angular_velocity: wp.array(dtype=wp.vec3d),
     reference_transform: wp.array(dtype=wp.transform),
     mesh_radius: wp.array(dtype=float),
-    rebuild_distance: float,
+    relist_distance: float,
     transform: wp.array(dtype=wp.transform),
     linear_velocity: wp.array(dtype=wp.vec3),
     angular_velocity: wp.array(dtype=wp.vec3),
-    need_rebuild: wp.array(dtype=wp.int32),
+    need_mesh_relist: wp.array(dtype=wp.int32),
 ):
     """The meshes' pose and velocity at the start of a step (as :func:`boundary_kinematics`),
-    and a list rebuild asked for once any point of a mesh may have moved ``rebuild_distance``
-    (half the skin) since the last build: |dp| + 2 sin(theta/2) r_max bounds the displacement
-    of every point within r_max of the mesh origin after a translation dp and a rotation by
-    theta."""
+    and a mesh relist asked for once any point of a mesh may have moved ``relist_distance``
+    (half the skin) since the meshes were last listed: |dp| + 2 sin(theta/2) r_max bounds the
+    displacement of every point within r_max of the mesh origin after a translation dp and a
+    rotation by theta."""
     m = wp.tid()
     motion = rigid_motion(m, clock[0], initial_position, initial_rotation, segment_offset, segment_count,
                           segment_start, segment_linear_velocity, segment_angular_velocity)
@@ -211,15 +214,22 @@ def move_tools(
     c = wp.abs(wp.dot(wp.transform_get_rotation(X), wp.transform_get_rotation(R)))
     chord = 2.0 * wp.sqrt(wp.max(1.0 - c * c, 0.0))
     moved = wp.length(wp.transform_get_translation(X) - wp.transform_get_translation(R)) + chord * mesh_radius[m]
-    if moved > rebuild_distance:
-        need_rebuild[0] = 1
+    if moved > relist_distance:
+        need_mesh_relist[0] = 1
 
 
 @wp.kernel
-def rebuild_wanted(need_rebuild: wp.array(dtype=wp.int32), running: wp.array(dtype=wp.int32),
-                   do_rebuild: wp.array(dtype=wp.int32)):
-    """The condition of the graph's rebuild node: a rebuild is asked for and the run goes on."""
+def list_updates_wanted(
+    need_rebuild: wp.array(dtype=wp.int32),
+    need_mesh_relist: wp.array(dtype=wp.int32),
+    running: wp.array(dtype=wp.int32),
+    do_rebuild: wp.array(dtype=wp.int32),
+    do_mesh_relist: wp.array(dtype=wp.int32),
+):
+    """The conditions of the graph's list-update nodes while the run goes on: a full rebuild if
+    one is asked for, else a mesh relist if one is."""
     do_rebuild[0] = need_rebuild[0] * running[0]
+    do_mesh_relist[0] = need_mesh_relist[0] * running[0] * (1 - need_rebuild[0])
 
 
 @wp.kernel
