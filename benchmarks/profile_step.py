@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--warmup", type=int, default=150, help="untimed steps first (the tool enters after 100)")
     ap.add_argument("--skin", type=float, default=None)
+    ap.add_argument("--full-rebuilds", action="store_true", help="rebuild every list each time (Solver(local_rebuild=False))")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -97,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
     model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=0.01)
     state = model.state()
-    plain = wd.Solver(model, skin=args.skin, use_graph=False)
+    options = {"local_rebuild": False} if args.full_rebuilds else {}
+    plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
     dt = 0.3 * model.rayleigh_time_step
     plain.advance(state, dt, args.warmup)
     wp.synchronize_device(device)
@@ -105,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     kernels_ms: dict = {}
     r0 = plain.rebuild_count
     m0 = getattr(plain, "mesh_relist_count", 0)  # engines before the mesh relist have none
+    f0 = getattr(plain, "full_rebuild_count", r0)  # engines before local rebuilds: all are full
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
     t0 = time.perf_counter()
@@ -113,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     plain_wall = time.perf_counter() - t0
     rebuilds = plain.rebuild_count - r0
     relists = getattr(plain, "mesh_relist_count", 0) - m0
+    full = getattr(plain, "full_rebuild_count", plain.rebuild_count) - f0
     if device.is_cuda:
         totals: dict = defaultdict(lambda: [0, 0.0])
         for r in wp.timing_end():
@@ -122,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                       for name, (c, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
     stats = list_statistics(model, state)
 
-    graphs = wd.Solver(model, skin=args.skin)
+    graphs = wd.Solver(model, skin=args.skin, **options)
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -142,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": args.steps,
         "tool": tool,
         "rebuilds_in_profiled_steps": rebuilds,
+        "full_rebuilds_in_profiled_steps": full,
         "mesh_relists_in_profiled_steps": relists,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,
@@ -153,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         "kernel_properties": kernel_properties(solver_kernels(graphs), device) if device.is_cuda else {},
     }
     log(f"N={n}: {doc['particle_steps_per_s']:.3g} particle-steps/s, {doc['graph_ms_per_step']:.3f} ms/step "
-        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds and {relists} mesh relists in {args.steps} steps, list {stats}")
+        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds ({full} full) and {relists} mesh relists in {args.steps} steps, list {stats}")
     emit(doc, args.out)
     return 0
 

@@ -155,3 +155,53 @@ def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
     expected = set(zip(*np.nonzero(within)))
     got = {(a, p) for a, p in pairs if p < n}
     assert not {pq for pq in expected ^ got if not margin[pq]}
+
+
+def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch():
+    """A tool driven through a bed, rebuilding only the movers' lists: at every check, each pair
+    closer than R_i + R_j + skin - d_i - d_j (d: how far each has moved from its own reference)
+    is in both lists -- the bound that keeps every touching pair listed -- nobody is listed
+    twice, and the partner of every contact lists it too."""
+    from test_advance import _bed_builder
+
+    model = _bed_builder(tool_speed=1.0)[0].finalize("cpu")
+    state, solver = model.state(), wd.Solver(model)
+    dt = 0.3 * model.rayleigh_time_step
+    n = model.particle_count
+    radii = model.particle_radius.numpy().astype(float)
+    s = solver.skin
+    for _ in range(16):
+        solver.advance(state, dt, 20)
+        q = state.particle_q.numpy().astype(float)
+        d = np.linalg.norm(q - state.reference_q.numpy(), axis=1)
+        i, partner, active, _history = state.contact_list()
+        pairs = [(a, p) for a, p in zip(i.tolist(), partner.tolist()) if p < n]
+        assert len(set(pairs)) == len(pairs)
+        listed = set(pairs)
+        dist = np.linalg.norm(q[:, None] - q[None, :], axis=-1)
+        bound = radii[:, None] + radii[None, :] + s - d[:, None] - d[None, :]
+        must = (dist < bound - 1e-7) & ~np.eye(n, dtype=bool)
+        assert not {pq for pq in zip(*np.nonzero(must)) if pq not in listed}
+        touching = {(a, p) for a, p, on in zip(i.tolist(), partner.tolist(), active.tolist()) if on and p < n}
+        assert touching and {(p, a) for a, p in touching} <= listed
+    # local rebuilds, and full ones where lingering partners overflowed the slots
+    assert solver.rebuild_count > 2 * solver.full_rebuild_count > 0
+
+
+def test_local_and_full_rebuilds_give_the_same_run():
+    """Rebuilding the movers only or every list changes which non-touching partners are listed
+    and in what order, so the forces are summed in another order: the runs agree to rounding."""
+    from test_advance import _bed_builder
+
+    runs = []
+    for local in (True, False):
+        model = _bed_builder(tool_speed=1.0)[0].finalize("cpu")
+        state, solver = model.state(), wd.Solver(model, local_rebuild=local)
+        dt = 0.3 * model.rayleigh_time_step
+        solver.advance(state, dt, 150)
+        runs.append((state.particle_q.numpy().copy(), state.mesh_force(model).copy(), solver.full_rebuild_count,
+                     solver.rebuild_count))
+    (q_local, f_local, full_local, all_local), (q_full, f_full, full_full, all_full) = runs
+    assert full_local == 1 and full_full == all_full > 3
+    print(np.abs(q_local - q_full).max(), f_local, f_full, all_local, all_full)
+    np.testing.assert_allclose(q_local, q_full, atol=1e-7)

@@ -116,10 +116,11 @@ class State:
     (``contact_count``, ``contact``, ``contact_history``; ``max_contacts`` slots per particle,
     slot-major: slot k of particle i at ``k * n + i``; entries as
     :mod:`warpdem.kernels.broadphase` describes) holding particle and boundary partners alike,
-    ``reference_q``, the positions at the last list build, ``mesh_reference_transform``, the tool
+    ``reference_q``, each particle's position when its list was last built, ``mesh_reference_transform``, the tool
     poses at the last build or mesh relist, ``mesh_candidates`` (the first
     ``mesh_candidate_count[0]`` entries: the particles that listing found near a tool mesh),
-    ``need_rebuild`` (device flag, 1 until the list is built) and ``need_mesh_relist`` (device
+    ``need_rebuild`` (device flag: 1 rebuild the lists of the particles that moved, 2 rebuild
+    every list, as until the list is first built) and ``need_mesh_relist`` (device
     flag: a tool has moved half the skin since its last listing). Bonds:
     per-particle slots (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots,
     slot-major; empty until :meth:`Solver.form_bonds`) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
@@ -146,7 +147,7 @@ class State:
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self.contact = wp.zeros(n * max_contacts, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
-        self.need_rebuild = wp.ones(1, dtype=wp.int32, device=dev)
+        self.need_rebuild = wp.full(1, 2, dtype=wp.int32, device=dev)  # REBUILD_ALL
         self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
         # the solver grows the list when a build finds more

@@ -18,7 +18,15 @@ from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
 from .grid import CellGrid, table_dims
-from .kernels.broadphase import list_mesh_contacts, mark_mesh_candidates, rebuild_contact_list
+from .kernels.broadphase import (
+    REBUILD_ALL,
+    MOVER_FRACTION,
+    REBUILD_MOVERS,
+    list_mesh_contacts,
+    mark_mesh_candidates,
+    finish_local_rebuild,
+    rebuild_contact_list,
+)
 from .kernels.contact import REACTION_BUCKETS, contact_kernel, mesh_contact_kernel, sum_boundary_reactions
 from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
@@ -68,13 +76,17 @@ class Solver:
             twice, no atomics: the GPU algorithm); False evaluates each pair once and writes
             both particles, which only a single-threaded CPU launch may do. Default: gather on
             GPUs, once on the CPU. The two agree to rounding.
+        local_rebuild: rebuild only the lists of the particles that have moved half the skin
+            (and write them into their resting partners' lists), see
+            :mod:`warpdem.kernels.broadphase`; False rebuilds every list each time. Default on:
+            a tool pass moves few of a bed's particles. Both keep every touching pair listed.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
             (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
 
     PHASES = ("broadphase", "contact", "integration")
     # attributes that configure this solver on its device: not part of a checkpoint
-    CONFIGURATION = ("profile", "use_graph", "_pairs_once")
+    CONFIGURATION = ("profile", "use_graph", "_pairs_once", "local_rebuild")
     GRAPH_STEPS = 16  # steps per captured graph (remainders replay a one-step graph)
 
     def __init__(
@@ -84,6 +96,7 @@ class Solver:
         max_rayleigh_fraction: float = 0.4,
         use_graph: bool | None = None,
         gather_pairs: bool | None = None,
+        local_rebuild: bool = True,
         profile: bool = False,
     ) -> None:
         self.model = model
@@ -102,22 +115,25 @@ class Solver:
             self.skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.profile = profile
+        self.local_rebuild = bool(local_rebuild)
         self.timings = {k: 0.0 for k in self.PHASES}
         n = model.particle_count
         if use_graph is None:
             use_graph = dev.is_cuda and wp.is_conditional_graph_supported()
         self.use_graph = bool(use_graph) and dev.is_cuda
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
-        self.grid_cell = 2.0 * model.max_radius + self.skin
+        # a mover lists a resting partner up to half a skin farther (broadphase)
+        self.grid_cell = 2.0 * model.max_radius + (1.0 + 0.5 * MOVER_FRACTION) * self.skin
         self.grid = CellGrid(n, table_dims(model.initial_particle_q, self.grid_cell, n), dev)
+        self._row_extended = wp.zeros(n, dtype=wp.uint8, device=dev)  # lists movers appended to
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
         self._do_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
         self._most_contacts = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._mesh_relists = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)  # all, full
+        self._mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
         nb = max(model.boundary_count, 1)
@@ -138,6 +154,11 @@ class Solver:
     def rebuild_count(self) -> int:
         """Contact-list rebuilds so far (reads the device counter)."""
         return self._flag(self._rebuilds)
+
+    @property
+    def full_rebuild_count(self) -> int:
+        """Rebuilds of every particle's list so far (the first, after overflows, on request)."""
+        return int(self._rebuilds.numpy()[1])
 
     @property
     def mesh_relist_count(self) -> int:
@@ -166,69 +187,69 @@ class Solver:
         return t1
 
     def _rebuild_launches(self, state: State) -> None:
-        """Rebuild the list in place on the device (capturable): existing contacts keep their
-        history; on overflow (slots or mesh candidates) the run is stopped for the host to grow
-        the storage (:meth:`_grow_list`)."""
+        """Rebuild the list in place on the device (capturable), of the movers or of every
+        particle as ``state.need_rebuild`` asks: existing contacts keep their history; on
+        overflow (slots or mesh candidates) the run is stopped for the host to grow the storage
+        (:meth:`_grow_list`)."""
         model = self.model
         t0 = _time.perf_counter()
         grid = self.grid
         grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
         self._most_contacts.zero_()
-        state.mesh_candidate_count.zero_()
+        move_limit_sq = (0.5 * MOVER_FRACTION * self.skin) ** 2
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
             inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dims,
-                    self.grid_cell,
-                    state.particle_q, model.particle_radius, model.particle_inv_mass,
-                    model.particle_body, model.particle_world, model.max_radius, self.skin,
-                    model.plane_point, model.plane_normal, model.plane_world,
-                    model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform,
+                    self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
+                    model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
+                    state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
                     state.max_contacts],
             outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts,
-                     state.mesh_candidates, state.mesh_candidate_count],
+                     self._row_extended],
         )
+        wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
+                  inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.max_contacts, state.contact_count],
+                  outputs=[state.reference_q, state.contact, self._row_extended])
         self._list_mesh_launches(state)
-        wp.launch(finish_list_rebuild, dim=1, device=model.device,
-                  inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
-                          state.mesh_candidates.size],
-                  outputs=[state.need_rebuild, state.need_mesh_relist, self._running, self._rebuilds])
-        wp.copy(state.reference_q, state.particle_q)
-        wp.copy(state.mesh_reference_transform, state.mesh_transform)
+        self._finish_launch(state, self._rebuilds)
         self._tick("broadphase", t0)
 
-    def _list_mesh_launches(self, state: State) -> None:
-        """The BVH pass of a rebuild or relist over the mesh candidates marked before it."""
-        model = self.model
-        if model.mesh_count:
-            wp.launch(
-                list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
-                inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
-                        model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
-                        model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
-                outputs=[state.contact_count, state.contact, self._most_contacts],
-            )
+    def _finish_launch(self, state: State, counter: wp.array) -> None:
+        wp.launch(finish_list_rebuild, dim=1, device=self.model.device,
+                  inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
+                          state.mesh_candidates.size],
+                  outputs=[state.need_rebuild, state.need_mesh_relist, self._running, counter])
+        wp.copy(state.mesh_reference_transform, state.mesh_transform)
 
-    def _mesh_relist_launches(self, state: State) -> None:
-        """Relist the tool meshes alone in place on the device (capturable), when the tools have
-        moved but no particle has: the candidates near each tool are marked again and meshes
-        newly within reach appended; particle and plane entries, and existing mesh entries with
-        their history, stay. On overflow the run stops and a full rebuild is asked for."""
+    def _list_mesh_launches(self, state: State) -> None:
+        """List the tool meshes: mark the particles near each tool (the candidates), then the
+        BVH pass over them appends the meshes within reach."""
         model = self.model
-        t0 = _time.perf_counter()
-        self._most_contacts.zero_()
         state.mesh_candidate_count.zero_()
+        if not model.mesh_count:
+            return
         wp.launch(
             mark_mesh_candidates, dim=model.particle_count, device=model.device,
             inputs=[state.particle_q, model.particle_radius, model.particle_inv_mass, model.particle_world, self.skin,
                     model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform],
             outputs=[state.mesh_candidates, state.mesh_candidate_count],
         )
+        wp.launch(
+            list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
+            inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
+                    model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
+                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
+            outputs=[state.contact_count, state.contact, self._most_contacts],
+        )
+
+    def _mesh_relist_launches(self, state: State) -> None:
+        """Relist the tool meshes alone in place on the device (capturable), when the tools have
+        moved but no particle has: particle and plane entries, and existing mesh entries with
+        their history, stay. On overflow the run stops and a full rebuild is asked for."""
+        t0 = _time.perf_counter()
+        self._most_contacts.zero_()
         self._list_mesh_launches(state)
-        wp.launch(finish_list_rebuild, dim=1, device=model.device,
-                  inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
-                          state.mesh_candidates.size],
-                  outputs=[state.need_rebuild, state.need_mesh_relist, self._running, self._mesh_relists])
-        wp.copy(state.mesh_reference_transform, state.mesh_transform)
+        self._finish_launch(state, self._mesh_relists)
         self._tick("broadphase", t0)
 
     def _grow_list(self, state: State) -> bool:
@@ -257,7 +278,7 @@ class Solver:
         """Rebuild the contact list now (growing its storage as needed), carrying every existing
         contact's history over."""
         self._set_mesh_pose(state)
-        state.need_rebuild.fill_(1)
+        state.need_rebuild.fill_(REBUILD_ALL)
         while True:
             self._running.fill_(1)
             self._rebuild_launches(state)
@@ -363,10 +384,11 @@ class Solver:
             )
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
+        request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
         wp.launch(
             integrate_particles, dim=n, device=dev,
             inputs=[model.particle_body, model.particle_inv_mass, model.particle_inv_inertia, model.gravity, dt,
-                    state.particle_f, state.particle_torque, state.reference_q, limit_sq],
+                    state.particle_f, state.particle_torque, state.reference_q, limit_sq, request],
             outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild, self._first_bad],
         )
         if model.body_count:
@@ -381,7 +403,7 @@ class Solver:
                                state.body_omega])
             wp.launch(body_kernels.place_components, dim=n, device=dev,
                       inputs=[model.particle_body, model.particle_offset, state.body_q, state.body_rot,
-                              state.body_qd, state.body_omega, state.reference_q, limit_sq],
+                              state.body_qd, state.body_omega, state.reference_q, limit_sq, request],
                       outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild,
                                self._first_bad])
         wp.launch(advance_clock, dim=1, device=dev,

@@ -89,6 +89,7 @@ def place_components(
     body_omega: wp.array(dtype=wp.vec3),
     reference_q: wp.array(dtype=wp.vec3),
     rebuild_distance_sq: float,
+    rebuild_request: int,
     particle_q: wp.array(dtype=wp.vec3),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
@@ -108,4 +109,4 @@ def place_components(
     particle_q[i] = x
     particle_qd[i] = v
     particle_omega[i] = w
-    monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, need_rebuild, first_non_finite)
+    monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, rebuild_request, need_rebuild, first_non_finite)

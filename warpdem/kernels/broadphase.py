@@ -13,10 +13,22 @@ and kept out of the kernel every particle runs it stays cheap. The force kernels
 split (:mod:`warpdem.kernels.contact`).
 
 A partner is listed when its gap is below the skin. The list is rebuilt in place when some
-particle has moved more than half the skin since the last build (see
+particle has moved more than half the skin since its list was built (see
 :mod:`warpdem.kernels.integration`), so no contact can start unlisted. Existing contacts keep
 their slot contents and history across a rebuild: they are compacted to the front and newly
 found partners appended behind them.
+
+A rebuild is local: only the movers rebuild their lists -- the particles that have moved
+``MOVER_FRACTION`` of half the skin since their lists were built (mostly those a tool pushes;
+taking those about to trigger along spaces the rebuilds) -- and take their present position as
+their reference; the others keep theirs. A mover lists a resting partner j within
+R_i + R_j + skin + d_j, d_j being how far j has moved from its own reference, and writes itself
+into j's list if j lacks it, so that both lists of a pair always agree. Whatever the two
+references' ages, a pair then stays listed in both lists while its distance is below
+R_i + R_j + skin - d_i - d_j, and d_i, d_j < skin/2 keep every touching pair in it. A partner a
+mover drops may linger, not touching, in the resting particle's list until that one rebuilds. A
+full rebuild (every particle a mover) is done first, after a local one overflows, and on
+request.
 
 A tool that has moved half the skin while no particle has needs only its own entries renewed:
 the mesh relist (:func:`mark_mesh_candidates`, then :func:`list_mesh_contacts`) re-marks the
@@ -33,6 +45,28 @@ from .grid import bucket, cell_coordinates
 
 # mesh entries are listed within this many skins (see the module docstring)
 MESH_SKIN_FACTOR = wp.constant(1.5)
+# values of the rebuild request (State.need_rebuild)
+REBUILD_MOVERS = wp.constant(1)
+REBUILD_ALL = wp.constant(2)
+# a local rebuild takes as movers the particles that have moved this fraction of half the skin
+# (measured on the CPU soil bin of profile_step.py, 20 k: 1 -> a rebuild every step, 0.5 -> 42
+# and 0.25 -> 37 in 200 steps, 0.1 -> 37 with more movers each)
+MOVER_FRACTION = 0.25
+
+
+@wp.func
+def has_moved(x: wp.vec3, reference: wp.vec3, move_limit_sq: float) -> bool:
+    """Whether a particle at ``x`` is farther than sqrt(move_limit_sq) (m; half the skin) from
+    the position its list was built at; a negative limit makes every particle a mover."""
+    return wp.length_sq(x - reference) > move_limit_sq
+
+
+@wp.func
+def rebuild_move_limit(need_rebuild: wp.array(dtype=wp.int32), move_limit_sq: float) -> float:
+    """The mover threshold of the rebuild asked for: half the skin squared, or -1 (everyone)."""
+    if need_rebuild[0] >= REBUILD_ALL:
+        return -1.0
+    return move_limit_sq
 
 
 @wp.func
@@ -68,6 +102,51 @@ def append_entry(contact: wp.array(dtype=wp.int32), i: int, n: int, count: int, 
     if count < max_contacts:
         contact[count * n + i] = make_entry(partner, False)
     return count + 1
+
+
+@wp.func
+def list_in_resting_row(
+    contact: wp.array(dtype=wp.int32),
+    contact_count: wp.array(dtype=wp.int32),
+    j: int,
+    i: int,
+    n: int,
+    max_contacts: int,
+    most_contacts: wp.array(dtype=wp.int32),
+    row_extended: wp.array(dtype=wp.uint8),
+):
+    """Append mover i to the list of a particle j that is not rebuilding, unless it is there,
+    and flag j's list for :func:`sort_new_partners`.
+
+    Other movers may append to j's list at the same time (hence the atomic count); none of
+    them writes i, so the scan cannot miss an entry of i that matters."""
+    if already_listed(contact, j, n, wp.min(contact_count[j], max_contacts), i):
+        return
+    c = wp.atomic_add(contact_count, j, 1)
+    if c < max_contacts:
+        contact[c * n + j] = make_entry(i, False)
+    row_extended[j] = wp.uint8(1)
+    if c + 1 > most_contacts[0]:
+        wp.atomic_max(most_contacts, 0, c + 1)
+
+
+@wp.func
+def sort_new_partners(contact: wp.array(dtype=wp.int32), j: int, n: int, count: int):
+    """Order the entries of j's list that are not in contact by partner, in the slots they hold.
+
+    Movers append to a resting list in whatever order their threads run; ordered, the list (and
+    so the order in which the force kernel sums j's forces) is the same on every run. Entries
+    not in contact have no history, so they may change slots; contacts keep theirs."""
+    for a in range(count):
+        e_a = contact[a * n + j]
+        if entry_active(e_a):
+            continue
+        for b in range(a + 1, count):
+            e_b = contact[b * n + j]
+            if not entry_active(e_b) and e_b < e_a:
+                contact[b * n + j] = e_a
+                e_a = e_b
+        contact[a * n + j] = e_a
 
 
 @wp.func
@@ -122,41 +201,45 @@ def rebuild_contact_list(
     grid_dims: wp.vec3i,
     cell: float,
     particle_q: wp.array(dtype=wp.vec3),
+    reference_q: wp.array(dtype=wp.vec3),
     particle_radius: wp.array(dtype=float),
     particle_inv_mass: wp.array(dtype=float),
     particle_body: wp.array(dtype=wp.int32),
     particle_world: wp.array(dtype=wp.int32),
     max_radius: float,
     skin: float,
+    need_rebuild: wp.array(dtype=wp.int32),
+    move_limit_sq: float,
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
-    mesh_world: wp.array(dtype=wp.int32),
-    mesh_lower: wp.array(dtype=wp.vec3),
-    mesh_upper: wp.array(dtype=wp.vec3),
-    mesh_transform: wp.array(dtype=wp.transform),
     max_contacts: int,
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
     most_contacts: wp.array(dtype=wp.int32),
-    mesh_candidates: wp.array(dtype=wp.int32),
-    mesh_candidate_count: wp.array(dtype=wp.int32),
+    row_extended: wp.array(dtype=wp.uint8),
 ):
-    """Rebuild particle i's list: keep its existing contacts, append every particle and plane
-    within the skin (never two components of one body, never another world); mark i as a mesh
-    candidate (for :func:`list_mesh_contacts`) if it lies within ``MESH_SKIN_FACTOR`` skins of
-    a mesh's bounding box (:func:`near_a_tool`).
+    """Rebuild the list of particle i if it is a mover (see the module docstring): keep its
+    existing contacts, append every particle and plane within the skin (never two components of
+    one body, never another world), and write i into the list of each resting partner that
+    lacks it. Tool meshes follow in :func:`mark_mesh_candidates` and :func:`list_mesh_contacts`.
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
-    ``skin``) are those of
-    :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true count even above
-    ``max_contacts``; the largest count is kept in ``most_contacts[0]`` so the caller can detect
-    overflow and grow."""
+    1.5 ``skin``) are those of :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true
+    count even above ``max_contacts``; the largest count is kept in ``most_contacts[0]`` so the
+    caller can detect overflow and grow."""
     i = sorted_particles[wp.tid()]
     n = particle_q.shape[0]
     x_i = particle_q[i]
+    limit = rebuild_move_limit(need_rebuild, move_limit_sq)
+    if not has_moved(x_i, reference_q[i], limit):
+        return
+    local = limit >= 0.0
+    margin = float(0.0)  # how far a resting partner may have moved from its reference
+    if local:
+        margin = wp.sqrt(limit)
     r_i = particle_radius[i]
     body_i = particle_body[i]
     world_i = particle_world[i]
@@ -175,7 +258,7 @@ def rebuild_contact_list(
     home = cell_coordinates(x_i, inv_cell)
     # every partner lies within reach of x_i (padded against rounding at cell faces); of the 3x3
     # columns of cells around home, visit only the cells that sphere touches
-    reach = (r_i + max_radius + skin) * 1.0001
+    reach = (r_i + max_radius + skin + margin) * 1.0001
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             cx = home[0] + dx
@@ -205,12 +288,21 @@ def rebuild_contact_list(
                 for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
                     sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
                     cutoff = r_i + sphere[3] + skin
-                    d = x_i - wp.vec3(sphere[0], sphere[1], sphere[2])
-                    if wp.length_sq(d) < cutoff * cutoff:
+                    x_j = wp.vec3(sphere[0], sphere[1], sphere[2])
+                    dist_sq = wp.length_sq(x_i - x_j)
+                    if dist_sq < (cutoff + margin) * (cutoff + margin):
                         j = sorted_particles[s]
                         if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
-                            if not already_listed(contact, i, n, kept, j):
+                            resting = False
+                            if local:
+                                resting = not has_moved(x_j, reference_q[j], limit)
+                                if resting:
+                                    cutoff = cutoff + wp.length(x_j - reference_q[j])
+                            if dist_sq < cutoff * cutoff and not already_listed(contact, i, n, kept, j):
                                 count = append_entry(contact, i, n, count, max_contacts, j)
+                                if resting:
+                                    list_in_resting_row(contact, contact_count, j, i, n, max_contacts, most_contacts,
+                                                        row_extended)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
         reach_boundary = r_i + skin
@@ -219,9 +311,6 @@ def rebuild_contact_list(
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
                     if not already_listed(contact, i, n, kept, n + w):
                         count = append_entry(contact, i, n, count, max_contacts, n + w)
-        if near_a_tool(x_i, world_i, r_i + MESH_SKIN_FACTOR * skin, mesh_world, mesh_lower, mesh_upper,
-                       mesh_transform):
-            add_mesh_candidate(i, mesh_candidates, mesh_candidate_count)
     contact_count[i] = count
     if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
         wp.atomic_max(most_contacts, 0, count)
@@ -287,11 +376,33 @@ def mark_mesh_candidates(
     mesh_candidates: wp.array(dtype=wp.int32),
     mesh_candidate_count: wp.array(dtype=wp.int32),
 ):
-    """The first pass of a mesh relist: every free particle within ``MESH_SKIN_FACTOR`` skins of
-    a mesh's bounding box becomes a candidate (the same test as :func:`rebuild_contact_list`'s;
-    its list is not read)."""
+    """The first pass of listing the tool meshes (after a rebuild, or alone when only a tool has
+    moved): every free particle within ``MESH_SKIN_FACTOR`` skins of a mesh's bounding box
+    becomes a candidate (:func:`near_a_tool`); its list is not read."""
     i = wp.tid()
     if particle_inv_mass[i] > 0.0:
         if near_a_tool(particle_q[i], particle_world[i], particle_radius[i] + MESH_SKIN_FACTOR * skin, mesh_world,
                        mesh_lower, mesh_upper, mesh_transform):
             add_mesh_candidate(i, mesh_candidates, mesh_candidate_count)
+
+
+@wp.kernel
+def finish_local_rebuild(
+    particle_q: wp.array(dtype=wp.vec3),
+    need_rebuild: wp.array(dtype=wp.int32),
+    move_limit_sq: float,
+    max_contacts: int,
+    contact_count: wp.array(dtype=wp.int32),
+    reference_q: wp.array(dtype=wp.vec3),
+    contact: wp.array(dtype=wp.int32),
+    row_extended: wp.array(dtype=wp.uint8),
+):
+    """After :func:`rebuild_contact_list`: each mover's present position becomes its reference;
+    each resting list that movers appended to is put in order (:func:`sort_new_partners`)."""
+    i = wp.tid()
+    x = particle_q[i]
+    if has_moved(x, reference_q[i], rebuild_move_limit(need_rebuild, move_limit_sq)):
+        reference_q[i] = x
+    elif row_extended[i] != wp.uint8(0):
+        row_extended[i] = wp.uint8(0)
+        sort_new_partners(contact, i, particle_q.shape[0], wp.min(contact_count[i], max_contacts))

@@ -1,6 +1,8 @@
 """Time integration, boundary kinematics, the run monitor and the device-side clock."""
 import warp as wp
 
+from .broadphase import REBUILD_ALL, has_moved
+
 
 @wp.func
 def monitor_particle(
@@ -10,16 +12,18 @@ def monitor_particle(
     w: wp.vec3,
     reference: wp.vec3,
     rebuild_distance_sq: float,
+    rebuild_request: int,
     need_rebuild: wp.array(dtype=wp.int32),
     first_non_finite: wp.array(dtype=wp.int32),
 ):
-    """Ask for a list rebuild once the particle has moved half the skin since the last build;
-    keep the lowest index of a particle whose state is not finite. Only those few threads
-    write, so the many threads of a quiet bed never contend for one address."""
+    """Ask for a list rebuild (``rebuild_request``: of the movers or of all) once the particle
+    has moved half the skin since its list was built; keep the lowest index of a particle whose
+    state is not finite. Only those few threads write, so the many threads of a quiet bed never
+    contend for one address."""
     if not (wp.isfinite(x) and wp.isfinite(v) and wp.isfinite(w)):
         wp.atomic_min(first_non_finite, 0, i)
-    elif wp.length_sq(x - reference) > rebuild_distance_sq:
-        need_rebuild[0] = 1
+    elif has_moved(x, reference, rebuild_distance_sq):
+        wp.atomic_max(need_rebuild, 0, rebuild_request)
 
 
 @wp.kernel
@@ -33,6 +37,7 @@ def integrate_particles(
     particle_torque: wp.array(dtype=wp.vec3),
     reference_q: wp.array(dtype=wp.vec3),
     rebuild_distance_sq: float,
+    rebuild_request: int,
     particle_q: wp.array(dtype=wp.vec3),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
@@ -57,7 +62,7 @@ def integrate_particles(
         particle_omega[i] = w
     x = particle_q[i] + v * dt
     particle_q[i] = x
-    monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, need_rebuild, first_non_finite)
+    monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, rebuild_request, need_rebuild, first_non_finite)
 
 
 @wp.kernel
@@ -71,16 +76,26 @@ def finish_list_rebuild(
     running: wp.array(dtype=wp.int32),
     update_count: wp.array(dtype=wp.int32),
 ):
-    """After a rebuild or a mesh relist: if the slots or the mesh-candidate list overflowed,
-    stop the run and ask for a full rebuild (the host grows the storage; no step runs with a
-    truncated list), else clear the request (a rebuild relists the meshes too) and count it."""
-    if most_contacts[0] > max_contacts or mesh_candidate_count[0] > mesh_candidate_capacity:
+    """After a rebuild or a mesh relist: on overflow stop the run, so that no step runs with a
+    truncated list, else clear the requests (a rebuild lists the meshes too) and count them
+    (``update_count[0]`` all, ``[1]`` the full rebuilds).
+
+    The host then grows what overflowed and the update is redone (the movers, already rebuilt,
+    are no longer movers). Slots that a local rebuild or a relist overflowed may hold partners
+    lingering in resting lists: a full rebuild is asked for instead, and only if that overflows
+    too do the slots grow (``most_contacts`` is cleared, so the host leaves them)."""
+    slots_full = most_contacts[0] > max_contacts
+    if slots_full or mesh_candidate_count[0] > mesh_candidate_capacity:
         running[0] = 0
-        need_rebuild[0] = 1
+        if slots_full and need_rebuild[0] < REBUILD_ALL:
+            most_contacts[0] = 0
+            need_rebuild[0] = REBUILD_ALL
     else:
+        if need_rebuild[0] >= REBUILD_ALL:
+            update_count[1] = update_count[1] + 1
+        update_count[0] = update_count[0] + 1
         need_rebuild[0] = 0
         need_mesh_relist[0] = 0
-        update_count[0] = update_count[0] + 1
 
 
 @wp.kernel
