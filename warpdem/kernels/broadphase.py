@@ -35,7 +35,7 @@ the mesh relist (:func:`mark_mesh_candidates`, then :func:`list_mesh_contacts`) 
 particles near each tool and appends the meshes newly within reach, leaving every particle and
 plane entry, and every existing mesh entry with its history, where it is. Mesh entries are
 therefore listed within ``MESH_SKIN_FACTOR`` skins: a particle may have moved up to half a skin
-between the last full build and a relist, and half a skin after it, while the tool moves half a
+between its own last build and a relist, and half a skin after it, while the tool moves half a
 skin, so 1.5 skins bound the approach of a particle and a tool between two listings.
 """
 import warp as wp
@@ -227,7 +227,7 @@ def rebuild_contact_list(
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
-    1.5 ``skin``) are those of :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true
+    ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true
     count even above ``max_contacts``; the largest count is kept in ``most_contacts[0]`` so the
     caller can detect overflow and grow."""
     i = sorted_particles[wp.tid()]
