@@ -203,5 +203,29 @@ def test_local_and_full_rebuilds_give_the_same_run():
                      solver.rebuild_count))
     (q_local, f_local, full_local, all_local), (q_full, f_full, full_full, all_full) = runs
     assert full_local == 1 and full_full == all_full > 3
-    print(np.abs(q_local - q_full).max(), f_local, f_full, all_local, all_full)
     np.testing.assert_allclose(q_local, q_full, atol=1e-7)
+
+
+def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement():
+    """Resting j has moved delta away from its reference; mover i stops just beyond the cutoff
+    of j's present position but within cutoff + delta. Should j move back, the pair would be
+    inside the cutoff with neither particle asking for a rebuild: i must list it already."""
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_material(soft_material())
+    r = 0.001
+    b.add_particles(np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]), np.array([r, r]), "soil")
+    model = b.finalize("cpu")
+    state = model.state()
+    solver = wd.Solver(model, skin=0.0005)
+    solver.rebuild_neighbor_list(state)  # both references set, nothing listed
+    assert len(state.contact_list()[0]) == 0
+    cutoff = 2 * r + solver.skin
+    delta = 0.05e-3  # below the mover threshold (a quarter of half the skin, 62.5 um)
+    q_j = np.array([-delta, 0.0, 0.0])
+    q_i = q_j + np.array([cutoff + 0.5 * delta, 0.0, 0.0])
+    state.particle_q.assign(np.array([q_j, q_i], dtype=np.float32))
+    state.need_rebuild.fill_(1)  # a local rebuild at the next step: i is a mover, j rests
+    solver.advance(state, 1e-7, 1)
+    assert solver.full_rebuild_count == 1 and solver.rebuild_count == 2
+    i, partner, _active, _history = state.contact_list()
+    assert set(zip(i.tolist(), partner.tolist())) == {(0, 1), (1, 0)}
