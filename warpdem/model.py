@@ -8,6 +8,7 @@ import numpy as np
 import warp as wp
 
 from .kernels.bonds import BondState
+from .kernels.broadphase import NO_ENTRY
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
@@ -145,7 +146,7 @@ class State:
         self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.max_contacts = max_contacts
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        self.contact = wp.zeros(n * max_contacts, dtype=wp.int32, device=dev)
+        self.contact = wp.full(n * max_contacts, NO_ENTRY, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.full(1, 2, dtype=wp.int32, device=dev)  # REBUILD_ALL
         self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)

@@ -21,6 +21,7 @@ from .grid import CellGrid, table_dims
 from .kernels.broadphase import (
     REBUILD_ALL,
     MOVER_FRACTION,
+    NO_ENTRY,
     REBUILD_MOVERS,
     list_mesh_contacts,
     mark_mesh_candidates,
@@ -262,7 +263,7 @@ class Solver:
         most = self._flag(self._most_contacts)
         if most > state.max_contacts:
             k = most + max(2, most // 10)  # small headroom: growing again later is cheap
-            contact = wp.zeros(n * k, dtype=wp.int32, device=dev)
+            contact = wp.full(n * k, NO_ENTRY, dtype=wp.int32, device=dev)
             history = wp.zeros(n * k, dtype=ContactHistory, device=dev)
             wp.copy(contact, state.contact, count=state.contact.size)
             wp.copy(history, state.contact_history, count=state.contact_history.size)

@@ -45,6 +45,9 @@ from .grid import bucket, cell_coordinates
 
 # mesh entries are listed within this many skins (see the module docstring)
 MESH_SKIN_FACTOR = wp.constant(1.5)
+# what a slot beyond a list's count holds (no partner): a stale copy of a partner there could be
+# taken for a listed one by a mover scanning a list that others are appending to
+NO_ENTRY = wp.constant(-2)  # partner -1, not in contact
 # values of the rebuild request (State.need_rebuild)
 REBUILD_MOVERS = wp.constant(1)
 REBUILD_ALL = wp.constant(2)
@@ -246,7 +249,8 @@ def rebuild_contact_list(
     num_planes = plane_point.shape[0]
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
-    for k in range(wp.min(contact_count[i], max_contacts)):
+    listed_before = wp.min(contact_count[i], max_contacts)
+    for k in range(listed_before):
         e = contact[k * n + i]
         if entry_active(e):
             if kept != k:
@@ -311,6 +315,8 @@ def rebuild_contact_list(
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
                     if not already_listed(contact, i, n, kept, n + w):
                         count = append_entry(contact, i, n, count, max_contacts, n + w)
+    for k in range(count, listed_before):
+        contact[k * n + i] = NO_ENTRY
     contact_count[i] = count
     if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
         wp.atomic_max(most_contacts, 0, count)
