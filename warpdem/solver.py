@@ -19,13 +19,13 @@ from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
 from .grid import CellGrid, table_dims
 from .kernels.broadphase import (
-    REBUILD_ALL,
     MOVER_FRACTION,
     NO_ENTRY,
+    REBUILD_ALL,
     REBUILD_MOVERS,
+    finish_local_rebuild,
     list_mesh_contacts,
     mark_mesh_candidates,
-    finish_local_rebuild,
     rebuild_contact_list,
 )
 from .kernels.contact import REACTION_BUCKETS, contact_kernel, mesh_contact_kernel, sum_boundary_reactions
@@ -77,10 +77,11 @@ class Solver:
             twice, no atomics: the GPU algorithm); False evaluates each pair once and writes
             both particles, which only a single-threaded CPU launch may do. Default: gather on
             GPUs, once on the CPU. The two agree to rounding.
-        local_rebuild: rebuild only the lists of the particles that have moved half the skin
-            (and write them into their resting partners' lists), see
-            :mod:`warpdem.kernels.broadphase`; False rebuilds every list each time. Default on:
-            a tool pass moves few of a bed's particles. Both keep every touching pair listed.
+        local_rebuild: once some particle has moved half the skin, rebuild only the lists of the
+            particles that have moved ``MOVER_FRACTION`` of that (which also write themselves
+            into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
+            rebuilds every list each time. Default on: a tool pass moves few of a bed's
+            particles. Both keep every touching pair listed.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
             (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
@@ -123,7 +124,7 @@ class Solver:
             use_graph = dev.is_cuda and wp.is_conditional_graph_supported()
         self.use_graph = bool(use_graph) and dev.is_cuda
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
-        # a mover lists a resting partner up to half a skin farther (broadphase)
+        # a mover lists a resting partner as much farther as that one may have moved (broadphase)
         self.grid_cell = 2.0 * model.max_radius + (1.0 + 0.5 * MOVER_FRACTION) * self.skin
         self.grid = CellGrid(n, table_dims(model.initial_particle_q, self.grid_cell, n), dev)
         self._row_extended = wp.zeros(n, dtype=wp.uint8, device=dev)  # lists movers appended to
@@ -133,7 +134,8 @@ class Solver:
         self._do_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
         self._most_contacts = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)  # all, full
+        # list-update counters, as finish_list_rebuild counts them: all, full rebuilds
+        self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)
         self._mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
@@ -412,8 +414,9 @@ class Solver:
         self._tick("integration", t0)
 
     def _step_launches(self, state: State, dt: float) -> None:
-        """One step: tool poses, the rebuild or mesh relist if wanted, then the physics -- each gated by the
-        device flags, so that a captured sequence of steps stops where the host must act."""
+        """One step: tool poses, the rebuild or mesh relist if wanted, then the physics -- each
+        gated by the device flags, so that a captured sequence of steps stops where the host must
+        act."""
         model = self.model
         dev = model.device
         if model.mesh_count:
@@ -422,7 +425,8 @@ class Solver:
                               0.5 * self.skin],
                       outputs=[state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity,
                                state.need_mesh_relist])
-        wp.launch(list_updates_wanted, dim=1, device=dev, inputs=[state.need_rebuild, state.need_mesh_relist, self._running],
+        wp.launch(list_updates_wanted, dim=1, device=dev,
+                  inputs=[state.need_rebuild, state.need_mesh_relist, self._running],
                   outputs=[self._do_rebuild, self._do_mesh_relist])
         wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))
         if model.mesh_count:
