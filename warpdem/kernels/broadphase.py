@@ -59,14 +59,15 @@ MOVER_FRACTION = 0.25
 
 @wp.func
 def has_moved(x: wp.vec3, reference: wp.vec3, move_limit_sq: float) -> bool:
-    """Whether a particle at ``x`` is farther than sqrt(move_limit_sq) (m; half the skin) from
-    the position its list was built at; a negative limit makes every particle a mover."""
+    """Whether a particle at ``x`` is farther than sqrt(move_limit_sq) (m) from the position its
+    list was built at; a negative limit makes every particle a mover."""
     return wp.length_sq(x - reference) > move_limit_sq
 
 
 @wp.func
 def rebuild_move_limit(need_rebuild: wp.array(dtype=wp.int32), move_limit_sq: float) -> float:
-    """The mover threshold of the rebuild asked for: half the skin squared, or -1 (everyone)."""
+    """The mover threshold (m^2) of the rebuild asked for: ``move_limit_sq`` for a local
+    rebuild, -1 (everyone) for a full one."""
     if need_rebuild[0] >= REBUILD_ALL:
         return -1.0
     return move_limit_sq
@@ -186,13 +187,6 @@ def near_a_tool(
             if near_mesh_box(x_local, mesh_lower[m], mesh_upper[m], reach):
                 return True
     return False
-
-
-@wp.func
-def add_mesh_candidate(i: int, mesh_candidates: wp.array(dtype=wp.int32), mesh_candidate_count: wp.array(dtype=wp.int32)):
-    c = wp.atomic_add(mesh_candidate_count, 0, 1)
-    if c < mesh_candidates.shape[0]:  # beyond: the true count tells the caller to grow
-        mesh_candidates[c] = i
 
 
 @wp.kernel
@@ -389,7 +383,9 @@ def mark_mesh_candidates(
     if particle_inv_mass[i] > 0.0:
         if near_a_tool(particle_q[i], particle_world[i], particle_radius[i] + MESH_SKIN_FACTOR * skin, mesh_world,
                        mesh_lower, mesh_upper, mesh_transform):
-            add_mesh_candidate(i, mesh_candidates, mesh_candidate_count)
+            c = wp.atomic_add(mesh_candidate_count, 0, 1)
+            if c < mesh_candidates.shape[0]:  # beyond: the true count tells the caller to grow
+                mesh_candidates[c] = i
 
 
 @wp.kernel
