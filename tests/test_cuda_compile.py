@@ -1,0 +1,26 @@
+"""Every kernel of the engine compiles for an H100 (sm_90) with NVRTC, which Warp's wheel
+carries even where no GPU or driver is present: code that only the CUDA backend builds (tile
+reductions, the pair kernel's register cap, uint8 flags, the sparse-block launches) is thus
+compiled in CI too. Whether it runs correctly is for the GPU-marked tests."""
+import pytest
+import warp as wp
+
+from warpdem.kernels import bodies, bonds, broadphase, contact, grid, integration
+from warpdem.kernels.contact_laws import LAW_HERTZ_MINDLIN, LAW_HYSTERETIC_SPRING, LAW_JKR
+
+
+def _nvrtc_archs() -> set:
+    wp.init()
+    from warp._src import context  # no public query of NVRTC's architectures in Warp 1.19
+
+    return set(getattr(context.runtime, "nvrtc_supported_archs", None) or ())
+
+
+@pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
+def test_every_kernel_module_compiles_for_sm90(tmp_path):
+    laws = frozenset({LAW_HERTZ_MINDLIN, LAW_JKR, LAW_HYSTERETIC_SPRING})
+    modules = [bodies, bonds, broadphase, contact, grid, integration,
+               contact.contact_kernel(laws, False).module, contact.mesh_contact_kernel(laws).module]
+    for module in modules:
+        built = wp.compile_aot_module(module, arch=90, module_dir=tmp_path, use_ptx=True)
+        assert built and all(p.stat().st_size > 0 for p in built)
