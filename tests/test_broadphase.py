@@ -6,6 +6,7 @@ import pytest
 
 import warpdem as wd
 from helpers import box_mesh, soft_material
+from test_advance import _bed_builder
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -131,8 +132,6 @@ def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
     pair evaluation (each pair once: the CPU's; gathered by both particles: the GPU's, run here
     on the CPU): the list is again exactly the partners within the skin, nobody twice, and
     every contact kept."""
-    from test_advance import _bed_builder
-
     model = _bed_builder()[0].finalize("cpu")
     state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
     dt = 0.3 * model.rayleigh_time_step
@@ -162,8 +161,6 @@ def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch():
     closer than R_i + R_j + skin - d_i - d_j (d: how far each has moved from its own reference)
     is in both lists -- the bound that keeps every touching pair listed -- nobody is listed
     twice, and the partner of every contact lists it too."""
-    from test_advance import _bed_builder
-
     model = _bed_builder(tool_speed=1.0)[0].finalize("cpu")
     state, solver = model.state(), wd.Solver(model)
     dt = 0.3 * model.rayleigh_time_step
@@ -191,8 +188,6 @@ def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch():
 def test_local_and_full_rebuilds_give_the_same_run():
     """Rebuilding the movers only or every list changes which non-touching partners are listed
     and in what order, so the forces are summed in another order: the runs agree to rounding."""
-    from test_advance import _bed_builder
-
     runs = []
     for local in (True, False):
         model = _bed_builder(tool_speed=1.0)[0].finalize("cpu")

@@ -8,7 +8,7 @@ import numpy as np
 import warp as wp
 
 from .kernels.bonds import BondState
-from .kernels.broadphase import NO_ENTRY
+from .kernels.broadphase import NO_ENTRY, REBUILD_ALL
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
@@ -112,25 +112,24 @@ class Model:
 class State:
     """What changes during a run.
 
-    Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
-    ``particle_f`` (N), ``particle_torque`` (N m). Contacts: the contact list
-    (``contact_count``, ``contact``, ``contact_history``; ``max_contacts`` slots per particle,
-    slot-major: slot k of particle i at ``k * n + i``; entries as
-    :mod:`warpdem.kernels.broadphase` describes) holding particle and boundary partners alike,
-    ``reference_q``, each particle's position when its list was last built, ``mesh_reference_transform``, the tool
-    poses at the last build or mesh relist, ``mesh_candidates`` (the first
-    ``mesh_candidate_count[0]`` entries: the particles that listing found near a tool mesh),
-    ``need_rebuild`` (device flag: 1 rebuild the lists of the particles that moved, 2 rebuild
-    every list, as until the list is first built) and ``need_mesh_relist`` (device
-    flag: a tool has moved half the skin since its last listing). Bonds:
-    per-particle slots (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots,
-    slot-major; empty until :meth:`Solver.form_bonds`) and ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere
-    bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd``
-    (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
-    ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose
-    and velocity of each mesh at ``time``, and the force (N) and torque (N m, about the
-    boundary's origin) the particles exert on each boundary during the last step
-    (``boundary_force``, ``boundary_torque``).
+    Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s), ``particle_f``
+    (N), ``particle_torque`` (N m). Contacts: the contact list (``contact_count``, ``contact``,
+    ``contact_history``; ``max_contacts`` slots per particle, slot-major: slot k of particle i at
+    ``k * n + i``; entries as :mod:`warpdem.kernels.broadphase` describes) holding particle and
+    boundary partners alike, ``reference_q``, each particle's position when its list was last built,
+    ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
+    ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
+    found near a tool mesh), ``need_rebuild`` (device flag: 1 rebuild the lists of the particles
+    that moved, 2 rebuild every list, as until the list is first built) and ``need_mesh_relist``
+    (device flag: a tool has moved half the skin since its last listing). Bonds: per-particle slots
+    (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots, slot-major; empty until
+    :meth:`Solver.form_bonds`) and ``bond_broken_count`` (bonds broken so far, on the device).
+    Multi-sphere bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world),
+    ``body_qd`` (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
+    ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose and
+    velocity of each mesh at ``time``, and the force (N) and torque (N m, about the boundary's
+    origin) the particles exert on each boundary during the last step (``boundary_force``,
+    ``boundary_torque``).
     """
 
     def __init__(self, model: Model, max_contacts: int = 8) -> None:
@@ -148,7 +147,7 @@ class State:
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self.contact = wp.full(n * max_contacts, NO_ENTRY, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
-        self.need_rebuild = wp.full(1, 2, dtype=wp.int32, device=dev)  # REBUILD_ALL
+        self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
         self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
         # the solver grows the list when a build finds more

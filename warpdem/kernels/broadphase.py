@@ -109,6 +109,14 @@ def append_entry(contact: wp.array(dtype=wp.int32), i: int, n: int, count: int, 
 
 
 @wp.func
+def keep_most(most_contacts: wp.array(dtype=wp.int32), count: int):
+    """Raise ``most_contacts[0]`` to ``count``; a plain read first, so few threads reach the
+    atomic."""
+    if count > most_contacts[0]:
+        wp.atomic_max(most_contacts, 0, count)
+
+
+@wp.func
 def list_in_resting_row(
     contact: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
@@ -130,8 +138,7 @@ def list_in_resting_row(
     if c < max_contacts:
         contact[c * n + j] = make_entry(i, False)
     row_extended[j] = wp.uint8(1)
-    if c + 1 > most_contacts[0]:
-        wp.atomic_max(most_contacts, 0, c + 1)
+    keep_most(most_contacts, c + 1)
 
 
 @wp.func
@@ -224,9 +231,9 @@ def rebuild_contact_list(
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
-    ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`. ``contact_count[i]`` is the true
-    count even above ``max_contacts``; the largest count is kept in ``most_contacts[0]`` so the
-    caller can detect overflow and grow."""
+    ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`.
+    ``contact_count[i]`` is the true count even above ``max_contacts``; the largest count is
+    kept in ``most_contacts[0]`` so the caller can detect overflow and grow."""
     i = sorted_particles[wp.tid()]
     n = particle_q.shape[0]
     x_i = particle_q[i]
@@ -312,8 +319,7 @@ def rebuild_contact_list(
     for k in range(count, listed_before):
         contact[k * n + i] = NO_ENTRY
     contact_count[i] = count
-    if count > most_contacts[0]:  # a plain read first: few threads reach the atomic
-        wp.atomic_max(most_contacts, 0, count)
+    keep_most(most_contacts, count)
 
 
 @wp.kernel
@@ -358,8 +364,7 @@ def list_mesh_contacts(
                     if not already_listed(contact, i, n, listed, b):
                         count = append_entry(contact, i, n, count, max_contacts, b)
     contact_count[i] = count
-    if count > most_contacts[0]:
-        wp.atomic_max(most_contacts, 0, count)
+    keep_most(most_contacts, count)
 
 
 @wp.kernel
