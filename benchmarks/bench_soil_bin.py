@@ -8,8 +8,10 @@ For each N in ``--particles``:
    sized so the settled bed is about 0.1 x length deep (at least 10 mean diameters, for small N):
    a jittered simple-cubic lattice at spacing 2.05 x the largest radius (nearly touching) settles
    under gravity with the warpdem solver for ``--settle-steps`` steps (Hertz-Mindlin; default
-   max(1500, 1.5 x the top layer's free-fall time / dt): 1500 up to ~1M, ~3000 at 4M). Settled
-   beds are cached as .npz in ``--cache`` (key: N, radius, seed, settle steps, recipe version);
+   max(3000, 4 x the top layer's free-fall time / dt)), then is quenched (every velocity zeroed,
+   200 steps to find rest) until its mean speed is below 1 mm/s (at most as many steps again: a
+   bed left creeping, 7-15 mm/s at 1-4 M after the first phase alone, makes every particle a
+   mover of the list rebuild, which no study starts from). Settled beds are cached as .npz in ``--cache`` (key: N, radius, seed, settle steps, recipe version);
 2. the timed model: the same bed (zero velocities) plus a narrow hoe opener (steel, E 200 GPa,
    nu 0.3; soil-steel e 0.6, mu_s 0.5, mu_r 0.05; 12 mm wide, 25 mm thick, 45 deg rake) whose
    tip starts ``--lead-in`` (10 mm) before the bin's start wall (x = 0), mid-width, at half the
@@ -56,7 +58,11 @@ from bench_settle import LAWS  # noqa: E402
 from common import device_bytes, emit, run_header  # noqa: E402
 from reference_kernels import run_reference  # noqa: E402
 
-BED_RECIPE = "soil_bin_v1"  # bump when the bed recipe changes (invalidates the cache)
+BED_RECIPE = "soil_bin_v2"  # bump when the bed recipe changes (invalidates the cache)
+# the bed counts as settled once its mean speed is below this (m/s); a bed still creeping makes
+# every particle a mover and every list rebuild a full one, which no soil bin study starts from
+SETTLED_MEAN_SPEED = 1e-3
+QUENCH_STEPS = 200  # steps between velocity quenches once the lattice has collapsed
 
 SOIL = dict(density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
 SOIL_SOIL = dict(restitution=0.6, static_friction=0.6, rolling_friction=0.05)
@@ -178,17 +184,21 @@ def settled_bed(n: int, radius: float, seed: int, settle_steps: int, device: str
     solver = wd.Solver(model)
     dt = 0.3 * model.rayleigh_time_step
     t0 = time.perf_counter()
-    chunk = max(1, settle_steps // 10)
-    done = 0
-    while done < settle_steps:
-        k = min(chunk, settle_steps - done)
-        advance(solver, state, dt, k)
-        done += k
+    advance(solver, state, dt, settle_steps)
+    # then quench: zero every velocity, let the bed find its rest for QUENCH_STEPS, until its mean
+    # speed is below SETTLED_MEAN_SPEED (at most settle_steps more)
+    quenches = 0
+    while True:
+        speed = np.linalg.norm(state.particle_qd.numpy().astype(np.float64), axis=1)
+        if speed.mean() < SETTLED_MEAN_SPEED or quenches * QUENCH_STEPS >= settle_steps:
+            break
+        state.particle_qd.zero_()
+        state.particle_omega.zero_()
+        advance(solver, state, dt, QUENCH_STEPS)
+        quenches += 1
     wp.synchronize_device(model.device)
     wall = time.perf_counter() - t0
     q = state.particle_q.numpy().astype(np.float64)
-    v = state.particle_qd.numpy().astype(np.float64)
-    speed = np.linalg.norm(v, axis=1)
     mass = 4.0 / 3.0 * math.pi * radii**3 * SOIL["density"]
     surface = surface_height(q, radii, 4.0 * radius)
     info = {
@@ -197,6 +207,8 @@ def settled_bed(n: int, radius: float, seed: int, settle_steps: int, device: str
         "radius_m": radius,
         "seed": seed,
         "settle_steps": settle_steps,
+        "settle_quenches": quenches,
+        "settle_quench_steps": QUENCH_STEPS,
         "settle_dt_s": dt,
         "settle_wall_s": wall,
         "settle_device": str(model.device),
@@ -210,9 +222,9 @@ def settled_bed(n: int, radius: float, seed: int, settle_steps: int, device: str
         "settled_mean_speed_m_per_s": float(speed.mean()),
         "settled_kinetic_energy_J": float(0.5 * np.sum(mass * speed**2)),
     }
-    log(f"N={n}: settled {settle_steps} steps in {wall:.1f} s, surface {surface:.4f} m, "
+    log(f"N={n}: settled {settle_steps} steps + {quenches} quenches in {wall:.1f} s, surface {surface:.4f} m, "
         f"mean speed {speed.mean():.3g} m/s, max {speed.max():.3g} m/s")
-    if speed.mean() > 0.02:
+    if speed.mean() >= SETTLED_MEAN_SPEED:
         log(f"N={n}: WARNING the bed is still moving (mean speed {speed.mean():.3g} m/s): raise --settle-steps")
     del solver, state, model
     gc.collect()

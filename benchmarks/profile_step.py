@@ -108,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     r0 = plain.rebuild_count
     m0 = getattr(plain, "mesh_relist_count", 0)  # engines before the mesh relist have none
     f0 = getattr(plain, "full_rebuild_count", r0)  # engines before local rebuilds: all are full
+    reference_before = state.reference_q.numpy().copy()  # on the CPU numpy() is a view
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
     t0 = time.perf_counter()
@@ -125,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         kernels_ms = {name: {"calls": c, "ms_per_step": ms / args.steps, "ms_per_call": ms / c}
                       for name, (c, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
     stats = list_statistics(model, state)
+    # a particle whose reference moved had its own list rebuilt at least once
+    stats["rebuilt_fraction"] = float(np.mean(np.any(state.reference_q.numpy() != reference_before, axis=1)))
 
     graphs = wd.Solver(model, skin=args.skin, **options)
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture

@@ -43,6 +43,11 @@ import warp as wp
 from .contact_laws import ContactHistory
 from .grid import bucket, cell_coordinates
 
+# no loop of this module is unrolled: unrolled, the 3 x 3 cell columns of the rebuild put nine
+# copies of the mover's code in the kernel, which ran 2.8x slower on an H100 (4.2 against
+# 1.5 ms per full rebuild at 1 M particles, 96 against 48 registers)
+wp.set_module_options({"max_unroll": 1})
+
 # mesh entries are listed within this many skins (see the module docstring)
 MESH_SKIN_FACTOR = wp.constant(1.5)
 # what a slot beyond a list's count holds (no partner): a stale copy of a partner there could be
@@ -264,50 +269,49 @@ def rebuild_contact_list(
     # every partner lies within reach of x_i (padded against rounding at cell faces); of the 3x3
     # columns of cells around home, visit only the cells that sphere touches
     reach = (r_i + max_radius + skin + margin) * 1.0001
-    for dx in range(-1, 2):
-        for dy in range(-1, 2):
-            cx = home[0] + dx
-            cy = home[1] + dy
-            ex = wp.max(wp.max(float(cx) * cell - x_i[0], x_i[0] - float(cx + 1) * cell), 0.0)
-            ey = wp.max(wp.max(float(cy) * cell - x_i[1], x_i[1] - float(cy + 1) * cell), 0.0)
-            left_sq = reach * reach - ex * ex - ey * ey
-            if left_sq < 0.0:
-                continue
-            h = wp.sqrt(left_sq)
-            z_lo = wp.max(int(wp.floor((x_i[2] - h) * inv_cell)), home[2] - 1)
-            z_hi = wp.min(int(wp.floor((x_i[2] + h) * inv_cell)), home[2] + 1)
-            b_lo = bucket(wp.vec3i(cx, cy, z_lo), world_i, grid_dims)
-            b_hi = bucket(wp.vec3i(cx, cy, z_hi), world_i, grid_dims)
-            # the cells of a column are consecutive buckets unless the table wraps between them:
-            # then one contiguous run of particles, else one run per cell
-            contiguous = b_hi - b_lo == z_hi - z_lo
-            runs = z_hi - z_lo + 1
-            if contiguous:
-                runs = 1
-            for r in range(runs):
-                first = b_lo
-                last = b_hi
-                if not contiguous:
-                    first = bucket(wp.vec3i(cx, cy, z_lo + r), world_i, grid_dims)
-                    last = first
-                for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
-                    sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
-                    cutoff = r_i + sphere[3] + skin
-                    x_j = wp.vec3(sphere[0], sphere[1], sphere[2])
-                    dist_sq = wp.length_sq(x_i - x_j)
-                    if dist_sq < (cutoff + margin) * (cutoff + margin):
-                        j = sorted_particles[s]
-                        if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
-                            resting = False
-                            if local:
-                                resting = not has_moved(x_j, reference_q[j], limit)
-                                if resting:
-                                    cutoff = cutoff + wp.length(x_j - reference_q[j])
-                            if dist_sq < cutoff * cutoff and not already_listed(contact, i, n, kept, j):
-                                count = append_entry(contact, i, n, count, max_contacts, j)
-                                if resting:
-                                    list_in_resting_row(contact, contact_count, j, i, n, max_contacts, most_contacts,
-                                                        row_extended)
+    for column in range(9):
+        cx = home[0] + column // 3 - 1
+        cy = home[1] + column % 3 - 1
+        ex = wp.max(wp.max(float(cx) * cell - x_i[0], x_i[0] - float(cx + 1) * cell), 0.0)
+        ey = wp.max(wp.max(float(cy) * cell - x_i[1], x_i[1] - float(cy + 1) * cell), 0.0)
+        left_sq = reach * reach - ex * ex - ey * ey
+        if left_sq < 0.0:
+            continue
+        h = wp.sqrt(left_sq)
+        z_lo = wp.max(int(wp.floor((x_i[2] - h) * inv_cell)), home[2] - 1)
+        z_hi = wp.min(int(wp.floor((x_i[2] + h) * inv_cell)), home[2] + 1)
+        b_lo = bucket(wp.vec3i(cx, cy, z_lo), world_i, grid_dims)
+        b_hi = bucket(wp.vec3i(cx, cy, z_hi), world_i, grid_dims)
+        # the cells of a column are consecutive buckets unless the table wraps between them:
+        # then one contiguous run of particles, else one run per cell
+        contiguous = b_hi - b_lo == z_hi - z_lo
+        runs = z_hi - z_lo + 1
+        if contiguous:
+            runs = 1
+        for r in range(runs):
+            first = b_lo
+            last = b_hi
+            if not contiguous:
+                first = bucket(wp.vec3i(cx, cy, z_lo + r), world_i, grid_dims)
+                last = first
+            for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
+                sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
+                cutoff = r_i + sphere[3] + skin
+                x_j = wp.vec3(sphere[0], sphere[1], sphere[2])
+                dist_sq = wp.length_sq(x_i - x_j)
+                if dist_sq < (cutoff + margin) * (cutoff + margin):
+                    j = sorted_particles[s]
+                    if j != i and particle_world[j] == world_i and (body_i < 0 or particle_body[j] != body_i):
+                        resting = False
+                        if local:
+                            resting = not has_moved(x_j, reference_q[j], limit)
+                            if resting:
+                                cutoff = cutoff + wp.length(x_j - reference_q[j])
+                        if dist_sq < cutoff * cutoff and not already_listed(contact, i, n, kept, j):
+                            count = append_entry(contact, i, n, count, max_contacts, j)
+                            if resting:
+                                list_in_resting_row(contact, contact_count, j, i, n, max_contacts, most_contacts,
+                                                    row_extended)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
         reach_boundary = r_i + skin
