@@ -80,7 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle-steps", type=int, default=None)
     ap.add_argument("--law", default="hertz_mindlin", choices=sorted(LAWS))
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--warmup", type=int, default=150, help="untimed steps first (the tool enters after 100)")
+    ap.add_argument("--warmup", type=int, default=150,
+                    help="untimed steps first (the tool enters after lead-in / 1 m/s: 100 steps by default)")
+    ap.add_argument("--lead-in", type=float, default=0.01,
+                    help="how far before the bin's start wall the tool starts (m); a longer one lets the bed, "
+                         "restarted without its contact history, settle back before the tool arrives")
     ap.add_argument("--skin", type=float, default=None)
     ap.add_argument("--full-rebuilds", action="store_true", help="rebuild every list each time (Solver(local_rebuild=False))")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
@@ -96,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     n = args.particles
     settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
     bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
-    model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=0.01)
+    model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=args.lead_in)
     state = model.state()
     options = {"local_rebuild": False} if args.full_rebuilds else {}
     plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
