@@ -34,7 +34,7 @@ def emit(doc: dict, out: str | None) -> None:
 
 def _arrays(obj, seen: set, depth: int = 0) -> Iterator[wp.array]:
     """wp.arrays reachable from obj's attributes (and lists/tuples/dicts of them, and
-    warpdem-owned sub-objects such as the solver's cell grid, to depth 3)."""
+    warpdem-owned sub-objects such as the solver's cell grid or a warpdem wp.struct, to depth 3)."""
     if depth > 3:
         return
     stack = list(vars(obj).values()) if hasattr(obj, "__dict__") else []
@@ -49,7 +49,7 @@ def _arrays(obj, seen: set, depth: int = 0) -> Iterator[wp.array]:
             stack.extend(v)
         elif isinstance(v, dict):
             stack.extend(v.values())
-        elif type(v).__module__.startswith("warpdem") and hasattr(v, "__dict__"):
+        elif hasattr(v, "__dict__") and any(c.__module__.startswith("warpdem") for c in type(v).__mro__):
             yield from _arrays(v, seen, depth + 1)
 
 

@@ -9,6 +9,7 @@ import warp as wp
 
 from .errors import ConfigError, check_range
 from .kernels.contact_laws import PairParams
+from .kernels.integration import MeshPaths
 from .materials import (
     BOND_PARAMETERS,
     CONTACT_LAWS,
@@ -483,15 +484,17 @@ class ModelBuilder:
                 lin.append(s.linear_velocity)
                 ang.append(s.angular_velocity)
         m.mesh_motion = [d["motion"] for d in self._meshes]
-        m.mesh_initial_position = wp.array(np.array([d["position"] for d in self._meshes]).reshape(-1, 3),
-                                           dtype=wp.vec3d, device=dev)
-        m.mesh_initial_rotation = wp.array(np.array([d["rotation"] for d in self._meshes]).reshape(-1, 4),
-                                           dtype=wp.quatd, device=dev)
-        m.mesh_segment_offset = wp.array(np.array(offsets, dtype=np.int32), dtype=wp.int32, device=dev)
-        m.mesh_segment_count = wp.array(np.array(counts, dtype=np.int32), dtype=wp.int32, device=dev)
-        m.mesh_segment_start = wp.array(np.array(starts, dtype=np.float64), dtype=wp.float64, device=dev)
-        m.mesh_segment_linear_velocity = wp.array(np.array(lin, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
+        paths = MeshPaths()
+        paths.initial_position = wp.array(np.array([d["position"] for d in self._meshes]).reshape(-1, 3),
+                                          dtype=wp.vec3d, device=dev)
+        paths.initial_rotation = wp.array(np.array([d["rotation"] for d in self._meshes]).reshape(-1, 4),
+                                          dtype=wp.quatd, device=dev)
+        paths.segment_offset = wp.array(np.array(offsets, dtype=np.int32), dtype=wp.int32, device=dev)
+        paths.segment_count = wp.array(np.array(counts, dtype=np.int32), dtype=wp.int32, device=dev)
+        paths.segment_start = wp.array(np.array(starts, dtype=np.float64), dtype=wp.float64, device=dev)
+        paths.segment_linear_velocity = wp.array(np.array(lin, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
+                                                 device=dev)
+        paths.segment_angular_velocity = wp.array(np.array(ang, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
                                                   device=dev)
-        m.mesh_segment_angular_velocity = wp.array(np.array(ang, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
-                                                   device=dev)
+        m.mesh_paths = paths
         return m

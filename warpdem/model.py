@@ -37,8 +37,9 @@ class Model:
     :meth:`ModelBuilder.add_builder`). ``pair_params`` is the num_materials^2 interaction table.
     Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
     ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
-    motion); each boundary touches only the particles of its world (``plane_world``,
-    ``mesh_world``). Boundary ids: planes first, then meshes.
+    prescribed motion: ``mesh_motion`` as given, ``mesh_paths`` on the device); each boundary
+    touches only the particles of its world (``plane_world``, ``mesh_world``). Boundary ids:
+    planes first, then meshes.
     """
 
     def __init__(self) -> None:

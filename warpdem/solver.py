@@ -323,16 +323,10 @@ class Solver:
         return state.bond_total
 
     # -- boundaries ------------------------------------------------------------------------------
-    def _motion_inputs(self, clock: wp.array) -> list:
-        model = self.model
-        return [clock, model.mesh_initial_position, model.mesh_initial_rotation, model.mesh_segment_offset,
-                model.mesh_segment_count, model.mesh_segment_start, model.mesh_segment_linear_velocity,
-                model.mesh_segment_angular_velocity]
-
     def _boundary_kinematics_launch(self, clock: wp.array, transform: wp.array, linear_velocity: wp.array,
                                     angular_velocity: wp.array) -> None:
         wp.launch(boundary_kinematics, dim=self.model.mesh_count, device=self.model.device,
-                  inputs=self._motion_inputs(clock), outputs=[transform, linear_velocity, angular_velocity])
+                  inputs=[clock, self.model.mesh_paths], outputs=[transform, linear_velocity, angular_velocity])
 
     def boundary_kinematics(self, time: float, transform: wp.array, linear_velocity: wp.array,
                             angular_velocity: wp.array) -> None:
@@ -421,7 +415,7 @@ class Solver:
         dev = model.device
         if model.mesh_count:
             wp.launch(move_tools, dim=model.mesh_count, device=dev,
-                      inputs=[*self._motion_inputs(self._clock), state.mesh_reference_transform, model.mesh_radius,
+                      inputs=[self._clock, model.mesh_paths, state.mesh_reference_transform, model.mesh_radius,
                               0.5 * self.skin],
                       outputs=[state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity,
                                state.need_mesh_relist])

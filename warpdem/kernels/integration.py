@@ -123,40 +123,46 @@ class RigidMotion:
     angular_velocity: wp.vec3  # rad/s, world frame
 
 
-@wp.func
-def rigid_motion(
-    m: int,
-    time: wp.float64,
-    initial_position: wp.array(dtype=wp.vec3d),
-    initial_rotation: wp.array(dtype=wp.quatd),
-    segment_offset: wp.array(dtype=wp.int32),
-    segment_count: wp.array(dtype=wp.int32),
-    segment_start: wp.array(dtype=wp.float64),
-    segment_linear_velocity: wp.array(dtype=wp.vec3d),
-    segment_angular_velocity: wp.array(dtype=wp.vec3d),
-) -> RigidMotion:
-    """Pose and velocity at ``time`` (s) of body m moving with piecewise-constant velocities.
+@wp.struct
+class MeshPaths:
+    """The prescribed motion of every mesh (static, built by the ModelBuilder): mesh m starts at
+    ``initial_position[m]`` (m) and ``initial_rotation[m]`` and follows its segments
+    ``segment_offset[m]`` .. ``segment_offset[m] + segment_count[m] - 1``. Segment k starts at
+    ``segment_start[k]`` (s) and lasts until the next one; within it the mesh translates with
+    ``segment_linear_velocity[k]`` (m/s) and rotates about its own origin with the world-frame
+    ``segment_angular_velocity[k]`` (rad/s)."""
 
-    Segment k starts at ``segment_start[k]`` (s) and lasts until the next one; within it the body
-    translates with v_k (m/s) and rotates about its own origin with the world-frame angular
-    velocity w_k (rad/s). The pose is integrated exactly in float64 from the start, so long runs
-    do not accumulate drift; it is then rounded to float32 for the contact kernels.
+    initial_position: wp.array(dtype=wp.vec3d)
+    initial_rotation: wp.array(dtype=wp.quatd)
+    segment_offset: wp.array(dtype=wp.int32)
+    segment_count: wp.array(dtype=wp.int32)
+    segment_start: wp.array(dtype=wp.float64)
+    segment_linear_velocity: wp.array(dtype=wp.vec3d)
+    segment_angular_velocity: wp.array(dtype=wp.vec3d)
+
+
+@wp.func
+def rigid_motion(m: int, time: wp.float64, paths: MeshPaths) -> RigidMotion:
+    """Pose and velocity at ``time`` (s) of mesh m moving along its path (:class:`MeshPaths`).
+
+    The pose is integrated exactly in float64 from the start, so long runs do not accumulate
+    drift; it is then rounded to float32 for the contact kernels.
     """
-    pos = initial_position[m]
-    rot = initial_rotation[m]
+    pos = paths.initial_position[m]
+    rot = paths.initial_rotation[m]
     v = wp.vec3d(0.0, 0.0, 0.0)
     w = wp.vec3d(0.0, 0.0, 0.0)
-    first = segment_offset[m]
-    n = segment_count[m]
+    first = paths.segment_offset[m]
+    n = paths.segment_count[m]
     for k in range(n):
         s = first + k
-        t0 = segment_start[s]
+        t0 = paths.segment_start[s]
         if time >= t0:
             t1 = time
             if k + 1 < n:
-                t1 = wp.min(time, segment_start[s + 1])
-            v = segment_linear_velocity[s]
-            w = segment_angular_velocity[s]
+                t1 = wp.min(time, paths.segment_start[s + 1])
+            v = paths.segment_linear_velocity[s]
+            w = paths.segment_angular_velocity[s]
             duration = t1 - t0
             pos = pos + v * duration
             w_mag = wp.length(w)
@@ -175,21 +181,14 @@ def rigid_motion(
 @wp.kernel
 def boundary_kinematics(
     clock: wp.array(dtype=wp.float64),
-    initial_position: wp.array(dtype=wp.vec3d),
-    initial_rotation: wp.array(dtype=wp.quatd),
-    segment_offset: wp.array(dtype=wp.int32),
-    segment_count: wp.array(dtype=wp.int32),
-    segment_start: wp.array(dtype=wp.float64),
-    segment_linear_velocity: wp.array(dtype=wp.vec3d),
-    segment_angular_velocity: wp.array(dtype=wp.vec3d),
+    paths: MeshPaths,
     transform: wp.array(dtype=wp.transform),
     linear_velocity: wp.array(dtype=wp.vec3),
     angular_velocity: wp.array(dtype=wp.vec3),
 ):
     """Pose and velocity of every mesh at ``clock[0]`` (s): :func:`rigid_motion`."""
     m = wp.tid()
-    motion = rigid_motion(m, clock[0], initial_position, initial_rotation, segment_offset, segment_count,
-                          segment_start, segment_linear_velocity, segment_angular_velocity)
+    motion = rigid_motion(m, clock[0], paths)
     transform[m] = motion.transform
     linear_velocity[m] = motion.linear_velocity
     angular_velocity[m] = motion.angular_velocity
@@ -198,13 +197,7 @@ def boundary_kinematics(
 @wp.kernel
 def move_tools(
     clock: wp.array(dtype=wp.float64),
-    initial_position: wp.array(dtype=wp.vec3d),
-    initial_rotation: wp.array(dtype=wp.quatd),
-    segment_offset: wp.array(dtype=wp.int32),
-    segment_count: wp.array(dtype=wp.int32),
-    segment_start: wp.array(dtype=wp.float64),
-    segment_linear_velocity: wp.array(dtype=wp.vec3d),
-    segment_angular_velocity: wp.array(dtype=wp.vec3d),
+    paths: MeshPaths,
     reference_transform: wp.array(dtype=wp.transform),
     mesh_radius: wp.array(dtype=float),
     relist_distance: float,
@@ -219,8 +212,7 @@ def move_tools(
     displacement of every point within r_max of the mesh origin after a translation dp and a
     rotation by theta."""
     m = wp.tid()
-    motion = rigid_motion(m, clock[0], initial_position, initial_rotation, segment_offset, segment_count,
-                          segment_start, segment_linear_velocity, segment_angular_velocity)
+    motion = rigid_motion(m, clock[0], paths)
     transform[m] = motion.transform
     linear_velocity[m] = motion.linear_velocity
     angular_velocity[m] = motion.angular_velocity
