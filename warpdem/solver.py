@@ -58,6 +58,13 @@ class BoundaryLog:
         self.torque = wp.zeros((self.capacity, nb), dtype=wp.vec3, device=model.device)
 
 
+def default_skin(min_radius: float, tension_range: float = 0.0) -> float:
+    """The contact skin (m) a :class:`Solver` takes unless given one: half the smallest particle
+    radius ``min_radius`` (m), or 1.5 x the longest reach of a cohesive contact beyond touching
+    ``tension_range`` (m) if longer, so that a contact in tension stays listed."""
+    return max(0.5 * min_radius, 1.5 * tension_range)
+
+
 class Solver:
     """Explicit DEM solver: contact list, contact forces, symplectic Euler.
 
@@ -112,7 +119,7 @@ class Solver:
         # a cohesive contact stays listed while in tension only if the skin covers its reach
         reach = model.max_tension_range
         if skin is None:
-            self.skin = max(0.5 * model.min_radius, 1.5 * reach)
+            self.skin = default_skin(model.min_radius, reach)
         else:
             self.skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)

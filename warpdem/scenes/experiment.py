@@ -467,7 +467,10 @@ class Experiment:
         self.surface_z = s.bin.height_m
         self.d_max = max(layer.size.bounds[1] for layer in layers)
         # bonds form between listed partners only: the gap must stay within the default skin
-        skin = 0.25 * min(layer.size.bounds[0] for layer in layers)
+        # (checked here, before settling; cohesion can only lengthen that skin)
+        from ..solver import default_skin
+
+        skin = default_skin(0.5 * min(layer.size.bounds[0] for layer in layers))
         if s.bonding.enabled and s.bonding.gap_m > skin:
             raise ConfigError(f"bonding.gap_m = {s.bonding.gap_m!r} m: must be at most the contact skin, half the "
                               f"smallest particle radius = {skin:.4g} m")
