@@ -11,7 +11,8 @@ For each N in ``--particles``:
    max(3000, 4 x the top layer's free-fall time / dt)), then is quenched (every velocity zeroed,
    200 steps to find rest) until its mean speed is below 1 mm/s (at most as many steps again: a
    bed left creeping, 7-15 mm/s at 1-4 M after the first phase alone, makes every particle a
-   mover of the list rebuild, which no study starts from). Settled beds are cached as .npz in ``--cache`` (key: N, radius, seed, settle steps, recipe version);
+   mover of the list rebuild, which no study starts from). Settled beds are cached as .npz in
+   ``--cache`` (key: N, radius, seed, settle steps, recipe version);
 2. the timed model: the same bed (zero velocities) plus a narrow hoe opener (steel, E 200 GPa,
    nu 0.3; soil-steel e 0.6, mu_s 0.5, mu_r 0.05; 12 mm wide, 25 mm thick, 45 deg rake) whose
    tip starts ``--lead-in`` (10 mm) before the bin's start wall (x = 0), mid-width, at half the

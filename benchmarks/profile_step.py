@@ -86,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="how far before the bin's start wall the tool starts (m); a longer one lets the bed, "
                          "restarted without its contact history, settle back before the tool arrives")
     ap.add_argument("--skin", type=float, default=None)
-    ap.add_argument("--full-rebuilds", action="store_true", help="rebuild every list each time (Solver(local_rebuild=False))")
+    ap.add_argument("--full-rebuilds", action="store_true",
+                    help="rebuild every list each time (Solver(local_rebuild=False))")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -165,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         "kernel_properties": kernel_properties(solver_kernels(graphs), device) if device.is_cuda else {},
     }
     log(f"N={n}: {doc['particle_steps_per_s']:.3g} particle-steps/s, {doc['graph_ms_per_step']:.3f} ms/step "
-        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds ({full} full) and {relists} mesh relists in {args.steps} steps, list {stats}")
+        f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds ({full} full) and {relists} mesh relists "
+        f"in {args.steps} steps, list {stats}")
     emit(doc, args.out)
     return 0
 

@@ -187,7 +187,8 @@ class ModelBuilder:
             raise ConfigError(f"body positions of '{template.name}': must be finite")
         rot = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if rotations is None else np.asarray(rotations, float).reshape(n, 4)
         v = np.zeros((n, 3)) if velocities is None else np.broadcast_to(np.asarray(velocities, float), (n, 3))
-        w = np.zeros((n, 3)) if angular_velocities is None else np.broadcast_to(np.asarray(angular_velocities, float), (n, 3))
+        w = (np.zeros((n, 3)) if angular_velocities is None
+             else np.broadcast_to(np.asarray(angular_velocities, float), (n, 3)))
         tag = np.broadcast_to(np.asarray(tags, dtype=np.int32), (n,))
         from scipy.spatial.transform import Rotation
 
@@ -198,7 +199,8 @@ class ModelBuilder:
             user = Rotation.from_quat(rot[b] / np.linalg.norm(rot[b]))
             body_rot = user * principal  # principal frame -> world
             world_offsets = body_rot.apply(props.principal_offsets)
-            self.add_particles(x[b] + world_offsets, template.radii, mat, velocities=v[b] + np.cross(w[b], world_offsets),
+            self.add_particles(x[b] + world_offsets, template.radii, mat,
+                               velocities=v[b] + np.cross(w[b], world_offsets),
                                angular_velocities=w[b], tags=tag[b])
             self._body[-1][:] = first + b
             self._offset[-1][:] = props.principal_offsets
@@ -400,9 +402,9 @@ class ModelBuilder:
         m.body_mass = wp.array(np.array([d["mass"] for d in self._bodies], dtype=np.float32), dtype=float, device=dev)
         m.body_inv_mass = wp.array(np.array([1.0 / d["mass"] for d in self._bodies], dtype=np.float32), dtype=float,
                                    device=dev)
-        m.body_inertia = wp.array(np.array([d["moments"] for d in self._bodies]).reshape(-1, 3), dtype=wp.vec3, device=dev)
-        m.body_inv_inertia = wp.array(np.array([1.0 / d["moments"] for d in self._bodies]).reshape(-1, 3), dtype=wp.vec3,
-                                      device=dev)
+        moments = np.array([d["moments"] for d in self._bodies]).reshape(-1, 3)
+        m.body_inertia = wp.array(moments, dtype=wp.vec3, device=dev)
+        m.body_inv_inertia = wp.array(1.0 / moments, dtype=wp.vec3, device=dev)
         m.initial_body = {key: np.array([d[key] for d in self._bodies]).reshape(nb, width).astype(np.float32)
                           for key, width in (("q", 3), ("rot", 4), ("qd", 3), ("angular_momentum", 3), ("omega", 3))}
         m.max_radius = float(radius.max())

@@ -309,7 +309,8 @@ class Solver:
         model = self.model
         gap = check_range("bond gap", gap, 0.0, self.skin, unit="m")
         if not any(it.bonded for it in model.interactions.values()):
-            raise ConfigError("form_bonds: no material pair has bond parameters (set_interaction(..., bond_radius=...))")
+            raise ConfigError("form_bonds: no material pair has bond parameters "
+                              "(set_interaction(..., bond_radius=...))")
         self.rebuild_neighbor_list(state)
         n = model.particle_count
         k = 1
