@@ -6,6 +6,7 @@ import json
 import platform
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import warp as wp
 
@@ -13,12 +14,13 @@ import warpdem as wd
 
 
 def run_header() -> dict:
-    """Date (UTC), the command line, versions and host of this run."""
+    """Date (UTC), the command line, versions, the engine's location and host of this run."""
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),
         "warp_version": wp.__version__,
         "warpdem_version": wd.__version__,
+        "warpdem_path": str(Path(wd.__file__).resolve().parent),
         "host": platform.node(),
     }
 

@@ -1,0 +1,51 @@
+"""The revision A/B harness runs each variant with its own engine and says which one ran."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import ab_revisions  # noqa: E402
+
+
+def _head() -> str | None:
+    done = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def test_variant_specs():
+    assert ab_revisions.parse_variant("old=413114b") == ("old", "413114b", [])
+    assert ab_revisions.parse_variant("full=worktree:--full-rebuilds --skin 0.002") == (
+        "full", "worktree", ["--full-rebuilds", "--skin", "0.002"])
+    with pytest.raises(SystemExit, match="NAME=REVISION"):
+        ab_revisions.parse_variant("413114b")
+
+
+@pytest.mark.skipif(_head() is None, reason="not a git checkout")
+def test_each_variant_runs_its_own_engine(tmp_path):
+    head = _head()
+    index = ab_revisions.export(["HEAD"], tmp_path)
+    assert index["HEAD"] == head and (tmp_path / "HEAD" / "warpdem" / "solver.py").is_file()
+    with pytest.raises(SystemExit, match="not exported"):
+        ab_revisions.engine_path("v0.0", tmp_path)
+    doc = ab_revisions.run(
+        ["exported=HEAD", "tree=worktree:--full-rebuilds"],
+        ["profile_step.py", "--device", "cpu", "--particles", "600", "--settle-steps", "50", "--steps", "5",
+         "--warmup", "5", "--cache", ""],
+        rounds=1, ab_dir=tmp_path,
+    )
+    runs = {r["variant"]: r for r in doc["runs"]}
+    assert [r["returncode"] for r in doc["runs"]] == [0, 0]
+    exported, tree = runs["exported"], runs["tree"]
+    assert exported["commit"] == head and tree["commit"] == "worktree"
+    assert Path(exported["result"]["warpdem_path"]) == (tmp_path / "HEAD" / "warpdem").resolve()
+    assert Path(tree["result"]["warpdem_path"]) == (ROOT / "warpdem").resolve()
+    # the extra argument reached the tree's run only
+    assert "--full-rebuilds" in tree["result"]["command"] and "--full-rebuilds" not in exported["result"]["command"]
+    assert tree["result"]["full_rebuilds_in_profiled_steps"] == tree["result"]["rebuilds_in_profiled_steps"]
+    assert exported["ratio_to_first"] == 1.0 and tree["ratio_to_first"] > 0.0
+    json.dumps(doc)  # one JSON document
