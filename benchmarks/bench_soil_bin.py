@@ -15,9 +15,12 @@ For each N in ``--particles``:
    ``--cache`` (key: N, radius, seed, settle steps, recipe version);
 2. the timed model: the same bed (zero velocities) plus a narrow hoe opener (steel, E 200 GPa,
    nu 0.3; soil-steel e 0.6, mu_s 0.5, mu_r 0.05; 12 mm wide, 25 mm thick, 45 deg rake) whose
-   tip starts ``--lead-in`` (10 mm) before the bin's start wall (x = 0), mid-width, at half the
-   bed depth, and moves at 1 m/s along +x (it enters the soil after 10 ms). dt = 0.3 x Rayleigh.
-   ``--warmup`` untimed steps, then ``--steps`` timed steps with ``solver.advance`` where the
+   tip starts ``--lead-in`` (0.1 m) before the bin's start wall (x = 0), mid-width, at half the
+   bed depth, and moves at 1 m/s along +x (it enters the soil after 0.1 s, ~1000 steps: the bed,
+   restarted without its contact history, first slumps by ~0.4 mm and comes back to rest -- with
+   a 10 mm lead-in, the default before 2026-12-12 18:00 UTC, the timing saw that). dt = 0.3 x
+   Rayleigh. ``--warmup`` untimed steps (default: until the tool reaches the bin, + 50), then
+   ``--steps`` timed steps with ``solver.advance`` where the
    solver has it (CUDA graphs on CUDA), else a loop of ``solver.step``. The timed steps run in
    ``--samples`` equal chunks; the tool draught is read after each chunk (one small device->host
    copy per chunk) -- it should rise as the tool enters;
@@ -71,6 +74,9 @@ STEEL = dict(density=7865.0, poisson_ratio=0.3, youngs_modulus=2.0e11)
 SOIL_STEEL = dict(restitution=0.6, static_friction=0.5, rolling_friction=0.05)
 TOOL = dict(width=0.012, thickness=0.025, rake_angle_deg=45.0)
 TOOL_SPEED = 1.0  # m/s along +x
+# the tool starts this far (m) before the bin: the restarted bed is at rest again when it arrives
+LEAD_IN = 0.1
+ARRIVAL_MARGIN_STEPS = 50  # default warm-up: the steps until the tool reaches the bin, + these
 PACKING = 0.58  # assumed settled solid fraction, to size the box
 
 
@@ -296,13 +302,20 @@ def bin_model(bed: dict, law: str, device: str, numpy_mesh: bool, lead_in: float
     return b.finalize(device), tool
 
 
-def run_law(bed: dict, law: str, device: str, steps: int, warmup: int, samples: int, profile_steps: int,
+def arrival_warmup(lead_in: float, dt: float) -> int:
+    """Steps until the tool reaches the bin's start wall, + ARRIVAL_MARGIN_STEPS."""
+    return int(math.ceil(lead_in / TOOL_SPEED / dt)) + ARRIVAL_MARGIN_STEPS
+
+
+def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, samples: int, profile_steps: int,
             numpy_mesh: bool, lead_in: float, log, skin: float | None = None) -> tuple[dict, float]:
     n = len(bed["q"])
     model, tool = bin_model(bed, law, device, numpy_mesh, lead_in)
     state = model.state()
     solver = wd.Solver(model, skin=skin)
     dt = 0.3 * model.rayleigh_time_step
+    if warmup is None:
+        warmup = arrival_warmup(lead_in, dt)
 
     samples = max(1, min(samples, steps))
     chunk = steps // samples
@@ -430,9 +443,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--radius", type=float, default=0.0025, help="mean radius (m); radii are x U(0.8, 1.2)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--settle-steps", type=int, default=None,
-                    help="default: max(1500, 1.5 x the lattice's free-fall time / dt), ~3000 at 4M particles")
+                    help="default: max(3000, 4 x the lattice's free-fall time / dt), then quenches (see above)")
     ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--warmup", type=int, default=None,
+                    help="untimed steps first (default: until the tool reaches the bin, + 50)")
     ap.add_argument("--samples", type=int, default=20, help="draught samples (timed chunks) over the timed steps")
     ap.add_argument("--profile-steps", type=int, default=-1,
                     help="steps of the synchronised phase-split run per law (default steps/4; 0: none)")
@@ -440,7 +454,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default the engine's")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference kernel pair")
     ap.add_argument("--no-graph", action="store_true", help="reference: plain launches even on CUDA")
-    ap.add_argument("--lead-in", type=float, default=0.01,
+    ap.add_argument("--lead-in", type=float, default=LEAD_IN,
                     help="the tool tip starts this far (m) before the bin's start wall (x = 0)")
     ap.add_argument("--numpy-mesh", action="store_true", help="build the hoe with numpy, not warpdem.scenes.openers")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"),
@@ -471,7 +485,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_reference:
             dev = wp.get_device(args.device)
             ref = run_reference(bed["q"], bed["r"], args.device, runs[0]["steps"], dt, reference_stiffness(bed["r"]),
-                                use_graph=dev.is_cuda and not args.no_graph, warmup=args.warmup,
+                                use_graph=dev.is_cuda and not args.no_graph, warmup=runs[0]["warmup_steps"],
                                 density=SOIL["density"], box_lower=(0.0, 0.0, 0.0),
                                 box_upper=(bed["box_length_m"], bed["box_width_m"], 10.0))
             references.append(ref)

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import auto_settle_steps, bin_model, settled_bed  # noqa: E402
+from bench_soil_bin import LEAD_IN, arrival_warmup, auto_settle_steps, bin_model, settled_bed  # noqa: E402
 from common import device_bytes, emit, run_header  # noqa: E402
 
 
@@ -80,11 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle-steps", type=int, default=None)
     ap.add_argument("--law", default="hertz_mindlin", choices=sorted(LAWS))
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--warmup", type=int, default=150,
-                    help="untimed steps first (the tool enters after lead-in / 1 m/s: 100 steps by default)")
-    ap.add_argument("--lead-in", type=float, default=0.01,
-                    help="how far before the bin's start wall the tool starts (m); a longer one lets the bed, "
-                         "restarted without its contact history, settle back before the tool arrives")
+    ap.add_argument("--warmup", type=int, default=None,
+                    help="untimed steps first (default: until the tool reaches the bin, + 50)")
+    ap.add_argument("--lead-in", type=float, default=LEAD_IN,
+                    help="how far before the bin's start wall the tool starts (m; default 0.1, 0.01 before "
+                         "2026-12-12 18:00 UTC): the bed, restarted without its contact history, comes back to "
+                         "rest before the tool arrives")
     ap.add_argument("--skin", type=float, default=None)
     ap.add_argument("--full-rebuilds", action="store_true",
                     help="rebuild every list each time (Solver(local_rebuild=False))")
@@ -106,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     options = {"local_rebuild": False} if args.full_rebuilds else {}
     plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
     dt = 0.3 * model.rayleigh_time_step
-    plain.advance(state, dt, args.warmup)
+    warmup = arrival_warmup(args.lead_in, dt) if args.warmup is None else args.warmup
+    plain.advance(state, dt, warmup)
     wp.synchronize_device(device)
 
     kernels_ms: dict = {}
@@ -152,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         "law": args.law,
         "dt_s": dt,
         "steps": args.steps,
+        "warmup_steps": warmup,
         "tool": tool,
         "rebuilds_in_profiled_steps": rebuilds,
         "full_rebuilds_in_profiled_steps": full,
