@@ -37,14 +37,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 AB_DIR = ROOT / ".ab"
 INDEX = "revisions.json"
-SPEED_KEYS = ("particle_steps_per_s",)  # the speed a benchmark document reports, first found wins
+SPEED_KEY = "particle_steps_per_s"  # the speed a benchmark document reports
+
+
+def read_index(ab_dir: Path) -> dict:
+    """Exported revision names -> commits (empty before the first export)."""
+    path = ab_dir / INDEX
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def export(revisions: list[str], ab_dir: Path = AB_DIR) -> dict:
     """Unpack each revision's ``warpdem/`` into ``ab_dir/<revision>/`` and record its commit."""
     ab_dir.mkdir(parents=True, exist_ok=True)
-    index_path = ab_dir / INDEX
-    index = json.loads(index_path.read_text()) if index_path.is_file() else {}
+    index = read_index(ab_dir)
     for rev in revisions:
         commit = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=ROOT, check=True,
                                 capture_output=True, text=True).stdout.strip()
@@ -58,7 +63,7 @@ def export(revisions: list[str], ab_dir: Path = AB_DIR) -> dict:
             except TypeError:  # Python before 3.11.4: no extraction filters (a git archive is safe)
                 tar.extractall(target)
         index[rev] = commit
-    index_path.write_text(json.dumps(index, indent=1) + "\n")
+    (ab_dir / INDEX).write_text(json.dumps(index, indent=1) + "\n")
     return index
 
 
@@ -75,18 +80,15 @@ def engine_path(revision: str, ab_dir: Path = AB_DIR) -> tuple[Path, str]:
     """Where a revision's engine is and which commit it is (``worktree``: the working tree)."""
     if revision == "worktree":
         return ROOT, "worktree"
-    index_path = ab_dir / INDEX
-    index = json.loads(index_path.read_text()) if index_path.is_file() else {}
+    index = read_index(ab_dir)
     if revision not in index or not (ab_dir / revision / "warpdem").is_dir():
         raise SystemExit(f"revision {revision!r} is not exported: run `ab_revisions.py export {revision}` first")
     return ab_dir / revision, index[revision]
 
 
 def speed(doc: dict) -> float | None:
-    for key in SPEED_KEYS:
-        if isinstance(doc.get(key), (int, float)):
-            return float(doc[key])
-    return None
+    value = doc.get(SPEED_KEY)
+    return float(value) if isinstance(value, (int, float)) else None
 
 
 def run(variants: list[str], script_args: list[str], rounds: int, ab_dir: Path = AB_DIR,
