@@ -231,6 +231,28 @@ def test_cuda_graphs_give_the_plain_launch_results():
     np.testing.assert_allclose(fa, fb, rtol=1e-5, atol=1e-6 * np.abs(fa).max())
 
 
+@pytest.mark.gpu
+def test_mesh_pass_beside_the_pair_kernel_gives_the_serial_results():
+    """On CUDA the tool-mesh pass runs on a second stream beside the pair kernel (forked and
+    joined inside the captured graphs' conditional nodes); run on the main stream after it
+    instead, the particle states and the tool force are the same."""
+    runs = []
+    for beside in (True, False):
+        model = _bed_builder()[0].finalize("cuda:0")
+        state, solver = model.state(), wd.Solver(model)
+        assert solver.use_graph and solver._mesh_stream is not None
+        if not beside:
+            solver._mesh_stream = None
+        dt = 0.3 * model.rayleigh_time_step
+        log = wd.BoundaryLog(model, 300)
+        solver.advance(state, dt, 300, log)
+        runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count))
+    (qa, fa, ra), (qb, fb, rb) = runs
+    assert ra == rb > 5
+    np.testing.assert_array_equal(qa, qb)
+    np.testing.assert_allclose(fa, fb, rtol=1e-5, atol=1e-6 * np.abs(fa).max())
+
+
 def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():
     from warpdem.grid import spatial_order
 

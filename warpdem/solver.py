@@ -28,7 +28,13 @@ from .kernels.broadphase import (
     mark_mesh_candidates,
     rebuild_contact_list,
 )
-from .kernels.contact import REACTION_BUCKETS, contact_kernel, mesh_contact_kernel, sum_boundary_reactions
+from .kernels.contact import (
+    REACTION_BUCKETS,
+    add_candidate_wrenches,
+    contact_kernel,
+    mesh_contact_kernel,
+    sum_boundary_reactions,
+)
 from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
     advance_clock,
@@ -155,6 +161,14 @@ class Solver:
         laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
         self._contact_kernel = contact_kernel(laws, self._pairs_once)
         self._mesh_contact_kernel = mesh_contact_kernel(laws) if model.mesh_count else None
+        # the mesh pass's forces on its candidates (sized as State.mesh_candidates), and on CUDA
+        # the stream it runs on beside the pair kernel (a fork and a join in captured graphs)
+        self._candidate_force = wp.zeros(0, dtype=wp.vec3, device=dev)
+        self._candidate_torque = wp.zeros(0, dtype=wp.vec3, device=dev)
+        self._mesh_stream = wp.Stream(dev) if dev.is_cuda and model.mesh_count else None
+        self._mesh_fork = self._mesh_join = None
+        if self._mesh_stream is not None:
+            self._mesh_fork, self._mesh_join = wp.Event(dev), wp.Event(dev)
 
     @property
     def rayleigh_time_step(self) -> float:
@@ -353,6 +367,8 @@ class Solver:
         if self._pairs_once:
             state.particle_f.zero_()
             state.particle_torque.zero_()
+        if model.mesh_count:
+            self._mesh_contact_launch(state, dt)
         wp.launch(
             self._contact_kernel, dim=n, device=dev,
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
@@ -363,17 +379,12 @@ class Solver:
             outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
         )
         if model.mesh_count:
-            wp.launch(
-                self._mesh_contact_kernel, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
-                inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
-                        model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
-                        model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
-                        state.particle_omega, state.max_contacts, state.contact_count, state.contact,
-                        state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
-                        model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
-                        state.mesh_angular_velocity, dt],
-                outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
-            )
+            if self._mesh_stream is not None:
+                wp.get_stream(dev).wait_stream(self._mesh_stream, event=self._mesh_join)
+            wp.launch(add_candidate_wrenches, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
+                      inputs=[state.mesh_candidates, state.mesh_candidate_count, self._candidate_force,
+                              self._candidate_torque],
+                      outputs=[state.particle_f, state.particle_torque])
         if model.boundary_count:
             log = (self._log.force, self._log.torque) if self._log is not None else (self._no_log, self._no_log)
             wp.launch_tiled(sum_boundary_reactions, dim=[model.boundary_count], block_dim=REACTION_BUCKETS,
@@ -415,6 +426,36 @@ class Solver:
                   inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
         self._tick("integration", t0)
 
+    def _mesh_contact_launch(self, state: State, dt: float) -> None:
+        """The tool meshes' forces on their candidates; on CUDA on the mesh stream, forked from
+        the main one, so that the pair kernel runs meanwhile (joined in :meth:`_physics_launches`)."""
+        model = self.model
+        dev = model.device
+        stream = self._mesh_stream
+        if stream is not None:
+            stream.wait_stream(wp.get_stream(dev), event=self._mesh_fork)
+        wp.launch(
+            self._mesh_contact_kernel, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
+            stream=stream,
+            inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
+                    model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
+                    model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
+                    state.particle_omega, state.max_contacts, state.contact_count, state.contact,
+                    state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
+                    model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
+                    state.mesh_angular_velocity, dt],
+            outputs=[self._candidate_force, self._candidate_torque, self._reaction_force, self._reaction_torque],
+        )
+
+    def _size_candidate_buffers(self, state: State) -> None:
+        """Match the mesh pass's buffers to ``state.mesh_candidates`` (before any launch or
+        capture: graphs capture the buffers' addresses)."""
+        size = state.mesh_candidates.size
+        if self._candidate_force.size != size:
+            dev = self.model.device
+            self._candidate_force = wp.zeros(size, dtype=wp.vec3, device=dev)
+            self._candidate_torque = wp.zeros(size, dtype=wp.vec3, device=dev)
+
     def _step_launches(self, state: State, dt: float) -> None:
         """One step: tool poses, the rebuild or mesh relist if wanted, then the physics -- each
         gated by the device flags, so that a captured sequence of steps stops where the host must
@@ -439,7 +480,7 @@ class Solver:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         arrays = (state.particle_q, state.contact, state.contact_history, state.bond_state, state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
-                  state.mesh_candidates)
+                  state.mesh_candidates, self._candidate_force)
         key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_contacts, state.max_bonds)
         graph = self._graphs.get(key)
         if graph is None:
@@ -469,6 +510,7 @@ class Solver:
         model = self.model
         n = model.particle_count
         self._log = log
+        self._size_candidate_buffers(state)
         self._clock.fill_(state.time)
         self._steps.zero_()
         self._running.fill_(1)
@@ -496,6 +538,7 @@ class Solver:
                         break
                     # the list outgrew its storage at a rebuild: grow it and go on (the rebuild is redone)
                     self._grow_list(state)
+                    self._size_candidate_buffers(state)
                     self._running.fill_(1)
         finally:  # the host's clock follows the device's, whatever stopped the loop
             self._log = None

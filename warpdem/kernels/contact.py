@@ -6,7 +6,8 @@ One thread per particle visits the entries of its contact list (particles and pl
 material pair. The particle's force and torque are written once (no float atomics on
 particles). Tool meshes are a second pass over only the particles near a tool: a BVH query is
 large code, and kept out of the kernel every particle runs it leaves that kernel fewer registers
-and more threads in flight. Boundary reactions are summed with atomics spread over
+and more threads in flight; the pass writes per-candidate buffers, so on CUDA it runs beside the
+pair kernel on a second stream. Boundary reactions are summed with atomics spread over
 ``REACTION_BUCKETS`` partial sums per boundary (a floor touched by every bottom particle would
 otherwise serialise on one address), then reduced by :func:`sum_boundary_reactions`.
 
@@ -226,11 +227,14 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
 
 
 def make_mesh_contact_kernel(laws: frozenset[int]):
-    """The kernel that adds the forces of tool meshes, launched after the contact kernel with
-    one thread per entry of ``mesh_candidates``: the first ``mesh_candidate_count[0]`` threads
-    take the particles that the last rebuild found near a mesh (see
-    :mod:`warpdem.kernels.broadphase`) and add their mesh contacts to ``particle_f`` and
-    ``particle_torque``."""
+    """The kernel of the tool meshes' forces, one thread per entry of ``mesh_candidates``: the
+    first ``mesh_candidate_count[0]`` threads take the particles that the last listing found near
+    a mesh (see :mod:`warpdem.kernels.broadphase`) and write the force and torque of their mesh
+    contacts to ``candidate_force[t]`` and ``candidate_torque[t]``, which
+    :func:`add_candidate_wrenches` then adds to the particles'. It writes no particle's own
+    force, so it can run beside the pair kernel (on a second CUDA stream): it is a few threads
+    with a long chain of dependent loads (list entries, BVH nodes, triangles), which costs about
+    50 us whatever the bed size."""
     _evaluate, boundary_contact = boundary_contact_func(laws)
 
     @wp.kernel(module="unique")
@@ -259,8 +263,8 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         mesh_linear_velocity: wp.array(dtype=wp.vec3),
         mesh_angular_velocity: wp.array(dtype=wp.vec3),
         dt: float,
-        particle_f: wp.array(dtype=wp.vec3),
-        particle_torque: wp.array(dtype=wp.vec3),
+        candidate_force: wp.array(dtype=wp.vec3),
+        candidate_torque: wp.array(dtype=wp.vec3),
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
@@ -311,10 +315,29 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
                 f = f + res.force
                 t = t + res.torque
                 keep_contact(contact, contact_history, slot, partner, was_active, res.history)
-        particle_f[i] = particle_f[i] + f
-        particle_torque[i] = particle_torque[i] + t
+        candidate_force[tid] = f
+        candidate_torque[tid] = t
 
     return compute_mesh_contact_forces
+
+
+@wp.kernel
+def add_candidate_wrenches(
+    mesh_candidates: wp.array(dtype=wp.int32),
+    mesh_candidate_count: wp.array(dtype=wp.int32),
+    candidate_force: wp.array(dtype=wp.vec3),
+    candidate_torque: wp.array(dtype=wp.vec3),
+    particle_f: wp.array(dtype=wp.vec3),
+    particle_torque: wp.array(dtype=wp.vec3),
+):
+    """Add the mesh forces and torques of :func:`make_mesh_contact_kernel` to their particles
+    (after the pair kernel; a particle is a candidate at most once, so nothing races)."""
+    tid = wp.tid()
+    if tid >= mesh_candidate_count[0]:
+        return
+    i = mesh_candidates[tid]
+    particle_f[i] = particle_f[i] + candidate_force[tid]
+    particle_torque[i] = particle_torque[i] + candidate_torque[tid]
 
 
 def contact_kernel(laws: frozenset[int], pairs_once: bool):
