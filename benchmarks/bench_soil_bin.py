@@ -308,11 +308,12 @@ def arrival_warmup(lead_in: float, dt: float) -> int:
 
 
 def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, samples: int, profile_steps: int,
-            numpy_mesh: bool, lead_in: float, log, skin: float | None = None) -> tuple[dict, float]:
+            numpy_mesh: bool, lead_in: float, log, skin: float | None = None,
+            gather_pairs: bool | None = None) -> tuple[dict, float]:
     n = len(bed["q"])
     model, tool = bin_model(bed, law, device, numpy_mesh, lead_in)
     state = model.state()
-    solver = wd.Solver(model, skin=skin)
+    solver = wd.Solver(model, skin=skin, gather_pairs=gather_pairs)
     dt = 0.3 * model.rayleigh_time_step
     if warmup is None:
         warmup = arrival_warmup(lead_in, dt)
@@ -378,6 +379,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         "list_rebuilds": rebuilds,
         "mesh_relists": relists,
         "skin_m": solver.skin,
+        "gather_pairs": not solver._pairs_once,
         "max_contacts": state.max_contacts,
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
         "device_bytes_per_particle_split": {"model": bytes_model / n, "state": bytes_state / n,
@@ -452,6 +454,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="steps of the synchronised phase-split run per law (default steps/4; 0: none)")
     ap.add_argument("--laws", nargs="+", default=["hertz_mindlin"], choices=sorted(LAWS))
     ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default the engine's")
+    ap.add_argument("--pairs-once", action="store_true",
+                    help="each pair once, the partner's force by atomics (Solver(gather_pairs=False))")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference kernel pair")
     ap.add_argument("--no-graph", action="store_true", help="reference: plain launches even on CUDA")
     ap.add_argument("--lead-in", type=float, default=LEAD_IN,
@@ -479,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
         runs = []
         for law in args.laws:
             res, dt = run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps,
-                              args.numpy_mesh, args.lead_in, log, args.skin)
+                              args.numpy_mesh, args.lead_in, log, args.skin,
+                              False if args.pairs_once else None)
             runs.append(res)
         ref = None
         if not args.no_reference:

@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skin", type=float, default=None)
     ap.add_argument("--full-rebuilds", action="store_true",
                     help="rebuild every list each time (Solver(local_rebuild=False))")
+    ap.add_argument("--pairs-once", action="store_true",
+                    help="each pair once, the partner's force by atomics (Solver(gather_pairs=False))")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -104,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
     model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=args.lead_in)
     state = model.state()
-    options = {"local_rebuild": False} if args.full_rebuilds else {}
+    options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": False if args.pairs_once else None}
     plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
     dt = 0.3 * model.rayleigh_time_step
     warmup = arrival_warmup(args.lead_in, dt) if args.warmup is None else args.warmup
@@ -158,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         "tool": tool,
         "rebuilds_in_profiled_steps": rebuilds,
         "full_rebuilds_in_profiled_steps": full,
+        "gather_pairs": not args.pairs_once,
         "mesh_relists_in_profiled_steps": relists,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,

@@ -283,8 +283,20 @@ def test_pairs_once_on_the_cpu_agree_with_the_gpu_algorithm():
     np.testing.assert_allclose(m1, m0, atol=1e-4 * np.abs(m0).max())
 
 
-def test_pairs_once_is_refused_on_a_gpu():
-    model = _bed_builder()[0].finalize("cpu")
-    model.device = type("FakeCuda", (), {"is_cpu": False, "is_cuda": True, "__str__": lambda s: "cuda:0"})()
-    with pytest.raises(wd.ConfigError, match="gather_pairs = False: only on the CPU"):
-        wd.Solver(model, gather_pairs=False)
+@pytest.mark.gpu
+def test_pairs_once_with_atomics_on_the_gpu_agree_with_gathering():
+    """On a GPU, each pair evaluated once with the partner's force added by float atomics (run
+    to run the order of those sums varies) against every pair gathered twice: the same motion
+    to rounding over 100 steps and the same tool force."""
+    runs = []
+    for gather in (True, False):
+        model = _bed_builder()[0].finalize("cuda:0")
+        state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
+        dt = 0.3 * model.rayleigh_time_step
+        solver.advance(state, dt, 100)
+        runs.append((state.particle_q.numpy().copy(), state.particle_f.numpy().copy(),
+                     state.mesh_force(model).copy()))
+    (q0, f0, m0), (q1, f1, m1) = runs
+    np.testing.assert_allclose(q1, q0, atol=1e-7)
+    np.testing.assert_allclose(f1, f0, atol=1e-4 * np.abs(f0).max())
+    np.testing.assert_allclose(m1, m0, atol=1e-4 * np.abs(m0).max())

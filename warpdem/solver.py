@@ -87,9 +87,12 @@ class Solver:
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
-            twice, no atomics: the GPU algorithm); False evaluates each pair once and writes
-            both particles, which only a single-threaded CPU launch may do. Default: gather on
-            GPUs, once on the CPU. The two agree to rounding.
+            twice, no atomics); False evaluates each pair once and adds the partner's force with
+            atomics. Default: gather on GPUs, where it repeats bit for bit from run to run;
+            once on the CPU, where a launch runs on one thread and half the work is all that counts. On a GPU
+            ``False`` is faster (1.12x at 1 M particles on an H200, docs/benchmarks.md) but
+            its atomic sums vary in order, so two runs agree to rounding only, and then drift
+            apart as granular flows do. The two agree to rounding.
         local_rebuild: once some particle has moved half the skin, rebuild only the lists of the
             particles that have moved ``MOVER_FRACTION`` of that (which also write themselves
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
@@ -119,8 +122,6 @@ class Solver:
         # one thread runs a CPU launch: there each pair can be evaluated once (make_contact_kernel)
         if gather_pairs is None:
             gather_pairs = not dev.is_cpu
-        if not gather_pairs and not dev.is_cpu:
-            raise ConfigError(f"gather_pairs = False: only on the CPU (device {dev} runs threads in parallel)")
         self._pairs_once = not gather_pairs
         # a cohesive contact stays listed while in tension only if the skin covers its reach
         reach = model.max_tension_range

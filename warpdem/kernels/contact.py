@@ -119,11 +119,13 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     ids): code the model cannot reach is left out (see make_evaluate_contact). Mesh entries are
     skipped: :func:`make_mesh_contact_kernel` adds their forces afterwards.
 
-    ``pairs_once`` (for the CPU, where Warp runs a launch on one thread, so nothing races):
-    each particle pair is evaluated once, by its lower index, which also writes the partner's
-    equal and opposite force and torque; ``particle_f`` and ``particle_torque`` must then be
-    zero before the launch and are accumulated. Otherwise (GPU) every thread gathers all its
-    pairs and writes only its own particle: each pair is evaluated twice, without atomics."""
+    ``pairs_once``: each particle pair is evaluated once, by its lower index, which also adds
+    the partner's equal and opposite force and torque; ``particle_f`` and ``particle_torque``
+    must then be zero before the launch and are accumulated with atomics (on the CPU, where Warp
+    runs a launch on one thread, these are plain additions; on a GPU their order varies, so runs
+    agree to rounding only). Otherwise every thread gathers all its pairs and writes only its
+    own particle: each pair is evaluated twice, without atomics, and a GPU run repeats bit for
+    bit."""
     evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
     # the register cap (measured on an H100: 82 registers uncapped, 1.25x slower than 64 with a
@@ -195,8 +197,8 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     )
                     if wp.static(pairs_once):
                         lever_j = (r_j - 0.5 * g.overlap) * g.normal
-                        particle_f[j] = particle_f[j] - res.force
-                        particle_torque[j] = particle_torque[j] - wp.cross(lever_j, res.force) - res.torque
+                        wp.atomic_sub(particle_f, j, res.force)
+                        wp.atomic_sub(particle_torque, j, wp.cross(lever_j, res.force) + res.torque)
                     f = f + res.force
                     t = t + wp.cross(g.lever, res.force) + res.torque
                     keep_contact(contact, contact_history, slot, partner, was_active, res.history)
@@ -217,8 +219,8 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     keep_contact(contact, contact_history, slot, partner, was_active, res.history)
 
         if wp.static(pairs_once):
-            particle_f[i] = particle_f[i] + f
-            particle_torque[i] = particle_torque[i] + t
+            wp.atomic_add(particle_f, i, f)
+            wp.atomic_add(particle_torque, i, t)
         else:
             particle_f[i] = f
             particle_torque[i] = t
