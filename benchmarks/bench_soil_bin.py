@@ -78,6 +78,7 @@ TOOL_SPEED = 1.0  # m/s along +x
 LEAD_IN = 0.1
 ARRIVAL_MARGIN_STEPS = 50  # default warm-up: the steps until the tool reaches the bin, + these
 PACKING = 0.58  # assumed settled solid fraction, to size the box
+PAIRS = {None: None, "gather": True, "once": False}  # --pairs -> Solver(gather_pairs=...)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,8 +455,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="steps of the synchronised phase-split run per law (default steps/4; 0: none)")
     ap.add_argument("--laws", nargs="+", default=["hertz_mindlin"], choices=sorted(LAWS))
     ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default the engine's")
-    ap.add_argument("--pairs-once", action="store_true",
-                    help="each pair once, the partner's force by atomics (Solver(gather_pairs=False))")
+    ap.add_argument("--pairs", choices=["gather", "once"], default=None,
+                    help="gather: every pair twice, no atomics; once: each pair once, the partner's force by "
+                         "atomics (Solver(gather_pairs=...)); default the engine's (gather on GPUs, once on the CPU)")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference kernel pair")
     ap.add_argument("--no-graph", action="store_true", help="reference: plain launches even on CUDA")
     ap.add_argument("--lead-in", type=float, default=LEAD_IN,
@@ -484,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
         for law in args.laws:
             res, dt = run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps,
                               args.numpy_mesh, args.lead_in, log, args.skin,
-                              False if args.pairs_once else None)
+                              PAIRS[args.pairs])
             runs.append(res)
         ref = None
         if not args.no_reference:

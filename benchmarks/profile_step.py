@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import LEAD_IN, arrival_warmup, auto_settle_steps, bin_model, settled_bed  # noqa: E402
+from bench_soil_bin import LEAD_IN, PAIRS, arrival_warmup, auto_settle_steps, bin_model, settled_bed  # noqa: E402
 from common import device_bytes, emit, run_header  # noqa: E402
 
 
@@ -89,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skin", type=float, default=None)
     ap.add_argument("--full-rebuilds", action="store_true",
                     help="rebuild every list each time (Solver(local_rebuild=False))")
-    ap.add_argument("--pairs-once", action="store_true",
-                    help="each pair once, the partner's force by atomics (Solver(gather_pairs=False))")
+    ap.add_argument("--pairs", choices=["gather", "once"], default=None,
+                    help="gather: every pair twice, no atomics; once: each pair once, the partner's force by "
+                         "atomics (Solver(gather_pairs=...)); default the engine's (gather on GPUs, once on the CPU)")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -106,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
     model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=args.lead_in)
     state = model.state()
-    options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": False if args.pairs_once else None}
+    options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": PAIRS[args.pairs]}
     plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
     dt = 0.3 * model.rayleigh_time_step
     warmup = arrival_warmup(args.lead_in, dt) if args.warmup is None else args.warmup
@@ -160,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         "tool": tool,
         "rebuilds_in_profiled_steps": rebuilds,
         "full_rebuilds_in_profiled_steps": full,
-        "gather_pairs": not args.pairs_once,
+        "gather_pairs": not plain._pairs_once,
         "mesh_relists_in_profiled_steps": relists,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,

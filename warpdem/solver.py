@@ -87,12 +87,12 @@ class Solver:
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
-            twice, no atomics); False evaluates each pair once and adds the partner's force with
-            atomics. Default: gather on GPUs, where it repeats bit for bit from run to run;
-            once on the CPU, where a launch runs on one thread and half the work is all that counts. On a GPU
-            ``False`` is faster (1.12x at 1 M particles on an H200, docs/benchmarks.md) but
-            its atomic sums vary in order, so two runs agree to rounding only, and then drift
-            apart as granular flows do. The two agree to rounding.
+            twice, no atomics); False evaluates each pair once, by its lower index, and adds the
+            partner's force with atomics. Default: gather on GPUs, where a run then repeats bit
+            for bit; once on the CPU, where a launch runs on one thread and nothing races. On a
+            GPU ``False`` is faster (1.03-1.20x in the soil-bin sweep on an H100,
+            docs/benchmarks.md) but its atomic sums vary in order, so two runs agree to
+            rounding only and then drift apart, as granular flows do. The two agree to rounding.
         local_rebuild: once some particle has moved half the skin, rebuild only the lists of the
             particles that have moved ``MOVER_FRACTION`` of that (which also write themselves
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
@@ -103,8 +103,10 @@ class Solver:
     """
 
     PHASES = ("broadphase", "contact", "integration")
-    # attributes that configure this solver on its device: not part of a checkpoint
-    CONFIGURATION = ("profile", "use_graph", "_pairs_once", "local_rebuild")
+    # attributes that configure this solver on its device (and its streams and events): not
+    # part of a checkpoint
+    CONFIGURATION = ("profile", "use_graph", "_pairs_once", "local_rebuild", "_mesh_stream", "_mesh_fork",
+                     "_mesh_join")
     GRAPH_STEPS = 16  # steps per captured graph (remainders replay a one-step graph)
 
     def __init__(
