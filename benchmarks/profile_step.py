@@ -32,11 +32,17 @@ from common import device_bytes, emit, run_header  # noqa: E402
 
 
 def list_statistics(model, state) -> dict:
-    """Listed and touching partners per particle (mean, max) of the current contact list."""
+    """Listed and touching partners per particle (mean, max) of the current contact list. A
+    particle pair touches when either of its entries says so: with pairs evaluated once only
+    the lower index's entry carries the contact bit."""
     n = model.particle_count
     i, partner, active, _history = state.contact_list()
     listed = np.bincount(i, minlength=n)
-    touching = np.bincount(i[active], minlength=n)
+    pair = active & (partner < n)
+    a, b = i[pair].astype(np.int64), partner[pair].astype(np.int64)
+    pairs = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
+    touching = (np.bincount(pairs // n, minlength=n) + np.bincount(pairs % n, minlength=n)
+                + np.bincount(i[active & ~(partner < n)], minlength=n))
     mesh_entry = partner >= n + model.plane_count
     out = {"slots": state.max_contacts, "listed_mean": float(listed.mean()), "listed_max": int(listed.max()),
            "active_mean": float(touching.mean()), "active_max": int(touching.max()),
