@@ -256,3 +256,58 @@ def test_layers_of_one_soil_are_one_deposit_tagged_by_settled_depth():
     assert [r.tag_purity for r in bed.report[:2]] == [1.0, 1.0]
     coarse = bed.tags == 99
     assert np.all(bed.radii[coarse] >= 0.0025 - 1e-7) and np.all(bed.radii[~coarse] <= 0.0025 + 1e-7)
+
+
+def test_layers_of_two_soils_stay_where_they_settled():
+    """The settle model adds particles grouped by material; positions must come back to the
+    particles they belong to. Here the bottom soil (settled first) sorts after the top one by
+    name, which once scrambled the two layers' positions (overlaps of half a radius)."""
+    top = wd.Material("a_top", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
+    bottom = wd.Material("b_bottom", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
+    fine = SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)
+    coarse = SizeDistribution("uniform", min_diameter_m=0.0055, max_diameter_m=0.006)
+    layers = [Layer(name="top", tag=1, depth_range_m=[0.0, 0.015], material="a_top", size=fine),
+              Layer(name="bottom", tag=2, depth_range_m=[0.015, 0.03], material="b_bottom", size=coarse)]
+    it = wd.Interaction(0.6, 0.6, 0.4)
+    pairs = {(a, c): it for a, c in [("a_top", "a_top"), ("a_top", "b_bottom"), ("b_bottom", "b_bottom"),
+                                     ("a_top", "steel"), ("b_bottom", "steel")]}
+    b = SoilBin(length_m=0.06, width_m=0.04, height_m=0.03, layers=layers,
+                materials={"a_top": top, "b_bottom": bottom, "steel": STEEL}, interactions=pairs,
+                wall_material="steel", settle=FAST)
+    bed = b.generate("cpu", use_cache=False)
+    z = bed.positions[:, 2]
+    d_max = 2.0 * float(bed.radii.max())
+    assert z[bed.tags == 1].min() > 0.015 - d_max and z[bed.tags == 2].max() < 0.015 + d_max
+    q, r = bed.positions.astype(np.float64), bed.radii.astype(np.float64)
+    pairs = cKDTree(q).query_pairs(2.0 * r.max(), output_type="ndarray")
+    gap = np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1) - r[pairs[:, 0]] - r[pairs[:, 1]]
+    assert (-gap / np.minimum(r[pairs[:, 0]], r[pairs[:, 1]])).max() < 0.05
+
+
+def test_a_run_starts_from_the_contacts_the_bed_settled_with():
+    """The bed keeps the contacts it came to rest with (particles and walls, tangential springs
+    and all). Loaded into a fresh state of the pass model, the first rebuild keeps every one with
+    its history; and the bed then stays where it settled, while restarted without them (no
+    tangential springs) it sinks as friction loses its hold: mean sinking in 300 steps under a
+    quarter of that without, and below 1e-3 of a radius."""
+    import dataclasses
+
+    b = tiny_bin(settle=dataclasses.replace(FAST, kinetic_energy_threshold_J_per_kg=1e-7, min_time_s=0.05))
+    bed = b.generate("cpu", use_cache=False)
+    assert bed.info["converged"] and len(bed.contacts.particle) > bed.count and np.any(bed.contacts.partner < 0)
+    sink = {}
+    for carry in (True, False):
+        model = b.builder(bed).finalize("cpu")
+        state, solver = model.state(), wd.Solver(model)
+        if carry:
+            i, partner, history = b.bed_contacts(bed)
+            state.load_contacts(i, partner, history)
+            solver.rebuild_neighbor_list(state)
+            kept = {(a, c): h for a, c, h in zip(*state.contacts())}
+            assert len(kept) == len(i)
+            np.testing.assert_array_equal(np.array([kept[(a, c)] for a, c in zip(i, partner)]), history)
+        q0 = state.particle_q.numpy().astype(np.float64)
+        solver.advance(state, 0.3 * model.rayleigh_time_step, 300)
+        sink[carry] = -float(np.mean(state.particle_q.numpy()[:, 2] - q0[:, 2]))
+    assert sink[False] > 0.0
+    assert abs(sink[True]) < 0.25 * sink[False] and abs(sink[True]) < 1e-3 * float(bed.radii.mean())

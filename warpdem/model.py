@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .errors import ConfigError
 from .kernels.bonds import BondState
 from .kernels.broadphase import NO_ENTRY, REBUILD_ALL
 from .kernels.contact_laws import ContactHistory
@@ -190,6 +191,62 @@ class State:
         slot, i = np.nonzero(np.arange(k)[:, None] < count[None, :])
         e = entry[slot, i]
         return i, e >> 1, (e & 1).astype(bool), np.array(hist[slot, i], copy=True)
+
+    def contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts that exist, each once, on the host: ``(i, partner, history)`` with
+        ``i < partner`` for particle pairs (history as particle i sees it: the tangential
+        spring (m) and the largest overlap (m), shape (m, 4)); ``partner >= particle count`` is
+        boundary ``partner - particle count``. Whichever way the solver evaluates pairs (both
+        entries of a pair in contact, or only the lower index's), this is the same set."""
+        n = self.particle_q.shape[0]
+        i, partner, active, hist = self.contact_list()
+        once = active & ((partner >= n) | (i < partner))
+        h = np.column_stack([np.asarray(hist["tangential_displacement"], np.float32).reshape(-1, 3),
+                             np.asarray(hist["max_overlap"], np.float32).reshape(-1)]) if len(hist) else \
+            np.zeros((0, 4), np.float32)
+        return i[once].astype(np.int32), partner[once].astype(np.int32), h[once]
+
+    def load_contacts(self, i: np.ndarray, partner: np.ndarray, history: np.ndarray) -> None:
+        """Start the contact list from existing contacts, as :meth:`contacts` gives them (each
+        once; for a particle pair the lower index first): both entries of a pair are written,
+        the partner's with the tangential spring reversed, as the two particles of a pair see
+        it. The next step's full rebuild keeps them with their history and lists every other
+        partner. A bed settled under friction holds its weight partly by these springs: restarted
+        without them it slumps until they have grown again."""
+        n = self.particle_q.shape[0]
+        i = np.asarray(i, np.int64).reshape(-1)
+        partner = np.asarray(partner, np.int64).reshape(-1)
+        history = np.asarray(history, np.float32).reshape(-1, 4)
+        if not len(i) == len(partner) == len(history):
+            raise ConfigError(f"contacts: {len(i)} particles, {len(partner)} partners and {len(history)} histories: "
+                              f"one of each per contact")
+        boundaries = self.boundary_force.shape[0]
+        if len(i) and (i.min() < 0 or i.max() >= n or partner.min() < 0 or partner.max() >= n + boundaries
+                       or np.any((partner < n) & (partner <= i))):
+            raise ConfigError(f"contacts: particle indices must be in [0, {n}) and partners in (i, {n + boundaries}) "
+                              f"(particles, then boundaries; a particle pair once, the lower index first)")
+        pair = partner < n
+        rows = np.concatenate([i, partner[pair]])
+        partners = np.concatenate([partner, i[pair]])
+        mirrored = history[pair].copy()
+        mirrored[:, :3] *= -1.0
+        hist = np.concatenate([history, mirrored])
+        order = np.argsort(rows, kind="stable")
+        rows, partners, hist = rows[order], partners[order], hist[order]
+        count = np.bincount(rows, minlength=n)
+        k = max(self.max_contacts, int(count.max(initial=0)) + 2)
+        slot = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
+        entry = np.full((k, n), int(NO_ENTRY), np.int32)
+        entry[slot, rows] = partners * 2 + 1
+        packed = np.zeros((k, n), dtype=ContactHistory.numpy_dtype())
+        packed["tangential_displacement"][slot, rows] = hist[:, :3]
+        packed["max_overlap"][slot, rows] = hist[:, 3]
+        dev = self.particle_q.device
+        self.max_contacts = k
+        self.contact = wp.array(entry.reshape(-1), dtype=wp.int32, device=dev)
+        self.contact_history = wp.array(packed.reshape(-1), dtype=ContactHistory, device=dev)
+        self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
+        self.need_rebuild.fill_(REBUILD_ALL)
 
     @property
     def bond_total(self) -> int:

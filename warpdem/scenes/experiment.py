@@ -578,7 +578,8 @@ class Experiment:
                 *, settle: bool = True) -> tuple[Model, State, Solver]:
         """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`), then return
         the pass model (settled particles at rest, walls, openers with motion from t = 0), a
-        fresh state at t = 0 (bonded where ``bonding.enabled``) and a solver. ``settle=False``
+        fresh state at t = 0 that starts from the contacts the bed settled with (their
+        tangential springs hold it at rest; bonded where ``bonding.enabled``) and a solver. ``settle=False``
         skips settling (loose columns; for checking that a scene builds). Deterministic for a
         given config."""
         from ..solver import Solver
@@ -599,6 +600,7 @@ class Experiment:
                                       **it.params, **bonding.parameters())
         model = b.finalize(device)
         state, solver = model.state(), Solver(model)
+        state.load_contacts(*self.soil_bin.bed_contacts(self.bed))  # at rest as settled, springs and all
         if bonding.enabled:
             bonds = solver.form_bonds(state, gap=bonding.gap_m)
             log(f"{self.name}: {bonds} bonds between soil particles closer than {bonding.gap_m:g} m")

@@ -63,6 +63,7 @@ from .schema import REQUIRED, join, setting, validate
 
 __all__ = [
     "BED_ALGORITHM_VERSION",
+    "BedContacts",
     "Bonding",
     "Compaction",
     "Layer",
@@ -76,7 +77,7 @@ __all__ = [
     "layer_report",
 ]
 
-BED_ALGORITHM_VERSION = 2
+BED_ALGORITHM_VERSION = 3
 """Part of every cache key: bump it when the particle factory changes, so old beds are not reused."""
 
 NOT_YET = "not available in scene files yet (the engine has it: use the Python API)"
@@ -448,12 +449,59 @@ def layer_report(
 # --------------------------------------------------------------------------------------------
 
 
+def _pairs_lower_first(a: np.ndarray, b: np.ndarray, history: np.ndarray) -> tuple:
+    """Particle pairs (``b >= 0``) with the lower index first: a swapped pair's tangential
+    spring is reversed (the two particles of a pair see it opposite)."""
+    swap = (b >= 0) & (b < a)
+    a, b, history = a.copy(), b.copy(), history.copy()
+    a[swap], b[swap] = b[swap], a[swap]
+    history[swap, :3] *= -1.0
+    return a, b, history
+
+
+@dataclass
+class BedContacts:
+    """The contacts of a settled bed, each once, so that a run can start from them (a bed at
+    rest under friction holds its weight partly by its tangential springs): ``particle`` and
+    ``partner`` are bed indices, ``particle < partner``, or ``partner = -1 - k`` for wall
+    plane k; ``history`` (m, 4) the tangential spring (m, as ``particle`` sees it) and the
+    largest overlap (m)."""
+
+    particle: np.ndarray
+    partner: np.ndarray
+    history: np.ndarray
+
+    @classmethod
+    def none(cls) -> BedContacts:
+        return cls(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 4), np.float32))
+
+    @classmethod
+    def from_state(cls, state, plane_count: int, input_of_model: np.ndarray) -> BedContacts:
+        """The contacts of ``state`` (a model whose particle m is input particle
+        ``input_of_model[m]``) with particles and planes; contacts with meshes are left out."""
+        n = len(input_of_model)
+        i, partner, history = state.contacts()
+        wall = partner - n
+        keep = (partner < n) | (wall < plane_count)
+        i, partner, wall, history = i[keep], partner[keep], wall[keep], history[keep]
+        b = np.where(partner < n, input_of_model[np.minimum(partner, n - 1)], -1 - wall)
+        return cls(*_pairs_lower_first(input_of_model[i], b, history))
+
+    def renumbered(self, new_of_old: np.ndarray) -> BedContacts:
+        """The contacts after the bed's particles were renumbered (``new_of_old[k]`` = -1: k
+        was removed, and its contacts with it)."""
+        a = new_of_old[self.particle]
+        b = np.where(self.partner >= 0, new_of_old[np.maximum(self.partner, 0)], self.partner)
+        keep = (a >= 0) & ((self.partner < 0) | (b >= 0))
+        return BedContacts(*_pairs_lower_first(a[keep], b[keep], self.history[keep]))
+
+
 @dataclass
 class SettledBed:
     """Particles of a settled bin: centres (m, float32), radii (m, float32), tags, the index of
     the layer each particle was made for, its material (index into ``material_names``), the
-    per-layer report and ``info`` (how it was made: settle times, steps, wall time, device,
-    cache key, ...)."""
+    per-layer report, ``info`` (how it was made: settle times, steps, wall time, device,
+    cache key, ...) and the contacts it came to rest with (:class:`BedContacts`)."""
 
     positions: np.ndarray
     radii: np.ndarray
@@ -463,6 +511,7 @@ class SettledBed:
     material_names: list[str]
     report: list[LayerReport]
     info: dict = field(default_factory=dict)
+    contacts: BedContacts = field(default_factory=BedContacts.none)
 
     @property
     def count(self) -> int:
@@ -477,7 +526,8 @@ class SettledBed:
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
         np.savez_compressed(tmp, positions=self.positions, radii=self.radii, tags=self.tags,
                             layer_index=self.layer_index, material_index=self.material_index,
-                            meta=np.array(json.dumps(meta)))
+                            contact_particle=self.contacts.particle, contact_partner=self.contacts.partner,
+                            contact_history=self.contacts.history, meta=np.array(json.dumps(meta)))
         os.replace(tmp, path)
 
     @classmethod
@@ -485,9 +535,10 @@ class SettledBed:
         with np.load(path, allow_pickle=False) as f:
             meta = json.loads(str(f["meta"]))
             report = [LayerReport(**{**r, "depth_range_m": tuple(r["depth_range_m"])}) for r in meta["report"]]
+            contacts = BedContacts(f["contact_particle"], f["contact_partner"], f["contact_history"])
             return cls(positions=f["positions"], radii=f["radii"], tags=f["tags"], layer_index=f["layer_index"],
                        material_index=f["material_index"], material_names=list(meta["material_names"]),
-                       report=report, info=meta["info"])
+                       report=report, info=meta["info"], contacts=contacts)
 
 
 def default_cache_dir() -> Path:
@@ -589,8 +640,28 @@ class SoilBin:
                 sel = np.asarray(mat) == k
                 if np.any(sel):
                     b.add_particles(q[sel], r[sel], name, tags=tags[sel])
+        # the model's particles come grouped by material (input_of_model): the planes of the box
+        # come first among the boundaries, walls of contacts kept in a bed (BedContacts)
         b.add_box((0.0, 0.0, 0.0), (self.length_m, self.width_m, self.height_m + 1.0), self.wall_material)
         return b
+
+    def input_of_model(self, material_index: np.ndarray) -> np.ndarray:
+        """Which particle (index in the particles given to :meth:`builder`, whose soil material
+        indices are ``material_index``) each particle of the built model is: the builder adds
+        them grouped by material."""
+        mat = np.asarray(material_index)
+        return np.concatenate([np.flatnonzero(mat == k) for k in range(len(self.soil_materials))])
+
+    def bed_contacts(self, bed: SettledBed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts ``bed`` settled with, numbered as in the model :meth:`builder` makes of
+        it (for :meth:`State.load_contacts`: ``(i, partner, history)``, walls as particle count
+        + plane)."""
+        soil = np.array([self.soil_materials.index(bed.material_names[k]) for k in bed.material_index])
+        model_of_input = np.argsort(self.input_of_model(soil))
+        c = bed.contacts.renumbered(model_of_input)
+        n = bed.count
+        partner = np.where(c.partner >= 0, c.partner, n - 1 - c.partner)
+        return c.particle, partner, c.history
 
     # -- cache ---------------------------------------------------------------------------------
     def cache_key(self) -> str:
@@ -714,11 +785,12 @@ class SoilBin:
                     z_floor = rinfo["column_top_m"]
                     dep_info["rounds"].append(rinfo)
                     break
-                q, settle_info = self._settle(q, r, mat, device, rinfo["column_top_m"] - z_lo, log, name)
+                q, contacts, settle_info = self._settle(q, r, mat, device, rinfo["column_top_m"] - z_lo, log, name)
                 rinfo.update(settle_info)
                 if layer.compaction is not None:
-                    q, cinfo = self._compact(q, r, mat, layer_of == group[0], z_lo, z_hi, device, layer.compaction,
-                                             self.materials[layer.material].density, log, name)
+                    q, contacts, cinfo = self._compact(q, r, mat, contacts, layer_of == group[0], z_lo, z_hi, device,
+                                                       layer.compaction, self.materials[layer.material].density,
+                                                       log, name)
                     rinfo["compaction"] = cinfo
                     rinfo["steps"] += cinfo["steps"]
                     rinfo["simulated_s"] += cinfo["simulated_s"]
@@ -728,6 +800,7 @@ class SoilBin:
                 rinfo["trimmed"] = int((~keep).sum())
                 rinfo["fill_level_m"] = level
                 q, r, layer_of, mat = q[keep], r[keep], layer_of[keep], mat[keep]
+                contacts = contacts.renumbered(np.where(keep, np.cumsum(keep) - 1, -1))
                 dep_info["rounds"].append(rinfo)
                 gap = z_hi - level
                 if gap <= 0.5 * float(np.mean(d)):
@@ -757,13 +830,14 @@ class SoilBin:
         # store the bed in cell order: the contact kernels then read neighbours near in memory
         order = spatial_order(q, 2.0 * float(r.max()))
         q, r, tags, layer_of, mat = q[order], r[order], tags[order], layer_of[order], mat[order]
+        contacts = contacts.renumbered(np.argsort(order)) if settle else BedContacts.none()
         dens = np.array([self.materials[self.soil_materials[k]].density for k in mat])
         q, r = q.astype(np.float32), r.astype(np.float32)  # as saved and as the engine holds them
         report = layer_report(q.astype(np.float64), r.astype(np.float64), dens, tags, self.length_m, self.width_m,
                               self.height_m, self.layers)
         return SettledBed(positions=q, radii=r, tags=tags,
                           layer_index=layer_of, material_index=mat, material_names=list(self.soil_materials),
-                          report=report, info=info)
+                          report=report, info=info, contacts=contacts)
 
     def _fill_level(self, q: np.ndarray, r: np.ndarray, z_lo: float) -> float:
         """Median over a grid of columns (2 max diameters wide) of the highest centre above
@@ -777,8 +851,10 @@ class SoilBin:
         np.maximum.at(top, ix * ny + iy, q[:, 2])
         return float(np.median(top))
 
-    def _run(self, builder: ModelBuilder, device: str, t_min: float, log: Log, what: str) -> tuple[np.ndarray, dict]:
-        """Settle a model until at rest; returns the particle centres (m) and what happened."""
+    def _run(self, builder: ModelBuilder, mat: np.ndarray, device: str, t_min: float, log: Log,
+             what: str) -> tuple[np.ndarray, BedContacts, dict]:
+        """Settle a model of particles whose soil material indices are ``mat`` until at rest;
+        returns their centres (m) and contacts, in the order given, and what happened."""
         s = self.settle
         model: Model = builder.finalize(device)
         frac = s.time_step_fraction
@@ -813,17 +889,21 @@ class SoilBin:
             f"({state.time:.3g} s simulated) in {wall:.1f} s; kinetic energy {ke:.2g} J/kg"
             + ("" if converged else f" -- NOT below {s.kinetic_energy_threshold_J_per_kg:g} J/kg by "
                                     f"settle.max_time_s = {s.max_time_s:g} s"))
-        q = state.particle_q.numpy().astype(np.float64)
-        return q, {"steps": state.step_count, "simulated_s": state.time, "settle_wall_s": wall, "dt_s": dt,
-                   "kinetic_energy_J_per_kg": ke, "converged": converged, "particles": model.particle_count}
+        input_of_model = self.input_of_model(mat)
+        q = np.empty((model.particle_count, 3))
+        q[input_of_model] = state.particle_q.numpy()
+        contacts = BedContacts.from_state(state, model.plane_count, input_of_model)
+        return q, contacts, {"steps": state.step_count, "simulated_s": state.time, "settle_wall_s": wall,
+                             "dt_s": dt, "kinetic_energy_J_per_kg": ke, "converged": converged,
+                             "particles": model.particle_count, "contacts": len(contacts.particle)}
 
-    def _settle(self, q, r, mat, device, fall_height, log, name) -> tuple[np.ndarray, dict]:
+    def _settle(self, q, r, mat, device, fall_height, log, name) -> tuple[np.ndarray, BedContacts, dict]:
         g = float(np.linalg.norm(self.gravity)) or 9.81
         t_fall = math.sqrt(2.0 * max(fall_height, 0.0) / g)  # before it the bed is not yet at rest
-        return self._run(self.builder(particles=(q, r, np.zeros(len(r), np.int32), mat)), device, 1.2 * t_fall, log,
-                         f"settle '{name}'")
+        return self._run(self.builder(particles=(q, r, np.zeros(len(r), np.int32), mat)), mat, device, 1.2 * t_fall,
+                         log, f"settle '{name}'")
 
-    def _compact(self, q, r, mat, fresh, z_lo, z_hi, device, comp: Compaction, density, log, name):
+    def _compact(self, q, r, mat, contacts, fresh, z_lo, z_hi, device, comp: Compaction, density, log, name):
         """Press the fresh layer with a plate until its bulk density -- as the report will count
         it: mass of the centres in [z_lo, top] over the volume below top, top = the layer's top
         or its fill level if lower -- is within ``comp.tolerance`` of the target; each press goes
@@ -851,7 +931,7 @@ class SoilBin:
             b.add_mesh(verts, idx, self.wall_material, position=(0.0, 0.0, z_start), name="compaction plate",
                        motion=[MotionSegment(0.0, (0.0, 0.0, -v)), MotionSegment(t_down),
                                MotionSegment(t_up, (0.0, 0.0, v)), MotionSegment(t_up + lift / v)])
-            q, info = self._run(b, device, t_up + lift / v, log, f"compact '{name}' (press {k + 1})")
+            q, contacts, info = self._run(b, mat, device, t_up + lift / v, log, f"compact '{name}' (press {k + 1})")
             top_c = min(z_hi, self._fill_level(q[fresh], r[fresh], z_lo))
             inside = (q[:, 2] >= z_lo) & (q[:, 2] <= top_c)
             rho = float(np.sum(4.0 / 3.0 * math.pi * r[inside] ** 3)) * density / (area * max(top_c - z_lo, 1e-12))
@@ -865,8 +945,8 @@ class SoilBin:
                 log(f"soil bin: WARNING compaction of '{name}' reached {rho:.4g} kg/m^3 of {rho_t:.4g} after "
                     f"{comp.max_presses} presses (raise compaction.max_presses or lower the target)")
             z_plate = z_lo + (z_plate - z_lo) * rho / rho_t
-        return q, {"presses": presses, "steps": sum(p["steps"] for p in presses),
-                   "simulated_s": sum(p["simulated_s"] for p in presses)}
+        return q, contacts, {"presses": presses, "steps": sum(p["steps"] for p in presses),
+                             "simulated_s": sum(p["simulated_s"] for p in presses)}
 
 
 def check_layers(layers: Sequence[Layer], height: float, materials: dict | None = None, key: str = "layers") -> None:
