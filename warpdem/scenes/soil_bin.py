@@ -640,8 +640,8 @@ class SoilBin:
                 sel = np.asarray(mat) == k
                 if np.any(sel):
                     b.add_particles(q[sel], r[sel], name, tags=tags[sel])
-        # the model's particles come grouped by material (input_of_model): the planes of the box
-        # come first among the boundaries, walls of contacts kept in a bed (BedContacts)
+        # particles come grouped by material (input_of_model), and the box's planes are the
+        # model's first boundaries: BedContacts numbers its walls by them
         b.add_box((0.0, 0.0, 0.0), (self.length_m, self.width_m, self.height_m + 1.0), self.wall_material)
         return b
 
