@@ -265,12 +265,14 @@ def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():
     assert np.median(step) < 0.25 * np.median(random_step)  # consecutive particles are near in space
 
 
-def test_pairs_once_on_the_cpu_agree_with_the_gpu_algorithm():
-    """The CPU evaluates each pair once and writes both particles; gathering every pair per
-    particle (the GPU algorithm, run here on the CPU) gives the same forces to rounding."""
+def test_pairs_once_agree_with_gathering(device):
+    """Each pair evaluated once, by its lower index, which adds the partner's force too (plain
+    additions on the CPU, where a launch runs on one thread; float atomics on a GPU, whose order
+    varies from run to run), against every pair gathered twice, once per particle: the same
+    motion to rounding over 100 steps, and the same forces, torques and tool force."""
     runs = []
     for gather in (False, True):
-        model = _bed_builder()[0].finalize("cpu")
+        model = _bed_builder()[0].finalize(device)
         state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
         dt = 0.3 * model.rayleigh_time_step
         solver.advance(state, dt, 100)
@@ -280,23 +282,4 @@ def test_pairs_once_on_the_cpu_agree_with_the_gpu_algorithm():
     np.testing.assert_allclose(q1, q0, atol=1e-7)
     np.testing.assert_allclose(f1, f0, atol=1e-4 * np.abs(f0).max())
     np.testing.assert_allclose(t1, t0, atol=1e-4 * np.abs(t0).max())
-    np.testing.assert_allclose(m1, m0, atol=1e-4 * np.abs(m0).max())
-
-
-@pytest.mark.gpu
-def test_pairs_once_with_atomics_on_the_gpu_agree_with_gathering():
-    """On a GPU, each pair evaluated once with the partner's force added by float atomics (run
-    to run the order of those sums varies) against every pair gathered twice: the same motion
-    to rounding over 100 steps and the same tool force."""
-    runs = []
-    for gather in (True, False):
-        model = _bed_builder()[0].finalize("cuda:0")
-        state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
-        dt = 0.3 * model.rayleigh_time_step
-        solver.advance(state, dt, 100)
-        runs.append((state.particle_q.numpy().copy(), state.particle_f.numpy().copy(),
-                     state.mesh_force(model).copy()))
-    (q0, f0, m0), (q1, f1, m1) = runs
-    np.testing.assert_allclose(q1, q0, atol=1e-7)
-    np.testing.assert_allclose(f1, f0, atol=1e-4 * np.abs(f0).max())
     np.testing.assert_allclose(m1, m0, atol=1e-4 * np.abs(m0).max())
