@@ -87,6 +87,8 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, reference, lose_last_che
     assert_same_run(reference, resumed)
     rec = json.loads((out / "run.json").read_text())
     assert rec["status"] == "complete" and rec["resumes"][0]["from_step"] == resumed.resumed_from_step
+    # how the solver stepped is on record (the pair scheme decides whether a GPU run repeats bit for bit)
+    assert rec["solver"]["gather_pairs"] is False and rec["solver"]["skin_m"] > 0.0 and rec["solver"]["device"] == "cpu"
 
 
 def test_resume_rebuilds_the_experiment_through_its_recorded_factory(tmp_path, reference):

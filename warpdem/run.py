@@ -434,7 +434,7 @@ class _Run:
                    "scene_name": self.rec["name"], "device": str(model.device), "dt_s": self.dt,
                    "frame_stride": self.frame_stride, "force_average_steps": self.force_average,
                    "total_steps": self.total_steps},
-            json_attrs={"config": self.rec["config"], "model": self.rec["model"],
+            json_attrs={"config": self.rec["config"], "model": self.rec["model"], "solver": self.rec["solver"],
                         "experiment": self.rec["experiment"], "options": o},
             tool_names=self.mesh_names, tool_vertices=verts, tool_indices=idx,
             primary_tool=self.rec["primary_tool"] or "", particles=particles,
@@ -906,7 +906,8 @@ def run_experiment(
         try:
             say(f"{experiment.name}: preparing on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=cache_dir, log=say)
-            record.update(model=model.describe(), experiment=experiment.describe(), device=str(model.device),
+            record.update(model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
+                          device=str(model.device),
                           start_time_s=float(state.time), start_step_count=int(state.step_count),
                           particle_count=int(model.particle_count))
             say(f"{experiment.name}: {model.particle_count} particles, {total} steps of {dt:.4g} s "
@@ -971,6 +972,7 @@ def resume(
             _opening(run, run.open_resume, ckpt)
             rec["status"] = "running"
             rec.setdefault("resumes", []).append({"from_step": ckpt.step, "device": str(model.device),
+                                                  "solver": solver.describe(),
                                                   "at": _time.strftime("%Y-%m-%dT%H:%M:%S")})
             _write_json(out / FILES["run_json"], rec)
         except KeyboardInterrupt as exc:

@@ -173,6 +173,13 @@ class Solver:
         if self._mesh_stream is not None:
             self._mesh_fork, self._mesh_join = wp.Event(dev), wp.Event(dev)
 
+    def describe(self) -> dict:
+        """JSON-able record of how this solver steps (for run records)."""
+        return {"skin_m": self.skin, "max_rayleigh_fraction": self.max_rayleigh_fraction,
+                "gather_pairs": not self._pairs_once, "local_rebuild": self.local_rebuild,
+                "use_graph": self.use_graph, "mesh_pass_on_second_stream": self._mesh_stream is not None,
+                "device": str(self.model.device)}
+
     @property
     def rayleigh_time_step(self) -> float:
         return self.model.rayleigh_time_step

@@ -6,7 +6,8 @@ Layout (SI units; ``S`` steps, ``F`` frames, ``N`` particles, ``M`` tool meshes)
                                      scene_name, device, dt_s, frame_stride, force_average_steps,
                                      status ("running" | "interrupted" | "failed" | "complete"),
                                      steps_completed, config_json (the full scene configuration),
-                                     model_json (Model.describe()), experiment_json
+                                     model_json (Model.describe()), solver_json
+                                     (Solver.describe()), experiment_json
                                      (Experiment.describe()), options_json, metrics_json
     /tools                    attrs: names (M mesh names), primary (the tool the metrics use)
       step_time     (S,)      f8  time at the start of each step (s): the force of a step is

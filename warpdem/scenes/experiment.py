@@ -711,6 +711,7 @@ class Experiment:
         if self.bed is not None:
             out["bed"] = {
                 "particle_count": self.bed.count,
+                "settled_contacts": len(self.bed.contacts.particle),  # the pass starts from them
                 "layers": [dataclasses.asdict(r) for r in self.bed.report],
                 "settle": self.bed.info,
             }
