@@ -183,7 +183,7 @@ def effective_shear_modulus(a: Material, b: Material) -> float:
 def jkr_separation_overlap(radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
     """Overlap d_c < 0 (m) at which a JKR contact separates: the minimum of
     d(a) = a^2/R* - 2 sqrt(pi gamma a/E*), i.e. -(3/4) (4 pi^2 gamma^2 R*/E*^2)^(1/3).
-    (Host twin of :func:`warpdem.kernels.contact_laws.jkr_separation_overlap`.)"""
+    (Host twin of :func:`warpdem.kernels.contact_laws.jkr_scales`.)"""
     s = math.pi * surface_energy / youngs_eff
     return -0.75 * (4.0 * radius_eff * s * s) ** (1.0 / 3.0)
 

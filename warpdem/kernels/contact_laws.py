@@ -223,31 +223,37 @@ def hertz_mindlin(
 
 
 @wp.func
-def jkr_separation_overlap(radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
-    """d_c < 0 (m): the overlap at which a JKR contact separates, the minimum of d(a)."""
-    s = wp.pi * surface_energy / youngs_eff
-    return -1.1905507889761495 * wp.pow(radius_eff * s * s, 1.0 / 3.0)
+def jkr_scales(radius_eff: float, youngs_eff: float, surface_energy: float) -> wp.vec2:
+    """JKR's scales (m): the contact radius a_c = (pi gamma R*^2 / (4 E*))^(1/3) and |d_c| =
+    (3/4)(4 pi^2 gamma^2 R*/E*^2)^(1/3), the contact separating at overlap d_c = -|d_c| (the
+    minimum of d(a); host twin :func:`warpdem.materials.jkr_separation_overlap`). Two cube roots:
+    powers are what this law spends most on."""
+    cbrt_s = wp.pow(wp.pi * surface_energy / youngs_eff, 1.0 / 3.0)
+    cbrt_r = wp.pow(radius_eff, 1.0 / 3.0)
+    # 4^(-1/3) and (3/4) 4^(1/3)
+    return wp.vec2(0.6299605249474366 * cbrt_s * cbrt_r * cbrt_r, 1.1905507889761495 * cbrt_s * cbrt_s * cbrt_r)
 
 
 @wp.func
-def jkr_contact_radius(overlap: float, radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
-    """Contact radius a (m) of the stable JKR branch for overlap d (m), d >= d_c.
+def jkr_contact_radius(overlap: float, scales: wp.vec2) -> float:
+    """Contact radius a (m) of the stable JKR branch for overlap d (m), d >= d_c, given
+    :func:`jkr_scales` (a_c, |d_c|).
 
-    In units of a_c = (pi gamma R*^2 / (4 E*))^(1/3) and |d_c| = (3/4)(4 pi^2 gamma^2 R*/E*^2)^(1/3)
     EDEM's relation d = a^2/R* - 2 sqrt(pi gamma a/E*) reads d/|d_c| = (x^4 - 4 x)/3 with
     x = sqrt(a/a_c): convex in x, so Newton from a point right of the root converges monotonically
     (and stays well scaled in float32).
     """
-    a_c = wp.pow(wp.pi * surface_energy * radius_eff * radius_eff / (4.0 * youngs_eff), 1.0 / 3.0)
-    d_c = jkr_separation_overlap(radius_eff, youngs_eff, surface_energy)
-    target = overlap / (-d_c)
-    x = 1.0 + wp.pow(wp.max(3.0 * (target + 1.0), 0.0), 0.25)
+    target = overlap / scales[1]
+    x = 1.0 + wp.sqrt(wp.sqrt(wp.max(3.0 * (target + 1.0), 0.0)))  # right of the root x*
+    # one fixed-point step x <- (3 target + 4 x)^(1/4) stays right of x* (x*^4 = 3 target + 4 x*)
+    # and saves Newton one or two of its four or five steps
+    x = wp.max(wp.sqrt(wp.sqrt(3.0 * target + 4.0 * x)), 1.0)
     for _ in range(12):
         g = (x * x * x * x - 4.0 * x) / 3.0 - target
         if wp.abs(g) < 1.0e-6 * (wp.abs(target) + 1.0):
             break
         x = wp.max(x - g / ((4.0 * x * x * x - 4.0) / 3.0), 1.0)
-    return a_c * x * x
+    return scales[0] * x * x
 
 
 @wp.func
@@ -266,7 +272,7 @@ def jkr(
     """Hertz-Mindlin with JKR cohesion as EDEM writes it.
 
     F_n = 4 E* a^3/(3 R*) - 4 sqrt(pi gamma E*) a^1.5 with d = a^2/R* - 2 sqrt(pi gamma a/E*);
-    the contact forms at d = 0 and holds in tension down to d_c (jkr_separation_overlap). The
+    the contact forms at d = 0 and holds in tension down to d_c (:func:`jkr_scales`). The
     largest tensile force is 3 pi gamma R* (gamma is EDEM's surface energy: work of adhesion
     2 gamma). Damping as Hertz-Mindlin with S_n = 2 E* a; friction and rolling resistance act on
     the load F_n + 2 * 3 pi gamma R* (Thornton & Yin), which is zero at pull-off.
@@ -274,13 +280,14 @@ def jkr(
     out = ContactResult()
     if p.surface_energy <= 0.0:
         return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
-    if overlap <= jkr_separation_overlap(radius_eff, p.youngs_modulus_eff, p.surface_energy):
+    scales = jkr_scales(radius_eff, p.youngs_modulus_eff, p.surface_energy)
+    if overlap <= -scales[1]:
         return out
     if overlap <= 0.0 and not contact_active(history):
         return out  # a new contact forms only on touching
-    a = jkr_contact_radius(overlap, radius_eff, p.youngs_modulus_eff, p.surface_energy)
+    a = jkr_contact_radius(overlap, scales)
     e = p.youngs_modulus_eff
-    f_elastic = 4.0 * e * a * a * a / (3.0 * radius_eff) - 4.0 * wp.sqrt(wp.pi * p.surface_energy * e) * wp.pow(a, 1.5)
+    f_elastic = 4.0 * e * a * a * a / (3.0 * radius_eff) - 4.0 * wp.sqrt(wp.pi * p.surface_energy * e) * a * wp.sqrt(a)
     kn = 2.0 * e * a
     vn = wp.dot(v_rel, normal)
     fn = f_elastic - DAMPING_PREFACTOR * p.damping_ratio * wp.sqrt(kn * mass_eff) * vn
