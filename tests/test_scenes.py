@@ -252,6 +252,17 @@ def test_fallback_mesh_matches_trimesh():
     assert trimesh  # the real one is what the tests above compared with
 
 
+def test_the_pair_scheme_is_a_run_setting():
+    """run.pair_forces chooses how the solver sums pair forces; a value outside the choices is
+    refused naming the key."""
+    for value, gather in (("gather", True), ("once", False), ("device default", False)):  # the CPU's default: once
+        exp = load_scene(DEFAULT_SCENE, ["preset=smoke", f"run.pair_forces={value}"])
+        _model, _state, solver = exp.prepare("cpu", settle=False)
+        assert solver.describe()["gather_pairs"] is gather
+    with pytest.raises(ConfigError, match="run.pair_forces"):
+        load_scene(DEFAULT_SCENE, ["run.pair_forces=twice"])
+
+
 def test_readme_lists_every_key():
     from warpdem.scenes.experiment import keys_markdown
 
