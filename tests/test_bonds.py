@@ -126,3 +126,29 @@ def test_bad_bond_parameters():
         b.set_interaction("soil", "soil", 0.5, 0.5, **{**BOND, "bond_radius": -0.001})
     with pytest.raises(wd.ConfigError, match="bonding needs all of"):
         b.set_interaction("soil", "soil", 0.5, 0.5, bond_radius=0.001)
+
+
+def test_bonds_formed_from_a_half_list_are_those_of_a_full_list():
+    """Pairs evaluated once are listed once, by the lower index, which then writes the bond to
+    both particles: the same bonds (both ends, fresh state) as each particle writing its own from
+    a full list."""
+    rng = np.random.default_rng(3)
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(5), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
+    q = g * 2.0 * R * 0.999 + rng.uniform(-0.05, 0.05, g.shape) * R  # touching neighbours, some gaps
+    bonds = []
+    for gather in (True, False):
+        b = wd.ModelBuilder(gravity=(0, 0, 0))
+        b.add_material(soft_material())
+        b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+        b.add_particles(q, R, "soil")
+        model = b.finalize("cpu")
+        state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
+        total = solver.form_bonds(state, gap=0.05 * R)
+        assert state.half_list == (not gather)
+        n, k = model.particle_count, state.max_bonds
+        count = state.bond_count.numpy()
+        partner = state.bond_partner.numpy().reshape(k, n)
+        ends = {(i, int(partner[s, i])) for i in range(n) for s in range(count[i])}
+        assert len(ends) == 2 * total == count.sum() and all((j, i) in ends for i, j in ends)
+        bonds.append(ends)
+    assert bonds[0] == bonds[1] and len(bonds[0]) > 2 * len(q)

@@ -9,8 +9,17 @@ from helpers import box_mesh, soft_material
 from test_advance import _bed_builder
 
 
+def listed_pairs(within: np.ndarray, half: bool) -> set:
+    """The particle entries a list must hold for the pairs ``within`` (a symmetric boolean
+    matrix): both directions of each pair in a full list, (lower, higher) in a half list."""
+    if half:
+        within = np.triu(within)
+    return set(zip(*np.nonzero(within)))
+
+
+@pytest.mark.parametrize("gather", [True, False], ids=["full-list", "half-list"])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_list_holds_exactly_the_partners_within_the_skin(seed):
+def test_list_holds_exactly_the_partners_within_the_skin(seed, gather):
     rng = np.random.default_rng(seed)
     n = 600
     r_mean = 0.003
@@ -29,22 +38,23 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed):
     model = b.finalize("cpu")
     state = model.state()
     state.particle_q.assign(q.astype(np.float32))
-    solver = wd.Solver(model, skin=0.002)
+    solver = wd.Solver(model, skin=0.002, gather_pairs=gather)
     assert solver.grid.dims[0] * solver.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
     solver.rebuild_neighbor_list(state)
     i, partner, _active, _history = state.contact_list()
     assert len(set(zip(i.tolist(), partner.tolist()))) == len(i)  # nobody listed twice
 
-    # particle pairs: both directions of every pair within R_i + R_j + skin, nothing else
+    # particle pairs: every pair within R_i + R_j + skin (both directions, or lower index first
+    # in a half list), nothing else
     d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
     within = d < radii[:, None] + radii[None, :] + solver.skin
     np.fill_diagonal(within, False)
-    expected = set(zip(*np.nonzero(within)))
+    expected = listed_pairs(within, not gather)
     got = {(a, p) for a, p in zip(i.tolist(), partner.tolist()) if p < n}
     # pairs within float32 rounding of the cutoff may go either way
     margin = np.abs(d - (radii[:, None] + radii[None, :] + solver.skin)) < 1e-6
     disagree = {pq for pq in expected ^ got if not margin[pq]}
-    assert not disagree and len(expected) > 2 * n
+    assert not disagree and len(expected) > n
 
     # planes: every particle closer than R + skin to the plane
     for w, (point, normal) in enumerate([((0, 0, 0), (0, 0, 1)), ((0, 0.02, 0), (0, -1, 0))]):
@@ -136,6 +146,7 @@ def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
     state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
     dt = 0.3 * model.rayleigh_time_step
     solver.advance(state, dt, 300)
+    assert state.half_list == (not gather)  # pairs evaluated once are listed once
     n = model.particle_count
     i0, p0, active0, _ = state.contact_list()
     before = {(a, p) for a, p, act in zip(i0.tolist(), p0.tolist(), active0.tolist()) if act}
@@ -151,18 +162,20 @@ def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
     within = d < cut
     np.fill_diagonal(within, False)
     margin = np.abs(d - cut) < 1e-6
-    expected = set(zip(*np.nonzero(within)))
+    expected = listed_pairs(within, not gather)
     got = {(a, p) for a, p in pairs if p < n}
     assert not {pq for pq in expected ^ got if not margin[pq]}
 
 
-def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch():
+@pytest.mark.parametrize("gather", [True, False], ids=["full-list", "half-list"])
+def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch(gather):
     """A tool driven through a bed, rebuilding only the movers' lists: at every check, each pair
     closer than R_i + R_j + skin - d_i - d_j (d: how far each has moved from its own reference)
-    is in both lists -- the bound that keeps every touching pair listed -- nobody is listed
-    twice, and the partner of every contact lists it too."""
+    is in both lists (a half list: in its lower index's) -- the bound that keeps every touching
+    pair listed -- nobody is listed twice, and the partner of every contact of a full list lists
+    it too."""
     model = _bed_builder(tool_speed=1.0)[0].finalize("cpu")
-    state, solver = model.state(), wd.Solver(model)
+    state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
     dt = 0.3 * model.rayleigh_time_step
     n = model.particle_count
     radii = model.particle_radius.numpy().astype(float)
@@ -178,9 +191,13 @@ def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch():
         dist = np.linalg.norm(q[:, None] - q[None, :], axis=-1)
         bound = radii[:, None] + radii[None, :] + s - d[:, None] - d[None, :]
         must = (dist < bound - 1e-7) & ~np.eye(n, dtype=bool)
-        assert not {pq for pq in zip(*np.nonzero(must)) if pq not in listed}
+        assert not {pq for pq in listed_pairs(must, not gather) if pq not in listed}
         touching = {(a, p) for a, p, on in zip(i.tolist(), partner.tolist(), active.tolist()) if on and p < n}
-        assert touching and {(p, a) for a, p in touching} <= listed
+        assert touching
+        if gather:
+            assert {(p, a) for a, p in touching} <= listed
+        else:
+            assert all(a < p for a, p in listed)
     # local rebuilds, and full ones where lingering partners overflowed the slots
     assert solver.rebuild_count > 2 * solver.full_rebuild_count > 0
 
@@ -201,7 +218,8 @@ def test_local_and_full_rebuilds_give_the_same_run():
     np.testing.assert_allclose(q_local, q_full, atol=1e-7)
 
 
-def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement():
+@pytest.mark.parametrize("gather", [True, False], ids=["full-list", "half-list"])
+def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement(gather):
     """Resting j has moved delta away from its reference; mover i stops just beyond the cutoff
     of j's present position but within cutoff + delta. Should j move back, the pair would be
     inside the cutoff with neither particle asking for a rebuild: i must list it already."""
@@ -211,7 +229,7 @@ def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement()
     b.add_particles(np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]), np.array([r, r]), "soil")
     model = b.finalize("cpu")
     state = model.state()
-    solver = wd.Solver(model, skin=0.0005)
+    solver = wd.Solver(model, skin=0.0005, gather_pairs=gather)
     solver.rebuild_neighbor_list(state)  # both references set, nothing listed
     assert len(state.contact_list()[0]) == 0
     cutoff = 2 * r + solver.skin
@@ -223,4 +241,5 @@ def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement()
     solver.advance(state, 1e-7, 1)
     assert solver.full_rebuild_count == 1 and solver.rebuild_count == 2
     i, partner, _active, _history = state.contact_list()
-    assert set(zip(i.tolist(), partner.tolist())) == {(0, 1), (1, 0)}
+    # mover 1 lists resting 0 and writes itself into 0's list; a half list keeps the latter only
+    assert set(zip(i.tolist(), partner.tolist())) == ({(0, 1), (1, 0)} if gather else {(0, 1)})

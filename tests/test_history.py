@@ -72,7 +72,40 @@ def test_neighbor_slots_grow_on_overflow(device):
     slots = state.max_contacts
     solver.rebuild_neighbor_list(state)
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
-    expected = ((d < 0.008 + 0.004) & (d > 0)).sum(1)
+    within = (d < 0.008 + 0.004) & (d > 0)
+    if state.half_list:  # each pair once, by its lower index
+        within = np.triu(within)
+    expected = within.sum(1)
     assert expected.max() > 2 * slots  # the default slot count overflowed
     np.testing.assert_array_equal(state.contact_count.numpy(), expected)
     assert state.max_contacts >= expected.max()
+
+
+def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():
+    """A state listed once per pair (pairs evaluated once) advanced by a solver that gathers
+    pairs gets both entries of every contact, the partner's spring reversed, and the reverse
+    switch lists each pair once again; the contacts and their histories stay what they were."""
+    from test_advance import _bed_builder
+
+    model = _bed_builder()[0].finalize("cpu")
+    state = model.state()
+    dt = 0.3 * model.rayleigh_time_step
+    wd.Solver(model, gather_pairs=False).advance(state, dt, 200)
+    for gather in (True, False):
+        assert state.half_list == gather  # listed the other way: by the scheme of the run so far
+        before = {(a, p): h for a, p, h in zip(*state.contacts())}
+        solver = wd.Solver(model, gather_pairs=gather)
+        solver.rebuild_neighbor_list(state)
+        assert state.half_list == (not gather)
+        after = {(a, p): h for a, p, h in zip(*state.contacts())}
+        assert after.keys() == before.keys() and len(before) > model.particle_count // 2
+        np.testing.assert_array_equal(np.array([after[c] for c in before]), np.array(list(before.values())))
+        i, partner, active, hist = state.contact_list()
+        n = model.particle_count
+        entries = {(a, p): h for a, p, on, h in zip(i, partner, active, hist) if on and p < n}
+        if gather:  # both entries, the partner's spring reversed
+            for (a, p), h in entries.items():
+                np.testing.assert_array_equal(np.asarray(entries[(p, a)][0]), -np.asarray(h[0]))
+        else:
+            assert all(a < p for a, p in entries)
+        solver.advance(state, dt, 20)  # and the run goes on

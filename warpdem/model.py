@@ -150,6 +150,9 @@ class State:
         self.contact = wp.full(n * max_contacts, NO_ENTRY, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
+        # each particle pair listed once, by its lower index (a solver that evaluates pairs once),
+        # or by both particles (one that gathers them)
+        self.half_list = False
         self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
         # the solver grows the list when a build finds more

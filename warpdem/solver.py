@@ -87,12 +87,14 @@ class Solver:
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
-            twice, no atomics); False evaluates each pair once, by its lower index, and adds the
+            twice, no atomics, a full contact list); False evaluates each pair once, by its lower
+            index, which alone lists it (a half list: ~60 B/particle less) and adds the
             partner's force with atomics. Default: gather on GPUs, where a run then repeats bit
             for bit; once on the CPU, where a launch runs on one thread and nothing races. On a
-            GPU ``False`` is faster (1.03-1.20x in the soil-bin sweep on an H100,
+            GPU ``False`` is faster (1.03-1.20x in the soil-bin sweep on an H100 with full lists,
             docs/benchmarks.md) but its atomic sums vary in order, so two runs agree to
-            rounding only and then drift apart, as granular flows do. The two agree to rounding.
+            rounding only and then drift apart, as granular flows do. The two agree to rounding;
+            a state listed the other way is relisted at the next step, contacts kept.
         local_rebuild: once some particle has moved half the skin, rebuild only the lists of the
             particles that have moved ``MOVER_FRACTION`` of that (which also write themselves
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
@@ -237,7 +239,7 @@ class Solver:
                     self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
                     model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
                     state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    state.max_contacts],
+                    state.max_contacts, int(self._pairs_once)],
             outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts,
                      self._row_extended],
         )
@@ -308,9 +310,21 @@ class Solver:
             grew = True
         return grew
 
+    def _match_list_kind(self, state: State) -> None:
+        """Pairs evaluated once list each pair once (by its lower index), gathered pairs in both
+        lists: a state listed the other way (restored from a checkpoint of the other scheme) is
+        relisted in full, a half list first given both entries of every contact."""
+        if state.half_list == self._pairs_once:
+            return
+        if state.half_list:
+            state.load_contacts(*state.contacts())
+        state.half_list = self._pairs_once
+        state.need_rebuild.fill_(REBUILD_ALL)
+
     def rebuild_neighbor_list(self, state: State) -> None:
         """Rebuild the contact list now (growing its storage as needed), carrying every existing
         contact's history over."""
+        self._match_list_kind(state)
         self._set_mesh_pose(state)
         state.need_rebuild.fill_(REBUILD_ALL)
         while True:
@@ -344,7 +358,8 @@ class Solver:
             bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
             wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
-                              model.num_materials, state.max_contacts, state.contact_count, state.contact, gap, k],
+                              model.num_materials, state.max_contacts, state.contact_count, state.contact, gap, k,
+                              int(state.half_list)],
                       outputs=[count, partner, bonds])
             most = int(count.numpy().max())
             if most <= k:
@@ -520,6 +535,7 @@ class Solver:
         model = self.model
         n = model.particle_count
         self._log = log
+        self._match_list_kind(state)
         self._size_candidate_buffers(state)
         self._clock.fill_(state.time)
         self._steps.zero_()

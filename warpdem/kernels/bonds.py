@@ -29,6 +29,16 @@ class BondState:
     broken: wp.int32
 
 
+@wp.func
+def add_bond(bond_count: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
+             bond_state: wp.array(dtype=BondState), max_bonds: int, n: int, i: int, j: int):
+    """Give particle i a fresh bond with j in its next slot (if there is one)."""
+    c = wp.atomic_add(bond_count, i, 1)
+    if c < max_bonds:
+        bond_partner[c * n + i] = j
+        bond_state[c * n + i] = BondState()
+
+
 @wp.kernel
 def form_bonds(
     particle_q: wp.array(dtype=wp.vec3),
@@ -41,15 +51,18 @@ def form_bonds(
     contact: wp.array(dtype=wp.int32),
     gap: float,
     max_bonds: int,
+    half_list: int,
     bond_count: wp.array(dtype=wp.int32),
     bond_partner: wp.array(dtype=wp.int32),
     bond_state: wp.array(dtype=BondState),
 ):
     """Bond every listed pair whose surface gap is at most ``gap`` (m) and whose material pair
-    has a bond radius. ``bond_count`` is the true count (may exceed max_bonds: the caller grows)."""
+    has a bond radius; both particles of a bond hold it. From a full list each particle writes
+    its own bonds; from a half list (``half_list`` 1: each pair listed once, by its lower index)
+    the lower index writes both, counting with atomics (``bond_count`` zero before). The count
+    is the true count (may exceed max_bonds: the caller grows)."""
     i = wp.tid()
     n = particle_q.shape[0]
-    count = int(0)
     for k in range(wp.min(contact_count[i], max_contacts)):
         j = entry_partner(contact[k * n + i])
         if j >= n:
@@ -57,11 +70,11 @@ def form_bonds(
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]
         if p.bond_radius > 0.0:
             if wp.length(particle_q[i] - particle_q[j]) <= particle_radius[i] + particle_radius[j] + gap:
-                if count < max_bonds:
-                    bond_partner[count * n + i] = j
-                    bond_state[count * n + i] = BondState()
-                count += 1
-    bond_count[i] = count
+                add_bond(bond_count, bond_partner, bond_state, max_bonds, n, i, j)
+                if half_list != 0:
+                    add_bond(bond_count, bond_partner, bond_state, max_bonds, n, j, i)
+
+
 
 
 @wp.kernel

@@ -1,8 +1,10 @@
 """Broadphase: one Verlet contact list per particle, particles and boundaries alike.
 
 Each particle owns ``max_contacts`` slots, stored slot-major (slot k of particle i at
-``k * n + i``) so that a warp of threads reads consecutive memory. A full list: the pair i-j is
-listed by both i and j, so the force kernel gathers per particle without float atomics. An entry
+``k * n + i``) so that a warp of threads reads consecutive memory. A full list (for a solver that
+gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
+without float atomics. A half list (for a solver that evaluates each pair once): the pair is
+listed by its lower index only, which holds its history -- half the entries, half the loop. An entry
 is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
 (planes first, then meshes); the low bit says whether the contact exists, so the force kernel
 reads a slot's history only for contacts that exist or start.
@@ -23,7 +25,8 @@ A rebuild is local: only the movers rebuild their lists -- the particles that ha
 taking those about to trigger along spaces the rebuilds) -- and take their present position as
 their reference; the others keep theirs. A mover lists a resting partner j within
 R_i + R_j + skin + d_j, d_j being how far j has moved from its own reference, and writes itself
-into j's list if j lacks it, so that both lists of a pair always agree. Whatever the two
+into j's list if j lacks it, so that both lists of a pair always agree (in a half list: it lists
+resting partners of higher index, and writes itself into the lists of those of lower index). Whatever the two
 references' ages, a pair then stays listed in both lists while its distance is below
 R_i + R_j + skin - d_i - d_j, and d_i, d_j < skin/2 keep every touching pair in it. A partner a
 mover drops may linger, not touching, in the resting particle's list until that one rebuilds. A
@@ -223,6 +226,7 @@ def rebuild_contact_list(
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
     max_contacts: int,
+    half_list: int,
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
@@ -232,7 +236,9 @@ def rebuild_contact_list(
     """Rebuild the list of particle i if it is a mover (see the module docstring): keep its
     existing contacts, append every particle and plane within the skin (never two components of
     one body, never another world), and write i into the list of each resting partner that
-    lacks it. Tool meshes follow in :func:`mark_mesh_candidates` and :func:`list_mesh_contacts`.
+    lacks it. With ``half_list`` (1) a particle pair is listed once, by its lower index: i lists
+    only partners of higher index and writes itself into the lists of resting partners of lower
+    index. Tool meshes follow in :func:`mark_mesh_candidates` and :func:`list_mesh_contacts`.
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
@@ -258,7 +264,8 @@ def rebuild_contact_list(
     listed_before = wp.min(contact_count[i], max_contacts)
     for k in range(listed_before):
         e = contact[k * n + i]
-        if entry_active(e):
+        # a half list keeps a contact only where its lower index holds it (a full list's other entry goes)
+        if entry_active(e) and (half_list == 0 or entry_partner(e) > i):
             if kept != k:
                 contact[kept * n + i] = e
                 history[kept * n + i] = history[k * n + i]
@@ -307,9 +314,15 @@ def rebuild_contact_list(
                             resting = not has_moved(x_j, reference_q[j], limit)
                             if resting:
                                 cutoff = cutoff + wp.length(x_j - reference_q[j])
-                        if dist_sq < cutoff * cutoff and not already_listed(contact, i, n, kept, j):
-                            count = append_entry(contact, i, n, count, max_contacts, j)
-                            if resting:
+                        if dist_sq < cutoff * cutoff:
+                            lower = half_list != 0 and j < i  # the pair is j's to list
+                            listed_here = False
+                            if not lower and not already_listed(contact, i, n, kept, j):
+                                count = append_entry(contact, i, n, count, max_contacts, j)
+                                listed_here = True
+                            # a resting partner holds the pair too (full list) or instead (half list,
+                            # j lower); a moving one lists it itself. One call: its atomics inline once
+                            if resting and ((listed_here and half_list == 0) or lower):
                                 list_in_resting_row(contact, contact_count, j, i, n, max_contacts, most_contacts,
                                                     row_extended)
     # boundaries act on free particles only (kinematic particles ignore them)

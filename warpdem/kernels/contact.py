@@ -181,7 +181,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 j = partner
                 if wp.static(pairs_once):
                     if j < i:
-                        continue  # evaluated by j
+                        continue  # evaluated by j (a half list has no such entry; kept against double counts)
                 x_j = particle_q[j]
                 r_j = particle_radius[j]
                 dist_sq = wp.length_sq(x_i - x_j)
