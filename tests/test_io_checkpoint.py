@@ -107,3 +107,5 @@ def test_solver_configuration_is_not_checkpointed(tmp_path):
     saved |= set(meta["solver"]["scalars"])
     assert "_rebuilds" in saved and "_dt_checked" in saved
     assert not saved & set(solver.CONFIGURATION)
+    # the state says how its list is kept, so that a solver of the other pair scheme relists it
+    assert meta["state"]["scalars"]["half_list"] is True  # the CPU evaluates pairs once
