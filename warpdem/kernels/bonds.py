@@ -75,8 +75,6 @@ def form_bonds(
                     add_bond(bond_count, bond_partner, bond_state, max_bonds, n, j, i)
 
 
-
-
 @wp.kernel
 def compute_bond_forces(
     particle_q: wp.array(dtype=wp.vec3),

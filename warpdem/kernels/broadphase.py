@@ -4,8 +4,8 @@ Each particle owns ``max_contacts`` slots, stored slot-major (slot k of particle
 ``k * n + i``) so that a warp of threads reads consecutive memory. A full list (for a solver that
 gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
 without float atomics. A half list (for a solver that evaluates each pair once): the pair is
-listed by its lower index only, which holds its history -- half the entries, half the loop. An entry
-is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
+listed by its lower index only, which holds its history -- half the entries, half the loop. An
+entry is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
 (planes first, then meshes); the low bit says whether the contact exists, so the force kernel
 reads a slot's history only for contacts that exist or start.
 
@@ -26,8 +26,8 @@ taking those about to trigger along spaces the rebuilds) -- and take their prese
 their reference; the others keep theirs. A mover lists a resting partner j within
 R_i + R_j + skin + d_j, d_j being how far j has moved from its own reference, and writes itself
 into j's list if j lacks it, so that both lists of a pair always agree (in a half list: it lists
-resting partners of higher index, and writes itself into the lists of those of lower index). Whatever the two
-references' ages, a pair then stays listed in both lists while its distance is below
+resting partners of higher index, and writes itself into the lists of those of lower index).
+Whatever the two references' ages, a pair then stays listed in both lists while its distance is below
 R_i + R_j + skin - d_i - d_j, and d_i, d_j < skin/2 keep every touching pair in it. A partner a
 mover drops may linger, not touching, in the resting particle's list until that one rebuilds. A
 full rebuild (every particle a mover) is done first, after a local one overflows, and on
