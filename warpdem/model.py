@@ -249,6 +249,7 @@ class State:
         self.contact = wp.array(entry.reshape(-1), dtype=wp.int32, device=dev)
         self.contact_history = wp.array(packed.reshape(-1), dtype=ContactHistory, device=dev)
         self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
+        self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
         self.need_rebuild.fill_(REBUILD_ALL)
 
     @property
