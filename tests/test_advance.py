@@ -283,3 +283,19 @@ def test_pairs_once_agree_with_gathering(device):
     np.testing.assert_allclose(f1, f0, atol=1e-4 * np.abs(f0).max())
     np.testing.assert_allclose(t1, t0, atol=1e-4 * np.abs(t0).max())
     np.testing.assert_allclose(m1, m0, atol=1e-4 * np.abs(m0).max())
+
+
+def test_particles_of_several_materials_keep_their_order():
+    """One material per particle: the model holds them in the order given (a bed stored in cell
+    order stays so), each with its own material; a count that does not match is refused."""
+    b = wd.ModelBuilder()
+    b.add_material(soft_material())
+    b.add_material(wd.Material("clay", density=2000.0, poisson_ratio=0.3, shear_modulus=2.0e6))
+    q = np.arange(15, dtype=float).reshape(5, 3) * 0.01
+    assert b.add_particles(q, 0.002, ["soil", "clay", "clay", "soil", 1]) == range(0, 5)
+    model = b.finalize("cpu")
+    np.testing.assert_array_equal(model.initial_particle_q, q.astype(np.float32))
+    names = [model.materials[k].name for k in model.particle_material.numpy()]
+    assert names == ["soil", "clay", "clay", "soil", "clay"]
+    with pytest.raises(wd.ConfigError, match="one per particle"):
+        wd.ModelBuilder().add_particles(q, 0.002, ["soil", "clay"])

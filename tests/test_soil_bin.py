@@ -259,9 +259,9 @@ def test_layers_of_one_soil_are_one_deposit_tagged_by_settled_depth():
 
 
 def test_layers_of_two_soils_stay_where_they_settled():
-    """The settle model adds particles grouped by material; positions must come back to the
-    particles they belong to. Here the bottom soil (settled first) sorts after the top one by
-    name, which once scrambled the two layers' positions (overlaps of half a radius)."""
+    """Positions must come back to the particles they belong to. Here the bottom soil (settled
+    first) sorts after the top one by name, which once scrambled the two layers' positions
+    (overlaps of half a radius): the settle model added its particles grouped by material."""
     top = wd.Material("a_top", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
     bottom = wd.Material("b_bottom", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
     fine = SizeDistribution("uniform", min_diameter_m=0.004, max_diameter_m=0.005)
@@ -282,6 +282,11 @@ def test_layers_of_two_soils_stay_where_they_settled():
     pairs = cKDTree(q).query_pairs(2.0 * r.max(), output_type="ndarray")
     gap = np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1) - r[pairs[:, 0]] - r[pairs[:, 1]]
     assert (-gap / np.minimum(r[pairs[:, 0]], r[pairs[:, 1]])).max() < 0.05
+    # and a model of the bed holds its particles in the bed's (cell) order, each with its soil
+    model = b.builder(bed).finalize("cpu")
+    np.testing.assert_array_equal(model.initial_particle_q, bed.positions)
+    names = [model.materials[k].name for k in model.particle_material.numpy()]
+    assert names == [bed.material_names[k] for k in bed.material_index]
 
 
 def test_a_run_starts_from_the_contacts_the_bed_settled_with():

@@ -85,6 +85,18 @@ class ModelBuilder:
             return self._material_index[material]
         raise ConfigError(f"material = {material!r}: unknown; defined are {list(self._material_index)}")
 
+    def material_indices(self, material: str | int | Sequence[str | int], n: int) -> np.ndarray:
+        """Material indices (int32, shape (n,)) of one material for all, or one per particle."""
+        if isinstance(material, (str, int, np.integer)):
+            return np.full(n, self.material_index(material), dtype=np.int32)
+        if len(material) != n:
+            raise ConfigError(f"material: {len(material)} given for {n} particles; one, or one per particle")
+        if isinstance(material, np.ndarray) and material.dtype.kind in "iuU":  # one type: map each value once
+            values, inverse = np.unique(material, return_inverse=True)
+            index = np.array([self.material_index(v.item()) for v in values], dtype=np.int32)
+            return index[inverse.reshape(-1)]
+        return np.array([self.material_index(m) for m in material], dtype=np.int32)
+
     def set_interaction(
         self,
         material_a: str | int,
@@ -107,16 +119,17 @@ class ModelBuilder:
         self,
         positions: np.ndarray,
         radii: float | np.ndarray,
-        material: str | int,
+        material: str | int | Sequence[str | int],
         velocities: np.ndarray | None = None,
         angular_velocities: np.ndarray | None = None,
         tags: int | np.ndarray = 0,
         fixed: bool = False,
     ) -> range:
-        """Add spheres: positions (m, shape (n, 3)), radii (m), velocities (m/s), angular
-        velocities (rad/s), integer tags (layer or tracer). ``fixed`` particles are kinematic:
-        they keep their initial velocity (zero by default) whatever the forces, which are still
-        computed and reported on them.
+        """Add spheres: positions (m, shape (n, 3)), radii (m), material (one for all, or one
+        per particle: the particles keep their order whatever their materials), velocities
+        (m/s), angular velocities (rad/s), integer tags (layer or tracer). ``fixed`` particles
+        are kinematic: they keep their initial velocity (zero by default) whatever the forces,
+        which are still computed and reported on them.
         Returns the range of their indices."""
         q = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         n = len(q)
@@ -126,7 +139,7 @@ class ModelBuilder:
         if n and not (np.all(np.isfinite(r)) and r.min() > 0.0):
             bad = float(r[~(np.isfinite(r) & (r > 0))][0])
             raise ConfigError(f"particle radius = {bad!r} m: must be > 0")
-        mat = self.material_index(material)
+        mat = self.material_indices(material, n)
 
         def vec_or_zero(key: str, v: np.ndarray | None) -> np.ndarray:
             if v is None:
@@ -141,7 +154,7 @@ class ModelBuilder:
         self._qd.append(vec_or_zero("velocities", velocities))
         self._omega.append(vec_or_zero("angular_velocities", angular_velocities))
         self._radius.append(r)
-        self._material.append(np.full(n, mat, dtype=np.int32))
+        self._material.append(mat)
         self._tag.append(np.broadcast_to(np.asarray(tags, dtype=np.int32), (n,)).copy())
         self._fixed.append(np.full(n, bool(fixed)))
         self._body.append(np.full(n, -1, dtype=np.int32))

@@ -476,16 +476,15 @@ class BedContacts:
         return cls(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 4), np.float32))
 
     @classmethod
-    def from_state(cls, state, plane_count: int, input_of_model: np.ndarray) -> BedContacts:
-        """The contacts of ``state`` (a model whose particle m is input particle
-        ``input_of_model[m]``) with particles and planes; contacts with meshes are left out."""
-        n = len(input_of_model)
+    def from_state(cls, state, plane_count: int) -> BedContacts:
+        """The contacts of ``state`` with particles and planes (contacts with meshes are left
+        out)."""
+        n = state.particle_q.shape[0]
         i, partner, history = state.contacts()
         wall = partner - n
         keep = (partner < n) | (wall < plane_count)
         i, partner, wall, history = i[keep], partner[keep], wall[keep], history[keep]
-        b = np.where(partner < n, input_of_model[np.minimum(partner, n - 1)], -1 - wall)
-        return cls(*_pairs_lower_first(input_of_model[i], b, history))
+        return cls(i, np.where(partner < n, partner, -1 - wall).astype(np.int32), history)
 
     def renumbered(self, new_of_old: np.ndarray) -> BedContacts:
         """The contacts after the bed's particles were renumbered (``new_of_old[k]`` = -1: k
@@ -636,31 +635,19 @@ class SoilBin:
                          np.array([self.soil_materials.index(bed.material_names[k]) for k in bed.material_index]))
         if particles is not None:
             q, r, tags, mat = particles
-            for k, name in enumerate(self.soil_materials):
-                sel = np.asarray(mat) == k
-                if np.any(sel):
-                    b.add_particles(q[sel], r[sel], name, tags=tags[sel])
-        # particles come grouped by material (input_of_model), and the box's planes are the
-        # model's first boundaries: BedContacts numbers its walls by them
+            if len(r):  # in their order (a bed's is its cell order), each with its soil
+                b.add_particles(q, r, np.asarray(self.soil_materials)[np.asarray(mat)], tags=tags)
+        # the box's planes are the model's first boundaries: BedContacts numbers its walls by them
         b.add_box((0.0, 0.0, 0.0), (self.length_m, self.width_m, self.height_m + 1.0), self.wall_material)
         return b
 
-    def input_of_model(self, material_index: np.ndarray) -> np.ndarray:
-        """Which particle (index in the particles given to :meth:`builder`, whose soil material
-        indices are ``material_index``) each particle of the built model is: the builder adds
-        them grouped by material."""
-        mat = np.asarray(material_index)
-        return np.concatenate([np.flatnonzero(mat == k) for k in range(len(self.soil_materials))])
-
-    def bed_contacts(self, bed: SettledBed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The contacts ``bed`` settled with, numbered as in the model :meth:`builder` makes of
-        it (for :meth:`State.load_contacts`: ``(i, partner, history)``, walls as particle count
-        + plane)."""
-        soil = np.array([self.soil_materials.index(bed.material_names[k]) for k in bed.material_index])
-        model_of_input = np.argsort(self.input_of_model(soil))
-        c = bed.contacts.renumbered(model_of_input)
-        n = bed.count
-        partner = np.where(c.partner >= 0, c.partner, n - 1 - c.partner)
+    @staticmethod
+    def bed_contacts(bed: SettledBed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts ``bed`` settled with, as the model :meth:`builder` makes of it numbers
+        them (for :meth:`State.load_contacts`: ``(i, partner, history)``, walls as particle
+        count + plane)."""
+        c = bed.contacts
+        partner = np.where(c.partner >= 0, c.partner, bed.count - 1 - c.partner)
         return c.particle, partner, c.history
 
     # -- cache ---------------------------------------------------------------------------------
@@ -851,10 +838,10 @@ class SoilBin:
         np.maximum.at(top, ix * ny + iy, q[:, 2])
         return float(np.median(top))
 
-    def _run(self, builder: ModelBuilder, mat: np.ndarray, device: str, t_min: float, log: Log,
+    def _run(self, builder: ModelBuilder, device: str, t_min: float, log: Log,
              what: str) -> tuple[np.ndarray, BedContacts, dict]:
-        """Settle a model of particles whose soil material indices are ``mat`` until at rest;
-        returns their centres (m) and contacts, in the order given, and what happened."""
+        """Settle a model until at rest; returns the particle centres (m), their contacts and
+        what happened."""
         s = self.settle
         model: Model = builder.finalize(device)
         frac = s.time_step_fraction
@@ -889,10 +876,8 @@ class SoilBin:
             f"({state.time:.3g} s simulated) in {wall:.1f} s; kinetic energy {ke:.2g} J/kg"
             + ("" if converged else f" -- NOT below {s.kinetic_energy_threshold_J_per_kg:g} J/kg by "
                                     f"settle.max_time_s = {s.max_time_s:g} s"))
-        input_of_model = self.input_of_model(mat)
-        q = np.empty((model.particle_count, 3))
-        q[input_of_model] = state.particle_q.numpy()
-        contacts = BedContacts.from_state(state, model.plane_count, input_of_model)
+        q = state.particle_q.numpy().astype(np.float64)
+        contacts = BedContacts.from_state(state, model.plane_count)
         return q, contacts, {"steps": state.step_count, "simulated_s": state.time, "settle_wall_s": wall,
                              "dt_s": dt, "kinetic_energy_J_per_kg": ke, "converged": converged,
                              "particles": model.particle_count, "contacts": len(contacts.particle)}
@@ -900,7 +885,7 @@ class SoilBin:
     def _settle(self, q, r, mat, device, fall_height, log, name) -> tuple[np.ndarray, BedContacts, dict]:
         g = float(np.linalg.norm(self.gravity)) or 9.81
         t_fall = math.sqrt(2.0 * max(fall_height, 0.0) / g)  # before it the bed is not yet at rest
-        return self._run(self.builder(particles=(q, r, np.zeros(len(r), np.int32), mat)), mat, device, 1.2 * t_fall,
+        return self._run(self.builder(particles=(q, r, np.zeros(len(r), np.int32), mat)), device, 1.2 * t_fall,
                          log, f"settle '{name}'")
 
     def _compact(self, q, r, mat, contacts, fresh, z_lo, z_hi, device, comp: Compaction, density, log, name):
@@ -931,7 +916,7 @@ class SoilBin:
             b.add_mesh(verts, idx, self.wall_material, position=(0.0, 0.0, z_start), name="compaction plate",
                        motion=[MotionSegment(0.0, (0.0, 0.0, -v)), MotionSegment(t_down),
                                MotionSegment(t_up, (0.0, 0.0, v)), MotionSegment(t_up + lift / v)])
-            q, contacts, info = self._run(b, mat, device, t_up + lift / v, log, f"compact '{name}' (press {k + 1})")
+            q, contacts, info = self._run(b, device, t_up + lift / v, log, f"compact '{name}' (press {k + 1})")
             top_c = min(z_hi, self._fill_level(q[fresh], r[fresh], z_lo))
             inside = (q[:, 2] >= z_lo) & (q[:, 2] <= top_c)
             rho = float(np.sum(4.0 / 3.0 * math.pi * r[inside] ** 3)) * density / (area * max(top_c - z_lo, 1e-12))
