@@ -305,7 +305,7 @@ def test_a_run_starts_from_the_contacts_the_bed_settled_with():
         model = b.builder(bed).finalize("cpu")
         state, solver = model.state(), wd.Solver(model)
         if carry:
-            i, partner, history = b.bed_contacts(bed)
+            i, partner, history = bed.contacts.for_model(bed.count)
             state.load_contacts(i, partner, history)
             solver.rebuild_neighbor_list(state)
             kept = {(a, c): h for a, c, h in zip(*state.contacts())}

@@ -605,7 +605,7 @@ class Experiment:
         model = b.finalize(device)
         gather = {"device default": None, "gather": True, "once": False}[self.spec.run.pair_forces]
         state, solver = model.state(), Solver(model, gather_pairs=gather)
-        state.load_contacts(*self.soil_bin.bed_contacts(self.bed))  # at rest as settled, springs and all
+        state.load_contacts(*self.bed.contacts.for_model(self.bed.count))  # at rest as settled, springs and all
         if bonding.enabled:
             bonds = solver.form_bonds(state, gap=bonding.gap_m)
             log(f"{self.name}: {bonds} bonds between soil particles closer than {bonding.gap_m:g} m")

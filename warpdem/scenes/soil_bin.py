@@ -486,6 +486,11 @@ class BedContacts:
         i, partner, wall, history = i[keep], partner[keep], wall[keep], history[keep]
         return cls(i, np.where(partner < n, partner, -1 - wall).astype(np.int32), history)
 
+    def for_model(self, particle_count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts as a model of the bed (:meth:`SoilBin.builder`) numbers them, for
+        :meth:`State.load_contacts`: ``(i, partner, history)``, walls as particle count + plane."""
+        return self.particle, np.where(self.partner >= 0, self.partner, particle_count - 1 - self.partner), self.history
+
     def renumbered(self, new_of_old: np.ndarray) -> BedContacts:
         """The contacts after the bed's particles were renumbered (``new_of_old[k]`` = -1: k
         was removed, and its contacts with it)."""
@@ -640,15 +645,6 @@ class SoilBin:
         # the box's planes are the model's first boundaries: BedContacts numbers its walls by them
         b.add_box((0.0, 0.0, 0.0), (self.length_m, self.width_m, self.height_m + 1.0), self.wall_material)
         return b
-
-    @staticmethod
-    def bed_contacts(bed: SettledBed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The contacts ``bed`` settled with, as the model :meth:`builder` makes of it numbers
-        them (for :meth:`State.load_contacts`: ``(i, partner, history)``, walls as particle
-        count + plane)."""
-        c = bed.contacts
-        partner = np.where(c.partner >= 0, c.partner, bed.count - 1 - c.partner)
-        return c.particle, partner, c.history
 
     # -- cache ---------------------------------------------------------------------------------
     def cache_key(self) -> str:
