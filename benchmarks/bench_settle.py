@@ -86,7 +86,8 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
         "particle_steps_per_s": n * steps / wall,
         "ms_per_step": 1e3 * wall / steps,
         "list_rebuilds": rebuilds,
-        "max_contacts": state.max_contacts,
+        "slots_per_particle": state.contact.shape[0] / n,  # contact-list storage, either layout
+        "row_layouts": getattr(solver, "row_layout_count", None),
         **split,
         "device_bytes_per_particle": mem / n,
     }

@@ -381,7 +381,8 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         "mesh_relists": relists,
         "skin_m": solver.skin,
         "gather_pairs": not solver._pairs_once,
-        "max_contacts": state.max_contacts,
+        "slots_per_particle": state.contact.shape[0] / n,  # contact-list storage, either layout
+        "row_layouts": getattr(solver, "row_layout_count", None),
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
         "device_bytes_per_particle_split": {"model": bytes_model / n, "state": bytes_state / n,
                                             "solver": bytes_solver / n},

@@ -44,7 +44,7 @@ def list_statistics(model, state) -> dict:
     touching = (np.bincount(pairs // n, minlength=n) + np.bincount(pairs % n, minlength=n)
                 + np.bincount(i[active & ~(partner < n)], minlength=n))
     mesh_entry = partner >= n + model.plane_count
-    out = {"slots": state.max_contacts, "listed_mean": float(listed.mean()), "listed_max": int(listed.max()),
+    out = {"slots_per_particle": state.contact.shape[0] / n, "listed_mean": float(listed.mean()), "listed_max": int(listed.max()),
            "active_mean": float(touching.mean()), "active_max": int(touching.max()),
            "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
     if hasattr(state, "mesh_candidate_count"):
@@ -124,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     r0 = plain.rebuild_count
     m0 = getattr(plain, "mesh_relist_count", 0)  # engines before the mesh relist have none
     f0 = getattr(plain, "full_rebuild_count", r0)  # engines before local rebuilds: all are full
+    l0 = getattr(plain, "row_layout_count", 0)  # engines of fixed slots lay out no rows
     reference_before = state.reference_q.numpy().copy()  # on the CPU numpy() is a view
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
@@ -134,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     rebuilds = plain.rebuild_count - r0
     relists = getattr(plain, "mesh_relist_count", 0) - m0
     full = getattr(plain, "full_rebuild_count", plain.rebuild_count) - f0
+    layouts = getattr(plain, "row_layout_count", 0) - l0
     if device.is_cuda:
         totals: dict = defaultdict(lambda: [0, 0.0])
         for r in wp.timing_end():
@@ -148,10 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     graphs = wd.Solver(model, skin=args.skin, **options)
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture
     wp.synchronize_device(device)
+    graph_l0 = getattr(graphs, "row_layout_count", 0)
     t0 = time.perf_counter()
     graphs.advance(state, dt, args.steps)
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
+    graph_layouts = getattr(graphs, "row_layout_count", 0) - graph_l0  # each one recaptures the graphs
     bytes_model, bytes_state, bytes_solver = device_bytes(model, state, graphs)
 
     doc = {
@@ -169,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         "full_rebuilds_in_profiled_steps": full,
         "gather_pairs": not plain._pairs_once,
         "mesh_relists_in_profiled_steps": relists,
+        "row_layouts_in_profiled_steps": layouts,
+        "row_layouts_in_graph_steps": graph_layouts,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,
         "graph_ms_per_step": 1e3 * wall / args.steps,
@@ -180,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     log(f"N={n}: {doc['particle_steps_per_s']:.3g} particle-steps/s, {doc['graph_ms_per_step']:.3f} ms/step "
         f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds ({full} full) and {relists} mesh relists "
-        f"in {args.steps} steps, list {stats}")
+        f"in {args.steps} steps, {layouts} + {graph_layouts} row layouts, list {stats}")
     emit(doc, args.out)
     return 0
 

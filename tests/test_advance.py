@@ -110,18 +110,26 @@ def test_a_tool_moving_into_resting_particles_is_never_missed():
         assert touched is not None and abs(touched - t_contact) < 12 * dt
 
 
-def test_slots_grow_mid_run_without_changing_the_result():
-    """A state that starts with two contact slots per particle overflows at its first list
-    builds; the run stops there on the device, widens and goes on: same result as ample slots."""
+def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
+    """Rows of exactly their counts overflow at nearly every rebuild: the run stops there on the
+    device, the host lays the rows out anew and the rebuild is redone by the same movers -- the
+    same result, bit for bit, as rows with room to spare that never overflow."""
+    import warpdem.model
+
     runs = []
-    for slots in (2, 48):
+    for spare in (0, 48):
+        monkeypatch.setattr(warpdem.model, "ROW_SPARE_MIN", spare)
+        monkeypatch.setattr(warpdem.model, "ROW_SPARE_FRACTION", 0.0)
         model = _bed_builder()[0].finalize("cpu")
-        state, solver = wd.State(model, max_contacts=slots), wd.Solver(model)
+        state, solver = wd.State(model, initial_slots=2), wd.Solver(model)
         dt = 0.3 * model.rayleigh_time_step
         solver.advance(state, dt, 200)
-        runs.append((state.particle_q.numpy().copy(), state.max_contacts, state.step_count))
-    assert runs[0][1] < 48 and runs[0][2] == runs[1][2] == 200
-    np.testing.assert_allclose(runs[0][0], runs[1][0], atol=1e-7)
+        runs.append((state.particle_q.numpy().copy(), solver.row_layout_count, solver.rebuild_count,
+                     state.step_count))
+    (q_tight, layouts_tight, rebuilds_tight, steps_tight), (q_roomy, layouts_roomy, rebuilds_roomy, steps_roomy) = runs
+    assert layouts_roomy == 2 and layouts_tight > 5 and steps_tight == steps_roomy == 200  # roomy: the first build grows
+    assert rebuilds_tight == rebuilds_roomy > 3
+    np.testing.assert_array_equal(q_tight, q_roomy)
 
 
 def test_mesh_candidate_list_grows_mid_run_without_changing_the_result():
@@ -218,15 +226,16 @@ def test_cuda_graphs_give_the_plain_launch_results():
     runs = []
     for use_graph in (True, False):
         model = _bed_builder()[0].finalize("cuda:0")
-        state, solver = wd.State(model, max_contacts=2), wd.Solver(model, use_graph=use_graph)
+        state, solver = wd.State(model, initial_slots=2), wd.Solver(model, use_graph=use_graph)
         assert solver.use_graph == use_graph
         dt = 0.3 * model.rayleigh_time_step
         log = wd.BoundaryLog(model, 300)
         solver.advance(state, dt, 300, log)
         runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count,
-                     state.step_count, state.time, state.max_contacts))
+                     state.step_count, state.time, state.contact_row_start.numpy()))
     (qa, fa, ra, na, ta, ka), (qb, fb, rb, nb, tb, kb) = runs
-    assert ra == rb > 5 and na == nb == 300 and ta == tb and ka == kb > 2
+    assert ra == rb > 5 and na == nb == 300 and ta == tb
+    np.testing.assert_array_equal(ka, kb)
     np.testing.assert_array_equal(qa, qb)
     np.testing.assert_allclose(fa, fb, rtol=1e-5, atol=1e-6 * np.abs(fa).max())
 

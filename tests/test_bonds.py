@@ -95,12 +95,12 @@ def test_bonded_cantilever_deflects_like_its_discrete_beam(device):
     rb = stiff["bond_radius"]
     k_bend = stiff["bond_normal_stiffness"] * math.pi * rb**4 / 4
     k_shear = stiff["bond_shear_stiffness"] * math.pi * rb**2
-    loads = model.particle_mass.numpy().astype(float) * g
+    loads = model.particle_mass.astype(float) * g
     loads[0] = 0.0
     expected = discrete_cantilever(loads, spacing, k_bend, k_shear)[-1]
     assert expected < 0.002 * (n - 1) * spacing  # small deflection: 0.2 % of the span
     k_axial = stiff["bond_normal_stiffness"] * math.pi * rb**2
-    dt = 0.3 * math.sqrt(model.particle_mass.numpy()[1] / k_axial)  # stable for the stiffest mode
+    dt = 0.3 * math.sqrt(model.particle_mass[1] / k_axial)  # stable for the stiffest mode
     tip = []
     for _ in range(17000):
         solver.step(state, dt)

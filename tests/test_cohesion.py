@@ -101,7 +101,7 @@ def test_hysteretic_impact_dissipates_what_the_law_predicts(device, e):
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, max_rayleigh_fraction=1.0)
-    mass = model.particle_mass.numpy()[0]
+    mass = model.particle_mass[0]
     dt = 0.002 * math.pi * math.sqrt(mass / k1)  # 1/500 of the loading half-period
     ov, f = [], []
     for _ in range(2000):
@@ -170,7 +170,7 @@ def test_jkr_holds_a_particle_on_a_wall_against_a_pull(device, load, stays):
     b.add_particle((0, 0, R - 1e-7), R, "soil")  # touching: the contact forms
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     model = b.finalize(device)
-    mass = model.particle_mass.numpy()[0]
+    mass = model.particle_mass[0]
     pull = load * 3 * np.pi * GAMMA * R / mass
     b.gravity = np.array([0.0, 0.0, pull])
     model = b.finalize(device)

@@ -18,7 +18,7 @@ def test_linear_and_angular_momentum_conserved(device):
     b.add_particles(q, radii, "soil", velocities=vel, angular_velocities=omega)
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model)
-    mass = model.particle_mass.numpy().astype(np.float64)
+    mass = model.particle_mass.astype(np.float64)
     inertia = 0.4 * mass * model.particle_radius.numpy().astype(np.float64) ** 2
 
     def momenta():

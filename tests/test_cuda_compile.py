@@ -30,7 +30,7 @@ def test_every_kernel_module_compiles_for_sm90(tmp_path):
 def test_rebuild_kernel_is_not_unrolled(tmp_path):
     """Unrolled, the 3 x 3 cell columns put nine copies of the mover's code (each with its
     atomics) in the rebuild kernel, which then ran 2.8x slower on an H100 (docs/benchmarks.md,
-    "Local rebuilds on the GPU"); the CPU cannot show it. One copy has three atomics."""
+    "Local rebuilds on the GPU"); the CPU cannot show it. One copy has one atomic (a resting row's count)."""
     import re
 
     (ptx,) = wp.compile_aot_module(broadphase, arch=90, module_dir=tmp_path, use_ptx=True)
@@ -39,4 +39,4 @@ def test_rebuild_kernel_is_not_unrolled(tmp_path):
     end = text.find(".entry", start + 1)
     body = text[start:end if end > 0 else len(text)]
     atomics = len(re.findall(r"^\s*atom\.", body, flags=re.M))
-    assert atomics <= 3, f"{atomics} atomic instructions in the rebuild kernel: its loops are unrolled again"
+    assert atomics <= 1, f"{atomics} atomic instructions in the rebuild kernel: its loops are unrolled again"

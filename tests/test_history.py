@@ -60,8 +60,11 @@ def test_rebuild_every_step_equals_never_rebuilding(device):
     assert drift < 0.01 * R  # held by friction
 
 
-def test_neighbor_slots_grow_on_overflow(device):
-    """More neighbours than slots: the list grows and no contact is lost."""
+def test_neighbor_rows_grow_on_overflow(device):
+    """More neighbours than a row's slots: the rows are laid out anew and no partner is lost;
+    each row then has room for its count and the spare, and no more."""
+    from warpdem.model import ROW_SPARE_FRACTION, ROW_SPARE_MIN
+
     rng = np.random.default_rng(1)
     q = rng.uniform(0, 0.03, (300, 3))
     b = wd.ModelBuilder(gravity=(0, 0, 0))
@@ -69,16 +72,17 @@ def test_neighbor_slots_grow_on_overflow(device):
     b.add_particles(q, 0.004, "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
-    slots = state.max_contacts
+    slots = np.diff(state.contact_row_start.numpy()).max()
     solver.rebuild_neighbor_list(state)
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
     within = (d < 0.008 + 0.004) & (d > 0)
     if state.half_list:  # each pair once, by its lower index
         within = np.triu(within)
     expected = within.sum(1)
-    assert expected.max() > 2 * slots  # the default slot count overflowed
+    assert expected.max() > 2 * slots  # the initial rows overflowed
     np.testing.assert_array_equal(state.contact_count.numpy(), expected)
-    assert state.max_contacts >= expected.max()
+    room = np.maximum(ROW_SPARE_MIN, np.ceil(ROW_SPARE_FRACTION * expected))
+    np.testing.assert_array_equal(np.diff(state.contact_row_start.numpy()), expected + room)
 
 
 def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():

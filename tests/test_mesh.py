@@ -65,7 +65,7 @@ def test_moving_wall_launches_particle_at_one_plus_e_times_wall_speed(device, e)
     for _ in range(4000):
         solver.step(state, dt)
         impulse += state.mesh_force(model)[0] * dt
-    mass = model.particle_mass.numpy()[0]
+    mass = model.particle_mass[0]
     vx = state.particle_qd.numpy()[0, 0]
     assert vx == pytest.approx((1 + e) * V, rel=0.02)
     assert impulse[0] == pytest.approx(-mass * vx, rel=1e-3)
@@ -95,7 +95,7 @@ def test_rotating_paddle_hits_at_its_surface_speed(device):
     # the torque reported on the paddle (about its axis) is what the particle's angular
     # momentum about that axis gained, with the sign reversed
     x, v, wp_ = (a.numpy()[0].astype(float) for a in (state.particle_q, state.particle_qd, state.particle_omega))
-    mass = model.particle_mass.numpy()[0]
+    mass = model.particle_mass[0]
     spin = 0.4 * mass * R * R * wp_
     momentum = mass * np.cross(x, v) + spin
     assert np.abs(momentum[2]) > 0

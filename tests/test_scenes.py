@@ -54,7 +54,7 @@ def test_scene_builds_at_smallest_size(path):
     assert model.mesh_count == len(exp.tools) == len(exp.tool_names) >= 1
     assert model.mesh_names == exp.tool_names
     assert model.plane_count == 5  # floor and four walls
-    tags = model.particle_tag.numpy()
+    tags = model.particle_tag
     assert set(np.unique(tags)) == {layer.tag for layer in exp.spec.layers}
     q = model.initial_particle_q
     assert q[:, 0].min() > 0 and q[:, 0].max() < exp.soil_bin.length_m

@@ -111,7 +111,7 @@ def test_reported_bulk_density_matches_mass_over_volume(bed):
         assert 0.45 < rep.solids_fraction < 0.64
     # and from a built model's own arrays (masses the engine computed)
     model = b.builder(bed).finalize("cpu")
-    m = model.particle_mass.numpy()
+    m = model.particle_mass
     zq = model.initial_particle_q[:, 2]
     r0 = bed.report[0]
     inside = (zq >= b.height_m - 0.015) & (zq <= b.height_m)

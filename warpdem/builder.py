@@ -394,11 +394,11 @@ class ModelBuilder:
         m.initial_particle_qd = np.concatenate(self._qd).astype(np.float32)
         m.initial_particle_omega = np.concatenate(self._omega).astype(np.float32)
         m.particle_radius = wp.array(radius, dtype=float, device=dev)
-        m.particle_mass = wp.array(mass, dtype=float, device=dev)
+        m.particle_mass = mass.astype(np.float32)  # host: no kernel reads it
         m.particle_inv_mass = wp.array(inv_mass, dtype=float, device=dev)
         m.particle_inv_inertia = wp.array(inv_inertia, dtype=float, device=dev)
         m.particle_material = wp.array(mat, dtype=wp.int32, device=dev)
-        m.particle_tag = wp.array(np.concatenate(self._tag), dtype=wp.int32, device=dev)
+        m.particle_tag = np.concatenate(self._tag).astype(np.int32)  # host: no kernel reads it
         m.particle_body = wp.array(body, dtype=wp.int32, device=dev)
         # component offsets are read for components only: no per-particle array without bodies
         offsets = np.concatenate(self._offset) if self._bodies else np.zeros((1, 3))

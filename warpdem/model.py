@@ -7,11 +7,18 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .errors import ConfigError
+from .errors import ConfigError, check_range
 from .kernels.bonds import BondState
-from .kernels.broadphase import NO_ENTRY, REBUILD_ALL
+from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, move_rows, row_capacities
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
+
+# room a row of the contact list gets beyond its count when the rows are laid out
+# (State.fit_rows): at least ROW_SPARE_MIN slots, else ROW_SPARE_FRACTION of the count. Measured
+# on the 20 000-particle soil bin of benchmarks/profile_step.py (400 steps of the hoe pass):
+# (2, 0.25) laid the rows out 14 times at 275 B/particle, (3, 0.25) 4 times at 295, (4, 0) once at 315
+ROW_SPARE_MIN = 3
+ROW_SPARE_FRACTION = 0.25
 
 
 @dataclass
@@ -34,7 +41,7 @@ class Model:
 
     Particle arrays (length ``particle_count``): ``particle_radius`` (m), ``particle_inv_mass``
     (1/kg, 0 for fixed particles), ``particle_inv_inertia`` (1/(kg m^2)), ``particle_material``,
-    ``particle_tag`` (layer/tracer tag), ``particle_world`` (independent world, see
+    ``particle_world`` (independent world, see
     :meth:`ModelBuilder.add_builder`). ``pair_params`` is the num_materials^2 interaction table.
     Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
     ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
@@ -56,6 +63,9 @@ class Model:
         self.initial_particle_q: np.ndarray | None = None
         self.initial_particle_qd: np.ndarray | None = None
         self.initial_particle_omega: np.ndarray | None = None
+        # on the host, read by analysis and writers only: mass (kg), layer/tracer tag
+        self.particle_mass: np.ndarray | None = None
+        self.particle_tag: np.ndarray | None = None
         self.rayleigh_time_step = math.inf
         self.max_radius = 0.0
         self.min_radius = 0.0
@@ -116,9 +126,9 @@ class State:
 
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s), ``particle_f``
     (N), ``particle_torque`` (N m). Contacts: the contact list (``contact_count``, ``contact``,
-    ``contact_history``; ``max_contacts`` slots per particle, slot-major: slot k of particle i at
-    ``k * n + i``; entries as :mod:`warpdem.kernels.broadphase` describes) holding particle and
-    boundary partners alike, ``reference_q``, each particle's position when its list was last built,
+    ``contact_history``, in rows: particle i's slots are ``contact_row_start[i]`` up to
+    ``contact_row_start[i + 1]``; entries as :mod:`warpdem.kernels.broadphase` describes) holding
+    particle and boundary partners alike, ``reference_q``, each particle's position when its list was last built,
     ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
     ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
     found near a tool mesh), ``need_rebuild`` (device flag: 1 rebuild the lists of the particles
@@ -134,7 +144,9 @@ class State:
     ``boundary_torque``).
     """
 
-    def __init__(self, model: Model, max_contacts: int = 8) -> None:
+    def __init__(self, model: Model, initial_slots: int = 8) -> None:
+        """``initial_slots``: each particle's row of the contact list until the first build
+        sizes the rows to their counts (:meth:`fit_rows`)."""
         dev = model.device
         n = model.particle_count
         self.time = 0.0
@@ -145,10 +157,11 @@ class State:
         self.particle_f = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.particle_torque = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.max_contacts = max_contacts
+        initial_slots = int(check_range("initial_slots", initial_slots, 1, None))
+        self.contact_row_start = wp.array(np.arange(n + 1, dtype=np.int32) * initial_slots, dtype=wp.int32, device=dev)
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        self.contact = wp.full(n * max_contacts, NO_ENTRY, dtype=wp.int32, device=dev)
-        self.contact_history = wp.zeros(n * max_contacts, dtype=ContactHistory, device=dev)
+        self.contact = wp.full(n * initial_slots, NO_ENTRY, dtype=wp.int32, device=dev)
+        self.contact_history = wp.zeros(n * initial_slots, dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
         # each particle pair listed once, by its lower index (a solver that evaluates pairs once),
         # or by both particles (one that gathers them)
@@ -187,13 +200,35 @@ class State:
         """The listed partners on the host: ``(i, partner, active, history)``, one row per
         entry; ``partner >= particle count`` is boundary ``partner - particle count``."""
         n = self.particle_q.shape[0]
-        k = self.max_contacts
-        count = np.minimum(self.contact_count.numpy(), k)
-        entry = self.contact.numpy().reshape(k, n)
-        hist = self.contact_history.numpy().reshape(k, n)
-        slot, i = np.nonzero(np.arange(k)[:, None] < count[None, :])
-        e = entry[slot, i]
-        return i, e >> 1, (e & 1).astype(bool), np.array(hist[slot, i], copy=True)
+        start = self.contact_row_start.numpy().astype(np.int64)
+        count = np.minimum(self.contact_count.numpy(), np.diff(start))
+        i = np.repeat(np.arange(n), count)
+        slot = start[i] + np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+        e = self.contact.numpy()[slot]
+        return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
+
+    def fit_rows(self) -> None:
+        """Lay the contact list's rows out anew, each with room for its particle's count (the
+        true count where a row overflowed) and spare (``ROW_SPARE_MIN``, ``ROW_SPARE_FRACTION``),
+        on the device: the stored entries move with their history; the entries an overflowed row
+        could not hold are not there, and the rebuild that is redone after an overflow finds
+        them."""
+        dev = self.particle_q.device
+        n = self.particle_q.shape[0]
+        capacity = wp.empty(n, dtype=wp.int32, device=dev)
+        wp.launch(row_capacities, dim=n, device=dev, inputs=[self.contact_count, ROW_SPARE_MIN, ROW_SPARE_FRACTION],
+                  outputs=[capacity])
+        row_start = wp.zeros(n + 1, dtype=wp.int32, device=dev)
+        wp.utils.array_scan(capacity, row_start[1:], inclusive=True)
+        total = int(row_start[n:].numpy()[0])
+        if total < 0:  # the int32 sum wrapped
+            raise ConfigError(f"contact list: more slots than the int32 index range holds ({n} particles)")
+        contact = wp.empty(total, dtype=wp.int32, device=dev)
+        history = wp.zeros(total, dtype=ContactHistory, device=dev)
+        wp.launch(move_rows, dim=n, device=dev,
+                  inputs=[self.contact_row_start, self.contact, self.contact_history, row_start],
+                  outputs=[self.contact_count, contact, history])
+        self.contact_row_start, self.contact, self.contact_history = row_start, contact, history
 
     def contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The contacts that exist, each once, on the host: ``(i, partner, history)`` with
@@ -237,18 +272,16 @@ class State:
         order = np.argsort(rows, kind="stable")
         rows, partners, hist = rows[order], partners[order], hist[order]
         count = np.bincount(rows, minlength=n)
-        k = max(self.max_contacts, int(count.max(initial=0)) + 2)
-        slot = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
-        entry = np.full((k, n), int(NO_ENTRY), np.int32)
-        entry[slot, rows] = partners * 2 + 1
-        packed = np.zeros((k, n), dtype=ContactHistory.numpy_dtype())
-        packed["tangential_displacement"][slot, rows] = hist[:, :3]
-        packed["max_overlap"][slot, rows] = hist[:, 3]
+        packed = np.zeros(len(rows), dtype=ContactHistory.numpy_dtype())
+        packed["tangential_displacement"] = hist[:, :3]
+        packed["max_overlap"] = hist[:, 3]
         dev = self.particle_q.device
-        self.max_contacts = k
-        self.contact = wp.array(entry.reshape(-1), dtype=wp.int32, device=dev)
-        self.contact_history = wp.array(packed.reshape(-1), dtype=ContactHistory, device=dev)
+        # rows of exactly these contacts (row i is where the entries of i lie, sorted), then room
+        self.contact_row_start = wp.array(np.concatenate([[0], np.cumsum(count)]).astype(np.int32), device=dev)
+        self.contact = wp.array((partners * 2 + 1).astype(np.int32), dtype=wp.int32, device=dev)
+        self.contact_history = wp.array(packed, dtype=ContactHistory, device=dev)
         self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
+        self.fit_rows()
         self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
         self.need_rebuild.fill_(REBUILD_ALL)
 

@@ -423,11 +423,10 @@ class _Run:
         verts, idx = self._tool_geometry()
         particles = {
             "radius": _host(model.particle_radius).astype(np.float32),
-            "tag": _host(model.particle_tag).astype(np.int32),
+            "tag": model.particle_tag.copy(),
+            "material": _host(model.particle_material),
+            "mass": model.particle_mass.copy(),
         }
-        for name, attr in (("material", "particle_material"), ("mass", "particle_mass")):
-            if isinstance(getattr(model, attr, None), wp.array):
-                particles[name] = _host(getattr(model, attr))
         self.h5 = ResultsFile.create(
             self._path("hdf5"),
             attrs={"warpdem_version": __version__, "warp_version": wp.__version__,
@@ -636,7 +635,7 @@ class _Run:
             files["usd"] = self._path("usd")
         after = _host(st.particle_q)
         radii = _host(model.particle_radius)
-        tags = _host(model.particle_tag)
+        tags = model.particle_tag
         bonds = _bond_counts(st) if self.bonds else None
         self.h5.write_final(self.pass_step, st.time, {
             "position": after, "velocity": _host(st.particle_qd), "angular_velocity": _host(st.particle_omega)},

@@ -20,7 +20,6 @@ from .kernels import bonds as bond_kernels
 from .grid import CellGrid, table_dims
 from .kernels.broadphase import (
     MOVER_FRACTION,
-    NO_ENTRY,
     REBUILD_ALL,
     REBUILD_MOVERS,
     finish_local_rebuild,
@@ -35,7 +34,6 @@ from .kernels.contact import (
     mesh_contact_kernel,
     sum_boundary_reactions,
 )
-from .kernels.contact_laws import ContactHistory
 from .kernels.integration import (
     advance_clock,
     boundary_kinematics,
@@ -88,7 +86,7 @@ class Solver:
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
             twice, no atomics, a full contact list); False evaluates each pair once, by its lower
-            index, which alone lists it (a half list: ~60 B/particle less) and adds the
+            index, which alone lists it (a half list: about half the contact storage) and adds the
             partner's force with atomics. Default: gather on GPUs, where a run then repeats bit
             for bit; once on the CPU, where a launch runs on one thread and nothing races. On a
             GPU ``False`` is faster (1.03-1.20x in the soil-bin sweep on an H100 with full lists,
@@ -151,11 +149,12 @@ class Solver:
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
         self._do_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
-        self._most_contacts = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._list_overflow = wp.zeros(1, dtype=wp.int32, device=dev)  # some row of the list overflowed
         # list-update counters, as finish_list_rebuild counts them: all, full rebuilds
         self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)
         self._mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.row_layout_count = 0  # layouts of the contact list's rows (State.fit_rows) so far
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
         nb = max(model.boundary_count, 1)
         self._reaction_force = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
@@ -231,7 +230,6 @@ class Solver:
         t0 = _time.perf_counter()
         grid = self.grid
         grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
-        self._most_contacts.zero_()
         move_limit_sq = (0.5 * MOVER_FRACTION * self.skin) ** 2
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
@@ -239,12 +237,13 @@ class Solver:
                     self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
                     model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
                     state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    state.max_contacts, int(self._pairs_once)],
-            outputs=[state.contact_count, state.contact, state.contact_history, self._most_contacts,
+                    state.contact_row_start, int(self._pairs_once)],
+            outputs=[state.contact_count, state.contact, state.contact_history, self._list_overflow,
                      self._row_extended],
         )
         wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
-                  inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.max_contacts, state.contact_count],
+                  inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_row_start,
+                          state.contact_count, self._list_overflow],
                   outputs=[state.reference_q, state.contact, self._row_extended])
         self._list_mesh_launches(state)
         self._finish_launch(state, self._rebuilds)
@@ -252,8 +251,7 @@ class Solver:
 
     def _finish_launch(self, state: State, counter: wp.array) -> None:
         wp.launch(finish_list_rebuild, dim=1, device=self.model.device,
-                  inputs=[self._most_contacts, state.max_contacts, state.mesh_candidate_count,
-                          state.mesh_candidates.size],
+                  inputs=[self._list_overflow, state.mesh_candidate_count, state.mesh_candidates.size],
                   outputs=[state.need_rebuild, state.need_mesh_relist, self._running, counter])
         wp.copy(state.mesh_reference_transform, state.mesh_transform)
 
@@ -274,8 +272,8 @@ class Solver:
             list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
             inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
                     model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
-                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.max_contacts],
-            outputs=[state.contact_count, state.contact, self._most_contacts],
+                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.contact_row_start],
+            outputs=[state.contact_count, state.contact, self._list_overflow],
         )
 
     def _mesh_relist_launches(self, state: State) -> None:
@@ -283,26 +281,20 @@ class Solver:
         moved but no particle has: particle and plane entries, and existing mesh entries with
         their history, stay. On overflow the run stops and a full rebuild is asked for."""
         t0 = _time.perf_counter()
-        self._most_contacts.zero_()
         self._list_mesh_launches(state)
         self._finish_launch(state, self._mesh_relists)
         self._tick("broadphase", t0)
 
     def _grow_list(self, state: State) -> bool:
-        """After a rebuild: grow what it overflowed -- the slots per particle (slot-major storage
-        makes this a copy into a longer array) or the mesh-candidate list. Returns whether
-        anything grew (the rebuild must then be redone)."""
+        """After a rebuild: grow what it overflowed -- the rows of the contact list (laid out
+        anew for the counts found, :meth:`State.fit_rows`) or the mesh-candidate list. Returns
+        whether anything grew (the rebuild must then be redone)."""
         dev = self.model.device
         n = self.model.particle_count
         grew = False
-        most = self._flag(self._most_contacts)
-        if most > state.max_contacts:
-            k = most + max(2, most // 10)  # small headroom: growing again later is cheap
-            contact = wp.full(n * k, NO_ENTRY, dtype=wp.int32, device=dev)
-            history = wp.zeros(n * k, dtype=ContactHistory, device=dev)
-            wp.copy(contact, state.contact, count=state.contact.size)
-            wp.copy(history, state.contact_history, count=state.contact_history.size)
-            state.max_contacts, state.contact, state.contact_history = k, contact, history
+        if self._flag(self._list_overflow):
+            self._fit_rows(state)
+            self._list_overflow.zero_()
             grew = True
         candidates = self._flag(state.mesh_candidate_count)
         if candidates > state.mesh_candidates.size:
@@ -331,7 +323,12 @@ class Solver:
             self._running.fill_(1)
             self._rebuild_launches(state)
             if not self._grow_list(state):
-                return
+                break
+        self._fit_rows(state)  # rows of the counts found: storage that follows the mean count
+
+    def _fit_rows(self, state: State) -> None:
+        state.fit_rows()
+        self.row_layout_count += 1
 
     def _set_mesh_pose(self, state: State) -> None:
         if self.model.mesh_count:
@@ -358,7 +355,7 @@ class Solver:
             bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
             wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
-                              model.num_materials, state.max_contacts, state.contact_count, state.contact, gap, k,
+                              model.num_materials, state.contact_row_start, state.contact_count, state.contact, gap, k,
                               int(state.half_list)],
                       outputs=[count, partner, bonds])
             most = int(count.numpy().max())
@@ -399,7 +396,7 @@ class Solver:
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,
-                    state.max_contacts, state.contact_count, state.contact, state.contact_history,
+                    state.contact_row_start, state.contact_count, state.contact, state.contact_history,
                     model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
         )
@@ -465,7 +462,7 @@ class Solver:
             inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
                     model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
                     model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
-                    state.particle_omega, state.max_contacts, state.contact_count, state.contact,
+                    state.particle_omega, state.contact_row_start, state.contact_count, state.contact,
                     state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
                     model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
                     state.mesh_angular_velocity, dt],
@@ -503,10 +500,11 @@ class Solver:
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
-        arrays = (state.particle_q, state.contact, state.contact_history, state.bond_state, state.reference_q,
+        arrays = (state.particle_q, state.contact_row_start, state.contact, state.contact_history, state.bond_state,
+                  state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)
-        key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_contacts, state.max_bonds)
+        key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_bonds)
         graph = self._graphs.get(key)
         if graph is None:
             if len(self._graphs) > 8:
@@ -536,6 +534,8 @@ class Solver:
         n = model.particle_count
         self._log = log
         self._match_list_kind(state)
+        if self._flag(state.need_rebuild) >= REBUILD_ALL:  # a first list: rows then fitted to its counts
+            self.rebuild_neighbor_list(state)
         self._size_candidate_buffers(state)
         self._clock.fill_(state.time)
         self._steps.zero_()

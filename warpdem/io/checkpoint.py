@@ -8,7 +8,7 @@ changing this module:
   device (in place when the shape is unchanged, replaced when it grew, e.g. the contact list);
 - every ``np.ndarray`` attribute;
 - every scalar attribute (``bool``, ``int``, ``float``, ``str``, ``None``: ``time``,
-  ``step_count``, ``max_contacts``, the solver's ``_dt_checked``, ...). Floats are stored as
+  ``step_count``, ``half_list``, the solver's ``_dt_checked``, ...). Floats are stored as
   float64 and come back bit for bit.
 
 Anything else (the model, the solver's cell grid, captured graphs, dictionaries of timings) is

@@ -10,13 +10,13 @@ S_n, S_t in N/m^3):
 
 and it breaks for good once sigma = F_n/A + |M_t| R_B/(J/2) >= sigma_c or
 tau = |F_t|/A + |M_n| R_B/J >= tau_c. Bonds are a persistent per-particle slot list, stored
-slot-major like the contact list (slot k of particle i at ``k * n + i``; each bond
+slot-major (slot k of particle i at ``k * n + i``; each bond
 appears in both particles' slots, written symmetrically like the contacts, so the two halves
 stay exactly equal and opposite and break in the same step); contact forces act on top.
 """
 import warp as wp
 
-from .broadphase import entry_partner
+from .broadphase import entry_partner, listed_count
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
 
 
@@ -46,7 +46,7 @@ def form_bonds(
     particle_material: wp.array(dtype=wp.int32),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
-    max_contacts: int,
+    row_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     gap: float,
@@ -63,8 +63,9 @@ def form_bonds(
     is the true count (may exceed max_bonds: the caller grows)."""
     i = wp.tid()
     n = particle_q.shape[0]
-    for k in range(wp.min(contact_count[i], max_contacts)):
-        j = entry_partner(contact[k * n + i])
+    first = row_start[i]
+    for k in range(listed_count(contact_count, row_start, i)):
+        j = entry_partner(contact[first + k])
         if j >= n:
             continue  # a boundary
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]

@@ -1,13 +1,18 @@
 """Broadphase: one Verlet contact list per particle, particles and boundaries alike.
 
-Each particle owns ``max_contacts`` slots, stored slot-major (slot k of particle i at
-``k * n + i``) so that a warp of threads reads consecutive memory. A full list (for a solver that
+Each particle owns a row of slots of its own capacity: row i holds slots
+``row_start[i] .. row_start[i + 1] - 1`` of ``contact`` and ``contact_history`` (compressed rows,
+sized by :meth:`warpdem.State.fit_rows` to each particle's count and some spare room, so that
+storage follows the mean count, not the largest). Consecutive particles, which are near in
+space (a bed is stored in cell order), have consecutive rows. A full list (for a solver that
 gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
 without float atomics. A half list (for a solver that evaluates each pair once): the pair is
 listed by its lower index only, which holds its history -- half the entries, half the loop. An
 entry is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
 (planes first, then meshes); the low bit says whether the contact exists, so the force kernel
-reads a slot's history only for contacts that exist or start.
+reads a slot's history only for contacts that exist or start. ``contact_count[i]`` is the true
+count, even above the row's capacity: a list build that overflows a row stops the run (see
+:func:`warpdem.kernels.integration.finish_list_rebuild`) and the host re-lays the rows out.
 
 Tool meshes are listed in a second pass (:func:`list_mesh_contacts`) over only the particles the
 first marks as near a tool (``mesh_candidates``): the BVH query that finds them is large code,
@@ -30,8 +35,7 @@ resting partners of higher index, and writes itself into the lists of those of l
 Whatever the two references' ages, a pair then stays listed in both lists while its distance is below
 R_i + R_j + skin - d_i - d_j, and d_i, d_j < skin/2 keep every touching pair in it. A partner a
 mover drops may linger, not touching, in the resting particle's list until that one rebuilds. A
-full rebuild (every particle a mover) is done first, after a local one overflows, and on
-request.
+full rebuild (every particle a mover) is done first and on request.
 
 A tool that has moved half the skin while no particle has needs only its own entries renewed:
 the mesh relist (:func:`mark_mesh_candidates`, then :func:`list_mesh_contacts`) re-marks the
@@ -53,7 +57,7 @@ wp.set_module_options({"max_unroll": 1})
 
 # mesh entries are listed within this many skins (see the module docstring)
 MESH_SKIN_FACTOR = wp.constant(1.5)
-# what a slot beyond a list's count holds (no partner): a stale copy of a partner there could be
+# what a slot beyond a row's count holds (no partner): a stale copy of a partner there could be
 # taken for a listed one by a mover scanning a list that others are appending to
 NO_ENTRY = wp.constant(-2)  # partner -1, not in contact
 # values of the rebuild request (State.need_rebuild)
@@ -101,38 +105,50 @@ def make_entry(partner: wp.int32, active: bool) -> wp.int32:
 
 
 @wp.func
-def already_listed(contact: wp.array(dtype=wp.int32), i: int, n: int, kept: int, partner: int) -> bool:
+def row_capacity(row_start: wp.array(dtype=wp.int32), i: int) -> int:
+    """Slots in particle i's row."""
+    return row_start[i + 1] - row_start[i]
+
+
+@wp.func
+def listed_count(contact_count: wp.array(dtype=wp.int32), row_start: wp.array(dtype=wp.int32), i: int) -> int:
+    """Entries stored in particle i's row (its count, unless that overflowed the row)."""
+    return wp.min(contact_count[i], row_capacity(row_start, i))
+
+
+@wp.func
+def already_listed(contact: wp.array(dtype=wp.int32), first: int, kept: int, partner: int) -> bool:
+    """Whether one of the ``kept`` entries of the row starting at slot ``first`` is ``partner``."""
     for k in range(kept):
-        if entry_partner(contact[k * n + i]) == partner:
+        if entry_partner(contact[first + k]) == partner:
             return True
     return False
 
 
 @wp.func
-def append_entry(contact: wp.array(dtype=wp.int32), i: int, n: int, count: int, max_contacts: int, partner: int) -> int:
-    """Append a partner not in contact (its history slot is not read until the contact starts)."""
-    if count < max_contacts:
-        contact[count * n + i] = make_entry(partner, False)
+def append_entry(contact: wp.array(dtype=wp.int32), first: int, count: int, capacity: int, partner: int) -> int:
+    """Append a partner not in contact to the row starting at slot ``first`` (its history slot
+    is not read until the contact starts); returns the new count, which may exceed ``capacity``."""
+    if count < capacity:
+        contact[first + count] = make_entry(partner, False)
     return count + 1
 
 
 @wp.func
-def keep_most(most_contacts: wp.array(dtype=wp.int32), count: int):
-    """Raise ``most_contacts[0]`` to ``count``; a plain read first, so few threads reach the
-    atomic."""
-    if count > most_contacts[0]:
-        wp.atomic_max(most_contacts, 0, count)
+def note_overflow(list_overflow: wp.array(dtype=wp.int32), count: int, capacity: int):
+    """Flag ``list_overflow[0]`` when a row's count exceeds its capacity (every writer writes 1)."""
+    if count > capacity:
+        list_overflow[0] = 1
 
 
 @wp.func
 def list_in_resting_row(
     contact: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
+    row_start: wp.array(dtype=wp.int32),
     j: int,
     i: int,
-    n: int,
-    max_contacts: int,
-    most_contacts: wp.array(dtype=wp.int32),
+    list_overflow: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
 ):
     """Append mover i to the list of a particle j that is not rebuilding, unless it is there,
@@ -140,32 +156,35 @@ def list_in_resting_row(
 
     Other movers may append to j's list at the same time (hence the atomic count); none of
     them writes i, so the scan cannot miss an entry of i that matters."""
-    if already_listed(contact, j, n, wp.min(contact_count[j], max_contacts), i):
+    first = row_start[j]
+    capacity = row_capacity(row_start, j)
+    if already_listed(contact, first, wp.min(contact_count[j], capacity), i):
         return
     c = wp.atomic_add(contact_count, j, 1)
-    if c < max_contacts:
-        contact[c * n + j] = make_entry(i, False)
+    if c < capacity:
+        contact[first + c] = make_entry(i, False)
     row_extended[j] = wp.uint8(1)
-    keep_most(most_contacts, c + 1)
+    note_overflow(list_overflow, c + 1, capacity)
 
 
 @wp.func
-def sort_new_partners(contact: wp.array(dtype=wp.int32), j: int, n: int, count: int):
-    """Order the entries of j's list that are not in contact by partner, in the slots they hold.
+def sort_new_partners(contact: wp.array(dtype=wp.int32), first: int, count: int):
+    """Order the entries of a resting list (the row starting at slot ``first``) that are not in
+    contact by partner, in the slots they hold.
 
     Movers append to a resting list in whatever order their threads run; ordered, the list (and
     so the order in which the force kernel sums j's forces) is the same on every run. Entries
     not in contact have no history, so they may change slots; contacts keep theirs."""
     for a in range(count):
-        e_a = contact[a * n + j]
+        e_a = contact[first + a]
         if entry_active(e_a):
             continue
         for b in range(a + 1, count):
-            e_b = contact[b * n + j]
+            e_b = contact[first + b]
             if not entry_active(e_b) and e_b < e_a:
-                contact[b * n + j] = e_a
+                contact[first + b] = e_a
                 e_a = e_b
-        contact[a * n + j] = e_a
+        contact[first + a] = e_a
 
 
 @wp.func
@@ -225,12 +244,12 @@ def rebuild_contact_list(
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
-    max_contacts: int,
+    row_start: wp.array(dtype=wp.int32),
     half_list: int,
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
-    most_contacts: wp.array(dtype=wp.int32),
+    list_overflow: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
 ):
     """Rebuild the list of particle i if it is a mover (see the module docstring): keep its
@@ -243,8 +262,8 @@ def rebuild_contact_list(
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
     ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`.
-    ``contact_count[i]`` is the true count even above ``max_contacts``; the largest count is
-    kept in ``most_contacts[0]`` so the caller can detect overflow and grow."""
+    ``contact_count[i]`` is the true count even above the row's capacity; ``list_overflow[0]``
+    says whether some row overflowed, so that the caller re-lays the rows out."""
     i = sorted_particles[wp.tid()]
     n = particle_q.shape[0]
     x_i = particle_q[i]
@@ -259,16 +278,18 @@ def rebuild_contact_list(
     body_i = particle_body[i]
     world_i = particle_world[i]
     num_planes = plane_point.shape[0]
+    row = row_start[i]
+    capacity = row_capacity(row_start, i)
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
-    listed_before = wp.min(contact_count[i], max_contacts)
+    listed_before = wp.min(contact_count[i], capacity)
     for k in range(listed_before):
-        e = contact[k * n + i]
+        e = contact[row + k]
         # a half list keeps a contact only where its lower index holds it (a full list's other entry goes)
         if entry_active(e) and (half_list == 0 or entry_partner(e) > i):
             if kept != k:
-                contact[kept * n + i] = e
-                history[kept * n + i] = history[k * n + i]
+                contact[row + kept] = e
+                history[row + kept] = history[row + k]
             kept += 1
     count = kept
     inv_cell = 1.0 / cell
@@ -317,13 +338,13 @@ def rebuild_contact_list(
                         if dist_sq < cutoff * cutoff:
                             lower = half_list != 0 and j < i  # the pair is j's to list
                             listed_here = False
-                            if not lower and not already_listed(contact, i, n, kept, j):
-                                count = append_entry(contact, i, n, count, max_contacts, j)
+                            if not lower and not already_listed(contact, row, kept, j):
+                                count = append_entry(contact, row, count, capacity, j)
                                 listed_here = True
                             # a resting partner holds the pair too (full list) or instead (half list,
                             # j lower); a moving one lists it itself. One call: its atomics inline once
                             if resting and ((listed_here and half_list == 0) or lower):
-                                list_in_resting_row(contact, contact_count, j, i, n, max_contacts, most_contacts,
+                                list_in_resting_row(contact, contact_count, row_start, j, i, list_overflow,
                                                     row_extended)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
@@ -331,12 +352,12 @@ def rebuild_contact_list(
         for w in range(num_planes):
             if boundary_in_world(plane_world[w], world_i):
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
-                    if not already_listed(contact, i, n, kept, n + w):
-                        count = append_entry(contact, i, n, count, max_contacts, n + w)
+                    if not already_listed(contact, row, kept, n + w):
+                        count = append_entry(contact, row, count, capacity, n + w)
     for k in range(count, listed_before):
-        contact[k * n + i] = NO_ENTRY
+        contact[row + k] = NO_ENTRY
     contact_count[i] = count
-    keep_most(most_contacts, count)
+    note_overflow(list_overflow, count, capacity)
 
 
 @wp.kernel
@@ -353,10 +374,10 @@ def list_mesh_contacts(
     mesh_lower: wp.array(dtype=wp.vec3),
     mesh_upper: wp.array(dtype=wp.vec3),
     mesh_transform: wp.array(dtype=wp.transform),
-    max_contacts: int,
+    row_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
-    most_contacts: wp.array(dtype=wp.int32),
+    list_overflow: wp.array(dtype=wp.int32),
 ):
     """The second pass of a rebuild or a mesh relist (one thread per entry of
     ``mesh_candidates``; the first ``mesh_candidate_count[0]`` work): append every mesh whose
@@ -370,7 +391,9 @@ def list_mesh_contacts(
     x_i = particle_q[i]
     reach = particle_radius[i] + MESH_SKIN_FACTOR * skin
     count = contact_count[i]
-    listed = wp.min(count, max_contacts)
+    first = row_start[i]
+    capacity = row_capacity(row_start, i)
+    listed = wp.min(count, capacity)
     for m in range(mesh_id.shape[0]):
         if boundary_in_world(mesh_world[m], particle_world[i]):
             x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
@@ -378,10 +401,10 @@ def list_mesh_contacts(
                 q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
                 if q.result:
                     b = n + num_planes + m
-                    if not already_listed(contact, i, n, listed, b):
-                        count = append_entry(contact, i, n, count, max_contacts, b)
+                    if not already_listed(contact, first, listed, b):
+                        count = append_entry(contact, first, count, capacity, b)
     contact_count[i] = count
-    keep_most(most_contacts, count)
+    note_overflow(list_overflow, count, capacity)
 
 
 @wp.kernel
@@ -415,18 +438,65 @@ def finish_local_rebuild(
     particle_q: wp.array(dtype=wp.vec3),
     need_rebuild: wp.array(dtype=wp.int32),
     move_limit_sq: float,
-    max_contacts: int,
+    row_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
+    list_overflow: wp.array(dtype=wp.int32),
     reference_q: wp.array(dtype=wp.vec3),
     contact: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
 ):
     """After :func:`rebuild_contact_list`: each mover's present position becomes its reference;
-    each resting list that movers appended to is put in order (:func:`sort_new_partners`)."""
+    each resting list that movers appended to is put in order (:func:`sort_new_partners`).
+    Unless some row overflowed: the rebuild is then redone, by the same movers, once the host
+    has laid the rows out anew."""
+    if list_overflow[0] != 0:
+        return
     i = wp.tid()
     x = particle_q[i]
     if has_moved(x, reference_q[i], rebuild_move_limit(need_rebuild, move_limit_sq)):
         reference_q[i] = x
     elif row_extended[i] != wp.uint8(0):
         row_extended[i] = wp.uint8(0)
-        sort_new_partners(contact, i, particle_q.shape[0], wp.min(contact_count[i], max_contacts))
+        sort_new_partners(contact, row_start[i], listed_count(contact_count, row_start, i))
+
+
+@wp.kernel
+def move_rows(
+    old_row_start: wp.array(dtype=wp.int32),
+    old_contact: wp.array(dtype=wp.int32),
+    old_history: wp.array(dtype=ContactHistory),
+    row_start: wp.array(dtype=wp.int32),
+    contact_count: wp.array(dtype=wp.int32),
+    contact: wp.array(dtype=wp.int32),
+    history: wp.array(dtype=ContactHistory),
+):
+    """Copy each particle's stored entries and their history from its old row into its row of
+    the new layout ``row_start`` (what fits; the rest of the row is empty) and make its count
+    the number copied: entries an overflowed row could not hold are found again by the full
+    rebuild that follows."""
+    i = wp.tid()
+    old_first = old_row_start[i]
+    first = row_start[i]
+    capacity = row_capacity(row_start, i)
+    kept = wp.min(listed_count(contact_count, old_row_start, i), capacity)
+    for k in range(kept):
+        contact[first + k] = old_contact[old_first + k]
+        history[first + k] = old_history[old_first + k]
+    for k in range(kept, capacity):
+        contact[first + k] = NO_ENTRY
+    contact_count[i] = kept
+
+
+@wp.kernel
+def row_capacities(
+    contact_count: wp.array(dtype=wp.int32),
+    spare_min: int,
+    spare_fraction: float,
+    capacity: wp.array(dtype=wp.int32),
+):
+    """The slots each particle's row gets when the rows are laid out: its count (the true
+    count, where its row overflowed) and spare room, ``spare_fraction`` of the count but at
+    least ``spare_min`` slots, for the partners it gains before it overflows."""
+    i = wp.tid()
+    c = contact_count[i]
+    capacity[i] = c + wp.max(spare_min, int(wp.ceil(spare_fraction * float(c))))

@@ -67,8 +67,7 @@ def integrate_particles(
 
 @wp.kernel
 def finish_list_rebuild(
-    most_contacts: wp.array(dtype=wp.int32),
-    max_contacts: int,
+    list_overflow: wp.array(dtype=wp.int32),
     mesh_candidate_count: wp.array(dtype=wp.int32),
     mesh_candidate_capacity: int,
     need_rebuild: wp.array(dtype=wp.int32),
@@ -80,16 +79,12 @@ def finish_list_rebuild(
     truncated list, else clear the requests (a rebuild lists the meshes too) and count them
     (``update_count[0]`` all, ``[1]`` the full rebuilds).
 
-    The host then grows what overflowed and the update is redone (the movers, already rebuilt,
-    are no longer movers). Slots that a local rebuild or a relist overflowed may hold partners
-    lingering in resting lists: a full rebuild is asked for instead, and only if that overflows
-    too do the slots grow (``most_contacts`` is cleared, so the host leaves them)."""
-    slots_full = most_contacts[0] > max_contacts
-    if slots_full or mesh_candidate_count[0] > mesh_candidate_capacity:
+    The host then grows what overflowed (lays the rows out anew, or lengthens the candidate
+    list) and the update is redone: the movers of an overflowed rebuild keep their references
+    (:func:`warpdem.kernels.broadphase.finish_local_rebuild`), so they are movers again, and
+    whatever entries a row could not hold are found again."""
+    if list_overflow[0] != 0 or mesh_candidate_count[0] > mesh_candidate_capacity:
         running[0] = 0
-        if slots_full and need_rebuild[0] < REBUILD_ALL:
-            most_contacts[0] = 0
-            need_rebuild[0] = REBUILD_ALL
     else:
         if need_rebuild[0] >= REBUILD_ALL:
             update_count[1] = update_count[1] + 1

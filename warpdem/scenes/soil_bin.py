@@ -844,7 +844,7 @@ class SoilBin:
         solver = Solver(model, max_rayleigh_fraction=max(0.4, frac))
         state = model.state()
         dt = frac * model.rayleigh_time_step
-        mass = model.particle_mass.numpy().astype(np.float64)
+        mass = model.particle_mass.astype(np.float64)
         total_mass = float(mass.sum())
         every = max(1, round(s.check_interval_s / dt))
         factor = math.exp(-s.velocity_damping_per_s * dt)
