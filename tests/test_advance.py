@@ -111,15 +111,15 @@ def test_a_tool_moving_into_resting_particles_is_never_missed():
 
 
 def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
-    """Rows of exactly their counts overflow at nearly every rebuild: the run stops there on the
-    device, the host lays the rows out anew and the rebuild is redone by the same movers -- the
-    same result, bit for bit, as rows with room to spare that never overflow."""
+    """Rows of no room beyond their slices' longest counts overflow at most rebuilds: the run
+    stops there on the device, the host lays the rows out anew and the rebuild is redone by the
+    same movers -- the same result, bit for bit, as rows with room to spare that never overflow."""
     import warpdem.model
 
     runs = []
     for spare in (0, 48):
-        monkeypatch.setattr(warpdem.model, "ROW_SPARE_MIN", spare)
-        monkeypatch.setattr(warpdem.model, "ROW_SPARE_FRACTION", 0.0)
+        monkeypatch.setattr(warpdem.model, "ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.model, "ROW_GROWTH", 0.0)
         model = _bed_builder()[0].finalize("cpu")
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model)
         dt = 0.3 * model.rayleigh_time_step
@@ -232,7 +232,7 @@ def test_cuda_graphs_give_the_plain_launch_results():
         log = wd.BoundaryLog(model, 300)
         solver.advance(state, dt, 300, log)
         runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count,
-                     state.step_count, state.time, state.contact_row_start.numpy()))
+                     state.step_count, state.time, state.contact_slice_start.numpy()))
     (qa, fa, ra, na, ta, ka), (qb, fb, rb, nb, tb, kb) = runs
     assert ra == rb > 5 and na == nb == 300 and ta == tb
     np.testing.assert_array_equal(ka, kb)

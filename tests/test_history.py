@@ -62,8 +62,9 @@ def test_rebuild_every_step_equals_never_rebuilding(device):
 
 def test_neighbor_rows_grow_on_overflow(device):
     """More neighbours than a row's slots: the rows are laid out anew and no partner is lost;
-    each row then has room for its count and the spare, and no more."""
-    from warpdem.model import ROW_SPARE_FRACTION, ROW_SPARE_MIN
+    each slice of rows is then as wide as its longest count and the spare, and no wider."""
+    from warpdem.kernels.broadphase import ROW_SLICE
+    from warpdem.model import ROW_SPARE
 
     rng = np.random.default_rng(1)
     q = rng.uniform(0, 0.03, (300, 3))
@@ -72,7 +73,7 @@ def test_neighbor_rows_grow_on_overflow(device):
     b.add_particles(q, 0.004, "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
-    slots = np.diff(state.contact_row_start.numpy()).max()
+    slots = np.diff(state.contact_slice_start.numpy()).max() // ROW_SLICE
     solver.rebuild_neighbor_list(state)
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
     within = (d < 0.008 + 0.004) & (d > 0)
@@ -81,8 +82,14 @@ def test_neighbor_rows_grow_on_overflow(device):
     expected = within.sum(1)
     assert expected.max() > 2 * slots  # the initial rows overflowed
     np.testing.assert_array_equal(state.contact_count.numpy(), expected)
-    room = np.maximum(ROW_SPARE_MIN, np.ceil(ROW_SPARE_FRACTION * expected))
-    np.testing.assert_array_equal(np.diff(state.contact_row_start.numpy()), expected + room)
+    padded = np.zeros(-(-len(q) // ROW_SLICE) * ROW_SLICE, int)
+    padded[: len(q)] = expected
+    width = padded.reshape(-1, ROW_SLICE).max(1) + ROW_SPARE
+    np.testing.assert_array_equal(np.diff(state.contact_slice_start.numpy()), width * ROW_SLICE)
+    i, partner, _active, _history = state.contact_list()
+    np.testing.assert_array_equal(np.bincount(i, minlength=len(q)), expected)
+    listed = set(zip(i.tolist(), partner.tolist()))
+    assert listed == {(a, b) for a, b in zip(*np.nonzero(within))}
 
 
 def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():

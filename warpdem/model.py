@@ -9,16 +9,18 @@ import warp as wp
 
 from .errors import ConfigError, check_range
 from .kernels.bonds import BondState
-from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, move_rows, row_capacities
+from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, ROW_SLICE, move_rows, slice_widths
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
-# room a row of the contact list gets beyond its count when the rows are laid out
-# (State.fit_rows): at least ROW_SPARE_MIN slots, else ROW_SPARE_FRACTION of the count. Measured
-# on the 20 000-particle soil bin of benchmarks/profile_step.py (400 steps of the hoe pass):
-# (2, 0.25) laid the rows out 14 times at 275 B/particle, (3, 0.25) 4 times at 295, (4, 0) once at 315
-ROW_SPARE_MIN = 3
-ROW_SPARE_FRACTION = 0.25
+# room the rows of the contact list get when they are laid out (State.fit_rows): each row has
+# ROW_SPARE slots beyond its count, and one that overflowed ROW_GROWTH x its count more (it is
+# gaining partners: a particle the tool pushes into the bed); a slice is as wide as its widest
+# row. The arrays are allocated CONTACT_HEADROOM above the slots a layout needs, so that the
+# layouts after it fit in the same arrays (captured CUDA graphs hold their addresses).
+ROW_SPARE = 1
+ROW_GROWTH = 0.5
+CONTACT_HEADROOM = 0.05
 
 
 @dataclass
@@ -126,8 +128,8 @@ class State:
 
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s), ``particle_f``
     (N), ``particle_torque`` (N m). Contacts: the contact list (``contact_count``, ``contact``,
-    ``contact_history``, in rows: particle i's slots are ``contact_row_start[i]`` up to
-    ``contact_row_start[i + 1]``; entries as :mod:`warpdem.kernels.broadphase` describes) holding
+    ``contact_history``, in rows laid out by ``contact_slice_start`` as
+    :mod:`warpdem.kernels.broadphase` describes, as are the entries) holding
     particle and boundary partners alike, ``reference_q``, each particle's position when its list was last built,
     ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
     ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
@@ -158,10 +160,12 @@ class State:
         self.particle_torque = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
         initial_slots = int(check_range("initial_slots", initial_slots, 1, None))
-        self.contact_row_start = wp.array(np.arange(n + 1, dtype=np.int32) * initial_slots, dtype=wp.int32, device=dev)
+        slices = -(-n // ROW_SLICE)
+        start = np.arange(slices + 1, dtype=np.int32) * (initial_slots * ROW_SLICE)
+        self.contact_slice_start = wp.array(start, dtype=wp.int32, device=dev)
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        self.contact = wp.full(n * initial_slots, NO_ENTRY, dtype=wp.int32, device=dev)
-        self.contact_history = wp.zeros(n * initial_slots, dtype=ContactHistory, device=dev)
+        self.contact = wp.full(int(start[-1]), NO_ENTRY, dtype=wp.int32, device=dev)
+        self.contact_history = wp.zeros(int(start[-1]), dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
         # each particle pair listed once, by its lower index (a solver that evaluates pairs once),
         # or by both particles (one that gathers them)
@@ -200,35 +204,47 @@ class State:
         """The listed partners on the host: ``(i, partner, active, history)``, one row per
         entry; ``partner >= particle count`` is boundary ``partner - particle count``."""
         n = self.particle_q.shape[0]
-        start = self.contact_row_start.numpy().astype(np.int64)
-        count = np.minimum(self.contact_count.numpy(), np.diff(start))
-        i = np.repeat(np.arange(n), count)
-        slot = start[i] + np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+        start = self.contact_slice_start.numpy().astype(np.int64)
+        particle = np.arange(n)
+        count = np.minimum(self.contact_count.numpy(), (np.diff(start) // ROW_SLICE)[particle // ROW_SLICE])
+        i = np.repeat(particle, count)
+        k = np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+        slot = start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE
         e = self.contact.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
 
     def fit_rows(self) -> None:
-        """Lay the contact list's rows out anew, each with room for its particle's count (the
-        true count where a row overflowed) and spare (``ROW_SPARE_MIN``, ``ROW_SPARE_FRACTION``),
-        on the device: the stored entries move with their history; the entries an overflowed row
-        could not hold are not there, and the rebuild that is redone after an overflow finds
-        them."""
+        """Lay the contact list's rows out anew for the present counts (the true counts where a
+        row overflowed), on the device: each slice as wide as its widest row with its spare room
+        (``ROW_SPARE``, ``ROW_GROWTH``). The stored entries move with their history; those an
+        overflowed row could not hold are not there, and the rebuild that is redone after an
+        overflow finds them. The arrays stay where they are while the layout fits them, and so
+        do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger."""
         dev = self.particle_q.device
         n = self.particle_q.shape[0]
-        capacity = wp.empty(n, dtype=wp.int32, device=dev)
-        wp.launch(row_capacities, dim=n, device=dev, inputs=[self.contact_count, ROW_SPARE_MIN, ROW_SPARE_FRACTION],
-                  outputs=[capacity])
-        row_start = wp.zeros(n + 1, dtype=wp.int32, device=dev)
-        wp.utils.array_scan(capacity, row_start[1:], inclusive=True)
-        total = int(row_start[n:].numpy()[0])
+        slices = self.contact_slice_start.shape[0] - 1
+        slots = wp.empty(slices, dtype=wp.int32, device=dev)
+        wp.launch(slice_widths, dim=slices, device=dev,
+                  inputs=[self.contact_count, self.contact_slice_start, ROW_SPARE, ROW_GROWTH], outputs=[slots])
+        start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
+        wp.utils.array_scan(slots, start[1:], inclusive=True)
+        total = int(start[slices:].numpy()[0])
         if total < 0:  # the int32 sum wrapped
             raise ConfigError(f"contact list: more slots than the int32 index range holds ({n} particles)")
-        contact = wp.empty(total, dtype=wp.int32, device=dev)
-        history = wp.zeros(total, dtype=ContactHistory, device=dev)
+        capacity = self.contact.shape[0]
+        in_place = total <= capacity <= total * (1.0 + 2.0 * CONTACT_HEADROOM)
+        size = total if in_place else int(total * (1.0 + CONTACT_HEADROOM))
+        contact = wp.full(size, NO_ENTRY, dtype=wp.int32, device=dev)
+        history = wp.zeros(size, dtype=ContactHistory, device=dev)
         wp.launch(move_rows, dim=n, device=dev,
-                  inputs=[self.contact_row_start, self.contact, self.contact_history, row_start],
+                  inputs=[self.contact_slice_start, self.contact, self.contact_history, start],
                   outputs=[self.contact_count, contact, history])
-        self.contact_row_start, self.contact, self.contact_history = row_start, contact, history
+        if in_place:
+            wp.copy(self.contact, contact, count=total)
+            wp.copy(self.contact_history, history, count=total)
+            wp.copy(self.contact_slice_start, start)
+        else:
+            self.contact_slice_start, self.contact, self.contact_history = start, contact, history
 
     def contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The contacts that exist, each once, on the host: ``(i, partner, history)`` with
@@ -272,13 +288,21 @@ class State:
         order = np.argsort(rows, kind="stable")
         rows, partners, hist = rows[order], partners[order], hist[order]
         count = np.bincount(rows, minlength=n)
-        packed = np.zeros(len(rows), dtype=ContactHistory.numpy_dtype())
-        packed["tangential_displacement"] = hist[:, :3]
-        packed["max_overlap"] = hist[:, 3]
+        # slices as wide as their longest rows of these contacts, then laid out with room
+        slices = self.contact_slice_start.shape[0] - 1
+        width = np.zeros(slices * ROW_SLICE, np.int64)
+        width[:n] = count
+        start = np.concatenate([[0], np.cumsum(width.reshape(slices, ROW_SLICE).max(1) * ROW_SLICE)])
+        k = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
+        slot = start[rows // ROW_SLICE] + k * ROW_SLICE + rows % ROW_SLICE
+        entry = np.full(start[-1], int(NO_ENTRY), np.int32)
+        entry[slot] = partners * 2 + 1
+        packed = np.zeros(start[-1], dtype=ContactHistory.numpy_dtype())
+        packed["tangential_displacement"][slot] = hist[:, :3]
+        packed["max_overlap"][slot] = hist[:, 3]
         dev = self.particle_q.device
-        # rows of exactly these contacts (row i is where the entries of i lie, sorted), then room
-        self.contact_row_start = wp.array(np.concatenate([[0], np.cumsum(count)]).astype(np.int32), device=dev)
-        self.contact = wp.array((partners * 2 + 1).astype(np.int32), dtype=wp.int32, device=dev)
+        self.contact_slice_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=dev)
+        self.contact = wp.array(entry, dtype=wp.int32, device=dev)
         self.contact_history = wp.array(packed, dtype=ContactHistory, device=dev)
         self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
         self.fit_rows()

@@ -237,12 +237,12 @@ class Solver:
                     self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
                     model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
                     state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    state.contact_row_start, int(self._pairs_once)],
+                    state.contact_slice_start, int(self._pairs_once)],
             outputs=[state.contact_count, state.contact, state.contact_history, self._list_overflow,
                      self._row_extended],
         )
         wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
-                  inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_row_start,
+                  inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_slice_start,
                           state.contact_count, self._list_overflow],
                   outputs=[state.reference_q, state.contact, self._row_extended])
         self._list_mesh_launches(state)
@@ -272,7 +272,7 @@ class Solver:
             list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
             inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
                     model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
-                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.contact_row_start],
+                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.contact_slice_start],
             outputs=[state.contact_count, state.contact, self._list_overflow],
         )
 
@@ -355,7 +355,7 @@ class Solver:
             bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
             wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
-                              model.num_materials, state.contact_row_start, state.contact_count, state.contact, gap, k,
+                              model.num_materials, state.contact_slice_start, state.contact_count, state.contact, gap, k,
                               int(state.half_list)],
                       outputs=[count, partner, bonds])
             most = int(count.numpy().max())
@@ -396,7 +396,7 @@ class Solver:
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,
-                    state.contact_row_start, state.contact_count, state.contact, state.contact_history,
+                    state.contact_slice_start, state.contact_count, state.contact, state.contact_history,
                     model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
         )
@@ -462,7 +462,7 @@ class Solver:
             inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
                     model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
                     model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
-                    state.particle_omega, state.contact_row_start, state.contact_count, state.contact,
+                    state.particle_omega, state.contact_slice_start, state.contact_count, state.contact,
                     state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
                     model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
                     state.mesh_angular_velocity, dt],
@@ -500,7 +500,7 @@ class Solver:
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
-        arrays = (state.particle_q, state.contact_row_start, state.contact, state.contact_history, state.bond_state,
+        arrays = (state.particle_q, state.contact_slice_start, state.contact, state.contact_history, state.bond_state,
                   state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)

@@ -16,7 +16,7 @@ stay exactly equal and opposite and break in the same step); contact forces act 
 """
 import warp as wp
 
-from .broadphase import entry_partner, listed_count
+from .broadphase import ROW_SLICE, entry_partner, first_slot, listed_count
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
 
 
@@ -46,7 +46,7 @@ def form_bonds(
     particle_material: wp.array(dtype=wp.int32),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
-    row_start: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     gap: float,
@@ -63,9 +63,9 @@ def form_bonds(
     is the true count (may exceed max_bonds: the caller grows)."""
     i = wp.tid()
     n = particle_q.shape[0]
-    first = row_start[i]
-    for k in range(listed_count(contact_count, row_start, i)):
-        j = entry_partner(contact[first + k])
+    first = first_slot(slice_start, i)
+    for k in range(listed_count(contact_count, slice_start, i)):
+        j = entry_partner(contact[first + k * ROW_SLICE])
         if j >= n:
             continue  # a boundary
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]

@@ -1,10 +1,12 @@
 """Broadphase: one Verlet contact list per particle, particles and boundaries alike.
 
-Each particle owns a row of slots of its own capacity: row i holds slots
-``row_start[i] .. row_start[i + 1] - 1`` of ``contact`` and ``contact_history`` (compressed rows,
-sized by :meth:`warpdem.State.fit_rows` to each particle's count and some spare room, so that
-storage follows the mean count, not the largest). Consecutive particles, which are near in
-space (a bed is stored in cell order), have consecutive rows. A full list (for a solver that
+Each particle owns a row of slots, laid out in slices of ``ROW_SLICE`` consecutive particles
+(sliced ELLPACK): the rows of a slice share its width (its longest row and spare room) and are
+interleaved, slot k of particle i at ``slice_start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE``,
+so that the threads of neighbouring particles read neighbouring memory (a sector of 32 bytes
+holds slot k of a whole slice) while storage follows the counts of each slice rather than the
+largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the counts.
+A full list (for a solver that
 gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
 without float atomics. A half list (for a solver that evaluates each pair once): the pair is
 listed by its lower index only, which holds its history -- half the entries, half the loop. An
@@ -57,6 +59,8 @@ wp.set_module_options({"max_unroll": 1})
 
 # mesh entries are listed within this many skins (see the module docstring)
 MESH_SKIN_FACTOR = wp.constant(1.5)
+# particles per slice of the contact list's layout: 8 x 4 B entries fill a 32 B memory sector
+ROW_SLICE = wp.constant(8)
 # what a slot beyond a row's count holds (no partner): a stale copy of a partner there could be
 # taken for a listed one by a mover scanning a list that others are appending to
 NO_ENTRY = wp.constant(-2)  # partner -1, not in contact
@@ -105,32 +109,39 @@ def make_entry(partner: wp.int32, active: bool) -> wp.int32:
 
 
 @wp.func
-def row_capacity(row_start: wp.array(dtype=wp.int32), i: int) -> int:
-    """Slots in particle i's row."""
-    return row_start[i + 1] - row_start[i]
+def row_capacity(slice_start: wp.array(dtype=wp.int32), i: int) -> int:
+    """Slots in particle i's row: its slice's width."""
+    s = i // ROW_SLICE
+    return (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
 
 
 @wp.func
-def listed_count(contact_count: wp.array(dtype=wp.int32), row_start: wp.array(dtype=wp.int32), i: int) -> int:
+def first_slot(slice_start: wp.array(dtype=wp.int32), i: int) -> int:
+    """Slot 0 of particle i's row; slot k is ``k * ROW_SLICE`` further."""
+    return slice_start[i // ROW_SLICE] + i % ROW_SLICE
+
+
+@wp.func
+def listed_count(contact_count: wp.array(dtype=wp.int32), slice_start: wp.array(dtype=wp.int32), i: int) -> int:
     """Entries stored in particle i's row (its count, unless that overflowed the row)."""
-    return wp.min(contact_count[i], row_capacity(row_start, i))
+    return wp.min(contact_count[i], row_capacity(slice_start, i))
 
 
 @wp.func
 def already_listed(contact: wp.array(dtype=wp.int32), first: int, kept: int, partner: int) -> bool:
-    """Whether one of the ``kept`` entries of the row starting at slot ``first`` is ``partner``."""
+    """Whether one of the ``kept`` entries of the row whose slot 0 is ``first`` is ``partner``."""
     for k in range(kept):
-        if entry_partner(contact[first + k]) == partner:
+        if entry_partner(contact[first + k * ROW_SLICE]) == partner:
             return True
     return False
 
 
 @wp.func
 def append_entry(contact: wp.array(dtype=wp.int32), first: int, count: int, capacity: int, partner: int) -> int:
-    """Append a partner not in contact to the row starting at slot ``first`` (its history slot
+    """Append a partner not in contact to the row whose slot 0 is ``first`` (its history slot
     is not read until the contact starts); returns the new count, which may exceed ``capacity``."""
     if count < capacity:
-        contact[first + count] = make_entry(partner, False)
+        contact[first + count * ROW_SLICE] = make_entry(partner, False)
     return count + 1
 
 
@@ -145,7 +156,7 @@ def note_overflow(list_overflow: wp.array(dtype=wp.int32), count: int, capacity:
 def list_in_resting_row(
     contact: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
-    row_start: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
     j: int,
     i: int,
     list_overflow: wp.array(dtype=wp.int32),
@@ -156,35 +167,35 @@ def list_in_resting_row(
 
     Other movers may append to j's list at the same time (hence the atomic count); none of
     them writes i, so the scan cannot miss an entry of i that matters."""
-    first = row_start[j]
-    capacity = row_capacity(row_start, j)
+    first = first_slot(slice_start, j)
+    capacity = row_capacity(slice_start, j)
     if already_listed(contact, first, wp.min(contact_count[j], capacity), i):
         return
     c = wp.atomic_add(contact_count, j, 1)
     if c < capacity:
-        contact[first + c] = make_entry(i, False)
+        contact[first + c * ROW_SLICE] = make_entry(i, False)
     row_extended[j] = wp.uint8(1)
     note_overflow(list_overflow, c + 1, capacity)
 
 
 @wp.func
 def sort_new_partners(contact: wp.array(dtype=wp.int32), first: int, count: int):
-    """Order the entries of a resting list (the row starting at slot ``first``) that are not in
+    """Order the entries of a resting list (the row whose slot 0 is ``first``) that are not in
     contact by partner, in the slots they hold.
 
     Movers append to a resting list in whatever order their threads run; ordered, the list (and
     so the order in which the force kernel sums j's forces) is the same on every run. Entries
     not in contact have no history, so they may change slots; contacts keep theirs."""
     for a in range(count):
-        e_a = contact[first + a]
+        e_a = contact[first + a * ROW_SLICE]
         if entry_active(e_a):
             continue
         for b in range(a + 1, count):
-            e_b = contact[first + b]
+            e_b = contact[first + b * ROW_SLICE]
             if not entry_active(e_b) and e_b < e_a:
-                contact[first + b] = e_a
+                contact[first + b * ROW_SLICE] = e_a
                 e_a = e_b
-        contact[first + a] = e_a
+        contact[first + a * ROW_SLICE] = e_a
 
 
 @wp.func
@@ -244,7 +255,7 @@ def rebuild_contact_list(
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
-    row_start: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
     half_list: int,
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
@@ -278,18 +289,18 @@ def rebuild_contact_list(
     body_i = particle_body[i]
     world_i = particle_world[i]
     num_planes = plane_point.shape[0]
-    row = row_start[i]
-    capacity = row_capacity(row_start, i)
+    row = first_slot(slice_start, i)
+    capacity = row_capacity(slice_start, i)
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
     listed_before = wp.min(contact_count[i], capacity)
     for k in range(listed_before):
-        e = contact[row + k]
+        e = contact[row + k * ROW_SLICE]
         # a half list keeps a contact only where its lower index holds it (a full list's other entry goes)
         if entry_active(e) and (half_list == 0 or entry_partner(e) > i):
             if kept != k:
-                contact[row + kept] = e
-                history[row + kept] = history[row + k]
+                contact[row + kept * ROW_SLICE] = e
+                history[row + kept * ROW_SLICE] = history[row + k * ROW_SLICE]
             kept += 1
     count = kept
     inv_cell = 1.0 / cell
@@ -344,7 +355,7 @@ def rebuild_contact_list(
                             # a resting partner holds the pair too (full list) or instead (half list,
                             # j lower); a moving one lists it itself. One call: its atomics inline once
                             if resting and ((listed_here and half_list == 0) or lower):
-                                list_in_resting_row(contact, contact_count, row_start, j, i, list_overflow,
+                                list_in_resting_row(contact, contact_count, slice_start, j, i, list_overflow,
                                                     row_extended)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
@@ -355,7 +366,7 @@ def rebuild_contact_list(
                     if not already_listed(contact, row, kept, n + w):
                         count = append_entry(contact, row, count, capacity, n + w)
     for k in range(count, listed_before):
-        contact[row + k] = NO_ENTRY
+        contact[row + k * ROW_SLICE] = NO_ENTRY
     contact_count[i] = count
     note_overflow(list_overflow, count, capacity)
 
@@ -374,7 +385,7 @@ def list_mesh_contacts(
     mesh_lower: wp.array(dtype=wp.vec3),
     mesh_upper: wp.array(dtype=wp.vec3),
     mesh_transform: wp.array(dtype=wp.transform),
-    row_start: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     list_overflow: wp.array(dtype=wp.int32),
@@ -391,8 +402,8 @@ def list_mesh_contacts(
     x_i = particle_q[i]
     reach = particle_radius[i] + MESH_SKIN_FACTOR * skin
     count = contact_count[i]
-    first = row_start[i]
-    capacity = row_capacity(row_start, i)
+    first = first_slot(slice_start, i)
+    capacity = row_capacity(slice_start, i)
     listed = wp.min(count, capacity)
     for m in range(mesh_id.shape[0]):
         if boundary_in_world(mesh_world[m], particle_world[i]):
@@ -438,7 +449,7 @@ def finish_local_rebuild(
     particle_q: wp.array(dtype=wp.vec3),
     need_rebuild: wp.array(dtype=wp.int32),
     move_limit_sq: float,
-    row_start: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     list_overflow: wp.array(dtype=wp.int32),
     reference_q: wp.array(dtype=wp.vec3),
@@ -457,46 +468,57 @@ def finish_local_rebuild(
         reference_q[i] = x
     elif row_extended[i] != wp.uint8(0):
         row_extended[i] = wp.uint8(0)
-        sort_new_partners(contact, row_start[i], listed_count(contact_count, row_start, i))
+        sort_new_partners(contact, first_slot(slice_start, i), listed_count(contact_count, slice_start, i))
+
+
+@wp.kernel
+def slice_widths(
+    contact_count: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
+    spare: int,
+    growth: float,
+    slice_slots: wp.array(dtype=wp.int32),
+):
+    """The slots of each slice when the rows are laid out anew (one thread per slice): the
+    width of its longest row, counted with its spare room -- ``spare`` slots, and ``growth`` x
+    its count more for a row that has overflowed its present capacity (``contact_count`` holds
+    the true counts), which is gaining partners (a particle the tool is pushing into the bed)."""
+    s = wp.tid()
+    n = contact_count.shape[0]
+    width = int(0)
+    for lane in range(ROW_SLICE):
+        i = s * ROW_SLICE + lane
+        if i < n:
+            c = contact_count[i]
+            room = spare
+            if c > row_capacity(slice_start, i):
+                room = room + int(wp.ceil(growth * float(c)))
+            width = wp.max(width, c + room)
+    slice_slots[s] = width * ROW_SLICE
 
 
 @wp.kernel
 def move_rows(
-    old_row_start: wp.array(dtype=wp.int32),
+    old_slice_start: wp.array(dtype=wp.int32),
     old_contact: wp.array(dtype=wp.int32),
     old_history: wp.array(dtype=ContactHistory),
-    row_start: wp.array(dtype=wp.int32),
+    slice_start: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
 ):
     """Copy each particle's stored entries and their history from its old row into its row of
-    the new layout ``row_start`` (what fits; the rest of the row is empty) and make its count
-    the number copied: entries an overflowed row could not hold are found again by the full
-    rebuild that follows."""
+    the layout ``slice_start`` (what fits; the rest of the row is empty) and make its count the
+    number copied: entries an overflowed row could not hold are found again by the rebuild that
+    is redone."""
     i = wp.tid()
-    old_first = old_row_start[i]
-    first = row_start[i]
-    capacity = row_capacity(row_start, i)
-    kept = wp.min(listed_count(contact_count, old_row_start, i), capacity)
+    old_first = first_slot(old_slice_start, i)
+    first = first_slot(slice_start, i)
+    capacity = row_capacity(slice_start, i)
+    kept = wp.min(listed_count(contact_count, old_slice_start, i), capacity)
     for k in range(kept):
-        contact[first + k] = old_contact[old_first + k]
-        history[first + k] = old_history[old_first + k]
+        contact[first + k * ROW_SLICE] = old_contact[old_first + k * ROW_SLICE]
+        history[first + k * ROW_SLICE] = old_history[old_first + k * ROW_SLICE]
     for k in range(kept, capacity):
-        contact[first + k] = NO_ENTRY
+        contact[first + k * ROW_SLICE] = NO_ENTRY
     contact_count[i] = kept
-
-
-@wp.kernel
-def row_capacities(
-    contact_count: wp.array(dtype=wp.int32),
-    spare_min: int,
-    spare_fraction: float,
-    capacity: wp.array(dtype=wp.int32),
-):
-    """The slots each particle's row gets when the rows are laid out: its count (the true
-    count, where its row overflowed) and spare room, ``spare_fraction`` of the count but at
-    least ``spare_min`` slots, for the partners it gains before it overflows."""
-    i = wp.tid()
-    c = contact_count[i]
-    capacity[i] = c + wp.max(spare_min, int(wp.ceil(spare_fraction * float(c))))

@@ -17,7 +17,7 @@ exactly and angular momentum to rounding.
 """
 import warp as wp
 
-from .broadphase import entry_active, entry_partner, listed_count, make_entry
+from .broadphase import ROW_SLICE, entry_active, entry_partner, first_slot, listed_count, make_entry
 from .contact_laws import ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact, pair_geometry
 
 # partial sums per boundary for its reaction force and torque
@@ -144,7 +144,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         particle_qd: wp.array(dtype=wp.vec3),
         particle_omega: wp.array(dtype=wp.vec3),
         # contact list (state)
-        row_start: wp.array(dtype=wp.int32),
+        slice_start: wp.array(dtype=wp.int32),
         contact_count: wp.array(dtype=wp.int32),
         contact: wp.array(dtype=wp.int32),
         contact_history: wp.array(dtype=ContactHistory),
@@ -172,9 +172,9 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
 
-        first = row_start[i]
-        for k in range(listed_count(contact_count, row_start, i)):
-            slot = first + k
+        first = first_slot(slice_start, i)
+        for k in range(listed_count(contact_count, slice_start, i)):
+            slot = first + k * ROW_SLICE
             e = contact[slot]
             partner = entry_partner(e)
             was_active = entry_active(e)
@@ -253,7 +253,7 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         particle_q: wp.array(dtype=wp.vec3),
         particle_qd: wp.array(dtype=wp.vec3),
         particle_omega: wp.array(dtype=wp.vec3),
-        row_start: wp.array(dtype=wp.int32),
+        slice_start: wp.array(dtype=wp.int32),
         contact_count: wp.array(dtype=wp.int32),
         contact: wp.array(dtype=wp.int32),
         contact_history: wp.array(dtype=ContactHistory),
@@ -281,9 +281,9 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         first_mesh = n + num_planes
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
-        first = row_start[i]
-        for k in range(listed_count(contact_count, row_start, i)):
-            slot = first + k
+        first = first_slot(slice_start, i)
+        for k in range(listed_count(contact_count, slice_start, i)):
+            slot = first + k * ROW_SLICE
             e = contact[slot]
             partner = entry_partner(e)
             if partner < first_mesh:
