@@ -119,7 +119,6 @@ def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
     runs = []
     for spare in (0, 48):
         monkeypatch.setattr(warpdem.model, "ROW_SPARE", spare)
-        monkeypatch.setattr(warpdem.model, "ROW_GROWTH", 0.0)
         model = _bed_builder()[0].finalize("cpu")
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model)
         dt = 0.3 * model.rayleigh_time_step

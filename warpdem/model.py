@@ -13,13 +13,13 @@ from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, ROW_SLICE, move_rows, sli
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
-# room the rows of the contact list get when they are laid out (State.fit_rows): each row has
-# ROW_SPARE slots beyond its count, and one that overflowed ROW_GROWTH x its count more (it is
-# gaining partners: a particle the tool pushes into the bed); a slice is as wide as its widest
-# row. The arrays are allocated CONTACT_HEADROOM above the slots a layout needs, so that the
-# layouts after it fit in the same arrays (captured CUDA graphs hold their addresses).
+# slots a slice of the contact list's rows gets beyond its longest count when the rows are laid
+# out (State.fit_rows); the arrays are allocated CONTACT_HEADROOM above the slots a layout needs,
+# so that the layouts after it fit in the same arrays (captured CUDA graphs hold their addresses).
+# Measured on the 20 000-particle bin of benchmarks/profile_step.py (400 steps of the hoe pass,
+# slices of 4): one spare slot laid the rows out 32 times at 289 B/particle, two 7 times at 316;
+# more room for rows that had overflowed changed nothing (they do not overflow twice)
 ROW_SPARE = 1
-ROW_GROWTH = 0.5
 CONTACT_HEADROOM = 0.05
 
 
@@ -215,8 +215,8 @@ class State:
 
     def fit_rows(self) -> None:
         """Lay the contact list's rows out anew for the present counts (the true counts where a
-        row overflowed), on the device: each slice as wide as its widest row with its spare room
-        (``ROW_SPARE``, ``ROW_GROWTH``). The stored entries move with their history; those an
+        row overflowed), on the device: each slice as wide as its longest row and ``ROW_SPARE``
+        slots. The stored entries move with their history; those an
         overflowed row could not hold are not there, and the rebuild that is redone after an
         overflow finds them. The arrays stay where they are while the layout fits them, and so
         do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger."""
@@ -224,8 +224,7 @@ class State:
         n = self.particle_q.shape[0]
         slices = self.contact_slice_start.shape[0] - 1
         slots = wp.empty(slices, dtype=wp.int32, device=dev)
-        wp.launch(slice_widths, dim=slices, device=dev,
-                  inputs=[self.contact_count, self.contact_slice_start, ROW_SPARE, ROW_GROWTH], outputs=[slots])
+        wp.launch(slice_widths, dim=slices, device=dev, inputs=[self.contact_count, ROW_SPARE], outputs=[slots])
         start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
         wp.utils.array_scan(slots, start[1:], inclusive=True)
         total = int(start[slices:].numpy()[0])

@@ -3,11 +3,10 @@
 Each particle owns a row of slots, laid out in slices of ``ROW_SLICE`` consecutive particles
 (sliced ELLPACK): the rows of a slice share its width (its longest row and spare room) and are
 interleaved, slot k of particle i at ``slice_start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE``,
-so that the threads of neighbouring particles read neighbouring memory (a sector of 32 bytes
-holds slot k of a whole slice) while storage follows the counts of each slice rather than the
-largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the counts.
-A full list (for a solver that
-gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
+so that the threads of neighbouring particles read neighbouring memory (two 32-byte sectors
+hold the histories of slot k of a whole slice) while storage follows the counts of each slice
+rather than the largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the
+counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
 without float atomics. A half list (for a solver that evaluates each pair once): the pair is
 listed by its lower index only, which holds its history -- half the entries, half the loop. An
 entry is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
@@ -59,8 +58,8 @@ wp.set_module_options({"max_unroll": 1})
 
 # mesh entries are listed within this many skins (see the module docstring)
 MESH_SKIN_FACTOR = wp.constant(1.5)
-# particles per slice of the contact list's layout: 8 x 4 B entries fill a 32 B memory sector
-ROW_SLICE = wp.constant(8)
+# particles per slice of the contact list's layout: 4 x 16 B histories fill two 32 B memory sectors
+ROW_SLICE = wp.constant(4)
 # what a slot beyond a row's count holds (no partner): a stale copy of a partner there could be
 # taken for a listed one by a mover scanning a list that others are appending to
 NO_ENTRY = wp.constant(-2)  # partner -1, not in contact
@@ -474,27 +473,20 @@ def finish_local_rebuild(
 @wp.kernel
 def slice_widths(
     contact_count: wp.array(dtype=wp.int32),
-    slice_start: wp.array(dtype=wp.int32),
     spare: int,
-    growth: float,
     slice_slots: wp.array(dtype=wp.int32),
 ):
     """The slots of each slice when the rows are laid out anew (one thread per slice): the
-    width of its longest row, counted with its spare room -- ``spare`` slots, and ``growth`` x
-    its count more for a row that has overflowed its present capacity (``contact_count`` holds
-    the true counts), which is gaining partners (a particle the tool is pushing into the bed)."""
+    width of its longest row (``contact_count`` holds the true counts, even of rows that
+    overflowed) and ``spare`` slots."""
     s = wp.tid()
     n = contact_count.shape[0]
     width = int(0)
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
-            c = contact_count[i]
-            room = spare
-            if c > row_capacity(slice_start, i):
-                room = room + int(wp.ceil(growth * float(c)))
-            width = wp.max(width, c + room)
-    slice_slots[s] = width * ROW_SLICE
+            width = wp.max(width, contact_count[i])
+    slice_slots[s] = (width + spare) * ROW_SLICE
 
 
 @wp.kernel
