@@ -114,11 +114,12 @@ def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
     """Rows of no room beyond their slices' longest counts overflow at most rebuilds: the run
     stops there on the device, the host lays the rows out anew and the rebuild is redone by the
     same movers -- the same result, bit for bit, as rows with room to spare that never overflow."""
-    import warpdem.model
+    import warpdem.solver
 
     runs = []
     for spare in (0, 48):
-        monkeypatch.setattr(warpdem.model, "ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.solver, "MOVING_ROW_SPARE", spare)
         model = _bed_builder()[0].finalize("cpu")
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model)
         dt = 0.3 * model.rayleigh_time_step

@@ -64,7 +64,7 @@ def test_neighbor_rows_grow_on_overflow(device):
     """More neighbours than a row's slots: the rows are laid out anew and no partner is lost;
     each slice of rows is then as wide as its longest count and the spare, and no wider."""
     from warpdem.kernels.broadphase import ROW_SLICE
-    from warpdem.model import ROW_SPARE
+    from warpdem.solver import ROW_SPARE
 
     rng = np.random.default_rng(1)
     q = rng.uniform(0, 0.03, (300, 3))
@@ -90,6 +90,37 @@ def test_neighbor_rows_grow_on_overflow(device):
     np.testing.assert_array_equal(np.bincount(i, minlength=len(q)), expected)
     listed = set(zip(i.tolist(), partner.tolist()))
     assert listed == {(a, b) for a, b in zip(*np.nonzero(within))}
+
+
+def test_rows_of_moving_particles_get_more_room_and_keep_their_contacts(device):
+    """A layout gives a slice of rows ``moving_spare`` slots beyond its longest count where one
+    of its particles moves faster than ``moving_speed``, else ``spare``; every entry and its
+    history stay with their particle."""
+    from warpdem.kernels.broadphase import ROW_SLICE
+
+    rng = np.random.default_rng(2)
+    n = 203  # a last slice of three particles
+    q = rng.uniform(0, 0.03, (n, 3))
+    qd = np.zeros((n, 3))
+    qd[rng.choice(n, 9, replace=False), 0] = 1.0
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.add_particles(q, 0.004, "soil", velocities=qd)
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, skin=0.004)
+    solver.rebuild_neighbor_list(state)
+    before = state.contact_list()
+    state.fit_rows(spare=1, moving_spare=4, moving_speed=0.5)
+    count = np.zeros(-(-n // ROW_SLICE) * ROW_SLICE, int)
+    count[:n] = state.contact_count.numpy()
+    moving = np.zeros_like(count, dtype=bool)
+    moving[:n] = np.linalg.norm(qd, axis=1) > 0.5
+    width = count.reshape(-1, ROW_SLICE).max(1) + np.where(moving.reshape(-1, ROW_SLICE).any(1), 4, 1)
+    np.testing.assert_array_equal(np.diff(state.contact_slice_start.numpy()), width * ROW_SLICE)
+    after = state.contact_list()
+    for a, b_ in zip(before[:3], after[:3]):
+        np.testing.assert_array_equal(a, b_)
+    np.testing.assert_array_equal(before[3].tobytes(), after[3].tobytes())
 
 
 def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():

@@ -13,13 +13,9 @@ from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, ROW_SLICE, move_rows, sli
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
-# slots a slice of the contact list's rows gets beyond its longest count when the rows are laid
-# out (State.fit_rows); the arrays are allocated CONTACT_HEADROOM above the slots a layout needs,
-# so that the layouts after it fit in the same arrays (captured CUDA graphs hold their addresses).
-# Measured on the 20 000-particle bin of benchmarks/profile_step.py (400 steps of the hoe pass,
-# slices of 4): one spare slot laid the rows out 32 times at 289 B/particle, two 7 times at 316;
-# more room for rows that had overflowed changed nothing (they do not overflow twice)
-ROW_SPARE = 1
+# the contact list's arrays are allocated CONTACT_HEADROOM above the slots a layout of its rows
+# needs (State.fit_rows), so that the layouts after it fit in the same arrays (captured CUDA
+# graphs hold their addresses)
 CONTACT_HEADROOM = 0.05
 
 
@@ -213,10 +209,11 @@ class State:
         e = self.contact.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
 
-    def fit_rows(self) -> None:
+    def fit_rows(self, spare: int = 1, moving_spare: int = 1, moving_speed: float = math.inf) -> None:
         """Lay the contact list's rows out anew for the present counts (the true counts where a
-        row overflowed), on the device: each slice as wide as its longest row and ``ROW_SPARE``
-        slots. The stored entries move with their history; those an
+        row overflowed), on the device: each slice as wide as its longest row and ``spare``
+        slots, or ``moving_spare`` where a particle moves faster than ``moving_speed`` (m/s;
+        :func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history; those an
         overflowed row could not hold are not there, and the rebuild that is redone after an
         overflow finds them. The arrays stay where they are while the layout fits them, and so
         do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger."""
@@ -224,7 +221,9 @@ class State:
         n = self.particle_q.shape[0]
         slices = self.contact_slice_start.shape[0] - 1
         slots = wp.empty(slices, dtype=wp.int32, device=dev)
-        wp.launch(slice_widths, dim=slices, device=dev, inputs=[self.contact_count, ROW_SPARE], outputs=[slots])
+        wp.launch(slice_widths, dim=slices, device=dev,
+                  inputs=[self.contact_count, self.particle_qd, int(spare), int(moving_spare), float(moving_speed)],
+                  outputs=[slots])
         start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
         wp.utils.array_scan(slots, start[1:], inclusive=True)
         total = int(start[slices:].numpy()[0])

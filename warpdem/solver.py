@@ -9,6 +9,7 @@ host looks at the device flags once per call (and grows the storage or raises, a
 """
 from __future__ import annotations
 
+import math
 import time as _time
 
 import numpy as np
@@ -45,6 +46,18 @@ from .kernels.integration import (
 from .materials import CONTACT_LAWS
 from .model import Model, State
 
+
+# slots each slice of the contact list's rows gets beyond its longest count when the rows are
+# laid out (State.fit_rows): ROW_SPARE, or MOVING_ROW_SPARE where a particle moves fast enough to
+# travel half the skin within MOVING_HORIZON_STEPS steps. A layout is redone whenever a row
+# overflows, and in a tool pass the rows that overflow are those of the soil the tool sets
+# moving: on the 20 000-particle bin of benchmarks/profile_step.py (400 steps of the pass,
+# slices of 4), one spare slot everywhere took 32 layouts, each for one or two rows one entry
+# over, at a median 0.12 m/s against the bed's 0.0014; two slots where particles move (500
+# steps) took 11, at the same 289 B/particle; three 7, at 298; two everywhere 7, at 316.
+ROW_SPARE = 1
+MOVING_ROW_SPARE = 2
+MOVING_HORIZON_STEPS = 500
 
 # threads per block of the kernels in which only the first few threads work (the particles near
 # a tool): small blocks spread those threads over many multiprocessors
@@ -327,7 +340,11 @@ class Solver:
         self._fit_rows(state)  # rows of the counts found: storage that follows the mean count
 
     def _fit_rows(self, state: State) -> None:
-        state.fit_rows()
+        """Lay the rows out for the present counts, with more room where particles move."""
+        moving_speed = math.inf  # before any step: no particle counts as moving
+        if self._dt_checked is not None:
+            moving_speed = 0.5 * self.skin / (MOVING_HORIZON_STEPS * self._dt_checked)
+        state.fit_rows(ROW_SPARE, MOVING_ROW_SPARE, moving_speed)
         self.row_layout_count += 1
 
     def _set_mesh_pose(self, state: State) -> None:

@@ -473,20 +473,27 @@ def finish_local_rebuild(
 @wp.kernel
 def slice_widths(
     contact_count: wp.array(dtype=wp.int32),
+    particle_qd: wp.array(dtype=wp.vec3),
     spare: int,
+    moving_spare: int,
+    moving_speed: float,
     slice_slots: wp.array(dtype=wp.int32),
 ):
     """The slots of each slice when the rows are laid out anew (one thread per slice): the
     width of its longest row (``contact_count`` holds the true counts, even of rows that
-    overflowed) and ``spare`` slots."""
+    overflowed) and ``spare`` slots, or ``moving_spare`` if one of its particles moves faster
+    than ``moving_speed`` (m/s): the rows that gain partners are those of moving particles."""
     s = wp.tid()
     n = contact_count.shape[0]
     width = int(0)
+    room = spare
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
             width = wp.max(width, contact_count[i])
-    slice_slots[s] = (width + spare) * ROW_SLICE
+            if wp.length(particle_qd[i]) > moving_speed:
+                room = moving_spare
+    slice_slots[s] = (width + room) * ROW_SLICE
 
 
 @wp.kernel
