@@ -142,9 +142,10 @@ class State:
     ``boundary_torque``).
     """
 
-    def __init__(self, model: Model, initial_slots: int = 8) -> None:
+    def __init__(self, model: Model, initial_slots: int = 4) -> None:
         """``initial_slots``: each particle's row of the contact list until the first build
-        sizes the rows to their counts (:meth:`fit_rows`)."""
+        sizes the rows to their counts (:meth:`fit_rows`); fewer than the counts, so that the
+        first layout allocates the arrays for them rather than keep these."""
         dev = model.device
         n = model.particle_count
         self.time = 0.0
