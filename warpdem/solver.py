@@ -54,9 +54,10 @@ from .model import Model, State
 # moving: on the 20 000-particle bin of benchmarks/profile_step.py (400 steps of the pass,
 # slices of 4), one spare slot everywhere took 32 layouts, each for one or two rows one entry
 # over, at a median 0.12 m/s against the bed's 0.0014; two slots where particles move (500
-# steps) took 11, at the same 289 B/particle; three 7, at 298; two everywhere 7, at 316.
+# steps) took 11, at the same 289 B/particle; three 7, at 298; two everywhere 7, at 316. On a
+# GPU a layout cost ~3 ms at 1 M particles (an H200, docs/benchmarks.md), so few layouts matter.
 ROW_SPARE = 1
-MOVING_ROW_SPARE = 2
+MOVING_ROW_SPARE = 3
 MOVING_HORIZON_STEPS = 500
 
 # threads per block of the kernels in which only the first few threads work (the particles near
@@ -292,7 +293,8 @@ class Solver:
     def _mesh_relist_launches(self, state: State) -> None:
         """Relist the tool meshes alone in place on the device (capturable), when the tools have
         moved but no particle has: particle and plane entries, and existing mesh entries with
-        their history, stay. On overflow the run stops and a full rebuild is asked for."""
+        their history, stay. On overflow the run stops, and the relist is redone once the host
+        has laid the rows out anew."""
         t0 = _time.perf_counter()
         self._list_mesh_launches(state)
         self._finish_launch(state, self._mesh_relists)
