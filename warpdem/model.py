@@ -217,7 +217,8 @@ class State:
         :func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history; those an
         overflowed row could not hold are not there, and the rebuild that is redone after an
         overflow finds them. The arrays stay where they are while the layout fits them, and so
-        do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger."""
+        do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger. While it
+        runs, a layout holds a second copy of the list (the rows cannot move in place in parallel)."""
         dev = self.particle_q.device
         n = self.particle_q.shape[0]
         slices = self.contact_slice_start.shape[0] - 1
