@@ -127,7 +127,8 @@ def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
         runs.append((state.particle_q.numpy().copy(), solver.row_layout_count, solver.rebuild_count,
                      state.step_count))
     (q_tight, layouts_tight, rebuilds_tight, steps_tight), (q_roomy, layouts_roomy, rebuilds_roomy, steps_roomy) = runs
-    assert layouts_roomy == 2 and layouts_tight > 5 and steps_tight == steps_roomy == 200  # roomy: the first build grows
+    # roomy: the first build overflows the two initial slots once
+    assert layouts_roomy == 2 and layouts_tight > 5 and steps_tight == steps_roomy == 200
     assert rebuilds_tight == rebuilds_roomy > 3
     np.testing.assert_array_equal(q_tight, q_roomy)
 

@@ -374,8 +374,8 @@ class Solver:
             bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
             wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
-                              model.num_materials, state.contact_slice_start, state.contact_count, state.contact, gap, k,
-                              int(state.half_list)],
+                              model.num_materials, state.contact_slice_start, state.contact_count, state.contact,
+                              gap, k, int(state.half_list)],
                       outputs=[count, partner, bonds])
             most = int(count.numpy().max())
             if most <= k:

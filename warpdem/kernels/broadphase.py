@@ -6,12 +6,13 @@ interleaved, slot k of particle i at ``slice_start[i // ROW_SLICE] + k * ROW_SLI
 so that the threads of neighbouring particles read neighbouring memory (two 32-byte sectors
 hold the histories of slot k of a whole slice) while storage follows the counts of each slice
 rather than the largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the
-counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j, so the force kernel gathers per particle
-without float atomics. A half list (for a solver that evaluates each pair once): the pair is
-listed by its lower index only, which holds its history -- half the entries, half the loop. An
-entry is ``partner * 2 + active``: ``partner < n`` is a particle, ``partner = n + b`` is boundary ``b``
-(planes first, then meshes); the low bit says whether the contact exists, so the force kernel
-reads a slot's history only for contacts that exist or start. ``contact_count[i]`` is the true
+counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j,
+so the force kernel gathers per particle without float atomics. A half list (for a solver that
+evaluates each pair once): the pair is listed by its lower index only, which holds its history
+-- half the entries, half the loop. An entry is ``partner * 2 + active``: ``partner < n`` is a
+particle, ``partner = n + b`` is boundary ``b`` (planes first, then meshes); the low bit says
+whether the contact exists, so the force kernel reads a slot's history only for contacts that
+exist or start. ``contact_count[i]`` is the true
 count, even above the row's capacity: a list build that overflows a row stops the run (see
 :func:`warpdem.kernels.integration.finish_list_rebuild`) and the host re-lays the rows out.
 

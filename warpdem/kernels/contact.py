@@ -18,7 +18,8 @@ exactly and angular momentum to rounding.
 import warp as wp
 
 from .broadphase import ROW_SLICE, entry_active, entry_partner, first_slot, listed_count, make_entry
-from .contact_laws import ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact, pair_geometry
+from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
+                           pair_geometry)
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
