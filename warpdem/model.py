@@ -19,6 +19,14 @@ from .materials import Interaction, Material
 CONTACT_HEADROOM = 0.05
 
 
+def _row_slots(slice_start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Particle and slot of each stored entry, in particle order, of rows holding ``count``
+    entries in the layout ``slice_start`` (host; see :mod:`warpdem.kernels.broadphase`)."""
+    i = np.repeat(np.arange(len(count)), count)
+    k = np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+    return i, slice_start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE
+
+
 @dataclass
 class MotionSegment:
     """From ``start`` (s) until the next segment the body moves with ``linear_velocity`` (m/s)
@@ -202,11 +210,8 @@ class State:
         entry; ``partner >= particle count`` is boundary ``partner - particle count``."""
         n = self.particle_q.shape[0]
         start = self.contact_slice_start.numpy().astype(np.int64)
-        particle = np.arange(n)
-        count = np.minimum(self.contact_count.numpy(), (np.diff(start) // ROW_SLICE)[particle // ROW_SLICE])
-        i = np.repeat(particle, count)
-        k = np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
-        slot = start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE
+        count = np.minimum(self.contact_count.numpy(), (np.diff(start) // ROW_SLICE)[np.arange(n) // ROW_SLICE])
+        i, slot = _row_slots(start, count)
         e = self.contact.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
 
@@ -293,8 +298,7 @@ class State:
         width = np.zeros(slices * ROW_SLICE, np.int64)
         width[:n] = count
         start = np.concatenate([[0], np.cumsum(width.reshape(slices, ROW_SLICE).max(1) * ROW_SLICE)])
-        k = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
-        slot = start[rows // ROW_SLICE] + k * ROW_SLICE + rows % ROW_SLICE
+        _rows, slot = _row_slots(start, count)  # the rows, sorted by particle above
         entry = np.full(start[-1], int(NO_ENTRY), np.int32)
         entry[slot] = partners * 2 + 1
         packed = np.zeros(start[-1], dtype=ContactHistory.numpy_dtype())
