@@ -157,6 +157,14 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     graph_layouts = getattr(graphs, "row_layout_count", 0) - graph_l0  # each one recaptures the graphs
     bytes_model, bytes_state, bytes_solver = device_bytes(model, state, graphs)
+    layout_ms = None  # one layout of the contact list's rows, alone (engines of fixed slots have none)
+    if hasattr(graphs, "_fit_rows"):
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        for _ in range(5):
+            graphs._fit_rows(state)
+        wp.synchronize_device(device)
+        layout_ms = 1e3 * (time.perf_counter() - t0) / 5
 
     doc = {
         **run_header(),
@@ -175,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         "mesh_relists_in_profiled_steps": relists,
         "row_layouts_in_profiled_steps": layouts,
         "row_layouts_in_graph_steps": graph_layouts,
+        "row_layout_ms": layout_ms,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,
         "graph_ms_per_step": 1e3 * wall / args.steps,
