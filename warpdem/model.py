@@ -215,7 +215,7 @@ class State:
         e = self.contact.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
 
-    def fit_rows(self, spare: int = 1, moving_spare: int = 1, moving_speed: float = math.inf) -> None:
+    def fit_rows(self, spare: int, moving_spare: int, moving_speed: float) -> None:
         """Lay the contact list's rows out anew for the present counts (the true counts where a
         row overflowed), on the device: each slice as wide as its longest row and ``spare``
         slots, or ``moving_spare`` where a particle moves faster than ``moving_speed`` (m/s;
@@ -293,7 +293,8 @@ class State:
         order = np.argsort(rows, kind="stable")
         rows, partners, hist = rows[order], partners[order], hist[order]
         count = np.bincount(rows, minlength=n)
-        # slices as wide as their longest rows of these contacts, then laid out with room
+        # slices as wide as their longest rows of these contacts: the solver's first rebuild
+        # lays the rows out with room as it lists the other partners
         slices = self.contact_slice_start.shape[0] - 1
         width = np.zeros(slices * ROW_SLICE, np.int64)
         width[:n] = count
@@ -309,7 +310,6 @@ class State:
         self.contact = wp.array(entry, dtype=wp.int32, device=dev)
         self.contact_history = wp.array(packed, dtype=ContactHistory, device=dev)
         self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
-        self.fit_rows()
         self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
         self.need_rebuild.fill_(REBUILD_ALL)
 
