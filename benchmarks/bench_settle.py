@@ -88,6 +88,7 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
         "list_rebuilds": rebuilds,
         "slots_per_particle": state.contact.shape[0] / n,  # contact-list storage, either layout
         "row_layouts": getattr(solver, "row_layout_count", None),
+        "row_spills": getattr(solver, "row_spill_count", None),  # engines before the spill chunks: None
         **split,
         "device_bytes_per_particle": mem / n,
     }

@@ -383,6 +383,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         "gather_pairs": not solver._pairs_once,
         "slots_per_particle": state.contact.shape[0] / n,  # contact-list storage, either layout
         "row_layouts": getattr(solver, "row_layout_count", None),
+        "row_spills": getattr(solver, "row_spill_count", None),  # engines before the spill chunks: None
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,
         "device_bytes_per_particle_split": {"model": bytes_model / n, "state": bytes_state / n,
                                             "solver": bytes_solver / n},

@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     m0 = getattr(plain, "mesh_relist_count", 0)  # engines before the mesh relist have none
     f0 = getattr(plain, "full_rebuild_count", r0)  # engines before local rebuilds: all are full
     l0 = getattr(plain, "row_layout_count", 0)  # engines of fixed slots lay out no rows
+    s0 = getattr(plain, "row_spill_count", 0)  # nor spill (nor did the rows before spill chunks)
     reference_before = state.reference_q.numpy().copy()  # on the CPU numpy() is a view
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
@@ -136,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     relists = getattr(plain, "mesh_relist_count", 0) - m0
     full = getattr(plain, "full_rebuild_count", plain.rebuild_count) - f0
     layouts = getattr(plain, "row_layout_count", 0) - l0
+    spills = getattr(plain, "row_spill_count", 0) - s0
     if device.is_cuda:
         totals: dict = defaultdict(lambda: [0, 0.0])
         for r in wp.timing_end():
@@ -151,11 +153,13 @@ def main(argv: list[str] | None = None) -> int:
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture
     wp.synchronize_device(device)
     graph_l0 = getattr(graphs, "row_layout_count", 0)
+    graph_s0 = getattr(graphs, "row_spill_count", 0)
     t0 = time.perf_counter()
     graphs.advance(state, dt, args.steps)
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
-    graph_layouts = getattr(graphs, "row_layout_count", 0) - graph_l0  # each one recaptures the graphs
+    graph_layouts = getattr(graphs, "row_layout_count", 0) - graph_l0  # each one stops the graphs
+    graph_spills = getattr(graphs, "row_spill_count", 0) - graph_s0
     bytes_model, bytes_state, bytes_solver = device_bytes(model, state, graphs)
     layout_ms = None  # one layout of the contact list's rows, alone (engines of fixed slots have none)
     if hasattr(graphs, "_fit_rows"):
@@ -183,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         "mesh_relists_in_profiled_steps": relists,
         "row_layouts_in_profiled_steps": layouts,
         "row_layouts_in_graph_steps": graph_layouts,
+        "row_spills_in_profiled_steps": spills,
+        "row_spills_in_graph_steps": graph_spills,
         "row_layout_ms": layout_ms,
         "list": stats,
         "plain_launch_ms_per_step": 1e3 * plain_wall / args.steps,
@@ -195,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     log(f"N={n}: {doc['particle_steps_per_s']:.3g} particle-steps/s, {doc['graph_ms_per_step']:.3f} ms/step "
         f"(plain {doc['plain_launch_ms_per_step']:.3f}), {rebuilds} rebuilds ({full} full) and {relists} mesh relists "
-        f"in {args.steps} steps, {layouts} + {graph_layouts} row layouts, list {stats}")
+        f"in {args.steps} steps, {layouts} + {graph_layouts} row layouts, {spills} + {graph_spills} spills, "
+        f"list {stats}")
     emit(doc, args.out)
     return 0
 

@@ -110,10 +110,12 @@ def test_a_tool_moving_into_resting_particles_is_never_missed():
         assert touched is not None and abs(touched - t_contact) < 12 * dt
 
 
-def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
-    """Rows of no room beyond their slices' longest counts overflow at most rebuilds: the run
-    stops there on the device, the host lays the rows out anew and the rebuild is redone by the
-    same movers -- the same result, bit for bit, as rows with room to spare that never overflow."""
+def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch):
+    """Rows of no room beyond their slices' longest counts overflow at most rebuilds: the slices
+    that overflow get spill chunks on the device and the rebuild is redone by the same movers,
+    and where the chunks' slots run out the run stops and the host lays the rows out anew --
+    the same result, bit for bit, as rows with room to spare that never overflow, and the same
+    contacts with the same history, read through the spill chunks."""
     import warpdem.solver
 
     runs = []
@@ -124,13 +126,17 @@ def test_rows_laid_out_anew_mid_run_without_changing_the_result(monkeypatch):
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model)
         dt = 0.3 * model.rayleigh_time_step
         solver.advance(state, dt, 200)
-        runs.append((state.particle_q.numpy().copy(), solver.row_layout_count, solver.rebuild_count,
-                     state.step_count))
-    (q_tight, layouts_tight, rebuilds_tight, steps_tight), (q_roomy, layouts_roomy, rebuilds_roomy, steps_roomy) = runs
-    # roomy: the first build overflows the two initial slots once
-    assert layouts_roomy == 2 and layouts_tight > 5 and steps_tight == steps_roomy == 200
-    assert rebuilds_tight == rebuilds_roomy > 3
-    np.testing.assert_array_equal(q_tight, q_roomy)
+        runs.append((state.particle_q.numpy().copy(), solver.row_layout_count, solver.row_spill_count,
+                     solver.rebuild_count, state.step_count, state.contacts(), state.contact_spill.numpy()))
+    tight, roomy = runs
+    # roomy: the first build overflows the two initial slots once, and nothing after it
+    assert roomy[1] == 2 and roomy[2] == 0
+    assert tight[1] > 2 and tight[2] > 5 and tight[4] == roomy[4] == 200
+    assert tight[3] == roomy[3] > 3
+    assert tight[6][:, 1].any()  # the run ended with spill chunks in use
+    np.testing.assert_array_equal(tight[0], roomy[0])
+    for a, b_ in zip(tight[5], roomy[5]):
+        np.testing.assert_array_equal(a, b_)
 
 
 def test_mesh_candidate_list_grows_mid_run_without_changing_the_result():
@@ -219,11 +225,18 @@ def test_add_builder_refuses_a_different_material_of_the_same_name():
 
 
 @pytest.mark.gpu
-def test_cuda_graphs_give_the_plain_launch_results():
+@pytest.mark.parametrize("spare", [None, 0])
+def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
     """advance() replaying captured CUDA graphs (conditional rebuild nodes) against plain
     launches on the same GPU: identical particle states, rebuilds and step count. Boundary
     reactions are float atomic sums (their order varies from run to run), so they agree to
-    rounding only."""
+    rounding only. Rows of no spare room overflow often: spill chunks and relists nested in
+    the rebuild's conditional node, and host layouts, give the same run."""
+    import warpdem.solver
+
+    if spare is not None:
+        monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.solver, "MOVING_ROW_SPARE", spare)
     runs = []
     for use_graph in (True, False):
         model = _bed_builder()[0].finalize("cuda:0")
@@ -233,9 +246,12 @@ def test_cuda_graphs_give_the_plain_launch_results():
         log = wd.BoundaryLog(model, 300)
         solver.advance(state, dt, 300, log)
         runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count,
-                     state.step_count, state.time, state.contact_slice_start.numpy()))
-    (qa, fa, ra, na, ta, ka), (qb, fb, rb, nb, tb, kb) = runs
-    assert ra == rb > 5 and na == nb == 300 and ta == tb
+                     state.step_count, state.time, state.contact_slice_start.numpy(),
+                     (solver.row_spill_count, solver.row_layout_count)))
+    (qa, fa, ra, na, ta, ka, sa), (qb, fb, rb, nb, tb, kb, sb) = runs
+    assert ra == rb > 5 and na == nb == 300 and ta == tb and sa == sb
+    if spare == 0:
+        assert sa[0] > 5
     np.testing.assert_array_equal(ka, kb)
     np.testing.assert_array_equal(qa, qb)
     np.testing.assert_allclose(fa, fb, rtol=1e-5, atol=1e-6 * np.abs(fa).max())

@@ -14,17 +14,23 @@ from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
 # the contact list's arrays are allocated CONTACT_HEADROOM above the slots a layout of its rows
-# needs (State.fit_rows), so that the layouts after it fit in the same arrays (captured CUDA
-# graphs hold their addresses)
+# needs (State.fit_rows): the free slots behind the layout are where rows that overflow at a
+# rebuild get spill chunks on the device, and later layouts fit in the same arrays (captured
+# CUDA graphs hold their addresses)
 CONTACT_HEADROOM = 0.05
 
 
-def _row_slots(slice_start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _row_slots(slice_start: np.ndarray, spill: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Particle and slot of each stored entry, in particle order, of rows holding ``count``
-    entries in the layout ``slice_start`` (host; see :mod:`warpdem.kernels.broadphase`)."""
+    entries in the layout ``slice_start`` with the spill chunks ``spill`` (first slot,
+    columns per slice; host, see :func:`warpdem.kernels.broadphase.contact_row`)."""
     i = np.repeat(np.arange(len(count)), count)
     k = np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
-    return i, slice_start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE
+    s, lane = i // ROW_SLICE, i % ROW_SLICE
+    width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
+    in_slice = slice_start[s] + k * ROW_SLICE + lane
+    in_spill = spill[s, 0] + (k - width) * ROW_SLICE + lane
+    return i, np.where(k < width, in_slice, in_spill)
 
 
 @dataclass
@@ -132,8 +138,9 @@ class State:
 
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s), ``particle_f``
     (N), ``particle_torque`` (N m). Contacts: the contact list (``contact_count``, ``contact``,
-    ``contact_history``, in rows laid out by ``contact_slice_start`` as
-    :mod:`warpdem.kernels.broadphase` describes, as are the entries) holding
+    ``contact_history``, in rows laid out by ``contact_slice_start``, with the spill chunks
+    ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
+    ``contact_spill_end[0]`` on, as :mod:`warpdem.kernels.broadphase` describes, as are the entries) holding
     particle and boundary partners alike, ``reference_q``, each particle's position when its list was last built,
     ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
     ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
@@ -168,6 +175,8 @@ class State:
         slices = -(-n // ROW_SLICE)
         start = np.arange(slices + 1, dtype=np.int32) * (initial_slots * ROW_SLICE)
         self.contact_slice_start = wp.array(start, dtype=wp.int32, device=dev)
+        self.contact_spill = wp.zeros(slices, dtype=wp.vec2i, device=dev)
+        self.contact_spill_end = wp.array([start[-1]], dtype=wp.int32, device=dev)
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self.contact = wp.full(int(start[-1]), NO_ENTRY, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(int(start[-1]), dtype=ContactHistory, device=dev)
@@ -210,8 +219,10 @@ class State:
         entry; ``partner >= particle count`` is boundary ``partner - particle count``."""
         n = self.particle_q.shape[0]
         start = self.contact_slice_start.numpy().astype(np.int64)
-        count = np.minimum(self.contact_count.numpy(), (np.diff(start) // ROW_SLICE)[np.arange(n) // ROW_SLICE])
-        i, slot = _row_slots(start, count)
+        spill = self.contact_spill.numpy().astype(np.int64)
+        capacity = (np.diff(start) // ROW_SLICE + spill[:, 1])[np.arange(n) // ROW_SLICE]
+        count = np.minimum(self.contact_count.numpy(), capacity)
+        i, slot = _row_slots(start, spill, count)
         e = self.contact.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
 
@@ -219,10 +230,11 @@ class State:
         """Lay the contact list's rows out anew for the present counts (the true counts where a
         row overflowed), on the device: each slice as wide as its longest row and ``spare``
         slots, or ``moving_spare`` where a particle moves faster than ``moving_speed`` (m/s;
-        :func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history; those an
-        overflowed row could not hold are not there, and the rebuild that is redone after an
-        overflow finds them. The arrays stay where they are while the layout fits them, and so
-        do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger. While it
+        :func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history,
+        spill chunks folded in; those an overflowed row could not hold are not there, and the
+        rebuild that is redone after an overflow finds them. The arrays stay where they are while
+        the layout fits them with at least half of ``CONTACT_HEADROOM`` free for spill chunks, and
+        so do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger. While it
         runs, a layout holds a second copy of the list (the rows cannot move in place in parallel)."""
         dev = self.particle_q.device
         n = self.particle_q.shape[0]
@@ -237,13 +249,15 @@ class State:
         if total < 0:  # the int32 sum wrapped
             raise ConfigError(f"contact list: more slots than the int32 index range holds ({n} particles)")
         capacity = self.contact.shape[0]
-        in_place = total <= capacity <= total * (1.0 + 2.0 * CONTACT_HEADROOM)
+        in_place = total * (1.0 + 0.5 * CONTACT_HEADROOM) <= capacity <= total * (1.0 + 2.0 * CONTACT_HEADROOM)
         size = total if in_place else int(total * (1.0 + CONTACT_HEADROOM))
         contact = wp.full(size, NO_ENTRY, dtype=wp.int32, device=dev)
         history = wp.zeros(size, dtype=ContactHistory, device=dev)
         wp.launch(move_rows, dim=n, device=dev,
-                  inputs=[self.contact_slice_start, self.contact, self.contact_history, start],
+                  inputs=[self.contact_slice_start, self.contact_spill, self.contact, self.contact_history, start],
                   outputs=[self.contact_count, contact, history])
+        self.contact_spill.zero_()
+        self.contact_spill_end.fill_(total)
         if in_place:
             wp.copy(self.contact, contact, count=total)
             wp.copy(self.contact_history, history, count=total)
@@ -299,7 +313,7 @@ class State:
         width = np.zeros(slices * ROW_SLICE, np.int64)
         width[:n] = count
         start = np.concatenate([[0], np.cumsum(width.reshape(slices, ROW_SLICE).max(1) * ROW_SLICE)])
-        _rows, slot = _row_slots(start, count)  # the rows, sorted by particle above
+        _rows, slot = _row_slots(start, np.zeros((slices, 2), np.int64), count)  # the rows, sorted by particle above
         entry = np.full(start[-1], int(NO_ENTRY), np.int32)
         entry[slot] = partners * 2 + 1
         packed = np.zeros(start[-1], dtype=ContactHistory.numpy_dtype())
@@ -310,6 +324,8 @@ class State:
         self.contact = wp.array(entry, dtype=wp.int32, device=dev)
         self.contact_history = wp.array(packed, dtype=ContactHistory, device=dev)
         self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
+        self.contact_spill.zero_()
+        self.contact_spill_end.fill_(int(start[-1]))
         self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
         self.need_rebuild.fill_(REBUILD_ALL)
 

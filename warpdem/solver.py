@@ -27,6 +27,8 @@ from .kernels.broadphase import (
     list_mesh_contacts,
     mark_mesh_candidates,
     rebuild_contact_list,
+    relist_after_spill,
+    spill_rows,
 )
 from .kernels.contact import (
     REACTION_BUCKETS,
@@ -49,13 +51,15 @@ from .model import Model, State
 
 # slots each slice of the contact list's rows gets beyond its longest count when the rows are
 # laid out (State.fit_rows): ROW_SPARE, or MOVING_ROW_SPARE where a particle moves fast enough to
-# travel half the skin within MOVING_HORIZON_STEPS steps. A layout is redone whenever a row
-# overflows, and in a tool pass the rows that overflow are those of the soil the tool sets
-# moving: on the 20 000-particle bin of benchmarks/profile_step.py (400 steps of the pass,
-# slices of 4), one spare slot everywhere took 32 layouts, each for one or two rows one entry
-# over, at a median 0.12 m/s against the bed's 0.0014; two slots where particles move (500
-# steps) took 11, at the same 289 B/particle; three 7, at 298; two everywhere 7, at 316. On a
-# GPU a layout cost ~3 ms at 1 M particles (an H200, docs/benchmarks.md), so few layouts matter.
+# travel half the skin within MOVING_HORIZON_STEPS steps. In a tool pass the rows that overflow
+# are those of the soil the tool sets moving: on the 20 000-particle bin of
+# benchmarks/profile_step.py (400 steps of the pass, slices of 4), one spare slot everywhere
+# overflowed 32 times, each for one or two rows one entry over, at a median 0.12 m/s against the
+# bed's 0.0014; two slots where particles move (500 steps) 11 times, at the same 289 B/particle;
+# three 7, at 298; two everywhere 7, at 316. A slice that overflows gets a spill chunk of
+# MOVING_ROW_SPARE columns beyond its longest count on the device (spill_rows); the host lays
+# every row out anew only when the free slots for chunks run out (~3 ms at 1 M particles on an
+# H200 when it was done at every overflow, docs/benchmarks.md).
 ROW_SPARE = 1
 MOVING_ROW_SPARE = 3
 MOVING_HORIZON_STEPS = 500
@@ -163,7 +167,10 @@ class Solver:
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
         self._do_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
-        self._list_overflow = wp.zeros(1, dtype=wp.int32, device=dev)  # some row of the list overflowed
+        # some row of the list overflowed (1), and the spill chunks could not take it (2)
+        self._list_overflow = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._relist = wp.zeros(1, dtype=wp.int32, device=dev)  # redo the listing: the rows have room now
+        self._row_spills = wp.zeros(1, dtype=wp.int32, device=dev)  # spill chunks given so far
         # list-update counters, as finish_list_rebuild counts them: all, full rebuilds
         self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)
         self._mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
@@ -210,6 +217,11 @@ class Solver:
         return int(self._rebuilds.numpy()[1])
 
     @property
+    def row_spill_count(self) -> int:
+        """Spill chunks given to slices of rows that overflowed at a rebuild, so far."""
+        return self._flag(self._row_spills)
+
+    @property
     def mesh_relist_count(self) -> int:
         """Relists of the tool meshes alone so far (reads the device counter)."""
         return self._flag(self._mesh_relists)
@@ -237,13 +249,34 @@ class Solver:
 
     def _rebuild_launches(self, state: State) -> None:
         """Rebuild the list in place on the device (capturable), of the movers or of every
-        particle as ``state.need_rebuild`` asks: existing contacts keep their history; on
-        overflow (slots or mesh candidates) the run is stopped for the host to grow the storage
-        (:meth:`_grow_list`)."""
-        model = self.model
+        particle as ``state.need_rebuild`` asks: existing contacts keep their history. Rows
+        that overflow get spill chunks and the rebuild is redone on the device; if the chunks'
+        slots run out, or the mesh candidates overflow, the run is stopped for the host to grow
+        the storage (:meth:`_grow_list`)."""
         t0 = _time.perf_counter()
+        model = self.model
+        self.grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
+        self._list_launches(state)
+        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(state, self._list_launches))
+        self._finish_launch(state, self._rebuilds)
+        self._tick("broadphase", t0)
+
+    def _spill_and_relist(self, state: State, relist) -> None:
+        """After a listing that overflowed some rows: spill chunks for them, then ``relist``
+        again on the device, unless the chunks' slots ran out (the host then lays the rows out)."""
+        dev = self.model.device
+        wp.launch(spill_rows, dim=state.contact_spill.shape[0], device=dev,
+                  inputs=[state.contact_slice_start, MOVING_ROW_SPARE],
+                  outputs=[state.contact_count, state.contact_spill, state.contact_spill_end, state.contact,
+                           state.contact_history, self._list_overflow, self._row_spills])
+        wp.launch(relist_after_spill, dim=1, device=dev, inputs=[self._list_overflow], outputs=[self._relist])
+        wp.capture_if(self._relist, on_true=lambda: relist(state))
+
+    def _list_launches(self, state: State) -> None:
+        """List every partner of the movers (or of all, as ``state.need_rebuild`` asks) in the
+        grid built for them, then the tool meshes."""
+        model = self.model
         grid = self.grid
-        grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
         move_limit_sq = (0.5 * MOVER_FRACTION * self.skin) ** 2
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
@@ -251,17 +284,15 @@ class Solver:
                     self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
                     model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
                     state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    state.contact_slice_start, int(self._pairs_once)],
+                    state.contact_slice_start, state.contact_spill, int(self._pairs_once)],
             outputs=[state.contact_count, state.contact, state.contact_history, self._list_overflow,
                      self._row_extended],
         )
         wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
                   inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_slice_start,
-                          state.contact_count, self._list_overflow],
+                          state.contact_spill, state.contact_count, self._list_overflow],
                   outputs=[state.reference_q, state.contact, self._row_extended])
         self._list_mesh_launches(state)
-        self._finish_launch(state, self._rebuilds)
-        self._tick("broadphase", t0)
 
     def _finish_launch(self, state: State, counter: wp.array) -> None:
         wp.launch(finish_list_rebuild, dim=1, device=self.model.device,
@@ -286,17 +317,19 @@ class Solver:
             list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
             inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
                     model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
-                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.contact_slice_start],
+                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.contact_slice_start,
+                    state.contact_spill],
             outputs=[state.contact_count, state.contact, self._list_overflow],
         )
 
     def _mesh_relist_launches(self, state: State) -> None:
         """Relist the tool meshes alone in place on the device (capturable), when the tools have
         moved but no particle has: particle and plane entries, and existing mesh entries with
-        their history, stay. On overflow the run stops, and the relist is redone once the host
-        has laid the rows out anew."""
+        their history, stay. Rows that overflow get spill chunks and the relist is redone, as
+        after a rebuild."""
         t0 = _time.perf_counter()
         self._list_mesh_launches(state)
+        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(state, self._list_mesh_launches))
         self._finish_launch(state, self._mesh_relists)
         self._tick("broadphase", t0)
 
@@ -374,8 +407,8 @@ class Solver:
             bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
             wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
-                              model.num_materials, state.contact_slice_start, state.contact_count, state.contact,
-                              gap, k, int(state.half_list)],
+                              model.num_materials, state.contact_slice_start, state.contact_spill,
+                              state.contact_count, state.contact, gap, k, int(state.half_list)],
                       outputs=[count, partner, bonds])
             most = int(count.numpy().max())
             if most <= k:
@@ -415,8 +448,8 @@ class Solver:
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,
-                    state.contact_slice_start, state.contact_count, state.contact, state.contact_history,
-                    model.plane_point, model.plane_normal, model.plane_material, dt],
+                    state.contact_slice_start, state.contact_spill, state.contact_count, state.contact,
+                    state.contact_history, model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
         )
         if model.mesh_count:
@@ -481,8 +514,8 @@ class Solver:
             inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
                     model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
                     model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
-                    state.particle_omega, state.contact_slice_start, state.contact_count, state.contact,
-                    state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
+                    state.particle_omega, state.contact_slice_start, state.contact_spill, state.contact_count,
+                    state.contact, state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
                     model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
                     state.mesh_angular_velocity, dt],
             outputs=[self._candidate_force, self._candidate_torque, self._reaction_force, self._reaction_torque],
@@ -519,7 +552,8 @@ class Solver:
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
-        arrays = (state.particle_q, state.contact_slice_start, state.contact, state.contact_history, state.bond_state,
+        arrays = (state.particle_q, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
+                  state.contact, state.contact_history, state.bond_state,
                   state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)

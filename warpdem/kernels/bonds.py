@@ -16,7 +16,7 @@ stay exactly equal and opposite and break in the same step); contact forces act 
 """
 import warp as wp
 
-from .broadphase import ROW_SLICE, entry_partner, first_slot, listed_count
+from .broadphase import contact_row, entry_partner, listed_count, row_slot
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
 
 
@@ -47,6 +47,7 @@ def form_bonds(
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
     slice_start: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     gap: float,
@@ -63,9 +64,9 @@ def form_bonds(
     is the true count (may exceed max_bonds: the caller grows)."""
     i = wp.tid()
     n = particle_q.shape[0]
-    first = first_slot(slice_start, i)
-    for k in range(listed_count(contact_count, slice_start, i)):
-        j = entry_partner(contact[first + k * ROW_SLICE])
+    row = contact_row(slice_start, contact_spill, i)
+    for k in range(listed_count(contact_count, row, i)):
+        j = entry_partner(contact[row_slot(row, k)])
         if j >= n:
             continue  # a boundary
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]

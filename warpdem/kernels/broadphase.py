@@ -13,8 +13,12 @@ evaluates each pair once): the pair is listed by its lower index only, which hol
 particle, ``partner = n + b`` is boundary ``b`` (planes first, then meshes); the low bit says
 whether the contact exists, so the force kernel reads a slot's history only for contacts that
 exist or start. ``contact_count[i]`` is the true
-count, even above the row's capacity: a list build that overflows a row stops the run (see
-:func:`warpdem.kernels.integration.finish_list_rebuild`) and the host re-lays the rows out.
+count, even above the row's capacity. A slice whose rows a rebuild overflows gets a spill chunk
+(:func:`spill_rows`): more columns, interleaved as the slice's, in the free slots behind the
+layout, and the rebuild is redone on the device (:func:`ContactRow` tells where each slot of a
+row lies). Only when those slots run out does the run stop (see
+:func:`warpdem.kernels.integration.finish_list_rebuild`) for the host to lay every row out anew,
+spill chunks folded in.
 
 Tool meshes are listed in a second pass (:func:`list_mesh_contacts`) over only the particles the
 first marks as near a tool (``mesh_candidates``): the BVH query that finds them is large code,
@@ -108,40 +112,73 @@ def make_entry(partner: wp.int32, active: bool) -> wp.int32:
     return e
 
 
+@wp.struct
+class ContactRow:
+    """Where particle i's row lies: slots 0 .. ``width`` - 1 in its slice's rows (slot k at
+    ``first + k * ROW_SLICE``), then slots ``width`` .. ``capacity`` - 1 in its slice's spill
+    chunk, if a rebuild gave the slice one (slot k at ``spill_first + (k - width) * ROW_SLICE``)."""
+
+    first: int
+    width: int
+    spill_first: int
+    capacity: int
+
+
 @wp.func
-def row_capacity(slice_start: wp.array(dtype=wp.int32), i: int) -> int:
-    """Slots in particle i's row: its slice's width."""
+def slice_width(slice_start: wp.array(dtype=wp.int32), i: int) -> int:
+    """Slots per row of particle i's slice in the layout ``slice_start`` (its spill chunk aside)."""
     s = i // ROW_SLICE
     return (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
 
 
 @wp.func
 def first_slot(slice_start: wp.array(dtype=wp.int32), i: int) -> int:
-    """Slot 0 of particle i's row; slot k is ``k * ROW_SLICE`` further."""
+    """Slot 0 of particle i's row in the layout ``slice_start``; slot k is ``k * ROW_SLICE`` further."""
     return slice_start[i // ROW_SLICE] + i % ROW_SLICE
 
 
 @wp.func
-def listed_count(contact_count: wp.array(dtype=wp.int32), slice_start: wp.array(dtype=wp.int32), i: int) -> int:
-    """Entries stored in particle i's row (its count, unless that overflowed the row)."""
-    return wp.min(contact_count[i], row_capacity(slice_start, i))
+def contact_row(slice_start: wp.array(dtype=wp.int32), contact_spill: wp.array(dtype=wp.vec2i), i: int) -> ContactRow:
+    """Particle i's row: its slice of the layout and the slice's spill chunk (``contact_spill``:
+    first slot, columns; no columns where the slice has none)."""
+    spill = contact_spill[i // ROW_SLICE]
+    row = ContactRow()
+    row.first = first_slot(slice_start, i)
+    row.width = slice_width(slice_start, i)
+    row.spill_first = spill[0] + i % ROW_SLICE
+    row.capacity = row.width + spill[1]
+    return row
 
 
 @wp.func
-def already_listed(contact: wp.array(dtype=wp.int32), first: int, kept: int, partner: int) -> bool:
-    """Whether one of the ``kept`` entries of the row whose slot 0 is ``first`` is ``partner``."""
+def row_slot(row: ContactRow, k: int) -> int:
+    """The slot of entry k of ``row``."""
+    if k < row.width:
+        return row.first + k * ROW_SLICE
+    return row.spill_first + (k - row.width) * ROW_SLICE
+
+
+@wp.func
+def listed_count(contact_count: wp.array(dtype=wp.int32), row: ContactRow, i: int) -> int:
+    """Entries stored in particle i's row (its count, unless that overflowed the row)."""
+    return wp.min(contact_count[i], row.capacity)
+
+
+@wp.func
+def already_listed(contact: wp.array(dtype=wp.int32), row: ContactRow, kept: int, partner: int) -> bool:
+    """Whether one of the first ``kept`` entries of ``row`` is ``partner``."""
     for k in range(kept):
-        if entry_partner(contact[first + k * ROW_SLICE]) == partner:
+        if entry_partner(contact[row_slot(row, k)]) == partner:
             return True
     return False
 
 
 @wp.func
-def append_entry(contact: wp.array(dtype=wp.int32), first: int, count: int, capacity: int, partner: int) -> int:
-    """Append a partner not in contact to the row whose slot 0 is ``first`` (its history slot
-    is not read until the contact starts); returns the new count, which may exceed ``capacity``."""
-    if count < capacity:
-        contact[first + count * ROW_SLICE] = make_entry(partner, False)
+def append_entry(contact: wp.array(dtype=wp.int32), row: ContactRow, count: int, partner: int) -> int:
+    """Append a partner not in contact to ``row`` (its history slot is not read until the
+    contact starts); returns the new count, which may exceed the row's capacity."""
+    if count < row.capacity:
+        contact[row_slot(row, count)] = make_entry(partner, False)
     return count + 1
 
 
@@ -157,6 +194,7 @@ def list_in_resting_row(
     contact: wp.array(dtype=wp.int32),
     contact_count: wp.array(dtype=wp.int32),
     slice_start: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
     j: int,
     i: int,
     list_overflow: wp.array(dtype=wp.int32),
@@ -167,35 +205,34 @@ def list_in_resting_row(
 
     Other movers may append to j's list at the same time (hence the atomic count); none of
     them writes i, so the scan cannot miss an entry of i that matters."""
-    first = first_slot(slice_start, j)
-    capacity = row_capacity(slice_start, j)
-    if already_listed(contact, first, wp.min(contact_count[j], capacity), i):
+    row = contact_row(slice_start, contact_spill, j)
+    if already_listed(contact, row, listed_count(contact_count, row, j), i):
         return
     c = wp.atomic_add(contact_count, j, 1)
-    if c < capacity:
-        contact[first + c * ROW_SLICE] = make_entry(i, False)
+    if c < row.capacity:
+        contact[row_slot(row, c)] = make_entry(i, False)
     row_extended[j] = wp.uint8(1)
-    note_overflow(list_overflow, c + 1, capacity)
+    note_overflow(list_overflow, c + 1, row.capacity)
 
 
 @wp.func
-def sort_new_partners(contact: wp.array(dtype=wp.int32), first: int, count: int):
-    """Order the entries of a resting list (the row whose slot 0 is ``first``) that are not in
-    contact by partner, in the slots they hold.
+def sort_new_partners(contact: wp.array(dtype=wp.int32), row: ContactRow, count: int):
+    """Order the entries of a resting list (``row``) that are not in contact by partner, in the
+    slots they hold.
 
     Movers append to a resting list in whatever order their threads run; ordered, the list (and
     so the order in which the force kernel sums j's forces) is the same on every run. Entries
     not in contact have no history, so they may change slots; contacts keep theirs."""
     for a in range(count):
-        e_a = contact[first + a * ROW_SLICE]
+        e_a = contact[row_slot(row, a)]
         if entry_active(e_a):
             continue
         for b in range(a + 1, count):
-            e_b = contact[first + b * ROW_SLICE]
+            e_b = contact[row_slot(row, b)]
             if not entry_active(e_b) and e_b < e_a:
-                contact[first + b * ROW_SLICE] = e_a
+                contact[row_slot(row, b)] = e_a
                 e_a = e_b
-        contact[first + a * ROW_SLICE] = e_a
+        contact[row_slot(row, a)] = e_a
 
 
 @wp.func
@@ -256,6 +293,7 @@ def rebuild_contact_list(
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
     slice_start: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
     half_list: int,
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
@@ -289,18 +327,17 @@ def rebuild_contact_list(
     body_i = particle_body[i]
     world_i = particle_world[i]
     num_planes = plane_point.shape[0]
-    row = first_slot(slice_start, i)
-    capacity = row_capacity(slice_start, i)
+    row = contact_row(slice_start, contact_spill, i)
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
-    listed_before = wp.min(contact_count[i], capacity)
+    listed_before = listed_count(contact_count, row, i)
     for k in range(listed_before):
-        e = contact[row + k * ROW_SLICE]
+        e = contact[row_slot(row, k)]
         # a half list keeps a contact only where its lower index holds it (a full list's other entry goes)
         if entry_active(e) and (half_list == 0 or entry_partner(e) > i):
             if kept != k:
-                contact[row + kept * ROW_SLICE] = e
-                history[row + kept * ROW_SLICE] = history[row + k * ROW_SLICE]
+                contact[row_slot(row, kept)] = e
+                history[row_slot(row, kept)] = history[row_slot(row, k)]
             kept += 1
     count = kept
     inv_cell = 1.0 / cell
@@ -350,13 +387,13 @@ def rebuild_contact_list(
                             lower = half_list != 0 and j < i  # the pair is j's to list
                             listed_here = False
                             if not lower and not already_listed(contact, row, kept, j):
-                                count = append_entry(contact, row, count, capacity, j)
+                                count = append_entry(contact, row, count, j)
                                 listed_here = True
                             # a resting partner holds the pair too (full list) or instead (half list,
                             # j lower); a moving one lists it itself. One call: its atomics inline once
                             if resting and ((listed_here and half_list == 0) or lower):
-                                list_in_resting_row(contact, contact_count, slice_start, j, i, list_overflow,
-                                                    row_extended)
+                                list_in_resting_row(contact, contact_count, slice_start, contact_spill, j, i,
+                                                    list_overflow, row_extended)
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
         reach_boundary = r_i + skin
@@ -364,11 +401,11 @@ def rebuild_contact_list(
             if boundary_in_world(plane_world[w], world_i):
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
                     if not already_listed(contact, row, kept, n + w):
-                        count = append_entry(contact, row, count, capacity, n + w)
+                        count = append_entry(contact, row, count, n + w)
     for k in range(count, listed_before):
-        contact[row + k * ROW_SLICE] = NO_ENTRY
+        contact[row_slot(row, k)] = NO_ENTRY
     contact_count[i] = count
-    note_overflow(list_overflow, count, capacity)
+    note_overflow(list_overflow, count, row.capacity)
 
 
 @wp.kernel
@@ -386,6 +423,7 @@ def list_mesh_contacts(
     mesh_upper: wp.array(dtype=wp.vec3),
     mesh_transform: wp.array(dtype=wp.transform),
     slice_start: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     list_overflow: wp.array(dtype=wp.int32),
@@ -402,9 +440,8 @@ def list_mesh_contacts(
     x_i = particle_q[i]
     reach = particle_radius[i] + MESH_SKIN_FACTOR * skin
     count = contact_count[i]
-    first = first_slot(slice_start, i)
-    capacity = row_capacity(slice_start, i)
-    listed = wp.min(count, capacity)
+    row = contact_row(slice_start, contact_spill, i)
+    listed = listed_count(contact_count, row, i)
     for m in range(mesh_id.shape[0]):
         if boundary_in_world(mesh_world[m], particle_world[i]):
             x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
@@ -412,10 +449,10 @@ def list_mesh_contacts(
                 q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
                 if q.result:
                     b = n + num_planes + m
-                    if not already_listed(contact, first, listed, b):
-                        count = append_entry(contact, first, count, capacity, b)
+                    if not already_listed(contact, row, listed, b):
+                        count = append_entry(contact, row, count, b)
     contact_count[i] = count
-    note_overflow(list_overflow, count, capacity)
+    note_overflow(list_overflow, count, row.capacity)
 
 
 @wp.kernel
@@ -450,6 +487,7 @@ def finish_local_rebuild(
     need_rebuild: wp.array(dtype=wp.int32),
     move_limit_sq: float,
     slice_start: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
     contact_count: wp.array(dtype=wp.int32),
     list_overflow: wp.array(dtype=wp.int32),
     reference_q: wp.array(dtype=wp.vec3),
@@ -458,8 +496,8 @@ def finish_local_rebuild(
 ):
     """After :func:`rebuild_contact_list`: each mover's present position becomes its reference;
     each resting list that movers appended to is put in order (:func:`sort_new_partners`).
-    Unless some row overflowed: the rebuild is then redone, by the same movers, once the host
-    has laid the rows out anew."""
+    Unless some row overflowed: the rebuild is then redone, by the same movers, once the rows
+    that overflowed have room (:func:`spill_rows`, or a layout by the host)."""
     if list_overflow[0] != 0:
         return
     i = wp.tid()
@@ -468,7 +506,8 @@ def finish_local_rebuild(
         reference_q[i] = x
     elif row_extended[i] != wp.uint8(0):
         row_extended[i] = wp.uint8(0)
-        sort_new_partners(contact, first_slot(slice_start, i), listed_count(contact_count, slice_start, i))
+        row = contact_row(slice_start, contact_spill, i)
+        sort_new_partners(contact, row, listed_count(contact_count, row, i))
 
 
 @wp.kernel
@@ -500,6 +539,7 @@ def slice_widths(
 @wp.kernel
 def move_rows(
     old_slice_start: wp.array(dtype=wp.int32),
+    old_spill: wp.array(dtype=wp.vec2i),
     old_contact: wp.array(dtype=wp.int32),
     old_history: wp.array(dtype=ContactHistory),
     slice_start: wp.array(dtype=wp.int32),
@@ -507,18 +547,79 @@ def move_rows(
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
 ):
-    """Copy each particle's stored entries and their history from its old row into its row of
-    the layout ``slice_start`` (what fits; the rest of the row is empty) and make its count the
-    number copied: entries an overflowed row could not hold are found again by the rebuild that
-    is redone."""
+    """Copy each particle's stored entries and their history from its old row (spill chunk
+    included) into its row of the layout ``slice_start``, which has no spill chunks (what fits;
+    the rest of the row is empty), and make its count the number copied: entries an overflowed
+    row could not hold are found again by the rebuild that is redone."""
     i = wp.tid()
-    old_first = first_slot(old_slice_start, i)
+    old = contact_row(old_slice_start, old_spill, i)
     first = first_slot(slice_start, i)
-    capacity = row_capacity(slice_start, i)
-    kept = wp.min(listed_count(contact_count, old_slice_start, i), capacity)
+    capacity = slice_width(slice_start, i)
+    kept = wp.min(listed_count(contact_count, old, i), capacity)
     for k in range(kept):
-        contact[first + k * ROW_SLICE] = old_contact[old_first + k * ROW_SLICE]
-        history[first + k * ROW_SLICE] = old_history[old_first + k * ROW_SLICE]
+        contact[first + k * ROW_SLICE] = old_contact[row_slot(old, k)]
+        history[first + k * ROW_SLICE] = old_history[row_slot(old, k)]
     for k in range(kept, capacity):
         contact[first + k * ROW_SLICE] = NO_ENTRY
     contact_count[i] = kept
+
+
+@wp.kernel
+def spill_rows(
+    slice_start: wp.array(dtype=wp.int32),
+    spare: int,
+    contact_count: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
+    spill_end: wp.array(dtype=wp.int32),
+    contact: wp.array(dtype=wp.int32),
+    history: wp.array(dtype=ContactHistory),
+    list_overflow: wp.array(dtype=wp.int32),
+    spill_count: wp.array(dtype=wp.int32),
+):
+    """After a rebuild that overflowed some rows (one thread per slice): give each slice whose
+    longest count exceeds its capacity a spill chunk of that many columns beyond its width and
+    ``spare`` more, taken from the free slots behind the layout (``spill_end[0]``: the first free
+    one), so that the rebuild can be redone on the device without the host laying every row out
+    anew. A slice that had a chunk gets a wider one and its entries move there. The counts of
+    the rows become what they store, as after a layout (:func:`move_rows`). Where the free
+    slots run out, ``list_overflow[0]`` becomes 2: the host must lay the rows out."""
+    s = wp.tid()
+    n = contact_count.shape[0]
+    width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
+    old = contact_spill[s]
+    need = int(0)
+    for lane in range(ROW_SLICE):
+        i = s * ROW_SLICE + lane
+        if i < n:
+            need = wp.max(need, contact_count[i])
+    if need <= width + old[1]:
+        return
+    columns = need - width + spare
+    start = int(-1)
+    if spill_end[0] < contact.shape[0]:  # once the slots have run out, no more atomics (nor int32 wrap)
+        start = wp.atomic_add(spill_end, 0, columns * ROW_SLICE)
+    if start < 0 or start + columns * ROW_SLICE > contact.shape[0]:
+        list_overflow[0] = 2
+        return
+    for lane in range(ROW_SLICE):
+        i = s * ROW_SLICE + lane
+        if i < n:
+            stored = wp.min(contact_count[i], width + old[1])
+            for k in range(width, stored):
+                contact[start + (k - width) * ROW_SLICE + lane] = contact[old[0] + (k - width) * ROW_SLICE + lane]
+                history[start + (k - width) * ROW_SLICE + lane] = history[old[0] + (k - width) * ROW_SLICE + lane]
+            for k in range(wp.max(stored, width), width + columns):
+                contact[start + (k - width) * ROW_SLICE + lane] = NO_ENTRY
+            contact_count[i] = stored
+    contact_spill[s] = wp.vec2i(start, columns)
+    wp.atomic_add(spill_count, 0, 1)
+
+
+@wp.kernel
+def relist_after_spill(list_overflow: wp.array(dtype=wp.int32), relist: wp.array(dtype=wp.int32)):
+    """After :func:`spill_rows`: redo the listing on the device if every overflowed row got room
+    (``relist[0]`` 1, the overflow cleared), else leave the overflow for the host."""
+    relist[0] = 0
+    if list_overflow[0] == 1:
+        list_overflow[0] = 0
+        relist[0] = 1

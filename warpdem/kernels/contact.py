@@ -17,7 +17,7 @@ exactly and angular momentum to rounding.
 """
 import warp as wp
 
-from .broadphase import ROW_SLICE, entry_active, entry_partner, first_slot, listed_count, make_entry
+from .broadphase import contact_row, entry_active, entry_partner, listed_count, make_entry, row_slot
 from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
                            pair_geometry)
 
@@ -146,6 +146,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         particle_omega: wp.array(dtype=wp.vec3),
         # contact list (state)
         slice_start: wp.array(dtype=wp.int32),
+        contact_spill: wp.array(dtype=wp.vec2i),
         contact_count: wp.array(dtype=wp.int32),
         contact: wp.array(dtype=wp.int32),
         contact_history: wp.array(dtype=ContactHistory),
@@ -173,9 +174,9 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
 
-        first = first_slot(slice_start, i)
-        for k in range(listed_count(contact_count, slice_start, i)):
-            slot = first + k * ROW_SLICE
+        row = contact_row(slice_start, contact_spill, i)
+        for k in range(listed_count(contact_count, row, i)):
+            slot = row_slot(row, k)
             e = contact[slot]
             partner = entry_partner(e)
             was_active = entry_active(e)
@@ -255,6 +256,7 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         particle_qd: wp.array(dtype=wp.vec3),
         particle_omega: wp.array(dtype=wp.vec3),
         slice_start: wp.array(dtype=wp.int32),
+        contact_spill: wp.array(dtype=wp.vec2i),
         contact_count: wp.array(dtype=wp.int32),
         contact: wp.array(dtype=wp.int32),
         contact_history: wp.array(dtype=ContactHistory),
@@ -282,9 +284,9 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         first_mesh = n + num_planes
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
-        first = first_slot(slice_start, i)
-        for k in range(listed_count(contact_count, slice_start, i)):
-            slot = first + k * ROW_SLICE
+        row = contact_row(slice_start, contact_spill, i)
+        for k in range(listed_count(contact_count, row, i)):
+            slot = row_slot(row, k)
             e = contact[slot]
             partner = entry_partner(e)
             if partner < first_mesh:

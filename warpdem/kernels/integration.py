@@ -75,7 +75,8 @@ def finish_list_rebuild(
     running: wp.array(dtype=wp.int32),
     update_count: wp.array(dtype=wp.int32),
 ):
-    """After a rebuild or a mesh relist: on overflow stop the run, so that no step runs with a
+    """After a rebuild or a mesh relist: on an overflow that the spill chunks could not take
+    (:func:`warpdem.kernels.broadphase.spill_rows`) stop the run, so that no step runs with a
     truncated list, else clear the requests (a rebuild lists the meshes too) and count them
     (``update_count[0]`` all, ``[1]`` the full rebuilds).
 
