@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time as _time
+from collections.abc import Callable
 
 import numpy as np
 import warp as wp
@@ -162,6 +163,7 @@ class Solver:
         self.grid_cell = 2.0 * model.max_radius + (1.0 + 0.5 * MOVER_FRACTION) * self.skin
         self.grid = CellGrid(n, table_dims(model.initial_particle_q, self.grid_cell, n), dev)
         self._row_extended = wp.zeros(n, dtype=wp.uint8, device=dev)  # lists movers appended to
+        self._relist_mover = wp.zeros(n, dtype=wp.uint8, device=dev)  # movers an overflow left entries out of
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -256,25 +258,27 @@ class Solver:
         t0 = _time.perf_counter()
         model = self.model
         self.grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
-        self._list_launches(state)
-        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(state, self._list_launches))
+        self._list_launches(state, flagged_only=False)
+        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(
+            state, lambda: self._list_launches(state, flagged_only=True)))
         self._finish_launch(state, self._rebuilds)
         self._tick("broadphase", t0)
 
-    def _spill_and_relist(self, state: State, relist) -> None:
-        """After a listing that overflowed some rows: spill chunks for them, then ``relist``
-        again on the device, unless the chunks' slots ran out (the host then lays the rows out)."""
+    def _spill_and_relist(self, state: State, relist: Callable[[], None]) -> None:
+        """After a listing that overflowed some rows: spill chunks for them, then ``relist()``
+        on the device, unless the chunks' slots ran out (the host then lays the rows out)."""
         dev = self.model.device
         wp.launch(spill_rows, dim=state.contact_spill.shape[0], device=dev,
                   inputs=[state.contact_slice_start, MOVING_ROW_SPARE],
                   outputs=[state.contact_count, state.contact_spill, state.contact_spill_end, state.contact,
                            state.contact_history, self._list_overflow, self._row_spills])
         wp.launch(relist_after_spill, dim=1, device=dev, inputs=[self._list_overflow], outputs=[self._relist])
-        wp.capture_if(self._relist, on_true=lambda: relist(state))
+        wp.capture_if(self._relist, on_true=relist)
 
-    def _list_launches(self, state: State) -> None:
+    def _list_launches(self, state: State, flagged_only: bool) -> None:
         """List every partner of the movers (or of all, as ``state.need_rebuild`` asks) in the
-        grid built for them, then the tool meshes."""
+        grid built for them, then the tool meshes; ``flagged_only``: of the movers that an
+        overflow left with entries missing alone (the listing redone after spill chunks)."""
         model = self.model
         grid = self.grid
         move_limit_sq = (0.5 * MOVER_FRACTION * self.skin) ** 2
@@ -284,9 +288,9 @@ class Solver:
                     self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
                     model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
                     state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    state.contact_slice_start, state.contact_spill, int(self._pairs_once)],
+                    state.contact_slice_start, state.contact_spill, int(self._pairs_once), int(flagged_only)],
             outputs=[state.contact_count, state.contact, state.contact_history, self._list_overflow,
-                     self._row_extended],
+                     self._row_extended, self._relist_mover],
         )
         wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
                   inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_slice_start,
@@ -329,7 +333,8 @@ class Solver:
         after a rebuild."""
         t0 = _time.perf_counter()
         self._list_mesh_launches(state)
-        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(state, self._list_mesh_launches))
+        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(
+            state, lambda: self._list_mesh_launches(state)))
         self._finish_launch(state, self._mesh_relists)
         self._tick("broadphase", t0)
 

@@ -199,20 +199,21 @@ def list_in_resting_row(
     i: int,
     list_overflow: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
-):
+) -> bool:
     """Append mover i to the list of a particle j that is not rebuilding, unless it is there,
-    and flag j's list for :func:`sort_new_partners`.
+    and flag j's list for :func:`sort_new_partners`; returns whether j's row had no room left.
 
     Other movers may append to j's list at the same time (hence the atomic count); none of
     them writes i, so the scan cannot miss an entry of i that matters."""
     row = contact_row(slice_start, contact_spill, j)
     if already_listed(contact, row, listed_count(contact_count, row, j), i):
-        return
+        return False
     c = wp.atomic_add(contact_count, j, 1)
     if c < row.capacity:
         contact[row_slot(row, c)] = make_entry(i, False)
     row_extended[j] = wp.uint8(1)
     note_overflow(list_overflow, c + 1, row.capacity)
+    return c >= row.capacity
 
 
 @wp.func
@@ -295,11 +296,13 @@ def rebuild_contact_list(
     slice_start: wp.array(dtype=wp.int32),
     contact_spill: wp.array(dtype=wp.vec2i),
     half_list: int,
+    flagged_only: int,
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
     list_overflow: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
+    relist: wp.array(dtype=wp.uint8),
 ):
     """Rebuild the list of particle i if it is a mover (see the module docstring): keep its
     existing contacts, append every particle and plane within the skin (never two components of
@@ -312,13 +315,18 @@ def rebuild_contact_list(
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
     ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`.
     ``contact_count[i]`` is the true count even above the row's capacity; ``list_overflow[0]``
-    says whether some row overflowed, so that the caller re-lays the rows out."""
+    says whether some row overflowed, so that the caller gives the rows room, and ``relist[i]``
+    whether mover i left out an entry for want of room (in its own row or a resting partner's):
+    the rebuild redone with ``flagged_only`` (1) is that of these movers alone."""
     i = sorted_particles[wp.tid()]
     n = particle_q.shape[0]
     x_i = particle_q[i]
     limit = rebuild_move_limit(need_rebuild, move_limit_sq)
     if not has_moved(x_i, reference_q[i], limit):
         return
+    if flagged_only != 0 and relist[i] == wp.uint8(0):
+        return  # its list is whole: the movers' references are set only once every list is
+    left_out = bool(False)
     local = limit >= 0.0
     margin = float(0.0)  # how far a resting partner may have moved from its reference
     if local:
@@ -392,8 +400,9 @@ def rebuild_contact_list(
                             # a resting partner holds the pair too (full list) or instead (half list,
                             # j lower); a moving one lists it itself. One call: its atomics inline once
                             if resting and ((listed_here and half_list == 0) or lower):
-                                list_in_resting_row(contact, contact_count, slice_start, contact_spill, j, i,
-                                                    list_overflow, row_extended)
+                                if list_in_resting_row(contact, contact_count, slice_start, contact_spill, j, i,
+                                                       list_overflow, row_extended):
+                                    left_out = True
     # boundaries act on free particles only (kinematic particles ignore them)
     if particle_inv_mass[i] > 0.0:
         reach_boundary = r_i + skin
@@ -406,6 +415,10 @@ def rebuild_contact_list(
         contact[row_slot(row, k)] = NO_ENTRY
     contact_count[i] = count
     note_overflow(list_overflow, count, row.capacity)
+    flag = wp.uint8(0)
+    if left_out or count > row.capacity:
+        flag = wp.uint8(1)
+    relist[i] = flag
 
 
 @wp.kernel
