@@ -127,13 +127,13 @@ def test_table_dims_cover_the_built_extent_within_the_budget():
     dims = table_dims(box, cell, 1_000_000)
     assert dims == (256, 128, 32)
     assert all(d >= e / cell + 3 for d, e in zip(dims, box[1]))
-    # few particles: the budget (4 per particle) shrinks the longest axis first, never below 4
+    # few particles: the budget (2 per particle) shrinks the longest axis first, never below 4
     dims = table_dims(box, cell, 1000)
-    assert np.prod(dims) <= 4000 and min(dims) >= 4
+    assert np.prod(dims) <= 2000 and min(dims) >= 4
     assert table_dims(np.zeros((1, 3)), cell, 1) == (4, 4, 4)
     # a heap built in a small column that will spread: still a bucket per particle at least
     dims = table_dims(np.array([[0.0, 0.0, 0.0], [0.02, 0.02, 0.2]]), cell, 100_000)
-    assert 100_000 <= np.prod(dims) <= 400_000
+    assert 100_000 <= np.prod(dims) <= 200_000
 
 
 @pytest.mark.parametrize("gather", [False, True], ids=["pairs-once", "gather"])

@@ -71,14 +71,20 @@ class CellGrid:
                   inputs=[self.bucket_start, self.bucket_count], outputs=[self.sorted_particles, self.sorted_sphere])
 
 
+# buckets of the cell table are 8 bytes each (start, count): at most two per particle, where four
+# gave the 4 M-particle bin of benchmarks/bench_soil_bin.py 2.1 (17 of its 306 B/particle, H100,
+# docs/benchmarks.md); its particles fill about one cell in three
+MAX_BUCKETS_PER_PARTICLE = 2
+
+
 def table_dims(points: np.ndarray, cell: float, particle_count: int) -> tuple[int, int, int]:
     """Buckets per axis (powers of two) for cells of edge ``cell`` (m).
 
     Enough to cover the extent of ``points`` (m, the particles as built) without two cells
     sharing a bucket, then grown to at least one bucket per particle (doubling the axis the
     particles fill most), so that a bed that spreads beyond where it was built still finds few
-    strangers in a bucket; at most about four buckets per particle (halving the longest axis
-    first). Particles outside the covered extent wrap around the table: correct, at the cost of
+    strangers in a bucket; at most ``MAX_BUCKETS_PER_PARTICLE`` buckets per particle (halving
+    the longest axis first). Particles outside the covered extent wrap around the table: correct, at the cost of
     extra candidates."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     extent = p.max(axis=0) - p.min(axis=0) if len(p) else np.zeros(3)
@@ -89,7 +95,7 @@ def table_dims(points: np.ndarray, cell: float, particle_count: int) -> tuple[in
     while int(np.prod(dims)) < particle_count:
         a = int(np.argmax(cells / np.array(dims)))
         dims[a] *= 2
-    budget = max(64, 4 * particle_count)
+    budget = max(64, MAX_BUCKETS_PER_PARTICLE * particle_count)
     while int(np.prod(dims)) > budget and max(dims) > 4:
         dims[int(np.argmax(dims))] //= 2
     return dims[0], dims[1], dims[2]
