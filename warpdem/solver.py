@@ -108,9 +108,10 @@ class Solver:
             index, which alone lists it (a half list: about half the contact storage) and adds the
             partner's force with atomics. Default: gather on GPUs, where a run then repeats bit
             for bit; once on the CPU, where a launch runs on one thread and nothing races. On a
-            GPU ``False`` is faster (1.03-1.20x in the soil-bin sweep on an H100 with full lists,
-            docs/benchmarks.md) but its atomic sums vary in order, so two runs agree to
-            rounding only and then drift apart, as granular flows do. The two agree to rounding;
+            GPU ``False`` is faster and lighter (1.07x / 1.16x at 1 M / 4 M particles, 294
+            against 377 B/particle at 1 M, soil-bin sweep on an H100, docs/benchmarks.md) but its
+            atomic sums vary in order, so two runs agree to rounding only and then drift apart,
+            as granular flows do: the choice for the largest runs. The two agree to rounding;
             a state listed the other way is relisted at the next step, contacts kept.
         local_rebuild: once some particle has moved half the skin, rebuild only the lists of the
             particles that have moved ``MOVER_FRACTION`` of that (which also write themselves
