@@ -52,15 +52,14 @@ from .model import Model, State
 
 # slots each slice of the contact list's rows gets beyond its longest count when the rows are
 # laid out (State.fit_rows): ROW_SPARE, or MOVING_ROW_SPARE where a particle moves fast enough to
-# travel half the skin within MOVING_HORIZON_STEPS steps. In a tool pass the rows that overflow
-# are those of the soil the tool sets moving: on the 20 000-particle bin of
-# benchmarks/profile_step.py (400 steps of the pass, slices of 4), one spare slot everywhere
-# overflowed 32 times, each for one or two rows one entry over, at a median 0.12 m/s against the
-# bed's 0.0014; two slots where particles move (500 steps) 11 times, at the same 289 B/particle;
-# three 7, at 298; two everywhere 7, at 316. A slice that overflows gets a spill chunk of
-# MOVING_ROW_SPARE columns beyond its longest count on the device (spill_rows); the host lays
-# every row out anew only when the free slots for chunks run out (~3 ms at 1 M particles on an
-# H200 when it was done at every overflow, docs/benchmarks.md).
+# travel half the skin within MOVING_HORIZON_STEPS steps (none does at the first layout, before
+# any step). A slice that overflows at a rebuild gets a spill chunk of MOVING_ROW_SPARE columns
+# beyond its longest count on the device (spill_rows), and the host lays the rows out again only
+# when the free slots for chunks run out. In a tool pass the rows that overflow are those of the
+# soil the tool sets moving (on the 20 000-particle bin of benchmarks/profile_step.py, a median
+# 0.12 m/s against the bed's 0.0014). There, pairs once, 2 x 200 steps of the pass: one spare
+# slot, 39 + 59 spill chunks and no layout, 292 B/particle; none, 281 + 137 and a layout, 280;
+# two, 5 + 11, 313 (CPU). On an H100 at 1 M, spill_rows took ~2 us per step, a host layout ~3 ms.
 ROW_SPARE = 1
 MOVING_ROW_SPARE = 3
 MOVING_HORIZON_STEPS = 500
