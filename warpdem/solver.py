@@ -59,8 +59,10 @@ from .model import Model, State
 # soil the tool sets moving (on the 20 000-particle bin of benchmarks/profile_step.py, a median
 # 0.12 m/s against the bed's 0.0014). There, pairs once, 2 x 200 steps of the pass: one spare
 # slot, 39 + 59 spill chunks and no layout, 292 B/particle; none, 281 + 137 and a layout, 280;
-# two, 5 + 11, 313 (CPU). On an H100 at 1 M, spill_rows took ~2 us per step, a host layout ~3 ms.
-ROW_SPARE = 1
+# two, 5 + 11, 313 (CPU). On an H100 at 1 M particles none ran as fast as one (0.616 against
+# 0.617 ms per step pairs once, 273 against 294 B/particle; gathering 0.678 against 0.676 ms, 356
+# against 377): spill_rows took ~2 us per step there, a host layout ~3 ms.
+ROW_SPARE = 0
 MOVING_ROW_SPARE = 3
 MOVING_HORIZON_STEPS = 500
 
