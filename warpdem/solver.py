@@ -58,10 +58,10 @@ from .model import Model, State
 # when the free slots for chunks run out. In a tool pass the rows that overflow are those of the
 # soil the tool sets moving (on the 20 000-particle bin of benchmarks/profile_step.py, a median
 # 0.12 m/s against the bed's 0.0014). There, pairs once, 2 x 200 steps of the pass: one spare
-# slot, 39 + 59 spill chunks and no layout, 292 B/particle; none, 281 + 137 and a layout, 280;
-# two, 5 + 11, 313 (CPU). On an H100 at 1 M particles none ran as fast as one (0.616 against
-# 0.617 ms per step pairs once, 273 against 294 B/particle; gathering 0.678 against 0.676 ms, 356
-# against 377): spill_rows took ~2 us per step there, a host layout ~3 ms.
+# slot, 39 + 59 spill chunks, 292 B/particle; none, 279 + 51, 286; two, 5 + 11, 313 (CPU; no
+# layout after the first in any). On an H100 at 1 M particles none ran as fast as one (0.616
+# against 0.617 ms per step pairs once, 273 against 294 B/particle; gathering 0.678 against
+# 0.676 ms, 356 against 377): spill_rows took ~2 us per step there, a host layout ~3 ms.
 ROW_SPARE = 0
 MOVING_ROW_SPARE = 3
 MOVING_HORIZON_STEPS = 500
@@ -109,8 +109,8 @@ class Solver:
             index, which alone lists it (a half list: about half the contact storage) and adds the
             partner's force with atomics. Default: gather on GPUs, where a run then repeats bit
             for bit; once on the CPU, where a launch runs on one thread and nothing races. On a
-            GPU ``False`` is faster and lighter (1.07x / 1.16x at 1 M / 4 M particles, 294
-            against 377 B/particle at 1 M, soil-bin sweep on an H100, docs/benchmarks.md) but its
+            GPU ``False`` is faster and lighter (1.07x / 1.16x at 1 M / 4 M particles, 273
+            against 356 B/particle at 1 M, soil-bin sweep on an H100, docs/benchmarks.md) but its
             atomic sums vary in order, so two runs agree to rounding only and then drift apart,
             as granular flows do: the choice for the largest runs. The two agree to rounding;
             a state listed the other way is relisted at the next step, contacts kept.
