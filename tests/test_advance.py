@@ -110,7 +110,8 @@ def test_a_tool_moving_into_resting_particles_is_never_missed():
         assert touched is not None and abs(touched - t_contact) < 12 * dt
 
 
-def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch):
+@pytest.mark.parametrize("gather", [False, True], ids=["pairs-once", "gather"])
+def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch, gather):
     """Rows of no room beyond their slices' longest counts overflow at most rebuilds: the slices
     that overflow get spill chunks on the device and the rebuild is redone by the same movers,
     and where the chunks' slots run out the run stops and the host lays the rows out anew --
@@ -123,7 +124,7 @@ def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch):
         monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
         monkeypatch.setattr(warpdem.solver, "MOVING_ROW_SPARE", spare)
         model = _bed_builder()[0].finalize("cpu")
-        state, solver = wd.State(model, initial_slots=2), wd.Solver(model)
+        state, solver = wd.State(model, initial_slots=2), wd.Solver(model, gather_pairs=gather)
         dt = 0.3 * model.rayleigh_time_step
         solver.advance(state, dt, 200)
         runs.append((state.particle_q.numpy().copy(), solver.row_layout_count, solver.row_spill_count,

@@ -84,8 +84,8 @@ def table_dims(points: np.ndarray, cell: float, particle_count: int) -> tuple[in
     sharing a bucket, then grown to at least one bucket per particle (doubling the axis the
     particles fill most), so that a bed that spreads beyond where it was built still finds few
     strangers in a bucket; at most ``MAX_BUCKETS_PER_PARTICLE`` buckets per particle (halving
-    the longest axis first). Particles outside the covered extent wrap around the table: correct, at the cost of
-    extra candidates."""
+    the longest axis first). Particles outside the covered extent wrap around the table:
+    correct, at the cost of extra candidates."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     extent = p.max(axis=0) - p.min(axis=0) if len(p) else np.zeros(3)
     cells = extent / cell + 3.0  # +3 cells: the stencil's rims
