@@ -298,7 +298,7 @@ class Solver:
                   inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_slice_start,
                           state.contact_spill, state.contact_count, self._list_overflow],
                   outputs=[state.reference_q, state.contact, self._row_extended])
-        self._list_mesh_launches(state)
+        self._list_mesh_launches(state, mark=not flagged_only)
 
     def _finish_launch(self, state: State, counter: wp.array) -> None:
         wp.launch(finish_list_rebuild, dim=1, device=self.model.device,
@@ -306,19 +306,22 @@ class Solver:
                   outputs=[state.need_rebuild, state.need_mesh_relist, self._running, counter])
         wp.copy(state.mesh_reference_transform, state.mesh_transform)
 
-    def _list_mesh_launches(self, state: State) -> None:
-        """List the tool meshes: mark the particles near each tool (the candidates), then the
-        BVH pass over them appends the meshes within reach."""
+    def _list_mesh_launches(self, state: State, mark: bool) -> None:
+        """List the tool meshes: with ``mark``, mark the particles near each tool (the
+        candidates; a listing redone at the same positions keeps them), then the BVH pass over
+        them appends the meshes within reach."""
         model = self.model
-        state.mesh_candidate_count.zero_()
         if not model.mesh_count:
+            state.mesh_candidate_count.zero_()
             return
-        wp.launch(
-            mark_mesh_candidates, dim=model.particle_count, device=model.device,
-            inputs=[state.particle_q, model.particle_radius, model.particle_inv_mass, model.particle_world, self.skin,
-                    model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform],
-            outputs=[state.mesh_candidates, state.mesh_candidate_count],
-        )
+        if mark:
+            state.mesh_candidate_count.zero_()
+            wp.launch(
+                mark_mesh_candidates, dim=model.particle_count, device=model.device,
+                inputs=[state.particle_q, model.particle_radius, model.particle_inv_mass, model.particle_world,
+                        self.skin, model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform],
+                outputs=[state.mesh_candidates, state.mesh_candidate_count],
+            )
         wp.launch(
             list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
             inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
@@ -334,9 +337,9 @@ class Solver:
         their history, stay. Rows that overflow get spill chunks and the relist is redone, as
         after a rebuild."""
         t0 = _time.perf_counter()
-        self._list_mesh_launches(state)
+        self._list_mesh_launches(state, mark=True)
         wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(
-            state, lambda: self._list_mesh_launches(state)))
+            state, lambda: self._list_mesh_launches(state, mark=False)))
         self._finish_launch(state, self._mesh_relists)
         self._tick("broadphase", t0)
 
