@@ -116,7 +116,7 @@ def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch, gather):
     that overflow get spill chunks on the device and the rebuild is redone by the same movers,
     and where the chunks' slots run out the run stops and the host lays the rows out anew --
     the same result, bit for bit, as rows with room to spare that never overflow, and the same
-    contacts with the same history, read through the spill chunks."""
+    contacts with the same history (read through spill chunks: test_history)."""
     import warpdem.solver
 
     runs = []
@@ -128,13 +128,12 @@ def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch, gather):
         dt = 0.3 * model.rayleigh_time_step
         solver.advance(state, dt, 200)
         runs.append((state.particle_q.numpy().copy(), solver.row_layout_count, solver.row_spill_count,
-                     solver.rebuild_count, state.step_count, state.contacts(), state.contact_spill.numpy()))
+                     solver.rebuild_count, state.step_count, state.contacts()))
     tight, roomy = runs
     # roomy: the first build overflows the two initial slots once, and nothing after it
     assert roomy[1] == 2 and roomy[2] == 0
     assert tight[1] > 2 and tight[2] > 5 and tight[4] == roomy[4] == 200
     assert tight[3] == roomy[3] > 3
-    assert tight[6][:, 1].any()  # the run ended with spill chunks in use
     np.testing.assert_array_equal(tight[0], roomy[0])
     for a, b_ in zip(tight[5], roomy[5]):
         np.testing.assert_array_equal(a, b_)

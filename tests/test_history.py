@@ -1,5 +1,6 @@
 """Contact history survives every rebuild of the neighbour list."""
 import numpy as np
+import pytest
 
 import warpdem as wd
 from helpers import soft_material
@@ -121,6 +122,60 @@ def test_rows_of_moving_particles_get_more_room_and_keep_their_contacts(device):
     for a, b_ in zip(before[:3], after[:3]):
         np.testing.assert_array_equal(a, b_)
     np.testing.assert_array_equal(before[3].tobytes(), after[3].tobytes())
+
+
+@pytest.mark.parametrize("overflow_slots", [6, 10_000], ids=["chunks-fit", "free-slots-run-out"])
+def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
+    """Rows that a listing overflowed get spill chunks of the columns they lack (and the spare)
+    in the free slots behind the layout, their counts cut to what they store and every entry
+    kept; if the free slots cannot hold every chunk, no slice gets one and no count changes,
+    so that the host lays the rows out from the true counts whichever threads ran first."""
+    from warpdem.kernels.broadphase import ROW_SLICE
+    from warpdem.solver import MOVING_ROW_SPARE
+
+    rng = np.random.default_rng(3)
+    n = 203
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.add_particles(rng.uniform(0, 0.03, (n, 3)), 0.004, "soil")
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, skin=0.004)
+    solver.rebuild_neighbor_list(state)
+    before = state.contact_list()
+    stored = state.contact_count.numpy().copy()  # on the CPU numpy() is a view
+    width = np.diff(state.contact_slice_start.numpy()) // ROW_SLICE
+    free = state.contact.shape[0] - int(state.contact_spill_end.numpy()[0])
+    assert free > 0
+    # a listing that found more partners than slices 3 and 17 hold (in their fullest rows: a
+    # row that overflows has filled its slots)
+    overflowed = {3: 2, 17: overflow_slots}
+    count = stored.copy()
+    for s_, extra in overflowed.items():
+        i = s_ * ROW_SLICE + int(np.argmax(stored[s_ * ROW_SLICE:(s_ + 1) * ROW_SLICE]))
+        assert stored[i] == width[s_]
+        count[i] = width[s_] + extra
+    state.contact_count.assign(count)
+    solver._list_overflow.fill_(1)
+    redone = []
+    solver._spill_and_relist(state, lambda: redone.append(True))
+    spill = state.contact_spill.numpy()
+    columns = {s_: extra + MOVING_ROW_SPARE for s_, extra in overflowed.items()}
+    assert (sum(columns.values()) * ROW_SLICE <= free) == (overflow_slots == 6)
+    if overflow_slots == 6:
+        assert redone and int(solver._list_overflow.numpy()[0]) == 0
+        np.testing.assert_array_equal(np.nonzero(spill[:, 1])[0], sorted(columns))
+        for s_, c in columns.items():
+            assert spill[s_, 1] == c
+        np.testing.assert_array_equal(state.contact_count.numpy(), stored)  # what the rows store
+        after = state.contact_list()
+        for a, b_ in zip(before[:3], after[:3]):
+            np.testing.assert_array_equal(a, b_)
+        np.testing.assert_array_equal(before[3].tobytes(), after[3].tobytes())
+        assert solver.row_spill_count == len(columns)
+    else:
+        assert not redone and int(solver._list_overflow.numpy()[0]) == 2
+        assert not spill.any() and solver.row_spill_count == 0
+        np.testing.assert_array_equal(state.contact_count.numpy(), count)  # the true counts
 
 
 def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():

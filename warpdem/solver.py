@@ -29,6 +29,8 @@ from .kernels.broadphase import (
     mark_mesh_candidates,
     rebuild_contact_list,
     relist_after_spill,
+    spill_demand,
+    spill_room,
     spill_rows,
 )
 from .kernels.contact import (
@@ -175,6 +177,7 @@ class Solver:
         self._list_overflow = wp.zeros(1, dtype=wp.int32, device=dev)
         self._relist = wp.zeros(1, dtype=wp.int32, device=dev)  # redo the listing: the rows have room now
         self._row_spills = wp.zeros(1, dtype=wp.int32, device=dev)  # spill chunks given so far
+        self._spill_demand = wp.zeros(1, dtype=wp.int64, device=dev)  # slots the chunks of an overflow need
         # list-update counters, as finish_list_rebuild counts them: all, full rebuilds
         self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)
         self._mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
@@ -270,10 +273,16 @@ class Solver:
         """After a listing that overflowed some rows: spill chunks for them, then ``relist()``
         on the device, unless the chunks' slots ran out (the host then lays the rows out)."""
         dev = self.model.device
-        wp.launch(spill_rows, dim=state.contact_spill.shape[0], device=dev,
-                  inputs=[state.contact_slice_start, MOVING_ROW_SPARE],
+        slices = state.contact_spill.shape[0]
+        wp.launch(spill_demand, dim=slices, device=dev,
+                  inputs=[state.contact_slice_start, MOVING_ROW_SPARE, state.contact_count, state.contact_spill],
+                  outputs=[self._spill_demand])
+        wp.launch(spill_room, dim=1, device=dev, inputs=[state.contact_spill_end, state.contact.shape[0]],
+                  outputs=[self._spill_demand, self._list_overflow])
+        wp.launch(spill_rows, dim=slices, device=dev,
+                  inputs=[state.contact_slice_start, MOVING_ROW_SPARE, self._list_overflow],
                   outputs=[state.contact_count, state.contact_spill, state.contact_spill_end, state.contact,
-                           state.contact_history, self._list_overflow, self._row_spills])
+                           state.contact_history, self._row_spills])
         wp.launch(relist_after_spill, dim=1, device=dev, inputs=[self._list_overflow], outputs=[self._relist])
         wp.capture_if(self._relist, on_true=relist)
 

@@ -577,43 +577,90 @@ def move_rows(
     contact_count[i] = kept
 
 
-@wp.kernel
-def spill_rows(
+@wp.func
+def spill_columns(
     slice_start: wp.array(dtype=wp.int32),
     spare: int,
     contact_count: wp.array(dtype=wp.int32),
     contact_spill: wp.array(dtype=wp.vec2i),
-    spill_end: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
-    history: wp.array(dtype=ContactHistory),
-    list_overflow: wp.array(dtype=wp.int32),
-    spill_count: wp.array(dtype=wp.int32),
-):
-    """After a rebuild that overflowed some rows (one thread per slice): give each slice whose
-    longest count exceeds its capacity a spill chunk of that many columns beyond its width and
-    ``spare`` more, taken from the free slots behind the layout (``spill_end[0]``: the first free
-    one), so that the rebuild can be redone on the device without the host laying every row out
-    anew. A slice that had a chunk gets a wider one and its entries move there. The counts of
-    the rows become what they store, as after a layout (:func:`move_rows`). Where the free
-    slots run out, ``list_overflow[0]`` becomes 2: the host must lay the rows out."""
-    s = wp.tid()
+    s: int,
+) -> int:
+    """The columns of the spill chunk slice s needs beyond its width after a listing: as many as
+    its longest count exceeds the width by and ``spare`` more, or 0 where its capacity holds
+    every count."""
     n = contact_count.shape[0]
     width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
-    old = contact_spill[s]
     need = int(0)
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
             need = wp.max(need, contact_count[i])
-    if need <= width + old[1]:
-        return
-    columns = need - width + spare
-    start = int(-1)
-    if spill_end[0] < contact.shape[0]:  # once the slots have run out, no more atomics (nor int32 wrap)
-        start = wp.atomic_add(spill_end, 0, columns * ROW_SLICE)
-    if start < 0 or start + columns * ROW_SLICE > contact.shape[0]:
+    if need <= width + contact_spill[s][1]:
+        return 0
+    return need - width + spare
+
+
+@wp.kernel
+def spill_demand(
+    slice_start: wp.array(dtype=wp.int32),
+    spare: int,
+    contact_count: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
+    demand: wp.array(dtype=wp.int64),
+):
+    """After a listing that overflowed some rows (one thread per slice): add up the slots of the
+    spill chunks the slices need (:func:`spill_columns`) in ``demand[0]``."""
+    s = wp.tid()
+    columns = spill_columns(slice_start, spare, contact_count, contact_spill, s)
+    if columns > 0:
+        wp.atomic_add(demand, 0, wp.int64(columns * ROW_SLICE))
+
+
+@wp.kernel
+def spill_room(
+    spill_end: wp.array(dtype=wp.int32),
+    capacity: int,
+    demand: wp.array(dtype=wp.int64),
+    list_overflow: wp.array(dtype=wp.int32),
+):
+    """Whether every chunk of :func:`spill_demand` fits in the free slots from ``spill_end[0]``
+    to ``capacity``: if not, ``list_overflow[0]`` becomes 2 and none is given, so that the host
+    lays the rows out from the true counts, the same whichever threads ran first. Clears the
+    demand for the next time."""
+    if wp.int64(spill_end[0]) + demand[0] > wp.int64(capacity):
         list_overflow[0] = 2
+    demand[0] = wp.int64(0)
+
+
+@wp.kernel
+def spill_rows(
+    slice_start: wp.array(dtype=wp.int32),
+    spare: int,
+    list_overflow: wp.array(dtype=wp.int32),
+    contact_count: wp.array(dtype=wp.int32),
+    contact_spill: wp.array(dtype=wp.vec2i),
+    spill_end: wp.array(dtype=wp.int32),
+    contact: wp.array(dtype=wp.int32),
+    history: wp.array(dtype=ContactHistory),
+    spill_count: wp.array(dtype=wp.int32),
+):
+    """After :func:`spill_room` found room (one thread per slice): give each slice that needs
+    one a spill chunk of :func:`spill_columns` columns, taken from the free slots behind the
+    layout (``spill_end[0]``: the first free one), so that the listing can be redone on the
+    device without the host laying every row out anew. A slice that had a chunk gets a wider
+    one and its entries move there. The counts of the rows become what they store, as after a
+    layout (:func:`move_rows`). Where a chunk lies depends on the order the threads run in;
+    what the rows hold does not."""
+    if list_overflow[0] == 2:
         return
+    s = wp.tid()
+    n = contact_count.shape[0]
+    columns = spill_columns(slice_start, spare, contact_count, contact_spill, s)
+    if columns == 0:
+        return
+    width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
+    old = contact_spill[s]
+    start = wp.atomic_add(spill_end, 0, columns * ROW_SLICE)
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
@@ -630,7 +677,7 @@ def spill_rows(
 
 @wp.kernel
 def relist_after_spill(list_overflow: wp.array(dtype=wp.int32), relist: wp.array(dtype=wp.int32)):
-    """After :func:`spill_rows`: redo the listing on the device if every overflowed row got room
+    """After :func:`spill_rows`: redo the listing on the device if the overflowed rows got room
     (``relist[0]`` 1, the overflow cleared), else leave the overflow for the host."""
     relist[0] = 0
     if list_overflow[0] == 1:
