@@ -523,6 +523,18 @@ def finish_local_rebuild(
         sort_new_partners(contact, row, listed_count(contact_count, row, i))
 
 
+@wp.func
+def longest_count(contact_count: wp.array(dtype=wp.int32), s: int) -> int:
+    """The largest count of the rows of slice s (true counts: those of rows that overflowed too)."""
+    n = contact_count.shape[0]
+    longest = int(0)
+    for lane in range(ROW_SLICE):
+        i = s * ROW_SLICE + lane
+        if i < n:
+            longest = wp.max(longest, contact_count[i])
+    return longest
+
+
 @wp.kernel
 def slice_widths(
     contact_count: wp.array(dtype=wp.int32),
@@ -538,15 +550,13 @@ def slice_widths(
     than ``moving_speed`` (m/s): the rows that gain partners are those of moving particles."""
     s = wp.tid()
     n = contact_count.shape[0]
-    width = int(0)
     room = spare
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
-            width = wp.max(width, contact_count[i])
             if wp.length(particle_qd[i]) > moving_speed:
                 room = moving_spare
-    slice_slots[s] = (width + room) * ROW_SLICE
+    slice_slots[s] = (longest_count(contact_count, s) + room) * ROW_SLICE
 
 
 @wp.kernel
@@ -588,13 +598,8 @@ def spill_columns(
     """The columns of the spill chunk slice s needs beyond its width after a listing: as many as
     its longest count exceeds the width by and ``spare`` more, or 0 where its capacity holds
     every count."""
-    n = contact_count.shape[0]
-    width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
-    need = int(0)
-    for lane in range(ROW_SLICE):
-        i = s * ROW_SLICE + lane
-        if i < n:
-            need = wp.max(need, contact_count[i])
+    width = slice_width(slice_start, s * ROW_SLICE)
+    need = longest_count(contact_count, s)
     if need <= width + contact_spill[s][1]:
         return 0
     return need - width + spare
@@ -658,7 +663,7 @@ def spill_rows(
     columns = spill_columns(slice_start, spare, contact_count, contact_spill, s)
     if columns == 0:
         return
-    width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
+    width = slice_width(slice_start, s * ROW_SLICE)
     old = contact_spill[s]
     start = wp.atomic_add(spill_end, 0, columns * ROW_SLICE)
     for lane in range(ROW_SLICE):
