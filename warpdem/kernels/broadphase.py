@@ -15,8 +15,8 @@ whether the contact exists, so the force kernel reads a slot's history only for 
 exist or start. ``contact_count[i]`` is the true
 count, even above the row's capacity. A slice whose rows a rebuild overflows gets a spill chunk
 (:func:`spill_rows`): more columns, interleaved as the slice's, in the free slots behind the
-layout, and the rebuild is redone on the device (:func:`ContactRow` tells where each slot of a
-row lies). Only when those slots run out does the run stop (see
+layout, and the rebuild is redone on the device by the movers it left entries out of
+(:func:`ContactRow` tells where each slot of a row lies). Only when those slots run out does the run stop (see
 :func:`warpdem.kernels.integration.finish_list_rebuild`) for the host to lay every row out anew,
 spill chunks folded in.
 
@@ -325,7 +325,7 @@ def rebuild_contact_list(
     if not has_moved(x_i, reference_q[i], limit):
         return
     if flagged_only != 0 and relist[i] == wp.uint8(0):
-        return  # its list is whole: the movers' references are set only once every list is
+        return  # its list came out whole (its reference is set after the redo, with every mover's)
     left_out = bool(False)
     local = limit >= 0.0
     margin = float(0.0)  # how far a resting partner may have moved from its reference
