@@ -1,6 +1,7 @@
 """Contact history survives every rebuild of the neighbour list."""
 import numpy as np
 import pytest
+import warp as wp
 
 import warpdem as wd
 from helpers import soft_material
@@ -176,6 +177,38 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
         assert not redone and int(solver._list_overflow.numpy()[0]) == 2
         assert not spill.any() and solver.row_spill_count == 0
         np.testing.assert_array_equal(state.contact_count.numpy(), count)  # the true counts
+
+
+def test_a_slice_spilled_again_moves_its_chunk_with_every_entry(device):
+    """A slice that overflows its spill chunk gets a wider one; the first chunk's entries (and
+    their history) move there, the slice's own slots stay, and the rows' counts become what
+    they store."""
+    from warpdem.kernels.broadphase import NO_ENTRY, ROW_SLICE, spill_rows
+    from warpdem.kernels.contact_laws import ContactHistory
+
+    slice_start = wp.array([0, 2 * ROW_SLICE], dtype=wp.int32, device=device)  # one slice, 2 columns
+    entries = np.arange(40, dtype=np.int32) * 2 + 1
+    contact = wp.array(entries, dtype=wp.int32, device=device)
+    hist = np.zeros(40, dtype=ContactHistory.numpy_dtype())
+    hist["max_overlap"] = np.arange(40) * 1e-6
+    history = wp.array(hist, dtype=ContactHistory, device=device)
+    spill = wp.array([[8, 2]], dtype=wp.vec2i, device=device)  # a chunk of 2 columns at slots 8-15
+    count = wp.array([4, 6, 1, 3], dtype=wp.int32, device=device)  # lane 1 overflowed its 4 slots
+    end = wp.array([16], dtype=wp.int32, device=device)
+    spills = wp.zeros(1, dtype=wp.int32, device=device)
+    wp.launch(spill_rows, dim=1, device=device, inputs=[slice_start, 1, wp.zeros(1, dtype=wp.int32, device=device)],
+              outputs=[count, spill, end, contact, history, spills])
+    np.testing.assert_array_equal(spill.numpy(), [[16, 5]])  # 6 - 2 columns and the spare
+    np.testing.assert_array_equal(count.numpy(), [4, 4, 1, 3])
+    assert int(end.numpy()[0]) == 16 + 5 * ROW_SLICE and int(spills.numpy()[0]) == 1
+    c, h = contact.numpy(), history.numpy()["max_overlap"]
+    for lane, stored in enumerate([4, 4, 1, 3]):
+        for k in range(stored):  # the slice's slots, then the chunk's
+            old = lane + k * ROW_SLICE if k < 2 else 8 + lane + (k - 2) * ROW_SLICE
+            new = lane + k * ROW_SLICE if k < 2 else 16 + lane + (k - 2) * ROW_SLICE
+            assert c[new] == entries[old] and h[new] == hist["max_overlap"][old]
+        for k in range(max(stored, 2), 7):
+            assert c[16 + lane + (k - 2) * ROW_SLICE] == NO_ENTRY
 
 
 def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():

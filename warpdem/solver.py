@@ -321,8 +321,7 @@ class Solver:
         them appends the meshes within reach."""
         model = self.model
         if not model.mesh_count:
-            state.mesh_candidate_count.zero_()
-            return
+            return  # no candidates: their count stays 0
         if mark:
             state.mesh_candidate_count.zero_()
             wp.launch(
@@ -572,8 +571,7 @@ class Solver:
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         arrays = (state.particle_q, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
-                  state.contact, state.contact_history, state.bond_state,
-                  state.reference_q,
+                  state.contact, state.contact_history, state.bond_state, state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)
         key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_bonds)

@@ -663,18 +663,20 @@ def spill_rows(
     columns = spill_columns(slice_start, spare, contact_count, contact_spill, s)
     if columns == 0:
         return
-    width = slice_width(slice_start, s * ROW_SLICE)
-    old = contact_spill[s]
     start = wp.atomic_add(spill_end, 0, columns * ROW_SLICE)
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
-            stored = wp.min(contact_count[i], width + old[1])
-            for k in range(width, stored):
-                contact[start + (k - width) * ROW_SLICE + lane] = contact[old[0] + (k - width) * ROW_SLICE + lane]
-                history[start + (k - width) * ROW_SLICE + lane] = history[old[0] + (k - width) * ROW_SLICE + lane]
-            for k in range(wp.max(stored, width), width + columns):
-                contact[start + (k - width) * ROW_SLICE + lane] = NO_ENTRY
+            old = contact_row(slice_start, contact_spill, i)
+            row = contact_row(slice_start, contact_spill, i)  # then moved to the new chunk
+            row.spill_first = start + lane
+            row.capacity = row.width + columns
+            stored = listed_count(contact_count, old, i)
+            for k in range(row.width, stored):  # the old chunk's entries (the slice's own stay)
+                contact[row_slot(row, k)] = contact[row_slot(old, k)]
+                history[row_slot(row, k)] = history[row_slot(old, k)]
+            for k in range(wp.max(stored, row.width), row.capacity):
+                contact[row_slot(row, k)] = NO_ENTRY
             contact_count[i] = stored
     contact_spill[s] = wp.vec2i(start, columns)
     wp.atomic_add(spill_count, 0, 1)
