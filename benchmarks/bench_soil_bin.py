@@ -459,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default the engine's")
     ap.add_argument("--pairs", choices=["gather", "once"], default=None,
                     help="gather: every pair twice, no atomics; once: each pair once, the partner's force by "
-                         "atomics (Solver(gather_pairs=...)); default the engine's (gather on GPUs, once on the CPU)")
+                         "atomics (Solver(gather_pairs=...)); default the engine's (once)")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference kernel pair")
     ap.add_argument("--no-graph", action="store_true", help="reference: plain launches even on CUDA")
     ap.add_argument("--lead-in", type=float, default=LEAD_IN,

@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="rebuild every list each time (Solver(local_rebuild=False))")
     ap.add_argument("--pairs", choices=["gather", "once"], default=None,
                     help="gather: every pair twice, no atomics; once: each pair once, the partner's force by "
-                         "atomics (Solver(gather_pairs=...)); default the engine's (gather on GPUs, once on the CPU)")
+                         "atomics (Solver(gather_pairs=...)); default the engine's (once)")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)

@@ -228,7 +228,8 @@ def test_add_builder_refuses_a_different_material_of_the_same_name():
 @pytest.mark.parametrize("spare", [None, 0])
 def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
     """advance() replaying captured CUDA graphs (conditional rebuild nodes) against plain
-    launches on the same GPU: identical particle states, rebuilds and step count. Boundary
+    launches on the same GPU, pairs gathered (no atomics in the pair forces, so that a GPU run
+    repeats bit for bit): identical particle states, rebuilds and step count. Boundary
     reactions are float atomic sums (their order varies from run to run), so they agree to
     rounding only. Rows of no spare room overflow often: spill chunks and relists nested in
     the rebuild's conditional node, and host layouts, give the same run."""
@@ -240,7 +241,7 @@ def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
     runs = []
     for use_graph in (True, False):
         model = _bed_builder()[0].finalize("cuda:0")
-        state, solver = wd.State(model, initial_slots=2), wd.Solver(model, use_graph=use_graph)
+        state, solver = wd.State(model, initial_slots=2), wd.Solver(model, use_graph=use_graph, gather_pairs=True)
         assert solver.use_graph == use_graph
         dt = 0.3 * model.rayleigh_time_step
         log = wd.BoundaryLog(model, 300)
@@ -261,11 +262,12 @@ def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
 def test_mesh_pass_beside_the_pair_kernel_gives_the_serial_results():
     """On CUDA the tool-mesh pass runs on a second stream beside the pair kernel (forked and
     joined inside the captured graphs' conditional nodes); run on the main stream after it
-    instead, the particle states and the tool force are the same."""
+    instead, the particle states and the tool force are the same (pairs gathered: a GPU run
+    repeats bit for bit)."""
     runs = []
     for beside in (True, False):
         model = _bed_builder()[0].finalize("cuda:0")
-        state, solver = model.state(), wd.Solver(model)
+        state, solver = model.state(), wd.Solver(model, gather_pairs=True)
         assert solver.use_graph and solver._mesh_stream is not None
         if not beside:
             solver._mesh_stream = None
@@ -293,8 +295,8 @@ def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():
 
 def test_pairs_once_agree_with_gathering(device):
     """Each pair evaluated once, by its lower index, which adds the partner's force too (plain
-    additions on the CPU, where a launch runs on one thread; float atomics on a GPU, whose order
-    varies from run to run), against every pair gathered twice, once per particle: the same
+    additions on the CPU, where a launch runs on one thread; vector float reductions on a GPU,
+    whose order varies from run to run), against every pair gathered twice, once per particle: the same
     motion to rounding over 100 steps, and the same forces, torques and tool force."""
     runs = []
     for gather in (False, True):

@@ -255,7 +255,7 @@ def test_fallback_mesh_matches_trimesh():
 def test_the_pair_scheme_is_a_run_setting():
     """run.pair_forces chooses how the solver sums pair forces; a value outside the choices is
     refused naming the key."""
-    for value, gather in (("gather", True), ("once", False), ("device default", False)):  # the CPU's default: once
+    for value, gather in (("gather", True), ("once", False)):
         exp = load_scene(DEFAULT_SCENE, ["preset=smoke", f"run.pair_forces={value}"])
         _model, _state, solver = exp.prepare("cpu", settle=False)
         assert solver.describe()["gather_pairs"] is gather

@@ -137,7 +137,7 @@ class State:
     """What changes during a run.
 
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s), ``particle_f``
-    (N), ``particle_torque`` (N m). Contacts: the contact list (``contact_count``, ``contact``,
+    (N), ``particle_torque`` (N m) (views of the columns of ``particle_wrench``). Contacts: the contact list (``contact_count``, ``contact``,
     ``contact_history``, in rows laid out by ``contact_slice_start``, with the spill chunks
     ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
     ``contact_spill_end[0]`` on, as :mod:`warpdem.kernels.broadphase` describes, as are the
@@ -169,8 +169,8 @@ class State:
         self.particle_q = wp.array(model.initial_particle_q, dtype=wp.vec3, device=dev)
         self.particle_qd = wp.array(model.initial_particle_qd, dtype=wp.vec3, device=dev)
         self.particle_omega = wp.array(model.initial_particle_omega, dtype=wp.vec3, device=dev)
-        self.particle_f = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.particle_torque = wp.zeros(n, dtype=wp.vec3, device=dev)
+        # force and torque side by side, so that one atomic adds both (kernels.contact.add_wrench)
+        self.particle_wrench = wp.zeros((n, 2), dtype=wp.vec3, device=dev)
         self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
         initial_slots = int(check_range("initial_slots", initial_slots, 1, None))
         slices = -(-n // ROW_SLICE)
@@ -329,6 +329,17 @@ class State:
         self.contact_spill_end.fill_(int(start[-1]))
         self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
         self.need_rebuild.fill_(REBUILD_ALL)
+
+    @property
+    def particle_f(self) -> wp.array:
+        """Force on each particle in the last step (N): a view of ``particle_wrench``."""
+        return self.particle_wrench[:, 0]
+
+    @property
+    def particle_torque(self) -> wp.array:
+        """Torque on each particle about its centre in the last step (N m): a view of
+        ``particle_wrench``."""
+        return self.particle_wrench[:, 1]
 
     @property
     def bond_total(self) -> int:

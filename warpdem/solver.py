@@ -107,15 +107,15 @@ class Solver:
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
-            twice, no atomics, a full contact list); False evaluates each pair once, by its lower
-            index, which alone lists it (a half list: about half the contact storage) and adds the
-            partner's force with atomics. Default: gather on GPUs, where a run then repeats bit
-            for bit; once on the CPU, where a launch runs on one thread and nothing races. On a
-            GPU ``False`` is faster and lighter (1.07x / 1.16x at 1 M / 4 M particles, 273
-            against 356 B/particle at 1 M, soil-bin sweep on an H100, docs/benchmarks.md) but its
-            atomic sums vary in order, so two runs agree to rounding only and then drift apart,
-            as granular flows do: the choice for the largest runs. The two agree to rounding;
-            a state listed the other way is relisted at the next step, contacts kept.
+            twice, no atomics, a full contact list): on a GPU a run then repeats bit for bit.
+            Default False: each pair is evaluated once, by its lower index, which alone lists it
+            (a half list: about half the contact storage) and adds the partner's force and torque
+            with atomics (on the CPU, where a launch runs on one thread, plain additions). On a
+            GPU that is faster and lighter (1.28x, 273 against 356 B/particle at 1 M particles,
+            soil-bin profile on an H200, docs/benchmarks.md), but its atomic sums vary in order,
+            so two runs agree to rounding only and then drift apart, as granular flows do; pass
+            True where a GPU run must repeat exactly. The two agree to rounding; a state listed
+            the other way is relisted at the next step, contacts kept.
         local_rebuild: once some particle has moved half the skin, rebuild only the lists of the
             particles that have moved ``MOVER_FRACTION`` of that (which also write themselves
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
@@ -138,15 +138,12 @@ class Solver:
         skin: float | None = None,
         max_rayleigh_fraction: float = 0.4,
         use_graph: bool | None = None,
-        gather_pairs: bool | None = None,
+        gather_pairs: bool = False,
         local_rebuild: bool = True,
         profile: bool = False,
     ) -> None:
         self.model = model
         dev = model.device
-        # one thread runs a CPU launch: there each pair can be evaluated once (make_contact_kernel)
-        if gather_pairs is None:
-            gather_pairs = not dev.is_cpu
         self._pairs_once = not gather_pairs
         # a cohesive contact stays listed while in tension only if the skin covers its reach
         reach = model.max_tension_range
@@ -456,9 +453,9 @@ class Solver:
         dev = model.device
         n = model.particle_count
         t0 = _time.perf_counter()
+        force, torque = state.particle_f, state.particle_torque  # views of state.particle_wrench
         if self._pairs_once:
-            state.particle_f.zero_()
-            state.particle_torque.zero_()
+            state.particle_wrench.zero_()
         if model.mesh_count:
             self._mesh_contact_launch(state, dt)
         wp.launch(
@@ -468,7 +465,7 @@ class Solver:
                     state.particle_q, state.particle_qd, state.particle_omega,
                     state.contact_slice_start, state.contact_spill, state.contact_count, state.contact,
                     state.contact_history, model.plane_point, model.plane_normal, model.plane_material, dt],
-            outputs=[state.particle_f, state.particle_torque, self._reaction_force, self._reaction_torque],
+            outputs=[state.particle_wrench, self._reaction_force, self._reaction_torque],
         )
         if model.mesh_count:
             if self._mesh_stream is not None:
@@ -476,7 +473,7 @@ class Solver:
             wp.launch(add_candidate_wrenches, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
                       inputs=[state.mesh_candidates, state.mesh_candidate_count, self._candidate_force,
                               self._candidate_torque],
-                      outputs=[state.particle_f, state.particle_torque])
+                      outputs=[force, torque])
         if model.boundary_count:
             log = (self._log.force, self._log.torque) if self._log is not None else (self._no_log, self._no_log)
             wp.launch_tiled(sum_boundary_reactions, dim=[model.boundary_count], block_dim=REACTION_BUCKETS,
@@ -488,7 +485,7 @@ class Solver:
                 inputs=[state.particle_q, state.particle_qd, state.particle_omega, model.particle_radius,
                         model.particle_material, model.pair_params, model.num_materials, state.max_bonds,
                         state.bond_count, state.bond_partner, state.bond_state, dt],
-                outputs=[state.particle_f, state.particle_torque, state.bond_broken_count],
+                outputs=[force, torque, state.bond_broken_count],
             )
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
@@ -496,13 +493,13 @@ class Solver:
         wp.launch(
             integrate_particles, dim=n, device=dev,
             inputs=[model.particle_body, model.particle_inv_mass, model.particle_inv_inertia, model.gravity, dt,
-                    state.particle_f, state.particle_torque, state.reference_q, limit_sq, request],
+                    force, torque, state.reference_q, limit_sq, request],
             outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild, self._first_bad],
         )
         if model.body_count:
             wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,
                       inputs=[model.body_first, model.body_components, state.body_q, state.particle_q,
-                              state.particle_f, state.particle_torque],
+                              force, torque],
                       outputs=[state.body_f, state.body_torque])
             wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
                       inputs=[model.body_inv_mass, model.body_inv_inertia, model.gravity, dt, state.body_f,

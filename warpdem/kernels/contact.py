@@ -61,6 +61,32 @@ def keep_contact(
         contact[slot] = make_entry(partner, now_active)
 
 
+# Force and torque of a particle side by side (particle_wrench[i, 0] and [i, 1], 24 bytes): on
+# sm_90 and later an atomic adds a wrench with three 8-byte vector reductions instead of six
+# scalar float atomics (the pair kernel's atomics were about half its time on an H100).
+_ADD_WRENCH_SNIPPET = """
+float* p = (float*)((char*)wrench.data + (size_t)i * wrench.strides[0]);
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
+asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p), "f"(force[0]), "f"(force[1]) : "memory");
+asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 2), "f"(force[2]), "f"(torque[0]) : "memory");
+asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 4), "f"(torque[1]), "f"(torque[2]) : "memory");
+#elif defined(__CUDA_ARCH__)
+atomicAdd(p, force[0]); atomicAdd(p + 1, force[1]); atomicAdd(p + 2, force[2]);
+atomicAdd(p + 3, torque[0]); atomicAdd(p + 4, torque[1]); atomicAdd(p + 5, torque[2]);
+#else
+p[0] += force[0]; p[1] += force[1]; p[2] += force[2];
+p[3] += torque[0]; p[4] += torque[1]; p[5] += torque[2];
+#endif
+"""
+
+
+@wp.func_native(_ADD_WRENCH_SNIPPET)
+def add_wrench(wrench: wp.array2d(dtype=wp.vec3), i: int, force: wp.vec3, torque: wp.vec3):
+    """Atomically add ``force`` (N) and ``torque`` (N m) to particle i's row of ``wrench`` (a
+    contiguous (n, 2) array: force, torque; a CPU launch runs on one thread: plain additions)."""
+    ...
+
+
 # kernels and functions specialised to a set of laws (and the pair evaluation), made once each
 _kernels: dict = {}
 
@@ -121,8 +147,9 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     skipped: :func:`make_mesh_contact_kernel` adds their forces afterwards.
 
     ``pairs_once``: each particle pair is evaluated once, by its lower index, which also adds
-    the partner's equal and opposite force and torque; ``particle_f`` and ``particle_torque``
-    must then be zero before the launch and are accumulated with atomics (on the CPU, where Warp
+    the partner's equal and opposite force and torque; ``particle_wrench`` (force and torque of
+    each particle side by side) must then be zero before the launch and is accumulated with
+    atomics (:func:`add_wrench`) (on the CPU, where Warp
     runs a launch on one thread, these are plain additions; on a GPU their order varies, so runs
     agree to rounding only). Otherwise every thread gathers all its pairs and writes only its
     own particle: each pair is evaluated twice, without atomics, and a GPU run repeats bit for
@@ -156,8 +183,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         plane_material: wp.array(dtype=wp.int32),
         dt: float,
         # outputs
-        particle_f: wp.array(dtype=wp.vec3),
-        particle_torque: wp.array(dtype=wp.vec3),
+        particle_wrench: wp.array2d(dtype=wp.vec3),
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
@@ -200,8 +226,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     )
                     if wp.static(pairs_once):
                         lever_j = (r_j - 0.5 * g.overlap) * g.normal
-                        wp.atomic_sub(particle_f, j, res.force)
-                        wp.atomic_sub(particle_torque, j, wp.cross(lever_j, res.force) + res.torque)
+                        add_wrench(particle_wrench, j, -res.force, -(wp.cross(lever_j, res.force) + res.torque))
                     f = f + res.force
                     t = t + wp.cross(g.lever, res.force) + res.torque
                     keep_contact(contact, contact_history, slot, partner, was_active, res.history)
@@ -222,11 +247,10 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     keep_contact(contact, contact_history, slot, partner, was_active, res.history)
 
         if wp.static(pairs_once):
-            wp.atomic_add(particle_f, i, f)
-            wp.atomic_add(particle_torque, i, t)
+            add_wrench(particle_wrench, i, f, t)
         else:
-            particle_f[i] = f
-            particle_torque[i] = t
+            particle_wrench[i, 0] = f
+            particle_wrench[i, 1] = t
 
     return compute_contact_forces
 

@@ -194,10 +194,10 @@ class RunSpec:
     time_step_fraction: float = setting(0.3, low=0.0, high=0.4, low_open=True)
     time_step_s: float | None = setting(None, unit="s", low=0.0, low_open=True)
     record_interval_s: float = setting(1e-3, unit="s", low=0.0, low_open=True)
-    pair_forces: str = setting("device default", choices=("device default", "gather", "once"),
-                               doc="gather: every pair twice, no atomics (a GPU run repeats bit for bit); once: "
-                                   "each pair once, the partner's force by atomics (faster on a GPU, where runs "
-                                   "then agree to rounding only); default gather on GPUs, once on the CPU")
+    pair_forces: str = setting("once", choices=("once", "gather"),
+                               doc="once: each pair once, the partner's force by atomics (on a GPU two runs then "
+                                   "agree to rounding only); gather: every pair twice, no atomics (a GPU run "
+                                   "repeats bit for bit, slower)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -603,8 +603,7 @@ class Experiment:
                     b.set_interaction(a, c, it.restitution, it.static_friction, it.rolling_friction, it.law,
                                       **it.params, **bonding.parameters())
         model = b.finalize(device)
-        gather = {"device default": None, "gather": True, "once": False}[self.spec.run.pair_forces]
-        state, solver = model.state(), Solver(model, gather_pairs=gather)
+        state, solver = model.state(), Solver(model, gather_pairs=self.spec.run.pair_forces == "gather")
         state.load_contacts(*self.bed.contacts.for_model(self.bed.count))  # at rest as settled, springs and all
         if bonding.enabled:
             bonds = solver.form_bonds(state, gap=bonding.gap_m)
