@@ -65,7 +65,9 @@ def keep_contact(
 # sm_90 and later an atomic adds a wrench with three 8-byte vector reductions instead of six
 # scalar float atomics (the pair kernel's atomics were about half its time on an H100).
 _ADD_WRENCH_SNIPPET = """
-float* p = (float*)((char*)wrench.data + (size_t)i * wrench.strides[0]);
+#if defined(__CUDA_ARCH__)
+float* p = (float*)wp::address(wrench, i, 0);
+#endif
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
 asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p), "f"(force[0]), "f"(force[1]) : "memory");
 asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 2), "f"(force[2]), "f"(torque[0]) : "memory");
@@ -74,8 +76,8 @@ asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 4), "f"(torque[1
 atomicAdd(p, force[0]); atomicAdd(p + 1, force[1]); atomicAdd(p + 2, force[2]);
 atomicAdd(p + 3, torque[0]); atomicAdd(p + 4, torque[1]); atomicAdd(p + 5, torque[2]);
 #else
-p[0] += force[0]; p[1] += force[1]; p[2] += force[2];
-p[3] += torque[0]; p[4] += torque[1]; p[5] += torque[2];
+wp::atomic_add(wp::address(wrench, i, 0), force);
+wp::atomic_add(wp::address(wrench, i, 1), torque);
 #endif
 """
 
