@@ -20,7 +20,8 @@ def _nvrtc_archs() -> set:
 def test_every_kernel_module_compiles_for_sm90(tmp_path):
     laws = frozenset({LAW_HERTZ_MINDLIN, LAW_JKR, LAW_HYSTERETIC_SPRING})
     modules = [bodies, bonds, broadphase, contact, grid, integration,
-               contact.contact_kernel(laws, False).module, contact.mesh_contact_kernel(laws).module]
+               contact.contact_kernel(laws, False).module, contact.contact_kernel(laws, True).module,
+               contact.mesh_contact_kernel(laws).module]
     for module in modules:
         built = wp.compile_aot_module(module, arch=90, module_dir=tmp_path, use_ptx=True)
         assert built and all(p.stat().st_size > 0 for p in built)
@@ -40,3 +41,22 @@ def test_rebuild_kernel_is_not_unrolled(tmp_path):
     body = text[start:end if end > 0 else len(text)]
     atomics = len(re.findall(r"^\s*atom\.", body, flags=re.M))
     assert atomics <= 1, f"{atomics} atomic instructions in the rebuild kernel: its loops are unrolled again"
+
+
+@pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
+def test_pairs_once_add_wrenches_by_vector_reductions(tmp_path):
+    """On sm_90 the pair kernel that evaluates each pair once adds a wrench (force and torque,
+    six floats) to a particle with three 8-byte vector reductions (kernels.contact.add_wrench):
+    two wrenches per pair loop (the partner's, the particle's own), none gathering."""
+    import re
+
+    laws = frozenset({LAW_HERTZ_MINDLIN})
+    reductions = {}
+    for pairs_once in (True, False):
+        (ptx,) = wp.compile_aot_module(contact.contact_kernel(laws, pairs_once).module, arch=90,
+                                       module_dir=tmp_path / str(pairs_once), use_ptx=True)
+        text = ptx.read_text()
+        start = re.search(r"\.entry \w*compute_contact_forces_\w+_cuda_kernel_forward\(", text).start()
+        end = text.find(".entry", start + 1)
+        reductions[pairs_once] = text[start:end if end > 0 else len(text)].count("red.global.add.v2.f32")
+    assert reductions == {True: 6, False: 0}
