@@ -136,8 +136,9 @@ class Model:
 class State:
     """What changes during a run.
 
-    Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s), ``particle_f``
-    (N), ``particle_torque`` (N m) (views of the columns of ``particle_wrench``). Contacts: the contact list (``contact_count``, ``contact``,
+    Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
+    ``particle_wrench`` (force, N, and torque, N m, side by side; ``particle_f`` and
+    ``particle_torque`` are its columns). Contacts: the contact list (``contact_count``, ``contact``,
     ``contact_history``, in rows laid out by ``contact_slice_start``, with the spill chunks
     ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
     ``contact_spill_end[0]`` on, as :mod:`warpdem.kernels.broadphase` describes, as are the

@@ -62,8 +62,9 @@ def keep_contact(
 
 
 # Force and torque of a particle side by side (particle_wrench[i, 0] and [i, 1], 24 bytes): on
-# sm_90 and later an atomic adds a wrench with three 8-byte vector reductions instead of six
-# scalar float atomics (the pair kernel's atomics were about half its time on an H100).
+# sm_90 and later a wrench is added with three 8-byte vector reductions, which Warp's atomic_add
+# of a vec3 does not emit, instead of six scalar float atomics (the pair kernel 1.2x, the step
+# 1.13x at 1 M particles on an H200, docs/benchmarks.md).
 _ADD_WRENCH_SNIPPET = """
 #if defined(__CUDA_ARCH__)
 float* p = (float*)wp::address(wrench, i, 0);
@@ -84,8 +85,9 @@ wp::atomic_add(wp::address(wrench, i, 1), torque);
 
 @wp.func_native(_ADD_WRENCH_SNIPPET)
 def add_wrench(wrench: wp.array2d(dtype=wp.vec3), i: int, force: wp.vec3, torque: wp.vec3):
-    """Atomically add ``force`` (N) and ``torque`` (N m) to particle i's row of ``wrench`` (a
-    contiguous (n, 2) array: force, torque; a CPU launch runs on one thread: plain additions)."""
+    """Atomically add ``force`` (N) and ``torque`` (N m) to row i of ``wrench`` (contiguous,
+    shape (n, 2): force, torque). On the CPU, where a launch runs on one thread, Warp's atomics
+    are plain additions."""
     ...
 
 
@@ -151,11 +153,10 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     ``pairs_once``: each particle pair is evaluated once, by its lower index, which also adds
     the partner's equal and opposite force and torque; ``particle_wrench`` (force and torque of
     each particle side by side) must then be zero before the launch and is accumulated with
-    atomics (:func:`add_wrench`) (on the CPU, where Warp
-    runs a launch on one thread, these are plain additions; on a GPU their order varies, so runs
-    agree to rounding only). Otherwise every thread gathers all its pairs and writes only its
-    own particle: each pair is evaluated twice, without atomics, and a GPU run repeats bit for
-    bit."""
+    atomics (:func:`add_wrench`; on the CPU, where Warp runs a launch on one thread, plain
+    additions; on a GPU their order varies, so runs agree to rounding only). Otherwise every
+    thread gathers all its pairs and writes only its own particle: each pair is evaluated twice,
+    without atomics, and a GPU run repeats bit for bit."""
     evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
     # the register cap (measured on an H100: 82 registers uncapped, 1.25x slower than 64 with a
