@@ -137,8 +137,8 @@ class State:
     """What changes during a run.
 
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
-    ``particle_wrench`` (force, N, and torque, N m, side by side; ``particle_f`` and
-    ``particle_torque`` are its columns). Contacts: the contact list (``contact_count``, ``contact``,
+    ``particle_wrench`` (force, N, and torque, N m, side by side: particle i's at 2i and 2i + 1;
+    ``particle_f`` and ``particle_torque`` are its even and odd entries). Contacts: the contact list (``contact_count``, ``contact``,
     ``contact_history``, in rows laid out by ``contact_slice_start``, with the spill chunks
     ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
     ``contact_spill_end[0]`` on, as :mod:`warpdem.kernels.broadphase` describes, as are the
@@ -171,7 +171,7 @@ class State:
         self.particle_qd = wp.array(model.initial_particle_qd, dtype=wp.vec3, device=dev)
         self.particle_omega = wp.array(model.initial_particle_omega, dtype=wp.vec3, device=dev)
         # force and torque side by side, so that one atomic adds both (kernels.contact.add_wrench)
-        self.particle_wrench = wp.zeros((n, 2), dtype=wp.vec3, device=dev)
+        self.particle_wrench = wp.zeros(2 * n, dtype=wp.vec3, device=dev)
         self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
         initial_slots = int(check_range("initial_slots", initial_slots, 1, None))
         slices = -(-n // ROW_SLICE)
@@ -334,13 +334,13 @@ class State:
     @property
     def particle_f(self) -> wp.array:
         """Force on each particle in the last step (N): a view of ``particle_wrench``."""
-        return self.particle_wrench[:, 0]
+        return self.particle_wrench[0::2]
 
     @property
     def particle_torque(self) -> wp.array:
         """Torque on each particle about its centre in the last step (N m): a view of
         ``particle_wrench``."""
-        return self.particle_wrench[:, 1]
+        return self.particle_wrench[1::2]
 
     @property
     def bond_total(self) -> int:

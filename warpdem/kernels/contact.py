@@ -61,13 +61,13 @@ def keep_contact(
         contact[slot] = make_entry(partner, now_active)
 
 
-# Force and torque of a particle side by side (particle_wrench[i, 0] and [i, 1], 24 bytes): on
+# Force and torque of a particle side by side (particle_wrench[2i] and [2i + 1], 24 bytes): on
 # sm_90 and later a wrench is added with three 8-byte vector reductions, which Warp's atomic_add
 # of a vec3 does not emit, instead of six scalar float atomics (the pair kernel 1.2x, the step
 # 1.13x at 1 M particles on an H200, docs/benchmarks.md).
 _ADD_WRENCH_SNIPPET = """
 #if defined(__CUDA_ARCH__)
-float* p = (float*)wp::address(wrench, i, 0);
+float* p = (float*)wp::address(wrench, 2 * i);
 #endif
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
 asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p), "f"(force[0]), "f"(force[1]) : "memory");
@@ -77,17 +77,17 @@ asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 4), "f"(torque[1
 atomicAdd(p, force[0]); atomicAdd(p + 1, force[1]); atomicAdd(p + 2, force[2]);
 atomicAdd(p + 3, torque[0]); atomicAdd(p + 4, torque[1]); atomicAdd(p + 5, torque[2]);
 #else
-wp::atomic_add(wp::address(wrench, i, 0), force);
-wp::atomic_add(wp::address(wrench, i, 1), torque);
+wp::atomic_add(wp::address(wrench, 2 * i), force);
+wp::atomic_add(wp::address(wrench, 2 * i + 1), torque);
 #endif
 """
 
 
 @wp.func_native(_ADD_WRENCH_SNIPPET)
-def add_wrench(wrench: wp.array2d(dtype=wp.vec3), i: int, force: wp.vec3, torque: wp.vec3):
-    """Atomically add ``force`` (N) and ``torque`` (N m) to row i of ``wrench`` (contiguous,
-    shape (n, 2): force, torque). On the CPU, where a launch runs on one thread, Warp's atomics
-    are plain additions."""
+def add_wrench(wrench: wp.array(dtype=wp.vec3), i: int, force: wp.vec3, torque: wp.vec3):
+    """Atomically add ``force`` (N) and ``torque`` (N m) to particle i's entries of ``wrench``
+    (contiguous, 2n long: force at 2i, torque at 2i + 1). On the CPU, where a launch runs on
+    one thread, Warp's atomics are plain additions."""
     ...
 
 
@@ -186,7 +186,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         plane_material: wp.array(dtype=wp.int32),
         dt: float,
         # outputs
-        particle_wrench: wp.array2d(dtype=wp.vec3),
+        particle_wrench: wp.array(dtype=wp.vec3),
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
@@ -252,8 +252,8 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         if wp.static(pairs_once):
             add_wrench(particle_wrench, i, f, t)
         else:
-            particle_wrench[i, 0] = f
-            particle_wrench[i, 1] = t
+            particle_wrench[2 * i] = f
+            particle_wrench[2 * i + 1] = t
 
     return compute_contact_forces
 
