@@ -139,8 +139,8 @@ class State:
     Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
     ``particle_wrench`` (force, N, and torque, N m, side by side: particle i's at 2i and 2i + 1;
     ``particle_f`` and ``particle_torque`` are its even and odd entries). Contacts: the contact
-    list (``contact_count``, ``contact``, ``contact_history``, in rows laid out by ``contact_slice_start``, with the spill chunks
-    ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
+    list (``contact_count``, ``contact``, ``contact_history``, in rows laid out by
+    ``contact_slice_start``, with the spill chunks ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
     ``contact_spill_end[0]`` on, as :mod:`warpdem.kernels.broadphase` describes, as are the
     entries) holding particle and boundary partners alike, ``reference_q``, each particle's
     position when its list was last built,
