@@ -140,11 +140,11 @@ class State:
     ``particle_wrench`` (force, N, and torque, N m, side by side: particle i's at 2i and 2i + 1;
     ``particle_f`` and ``particle_torque`` are its even and odd entries). Contacts: the contact
     list (``contact_count``, ``contact``, ``contact_history``, in rows laid out by
-    ``contact_slice_start``, with the spill chunks ``contact_spill`` of rows that outgrew their slices since, taken from the free slots from
-    ``contact_spill_end[0]`` on, as :mod:`warpdem.kernels.broadphase` describes, as are the
-    entries) holding particle and boundary partners alike, ``reference_q``, each particle's
-    position when its list was last built,
-    ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
+    ``contact_slice_start``, with the spill chunks ``contact_spill`` of rows that outgrew their
+    slices since, taken from the free slots from ``contact_spill_end[0]`` on, as
+    :mod:`warpdem.kernels.broadphase` describes, as are the entries) holding particle and
+    boundary partners alike, ``reference_q``, each particle's position when its list was last
+    built, ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
     ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
     found near a tool mesh), ``need_rebuild`` (device flag: 1 rebuild the lists of the particles
     that moved, 2 rebuild every list, as until the list is first built) and ``need_mesh_relist``
