@@ -49,3 +49,16 @@ def test_each_variant_runs_its_own_engine(tmp_path):
     assert tree["result"]["full_rebuilds_in_profiled_steps"] == tree["result"]["rebuilds_in_profiled_steps"]
     assert exported["ratio_to_first"] == 1.0 and tree["ratio_to_first"] > 0.0
     json.dumps(doc)  # one JSON document
+
+
+@pytest.mark.skipif(__import__("shutil").which("ptxas") is None, reason="no ptxas on the PATH")
+def test_kernel_registers_reads_ptxas(tmp_path):
+    """kernel_registers.py reports what ptxas assembled at each cap: the cap is honoured, and a
+    larger cap spills no more than a smaller one."""
+    import kernel_registers
+
+    out = tmp_path / "regs.json"
+    assert kernel_registers.main(["--registers", "64", "96", "--ptx-version", "9.0", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["forward_entry_by_cap"]
+    assert rows["64"]["registers"] <= 64 and rows["96"]["registers"] <= 96
+    assert rows["96"]["spill_store_bytes"] <= rows["64"]["spill_store_bytes"]

@@ -34,6 +34,7 @@ from .kernels.broadphase import (
     spill_rows,
 )
 from .kernels.contact import (
+    CONTACT_KERNEL_BLOCK,
     REACTION_BUCKETS,
     add_candidate_wrenches,
     contact_kernel,
@@ -459,7 +460,7 @@ class Solver:
         if model.mesh_count:
             self._mesh_contact_launch(state, dt)
         wp.launch(
-            self._contact_kernel, dim=n, device=dev,
+            self._contact_kernel, dim=n, device=dev, block_dim=CONTACT_KERNEL_BLOCK,
             inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
                     model.particle_material, model.pair_params, model.num_materials,
                     state.particle_q, state.particle_qd, state.particle_omega,

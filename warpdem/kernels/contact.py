@@ -23,8 +23,11 @@ from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_ac
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
-# registers per thread of the pair kernel on CUDA
-CONTACT_KERNEL_REGISTERS = 64
+# registers per thread of the pair kernel on CUDA, and its threads per block: 72 registers in
+# blocks of 128 keep 28 warps per multiprocessor in flight (64 in blocks of 256: 32) with 80
+# instead of 144 bytes of spills, 1.02x the step at 1 M particles on an H100 (docs/benchmarks.md)
+CONTACT_KERNEL_REGISTERS = 72
+CONTACT_KERNEL_BLOCK = 128
 
 
 @wp.func
@@ -134,7 +137,8 @@ def boundary_contact_func(laws: frozenset[int]):
         contact_point = x_i + lever
         v_wall = wall_linear_velocity + wp.cross(wall_angular_velocity, contact_point - wall_reference)
         v_rel = v_i + wp.cross(w_i, lever) - v_wall
-        res = evaluate_contact(p, overlap, normal, v_rel, w_i - wall_angular_velocity, r_i, mass_i, inertia_i, history, dt)
+        res = evaluate_contact(p, overlap, normal, v_rel, w_i - wall_angular_velocity, r_i, mass_i, inertia_i,
+                               history, dt)
         slot = wall * REACTION_BUCKETS + bucket
         wp.atomic_sub(reaction_force, slot, res.force)
         wp.atomic_sub(reaction_torque, slot, wp.cross(contact_point - wall_reference, res.force) + res.torque)
@@ -159,8 +163,8 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     without atomics, and a GPU run repeats bit for bit."""
     evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
-    # the register cap (measured on an H100: 82 registers uncapped, 1.25x slower than 64 with a
-    # small spill) keeps more threads in flight to hide the gathers' latency
+    # the register cap (CONTACT_KERNEL_REGISTERS; uncapped the kernel takes over 90 and ran 1.25x
+    # slower than with 64 on an H100) keeps more threads in flight to hide the gathers' latency
     @wp.kernel(module="unique", cuda_max_registers=CONTACT_KERNEL_REGISTERS)
     def compute_contact_forces(
         # particles (model)
