@@ -44,7 +44,11 @@ def list_statistics(model, state) -> dict:
     touching = (np.bincount(pairs // n, minlength=n) + np.bincount(pairs % n, minlength=n)
                 + np.bincount(i[active & ~(partner < n)], minlength=n))
     mesh_entry = partner >= n + model.plane_count
-    out = {"slots_per_particle": state.contact.shape[0] / n, "listed_mean": float(listed.mean()), "listed_max": int(listed.max()),
+    # a warp of the pair kernel loops as long as its longest row: its 32 rows' mean over their maximum
+    warps = listed[: n // 32 * 32].reshape(-1, 32)
+    out = {"slots_per_particle": state.contact.shape[0] / n, "listed_mean": float(listed.mean()),
+           "listed_max": int(listed.max()),
+           "listed_warp_efficiency": float(warps.mean(1).sum() / max(warps.max(1).sum(), 1)),
            "active_mean": float(touching.mean()), "active_max": int(touching.max()),
            "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
     if hasattr(state, "mesh_candidate_count"):
