@@ -25,13 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit, run_header  # noqa: E402
 
 
-def ptxas_report(ptx: Path, entry: str, registers: int | None, ptx_version: str | None) -> dict:
-    """ptxas -v's figures for the kernel entry whose name contains ``entry``, at ``registers`` (None: as built)."""
+def ptxas_report(ptx: Path, entry: str, registers: int, ptx_version: str | None) -> dict:
+    """ptxas -v's figures for the kernel entry whose name contains ``entry``, capped at ``registers``."""
     text = ptx.read_text().rstrip("\x00\n") + "\n"
     if ptx_version:
         text = re.sub(r"^\.version \d+\.\d+", f".version {ptx_version}", text, flags=re.M)
-    if registers is not None:
-        text = re.sub(r"\.maxnreg \d+", f".maxnreg {registers}", text)
+    text = re.sub(r"\.maxnreg \d+", f".maxnreg {registers}", text)
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "kernel.ptx"
         src.write_text(text)

@@ -1,5 +1,6 @@
 """The revision A/B harness runs each variant with its own engine and says which one ran."""
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -51,7 +52,7 @@ def test_each_variant_runs_its_own_engine(tmp_path):
     json.dumps(doc)  # one JSON document
 
 
-@pytest.mark.skipif(__import__("shutil").which("ptxas") is None, reason="no ptxas on the PATH")
+@pytest.mark.skipif(shutil.which("ptxas") is None, reason="no ptxas on the PATH")
 def test_kernel_registers_reads_ptxas(tmp_path):
     """kernel_registers.py reports what ptxas assembled at each cap: the cap is honoured, and a
     larger cap spills no more than a smaller one."""

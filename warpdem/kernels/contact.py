@@ -1,15 +1,18 @@
-"""The single pair loop: every contact force of a particle, gathered by one thread.
+"""The single pair loop: the contact forces of particle pairs and planes, one thread per particle.
 
 One thread per particle visits the entries of its contact list (particles and planes, see
 :mod:`warpdem.kernels.broadphase`) and calls
 :func:`~warpdem.kernels.contact_laws.make_evaluate_contact`'s dispatcher with the law of the
-material pair. The particle's force and torque are written once (no float atomics on
-particles). Tool meshes are a second pass over only the particles near a tool: a BVH query is
-large code, and kept out of the kernel every particle runs it leaves that kernel fewer registers
-and more threads in flight; the pass writes per-candidate buffers, so on CUDA it runs beside the
-pair kernel on a second stream. Boundary reactions are summed with atomics spread over
-``REACTION_BUCKETS`` partial sums per boundary (a floor touched by every bottom particle would
-otherwise serialise on one address), then reduced by :func:`sum_boundary_reactions`.
+material pair. By default each pair is evaluated once, by the particle that lists it, which adds
+the partner's share with atomics (:func:`add_wrench`); gathering, every thread evaluates all its
+pairs and writes its particle's force and torque once, without atomics (see
+:func:`make_contact_kernel`). Tool meshes are a second pass over only the particles near a tool:
+a BVH query is large code, and kept out of the kernel every particle runs it leaves that kernel
+fewer registers and more threads in flight; the pass writes per-candidate buffers, so on CUDA it
+runs beside the pair kernel on a second stream. Boundary reactions are summed with atomics
+spread over ``REACTION_BUCKETS`` partial sums per boundary (a floor touched by every bottom
+particle would otherwise serialise on one address), then reduced by
+:func:`sum_boundary_reactions`.
 
 Pair kinematics come from :func:`~warpdem.kernels.contact_laws.pair_geometry`, symmetric in
 i and j: pair forces are equal and opposite to the last bit, which conserves linear momentum
