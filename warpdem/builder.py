@@ -393,11 +393,10 @@ class ModelBuilder:
         m.initial_particle_q = q.astype(np.float32)
         m.initial_particle_qd = np.concatenate(self._qd).astype(np.float32)
         m.initial_particle_omega = np.concatenate(self._omega).astype(np.float32)
-        m.particle_radius = wp.array(radius, dtype=float, device=dev)
+        properties = np.column_stack([radius, inv_mass, inv_inertia, np.zeros(n)]).astype(np.float32)
+        properties[:, 3] = np.asarray(mat, np.int32).view(np.float32)  # the id's bits
+        m.particle_properties = wp.array(properties.reshape(n, 4), dtype=wp.vec4, device=dev)
         m.particle_mass = mass.astype(np.float32)  # host: no kernel reads it
-        m.particle_inv_mass = wp.array(inv_mass, dtype=float, device=dev)
-        m.particle_inv_inertia = wp.array(inv_inertia, dtype=float, device=dev)
-        m.particle_material = wp.array(mat, dtype=wp.int32, device=dev)
         m.particle_tag = np.concatenate(self._tag).astype(np.int32)  # host: no kernel reads it
         m.particle_body = wp.array(body, dtype=wp.int32, device=dev)
         # component offsets are read for components only: no per-particle array without bodies

@@ -33,6 +33,17 @@ def _row_slots(slice_start: np.ndarray, spill: np.ndarray, count: np.ndarray) ->
     return i, np.where(k < width, in_slice, in_spill)
 
 
+def lane_view(packed: wp.array, lane: int, dtype) -> wp.array:
+    """A view of ``packed`` (a whole ``wp.vec4`` array) that reads and writes, from float ``lane``
+    of each 16-byte element on, a ``dtype`` (a scalar, or ``wp.vec3`` from lane 0)."""
+    n = packed.shape[0]
+    if n == 0:
+        return wp.zeros(0, dtype=dtype, device=packed.device)
+    view = wp.array(ptr=packed.ptr + 4 * lane, shape=(n,), strides=(16,), dtype=dtype, device=packed.device)
+    view._ref = packed  # as Warp's own views do: the view keeps its storage alive
+    return view
+
+
 @dataclass
 class MotionSegment:
     """From ``start`` (s) until the next segment the body moves with ``linear_velocity`` (m/s)
@@ -51,10 +62,11 @@ def rayleigh_time_step(radius: float, density: float, shear_modulus: float, pois
 class Model:
     """Everything that does not change during a run, on one device.
 
-    Particle arrays (length ``particle_count``): ``particle_radius`` (m), ``particle_inv_mass``
-    (1/kg, 0 for fixed particles), ``particle_inv_inertia`` (1/(kg m^2)), ``particle_material``,
-    ``particle_world`` (independent world, see
-    :meth:`ModelBuilder.add_builder`). ``pair_params`` is the num_materials^2 interaction table.
+    Particle arrays (length ``particle_count``): ``particle_properties`` (radius (m), inverse mass
+    (1/kg, 0 for fixed particles), inverse inertia (1/(kg m^2)) and the material id's bits, one
+    16-byte vector each, see :mod:`warpdem.kernels.packed`), read one by one through the views
+    ``particle_radius``, ``particle_inv_mass``, ``particle_inv_inertia``, ``particle_material``;
+    ``particle_world`` (independent world, see :meth:`ModelBuilder.add_builder`). ``pair_params`` is the num_materials^2 interaction table.
     Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
     ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
     prescribed motion: ``mesh_motion`` as given, ``mesh_paths`` on the device); each boundary
@@ -69,6 +81,7 @@ class Model:
         self.interactions: dict[tuple[int, int], Interaction] = {}
         self.restitution_model = "exact"
         self.particle_count = 0
+        self.particle_properties: wp.array | None = None
         self.plane_count = 0
         self.mesh_count = 0
         self.meshes: list[wp.Mesh] = []
@@ -89,6 +102,26 @@ class Model:
     @property
     def boundary_count(self) -> int:
         return self.plane_count + self.mesh_count
+
+    @property
+    def particle_radius(self) -> wp.array:
+        """Radius of each particle (m): a view of ``particle_properties``."""
+        return lane_view(self.particle_properties, 0, float)
+
+    @property
+    def particle_inv_mass(self) -> wp.array:
+        """Inverse mass of each particle (1/kg, 0 for fixed particles): a view of ``particle_properties``."""
+        return lane_view(self.particle_properties, 1, float)
+
+    @property
+    def particle_inv_inertia(self) -> wp.array:
+        """Inverse moment of inertia of each particle (1/(kg m^2)): a view of ``particle_properties``."""
+        return lane_view(self.particle_properties, 2, float)
+
+    @property
+    def particle_material(self) -> wp.array:
+        """Material id of each particle: a view of ``particle_properties``."""
+        return lane_view(self.particle_properties, 3, wp.int32)
 
     def state(self) -> State:
         """A new :class:`State` at the builder's initial conditions."""
@@ -136,7 +169,10 @@ class Model:
 class State:
     """What changes during a run.
 
-    Particles: ``particle_q`` (m), ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
+    Particles: ``particle_sphere`` (centre, m, and radius, m, in one 16-byte vector, so that the
+    pair kernel reads a partner's in one load: the radius is the model's, copied when the state
+    is made), read and written as positions through its view ``particle_q`` (m);
+    ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
     ``particle_wrench`` (force, N, and torque, N m, side by side: particle i's at 2i and 2i + 1;
     ``particle_f`` and ``particle_torque`` are its even and odd entries). Contacts: the contact
     list (``contact_count``, ``contact``, ``contact_history``, in rows laid out by
@@ -167,7 +203,10 @@ class State:
         n = model.particle_count
         self.time = 0.0
         self.step_count = 0
-        self.particle_q = wp.array(model.initial_particle_q, dtype=wp.vec3, device=dev)
+        sphere = np.zeros((n, 4), np.float32)
+        sphere[:, :3] = model.initial_particle_q
+        sphere[:, 3] = model.particle_radius.numpy()
+        self.particle_sphere = wp.array(sphere, dtype=wp.vec4, device=dev)
         self.particle_qd = wp.array(model.initial_particle_qd, dtype=wp.vec3, device=dev)
         self.particle_omega = wp.array(model.initial_particle_omega, dtype=wp.vec3, device=dev)
         # force and torque side by side, so that one atomic adds both (kernels.contact.add_wrench)
@@ -330,6 +369,11 @@ class State:
         self.contact_spill_end.fill_(int(start[-1]))
         self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
         self.need_rebuild.fill_(REBUILD_ALL)
+
+    @property
+    def particle_q(self) -> wp.array:
+        """Position of each particle's centre (m): a view of ``particle_sphere``."""
+        return lane_view(self.particle_sphere, 0, wp.vec3)
 
     @property
     def particle_f(self) -> wp.array:

@@ -461,9 +461,8 @@ class Solver:
             self._mesh_contact_launch(state, dt)
         wp.launch(
             self._contact_kernel, dim=n, device=dev, block_dim=CONTACT_KERNEL_BLOCK,
-            inputs=[model.particle_radius, model.particle_inv_mass, model.particle_inv_inertia,
-                    model.particle_material, model.pair_params, model.num_materials,
-                    state.particle_q, state.particle_qd, state.particle_omega,
+            inputs=[model.particle_properties, model.pair_params, model.num_materials,
+                    state.particle_sphere, state.particle_qd, state.particle_omega,
                     state.contact_slice_start, state.contact_spill, state.contact_count, state.contact,
                     state.contact_history, model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_wrench, self._reaction_force, self._reaction_torque],
@@ -493,9 +492,9 @@ class Solver:
         request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
         wp.launch(
             integrate_particles, dim=n, device=dev,
-            inputs=[model.particle_body, model.particle_inv_mass, model.particle_inv_inertia, model.gravity, dt,
+            inputs=[model.particle_body, model.particle_properties, model.gravity, dt,
                     force, torque, state.reference_q, limit_sq, request],
-            outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild, self._first_bad],
+            outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, state.need_rebuild, self._first_bad],
         )
         if model.body_count:
             wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,

@@ -23,6 +23,7 @@ import warp as wp
 from .broadphase import contact_row, entry_active, entry_partner, listed_count, make_entry, row_slot
 from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
                            pair_geometry)
+from .packed import centre, load_vec4, property_material
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
@@ -42,12 +43,47 @@ def effective(a_inv: float, b_inv: float) -> float:
     return 0.0
 
 
+# A contact's history is 16 bytes at a 16-byte aligned address (the array's base is aligned,
+# its stride is 16): CUDA moves it with one vector load or store, which Warp's struct copies,
+# four scalar accesses, do not emit.
+_LOAD_HISTORY_SNIPPET = """
+#if defined(__CUDA_ARCH__)
+const float4 h = *reinterpret_cast<const float4*>(wp::address(contact_history, slot));
+return wp::vec4(h.x, h.y, h.z, h.w);
+#else
+return *reinterpret_cast<const wp::vec4*>(wp::address(contact_history, slot));
+#endif
+"""
+_STORE_HISTORY_SNIPPET = """
+#if defined(__CUDA_ARCH__)
+*reinterpret_cast<float4*>(wp::address(contact_history, slot)) = make_float4(h[0], h[1], h[2], h[3]);
+#else
+*reinterpret_cast<wp::vec4*>(wp::address(contact_history, slot)) = h;
+#endif
+"""
+
+
+@wp.func_native(_LOAD_HISTORY_SNIPPET)
+def load_history_vector(contact_history: wp.array(dtype=ContactHistory), slot: int) -> wp.vec4:
+    """Entry ``slot`` of ``contact_history`` as (tangential displacement (m), max overlap (m))."""
+    ...
+
+
+@wp.func_native(_STORE_HISTORY_SNIPPET)
+def store_history_vector(contact_history: wp.array(dtype=ContactHistory), slot: int, h: wp.vec4):
+    """Write (tangential displacement (m), max overlap (m)) to entry ``slot`` of ``contact_history``."""
+    ...
+
+
 @wp.func
 def load_history(contact_history: wp.array(dtype=ContactHistory), slot: int, was_active: bool) -> ContactHistory:
     """A contact's history; an empty one for a contact that starts now (its slot is not read)."""
+    history = ContactHistory()
     if was_active:
-        return contact_history[slot]
-    return ContactHistory()
+        h = load_history_vector(contact_history, slot)
+        history.tangential_displacement = wp.vec3(h[0], h[1], h[2])
+        history.max_overlap = h[3]
+    return history
 
 
 @wp.func
@@ -62,7 +98,8 @@ def keep_contact(
     """Store a contact's new history (if it goes on) and its entry's active bit (if it changed)."""
     now_active = contact_active(history)
     if now_active:
-        contact_history[slot] = history
+        d = history.tangential_displacement
+        store_history_vector(contact_history, slot, wp.vec4(d[0], d[1], d[2], history.max_overlap))
     if now_active != was_active:
         contact[slot] = make_entry(partner, now_active)
 
@@ -170,15 +207,12 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     # slower than with 64 on an H100) keeps more threads in flight to hide the gathers' latency
     @wp.kernel(module="unique", cuda_max_registers=CONTACT_KERNEL_REGISTERS)
     def compute_contact_forces(
-        # particles (model)
-        particle_radius: wp.array(dtype=float),
-        particle_inv_mass: wp.array(dtype=float),
-        particle_inv_inertia: wp.array(dtype=float),
-        particle_material: wp.array(dtype=wp.int32),
+        # particles (model): radius, 1/m, 1/I, material bits
+        particle_properties: wp.array(dtype=wp.vec4),
         pair_params: wp.array(dtype=PairParams),
         num_materials: int,
-        # particles (state)
-        particle_q: wp.array(dtype=wp.vec3),
+        # particles (state): centre and radius
+        particle_sphere: wp.array(dtype=wp.vec4),
         particle_qd: wp.array(dtype=wp.vec3),
         particle_omega: wp.array(dtype=wp.vec3),
         # contact list (state)
@@ -198,14 +232,16 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
         i = wp.tid()
-        n = particle_q.shape[0]
-        x_i = particle_q[i]
+        n = particle_sphere.shape[0]
+        sphere_i = load_vec4(particle_sphere, i)
+        x_i = centre(sphere_i)
+        r_i = sphere_i[3]
         v_i = particle_qd[i]
         w_i = particle_omega[i]
-        r_i = particle_radius[i]
-        inv_m_i = particle_inv_mass[i]
-        inv_I_i = particle_inv_inertia[i]
-        mat_i = particle_material[i]
+        properties_i = load_vec4(particle_properties, i)
+        inv_m_i = properties_i[1]
+        inv_I_i = properties_i[2]
+        mat_i = property_material(properties_i)
         num_planes = plane_point.shape[0]
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
@@ -221,17 +257,19 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 if wp.static(pairs_once):
                     if j < i:
                         continue  # evaluated by j (a half list has no such entry; kept against double counts)
-                x_j = particle_q[j]
-                r_j = particle_radius[j]
+                sphere_j = load_vec4(particle_sphere, j)
+                x_j = centre(sphere_j)
+                r_j = sphere_j[3]
                 dist_sq = wp.length_sq(x_i - x_j)
                 if (dist_sq < (r_i + r_j) * (r_i + r_j) or was_active) and dist_sq > 0.0:
                     history = load_history(contact_history, slot, was_active)
                     g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
-                    p = pair_params[mat_i * num_materials + particle_material[j]]
+                    properties_j = load_vec4(particle_properties, j)
+                    p = pair_params[mat_i * num_materials + property_material(properties_j)]
                     # between two kinematic particles m* = 0: no damping, but the force is still reported
                     res = evaluate_contact(
                         p, g.overlap, g.normal, g.v_rel, w_i - particle_omega[j], r_i * r_j / (r_i + r_j),
-                        effective(inv_m_i, particle_inv_mass[j]), effective(inv_I_i, particle_inv_inertia[j]),
+                        effective(inv_m_i, properties_j[1]), effective(inv_I_i, properties_j[2]),
                         history, dt,
                     )
                     if wp.static(pairs_once):

@@ -2,6 +2,7 @@
 import warp as wp
 
 from .broadphase import REBUILD_ALL, has_moved
+from .packed import centre, load_vec4, store_vec4
 
 
 @wp.func
@@ -29,8 +30,7 @@ def monitor_particle(
 @wp.kernel
 def integrate_particles(
     particle_body: wp.array(dtype=wp.int32),
-    particle_inv_mass: wp.array(dtype=float),
-    particle_inv_inertia: wp.array(dtype=float),
+    particle_properties: wp.array(dtype=wp.vec4),
     gravity: wp.vec3,
     dt: float,
     particle_f: wp.array(dtype=wp.vec3),
@@ -38,7 +38,7 @@ def integrate_particles(
     reference_q: wp.array(dtype=wp.vec3),
     rebuild_distance_sq: float,
     rebuild_request: int,
-    particle_q: wp.array(dtype=wp.vec3),
+    particle_sphere: wp.array(dtype=wp.vec4),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
     need_rebuild: wp.array(dtype=wp.int32),
@@ -52,16 +52,18 @@ def integrate_particles(
     i = wp.tid()
     if particle_body[i] >= 0:
         return
-    inv_m = particle_inv_mass[i]
+    properties = load_vec4(particle_properties, i)
+    inv_m = properties[1]
     v = particle_qd[i]
     w = particle_omega[i]
     if inv_m > 0.0:
         v = v + (particle_f[i] * inv_m + gravity) * dt
-        w = w + particle_torque[i] * (particle_inv_inertia[i] * dt)
+        w = w + particle_torque[i] * (properties[2] * dt)
         particle_qd[i] = v
         particle_omega[i] = w
-    x = particle_q[i] + v * dt
-    particle_q[i] = x
+    sphere = load_vec4(particle_sphere, i)
+    x = centre(sphere) + v * dt
+    store_vec4(particle_sphere, i, wp.vec4(x[0], x[1], x[2], sphere[3]))
     monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, rebuild_request, need_rebuild, first_non_finite)
 
 
