@@ -294,7 +294,7 @@ def test_spatial_order_is_a_permutation_that_keeps_neighbours_close():
 
 
 def test_pairs_once_agree_with_gathering(device):
-    """Each pair evaluated once, by its lower index, which adds the partner's force too (plain
+    """Each pair evaluated once, by the particle that lists it, which adds the partner's force too (plain
     additions on the CPU, where a launch runs on one thread; vector float reductions on a GPU,
     whose order varies from run to run), against every pair gathered twice, once per particle:
     the same motion to rounding over 100 steps, and the same forces, torques and tool force."""

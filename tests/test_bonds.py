@@ -129,7 +129,7 @@ def test_bad_bond_parameters():
 
 
 def test_bonds_formed_from_a_half_list_are_those_of_a_full_list():
-    """Pairs evaluated once are listed once, by the lower index, which then writes the bond to
+    """Pairs evaluated once are listed once, by one of the two particles, which then writes the bond to
     both particles: the same bonds (both ends, fresh state) as each particle writing its own from
     a full list."""
     rng = np.random.default_rng(3)

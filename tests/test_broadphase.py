@@ -7,13 +7,16 @@ import pytest
 import warpdem as wd
 from helpers import box_mesh, soft_material
 from test_advance import _bed_builder
+from warpdem.model import lists_pair
 
 
 def listed_pairs(within: np.ndarray, half: bool) -> set:
     """The particle entries a list must hold for the pairs ``within`` (a symmetric boolean
-    matrix): both directions of each pair in a full list, (lower, higher) in a half list."""
+    matrix): both directions of each pair in a full list, in a half list only (i, j) where i
+    lists the pair (:func:`warpdem.model.lists_pair`)."""
     if half:
-        within = np.triu(within)
+        i, j = np.indices(within.shape)
+        within = within & lists_pair(i, j)
     return set(zip(*np.nonzero(within)))
 
 
@@ -44,7 +47,7 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed, gather):
     i, partner, _active, _history = state.contact_list()
     assert len(set(zip(i.tolist(), partner.tolist()))) == len(i)  # nobody listed twice
 
-    # particle pairs: every pair within R_i + R_j + skin (both directions, or lower index first
+    # particle pairs: every pair within R_i + R_j + skin (both directions, or by the particle that lists it
     # in a half list), nothing else
     d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
     within = d < radii[:, None] + radii[None, :] + solver.skin
@@ -171,7 +174,7 @@ def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
 def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch(gather):
     """A tool driven through a bed, rebuilding only the movers' lists: at every check, each pair
     closer than R_i + R_j + skin - d_i - d_j (d: how far each has moved from its own reference)
-    is in both lists (a half list: in its lower index's) -- the bound that keeps every touching
+    is in both lists (a half list: in the list of the particle that lists it) -- the bound that keeps every touching
     pair listed -- nobody is listed twice, and the partner of every contact of a full list lists
     it too."""
     model = _bed_builder(tool_speed=1.0)[0].finalize("cpu")
@@ -197,7 +200,8 @@ def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch(gather):
         if gather:
             assert {(p, a) for a, p in touching} <= listed
         else:
-            assert all(a < p for a, p in listed)
+            a, p = np.array(sorted(listed)).T
+            assert lists_pair(a, p).all()  # each pair by the particle that lists it, never the other
     # local rebuilds, and full ones where lingering partners overflowed the slots
     assert solver.rebuild_count > 2 * solver.full_rebuild_count > 0
 
@@ -226,7 +230,8 @@ def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement(g
     b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
     b.add_material(soft_material())
     r = 0.001
-    b.add_particles(np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]), np.array([r, r]), "soil")
+    # j = 0 and i = 2 (0 + 2 even: in a half list the pair is resting j's to list); 1 rests far off
+    b.add_particles(np.array([[0.0, 0.0, 0.0], [0.0, 0.05, 0.0], [0.01, 0.0, 0.0]]), np.array([r, r, r]), "soil")
     model = b.finalize("cpu")
     state = model.state()
     solver = wd.Solver(model, skin=0.0005, gather_pairs=gather)
@@ -236,10 +241,10 @@ def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement(g
     delta = 0.05e-3  # below the mover threshold (a quarter of half the skin, 62.5 um)
     q_j = np.array([-delta, 0.0, 0.0])
     q_i = q_j + np.array([cutoff + 0.5 * delta, 0.0, 0.0])
-    state.particle_q.assign(np.array([q_j, q_i], dtype=np.float32))
+    state.particle_q.assign(np.array([q_j, [0.0, 0.05, 0.0], q_i], dtype=np.float32))
     state.need_rebuild.fill_(1)  # a local rebuild at the next step: i is a mover, j rests
     solver.advance(state, 1e-7, 1)
     assert solver.full_rebuild_count == 1 and solver.rebuild_count == 2
     i, partner, _active, _history = state.contact_list()
-    # mover 1 lists resting 0 and writes itself into 0's list; a half list keeps the latter only
-    assert set(zip(i.tolist(), partner.tolist())) == ({(0, 1), (1, 0)} if gather else {(0, 1)})
+    # mover 2 lists resting 0 and writes itself into 0's list; a half list keeps the latter only
+    assert set(zip(i.tolist(), partner.tolist())) == ({(0, 2), (2, 0)} if gather else {(0, 2)})

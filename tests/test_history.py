@@ -5,6 +5,7 @@ import warp as wp
 
 import warpdem as wd
 from helpers import soft_material
+from warpdem.model import lists_pair
 
 R = 0.01
 
@@ -79,8 +80,9 @@ def test_neighbor_rows_grow_on_overflow(device):
     solver.rebuild_neighbor_list(state)
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
     within = (d < 0.008 + 0.004) & (d > 0)
-    if state.half_list:  # each pair once, by its lower index
-        within = np.triu(within)
+    if state.half_list:  # each pair once, by the particle that lists it
+        a, b = np.indices(within.shape)
+        within = within & lists_pair(a, b)
     expected = within.sum(1)
     assert expected.max() > 2 * slots  # the initial rows overflowed
     np.testing.assert_array_equal(state.contact_count.numpy(), expected)
@@ -236,6 +238,7 @@ def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():
         if gather:  # both entries, the partner's spring reversed
             for (a, p), h in entries.items():
                 np.testing.assert_array_equal(np.asarray(entries[(p, a)][0]), -np.asarray(h[0]))
-        else:
-            assert all(a < p for a, p in entries)
+        else:  # each pair by the particle that lists it
+            a, p = np.array(list(entries)).T
+            assert lists_pair(a, p).all()
         solver.advance(state, dt, 20)  # and the run goes on

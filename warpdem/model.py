@@ -44,6 +44,14 @@ def lane_view(packed: wp.array, lane: int, dtype) -> wp.array:
     return view
 
 
+def lists_pair(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Host twin of :func:`warpdem.kernels.broadphase.lists_pair`, elementwise: whether particle
+    i (rather than j) lists the pair i-j in a half list -- the lower index when i + j is even,
+    the higher when it is odd."""
+    i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
+    return np.where((i + j) % 2 == 0, i < j, i > j)
+
+
 @dataclass
 class MotionSegment:
     """From ``start`` (s) until the next segment the body moves with ``linear_velocity`` (m/s)
@@ -222,8 +230,8 @@ class State:
         self.contact = wp.full(int(start[-1]), NO_ENTRY, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(int(start[-1]), dtype=ContactHistory, device=dev)
         self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
-        # each particle pair listed once, by its lower index (a solver that evaluates pairs once),
-        # or by both particles (one that gathers them)
+        # each particle pair listed once, by one of its particles (a solver that evaluates pairs
+        # once; see lists_pair), or by both (one that gathers them)
         self.half_list = False
         self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
@@ -311,14 +319,23 @@ class State:
         ``i < partner`` for particle pairs (history as particle i sees it: the tangential
         spring (m) and the largest overlap (m), shape (m, 4)); ``partner >= particle count`` is
         boundary ``partner - particle count``. Whichever way the solver evaluates pairs (both
-        entries of a pair in contact, or only the lower index's), this is the same set."""
+        entries of a pair in contact, or only that of the particle that lists it), this is the
+        same set."""
         n = self.particle_q.shape[0]
         i, partner, active, hist = self.contact_list()
-        once = active & ((partner >= n) | (i < partner))
+        pair = partner < n
+        # the entry of the particle that lists the pair (a full list has both: the lower index's)
+        own = lists_pair(i, partner) if self.half_list else i < partner
+        once = active & (~pair | own)
         h = np.column_stack([np.asarray(hist["tangential_displacement"], np.float32).reshape(-1, 3),
                              np.asarray(hist["max_overlap"], np.float32).reshape(-1)]) if len(hist) else \
             np.zeros((0, 4), np.float32)
-        return i[once].astype(np.int32), partner[once].astype(np.int32), h[once]
+        i, partner, h, pair = i[once].astype(np.int32), partner[once].astype(np.int32), h[once], pair[once]
+        # the lower index first, with the spring as it sees it (the other's reversed)
+        swap = pair & (i > partner)
+        i[swap], partner[swap] = partner[swap], i[swap].copy()
+        h[swap, :3] *= -1.0
+        return i, partner, h
 
     def load_contacts(self, i: np.ndarray, partner: np.ndarray, history: np.ndarray) -> None:
         """Start the contact list from existing contacts, as :meth:`contacts` gives them (each

@@ -109,8 +109,9 @@ class Solver:
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
             twice, no atomics, a full contact list): on a GPU a run then repeats bit for bit.
-            Default False: each pair is evaluated once, by its lower index, which alone lists it
-            (a half list: about half the contact storage) and adds the partner's force and torque
+            Default False: each pair is evaluated once, by the one of its particles that alone
+            lists it (the lower index when i + j is even, else the higher, which balances the
+            rows; a half list: about half the contact storage) and adds the partner's force and torque
             with atomics (on the CPU, where a launch runs on one thread, plain additions). On a
             GPU that is faster and lighter (1.28x, 273 against 356 B/particle at 1 M particles,
             soil-bin profile on an H200, docs/benchmarks.md), but its atomic sums vary in order,
@@ -367,7 +368,7 @@ class Solver:
         return grew
 
     def _match_list_kind(self, state: State) -> None:
-        """Pairs evaluated once list each pair once (by its lower index), gathered pairs in both
+        """Pairs evaluated once list each pair once (by one of its particles), gathered pairs in both
         lists: a state listed the other way (restored from a checkpoint of the other scheme) is
         relisted in full, a half list first given both entries of every contact."""
         if state.half_list == self._pairs_once:

@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-# /2: positions are stored with their radii (State.particle_sphere)
+# /2: positions are stored with their radii (State.particle_sphere); a half list is owned by
+# parity (warpdem.model.lists_pair), not by the lower index
 FORMAT = "warpdem-checkpoint/2"
 _NAME = re.compile(r"^step_(\d{12})\.npz$")
 _SCALARS = (bool, int, float, str, np.bool_, np.integer, np.floating)

@@ -59,8 +59,8 @@ def form_bonds(
 ):
     """Bond every listed pair whose surface gap is at most ``gap`` (m) and whose material pair
     has a bond radius; both particles of a bond hold it. From a full list each particle writes
-    its own bonds; from a half list (``half_list`` 1: each pair listed once, by its lower index)
-    the lower index writes both, counting with atomics (``bond_count`` zero before). The count
+    its own bonds; from a half list (``half_list`` 1: each pair listed once, by one of its
+    particles) the one that lists it writes both, counting with atomics (``bond_count`` zero before). The count
     is the true count (may exceed max_bonds: the caller grows)."""
     i = wp.tid()
     n = particle_q.shape[0]

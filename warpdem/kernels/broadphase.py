@@ -8,8 +8,8 @@ hold the histories of slot k of a whole slice) while storage follows the counts 
 rather than the largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the
 counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j,
 so the force kernel gathers per particle without float atomics. A half list (for a solver that
-evaluates each pair once): the pair is listed by its lower index only, which holds its history
--- half the entries, half the loop. An entry is ``partner * 2 + active``: ``partner < n`` is a
+evaluates each pair once): the pair is listed by one of its particles only (:func:`lists_pair`),
+which holds its history -- half the entries, half the loop. An entry is ``partner * 2 + active``: ``partner < n`` is a
 particle, ``partner = n + b`` is boundary ``b`` (planes first, then meshes); the low bit says
 whether the contact exists, so the force kernel reads a slot's history only for contacts that
 exist or start. ``contact_count[i]`` is the true
@@ -37,7 +37,7 @@ taking those about to trigger along spaces the rebuilds) -- and take their prese
 their reference; the others keep theirs. A mover lists a resting partner j within
 R_i + R_j + skin + d_j, d_j being how far j has moved from its own reference, and writes itself
 into j's list if j lacks it, so that both lists of a pair always agree (in a half list: it lists
-resting partners of higher index, and writes itself into the lists of those of lower index).
+the resting partners whose pairs are its own, and writes itself into the lists of the others).
 Whatever the two references' ages, a pair then stays listed in both lists while its distance is below
 R_i + R_j + skin - d_i - d_j, and d_i, d_j < skin/2 keep every touching pair in it. A partner a
 mover drops may linger, not touching, in the resting particle's list until that one rebuilds. A
@@ -91,6 +91,19 @@ def rebuild_move_limit(need_rebuild: wp.array(dtype=wp.int32), move_limit_sq: fl
     if need_rebuild[0] >= REBUILD_ALL:
         return -1.0
     return move_limit_sq
+
+
+@wp.func
+def lists_pair(i: int, j: int) -> bool:
+    """In a half list, whether particle i (rather than j) lists the pair i-j and holds its
+    history: the lower index when i + j is even, the higher when it is odd (host twin
+    :func:`warpdem.model.lists_pair`). A particle then lists about half its neighbours wherever
+    it stands in the order; by the lower index alone, one early in its neighbourhood's order lists
+    nearly all and one late nearly none, and a warp loops as long as its longest row (on the
+    100 k soil bin the rows of a warp were 0.515 full so, 0.586 by parity; docs/benchmarks.md)."""
+    if (i + j) % 2 == 0:
+        return i < j
+    return i > j
 
 
 @wp.func
@@ -307,9 +320,9 @@ def rebuild_contact_list(
     """Rebuild the list of particle i if it is a mover (see the module docstring): keep its
     existing contacts, append every particle and plane within the skin (never two components of
     one body, never another world), and write i into the list of each resting partner that
-    lacks it. With ``half_list`` (1) a particle pair is listed once, by its lower index: i lists
-    only partners of higher index and writes itself into the lists of resting partners of lower
-    index. Tool meshes follow in :func:`mark_mesh_candidates` and :func:`list_mesh_contacts`.
+    lacks it. With ``half_list`` (1) a particle pair is listed once (:func:`lists_pair`): i
+    lists only the partners whose pairs are its own and writes itself into the lists of the
+    other resting partners. Tool meshes follow in :func:`mark_mesh_candidates` and :func:`list_mesh_contacts`.
 
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
@@ -341,8 +354,9 @@ def rebuild_contact_list(
     listed_before = listed_count(contact_count, row, i)
     for k in range(listed_before):
         e = contact[row_slot(row, k)]
-        # a half list keeps a contact only where its lower index holds it (a full list's other entry goes)
-        if entry_active(e) and (half_list == 0 or entry_partner(e) > i):
+        # a half list keeps a contact only where the pair is i's to list (a full list's other entry goes)
+        partner = entry_partner(e)
+        if entry_active(e) and (half_list == 0 or partner >= n or lists_pair(i, partner)):
             if kept != k:
                 contact[row_slot(row, kept)] = e
                 history[row_slot(row, kept)] = history[row_slot(row, k)]
@@ -392,14 +406,14 @@ def rebuild_contact_list(
                             if resting:
                                 cutoff = cutoff + wp.length(x_j - reference_q[j])
                         if dist_sq < cutoff * cutoff:
-                            lower = half_list != 0 and j < i  # the pair is j's to list
+                            theirs = half_list != 0 and not lists_pair(i, j)  # the pair is j's to list
                             listed_here = False
-                            if not lower and not already_listed(contact, row, kept, j):
+                            if not theirs and not already_listed(contact, row, kept, j):
                                 count = append_entry(contact, row, count, j)
                                 listed_here = True
                             # a resting partner holds the pair too (full list) or instead (half list,
-                            # j lower); a moving one lists it itself. One call: its atomics inline once
-                            if resting and ((listed_here and half_list == 0) or lower):
+                            # the pair j's); a moving one lists it itself. One call: its atomics inline once
+                            if resting and ((listed_here and half_list == 0) or theirs):
                                 if list_in_resting_row(contact, contact_count, slice_start, contact_spill, j, i,
                                                        list_overflow, row_extended):
                                     left_out = True

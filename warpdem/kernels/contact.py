@@ -20,7 +20,7 @@ exactly and angular momentum to rounding.
 """
 import warp as wp
 
-from .broadphase import contact_row, entry_active, entry_partner, listed_count, make_entry, row_slot
+from .broadphase import contact_row, entry_active, entry_partner, listed_count, lists_pair, make_entry, row_slot
 from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
                            pair_geometry)
 from .packed import centre, load_vec4, property_material
@@ -194,7 +194,8 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     ids): code the model cannot reach is left out (see make_evaluate_contact). Mesh entries are
     skipped: :func:`make_mesh_contact_kernel` adds their forces afterwards.
 
-    ``pairs_once``: each particle pair is evaluated once, by its lower index, which also adds
+    ``pairs_once``: each particle pair is evaluated once, by the particle that lists it in a half
+    list (:func:`~warpdem.kernels.broadphase.lists_pair`), which also adds
     the partner's equal and opposite force and torque; ``particle_wrench`` (force and torque of
     each particle side by side) must then be zero before the launch and is accumulated with
     atomics (:func:`add_wrench`; on the CPU, where Warp runs a launch on one thread, plain
@@ -255,7 +256,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
             if partner < n:
                 j = partner
                 if wp.static(pairs_once):
-                    if j < i:
+                    if not lists_pair(i, j):
                         continue  # evaluated by j (a half list has no such entry; kept against double counts)
                 sphere_j = load_vec4(particle_sphere, j)
                 x_j = centre(sphere_j)
