@@ -27,10 +27,12 @@ from .packed import centre, load_vec4, property_material
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
-# registers per thread of the pair kernel on CUDA, and its threads per block: 72 registers in
-# blocks of 128 keep 28 warps per multiprocessor in flight (64 in blocks of 256: 32) with 80
-# instead of 144 bytes of spills, 1.02x the step at 1 M particles on an H100 (docs/benchmarks.md)
-CONTACT_KERNEL_REGISTERS = 72
+# registers per thread of the pair kernel on CUDA, and its threads per block: 80 registers in
+# blocks of 128 keep 24 warps per multiprocessor in flight (64 in blocks of 256: 32) with 40
+# instead of 156 bytes of spill stores (ptxas, benchmarks/kernel_registers.py); on an H100 at
+# 1 M particles 72 registers were 1.02x the step of 64, and 80 1.01x that of 72
+# (docs/benchmarks.md)
+CONTACT_KERNEL_REGISTERS = 80
 CONTACT_KERNEL_BLOCK = 128
 
 
