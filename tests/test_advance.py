@@ -122,7 +122,7 @@ def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch, gather):
     runs = []
     for spare in (0, 48):
         monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
-        monkeypatch.setattr(warpdem.solver, "MOVING_ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.solver, "SPILL_SPARE", spare)
         model = _bed_builder()[0].finalize("cpu")
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model, gather_pairs=gather)
         dt = 0.3 * model.rayleigh_time_step
@@ -237,7 +237,7 @@ def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
 
     if spare is not None:
         monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
-        monkeypatch.setattr(warpdem.solver, "MOVING_ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.solver, "SPILL_SPARE", spare)
     runs = []
     for use_graph in (True, False):
         model = _bed_builder()[0].finalize("cuda:0")

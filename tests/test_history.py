@@ -96,30 +96,25 @@ def test_neighbor_rows_grow_on_overflow(device):
     assert listed == {(a, b) for a, b in zip(*np.nonzero(within))}
 
 
-def test_rows_of_moving_particles_get_more_room_and_keep_their_contacts(device):
-    """A layout gives a slice of rows ``moving_spare`` slots beyond its longest count where one
-    of its particles moves faster than ``moving_speed``, else ``spare``; every entry and its
-    history stay with their particle."""
+def test_layout_keeps_every_entry_and_its_history(device):
+    """A layout gives each slice of rows ``spare`` slots beyond its longest count; every entry
+    and its history stay with their particle."""
     from warpdem.kernels.broadphase import ROW_SLICE
 
     rng = np.random.default_rng(2)
     n = 203  # a last slice of three particles
     q = rng.uniform(0, 0.03, (n, 3))
-    qd = np.zeros((n, 3))
-    qd[rng.choice(n, 9, replace=False), 0] = 1.0
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material())
-    b.add_particles(q, 0.004, "soil", velocities=qd)
+    b.add_particles(q, 0.004, "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
     solver.rebuild_neighbor_list(state)
     before = state.contact_list()
-    state.fit_rows(spare=1, moving_spare=4, moving_speed=0.5)
+    state.fit_rows(spare=2)
     count = np.zeros(-(-n // ROW_SLICE) * ROW_SLICE, int)
     count[:n] = state.contact_count.numpy()
-    moving = np.zeros_like(count, dtype=bool)
-    moving[:n] = np.linalg.norm(qd, axis=1) > 0.5
-    width = count.reshape(-1, ROW_SLICE).max(1) + np.where(moving.reshape(-1, ROW_SLICE).any(1), 4, 1)
+    width = count.reshape(-1, ROW_SLICE).max(1) + 2
     np.testing.assert_array_equal(np.diff(state.contact_slice_start.numpy()), width * ROW_SLICE)
     after = state.contact_list()
     for a, b_ in zip(before[:3], after[:3]):
@@ -134,7 +129,7 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
     kept; if the free slots cannot hold every chunk, no slice gets one and no count changes,
     so that the host lays the rows out from the true counts whichever threads ran first."""
     from warpdem.kernels.broadphase import ROW_SLICE
-    from warpdem.solver import MOVING_ROW_SPARE
+    from warpdem.solver import SPILL_SPARE
 
     rng = np.random.default_rng(3)
     n = 203
@@ -162,7 +157,7 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
     redone = []
     solver._spill_and_relist(state, lambda: redone.append(True))
     spill = state.contact_spill.numpy()
-    columns = {s_: extra + MOVING_ROW_SPARE for s_, extra in overflowed.items()}
+    columns = {s_: extra + SPILL_SPARE for s_, extra in overflowed.items()}
     assert (sum(columns.values()) * ROW_SLICE <= free) == (overflow_slots == 6)
     if overflow_slots == 6:
         assert redone and int(solver._list_overflow.numpy()[0]) == 0

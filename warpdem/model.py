@@ -275,11 +275,10 @@ class State:
         e = self.contact.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
 
-    def fit_rows(self, spare: int, moving_spare: int, moving_speed: float) -> None:
+    def fit_rows(self, spare: int) -> None:
         """Lay the contact list's rows out anew for the present counts (the true counts where a
         row overflowed), on the device: each slice as wide as its longest row and ``spare``
-        slots, or ``moving_spare`` where a particle moves faster than ``moving_speed`` (m/s;
-        :func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history,
+        slots (:func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history,
         spill chunks folded in; those an overflowed row could not hold are not there, and the
         rebuild that is redone after an overflow finds them. The arrays stay where they are while
         the layout fits them with at least half of ``CONTACT_HEADROOM`` free for spill chunks, and
@@ -290,7 +289,7 @@ class State:
         slices = self.contact_slice_start.shape[0] - 1
         slots = wp.empty(slices, dtype=wp.int32, device=dev)
         wp.launch(slice_widths, dim=slices, device=dev,
-                  inputs=[self.contact_count, self.particle_qd, int(spare), int(moving_spare), float(moving_speed)],
+                  inputs=[self.contact_count, int(spare)],
                   outputs=[slots])
         start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
         wp.utils.array_scan(slots, start[1:], inclusive=True)

@@ -9,7 +9,6 @@ host looks at the device flags once per call (and grows the storage or raises, a
 """
 from __future__ import annotations
 
-import math
 import time as _time
 from collections.abc import Callable
 
@@ -54,20 +53,17 @@ from .model import Model, State
 
 
 # slots each slice of the contact list's rows gets beyond its longest count when the rows are
-# laid out (State.fit_rows): ROW_SPARE, or MOVING_ROW_SPARE where a particle moves fast enough to
-# travel half the skin within MOVING_HORIZON_STEPS steps (none does at the first layout, before
-# any step). A slice that overflows at a rebuild gets a spill chunk of MOVING_ROW_SPARE columns
-# beyond its longest count on the device (spill_rows), and the host lays the rows out again only
-# when the free slots for chunks run out. In a tool pass the rows that overflow are those of the
-# soil the tool sets moving (on the 20 000-particle bin of benchmarks/profile_step.py, a median
-# 0.12 m/s against the bed's 0.0014). There, pairs once, 2 x 200 steps of the pass: one spare
-# slot, 39 + 59 spill chunks, 292 B/particle; none, 279 + 51, 286; two, 5 + 11, 313 (CPU; no
-# layout after the first in any). On an H100 at 1 M particles none ran as fast as one (0.616
-# against 0.617 ms per step pairs once, 273 against 294 B/particle; gathering 0.678 against
-# 0.676 ms, 356 against 377): spill_rows took ~2 us per step there, a host layout ~3 ms.
+# laid out (State.fit_rows): ROW_SPARE. A slice that overflows at a rebuild gets a spill chunk of
+# SPILL_SPARE columns beyond its longest count on the device (spill_rows), and the host lays the
+# rows out again only when the free slots for chunks run out. In a tool pass the rows that
+# overflow are those of the soil the tool works. Measured (docs/benchmarks.md): on an H100 at
+# 1 M particles a spare slot at every layout ran no faster than none (0.617 against 0.616 ms
+# per step, 294 against 273 B/particle); giving 3 slots at a layout to the slices of particles
+# moving faster than skin/2 in 500 steps, as until 2026-12-13, took the rows at 10 M particles
+# to 7.9 slots per particle against 6.4 without, 305 against 275 B/particle at the same speed
+# (5.79 against 5.76 ms per step): there a layout in mid-pass found most of the deep bed moving.
 ROW_SPARE = 0
-MOVING_ROW_SPARE = 3
-MOVING_HORIZON_STEPS = 500
+SPILL_SPARE = 3
 
 # threads per block of the kernels in which only the first few threads work (the particles near
 # a tool): small blocks spread those threads over many multiprocessors
@@ -274,12 +270,12 @@ class Solver:
         dev = self.model.device
         slices = state.contact_spill.shape[0]
         wp.launch(spill_demand, dim=slices, device=dev,
-                  inputs=[state.contact_slice_start, MOVING_ROW_SPARE, state.contact_count, state.contact_spill],
+                  inputs=[state.contact_slice_start, SPILL_SPARE, state.contact_count, state.contact_spill],
                   outputs=[self._spill_demand])
         wp.launch(spill_room, dim=1, device=dev, inputs=[state.contact_spill_end, state.contact.shape[0]],
                   outputs=[self._spill_demand, self._list_overflow])
         wp.launch(spill_rows, dim=slices, device=dev,
-                  inputs=[state.contact_slice_start, MOVING_ROW_SPARE, self._list_overflow],
+                  inputs=[state.contact_slice_start, SPILL_SPARE, self._list_overflow],
                   outputs=[state.contact_count, state.contact_spill, state.contact_spill_end, state.contact,
                            state.contact_history, self._row_spills])
         wp.launch(relist_after_spill, dim=1, device=dev, inputs=[self._list_overflow], outputs=[self._relist])
@@ -392,11 +388,8 @@ class Solver:
         self._fit_rows(state)  # rows of the counts found: storage that follows the mean count
 
     def _fit_rows(self, state: State) -> None:
-        """Lay the rows out for the present counts, with more room where particles move."""
-        moving_speed = math.inf  # before any step: no particle counts as moving
-        if self._dt_checked is not None:
-            moving_speed = 0.5 * self.skin / (MOVING_HORIZON_STEPS * self._dt_checked)
-        state.fit_rows(ROW_SPARE, MOVING_ROW_SPARE, moving_speed)
+        """Lay the rows out for the present counts."""
+        state.fit_rows(ROW_SPARE)
         self.row_layout_count += 1
 
     def _set_mesh_pose(self, state: State) -> None:

@@ -552,25 +552,14 @@ def longest_count(contact_count: wp.array(dtype=wp.int32), s: int) -> int:
 @wp.kernel
 def slice_widths(
     contact_count: wp.array(dtype=wp.int32),
-    particle_qd: wp.array(dtype=wp.vec3),
     spare: int,
-    moving_spare: int,
-    moving_speed: float,
     slice_slots: wp.array(dtype=wp.int32),
 ):
     """The slots of each slice when the rows are laid out anew (one thread per slice): the
     width of its longest row (``contact_count`` holds the true counts, even of rows that
-    overflowed) and ``spare`` slots, or ``moving_spare`` if one of its particles moves faster
-    than ``moving_speed`` (m/s): the rows that gain partners are those of moving particles."""
+    overflowed) and ``spare`` slots."""
     s = wp.tid()
-    n = contact_count.shape[0]
-    room = spare
-    for lane in range(ROW_SLICE):
-        i = s * ROW_SLICE + lane
-        if i < n:
-            if wp.length(particle_qd[i]) > moving_speed:
-                room = moving_spare
-    slice_slots[s] = (longest_count(contact_count, s) + room) * ROW_SLICE
+    slice_slots[s] = (longest_count(contact_count, s) + spare) * ROW_SLICE
 
 
 @wp.kernel
