@@ -55,6 +55,7 @@ import warp as wp
 
 from .contact_laws import ContactHistory
 from .grid import bucket, cell_coordinates
+from .packed import load_vec4
 
 # no loop of this module is unrolled: unrolled, the 3 x 3 cell columns of the rebuild put nine
 # copies of the mover's code in the kernel, which ran 2.8x slower on an H100 (4.2 against
@@ -393,7 +394,7 @@ def rebuild_contact_list(
                 first = bucket(wp.vec3i(cx, cy, z_lo + r), world_i, grid_dims)
                 last = first
             for s in range(bucket_start[first], bucket_start[last] + bucket_count[last]):
-                sphere = sorted_sphere[s]  # contiguous: the cheap distance test first
+                sphere = load_vec4(sorted_sphere, s)  # contiguous: the cheap distance test first
                 cutoff = r_i + sphere[3] + skin
                 x_j = wp.vec3(sphere[0], sphere[1], sphere[2])
                 dist_sq = wp.length_sq(x_i - x_j)
