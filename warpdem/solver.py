@@ -565,7 +565,9 @@ class Solver:
                   state.contact, state.contact_history, state.bond_state, state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)
-        key = (steps, dt, id(self._log), tuple(a.ptr for a in arrays), state.max_bonds)
+        # sizes too: a graph holds them (a launch's dim, the spill chunks' bound), and an array
+        # allocated anew, of another size, can get the address of one freed before
+        key = (steps, dt, id(self._log), tuple((a.ptr, a.shape) for a in arrays), state.max_bonds)
         graph = self._graphs.get(key)
         if graph is None:
             if len(self._graphs) > 8:
