@@ -2,6 +2,8 @@
 carries even where no GPU or driver is present: code that only the CUDA backend builds (tile
 reductions, the pair kernel's register cap, uint8 flags, the sparse-block launches) is thus
 compiled in CI too. Whether it runs correctly is for the GPU-marked tests."""
+import re
+
 import pytest
 import warp as wp
 
@@ -14,6 +16,13 @@ def _nvrtc_archs() -> set:
     from warp._src import context  # no public query of NVRTC's architectures in Warp 1.19
 
     return set(getattr(context.runtime, "nvrtc_supported_archs", None) or ())
+
+
+def _forward_entry(ptx_text: str, kernel: str) -> str:
+    """The PTX of ``kernel``'s forward entry (the one launched; a module also holds the adjoint's)."""
+    start = re.search(rf"\.entry \w*{kernel}_\w+_cuda_kernel_forward\(", ptx_text).start()
+    end = ptx_text.find(".entry", start + 1)
+    return ptx_text[start:end if end > 0 else len(ptx_text)]
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
@@ -32,13 +41,8 @@ def test_rebuild_kernel_is_not_unrolled(tmp_path):
     """Unrolled, the 3 x 3 cell columns put nine copies of the mover's code (each with its
     atomics) in the rebuild kernel, which then ran 2.8x slower on an H100 (docs/benchmarks.md,
     "Local rebuilds on the GPU"); the CPU cannot show it. One copy has one atomic (a resting row's count)."""
-    import re
-
     (ptx,) = wp.compile_aot_module(broadphase, arch=90, module_dir=tmp_path, use_ptx=True)
-    text = ptx.read_text()
-    start = re.search(r"\.entry rebuild_contact_list_\w+_cuda_kernel_forward\(", text).start()
-    end = text.find(".entry", start + 1)
-    body = text[start:end if end > 0 else len(text)]
+    body = _forward_entry(ptx.read_text(), "rebuild_contact_list")
     atomics = len(re.findall(r"^\s*atom\.", body, flags=re.M))
     assert atomics <= 1, f"{atomics} atomic instructions in the rebuild kernel: its loops are unrolled again"
 
@@ -48,15 +52,26 @@ def test_pairs_once_add_wrenches_by_vector_reductions(tmp_path):
     """On sm_90 the pair kernel that evaluates each pair once adds a wrench (force and torque,
     six floats) to a particle with three 8-byte vector reductions (kernels.contact.add_wrench):
     two wrenches per pair loop (the partner's, the particle's own), none gathering."""
-    import re
-
     laws = frozenset({LAW_HERTZ_MINDLIN})
     reductions = {}
     for pairs_once in (True, False):
         (ptx,) = wp.compile_aot_module(contact.contact_kernel(laws, pairs_once).module, arch=90,
                                        module_dir=tmp_path / str(pairs_once), use_ptx=True)
-        text = ptx.read_text()
-        start = re.search(r"\.entry \w*compute_contact_forces_\w+_cuda_kernel_forward\(", text).start()
-        end = text.find(".entry", start + 1)
-        reductions[pairs_once] = text[start:end if end > 0 else len(text)].count("red.global.add.v2.f32")
+        entry = _forward_entry(ptx.read_text(), "compute_contact_forces")
+        reductions[pairs_once] = entry.count("red.global.add.v2.f32")
     assert reductions == {True: 6, False: 0}
+
+
+@pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
+def test_packed_particle_data_moves_in_16_byte_accesses(tmp_path):
+    """The pair kernel reads a particle's sphere and properties, its partner's, and a contact's
+    history (pairs and planes) with 16-byte vector loads, and stores the history with 16-byte
+    stores; integration moves sphere and properties so too (kernels.packed; on an H200 the pair
+    kernel ran 1.12x faster than with Warp's scalar accesses, docs/benchmarks.md)."""
+    (ptx,) = wp.compile_aot_module(contact.contact_kernel(frozenset({LAW_HERTZ_MINDLIN}), True).module, arch=90,
+                                   module_dir=tmp_path / "pairs", use_ptx=True)
+    pairs = _forward_entry(ptx.read_text(), "compute_contact_forces")
+    assert (pairs.count("ld.global.v4.f32"), pairs.count("st.global.v4.f32")) == (6, 2)
+    (ptx,) = wp.compile_aot_module(integration, arch=90, module_dir=tmp_path / "integration", use_ptx=True)
+    step = _forward_entry(ptx.read_text(), "integrate_particles")
+    assert (step.count("ld.global.v4.f32"), step.count("st.global.v4.f32")) == (2, 1)
