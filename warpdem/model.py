@@ -74,7 +74,8 @@ class Model:
     (1/kg, 0 for fixed particles), inverse inertia (1/(kg m^2)) and the material id's bits, one
     16-byte vector each, see :mod:`warpdem.kernels.packed`), read one by one through the views
     ``particle_radius``, ``particle_inv_mass``, ``particle_inv_inertia``, ``particle_material``;
-    ``particle_world`` (independent world, see :meth:`ModelBuilder.add_builder`). ``pair_params`` is the num_materials^2 interaction table.
+    ``particle_world`` (independent world, see :meth:`ModelBuilder.add_builder`).
+    ``pair_params`` is the num_materials^2 interaction table.
     Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
     ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
     prescribed motion: ``mesh_motion`` as given, ``mesh_paths`` on the device); each boundary

@@ -488,7 +488,8 @@ class Solver:
             integrate_particles, dim=n, device=dev,
             inputs=[model.particle_body, model.particle_properties, model.gravity, dt,
                     force, torque, state.reference_q, limit_sq, request],
-            outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, state.need_rebuild, self._first_bad],
+            outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, state.need_rebuild,
+                     self._first_bad],
         )
         if model.body_count:
             wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,

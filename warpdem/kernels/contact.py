@@ -23,7 +23,7 @@ import warp as wp
 from .broadphase import contact_row, entry_active, entry_partner, listed_count, lists_pair, make_entry, row_slot
 from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
                            pair_geometry)
-from .packed import centre, load_vec4, property_material
+from .packed import centre, load_history_vec4, load_vec4, property_material, store_history_vec4
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
@@ -45,44 +45,12 @@ def effective(a_inv: float, b_inv: float) -> float:
     return 0.0
 
 
-# A contact's history is 16 bytes at a 16-byte aligned address (the array's base is aligned,
-# its stride is 16): CUDA moves it with one vector load or store, which Warp's struct copies,
-# four scalar accesses, do not emit.
-_LOAD_HISTORY_SNIPPET = """
-#if defined(__CUDA_ARCH__)
-const float4 h = *reinterpret_cast<const float4*>(wp::address(contact_history, slot));
-return wp::vec4(h.x, h.y, h.z, h.w);
-#else
-return *reinterpret_cast<const wp::vec4*>(wp::address(contact_history, slot));
-#endif
-"""
-_STORE_HISTORY_SNIPPET = """
-#if defined(__CUDA_ARCH__)
-*reinterpret_cast<float4*>(wp::address(contact_history, slot)) = make_float4(h[0], h[1], h[2], h[3]);
-#else
-*reinterpret_cast<wp::vec4*>(wp::address(contact_history, slot)) = h;
-#endif
-"""
-
-
-@wp.func_native(_LOAD_HISTORY_SNIPPET)
-def load_history_vector(contact_history: wp.array(dtype=ContactHistory), slot: int) -> wp.vec4:
-    """Entry ``slot`` of ``contact_history`` as (tangential displacement (m), max overlap (m))."""
-    ...
-
-
-@wp.func_native(_STORE_HISTORY_SNIPPET)
-def store_history_vector(contact_history: wp.array(dtype=ContactHistory), slot: int, h: wp.vec4):
-    """Write (tangential displacement (m), max overlap (m)) to entry ``slot`` of ``contact_history``."""
-    ...
-
-
 @wp.func
 def load_history(contact_history: wp.array(dtype=ContactHistory), slot: int, was_active: bool) -> ContactHistory:
     """A contact's history; an empty one for a contact that starts now (its slot is not read)."""
     history = ContactHistory()
     if was_active:
-        h = load_history_vector(contact_history, slot)
+        h = load_history_vec4(contact_history, slot)
         history.tangential_displacement = wp.vec3(h[0], h[1], h[2])
         history.max_overlap = h[3]
     return history
@@ -101,7 +69,7 @@ def keep_contact(
     now_active = contact_active(history)
     if now_active:
         d = history.tangential_displacement
-        store_history_vector(contact_history, slot, wp.vec4(d[0], d[1], d[2], history.max_overlap))
+        store_history_vec4(contact_history, slot, wp.vec4(d[0], d[1], d[2], history.max_overlap))
     if now_active != was_active:
         contact[slot] = make_entry(partner, now_active)
 

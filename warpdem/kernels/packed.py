@@ -4,29 +4,39 @@ The pair kernel reads a partner's data at a random address: each separate array 
 a memory sector, and each scalar load an instruction. So the state keeps each particle's centre
 with its radius (``State.particle_sphere``), and the model its static properties in one vector
 (``Model.particle_properties``: radius, inverse mass, inverse inertia and the material id's
-bits). Warp's vector copies are four scalar accesses (``wp.vec4`` is 4-byte aligned); these
-native functions emit CUDA's 16-byte ``ld.global.v4.f32`` and ``st.global.v4.f32``. They need
-a 16-byte aligned address: whole Warp arrays of ``wp.vec4`` (their base is aligned), not views
-at an offset.
+bits); a contact's history is 16 bytes as well. Warp's vector and struct copies are scalar
+accesses (``wp.vec4`` is 4-byte aligned); these native functions emit CUDA's 16-byte
+``ld.global.v4.f32`` and ``st.global.v4.f32``. They need a 16-byte aligned address: whole Warp
+arrays of 16-byte elements (their base is aligned), not views at an offset.
 """
 import warp as wp
 
-_LOAD_VEC4_SNIPPET = """
+from .contact_laws import ContactHistory
+
+
+def _load_snippet(array: str, index: str) -> str:
+    """Native code returning element ``index`` of ``array`` (16 bytes) as a ``wp::vec4``."""
+    return f"""
 #if defined(__CUDA_ARCH__)
-const float4 v = *reinterpret_cast<const float4*>(wp::address(values, i));
+const float4 v = *reinterpret_cast<const float4*>(wp::address({array}, {index}));
 return wp::vec4(v.x, v.y, v.z, v.w);
 #else
-return wp::address(values, i)[0];
+return *reinterpret_cast<const wp::vec4*>(wp::address({array}, {index}));
 #endif
 """
 
-_STORE_VEC4_SNIPPET = """
+
+def _store_snippet(array: str, index: str, value: str) -> str:
+    """Native code writing the ``wp::vec4`` ``value`` to element ``index`` of ``array`` (16 bytes)."""
+    return f"""
 #if defined(__CUDA_ARCH__)
-*reinterpret_cast<float4*>(wp::address(values, i)) = make_float4(v[0], v[1], v[2], v[3]);
+float4* p = reinterpret_cast<float4*>(wp::address({array}, {index}));
+*p = make_float4({value}[0], {value}[1], {value}[2], {value}[3]);
 #else
-wp::address(values, i)[0] = v;
+*reinterpret_cast<wp::vec4*>(wp::address({array}, {index})) = {value};
 #endif
 """
+
 
 _FLOAT_BITS_SNIPPET = """
 #if defined(__CUDA_ARCH__)
@@ -39,15 +49,28 @@ return bits.i;
 """
 
 
-@wp.func_native(_LOAD_VEC4_SNIPPET)
+@wp.func_native(_load_snippet("values", "i"))
 def load_vec4(values: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
     """Element i of ``values`` in one 16-byte load."""
     ...
 
 
-@wp.func_native(_STORE_VEC4_SNIPPET)
+@wp.func_native(_store_snippet("values", "i", "v"))
 def store_vec4(values: wp.array(dtype=wp.vec4), i: int, v: wp.vec4):
     """Write ``v`` to element i of ``values`` in one 16-byte store."""
+    ...
+
+
+# a contact's history is 16 bytes too (ContactHistory: tangential displacement, max overlap)
+@wp.func_native(_load_snippet("contact_history", "slot"))
+def load_history_vec4(contact_history: wp.array(dtype=ContactHistory), slot: int) -> wp.vec4:
+    """Entry ``slot`` of ``contact_history`` as (tangential displacement (m), max overlap (m))."""
+    ...
+
+
+@wp.func_native(_store_snippet("contact_history", "slot", "h"))
+def store_history_vec4(contact_history: wp.array(dtype=ContactHistory), slot: int, h: wp.vec4):
+    """Write (tangential displacement (m), max overlap (m)) to entry ``slot`` of ``contact_history``."""
     ...
 
 
