@@ -55,16 +55,17 @@ class CellGrid:
             self._scan(totals, totals_scanned, level + 1)
             wp.launch(k.add_tile_offsets, dim=scanned.size, inputs=[scanned, totals_scanned], device=self.device)
 
-    def build(self, particle_q: wp.array, particle_radius: wp.array, particle_world: wp.array, cell: float) -> None:
-        """Bucket every particle by its cell of edge ``cell`` (m)."""
-        n = particle_q.shape[0]
+    def build(self, particle_sphere: wp.array, particle_world: wp.array, cell: float) -> None:
+        """Bucket every particle (``particle_sphere``: centre and radius, m) by its cell of edge
+        ``cell`` (m)."""
+        n = particle_sphere.shape[0]
         self.bucket_count.zero_()
         wp.launch(k.count_cells, dim=n, device=self.device,
-                  inputs=[particle_q, particle_world, 1.0 / cell, self.dims],
+                  inputs=[particle_sphere, particle_world, 1.0 / cell, self.dims],
                   outputs=[self.particle_rank, self.bucket_count])
         self._scan(self.bucket_count, self.bucket_start, 0)
         wp.launch(k.scatter_particles, dim=n, device=self.device,
-                  inputs=[particle_q, particle_radius, particle_world, 1.0 / cell, self.dims, self.particle_rank,
+                  inputs=[particle_sphere, particle_world, 1.0 / cell, self.dims, self.particle_rank,
                           self.bucket_start],
                   outputs=[self.sorted_particles, self.sorted_sphere])
         wp.launch(k.order_buckets, dim=self.bucket_count.size, device=self.device,

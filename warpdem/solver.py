@@ -257,7 +257,7 @@ class Solver:
         the storage (:meth:`_grow_list`)."""
         t0 = _time.perf_counter()
         model = self.model
-        self.grid.build(state.particle_q, model.particle_radius, model.particle_world, self.grid_cell)
+        self.grid.build(state.particle_sphere, model.particle_world, self.grid_cell)
         self._list_launches(state, flagged_only=False)
         wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(
             state, lambda: self._list_launches(state, flagged_only=True)))
@@ -291,8 +291,8 @@ class Solver:
         wp.launch(
             rebuild_contact_list, dim=model.particle_count, device=model.device,
             inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dims,
-                    self.grid_cell, state.particle_q, state.reference_q, model.particle_radius,
-                    model.particle_inv_mass, model.particle_body, model.particle_world, model.max_radius, self.skin,
+                    self.grid_cell, state.particle_sphere, state.reference_q, model.particle_inv_mass,
+                    model.particle_body, model.particle_world, model.max_radius, self.skin,
                     state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
                     state.contact_slice_start, state.contact_spill, int(self._pairs_once), int(flagged_only)],
             outputs=[state.contact_count, state.contact, state.contact_history, self._list_overflow,

@@ -55,7 +55,7 @@ import warp as wp
 
 from .contact_laws import ContactHistory
 from .grid import bucket, cell_coordinates
-from .packed import load_vec4
+from .packed import centre, load_vec4
 
 # no loop of this module is unrolled: unrolled, the 3 x 3 cell columns of the rebuild put nine
 # copies of the mover's code in the kernel, which ran 2.8x slower on an H100 (4.2 against
@@ -294,9 +294,8 @@ def rebuild_contact_list(
     bucket_count: wp.array(dtype=wp.int32),
     grid_dims: wp.vec3i,
     cell: float,
-    particle_q: wp.array(dtype=wp.vec3),
+    particle_sphere: wp.array(dtype=wp.vec4),
     reference_q: wp.array(dtype=wp.vec3),
-    particle_radius: wp.array(dtype=float),
     particle_inv_mass: wp.array(dtype=float),
     particle_body: wp.array(dtype=wp.int32),
     particle_world: wp.array(dtype=wp.int32),
@@ -333,19 +332,22 @@ def rebuild_contact_list(
     whether mover i left out an entry for want of room (in its own row or a resting partner's):
     the rebuild redone with ``flagged_only`` (1) is that of these movers alone."""
     i = sorted_particles[wp.tid()]
-    n = particle_q.shape[0]
-    x_i = particle_q[i]
+    # the redo after spill chunks is that of the few movers flagged: every other thread leaves
+    # on one byte (its list came out whole; its reference is set after the redo, with every mover's)
+    if flagged_only != 0 and relist[i] == wp.uint8(0):
+        return
+    n = particle_sphere.shape[0]
+    sphere_i = load_vec4(particle_sphere, i)
+    x_i = centre(sphere_i)
     limit = rebuild_move_limit(need_rebuild, move_limit_sq)
     if not has_moved(x_i, reference_q[i], limit):
         return
-    if flagged_only != 0 and relist[i] == wp.uint8(0):
-        return  # its list came out whole (its reference is set after the redo, with every mover's)
     left_out = bool(False)
     local = limit >= 0.0
     margin = float(0.0)  # how far a resting partner may have moved from its reference
     if local:
         margin = wp.sqrt(limit)
-    r_i = particle_radius[i]
+    r_i = sphere_i[3]
     body_i = particle_body[i]
     world_i = particle_world[i]
     num_planes = plane_point.shape[0]

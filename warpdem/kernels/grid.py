@@ -10,6 +10,8 @@ bucket, and never interact: queries filter by world).
 """
 import warp as wp
 
+from .packed import centre, load_vec4, store_vec4
+
 SCAN_TILE = wp.constant(1024)
 WORLD_SHIFT = wp.constant(7919)  # buckets between worlds (a prime)
 
@@ -34,7 +36,7 @@ def bucket(c: wp.vec3i, world: int, dims: wp.vec3i) -> int:
 
 @wp.kernel
 def count_cells(
-    particle_q: wp.array(dtype=wp.vec3),
+    particle_sphere: wp.array(dtype=wp.vec4),
     particle_world: wp.array(dtype=wp.int32),
     inv_cell: float,
     dims: wp.vec3i,
@@ -42,7 +44,7 @@ def count_cells(
     bucket_count: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
-    b = bucket(cell_coordinates(particle_q[i], inv_cell), particle_world[i], dims)
+    b = bucket(cell_coordinates(centre(load_vec4(particle_sphere, i)), inv_cell), particle_world[i], dims)
     particle_rank[i] = wp.atomic_add(bucket_count, b, 1)
 
 
@@ -64,8 +66,7 @@ def add_tile_offsets(scanned: wp.array(dtype=wp.int32), tile_offsets: wp.array(d
 
 @wp.kernel
 def scatter_particles(
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_radius: wp.array(dtype=float),
+    particle_sphere: wp.array(dtype=wp.vec4),
     particle_world: wp.array(dtype=wp.int32),
     inv_cell: float,
     dims: wp.vec3i,
@@ -77,10 +78,10 @@ def scatter_particles(
     """Particle ids in bucket order, with their centre and radius beside them (x, y, z, R):
     a query then reads each bucket's candidates from contiguous memory."""
     i = wp.tid()
-    x = particle_q[i]
-    s = bucket_start[bucket(cell_coordinates(x, inv_cell), particle_world[i], dims)] + particle_rank[i]
+    sphere = load_vec4(particle_sphere, i)
+    s = bucket_start[bucket(cell_coordinates(centre(sphere), inv_cell), particle_world[i], dims)] + particle_rank[i]
     sorted_particles[s] = i
-    sorted_sphere[s] = wp.vec4(x[0], x[1], x[2], particle_radius[i])
+    store_vec4(sorted_sphere, s, sphere)
 
 
 @wp.kernel
