@@ -521,9 +521,8 @@ class Solver:
         wp.launch(
             self._mesh_contact_kernel, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
             stream=stream,
-            inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_radius,
-                    model.particle_inv_mass, model.particle_inv_inertia, model.particle_material,
-                    model.pair_params, model.num_materials, state.particle_q, state.particle_qd,
+            inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_properties,
+                    model.pair_params, model.num_materials, state.particle_sphere, state.particle_qd,
                     state.particle_omega, state.contact_slice_start, state.contact_spill, state.contact_count,
                     state.contact, state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
                     model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
@@ -562,7 +561,7 @@ class Solver:
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
-        arrays = (state.particle_q, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
+        arrays = (state.particle_sphere, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
                   state.contact, state.contact_history, state.bond_state, state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)

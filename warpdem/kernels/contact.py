@@ -289,13 +289,10 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
     def compute_mesh_contact_forces(
         mesh_candidates: wp.array(dtype=wp.int32),
         mesh_candidate_count: wp.array(dtype=wp.int32),
-        particle_radius: wp.array(dtype=float),
-        particle_inv_mass: wp.array(dtype=float),
-        particle_inv_inertia: wp.array(dtype=float),
-        particle_material: wp.array(dtype=wp.int32),
+        particle_properties: wp.array(dtype=wp.vec4),
         pair_params: wp.array(dtype=PairParams),
         num_materials: int,
-        particle_q: wp.array(dtype=wp.vec3),
+        particle_sphere: wp.array(dtype=wp.vec4),
         particle_qd: wp.array(dtype=wp.vec3),
         particle_omega: wp.array(dtype=wp.vec3),
         slice_start: wp.array(dtype=wp.int32),
@@ -321,9 +318,11 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         if tid >= mesh_candidate_count[0]:
             return
         i = mesh_candidates[tid]
-        n = particle_q.shape[0]
-        x_i = particle_q[i]
-        r_i = particle_radius[i]
+        n = particle_sphere.shape[0]
+        sphere_i = load_vec4(particle_sphere, i)
+        x_i = centre(sphere_i)
+        r_i = sphere_i[3]
+        properties_i = load_vec4(particle_properties, i)
         first_mesh = n + num_planes
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
@@ -355,11 +354,11 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
                         overlap = r_i - dist
             if overlap > 0.0 or was_active:
                 history = load_history(contact_history, slot, was_active)
-                p = pair_params[particle_material[i] * num_materials + mesh_material[m]]
+                p = pair_params[property_material(properties_i) * num_materials + mesh_material[m]]
                 res = boundary_contact(
                     partner - n, overlap, normal, mesh_linear_velocity[m], mesh_angular_velocity[m],
                     wp.transform_get_translation(X), p, x_i, particle_qd[i], particle_omega[i], r_i,
-                    1.0 / particle_inv_mass[i], 1.0 / particle_inv_inertia[i], history, i % REACTION_BUCKETS,
+                    1.0 / properties_i[1], 1.0 / properties_i[2], history, i % REACTION_BUCKETS,
                     reaction_force, reaction_torque, dt,
                 )
                 f = f + res.force
