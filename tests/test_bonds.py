@@ -13,14 +13,14 @@ BOND = dict(bond_radius=0.001, bond_normal_stiffness=2.0e10, bond_shear_stiffnes
             bond_critical_normal_stress=5.0e4, bond_critical_shear_stress=2.5e4)
 
 
-def _pulled_pair(device, velocity, steps):
+def _pulled_pair(device, velocity, steps, gather=False):
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material())
     b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
     b.add_particle((0, 0, 0), R, "soil", fixed=True)
     b.add_particle((2 * R, 0, 0), R, "soil", fixed=True, velocity=velocity)
     model = b.finalize(device)
-    state, solver = model.state(), wd.Solver(model)
+    state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
     assert solver.form_bonds(state) == 1
     dt = 0.2 * model.rayleigh_time_step
     force, broken = [], []
@@ -31,10 +31,11 @@ def _pulled_pair(device, velocity, steps):
     return np.array(force), np.array(broken)
 
 
-def test_bond_breaks_in_tension_at_the_critical_force(device):
+@pytest.mark.parametrize("gather", [False, True], ids=["held once", "held by both"])
+def test_bond_breaks_in_tension_at_the_critical_force(device, gather):
     area = math.pi * BOND["bond_radius"] ** 2
     critical = BOND["bond_critical_normal_stress"] * area
-    force, broken = _pulled_pair(device, (2e-4, 0, 0), 800)
+    force, broken = _pulled_pair(device, (2e-4, 0, 0), 800, gather)
     assert broken[-1] == 1
     k = int(np.argmax(broken))  # the step in which it broke
     peak = -force[:k, 0].min()  # tension pulls particle 1 back (-x)
@@ -128,27 +129,56 @@ def test_bad_bond_parameters():
         b.set_interaction("soil", "soil", 0.5, 0.5, bond_radius=0.001)
 
 
-def test_bonds_formed_from_a_half_list_are_those_of_a_full_list():
-    """Pairs evaluated once are listed once, by one of the two particles, which then writes the bond to
-    both particles: the same bonds (both ends, fresh state) as each particle writing its own from
-    a full list."""
+def _bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
+    """A 6 x 5 x 4 block of particles 1 % of a diameter apart (each moved by up to ``jitter``
+    radii, some then overlapping), in random motion of up to ``speed`` (m/s, and speed / R rad/s),
+    no gravity; its solver, with a time step a tenth of the bonds' axial time sqrt(m / (S_n A))."""
     rng = np.random.default_rng(3)
     g = np.stack(np.meshgrid(np.arange(6), np.arange(5), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
-    q = g * 2.0 * R * 0.999 + rng.uniform(-0.05, 0.05, g.shape) * R  # touching neighbours, some gaps
+    q = g * 2.0 * R * 1.01 + rng.uniform(-jitter, jitter, g.shape) * R
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+    b.add_particles(q, R, "soil", velocities=rng.uniform(-speed, speed, q.shape),
+                    angular_velocities=rng.uniform(-speed / R, speed / R, q.shape))
+    model = b.finalize("cpu")
+    state, solver = model.state(), wd.Solver(model, gather_pairs=gather, max_rayleigh_fraction=1.0)
+    dt = 0.1 * math.sqrt(model.particle_mass[0] / (BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2))
+    return state, solver, dt
+
+
+def test_bonds_held_once_are_those_held_by_both():
+    """Pairs evaluated once (a half list): each bond is held once, by the particle that lists the
+    pair (warpdem.model.lists_pair); gathering (a full list): by both particles. The same bonds."""
     bonds = []
     for gather in (True, False):
-        b = wd.ModelBuilder(gravity=(0, 0, 0))
-        b.add_material(soft_material())
-        b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
-        b.add_particles(q, R, "soil")
-        model = b.finalize("cpu")
-        state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
+        state, solver, _dt = _bonded_cluster(gather, jitter=0.05)
         total = solver.form_bonds(state, gap=0.05 * R)
-        assert state.half_list == (not gather)
-        n, k = model.particle_count, state.max_bonds
-        count = state.bond_count.numpy()
-        partner = state.bond_partner.numpy().reshape(k, n)
-        ends = {(i, int(partner[s, i])) for i in range(n) for s in range(count[i])}
-        assert len(ends) == 2 * total == count.sum() and all((j, i) in ends for i, j in ends)
-        bonds.append(ends)
-    assert bonds[0] == bonds[1] and len(bonds[0]) > 2 * len(q)
+        assert state.bonds_once == (not gather)
+        i, j, intact, _ = state.bond_list()
+        assert intact.all() and len(i) == (total if state.bonds_once else 2 * total)
+        ends = set(zip(i.tolist(), j.tolist()))
+        if gather:
+            assert all((b, a) in ends for a, b in ends)  # both ends
+        else:
+            assert np.all(wd.model.lists_pair(i, j))  # the lister holds it, once
+        bonds.append({(min(a, b), max(a, b)) for a, b in ends})
+    assert bonds[0] == bonds[1] and len(bonds[0]) > len(i) // 2 > 0
+
+
+def test_bonds_held_once_move_the_block_as_bonds_held_by_both():
+    """The bonded block in random motion, which breaks about half its bonds in 200 steps: bonds
+    held once (the partner's share added by the holder) give the same forces, motion and
+    breakages as bonds held by both particles, to float32 rounding (the sums are taken in
+    another order): positions to 2e-6 of a radius (two float32 steps at these coordinates),
+    forces to 1e-5 of the largest."""
+    runs = []
+    for gather in (True, False):
+        state, solver, dt = _bonded_cluster(gather, speed=0.05)
+        total = solver.form_bonds(state, gap=0.05 * R)
+        solver.advance(state, dt, 200)
+        runs.append((state.particle_q.numpy().copy(), state.particle_f.numpy().copy(), state.bonds_broken))
+    (q0, f0, broken0), (q1, f1, broken1) = runs
+    assert 0.2 * total < broken0 == broken1 < 0.8 * total
+    assert np.abs(q1 - q0).max() < 2e-6 * R
+    assert np.abs(f1 - f0).max() < 1e-5 * np.abs(f0).max()

@@ -193,9 +193,11 @@ class State:
     ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
     found near a tool mesh), ``need_rebuild`` (device flag: 1 rebuild the lists of the particles
     that moved, 2 rebuild every list, as until the list is first built) and ``need_mesh_relist``
-    (device flag: a tool has moved half the skin since its last listing). Bonds: per-particle slots
-    (``bond_count``, ``bond_partner``, ``bond_state``, ``max_bonds`` slots, slot-major; empty until
-    :meth:`Solver.form_bonds`) and ``bond_broken_count`` (bonds broken so far, on the device).
+    (device flag: a tool has moved half the skin since its last listing). Bonds: rows laid out as the contact
+    list's (``bond_slice_start``, ``bond_count``, ``bond`` entries of partner and intact bit,
+    ``bond_state``; each bond held once, by the particle that lists the pair, or by both,
+    ``bonds_once``; empty until :meth:`Solver.form_bonds`, see :mod:`warpdem.kernels.bonds`) and
+    ``bond_broken_count`` (bonds broken so far, on the device).
     Multi-sphere bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world),
     ``body_qd`` (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
     ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose and
@@ -248,10 +250,11 @@ class State:
         self.mesh_linear_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         self.mesh_angular_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         # bonds: formed by Solver.form_bonds, then only ever broken
-        self.max_bonds = 0
+        self.bond_slice_start = wp.zeros(0, dtype=wp.int32, device=dev)  # their rows' layout
         self.bond_count = wp.zeros(0, dtype=wp.int32, device=dev)  # one per particle once bonds form
-        self.bond_partner = wp.zeros(0, dtype=wp.int32, device=dev)
+        self.bond = wp.zeros(0, dtype=wp.int32, device=dev)  # entries: partner, intact bit
         self.bond_state = wp.zeros(0, dtype=BondState, device=dev)
+        self.bonds_once = True  # each bond held by one particle (else by both)
         self.bond_broken_count = wp.zeros(1, dtype=wp.int32, device=dev)
         # rigid multi-sphere bodies (their component spheres are particles above)
         nb = model.body_count
@@ -406,7 +409,17 @@ class State:
     @property
     def bond_total(self) -> int:
         """Bonds formed (intact or broken)."""
-        return int(self.bond_count.numpy().sum()) // 2
+        held = int(self.bond_count.numpy().sum())
+        return held if self.bonds_once else held // 2
+
+    def bond_list(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The bonds on the host as their particles hold them: ``(i, partner, intact, state)``,
+        one row per held bond (each bond once, or twice when both particles hold it,
+        ``bonds_once``)."""
+        start = self.bond_slice_start.numpy().astype(np.int64)
+        i, slot = _row_slots(start, np.zeros((max(len(start) - 1, 0), 2), np.int64), self.bond_count.numpy())
+        e = self.bond.numpy()[slot]
+        return i, e >> 1, (e & 1).astype(bool), np.array(self.bond_state.numpy()[slot], copy=True)
 
     @property
     def bonds_broken(self) -> int:

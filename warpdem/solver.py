@@ -28,6 +28,7 @@ from .kernels.broadphase import (
     mark_mesh_candidates,
     rebuild_contact_list,
     relist_after_spill,
+    slice_widths,
     spill_demand,
     spill_room,
     spill_rows,
@@ -409,22 +410,28 @@ class Solver:
             raise ConfigError("form_bonds: no material pair has bond parameters "
                               "(set_interaction(..., bond_radius=...))")
         self.rebuild_neighbor_list(state)
+        dev = model.device
         n = model.particle_count
-        k = 1
-        while True:  # the first pass counts; the second fills slots of exactly the largest count
-            count = wp.zeros(n, dtype=wp.int32, device=model.device)
-            partner = wp.zeros(n * k, dtype=wp.int32, device=model.device)
-            bonds = wp.zeros(n * k, dtype=bond_kernels.BondState, device=model.device)
-            wp.launch(bond_kernels.form_bonds, dim=n, device=model.device,
+        count = wp.zeros(n, dtype=wp.int32, device=dev)
+        slices = state.contact_slice_start.shape[0] - 1  # the bond rows are laid out as the contacts'
+        start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
+        bond = wp.zeros(0, dtype=wp.int32, device=dev)
+        bond_state = wp.zeros(0, dtype=bond_kernels.BondState, device=dev)
+        for fill in (False, True):  # the first pass counts, for the layout; the second fills the rows
+            if fill:
+                slots = wp.empty(slices, dtype=wp.int32, device=dev)
+                wp.launch(slice_widths, dim=slices, device=dev, inputs=[count, 0], outputs=[slots])
+                wp.utils.array_scan(slots, start[1:], inclusive=True)
+                total = int(start[slices:].numpy()[0])
+                bond = wp.zeros(total, dtype=wp.int32, device=dev)
+                bond_state = wp.zeros(total, dtype=bond_kernels.BondState, device=dev)
+            wp.launch(bond_kernels.form_bonds, dim=n, device=dev,
                       inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
                               model.num_materials, state.contact_slice_start, state.contact_spill,
-                              state.contact_count, state.contact, gap, k, int(state.half_list)],
-                      outputs=[count, partner, bonds])
-            most = int(count.numpy().max())
-            if most <= k:
-                break
-            k = most
-        state.max_bonds, state.bond_count, state.bond_partner, state.bond_state = k, count, partner, bonds
+                              state.contact_count, state.contact, gap, start],
+                      outputs=[count, bond, bond_state])
+        state.bond_slice_start, state.bond_count, state.bond, state.bond_state = start, count, bond, bond_state
+        state.bonds_once = state.half_list
         state.bond_broken_count.zero_()
         return state.bond_total
 
@@ -473,13 +480,13 @@ class Solver:
             wp.launch_tiled(sum_boundary_reactions, dim=[model.boundary_count], block_dim=REACTION_BUCKETS,
                             device=dev, inputs=[self._reaction_force, self._reaction_torque, self._steps],
                             outputs=[state.boundary_force, state.boundary_torque, *log])
-        if state.max_bonds:
+        if state.bond.shape[0]:
             wp.launch(
                 bond_kernels.compute_bond_forces, dim=n, device=dev,
                 inputs=[state.particle_q, state.particle_qd, state.particle_omega, model.particle_radius,
-                        model.particle_material, model.pair_params, model.num_materials, state.max_bonds,
-                        state.bond_count, state.bond_partner, state.bond_state, dt],
-                outputs=[force, torque, state.bond_broken_count],
+                        model.particle_material, model.pair_params, model.num_materials, state.bond_slice_start,
+                        state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],
+                outputs=[state.particle_wrench, state.bond_broken_count],
             )
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
@@ -562,12 +569,12 @@ class Solver:
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         arrays = (state.particle_sphere, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
-                  state.contact, state.contact_history, state.bond_state, state.reference_q,
+                  state.contact, state.contact_history, state.bond, state.bond_state, state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)
         # sizes too: a graph holds them (a launch's dim, the spill chunks' bound), and an array
         # allocated anew, of another size, can get the address of one freed before
-        key = (steps, dt, id(self._log), tuple((a.ptr, a.shape) for a in arrays), state.max_bonds)
+        key = (steps, dt, id(self._log), tuple((a.ptr, a.shape) for a in arrays), state.bonds_once)
         graph = self._graphs.get(key)
         if graph is None:
             if len(self._graphs) > 8:

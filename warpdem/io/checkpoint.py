@@ -31,8 +31,9 @@ import numpy as np
 import warp as wp
 
 # /2: positions are stored with their radii (State.particle_sphere); a half list is owned by
-# parity (warpdem.model.lists_pair), not by the lower index
-FORMAT = "warpdem-checkpoint/2"
+# parity (warpdem.model.lists_pair), not by the lower index; /3: bonds in rows (State.bond,
+# bond_slice_start), held once where pairs are evaluated once, their state 32 bytes
+FORMAT = "warpdem-checkpoint/3"
 _NAME = re.compile(r"^step_(\d{12})\.npz$")
 _SCALARS = (bool, int, float, str, np.bool_, np.integer, np.floating)
 

@@ -9,34 +9,63 @@ S_n, S_t in N/m^3):
     A = pi R_B^2,  J = pi R_B^4 / 2,
 
 and it breaks for good once sigma = F_n/A + |M_t| R_B/(J/2) >= sigma_c or
-tau = |F_t|/A + |M_n| R_B/J >= tau_c. Bonds are a persistent per-particle slot list, stored
-slot-major (slot k of particle i at ``k * n + i``; each bond
-appears in both particles' slots, written symmetrically like the contacts, so the two halves
-stay exactly equal and opposite and break in the same step); contact forces act on top.
+tau = |F_t|/A + |M_n| R_B/J >= tau_c.
+
+Bonds are held in rows laid out as the contact list's (slices of ``ROW_SLICE`` rows, each slice
+as wide as its longest row; :func:`~warpdem.kernels.broadphase.slice_widths`), formed once from
+the contact list and then only ever broken: an entry is the partner's index with an intact bit
+(:func:`~warpdem.kernels.broadphase.make_entry`). As the contacts, a bond is held by both its
+particles when pairs are gathered (each evaluates its own half, written symmetrically so that
+the halves stay exactly equal and opposite and break in the same step), or, when pairs are
+evaluated once, by the one particle that lists the pair, which adds the partner's equal and
+opposite force and moment with atomics (:func:`~warpdem.kernels.contact.add_wrench`): half the
+evaluations and half the storage. Contact forces act on top.
 """
 import warp as wp
 
-from .broadphase import contact_row, entry_partner, listed_count, row_slot
+from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, first_slot, listed_count, make_entry,
+                         row_slot, slice_width)
+from .contact import add_wrench
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
 
 
 @wp.struct
 class BondState:
+    """What a bond carries (32 bytes), on the particle that holds it."""
+
     normal_force: wp.float32  # tension positive (N)
-    tangential_force: wp.vec3  # on the owning particle (N)
-    twisting_moment: wp.float32  # about the bond axis, on the owning particle (N m)
-    bending_moment: wp.vec3  # on the owning particle (N m)
-    broken: wp.int32
+    tangential_force: wp.vec3  # on the holding particle (N)
+    twisting_moment: wp.float32  # about the bond axis, on the holding particle (N m)
+    bending_moment: wp.vec3  # on the holding particle (N m)
 
 
 @wp.func
-def add_bond(bond_count: wp.array(dtype=wp.int32), bond_partner: wp.array(dtype=wp.int32),
-             bond_state: wp.array(dtype=BondState), max_bonds: int, n: int, i: int, j: int):
-    """Give particle i a fresh bond with j in its next slot (if there is one)."""
-    c = wp.atomic_add(bond_count, i, 1)
-    if c < max_bonds:
-        bond_partner[c * n + i] = j
-        bond_state[c * n + i] = BondState()
+def bond_row(bond_slice_start: wp.array(dtype=wp.int32), i: int) -> ContactRow:
+    """Particle i's row of bonds (rows never grow once formed: no spill chunk)."""
+    row = ContactRow()
+    row.first = first_slot(bond_slice_start, i)
+    row.width = slice_width(bond_slice_start, i)
+    row.capacity = row.width
+    return row
+
+
+@wp.func
+def bondable(
+    i: int,
+    j: int,
+    particle_q: wp.array(dtype=wp.vec3),
+    particle_radius: wp.array(dtype=float),
+    particle_material: wp.array(dtype=wp.int32),
+    pair_params: wp.array(dtype=PairParams),
+    num_materials: int,
+    gap: float,
+) -> bool:
+    """Whether particles i and j bond: their material pair has a bond radius and their surfaces
+    are at most ``gap`` (m) apart."""
+    p = pair_params[particle_material[i] * num_materials + particle_material[j]]
+    if p.bond_radius <= 0.0:
+        return False
+    return wp.length(particle_q[i] - particle_q[j]) <= particle_radius[i] + particle_radius[j] + gap
 
 
 @wp.kernel
@@ -51,30 +80,29 @@ def form_bonds(
     contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     gap: float,
-    max_bonds: int,
-    half_list: int,
+    bond_slice_start: wp.array(dtype=wp.int32),
     bond_count: wp.array(dtype=wp.int32),
-    bond_partner: wp.array(dtype=wp.int32),
+    bond: wp.array(dtype=wp.int32),
     bond_state: wp.array(dtype=BondState),
 ):
-    """Bond every listed pair whose surface gap is at most ``gap`` (m) and whose material pair
-    has a bond radius; both particles of a bond hold it. From a full list each particle writes
-    its own bonds; from a half list (``half_list`` 1: each pair listed once, by one of its
-    particles) the one that lists it writes both, counting with atomics (``bond_count`` zero before). The count
-    is the true count (may exceed max_bonds: the caller grows)."""
+    """Bond particle i with each particle of its contact-list row that is :func:`bondable`: a
+    full list gives every particle all its bonds, a half list each bond to one particle. With
+    no bond rows yet (``bond`` empty) only count them (``bond_count``), for the layout."""
     i = wp.tid()
     n = particle_q.shape[0]
     row = contact_row(slice_start, contact_spill, i)
+    held = bond_row(bond_slice_start, i)
+    c = int(0)
     for k in range(listed_count(contact_count, row, i)):
         j = entry_partner(contact[row_slot(row, k)])
-        if j >= n:
-            continue  # a boundary
-        p = pair_params[particle_material[i] * num_materials + particle_material[j]]
-        if p.bond_radius > 0.0:
-            if wp.length(particle_q[i] - particle_q[j]) <= particle_radius[i] + particle_radius[j] + gap:
-                add_bond(bond_count, bond_partner, bond_state, max_bonds, n, i, j)
-                if half_list != 0:
-                    add_bond(bond_count, bond_partner, bond_state, max_bonds, n, j, i)
+        if j < n:  # not a boundary
+            if bondable(i, j, particle_q, particle_radius, particle_material, pair_params, num_materials, gap):
+                if bond.shape[0] > 0:
+                    slot = row_slot(held, c)
+                    bond[slot] = make_entry(j, True)
+                    bond_state[slot] = BondState()
+                c = c + 1
+    bond_count[i] = c
 
 
 @wp.kernel
@@ -86,19 +114,21 @@ def compute_bond_forces(
     particle_material: wp.array(dtype=wp.int32),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
-    max_bonds: int,
+    bond_slice_start: wp.array(dtype=wp.int32),
     bond_count: wp.array(dtype=wp.int32),
-    bond_partner: wp.array(dtype=wp.int32),
+    bond: wp.array(dtype=wp.int32),
     bond_state: wp.array(dtype=BondState),
+    bonds_once: int,
     dt: float,
-    particle_f: wp.array(dtype=wp.vec3),
-    particle_torque: wp.array(dtype=wp.vec3),
+    particle_wrench: wp.array(dtype=wp.vec3),
     broken_count: wp.array(dtype=wp.int32),
 ):
-    """Add every intact bond's force and moment to its particle; break overstressed bonds."""
+    """Add every intact bond's force and moment to its particles; break overstressed bonds.
+    ``bonds_once`` 1: each bond is held by one particle, which adds the partner's share too
+    (atomically); 0: by both, each adding its own."""
     i = wp.tid()
-    n_bonds = wp.min(bond_count[i], max_bonds)
-    if n_bonds == 0:
+    count = bond_count[i]
+    if count == 0:
         return
     x_i = particle_q[i]
     v_i = particle_qd[i]
@@ -106,15 +136,17 @@ def compute_bond_forces(
     r_i = particle_radius[i]
     f = wp.vec3(0.0)
     t = wp.vec3(0.0)
-    num = particle_q.shape[0]
-    for k in range(n_bonds):
-        slot = k * num + i
+    row = bond_row(bond_slice_start, i)
+    for k in range(count):
+        slot = row_slot(row, k)
+        e = bond[slot]
+        if not entry_active(e):
+            continue  # broken
+        j = entry_partner(e)
         b = bond_state[slot]
-        if b.broken != 0:
-            continue
-        j = bond_partner[slot]
         p = pair_params[particle_material[i] * num_materials + particle_material[j]]
-        g = pair_geometry(x_i, v_i, w_i, r_i, particle_q[j], particle_qd[j], particle_omega[j], particle_radius[j])
+        r_j = particle_radius[j]
+        g = pair_geometry(x_i, v_i, w_i, r_i, particle_q[j], particle_qd[j], particle_omega[j], r_j)
         n = g.normal
         v_rel = g.v_rel
         w_rel = w_i - particle_omega[j]
@@ -134,14 +166,20 @@ def compute_bond_forces(
         sigma = b.normal_force / area + wp.length(b.bending_moment) * rb / (0.5 * polar)
         tau = wp.length(b.tangential_force) / area + wp.abs(b.twisting_moment) * rb / polar
         if sigma >= p.bond_critical_normal_stress or tau >= p.bond_critical_shear_stress:
-            b = BondState()
-            b.broken = 1
-            if i < j:
+            bond[slot] = make_entry(j, False)
+            if bonds_once != 0 or i < j:
                 wp.atomic_add(broken_count, 0, 1)
         else:
             force = b.tangential_force - b.normal_force * n
+            moment = b.twisting_moment * n + b.bending_moment
             f = f + force
-            t = t + wp.cross(g.lever, force) + b.twisting_moment * n + b.bending_moment
-        bond_state[slot] = b
-    particle_f[i] = particle_f[i] + f
-    particle_torque[i] = particle_torque[i] + t
+            t = t + wp.cross(g.lever, force) + moment
+            if bonds_once != 0:
+                lever_j = (r_j - 0.5 * g.overlap) * n
+                add_wrench(particle_wrench, j, -force, -(wp.cross(lever_j, force) + moment))
+            bond_state[slot] = b
+    if bonds_once != 0:
+        add_wrench(particle_wrench, i, f, t)
+    else:
+        particle_wrench[2 * i] = particle_wrench[2 * i] + f
+        particle_wrench[2 * i + 1] = particle_wrench[2 * i + 1] + t
