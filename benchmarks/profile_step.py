@@ -46,10 +46,21 @@ def list_statistics(model, state) -> dict:
     mesh_entry = partner >= n + model.plane_count
     # a warp of the pair kernel loops as long as its longest row: its 32 rows' mean over their maximum
     warps = listed[: n // 32 * 32].reshape(-1, 32)
+    # the entries whose law the pair kernel runs (the active bits of the last step): a warp runs
+    # the law as often as its busiest lane has such entries (scanning on to each lane's next), or,
+    # visiting entry position k by k, once for every position at which some lane has one
+    law = active & ~mesh_entry
+    position = np.arange(len(i)) - np.repeat(np.cumsum(listed) - listed, listed)
+    warp_of = i // 32
+    law_lanes = np.bincount(i[law], minlength=n)[: n // 32 * 32].reshape(-1, 32)
+    keep = law & (warp_of < n // 32)
+    by_position = np.unique(warp_of[keep].astype(np.int64) * (int(position.max(initial=0)) + 1) + position[keep])
     out = {"slots_per_particle": state.contact.shape[0] / n, "listed_mean": float(listed.mean()),
            "listed_max": int(listed.max()),
            "listed_warp_efficiency": float(warps.mean(1).sum() / max(warps.max(1).sum(), 1)),
            "active_mean": float(touching.mean()), "active_max": int(touching.max()),
+           "law_warp_efficiency": float(law_lanes.mean(1).sum() / max(law_lanes.max(1).sum(), 1)),
+           "law_warp_efficiency_by_position": float(law_lanes.mean(1).sum() / max(len(by_position), 1)),
            "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
     if hasattr(state, "mesh_candidate_count"):
         out["mesh_candidates"] = int(state.mesh_candidate_count.numpy()[0])
