@@ -63,6 +63,14 @@ def test_pairs_once_add_wrenches_by_vector_reductions(tmp_path):
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
+def test_bonds_held_once_add_wrenches_by_vector_reductions(tmp_path):
+    """The bond kernel adds a bond's share to the partner, and the holder's sum to itself, with
+    the pair kernel's 8-byte vector reductions (kernels.contact.add_wrench), three per wrench."""
+    (ptx,) = wp.compile_aot_module(bonds, arch=90, module_dir=tmp_path, use_ptx=True)
+    assert _forward_entry(ptx.read_text(), "compute_bond_forces").count("red.global.add.v2.f32") == 6
+
+
+@pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 def test_packed_particle_data_moves_in_16_byte_accesses(tmp_path):
     """The pair kernel reads a particle's sphere and properties, its partner's, and a contact's
     history (pairs and planes) with 16-byte vector loads, and stores the history with 16-byte
