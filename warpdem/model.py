@@ -193,11 +193,11 @@ class State:
     ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
     found near a tool mesh), ``need_rebuild`` (device flag: 1 rebuild the lists of the particles
     that moved, 2 rebuild every list, as until the list is first built) and ``need_mesh_relist``
-    (device flag: a tool has moved half the skin since its last listing). Bonds: rows laid out as the contact
-    list's (``bond_slice_start``, ``bond_count``, ``bond`` entries of partner and intact bit,
-    ``bond_state``; each bond held once, by the particle that lists the pair, or by both,
-    ``bonds_once``; empty until :meth:`Solver.form_bonds`, see :mod:`warpdem.kernels.bonds`) and
-    ``bond_broken_count`` (bonds broken so far, on the device).
+    (device flag: a tool has moved half the skin since its last listing). Bonds: rows laid out
+    as the contact list's (``bond_slice_start``, ``bond_count``, ``bond`` entries of partner and
+    intact bit, ``bond_state``; each bond held once, by the particle that lists the pair, or by
+    both, ``bonds_once``; empty until :meth:`Solver.form_bonds`, see
+    :mod:`warpdem.kernels.bonds`) and ``bond_broken_count`` (bonds broken so far, on the device).
     Multi-sphere bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world),
     ``body_qd`` (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
     ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose and

@@ -569,7 +569,8 @@ class Solver:
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         arrays = (state.particle_sphere, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
-                  state.contact, state.contact_history, state.bond, state.bond_state, state.reference_q,
+                  state.contact, state.contact_history, state.bond_slice_start, state.bond_count, state.bond,
+                  state.bond_state, state.reference_q,
                   state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
                   state.mesh_candidates, self._candidate_force)
         # sizes too: a graph holds them (a launch's dim, the spill chunks' bound), and an array
