@@ -163,7 +163,7 @@ def test_bonds_held_once_are_those_held_by_both():
         else:
             assert np.all(wd.model.lists_pair(i, j))  # the lister holds it, once
         bonds.append({(min(a, b), max(a, b)) for a, b in ends})
-    assert bonds[0] == bonds[1] and len(bonds[0]) > len(i) // 2 > 0
+    assert bonds[0] == bonds[1] and len(bonds[1]) == total > 0
 
 
 def test_bonds_held_once_move_the_block_as_bonds_held_by_both():
