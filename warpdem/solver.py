@@ -483,8 +483,8 @@ class Solver:
         if state.bond.shape[0]:
             wp.launch(
                 bond_kernels.compute_bond_forces, dim=n, device=dev,
-                inputs=[state.particle_q, state.particle_qd, state.particle_omega, model.particle_radius,
-                        model.particle_material, model.pair_params, model.num_materials, state.bond_slice_start,
+                inputs=[model.particle_properties, state.particle_sphere, state.particle_qd, state.particle_omega,
+                        model.pair_params, model.num_materials, state.bond_slice_start,
                         state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],
                 outputs=[state.particle_wrench, state.bond_broken_count],
             )

@@ -27,6 +27,7 @@ from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, f
                          row_slot, slice_width)
 from .contact import add_wrench
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
+from .packed import centre, load_vec4, property_material
 
 
 @wp.struct
@@ -107,11 +108,10 @@ def form_bonds(
 
 @wp.kernel
 def compute_bond_forces(
-    particle_q: wp.array(dtype=wp.vec3),
+    particle_properties: wp.array(dtype=wp.vec4),
+    particle_sphere: wp.array(dtype=wp.vec4),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
-    particle_radius: wp.array(dtype=float),
-    particle_material: wp.array(dtype=wp.int32),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
     bond_slice_start: wp.array(dtype=wp.int32),
@@ -125,15 +125,18 @@ def compute_bond_forces(
 ):
     """Add every intact bond's force and moment to its particles; break overstressed bonds.
     ``bonds_once`` 1: each bond is held by one particle, which adds the partner's share too
-    (atomically); 0: by both, each adding its own."""
+    (atomically); 0: by both, each adding its own. Particles are read as the pair kernel reads
+    them (:mod:`warpdem.kernels.packed`)."""
     i = wp.tid()
     count = bond_count[i]
     if count == 0:
         return
-    x_i = particle_q[i]
+    sphere_i = load_vec4(particle_sphere, i)
+    x_i = centre(sphere_i)
+    r_i = sphere_i[3]
     v_i = particle_qd[i]
     w_i = particle_omega[i]
-    r_i = particle_radius[i]
+    mat_i = property_material(load_vec4(particle_properties, i))
     f = wp.vec3(0.0)
     t = wp.vec3(0.0)
     row = bond_row(bond_slice_start, i)
@@ -144,9 +147,10 @@ def compute_bond_forces(
             continue  # broken
         j = entry_partner(e)
         b = bond_state[slot]
-        p = pair_params[particle_material[i] * num_materials + particle_material[j]]
-        r_j = particle_radius[j]
-        g = pair_geometry(x_i, v_i, w_i, r_i, particle_q[j], particle_qd[j], particle_omega[j], r_j)
+        p = pair_params[mat_i * num_materials + property_material(load_vec4(particle_properties, j))]
+        sphere_j = load_vec4(particle_sphere, j)
+        r_j = sphere_j[3]
+        g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particle_qd[j], particle_omega[j], r_j)
         n = g.normal
         v_rel = g.v_rel
         w_rel = w_i - particle_omega[j]
