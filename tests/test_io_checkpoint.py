@@ -109,3 +109,22 @@ def test_solver_configuration_is_not_checkpointed(tmp_path):
     assert not saved & set(solver.CONFIGURATION)
     # the state says how its list is kept, so that a solver of the other pair scheme relists it
     assert meta["state"]["scalars"]["half_list"] is True  # the CPU evaluates pairs once
+
+
+def test_bonds_round_trip_and_the_run_continues_bit_identically(tmp_path):
+    """A bonded block's bond rows, states and broken bits, and whether each bond is held once,
+    come back from a checkpoint; the restored run breaks the same bonds and moves bit for bit."""
+    from test_bonds import R, _bonded_cluster
+
+    state, solver, dt = _bonded_cluster(False, speed=0.05)
+    solver.form_bonds(state, gap=0.05 * R)
+    solver.advance(state, dt, 50)
+    path = ck.write_checkpoint(tmp_path, 50, state, solver)
+    fresh_state, fresh_solver = solver.model.state(), type(solver)(solver.model, max_rayleigh_fraction=1.0)
+    ck.restore_checkpoint(ck.read_checkpoint(path), fresh_state, fresh_solver)
+    assert fresh_state.bonds_once and fresh_state.bond_total == state.bond_total
+    assert fresh_state.bonds_broken == state.bonds_broken > 0
+    solver.advance(state, dt, 50)
+    fresh_solver.advance(fresh_state, dt, 50)
+    assert fresh_state.bonds_broken == state.bonds_broken
+    assert fresh_state.particle_q.numpy().tobytes() == state.particle_q.numpy().tobytes()
