@@ -139,6 +139,46 @@ def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch, gather):
         np.testing.assert_array_equal(a, b_)
 
 
+def _converging_cloud(steps: int, calls: int):
+    """216 particles converging (many collisions, rows that keep growing), advanced ``steps``
+    steps in ``calls`` calls: (positions, layouts, contact headroom, state)."""
+    rng = np.random.default_rng(7)
+    g = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.02
+    q = g + rng.uniform(-2e-3, 2e-3, g.shape)
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material(restitution=0.5, friction=0.5, rolling=0.1))
+    b.add_particles(q, rng.uniform(0.006, 0.0095, len(q)), "soil",
+                    velocities=rng.normal(0, 0.3, q.shape) - 0.3 * (q - q.mean(0)))
+    model = b.finalize("cpu")
+    state, solver = model.state(), wd.Solver(model)
+    dt = 0.2 * model.rayleigh_time_step
+    for _ in range(calls):
+        solver.advance(state, dt, steps // calls)
+    return state.particle_q.numpy().copy(), solver.row_layout_count, state.contact_headroom, state
+
+
+def test_contact_headroom_doubles_while_the_spill_chunks_keep_running_out(monkeypatch):
+    """A converging cloud's rows keep outgrowing their layout, and the free slots for spill
+    chunks run out again and again. Each time they do within HEADROOM_WINDOW_STEPS of the last
+    time, the state's contact headroom doubles, up to MAX_CONTACT_HEADROOM. The host then lays
+    the rows out about half as often as with a fixed 5 %, and the run is the same bit for bit
+    (layouts move rows, not physics). The step count that decides it is the same whether the
+    steps come in one call or in many."""
+    import warpdem.model
+    import warpdem.solver
+
+    q, layouts, headroom, state = _converging_cloud(600, 1)
+    assert headroom == warpdem.model.MAX_CONTACT_HEADROOM
+    q_calls, layouts_calls, headroom_calls, _ = _converging_cloud(600, 60)
+    assert (layouts_calls, headroom_calls) == (layouts, headroom)
+    np.testing.assert_array_equal(q_calls, q)
+    monkeypatch.setattr(warpdem.solver, "HEADROOM_WINDOW_STEPS", 0)  # never widened: a fixed 5 %
+    q_fixed, layouts_fixed, headroom_fixed, _ = _converging_cloud(600, 1)
+    assert headroom_fixed == warpdem.model.CONTACT_HEADROOM
+    assert layouts < 0.7 * layouts_fixed
+    np.testing.assert_array_equal(q_fixed, q)
+
+
 def test_mesh_candidate_list_grows_mid_run_without_changing_the_result():
     """Room for one particle near the tool: the first build that finds more stops the run, the
     list grows and the rebuild is redone -- the tool force is that of a roomy list, bit for bit."""

@@ -13,11 +13,15 @@ from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, ROW_SLICE, move_rows, sli
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 
-# the contact list's arrays are allocated CONTACT_HEADROOM above the slots a layout of its rows
-# needs (State.fit_rows): the free slots behind the layout are where rows that overflow at a
+# the contact list's arrays are allocated State.contact_headroom above the slots a layout of its
+# rows needs (State.fit_rows): the free slots behind the layout are where rows that overflow at a
 # rebuild get spill chunks on the device, and later layouts fit in the same arrays (captured
-# CUDA graphs hold their addresses)
+# CUDA graphs hold their addresses). A state starts with CONTACT_HEADROOM; the solver doubles it,
+# up to MAX_CONTACT_HEADROOM, when the spill chunks run out soon after the last time they did
+# (Solver._grow_list): on the CPU soil bin a JKR pass laid the rows out 21 times at 5 %, 6 at 15 %,
+# while a Hertz-Mindlin pass lays them out 2-3 times (docs/benchmarks.md, "Session 19")
 CONTACT_HEADROOM = 0.05
+MAX_CONTACT_HEADROOM = 0.2
 
 
 def _row_slots(slice_start: np.ndarray, spill: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -232,6 +236,8 @@ class State:
         self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self.contact = wp.full(int(start[-1]), NO_ENTRY, dtype=wp.int32, device=dev)
         self.contact_history = wp.zeros(int(start[-1]), dtype=ContactHistory, device=dev)
+        self.contact_headroom = CONTACT_HEADROOM  # the free fraction a layout leaves for spill chunks
+        self.last_overflow_step = -(2**31)  # the step at which the spill chunks last ran out
         self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
         # each particle pair listed once, by one of its particles (a solver that evaluates pairs
         # once; see lists_pair), or by both (one that gathers them)
@@ -285,8 +291,8 @@ class State:
         slots (:func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history,
         spill chunks folded in; those an overflowed row could not hold are not there, and the
         rebuild that is redone after an overflow finds them. The arrays stay where they are while
-        the layout fits them with at least half of ``CONTACT_HEADROOM`` free for spill chunks, and
-        so do captured graphs; else they are allocated anew, ``CONTACT_HEADROOM`` larger. While it
+        the layout fits them with at least half of ``contact_headroom`` free for spill chunks, and
+        so do captured graphs; else they are allocated anew, ``contact_headroom`` larger. While it
         runs, a layout holds a second copy of the list (the rows cannot move in place in parallel)."""
         dev = self.particle_q.device
         n = self.particle_q.shape[0]
@@ -301,8 +307,9 @@ class State:
         if total < 0:  # the int32 sum wrapped
             raise ConfigError(f"contact list: more slots than the int32 index range holds ({n} particles)")
         capacity = self.contact.shape[0]
-        in_place = total * (1.0 + 0.5 * CONTACT_HEADROOM) <= capacity <= total * (1.0 + 2.0 * CONTACT_HEADROOM)
-        size = total if in_place else int(total * (1.0 + CONTACT_HEADROOM))
+        headroom = self.contact_headroom
+        in_place = total * (1.0 + 0.5 * headroom) <= capacity <= total * (1.0 + 2.0 * headroom)
+        size = total if in_place else int(total * (1.0 + headroom))
         contact = wp.full(size, NO_ENTRY, dtype=wp.int32, device=dev)
         history = wp.zeros(size, dtype=ContactHistory, device=dev)
         wp.launch(move_rows, dim=n, device=dev,

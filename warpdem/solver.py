@@ -50,7 +50,7 @@ from .kernels.integration import (
     move_tools,
 )
 from .materials import CONTACT_LAWS
-from .model import Model, State
+from .model import MAX_CONTACT_HEADROOM, Model, State
 
 
 # slots each slice of the contact list's rows gets beyond its longest count when the rows are
@@ -65,6 +65,9 @@ from .model import Model, State
 # (5.79 against 5.76 ms per step): there a layout in mid-pass found most of the deep bed moving.
 ROW_SPARE = 0
 SPILL_SPARE = 3
+# the spill chunks running out again within this many steps doubles the state's contact
+# headroom (warpdem.model.CONTACT_HEADROOM), up to MAX_CONTACT_HEADROOM
+HEADROOM_WINDOW_STEPS = 500
 
 # threads per block of the kernels in which only the first few threads work (the particles near
 # a tool): small blocks spread those threads over many multiprocessors
@@ -347,14 +350,18 @@ class Solver:
         self._finish_launch(state, self._mesh_relists)
         self._tick("broadphase", t0)
 
-    def _grow_list(self, state: State) -> bool:
-        """After a rebuild: grow what it overflowed -- the rows of the contact list (laid out
-        anew for the counts found, :meth:`State.fit_rows`) or the mesh-candidate list. Returns
-        whether anything grew (the rebuild must then be redone)."""
+    def _grow_list(self, state: State, step: int) -> bool:
+        """After a rebuild at ``step``: grow what it overflowed -- the rows of the contact list
+        (laid out anew for the counts found, :meth:`State.fit_rows`, with twice the headroom if
+        the spill chunks last ran out fewer than ``HEADROOM_WINDOW_STEPS`` before) or the
+        mesh-candidate list. Returns whether anything grew (the rebuild must then be redone)."""
         dev = self.model.device
         n = self.model.particle_count
         grew = False
         if self._flag(self._list_overflow):
+            if step - state.last_overflow_step < HEADROOM_WINDOW_STEPS:
+                state.contact_headroom = min(2.0 * state.contact_headroom, MAX_CONTACT_HEADROOM)
+            state.last_overflow_step = step
             self._fit_rows(state)
             self._list_overflow.zero_()
             grew = True
@@ -384,7 +391,7 @@ class Solver:
         while True:
             self._running.fill_(1)
             self._rebuild_launches(state)
-            if not self._grow_list(state):
+            if not self._grow_list(state, state.step_count):
                 break
         self._fit_rows(state)  # rows of the counts found: storage that follows the mean count
 
@@ -634,7 +641,7 @@ class Solver:
                         failed = bad
                         break
                     # the list outgrew its storage at a rebuild: grow it and go on (the rebuild is redone)
-                    self._grow_list(state)
+                    self._grow_list(state, state.step_count + done)
                     self._size_candidate_buffers(state)
                     self._running.fill_(1)
         finally:  # the host's clock follows the device's, whatever stopped the loop
