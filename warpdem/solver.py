@@ -67,7 +67,7 @@ ROW_SPARE = 0
 SPILL_SPARE = 3
 # the spill chunks running out again within this many steps doubles the state's contact
 # headroom (warpdem.model.CONTACT_HEADROOM), up to MAX_CONTACT_HEADROOM
-HEADROOM_WINDOW_STEPS = 500
+HEADROOM_WINDOW_STEPS = 200
 
 # threads per block of the kernels in which only the first few threads work (the particles near
 # a tool): small blocks spread those threads over many multiprocessors
