@@ -37,6 +37,22 @@ def _row_slots(slice_start: np.ndarray, spill: np.ndarray, count: np.ndarray) ->
     return i, np.where(k < width, in_slice, in_spill)
 
 
+def lay_out_rows(count: wp.array, slices: int, spare: int) -> tuple[wp.array, int]:
+    """The layout of rows holding ``count`` entries (one per particle) in ``slices`` slices of
+    ``ROW_SLICE`` rows, each slice as wide as its longest row and ``spare`` slots
+    (:func:`warpdem.kernels.broadphase.slice_widths`): the first slot of each slice (and the end,
+    ``slices + 1`` entries) on the device, and the slots in all."""
+    dev = count.device
+    slots = wp.empty(slices, dtype=wp.int32, device=dev)
+    wp.launch(slice_widths, dim=slices, device=dev, inputs=[count, int(spare)], outputs=[slots])
+    start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
+    wp.utils.array_scan(slots, start[1:], inclusive=True)
+    total = int(start[slices:].numpy()[0])
+    if total < 0:  # the int32 sum wrapped
+        raise ConfigError(f"rows of more slots than the int32 index range holds ({count.shape[0]} particles)")
+    return start, total
+
+
 def lane_view(packed: wp.array, lane: int, dtype) -> wp.array:
     """A view of ``packed`` (a whole ``wp.vec4`` array) that reads and writes, from float ``lane``
     of each 16-byte element on, a ``dtype`` (a scalar, or ``wp.vec3`` from lane 0)."""
@@ -296,16 +312,7 @@ class State:
         runs, a layout holds a second copy of the list (the rows cannot move in place in parallel)."""
         dev = self.particle_q.device
         n = self.particle_q.shape[0]
-        slices = self.contact_slice_start.shape[0] - 1
-        slots = wp.empty(slices, dtype=wp.int32, device=dev)
-        wp.launch(slice_widths, dim=slices, device=dev,
-                  inputs=[self.contact_count, int(spare)],
-                  outputs=[slots])
-        start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
-        wp.utils.array_scan(slots, start[1:], inclusive=True)
-        total = int(start[slices:].numpy()[0])
-        if total < 0:  # the int32 sum wrapped
-            raise ConfigError(f"contact list: more slots than the int32 index range holds ({n} particles)")
+        start, total = lay_out_rows(self.contact_count, self.contact_slice_start.shape[0] - 1, spare)
         capacity = self.contact.shape[0]
         headroom = self.contact_headroom
         in_place = total * (1.0 + 0.5 * headroom) <= capacity <= total * (1.0 + 2.0 * headroom)

@@ -28,7 +28,6 @@ from .kernels.broadphase import (
     mark_mesh_candidates,
     rebuild_contact_list,
     relist_after_spill,
-    slice_widths,
     spill_demand,
     spill_room,
     spill_rows,
@@ -50,7 +49,7 @@ from .kernels.integration import (
     move_tools,
 )
 from .materials import CONTACT_LAWS
-from .model import MAX_CONTACT_HEADROOM, Model, State
+from .model import MAX_CONTACT_HEADROOM, Model, State, lay_out_rows
 
 
 # slots each slice of the contact list's rows gets beyond its longest count when the rows are
@@ -426,14 +425,11 @@ class Solver:
         bond_state = wp.zeros(0, dtype=bond_kernels.BondState, device=dev)
         for fill in (False, True):  # the first pass counts, for the layout; the second fills the rows
             if fill:
-                slots = wp.empty(slices, dtype=wp.int32, device=dev)
-                wp.launch(slice_widths, dim=slices, device=dev, inputs=[count, 0], outputs=[slots])
-                wp.utils.array_scan(slots, start[1:], inclusive=True)
-                total = int(start[slices:].numpy()[0])
+                start, total = lay_out_rows(count, slices, 0)
                 bond = wp.zeros(total, dtype=wp.int32, device=dev)
                 bond_state = wp.zeros(total, dtype=bond_kernels.BondState, device=dev)
             wp.launch(bond_kernels.form_bonds, dim=n, device=dev,
-                      inputs=[state.particle_q, model.particle_radius, model.particle_material, model.pair_params,
+                      inputs=[model.particle_properties, state.particle_sphere, model.pair_params,
                               model.num_materials, state.contact_slice_start, state.contact_spill,
                               state.contact_count, state.contact, gap, start],
                       outputs=[count, bond, bond_state])

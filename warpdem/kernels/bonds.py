@@ -54,26 +54,27 @@ def bond_row(bond_slice_start: wp.array(dtype=wp.int32), i: int) -> ContactRow:
 def bondable(
     i: int,
     j: int,
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_radius: wp.array(dtype=float),
-    particle_material: wp.array(dtype=wp.int32),
+    particle_properties: wp.array(dtype=wp.vec4),
+    particle_sphere: wp.array(dtype=wp.vec4),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
     gap: float,
 ) -> bool:
     """Whether particles i and j bond: their material pair has a bond radius and their surfaces
     are at most ``gap`` (m) apart."""
-    p = pair_params[particle_material[i] * num_materials + particle_material[j]]
+    material_i = property_material(load_vec4(particle_properties, i))
+    p = pair_params[material_i * num_materials + property_material(load_vec4(particle_properties, j))]
     if p.bond_radius <= 0.0:
         return False
-    return wp.length(particle_q[i] - particle_q[j]) <= particle_radius[i] + particle_radius[j] + gap
+    sphere_i = load_vec4(particle_sphere, i)
+    sphere_j = load_vec4(particle_sphere, j)
+    return wp.length(centre(sphere_i) - centre(sphere_j)) <= sphere_i[3] + sphere_j[3] + gap
 
 
 @wp.kernel
 def form_bonds(
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_radius: wp.array(dtype=float),
-    particle_material: wp.array(dtype=wp.int32),
+    particle_properties: wp.array(dtype=wp.vec4),
+    particle_sphere: wp.array(dtype=wp.vec4),
     pair_params: wp.array(dtype=PairParams),
     num_materials: int,
     slice_start: wp.array(dtype=wp.int32),
@@ -90,14 +91,14 @@ def form_bonds(
     full list gives every particle all its bonds, a half list each bond to one particle. With
     no bond rows yet (``bond`` empty) only count them (``bond_count``), for the layout."""
     i = wp.tid()
-    n = particle_q.shape[0]
+    n = particle_sphere.shape[0]
     row = contact_row(slice_start, contact_spill, i)
     held = bond_row(bond_slice_start, i)
     c = int(0)
     for k in range(listed_count(contact_count, row, i)):
         j = entry_partner(contact[row_slot(row, k)])
         if j < n:  # not a boundary
-            if bondable(i, j, particle_q, particle_radius, particle_material, pair_params, num_materials, gap):
+            if bondable(i, j, particle_properties, particle_sphere, pair_params, num_materials, gap):
                 if bond.shape[0] > 0:
                     slot = row_slot(held, c)
                     bond[slot] = make_entry(j, True)
