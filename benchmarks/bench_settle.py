@@ -55,8 +55,8 @@ def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str 
 def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin") -> dict:
     model = settled_bed_builder(n, law=law).finalize(device)
     state = model.state()
-    dt = 0.3 * model.rayleigh_time_step
     solver = wd.Solver(model)
+    dt = min(0.3 * model.rayleigh_time_step, solver.max_time_step)  # cohesive laws and bonds may need less
     solver.advance(state, dt, warmup)  # compile, first list build, let the bed start moving
     bonds = solver.form_bonds(state, gap=solver.skin) if law == "bonded" else 0
     solver.advance(state, dt, 20)  # capture the graphs of the final arrays outside the timing

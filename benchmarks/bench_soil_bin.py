@@ -76,6 +76,8 @@ TOOL = dict(width=0.012, thickness=0.025, rake_angle_deg=45.0)
 TOOL_SPEED = 1.0  # m/s along +x
 # the tool starts this far (m) before the bin: the restarted bed is at rest again when it arrives
 LEAD_IN = 0.1
+# the step as a fraction of the Rayleigh step, unless a law asks for less (see time_step)
+DT_RAYLEIGH_FRACTION = 0.3
 ARRIVAL_MARGIN_STEPS = 50  # default warm-up: the steps until the tool reaches the bin, + these
 PACKING = 0.58  # assumed settled solid fraction, to size the box
 PAIRS = {None: None, "gather": True, "once": False}  # --pairs -> Solver(gather_pairs=...)
@@ -308,14 +310,29 @@ def arrival_warmup(lead_in: float, dt: float) -> int:
     return int(math.ceil(lead_in / TOOL_SPEED / dt)) + ARRIVAL_MARGIN_STEPS
 
 
+def time_step(bed: dict, laws: list[str], lead_in: float) -> float:
+    """The step (s) every law of ``laws`` runs at: DT_RAYLEIGH_FRACTION of the Rayleigh step,
+    or the shortest the engine allows for one of them (its critical step, JKR and bonds), so
+    that the laws are timed on the same pass. Both steps depend on the smallest particles only:
+    a model of those few tells."""
+    smallest = np.argsort(bed["r"])[:8]
+    few = {**bed, "q": bed["q"][smallest], "r": bed["r"][smallest]}
+    steps = []
+    for law in laws:
+        model, _ = bin_model(few, law, "cpu", True, lead_in)
+        # engines before the critical time step have no max_time_step (A/B runs of old revisions)
+        steps.append(min(DT_RAYLEIGH_FRACTION * model.rayleigh_time_step,
+                         getattr(wd.Solver(model), "max_time_step", math.inf)))
+    return min(steps)
+
+
 def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, samples: int, profile_steps: int,
-            numpy_mesh: bool, lead_in: float, log, skin: float | None = None,
-            gather_pairs: bool | None = None) -> tuple[dict, float]:
+            numpy_mesh: bool, lead_in: float, log, dt: float, skin: float | None = None,
+            gather_pairs: bool | None = None) -> dict:
     n = len(bed["q"])
     model, tool = bin_model(bed, law, device, numpy_mesh, lead_in)
     state = model.state()
     solver = wd.Solver(model, skin=skin, gather_pairs=gather_pairs)
-    dt = 0.3 * model.rayleigh_time_step
     if warmup is None:
         warmup = arrival_warmup(lead_in, dt)
 
@@ -369,6 +386,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         "uses_advance": hasattr(solver, "advance"),
         "dt_s": dt,
         "rayleigh_time_step_s": model.rayleigh_time_step,
+        "critical_time_step_s": getattr(model, "critical_time_step", None),
         "warmup_steps": warmup,
         "post_bond_warmup_steps": post_bond,
         "warmup_wall_s": warm_wall,
@@ -413,7 +431,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         f"{rebuilds} rebuilds, draught {res['steady_mean_draught_N']:.3g} N")
     del solver, state, model
     gc.collect()
-    return res, dt
+    return res
 
 
 def reference_stiffness(radii: np.ndarray) -> float:
@@ -483,13 +501,9 @@ def main(argv: list[str] | None = None) -> int:
         settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
         bed = settled_bed(n, args.radius, args.seed, settle, args.device, args.cache or None, log)
         beds.append({k: v for k, v in bed.items() if k not in ("q", "r")})
-        dt = None
-        runs = []
-        for law in args.laws:
-            res, dt = run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps,
-                              args.numpy_mesh, args.lead_in, log, args.skin,
-                              PAIRS[args.pairs])
-            runs.append(res)
+        dt = time_step(bed, args.laws, args.lead_in)
+        runs = [run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps, args.numpy_mesh,
+                        args.lead_in, log, dt, args.skin, PAIRS[args.pairs]) for law in args.laws]
         ref = None
         if not args.no_reference:
             dev = wp.get_device(args.device)

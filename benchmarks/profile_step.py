@@ -27,7 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import LEAD_IN, PAIRS, arrival_warmup, auto_settle_steps, bin_model, settled_bed  # noqa: E402
+from bench_soil_bin import (LEAD_IN, PAIRS, arrival_warmup, auto_settle_steps, bin_model, settled_bed,  # noqa: E402
+                            time_step)
 from common import device_bytes, emit, run_header  # noqa: E402
 
 
@@ -130,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     state = model.state()
     options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": PAIRS[args.pairs]}
     plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
-    dt = 0.3 * model.rayleigh_time_step
+    dt = time_step(bed, [args.law], args.lead_in)
     warmup = arrival_warmup(args.lead_in, dt) if args.warmup is None else args.warmup
     plain.advance(state, dt, warmup)
     wp.synchronize_device(device)

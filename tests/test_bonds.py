@@ -100,10 +100,10 @@ def test_bonded_cantilever_deflects_like_its_discrete_beam(device):
     loads[0] = 0.0
     expected = discrete_cantilever(loads, spacing, k_bend, k_shear)[-1]
     assert expected < 0.002 * (n - 1) * spacing  # small deflection: 0.2 % of the span
-    k_axial = stiff["bond_normal_stiffness"] * math.pi * rb**2
-    dt = 0.3 * math.sqrt(model.particle_mass[1] / k_axial)  # stable for the stiffest mode
+    dt = solver.max_time_step  # a quarter of the critical step of the stiffest bond mode
+    duration = 17000 * 0.3 * math.sqrt(model.particle_mass[1] / (stiff["bond_normal_stiffness"] * math.pi * rb**2))
     tip = []
-    for _ in range(17000):
+    for _ in range(int(duration / dt)):  # two fundamental periods and a bit
         solver.step(state, dt)
         tip.append(-state.particle_q.numpy()[-1, 2])
     tip = np.array(tip)

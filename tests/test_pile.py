@@ -19,7 +19,7 @@ def _heap_angle(device, law, **params):
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model)
-    dt = 0.35 * model.rayleigh_time_step
+    dt = min(0.35 * model.rayleigh_time_step, solver.max_time_step)  # JKR: its critical step's limit
     for _ in range(int(0.25 / dt)):
         solver.step(state, dt)
     x = state.particle_q.numpy()

@@ -21,6 +21,7 @@ from .materials import (
     effective_shear_modulus,
     effective_youngs_modulus,
     jkr_separation_overlap,
+    resting_contact_stiffness,
 )
 from .model import Model, MotionSegment, rayleigh_time_step
 from .shapes import MultiSphereTemplate, quat_from_matrix
@@ -355,6 +356,32 @@ class ModelBuilder:
         it = self._interactions.get((a, b))
         return it if it is not None else default_interaction(self.materials[a], self.materials[b])
 
+    def _critical_time_step(self, m: Model, radius: np.ndarray, mat: np.ndarray, inv_mass: np.ndarray,
+                            inv_inertia: np.ndarray) -> float:
+        """2 / omega_max (s): the step beyond which symplectic Euler amplifies the fastest
+        oscillation of one resting contact (:func:`resting_contact_stiffness`), inf if no pair has
+        a spring at rest. For each pair of materials in contact, the smallest particles of each
+        (the largest inverse mass, inverse inertia and 1/m + R^2/I) at R* of the smallest radii;
+        a boundary is immovable, R* = R_i. omega^2 is the largest of S_n (1/m_i + 1/m_j), S_t
+        (1/m_i + R_i^2/I_i + 1/m_j + R_j^2/I_j) (the tangential spring turns the spheres too:
+        3.5/m for a solid sphere) and the rotational spring's k (1/I_i + 1/I_j)."""
+        side = {}  # material -> (smallest radius, inverse mass, inverse inertia, 1/m + R^2/I)
+        for k in np.unique(mat):
+            sel = mat == k
+            side[int(k)] = (float(radius[sel].min()), float(inv_mass[sel].max()), float(inv_inertia[sel].max()),
+                            float((inv_mass[sel] + radius[sel] ** 2 * inv_inertia[sel]).max()))
+        wall = {p[2] for p in self._planes} | {d["material"] for d in self._meshes}
+        omega_sq = 0.0
+        for a, (r_a, im_a, ii_a, it_a) in side.items():
+            partners = [(b, side[b]) for b in side if b >= a] + [(w, (math.inf, 0.0, 0.0, 0.0)) for w in wall]
+            for b, (r_b, im_b, ii_b, it_b) in partners:
+                r_eff = r_a if math.isinf(r_b) else r_a * r_b / (r_a + r_b)
+                kn, kt, kr = resting_contact_stiffness(m.interactions[(a, b)], effective_youngs_modulus(
+                    self.materials[a], self.materials[b]), effective_shear_modulus(self.materials[a],
+                                                                                   self.materials[b]), r_eff)
+                omega_sq = max(omega_sq, kn * (im_a + im_b), kt * (it_a + it_b), kr * (ii_a + ii_b))
+        return 2.0 / math.sqrt(omega_sq) if omega_sq > 0.0 else math.inf
+
     def finalize(self, device: str | None = None) -> Model:
         """Check everything and copy it to ``device`` ("cpu", "cuda:0", ...; None = Warp's
         default). Raises :class:`ConfigError` before any kernel runs."""
@@ -456,6 +483,7 @@ class ModelBuilder:
                     m.max_tension_range = max(m.max_tension_range, reach)
         m.pair_params = wp.array(table, dtype=PairParams, device=dev)
         m.num_materials = nmat
+        m.critical_time_step = self._critical_time_step(m, radius, mat, inv_mass, inv_inertia)
 
         m.plane_count = len(self._planes)
         pts = np.array([p[0] for p in self._planes]).reshape(-1, 3)

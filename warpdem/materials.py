@@ -188,6 +188,41 @@ def jkr_separation_overlap(radius_eff: float, youngs_eff: float, surface_energy:
     return -0.75 * (4.0 * radius_eff * s * s) ** (1.0 / 3.0)
 
 
+def jkr_zero_load_contact_radius(radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
+    """Contact radius a_0 (m) of a JKR contact at zero load, where 4 E* a^3/(3 R*) equals
+    4 sqrt(pi gamma E*) a^1.5: a_0 = (9 pi gamma R*^2 / E*)^(1/3)."""
+    return (9.0 * math.pi * surface_energy * radius_eff**2 / youngs_eff) ** (1.0 / 3.0)
+
+
+def resting_contact_stiffness(it: Interaction, youngs_eff: float, shear_eff: float,
+                              radius_eff: float) -> tuple[float, float, float]:
+    """The springs of one contact of the pair at rest: normal (N/m), tangential (N/m) and
+    rotational (N m/rad, the bond's bending or twisting, the stiffer), as the kernels write them.
+
+    A Hertz-Mindlin contact has none (its stiffness grows from zero with the overlap, which the
+    Rayleigh time step covers). A JKR contact at zero load has S_n = 2 E* a_0 (the law's damping
+    stiffness; the elastic tangent is 1.2 E* a_0) and S_t = 8 G* a_0, a_0 from
+    :func:`jkr_zero_load_contact_radius`: with gamma large against the particles' weight that
+    is far stiffer than any Hertz contact the bed carries. The hysteretic spring unloads with
+    k2 = k1/e^2. A bond adds k_n A and k_s A, and k_n I or k_s J for its moments (A, I, J of
+    its cross-section, :mod:`warpdem.kernels.bonds`)."""
+    normal = tangential = rotational = 0.0
+    if it.law == "jkr" and it.param("surface_energy") > 0.0:
+        a0 = jkr_zero_load_contact_radius(radius_eff, youngs_eff, it.param("surface_energy"))
+        normal, tangential = 2.0 * youngs_eff * a0, 8.0 * shear_eff * a0
+    elif it.law == "hysteretic_spring":
+        k1 = it.param("loading_stiffness")
+        normal, tangential = k1 / it.restitution**2, it.param("tangential_stiffness_ratio") * k1
+    if it.bonded:
+        rb = it.param("bond_radius")
+        area, polar = math.pi * rb**2, 0.5 * math.pi * rb**4
+        kn, ks = it.param("bond_normal_stiffness"), it.param("bond_shear_stiffness")
+        normal += kn * area
+        tangential += ks * area
+        rotational = max(kn * 0.5 * polar, ks * polar)
+    return normal, tangential, rotational
+
+
 def edem_damping_ratio(restitution: float) -> float:
     """EDEM's beta (as a positive number): -ln e / sqrt(ln^2 e + pi^2)."""
     ln_e = math.log(restitution)

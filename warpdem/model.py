@@ -121,6 +121,8 @@ class Model:
         self.particle_mass: np.ndarray | None = None
         self.particle_tag: np.ndarray | None = None
         self.rayleigh_time_step = math.inf
+        # s: 2/omega of the stiffest resting contact (cohesive laws, bonds); inf if none has a spring at rest
+        self.critical_time_step = math.inf
         self.max_radius = 0.0
         self.min_radius = 0.0
         self.max_tension_range = 0.0  # m: how far beyond touching a cohesive contact can reach
@@ -192,6 +194,7 @@ class Model:
             "plane_count": self.plane_count,
             "mesh_count": self.mesh_count,
             "rayleigh_time_step_s": self.rayleigh_time_step,
+            "critical_time_step_s": None if math.isinf(self.critical_time_step) else self.critical_time_step,
         }
 
 

@@ -104,6 +104,11 @@ class Solver:
             radius (at least 1.5 x the reach of cohesive contacts).
         max_rayleigh_fraction: the largest allowed dt as a fraction of the Rayleigh time step
             (EDEM recommends 0.2-0.4). Default 0.4.
+        max_critical_fraction: the largest allowed dt as a fraction of the model's
+            ``critical_time_step`` (2/omega of its stiffest resting contact: JKR, hysteretic
+            springs, bonds; the Rayleigh step does not see them). Default 0.25: a 20 000-particle
+            JKR bed (gamma 5.5 J/m^2) came to rest at 0.33 of it and kept churning, spinning
+            ever faster, at 0.41 and above (docs/physics.md, "The critical time step").
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
@@ -138,6 +143,7 @@ class Solver:
         model: Model,
         skin: float | None = None,
         max_rayleigh_fraction: float = 0.4,
+        max_critical_fraction: float = 0.25,
         use_graph: bool | None = None,
         gather_pairs: bool = False,
         local_rebuild: bool = True,
@@ -153,6 +159,7 @@ class Solver:
         else:
             self.skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
+        self.max_critical_fraction = check_range("max_critical_fraction", max_critical_fraction, 0.0, 1.0, False)
         self.profile = profile
         self.local_rebuild = bool(local_rebuild)
         self.timings = {k: 0.0 for k in self.PHASES}
@@ -203,6 +210,7 @@ class Solver:
     def describe(self) -> dict:
         """JSON-able record of how this solver steps (for run records)."""
         return {"skin_m": self.skin, "max_rayleigh_fraction": self.max_rayleigh_fraction,
+                "max_critical_fraction": self.max_critical_fraction, "max_time_step_s": self.max_time_step,
                 "gather_pairs": not self._pairs_once, "local_rebuild": self.local_rebuild,
                 "use_graph": self.use_graph, "mesh_pass_on_second_stream": self._mesh_stream is not None,
                 "device": str(self.model.device)}
@@ -231,16 +239,24 @@ class Solver:
         """Relists of the tool meshes alone so far (reads the device counter)."""
         return self._flag(self._mesh_relists)
 
+    @property
+    def max_time_step(self) -> float:
+        """The largest dt (s) this solver takes: ``max_rayleigh_fraction`` of the Rayleigh time
+        step and ``max_critical_fraction`` of the critical one, whichever is shorter."""
+        return min(self.max_rayleigh_fraction * self.model.rayleigh_time_step,
+                   self.max_critical_fraction * self.model.critical_time_step)
+
     def check_time_step(self, dt: float) -> float:
-        """Return dt or raise if it exceeds the allowed fraction of the Rayleigh time step."""
+        """Return dt or raise if it exceeds the allowed fraction of the Rayleigh or the critical time step."""
         dt = check_range("dt", dt, 0.0, None, low_inclusive=False, unit="s")
-        limit = self.max_rayleigh_fraction * self.model.rayleigh_time_step
-        if dt > limit:
-            raise ConfigError(
-                f"dt = {dt:.4g} s is {dt / self.model.rayleigh_time_step:.0%} of the Rayleigh time step "
-                f"{self.model.rayleigh_time_step:.4g} s; the limit is {self.max_rayleigh_fraction:.0%} "
-                f"(max_rayleigh_fraction), i.e. dt <= {limit:.4g} s"
-            )
+        for name, step, fraction in (("Rayleigh", self.model.rayleigh_time_step, self.max_rayleigh_fraction),
+                                     ("critical", self.model.critical_time_step, self.max_critical_fraction)):
+            if dt > fraction * step:
+                key = f"max_{name.lower()}_fraction"
+                raise ConfigError(
+                    f"dt = {dt:.4g} s is {dt / step:.0%} of the {name} time step {step:.4g} s; the limit is "
+                    f"{fraction:.0%} ({key}), i.e. dt <= {fraction * step:.4g} s"
+                )
         return dt
 
     # -- the contact list --------------------------------------------------------------------

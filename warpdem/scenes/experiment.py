@@ -490,6 +490,7 @@ class Experiment:
             self.dt = s.run.time_step_s
         else:
             self.dt = s.run.time_step_fraction * self.rayleigh_time_step
+        self.critical_time_step = math.inf  # the model's, once prepared: dt may then be shortened to its limit
         carrier_shape = resolve_shape(s.opener.type, s.opener.shape, "opener.shape", base_dir)
         self.config = to_dict(s)
         self.config["opener"]["shape"] = carrier_shape
@@ -604,6 +605,14 @@ class Experiment:
                                       **it.params, **bonding.parameters())
         model = b.finalize(device)
         state, solver = model.state(), Solver(model, gather_pairs=self.spec.run.pair_forces == "gather")
+        self.critical_time_step = model.critical_time_step
+        if self.spec.run.time_step_s is None:  # a fraction of the Rayleigh step, within the critical step's limit
+            self.dt = min(self.dt, solver.max_time_step)
+        else:
+            try:
+                solver.check_time_step(self.dt)
+            except ConfigError as exc:
+                raise ConfigError(f"run.time_step_s = {self.dt!r} s: {exc}") from None
         state.load_contacts(*self.bed.contacts.for_model(self.bed.count))  # at rest as settled, springs and all
         if bonding.enabled:
             bonds = solver.form_bonds(state, gap=bonding.gap_m)
@@ -702,6 +711,8 @@ class Experiment:
             "dt_s": self.dt,
             "rayleigh_time_step_s": self.rayleigh_time_step,
             "dt_rayleigh_fraction": self.dt / self.rayleigh_time_step,
+            # set once prepared: 2/omega of the stiffest resting contact (null: none has a spring at rest)
+            "critical_time_step_s": None if math.isinf(self.critical_time_step) else self.critical_time_step,
             "duration_s": self.duration,
             "entry_time_s": self.entry_time,
             "steps": self.steps,

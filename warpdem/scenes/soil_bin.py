@@ -843,7 +843,7 @@ class SoilBin:
         frac = s.time_step_fraction
         solver = Solver(model, max_rayleigh_fraction=max(0.4, frac))
         state = model.state()
-        dt = frac * model.rayleigh_time_step
+        dt = min(frac * model.rayleigh_time_step, solver.max_time_step)
         mass = model.particle_mass.astype(np.float64)
         total_mass = float(mass.sum())
         every = max(1, round(s.check_interval_s / dt))
