@@ -1,0 +1,85 @@
+#!/usr/bin/env python
+"""Whether the soil-bin benchmark's settled bed comes to rest under a cohesive law at a given
+time step: the bed of ``bench_soil_bin.py`` (no tool), restarted with JKR, run for ``--chunks``
+x ``--chunk-time`` seconds at each ``--fractions`` of the critical time step; mean speed, mean
+spin (omega R) and mean rise of the bed after each chunk; JSON out.
+
+    python benchmarks/probe_time_step.py --particles 20000 --fractions 0.24 0.33 0.49
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import warpdem as wd  # noqa: E402
+from bench_soil_bin import SOIL, SOIL_SOIL, auto_settle_steps, settled_bed  # noqa: E402
+from common import emit, run_header  # noqa: E402
+
+
+def probe(bed: dict, fraction: float, chunks: int, chunk_time: float, device: str, surface_energy: float,
+          friction: bool) -> dict:
+    ss = dict(SOIL_SOIL) if friction else dict(SOIL_SOIL, static_friction=0.0, rolling_friction=0.0)
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, -9.81))
+    b.add_material(wd.Material("soil", **SOIL, **ss))
+    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"], law="jkr",
+                      surface_energy=surface_energy)
+    b.add_particles(bed["q"], bed["r"], "soil")
+    b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], bed["box_width_m"], max(10.0, 4.0 * bed["surface_m"])), "soil")
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, max_critical_fraction=1.0, max_rayleigh_fraction=1.0)
+    dt = fraction * model.critical_time_step
+    q0 = state.particle_q.numpy().astype(np.float64)
+    r_mean = float(np.mean(bed["r"]))
+    rows = []
+    for _ in range(chunks):
+        solver.advance(state, dt, max(1, int(round(chunk_time / dt))))
+        q = state.particle_q.numpy().astype(np.float64)
+        rows.append({"time_s": state.time,
+                     "mean_speed_m_per_s": float(np.linalg.norm(state.particle_qd.numpy(), axis=1).mean()),
+                     "mean_spin_speed_m_per_s": float(np.linalg.norm(state.particle_omega.numpy(), axis=1).mean())
+                     * r_mean,
+                     "mean_rise_m": float(np.mean(q[:, 2] - q0[:, 2]))})
+    return {"critical_fraction": fraction, "rayleigh_fraction": dt / model.rayleigh_time_step, "dt_s": dt,
+            "critical_time_step_s": model.critical_time_step, "friction": friction, "chunks": rows,
+            "rebuilds": solver.rebuild_count}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--particles", type=int, default=20000)
+    ap.add_argument("--radius", type=float, default=0.0025)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--surface-energy", type=float, default=5.5, help="JKR gamma (J/m^2); seed 002's by default")
+    ap.add_argument("--fractions", type=float, nargs="+", default=[0.24, 0.33, 0.49])
+    ap.add_argument("--chunks", type=int, default=4)
+    ap.add_argument("--chunk-time", type=float, default=0.0304, help="simulated seconds per chunk")
+    ap.add_argument("--no-friction", action="store_true", help="no sliding or rolling friction")
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    n = args.particles
+    bed = settled_bed(n, args.radius, args.seed, auto_settle_steps(n, args.radius), args.device, args.cache or None,
+                      lambda m: print(m, file=sys.stderr))
+    runs = []
+    for f in args.fractions:
+        runs.append(probe(bed, f, args.chunks, args.chunk_time, args.device, args.surface_energy,
+                          not args.no_friction))
+        last = runs[-1]["chunks"][-1]
+        print(f"fraction {f}: speed {last['mean_speed_m_per_s']:.3g} m/s, spin {last['mean_spin_speed_m_per_s']:.3g}"
+              f" m/s, rise {1e3 * last['mean_rise_m']:.3g} mm", file=sys.stderr, flush=True)
+    emit({**run_header(), "benchmark": "probe_time_step", "particles": n, "surface_energy_J_per_m2":
+          args.surface_energy, "runs": runs}, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
