@@ -310,7 +310,7 @@ def arrival_warmup(lead_in: float, dt: float) -> int:
     return int(math.ceil(lead_in / TOOL_SPEED / dt)) + ARRIVAL_MARGIN_STEPS
 
 
-def time_step(bed: dict, laws: list[str], lead_in: float) -> float:
+def time_step(bed: dict, laws: list[str], lead_in: float, device: str) -> float:
     """The step (s) every law of ``laws`` runs at: DT_RAYLEIGH_FRACTION of the Rayleigh step,
     or the shortest the engine allows for one of them (its critical step, JKR and bonds), so
     that the laws are timed on the same pass. Both steps depend on the smallest particles only:
@@ -319,7 +319,7 @@ def time_step(bed: dict, laws: list[str], lead_in: float) -> float:
     few = {**bed, "q": bed["q"][smallest], "r": bed["r"][smallest]}
     steps = []
     for law in laws:
-        model, _ = bin_model(few, law, "cpu", True, lead_in)
+        model, _ = bin_model(few, law, device, True, lead_in)
         # engines before the critical time step have no max_time_step (A/B runs of old revisions)
         steps.append(min(DT_RAYLEIGH_FRACTION * model.rayleigh_time_step,
                          getattr(wd.Solver(model), "max_time_step", math.inf)))
@@ -501,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
         bed = settled_bed(n, args.radius, args.seed, settle, args.device, args.cache or None, log)
         beds.append({k: v for k, v in bed.items() if k not in ("q", "r")})
-        dt = time_step(bed, args.laws, args.lead_in)
+        dt = time_step(bed, args.laws, args.lead_in, args.device)
         runs = [run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps, args.numpy_mesh,
                         args.lead_in, log, dt, args.skin, PAIRS[args.pairs]) for law in args.laws]
         ref = None

@@ -1,10 +1,12 @@
 #!/usr/bin/env python
-"""Whether the soil-bin benchmark's settled bed comes to rest under a cohesive law at a given
-time step: the bed of ``bench_soil_bin.py`` (no tool), restarted with JKR, run for ``--chunks``
-x ``--chunk-time`` seconds at each ``--fractions`` of the critical time step; mean speed, mean
-spin (omega R) and mean rise of the bed after each chunk; JSON out.
+"""Whether the soil-bin benchmark's settled bed stays at rest under a law stiff at rest at a
+given time step: the bed of ``bench_soil_bin.py`` (no tool), restarted with JKR (``--law jkr``)
+or bonded where it rests (``--law bonded``, the bonds of ``bench_settle.py``), run for
+``--chunks`` x ``--chunk-time`` seconds at each ``--fractions`` of the critical time step; mean
+speed, mean spin (omega R), mean rise of the bed and bonds broken after each chunk; JSON out.
 
     python benchmarks/probe_time_step.py --particles 20000 --fractions 0.24 0.33 0.49
+    python benchmarks/probe_time_step.py --particles 20000 --law bonded --fractions 0.25 0.85
 """
 from __future__ import annotations
 
@@ -19,17 +21,18 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
+from bench_settle import LAWS  # noqa: E402
 from bench_soil_bin import SOIL, SOIL_SOIL, auto_settle_steps, settled_bed  # noqa: E402
 from common import emit, run_header  # noqa: E402
 
 
-def probe(bed: dict, fraction: float, chunks: int, chunk_time: float, device: str, surface_energy: float,
+def probe(bed: dict, law: str, fraction: float, chunks: int, chunk_time: float, device: str, surface_energy: float,
           friction: bool) -> dict:
     ss = dict(SOIL_SOIL) if friction else dict(SOIL_SOIL, static_friction=0.0, rolling_friction=0.0)
     b = wd.ModelBuilder(gravity=(0.0, 0.0, -9.81))
     b.add_material(wd.Material("soil", **SOIL, **ss))
-    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"], law="jkr",
-                      surface_energy=surface_energy)
+    params = dict(LAWS[law], surface_energy=surface_energy) if law == "jkr" else LAWS[law]
+    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"], **params)
     b.add_particles(bed["q"], bed["r"], "soil")
     b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], bed["box_width_m"], max(10.0, 4.0 * bed["surface_m"])), "soil")
     model = b.finalize(device)
@@ -37,6 +40,7 @@ def probe(bed: dict, fraction: float, chunks: int, chunk_time: float, device: st
     dt = fraction * model.critical_time_step
     q0 = state.particle_q.numpy().astype(np.float64)
     r_mean = float(np.mean(bed["r"]))
+    bonds = solver.form_bonds(state, gap=solver.skin) if law == "bonded" else 0
     rows = []
     for _ in range(chunks):
         solver.advance(state, dt, max(1, int(round(chunk_time / dt))))
@@ -45,9 +49,9 @@ def probe(bed: dict, fraction: float, chunks: int, chunk_time: float, device: st
                      "mean_speed_m_per_s": float(np.linalg.norm(state.particle_qd.numpy(), axis=1).mean()),
                      "mean_spin_speed_m_per_s": float(np.linalg.norm(state.particle_omega.numpy(), axis=1).mean())
                      * r_mean,
-                     "mean_rise_m": float(np.mean(q[:, 2] - q0[:, 2]))})
+                     "mean_rise_m": float(np.mean(q[:, 2] - q0[:, 2])), "bonds_broken": state.bonds_broken})
     return {"critical_fraction": fraction, "rayleigh_fraction": dt / model.rayleigh_time_step, "dt_s": dt,
-            "critical_time_step_s": model.critical_time_step, "friction": friction, "chunks": rows,
+            "critical_time_step_s": model.critical_time_step, "friction": friction, "bonds": bonds, "chunks": rows,
             "rebuilds": solver.rebuild_count}
 
 
@@ -57,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--particles", type=int, default=20000)
     ap.add_argument("--radius", type=float, default=0.0025)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--law", choices=["jkr", "bonded"], default="jkr")
     ap.add_argument("--surface-energy", type=float, default=5.5, help="JKR gamma (J/m^2); seed 002's by default")
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.24, 0.33, 0.49])
     ap.add_argument("--chunks", type=int, default=4)
@@ -71,13 +76,14 @@ def main(argv: list[str] | None = None) -> int:
                       lambda m: print(m, file=sys.stderr))
     runs = []
     for f in args.fractions:
-        runs.append(probe(bed, f, args.chunks, args.chunk_time, args.device, args.surface_energy,
+        runs.append(probe(bed, args.law, f, args.chunks, args.chunk_time, args.device, args.surface_energy,
                           not args.no_friction))
         last = runs[-1]["chunks"][-1]
         print(f"fraction {f}: speed {last['mean_speed_m_per_s']:.3g} m/s, spin {last['mean_spin_speed_m_per_s']:.3g}"
-              f" m/s, rise {1e3 * last['mean_rise_m']:.3g} mm", file=sys.stderr, flush=True)
-    emit({**run_header(), "benchmark": "probe_time_step", "particles": n, "surface_energy_J_per_m2":
-          args.surface_energy, "runs": runs}, args.out)
+              f" m/s, rise {1e3 * last['mean_rise_m']:.3g} mm, bonds broken {last['bonds_broken']}", file=sys.stderr,
+              flush=True)
+    emit({**run_header(), "benchmark": "probe_time_step", "particles": n, "law": args.law,
+          "surface_energy_J_per_m2": args.surface_energy if args.law == "jkr" else None, "runs": runs}, args.out)
     return 0
 
 

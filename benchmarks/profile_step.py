@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     state = model.state()
     options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": PAIRS[args.pairs]}
     plain = wd.Solver(model, skin=args.skin, use_graph=False, **options)
-    dt = time_step(bed, [args.law], args.lead_in)
+    dt = time_step(bed, [args.law], args.lead_in, str(device))
     warmup = arrival_warmup(args.lead_in, dt) if args.warmup is None else args.warmup
     plain.advance(state, dt, warmup)
     wp.synchronize_device(device)
