@@ -138,12 +138,15 @@ def lattice(n: int, radius: float, seed: int) -> tuple[np.ndarray, np.ndarray, t
     return q, radii, (nx * spacing, ny * spacing)
 
 
-def soil_builder(law: str) -> wd.ModelBuilder:
+def soil_builder(law: str, soil_soil: dict = SOIL_SOIL, law_params: dict | None = None) -> wd.ModelBuilder:
+    """The soil and steel materials and their pairs; soil-soil with ``law`` (its LAWS
+    parameters unless ``law_params``) and the coefficients ``soil_soil``."""
     b = wd.ModelBuilder(gravity=(0.0, 0.0, -9.81))
-    b.add_material(wd.Material("soil", **SOIL, **SOIL_SOIL))
+    b.add_material(wd.Material("soil", **SOIL, **soil_soil))
     b.add_material(wd.Material("steel", **STEEL))
-    ss = SOIL_SOIL
-    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"], **LAWS[law])
+    ss = soil_soil
+    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"],
+                      **(LAWS[law] if law_params is None else law_params))
     st = SOIL_STEEL
     b.set_interaction("soil", "steel", st["restitution"], st["static_friction"], st["rolling_friction"])
     return b

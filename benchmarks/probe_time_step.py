@@ -22,17 +22,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import SOIL, SOIL_SOIL, auto_settle_steps, settled_bed  # noqa: E402
+from bench_soil_bin import SOIL_SOIL, auto_settle_steps, settled_bed, soil_builder  # noqa: E402
 from common import emit, run_header  # noqa: E402
 
 
 def probe(bed: dict, law: str, fraction: float, chunks: int, chunk_time: float, device: str, surface_energy: float,
           friction: bool) -> dict:
     ss = dict(SOIL_SOIL) if friction else dict(SOIL_SOIL, static_friction=0.0, rolling_friction=0.0)
-    b = wd.ModelBuilder(gravity=(0.0, 0.0, -9.81))
-    b.add_material(wd.Material("soil", **SOIL, **ss))
-    params = dict(LAWS[law], surface_energy=surface_energy) if law == "jkr" else LAWS[law]
-    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"], **params)
+    b = soil_builder(law, ss, dict(LAWS[law], surface_energy=surface_energy) if law == "jkr" else None)
     b.add_particles(bed["q"], bed["r"], "soil")
     b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], bed["box_width_m"], max(10.0, 4.0 * bed["surface_m"])), "soil")
     model = b.finalize(device)
