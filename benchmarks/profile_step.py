@@ -134,6 +134,10 @@ def main(argv: list[str] | None = None) -> int:
     dt = time_step(bed, [args.law], args.lead_in, str(device))
     warmup = arrival_warmup(args.lead_in, dt) if args.warmup is None else args.warmup
     plain.advance(state, dt, warmup)
+    bonds = 0
+    if args.law == "bonded":  # bonds form after the warm-up, as in bench_soil_bin.py
+        bonds = plain.form_bonds(state, gap=plain.skin)
+        plain.advance(state, dt, wd.Solver.GRAPH_STEPS)
     wp.synchronize_device(device)
 
     kernels_ms: dict = {}
@@ -193,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         "device_name": device.name,
         "particles": n,
         "law": args.law,
+        "bonds": bonds,
+        "bonds_broken": getattr(state, "bonds_broken", 0),
         "dt_s": dt,
         "steps": args.steps,
         "warmup_steps": warmup,
