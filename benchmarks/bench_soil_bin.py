@@ -389,7 +389,8 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         "uses_advance": hasattr(solver, "advance"),
         "dt_s": dt,
         "rayleigh_time_step_s": model.rayleigh_time_step,
-        "critical_time_step_s": getattr(model, "critical_time_step", None),
+        # null where no contact is stiff at rest (Hertz-Mindlin) or the engine predates the critical step
+        "critical_time_step_s": model.describe().get("critical_time_step_s"),
         "warmup_steps": warmup,
         "post_bond_warmup_steps": post_bond,
         "warmup_wall_s": warm_wall,
