@@ -107,8 +107,8 @@ class Solver:
         max_critical_fraction: the largest allowed dt as a fraction of the model's
             ``critical_time_step`` (2/omega of its stiffest resting contact: JKR, hysteretic
             springs, bonds; the Rayleigh step does not see them). Default 0.25: a 20 000-particle
-            JKR bed (gamma 5.5 J/m^2) came to rest at 0.33 of it and kept churning, spinning
-            ever faster, at 0.41 and above (docs/physics.md, "The critical time step").
+            JKR bed (gamma 5.5 J/m^2) came to rest at 0.33 of it; at 0.41 its spin no longer
+            decayed, and at 0.49 it churned (docs/physics.md, "The critical time step").
         use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
             whose driver supports conditional graph nodes). Results are identical either way.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
