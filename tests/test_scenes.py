@@ -292,6 +292,21 @@ def test_bonded_scene_bonds_the_settled_bed(tmp_path):
     assert state.bonds_broken < state.bond_total  # the bed holds together at rest
 
 
+def test_a_bonded_scene_runs_at_its_critical_step_limit(tmp_path):
+    """The bonds' resting springs are stiffer than the Rayleigh step allows for: prepare takes a
+    quarter of the critical step, and the run (its record, its step count) uses that dt."""
+    from warpdem.run import run_experiment
+
+    exp = load_scene(DEFAULT_SCENE, BONDED)
+    rayleigh_dt = exp.dt
+    run_experiment(exp, tmp_path / "run", usd=False, progress=False, log=lambda _m: None, cache_dir=tmp_path)
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    critical = record["model"]["critical_time_step_s"]
+    assert record["status"] == "complete"
+    assert exp.dt == record["dt_s"] == pytest.approx(0.25 * critical) and exp.dt < rayleigh_dt
+    assert record["total_steps"] == exp.steps and record["solver"]["max_critical_fraction"] == 0.25
+
+
 def test_bond_gap_beyond_the_skin_is_refused_before_settling():
     with pytest.raises(ConfigError, match=r"bonding\.gap_m = 0\.01 m: must be at most the contact skin"):
         load_scene(DEFAULT_SCENE, [*BONDED, "bonding.gap_m=0.01"])

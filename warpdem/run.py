@@ -875,12 +875,20 @@ def run_experiment(
     dev = check_device(device)
     _check_writers(usd)
     out = _prepare_out_dir(out_dir, overwrite)
-    total = _step_count(duration, dt)
+
+    def counted_in_steps(dt: float) -> tuple[int, dict]:
+        """The run's steps and the options counted in steps, for the step dt (s)."""
+        total = _step_count(duration, dt)
+        return total, {
+            "frame_stride": int(frame_stride or _default_steps(dt, 0.01)),
+            "checkpoint_every": int(max(1, math.ceil(total / 10)) if checkpoint_every is None else checkpoint_every),
+            "force_average": int(force_average or _default_steps(dt, _record_interval(experiment))),
+        }
+
+    total, counted = counted_in_steps(dt)
     options = {
         "device": device,
-        "frame_stride": int(frame_stride or _default_steps(dt, 0.01)),
-        "checkpoint_every": int(max(1, math.ceil(total / 10)) if checkpoint_every is None else checkpoint_every),
-        "force_average": int(force_average or _default_steps(dt, _record_interval(experiment))),
+        **counted,
         "usd": bool(usd),
         "usd_color": usd_color,
         "keep_checkpoints": int(keep_checkpoints),
@@ -905,6 +913,11 @@ def run_experiment(
         try:
             say(f"{experiment.name}: preparing on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=cache_dir, log=say)
+            if float(experiment.dt) != dt:  # the model's critical time step asked for a shorter one
+                dt = float(experiment.dt)
+                total, counted = counted_in_steps(dt)
+                options.update(counted)
+                record.update(dt_s=dt, total_steps=total)
             record.update(model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
                           device=str(model.device),
                           start_time_s=float(state.time), start_step_count=int(state.step_count),
