@@ -3,9 +3,11 @@ import math
 
 import numpy as np
 import pytest
+import warp as wp
 
 import warpdem as wd
 from helpers import soft_material
+from warpdem.kernels import contact_laws
 from warpdem.materials import effective_youngs_modulus, jkr_separation_overlap
 
 R = 0.002  # m
@@ -77,6 +79,42 @@ def test_jkr_contact_forms_on_touching_with_the_jkr_force(device):
     np.testing.assert_allclose(f[first:], expected, atol=0.01 * 3 * np.pi * GAMMA * r_eff)
     # at touching the force is already attractive: -8/3 pi gamma R*
     assert f[first] == pytest.approx(-8 / 3 * np.pi * GAMMA * r_eff, rel=0.05)
+
+
+@wp.kernel
+def _jkr_roots(overlap: wp.array(dtype=float), x_previous: wp.array(dtype=float), scales: wp.vec2,
+               out: wp.array(dtype=wp.vec2)):
+    i = wp.tid()
+    out[i] = contact_laws.jkr_contact_radius(overlap[i], scales, x_previous[i])
+
+
+def test_jkr_contact_radius_from_any_previous_point(device):
+    """The solve started from the contact's last root (near or far, either side of the new root,
+    or cold) lands on the root of d/|d_c| = (x^4 - 4x)/3 that numpy finds independently."""
+    rng = np.random.default_rng(7)
+    a_c, d_c = 1.0e-4, 2.0e-6
+    n = 4000
+    x_true = np.concatenate([1.0 + rng.uniform(0, 3, n // 2), 1.0 + rng.uniform(0, 1e-3, n // 2)])
+    overlap = (x_true**4 - 4 * x_true) / 3 * d_c
+    near = x_true * (1 + rng.normal(0, 1e-3, n))  # a step's change
+    far = 1.0 + rng.uniform(0, 4, n)  # any other root
+    x_previous = np.concatenate([near, far, np.zeros(n)])  # 0: a new contact
+    overlap = np.tile(overlap, 3)
+    out = wp.zeros(3 * n, dtype=wp.vec2, device=device)
+    wp.launch(_jkr_roots, 3 * n, inputs=[wp.array(overlap, dtype=float, device=device),
+                                         wp.array(x_previous, dtype=float, device=device),
+                                         wp.vec2(a_c, d_c), out], device=device)
+    a, x = out.numpy().T
+    x_ref = np.array([max(r.real for r in np.roots([1, 0, 0, -4, -3 * t]) if abs(r.imag) < 1e-9)
+                      for t in overlap / d_c])
+    x64 = x.astype(np.float64)
+    residual = np.abs((x64**4 - 4 * x64) / 3 - overlap / d_c)
+    # the solve's own stopping rule, 1e-6 (|d|/|d_c| + 1), with float32's rounding of x^4
+    assert np.all(residual < 2e-6 * (np.abs(overlap / d_c) + 1))
+    assert np.all(x >= 1.0)  # the stable branch
+    conditioned = np.abs(x_ref - 1) > 0.1  # near x = 1 (separation) d(x) is flat and x ill-posed
+    np.testing.assert_allclose(x[conditioned], x_ref[conditioned], rtol=1e-5)
+    np.testing.assert_allclose(a, a_c * x64**2, rtol=1e-6)
 
 
 def test_hysteretic_spring_loading_with_linear_cohesion(device):

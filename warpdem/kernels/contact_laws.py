@@ -57,7 +57,10 @@ class ContactHistory:
     and every law returns an empty history when its contact ends."""
 
     tangential_displacement: wp.vec3  # accumulated tangential spring displacement (m)
-    max_overlap: wp.float32  # largest overlap so far (m): the plastic memory of hysteretic laws
+    # Hertz-Mindlin and hysteretic laws: the largest overlap so far (m), the plastic memory of the
+    # hysteretic spring; JKR: the contact's Newton point x = sqrt(a/a_c) >= 1 (dimensionless), so
+    # the next step's solve starts at its root (see jkr_contact_radius)
+    max_overlap: wp.float32
 
 
 @wp.func
@@ -235,25 +238,37 @@ def jkr_scales(radius_eff: float, youngs_eff: float, surface_energy: float) -> w
 
 
 @wp.func
-def jkr_contact_radius(overlap: float, scales: wp.vec2) -> float:
+def jkr_contact_radius(overlap: float, scales: wp.vec2, x_previous: float) -> wp.vec2:
     """Contact radius a (m) of the stable JKR branch for overlap d (m), d >= d_c, given
-    :func:`jkr_scales` (a_c, |d_c|).
+    :func:`jkr_scales` (a_c, |d_c|), and the Newton point x = sqrt(a/a_c) it came from.
 
     EDEM's relation d = a^2/R* - 2 sqrt(pi gamma a/E*) reads d/|d_c| = (x^4 - 4 x)/3 with
     x = sqrt(a/a_c): convex in x, so Newton from a point right of the root converges monotonically
-    (and stays well scaled in float32).
+    (and stays well scaled in float32). ``x_previous`` (> 1) is the contact's root of the step
+    before: if it still solves the relation it is kept; otherwise Newton starts at the smaller of
+    one Newton step from it (right of the root from either side, by convexity) and the cold
+    start. Overlaps change little per step, so the solve usually ends after one step.
+    Pass 0 for a new contact.
     """
     target = overlap / scales[1]
-    x = 1.0 + wp.sqrt(wp.sqrt(wp.max(3.0 * (target + 1.0), 0.0)))  # right of the root x*
-    # one fixed-point step x <- (3 target + 4 x)^(1/4) stays right of x* (x*^4 = 3 target + 4 x*)
-    # and saves Newton one or two of its four or five steps
-    x = wp.max(wp.sqrt(wp.sqrt(3.0 * target + 4.0 * x)), 1.0)
-    for _ in range(12):
+    x = x_previous
+    g = (x * x * x * x - 4.0 * x) / 3.0 - target
+    tolerance = 1.0e-6 * (wp.abs(target) + 1.0)
+    if x <= 1.0 or wp.abs(g) >= tolerance:
+        x_cold = 1.0 + wp.sqrt(wp.sqrt(wp.max(3.0 * (target + 1.0), 0.0)))  # right of the root x*
+        # one fixed-point step x <- (3 target + 4 x)^(1/4) stays right of x* (x*^4 = 3 target + 4 x*)
+        x_cold = wp.max(wp.sqrt(wp.sqrt(3.0 * target + 4.0 * x_cold)), 1.0)
+        if x > 1.0:
+            x = wp.min(x - g / ((4.0 * x * x * x - 4.0) / 3.0), x_cold)
+        else:
+            x = x_cold
         g = (x * x * x * x - 4.0 * x) / 3.0 - target
-        if wp.abs(g) < 1.0e-6 * (wp.abs(target) + 1.0):
+    for _ in range(12):
+        if wp.abs(g) < tolerance:
             break
         x = wp.max(x - g / ((4.0 * x * x * x - 4.0) / 3.0), 1.0)
-    return scales[0] * x * x
+        g = (x * x * x * x - 4.0 * x) / 3.0 - target
+    return wp.vec2(scales[0] * x * x, x)
 
 
 @wp.func
@@ -285,7 +300,11 @@ def jkr(
         return out
     if overlap <= 0.0 and not contact_active(history):
         return out  # a new contact forms only on touching
-    a = jkr_contact_radius(overlap, scales)
+    x_previous = float(0.0)
+    if contact_active(history):
+        x_previous = history.max_overlap
+    root = jkr_contact_radius(overlap, scales, x_previous)
+    a = root[0]
     e = p.youngs_modulus_eff
     f_elastic = 4.0 * e * a * a * a / (3.0 * radius_eff) - 4.0 * wp.sqrt(wp.pi * p.surface_energy * e) * a * wp.sqrt(a)
     kn = 2.0 * e * a
@@ -294,7 +313,7 @@ def jkr(
     pull_off = 3.0 * wp.pi * p.surface_energy * radius_eff
     out = mindlin_and_rolling(p, fn, wp.max(fn + 2.0 * pull_off, 0.0), a, normal, v_rel, w_rel,
                               radius_eff, mass_eff, inertia_eff, history, dt)
-    out.history.max_overlap = wp.max(history.max_overlap, overlap)
+    out.history.max_overlap = root[1]  # x >= 1 > 0: the contact stays active
     return out
 
 
