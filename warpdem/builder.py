@@ -470,6 +470,7 @@ class ModelBuilder:
                 p.static_friction = it.static_friction
                 p.rolling_friction = it.rolling_friction
                 p.surface_energy = it.param("surface_energy")
+                p.jkr_adhesion_length_cbrt = (math.pi * p.surface_energy / p.youngs_modulus_eff) ** (1.0 / 3.0)
                 p.loading_stiffness = it.param("loading_stiffness")
                 p.unloading_stiffness = p.loading_stiffness / it.restitution**2  # e = sqrt(k1/k2)
                 p.tangential_stiffness = it.param("tangential_stiffness_ratio") * p.loading_stiffness

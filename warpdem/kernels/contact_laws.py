@@ -38,6 +38,7 @@ class PairParams:
     static_friction: wp.float32  # mu_s (-)
     rolling_friction: wp.float32  # mu_r (-)
     surface_energy: wp.float32  # JKR gamma (J/m^2)
+    jkr_adhesion_length_cbrt: wp.float32  # (pi gamma / E*)^(1/3) (m^(1/3)): one cube root per pair, not per contact
     loading_stiffness: wp.float32  # hysteretic spring k1 (N/m)
     unloading_stiffness: wp.float32  # hysteretic spring k2 = k1/e^2 (N/m)
     tangential_stiffness: wp.float32  # hysteretic spring k_t (N/m)
@@ -226,13 +227,13 @@ def hertz_mindlin(
 
 
 @wp.func
-def jkr_scales(radius_eff: float, youngs_eff: float, surface_energy: float) -> wp.vec2:
+def jkr_scales(radius_eff: float, adhesion_length_cbrt: float) -> wp.vec2:
     """JKR's scales (m): the contact radius a_c = (pi gamma R*^2 / (4 E*))^(1/3) and |d_c| =
     (3/4)(4 pi^2 gamma^2 R*/E*^2)^(1/3), the contact separating at overlap d_c = -|d_c| (the
-    minimum of d(a); host twin :func:`warpdem.materials.jkr_separation_overlap`). Two cube roots:
-    powers are what this law spends most on."""
-    cbrt_s = wp.pow(wp.pi * surface_energy / youngs_eff, 1.0 / 3.0)
+    minimum of d(a); host twin :func:`warpdem.materials.jkr_separation_overlap`), given
+    ``adhesion_length_cbrt`` = (pi gamma/E*)^(1/3) (m^(1/3), per material pair)."""
     cbrt_r = wp.pow(radius_eff, 1.0 / 3.0)
+    cbrt_s = adhesion_length_cbrt
     # 4^(-1/3) and (3/4) 4^(1/3)
     return wp.vec2(0.6299605249474366 * cbrt_s * cbrt_r * cbrt_r, 1.1905507889761495 * cbrt_s * cbrt_s * cbrt_r)
 
@@ -295,7 +296,7 @@ def jkr(
     out = ContactResult()
     if p.surface_energy <= 0.0:
         return hertz_mindlin(p, overlap, normal, v_rel, w_rel, radius_eff, mass_eff, inertia_eff, history, dt)
-    scales = jkr_scales(radius_eff, p.youngs_modulus_eff, p.surface_energy)
+    scales = jkr_scales(radius_eff, p.jkr_adhesion_length_cbrt)
     if overlap <= -scales[1]:
         return out
     if overlap <= 0.0 and not contact_active(history):
