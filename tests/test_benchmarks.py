@@ -63,3 +63,13 @@ def test_kernel_registers_reads_ptxas(tmp_path):
     rows = json.loads(out.read_text())["forward_entry_by_cap"]
     assert rows["64"]["registers"] <= 64 and rows["96"]["registers"] <= 96
     assert rows["96"]["spill_store_bytes"] <= rows["64"]["spill_store_bytes"]
+
+
+def test_bond_kernel_probe_removes_each_part_from_the_shipped_kernel():
+    """probe_bond_kernel's variants still find the part each removes in the shipped bond kernel
+    (a variant that silently removed nothing would time the shipped kernel under its name)."""
+    import probe_bond_kernel
+
+    shipped = probe_bond_kernel.inspect.getsource(probe_bond_kernel.bond_kernels.compute_bond_forces.func)
+    for name in probe_bond_kernel.VARIANTS:
+        assert probe_bond_kernel.variant_source(name) != shipped, name
