@@ -28,8 +28,8 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
-from bench_soil_bin import SOIL_SOIL, auto_settle_steps, settled_bed, soil_builder  # noqa: E402
 from common import emit, run_header  # noqa: E402
+from probe_time_step import add_bed_arguments, bed_from_arguments, bed_model  # noqa: E402
 from warpdem.kernels import bonds as bond_kernels  # noqa: E402
 
 # each variant: the edits that remove its part, as alternatives (the first whose texts are all in
@@ -71,22 +71,13 @@ def variant_kernel(name: str, directory: str):
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--particles", type=int, default=20000)
-    ap.add_argument("--radius", type=float, default=0.0025)
-    ap.add_argument("--seed", type=int, default=1)
+    add_bed_arguments(ap)
     ap.add_argument("--launches", type=int, default=200, help="launches timed per variant")
-    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     n = args.particles
-    bed = settled_bed(n, args.radius, args.seed, auto_settle_steps(n, args.radius), args.device, args.cache or None,
-                      lambda m: print(m, file=sys.stderr))
-    b = soil_builder("bonded", dict(SOIL_SOIL), None)
-    b.add_particles(bed["q"], bed["r"], "soil")
-    b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], bed["box_width_m"], max(10.0, 4.0 * bed["surface_m"])), "soil")
-    model = b.finalize(args.device)
+    model = bed_model(bed_from_arguments(args), "bonded", args.device)
     state, solver = model.state(), wd.Solver(model)
     dt = solver.max_time_step
     bonds = solver.form_bonds(state, gap=solver.skin)

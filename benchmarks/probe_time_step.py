@@ -26,13 +26,34 @@ from bench_soil_bin import SOIL_SOIL, auto_settle_steps, settled_bed, soil_build
 from common import emit, run_header  # noqa: E402
 
 
+def add_bed_arguments(ap: argparse.ArgumentParser) -> None:
+    """The bed's options: the settled bed of ``bench_soil_bin.py`` (see :func:`bed_from_arguments`)."""
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--particles", type=int, default=20000)
+    ap.add_argument("--radius", type=float, default=0.0025)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
+
+
+def bed_from_arguments(args: argparse.Namespace) -> dict:
+    """The settled bed (from the cache, or settled now) that :func:`add_bed_arguments` describes."""
+    return settled_bed(args.particles, args.radius, args.seed, auto_settle_steps(args.particles, args.radius),
+                       args.device, args.cache or None, lambda m: print(m, file=sys.stderr))
+
+
+def bed_model(bed: dict, law: str, device: str, soil_soil: dict | None = None, law_params: dict | None = None):
+    """The settled bed in its box, with no tool, under ``law`` (``soil_soil``: the soil pair's
+    interaction, the benchmark's by default), finalized on ``device``."""
+    b = soil_builder(law, dict(SOIL_SOIL) if soil_soil is None else soil_soil, law_params)
+    b.add_particles(bed["q"], bed["r"], "soil")
+    b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], bed["box_width_m"], max(10.0, 4.0 * bed["surface_m"])), "soil")
+    return b.finalize(device)
+
+
 def probe(bed: dict, law: str, fraction: float, chunks: int, chunk_time: float, device: str, surface_energy: float,
           friction: bool) -> dict:
     ss = dict(SOIL_SOIL) if friction else dict(SOIL_SOIL, static_friction=0.0, rolling_friction=0.0)
-    b = soil_builder(law, ss, dict(LAWS[law], surface_energy=surface_energy) if law == "jkr" else None)
-    b.add_particles(bed["q"], bed["r"], "soil")
-    b.add_box((0.0, 0.0, 0.0), (bed["box_length_m"], bed["box_width_m"], max(10.0, 4.0 * bed["surface_m"])), "soil")
-    model = b.finalize(device)
+    model = bed_model(bed, law, device, ss, dict(LAWS[law], surface_energy=surface_energy) if law == "jkr" else None)
     state, solver = model.state(), wd.Solver(model, max_critical_fraction=1.0, max_rayleigh_fraction=1.0)
     dt = fraction * model.critical_time_step
     q0 = state.particle_q.numpy().astype(np.float64)
@@ -54,23 +75,18 @@ def probe(bed: dict, law: str, fraction: float, chunks: int, chunk_time: float, 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--particles", type=int, default=20000)
-    ap.add_argument("--radius", type=float, default=0.0025)
-    ap.add_argument("--seed", type=int, default=1)
+    add_bed_arguments(ap)
     ap.add_argument("--law", choices=["jkr", "bonded"], default="jkr")
     ap.add_argument("--surface-energy", type=float, default=5.5, help="JKR gamma (J/m^2); seed 002's by default")
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.24, 0.33, 0.49])
     ap.add_argument("--chunks", type=int, default=4)
     ap.add_argument("--chunk-time", type=float, default=0.0304, help="simulated seconds per chunk")
     ap.add_argument("--no-friction", action="store_true", help="no sliding or rolling friction")
-    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     n = args.particles
-    bed = settled_bed(n, args.radius, args.seed, auto_settle_steps(n, args.radius), args.device, args.cache or None,
-                      lambda m: print(m, file=sys.stderr))
+    bed = bed_from_arguments(args)
     runs = []
     for f in args.fractions:
         runs.append(probe(bed, args.law, f, args.chunks, args.chunk_time, args.device, args.surface_energy,
