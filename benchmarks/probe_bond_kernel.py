@@ -36,6 +36,8 @@ from warpdem.kernels import bonds as bond_kernels  # noqa: E402
 # the shipped kernel is applied), so that the probe follows the kernel as it is rewritten
 VARIANTS = {
     "partner_parameters": [[(
+        "p = pair_params[mat_i * num_materials + particle_material(particle_properties, j, num_materials)]",
+        "p = pair_params[0]")], [(
         "p = pair_params[mat_i * num_materials + property_material(load_vec4(particle_properties, j))]",
         "p = pair_params[0]")]],
     "rotation": [[("rotate_onto_tangent_plane(b.tangential_force, n)", "b.tangential_force"),
