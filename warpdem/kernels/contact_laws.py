@@ -301,10 +301,7 @@ def jkr(
         return out
     if overlap <= 0.0 and not contact_active(history):
         return out  # a new contact forms only on touching
-    x_previous = float(0.0)
-    if contact_active(history):
-        x_previous = history.max_overlap
-    root = jkr_contact_radius(overlap, scales, x_previous)
+    root = jkr_contact_radius(overlap, scales, history.max_overlap)  # 0 for a new contact: a cold start
     a = root[0]
     e = p.youngs_modulus_eff
     f_elastic = 4.0 * e * a * a * a / (3.0 * radius_eff) - 4.0 * wp.sqrt(wp.pi * p.surface_energy * e) * a * wp.sqrt(a)
