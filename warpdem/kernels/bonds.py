@@ -27,7 +27,7 @@ from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, f
                          row_slot, slice_width)
 from .contact import add_wrench
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
-from .packed import centre, load_vec4, property_material
+from .packed import centre, load_snippet, load_vec4, property_material, store_snippet
 
 
 @wp.struct
@@ -38,6 +38,42 @@ class BondState:
     tangential_force: wp.vec3  # on the holding particle (N)
     twisting_moment: wp.float32  # about the bond axis, on the holding particle (N m)
     bending_moment: wp.vec3  # on the holding particle (N m)
+
+
+@wp.func_native(load_snippet("bond_state", "slot", "half"))
+def load_bond_half(bond_state: wp.array(dtype=BondState), slot: int, half: int) -> wp.vec4:
+    """Half 0 (normal force, tangential force) or 1 (twisting moment, bending moment) of bond
+    ``slot``'s state in one 16-byte load."""
+    ...
+
+
+@wp.func_native(store_snippet("bond_state", "slot", "v", "half"))
+def store_bond_half(bond_state: wp.array(dtype=BondState), slot: int, half: int, v: wp.vec4):
+    """Write half ``half`` of bond ``slot``'s state (see :func:`load_bond_half`) in one 16-byte store."""
+    ...
+
+
+@wp.func
+def load_bond_state(bond_state: wp.array(dtype=BondState), slot: int) -> BondState:
+    """Bond ``slot``'s state in two 16-byte loads: Warp copies a struct field by field, and a warp's
+    4-byte accesses to 32-byte states touch a sector per thread per field."""
+    a = load_bond_half(bond_state, slot, 0)
+    m = load_bond_half(bond_state, slot, 1)
+    b = BondState()
+    b.normal_force = a[0]
+    b.tangential_force = wp.vec3(a[1], a[2], a[3])
+    b.twisting_moment = m[0]
+    b.bending_moment = wp.vec3(m[1], m[2], m[3])
+    return b
+
+
+@wp.func
+def store_bond_state(bond_state: wp.array(dtype=BondState), slot: int, b: BondState):
+    """Write bond ``slot``'s state in two 16-byte stores."""
+    f = b.tangential_force
+    m = b.bending_moment
+    store_bond_half(bond_state, slot, 0, wp.vec4(b.normal_force, f[0], f[1], f[2]))
+    store_bond_half(bond_state, slot, 1, wp.vec4(b.twisting_moment, m[0], m[1], m[2]))
 
 
 @wp.func
@@ -147,7 +183,7 @@ def compute_bond_forces(
         if not entry_active(e):
             continue  # broken
         j = entry_partner(e)
-        b = bond_state[slot]
+        b = load_bond_state(bond_state, slot)
         p = pair_params[mat_i * num_materials + property_material(load_vec4(particle_properties, j))]
         sphere_j = load_vec4(particle_sphere, j)
         r_j = sphere_j[3]
@@ -182,7 +218,7 @@ def compute_bond_forces(
             if bonds_once != 0:
                 lever_j = (r_j - 0.5 * g.overlap) * n
                 add_wrench(particle_wrench, j, -force, -(wp.cross(lever_j, force) + moment))
-            bond_state[slot] = b
+            store_bond_state(bond_state, slot, b)
     if bonds_once != 0:
         add_wrench(particle_wrench, i, f, t)
     else:

@@ -14,26 +14,28 @@ import warp as wp
 from .contact_laws import ContactHistory
 
 
-def _load_snippet(array: str, index: str) -> str:
-    """Native code returning element ``index`` of ``array`` (16 bytes) as a ``wp::vec4``."""
+def load_snippet(array: str, index: str, quarter: str = "0") -> str:
+    """Native code returning 16 bytes of element ``index`` of ``array`` as a ``wp::vec4``: the
+    element itself (16 bytes), or its 16-byte part ``quarter`` (0, 1, ...) of a larger one."""
     return f"""
 #if defined(__CUDA_ARCH__)
-const float4 v = *reinterpret_cast<const float4*>(wp::address({array}, {index}));
+const float4 v = *(reinterpret_cast<const float4*>(wp::address({array}, {index})) + {quarter});
 return wp::vec4(v.x, v.y, v.z, v.w);
 #else
-return *reinterpret_cast<const wp::vec4*>(wp::address({array}, {index}));
+return *(reinterpret_cast<const wp::vec4*>(wp::address({array}, {index})) + {quarter});
 #endif
 """
 
 
-def _store_snippet(array: str, index: str, value: str) -> str:
-    """Native code writing the ``wp::vec4`` ``value`` to element ``index`` of ``array`` (16 bytes)."""
+def store_snippet(array: str, index: str, value: str, quarter: str = "0") -> str:
+    """Native code writing the ``wp::vec4`` ``value`` to element ``index`` of ``array`` (16 bytes),
+    or to its 16-byte part ``quarter`` of a larger one."""
     return f"""
 #if defined(__CUDA_ARCH__)
-float4* p = reinterpret_cast<float4*>(wp::address({array}, {index}));
+float4* p = reinterpret_cast<float4*>(wp::address({array}, {index})) + {quarter};
 *p = make_float4({value}[0], {value}[1], {value}[2], {value}[3]);
 #else
-*reinterpret_cast<wp::vec4*>(wp::address({array}, {index})) = {value};
+*(reinterpret_cast<wp::vec4*>(wp::address({array}, {index})) + {quarter}) = {value};
 #endif
 """
 
@@ -49,26 +51,26 @@ return bits.i;
 """
 
 
-@wp.func_native(_load_snippet("values", "i"))
+@wp.func_native(load_snippet("values", "i"))
 def load_vec4(values: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
     """Element i of ``values`` in one 16-byte load."""
     ...
 
 
-@wp.func_native(_store_snippet("values", "i", "v"))
+@wp.func_native(store_snippet("values", "i", "v"))
 def store_vec4(values: wp.array(dtype=wp.vec4), i: int, v: wp.vec4):
     """Write ``v`` to element i of ``values`` in one 16-byte store."""
     ...
 
 
 # a contact's history is 16 bytes too (ContactHistory: tangential displacement, max overlap)
-@wp.func_native(_load_snippet("contact_history", "slot"))
+@wp.func_native(load_snippet("contact_history", "slot"))
 def load_history_vec4(contact_history: wp.array(dtype=ContactHistory), slot: int) -> wp.vec4:
     """Entry ``slot`` of ``contact_history`` as (tangential displacement (m), max overlap (m))."""
     ...
 
 
-@wp.func_native(_store_snippet("contact_history", "slot", "h"))
+@wp.func_native(store_snippet("contact_history", "slot", "h"))
 def store_history_vec4(contact_history: wp.array(dtype=ContactHistory), slot: int, h: wp.vec4):
     """Write (tangential displacement (m), max overlap (m)) to entry ``slot`` of ``contact_history``."""
     ...
