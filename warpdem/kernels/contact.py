@@ -75,17 +75,25 @@ def keep_contact(
 
 
 # Force and torque of a particle side by side (particle_wrench[2i] and [2i + 1], 24 bytes): on
-# sm_90 and later a wrench is added with three 8-byte vector reductions, which Warp's atomic_add
-# of a vec3 does not emit, instead of six scalar float atomics (the pair kernel 1.2x, the step
-# 1.13x at 1 M particles on an H200, docs/benchmarks.md).
+# sm_90 and later a wrench is added with a 16-byte and an 8-byte vector reduction (which the
+# wrench's 16-byte alignment at even i decides the order of), which Warp's atomic_add of a vec3
+# does not emit, instead of six scalar float atomics (three 8-byte ones: the pair kernel 1.2x,
+# the step 1.13x at 1 M particles on an H200, docs/benchmarks.md). The array's base must be
+# 16-byte aligned, as whole Warp arrays are.
 _ADD_WRENCH_SNIPPET = """
 #if defined(__CUDA_ARCH__)
 float* p = (float*)wp::address(wrench, 2 * i);
 #endif
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
-asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p), "f"(force[0]), "f"(force[1]) : "memory");
-asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 2), "f"(force[2]), "f"(torque[0]) : "memory");
+if ((i & 1) == 0) {  // 24 i bytes: 16-byte aligned for even i
+asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};" :: "l"(p), "f"(force[0]), "f"(force[1]),
+             "f"(force[2]), "f"(torque[0]) : "memory");
 asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p + 4), "f"(torque[1]), "f"(torque[2]) : "memory");
+} else {
+asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(p), "f"(force[0]), "f"(force[1]) : "memory");
+asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};" :: "l"(p + 2), "f"(force[2]), "f"(torque[0]),
+             "f"(torque[1]), "f"(torque[2]) : "memory");
+}
 #elif defined(__CUDA_ARCH__)
 atomicAdd(p, force[0]); atomicAdd(p + 1, force[1]); atomicAdd(p + 2, force[2]);
 atomicAdd(p + 3, torque[0]); atomicAdd(p + 4, torque[1]); atomicAdd(p + 5, torque[2]);
