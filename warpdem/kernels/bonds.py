@@ -27,7 +27,7 @@ from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, f
                          row_slot, slice_width)
 from .contact import add_wrench
 from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
-from .packed import centre, load_snippet, load_vec4, property_material, store_snippet
+from .packed import centre, load_snippet, load_vec4, particle_material, store_snippet
 
 
 @wp.struct
@@ -98,8 +98,8 @@ def bondable(
 ) -> bool:
     """Whether particles i and j bond: their material pair has a bond radius and their surfaces
     are at most ``gap`` (m) apart."""
-    material_i = property_material(load_vec4(particle_properties, i))
-    p = pair_params[material_i * num_materials + property_material(load_vec4(particle_properties, j))]
+    p = pair_params[particle_material(particle_properties, i, num_materials) * num_materials
+                    + particle_material(particle_properties, j, num_materials)]
     if p.bond_radius <= 0.0:
         return False
     sphere_i = load_vec4(particle_sphere, i)
@@ -173,7 +173,7 @@ def compute_bond_forces(
     r_i = sphere_i[3]
     v_i = particle_qd[i]
     w_i = particle_omega[i]
-    mat_i = property_material(load_vec4(particle_properties, i))
+    mat_i = particle_material(particle_properties, i, num_materials)
     f = wp.vec3(0.0)
     t = wp.vec3(0.0)
     row = bond_row(bond_slice_start, i)
@@ -184,7 +184,7 @@ def compute_bond_forces(
             continue  # broken
         j = entry_partner(e)
         b = load_bond_state(bond_state, slot)
-        p = pair_params[mat_i * num_materials + property_material(load_vec4(particle_properties, j))]
+        p = pair_params[mat_i * num_materials + particle_material(particle_properties, j, num_materials)]
         sphere_j = load_vec4(particle_sphere, j)
         r_j = sphere_j[3]
         g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particle_qd[j], particle_omega[j], r_j)

@@ -92,3 +92,12 @@ def centre(sphere: wp.vec4) -> wp.vec3:
 def property_material(properties: wp.vec4) -> int:
     """Material id of a particle's packed properties (radius, 1/m, 1/I, material bits)."""
     return float_bits(properties[3])
+
+
+@wp.func
+def particle_material(particle_properties: wp.array(dtype=wp.vec4), i: int, num_materials: int) -> int:
+    """Particle i's material id: read from its packed properties only where the model has more
+    than one material (a kernel that needs nothing else of them saves the load)."""
+    if num_materials == 1:
+        return 0
+    return property_material(load_vec4(particle_properties, i))
