@@ -50,24 +50,27 @@ def test_rebuild_kernel_is_not_unrolled(tmp_path):
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 def test_pairs_once_add_wrenches_by_vector_reductions(tmp_path):
     """On sm_90 the pair kernel that evaluates each pair once adds a wrench (force and torque,
-    six floats) to a particle with three 8-byte vector reductions (kernels.contact.add_wrench):
-    two wrenches per pair loop (the partner's, the particle's own), none gathering."""
+    six floats) to a particle with one 16-byte and one 8-byte vector reduction, in either order by
+    the wrench's alignment (kernels.contact.add_wrench): two wrenches per pair loop (the
+    partner's, the particle's own), each written out for both alignments; none gathering."""
     laws = frozenset({LAW_HERTZ_MINDLIN})
     reductions = {}
     for pairs_once in (True, False):
         (ptx,) = wp.compile_aot_module(contact.contact_kernel(laws, pairs_once).module, arch=90,
                                        module_dir=tmp_path / str(pairs_once), use_ptx=True)
         entry = _forward_entry(ptx.read_text(), "compute_contact_forces")
-        reductions[pairs_once] = entry.count("red.global.add.v2.f32")
-    assert reductions == {True: 6, False: 0}
+        reductions[pairs_once] = (entry.count("red.global.add.v4.f32"), entry.count("red.global.add.v2.f32"))
+    assert reductions == {True: (4, 4), False: (0, 0)}
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 def test_bonds_held_once_add_wrenches_by_vector_reductions(tmp_path):
     """The bond kernel adds a bond's share to the partner, and the holder's sum to itself, with
-    the pair kernel's 8-byte vector reductions (kernels.contact.add_wrench), three per wrench."""
+    the pair kernel's vector reductions (kernels.contact.add_wrench): a 16-byte and an 8-byte one
+    per wrench, for each of the two alignments."""
     (ptx,) = wp.compile_aot_module(bonds, arch=90, module_dir=tmp_path, use_ptx=True)
-    assert _forward_entry(ptx.read_text(), "compute_bond_forces").count("red.global.add.v2.f32") == 6
+    entry = _forward_entry(ptx.read_text(), "compute_bond_forces")
+    assert (entry.count("red.global.add.v4.f32"), entry.count("red.global.add.v2.f32")) == (4, 4)
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
