@@ -182,3 +182,97 @@ def test_bonds_held_once_move_the_block_as_bonds_held_by_both():
     assert 0.2 * total < broken0 == broken1 < 0.8 * total
     assert np.abs(q1 - q0).max() < 2e-6 * R
     assert np.abs(f1 - f0).max() < 1e-5 * np.abs(f0).max()
+
+
+@pytest.mark.parametrize("gather", [False, True], ids=["held once", "held by both"])
+def test_a_bond_beyond_the_lists_reach_pulls_as_its_spring_says(device, gather):
+    """Two kinematic particles pulled apart at 5 cm/s with a bond that does not break: its
+    tension is S_n A times the elongation, step by step, also once the pair has left the contact
+    list of the particle that moves (stretched beyond the skin): bonds do not depend on the list."""
+    strong = dict(BOND, bond_critical_normal_stress=1e12, bond_critical_shear_stress=1e12)
+    speed, skin = 0.05, 0.2 * R
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.set_interaction("soil", "soil", 0.5, 0.5, **strong)
+    b.add_particle((0, 0, 0), R, "soil", fixed=True)
+    b.add_particle((2 * R, 0, 0), R, "soil", fixed=True, velocity=(speed, 0, 0))
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, gather_pairs=gather, skin=skin)
+    assert solver.form_bonds(state) == 1
+    dt = 0.2 * model.rayleigh_time_step
+    steps = int(3 * skin / (speed * dt))
+    stiffness = strong["bond_normal_stiffness"] * math.pi * strong["bond_radius"] ** 2  # N/m
+    pulled, listed = [], []
+    for k in range(1, steps + 1):
+        solver.step(state, dt)
+        pulled.append(-state.particle_f.numpy()[1, 0] / (stiffness * speed * dt * k))
+        _i, partner, _active, _history = state.contact_list()
+        listed.append(np.count_nonzero(partner < model.particle_count))  # the pair's entries
+    assert listed[0] == (2 if gather else 1) and listed[-1] < listed[0]  # it left a list (the mover's) on the way
+    assert state.bonds_broken == 0
+    np.testing.assert_allclose(pulled, 1.0, rtol=1e-4)
+
+
+def _changed_scheme(first_gather: bool, steps: int = 100):
+    """The bonded block in random motion: ``steps`` steps with one pair scheme, then ``steps``
+    more with a solver of the other one on the same state, and 2 ``steps`` with the first
+    throughout: (positions, forces, bonds broken) of both."""
+    runs = []
+    for switch in (True, False):
+        state, solver, dt = _bonded_cluster(first_gather, speed=0.05)
+        solver.form_bonds(state, gap=0.05 * R)
+        solver.advance(state, dt, steps)
+        if switch:
+            solver = wd.Solver(solver.model, gather_pairs=not first_gather, max_rayleigh_fraction=1.0)
+        solver.advance(state, dt, steps)
+        runs.append((state.particle_q.numpy().copy(), state.particle_f.numpy().copy(), state.bonds_broken,
+                     state.bonds_once))
+    return runs
+
+
+@pytest.mark.parametrize("first_gather", [False, True], ids=["held once, then gathered", "held by both, then once"])
+def test_bonds_carry_on_when_the_pair_scheme_changes(first_gather):
+    """A state's bonds continued by a solver of the other pair scheme move the block as the
+    first solver would have, to float32 rounding (the tolerances of
+    test_bonds_held_once_move_the_block_as_bonds_held_by_both): bonds keep how they are held
+    (``State.bonds_once``), and the bond kernel adds the partner's share of a bond held once
+    whichever way the pairs are evaluated."""
+    (q0, f0, broken0, once0), (q1, f1, broken1, once1) = _changed_scheme(first_gather)
+    assert once0 == once1 == (not first_gather)
+    assert broken0 == broken1 > 0
+    assert np.abs(q1 - q0).max() < 2e-6 * R
+    assert np.abs(f1 - f0).max() < 1e-5 * np.abs(f1).max()
+
+
+def test_a_particle_with_many_bonds():
+    """A particle of radius 4 R bonded to 70 of radius R around it, in random motion, its bonds
+    held once (35 of them by the large particle) and held by both. The two give the same forces
+    and breakages, and with each bond held by both particles the pair forces cancel: the forces
+    sum to zero within float32 rounding."""
+    n = 70
+    k = np.arange(n) + 0.5
+    polar, azimuth = np.arccos(1 - 2 * k / n), math.pi * (1 + 5**0.5) * k
+    around = 5.0 * R * 1.002 * np.column_stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth),
+                                                np.cos(polar)])
+    velocities = np.random.default_rng(5).uniform(-0.05, 0.05, around.shape)
+    runs = []
+    for gather in (True, False):
+        b = wd.ModelBuilder(gravity=(0, 0, 0))
+        b.add_material(soft_material())
+        b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+        b.add_particle((0, 0, 0), 4 * R, "soil")
+        b.add_particles(around, R, "soil", velocities=velocities)
+        model = b.finalize("cpu")
+        state, solver = model.state(), wd.Solver(model, gather_pairs=gather, max_rayleigh_fraction=1.0)
+        total = solver.form_bonds(state, gap=0.01 * R)  # the small ones touch some neighbours too
+        i, j, _intact, _state = state.bond_list()
+        assert len({int(b) for a, b in zip(i, j) if a == 0} | {int(a) for a, b in zip(i, j) if b == 0}) == n
+        assert np.count_nonzero(i == 0) >= (70 if gather else 32)
+        dt = 0.1 * math.sqrt(model.particle_mass[1] / (BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2))
+        solver.advance(state, dt, 100)
+        runs.append((state.particle_f.numpy().copy(), state.bonds_broken))
+    (f_both, broken_both), (f_once, broken_once) = runs
+    assert 0 < broken_both == broken_once < total
+    scale = np.abs(f_both).max()
+    assert np.abs(f_both.sum(0)).max() < 1e-5 * scale
+    assert np.abs(f_once - f_both).max() < 1e-5 * scale
