@@ -216,7 +216,7 @@ def test_a_bond_beyond_the_lists_reach_pulls_as_its_spring_says(device, gather):
 def _changed_scheme(first_gather: bool, steps: int = 100):
     """The bonded block in random motion: ``steps`` steps with one pair scheme, then ``steps``
     more with a solver of the other one on the same state, and 2 ``steps`` with the first
-    throughout: (positions, forces, bonds broken) of both."""
+    throughout: (positions, forces, bonds broken, ``State.bonds_once``) of both."""
     runs = []
     for switch in (True, False):
         state, solver, dt = _bonded_cluster(first_gather, speed=0.05)
