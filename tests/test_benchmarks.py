@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,3 +74,16 @@ def test_bond_kernel_probe_removes_each_part_from_the_shipped_kernel():
     shipped = probe_bond_kernel.inspect.getsource(probe_bond_kernel.bond_kernels.compute_bond_forces.func)
     for name in probe_bond_kernel.VARIANTS:
         assert probe_bond_kernel.variant_source(name) != shipped, name
+
+
+def test_bond_pair_probe_counts_the_reads_of_a_search_from_the_last_bond_found():
+    """probe_bond_pairs.search_reads: rows of bonds in the list's order are found at the first
+    read; in reverse order the first costs the whole row and each next one wraps around past the
+    last found (2 of 3); a pair with no bond reads the whole row and finds nothing (0)."""
+    import probe_bond_pairs
+
+    rows = {0: [3, 5, 7], 1: [9, 8, 6]}
+    lister = np.array([0, 0, 0, 1, 1, 1, 1])
+    partner = np.array([3, 5, 7, 6, 8, 9, 4])
+    reads = probe_bond_pairs.search_reads(rows, lister, partner)
+    assert reads.tolist() == [1, 1, 1, 3, 2, 2, 0]
