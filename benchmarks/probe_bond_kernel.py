@@ -27,9 +27,8 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import warpdem as wd  # noqa: E402
 from common import emit, run_header  # noqa: E402
-from probe_time_step import add_bed_arguments, bed_from_arguments, bed_model  # noqa: E402
+from probe_time_step import add_bed_arguments, bonded_bed  # noqa: E402
 from warpdem.kernels import bonds as bond_kernels  # noqa: E402
 
 # each variant: the edits that remove its part, as alternatives (the first whose texts are all in
@@ -79,10 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     wp.config.quiet = True
     n = args.particles
-    model = bed_model(bed_from_arguments(args), "bonded", args.device)
-    state, solver = model.state(), wd.Solver(model)
-    dt = solver.max_time_step
-    bonds = solver.form_bonds(state, gap=solver.skin)
+    model, state, solver, dt, bonds = bonded_bed(args)
     solver.advance(state, dt, 50)
     wp.synchronize_device(args.device)
     t0 = time.perf_counter()

@@ -24,9 +24,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import warpdem as wd  # noqa: E402
 from common import emit, run_header  # noqa: E402
-from probe_time_step import add_bed_arguments, bed_from_arguments, bed_model  # noqa: E402
+from probe_time_step import add_bed_arguments, bonded_bed  # noqa: E402
 from warpdem.model import lists_pair  # noqa: E402
 
 
@@ -55,12 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=50, help="steps after the bonds form, before the count")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
-    bed = bed_from_arguments(args)
-    model = bed_model(bed, "bonded", args.device)
-    state, solver = model.state(), wd.Solver(model)
-    dt = solver.max_time_step
-    solver.advance(state, dt, 1)  # the first list
-    bonds = solver.form_bonds(state, gap=solver.skin)  # as bench_soil_bin.py forms them
+    model, state, solver, dt, bonds = bonded_bed(args)
     solver.advance(state, dt, args.steps)
     q, radius = state.particle_q.numpy(), model.particle_radius.numpy()
     held_by, bonded_to, intact, _state = state.bond_list()

@@ -50,6 +50,20 @@ def bed_model(bed: dict, law: str, device: str, soil_soil: dict | None = None, l
     return b.finalize(device)
 
 
+def bonded_bed(args: argparse.Namespace):
+    """The bed of :func:`add_bed_arguments` under the bonded law, its bonds formed as
+    ``bench_soil_bin.py`` forms them, after a step (the contact list built) and from every listed
+    pair within the skin: ``(model, state, solver, dt, bonds)``, dt the solver's largest stable
+    step. (Formed before the first step, from the list that form_bonds builds, the rows of bonds
+    are not in the order of the list that the step then builds.)"""
+    model = bed_model(bed_from_arguments(args), "bonded", args.device)
+    state, solver = model.state(), wd.Solver(model)
+    dt = solver.max_time_step
+    solver.advance(state, dt, 1)
+    bonds = solver.form_bonds(state, gap=solver.skin)
+    return model, state, solver, dt, bonds
+
+
 def probe(bed: dict, law: str, fraction: float, chunks: int, chunk_time: float, device: str, surface_energy: float,
           friction: bool) -> dict:
     ss = dict(SOIL_SOIL) if friction else dict(SOIL_SOIL, static_friction=0.0, rolling_friction=0.0)
