@@ -77,9 +77,9 @@ def keep_contact(
 # Force and torque of a particle side by side (particle_wrench[2i] and [2i + 1], 24 bytes): on
 # sm_90 and later a wrench is added with a 16-byte and an 8-byte vector reduction (which the
 # wrench's 16-byte alignment at even i decides the order of), which Warp's atomic_add of a vec3
-# does not emit, instead of six scalar float atomics (three 8-byte ones: the pair kernel 1.2x,
-# the step 1.13x at 1 M particles on an H200, docs/benchmarks.md). The array's base must be
-# 16-byte aligned, as whole Warp arrays are.
+# does not emit, instead of six scalar float atomics. Three 8-byte reductions had already made
+# the pair kernel 1.2x and the step 1.13x faster at 1 M particles on an H200 (docs/benchmarks.md).
+# The array's base must be 16-byte aligned, as whole Warp arrays are.
 _ADD_WRENCH_SNIPPET = """
 #if defined(__CUDA_ARCH__)
 float* p = (float*)wp::address(wrench, 2 * i);
