@@ -268,7 +268,8 @@ def test_a_particle_with_many_bonds():
         i, j, _intact, _state = state.bond_list()
         assert len({int(b) for a, b in zip(i, j) if a == 0} | {int(a) for a, b in zip(i, j) if b == 0}) == n
         assert np.count_nonzero(i == 0) >= (70 if gather else 32)
-        dt = 0.1 * math.sqrt(model.particle_mass[1] / (BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2))
+        axial = BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2  # N/m
+        dt = 0.1 * math.sqrt(model.particle_mass[1] / axial)
         solver.advance(state, dt, 100)
         runs.append((state.particle_f.numpy().copy(), state.bonds_broken))
     (f_both, broken_both), (f_once, broken_once) = runs
