@@ -239,6 +239,19 @@ def jkr_scales(radius_eff: float, adhesion_length_cbrt: float) -> wp.vec2:
 
 
 @wp.func
+def jkr_relation_residual(x: float, target: float) -> float:
+    """(x^4 - 4 x)/3 - d/|d_c|: zero at the root x = sqrt(a/a_c) of JKR's relation (see
+    :func:`jkr_contact_radius`)."""
+    return (x * x * x * x - 4.0 * x) / 3.0 - target
+
+
+@wp.func
+def jkr_newton_step(x: float, residual: float) -> float:
+    """One Newton step on :func:`jkr_relation_residual` from x."""
+    return x - residual / ((4.0 * x * x * x - 4.0) / 3.0)
+
+
+@wp.func
 def jkr_contact_radius(overlap: float, scales: wp.vec2, x_previous: float) -> wp.vec2:
     """Contact radius a (m) of the stable JKR branch for overlap d (m), d >= d_c, given
     :func:`jkr_scales` (a_c, |d_c|), and the Newton point x = sqrt(a/a_c) it came from.
@@ -253,22 +266,22 @@ def jkr_contact_radius(overlap: float, scales: wp.vec2, x_previous: float) -> wp
     """
     target = overlap / scales[1]
     x = x_previous
-    g = (x * x * x * x - 4.0 * x) / 3.0 - target
+    g = jkr_relation_residual(x, target)
     tolerance = 1.0e-6 * (wp.abs(target) + 1.0)
     if x <= 1.0 or wp.abs(g) >= tolerance:
         x_cold = 1.0 + wp.sqrt(wp.sqrt(wp.max(3.0 * (target + 1.0), 0.0)))  # right of the root x*
         # one fixed-point step x <- (3 target + 4 x)^(1/4) stays right of x* (x*^4 = 3 target + 4 x*)
         x_cold = wp.max(wp.sqrt(wp.sqrt(3.0 * target + 4.0 * x_cold)), 1.0)
         if x > 1.0:
-            x = wp.min(x - g / ((4.0 * x * x * x - 4.0) / 3.0), x_cold)
+            x = wp.min(jkr_newton_step(x, g), x_cold)
         else:
             x = x_cold
-        g = (x * x * x * x - 4.0 * x) / 3.0 - target
+        g = jkr_relation_residual(x, target)
     for _ in range(12):
         if wp.abs(g) < tolerance:
             break
-        x = wp.max(x - g / ((4.0 * x * x * x - 4.0) / 3.0), 1.0)
-        g = (x * x * x * x - 4.0 * x) / 3.0 - target
+        x = wp.max(jkr_newton_step(x, g), 1.0)
+        g = jkr_relation_residual(x, target)
     return wp.vec2(scales[0] * x * x, x)
 
 
