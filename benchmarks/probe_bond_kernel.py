@@ -9,7 +9,10 @@ one part of its work removed each -- diagnostics, not physics (their forces are 
 - ``partner_wrench``: the partner's equal and opposite force and moment are not added (no reductions);
 - ``state_store``: the bond's new state is not stored.
 
-    python benchmarks/probe_bond_kernel.py --device cuda:0 --particles 1000000
+Then the shipped kernel under each launch configuration of ``--configs`` (``REGISTERS:BLOCK``, a
+register cap per thread, 0 for none, and threads per block), the same code otherwise.
+
+    python benchmarks/probe_bond_kernel.py --device cuda:0 --particles 1000000 --configs 0:256 80:128
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import argparse
 import importlib.util
 import inspect
 import os
+import re
 import sys
 import tempfile
 import time
@@ -57,13 +61,21 @@ def variant_source(name: str) -> str:
     return source
 
 
-def variant_kernel(name: str, directory: str):
-    """:func:`variant_source`'s kernel, in a module of its own that takes everything else from
-    :mod:`warpdem.kernels.bonds` (the same structs)."""
+def config_source(registers: int) -> str:
+    """The source of the shipped ``compute_bond_forces`` capped at ``registers`` per thread (0: uncapped)."""
+    source = inspect.getsource(bond_kernels.compute_bond_forces.func)
+    decorator = f"@wp.kernel(cuda_max_registers={registers})" if registers else "@wp.kernel"
+    return re.sub(r"^@wp\.kernel(\(.*?\))?$", decorator, source, count=1, flags=re.M)
+
+
+def variant_kernel(name: str, directory: str, source: str | None = None):
+    """:func:`variant_source`'s kernel (or that of ``source``), in a module of its own that takes
+    everything else from :mod:`warpdem.kernels.bonds` (the same structs)."""
     path = os.path.join(directory, f"bond_kernel_{name}.py")
     with open(path, "w") as fh:
         fh.write("import warp as wp\n"
-                 "from warpdem.kernels.bonds import *  # noqa: F401,F403\n\n" + variant_source(name))
+                 "from warpdem.kernels.bonds import *  # noqa: F401,F403\n\n"
+                 + (source if source is not None else variant_source(name)))
     spec = importlib.util.spec_from_file_location(f"bond_kernel_{name}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -74,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bed_arguments(ap)
     ap.add_argument("--launches", type=int, default=200, help="launches timed per variant")
+    ap.add_argument("--configs", nargs="*", default=[],
+                    help="launch configurations REGISTERS:BLOCK to time the shipped kernel under (0: no cap)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     wp.config.quiet = True
@@ -89,16 +103,22 @@ def main(argv: list[str] | None = None) -> int:
               model.pair_params, model.num_materials, state.bond_slice_start, state.bond_count, state.bond,
               state.bond_state, int(state.bonds_once), dt]
     outputs = [state.particle_wrench, state.bond_broken_count]
+    configs = [tuple(int(v) for v in c.split(":")) for c in args.configs]
+    shipped_block = bond_kernels.BOND_KERNEL_BLOCK
     timings = {}
     with tempfile.TemporaryDirectory() as directory:
         # the shipped kernel first and last, to show the drift between them
-        for name in ["shipped", *VARIANTS, "shipped_again"]:
-            kernel = bond_kernels.compute_bond_forces if name.startswith("shipped") else variant_kernel(name, directory)
-            wp.launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=args.device)
+        runs = [("shipped", bond_kernels.compute_bond_forces, shipped_block)]
+        runs += [(name, variant_kernel(name, directory), shipped_block) for name in VARIANTS]
+        runs += [(f"config_{r}_{b}", variant_kernel(f"config_{r}_{b}", directory, config_source(r)), b)
+                 for r, b in configs]
+        runs += [("shipped_again", bond_kernels.compute_bond_forces, shipped_block)]
+        for name, kernel, block in runs:
+            wp.launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=args.device, block_dim=block)
             wp.synchronize_device(args.device)
             t0 = time.perf_counter()
             for _ in range(args.launches):
-                wp.launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=args.device)
+                wp.launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=args.device, block_dim=block)
             wp.synchronize_device(args.device)
             timings[name] = (time.perf_counter() - t0) * 1e3 / args.launches
             print(f"{name}: {timings[name]:.4f} ms per launch", file=sys.stderr, flush=True)
@@ -106,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     emit({**run_header(), "benchmark": "probe_bond_kernel", "device": args.device, "particles": n,
           "bonds": bonds, "bonds_held_per_particle": float(np.mean(state.bond_count.numpy())), "dt_s": dt,
           "step_ms": step_ms, "bond_kernel_ms": timings,
+          "shipped_config": [bond_kernels.BOND_KERNEL_REGISTERS, shipped_block],
           "removed_part_ms": {k: shipped - timings[k] for k in VARIANTS}}, args.out)
     return 0
 

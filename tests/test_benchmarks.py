@@ -64,6 +64,11 @@ def test_kernel_registers_reads_ptxas(tmp_path):
     rows = json.loads(out.read_text())["forward_entry_by_cap"]
     assert rows["64"]["registers"] <= 64 and rows["96"]["registers"] <= 96
     assert rows["96"]["spill_store_bytes"] <= rows["64"]["spill_store_bytes"]
+    # the bond kernel too; at 0 neither its own cap nor ptxas's option holds it
+    assert kernel_registers.main(["--kernel", "bond", "--registers", "0", "64", "--ptx-version", "9.0",
+                                  "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["forward_entry_by_cap"]
+    assert rows["64"]["registers"] <= 64 < rows["0"]["registers"]
 
 
 def test_bond_kernel_probe_removes_each_part_from_the_shipped_kernel():
@@ -74,6 +79,11 @@ def test_bond_kernel_probe_removes_each_part_from_the_shipped_kernel():
     shipped = probe_bond_kernel.inspect.getsource(probe_bond_kernel.bond_kernels.compute_bond_forces.func)
     for name in probe_bond_kernel.VARIANTS:
         assert probe_bond_kernel.variant_source(name) != shipped, name
+    # a launch configuration changes the decorator's register cap and nothing else
+    for registers, decorator in [(0, "@wp.kernel\n"), (64, "@wp.kernel(cuda_max_registers=64)\n")]:
+        source = probe_bond_kernel.config_source(registers)
+        assert source.startswith(decorator)
+        assert source.split("\n", 1)[1] == shipped.split("\n", 1)[1]
 
 
 def test_bond_pair_probe_counts_the_reads_of_a_search_from_the_last_bond_found():

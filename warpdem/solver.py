@@ -501,7 +501,7 @@ class Solver:
                             outputs=[state.boundary_force, state.boundary_torque, *log])
         if state.bond.shape[0]:
             wp.launch(
-                bond_kernels.compute_bond_forces, dim=n, device=dev,
+                bond_kernels.compute_bond_forces, dim=n, device=dev, block_dim=bond_kernels.BOND_KERNEL_BLOCK,
                 inputs=[model.particle_properties, state.particle_sphere, state.particle_qd, state.particle_omega,
                         model.pair_params, model.num_materials, state.bond_slice_start,
                         state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],

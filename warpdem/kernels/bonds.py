@@ -143,7 +143,13 @@ def form_bonds(
     bond_count[i] = c
 
 
-@wp.kernel
+# registers per thread of the bond kernel on CUDA (None: as many as ptxas takes, 84 for sm_90),
+# and its threads per block (Warp's default)
+BOND_KERNEL_REGISTERS = None
+BOND_KERNEL_BLOCK = 256
+
+
+@wp.kernel(cuda_max_registers=BOND_KERNEL_REGISTERS)
 def compute_bond_forces(
     particle_properties: wp.array(dtype=wp.vec4),
     particle_sphere: wp.array(dtype=wp.vec4),
