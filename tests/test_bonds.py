@@ -188,7 +188,8 @@ def test_bonds_held_once_move_the_block_as_bonds_held_by_both():
 def test_a_bond_beyond_the_lists_reach_pulls_as_its_spring_says(device, gather):
     """Two kinematic particles pulled apart at 5 cm/s with a bond that does not break: its
     tension is S_n A times the elongation, step by step, also once the pair has left the contact
-    list of the particle that moves (stretched beyond the skin): bonds do not depend on the list."""
+    list of the particle that moves (stretched beyond the skin): bonds do not depend on the list.
+    ``State.bond_list`` reports that tension as the bond's state."""
     strong = dict(BOND, bond_critical_normal_stress=1e12, bond_critical_shear_stress=1e12)
     speed, skin = 0.05, 0.2 * R
     b = wd.ModelBuilder(gravity=(0, 0, 0))
@@ -211,6 +212,13 @@ def test_a_bond_beyond_the_lists_reach_pulls_as_its_spring_says(device, gather):
     assert listed[0] == (2 if gather else 1) and listed[-1] < listed[0]  # it left a list (the mover's) on the way
     assert state.bonds_broken == 0
     np.testing.assert_allclose(pulled, 1.0, rtol=1e-4)
+    # the host's view of the bond: at each end that holds it, the tension that pulls, and no shear,
+    # twist or bending (the pull is along the axis)
+    _i, _partner, intact, held = state.bond_list()
+    assert intact.all() and len(held) == (2 if gather else 1)
+    np.testing.assert_allclose(held["normal_force"], -state.particle_f.numpy()[1, 0], rtol=1e-6)
+    for part in ("tangential_force", "twisting_moment", "bending_moment"):
+        assert np.abs(held[part]).max() < 1e-6 * held["normal_force"].max(), part
 
 
 def _changed_scheme(first_gather: bool, steps: int = 100):
