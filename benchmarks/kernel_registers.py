@@ -76,8 +76,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.kernel == "pair":
         kernel = contact.contact_kernel(frozenset({LAW_HERTZ_MINDLIN}), args.pairs == "once")
-        name, cap, block = "pair kernel (Hertz-Mindlin), pairs " + args.pairs, *(
-            contact.CONTACT_KERNEL_REGISTERS, contact.CONTACT_KERNEL_BLOCK)
+        name = "pair kernel (Hertz-Mindlin), pairs " + args.pairs
+        cap, block = contact.CONTACT_KERNEL_REGISTERS, contact.CONTACT_KERNEL_BLOCK
     else:
         kernel = bonds.compute_bond_forces
         name, cap, block = "bond kernel", bonds.BOND_KERNEL_REGISTERS, bonds.BOND_KERNEL_BLOCK
