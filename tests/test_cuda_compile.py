@@ -74,6 +74,17 @@ def test_bonds_held_once_add_wrenches_by_vector_reductions(tmp_path):
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
+def test_bond_state_moves_in_16_byte_accesses(tmp_path):
+    """The bond kernel reads the two spheres and a bond's state (two halves) with 16-byte vector
+    loads and stores the state with two 16-byte stores (kernels.bonds.load_bond_state; on an
+    H100 these and the wrench's vector reductions took the bond kernel from 0.43 to 0.33 ms,
+    docs/benchmarks.md)."""
+    (ptx,) = wp.compile_aot_module(bonds, arch=90, module_dir=tmp_path, use_ptx=True)
+    entry = _forward_entry(ptx.read_text(), "compute_bond_forces")
+    assert (entry.count("ld.global.v4.f32"), entry.count("st.global.v4.f32")) == (4, 2)
+
+
+@pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 def test_packed_particle_data_moves_in_16_byte_accesses(tmp_path):
     """The pair kernel reads a particle's sphere and properties, its partner's, and a contact's
     history (pairs and planes) with 16-byte vector loads, and stores the history with 16-byte
