@@ -25,6 +25,13 @@ def _forward_entry(ptx_text: str, kernel: str) -> str:
     return ptx_text[start:end if end > 0 else len(ptx_text)]
 
 
+@pytest.fixture(scope="module")
+def bond_kernel_ptx(tmp_path_factory) -> str:
+    """The bond kernel's forward entry for sm_90, compiled once for the tests that read it."""
+    (ptx,) = wp.compile_aot_module(bonds, arch=90, module_dir=tmp_path_factory.mktemp("bonds"), use_ptx=True)
+    return _forward_entry(ptx.read_text(), "compute_bond_forces")
+
+
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 def test_every_kernel_module_compiles_for_sm90(tmp_path):
     laws = frozenset({LAW_HERTZ_MINDLIN, LAW_JKR, LAW_HYSTERETIC_SPRING})
@@ -64,23 +71,21 @@ def test_pairs_once_add_wrenches_by_vector_reductions(tmp_path):
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
-def test_bonds_held_once_add_wrenches_by_vector_reductions(tmp_path):
+def test_bonds_held_once_add_wrenches_by_vector_reductions(bond_kernel_ptx):
     """The bond kernel adds a bond's share to the partner, and the holder's sum to itself, with
     the pair kernel's vector reductions (kernels.contact.add_wrench): a 16-byte and an 8-byte one
     per wrench, for each of the two alignments."""
-    (ptx,) = wp.compile_aot_module(bonds, arch=90, module_dir=tmp_path, use_ptx=True)
-    entry = _forward_entry(ptx.read_text(), "compute_bond_forces")
+    entry = bond_kernel_ptx
     assert (entry.count("red.global.add.v4.f32"), entry.count("red.global.add.v2.f32")) == (4, 4)
 
 
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
-def test_bond_state_moves_in_16_byte_accesses(tmp_path):
+def test_bond_state_moves_in_16_byte_accesses(bond_kernel_ptx):
     """The bond kernel reads the two spheres and a bond's state (two halves) with 16-byte vector
     loads and stores the state with two 16-byte stores (kernels.bonds.load_bond_state; on an
     H100 these and the wrench's vector reductions took the bond kernel from 0.43 to 0.33 ms,
     docs/benchmarks.md)."""
-    (ptx,) = wp.compile_aot_module(bonds, arch=90, module_dir=tmp_path, use_ptx=True)
-    entry = _forward_entry(ptx.read_text(), "compute_bond_forces")
+    entry = bond_kernel_ptx
     assert (entry.count("ld.global.v4.f32"), entry.count("st.global.v4.f32")) == (4, 2)
 
 
