@@ -26,7 +26,7 @@ import warp as wp
 from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, first_slot, listed_count, make_entry,
                          row_slot, slice_width)
 from .contact import add_wrench
-from .contact_laws import PairParams, pair_geometry, rotate_onto_tangent_plane
+from .contact_laws import PairParams, pair_geometry, pair_parameters, rotate_onto_tangent_plane
 from .packed import centre, load_snippet, load_vec4, particle_material, store_snippet
 
 
@@ -98,8 +98,8 @@ def bondable(
 ) -> bool:
     """Whether particles i and j bond: their material pair has a bond radius and their surfaces
     are at most ``gap`` (m) apart."""
-    p = pair_params[particle_material(particle_properties, i, num_materials) * num_materials
-                    + particle_material(particle_properties, j, num_materials)]
+    p = pair_parameters(pair_params, num_materials, particle_material(particle_properties, i, num_materials),
+                        particle_material(particle_properties, j, num_materials))
     if p.bond_radius <= 0.0:
         return False
     sphere_i = load_vec4(particle_sphere, i)
@@ -190,7 +190,7 @@ def compute_bond_forces(
             continue  # broken
         j = entry_partner(e)
         b = load_bond_state(bond_state, slot)
-        p = pair_params[mat_i * num_materials + particle_material(particle_properties, j, num_materials)]
+        p = pair_parameters(pair_params, num_materials, mat_i, particle_material(particle_properties, j, num_materials))
         sphere_j = load_vec4(particle_sphere, j)
         r_j = sphere_j[3]
         g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particle_qd[j], particle_omega[j], r_j)

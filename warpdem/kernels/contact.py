@@ -22,7 +22,7 @@ import warp as wp
 
 from .broadphase import contact_row, entry_active, entry_partner, listed_count, lists_pair, make_entry, row_slot
 from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
-                           pair_geometry)
+                           pair_geometry, pair_parameters)
 from .packed import centre, load_history_vec4, load_vec4, property_material, store_history_vec4
 
 # partial sums per boundary for its reaction force and torque
@@ -244,7 +244,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     history = load_history(contact_history, slot, was_active)
                     g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
                     properties_j = load_vec4(particle_properties, j)
-                    p = pair_params[mat_i * num_materials + property_material(properties_j)]
+                    p = pair_parameters(pair_params, num_materials, mat_i, property_material(properties_j))
                     # between two kinematic particles m* = 0: no damping, but the force is still reported
                     res = evaluate_contact(
                         p, g.overlap, g.normal, g.v_rel, w_i - particle_omega[j], r_i * r_j / (r_i + r_j),
@@ -263,7 +263,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 overlap = r_i - wp.dot(x_i - plane_point[b], normal)
                 if overlap > 0.0 or was_active:
                     history = load_history(contact_history, slot, was_active)
-                    p = pair_params[mat_i * num_materials + plane_material[b]]
+                    p = pair_parameters(pair_params, num_materials, mat_i, plane_material[b])
                     res = boundary_contact(
                         b, overlap, normal, wp.vec3(0.0), wp.vec3(0.0), plane_point[b], p, x_i, v_i, w_i, r_i,
                         1.0 / inv_m_i, 1.0 / inv_I_i, history, i % REACTION_BUCKETS, reaction_force,
@@ -362,7 +362,7 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
                         overlap = r_i - dist
             if overlap > 0.0 or was_active:
                 history = load_history(contact_history, slot, was_active)
-                p = pair_params[property_material(properties_i) * num_materials + mesh_material[m]]
+                p = pair_parameters(pair_params, num_materials, property_material(properties_i), mesh_material[m])
                 res = boundary_contact(
                     partner - n, overlap, normal, mesh_linear_velocity[m], mesh_angular_velocity[m],
                     wp.transform_get_translation(X), p, x_i, particle_qd[i], particle_omega[i], r_i,

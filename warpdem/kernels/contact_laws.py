@@ -50,6 +50,14 @@ class PairParams:
     bond_critical_shear_stress: wp.float32  # (Pa)
 
 
+@wp.func
+def pair_parameters(pair_params: wp.array(dtype=PairParams), num_materials: int, material_a: int,
+                    material_b: int) -> PairParams:
+    """The interaction properties of materials a and b (``pair_params`` is the
+    ``num_materials`` x ``num_materials`` table, row-major)."""
+    return pair_params[material_a * num_materials + material_b]
+
+
 @wp.struct
 class ContactHistory:
     """Per-contact memory carried between steps (16 bytes: one aligned load).
