@@ -143,10 +143,12 @@ def form_bonds(
     bond_count[i] = c
 
 
-# registers per thread of the bond kernel on CUDA (None: as many as ptxas takes, 84 for sm_90),
-# and its threads per block (Warp's default)
-BOND_KERNEL_REGISTERS = None
-BOND_KERNEL_BLOCK = 256
+# registers per thread of the bond kernel on CUDA, and its threads per block: uncapped it takes 84
+# registers, which in Warp's blocks of 256 keep 16 warps per multiprocessor in flight; 80 in blocks
+# of 128 keep 24, without spills (ptxas, benchmarks/kernel_registers.py --kernel bond). The kernel
+# waits on its partners' data, and more warps in flight hide more of that wait
+BOND_KERNEL_REGISTERS = 80
+BOND_KERNEL_BLOCK = 128
 
 
 @wp.kernel(cuda_max_registers=BOND_KERNEL_REGISTERS)
