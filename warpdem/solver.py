@@ -135,7 +135,7 @@ class Solver:
     # attributes that configure this solver on its device (and its streams and events): not
     # part of a checkpoint
     CONFIGURATION = ("profile", "use_graph", "_pairs_once", "local_rebuild", "_mesh_stream", "_mesh_fork",
-                     "_mesh_join")
+                     "_mesh_join", "_bond_stream", "_bond_fork", "_bond_join")
     GRAPH_STEPS = 16  # steps per captured graph (remainders replay a one-step graph)
 
     def __init__(
@@ -206,6 +206,13 @@ class Solver:
         self._mesh_fork = self._mesh_join = None
         if self._mesh_stream is not None:
             self._mesh_fork, self._mesh_join = wp.Event(dev), wp.Event(dev)
+        # on CUDA the bond kernel runs beside the pair kernel, on a stream of its own, when both add
+        # their forces with atomics (pairs evaluated once, each bond held once)
+        bonded = any(it.bonded for it in model.interactions.values())
+        self._bond_stream = wp.Stream(dev) if dev.is_cuda and bonded else None
+        self._bond_fork = self._bond_join = None
+        if self._bond_stream is not None:
+            self._bond_fork, self._bond_join = wp.Event(dev), wp.Event(dev)
 
     def describe(self) -> dict:
         """JSON-able record of how this solver steps (for run records)."""
@@ -479,6 +486,10 @@ class Solver:
             state.particle_wrench.zero_()
         if model.mesh_count:
             self._mesh_contact_launch(state, dt)
+        beside = bool(state.bond.shape[0]) and self._bond_stream is not None and self._pairs_once and state.bonds_once
+        if beside:
+            self._bond_stream.wait_stream(wp.get_stream(dev), event=self._bond_fork)
+            self._bond_launch(state, dt, self._bond_stream)
         wp.launch(
             self._contact_kernel, dim=n, device=dev, block_dim=CONTACT_KERNEL_BLOCK,
             inputs=[model.particle_properties, model.pair_params, model.num_materials,
@@ -487,6 +498,8 @@ class Solver:
                     state.contact_history, model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_wrench, self._reaction_force, self._reaction_torque],
         )
+        if beside:  # before the candidates' wrenches, which are added without atomics
+            wp.get_stream(dev).wait_stream(self._bond_stream, event=self._bond_join)
         if model.mesh_count:
             if self._mesh_stream is not None:
                 wp.get_stream(dev).wait_stream(self._mesh_stream, event=self._mesh_join)
@@ -499,14 +512,8 @@ class Solver:
             wp.launch_tiled(sum_boundary_reactions, dim=[model.boundary_count], block_dim=REACTION_BUCKETS,
                             device=dev, inputs=[self._reaction_force, self._reaction_torque, self._steps],
                             outputs=[state.boundary_force, state.boundary_torque, *log])
-        if state.bond.shape[0]:
-            wp.launch(
-                bond_kernels.compute_bond_forces, dim=n, device=dev, block_dim=bond_kernels.BOND_KERNEL_BLOCK,
-                inputs=[model.particle_properties, state.particle_sphere, state.particle_qd, state.particle_omega,
-                        model.pair_params, model.num_materials, state.bond_slice_start,
-                        state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],
-                outputs=[state.particle_wrench, state.bond_broken_count],
-            )
+        if state.bond.shape[0] and not beside:
+            self._bond_launch(state, dt, None)
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
         request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
@@ -535,6 +542,18 @@ class Solver:
         wp.launch(advance_clock, dim=1, device=dev,
                   inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
         self._tick("integration", t0)
+
+    def _bond_launch(self, state: State, dt: float, stream: wp.Stream | None) -> None:
+        """The bonds' forces (on ``stream``, or the device's current one)."""
+        model = self.model
+        wp.launch(
+            bond_kernels.compute_bond_forces, dim=model.particle_count, device=model.device,
+            block_dim=bond_kernels.BOND_KERNEL_BLOCK, stream=stream,
+            inputs=[model.particle_properties, state.particle_sphere, state.particle_qd, state.particle_omega,
+                    model.pair_params, model.num_materials, state.bond_slice_start,
+                    state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],
+            outputs=[state.particle_wrench, state.bond_broken_count],
+        )
 
     def _mesh_contact_launch(self, state: State, dt: float) -> None:
         """The tool meshes' forces on their candidates; on CUDA on the mesh stream, forked from
