@@ -207,7 +207,8 @@ class Solver:
         if self._mesh_stream is not None:
             self._mesh_fork, self._mesh_join = wp.Event(dev), wp.Event(dev)
         # on CUDA the bond kernel runs beside the pair kernel, on a stream of its own, when both add
-        # their forces with atomics (pairs evaluated once, each bond held once)
+        # their forces with atomics (pairs evaluated once, each bond held once): 1.02x the bonded
+        # step on an H100 at 1 M particles (docs/benchmarks.md, "Session 24")
         bonded = any(it.bonded for it in model.interactions.values())
         self._bond_stream = wp.Stream(dev) if dev.is_cuda and bonded else None
         self._bond_fork = self._bond_join = None
@@ -220,6 +221,7 @@ class Solver:
                 "max_critical_fraction": self.max_critical_fraction, "max_time_step_s": self.max_time_step,
                 "gather_pairs": not self._pairs_once, "local_rebuild": self.local_rebuild,
                 "use_graph": self.use_graph, "mesh_pass_on_second_stream": self._mesh_stream is not None,
+                "bond_pass_on_own_stream": self._bond_stream is not None and self._pairs_once,
                 "device": str(self.model.device)}
 
     @property
