@@ -19,7 +19,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from ._checks import as_edges, as_positions, as_radii, as_range, positive, same_length
+from ._checks import as_before_after, as_edges, as_positions, as_radii, as_range, positive, same_length
 
 __all__ = [
     "SurfaceProfile",
@@ -32,8 +32,24 @@ __all__ = [
 SliceStatistic = Literal["mean", "median"]
 
 
+class _LateralBins:
+    """The lateral bins of a profile (its ``y_edges`` [m])."""
+
+    y_edges: np.ndarray
+
+    @property
+    def y(self) -> np.ndarray:
+        """Bin centres [m]."""
+        return 0.5 * (self.y_edges[:-1] + self.y_edges[1:])
+
+    @property
+    def bin_widths(self) -> np.ndarray:
+        """Bin widths [m]."""
+        return np.diff(self.y_edges)
+
+
 @dataclass(frozen=True)
-class SurfaceProfile:
+class SurfaceProfile(_LateralBins):
     """Soil surface height across the furrow.
 
     Attributes:
@@ -50,19 +66,9 @@ class SurfaceProfile:
     slice_heights: np.ndarray
     height: np.ndarray
 
-    @property
-    def y(self) -> np.ndarray:
-        """Bin centres [m]."""
-        return 0.5 * (self.y_edges[:-1] + self.y_edges[1:])
-
-    @property
-    def bin_widths(self) -> np.ndarray:
-        """Bin widths [m]."""
-        return np.diff(self.y_edges)
-
 
 @dataclass(frozen=True)
-class FurrowProfile:
+class FurrowProfile(_LateralBins):
     """Before/after profiles of one furrow cross-section (all heights in m).
 
     Attributes:
@@ -87,16 +93,6 @@ class FurrowProfile:
     has_bottom: bool
     particle_radius: float
     x_range: tuple[float, float]
-
-    @property
-    def y(self) -> np.ndarray:
-        """Bin centres [m]."""
-        return 0.5 * (self.y_edges[:-1] + self.y_edges[1:])
-
-    @property
-    def bin_widths(self) -> np.ndarray:
-        """Bin widths [m]."""
-        return np.diff(self.y_edges)
 
     @property
     def surface_z(self) -> float:
@@ -281,10 +277,7 @@ def furrow_profile(
     Raises:
         ValueError: on malformed input (argument named in the message).
     """
-    b_pos = as_positions("before_positions", before_positions)
-    a_pos = as_positions("after_positions", after_positions)
-    b_r = as_radii("before_radii", before_radii, b_pos.shape[0], "before_positions")
-    a_r = as_radii("after_radii", after_radii, a_pos.shape[0], "after_positions")
+    b_pos, b_r, a_pos, a_r = as_before_after(before_positions, before_radii, after_positions, after_radii)
     if sample_spacing is None:
         sample_spacing = 0.25 * float(min(np.min(b_r), np.min(a_r)))
     kw = dict(

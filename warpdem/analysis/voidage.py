@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_positions, as_radii, as_range, finite, positive
+from ._checks import as_before_after, as_range, finite, positive
 
 __all__ = ["LoosenedArea", "loosened_area", "voidage_grid"]
 
@@ -127,10 +127,7 @@ def loosened_area(
     Raises:
         ValueError: on malformed input (argument named in the message).
     """
-    b_pos = as_positions("before_positions", before_positions)
-    a_pos = as_positions("after_positions", after_positions)
-    b_r = as_radii("before_radii", before_radii, b_pos.shape[0], "before_positions")
-    a_r = as_radii("after_radii", after_radii, a_pos.shape[0], "after_positions")
+    b_pos, b_r, a_pos, a_r = as_before_after(before_positions, before_radii, after_positions, after_radii)
     w = positive("cell_width", cell_width)
     xr = as_range("x_range", x_range)
     zs = finite("surface_z", surface_z)
