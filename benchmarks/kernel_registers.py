@@ -45,7 +45,8 @@ def ptxas_report(ptx: Path, entry: str, registers: int, ptx_version: str | None)
     if out.returncode != 0:
         raise RuntimeError(f"ptxas failed: {out.stderr.strip()[:500]}")
     for block in out.stderr.split("Compiling entry function")[1:]:
-        if entry not in block.splitlines()[0] or "forward" not in block.splitlines()[0]:
+        header = block.splitlines()[0]
+        if entry not in header or "forward" not in header:
             continue
         numbers = {
             "registers": r"Used (\d+) registers",

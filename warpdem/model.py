@@ -131,6 +131,11 @@ class Model:
         self.world_count = 1
 
     @property
+    def bonded(self) -> bool:
+        """Whether any material pair has bond parameters (bonds can be formed)."""
+        return any(it.bonded for it in self.interactions.values())
+
+    @property
     def boundary_count(self) -> int:
         return self.plane_count + self.mesh_count
 

@@ -209,8 +209,7 @@ class Solver:
         # on CUDA the bond kernel runs beside the pair kernel, on a stream of its own, when both add
         # their forces with atomics (pairs evaluated once, each bond held once): 1.02x the bonded
         # step on an H100 at 1 M particles (docs/benchmarks.md, "Session 24")
-        bonded = any(it.bonded for it in model.interactions.values())
-        self._bond_stream = wp.Stream(dev) if dev.is_cuda and bonded else None
+        self._bond_stream = wp.Stream(dev) if dev.is_cuda and model.bonded else None
         self._bond_fork = self._bond_join = None
         if self._bond_stream is not None:
             self._bond_fork, self._bond_join = wp.Event(dev), wp.Event(dev)
@@ -437,7 +436,7 @@ class Solver:
         chosen time, typically after settling). Replaces existing bonds; returns the count."""
         model = self.model
         gap = check_range("bond gap", gap, 0.0, self.skin, unit="m")
-        if not any(it.bonded for it in model.interactions.values()):
+        if not model.bonded:
             raise ConfigError("form_bonds: no material pair has bond parameters "
                               "(set_interaction(..., bond_radius=...))")
         self.rebuild_neighbor_list(state)

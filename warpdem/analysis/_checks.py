@@ -54,7 +54,6 @@ def as_radii(name: str, radii: object, n: int, positions_name: str) -> np.ndarra
     return r
 
 
-
 def as_before_after(before_positions: object, before_radii: object, after_positions: object,
                     after_radii: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The particles of a bin before and after a pass, checked: ``(before_positions [m] (N, 3),
@@ -64,6 +63,7 @@ def as_before_after(before_positions: object, before_radii: object, after_positi
     b_r = as_radii("before_radii", before_radii, b_pos.shape[0], "before_positions")
     a_r = as_radii("after_radii", after_radii, a_pos.shape[0], "after_positions")
     return b_pos, b_r, a_pos, a_r
+
 
 def as_range(name: str, value: Sequence[float]) -> tuple[float, float]:
     """Return ``(lo, hi)`` with finite ``lo < hi``."""
