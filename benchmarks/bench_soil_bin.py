@@ -32,7 +32,11 @@ For each N in ``--particles``:
    same dt and steps; ``ratio_to_reference`` = warpdem particle-steps/s / reference's.
    Reference stiffness k = E*_soil-soil x R_min (E* = E / (2 (1 - nu^2)) = 1.6 MPa, R_min =
    0.8 x radius), which puts dt at ~0.3 of the linear spring's critical step 2 sqrt(m_min/k):
-   the same fraction of its stability limit as warpdem's 0.3 x Rayleigh.
+   the same fraction of its stability limit as warpdem's 0.3 x Rayleigh;
+5. the straightforward Hertz-Mindlin step of ``reference_hertz_mindlin.py`` (fixed slots, list
+   rebuilt every 10 steps, particles sorted by cell, tangential history, no rolling resistance,
+   no tool; the step the issue's 6e9 target is 1.5x of) on the same bed, dt, steps and skin;
+   ``ratio_to_reference_hertz_mindlin`` = warpdem particle-steps/s / its.
 
 The ``scaling`` entry gives ns per particle-step at each N relative to the smallest N >= 1e5
 (or the smallest N when none is that big); flat within 20 % is the target.
@@ -60,6 +64,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
 from common import device_bytes, emit, run_header  # noqa: E402
+from reference_hertz_mindlin import run_reference_hertz_mindlin  # noqa: E402
 from reference_kernels import run_reference  # noqa: E402
 
 BED_RECIPE = "soil_bin_v2"  # bump when the bed recipe changes (invalidates the cache)
@@ -81,6 +86,9 @@ DT_RAYLEIGH_FRACTION = 0.3
 ARRIVAL_MARGIN_STEPS = 50  # default warm-up: the steps until the tool reaches the bin, + these
 PACKING = 0.58  # assumed settled solid fraction, to size the box
 PAIRS = {None: None, "gather": True, "once": False}  # --pairs -> Solver(gather_pairs=...)
+# the straightforward Hertz-Mindlin step's soil: the soil-soil pair's, beta as the engine solves it
+SOIL_REFERENCE = dict(**SOIL, static_friction=SOIL_SOIL["static_friction"],
+                      damping_ratio=wd.materials.damping_ratio(SOIL_SOIL["restitution"]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -482,7 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", choices=["gather", "once"], default=None,
                     help="gather: every pair twice, no atomics; once: each pair once, the partner's force by "
                          "atomics (Solver(gather_pairs=...)); default the engine's (once)")
-    ap.add_argument("--no-reference", action="store_true", help="skip the reference kernel pair")
+    ap.add_argument("--no-reference", action="store_true",
+                    help="skip the references: the simple kernel pair and the straightforward Hertz-Mindlin step")
     ap.add_argument("--no-graph", action="store_true", help="reference: plain launches even on CUDA")
     ap.add_argument("--lead-in", type=float, default=LEAD_IN,
                     help="the tool tip starts this far (m) before the bin's start wall (x = 0)")
@@ -500,7 +509,7 @@ def main(argv: list[str] | None = None) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    beds, results, references = [], [], []
+    beds, results, references, references_hm = [], [], [], []
     for n in args.particles:
         settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
         bed = settled_bed(n, args.radius, args.seed, settle, args.device, args.cache or None, log)
@@ -518,10 +527,18 @@ def main(argv: list[str] | None = None) -> int:
             references.append(ref)
             log(f"N={n} reference: {ref['particle_steps_per_s']:.3g} particle-steps/s, "
                 f"{ref['ms_per_step']:.3f} ms/step (graph: {ref['cuda_graph']})")
+            ref_hm = run_reference_hertz_mindlin(
+                bed["q"], bed["r"], args.device, runs[0]["steps"], dt, runs[0]["skin_m"],
+                use_graph=dev.is_cuda and not args.no_graph, warmup=runs[0]["warmup_steps"], **SOIL_REFERENCE,
+                box_lower=(0.0, 0.0, 0.0), box_upper=(bed["box_length_m"], bed["box_width_m"], 10.0))
+            references_hm.append(ref_hm)
+            log(f"N={n} straightforward Hertz-Mindlin: {ref_hm['particle_steps_per_s']:.3g} particle-steps/s, "
+                f"{ref_hm['ms_per_step']:.3f} ms/step, {ref_hm['partners_dropped']} partners dropped")
         for res in runs:
             if ref is not None:
                 res["reference_particle_steps_per_s"] = ref["particle_steps_per_s"]
                 res["ratio_to_reference"] = res["particle_steps_per_s"] / ref["particle_steps_per_s"]
+                res["ratio_to_reference_hertz_mindlin"] = res["particle_steps_per_s"] / ref_hm["particle_steps_per_s"]
             results.append(res)
         del bed
         gc.collect()
@@ -532,9 +549,11 @@ def main(argv: list[str] | None = None) -> int:
         "beds": beds,
         "results": results,
         "references": references,
+        "references_hertz_mindlin": references_hm,
         "scaling": {
             **{law: scaling([r for r in results if r["law"] == law]) for law in args.laws},
             **({"reference": scaling(references)} if references else {}),
+            **({"reference_hertz_mindlin": scaling(references_hm)} if references_hm else {}),
         },
     }
     emit(doc, args.out)

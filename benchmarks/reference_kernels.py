@@ -100,7 +100,7 @@ def reference_integrate(
     x[i] = x[i] + vi * dt
 
 
-def _grid_dims(positions: np.ndarray, cell: float, n: int) -> tuple[int, int, int]:
+def grid_dims(positions: np.ndarray, cell: float, n: int) -> tuple[int, int, int]:
     """Hash-grid dimensions covering the particles' extent (cells of size ``cell``), shrunk
     uniformly if that would need more than max(2^21, 2 n) cells."""
     ext = positions.max(axis=0) - positions.min(axis=0) if len(positions) else np.ones(3)
@@ -151,7 +151,7 @@ def run_reference(
     rad = wp.array(r, dtype=float, device=dev)
     inv_m = wp.array((1.0 / mass).astype(np.float32), dtype=float, device=dev)
     cell = 2.0 * float(r.max())  # a contact partner is never further than R_i + R_j <= 2 R_max
-    dims = _grid_dims(q, cell, n)
+    dims = grid_dims(q, cell, n)
     grid = wp.HashGrid(*dims, device=dev)
     k = float(stiffness)
     dtf = float(dt)
