@@ -12,9 +12,9 @@ dt as warpdem in the same process:
 1. every ``rebuild_every`` steps (a fixed count: it can miss a contact where a particle moves
    half the skin in fewer steps -- warpdem rebuilds on displacement instead): ``wp.HashGrid``
    over the positions, every particle array and contact row moved into the grid's cell order
-   (partners renumbered), the grid built again on the sorted positions, and each particle's
-   ``SLOTS`` fixed slots filled with the partners closer than R_i + R_j + skin, each keeping the
-   tangential spring it had in the old list;
+   (partners renumbered), and each particle's ``SLOTS`` fixed slots filled from the same grid
+   with the partners closer than R_i + R_j + skin, each keeping the tangential spring it had in
+   the old list;
 2. one thread per particle gathers its whole row (every pair evaluated by both particles, no
    atomics): Hertz-Mindlin as EDEM defines it -- F_n = 4/3 E* sqrt(R*) d^1.5 - 2 sqrt(5/6) beta
    sqrt(S_n m*) v_n, F_t = -S_t xi - 2 sqrt(5/6) beta sqrt(S_t m*) v_t, |F_t| <= mu_s F_n, the
@@ -92,6 +92,7 @@ def sort_particles(
 @wp.kernel
 def build_list(
     grid: wp.uint64,
+    rank: wp.array(dtype=wp.int32),
     x: wp.array(dtype=wp.vec3),
     props: wp.array(dtype=wp.vec3),
     skin: float,
@@ -105,7 +106,8 @@ def build_list(
     slots: int,
     overflow: wp.array(dtype=wp.int32),
 ):
-    """Particle i's partners closer than R_i + R_j + skin (m) into its ``slots`` fixed slots,
+    """Particle i's partners closer than R_i + R_j + skin (m) into its ``slots`` fixed slots
+    (``grid`` holds the particles before their sort, ``rank`` their places after it),
     each with the tangential spring (m) its pair had in the old row; partners beyond the slots
     are dropped, counted in ``overflow[0]``, and the longest row wanted is ``overflow[1]``."""
     i = wp.tid()
@@ -114,8 +116,9 @@ def build_list(
     old = old_count[i]
     c = int(0)
     query = wp.hash_grid_query(grid, x_i, query_radius)
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
+    point = int(0)
+    while wp.hash_grid_query_next(query, point):
+        j = rank[point]
         if j != i:
             if wp.length(x_i - x[j]) < r_i + props[j][0] + skin:
                 if c < slots:
@@ -308,16 +311,20 @@ class HertzMindlinReference:
                   outputs=[*(b[k] for k in keys), self.slots])
         for k in ("x", "v", "w", "props", "ids"):
             wp.copy(a[k], b[k])
-        self.grid.build(a["x"], self.query_radius)
         wp.launch(build_list, dim=n, device=dev,
-                  inputs=[self.grid.id, a["x"], a["props"], self.skin, self.query_radius,
+                  inputs=[self.grid.id, self.rank, a["x"], a["props"], self.skin, self.query_radius,
                           b["count"], b["partner"], b["spring"]],
                   outputs=[a["count"], a["partner"], a["spring"], self.slots, self.overflow])
 
     def step(self) -> None:
-        a, dev, n = self.now, self.device, self.n
         if self.steps_done % self.rebuild_every == 0:
             self.rebuild()
+        self.move()
+        self.steps_done += 1
+
+    def move(self) -> None:
+        """The contact forces and one step of integration, on the current list."""
+        a, dev, n = self.now, self.device, self.n
         wp.launch(hertz_mindlin_forces, dim=n, device=dev,
                   inputs=[a["x"], a["v"], a["w"], a["props"], a["count"], a["partner"], a["spring"], self.slots,
                           self.youngs_modulus_eff, self.shear_modulus_eff, self.damping_ratio, self.static_friction,
@@ -325,7 +332,6 @@ class HertzMindlinReference:
                   outputs=[self.force, self.torque])
         wp.launch(integrate, dim=n, device=dev, inputs=[self.force, self.torque, a["props"], self.gravity, self.dt],
                   outputs=[a["x"], a["v"], a["w"]])
-        self.steps_done += 1
 
     def state(self) -> dict:
         """Positions (m), velocities (m/s), angular velocities (rad/s) in the order given."""
@@ -388,6 +394,16 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
             ref.step()
     wp.synchronize_device(dev)
     wall = time.perf_counter() - t0
+
+    def ms_per_call(call, calls: int) -> float:  # plain launches, synchronised
+        t = time.perf_counter()
+        for _ in range(calls):
+            call()
+        wp.synchronize_device(dev)
+        return 1e3 * (time.perf_counter() - t) / calls
+
+    # where its time goes: a rebuild (sort + list) and a step on the list, timed apart
+    phase = {"rebuild_ms": ms_per_call(ref.rebuild, every), "move_ms": ms_per_call(ref.move, 5 * every)}
     st = ref.state()
     finite = bool(all(np.isfinite(st[k]).all() for k in st))
     count = ref.now["count"].numpy()
@@ -410,6 +426,8 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
         "particle_steps_per_s": n * done / wall,
         "ms_per_step": 1e3 * wall / done,
         "ns_per_particle_step": 1e9 * wall / (n * done),
+        "rebuild_ms": phase["rebuild_ms"],
+        "forces_and_integration_ms_per_step": phase["move_ms"],
         "finite": finite,
         "max_speed_m_per_s": float(np.linalg.norm(st["v"], axis=1).max()) if finite and n else float("nan"),
     }

@@ -73,13 +73,15 @@ def test_the_reference_run_reports_its_list_and_keeps_a_resting_heap_finite():
     assert res["partners_dropped"] == 0 and res["listed_partners_max"] <= res["slots_per_particle"]
     assert res["finite"] and res["listed_partners_per_particle"] > 1.0
     assert res["particle_steps_per_s"] > 0.0 and res["device_bytes_per_particle"] > 0.0
+    assert res["rebuild_ms"] > 0.0 and res["forces_and_integration_ms_per_step"] > 0.0
 
 
 def test_the_reference_sizes_its_fixed_slots_by_the_longest_row():
-    """A skin of 1.6 radii lists more partners than the 16 default slots: the run starts again
-    with slots for the longest row, and drops none."""
-    q, r, _, _ = _cluster(5, 2.05)
+    """A skin of 1.6 radii lists the 18 face and edge neighbours of a lattice of spheres apart
+    (spacing 2.35 radii), more than the 16 default slots: the run starts again with slots for
+    the longest row, and drops none."""
+    q, r, _, _ = _cluster(5, 2.35)
     res = run_reference_hertz_mindlin(q, r, "cpu", 10, 2e-5, 0.004, False, warmup=1, **SOIL, damping_ratio=0.16,
                                       static_friction=0.6, gravity=(0, 0, 0))
-    assert res["listed_partners_max"] > 16
+    assert res["listed_partners_max"] == 18 and res["max_speed_m_per_s"] == 0.0
     assert res["slots_per_particle"] == res["listed_partners_max"] + 2 and res["partners_dropped"] == 0
