@@ -36,7 +36,7 @@ import time
 import numpy as np
 import warp as wp
 
-from reference_kernels import grid_dims
+from reference_kernels import grid_dims, lattice_bed, speed, time_steps
 
 SLOTS = 16  # contact slots per particle, fixed (unless a row needs more: see run_reference_hertz_mindlin)
 REBUILD_EVERY = 10  # steps between list rebuilds, fixed
@@ -370,30 +370,8 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
             break
         slots = longest + 2
     block = every * max(1, round(min(graph_block, steps) / every))
-    graph, graph_error = None, None
-    if use_graph and dev.is_cuda:
-        try:
-            with wp.ScopedCapture(device=dev) as cap:
-                for _ in range(block):
-                    ref.step()
-            graph = cap.graph
-            wp.capture_launch(graph)  # one untimed replay: the first uploads the graph
-            wp.synchronize_device(dev)
-        except Exception as exc:  # noqa: BLE001 -- capture unsupported here: plain launches
-            graph, graph_error = None, f"{type(exc).__name__}: {exc}"
-            wp.synchronize_device(dev)
-    t0 = time.perf_counter()
-    if graph is not None:
-        launches = max(1, round(steps / block))
-        for _ in range(launches):
-            wp.capture_launch(graph)
-        done = launches * block
-    else:
-        done = every * max(1, round(steps / every))
-        for _ in range(done):
-            ref.step()
-    wp.synchronize_device(dev)
-    wall = time.perf_counter() - t0
+    timing = time_steps(ref.step, every * max(1, round(steps / every)), dev, use_graph, block)
+    done, wall = timing["steps"], timing.pop("wall_s")
 
     def ms_per_call(call, calls: int) -> float:  # plain launches, synchronised
         t = time.perf_counter()
@@ -412,7 +390,6 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
         "kernel": "reference_hertz_mindlin_fixed_slots",
         "device": str(dev),
         "particles": n,
-        "steps": done,
         "dt_s": ref.dt,
         "skin_m": ref.skin,
         "rebuild_every_steps": every,
@@ -421,18 +398,13 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
         "listed_partners_max": int(count.max()) if n else 0,
         "partners_dropped": int(ref.overflow.numpy()[0]),  # in the timed steps: rows longer than the slots
         "device_bytes_per_particle": ref.device_bytes() / n,
-        "cuda_graph": graph is not None,
-        "graph_block_steps": block if graph is not None else 0,
-        "particle_steps_per_s": n * done / wall,
-        "ms_per_step": 1e3 * wall / done,
-        "ns_per_particle_step": 1e9 * wall / (n * done),
+        **timing,
+        **speed(n, done, wall),
         "rebuild_ms": phase["rebuild_ms"],
         "forces_and_integration_ms_per_step": phase["move_ms"],
         "finite": finite,
         "max_speed_m_per_s": float(np.linalg.norm(st["v"], axis=1).max()) if finite and n else float("nan"),
     }
-    if graph_error:
-        out["graph_error"] = graph_error
     return out
 
 
@@ -449,16 +421,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    rng = np.random.default_rng(0)
-    s = 2.05 * 1.2 * args.radius
-    nx = max(2, int(round((args.particles / 0.5) ** (1 / 3))))
-    nz = int(np.ceil(args.particles / (nx * nx)))
-    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
-    q = (g[: args.particles] + 0.5) * s
-    radii = args.radius * rng.uniform(0.8, 1.2, len(q))
+    q, radii, side = lattice_bed(args.particles, args.radius)
     res = run_reference_hertz_mindlin(q, radii, args.device, args.steps, 1e-5, 0.4 * args.radius, not args.no_graph,
                                       shear_modulus=1e6, poisson_ratio=0.38, damping_ratio=0.16, static_friction=0.6,
-                                      density=2550.0, box_lower=(0, 0, 0), box_upper=(nx * s, nx * s, 10.0))
+                                      density=2550.0, box_lower=(0, 0, 0), box_upper=(side, side, 10.0))
     print(json.dumps(res, indent=2))
     return 0
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 import warp as wp
@@ -112,6 +113,57 @@ def grid_dims(positions: np.ndarray, cell: float, n: int) -> tuple[int, int, int
     return tuple(int(d) for d in dims)
 
 
+def time_steps(step: Callable[[], None], steps: int, device, use_graph: bool, block: int) -> dict:
+    """Time ``steps`` calls of ``step`` after the caller's warm-up: on CUDA with ``use_graph``, a
+    block of ``block`` calls captured once (``wp.ScopedCapture``) and replayed, to whole blocks;
+    else plain calls. Returns the steps done, the wall time (s), whether a graph ran, its block
+    and, where capture failed, why."""
+    dev = wp.get_device(device)
+    graph, out = None, {}
+    if use_graph and dev.is_cuda:
+        try:
+            with wp.ScopedCapture(device=dev) as cap:
+                for _ in range(block):
+                    step()
+            graph = cap.graph
+            wp.capture_launch(graph)  # one untimed replay: the first launch uploads the graph
+            wp.synchronize_device(dev)
+        except Exception as exc:  # noqa: BLE001 -- capture unsupported here: plain launches
+            graph, out["graph_error"] = None, f"{type(exc).__name__}: {exc}"
+            wp.synchronize_device(dev)
+    t0 = time.perf_counter()
+    if graph is not None:
+        launches = max(1, round(steps / block))
+        for _ in range(launches):
+            wp.capture_launch(graph)
+        done = launches * block
+    else:
+        for _ in range(steps):
+            step()
+        done = steps
+    wp.synchronize_device(dev)
+    return {"steps": done, "wall_s": time.perf_counter() - t0, "cuda_graph": graph is not None,
+            "graph_block_steps": block if graph is not None else 0, **out}
+
+
+def speed(particles: int, steps: int, wall: float) -> dict:
+    """Particle-steps per second, ms per step and ns per particle-step of ``steps`` steps in ``wall`` s."""
+    return {"particle_steps_per_s": particles * steps / wall, "ms_per_step": 1e3 * wall / steps,
+            "ns_per_particle_step": 1e9 * wall / (particles * steps)}
+
+
+def lattice_bed(particles: int, radius: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+    """A simple-cubic lattice of spheres (radius ``radius`` x U(0.8, 1.2), m) at spacing 2.05 x
+    the largest radius on a square footprint half as deep as wide: positions, radii and the side (m)."""
+    rng = np.random.default_rng(seed)
+    s = 2.05 * 1.2 * radius
+    nx = max(2, int(round((particles / 0.5) ** (1 / 3))))
+    nz = int(np.ceil(particles / (nx * nx)))
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
+    q = (g[:particles] + 0.5) * s
+    return q, radius * rng.uniform(0.8, 1.2, len(q)), nx * s
+
+
 def run_reference(
     positions: np.ndarray,
     radii: np.ndarray,
@@ -166,33 +218,8 @@ def run_reference(
         one_step()
     wp.synchronize_device(dev)
 
-    graph = None
-    graph_error = None
-    block = max(1, min(int(graph_block), int(steps)))
-    if use_graph and dev.is_cuda:
-        try:
-            with wp.ScopedCapture(device=dev) as cap:
-                for _ in range(block):
-                    one_step()
-            graph = cap.graph
-            wp.capture_launch(graph)  # one untimed replay: first launch uploads the graph
-            wp.synchronize_device(dev)
-        except Exception as exc:  # capture unsupported here: fall back to plain launches
-            graph, graph_error = None, f"{type(exc).__name__}: {exc}"
-            wp.synchronize_device(dev)
-
-    t0 = time.perf_counter()
-    if graph is not None:
-        launches = max(1, round(steps / block))
-        for _ in range(launches):
-            wp.capture_launch(graph)
-        done = launches * block
-    else:
-        for _ in range(steps):
-            one_step()
-        done = steps
-    wp.synchronize_device(dev)
-    wall = time.perf_counter() - t0
+    timing = time_steps(one_step, steps, dev, use_graph, max(1, min(int(graph_block), int(steps))))
+    done, wall = timing["steps"], timing.pop("wall_s")
 
     vel = v.numpy()
     pos = x.numpy()
@@ -202,23 +229,17 @@ def run_reference(
         "kernel": "reference_linear_spring_hashgrid",
         "device": str(dev),
         "particles": n,
-        "steps": done,
         "dt_s": dtf,
         "stiffness_N_per_m": k,
         # dt as a fraction of the single-contact critical step 2 sqrt(m_min / k)
         "dt_over_critical": dtf / (2.0 * math.sqrt(m_min / k)),
         "grid_dims": list(dims),
         "grid_cell_m": cell,
-        "cuda_graph": graph is not None,
-        "graph_block_steps": block if graph is not None else 0,
-        "particle_steps_per_s": n * done / wall,
-        "ms_per_step": 1e3 * wall / done,
-        "ns_per_particle_step": 1e9 * wall / (n * done),
+        **timing,
+        **speed(n, done, wall),
         "finite": finite,
         "max_speed_m_per_s": float(np.linalg.norm(vel, axis=1).max()) if finite and n else float("nan"),
     }
-    if graph_error:
-        out["graph_error"] = graph_error
     return out
 
 
@@ -235,18 +256,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    rng = np.random.default_rng(0)
-    rmax = 1.2 * args.radius
-    s = 2.05 * rmax
-    nx = max(2, int(round((args.particles / 0.5) ** (1 / 3))))
-    nz = int(np.ceil(args.particles / (nx * nx)))
-    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
-    q = (g[: args.particles] + 0.5) * s
-    radii = args.radius * rng.uniform(0.8, 1.2, len(q))
+    q, radii, side = lattice_bed(args.particles, args.radius)
     # soil seed 001: E = 2 G (1 + nu), E* = E / (2 (1 - nu^2)); k = E* R_min
     e_star = 2 * 1e6 * 1.38 / (2 * (1 - 0.38**2))
     res = run_reference(q, radii, args.device, args.steps, 1e-4, e_star * radii.min(), not args.no_graph,
-                        box_lower=(0, 0, 0), box_upper=(nx * s, nx * s, 10.0))
+                        box_lower=(0, 0, 0), box_upper=(side, side, 10.0))
     print(json.dumps(res, indent=2))
     return 0
 
