@@ -36,7 +36,7 @@ import time
 import numpy as np
 import warp as wp
 
-from reference_kernels import grid_dims, lattice_bed, speed, time_steps
+from reference_kernels import grid_dims, lattice_command, speed, time_steps
 
 SLOTS = 16  # contact slots per particle, fixed (unless a row needs more: see run_reference_hertz_mindlin)
 REBUILD_EVERY = 10  # steps between list rebuilds, fixed
@@ -409,19 +409,9 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
     import json
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--particles", type=int, default=5000)
-    ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--radius", type=float, default=0.0025)
-    ap.add_argument("--no-graph", action="store_true")
-    args = ap.parse_args(argv)
-    wp.config.quiet = True
-    wp.init()
-    q, radii, side = lattice_bed(args.particles, args.radius)
+    args, q, radii, side = lattice_command(__doc__, argv)
     res = run_reference_hertz_mindlin(q, radii, args.device, args.steps, 1e-5, 0.4 * args.radius, not args.no_graph,
                                       shear_modulus=1e6, poisson_ratio=0.38, damping_ratio=0.16, static_friction=0.6,
                                       density=2550.0, box_lower=(0, 0, 0), box_upper=(side, side, 10.0))

@@ -243,11 +243,12 @@ def run_reference(
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def lattice_command(doc: str, argv: list[str] | None):
+    """A reference script's command line (device, particles, steps, radius (m), no graph) and
+    its :func:`lattice_bed`: ``(args, positions, radii, side)``."""
     import argparse
-    import json
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--particles", type=int, default=5000)
     ap.add_argument("--steps", type=int, default=200)
@@ -256,7 +257,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    q, radii, side = lattice_bed(args.particles, args.radius)
+    return (args, *lattice_bed(args.particles, args.radius))
+
+
+def main(argv: list[str] | None = None) -> int:
+    import json
+
+    args, q, radii, side = lattice_command(__doc__, argv)
     # soil seed 001: E = 2 G (1 + nu), E* = E / (2 (1 - nu^2)); k = E* R_min
     e_star = 2 * 1e6 * 1.38 / (2 * (1 - 0.38**2))
     res = run_reference(q, radii, args.device, args.steps, 1e-4, e_star * radii.min(), not args.no_graph,
