@@ -86,9 +86,6 @@ DT_RAYLEIGH_FRACTION = 0.3
 ARRIVAL_MARGIN_STEPS = 50  # default warm-up: the steps until the tool reaches the bin, + these
 PACKING = 0.58  # assumed settled solid fraction, to size the box
 PAIRS = {None: None, "gather": True, "once": False}  # --pairs -> Solver(gather_pairs=...)
-# the straightforward Hertz-Mindlin step's soil: the soil-soil pair's, beta as the engine solves it
-SOIL_REFERENCE = dict(**SOIL, static_friction=SOIL_SOIL["static_friction"],
-                      damping_ratio=wd.materials.damping_ratio(SOIL_SOIL["restitution"]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -510,6 +507,11 @@ def main(argv: list[str] | None = None) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     beds, results, references, references_hm = [], [], [], []
+    if not args.no_reference:
+        # the straightforward Hertz-Mindlin step's soil: the soil-soil pair's, beta as the engine
+        # solves it (an ODE solve, about 1 s: once per run, not at import)
+        soil_reference = dict(**SOIL, static_friction=SOIL_SOIL["static_friction"],
+                              damping_ratio=wd.materials.damping_ratio(SOIL_SOIL["restitution"]))
     for n in args.particles:
         settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
         bed = settled_bed(n, args.radius, args.seed, settle, args.device, args.cache or None, log)
@@ -529,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{ref['ms_per_step']:.3f} ms/step (graph: {ref['cuda_graph']})")
             ref_hm = run_reference_hertz_mindlin(
                 bed["q"], bed["r"], args.device, runs[0]["steps"], dt, runs[0]["skin_m"],
-                use_graph=dev.is_cuda and not args.no_graph, warmup=runs[0]["warmup_steps"], **SOIL_REFERENCE,
+                use_graph=dev.is_cuda and not args.no_graph, warmup=runs[0]["warmup_steps"], **soil_reference,
                 box_lower=(0.0, 0.0, 0.0), box_upper=(bed["box_length_m"], bed["box_width_m"], 10.0))
             references_hm.append(ref_hm)
             log(f"N={n} straightforward Hertz-Mindlin: {ref_hm['particle_steps_per_s']:.3g} particle-steps/s, "

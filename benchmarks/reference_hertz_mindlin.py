@@ -31,7 +31,6 @@ test compares the two on a free cluster).
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import warp as wp
@@ -358,30 +357,23 @@ def run_reference_hertz_mindlin(positions: np.ndarray, radii: np.ndarray, device
     Should a row in the warm-up want more than the fixed slots, the warm-up starts again with
     that many slots and 2 more, as a straightforward code sizes its slots by the bed."""
     slots = SLOTS
+    every = material.get("rebuild_every", REBUILD_EVERY)
+    warmup = every * max(1, math.ceil(warmup / every))
     while True:
         ref = HertzMindlinReference(positions, radii, device, dt, skin, slots=slots, **material)
-        dev = ref.device
-        every = ref.rebuild_every
-        warmup = every * max(1, math.ceil(warmup / every))
         for _ in range(warmup):
             ref.step()
         dropped, longest = (int(c) for c in ref.overflow.numpy())
         if dropped == 0:
             break
         slots = longest + 2
+    dev = ref.device
     block = every * max(1, round(min(graph_block, steps) / every))
     timing = time_steps(ref.step, every * max(1, round(steps / every)), dev, use_graph, block)
     done, wall = timing["steps"], timing.pop("wall_s")
-
-    def ms_per_call(call, calls: int) -> float:  # plain launches, synchronised
-        t = time.perf_counter()
-        for _ in range(calls):
-            call()
-        wp.synchronize_device(dev)
-        return 1e3 * (time.perf_counter() - t) / calls
-
-    # where its time goes: a rebuild (sort + list) and a step on the list, timed apart
-    phase = {"rebuild_ms": ms_per_call(ref.rebuild, every), "move_ms": ms_per_call(ref.move, 5 * every)}
+    # where its time goes: a rebuild (sort + list) and a step on the list, timed apart (plain launches)
+    phase = {name: 1e3 * time_steps(call, calls, dev, False, 1)["wall_s"] / calls
+             for name, call, calls in (("rebuild_ms", ref.rebuild, every), ("move_ms", ref.move, 5 * every))}
     st = ref.state()
     finite = bool(all(np.isfinite(st[k]).all() for k in st))
     count = ref.now["count"].numpy()
