@@ -1,30 +1,50 @@
 #!/usr/bin/env python
 """Many small simulations in one model against running them one by one; JSON out.
 
-A calibration study runs thousands of small simulations. The world here is a heap test: a
-column of ``--particles`` polydisperse spheres (radius 2.5 mm +-20 %, seed-001 soil with
-rolling friction) released in a small box and run for ``--steps`` steps of 0.3 x Rayleigh.
-W copies (each its own seed) go into one model with ``ModelBuilder.add_builder`` -- in the same
-place: the hash grid is grouped by world, and each world's walls touch only its own particles --
-and are advanced together. The same worlds run one by one (a fresh model and solver each, as a
-script looping over runs would do) give the baseline. Kernel compilation and graph capture are
-excluded from both by a warm-up run of the same shapes.
+A calibration study runs thousands of small simulations, a design study hundreds of tool passes.
+Two worlds (``--scene``):
+
+- ``heap``: a heap test, a column of ``--particles`` polydisperse spheres (radius 2.5 mm +-20 %,
+  seed-001 soil with rolling friction) released in a small box, ``--steps`` steps of 0.3 x Rayleigh
+  (each world its own seed);
+- ``bin``: the soil bin and hoe pass of ``bench_soil_bin.py`` on its settled bed of ``--particles``
+  (same cache, same dt), the tool started ``--lead-in`` (default 10 mm) before the bin, so that the
+  ``--steps`` steps from rest are a pass through the soil (every world the same bed and pass).
+
+W copies go into one model with ``ModelBuilder.add_builder`` -- in the same place: the hash grid
+is grouped by world, and each world's walls and tools touch only its own particles -- and are
+advanced together. The same worlds run one by one (a fresh model and solver each, as a script
+looping over runs would do) give the baseline. Kernel compilation and graph capture are excluded
+from both by a warm-up run of the same shapes.
 
     python benchmarks/bench_many_worlds.py --device cpu --worlds 1 4 --particles 500 --steps 200
     python benchmarks/bench_many_worlds.py --device cuda:0 --worlds 1 16 64 256 1024
+    python benchmarks/bench_many_worlds.py --device cuda:0 --scene bin --particles 100000 --worlds 1 4 10 --one-by-one 2
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
 import warpdem as wd
+from bench_soil_bin import auto_settle_steps, bin_builder, settled_bed, time_step
 from common import emit, run_header
+
+
+@dataclass
+class Scene:
+    """What one simulation of a study is: its builder for a seed, and its time step (s) in a model."""
+
+    world: Callable[[int], wd.ModelBuilder]
+    time_step: Callable[[wd.Model], float]
 
 
 def heap_world(n: int, seed: int, radius: float = 0.0025) -> wd.ModelBuilder:
@@ -43,14 +63,26 @@ def heap_world(n: int, seed: int, radius: float = 0.0025) -> wd.ModelBuilder:
     return b
 
 
-def run_together(device: str, worlds: int, n: int, steps: int) -> float:
-    """Wall time (s) of ``worlds`` heaps advanced as one model."""
+def heap_scene(n: int) -> Scene:
+    return Scene(lambda seed: heap_world(n, seed), lambda model: 0.3 * model.rayleigh_time_step)
+
+
+def bin_scene(n: int, device: str, lead_in: float, cache: str | None) -> Scene:
+    """The hoe pass of bench_soil_bin.py through its settled bed of n particles."""
+    bed = settled_bed(n, 0.0025, 1, auto_settle_steps(n, 0.0025), device, cache,
+                      lambda msg: print(msg, file=sys.stderr, flush=True))
+    dt = time_step(bed, ["hertz_mindlin"], lead_in, device)
+    return Scene(lambda seed: bin_builder(bed, "hertz_mindlin", True, lead_in)[0], lambda model: dt)
+
+
+def run_together(device: str, scene: Scene, worlds: int, steps: int) -> float:
+    """Wall time (s) of ``worlds`` simulations advanced as one model."""
     many = wd.ModelBuilder()
     for w in range(worlds):
-        many.add_builder(heap_world(n, seed=w))
+        many.add_builder(scene.world(w))
     model = many.finalize(device)
     solver = wd.Solver(model)
-    dt = 0.3 * model.rayleigh_time_step
+    dt = scene.time_step(model)
     warm = model.state()
     solver.advance(warm, dt, 2 * wd.Solver.GRAPH_STEPS + 1)  # compile and capture
     state = model.state()  # a fresh state: its first list build is timed, as in a real run
@@ -61,13 +93,13 @@ def run_together(device: str, worlds: int, n: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
-def run_one_by_one(device: str, worlds: int, n: int, steps: int) -> float:
-    """Wall time (s) of ``worlds`` heaps run one after the other, a model each."""
+def run_one_by_one(device: str, scene: Scene, worlds: int, steps: int) -> float:
+    """Wall time (s) of ``worlds`` simulations run one after the other, a model each."""
     total = 0.0
     for w in range(worlds):
-        model = heap_world(n, seed=w).finalize(device)
+        model = scene.world(w).finalize(device)
         solver = wd.Solver(model)
-        dt = 0.3 * model.rayleigh_time_step
+        dt = scene.time_step(model)
         state = model.state()
         wp.synchronize_device(device)
         t0 = time.perf_counter()
@@ -81,7 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 4, 16])
+    ap.add_argument("--scene", choices=["heap", "bin"], default="heap")
     ap.add_argument("--particles", type=int, default=1000, help="particles per world")
+    ap.add_argument("--lead-in", type=float, default=0.01, help="bin: the tool starts this far (m) before the bin")
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"),
+                    help="bin: folder of cached settled beds ('' = no cache)")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--one-by-one", type=int, default=8,
                     help="worlds actually run one by one; the baseline per world is their mean")
@@ -90,12 +126,16 @@ def main(argv: list[str] | None = None) -> int:
     wp.config.quiet = True
     wp.init()
     device = args.device
-    run_one_by_one(device, 1, args.particles, 2 * wd.Solver.GRAPH_STEPS + 1)  # compile and capture
+    if args.scene == "bin":
+        scene = bin_scene(args.particles, device, args.lead_in, args.cache or None)
+    else:
+        scene = heap_scene(args.particles)
+    run_one_by_one(device, scene, 1, 2 * wd.Solver.GRAPH_STEPS + 1)  # compile and capture
     k = max(1, args.one_by_one)
-    single = run_one_by_one(device, k, args.particles, args.steps) / k
+    single = run_one_by_one(device, scene, k, args.steps) / k
     results = []
     for w in args.worlds:
-        wall = run_together(device, w, args.particles, args.steps)
+        wall = run_together(device, scene, w, args.steps)
         results.append({
             "worlds": w,
             "particles": w * args.particles,
@@ -111,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         **run_header(),
         "device": str(wp.get_device(device)),
         "device_name": wp.get_device(device).name,
+        "scene": args.scene,
+        "lead_in_m": args.lead_in if args.scene == "bin" else None,
         "particles_per_world": args.particles,
         "steps": args.steps,
         "one_by_one_wall_s_per_simulation": single,

@@ -298,6 +298,12 @@ def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.nd
 
 def bin_model(bed: dict, law: str, device: str, numpy_mesh: bool, lead_in: float) -> tuple[wd.Model, dict]:
     """The timed model: the settled bed in its box and the hoe, with the tool's description."""
+    b, tool = bin_builder(bed, law, numpy_mesh, lead_in)
+    return b.finalize(device), tool
+
+
+def bin_builder(bed: dict, law: str, numpy_mesh: bool, lead_in: float) -> tuple[wd.ModelBuilder, dict]:
+    """The builder of :func:`bin_model`'s model (one world), with the tool's description."""
     width, surface = bed["box_width_m"], bed["surface_m"]
     depth = 0.5 * surface  # tool working depth: half the bed depth (floor at z = 0)
     tool_height = max(0.2, 1.2 * surface)
@@ -310,7 +316,7 @@ def bin_model(bed: dict, law: str, device: str, numpy_mesh: bool, lead_in: float
     tool = {"mesh": mesh_source, "triangles": len(idx) // 3, "height_m": tool_height, "depth_m": depth,
             "speed_m_per_s": TOOL_SPEED, **TOOL, "tip_start_m": [-lead_in, 0.5 * width, surface - depth],
             "enters_bin_at_s": lead_in / TOOL_SPEED}
-    return b.finalize(device), tool
+    return b, tool
 
 
 def arrival_warmup(lead_in: float, dt: float) -> int:

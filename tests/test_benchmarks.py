@@ -97,3 +97,23 @@ def test_bond_pair_probe_counts_the_reads_of_a_search_from_the_last_bond_found()
     partner = np.array([3, 5, 7, 6, 8, 9, 4])
     reads = probe_bond_pairs.search_reads(rows, lister, partner)
     assert reads.tolist() == [1, 1, 1, 3, 2, 2, 0]
+
+
+def test_fixed_cost_probe_changes_only_what_it_says():
+    """probe_fixed_costs' padded steps (empty kernels, conditional nodes) compute the engine's
+    step bit for bit, and its mesh-free step leaves the tool pushing nothing once it is in the bed."""
+    import probe_fixed_costs as probe
+    from bench_soil_bin import LEAD_IN, arrival_warmup, settled_bed, time_step
+
+    bed = settled_bed(600, 0.0025, 1, 50, "cpu", None, lambda msg: None)
+    dt = time_step(bed, ["hertz_mindlin"], LEAD_IN, "cpu")
+    warmup = arrival_warmup(LEAD_IN, dt) + 100  # the tool 10 mm into the bin
+    chosen = probe.variants(2)
+    runs = {name: probe.warmed_up(bed, chosen[name], "cpu", dt, warmup)
+            for name in ("engine", "no_mesh_pass", "plus_2_nodes", "plus_2_conditionals", "plus_2_full_kernels")}
+    model, state, _ = runs["engine"]
+    assert np.linalg.norm(state.mesh_force(model)[0]) > 0.0
+    for name in ("plus_2_nodes", "plus_2_conditionals", "plus_2_full_kernels"):
+        assert np.array_equal(runs[name][1].particle_q.numpy(), state.particle_q.numpy()), name
+    model, state, _ = runs["no_mesh_pass"]
+    assert np.linalg.norm(state.mesh_force(model)[0]) == 0.0
