@@ -54,6 +54,10 @@ def nothing(flag: wp.array(dtype=wp.int32)):
 
 
 class NoMeshPass(wd.Solver):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._mesh_stream = None  # nothing to fork or join
+
     def _mesh_contact_launch(self, state, dt: float) -> None:
         pass
 
