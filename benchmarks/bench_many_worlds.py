@@ -35,7 +35,7 @@ import numpy as np
 import warp as wp
 
 import warpdem as wd
-from bench_soil_bin import auto_settle_steps, bin_builder, settled_bed, time_step
+from bench_soil_bin import bed_for, bin_builder, time_step
 from common import emit, run_header
 
 
@@ -69,8 +69,7 @@ def heap_scene(n: int) -> Scene:
 
 def bin_scene(n: int, device: str, lead_in: float, cache: str | None) -> Scene:
     """The hoe pass of bench_soil_bin.py through its settled bed of n particles."""
-    bed = settled_bed(n, 0.0025, 1, auto_settle_steps(n, 0.0025), device, cache,
-                      lambda msg: print(msg, file=sys.stderr, flush=True))
+    bed = bed_for(n, 0.0025, 1, None, device, cache)
     dt = time_step(bed, ["hertz_mindlin"], lead_in, device)
     return Scene(lambda seed: bin_builder(bed, "hertz_mindlin", True, lead_in)[0], lambda model: dt)
 

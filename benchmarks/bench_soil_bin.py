@@ -256,6 +256,18 @@ def settled_bed(n: int, radius: float, seed: int, settle_steps: int, device: str
 # ---------------------------------------------------------------------------------------------
 
 
+def log(msg: str) -> None:
+    """Progress to stderr (stdout carries the JSON)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def bed_for(n: int, radius: float, seed: int, settle_steps: int | None, device: str, cache: str | None) -> dict:
+    """:func:`settled_bed` of n particles, settled ``settle_steps`` steps (None: :func:`auto_settle_steps`),
+    its progress to stderr."""
+    settle = auto_settle_steps(n, radius) if settle_steps is None else settle_steps
+    return settled_bed(n, radius, seed, settle, device, cache, log)
+
+
 def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """Hoe (narrow) opener in its mesh frame (tip at the origin, trailing to -x, in z >= 0):
     warpdem.scenes.openers.HoeOpener where it imports, else the same parallelogram prism built
@@ -509,9 +521,6 @@ def main(argv: list[str] | None = None) -> int:
         args.device = "cuda:0" if wp.is_cuda_available() else "cpu"
     profile_steps = max(1, args.steps // 4) if args.profile_steps < 0 else args.profile_steps
 
-    def log(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
     beds, results, references, references_hm = [], [], [], []
     if not args.no_reference:
         # the straightforward Hertz-Mindlin step's soil: the soil-soil pair's, beta as the engine
@@ -519,8 +528,7 @@ def main(argv: list[str] | None = None) -> int:
         soil_reference = dict(**SOIL, static_friction=SOIL_SOIL["static_friction"],
                               damping_ratio=wd.materials.damping_ratio(SOIL_SOIL["restitution"]))
     for n in args.particles:
-        settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
-        bed = settled_bed(n, args.radius, args.seed, settle, args.device, args.cache or None, log)
+        bed = bed_for(n, args.radius, args.seed, args.settle_steps, args.device, args.cache or None)
         beds.append({k: v for k, v in bed.items() if k not in ("q", "r")})
         dt = time_step(bed, args.laws, args.lead_in, args.device)
         runs = [run_law(bed, law, args.device, args.steps, args.warmup, args.samples, profile_steps, args.numpy_mesh,

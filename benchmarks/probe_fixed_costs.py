@@ -41,7 +41,7 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
-from bench_soil_bin import LEAD_IN, arrival_warmup, auto_settle_steps, bin_model, settled_bed, time_step  # noqa: E402
+from bench_soil_bin import LEAD_IN, arrival_warmup, bed_for, bin_model, log, time_step  # noqa: E402
 from common import emit, run_header  # noqa: E402
 
 
@@ -134,12 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     wp.init()
     device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
 
-    def log(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
     n = args.particles
-    settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
-    bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
+    bed = bed_for(n, args.radius, args.seed, args.settle_steps, str(device), args.cache or None)
     dt = time_step(bed, ["hertz_mindlin"], LEAD_IN, str(device))
     warmup = arrival_warmup(LEAD_IN, dt)
     chosen = variants(args.pad)

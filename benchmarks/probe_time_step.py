@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import SOIL_SOIL, auto_settle_steps, settled_bed, soil_builder  # noqa: E402
+from bench_soil_bin import SOIL_SOIL, bed_for, soil_builder  # noqa: E402
 from common import emit, run_header  # noqa: E402
 
 
@@ -37,8 +37,7 @@ def add_bed_arguments(ap: argparse.ArgumentParser) -> None:
 
 def bed_from_arguments(args: argparse.Namespace) -> dict:
     """The settled bed (from the cache, or settled now) that :func:`add_bed_arguments` describes."""
-    return settled_bed(args.particles, args.radius, args.seed, auto_settle_steps(args.particles, args.radius),
-                       args.device, args.cache or None, lambda m: print(m, file=sys.stderr))
+    return bed_for(args.particles, args.radius, args.seed, None, args.device, args.cache or None)
 
 
 def bed_model(bed: dict, law: str, device: str, soil_soil: dict | None = None, law_params: dict | None = None):

@@ -27,8 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import (LEAD_IN, PAIRS, arrival_warmup, auto_settle_steps, bin_model, settled_bed,  # noqa: E402
-                            time_step)
+from bench_soil_bin import LEAD_IN, PAIRS, arrival_warmup, bed_for, bin_model, log, time_step  # noqa: E402
 from common import device_bytes, emit, run_header  # noqa: E402
 
 
@@ -121,12 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     wp.init()
     device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
 
-    def log(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
     n = args.particles
-    settle = args.settle_steps if args.settle_steps is not None else auto_settle_steps(n, args.radius)
-    bed = settled_bed(n, args.radius, args.seed, settle, str(device), args.cache or None, log)
+    bed = bed_for(n, args.radius, args.seed, args.settle_steps, str(device), args.cache or None)
     model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=args.lead_in)
     state = model.state()
     options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": PAIRS[args.pairs]}
