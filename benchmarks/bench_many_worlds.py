@@ -64,6 +64,7 @@ def heap_world(n: int, seed: int, radius: float = 0.0025) -> wd.ModelBuilder:
 
 
 def heap_scene(n: int) -> Scene:
+    """The heap test of n particles, each world its own seed."""
     return Scene(lambda seed: heap_world(n, seed), lambda model: 0.3 * model.rayleigh_time_step)
 
 

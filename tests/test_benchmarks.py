@@ -100,8 +100,8 @@ def test_bond_pair_probe_counts_the_reads_of_a_search_from_the_last_bond_found()
 
 
 def test_fixed_cost_probe_changes_only_what_it_says():
-    """probe_fixed_costs' padded steps (empty kernels, conditional nodes) compute the engine's
-    step bit for bit, and its mesh-free step leaves the tool pushing nothing once it is in the bed."""
+    """probe_fixed_costs' padded steps (empty kernels, conditional nodes) and roomier rows compute
+    the engine's step bit for bit, and its mesh-free step leaves the tool pushing nothing once it is in the bed."""
     import probe_fixed_costs as probe
     from bench_soil_bin import LEAD_IN, arrival_warmup, settled_bed, time_step
 
@@ -110,10 +110,12 @@ def test_fixed_cost_probe_changes_only_what_it_says():
     warmup = arrival_warmup(LEAD_IN, dt) + 100  # the tool 10 mm into the bin
     chosen = probe.variants(2)
     runs = {name: probe.warmed_up(bed, chosen[name], "cpu", dt, warmup)
-            for name in ("engine", "no_mesh_pass", "plus_2_nodes", "plus_2_conditionals", "plus_2_full_kernels")}
+            for name in ("engine", "no_mesh_pass", "row_spare_1", "plus_2_nodes", "plus_2_conditionals",
+                         "plus_2_full_kernels")}
     model, state, _ = runs["engine"]
     assert np.linalg.norm(state.mesh_force(model)[0]) > 0.0
-    for name in ("plus_2_nodes", "plus_2_conditionals", "plus_2_full_kernels"):
+    # a spare slot per row lays the same entries out with more room: the same step
+    for name in ("row_spare_1", "plus_2_nodes", "plus_2_conditionals", "plus_2_full_kernels"):
         assert np.array_equal(runs[name][1].particle_q.numpy(), state.particle_q.numpy()), name
     model, state, _ = runs["no_mesh_pass"]
     assert np.linalg.norm(state.mesh_force(model)[0]) == 0.0
