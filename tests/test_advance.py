@@ -264,15 +264,15 @@ def test_add_builder_refuses_a_different_material_of_the_same_name():
         b.add_builder(a)
 
 
-@pytest.mark.gpu
 @pytest.mark.parametrize("spare", [None, 0])
-def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
-    """advance() replaying captured CUDA graphs (conditional rebuild nodes) against plain
-    launches on the same GPU, pairs gathered (no atomics in the pair forces, so that a GPU run
-    repeats bit for bit): identical particle states, rebuilds and step count. Boundary
-    reactions are float atomic sums (their order varies from run to run), so they agree to
-    rounding only. Rows of no spare room overflow often: spill chunks and relists nested in
-    the rebuild's conditional node, and host layouts, give the same run."""
+def test_graphs_give_the_plain_launch_results(monkeypatch, spare, device):
+    """advance() replaying captured graphs (conditional rebuild nodes) against plain launches
+    on the same device -- a CUDA graph on a GPU, the graph Warp records and replays on the CPU --,
+    pairs gathered (no atomics in the pair forces, so that a GPU run repeats bit for bit):
+    identical particle states, rebuilds and step count. Boundary reactions are float atomic sums
+    (on a GPU their order varies from run to run), so they agree to rounding only. Rows of no
+    spare room overflow often: spill chunks and relists nested in the rebuild's conditional
+    node, and host layouts, give the same run."""
     import warpdem.solver
 
     if spare is not None:
@@ -280,12 +280,13 @@ def test_cuda_graphs_give_the_plain_launch_results(monkeypatch, spare):
         monkeypatch.setattr(warpdem.solver, "SPILL_SPARE", spare)
     runs = []
     for use_graph in (True, False):
-        model = _bed_builder()[0].finalize("cuda:0")
+        model = _bed_builder()[0].finalize(device)
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model, use_graph=use_graph, gather_pairs=True)
         assert solver.use_graph == use_graph
         dt = 0.3 * model.rayleigh_time_step
         log = wd.BoundaryLog(model, 300)
         solver.advance(state, dt, 300, log)
+        assert bool(solver._graphs) == use_graph  # the graphs ran (or none was captured)
         runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count,
                      state.step_count, state.time, state.contact_slice_start.numpy(),
                      (solver.row_spill_count, solver.row_layout_count)))

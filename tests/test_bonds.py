@@ -285,3 +285,27 @@ def test_a_particle_with_many_bonds():
     scale = np.abs(f_both).max()
     assert np.abs(f_both.sum(0)).max() < 1e-5 * scale
     assert np.abs(f_once - f_both).max() < 1e-5 * scale
+
+
+def test_graphs_give_the_plain_launch_results_with_bonds(device):
+    """A bonded block of 27 particles thrown on the floor at 4 m/s (the impact breaks 9 of its 54
+    bonds, the bounce rebuilds the lists often): advance() replaying captured graphs, the bond
+    kernel inside the step's conditional nodes, gives the plain launches' run -- the same particle
+    states and the same bonds broken. Pairs gathered, so that a GPU run repeats bit for bit."""
+    runs = []
+    for use_graph in (True, False):
+        b = wd.ModelBuilder()
+        b.add_material(soft_material())
+        b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+        g = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        b.add_particles(g * 2 * R + (0.0, 0.0, 1.1 * R), R, "soil", velocities=np.tile((0.0, 0.0, -4.0), (27, 1)))
+        b.add_plane((0, 0, 0), (0, 0, 1), "soil")
+        model = b.finalize(device)
+        state, solver = model.state(), wd.Solver(model, use_graph=use_graph, gather_pairs=True)
+        assert solver.form_bonds(state, gap=1e-6) == 54  # the lattice's edges
+        solver.advance(state, solver.max_time_step, 1000)
+        assert bool(solver._graphs) == use_graph
+        runs.append((state.particle_q.numpy().copy(), state.bonds_broken))
+    (qa, broken_a), (qb, broken_b) = runs
+    assert 0 < broken_a == broken_b < 54
+    np.testing.assert_array_equal(qa, qb)

@@ -109,8 +109,10 @@ class Solver:
             springs, bonds; the Rayleigh step does not see them). Default 0.25: a 20 000-particle
             JKR bed (gamma 5.5 J/m^2) came to rest at 0.33 of it; at 0.41 its spin no longer
             decayed, and at 0.49 it churned (docs/physics.md, "The critical time step").
-        use_graph: replay captured CUDA graphs in :meth:`advance` (default: on CUDA devices
-            whose driver supports conditional graph nodes). Results are identical either way.
+        use_graph: replay captured graphs in :meth:`advance` (default: on CUDA devices whose
+            driver supports conditional graph nodes). Results are identical either way. On the
+            CPU, asked for, Warp records and replays the same graph (with its conditional
+            nodes): slower than plain launches there, but it lets the CPU run the graph path.
         gather_pairs: every particle evaluates all its pairs and writes only itself (each pair
             twice, no atomics, a full contact list): on a GPU a run then repeats bit for bit.
             Default False: each pair is evaluated once, by the one of its particles that alone
@@ -166,7 +168,7 @@ class Solver:
         n = model.particle_count
         if use_graph is None:
             use_graph = dev.is_cuda and wp.is_conditional_graph_supported()
-        self.use_graph = bool(use_graph) and dev.is_cuda
+        self.use_graph = bool(use_graph)
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
         # a mover lists a resting partner as much farther as that one may have moved (broadphase)
         self.grid_cell = 2.0 * model.max_radius + (1.0 + 0.5 * MOVER_FRACTION) * self.skin
@@ -650,7 +652,7 @@ class Solver:
         self._clock.fill_(state.time)
         self._steps.zero_()
         self._running.fill_(1)
-        graphs = self.use_graph and model.device.is_cuda and not self.profile
+        graphs = self.use_graph and not self.profile
         failed = None
         try:
             done = 0
