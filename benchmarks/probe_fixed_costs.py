@@ -19,6 +19,8 @@ one thing changed at a time (*timing only*: some variants compute a wrong step):
   kernel node in the graph;
 - ``plus_<k>_conditionals``: ``k`` conditional nodes added to each step, each with one empty
   kernel inside: with ``plus_<k>_nodes``, the cost of a conditional node;
+- ``plus_<k>_false_conditionals``: the same with a condition that never holds (the body never
+  runs): what a conditional node costs when skipped, as a step's list-update nodes mostly are;
 - ``plus_<k>_full_kernels``: ``k`` empty kernels of one thread per particle: the cost of a
   particle-sized launch that does nothing.
 
@@ -76,23 +78,28 @@ class MeshOnMainStream(wd.Solver):
 
 def padded(kind: str, k: int) -> type:
     """A solver whose steps launch ``k`` extra empty kernels (``nodes``, ``full_kernels``) or
-    conditional nodes (``conditionals``)."""
+    conditional nodes whose condition holds (``conditionals``) or does not (``false_conditionals``)."""
 
     class Padded(wd.Solver):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self._never = wp.zeros(1, dtype=wp.int32, device=self.model.device)
+
         def _physics_launches(self, state, dt: float) -> None:
             super()._physics_launches(state, dt)
             dim = self.model.particle_count if kind == "full_kernels" else 1
-            if kind != "conditionals":
+            if kind in ("nodes", "full_kernels"):
                 for _ in range(k):
                     wp.launch(nothing, dim=dim, device=self.model.device, inputs=[self._running])
 
         def _step_launches(self, state, dt: float) -> None:
             super()._step_launches(state, dt)
-            if kind == "conditionals":
+            if kind in ("conditionals", "false_conditionals"):
                 dev = self.model.device
+                condition = self._running if kind == "conditionals" else self._never
                 for _ in range(k):
-                    wp.capture_if(self._running, on_true=lambda: wp.launch(nothing, dim=1, device=dev,
-                                                                           inputs=[self._running]))
+                    wp.capture_if(condition, on_true=lambda: wp.launch(nothing, dim=1, device=dev,
+                                                                       inputs=[self._running]))
 
     return Padded
 
@@ -101,6 +108,7 @@ def variants(pad: int) -> dict[str, type]:
     return {"engine": wd.Solver, "no_mesh_pass": NoMeshPass, "mesh_on_main_stream": MeshOnMainStream,
             "row_spare_1": RowSpare,
             f"plus_{pad}_nodes": padded("nodes", pad), f"plus_{pad}_conditionals": padded("conditionals", pad),
+            f"plus_{pad}_false_conditionals": padded("false_conditionals", pad),
             f"plus_{pad}_full_kernels": padded("full_kernels", pad)}
 
 
@@ -167,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
            "best_minus_engine_us": {k: 1e3 * (v - base) for k, v in best.items()} if base else {}}
     if base:
         per = {}
-        for kind in ("nodes", "conditionals", "full_kernels"):
+        for kind in ("nodes", "conditionals", "false_conditionals", "full_kernels"):
             key = f"plus_{args.pad}_{kind}"
             if key in best:
                 per[kind] = 1e3 * (best[key] - base) / args.pad

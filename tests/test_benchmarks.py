@@ -111,11 +111,12 @@ def test_fixed_cost_probe_changes_only_what_it_says():
     chosen = probe.variants(2)
     runs = {name: probe.warmed_up(bed, chosen[name], "cpu", dt, warmup)
             for name in ("engine", "no_mesh_pass", "row_spare_1", "plus_2_nodes", "plus_2_conditionals",
-                         "plus_2_full_kernels")}
+                         "plus_2_false_conditionals", "plus_2_full_kernels")}
     model, state, _ = runs["engine"]
     assert np.linalg.norm(state.mesh_force(model)[0]) > 0.0
     # a spare slot per row lays the same entries out with more room: the same step
-    for name in ("row_spare_1", "plus_2_nodes", "plus_2_conditionals", "plus_2_full_kernels"):
+    for name in ("row_spare_1", "plus_2_nodes", "plus_2_conditionals", "plus_2_false_conditionals",
+                 "plus_2_full_kernels"):
         assert np.array_equal(runs[name][1].particle_q.numpy(), state.particle_q.numpy()), name
     model, state, _ = runs["no_mesh_pass"]
     assert np.linalg.norm(state.mesh_force(model)[0]) == 0.0
