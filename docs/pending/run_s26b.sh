@@ -18,6 +18,11 @@ ab() {
     cp $R/ab_* $OUT/
   done
 }
+echo "== probe: conditional nodes run and skipped, main's engine $(date -u +%T)"
+PYTHONPATH=$PWD/.ab/HEAD:$PYTHONPATH timeout 150 python benchmarks/probe_fixed_costs.py --device cuda:0 --particles 100000 \
+  --variants engine plus_10_conditionals plus_10_false_conditionals plus_10_nodes --cache $C \
+  --out $R/probe_100k.json > $R/probe_100k.log 2>&1
+grep "round" $R/probe_100k.log; cp $R/probe_100k.* $OUT/
 ab 100000 1000 0
 echo "== gpu tests $(date -u +%T)"
 timeout 70 python -m pytest -q -m gpu tests/test_advance.py -p no:cacheprovider > $R/gpu_advance.log 2>&1; tail -2 $R/gpu_advance.log
