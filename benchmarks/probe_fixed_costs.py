@@ -9,8 +9,9 @@ steps of the bin and hoe of ``bench_soil_bin.py`` (same cached bed, same dt and 
 one thing changed at a time (*timing only*: some variants compute a wrong step):
 
 - ``engine``: as shipped;
-- ``no_mesh_pass``: the tool-mesh force kernel not launched (the tool pushes nothing: what a
-  mesh pass of no cost would give);
+- ``no_mesh_pass``: the tool-mesh force kernel not launched. The tool then pushes nothing and
+  the bed stays at rest, so the lists are rebuilt far less often too: what it saves bounds the
+  mesh pass and the rebuilds the tool causes together;
 - ``mesh_on_main_stream``: the mesh pass in series with the pair kernel instead of beside it;
 - ``row_spare_1``: every layout of the contact rows gives each slice one slot beyond its longest
   row (the engine: none), so that fewer rows overflow at a rebuild and fewer rebuilds list their
