@@ -123,3 +123,29 @@ def test_non_finite_state_stops_with_step_and_particle():
     state.particle_qd.assign(v)
     with pytest.raises(wd.SimulationError, match=r"step 2 .*particle 1 has a non-finite"):
         solver.step(state, dt)
+
+
+def test_a_failed_step_ends_graphs_and_plain_launches_alike(device):
+    """A run that fails inside a captured graph of many steps stops where the failed step left
+    it, as plain launches do: the rest of the graph's steps change neither the particles, nor
+    the clock, nor the step count."""
+    runs = []
+    for use_graph in (False, True):
+        b = _builder()
+        b.add_particles([(0, 0, 0), (0.1, 0, 0), (0.2, 0, 0)], 0.01, "soil")
+        model = b.finalize(device)
+        state, solver = model.state(), wd.Solver(model, use_graph=use_graph)
+        dt = 0.2 * model.rayleigh_time_step
+        solver.step(state, dt)
+        v = state.particle_qd.numpy().copy()
+        v[1, 0] = np.inf
+        state.particle_qd.assign(v)
+        with pytest.raises(wd.SimulationError, match=r"step 2 .*particle 1 has a non-finite"):
+            solver.advance(state, dt, 3 * wd.Solver.GRAPH_STEPS)
+        assert bool(solver._graphs) == use_graph
+        runs.append((state.particle_q.numpy().copy(), state.particle_qd.numpy().copy(), state.step_count,
+                     state.time))
+    (qa, va, na, ta), (qb, vb, nb, tb) = runs
+    assert na == nb == 2 and ta == tb
+    np.testing.assert_array_equal(qa, qb)  # inf and nan where the failed step put them
+    np.testing.assert_array_equal(va, vb)
