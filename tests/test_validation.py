@@ -111,16 +111,23 @@ def test_rayleigh_time_step_value_and_refusal():
     solver.step(state, 0.3 * expected)  # allowed
 
 
-def test_non_finite_state_stops_with_step_and_particle():
+def _about_to_fail(device: str = "cpu", use_graph: bool | None = None):
+    """Three particles one step in, particle 1's velocity made infinite: step 2 fails.
+    Returns (state, solver, dt)."""
     b = _builder()
     b.add_particles([(0, 0, 0), (0.1, 0, 0), (0.2, 0, 0)], 0.01, "soil")
-    model = b.finalize("cpu")
-    state, solver = model.state(), wd.Solver(model)
+    model = b.finalize(device)
+    state, solver = model.state(), wd.Solver(model, use_graph=use_graph)
     dt = 0.2 * model.rayleigh_time_step
     solver.step(state, dt)
     v = state.particle_qd.numpy().copy()
     v[1, 0] = np.inf
     state.particle_qd.assign(v)
+    return state, solver, dt
+
+
+def test_non_finite_state_stops_with_step_and_particle():
+    state, solver, dt = _about_to_fail()
     with pytest.raises(wd.SimulationError, match=r"step 2 .*particle 1 has a non-finite"):
         solver.step(state, dt)
 
@@ -131,15 +138,7 @@ def test_a_failed_step_ends_graphs_and_plain_launches_alike(device):
     the clock, nor the step count."""
     runs = []
     for use_graph in (False, True):
-        b = _builder()
-        b.add_particles([(0, 0, 0), (0.1, 0, 0), (0.2, 0, 0)], 0.01, "soil")
-        model = b.finalize(device)
-        state, solver = model.state(), wd.Solver(model, use_graph=use_graph)
-        dt = 0.2 * model.rayleigh_time_step
-        solver.step(state, dt)
-        v = state.particle_qd.numpy().copy()
-        v[1, 0] = np.inf
-        state.particle_qd.assign(v)
+        state, solver, dt = _about_to_fail(device, use_graph)
         with pytest.raises(wd.SimulationError, match=r"step 2 .*particle 1 has a non-finite"):
             solver.advance(state, dt, 3 * wd.Solver.GRAPH_STEPS)
         assert bool(solver._graphs) == use_graph
