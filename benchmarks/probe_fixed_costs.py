@@ -50,17 +50,18 @@ from common import emit, run_header  # noqa: E402
 
 @wp.kernel
 def nothing(flag: wp.array(dtype=wp.int32)):
-    """An empty kernel (reads its argument so that it is not a different launch shape)."""
-    i = wp.tid()
+    """A kernel that does nothing: it reads a flag that is never negative and writes nothing."""
     if flag[0] < 0:
-        flag[i % 1] = 0
+        flag[0] = 0
 
 
-class NoMeshPass(wd.Solver):
+class MeshOnMainStream(wd.Solver):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self._mesh_stream = None  # nothing to fork or join
+        self._mesh_stream = None
 
+
+class NoMeshPass(MeshOnMainStream):  # on the main stream: no mesh stream to fork or join
     def _mesh_contact_launch(self, state, dt: float) -> None:
         pass
 
@@ -69,12 +70,6 @@ class RowSpare(wd.Solver):
     def _fit_rows(self, state) -> None:
         state.fit_rows(1)
         self.row_layout_count += 1
-
-
-class MeshOnMainStream(wd.Solver):
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._mesh_stream = None
 
 
 def padded(kind: str, k: int) -> type:
