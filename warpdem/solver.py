@@ -47,6 +47,7 @@ from .kernels.integration import (
     integrate_particles,
     list_updates_wanted,
     move_tools,
+    zero_wrench,
 )
 from .materials import CONTACT_LAWS
 from .model import MAX_CONTACT_HEADROOM, Model, State, lay_out_rows
@@ -486,7 +487,8 @@ class Solver:
         t0 = _time.perf_counter()
         force, torque = state.particle_f, state.particle_torque  # views of state.particle_wrench
         if self._pairs_once:
-            state.particle_wrench.zero_()
+            wp.launch(zero_wrench, dim=state.particle_wrench.shape[0], device=dev,
+                      inputs=[self._running], outputs=[state.particle_wrench])
         if model.mesh_count:
             self._mesh_contact_launch(state, dt)
         beside = bool(state.bond.shape[0]) and self._bond_stream is not None and self._pairs_once and state.bonds_once
@@ -495,7 +497,7 @@ class Solver:
             self._bond_launch(state, dt, self._bond_stream)
         wp.launch(
             self._contact_kernel, dim=n, device=dev, block_dim=CONTACT_KERNEL_BLOCK,
-            inputs=[model.particle_properties, model.pair_params, model.num_materials,
+            inputs=[self._running, model.particle_properties, model.pair_params, model.num_materials,
                     state.particle_sphere, state.particle_qd, state.particle_omega,
                     state.contact_slice_start, state.contact_spill, state.contact_count, state.contact,
                     state.contact_history, model.plane_point, model.plane_normal, model.plane_material, dt],
@@ -507,13 +509,14 @@ class Solver:
             if self._mesh_stream is not None:
                 wp.get_stream(dev).wait_stream(self._mesh_stream, event=self._mesh_join)
             wp.launch(add_candidate_wrenches, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
-                      inputs=[state.mesh_candidates, state.mesh_candidate_count, self._candidate_force,
-                              self._candidate_torque],
+                      inputs=[self._running, state.mesh_candidates, state.mesh_candidate_count,
+                              self._candidate_force, self._candidate_torque],
                       outputs=[force, torque])
         if model.boundary_count:
             log = (self._log.force, self._log.torque) if self._log is not None else (self._no_log, self._no_log)
             wp.launch_tiled(sum_boundary_reactions, dim=[model.boundary_count], block_dim=REACTION_BUCKETS,
-                            device=dev, inputs=[self._reaction_force, self._reaction_torque, self._steps],
+                            device=dev,
+                            inputs=[self._running, self._reaction_force, self._reaction_torque, self._steps],
                             outputs=[state.boundary_force, state.boundary_torque, *log])
         if state.bond.shape[0] and not beside:
             self._bond_launch(state, dt, None)
@@ -522,23 +525,23 @@ class Solver:
         request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
         wp.launch(
             integrate_particles, dim=n, device=dev,
-            inputs=[model.particle_body, model.particle_properties, model.gravity, dt,
+            inputs=[self._running, model.particle_body, model.particle_properties, model.gravity, dt,
                     force, torque, state.reference_q, limit_sq, request],
             outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, state.need_rebuild,
                      self._first_bad],
         )
         if model.body_count:
             wp.launch(body_kernels.accumulate_body_wrench, dim=model.body_count, device=dev,
-                      inputs=[model.body_first, model.body_components, state.body_q, state.particle_q,
+                      inputs=[self._running, model.body_first, model.body_components, state.body_q, state.particle_q,
                               force, torque],
                       outputs=[state.body_f, state.body_torque])
             wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
-                      inputs=[model.body_inv_mass, model.body_inv_inertia, model.gravity, dt, state.body_f,
-                              state.body_torque],
+                      inputs=[self._running, model.body_inv_mass, model.body_inv_inertia, model.gravity, dt,
+                              state.body_f, state.body_torque],
                       outputs=[state.body_q, state.body_rot, state.body_qd, state.body_angular_momentum,
                                state.body_omega])
             wp.launch(body_kernels.place_components, dim=n, device=dev,
-                      inputs=[model.particle_body, model.particle_offset, state.body_q, state.body_rot,
+                      inputs=[self._running, model.particle_body, model.particle_offset, state.body_q, state.body_rot,
                               state.body_qd, state.body_omega, state.reference_q, limit_sq, request],
                       outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild,
                                self._first_bad])
@@ -552,8 +555,8 @@ class Solver:
         wp.launch(
             bond_kernels.compute_bond_forces, dim=model.particle_count, device=model.device,
             block_dim=bond_kernels.BOND_KERNEL_BLOCK, stream=stream,
-            inputs=[model.particle_properties, state.particle_sphere, state.particle_qd, state.particle_omega,
-                    model.pair_params, model.num_materials, state.bond_slice_start,
+            inputs=[self._running, model.particle_properties, state.particle_sphere, state.particle_qd,
+                    state.particle_omega, model.pair_params, model.num_materials, state.bond_slice_start,
                     state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],
             outputs=[state.particle_wrench, state.bond_broken_count],
         )
@@ -569,7 +572,7 @@ class Solver:
         wp.launch(
             self._mesh_contact_kernel, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
             stream=stream,
-            inputs=[state.mesh_candidates, state.mesh_candidate_count, model.particle_properties,
+            inputs=[self._running, state.mesh_candidates, state.mesh_candidate_count, model.particle_properties,
                     model.pair_params, model.num_materials, state.particle_sphere, state.particle_qd,
                     state.particle_omega, state.contact_slice_start, state.contact_spill, state.contact_count,
                     state.contact, state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
@@ -588,9 +591,9 @@ class Solver:
             self._candidate_torque = wp.zeros(size, dtype=wp.vec3, device=dev)
 
     def _step_launches(self, state: State, dt: float) -> None:
-        """One step: tool poses, the rebuild or mesh relist if wanted, then the physics -- each
-        gated by the device flags, so that a captured sequence of steps stops where the host must
-        act."""
+        """One step: tool poses, the rebuild or mesh relist if wanted (conditional nodes), then the
+        physics, whose kernels return at once once the run has stopped -- so that a captured
+        sequence of steps stops where the host must act."""
         model = self.model
         dev = model.device
         if model.mesh_count:
@@ -605,7 +608,11 @@ class Solver:
         wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))
         if model.mesh_count:
             wp.capture_if(self._do_mesh_relist, on_true=lambda: self._mesh_relist_launches(state))
-        wp.capture_if(self._running, on_true=lambda: self._physics_launches(state, dt))
+        # the physics unconditionally: its kernels return at once when the run has stopped. A
+        # conditional node costs ~10 us on an H100 when its body runs and ~5 us when skipped
+        # (benchmarks/probe_fixed_costs.py); without this one the 100 k bin's step ran 1.06-1.08x faster
+        # and the 1 M one 1.02x (docs/benchmarks.md, "Session 27")
+        self._physics_launches(state, dt)
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""

@@ -15,6 +15,7 @@ from .integration import monitor_particle
 
 @wp.kernel
 def accumulate_body_wrench(
+    running: wp.array(dtype=wp.int32),
     body_first: wp.array(dtype=wp.int32),
     body_components: wp.array(dtype=wp.int32),
     body_q: wp.array(dtype=wp.vec3),
@@ -25,6 +26,8 @@ def accumulate_body_wrench(
     body_torque: wp.array(dtype=wp.vec3),
 ):
     """Force (N) and torque about the centre of mass (N m) of each body from its components."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     b = wp.tid()
     x = body_q[b]
     f = wp.vec3(0.0)
@@ -49,6 +52,7 @@ def rotate_about_body_axis(q: wp.quat, angular_momentum: wp.vec3, inv_inertia: w
 
 @wp.kernel
 def integrate_bodies(
+    running: wp.array(dtype=wp.int32),
     body_inv_mass: wp.array(dtype=float),
     body_inv_inertia: wp.array(dtype=wp.vec3),
     gravity: wp.vec3,
@@ -61,6 +65,8 @@ def integrate_bodies(
     body_angular_momentum: wp.array(dtype=wp.vec3),
     body_omega: wp.array(dtype=wp.vec3),
 ):
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     b = wp.tid()
     v = body_qd[b] + (body_f[b] * body_inv_mass[b] + gravity) * dt
     body_qd[b] = v
@@ -81,6 +87,7 @@ def integrate_bodies(
 
 @wp.kernel
 def place_components(
+    running: wp.array(dtype=wp.int32),
     particle_body: wp.array(dtype=wp.int32),
     particle_offset: wp.array(dtype=wp.vec3),
     body_q: wp.array(dtype=wp.vec3),
@@ -98,6 +105,8 @@ def place_components(
 ):
     """Component spheres follow their body: x = x_b + R p, v = v_b + w x (R p), w = w_b; then
     the run monitor as for free spheres."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     i = wp.tid()
     b = particle_body[i]
     if b < 0:

@@ -155,6 +155,7 @@ BOND_KERNEL_BLOCK = 128
 
 @wp.kernel(cuda_max_registers=BOND_KERNEL_REGISTERS)
 def compute_bond_forces(
+    running: wp.array(dtype=wp.int32),
     particle_properties: wp.array(dtype=wp.vec4),
     particle_sphere: wp.array(dtype=wp.vec4),
     particle_qd: wp.array(dtype=wp.vec3),
@@ -174,6 +175,8 @@ def compute_bond_forces(
     ``bonds_once`` 1: each bond is held by one particle, which adds the partner's share too
     (atomically); 0: by both, each adding its own. Particles are read as the pair kernel reads
     them (:mod:`warpdem.kernels.packed`)."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     i = wp.tid()
     count = bond_count[i]
     if count == 0:

@@ -186,6 +186,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     # slower than with 64 on an H100) keeps more threads in flight to hide the gathers' latency
     @wp.kernel(module="unique", cuda_max_registers=CONTACT_KERNEL_REGISTERS)
     def compute_contact_forces(
+        running: wp.array(dtype=wp.int32),
         # particles (model): radius, 1/m, 1/I, material bits
         particle_properties: wp.array(dtype=wp.vec4),
         pair_params: wp.array(dtype=PairParams),
@@ -210,6 +211,8 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
+        if running[0] == 0:
+            return  # the run has stopped: this step is not taken
         i = wp.tid()
         n = particle_sphere.shape[0]
         sphere_i = load_vec4(particle_sphere, i)
@@ -295,6 +298,7 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
 
     @wp.kernel(module="unique")
     def compute_mesh_contact_forces(
+        running: wp.array(dtype=wp.int32),
         mesh_candidates: wp.array(dtype=wp.int32),
         mesh_candidate_count: wp.array(dtype=wp.int32),
         particle_properties: wp.array(dtype=wp.vec4),
@@ -322,6 +326,8 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
+        if running[0] == 0:
+            return  # the run has stopped: this step is not taken
         tid = wp.tid()
         if tid >= mesh_candidate_count[0]:
             return
@@ -380,6 +386,7 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
 
 @wp.kernel
 def add_candidate_wrenches(
+    running: wp.array(dtype=wp.int32),
     mesh_candidates: wp.array(dtype=wp.int32),
     mesh_candidate_count: wp.array(dtype=wp.int32),
     candidate_force: wp.array(dtype=wp.vec3),
@@ -389,6 +396,8 @@ def add_candidate_wrenches(
 ):
     """Add the mesh forces and torques of :func:`make_mesh_contact_kernel` to their particles
     (after the pair kernel; a particle is a candidate at most once, so nothing races)."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     tid = wp.tid()
     if tid >= mesh_candidate_count[0]:
         return
@@ -415,6 +424,7 @@ def mesh_contact_kernel(laws: frozenset[int]):
 
 @wp.kernel
 def sum_boundary_reactions(
+    running: wp.array(dtype=wp.int32),
     reaction_force: wp.array(dtype=wp.vec3),
     reaction_torque: wp.array(dtype=wp.vec3),
     step: wp.array(dtype=wp.int32),
@@ -426,6 +436,8 @@ def sum_boundary_reactions(
     """Force and torque on each boundary (one tile of REACTION_BUCKETS threads per boundary,
     launched with ``wp.launch_tiled``): the sum of its partial sums, which are cleared; also
     row ``step[0]`` of the boundary log when the log has that row (a log of 0 rows: none)."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     b, lane = wp.tid()
     offset = b * REACTION_BUCKETS
     f = wp.tile_sum(wp.tile_load(reaction_force, shape=REACTION_BUCKETS, offset=offset))

@@ -29,6 +29,7 @@ def monitor_particle(
 
 @wp.kernel
 def integrate_particles(
+    running: wp.array(dtype=wp.int32),
     particle_body: wp.array(dtype=wp.int32),
     particle_properties: wp.array(dtype=wp.vec4),
     gravity: wp.vec3,
@@ -49,6 +50,8 @@ def integrate_particles(
 
     Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces.
     Components of multi-sphere bodies are moved with their body instead."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     i = wp.tid()
     if particle_body[i] >= 0:
         return
@@ -97,6 +100,14 @@ def finish_list_rebuild(
 
 
 @wp.kernel
+def zero_wrench(running: wp.array(dtype=wp.int32), particle_wrench: wp.array(dtype=wp.vec3)):
+    """Clear the force and torque sums before a step's contacts add to them (not once the run has stopped)."""
+    if running[0] == 0:
+        return
+    particle_wrench[wp.tid()] = wp.vec3(0.0)
+
+
+@wp.kernel
 def advance_clock(
     dt: wp.float64,
     time: wp.array(dtype=wp.float64),
@@ -106,6 +117,8 @@ def advance_clock(
     running: wp.array(dtype=wp.int32),
 ):
     """time += dt (float64, as the host would add), count the step; stop on a non-finite state."""
+    if running[0] == 0:
+        return  # the run has stopped: this step is not taken
     time[0] = time[0] + dt
     step_count[0] = step_count[0] + 1
     if first_non_finite[0] < particle_count:
