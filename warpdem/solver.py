@@ -592,7 +592,7 @@ class Solver:
 
     def _step_launches(self, state: State, dt: float) -> None:
         """One step: tool poses, the rebuild or mesh relist if wanted (conditional nodes), then the
-        physics, whose kernels return at once once the run has stopped -- so that a captured
+        physics, whose kernels return at once when the run has stopped -- so that a captured
         sequence of steps stops where the host must act."""
         model = self.model
         dev = model.device
