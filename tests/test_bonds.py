@@ -290,7 +290,7 @@ def test_a_particle_with_many_bonds():
 def test_graphs_give_the_plain_launch_results_with_bonds(device):
     """A bonded block of 27 particles thrown on the floor at 4 m/s (the impact breaks 9 of its 54
     bonds, the bounce rebuilds the lists often): advance() replaying captured graphs, the bond
-    kernel inside the step's conditional nodes, gives the plain launches' run -- the same particle
+    kernel captured in every step, gives the plain launches' run -- the same particle
     states and the same bonds broken. Pairs gathered, so that a GPU run repeats bit for bit."""
     runs = []
     for use_graph in (True, False):
