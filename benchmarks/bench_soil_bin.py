@@ -268,6 +268,31 @@ def bed_for(n: int, radius: float, seed: int, settle_steps: int | None, device: 
     return settled_bed(n, radius, seed, settle, device, cache, log)
 
 
+def bench_device(name: str | None) -> str:
+    """The device ``name``, or None: cuda:0 where CUDA is available, else cpu."""
+    return name or ("cuda:0" if wp.is_cuda_available() else "cpu")
+
+
+def add_bed_arguments(ap: argparse.ArgumentParser, particles: int = 20000, device: str | None = "cpu") -> None:
+    """The settled bed's options for a script that runs one bed (see :func:`bed_from_arguments`):
+    ``particles`` and ``device`` are their defaults (device None: :func:`bench_device`)."""
+    ap.add_argument("--device", default=device,
+                    help="default cuda:0 where CUDA is available, else cpu" if device is None else None)
+    ap.add_argument("--particles", type=int, default=particles)
+    ap.add_argument("--radius", type=float, default=0.0025, help="mean radius (m); radii are x U(0.8, 1.2)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--settle-steps", type=int, default=None,
+                    help="default: max(3000, 4 x the lattice's free-fall time / dt), then quenches")
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"),
+                    help="folder of cached settled beds ('' = no cache)")
+
+
+def bed_from_arguments(args: argparse.Namespace) -> dict:
+    """The settled bed (from the cache, or settled now) that :func:`add_bed_arguments` describes."""
+    return bed_for(args.particles, args.radius, args.seed, args.settle_steps, bench_device(args.device),
+                   args.cache or None)
+
+
 def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """Hoe (narrow) opener in its mesh frame (tip at the origin, trailing to -x, in z >= 0):
     warpdem.scenes.openers.HoeOpener where it imports, else the same parallelogram prism built
@@ -517,8 +542,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    if args.device is None:
-        args.device = "cuda:0" if wp.is_cuda_available() else "cpu"
+    args.device = bench_device(args.device)
     profile_steps = max(1, args.steps // 4) if args.profile_steps < 0 else args.profile_steps
 
     beds, results, references, references_hm = [], [], [], []

@@ -25,7 +25,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import emit, run_header  # noqa: E402
-from probe_time_step import add_bed_arguments, bonded_bed  # noqa: E402
+from bench_soil_bin import add_bed_arguments  # noqa: E402
+from probe_time_step import bonded_bed  # noqa: E402
 from warpdem.model import lists_pair  # noqa: E402
 
 

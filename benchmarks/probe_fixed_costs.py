@@ -34,7 +34,6 @@ Each variant starts from the settled bed, runs the warm-up until the tool has ar
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -44,7 +43,8 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
-from bench_soil_bin import LEAD_IN, arrival_warmup, bed_for, bin_model, log, time_step  # noqa: E402
+from bench_soil_bin import (LEAD_IN, add_bed_arguments, arrival_warmup, bed_from_arguments, bench_device,  # noqa: E402
+                            bin_model, log, time_step)
 from common import emit, run_header  # noqa: E402
 
 
@@ -122,24 +122,19 @@ def warmed_up(bed: dict, solver_class: type, device: str, dt: float, warmup: int
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default=None)
-    ap.add_argument("--particles", type=int, default=100_000)
-    ap.add_argument("--radius", type=float, default=0.0025, help="mean particle radius (m)")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--settle-steps", type=int, default=None)
+    add_bed_arguments(ap, particles=100_000, device=None)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--pad", type=int, default=10, help="extra kernels or conditional nodes per step")
     ap.add_argument("--variants", nargs="+", default=None, help="default: all")
-    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+    device = wp.get_device(bench_device(args.device))
 
     n = args.particles
-    bed = bed_for(n, args.radius, args.seed, args.settle_steps, str(device), args.cache or None)
+    bed = bed_from_arguments(args)
     dt = time_step(bed, ["hertz_mindlin"], LEAD_IN, str(device))
     warmup = arrival_warmup(LEAD_IN, dt)
     chosen = variants(args.pad)

@@ -11,7 +11,6 @@ speed, mean spin (omega R), mean rise of the bed and bonds broken after each chu
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -22,22 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import SOIL_SOIL, bed_for, soil_builder  # noqa: E402
+from bench_soil_bin import SOIL_SOIL, add_bed_arguments, bed_from_arguments, soil_builder  # noqa: E402
 from common import emit, run_header  # noqa: E402
-
-
-def add_bed_arguments(ap: argparse.ArgumentParser) -> None:
-    """The bed's options: the settled bed of ``bench_soil_bin.py`` (see :func:`bed_from_arguments`)."""
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--particles", type=int, default=20000)
-    ap.add_argument("--radius", type=float, default=0.0025)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
-
-
-def bed_from_arguments(args: argparse.Namespace) -> dict:
-    """The settled bed (from the cache, or settled now) that :func:`add_bed_arguments` describes."""
-    return bed_for(args.particles, args.radius, args.seed, None, args.device, args.cache or None)
 
 
 def bed_model(bed: dict, law: str, device: str, soil_soil: dict | None = None, law_params: dict | None = None):

@@ -14,7 +14,6 @@ the undisturbed speed. On the CPU only the list statistics and the graph-free sp
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from collections import defaultdict
@@ -27,7 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import LEAD_IN, PAIRS, arrival_warmup, bed_for, bin_model, log, time_step  # noqa: E402
+from bench_soil_bin import (LEAD_IN, PAIRS, add_bed_arguments, arrival_warmup, bed_from_arguments,  # noqa: E402
+                            bench_device, bin_model, log, time_step)
 from common import device_bytes, emit, run_header  # noqa: E402
 
 
@@ -94,11 +94,7 @@ def solver_kernels(solver) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default=None)
-    ap.add_argument("--particles", type=int, default=1_000_000)
-    ap.add_argument("--radius", type=float, default=0.0025)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--settle-steps", type=int, default=None)
+    add_bed_arguments(ap, particles=1_000_000, device=None)
     ap.add_argument("--law", default="hertz_mindlin", choices=sorted(LAWS))
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--warmup", type=int, default=None,
@@ -113,15 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", choices=["gather", "once"], default=None,
                     help="gather: every pair twice, no atomics; once: each pair once, the partner's force by "
                          "atomics (Solver(gather_pairs=...)); default the engine's (once)")
-    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/warpdem/bench"))
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
-    device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+    device = wp.get_device(bench_device(args.device))
 
     n = args.particles
-    bed = bed_for(n, args.radius, args.seed, args.settle_steps, str(device), args.cache or None)
+    bed = bed_from_arguments(args)
     model, tool = bin_model(bed, args.law, str(device), numpy_mesh=True, lead_in=args.lead_in)
     state = model.state()
     options = {"local_rebuild": not args.full_rebuilds, "gather_pairs": PAIRS[args.pairs]}
