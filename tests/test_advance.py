@@ -368,3 +368,30 @@ def test_particles_of_several_materials_keep_their_order():
     assert names == ["soil", "clay", "clay", "soil", "clay"]
     with pytest.raises(wd.ConfigError, match="one per particle"):
         wd.ModelBuilder().add_particles(q, 0.002, ["soil", "clay"])
+
+
+def test_velocity_damping_decays_exponentially(device):
+    """The solver's velocity damping c (1/s) scales a free particle's velocity and spin by
+    exp(-c dt) each step: after n steps v = v0 exp(-c n dt), and the position follows the sum
+    of the damped velocities (symplectic Euler: x moves by the step's velocity before it is
+    damped)."""
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_material(soft_material())
+    v0, w0 = np.array([0.3, -0.1, 0.2]), np.array([1.0, 2.0, -3.0])
+    b.add_particles(np.array([[0.0, 0.0, 0.0]]), np.array([R]), "soil", velocities=v0[None],
+                    angular_velocities=w0[None])
+    model = b.finalize(device)
+    c, dt, n = 40.0, 1e-4, 250
+    solver, state = wd.Solver(model, velocity_damping=c), model.state()
+    solver.advance(state, dt, n)
+    decay = np.exp(-c * dt)
+    np.testing.assert_allclose(state.particle_qd.numpy()[0], v0 * decay ** n, rtol=2e-5)
+    np.testing.assert_allclose(state.particle_omega.numpy()[0], w0 * decay ** n, rtol=2e-5)
+    np.testing.assert_allclose(state.particle_q.numpy()[0], v0 * dt * np.sum(decay ** np.arange(n)), rtol=2e-5)
+    assert solver.describe()["velocity_damping_per_s"] == c
+
+
+def test_velocity_damping_out_of_range_is_refused():
+    model = _bed_builder()[0].finalize("cpu")
+    with pytest.raises(wd.ConfigError, match=r"velocity_damping = -1.*1/s.*\[0, inf\)"):
+        wd.Solver(model, velocity_damping=-1.0)

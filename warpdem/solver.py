@@ -9,6 +9,7 @@ host looks at the device flags once per call (and grows the storage or raises, a
 """
 from __future__ import annotations
 
+import math
 import time as _time
 from collections.abc import Callable
 
@@ -43,6 +44,7 @@ from .kernels.contact import (
 from .kernels.integration import (
     advance_clock,
     boundary_kinematics,
+    damp_velocities,
     finish_list_rebuild,
     integrate_particles,
     list_updates_wanted,
@@ -130,6 +132,9 @@ class Solver:
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
             rebuilds every list each time. Default on: a tool pass moves few of a bed's
             particles. Both keep every touching pair listed.
+        velocity_damping: rate (1/s) at which every velocity and angular velocity decays,
+            by exp(-velocity_damping dt) after each step: a numerical damping that brings a bed
+            to rest sooner while it settles. Default 0 (none): a pass is never damped.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
             (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
@@ -150,6 +155,7 @@ class Solver:
         use_graph: bool | None = None,
         gather_pairs: bool = False,
         local_rebuild: bool = True,
+        velocity_damping: float = 0.0,
         profile: bool = False,
     ) -> None:
         self.model = model
@@ -163,6 +169,7 @@ class Solver:
             self.skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.max_critical_fraction = check_range("max_critical_fraction", max_critical_fraction, 0.0, 1.0, False)
+        self.velocity_damping = check_range("velocity_damping", velocity_damping, 0.0, None, unit="1/s")
         self.profile = profile
         self.local_rebuild = bool(local_rebuild)
         self.timings = {k: 0.0 for k in self.PHASES}
@@ -222,7 +229,7 @@ class Solver:
         return {"skin_m": self.skin, "max_rayleigh_fraction": self.max_rayleigh_fraction,
                 "max_critical_fraction": self.max_critical_fraction, "max_time_step_s": self.max_time_step,
                 "gather_pairs": not self._pairs_once, "local_rebuild": self.local_rebuild,
-                "use_graph": self.use_graph, "mesh_pass_on_second_stream": self._mesh_stream is not None,
+                "use_graph": self.use_graph, "velocity_damping_per_s": self.velocity_damping, "mesh_pass_on_second_stream": self._mesh_stream is not None,
                 "bond_pass_on_own_stream": self._bond_stream is not None and self._pairs_once,
                 "device": str(self.model.device)}
 
@@ -545,6 +552,10 @@ class Solver:
                               state.body_qd, state.body_omega, state.reference_q, limit_sq, request],
                       outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild,
                                self._first_bad])
+        if self.velocity_damping > 0.0:
+            wp.launch(damp_velocities, dim=n, device=dev,
+                      inputs=[self._running, self._first_bad, n, math.exp(-self.velocity_damping * dt)],
+                      outputs=[state.particle_qd, state.particle_omega])
         wp.launch(advance_clock, dim=1, device=dev,
                   inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
         self._tick("integration", t0)

@@ -251,8 +251,18 @@ def list_updates_wanted(
 
 
 @wp.kernel
-def damp_velocities(qd: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), factor: float):
-    """Scale every velocity and angular velocity by ``factor`` (settling only, never a pass)."""
+def damp_velocities(
+    running: wp.array(dtype=wp.int32),
+    first_non_finite: wp.array(dtype=wp.int32),
+    particle_count: int,
+    factor: float,
+    qd: wp.array(dtype=wp.vec3),
+    omega: wp.array(dtype=wp.vec3),
+):
+    """Scale every velocity and angular velocity by ``factor`` (the solver's velocity damping,
+    for settling), unless the run has stopped or this step failed."""
+    if running[0] == 0 or first_non_finite[0] < particle_count:
+        return
     i = wp.tid()
     qd[i] = qd[i] * factor
     omega[i] = omega[i] * factor

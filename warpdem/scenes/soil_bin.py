@@ -50,14 +50,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import warp as wp
 
 from ..builder import ModelBuilder
 from ..errors import ConfigError, check_range
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
 from ..grid import spatial_order
-from ..kernels.integration import damp_velocities
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
 
@@ -841,25 +839,18 @@ class SoilBin:
         s = self.settle
         model: Model = builder.finalize(device)
         frac = s.time_step_fraction
-        solver = Solver(model, max_rayleigh_fraction=max(0.4, frac))
+        solver = Solver(model, max_rayleigh_fraction=max(0.4, frac), velocity_damping=s.velocity_damping_per_s)
         state = model.state()
         dt = min(frac * model.rayleigh_time_step, solver.max_time_step)
         mass = model.particle_mass.astype(np.float64)
         total_mass = float(mass.sum())
         every = max(1, round(s.check_interval_s / dt))
-        factor = math.exp(-s.velocity_damping_per_s * dt)
         t_min = max(t_min, s.min_time_s)
         t0 = time.perf_counter()
         ke = math.inf
         converged = False
         while True:
-            if factor < 1.0:
-                for _ in range(every):
-                    solver.step(state, dt)
-                    wp.launch(damp_velocities, dim=model.particle_count, device=model.device,
-                              inputs=[state.particle_qd, state.particle_omega, factor])
-            else:
-                solver.advance(state, dt, every)
+            solver.advance(state, dt, every)
             v = state.particle_qd.numpy().astype(np.float64)
             ke = 0.5 * float(np.sum(mass * np.einsum("ij,ij->i", v, v))) / total_mass
             if state.time >= t_min and ke < s.kinetic_energy_threshold_J_per_kg:
