@@ -100,8 +100,8 @@ def soil_builder(restitution_model: str) -> wd.ModelBuilder:
     b = wd.ModelBuilder(gravity=(0.0, 0.0, -GRAVITY), restitution_model=restitution_model)
     b.add_material(wd.Material("soil", **SOIL))
     b.add_material(wd.Material("steel", **STEEL))
-    b.set_interaction("soil", "soil", **SOIL_SOIL)
-    b.set_interaction("soil", "steel", **SOIL_STEEL)
+    b.set_interaction("soil", "soil", wd.Interaction(**SOIL_SOIL))
+    b.set_interaction("soil", "steel", wd.Interaction(**SOIL_STEEL))
     return b
 
 

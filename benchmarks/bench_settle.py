@@ -33,6 +33,14 @@ LAWS = {
 }
 
 
+
+def law_interaction(restitution: float, static_friction: float, rolling_friction: float,
+                    law_params: dict) -> wd.Interaction:
+    """A soil-soil interaction with a :data:`LAWS` entry (its ``law``, default Hertz-Mindlin, and
+    the law's or bonds' parameters)."""
+    params = dict(law_params)
+    return wd.Interaction(restitution, static_friction, rolling_friction, params.pop("law", "hertz_mindlin"), params)
+
 def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str = "hertz_mindlin") -> wd.ModelBuilder:
     """A loose lattice of n polydisperse spheres (radius +-20 %) above the floor of a box."""
     rng = np.random.default_rng(seed)
@@ -46,7 +54,7 @@ def settled_bed_builder(n: int, radius: float = 0.0025, seed: int = 0, law: str 
     b = wd.ModelBuilder()
     b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6,
                                restitution=0.6, static_friction=0.6, rolling_friction=0.05))
-    b.set_interaction("soil", "soil", 0.6, 0.6, 0.05, **LAWS[law])
+    b.set_interaction("soil", "soil", law_interaction(0.6, 0.6, 0.05, LAWS[law]))
     b.add_particles(q, radii, "soil", velocities=rng.normal(0, 0.01, q.shape))
     b.add_box((0, 0, 0), (nx * spacing, ny * spacing, 10.0), "soil")
     return b

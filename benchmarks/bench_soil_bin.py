@@ -62,7 +62,7 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
-from bench_settle import LAWS  # noqa: E402
+from bench_settle import LAWS, law_interaction  # noqa: E402
 from common import device_bytes, emit, run_header  # noqa: E402
 from reference_hertz_mindlin import run_reference_hertz_mindlin  # noqa: E402
 from reference_kernels import run_reference  # noqa: E402
@@ -150,10 +150,10 @@ def soil_builder(law: str, soil_soil: dict = SOIL_SOIL, law_params: dict | None 
     b.add_material(wd.Material("soil", **SOIL, **soil_soil))
     b.add_material(wd.Material("steel", **STEEL))
     ss = soil_soil
-    b.set_interaction("soil", "soil", ss["restitution"], ss["static_friction"], ss["rolling_friction"],
-                      **(LAWS[law] if law_params is None else law_params))
+    b.set_interaction("soil", "soil", law_interaction(ss["restitution"], ss["static_friction"], ss["rolling_friction"],
+                                                      LAWS[law] if law_params is None else law_params))
     st = SOIL_STEEL
-    b.set_interaction("soil", "steel", st["restitution"], st["static_friction"], st["rolling_friction"])
+    b.set_interaction("soil", "steel", wd.Interaction(st["restitution"], st["static_friction"], st["rolling_friction"]))
     return b
 
 

@@ -16,7 +16,7 @@ BOND = dict(bond_radius=0.001, bond_normal_stiffness=2.0e10, bond_shear_stiffnes
 def _pulled_pair(device, velocity, steps, gather=False):
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material())
-    b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=BOND))
     b.add_particle((0, 0, 0), R, "soil", fixed=True)
     b.add_particle((2 * R, 0, 0), R, "soil", fixed=True, velocity=velocity)
     model = b.finalize(device)
@@ -84,7 +84,7 @@ def test_bonded_cantilever_deflects_like_its_discrete_beam(device):
     b.add_material(soft_material("tip", density=20 * 2500.0))
     for a in ("soil", "tip"):
         for c in ("soil", "tip"):
-            b.set_interaction(a, c, 0.5, 0.5, **stiff)
+            b.set_interaction(a, c, wd.Interaction(0.5, 0.5, params=stiff))
     gap = 1e-6  # the particles do not touch: the bonds alone carry the load
     spacing = 2 * R + gap
     b.add_particle((0, 0, 0), R, "soil", fixed=True)
@@ -122,11 +122,11 @@ def test_bad_bond_parameters():
     b = wd.ModelBuilder()
     b.add_material(soft_material())
     with pytest.raises(wd.ConfigError, match=r"bond_critical_normal_stress = 0.0 Pa: must be in \(0, inf\)"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, **{**BOND, "bond_critical_normal_stress": 0.0})
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params={**BOND, "bond_critical_normal_stress": 0.0}))
     with pytest.raises(wd.ConfigError, match="bond_radius = -0.001 m"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, **{**BOND, "bond_radius": -0.001})
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params={**BOND, "bond_radius": -0.001}))
     with pytest.raises(wd.ConfigError, match="bonding needs all of"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, bond_radius=0.001)
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params={"bond_radius": 0.001}))
 
 
 def _bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
@@ -138,7 +138,7 @@ def _bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
     q = g * 2.0 * R * 1.01 + rng.uniform(-jitter, jitter, g.shape) * R
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material())
-    b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=BOND))
     b.add_particles(q, R, "soil", velocities=rng.uniform(-speed, speed, q.shape),
                     angular_velocities=rng.uniform(-speed / R, speed / R, q.shape))
     model = b.finalize("cpu")
@@ -194,7 +194,7 @@ def test_a_bond_beyond_the_lists_reach_pulls_as_its_spring_says(device, gather):
     speed, skin = 0.05, 0.2 * R
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material())
-    b.set_interaction("soil", "soil", 0.5, 0.5, **strong)
+    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=strong))
     b.add_particle((0, 0, 0), R, "soil", fixed=True)
     b.add_particle((2 * R, 0, 0), R, "soil", fixed=True, velocity=(speed, 0, 0))
     model = b.finalize(device)
@@ -267,7 +267,7 @@ def test_a_particle_with_many_bonds():
     for gather in (True, False):
         b = wd.ModelBuilder(gravity=(0, 0, 0))
         b.add_material(soft_material())
-        b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=BOND))
         b.add_particle((0, 0, 0), 4 * R, "soil")
         b.add_particles(around, R, "soil", velocities=velocities)
         model = b.finalize("cpu")
@@ -296,7 +296,7 @@ def test_graphs_give_the_plain_launch_results_with_bonds(device):
     for use_graph in (True, False):
         b = wd.ModelBuilder()
         b.add_material(soft_material())
-        b.set_interaction("soil", "soil", 0.5, 0.5, **BOND)
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=BOND))
         g = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3)
         b.add_particles(g * 2 * R + (0.0, 0.0, 1.1 * R), R, "soil", velocities=np.tile((0.0, 0.0, -4.0), (27, 1)))
         b.add_plane((0, 0, 0), (0, 0, 1), "soil")

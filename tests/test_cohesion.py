@@ -20,7 +20,7 @@ def _kinematic_pair(device, law, start_overlap, speed, steps, **params):
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     mat = soft_material(restitution=0.5, friction=0.5)
     b.add_material(mat)
-    b.set_interaction("soil", "soil", restitution=0.5, static_friction=0.5, law=law, **params)
+    b.set_interaction("soil", "soil", wd.Interaction(restitution=0.5, static_friction=0.5, law=law, params=params))
     b.add_particle((0, 0, 0), R, "soil", fixed=True)
     b.add_particle((2 * R - start_overlap, 0, 0), R, "soil", velocity=(speed, 0, 0), fixed=True)
     model = b.finalize(device)
@@ -134,7 +134,8 @@ def test_hysteretic_impact_dissipates_what_the_law_predicts(device, e):
     k1, v = 5000.0, 0.3
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material(shear=1e7))
-    b.set_interaction("soil", "soil", restitution=e, static_friction=0.5, law="hysteretic_spring", loading_stiffness=k1)
+    b.set_interaction("soil", "soil", wd.Interaction(restitution=e, static_friction=0.5, law="hysteretic_spring",
+                                                     params={"loading_stiffness": k1}))
     b.add_particle((0, 0, R + 1e-6), R, "soil", velocity=(0, 0, -v))
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     model = b.finalize(device)
@@ -164,13 +165,14 @@ def test_bad_cohesion_parameters():
     b = wd.ModelBuilder()
     b.add_material(soft_material())
     with pytest.raises(wd.ConfigError, match=r"surface_energy = -1.0 J/m\^2: must be in \[0, inf\)"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, law="jkr", surface_energy=-1.0)
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, law="jkr", params={"surface_energy": -1.0}))
     with pytest.raises(wd.ConfigError, match="needs surface_energy"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, law="jkr")
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, law="jkr"))
     with pytest.raises(wd.ConfigError, match="unknown parameter 'surface_energy' for law 'hertz_mindlin'"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, surface_energy=1.0)
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params={"surface_energy": 1.0}))
     with pytest.raises(wd.ConfigError, match="loading_stiffness = 0"):
-        b.set_interaction("soil", "soil", 0.5, 0.5, law="hysteretic_spring", loading_stiffness=0)
+        b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, law="hysteretic_spring",
+                                                         params={"loading_stiffness": 0}))
 
 
 def test_laws_compose_per_material_pair(device):
@@ -179,8 +181,8 @@ def test_laws_compose_per_material_pair(device):
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     b.add_material(soft_material("soil"))
     b.add_material(soft_material("steel", shear=1e6))
-    b.set_interaction("soil", "soil", 0.5, 0.5, law="jkr", surface_energy=GAMMA)
-    b.set_interaction("soil", "steel", 0.5, 0.5)
+    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, law="jkr", params={"surface_energy": GAMMA}))
+    b.set_interaction("soil", "steel", wd.Interaction(0.5, 0.5))
     b.add_particle((0, 0, 0), R, "soil", fixed=True)
     b.add_particle((2 * R - 1e-5, 0, 0), R, "soil", fixed=True, velocity=(0.02, 0, 0))
     b.add_particle((0, 0.1, 0), R, "steel", fixed=True)
@@ -204,7 +206,7 @@ def test_jkr_holds_a_particle_on_a_wall_against_a_pull(device, load, stays):
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     mat = soft_material(restitution=0.3)
     b.add_material(mat)
-    b.set_interaction("soil", "soil", 0.3, 0.5, law="jkr", surface_energy=GAMMA)
+    b.set_interaction("soil", "soil", wd.Interaction(0.3, 0.5, law="jkr", params={"surface_energy": GAMMA}))
     b.add_particle((0, 0, R - 1e-7), R, "soil")  # touching: the contact forms
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     model = b.finalize(device)

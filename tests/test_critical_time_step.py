@@ -20,7 +20,8 @@ def _jkr_pair(device, speed: float = 0.0):
     b = wd.ModelBuilder(gravity=(0, 0, 0))
     mat = soft_material(restitution=0.99, friction=1.0)
     b.add_material(mat)
-    b.set_interaction("soil", "soil", restitution=0.99, static_friction=1.0, law="jkr", surface_energy=GAMMA)
+    b.set_interaction("soil", "soil", wd.Interaction(restitution=0.99, static_friction=1.0, law="jkr",
+                                                     params={"surface_energy": GAMMA}))
     a0 = jkr_zero_load_contact_radius(R / 2, effective_youngs_modulus(mat, mat), GAMMA)
     overlap = a0**2 / (3 * R / 2)
     b.add_particle((0, 0, 0), R, "soil", velocity=(0, -speed, 0))
@@ -42,8 +43,8 @@ def test_critical_time_step_closed_forms(device):
     # pair of spheres is the faster
     b = wd.ModelBuilder()
     b.add_material(mat)
-    b.set_interaction("soil", "soil", 0.5, 0.5, law="hysteretic_spring", loading_stiffness=1.0e3,
-                      tangential_stiffness_ratio=0.5)
+    spring = {"loading_stiffness": 1.0e3, "tangential_stiffness_ratio": 0.5}
+    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, law="hysteretic_spring", params=spring))
     b.add_particles(np.array([(0, 0, 0.01), (0.01, 0, 0.01)]), R, "soil")
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     m = b.finalize(device)
@@ -103,7 +104,7 @@ def _jkr_bed(device, n: int = 1000):
     b = wd.ModelBuilder()
     b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6, restitution=0.6,
                                static_friction=0.6, rolling_friction=0.05))
-    b.set_interaction("soil", "soil", 0.6, 0.6, 0.05, law="jkr", surface_energy=GAMMA)
+    b.set_interaction("soil", "soil", wd.Interaction(0.6, 0.6, 0.05, law="jkr", params={"surface_energy": GAMMA}))
     b.add_particles((g + 0.5) * spacing + rng.uniform(-0.05, 0.05, g.shape) * spacing,
                     r0 * rng.uniform(0.8, 1.2, n), "soil")
     b.add_box((0, 0, 0), (nx * spacing, nx * spacing, 10.0), "soil")

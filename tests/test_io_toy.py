@@ -90,8 +90,9 @@ class ToyExperiment:
         b.add_material(wd.Material("soil", density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6))
         b.add_material(wd.Material("steel", density=7865.0, poisson_ratio=0.3, shear_modulus=7.9e10))
         bonds = BOND if c["bonds"] else {}
-        b.set_interaction("soil", "soil", restitution=0.6, static_friction=0.6, rolling_friction=0.4, **bonds)
-        b.set_interaction("soil", "steel", restitution=0.6, static_friction=0.6, rolling_friction=0.05)
+        b.set_interaction("soil", "soil", wd.Interaction(restitution=0.6, static_friction=0.6, rolling_friction=0.4,
+                                                         params=bonds))
+        b.set_interaction("soil", "steel", wd.Interaction(restitution=0.6, static_friction=0.6, rolling_friction=0.05))
         b.add_particles(q, R, "soil", tags=np.where(q[:, 2] < 1.5 * SPACING, 2, 1),
                         velocities=rng.normal(0.0, 0.01, q.shape))
         b.add_box((0, 0, 0), (length, width, 1.0), "steel")

@@ -14,7 +14,7 @@ def _heap_angle(device, law, **params):
     q = (g - [n / 2 - 0.5, n / 2 - 0.5, -0.5]) * 2.02 * R + rng.uniform(-0.05, 0.05, g.shape) * R
     b = wd.ModelBuilder()
     b.add_material(soft_material(restitution=0.3, friction=0.5, rolling=0.1))
-    b.set_interaction("soil", "soil", 0.3, 0.5, 0.1, law=law, **params)
+    b.set_interaction("soil", "soil", wd.Interaction(0.3, 0.5, 0.1, law=law, params=params))
     b.add_particles(q, R * rng.uniform(0.95, 1.05, len(q)), "soil")
     b.add_plane((0, 0, 0), (0, 0, 1), "soil")
     model = b.finalize(device)

@@ -37,7 +37,7 @@ def test_the_reference_step_moves_a_free_cluster_as_warpdem_does(friction, devic
     q, r, v, w = _cluster(3, 1.96)
     b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
     b.add_material(wd.Material("soil", **SOIL))
-    b.set_interaction("soil", "soil", 0.6, friction, 0.0)
+    b.set_interaction("soil", "soil", wd.Interaction(0.6, friction, 0.0))
     b.add_particles(q, r, "soil")
     model = b.finalize(device)
     state = model.state()

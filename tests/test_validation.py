@@ -44,11 +44,11 @@ def test_material_needs_a_modulus():
 def test_bad_interaction():
     b = _builder()
     with pytest.raises(wd.ConfigError, match="interaction soil-soil: static_friction = -1"):
-        b.set_interaction("soil", "soil", restitution=0.5, static_friction=-1)
+        b.set_interaction("soil", "soil", wd.Interaction(restitution=0.5, static_friction=-1))
     with pytest.raises(wd.ConfigError, match="law = 'magic'"):
-        b.set_interaction("soil", "soil", restitution=0.5, static_friction=0.5, law="magic")
+        b.set_interaction("soil", "soil", wd.Interaction(restitution=0.5, static_friction=0.5, law="magic"))
     with pytest.raises(wd.ConfigError, match="interaction soil-soil: restitution = 0"):
-        b.set_interaction("soil", "soil", restitution=0, static_friction=0.5)
+        b.set_interaction("soil", "soil", wd.Interaction(restitution=0, static_friction=0.5))
 
 
 @pytest.mark.parametrize("radius", [0.0, -0.001, float("nan")])
@@ -87,7 +87,7 @@ def test_explicit_pair_values_override_material_defaults():
     b.add_material(soft_material("soil", restitution=0.2, friction=0.4))
     b.add_material(soft_material("steel", restitution=0.8, friction=0.6, shear=7.9e10, density=7865))
     b.add_particle((0, 0, 0), 0.01, "soil")
-    b.set_interaction("soil", "steel", restitution=0.6, static_friction=0.5, rolling_friction=0.05)
+    b.set_interaction("soil", "steel", wd.Interaction(restitution=0.6, static_friction=0.5, rolling_friction=0.05))
     model = b.finalize("cpu")
     pairs = {tuple(d["materials"]): d for d in model.describe()["interactions"]}
     assert pairs[("soil", "soil")]["restitution"] == pytest.approx(0.2)

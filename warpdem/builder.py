@@ -98,22 +98,16 @@ class ModelBuilder:
             return index[inverse.reshape(-1)]
         return np.array([self.material_index(m) for m in material], dtype=np.int32)
 
-    def set_interaction(
-        self,
-        material_a: str | int,
-        material_b: str | int,
-        restitution: float,
-        static_friction: float,
-        rolling_friction: float = 0.0,
-        law: str = "hertz_mindlin",
-        **params: float,
-    ) -> None:
-        """Set the properties of a material pair explicitly (symmetric)."""
+    def set_interaction(self, material_a: str | int, material_b: str | int, interaction: Interaction) -> None:
+        """Set the properties of a material pair explicitly (symmetric): restitution, friction,
+        contact law and its parameters, bond parameters (see :class:`Interaction`)."""
         a, b = self.material_index(material_a), self.material_index(material_b)
-        it = Interaction(restitution, static_friction, rolling_friction, law, dict(params))
-        it.validate(f"interaction {self.materials[a].name}-{self.materials[b].name}")
-        self._interactions[(a, b)] = it
-        self._interactions[(b, a)] = it
+        if not isinstance(interaction, Interaction):
+            raise ConfigError(f"interaction {self.materials[a].name}-{self.materials[b].name} = {interaction!r}: "
+                              f"must be an Interaction")
+        interaction.validate(f"interaction {self.materials[a].name}-{self.materials[b].name}")
+        self._interactions[(a, b)] = interaction
+        self._interactions[(b, a)] = interaction
 
     # -- particles ---------------------------------------------------------------------------
     def add_particles(

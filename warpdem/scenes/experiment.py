@@ -601,8 +601,7 @@ class Experiment:
             for i, a in enumerate(soil):
                 for c in soil[i:]:
                     it = self.soil_bin.interaction(a, c)
-                    b.set_interaction(a, c, it.restitution, it.static_friction, it.rolling_friction, it.law,
-                                      **it.params, **bonding.parameters())
+                    b.set_interaction(a, c, dataclasses.replace(it, params={**it.params, **bonding.parameters()}))
         model = b.finalize(device)
         state, solver = model.state(), Solver(model, gather_pairs=self.spec.run.pair_forces == "gather")
         self.critical_time_step = model.critical_time_step

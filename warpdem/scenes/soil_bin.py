@@ -630,9 +630,7 @@ class SoilBin:
         for i, a in enumerate(names):
             for c in names[i:]:
                 if a in self.soil_materials or c in self.soil_materials:
-                    it = self.interaction(a, c)
-                    b.set_interaction(a, c, it.restitution, it.static_friction, it.rolling_friction, it.law,
-                                      **it.params)
+                    b.set_interaction(a, c, self.interaction(a, c))
         if bed is not None:
             particles = (bed.positions, bed.radii, bed.tags,
                          np.array([self.soil_materials.index(bed.material_names[k]) for k in bed.material_index]))
