@@ -20,6 +20,9 @@ that variant only); the revision ``worktree`` is the working tree itself::
         -- profile_step.py --device cuda:0 --particles 1000000 --steps 200
 
 The benchmark scripts read warpdem's counters with ``getattr`` where older engines lack them.
+Where a revision's public API differs from the working tree's (so that today's script cannot
+drive the old engine), ``run --own-scripts`` runs each revision's own ``benchmarks/<script>``
+(``export`` always unpacks ``benchmarks/`` beside ``warpdem/``).
 """
 from __future__ import annotations
 
@@ -47,13 +50,15 @@ def read_index(ab_dir: Path) -> dict:
 
 
 def export(revisions: list[str], ab_dir: Path = AB_DIR) -> dict:
-    """Unpack each revision's ``warpdem/`` into ``ab_dir/<revision>/`` and record its commit."""
+    """Unpack each revision's ``warpdem/`` and ``benchmarks/`` into ``ab_dir/<revision>/`` and
+    record its commit."""
     ab_dir.mkdir(parents=True, exist_ok=True)
     index = read_index(ab_dir)
     for rev in revisions:
         commit = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=ROOT, check=True,
                                 capture_output=True, text=True).stdout.strip()
-        archive = subprocess.run(["git", "archive", "--format=tar", commit, "warpdem"], cwd=ROOT, check=True,
+        archive = subprocess.run(["git", "archive", "--format=tar", commit, "warpdem", "benchmarks"], cwd=ROOT,
+                                 check=True,
                                  capture_output=True).stdout
         target = ab_dir / rev
         target.mkdir(parents=True, exist_ok=True)
@@ -92,8 +97,9 @@ def speed(doc: dict) -> float | None:
 
 
 def run(variants: list[str], script_args: list[str], rounds: int, ab_dir: Path = AB_DIR,
-        timeout_s: float | None = None) -> dict:
-    """Run the benchmark once per variant and round (alternating); one combined document."""
+        timeout_s: float | None = None, own_scripts: bool = False) -> dict:
+    """Run the benchmark once per variant and round (alternating); one combined document. With
+    ``own_scripts`` each variant runs its own revision's copy of the script."""
     if not script_args:
         raise SystemExit("no benchmark given: add `-- SCRIPT.py ARGS...` after the options")
     script, args = ROOT / "benchmarks" / script_args[0], script_args[1:]
@@ -108,9 +114,12 @@ def run(variants: list[str], script_args: list[str], rounds: int, ab_dir: Path =
         for r in range(rounds):
             for name, rev, extra in parsed:
                 path, commit = engines[name]
+                own = path / "benchmarks" / script_args[0] if own_scripts else script
+                if not own.is_file():
+                    raise SystemExit(f"benchmark {script_args[0]!r} not found in {own.parent}")
                 out = Path(tmp) / f"{name}_{r}.json"
                 env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(path), os.environ.get("PYTHONPATH", "")]))
-                cmd = [sys.executable, str(script), *args, *extra, "--out", str(out)]
+                cmd = [sys.executable, str(own), *args, *extra, "--out", str(out)]
                 print(f"round {r + 1}/{rounds}, {name} ({rev}): {shlex.join(cmd[1:])}", file=sys.stderr, flush=True)
                 done = subprocess.run(cmd, env=env, cwd=ROOT, timeout=timeout_s)
                 entry = {"variant": name, "revision": rev, "commit": commit, "extra_args": extra, "round": r,
@@ -125,6 +134,7 @@ def run(variants: list[str], script_args: list[str], rounds: int, ab_dir: Path =
         entry["speed"] = s
         entry["ratio_to_first"] = s / s0 if s and s0 else None
     return {"benchmark": "ab_revisions", "script": script_args[0], "script_args": args, "rounds": rounds,
+            "own_scripts": own_scripts,
             "variants": [{"name": n, "revision": r, "commit": engines[n][1], "extra_args": e} for n, r, e in parsed],
             "runs": runs}
 
@@ -145,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ru.add_argument("--rounds", type=int, default=1)
     ru.add_argument("--dir", type=Path, default=AB_DIR)
     ru.add_argument("--timeout", type=float, default=None, help="seconds per benchmark run")
+    ru.add_argument("--own-scripts", action="store_true",
+                    help="each variant runs its own revision's benchmarks/SCRIPT (for API changes)")
     ru.add_argument("--out")
     a = ap.parse_args(argv)
     if a.command == "export":
@@ -152,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.rounds < 1:
         raise SystemExit(f"--rounds = {a.rounds}: must be at least 1")
-    doc = run(a.variant, script_args, a.rounds, a.dir, a.timeout)
+    doc = run(a.variant, script_args, a.rounds, a.dir, a.timeout, a.own_scripts)
     for e in doc["runs"]:
         ratio = f"{e['ratio_to_first']:.3f}" if e["ratio_to_first"] else "--"
         sp = f"{e['speed']:.3g}" if e["speed"] else f"failed (rc {e['returncode']})"

@@ -51,6 +51,12 @@ def test_each_variant_runs_its_own_engine(tmp_path):
     assert tree["result"]["full_rebuilds_in_profiled_steps"] == tree["result"]["rebuilds_in_profiled_steps"]
     assert exported["ratio_to_first"] == 1.0 and tree["ratio_to_first"] > 0.0
     json.dumps(doc)  # one JSON document
+    # with own_scripts the exported revision runs its own copy of the script
+    own = ab_revisions.run(["exported=HEAD"], ["profile_step.py", "--device", "cpu", "--particles", "600",
+                                               "--settle-steps", "50", "--steps", "5", "--warmup", "5", "--cache", ""],
+                           rounds=1, ab_dir=tmp_path, own_scripts=True)
+    assert own["own_scripts"] and own["runs"][0]["returncode"] == 0
+    assert str(tmp_path / "HEAD" / "benchmarks" / "profile_step.py") in own["runs"][0]["result"]["command"]
 
 
 @pytest.mark.skipif(shutil.which("ptxas") is None, reason="no ptxas on the PATH")
