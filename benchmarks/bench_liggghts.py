@@ -31,7 +31,7 @@ uses warpdem's own default instead (it does not change the cost).
 SI units throughout (m, kg, s, N, Pa). Output is JSON (stdout and ``--out``).
 
     python benchmarks/bench_liggghts.py --particles 4000 --steps 500 --out /tmp/small.json
-    python benchmarks/bench_liggghts.py            # 20 000 particles, writes docs/bench_cpu_liggghts.json
+    python benchmarks/bench_liggghts.py            # 20 000 particles, writes benchmarks/results/cpu_liggghts.json
     python benchmarks/bench_liggghts.py --mpi 2    # also LIGGGHTS on two MPI processes
 """
 from __future__ import annotations
@@ -461,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "warpdem")
     ap.add_argument("--workdir", type=Path, default=REPO / "out" / "bench_liggghts",
                     help="where the LIGGGHTS inputs and logs go")
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench_cpu_liggghts.json")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "cpu_liggghts.json")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()

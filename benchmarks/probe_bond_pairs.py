@@ -10,7 +10,7 @@ benchmark forms them (every listed pair within the skin), then ``--steps`` steps
 
 A pair kernel that advanced bonds where it meets their pairs would meet the bonds of pairs in
 contact there; the others would need their partner read again, unless the kernel also advanced
-bonds at listed pairs apart (docs/benchmarks.md, "Session 22").
+bonds at listed pairs apart (docs/benchmarks.md, "Alternatives measured and not used").
 
     python benchmarks/probe_bond_pairs.py --particles 20000
 """
