@@ -1,5 +1,21 @@
-"""Errors a user can cause, each naming what was wrong."""
+"""Errors a user can cause, each naming what was wrong.
+
+Every bad value is reported by :func:`bad_value` in one form, ``<key> = <value> <unit>: must be
+<rule>`` (``bin.width_m = -0.12 m: must be in (0, 20]``): the key as the user spelled it (the
+dotted key of a scene file, ``material 'soil': density`` for an engine object), the value given,
+its unit and what was allowed. :func:`check_range` and every declared
+:class:`~warpdem.params.Parameter` produce their messages through it.
+"""
+from __future__ import annotations
+
 import math
+from typing import Any
+
+__all__ = ["ConfigError", "SimulationError", "bad_value", "check_range", "range_text", "unit_text"]
+
+DIMENSIONLESS = "-"
+"""The unit of a parameter without dimension (a ratio, a coefficient); shown as no unit in
+messages."""
 
 
 class ConfigError(ValueError):
@@ -8,6 +24,23 @@ class ConfigError(ValueError):
 
 class SimulationError(RuntimeError):
     """The run cannot continue (non-finite state, time step above the stable limit)."""
+
+
+def unit_text(unit: str) -> str:
+    """The unit as a message shows it after a value: ``" m"``, nothing for none or dimensionless."""
+    return f" {unit}" if unit and unit != DIMENSIONLESS else ""
+
+
+def bad_value(key: str, value: Any, rule: str, unit: str = "") -> ConfigError:
+    """The error for ``value`` of ``key``: ``"<key> = <value> <unit>: must be <rule>"``."""
+    return ConfigError(f"{key} = {value!r}{unit_text(unit)}: must be {rule}")
+
+
+def range_text(low: float | None, high: float | None, low_open: bool = False, high_open: bool = False) -> str:
+    """``[low, high)`` as written in messages and docs; a missing bound is infinite (and open)."""
+    lo = "(-inf" if low is None else ("(" if low_open else "[") + f"{low:g}"
+    hi = "inf)" if high is None else f"{high:g}" + (")" if high_open else "]")
+    return f"{lo}, {hi}"
 
 
 def check_range(
@@ -21,19 +54,16 @@ def check_range(
 ) -> float:
     """Return ``float(value)`` or raise :class:`ConfigError` naming key, value and range."""
     if isinstance(value, bool):
-        raise ConfigError(f"{key} = {value!r}: must be a number")
+        raise bad_value(key, value, "a number")
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ConfigError(f"{key} = {value!r}: must be a number") from None
+        raise bad_value(key, value, "a number") from None
     ok = math.isfinite(v)  # NaN and inf fail every range
     if low is not None:
         ok = ok and (v >= low if low_inclusive else v > low)
     if high is not None:
         ok = ok and (v <= high if high_inclusive else v < high)
     if not ok:
-        lo = "(-inf" if low is None else ("[" if low_inclusive else "(") + f"{low:g}"
-        hi = "inf)" if high is None else f"{high:g}" + ("]" if high_inclusive else ")")
-        u = f" {unit}" if unit else ""
-        raise ConfigError(f"{key} = {value!r}{u}: must be in {lo}, {hi}")
+        raise bad_value(key, value, "in " + range_text(low, high, not low_inclusive, not high_inclusive), unit)
     return v

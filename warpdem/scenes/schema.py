@@ -1,8 +1,9 @@
 """Declarative config schema: dataclasses whose fields carry their unit and allowed range.
 
 A scene file (TOML) is read into a tree of dataclasses by :func:`from_dict`. Each field is
-declared with :func:`setting`, which records the unit, the allowed range or choices and a short
-doc string in the field's metadata; the same metadata drives
+declared with :func:`setting`, which records its :class:`~warpdem.params.Parameter` (unit, allowed
+range or choices, default, a short doc string) in the field's metadata; the same declaration
+drives
 
 * type conversion (ints are accepted for floats, nothing else is coerced),
 * range and choice checks (:func:`validate`),
@@ -12,54 +13,35 @@ doc string in the field's metadata; the same metadata drives
 * the schema listing in the docs (:func:`schema_table`).
 
 Cross-field rules (a layer deeper than the bin, ...) live in a ``check(self, key)`` method of the
-dataclass, called by :func:`validate` after its fields passed. :func:`to_dict` turns a validated
-tree back into plain, JSON-able data; ``from_dict(cls, to_dict(obj))`` rebuilds an equal object.
+dataclass, called by :func:`validate` after its fields passed. A class derived from
+:class:`Validated` is checked when it is constructed, so that Python callers get the same
+checks. :func:`to_dict` turns a validated tree back into plain, JSON-able data;
+``from_dict(cls, to_dict(obj))`` rebuilds an equal object.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
-import difflib
 import math
 import types
 import typing
 from collections.abc import Sequence
-from functools import lru_cache
+from contextvars import ContextVar
+from functools import cache
 from typing import Any, Union
 
-from ..errors import ConfigError, check_range
+import numpy as np
+
+from ..errors import ConfigError, bad_value
+from ..params import DIMENSIONLESS, REQUIRED, Parameter, parameter_of, setting, suggest
 
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI (pyproject pins it there only)
     import tomli as tomllib  # type: ignore[no-redef]
 
-__all__ = ["REQUIRED", "apply_overrides", "convert", "flatten", "from_dict", "join", "parse_override",
-           "schema_table", "set_dotted", "setting", "to_dict", "validate"]
-
-REQUIRED: Any = dataclasses.MISSING
-"""Default of a setting that must be given."""
-
-
-def setting(
-    default: Any = REQUIRED,
-    *,
-    unit: str = "",
-    low: float | None = None,
-    high: float | None = None,
-    low_open: bool = False,
-    high_open: bool = False,
-    choices: Sequence[str] | None = None,
-    length: int | None = None,
-    doc: str = "",
-) -> Any:
-    """A dataclass field with its unit, range (``low``/``high``, open or closed ends, applied to
-    every element of a list), ``choices`` (strings), fixed list ``length`` and ``doc``."""
-    md = dict(unit=unit, low=low, high=high, low_open=low_open, high_open=high_open,
-              choices=tuple(choices) if choices is not None else None, length=length, doc=doc)
-    if isinstance(default, (list, dict)):
-        return dataclasses.field(default_factory=lambda d=default: copy.deepcopy(d), metadata=md)
-    return dataclasses.field(default=default, metadata=md)
+__all__ = ["REQUIRED", "Parameter", "Validated", "apply_overrides", "convert", "flatten", "from_dict", "join",
+           "parse_override", "schema_table", "set_dotted", "setting", "to_dict", "validate"]
 
 
 def join(key: str, name: str | int) -> str:
@@ -67,9 +49,13 @@ def join(key: str, name: str | int) -> str:
     return f"{key}.{name}" if key else str(name)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
+
+
+def _unit_paren(unit: str) -> str:
+    return f" ({unit})" if unit and unit != DIMENSIONLESS else ""
 
 
 def _strip_optional(tp: Any) -> tuple[Any, bool]:
@@ -91,11 +77,6 @@ def _type_name(tp: Any) -> str:
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(tp, "a value")
 
 
-def _suggest(name: str, allowed: Sequence[str]) -> str:
-    close = difflib.get_close_matches(name, list(allowed), n=1)
-    return f" (did you mean '{close[0]}'?)" if close else ""
-
-
 # --------------------------------------------------------------------------------------------
 # raw data -> dataclasses
 # --------------------------------------------------------------------------------------------
@@ -108,38 +89,38 @@ def convert(value: Any, tp: Any, key: str, unit: str = "") -> Any:
             return None
         raise ConfigError(f"{key}: must be given ({_type_name(tp)})")
     origin = typing.get_origin(tp)
-    u = f" ({unit})" if unit else ""
+    u = _unit_paren(unit)
     if tp is Any:
         return copy.deepcopy(value)
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value, key)
     if origin is list:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} = {value!r}: must be {_type_name(tp)}{u}")
+            raise bad_value(key, value, f"{_type_name(tp)}{u}")
         (inner,) = typing.get_args(tp)
         return [convert(v, inner, join(key, i), unit) for i, v in enumerate(value)]
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{key} = {value!r}: must be a table")
+            raise bad_value(key, value, "a table")
         _, inner = typing.get_args(tp)
         return {str(k): convert(v, inner, join(key, k), unit) for k, v in value.items()}
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key} = {value!r}: must be a number{u}")
+            raise bad_value(key, value, f"a number{u}")
         if not math.isfinite(value):
-            raise ConfigError(f"{key} = {value!r}: must be finite{u}")
+            raise bad_value(key, value, f"finite{u}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key} = {value!r}: must be an integer{u}")
+            raise bad_value(key, value, f"an integer{u}")
         return int(value)
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key} = {value!r}: must be true or false")
+            raise bad_value(key, value, "true or false")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key} = {value!r}: must be a string")
+            raise bad_value(key, value, "a string")
         return value
     raise TypeError(f"schema: unsupported field type {tp!r} at {key}")  # a bug in a schema class
 
@@ -156,38 +137,38 @@ def from_dict(cls: type, data: Any, key: str = "") -> Any:
     for name in data:
         if name not in fields:
             allowed = ", ".join(fields)
-            raise ConfigError(f"{join(key, name)}: unknown key{_suggest(str(name), list(fields))}; "
+            raise ConfigError(f"{join(key, name)}: unknown key{suggest(str(name), list(fields))}; "
                               f"allowed in {where}: {allowed}")
     hints = _hints(cls)
     kwargs = {}
     for name, f in fields.items():
         if name in data:
-            kwargs[name] = convert(data[name], hints[name], join(key, name), f.metadata.get("unit", ""))
+            kwargs[name] = convert(data[name], hints[name], join(key, name), parameter_of(f).unit)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ConfigError(f"{join(key, name)}: missing required key ({_type_name(hints[name])}"
-                              f"{', ' + f.metadata['unit'] if f.metadata.get('unit') else ''})")
+            unit = parameter_of(f).unit
+            shown = f", {unit}" if unit and unit != DIMENSIONLESS else ""
+            raise ConfigError(f"{join(key, name)}: missing required key ({_type_name(hints[name])}{shown})")
+    if issubclass(cls, Validated):
+        token = _BUILDING.set((cls, key))
+        try:
+            return cls(**kwargs)  # validates itself, naming the dotted key
+        finally:
+            _BUILDING.reset(token)
     obj = cls(**kwargs)
     validate(obj, key)
     return obj
 
 
-def _check_value(value: Any, key: str, md: dict) -> None:
-    if value is None:
+def _check_value(value: Any, key: str, p: Parameter) -> None:
+    if value is None or isinstance(value, bool) or dataclasses.is_dataclass(value) or isinstance(value, dict):
         return
     if isinstance(value, list):
-        if md.get("length") is not None and len(value) != md["length"]:
-            raise ConfigError(f"{key} = {value!r}: must hold exactly {md['length']} values")
+        if p.length is not None and len(value) != p.length:
+            raise ConfigError(f"{key} = {value!r}: must hold exactly {p.length} values")
         for i, v in enumerate(value):
-            _check_value(v, join(key, i), {**md, "length": None})
+            _check_value(v, join(key, i), p)
         return
-    if isinstance(value, bool) or dataclasses.is_dataclass(value) or isinstance(value, dict):
-        return
-    if md.get("choices") is not None and isinstance(value, str) and value not in md["choices"]:
-        raise ConfigError(f"{key} = {value!r}: must be one of {', '.join(repr(c) for c in md['choices'])}"
-                          f"{_suggest(value, md['choices'])}")
-    if isinstance(value, (int, float)) and (md.get("low") is not None or md.get("high") is not None):
-        check_range(key, value, md.get("low"), md.get("high"), not md.get("low_open"), not md.get("high_open"),
-                    unit=md.get("unit", ""))
+    p.check(key, value)
 
 
 def validate(obj: Any, key: str = "") -> Any:
@@ -195,7 +176,7 @@ def validate(obj: Any, key: str = "") -> Any:
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         fkey = join(key, f.name)
-        _check_value(value, fkey, dict(f.metadata))
+        _check_value(value, fkey, parameter_of(f))
         children = value if isinstance(value, list) else list(value.values()) if isinstance(value, dict) else [value]
         names = range(len(children)) if isinstance(value, list) else list(value) if isinstance(value, dict) else [None]
         for name, child in zip(names, children):
@@ -205,6 +186,41 @@ def validate(obj: Any, key: str = "") -> Any:
     if callable(check):
         check(key)
     return obj
+
+
+_BUILDING: ContextVar[tuple[type, str] | None] = ContextVar("warpdem_schema_building", default=None)
+"""The class :func:`from_dict` is constructing and its dotted key, for :class:`Validated`."""
+
+_PYTHON_TYPES: dict[Any, tuple[tuple[type, ...], str]] = {
+    float: ((int, float, np.integer, np.floating), "a number"),
+    int: ((int, np.integer), "an integer"),
+    bool: ((bool, np.bool_), "true or false"),
+    str: ((str,), "a string"),
+}
+
+
+class Validated:
+    """Base of a schema dataclass that checks itself when constructed.
+
+    Its fields' types, ranges and choices, then its ``check(key)``, are checked in
+    ``__post_init__``: a Python caller (``HoeOpener(width_m=-0.01)``) gets the error under the
+    class name (``HoeOpener.width_m = -0.01 m: must be in (0, inf)``), a scene file through
+    :func:`from_dict` under the dotted key it spelled (``opener.shape.width_m``), from the one
+    construction."""
+
+    def __post_init__(self) -> None:
+        building = _BUILDING.get()
+        key = building[1] if building is not None and building[0] is type(self) else type(self).__name__
+        hints = _hints(type(self))
+        for f in dataclasses.fields(self):
+            tp, optional = _strip_optional(hints[f.name])
+            value = getattr(self, f.name)
+            if value is None and optional:
+                continue
+            kinds = _PYTHON_TYPES.get(tp)
+            if kinds is not None and (not isinstance(value, kinds[0]) or (tp is not bool and isinstance(value, bool))):
+                raise bad_value(join(key, f.name), value, kinds[1] + _unit_paren(parameter_of(f).unit))
+        validate(self, key)
 
 
 def to_dict(obj: Any) -> Any:
@@ -303,7 +319,7 @@ def schema_table(cls: type, key: str = "") -> list[tuple[str, str, str, str, str
     hints = _hints(cls)
     for f in dataclasses.fields(cls):
         tp, _ = _strip_optional(hints[f.name])
-        md = f.metadata
+        p = parameter_of(f)
         fkey = join(key, f.name)
         inner = tp
         suffix = ""
@@ -314,19 +330,12 @@ def schema_table(cls: type, key: str = "") -> list[tuple[str, str, str, str, str
         if dataclasses.is_dataclass(inner):
             rows.extend(schema_table(inner, fkey + suffix))
             continue
-        if md.get("choices"):
-            allowed = " | ".join(md["choices"])
-        elif md.get("low") is not None or md.get("high") is not None:
-            lo = "(-inf" if md.get("low") is None else ("(" if md["low_open"] else "[") + f"{md['low']:g}"
-            hi = "inf)" if md.get("high") is None else f"{md['high']:g}" + (")" if md["high_open"] else "]")
-            allowed = f"{lo}, {hi}"
-        else:
-            allowed = ""
+        allowed = p.allowed
         if f.default is not dataclasses.MISSING:
             default = repr(f.default)
         elif f.default_factory is not dataclasses.MISSING:
             default = repr(f.default_factory())
         else:
             default = "required"
-        rows.append((fkey, _type_name(hints[f.name]), md.get("unit", ""), allowed, default))
+        rows.append((fkey, _type_name(hints[f.name]), p.unit, allowed, default))
     return rows
