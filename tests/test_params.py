@@ -93,3 +93,92 @@ def test_parameters_and_schema_table():
     assert ps["width_m"] == Parameter("m", low=0.0, low_open=True, default=0.1, doc="plate width")
     assert schema_table(_Plate)[0] == ("width_m", "a number", "m", "(0, inf)", "0.1")
     assert schema_table(_Plate)[3] == ("offset_m", "a list of numbers", "m", "[-1, 1]", "[0.0, 0.0]")
+
+
+# ---------------------------------------------------------------------------------------------
+# every declared parameter: a unit (or dimensionless), a range and a description
+# ---------------------------------------------------------------------------------------------
+
+
+def _gaps(p: Parameter, numeric: bool) -> list[str]:
+    """What a declaration lacks: a number needs a unit (or DIMENSIONLESS) and a range; every
+    parameter a description."""
+    gaps = [] if p.doc else ["description"]
+    if numeric:
+        gaps += ([] if p.unit else ["unit"]) + ([] if p.bounded else ["range"])
+    return gaps
+
+
+def _field_gaps(cls) -> dict[str, list[str]]:
+    import typing
+
+    from warpdem.params import parameter_of
+    from warpdem.scenes.schema import _hints, _strip_optional
+
+    out = {}
+    for f in dataclasses.fields(cls):
+        tp, _ = _strip_optional(_hints(cls)[f.name])
+        if typing.get_origin(tp) is list:
+            tp = typing.get_args(tp)[0]
+        if f.name == "params" or dataclasses.is_dataclass(tp):
+            continue  # a table of law parameters (declared in LAW_PARAMETERS), a nested spec
+        gaps = _gaps(parameter_of(f), tp in (float, int))
+        if gaps:
+            out[f"{cls.__name__}.{f.name}"] = gaps
+    return out
+
+
+def test_law_and_bond_parameters_are_declared():
+    from warpdem.materials import BOND_PARAMETERS, LAW_PARAMETERS
+
+    declared = {f"{law}.{n}": p for law, ps in LAW_PARAMETERS.items() for n, p in ps.items()}
+    declared.update({f"bond.{n}": p for n, p in BOND_PARAMETERS.items()})
+    assert len(declared) == 9
+    assert {k: _gaps(p, True) for k, p in declared.items() if _gaps(p, True)} == {}
+
+
+def test_material_and_interaction_fields_are_declared():
+    from warpdem.materials import Interaction, Material
+
+    assert _field_gaps(Material) == {} and _field_gaps(Interaction) == {}
+    assert parameters(Material)["density"].unit == "kg/m^3"
+    assert parameters(Interaction)["restitution"] is not parameters(Material)["restitution"]
+    assert parameters(Interaction)["restitution"].range == parameters(Material)["restitution"].range == "(0, 1]"
+
+
+# ---------------------------------------------------------------------------------------------
+# an out-of-range value of each kind: the one message, naming the key
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("law, name, value, message", [
+    ("jkr", "surface_energy", -1.0, r"surface_energy = -1.0 J/m\^2: must be in \[0, inf\)"),
+    ("hysteretic_spring", "loading_stiffness", 0.0, r"loading_stiffness = 0.0 N/m: must be in \(0, inf\)"),
+    ("hysteretic_spring", "tangential_stiffness_ratio", 0.0, r"tangential_stiffness_ratio = 0.0: must be in \(0, inf\)"),
+    ("hertz_mindlin", "bond_radius", -1e-3, r"bond_radius = -0.001 m: must be in \(0, inf\)"),
+])
+def test_bad_law_parameter_names_pair_and_key(law, name, value, message):
+    from warpdem.materials import BOND_PARAMETERS, LAW_PARAMETERS, Interaction
+
+    params = {n: 1.0 for n, p in {**LAW_PARAMETERS[law]}.items() if p.required}
+    if name in BOND_PARAMETERS:
+        params.update({n: 1.0 for n in BOND_PARAMETERS})
+    params[name] = value
+    with pytest.raises(ConfigError, match="^interaction soil-steel: " + message + "$"):
+        Interaction(0.5, 0.5, law=law, params=params).validate("interaction soil-steel")
+
+
+def test_bad_material_and_interaction_value_names_the_key():
+    from warpdem.materials import Interaction, Material
+
+    with pytest.raises(ConfigError, match=r"^material 'soil': density = 0.0 kg/m\^3: must be in \(0, inf\)$"):
+        Material("soil", density=0.0, poisson_ratio=0.3, shear_modulus=1e6)
+    with pytest.raises(ConfigError, match=r"^material 'soil': poisson_ratio = 0.5: must be in \(-1, 0.5\)$"):
+        Material("soil", density=1.0, poisson_ratio=0.5, shear_modulus=1e6)
+    with pytest.raises(ConfigError, match=r"^interaction a-b: rolling_friction = -1: must be in \[0, inf\)$"):
+        Interaction(0.5, 0.5, -1).validate("interaction a-b")
+    with pytest.raises(ConfigError, match=r"^interaction a-b: law = 'jrk': must be one of 'hertz_mindlin', 'jkr', "
+                                          r"'hysteretic_spring' \(did you mean 'jkr'\?\)$"):
+        Interaction(0.5, 0.5, law="jrk").validate("interaction a-b")
+    m = Material("soil", density=2500, poisson_ratio=0.3, youngs_modulus=2.6e6)
+    assert m.shear_modulus == 2.6e6 / (2.0 * 1.3)

@@ -18,48 +18,67 @@ calibration.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 
-from .errors import ConfigError, check_range
+from .errors import ConfigError, bad_value
+from .params import DIMENSIONLESS, REQUIRED, Parameter, parameter_of, setting
 
 CONTACT_LAWS = {"hertz_mindlin": 0, "jkr": 1, "hysteretic_spring": 2}
 """Contact law names and their ids in :mod:`warpdem.kernels.contact_laws`."""
 
+ParamSpec = Parameter
+"""A law or bond parameter: a :class:`~warpdem.params.Parameter` (unit, range, default)."""
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One law parameter: unit, lower bound (exclusive unless ``low_inclusive``), default
-    (None = required)."""
-
-    unit: str
-    low: float = 0.0
-    low_inclusive: bool = False
-    default: float | None = None
-
-
-LAW_PARAMETERS: dict[str, dict[str, ParamSpec]] = {
+LAW_PARAMETERS: dict[str, dict[str, Parameter]] = {
     "hertz_mindlin": {},
-    "jkr": {"surface_energy": ParamSpec("J/m^2", 0.0, True)},
+    "jkr": {
+        "surface_energy": Parameter(
+            "J/m^2", low=0.0,
+            doc="surface energy gamma (EDEM's; the work of adhesion of classical JKR is 2 gamma)"),
+    },
     "hysteretic_spring": {
-        "loading_stiffness": ParamSpec("N/m"),
-        "cohesion_energy_density": ParamSpec("J/m^3", 0.0, True, 0.0),
-        "tangential_stiffness_ratio": ParamSpec("-", 0.0, False, 1.0),
+        "loading_stiffness": Parameter("N/m", low=0.0, low_open=True,
+                                       doc="loading stiffness k1; unloading is k1/e^2 for the pair's restitution e"),
+        "cohesion_energy_density": Parameter("J/m^3", low=0.0, default=0.0,
+                                             doc="linear cohesion k_c: k_c pi R* d is subtracted from the normal force"),
+        "tangential_stiffness_ratio": Parameter(DIMENSIONLESS, low=0.0, low_open=True, default=1.0,
+                                                doc="tangential spring stiffness over k1"),
     },
 }
 """Parameters each contact law takes (SI units), beyond restitution and friction."""
 
-BOND_PARAMETERS: dict[str, ParamSpec] = {
-    "bond_radius": ParamSpec("m"),
-    "bond_normal_stiffness": ParamSpec("N/m^3"),
-    "bond_shear_stiffness": ParamSpec("N/m^3"),
-    "bond_critical_normal_stress": ParamSpec("Pa"),
-    "bond_critical_shear_stress": ParamSpec("Pa"),
+BOND_PARAMETERS: dict[str, Parameter] = {
+    "bond_radius": Parameter("m", low=0.0, low_open=True, doc="radius R_B of the bond's circular cross-section"),
+    "bond_normal_stiffness": Parameter("N/m^3", low=0.0, low_open=True, doc="normal stiffness per unit area"),
+    "bond_shear_stiffness": Parameter("N/m^3", low=0.0, low_open=True, doc="shear stiffness per unit area"),
+    "bond_critical_normal_stress": Parameter("Pa", low=0.0, low_open=True,
+                                             doc="tensile strength: the bond breaks at this normal stress"),
+    "bond_critical_shear_stress": Parameter("Pa", low=0.0, low_open=True,
+                                            doc="shear strength: the bond breaks at this shear stress"),
 }
 """Bonded-particle parameters: any law can carry them (all or none); bonds form only when
 :meth:`warpdem.Solver.form_bonds` is called."""
 
 RESTITUTION_MODELS = ("exact", "edem")
+
+RESTITUTION = Parameter(DIMENSIONLESS, low=0.0, high=1.0, low_open=True, doc="coefficient of restitution e")
+STATIC_FRICTION = Parameter(DIMENSIONLESS, low=0.0, doc="Coulomb sliding friction coefficient mu_s")
+ROLLING_FRICTION = Parameter(DIMENSIONLESS, low=0.0,
+                             doc="rolling friction coefficient mu_r (constant directional torque, CDT)")
+"""A material pair's contact coefficients, declared once for :class:`Material`'s defaults and
+:class:`Interaction`'s values."""
+
+
+def _check_fields(obj: object, key: str) -> dict[str, object]:
+    """Each declared field of ``obj`` checked as ``"<key>: <field>"``; the checked values (numbers
+    as float) by name, None where the field is not given."""
+    out = {}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        p = parameter_of(f)
+        out[f.name] = None if value is None or not (p.bounded or p.choices) else p.check(f"{key}: {f.name}", value)
+    return out
 
 
 @dataclass(frozen=True)
@@ -78,26 +97,28 @@ class Material:
         rolling_friction: default rolling friction coefficient mu_r >= 0 (CDT model).
     """
 
-    name: str
-    density: float
-    poisson_ratio: float
-    shear_modulus: float | None = None
-    youngs_modulus: float | None = None
-    restitution: float = 0.5
-    static_friction: float = 0.5
-    rolling_friction: float = 0.0
+    name: str = setting(REQUIRED, doc="unique name used to refer to the material")
+    density: float = setting(REQUIRED, unit="kg/m^3", low=0.0, low_open=True, doc="particle (solid) density rho")
+    poisson_ratio: float = setting(REQUIRED, unit=DIMENSIONLESS, low=-1.0, high=0.5, low_open=True, high_open=True,
+                                   doc="Poisson's ratio nu")
+    shear_modulus: float | None = setting(None, unit="Pa", low=0.0, low_open=True,
+                                          doc="shear modulus G; give it or youngs_modulus")
+    youngs_modulus: float | None = setting(None, unit="Pa", low=0.0, low_open=True,
+                                           doc="Young's modulus E = 2 G (1 + nu); give it or shear_modulus")
+    restitution: float = RESTITUTION.field(0.5)
+    static_friction: float = STATIC_FRICTION.field(0.5)
+    rolling_friction: float = ROLLING_FRICTION.field(0.0)
 
     def __post_init__(self) -> None:
         key = f"material '{self.name}'"
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"material name = {self.name!r}: must be a non-empty string")
-        check_range(f"{key}: density", self.density, 0.0, None, low_inclusive=False, unit="kg/m^3")
-        nu = check_range(f"{key}: poisson_ratio", self.poisson_ratio, -1.0, 0.5, False, False)
+        v = _check_fields(self, key)
+        nu = v["poisson_ratio"]
         if self.shear_modulus is None and self.youngs_modulus is None:
             raise ConfigError(f"{key}: give shear_modulus or youngs_modulus (Pa)")
         if self.shear_modulus is not None:
-            g = check_range(f"{key}: shear_modulus", self.shear_modulus, 0.0, None, False, unit="Pa")
-            e = 2.0 * g * (1.0 + nu)
+            e = 2.0 * v["shear_modulus"] * (1.0 + nu)
             if self.youngs_modulus is not None and not math.isclose(self.youngs_modulus, e, rel_tol=1e-6):
                 raise ConfigError(
                     f"{key}: youngs_modulus = {self.youngs_modulus!r} Pa disagrees with "
@@ -105,11 +126,7 @@ class Material:
                 )
             object.__setattr__(self, "youngs_modulus", e)
         else:
-            e = check_range(f"{key}: youngs_modulus", self.youngs_modulus, 0.0, None, False, unit="Pa")
-            object.__setattr__(self, "shear_modulus", e / (2.0 * (1.0 + nu)))
-        check_range(f"{key}: restitution", self.restitution, 0.0, 1.0, low_inclusive=False)
-        check_range(f"{key}: static_friction", self.static_friction, 0.0, None)
-        check_range(f"{key}: rolling_friction", self.rolling_friction, 0.0, None)
+            object.__setattr__(self, "shear_modulus", v["youngs_modulus"] / (2.0 * (1.0 + nu)))
 
 
 @dataclass(frozen=True)
@@ -121,28 +138,26 @@ class Interaction:
         static_friction: Coulomb sliding friction coefficient mu_s >= 0.
         rolling_friction: rolling friction coefficient mu_r >= 0 (constant directional torque).
         law: contact law name, one of :data:`CONTACT_LAWS`.
+        params: the law's parameters (:data:`LAW_PARAMETERS`) and, for a bonded pair, all of
+            :data:`BOND_PARAMETERS`, by name (SI units).
     """
 
-    restitution: float
-    static_friction: float
-    rolling_friction: float = 0.0
-    law: str = "hertz_mindlin"
+    restitution: float = RESTITUTION.field(REQUIRED)
+    static_friction: float = STATIC_FRICTION.field(REQUIRED)
+    rolling_friction: float = ROLLING_FRICTION.field(0.0)
+    law: str = setting("hertz_mindlin", choices=tuple(CONTACT_LAWS), doc="contact law")
     params: dict = field(default_factory=dict)
 
     def validate(self, key: str) -> None:
-        check_range(f"{key}: restitution", self.restitution, 0.0, 1.0, low_inclusive=False)
-        check_range(f"{key}: static_friction", self.static_friction, 0.0, None)
-        check_range(f"{key}: rolling_friction", self.rolling_friction, 0.0, None)
-        if self.law not in CONTACT_LAWS:
-            raise ConfigError(f"{key}: law = {self.law!r}: must be one of {sorted(CONTACT_LAWS)}")
+        """Check every value, naming the pair by ``key`` (``"interaction soil-steel"``)."""
+        _check_fields(self, key)
         specs = {**LAW_PARAMETERS[self.law], **BOND_PARAMETERS}
         for name, value in self.params.items():
             if name not in specs:
                 raise ConfigError(f"{key}: unknown parameter {name!r} for law {self.law!r}; allowed: {sorted(specs)}")
-            sp = specs[name]
-            check_range(f"{key}: {name}", value, sp.low, None, sp.low_inclusive, unit=sp.unit)
+            specs[name].check(f"{key}: {name}", value)
         for name, sp in LAW_PARAMETERS[self.law].items():
-            if sp.default is None and name not in self.params:
+            if sp.required and name not in self.params:
                 raise ConfigError(f"{key}: law {self.law!r} needs {name} ({sp.unit})")
         given = [n for n in BOND_PARAMETERS if n in self.params]
         if given and len(given) != len(BOND_PARAMETERS):
@@ -154,7 +169,7 @@ class Interaction:
         spec = LAW_PARAMETERS[self.law].get(name)
         if name in self.params:
             return float(self.params[name])
-        return float(spec.default) if spec is not None and spec.default is not None else 0.0
+        return float(spec.default) if spec is not None and not spec.required else 0.0
 
     @property
     def bonded(self) -> bool:
@@ -258,7 +273,7 @@ def hertz_restitution(damping_ratio: float) -> float:
 def damping_ratio(restitution: float, model: str = "exact") -> float:
     """Damping ratio beta for a pair of restitution e under ``model`` ("exact" or "edem")."""
     if model not in RESTITUTION_MODELS:
-        raise ConfigError(f"restitution_model = {model!r}: must be one of {RESTITUTION_MODELS}")
+        raise bad_value("restitution_model", model, f"one of {RESTITUTION_MODELS}")
     if restitution >= 1.0:
         return 0.0
     if model == "edem":

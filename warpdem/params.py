@@ -23,6 +23,9 @@ REQUIRED: Any = dataclasses.MISSING
 """Default of a parameter that must be given."""
 
 
+_OWN: Any = object()  # Parameter.field(): keep the parameter's own default
+
+
 def suggest(name: str, allowed: Sequence[str]) -> str:
     """``" (did you mean 'x'?)"`` for the allowed name closest to a misspelt ``name``, or ``""``."""
     close = difflib.get_close_matches(name, list(allowed), n=1)
@@ -90,12 +93,14 @@ class Parameter:
             return self.check_number(key, value)
         return value
 
-    def field(self) -> Any:
-        """A dataclass field declared by this parameter (its default, a copy for lists)."""
-        md = {"parameter": self}
-        if isinstance(self.default, (list, dict)):
-            return dataclasses.field(default_factory=lambda d=self.default: copy.deepcopy(d), metadata=md)
-        return dataclasses.field(default=self.default, metadata=md)
+    def field(self, default: Any = _OWN) -> Any:
+        """A dataclass field declared by this parameter, with its default or ``default`` (a
+        copy for each instance where it is a list or table)."""
+        p = self if default is _OWN else dataclasses.replace(self, default=default)
+        md = {"parameter": p}
+        if isinstance(p.default, (list, dict)):
+            return dataclasses.field(default_factory=lambda d=p.default: copy.deepcopy(d), metadata=md)
+        return dataclasses.field(default=p.default, metadata=md)
 
 
 def setting(
