@@ -5,6 +5,9 @@ import numpy as np
 import pytest
 from scipy.stats import qmc
 
+from warpdem.errors import ConfigError
+from warpdem.scenes.schema import from_dict
+
 from warpdem.scenes.openers import (
     CorePloughshareOpener,
     HoeOpener,
@@ -19,16 +22,16 @@ from warpdem.scenes.openers import (
 OPENERS = {
     "hoe-45": HoeOpener(),
     "hoe-90": HoeOpener(rake_angle_deg=90.0),
-    "hoe-35-wide": HoeOpener(width=0.02, thickness=0.03, rake_angle_deg=35.0, height=0.15),
+    "hoe-35-wide": HoeOpener(width_m=0.02, thickness_m=0.03, rake_angle_deg=35.0, height_m=0.15),
     "hoe-110": HoeOpener(rake_angle_deg=110.0),
     "tine": TineOpener(),
-    "tine-bare": TineOpener(plate_length=0.0),
+    "tine-bare": TineOpener(plate_length_m=0.0),
     "tine-flat-bottom": TineOpener(rake_angle_deg=40.0, clearance_angle_deg=0.0),
     "core": CorePloughshareOpener(),
     "core-half": CorePloughshareOpener(half=True),
     "sliding": SlidingCutOpener(),
-    "sliding-wide": SlidingCutOpener(width=0.06, initial_slip_angle_deg=30.0,
-                                     terminal_slip_angle_deg=65.0, height=0.12, segments=16),
+    "sliding-wide": SlidingCutOpener(width_m=0.06, initial_slip_angle_deg=30.0,
+                                     terminal_slip_angle_deg=65.0, height_m=0.12, segments=16),
 }
 
 
@@ -40,22 +43,22 @@ OPENERS = {
 def analytic_volume(o):
     """Closed-form volume from the parameters alone (not from the mesh or the class)."""
     if isinstance(o, HoeOpener):
-        return o.width * o.height * o.thickness / math.sin(math.radians(o.rake_angle_deg))
+        return o.width_m * o.height_m * o.thickness_m / math.sin(math.radians(o.rake_angle_deg))
     if isinstance(o, TineOpener):
         ta, tb = math.tan(math.radians(o.rake_angle_deg)), math.tan(math.radians(o.clearance_angle_deg))
-        x_f = -o.cutting_edge_height / ta
-        x_r = x_f - o.shank_length
+        x_f = -o.cutting_edge_height_m / ta
+        x_r = x_f - o.shank_length_m
         # z between the clearance line -x tan(b) and the top (h behind x_f, -x tan(a) ahead of it)
-        side = o.height * o.shank_length - tb * (x_r**2 - x_f**2) / 2 + (ta - tb) * x_f**2 / 2
-        v = side * o.width
-        if o.plate_length > 0:
-            x_p = x_r - o.plate_length
-            plate = o.plate_length * o.plate_height - tb * (x_p**2 - x_r**2) / 2
-            v += 2 * plate * o.plate_thickness
+        side = o.height_m * o.shank_length_m - tb * (x_r**2 - x_f**2) / 2 + (ta - tb) * x_f**2 / 2
+        v = side * o.width_m
+        if o.plate_length_m > 0:
+            x_p = x_r - o.plate_length_m
+            plate = o.plate_length_m * o.plate_height_m - tb * (x_p**2 - x_r**2) / 2
+            v += 2 * plate * o.plate_thickness_m
         return v
     if isinstance(o, CorePloughshareOpener):
-        ls, hr, c, lk, h, w = (o.share_length, o.ridge_height, o.core_width, o.shank_length,
-                              o.height, o.share_width)
+        ls, hr, c, lk, h, w = (o.share_length_m, o.ridge_height_m, o.core_width_m, o.shank_length_m,
+                              o.height_m, o.share_width_m)
         z_front = hr * (ls - lk) / ls
         core = 0.5 * ls * hr * c
         shank = lk * c * (h - 0.5 * (z_front + hr))
@@ -64,10 +67,10 @@ def analytic_volume(o):
         return v / 2 if o.half else v
     if isinstance(o, SlidingCutOpener):
         # integrate the section area along z numerically with the exact parabola
-        e = sliding_cut_edge(o.initial_slip_angle_deg, o.terminal_slip_angle_deg, o.height, 20001)
+        e = sliding_cut_edge(o.initial_slip_angle_deg, o.terminal_slip_angle_deg, o.height_m, 20001)
         xz = e.opener_frame()
-        x_tail = xz[-1, 0] - o.wedge_length - o.tail_length
-        area = o.width * (xz[:, 0] - x_tail - o.wedge_length / 2)
+        x_tail = xz[-1, 0] - o.wedge_length_m - o.tail_length_m
+        area = o.width_m * (xz[:, 0] - x_tail - o.wedge_length_m / 2)
         return np.trapezoid(area, xz[:, 1])
     raise TypeError(o)
 
@@ -139,9 +142,9 @@ def test_tip_at_origin_and_bounds(name):
     if not (isinstance(o, HoeOpener) and o.rake_angle_deg > 90):
         assert hi[0] == pytest.approx(0.0, abs=1e-12)  # nothing ahead of the tip
     if isinstance(o, CorePloughshareOpener):
-        width, height = o.share_width, o.height
+        width, height = o.share_width_m, o.height_m
     else:
-        width, height = o.width, o.height
+        width, height = o.width_m, o.height_m
     assert hi[2] == pytest.approx(height, rel=1e-9)
     if isinstance(o, CorePloughshareOpener) and o.half:
         assert lo[1] >= 0.0 and hi[1] == pytest.approx(width / 2, rel=1e-9)
@@ -156,7 +159,7 @@ def test_hoe_rake_angle_from_face_normal(rake):
     assert front_face_angle_deg(m, lambda n: n[:, 0] > 1e-9) == pytest.approx(rake, abs=0.5)
     # chord along x at the bottom = thickness / sin(rake)
     bottom = m.vertices[np.abs(m.vertices[:, 2]) < 1e-12]
-    assert np.ptp(bottom[:, 0]) == pytest.approx(o.thickness / math.sin(math.radians(rake)), rel=1e-9)
+    assert np.ptp(bottom[:, 0]) == pytest.approx(o.thickness_m / math.sin(math.radians(rake)), rel=1e-9)
 
 
 @pytest.mark.parametrize("rake,clearance", [(55.0, 5.0), (40.0, 8.0), (90.0, 0.0)])
@@ -169,20 +172,20 @@ def test_tine_rake_and_clearance_angles(rake, clearance):
     assert math.degrees(math.atan2(-n[0], -n[2])) == pytest.approx(clearance, abs=0.5)
     # paper dimensions: h = 540 mm tall, 40 mm wide; shank 100 mm behind the cutting edge
     assert np.ptp(m.vertices[:, 2]) == pytest.approx(0.54)
-    x_f = -o.cutting_edge_height / math.tan(math.radians(rake))
-    top = m.vertices[np.isclose(m.vertices[:, 2], o.height)]
+    x_f = -o.cutting_edge_height_m / math.tan(math.radians(rake))
+    top = m.vertices[np.isclose(m.vertices[:, 2], o.height_m)]
     assert top[:, 0].max() == pytest.approx(x_f) and np.ptp(top[:, 0]) == pytest.approx(0.10)
 
 
 def test_tine_retaining_plates_leave_a_channel():
     o = TineOpener()
     m = o.mesh()
-    x_r = -o.cutting_edge_height / math.tan(math.radians(o.rake_angle_deg)) - o.shank_length
+    x_r = -o.cutting_edge_height_m / math.tan(math.radians(o.rake_angle_deg)) - o.shank_length_m
     behind = m.vertices[m.vertices[:, 0] < x_r - 1e-9]
-    assert behind[:, 0].min() == pytest.approx(x_r - o.plate_length)
+    assert behind[:, 0].min() == pytest.approx(x_r - o.plate_length_m)
     inner = np.abs(behind[:, 1]).min()
-    assert inner == pytest.approx(o.width / 2 - o.plate_thickness)  # plates' inner faces
-    assert behind[:, 2].max() == pytest.approx(o.plate_height)
+    assert inner == pytest.approx(o.width_m / 2 - o.plate_thickness_m)  # plates' inner faces
+    assert behind[:, 2].max() == pytest.approx(o.plate_height_m)
 
 
 def test_core_share_ridge_angle_and_half():
@@ -194,15 +197,15 @@ def test_core_share_ridge_angle_and_half():
     # the cut face on y = 0 is flat and equals the side area of core strip + shank
     n = mh.face_normals
     cut = (n[:, 1] < -1 + 1e-12) & np.all(np.abs(mh.vertices[mh.faces][:, :, 1]) < 1e-12, axis=1)
-    side = full.share_length * full.ridge_height / 2 + full.shank_length * (
-        full.height - 0.5 * (full.ridge_height * (1 - full.shank_length / full.share_length)
-                             + full.ridge_height))
+    side = full.share_length_m * full.ridge_height_m / 2 + full.shank_length_m * (
+        full.height_m - 0.5 * (full.ridge_height_m * (1 - full.shank_length_m / full.share_length_m)
+                             + full.ridge_height_m))
     assert mh.area_faces[cut].sum() == pytest.approx(side, rel=1e-9)
     # the core top rises from the tip at the ridge angle
     ridge = front_face_angle_deg(mf, lambda n: n[:, 0] > 1e-9)
     assert ridge == pytest.approx(full.ridge_angle_deg, abs=0.5)
     assert ridge == pytest.approx(math.degrees(math.atan2(0.04, 0.09)), abs=1e-9)
-    assert 0.05 <= full.share_width <= 0.06
+    assert 0.05 <= full.share_width_m <= 0.06
 
 
 # ---------------------------------------------------------------------------------------------
@@ -305,38 +308,116 @@ def test_place_at_depth_and_mesh_arrays():
 
 
 @pytest.mark.parametrize("cls,kwargs,name", [
-    (HoeOpener, {"width": -0.01}, "width"),
-    (HoeOpener, {"thickness": 0.0}, "thickness"),
+    (HoeOpener, {"width_m": -0.01}, "width_m"),
+    (HoeOpener, {"thickness_m": 0.0}, "thickness_m"),
     (HoeOpener, {"rake_angle_deg": 5.0}, "rake_angle_deg"),
-    (HoeOpener, {"height": float("nan")}, "height"),
-    (HoeOpener, {"width": "wide"}, "width"),
+    (HoeOpener, {"height_m": float("nan")}, "height_m"),
+    (HoeOpener, {"width_m": "wide"}, "width_m"),
     (TineOpener, {"rake_angle_deg": 95.0}, "rake_angle_deg"),
     (TineOpener, {"clearance_angle_deg": -1.0}, "clearance_angle_deg"),
     (TineOpener, {"rake_angle_deg": 30.0, "clearance_angle_deg": 40.0}, "clearance_angle_deg"),
-    (TineOpener, {"cutting_edge_height": 0.6}, "cutting_edge_height"),
-    (TineOpener, {"plate_thickness": 0.02}, "plate_thickness"),
-    (TineOpener, {"plate_height": 0.6}, "plate_height"),
-    (TineOpener, {"plate_length": -0.01}, "plate_length"),
-    (CorePloughshareOpener, {"core_width": 0.06}, "core_width"),
-    (CorePloughshareOpener, {"shank_length": 0.1}, "shank_length"),
-    (CorePloughshareOpener, {"height": 0.03}, "height"),
+    (TineOpener, {"cutting_edge_height_m": 0.6}, "cutting_edge_height_m"),
+    (TineOpener, {"plate_thickness_m": 0.02}, "plate_thickness_m"),
+    (TineOpener, {"plate_height_m": 0.6}, "plate_height_m"),
+    (TineOpener, {"plate_length_m": -0.01}, "plate_length_m"),
+    (CorePloughshareOpener, {"core_width_m": 0.06}, "core_width_m"),
+    (CorePloughshareOpener, {"shank_length_m": 0.1}, "shank_length_m"),
+    (CorePloughshareOpener, {"height_m": 0.03}, "height_m"),
     (CorePloughshareOpener, {"half": "yes"}, "half"),
-    (SlidingCutOpener, {"width": 0.0}, "width"),
+    (SlidingCutOpener, {"width_m": 0.0}, "width_m"),
     (SlidingCutOpener, {"initial_slip_angle_deg": 50.0}, "initial_slip_angle_deg"),
     (SlidingCutOpener, {"terminal_slip_angle_deg": 90.0}, "terminal_slip_angle_deg"),
     (SlidingCutOpener, {"segments": 1}, "segments"),
 ])
 def test_bad_parameters_raise_naming_parameter(cls, kwargs, name):
-    with pytest.raises(ValueError, match=name) as err:
+    with pytest.raises(ConfigError, match=rf"^{cls.__name__}\.{name} = ") as err:
         cls(**kwargs)
+    assert "must be" in str(err.value)
+    # a scene file's table: the same check, under the dotted key
+    with pytest.raises(ConfigError, match=rf"^openers\.1\.shape\.{name} = ") as err:
+        from_dict(cls, kwargs, "openers.1.shape")
     assert "must be" in str(err.value)
 
 
 def test_error_message_format():
     with pytest.raises(ValueError) as err:
-        HoeOpener(width=-0.01)
-    assert str(err.value) == "hoe opener: width = -0.01 m: must be in (0, inf)"
-    with pytest.raises(ValueError, match=r"initial_slip_angle_deg = 50 deg: must be < terminal"):
+        HoeOpener(width_m=-0.01)
+    assert str(err.value) == "HoeOpener.width_m = -0.01 m: must be in (0, inf)"
+    with pytest.raises(ValueError) as err:
+        from_dict(TineOpener, {"rake_angle_deg": 30.0, "clearance_angle_deg": 40.0}, "opener.shape")
+    assert str(err.value) == "opener.shape.clearance_angle_deg = 40.0 deg: must be < rake_angle_deg (30 deg)"
+    with pytest.raises(ValueError, match=r"initial_slip_angle_deg = 50.0 deg: must be < terminal"):
         sliding_cut_edge(50.0, 43.27, 0.1)
     with pytest.raises(ValueError, match=r"height"):
         sliding_cut_edge(20.0, 43.27, -0.1)
+
+
+# ---------------------------------------------------------------------------------------------
+# meshes unchanged: vertices and faces as the openers built them before their fields carried
+# their unit (counts; per-axis sums, index-weighted sums and extents of the float64 vertices,
+# compared exactly; an index-weighted sum of the faces)
+# ---------------------------------------------------------------------------------------------
+
+REFERENCE_MESHES = {
+    "hoe-45": (12, 20, (-1.4121320343559647, -1.734723475976807e-18, 1.2), (-10.37885822331377, 0.096, 9.0),
+               (-0.23535533905932743, -0.006, 0.0), (0.0, 0.006, 0.2), 3522),
+    "hoe-35-wide": (12, 20, (-1.599153629279701, 3.469446951953614e-18, 0.9),
+                    (-11.679831796385958, 0.15999999999999998, 6.75), (-0.26652560487995014, -0.01, 0.0),
+                    (0.0, 0.01, 0.15), 3522),
+    "hoe-110": (12, 20, (0.27713761524805597, -1.734723475976807e-18, 1.2), (2.2381587802318066, 0.096, 9.0),
+                (-0.026604444311897804, -0.006, 0.0), (0.07279404685324047, 0.006, 0.2), 3496),
+    "tine": (38, 72, (-4.628547900873632, 1.249000902703301e-16, 6.84384443604985),
+             (-104.5272236663811, 4.16, 121.32574241676569), (-0.21601660305677678, -0.02, 0.0), (0.0, 0.02, 0.54),
+             174180),
+    "tine-bare": (15, 26, (-1.2721992366813213, 6.938893903907228e-18, 3.520949052267876),
+                  (-10.213693511791234, 0.49999999999999994, 30.226643365875137),
+                  (-0.15601660305677678, -0.02, 0.0), (0.0, 0.02, 0.54), 7633),
+    "tine-flat-bottom": (38, 72, (-5.92622948444871, 1.249000902703301e-16, 6.699999999999999),
+                         (-131.11003428749484, 4.16, 117.80000000000001), (-0.2553402874075368, -0.02, 0.0),
+                         (0.0, 0.02, 0.54), 174180),
+    "core": (20, 36, (-1.23, 1.0408340855860843e-17, 1.9733333333333334),
+             (-13.599999999999998, -0.6160000000000001, 25.255555555555553), (-0.09, -0.028, 0.0),
+             (0.0, 0.028, 0.3), 23041),
+    "core-half": (13, 22, (-0.7899999999999999, 0.064, 1.3155555555555556),
+                  (-5.949999999999999, 0.538, 13.213333333333331), (-0.09, 0.0, 0.0), (0.0, 0.028, 0.3), 4760),
+    "sliding": (245, 486, (-19.783178852424406, 0.0, 10.481431358053912),
+                (-2580.393142124907, -4.558679999999999, 1732.0398804975678),
+                (-0.1224966696934369, -0.01876, 0.0), (0.0, 0.01876, 0.1), 57168574),
+    "sliding-wide": (85, 166, (-10.23575591180844, 0.0, 4.182370698031671),
+                     (-471.81200876975714, -2.49, 229.25379350552015), (-0.17917236826568808, -0.03, 0.0),
+                     (0.0, 0.03, 0.11999999999999998), 2268654),
+}
+
+
+def _mesh_summary(mesh):
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces)
+    w = np.arange(1, len(v) + 1, dtype=np.float64)
+    return (len(v), len(f), tuple(float(x) for x in v.sum(axis=0)), tuple(float(x) for x in w @ v),
+            tuple(float(x) for x in v.min(axis=0)), tuple(float(x) for x in v.max(axis=0)),
+            int((f * np.arange(1, len(f) + 1)[:, None]).sum()))
+
+
+@pytest.mark.parametrize("name", REFERENCE_MESHES)
+def test_mesh_vertices_unchanged(name):
+    assert _mesh_summary(OPENERS[name].mesh()) == REFERENCE_MESHES[name]
+
+
+def test_scene_table_gives_the_same_opener_and_mesh():
+    """A scene's ``shape`` table is read into the opener once (its keys are the fields), and
+    the mesh from it is the Python-built opener's."""
+    from warpdem.scenes.opener_shapes import opener_mesh, resolve_opener, resolve_shape
+
+    shape = {"width_m": 0.02, "thickness_m": 0.03, "rake_angle_deg": 35, "height_m": 0.15}
+    o = resolve_opener("hoe", shape, "opener.shape", None)
+    assert o == OPENERS["hoe-35-wide"] and isinstance(o.rake_angle_deg, float)
+    assert resolve_shape("hoe", shape, "opener.shape", None) == {**shape, "rake_angle_deg": 35.0}
+    v, idx = opener_mesh(o)
+    ref_v, ref_idx = mesh_arrays(OPENERS["hoe-35-wide"].mesh())
+    np.testing.assert_array_equal(v, ref_v)
+    np.testing.assert_array_equal(idx, ref_idx)
+    v2, idx2 = opener_mesh("hoe", resolve_shape("hoe", shape, "opener.shape", None))
+    np.testing.assert_array_equal(v2, ref_v)
+    np.testing.assert_array_equal(idx2, ref_idx)
+    with pytest.raises(ConfigError, match=r"^opener\.shape\.rake_angle_deg = 200\.0 deg: must be in \[10, 170\]$"):
+        resolve_opener("hoe", {**shape, "rake_angle_deg": 200}, "opener.shape", None)

@@ -1,20 +1,26 @@
-"""Opener shapes as scene files give them: the ``shape`` table of each opener type, validated
-and completed (:func:`resolve_shape`), and the opener's mesh (:func:`opener_mesh`).
+"""Opener shapes as scene files give them: the ``shape`` table of each opener type read into its
+opener (:func:`resolve_opener`), and the opener's mesh (:func:`opener_mesh`).
 
-The opener classes live in :mod:`warpdem.scenes.openers`, which imports trimesh; this module
-imports it only when a mesh is built, so that reading a scene file needs no trimesh.
+A parametric opener's ``shape`` keys are its fields (:mod:`warpdem.scenes.openers`, each with
+its unit in its name, declared with :func:`~warpdem.params.setting`), so :func:`from_dict`
+checks a table and names a bad key by its dotted key itself; a ``mesh`` opener's keys are those
+of :class:`MeshShapeSpec`.
 """
 from __future__ import annotations
 
 import dataclasses
-import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ConfigError
-from .schema import REQUIRED, convert, from_dict, join, setting, to_dict
+from ..params import DIMENSIONLESS
+from .schema import REQUIRED, from_dict, join, setting, to_dict
+
+if TYPE_CHECKING:
+    from .openers import Opener
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -23,10 +29,13 @@ class MeshShapeSpec:
     ``rotation_deg`` (about fixed x, y, z), translated by ``translation_m``; the tip must then be
     at the origin, travel +x, z up. A relative ``path`` is relative to the scene file."""
 
-    path: str = setting(REQUIRED)
-    unit_scale: float = setting(1.0, low=0.0, low_open=True)
-    rotation_deg: list[float] = setting([0.0, 0.0, 0.0], unit="deg", length=3)
-    translation_m: list[float] = setting([0.0, 0.0, 0.0], unit="m", length=3)
+    path: str = setting(REQUIRED, doc="STL, OBJ or PLY file of the opener")
+    unit_scale: float = setting(1.0, unit=DIMENSIONLESS, low=0.0, low_open=True,
+                                doc="metres per unit of the file's coordinates (0.001 for mm)")
+    rotation_deg: list[float] = setting([0.0, 0.0, 0.0], unit="deg", low=-360.0, high=360.0, length=3,
+                                        doc="rotations about the fixed x, y and z axes, in that order")
+    translation_m: list[float] = setting([0.0, 0.0, 0.0], unit="m", low=-100.0, high=100.0, length=3,
+                                         doc="translation after the rotation")
 
 
 def _opener_classes() -> dict[str, type]:
@@ -36,57 +45,43 @@ def _opener_classes() -> dict[str, type]:
             "sliding_cut": op.SlidingCutOpener}
 
 
-def _shape_keys(cls: type) -> dict[str, tuple[str, type]]:
-    """Config key -> (class field, type): float lengths get ``_m``, ``*_deg`` stay."""
-    out = {}
-    for f in dataclasses.fields(cls):
-        tp = {"float": float, "bool": bool, "int": int}[str(f.type)]
-        name = f.name + "_m" if tp is float and not f.name.endswith("_deg") else f.name
-        out[name] = (f.name, tp)
-    return out
+def shape_classes() -> dict[str, type]:
+    """Opener type -> the class its ``shape`` table is read into (``mesh``: :class:`MeshShapeSpec`)."""
+    return {**_opener_classes(), "mesh": MeshShapeSpec}
+
+
+def resolve_opener(kind: str, shape: dict, key: str, base_dir: Path | None) -> Opener | MeshShapeSpec:
+    """The opener of type ``kind`` from its ``shape`` table (``key``: the table's dotted key),
+    checked, defaults filled; a ``mesh`` file's path made absolute (relative to ``base_dir``)."""
+    if kind != "mesh":
+        return from_dict(_opener_classes()[kind], shape, key)
+    spec = from_dict(MeshShapeSpec, shape, key)
+    p = Path(spec.path).expanduser()
+    if not p.is_absolute():
+        p = (base_dir or Path.cwd()) / p
+    if not p.is_file():
+        raise ConfigError(f"{join(key, 'path')} = {spec.path!r}: file not found ({p})")
+    return dataclasses.replace(spec, path=str(p.resolve()))
 
 
 def resolve_shape(kind: str, shape: dict, key: str, base_dir: Path | None) -> dict:
-    """Validated, complete shape table of opener ``kind`` (defaults filled, mesh path absolute)."""
-    if kind == "mesh":
-        spec = from_dict(MeshShapeSpec, shape, key)
-        p = Path(spec.path).expanduser()
-        if not p.is_absolute():
-            p = (base_dir or Path.cwd()) / p
-        if not p.is_file():
-            raise ConfigError(f"{join(key, 'path')} = {spec.path!r}: file not found ({p})")
-        return {**to_dict(spec), "path": str(p.resolve())}
-    cls = _opener_classes()[kind]
-    keys = _shape_keys(cls)
-    for k in shape:
-        if k not in keys:
-            raise ConfigError(f"{join(key, k)}: unknown key for a {kind} opener; allowed: {', '.join(keys)}")
-    out = {}
-    for k, (fname, tp) in keys.items():
-        default = next(f.default for f in dataclasses.fields(cls) if f.name == fname)
-        out[k] = convert(shape[k], tp, join(key, k), "m" if k.endswith("_m") else "") if k in shape else default
-    try:
-        cls(**{keys[k][0]: v for k, v in out.items()})
-    except ConfigError as exc:  # "<opener>: <field> = <value> <unit>, must be ..." -> name the dotted key
-        m = re.match(r"^[^:]+: (\w+) = (.*)$", str(exc))
-        names = {fname: k for k, (fname, _) in keys.items()}
-        if m and m.group(1) in names:
-            raise ConfigError(f"{join(key, names[m.group(1)])} = {m.group(2)}") from None
-        raise ConfigError(f"{key}: {exc}") from None
-    return out
+    """Checked, complete ``shape`` table of opener ``kind``: :func:`resolve_opener`'s as a table."""
+    return to_dict(resolve_opener(kind, shape, key, base_dir))
 
 
-def opener_mesh(kind: str, shape: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Mesh-frame vertices (m, float32) and flat triangle indices of a resolved shape."""
+def opener_mesh(opener: Opener | MeshShapeSpec | str, shape: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Mesh-frame vertices (m, float32) and flat triangle indices of an opener from
+    :func:`resolve_opener`; ``opener_mesh(kind, shape)`` takes a table from :func:`resolve_shape`
+    instead (and builds the opener from it once more)."""
     from . import openers as op
 
-    if kind == "mesh":
-        mesh = op.load_opener_mesh(shape["path"], scale=shape["unit_scale"], translation=shape["translation_m"],
-                                   rotation_deg=shape["rotation_deg"])
+    if isinstance(opener, str):
+        opener = shape_classes()[opener](**shape)
+    if isinstance(opener, MeshShapeSpec):
+        mesh = op.load_opener_mesh(opener.path, scale=opener.unit_scale, translation=opener.translation_m,
+                                   rotation_deg=opener.rotation_deg)
     else:
-        cls = _opener_classes()[kind]
-        keys = _shape_keys(cls)
-        mesh = cls(**{keys[k][0]: v for k, v in shape.items()}).mesh()
+        mesh = opener.mesh()
     return op.mesh_arrays(mesh)
 
 
@@ -94,8 +89,7 @@ def opener_keys_markdown() -> list[str]:
     """Lines of ``scenes/README.md`` listing the ``shape`` keys and defaults of each opener type."""
     lines = ["Opener `shape` keys and defaults (`warpdem/scenes/openers.py`; lengths m, angles deg):", ""]
     for kind, cls in _opener_classes().items():
-        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-        lines.append(f"- `{kind}`: " + ", ".join(f"`{k}` ({defaults[f]!r})" for k, (f, _) in _shape_keys(cls).items()))
+        lines.append(f"- `{kind}`: " + ", ".join(f"`{f.name}` ({f.default!r})" for f in dataclasses.fields(cls)))
     mesh = []
     for f in dataclasses.fields(MeshShapeSpec):
         d = f.default if f.default is not dataclasses.MISSING else (

@@ -2,7 +2,8 @@
 
 Frame and units
 ---------------
-All lengths are metres, all angles in public parameters are degrees (names end in ``_deg``);
+All lengths are metres, all angles in public parameters are degrees; a parameter's name ends
+in its unit (``width_m``, ``rake_angle_deg``), as scene files spell it;
 internally radians.  Every opener mesh is built in its own *mesh frame*:
 
 * ``+x`` is the direction of travel, ``y`` is lateral (``+y`` to the left looking forward),
@@ -44,7 +45,7 @@ import math
 import os
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -53,11 +54,14 @@ try:
 except ImportError:  # e.g. the GPU machines: the parametric openers build without trimesh
     from . import _mesh as trimesh  # type: ignore[no-redef]
 
-from ..errors import ConfigError, check_range
+from ..errors import ConfigError, bad_value, check_range
+from ..params import DIMENSIONLESS, parameters, setting
+from .schema import Validated, join
 
 __all__ = [
     "CorePloughshareOpener",
     "HoeOpener",
+    "Opener",
     "SlidingCutEdge",
     "SlidingCutOpener",
     "TineOpener",
@@ -66,30 +70,6 @@ __all__ = [
     "place_at_depth",
     "sliding_cut_edge",
 ]
-
-
-# --------------------------------------------------------------------------------------------
-# parameter validation
-# --------------------------------------------------------------------------------------------
-
-
-def _positive(opener: str, name: str, value: object, unit: str = "m") -> float:
-    return check_range(f"{opener}: {name}", value, 0.0, None, low_inclusive=False, unit=unit)
-
-
-def _in_range(
-    opener: str, name: str, value: object, low: float, high: float, unit: str = "deg",
-    low_open: bool = False, high_open: bool = False,
-) -> float:
-    return check_range(f"{opener}: {name}", value, low, high, not low_open, not high_open, unit=unit)
-
-
-def _num(opener: str, name: str, value: object, unit: str) -> float:
-    return check_range(f"{opener}: {name}", value, unit=unit)
-
-
-def _fail(opener: str, name: str, value: float, unit: str, rule: str) -> None:
-    raise ConfigError(f"{opener}: {name} = {value:g} {unit}: must be {rule}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -275,8 +255,8 @@ def _add_convex_cell(soup: _FaceSoup, faces: Sequence[Sequence[Sequence[float]]]
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class HoeOpener:
+@dataclass(frozen=True, kw_only=True)
+class HoeOpener(Validated):
     """Straight narrow (hoe) opener: a flat tine of constant section raked at ``rake_angle_deg``.
 
     Seed 003 (Barr et al., narrow opener DEM) varies the rake angle 35-90° but the text available
@@ -284,48 +264,38 @@ class HoeOpener:
     (12 mm wide, 25 mm thick tine, 200 mm tall).
 
     Side view (x-z) is a parallelogram: the bottom is horizontal (``z = 0``) from the tip
-    ``(0, 0)`` back to ``(-thickness / sin α, 0)``; the front face rises from the tip at the rake
+    ``(0, 0)`` back to ``(-thickness_m / sin α, 0)``; the front face rises from the tip at the rake
     angle ``α`` to ``z = height``; the rear face is parallel to it.  It is extruded over
-    ``|y| <= width / 2``.
+    ``|y| <= width_m / 2``.
 
-    Parameters
-    ----------
-    width : lateral (y) width of the tine, m.
-    thickness : plate thickness measured normal to the front face, m.
-    rake_angle_deg : angle of the front face to the horizontal, deg, in [10, 170].
-    height : vertical height of the tine above the tip, m.
+    The parameters, their units and ranges are its fields.
     """
 
-    width: float = 0.012
-    thickness: float = 0.025
-    rake_angle_deg: float = 45.0
-    height: float = 0.20
-
-    def __post_init__(self) -> None:
-        who = "hoe opener"
-        _positive(who, "width", self.width)
-        _positive(who, "thickness", self.thickness)
-        _in_range(who, "rake_angle_deg", self.rake_angle_deg, 10.0, 170.0)
-        _positive(who, "height", self.height)
+    width_m: float = setting(0.012, unit="m", low=0.0, low_open=True, doc="lateral (y) width of the tine")
+    thickness_m: float = setting(0.025, unit="m", low=0.0, low_open=True,
+                                 doc="plate thickness measured normal to the front face")
+    rake_angle_deg: float = setting(45.0, unit="deg", low=10.0, high=170.0,
+                                    doc="angle of the front face to the horizontal")
+    height_m: float = setting(0.20, unit="m", low=0.0, low_open=True, doc="vertical height of the tine above the tip")
 
     def profile_xz(self) -> np.ndarray:
         """Side-view polygon ``(4, 2)`` in the mesh frame, m."""
         a = math.radians(self.rake_angle_deg)
-        base = self.thickness / math.sin(a)  # horizontal chord of the tine
-        run = self.height / math.tan(a)  # how far the face top trails the tip
-        return np.array([(0.0, 0.0), (-base, 0.0), (-base - run, self.height), (-run, self.height)])
+        base = self.thickness_m / math.sin(a)  # horizontal chord of the tine
+        run = self.height_m / math.tan(a)  # how far the face top trails the tip
+        return np.array([(0.0, 0.0), (-base, 0.0), (-base - run, self.height_m), (-run, self.height_m)])
 
     @property
     def volume(self) -> float:
         """Analytic solid volume, m^3."""
-        return self.width * self.height * self.thickness / math.sin(math.radians(self.rake_angle_deg))
+        return self.width_m * self.height_m * self.thickness_m / math.sin(math.radians(self.rake_angle_deg))
 
     def mesh(self) -> trimesh.Trimesh:
         """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
         soup = _FaceSoup()
         # two halves meeting on y = 0 so the tip (origin) is a vertex of the mesh
-        _add_prism_y(soup, self.profile_xz(), -0.5 * self.width, 0.0)
-        _add_prism_y(soup, self.profile_xz(), 0.0, 0.5 * self.width)
+        _add_prism_y(soup, self.profile_xz(), -0.5 * self.width_m, 0.0)
+        _add_prism_y(soup, self.profile_xz(), 0.0, 0.5 * self.width_m)
         return soup.mesh("hoe opener")
 
 
@@ -334,8 +304,8 @@ class HoeOpener:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class TineOpener:
+@dataclass(frozen=True, kw_only=True)
+class TineOpener(Validated):
     """Tine furrow opener with cutting edge, shovel handle (shank) and retaining plates (seed 001).
 
     From seed 001 (Song et al. 2022, Fig. 1): height ``h`` 540 mm, shovel-handle length ``L``
@@ -344,114 +314,111 @@ class TineOpener:
 
     Side view (x-z), tip at the origin:
 
-    * the cutting edge rises from the tip at the rake angle to ``cutting_edge_height``, where
+    * the cutting edge rises from the tip at the rake angle to ``cutting_edge_height_m``, where
       the vertical front of the shank begins;
-    * the shank (shovel handle) is ``shank_length`` long in the travel direction and reaches
-      ``height``;
+    * the shank (shovel handle) is ``shank_length_m`` long in the travel direction and reaches
+      ``height_m``;
     * the bottom rises from the tip towards the rear at the clearance angle, so only the tip
       touches the furrow floor.
 
-    The whole side profile is ``width`` wide (lateral).  Two retaining plates (soil guards that
+    The whole side profile is ``width_m`` wide (lateral).  Two retaining plates (soil guards that
     keep the furrow walls apart behind the shank, where seed falls) trail the shank's rear face,
-    flush with its sides: each ``plate_thickness`` thick, ``plate_length`` long, their bottom
-    continuing the clearance line and their top at ``plate_height`` above the tip.
-    ``plate_length = 0`` gives the bare tine.
+    flush with its sides: each ``plate_thickness_m`` thick, ``plate_length_m`` long, their bottom
+    continuing the clearance line and their top at ``plate_height_m`` above the tip.
+    ``plate_length_m = 0`` gives the bare tine.
 
     The paper gives no cutting-edge or plate dimensions.  Assumed: cutting-edge height 80 mm
     (the paper reports the edge alone working at 50 mm depth and the shovel handle also
     engaging soil at 100 mm), plates 60 mm long, 4 mm thick, top at 100 mm.
 
-    Parameters (m, deg)
-    -------------------
-    height, shank_length, width, rake_angle_deg (in [10, 90]), clearance_angle_deg
-    (in [0, 45), below the rake angle), cutting_edge_height, plate_length, plate_thickness,
-    plate_height.
+    The parameters, their units and ranges are its fields; :meth:`check` holds the rules
+    between them (the clearance angle below the rake angle, the plates inside the tine).
     """
 
-    height: float = 0.54
-    shank_length: float = 0.10
-    width: float = 0.04
-    rake_angle_deg: float = 55.0
-    clearance_angle_deg: float = 5.0
-    cutting_edge_height: float = 0.08
-    plate_length: float = 0.06
-    plate_thickness: float = 0.004
-    plate_height: float = 0.10
+    height_m: float = setting(0.54, unit="m", low=0.0, low_open=True, doc="height h of the opener above the tip")
+    shank_length_m: float = setting(0.10, unit="m", low=0.0, low_open=True,
+                                    doc="length L of the shovel handle (shank) in the direction of travel")
+    width_m: float = setting(0.04, unit="m", low=0.0, low_open=True, doc="lateral width of the opener")
+    rake_angle_deg: float = setting(55.0, unit="deg", low=10.0, high=90.0,
+                                    doc="rake angle of the cutting edge to the ground surface")
+    clearance_angle_deg: float = setting(5.0, unit="deg", low=0.0, high=45.0, high_open=True,
+                                         doc="penetration clearance angle of the bottom to the ground surface, "
+                                             "below the rake angle")
+    cutting_edge_height_m: float = setting(0.08, unit="m", low=0.0, low_open=True,
+                                           doc="height where the cutting edge meets the shank's vertical front")
+    plate_length_m: float = setting(0.06, unit="m", low=0.0,
+                                    doc="length of the retaining plates behind the shank (0: no plates)")
+    plate_thickness_m: float = setting(0.004, unit="m", low=0.0, low_open=True,
+                                       doc="thickness of each retaining plate, below half the width")
+    plate_height_m: float = setting(0.10, unit="m", low=0.0, low_open=True,
+                                    doc="height of the plates' top above the tip, below height_m")
 
-    def __post_init__(self) -> None:
-        who = "tine opener"
-        h = _positive(who, "height", self.height)
-        _positive(who, "shank_length", self.shank_length)
-        w = _positive(who, "width", self.width)
-        a = _in_range(who, "rake_angle_deg", self.rake_angle_deg, 10.0, 90.0)
-        b = _in_range(who, "clearance_angle_deg", self.clearance_angle_deg, 0.0, 45.0, high_open=True)
+    def check(self, key: str) -> None:
+        h, w, e = self.height_m, self.width_m, self.cutting_edge_height_m
+        a, b = self.rake_angle_deg, self.clearance_angle_deg
         if not b < a:
-            _fail(who, "clearance_angle_deg", b, "deg", f"< rake_angle_deg ({a:g} deg)")
-        e = _positive(who, "cutting_edge_height", self.cutting_edge_height)
+            raise bad_value(join(key, "clearance_angle_deg"), b, f"< rake_angle_deg ({a:g} deg)", "deg")
         if not e < h:
-            _fail(who, "cutting_edge_height", e, "m", f"< height ({h:g} m)")
+            raise bad_value(join(key, "cutting_edge_height_m"), e, f"< height_m ({h:g} m)", "m")
         x_r = self._rear_x()
         z4 = -x_r * math.tan(math.radians(b))
         if not z4 < e:
-            _fail(who, "clearance_angle_deg", b, "deg",
-                  f"small enough that the shank's rear bottom ({z4:g} m) stays below "
-                  f"cutting_edge_height ({e:g} m)")
-        lp = _num(who, "plate_length", self.plate_length, "m")
-        if lp < 0.0:
-            _fail(who, "plate_length", lp, "m", ">= 0 (0 = no retaining plates)")
+            raise bad_value(join(key, "clearance_angle_deg"), b,
+                            f"small enough that the shank's rear bottom ({z4:g} m) stays below "
+                            f"cutting_edge_height_m ({e:g} m)", "deg")
+        lp = self.plate_length_m
         if lp > 0.0:
-            t = _positive(who, "plate_thickness", self.plate_thickness)
+            t, ph = self.plate_thickness_m, self.plate_height_m
             if not 2.0 * t < w:
-                _fail(who, "plate_thickness", t, "m", f"< width / 2 ({0.5 * w:g} m)")
-            ph = _num(who, "plate_height", self.plate_height, "m")
+                raise bad_value(join(key, "plate_thickness_m"), t, f"< width_m / 2 ({0.5 * w:g} m)", "m")
             z_low = (lp - x_r) * math.tan(math.radians(b))
             if not (z_low < ph < h):
-                _fail(who, "plate_height", ph, "m",
-                      f"in ({z_low:g}, {h:g}) m (above the plate's rear bottom, below height)")
+                raise bad_value(join(key, "plate_height_m"), ph,
+                                f"in ({z_low:g}, {h:g}) m (above the plate's rear bottom, below height_m)", "m")
 
     def _rear_x(self) -> float:
         """x of the shank's rear face, m (negative)."""
         a = math.radians(self.rake_angle_deg)
-        return -self.cutting_edge_height / math.tan(a) - self.shank_length
+        return -self.cutting_edge_height_m / math.tan(a) - self.shank_length_m
 
     def profiles_xz(self) -> tuple[np.ndarray, np.ndarray | None]:
         """Side-view polygons (tine, retaining plate or ``None``) in the mesh frame, m."""
         a = math.radians(self.rake_angle_deg)
         tb = math.tan(math.radians(self.clearance_angle_deg))
-        x_f = -self.cutting_edge_height / math.tan(a)  # shank front face
+        x_f = -self.cutting_edge_height_m / math.tan(a)  # shank front face
         x_r = self._rear_x()
         z4 = -x_r * tb
         tine = [(0.0, 0.0), (x_r, z4)]
         plate = None
-        if self.plate_length > 0.0:
+        if self.plate_length_m > 0.0:
             # the rear face is split where the plate top meets it, so the cells conform
-            ps = (x_r, self.plate_height)
+            ps = (x_r, self.plate_height_m)
             tine.append(ps)
-            x_p = x_r - self.plate_length
-            plate = np.array([(x_r, z4), (x_p, -x_p * tb), (x_p, self.plate_height), ps])
-        tine += [(x_r, self.height), (x_f, self.height), (x_f, self.cutting_edge_height)]
+            x_p = x_r - self.plate_length_m
+            plate = np.array([(x_r, z4), (x_p, -x_p * tb), (x_p, self.plate_height_m), ps])
+        tine += [(x_r, self.height_m), (x_f, self.height_m), (x_f, self.cutting_edge_height_m)]
         return np.array(tine), plate
 
     @property
     def volume(self) -> float:
         """Solid volume from the side-view areas, m^3."""
         tine, plate = self.profiles_xz()
-        v = abs(_shoelace(tine)) * self.width
+        v = abs(_shoelace(tine)) * self.width_m
         if plate is not None:
-            v += 2.0 * abs(_shoelace(plate)) * self.plate_thickness
+            v += 2.0 * abs(_shoelace(plate)) * self.plate_thickness_m
         return v
 
     def mesh(self) -> trimesh.Trimesh:
         """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
         tine, plate = self.profiles_xz()
-        hw = 0.5 * self.width
+        hw = 0.5 * self.width_m
         soup = _FaceSoup()
         # lateral slabs meet on y = 0 so the tip (origin) is a vertex of the mesh
         if plate is None:
             _add_prism_y(soup, tine, -hw, 0.0)
             _add_prism_y(soup, tine, 0.0, hw)
         else:
-            t = self.plate_thickness
+            t = self.plate_thickness_m
             # plate | channel half | channel half | plate: tine in all, plates in the outer two
             for y0, y1 in ((-hw, -hw + t), (-hw + t, 0.0), (0.0, hw - t), (hw - t, hw)):
                 _add_prism_y(soup, tine, y0, y1)
@@ -465,76 +432,73 @@ class TineOpener:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class CorePloughshareOpener:
+@dataclass(frozen=True, kw_only=True)
+class CorePloughshareOpener(Validated):
     """Core-ploughshare (core share) furrow opener, complete or half (seed 000).
 
     Seed 000 (black loam, glass soil bin) models a complete opener for force measurement and a
     half opener cut on its symmetry plane, run against the bin's glass wall, but gives **no
     dimensions**.  The shape and defaults here are assumptions typical of a core-share opener:
 
-    * a pointed share ``share_length`` (90 mm) long and ``share_width`` (56 mm) wide at its rear,
+    * a pointed share ``share_length_m`` (90 mm) long and ``share_width_m`` (56 mm) wide at its rear,
       its cutting edges running from the tip back to the rear corners on ``z = 0``;
-    * a central core (ridge) strip ``core_width`` (12 mm) wide whose top rises from the tip at
-      the ridge angle ``atan(ridge_height / share_length)`` to ``ridge_height`` (40 mm) at the
+    * a central core (ridge) strip ``core_width_m`` (12 mm) wide whose top rises from the tip at
+      the ridge angle ``atan(ridge_height_m / share_length_m)`` to ``ridge_height_m`` (40 mm) at the
       share's rear;
     * two wings, the share's upper faces, sloping from the core's edges down to the cutting
       edges;
-    * a vertical shank ``core_width`` thick, standing on the rear ``shank_length`` (50 mm) of
-      the core, its rear face flush with the share's rear, up to ``height`` (300 mm).
+    * a vertical shank ``core_width_m`` thick, standing on the rear ``shank_length_m`` (50 mm) of
+      the core, its rear face flush with the share's rear, up to ``height_m`` (300 mm).
 
-    The rear of the share is open (flat, at ``x = -share_length``); no trailing side plates.
+    The rear of the share is open (flat, at ``x = -share_length_m``); no trailing side plates.
     ``half=True`` keeps only the ``y >= 0`` half: its flat cut face on ``y = 0`` is the face
     that runs against the glass wall.
     """
 
-    share_length: float = 0.09
-    share_width: float = 0.056
-    ridge_height: float = 0.04
-    core_width: float = 0.012
-    shank_length: float = 0.05
-    height: float = 0.30
-    half: bool = False
+    share_length_m: float = setting(0.09, unit="m", low=0.0, low_open=True,
+                                    doc="length of the share from the tip to its open rear")
+    share_width_m: float = setting(0.056, unit="m", low=0.0, low_open=True, doc="width of the share at its rear")
+    ridge_height_m: float = setting(0.04, unit="m", low=0.0, low_open=True,
+                                    doc="height of the core (ridge) top at the share's rear")
+    core_width_m: float = setting(0.012, unit="m", low=0.0, low_open=True,
+                                  doc="width of the core strip and thickness of the shank, below share_width_m")
+    shank_length_m: float = setting(0.05, unit="m", low=0.0, low_open=True,
+                                    doc="length of the shank on the rear of the core, below share_length_m")
+    height_m: float = setting(0.30, unit="m", low=0.0, low_open=True,
+                              doc="height of the shank's top above the tip, above ridge_height_m")
+    half: bool = setting(False, doc="only the y >= 0 half, its cut face on y = 0 (against a glass wall)")
 
-    def __post_init__(self) -> None:
-        who = "core ploughshare opener"
-        ls = _positive(who, "share_length", self.share_length)
-        w = _positive(who, "share_width", self.share_width)
-        hr = _positive(who, "ridge_height", self.ridge_height)
-        c = _positive(who, "core_width", self.core_width)
-        if not c < w:
-            _fail(who, "core_width", c, "m", f"< share_width ({w:g} m)")
-        lk = _positive(who, "shank_length", self.shank_length)
-        if not lk < ls:
-            _fail(who, "shank_length", lk, "m", f"< share_length ({ls:g} m)")
-        h = _num(who, "height", self.height, "m")
-        if not h > hr:
-            _fail(who, "height", h, "m", f"> ridge_height ({hr:g} m)")
-        if not isinstance(self.half, (bool, np.bool_)):
-            raise ConfigError(f"{who}: half = {self.half!r}: must be True or False")
+    def check(self, key: str) -> None:
+        ls, w, hr = self.share_length_m, self.share_width_m, self.ridge_height_m
+        if not self.core_width_m < w:
+            raise bad_value(join(key, "core_width_m"), self.core_width_m, f"< share_width_m ({w:g} m)", "m")
+        if not self.shank_length_m < ls:
+            raise bad_value(join(key, "shank_length_m"), self.shank_length_m, f"< share_length_m ({ls:g} m)", "m")
+        if not self.height_m > hr:
+            raise bad_value(join(key, "height_m"), self.height_m, f"> ridge_height_m ({hr:g} m)", "m")
 
     @property
     def ridge_angle_deg(self) -> float:
         """Angle of the core (ridge) top to the horizontal, deg."""
-        return math.degrees(math.atan2(self.ridge_height, self.share_length))
+        return math.degrees(math.atan2(self.ridge_height_m, self.share_length_m))
 
     @property
     def volume(self) -> float:
         """Analytic solid volume (of the half when ``half``), m^3."""
-        ls, hr, c, lk = self.share_length, self.ridge_height, self.core_width, self.shank_length
+        ls, hr, c, lk = self.share_length_m, self.ridge_height_m, self.core_width_m, self.shank_length_m
         z_sf = hr * (ls - lk) / ls
         core = 0.5 * ls * hr * c
-        shank = (self.height - 0.5 * (z_sf + hr)) * lk * c  # trapezoid above the ridge
-        wings = 2.0 * (0.5 * ls * hr) * (0.5 * self.share_width - 0.5 * c) / 3.0  # two tetrahedra
+        shank = (self.height_m - 0.5 * (z_sf + hr)) * lk * c  # trapezoid above the ridge
+        wings = 2.0 * (0.5 * ls * hr) * (0.5 * self.share_width_m - 0.5 * c) / 3.0  # two tetrahedra
         full = core + shank + wings
         return 0.5 * full if self.half else full
 
     def mesh(self) -> trimesh.Trimesh:
         """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
-        ls, hr, h = self.share_length, self.ridge_height, self.height
-        hc, hw = 0.5 * self.core_width, 0.5 * self.share_width
-        x_sf = -ls + self.shank_length  # shank front face
-        z_sf = hr * (ls - self.shank_length) / ls  # ridge height there
+        ls, hr, h = self.share_length_m, self.ridge_height_m, self.height_m
+        hc, hw = 0.5 * self.core_width_m, 0.5 * self.share_width_m
+        x_sf = -ls + self.shank_length_m  # shank front face
+        z_sf = hr * (ls - self.shank_length_m) / ls  # ridge height there
         # core strip side profile; M = (x_sf, z_sf) splits the ridge line where the shank starts
         core = np.array([(0.0, 0.0), (-ls, 0.0), (-ls, hr), (x_sf, z_sf)])
         shank = np.array([(x_sf, z_sf), (-ls, hr), (-ls, h), (x_sf, h)])
@@ -618,16 +582,15 @@ def sliding_cut_edge(
     n : number of samples (>= 2), uniform in ``x``.
     """
     who = "sliding-cut edge"
-    t1 = _in_range(who, "initial_slip_angle_deg", initial_slip_angle_deg, 0.0, 90.0,
-                   low_open=True, high_open=True)
-    t2 = _in_range(who, "terminal_slip_angle_deg", terminal_slip_angle_deg, 0.0, 90.0,
-                   low_open=True, high_open=True)
+    declared = parameters(SlidingCutOpener)  # the same ranges as the opener's fields
+    t1 = declared["initial_slip_angle_deg"].check(f"{who}: initial_slip_angle_deg", initial_slip_angle_deg)
+    t2 = declared["terminal_slip_angle_deg"].check(f"{who}: terminal_slip_angle_deg", terminal_slip_angle_deg)
     if not t1 < t2:
-        _fail(who, "initial_slip_angle_deg", t1, "deg",
-              f"< terminal_slip_angle_deg ({t2:g} deg)")
-    z_ab = _positive(who, "height", height)
+        raise bad_value(f"{who}: initial_slip_angle_deg", initial_slip_angle_deg,
+                        f"< terminal_slip_angle_deg ({t2:g} deg)", "deg")
+    z_ab = declared["height_m"].check(f"{who}: height", height)
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ConfigError(f"{who}: n = {n!r}: must be an integer >= 2")
+        raise bad_value(f"{who}: n", n, "an integer >= 2")
     c1, c2 = 1.0 / math.tan(math.radians(t1)), 1.0 / math.tan(math.radians(t2))
     a = (c1 * c1 - c2 * c2) / (4.0 * z_ab)
     x_a, x_b = c1 / (2.0 * a), c2 / (2.0 * a)
@@ -635,8 +598,8 @@ def sliding_cut_edge(
     return SlidingCutEdge(a=a, x_a=x_a, x_b=x_b, x=x, z=a * x * x)
 
 
-@dataclass(frozen=True)
-class SlidingCutOpener:
+@dataclass(frozen=True, kw_only=True)
+class SlidingCutOpener(Validated):
     """Sliding-cut (soil-returning liquid-fertiliser) opener with a parabolic leading edge (seed 002).
 
     Seed 002 (Zhou et al. 2022): the head is a symmetric wedge whose leading sliding-cut edge
@@ -645,52 +608,44 @@ class SlidingCutOpener:
     20-60 mm, θ2 25-65°, optimum ``l = 37.52 mm``, ``θ2 = 43.27°``; working depth 80 mm.
 
     Simplified body: at every height the horizontal section is a pentagon: a sharp nose on the
-    edge (``y = 0``), flanks widening over ``wedge_length`` to the full ``width``, then parallel
-    sides back to a flat vertical tail ``tail_length`` behind the shoulder at the top.  The
+    edge (``y = 0``), flanks widening over ``wedge_length_m`` to the full ``width_m``, then parallel
+    sides back to a flat vertical tail ``tail_length_m`` behind the shoulder at the top.  The
     disturbed/extruded/shaping surfaces of the paper are collapsed into those flat flanks and
     sides.
 
     Assumed where the paper is silent: θ1 = 20° (θ1 < θ2 for all θ2 studied), height 100 mm,
     wedge length 40 mm, tail length 30 mm.
 
-    Parameters (m, deg): width, initial_slip_angle_deg, terminal_slip_angle_deg, height,
-    wedge_length, tail_length, segments (sections along the height, >= 2).
+    The parameters, their units and ranges are its fields.
     """
 
-    width: float = 0.03752
-    initial_slip_angle_deg: float = 20.0
-    terminal_slip_angle_deg: float = 43.27
-    height: float = 0.10
-    wedge_length: float = 0.04
-    tail_length: float = 0.03
-    segments: int = 48
+    width_m: float = setting(0.03752, unit="m", low=0.0, low_open=True, doc="width l of the opener")
+    initial_slip_angle_deg: float = setting(20.0, unit="deg", low=0.0, high=90.0, low_open=True, high_open=True,
+                                            doc="slip-cutting angle theta1 at the top end of the edge, "
+                                                "below terminal_slip_angle_deg")
+    terminal_slip_angle_deg: float = setting(43.27, unit="deg", low=0.0, high=90.0, low_open=True, high_open=True,
+                                             doc="slip-cutting angle theta2 at the bottom end of the edge (the tip)")
+    height_m: float = setting(0.10, unit="m", low=0.0, low_open=True, doc="vertical extent z_AB of the edge")
+    wedge_length_m: float = setting(0.04, unit="m", low=0.0, low_open=True,
+                                    doc="length over which the flanks widen from the edge to the full width")
+    tail_length_m: float = setting(0.03, unit="m", low=0.0, low_open=True,
+                                   doc="length of the parallel sides behind the shoulder at the top")
+    segments: int = setting(48, unit=DIMENSIONLESS, low=2, doc="horizontal sections along the height")
 
-    def __post_init__(self) -> None:
-        who = "sliding-cut opener"
-        _positive(who, "width", self.width)
-        t1 = _in_range(who, "initial_slip_angle_deg", self.initial_slip_angle_deg, 0.0, 90.0,
-                       low_open=True, high_open=True)
-        t2 = _in_range(who, "terminal_slip_angle_deg", self.terminal_slip_angle_deg, 0.0, 90.0,
-                       low_open=True, high_open=True)
+    def check(self, key: str) -> None:
+        t1, t2 = self.initial_slip_angle_deg, self.terminal_slip_angle_deg
         if not t1 < t2:
-            _fail(who, "initial_slip_angle_deg", t1, "deg",
-                  f"< terminal_slip_angle_deg ({t2:g} deg)")
-        _positive(who, "height", self.height)
-        _positive(who, "wedge_length", self.wedge_length)
-        _positive(who, "tail_length", self.tail_length)
-        s = self.segments
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 2:
-            raise ConfigError(f"{who}: segments = {s!r}: must be an integer >= 2")
+            raise bad_value(join(key, "initial_slip_angle_deg"), t1, f"< terminal_slip_angle_deg ({t2:g} deg)", "deg")
 
     def edge(self, n: int | None = None) -> SlidingCutEdge:
         """The leading sliding-cut edge, ``segments + 1`` samples unless ``n`` is given."""
         return sliding_cut_edge(self.initial_slip_angle_deg, self.terminal_slip_angle_deg,
-                                self.height, self.segments + 1 if n is None else n)
+                                self.height_m, self.segments + 1 if n is None else n)
 
     def _tail_x(self) -> float:
         e = self.edge(2)
         x_top = e.x_b - e.x_a  # the edge's rear-most point (at the top)
-        return x_top - self.wedge_length - self.tail_length
+        return x_top - self.wedge_length_m - self.tail_length_m
 
     @property
     def volume(self) -> float:
@@ -700,16 +655,16 @@ class SlidingCutOpener:
         ``X_e(Z) = x_b - sqrt(Z / a + x_b^2)``.
         """
         e = self.edge(2)
-        a, xb, hgt = e.a, e.x_b, self.height
+        a, xb, hgt = e.a, e.x_b, self.height_m
         # integral of sqrt(Z/a + xb^2) dZ from 0 to H
         integ = (2.0 * a / 3.0) * ((hgt / a + xb * xb) ** 1.5 - xb**3)
         int_xe = xb * hgt - integ
-        return self.width * (int_xe - (self._tail_x() + 0.5 * self.wedge_length) * hgt)
+        return self.width_m * (int_xe - (self._tail_x() + 0.5 * self.wedge_length_m) * hgt)
 
     def mesh(self) -> trimesh.Trimesh:
         """Watertight, outward-wound mesh in the mesh frame (tip at the origin), m."""
         pts = self.edge().opener_frame()
-        hw, wl, xt = 0.5 * self.width, self.wedge_length, self._tail_x()
+        hw, wl, xt = 0.5 * self.width_m, self.wedge_length_m, self._tail_x()
         sections = [
             np.array([(xe, 0.0, z), (xe - wl, hw, z), (xt, hw, z), (xt, -hw, z), (xe - wl, -hw, z)])
             for xe, z in pts
@@ -726,6 +681,10 @@ class SlidingCutOpener:
         return soup.mesh("sliding-cut opener")
 
 
+Opener = HoeOpener | TineOpener | CorePloughshareOpener | SlidingCutOpener
+"""A parametric opener."""
+
+
 # --------------------------------------------------------------------------------------------
 # loading, placing, handing over to the engine
 # --------------------------------------------------------------------------------------------
@@ -738,9 +697,9 @@ def _vec3(name: str, value: Sequence[float]) -> np.ndarray:
     try:
         v = np.asarray(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
-        raise ConfigError(f"opener mesh: {name} = {value!r}: must be three numbers") from None
+        raise bad_value(f"opener mesh: {name}", value, "three numbers") from None
     if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ConfigError(f"opener mesh: {name} = {value!r}: must be three finite numbers")
+        raise bad_value(f"opener mesh: {name}", value, "three finite numbers")
     return v
 
 
@@ -767,9 +726,7 @@ def load_opener_mesh(
     if suffix not in _MESH_SUFFIXES:
         raise ConfigError(f"opener mesh: {p!r} has suffix {suffix!r}: must be one of "
                           f"{', '.join(_MESH_SUFFIXES)}")
-    s = _num("opener mesh", "scale", scale, "")
-    if not s > 0.0:
-        raise ConfigError(f"opener mesh: scale = {s:g}: must be > 0")
+    s = check_range("opener mesh: scale", scale, 0.0, None, low_inclusive=False)
     t = _vec3("translation", translation)
     r = np.radians(_vec3("rotation_deg", rotation_deg))
     try:
@@ -791,9 +748,11 @@ def place_at_depth(
     mesh: trimesh.Trimesh, depth: float, surface_z: float = 0.0, x0: float = 0.0, y0: float = 0.0,
 ) -> trimesh.Trimesh:
     """Copy of a mesh-frame opener translated so its tip is at ``(x0, y0, surface_z - depth)``, m."""
-    d = _num("opener placement", "depth", depth, "m")
-    shift = (_num("opener placement", "x0", x0, "m"), _num("opener placement", "y0", y0, "m"),
-             _num("opener placement", "surface_z", surface_z, "m") - d)
+    def num(name: str, value: float) -> float:
+        return check_range(f"opener placement: {name}", value, unit="m")
+
+    d = num("depth", depth)
+    shift = (num("x0", x0), num("y0", y0), num("surface_z", surface_z) - d)
     out = mesh.copy()
     out.apply_translation(shift)
     return out
