@@ -6,8 +6,6 @@ import pytest
 from scipy.stats import qmc
 
 from warpdem.errors import ConfigError
-from warpdem.scenes.schema import from_dict
-
 from warpdem.scenes.openers import (
     CorePloughshareOpener,
     HoeOpener,
@@ -18,6 +16,7 @@ from warpdem.scenes.openers import (
     place_at_depth,
     sliding_cut_edge,
 )
+from warpdem.scenes.schema import from_dict
 
 OPENERS = {
     "hoe-45": HoeOpener(),

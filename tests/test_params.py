@@ -182,3 +182,105 @@ def test_bad_material_and_interaction_value_names_the_key():
         Interaction(0.5, 0.5, law="jrk").validate("interaction a-b")
     m = Material("soil", density=2500, poisson_ratio=0.3, youngs_modulus=2.6e6)
     assert m.shear_modulus == 2.6e6 / (2.0 * 1.3)
+
+
+def test_opener_fields_are_declared():
+    from warpdem.scenes.opener_shapes import shape_classes
+
+    for kind, cls in shape_classes().items():
+        assert _field_gaps(cls) == {}, kind
+
+
+def _scene_gaps(cls, key="") -> dict[str, list[str]]:
+    import typing
+
+    from warpdem.params import parameter_of
+    from warpdem.scenes.schema import _hints, _strip_optional, join
+
+    out = {}
+    for f in dataclasses.fields(cls):
+        tp, _ = _strip_optional(_hints(cls)[f.name])
+        fkey, inner = join(key, f.name), tp
+        if typing.get_origin(tp) is list:
+            inner = typing.get_args(tp)[0]
+        elif typing.get_origin(tp) is dict:
+            inner = typing.get_args(tp)[1]
+        if dataclasses.is_dataclass(inner):
+            out.update(_scene_gaps(inner, fkey))
+            continue
+        gaps = _gaps(parameter_of(f), inner in (float, int))
+        if gaps:
+            out[fkey] = gaps
+    return out
+
+
+# Scene settings that lack a unit, a range or a description where they are declared
+# (scenes/experiment.py, scenes/soil_bin.py): fill a gap there and drop it here. A setting
+# with a gap not listed here fails.
+SCENE_SCHEMA_GAPS = {
+    "name": ["description"], "description": ["description"], "scale": ["description", "unit"],
+    "particle_scale": ["description", "unit"], "seed": ["unit"], "gravity_m_per_s2": ["description", "range"],
+    "restitution_model": ["description"],
+    "bin.length_m": ["description"], "bin.width_m": ["description"],
+    "layers.name": ["description"], "layers.tag": ["description", "unit"], "layers.depth_range_m": ["description"],
+    "layers.size.min_diameter_m": ["description"], "layers.size.max_diameter_m": ["description"],
+    "layers.size.mean_diameter_m": ["description"], "layers.size.std_diameter_m": ["description"],
+    "layers.size.diameters_m": ["description"], "layers.size.fractions": ["description", "unit"],
+    "layers.size.fraction_basis": ["description"], "layers.material": ["description"],
+    "layers.template": ["description"],
+    "layers.compaction.target_bulk_density_kg_per_m3": ["description"],
+    "layers.compaction.plate_speed_m_per_s": ["description"], "layers.compaction.hold_time_s": ["description"],
+    "layers.compaction.max_presses": ["unit"], "layers.compaction.tolerance": ["unit"],
+    "materials.density_kg_per_m3": ["description"], "materials.poisson_ratio": ["description", "unit"],
+    "materials.shear_modulus_Pa": ["description"], "materials.youngs_modulus_Pa": ["description"],
+    "interactions.materials": ["description"], "interactions.restitution": ["description", "unit"],
+    "interactions.static_friction": ["description", "unit"], "interactions.rolling_friction": ["description", "unit"],
+    "interactions.law": ["description"], "interactions.surface_energy_J_per_m2": ["description"],
+    "bonding.enabled": ["description"], "bonding.normal_stiffness_N_per_m3": ["description"],
+    "bonding.shear_stiffness_N_per_m3": ["description"], "bonding.critical_normal_stress_Pa": ["description"],
+    "bonding.critical_shear_stress_Pa": ["description"],
+    "settle.time_step_fraction": ["unit"], "settle.check_interval_s": ["description"],
+    "settle.insertion_packing": ["unit"], "settle.packing_estimate": ["unit"], "settle.overfill": ["unit"],
+    "settle.max_top_ups": ["description", "unit"],
+    "run.time_step_fraction": ["description", "unit"], "run.time_step_s": ["description"],
+    "run.record_interval_s": ["description"],
+    "opener.type": ["description"], "opener.shape": ["description"], "opener.material": ["description"],
+    "opener.speed_m_per_s": ["description"], "opener.entry": ["description"], "opener.start_x_m": ["range"],
+    "openers.name": ["description"], "openers.type": ["description"], "openers.shape": ["description"],
+    "openers.lateral_offset_m": ["description", "range"], "openers.longitudinal_offset_m": ["description", "range"],
+    "openers.y_reference": ["description"],
+    "analysis.seed_zone.half_width_m": ["description"], "analysis.seed_zone.depth_top_m": ["description", "range"],
+    "analysis.seed_zone.depth_bottom_m": ["description", "range"],
+    "sweep.values": ["description"], "sweep.mode": ["description"],
+}
+
+
+def test_scene_settings_are_declared():
+    from warpdem.scenes.experiment import SceneSpec
+
+    gaps = _scene_gaps(SceneSpec)
+    new = {k: v for k, v in gaps.items() if not set(v) <= set(SCENE_SCHEMA_GAPS.get(k, []))}
+    assert new == {}, "declare each setting's unit (or DIMENSIONLESS), range and description"
+    filled = sorted(k for k in SCENE_SCHEMA_GAPS if k not in gaps)
+    assert filled == [], "drop the filled settings from SCENE_SCHEMA_GAPS"
+
+
+@pytest.mark.parametrize("cls_path, table, key, message", [
+    ("warpdem.scenes.experiment:BinSpec", {"length_m": 1.0, "width_m": -0.12, "height_m": 0.1}, "bin",
+     r"bin\.width_m = -0\.12 m: must be in \(0, 20\]"),
+    ("warpdem.scenes.soil_bin:Compaction", {"target_bulk_density_kg_per_m3": 1500.0, "hold_time_s": 6.0},
+     "layers.1.compaction", r"layers\.1\.compaction\.hold_time_s = 6\.0 s: must be in \[0, 5\]"),
+    ("warpdem.scenes.openers:TineOpener", {"rake_angle_deg": 95}, "openers.2.shape",
+     r"openers\.2\.shape\.rake_angle_deg = 95\.0 deg: must be in \[10, 90\]"),
+    ("warpdem.scenes.openers:SlidingCutOpener", {"segments": 1}, "opener.shape",
+     r"opener\.shape\.segments = 1: must be in \[2, inf\)"),
+    ("warpdem.scenes.opener_shapes:MeshShapeSpec", {"path": "a.stl", "unit_scale": 0.0}, "opener.shape",
+     r"opener\.shape\.unit_scale = 0\.0: must be in \(0, inf\)"),
+])
+def test_bad_scene_value_of_each_kind_names_the_dotted_key(cls_path, table, key, message):
+    import importlib
+
+    module, name = cls_path.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    with pytest.raises(ConfigError, match="^" + message + "$"):
+        from_dict(cls, table, key)
