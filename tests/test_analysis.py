@@ -38,6 +38,7 @@ from warpdem.analysis import (
     compute_all,
     cross_section_area,
     disturbance_rate,
+    disturbance_rate_rho,
     furrow_metrics,
     furrow_profile,
     layer_mixing,
@@ -47,6 +48,7 @@ from warpdem.analysis import (
     surface_profile,
     tool_force_statistics,
 )
+from warpdem.errors import ConfigError
 
 R = 0.0025
 S = 2 * R
@@ -388,11 +390,11 @@ def _fail(**kw):
         (lambda: surface_profile(EMPTY, R, Y_EDGES, X_RANGE), r"positions is empty"),
         (lambda: surface_profile(P3, R, Y_EDGES[::-1], X_RANGE), r"y_edges"),
         (lambda: surface_profile(P3, R, Y_EDGES, (0.08, 0.02)), r"x_range.*0\.08"),
-        (lambda: surface_profile(P3, -R, Y_EDGES, X_RANGE), r"radii.*-0\.0025"),
+        (lambda: surface_profile(P3, -R, Y_EDGES, X_RANGE), r"^radii = -0\.0025 m: must be in \(0, inf\)$"),
         (lambda: furrow_profile(P3, R, EMPTY, R, Y_EDGES, X_RANGE), r"after_positions is empty"),
-        (lambda: loosened_area(P3, R, P3, R, 0.0, X_RANGE, 0.0), r"cell_width must be > 0, got 0\.0"),
+        (lambda: loosened_area(P3, R, P3, R, 0.0, X_RANGE, 0.0), r"^cell_width = 0\.0 m: must be in \(0, inf\)$"),
         (lambda: loosened_area(P3, R, P3, R, -0.01, X_RANGE, 0.0), r"cell_width.*-0\.01"),
-        (lambda: tool_force_statistics(T5, np.zeros((5, 3)), (0.5, 2.0)), r"window \(0\.5, 2\.0\)"),
+        (lambda: tool_force_statistics(T5, np.zeros((5, 3)), (0.5, 2.0)), r"^window = \(0\.5, 2\.0\) s: must be within the time series \[0\.0, 1\.0\]$"),
         (lambda: tool_force_statistics(T5, np.zeros((4, 3)), (0.0, 1.0)), r"time has 5.*force has 4"),
         (lambda: layer_mixing(np.zeros(9, int), P3, (-1, 1, -1, 1)),
          r"original_layers has 9.*final_positions has 10"),
@@ -400,11 +402,32 @@ def _fail(**kw):
         (lambda: mean_velocity_by_layer(np.zeros((10, 3)), np.zeros(9, int)), r"layer_tags.*\(9,\)"),
         (lambda: mean_velocity_by_layer(EMPTY, np.zeros(0, int)), r"velocities is empty"),
         (lambda: _fail(current=P3[:9], tool_depth=0.04), r"current_positions has 9"),
-        (lambda: _fail(tool_depth=0.0), r"tool_depth must be > 0, got 0\.0"),
+        (lambda: _fail(tool_depth=0.0), r"^tool_depth = 0\.0 m: must be in \(0, inf\)$"),
         (lambda: broken_bond_fraction(5, 0), r"total.*0"),
-        (lambda: broken_bond_fraction(5, 4), r"broken.*5"),
+        (lambda: broken_bond_fraction(5, 4), r"^broken = 5: must be in \[0, 4\]$"),
     ],
 )
 def test_bad_input_raises_value_error_naming_argument(call, pattern):
-    with pytest.raises(ValueError, match=pattern):
+    with pytest.raises(ConfigError, match=pattern) as err:
         call()
+    assert isinstance(err.value, ValueError)  # callers catching ValueError still catch it
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: cross_section_area(0.04, -0.01, 0.03), "cutting_width = -0.01 m: must be in [0, inf)"),
+        (lambda: disturbance_rate(0.1, 0.0), "row_spacing = 0.0 m: must be in (0, inf)"),
+        (lambda: disturbance_rate_rho(1e-4, -1e-4, 0.1, 0.05), "dip_area = -0.0001 m^2: must be in [0, inf)"),
+        (lambda: loosened_area(P3, R, P3, R, 0.01, X_RANGE, 0.0, voidage_ratio_threshold=0.0),
+         "voidage_ratio_threshold = 0.0: must be in (0, inf)"),
+        (lambda: surface_profile(P3, R, Y_EDGES, X_RANGE, slice_statistic="max"),
+         "slice_statistic = 'max': must be one of 'mean', 'median'"),
+        (lambda: _fail(tool_depth=0.04, min_rising_fraction=-0.5), "min_rising_fraction = -0.5: must be in (0, inf)"),
+    ],
+)
+def test_bad_value_names_key_value_and_range(call, message):
+    """A value out of range: the one message of warpdem.errors.bad_value, naming the argument."""
+    with pytest.raises(ConfigError) as err:
+        call()
+    assert str(err.value) == message

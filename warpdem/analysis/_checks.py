@@ -1,16 +1,19 @@
 """Input validation shared by the analysis routines.
 
-Every check raises :class:`ValueError` naming the offending argument and its
-value, so a bad call on a saved state fails loudly instead of returning a
-silently wrong metric. All helpers return *new* float arrays or read-only
-views; the caller's data are never written to.
+Every check raises :class:`~warpdem.errors.ConfigError` (a :class:`ValueError`) naming the
+offending argument and its value, a value out of range in the one form of
+:func:`~warpdem.errors.bad_value` (``cell_width = 0.0 m: must be in (0, inf)``), so a bad call
+on a saved state fails loudly instead of returning a silently wrong metric. All helpers return
+*new* float arrays or read-only views; the caller's data are never written to.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
+
+from ..errors import ConfigError, bad_value, check_range
 
 __all__ = [
     "as_positions",
@@ -18,6 +21,7 @@ __all__ = [
     "as_range",
     "as_edges",
     "positive",
+    "non_negative",
     "finite",
     "same_length",
 ]
@@ -31,11 +35,11 @@ def as_positions(name: str, positions: object) -> np.ndarray:
     """Return ``positions`` as a non-empty, finite (N, 3) float array [m]."""
     a = np.asarray(positions, dtype=float)
     if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got {_shape(a)}")
+        raise ConfigError(f"{name} must have shape (N, 3), got {_shape(a)}")
     if a.shape[0] == 0:
-        raise ValueError(f"{name} is empty ({_shape(a)}); need at least one particle")
+        raise ConfigError(f"{name} is empty ({_shape(a)}); need at least one particle")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains non-finite values")
+        raise ConfigError(f"{name} contains non-finite values")
     return a
 
 
@@ -45,12 +49,12 @@ def as_radii(name: str, radii: object, n: int, positions_name: str) -> np.ndarra
     if r.ndim == 0:
         r = np.full(n, float(r))
     if r.ndim != 1 or r.shape[0] != n:
-        raise ValueError(
+        raise ConfigError(
             f"{name} must have {n} entries to match {positions_name}, got {_shape(r)}"
         )
     if not np.all(np.isfinite(r)) or np.any(r <= 0.0):
         bad = r[~(np.isfinite(r) & (r > 0.0))][0]
-        raise ValueError(f"{name} must be finite and > 0, got {bad!r}")
+        raise bad_value(name, float(bad), "in (0, inf)", "m")
     return r
 
 
@@ -70,9 +74,9 @@ def as_range(name: str, value: Sequence[float]) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair (lo, hi), got {value!r}") from None
+        raise bad_value(name, value, "a pair (lo, hi)") from None
     if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
-        raise ValueError(f"{name} must satisfy lo < hi (finite), got {value!r}")
+        raise bad_value(name, value, "a pair (lo, hi) of finite numbers with lo < hi")
     return lo, hi
 
 
@@ -80,37 +84,36 @@ def as_edges(name: str, edges: object) -> np.ndarray:
     """Return strictly increasing finite bin edges (at least two) [m]."""
     e = np.asarray(edges, dtype=float)
     if e.ndim != 1 or e.shape[0] < 2:
-        raise ValueError(f"{name} must be 1-D with at least 2 edges, got {_shape(e)}")
+        raise ConfigError(f"{name} must be 1-D with at least 2 edges, got {_shape(e)}")
     if not np.all(np.isfinite(e)) or np.any(np.diff(e) <= 0.0):
-        raise ValueError(f"{name} must be finite and strictly increasing, got {e!r}")
+        raise bad_value(name, e, "finite and strictly increasing")
     return e
 
 
-def positive(name: str, value: object) -> float:
-    """Return ``value`` as a finite float > 0."""
+def positive(name: str, value: object, unit: str = "") -> float:
+    """Return ``value`` as a finite float > 0 (``unit`` names it in the message)."""
+    return check_range(name, value, 0.0, None, low_inclusive=False, unit=unit)
+
+
+def non_negative(name: str, value: object, unit: str = "") -> float:
+    """Return ``value`` as a float, refusing one below 0 (``unit`` names it in the message)."""
     try:
         v = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
-    if not (np.isfinite(v) and v > 0.0):
-        raise ValueError(f"{name} must be > 0, got {value!r}")
+        raise bad_value(name, value, "a number") from None
+    if v < 0.0:  # NaN passes, as a metric of no furrow may be
+        raise bad_value(name, value, "in [0, inf)", unit)
     return v
 
 
-def finite(name: str, value: object) -> float:
-    """Return ``value`` as a finite float."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
+def finite(name: str, value: object, unit: str = "") -> float:
+    """Return ``value`` as a finite float (``unit`` names it in the message)."""
+    return check_range(name, value, unit=unit)
 
 
 def same_length(name_a: str, n_a: int, name_b: str, n_b: int) -> None:
     """Raise if two per-particle arrays disagree in length."""
     if n_a != n_b:
-        raise ValueError(
+        raise ConfigError(
             f"{name_a} has {n_a} entries but {name_b} has {n_b}; they must match"
         )

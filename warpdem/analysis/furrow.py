@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ._checks import positive
+from ._checks import non_negative, positive
 from .profile import FurrowProfile
 
 __all__ = [
@@ -49,13 +49,10 @@ def cross_section_area(opener_width: float, cutting_width: float, operating_dept
     depth t [m] (Manuwa et al. 2012; Zhang et al. 2016, as cited by 001).
     001 Table 4 is reproduced with W = 4 cm (e.g. (4 + 11.17)/2 * 3.42 = 25.94 cm^2).
     """
-    w = positive("opener_width", opener_width)
-    if cutting_width < 0 or operating_depth < 0:
-        raise ValueError(
-            f"cutting_width and operating_depth must be >= 0, got {cutting_width!r}, "
-            f"{operating_depth!r}"
-        )
-    return 0.5 * (w + float(cutting_width)) * float(operating_depth)
+    w = positive("opener_width", opener_width, "m")
+    cut = non_negative("cutting_width", cutting_width, "m")
+    depth = non_negative("operating_depth", operating_depth, "m")
+    return 0.5 * (w + cut) * depth
 
 
 def disturbance_rate(cutting_width: float, row_spacing: float) -> float:
@@ -65,10 +62,8 @@ def disturbance_rate(cutting_width: float, row_spacing: float) -> float:
     [m]; the paper reports D x 100 %. (001's text says d = 4 cm, but its
     Table 4 values, e.g. 11.17 / 40 = 27.93 %, imply d = 40 cm.)
     """
-    d = positive("row_spacing", row_spacing)
-    if cutting_width < 0:
-        raise ValueError(f"cutting_width must be >= 0, got {cutting_width!r}")
-    return float(cutting_width) / d
+    d = positive("row_spacing", row_spacing, "m")
+    return non_negative("cutting_width", cutting_width, "m") / d
 
 
 def disturbance_rate_rho(
@@ -86,11 +81,9 @@ def disturbance_rate_rho(
     shape factor: 1 for a rectangular furrow, 1/2 for a V furrow -- consistent
     with 002's reported ~50 %. Returns 0 when d * h is 0 (no furrow).
     """
-    if min(backfill_area, dip_area, furrow_width, furrow_depth) < 0:
-        raise ValueError(
-            "backfill_area, dip_area, furrow_width and furrow_depth must be >= 0, got "
-            f"{backfill_area!r}, {dip_area!r}, {furrow_width!r}, {furrow_depth!r}"
-        )
+    for name, value, unit in (("backfill_area", backfill_area, "m^2"), ("dip_area", dip_area, "m^2"),
+                              ("furrow_width", furrow_width, "m"), ("furrow_depth", furrow_depth, "m")):
+        non_negative(name, value, unit)
     box = float(furrow_width) * float(furrow_depth)
     return 0.0 if box == 0.0 else (float(backfill_area) + float(dip_area)) / box
 
@@ -241,9 +234,9 @@ def furrow_metrics(
     soil credited). See :class:`FurrowMetrics` for each definition.
 
     Raises:
-        ValueError: on a non-positive ``height_tol``, ``opener_width`` or ``row_spacing``.
+        ConfigError (a ValueError): on a non-positive ``height_tol``, ``opener_width`` or ``row_spacing``.
     """
-    tol = positive("height_tol", profile.particle_radius if height_tol is None else height_tol)
+    tol = positive("height_tol", profile.particle_radius if height_tol is None else height_tol, "m")
     edges, dy = profile.y_edges, profile.bin_widths
     valid = np.isfinite(profile.before) & np.isfinite(profile.after)
     before = np.where(valid, profile.before, np.nan)

@@ -17,7 +17,16 @@ from typing import Sequence
 
 import numpy as np
 
-from ._checks import as_edges, as_positions, as_radii, as_range, finite, positive, same_length
+from ..errors import DIMENSIONLESS, ConfigError, bad_value, check_range
+from ._checks import (
+    as_edges,
+    as_positions,
+    as_radii,
+    as_range,
+    finite,
+    positive,
+    same_length,
+)
 from .furrow import furrow_metrics
 from .profile import SliceStatistic, furrow_profile
 from .voidage import loosened_area
@@ -64,13 +73,10 @@ def _seed_zone(value: SeedZone | Sequence[float]) -> SeedZone:
     else:
         vals = tuple(float(v) for v in value)
         if len(vals) not in (4, 6):
-            raise ValueError(
-                "seed_zone must be a SeedZone or (y_min, y_max, z_min, z_max[, x_min, x_max]), "
-                f"got {value!r}"
-            )
+            raise bad_value("seed_zone", value, "a SeedZone or (y_min, y_max, z_min, z_max[, x_min, x_max])", "m")
         zone = SeedZone(*vals)
     if not (zone.y_max > zone.y_min and zone.z_max > zone.z_min and zone.x_max > zone.x_min):
-        raise ValueError(f"seed_zone must have max > min on every axis, got {zone!r}")
+        raise bad_value("seed_zone", zone, "max > min on every axis")
     return zone
 
 
@@ -97,7 +103,7 @@ def _layer_tags(
     """Integer layer tags from tags, or from depths [m, positive down] binned by ``depth_edges``."""
     v = np.asarray(values)
     if v.ndim != 1:
-        raise ValueError(f"{name} must be 1-D, got shape {v.shape}")
+        raise ConfigError(f"{name} must be 1-D, got shape {v.shape}")
     same_length(name, v.shape[0], n_name, n)
     if depth_edges is not None:
         edges = as_edges("depth_edges", depth_edges)
@@ -106,7 +112,7 @@ def _layer_tags(
         # Depths outside the edges go to the nearest end layer.
         return np.clip(tags, 0, edges.size - 2)
     if not np.issubdtype(v.dtype, np.integer):
-        raise ValueError(
+        raise ConfigError(
             f"{name} must hold integer layer tags (dtype {v.dtype}); pass depth_edges to bin depths"
         )
     return v.astype(np.int64)
@@ -136,7 +142,7 @@ def layer_mixing(
         layers: tags to report (default: all tags present in ``original_layers``).
 
     Raises:
-        ValueError: on malformed input (argument named in the message).
+        ConfigError (a ValueError): on malformed input (argument named in the message).
     """
     pos = as_positions("final_positions", final_positions)
     tags = _layer_tags(
@@ -193,23 +199,23 @@ def mean_velocity_by_layer(
         signed: see above.
 
     Raises:
-        ValueError: on malformed input (argument named in the message).
+        ConfigError (a ValueError): on malformed input (argument named in the message).
     """
     v = np.asarray(velocities, dtype=float)
     if v.ndim not in (2, 3) or v.shape[-1] != 3:
-        raise ValueError(f"velocities must have shape (N, 3) or (T, N, 3), got shape {v.shape}")
+        raise ConfigError(f"velocities must have shape (N, 3) or (T, N, 3), got shape {v.shape}")
     if v.shape[-2] == 0 or (v.ndim == 3 and v.shape[0] == 0):
-        raise ValueError(f"velocities is empty (shape {v.shape})")
+        raise ConfigError(f"velocities is empty (shape {v.shape})")
     if not np.all(np.isfinite(v)):
-        raise ValueError("velocities contains non-finite values")
+        raise ConfigError("velocities contains non-finite values")
     series = v.ndim == 3
     v3 = v if series else v[None]
     n_t, n = v3.shape[0], v3.shape[1]
     tags = np.asarray(layer_tags)
     if not np.issubdtype(tags.dtype, np.integer):
-        raise ValueError(f"layer_tags must be integers, got dtype {tags.dtype}")
+        raise ConfigError(f"layer_tags must be integers, got dtype {tags.dtype}")
     if tags.shape not in ((n,), (n_t, n)):
-        raise ValueError(
+        raise ConfigError(
             f"layer_tags must have shape ({n},) or ({n_t}, {n}) to match velocities, "
             f"got shape {tags.shape}"
         )
@@ -218,7 +224,7 @@ def mean_velocity_by_layer(
     if mask is not None:
         m = np.asarray(mask, dtype=bool)
         if m.shape not in ((n,), (n_t, n)):
-            raise ValueError(f"mask must have shape ({n},) or ({n_t}, {n}), got shape {m.shape}")
+            raise ConfigError(f"mask must have shape ({n},) or ({n_t}, {n}), got shape {m.shape}")
         sel = np.broadcast_to(m, (n_t, n))
     lay = np.unique(tags2) if layers is None else np.asarray(layers, dtype=np.int64)
     vals = v3 if signed else np.abs(v3)
@@ -288,25 +294,25 @@ def soil_failure(
       capped at ``tool_depth``; 0 when the top layer does not rise.
 
     Raises:
-        ValueError: on malformed input (argument named in the message).
+        ConfigError (a ValueError): on malformed input (argument named in the message).
     """
     p0 = as_positions("initial_positions", initial_positions)
     p1 = as_positions("current_positions", current_positions)
     same_length("initial_positions", p0.shape[0], "current_positions", p1.shape[0])
     r = as_radii("radii", radii, p0.shape[0], "initial_positions")
     r_med = float(np.median(r))
-    x_tip = finite("tool_tip_x", tool_tip_x)
-    d = positive("tool_depth", tool_depth)
-    zs = finite("surface_z", surface_z)
+    x_tip = finite("tool_tip_x", tool_tip_x, "m")
+    d = positive("tool_depth", tool_depth, "m")
+    zs = finite("surface_z", surface_z, "m")
 
     def opt(name: str, value: float | None, default: float) -> float:
-        return positive(name, default if value is None else value)
+        return positive(name, default if value is None else value, "m")
 
     thr = opt("displacement_threshold", displacement_threshold, r_med)
     vthr = opt("vertical_threshold", vertical_threshold, r_med)
     dz = opt("depth_bin", depth_bin, 2.0 * r_med)
     t_s = opt("surface_thickness", surface_thickness, 2.0 * r_med)
-    frac = positive("min_rising_fraction", min_rising_fraction)
+    frac = positive("min_rising_fraction", min_rising_fraction, DIMENSIONLESS)
 
     u = p1 - p0
     depth = zs - p0[:, 2]
@@ -359,27 +365,25 @@ def tool_force_statistics(
         "force_window_samples"}``.
 
     Raises:
-        ValueError: on malformed input or a window outside the time series.
+        ConfigError (a ValueError): on malformed input or a window outside the time series.
     """
     t = np.asarray(time, dtype=float)
     f = np.asarray(force, dtype=float)
     if t.ndim != 1 or t.size == 0:
-        raise ValueError(f"time must be a non-empty 1-D array, got shape {t.shape}")
+        raise ConfigError(f"time must be a non-empty 1-D array, got shape {t.shape}")
     if f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"force must have shape (T, 3), got shape {f.shape}")
+        raise ConfigError(f"force must have shape (T, 3), got shape {f.shape}")
     same_length("time", t.size, "force", f.shape[0])
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(f))):
-        raise ValueError("time and force must be finite")
+        raise ConfigError("time and force must be finite")
     if np.any(np.diff(t) <= 0):
-        raise ValueError("time must be strictly increasing")
+        raise ConfigError("time must be strictly increasing")
     t0, t1 = as_range("window", window)
     if t0 < t[0] or t1 > t[-1]:
-        raise ValueError(
-            f"window {window!r} lies outside the time series [{t[0]!r}, {t[-1]!r}] s"
-        )
+        raise bad_value("window", window, f"within the time series [{float(t[0])!r}, {float(t[-1])!r}]", "s")
     sel = (t >= t0) & (t <= t1)
     if not np.any(sel):
-        raise ValueError(f"window {window!r} holds no force sample")
+        raise bad_value("window", window, "wide enough to hold a force sample", "s")
     w = f[sel]
     comps = {"draught": -w[:, 0], "vertical_force": w[:, 2], "lateral_force": w[:, 1]}
     out: dict[str, float] = {}
@@ -399,14 +403,13 @@ def broken_bond_fraction(broken: int | np.ndarray, total: int) -> float:
         total: number of bonds initially present (> 0).
 
     Raises:
-        ValueError: if ``total`` <= 0, ``broken`` < 0 or ``broken`` > ``total``.
+        ConfigError (a ValueError): if ``total`` <= 0, ``broken`` < 0 or ``broken`` > ``total``.
     """
     b = np.asarray(broken)
     n_broken = int(np.count_nonzero(b)) if b.dtype == bool else int(b)
     if isinstance(total, (bool, np.bool_)) or int(total) != total or total <= 0:
-        raise ValueError(f"total must be a positive integer, got {total!r}")
-    if n_broken < 0 or n_broken > total:
-        raise ValueError(f"broken must lie in [0, total={total}], got {n_broken!r}")
+        raise bad_value("total", total, "a positive integer")
+    check_range("broken", n_broken, 0, int(total))
     return n_broken / int(total)
 
 
@@ -469,7 +472,7 @@ def compute_all(
         fp, opener_width=opener_width, row_spacing=row_spacing,
         height_tol=height_tol, y_center=y_center,
     ).as_dict()
-    zs = finite("surface_z", surface_z)
+    zs = finite("surface_z", surface_z, "m")
 
     if cell_width is not None:
         la = loosened_area(
@@ -489,7 +492,7 @@ def compute_all(
     if velocities is not None and original_layers is not None:
         lv = mean_velocity_by_layer(velocities, np.asarray(original_layers))
         if lv.mean.ndim != 2:
-            raise ValueError("velocities for compute_all must be one state of shape (N, 3)")
+            raise ConfigError("velocities for compute_all must be one state of shape (N, 3)")
         for tag, row in zip(lv.layers, lv.mean):
             for axis, val in zip("xyz", row):
                 out[f"mean_speed_{axis}_layer{int(tag)}_m_per_s"] = float(val)

@@ -19,7 +19,16 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from ._checks import as_before_after, as_edges, as_positions, as_radii, as_range, positive, same_length
+from ..errors import ConfigError, bad_value
+from ._checks import (
+    as_before_after,
+    as_edges,
+    as_positions,
+    as_radii,
+    as_range,
+    positive,
+    same_length,
+)
 
 __all__ = [
     "SurfaceProfile",
@@ -195,7 +204,7 @@ def surface_profile(
         :class:`SurfaceProfile`; bins without any particle are NaN.
 
     Raises:
-        ValueError: on malformed input (argument named in the message).
+        ConfigError (a ValueError): on malformed input (argument named in the message).
     """
     pos = as_positions("positions", positions)
     r = as_radii("radii", radii, pos.shape[0], "positions")
@@ -203,12 +212,12 @@ def surface_profile(
     x0, x1 = as_range("x_range", x_range)
     if slice_length is None:
         slice_length = 4.0 * float(np.median(r))
-    slice_length = positive("slice_length", slice_length)
+    slice_length = positive("slice_length", slice_length, "m")
     if slice_statistic not in ("mean", "median"):
-        raise ValueError(f"slice_statistic must be 'mean' or 'median', got {slice_statistic!r}")
+        raise bad_value("slice_statistic", slice_statistic, "one of 'mean', 'median'")
     if sample_spacing is None:
         sample_spacing = 0.25 * float(np.min(r))
-    sample_spacing = positive("sample_spacing", sample_spacing)
+    sample_spacing = positive("sample_spacing", sample_spacing, "m")
     n_slices = max(1, int(round((x1 - x0) / slice_length)))
     x_edges = np.linspace(x0, x1, n_slices + 1)
     grid = _envelope(pos, r, edges, x_edges, sample_spacing)
@@ -233,7 +242,7 @@ def displaced_mask(
     b = as_positions("before_positions", before_positions)
     a = as_positions("after_positions", after_positions)
     same_length("before_positions", b.shape[0], "after_positions", a.shape[0])
-    thr = positive("displacement_threshold", threshold)
+    thr = positive("displacement_threshold", threshold, "m")
     return np.linalg.norm(a - b, axis=1) > thr
 
 
@@ -275,7 +284,7 @@ def furrow_profile(
             (the same values are used for all three profiles).
 
     Raises:
-        ValueError: on malformed input (argument named in the message).
+        ConfigError (a ValueError): on malformed input (argument named in the message).
     """
     b_pos, b_r, a_pos, a_r = as_before_after(before_positions, before_radii, after_positions, after_radii)
     if sample_spacing is None:
@@ -291,7 +300,7 @@ def furrow_profile(
     if disturbed is not None:
         mask = np.asarray(disturbed, dtype=bool)
         if mask.shape != (a_pos.shape[0],):
-            raise ValueError(
+            raise ConfigError(
                 f"disturbed must have shape ({a_pos.shape[0]},) to match after_positions, "
                 f"got shape {mask.shape}"
             )

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import DIMENSIONLESS, ConfigError, bad_value
 from ._checks import as_before_after, as_range, finite, positive
 
 __all__ = ["LoosenedArea", "loosened_area", "voidage_grid"]
@@ -125,18 +126,18 @@ def loosened_area(
         undisturbed_voidage: override for e_0 [-].
 
     Raises:
-        ValueError: on malformed input (argument named in the message).
+        ConfigError (a ValueError): on malformed input (argument named in the message).
     """
     b_pos, b_r, a_pos, a_r = as_before_after(before_positions, before_radii, after_positions, after_radii)
-    w = positive("cell_width", cell_width)
+    w = positive("cell_width", cell_width, "m")
     xr = as_range("x_range", x_range)
-    zs = finite("surface_z", surface_z)
-    yc = finite("y_center", y_center)
-    thr = positive("voidage_ratio_threshold", voidage_ratio_threshold)
+    zs = finite("surface_z", surface_z, "m")
+    yc = finite("y_center", y_center, "m")
+    thr = positive("voidage_ratio_threshold", voidage_ratio_threshold, DIMENSIONLESS)
 
     in_x = [p[(p[:, 0] >= xr[0]) & (p[:, 0] < xr[1])] for p in (b_pos, a_pos)]
     if in_x[0].shape[0] == 0:
-        raise ValueError(f"x_range {x_range!r} holds no before_positions particle")
+        raise bad_value("x_range", x_range, "a range holding a before_positions particle", "m")
     both = np.concatenate(in_x)
     iy_all = _cell_index(both[:, 1], yc, w)
     iz_all = _cell_index(both[:, 2], zs, w)
@@ -156,15 +157,14 @@ def loosened_area(
         if not np.any(interior):
             interior = (vp_b > 0) & (iz_top[None, :] + 1 <= 0)
         if not np.any(interior):
-            raise ValueError(
+            raise ConfigError(
                 f"no before-pass soil below surface_z={surface_z!r}; cannot set the "
                 "undisturbed voidage"
             )
         e0 = float(np.median(e_b[interior]))
     else:
-        e0 = finite("undisturbed_voidage", undisturbed_voidage)
-    if e0 <= 0.0:
-        raise ValueError(f"undisturbed voidage must be > 0, got {e0!r}")
+        e0 = finite("undisturbed_voidage", undisturbed_voidage, DIMENSIONLESS)
+    positive("undisturbed_voidage", e0, DIMENSIONLESS)
 
     e_ref = np.where((vp_b > 0) & (e_b > 0.0), e_b, e0)
     ratio = e_a / e_ref
