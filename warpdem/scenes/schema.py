@@ -161,13 +161,7 @@ def from_dict(cls: type, data: Any, key: str = "") -> Any:
 
 def _check_value(value: Any, key: str, p: Parameter) -> None:
     if value is None or isinstance(value, bool) or dataclasses.is_dataclass(value) or isinstance(value, dict):
-        return
-    if isinstance(value, list):
-        if p.length is not None and len(value) != p.length:
-            raise ConfigError(f"{key} = {value!r}: must hold exactly {p.length} values")
-        for i, v in enumerate(value):
-            _check_value(v, join(key, i), p)
-        return
+        return  # a switch, or a table whose own fields are checked
     p.check(key, value)
 
 
