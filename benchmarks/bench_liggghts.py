@@ -186,7 +186,7 @@ def make_tool(bed: Bed) -> Tool:
     with its tip on the rear wall (x = 0) so it enters the bed during the pass. Its height is
     cut to 1.5 x the bed height (it only has to stand clear of the heaved soil) to keep the
     LIGGGHTS domain small."""
-    opener = HoeOpener(width=0.012, thickness=0.025, rake_angle_deg=45.0, height=1.5 * bed.surface_z)
+    opener = HoeOpener(width_m=0.012, thickness_m=0.025, rake_angle_deg=45.0, height_m=1.5 * bed.surface_z)
     v, idx = mesh_arrays(opener.mesh())
     depth = 0.5 * bed.surface_z
     pos = np.array([0.0, 0.5 * bed.ly, bed.surface_z - depth])

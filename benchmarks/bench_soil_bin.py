@@ -77,7 +77,7 @@ SOIL = dict(density=2550.0, poisson_ratio=0.38, shear_modulus=1.0e6)
 SOIL_SOIL = dict(restitution=0.6, static_friction=0.6, rolling_friction=0.05)
 STEEL = dict(density=7865.0, poisson_ratio=0.3, youngs_modulus=2.0e11)
 SOIL_STEEL = dict(restitution=0.6, static_friction=0.5, rolling_friction=0.05)
-TOOL = dict(width=0.012, thickness=0.025, rake_angle_deg=45.0)
+TOOL = dict(width_m=0.012, thickness_m=0.025, rake_angle_deg=45.0)
 TOOL_SPEED = 1.0  # m/s along +x
 # the tool starts this far (m) before the bin: the restarted bed is at rest again when it arrives
 LEAD_IN = 0.1
@@ -295,22 +295,21 @@ def bed_from_arguments(args: argparse.Namespace) -> dict:
 
 def hoe_mesh(height: float, numpy_only: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """Hoe (narrow) opener in its mesh frame (tip at the origin, trailing to -x, in z >= 0):
-    warpdem.scenes.openers.HoeOpener where it imports, else the same parallelogram prism built
-    with numpy (8 vertices, 12 outward-wound triangles)."""
+    warpdem.scenes.openers.HoeOpener where trimesh imports, else the same parallelogram prism
+    built with numpy (8 vertices, 12 outward-wound triangles)."""
     if not numpy_only:
         try:
             from warpdem.scenes import openers
-
-            m = openers.HoeOpener(height=height, **TOOL).mesh()
-            v, idx = openers.mesh_arrays(m)
-            return v.astype(np.float64), idx, "warpdem.scenes.openers.HoeOpener"
-        except Exception:  # noqa: BLE001 -- any failure: the numpy prism below is the same shape
+        except ImportError:  # no trimesh (the GPU machine): the numpy prism below is the same shape
             pass
+        else:
+            v, idx = openers.mesh_arrays(openers.HoeOpener(height_m=height, **TOOL).mesh())
+            return v.astype(np.float64), idx, "warpdem.scenes.openers.HoeOpener"
     a = math.radians(TOOL["rake_angle_deg"])
-    base = TOOL["thickness"] / math.sin(a)
+    base = TOOL["thickness_m"] / math.sin(a)
     run = height / math.tan(a)
     xz = np.array([(0.0, 0.0), (-base, 0.0), (-base - run, height), (-run, height)])
-    hw = 0.5 * TOOL["width"]
+    hw = 0.5 * TOOL["width_m"]
     # vertices 0-3 at y = -hw, 4-7 at y = +hw; the profile runs clockwise seen from +y
     v = np.array([(x, -hw, z) for x, z in xz] + [(x, hw, z) for x, z in xz])
     tris = [(0, 1, 2), (0, 2, 3),  # y = -hw side

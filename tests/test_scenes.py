@@ -199,7 +199,7 @@ def test_extends(tmp_path):
 def test_mesh_file_opener(tmp_path):
     from warpdem.scenes.openers import HoeOpener
 
-    mesh = HoeOpener(width=0.03, thickness=0.008, rake_angle_deg=60.0, height=0.1).mesh()
+    mesh = HoeOpener(width_m=0.03, thickness_m=0.008, rake_angle_deg=60.0, height_m=0.1).mesh()
     mesh.apply_scale(1000.0)  # a CAD export in mm
     mesh.export(tmp_path / "hoe.stl")
     text = BASE.replace('type = "hoe"\nshape = { width_m = 0.03, thickness_m = 0.008, rake_angle_deg = 60.0, height_m = 0.10 }',
