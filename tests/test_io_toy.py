@@ -2,7 +2,7 @@
 
 A few hundred particles on a jittered lattice in a box, and a box-shaped tool that enters from
 -x and ploughs through the top layers at 0.5 m/s. ``ToyExperiment.from_config`` rebuilds it from
-its ``config`` (what ``warpdem resume`` calls through ``factory``).
+its ``config``: registered as the builder "toy", it is what ``warpdem resume`` calls.
 """
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import numpy as np
 
 import warpdem as wd
 from helpers import box_mesh
+from warpdem.run import register_builder
 
 R = 0.0025
 SPACING = 2.05 * R
@@ -56,7 +57,7 @@ def snapshot(model, state):
 
 
 class ToyExperiment:
-    factory = "test_io_toy:ToyExperiment.from_config"
+    builder_name = "toy"
 
     def __init__(self, record=None, interrupt_at=None, signum=signal.SIGINT, **overrides):
         self.record, self.interrupt_at, self.signum = record, interrupt_at, signum
@@ -128,6 +129,9 @@ class ToyExperiment:
 
     def describe(self):
         return {"scene": "toy", **self.config}
+
+
+register_builder("toy", ToyExperiment.from_config)
 
 
 def quiet(_msg):

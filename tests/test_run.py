@@ -9,6 +9,7 @@ import pytest
 from test_io_toy import ToyExperiment, quiet
 from warpdem.errors import ConfigError
 from warpdem.run import RunInterrupted, resume, run_experiment
+from warpdem.runner import Observer
 
 h5py = pytest.importorskip("h5py")
 OPTS = dict(frame_stride=20, checkpoint_every=100, force_average=8, progress=False, log=quiet)
@@ -91,11 +92,12 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, reference, lose_last_che
     assert rec["solver"]["gather_pairs"] is False and rec["solver"]["skin_m"] > 0.0 and rec["solver"]["device"] == "cpu"
 
 
-def test_resume_rebuilds_the_experiment_through_its_recorded_factory(tmp_path, reference):
+def test_resume_rebuilds_the_experiment_through_its_recorded_builder(tmp_path, reference):
     out = tmp_path / "run"
     with pytest.raises(RunInterrupted):
         run_experiment(ToyExperiment(bonds=True, interrupt_at=230), out, **OPTS)
-    assert json.loads((out / "run.json").read_text())["factory"] == "test_io_toy:ToyExperiment.from_config"
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["builder"] == "toy" and "factory" not in rec
     assert_same_run(reference, resume(out, progress=False, log=quiet))
 
 
@@ -160,3 +162,58 @@ def test_metrics_can_be_recomputed_from_the_saved_results(reference):
     assert "broken_bond_fraction" in again
     midway = metrics_from_results(reference.out_dir, after_frame=1)
     assert midway.keys() == saved.keys()
+
+
+class _FailsAt(Observer):
+    """An observer that breaks once the run reaches ``at`` steps."""
+
+    def __init__(self, at):
+        self.at = at
+
+    def observe(self, run):
+        if run.step >= self.at:
+            raise RuntimeError(f"observer broke at step {run.step}")
+
+
+def test_a_failing_observer_leaves_a_resumable_checkpoint(tmp_path, reference):
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="observer broke at step 140"):
+        run_experiment(ToyExperiment(bonds=True), out, observers=[_FailsAt(130)], **OPTS)
+    assert json.loads((out / "run.json").read_text())["status"] == "failed"
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000000000100.npz",
+                                                                       "step_000000000140.npz"]
+    resumed = resume(out, experiment=ToyExperiment(bonds=True), progress=False, log=quiet)
+    assert resumed.resumed_from_step == 140
+    assert_same_run(reference, resumed)
+
+
+def test_resume_imports_no_name_read_from_the_run_record(tmp_path, monkeypatch):
+    """A run folder is data: a ``factory`` in run.json (as older records have) is not imported;
+    only the default one is known, and means a scene file."""
+    import importlib
+
+    import warpdem.run as wrun
+    from warpdem.scenes import DEFAULT_SCENE, Experiment, load_scene
+
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted):
+        run_experiment(ToyExperiment(interrupt_at=50), out, **OPTS)
+    rec = json.loads((out / "run.json").read_text())
+    del rec["builder"]
+    rec["factory"] = "subprocess:run"
+    (out / "run.json").write_text(json.dumps(rec))
+
+    def no_import(name, *a, **kw):
+        raise AssertionError(f"imported {name}")
+
+    monkeypatch.setattr(importlib, "import_module", no_import)
+    with pytest.raises(ConfigError, match="factory = 'subprocess:run': not a known experiment builder"):
+        resume(out, progress=False, log=quiet)
+    rec["builder"] = "subprocess:run"
+    (out / "run.json").write_text(json.dumps(rec))
+    with pytest.raises(ConfigError, match="builder = 'subprocess:run': not a known experiment builder"):
+        resume(out, progress=False, log=quiet)
+    monkeypatch.undo()
+    config = load_scene(DEFAULT_SCENE).config
+    old = wrun._experiment_from_record({"factory": "warpdem.scenes:load_scene_dict", "config": config}, out)
+    assert isinstance(old, Experiment) and old.config == config

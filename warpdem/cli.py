@@ -18,25 +18,28 @@ import os
 import sys
 from pathlib import Path
 
+import warp as wp
+
+from warpdem import __version__
+from warpdem.errors import ConfigError, SimulationError
+from warpdem.run import RunInterrupted, RunResult, check_device, resume, run_experiment
+from warpdem.scenes import DEFAULT_SCENE, Experiment, load_scene
+
 EXIT_CONFIG = 2
 EXIT_SIMULATION = 3
 
 
-def _quiet_warp():
-    import warp as wp
-
+def _quiet_warp() -> None:
+    """No banner and no module-load lines (before Warp initialises)."""
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING") and hasattr(wp.config, "log_level"):  # Warp >= 1.1x: module-load lines
         wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
-    return wp
 
 
 def _info(_args: argparse.Namespace) -> int:
-    wp = _quiet_warp()
-    import warpdem
-
+    _quiet_warp()
     wp.init()
-    print(f"warpdem {warpdem.__version__}, warp-lang {wp.__version__}")
+    print(f"warpdem {__version__}, warp-lang {wp.__version__}")
     for d in wp.get_devices():
         print(f"  {d.alias:8s} {d.name}")
     return 0
@@ -50,23 +53,18 @@ def _run_options(args: argparse.Namespace) -> dict:
     )
 
 
-def _load_scene(path: str, overrides: list[str]):
-    from warpdem.errors import ConfigError
-    from warpdem.scenes import load_scene
-
+def _load_scene(path: str, overrides: list[str]) -> Experiment:
     for o in overrides:  # the loader checks this too; here the message names the flag
         if "=" not in o or not o.split("=", 1)[0].strip():
             raise ConfigError(f"--set {o!r}: must be KEY=VALUE (e.g. --set tool.speed_m_per_s=0.8)")
     return load_scene(path, overrides)
 
 
-def _report(result) -> None:
+def _report(result: RunResult) -> None:
     print(result.summary(), flush=True)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from warpdem.run import check_device, run_experiment
-
     _quiet_warp()
     check_device(args.device)  # before the scene is built: a bad device is reported at once
     exp = _load_scene(args.scene, args.set or [])
@@ -76,8 +74,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _resume(args: argparse.Namespace) -> int:
-    from warpdem.run import resume
-
     _quiet_warp()
     _report(resume(args.dir, device=args.device, progress=not args.no_progress))
     return 0
@@ -86,13 +82,7 @@ def _resume(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     """``run`` on the default scene (``scenes/demo_hoe.toml``), into out/demo by default."""
     _quiet_warp()
-    try:
-        from warpdem.scenes import DEFAULT_SCENE
-    except ImportError:
-        DEFAULT_SCENE = None
-    if DEFAULT_SCENE is None or not Path(DEFAULT_SCENE).is_file():
-        from warpdem.errors import ConfigError
-
+    if not Path(DEFAULT_SCENE).is_file():
         raise ConfigError(f"the default scene {DEFAULT_SCENE!r} is missing (it ships with the source checkout)")
     args.scene = str(DEFAULT_SCENE)
     if args.out is None:
@@ -120,9 +110,7 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> Non
 
 
 def main(argv: list[str] | None = None) -> int:
-    _quiet_warp()  # before warpdem is imported: no banner, no module-load lines
-    from warpdem.errors import ConfigError, SimulationError
-
+    _quiet_warp()  # before Warp initialises: no banner, no module-load lines
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
                         help="show the full traceback on errors")
@@ -152,8 +140,6 @@ def main(argv: list[str] | None = None) -> int:
 
     args = ap.parse_args(argv)
     show_tb = getattr(args, "traceback", False) or os.environ.get("WARPDEM_TRACEBACK", "") not in ("", "0")
-    from warpdem.run import RunInterrupted
-
     try:
         return args.func(args)
     except RunInterrupted as exc:

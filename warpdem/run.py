@@ -1,9 +1,9 @@
-"""The run loop: an experiment from its settled state to the end of its pass, with every output.
+"""Running an experiment from its settled state to the end of its pass, with every output.
 
 :func:`run_experiment` takes any object with the ``Experiment`` interface of
 :mod:`warpdem.scenes` (``name``, ``config``, ``dt``, ``duration``, ``tool_names``,
 ``prepare(device, cache_dir, log) -> (model, state, solver)``, ``analysis_parameters()``,
-``describe()``) and writes into one output folder::
+``describe()``), runs it in the loop of :mod:`warpdem.runner` and writes into one output folder::
 
     run.json            the run record: scene configuration, options, status, summary;
                         what ``warpdem resume DIR`` reads
@@ -24,37 +24,54 @@ state at the start of the pass. Frame data are copied to the host and written by
 thread while the solver goes on (at most a few frames queued).
 
 Checkpoints are written every ``checkpoint_every`` steps and when the run is interrupted
-(SIGINT/Ctrl-C, SIGTERM): the files are flushed first, the checkpoint is written atomically,
-the files are closed and :class:`RunInterrupted` says how to resume. :func:`resume` rebuilds the
-experiment from ``run.json``, restores the newest checkpoint (the complete State: contact
-list, contact histories, the rebuild flag, and the solver's scalars and counters), cuts whatever the
-files hold beyond it and goes on; on the CPU the result is bit-identical to an uninterrupted run.
+(SIGINT/Ctrl-C, SIGTERM) or an observer fails: the files are flushed first, the checkpoint is
+written atomically, the files are closed and :class:`RunInterrupted` says how to resume.
+:func:`resume` rebuilds the experiment from the scene configuration in ``run.json`` through
+:data:`EXPERIMENT_BUILDERS` (a run folder is data: no name read from it is imported), restores
+the newest checkpoint (the complete State: contact list, contact histories, the rebuild flag,
+and the solver's scalars and counters), cuts whatever the files hold beyond it and goes on; on
+the CPU the result is bit-identical to an uninterrupted run.
 """
 from __future__ import annotations
 
-import importlib
 import inspect
 import json
 import math
 import os
-import queue
 import signal
-import sys
-import threading
 import time as _time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import warp as wp
 
+from . import __version__, plots
+from .analysis import compute_all, furrow_profile, tool_force_statistics
 from .errors import ConfigError
-from .solver import BoundaryLog
-from .io.checkpoint import CheckpointError, latest_checkpoint, restore_checkpoint, snapshot, write_snapshot
+from .io.checkpoint import CheckpointError, latest_checkpoint, restore_checkpoint
+from .io.csv import write_forces_csv
+from .io.hdf5 import ResultsFile, block_means, require_h5py
+from .io.usd import COLOR_MODES, UsdTrajectory, require_pxr
+from .runner import (
+    BackgroundWriter,
+    Checkpointer,
+    FrameWriter,
+    Observer,
+    Progress,
+    RunFiles,
+    SignalGuard,
+    StepForceWriter,
+    bond_counts,
+    host_copy,
+    run_loop,
+    signal_number,
+)
+from .scenes.experiment import load_scene_dict
 
 RUN_FORMAT = "warpdem-run/1"
-DEFAULT_FACTORY = "warpdem.scenes:load_scene_dict"
 FILES = {
     "run_json": "run.json",
     "hdf5": "results.h5",
@@ -65,8 +82,39 @@ FILES = {
     "plot_profile": "furrow_profile.png",
     "checkpoints": "checkpoints",
 }
-_STEP_BLOCK = 1024  # per-step tool data go to the writer in blocks of this many steps
-_MAX_CHUNK = 256  # steps per Solver.advance call: signals are answered between calls
+MAX_CHUNK = 256
+"""Steps per Solver.advance call at most: signals are answered between calls."""
+
+EXPERIMENT_BUILDERS: dict[str, Callable[[dict], Any]] = {"scene": load_scene_dict}
+"""What rebuilds an experiment from its ``config`` for :func:`resume`: ``run.json``'s
+``builder`` names one of these. Experiments of the Python API add theirs with
+:func:`register_builder`."""
+
+_OLD_FACTORIES = {"warpdem.scenes:load_scene_dict": "scene"}
+"""Run records written before ``builder`` named their rebuilder as an import path; the default
+one still means a scene file."""
+
+
+def register_builder(name: str, build: Callable[[dict], Any]) -> None:
+    """Let :func:`resume` rebuild experiments whose ``builder_name`` is ``name`` with
+    ``build(config)``."""
+    EXPERIMENT_BUILDERS[str(name)] = build
+
+
+def _experiment_from_record(rec: dict, path: Path) -> Any:
+    """The experiment of a run record, rebuilt by the registered builder it names."""
+    name = rec.get("builder")
+    if name is None and "factory" in rec:
+        name = _OLD_FACTORIES.get(rec["factory"])
+        if name is None:
+            raise ConfigError(f"{path}: factory = {rec['factory']!r}: not a known experiment builder (run folders "
+                              f"are data: their names are not imported); known are {sorted(EXPERIMENT_BUILDERS)}, "
+                              f"or pass the experiment to resume()")
+    if name not in EXPERIMENT_BUILDERS:
+        raise ConfigError(f"{path}: builder = {name!r}: not a known experiment builder; known are "
+                          f"{sorted(EXPERIMENT_BUILDERS)} (register_builder adds one), or pass the experiment to "
+                          f"resume()")
+    return EXPERIMENT_BUILDERS[name](rec["config"])
 
 
 class RunInterrupted(Exception):
@@ -123,7 +171,6 @@ def _fmt(v: Any) -> str:
     return f"{v:.4g}" if isinstance(v, (int, float)) and v is not None else str(v)
 
 
-# -- helpers --------------------------------------------------------------------------------
 def check_device(device: str) -> str:
     """``device`` if Warp has it, else :class:`ConfigError` listing the devices there are."""
     wp.init()
@@ -198,17 +245,6 @@ def _prepare_out_dir(out_dir: str | os.PathLike, overwrite: bool) -> Path:
     return out
 
 
-def _resolve(spec: str) -> Callable:
-    mod, _, qual = spec.partition(":")
-    try:
-        obj: Any = importlib.import_module(mod)
-        for part in qual.split("."):
-            obj = getattr(obj, part)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"experiment factory {spec!r}: cannot import ({exc})") from None
-    return obj
-
-
 def _default_steps(dt: float, interval: float) -> int:
     return max(1, int(round(interval / dt)))
 
@@ -226,154 +262,26 @@ def _step_count(duration: float, dt: float) -> int:
     return max(1, int(round(n)) if abs(n - round(n)) < 1e-6 else int(math.ceil(n)))
 
 
-def _bond_counts(state: Any) -> tuple[int, int] | None:
-    """(broken, formed) bonds when the state has bonds (``State.bonds_broken``,
-    ``State.bond_total``), else None."""
-    total, broken = getattr(state, "bond_total", None), getattr(state, "bonds_broken", None)
-    if total is None or broken is None or int(total) <= 0:
-        return None
-    return int(broken), int(total)
-
-
-def _host(a: wp.array) -> np.ndarray:
-    return np.array(a.numpy(), copy=True)  # CPU .numpy() is a view of live memory
-
-
-class _Writer:
-    """One thread that runs every file operation in order, so that the solver is held up only
-    by host copies. Errors surface at the next call from the run loop."""
-
-    def __init__(self, background: bool) -> None:
-        self.background = background
-        self._error: BaseException | None = None
-        if background:
-            self._q: queue.Queue = queue.Queue(maxsize=4)
-            self._t = threading.Thread(target=self._work, name="warpdem-writer", daemon=True)
-            self._t.start()
-
-    def _work(self) -> None:
-        while True:
-            item = self._q.get()
-            try:
-                if item is None:
-                    return
-                if self._error is None:
-                    fn, args = item
-                    fn(*args)
-            except BaseException as exc:  # noqa: BLE001 - handed to the run loop
-                self._error = exc
-            finally:
-                self._q.task_done()
-
-    def _raise(self) -> None:
-        if self._error is not None:
-            err, self._error = self._error, None
-            raise err
-
-    def submit(self, fn: Callable, *args: Any) -> None:
-        self._raise()
-        if self.background:
-            self._q.put((fn, args))
-        else:
-            fn(*args)
-
-    def drain(self) -> None:
-        if self.background:
-            self._q.join()
-        self._raise()
-
-    def close(self) -> None:
-        if self.background and self._t.is_alive():
-            self._q.put(None)
-            self._t.join()
-
-
-class _Stop(KeyboardInterrupt):
-    """Raised by the run loop itself between two steps: the state is consistent."""
-
-
-class _Signals:
-    """SIGINT/SIGTERM: before the loop they stop at once; inside it the first one asks the
-    loop to checkpoint and stop after the current step, a second one stops at once."""
-
-    def __init__(self) -> None:
-        self.pending: int | None = None
-        self.in_loop = False
-        self._old: dict[int, Any] = {}
-
-    def _handler(self, signum: int, _frame: Any) -> None:
-        if self.in_loop and self.pending is None:
-            self.pending = signum
-            return
-        raise KeyboardInterrupt(signum)
-
-    def __enter__(self) -> _Signals:
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self._old[s] = signal.signal(s, self._handler)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-
-
-class _Progress:
-    def __init__(self, enabled: bool, duration: float, done: float, log: Callable[[str], None]) -> None:
-        self.bar = None
-        self._log = log
-        self._t0 = _time.perf_counter()
-        self._steps0: int | None = None
-        self._steps = 0
-        self._last = 0.0
-        self._n = 0.0
-        if enabled:
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                return
-            self.bar = tqdm(total=round(duration, 6), initial=round(done, 6), unit="s", file=sys.stderr,
-                            dynamic_ncols=True, mininterval=0.5, desc="simulated",
-                            bar_format="{desc} {n:.4f}/{total:.4f} s |{bar}| {percentage:3.0f}% "
-                                       "[{elapsed}<{remaining}{postfix}]")
-            self._n = round(done, 6)
-
-    def update(self, sim_done: float, steps: int, force: bool = False) -> None:
-        if self.bar is None:
-            return
-        now = _time.perf_counter()
-        if self._steps0 is None:
-            self._steps0, self._t0 = steps - 1, now - 1e-9  # the first step is the one just done
-        self._steps = steps
-        if now - self._last < 0.25 and not force:
-            return
-        self._last = now
-        rate = (steps - self._steps0) / max(now - self._t0, 1e-9)
-        n = min(round(sim_done, 6), self.bar.total)
-        self.bar.set_postfix_str(f"{rate:.0f} steps/s", refresh=False)
-        self.bar.update(n - self._n)
-        self._n = n
-
-    def write(self, msg: str) -> None:
-        if self.bar is not None:
-            self.bar.write(msg, file=sys.stderr)
-        else:
-            self._log(msg)
-
-    def close(self, sim_done: float | None = None) -> None:
-        if self.bar is not None:
-            if sim_done is not None and self._steps0 is not None:
-                self.update(sim_done, self._steps, force=True)
-            self.bar.close()
-            self.bar = None
-
-
 # -- the run --------------------------------------------------------------------------------
+class _StepCount(Observer):
+    """Keeps the run's step count current, so that whatever ends the loop knows it."""
+
+    def __init__(self, run: _Run) -> None:
+        self.run = run
+
+    def observe(self, run: Any) -> None:
+        self.run.pass_step = run.step
+
+
 class _Run:
+    """One run (new or resumed): the record, the files and the observers of the loop."""
+
     def __init__(self, experiment: Any, model: Any, state: Any, solver: Any, out: Path, record: dict,
-                 progress: bool, log: Callable[[str], None], background: bool, signals: _Signals) -> None:
+                 progress: bool, log: Callable[[str], None], background: bool, signals: SignalGuard,
+                 observers: Sequence[Observer] = ()) -> None:
         self.exp, self.model, self.state, self.solver = experiment, model, state, solver
         self.out, self.rec, self.log, self.signals = out, record, log, signals
+        self.extra_observers = list(observers)
         o = record["options"]
         self.dt = float(record["dt_s"])
         self.total_steps = int(record["total_steps"])
@@ -383,52 +291,36 @@ class _Run:
         self.keep = int(o["keep_checkpoints"])
         self.mesh_names = list(model.mesh_names) if model.mesh_count else []
         self.m = len(self.mesh_names)
-        self.writer = _Writer(background)
+        self.files = RunFiles(BackgroundWriter(background))
         self.want_progress = progress
-        self.h5 = None
-        self.usd = None
         self.pass_step = 0
-        self.frames = 0
-        self.start_step_count = int(record.get("start_step_count", state.step_count))
-        self._buf_t = np.empty(_STEP_BLOCK, dtype=np.float64)
-        self._buf_f = np.empty((_STEP_BLOCK, self.m, 3), dtype=np.float32)
-        self._buf_q = np.empty((_STEP_BLOCK, self.m, 3), dtype=np.float32)
-        self._nbuf = 0
-        self._log = BoundaryLog(model, _STEP_BLOCK) if self.m else None
-        self.bonds = _bond_counts(state)
-        if self.m:
-            dev = model.device
-            self._pose = wp.zeros(self.m, dtype=wp.transform, device=dev)
-            self._lin = wp.zeros(self.m, dtype=wp.vec3, device=dev)
-            self._ang = wp.zeros(self.m, dtype=wp.vec3, device=dev)
+        self.bonds = bond_counts(state)
+        self.steps_out = StepForceWriter(self.files, model)
+        self.frames: FrameWriter | None = None
 
     # -- files -------------------------------------------------------------------------------
     def _path(self, key: str) -> Path:
         return self.out / FILES[key]
-
-    def _tool_geometry(self) -> tuple[list, list]:
-        return list(self.model.mesh_vertices), list(self.model.mesh_indices)
 
     def _speed_max(self) -> float:
         speeds = [np.linalg.norm(s.linear_velocity) for segs in getattr(self.model, "mesh_motion", []) for s in segs]
         top = max(speeds, default=0.0)
         return float(top) if top > 0 else 1.0
 
-    def open_new(self) -> None:
-        from . import __version__
-        from .io.hdf5 import ResultsFile
-        from .io.usd import UsdTrajectory
+    def _frame_writer(self, frames: int) -> FrameWriter:
+        return FrameWriter(self.files, self.model, self.solver, self.frame_stride, self.pass_step, frames,
+                           bool(self.bonds))
 
+    def open_new(self) -> None:
         model, o = self.model, self.rec["options"]
-        verts, idx = self._tool_geometry()
+        verts, idx = list(model.mesh_vertices), list(model.mesh_indices)
         particles = {
-            "radius": _host(model.particle_radius).astype(np.float32),
+            "radius": host_copy(model.particle_radius).astype(np.float32),
             "tag": model.particle_tag.copy(),
-            "material": _host(model.particle_material),
+            "material": host_copy(model.particle_material),
             "mass": model.particle_mass.copy(),
         }
-        self.h5 = ResultsFile.create(
-            self._path("hdf5"),
+        h5_args = dict(
             attrs={"warpdem_version": __version__, "warp_version": wp.__version__,
                    "scene_name": self.rec["name"], "device": str(model.device), "dt_s": self.dt,
                    "frame_stride": self.frame_stride, "force_average_steps": self.force_average,
@@ -439,156 +331,68 @@ class _Run:
             primary_tool=self.rec["primary_tool"] or "", particles=particles,
             bonds_total=self.bonds[1] if self.bonds else None,
         )
-        if o["usd"]:
-            self.usd = UsdTrajectory.create(
-                self._path("usd"), radii=particles["radius"], tags=particles["tag"], tool_names=self.mesh_names,
-                tool_vertices=verts, tool_indices=idx, frames_per_second=1.0 / (self.frame_stride * self.dt),
-                color=o["usd_color"], speed_max=self._speed_max(),
-                metadata={"warpdem_version": __version__, "scene": self.rec["name"], "dt_s": self.dt,
-                          "frame_stride": self.frame_stride, "time_offset_s": self.rec["start_time_s"]},
-            )
-        self._frame()  # frame 0: the state at the start of the pass
+        usd_args = dict(
+            radii=particles["radius"], tags=particles["tag"], tool_names=self.mesh_names,
+            tool_vertices=verts, tool_indices=idx, frames_per_second=1.0 / (self.frame_stride * self.dt),
+            color=o["usd_color"], speed_max=self._speed_max(),
+            metadata={"warpdem_version": __version__, "scene": self.rec["name"], "dt_s": self.dt,
+                      "frame_stride": self.frame_stride, "time_offset_s": self.rec["start_time_s"]},
+        )
+        self.files.create(self._path("hdf5"), self._path("usd") if o["usd"] else None, h5_args, usd_args)
+        self.frames = self._frame_writer(0)
+        self.frames.write(self.state, self.pass_step)  # frame 0: the state at the start of the pass
 
     def open_resume(self, ckpt: Any) -> None:
-        from .io.hdf5 import ResultsFile
-        from .io.usd import UsdTrajectory
-
         o = self.rec["options"]
         self.pass_step = int(ckpt.extra["pass_step"])
-        self.frames = int(ckpt.extra["frames"])
+        frames = int(ckpt.extra["frames"])
         try:
-            self.h5 = ResultsFile.reopen(self._path("hdf5"), steps=self.pass_step, frames=self.frames)
+            self.files.h5 = ResultsFile.reopen(self._path("hdf5"), steps=self.pass_step, frames=frames)
         except OSError as exc:
             raise ConfigError(f"{self._path('hdf5')}: cannot continue the results file ({exc})") from None
         if o["usd"]:
             try:
-                self.usd = UsdTrajectory.reopen(self._path("usd"), self.frames, o["usd_color"], self._speed_max())
+                self.files.usd = UsdTrajectory.reopen(self._path("usd"), frames, o["usd_color"],
+                                                          self._speed_max())
             except Exception as exc:  # pxr raises Tf.ErrorException
                 raise ConfigError(f"{self._path('usd')}: cannot continue the trajectory ({exc})") from None
+        self.frames = self._frame_writer(frames)
 
-    def _tool_poses(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        if not self.m:
-            return np.zeros((0, 3)), np.zeros((0, 4))
-        self.solver.boundary_kinematics(t, self._pose, self._lin, self._ang)
-        x = _host(self._pose).astype(np.float64)
-        return x[:, :3], x[:, 3:7]
-
-    def _frame(self) -> None:
-        st = self.state
-        pos, rot = self._tool_poses(st.time)
-        frame = {
-            "step": self.pass_step, "time": float(st.time), "position": _host(st.particle_q),
-            "velocity": _host(st.particle_qd), "angular_velocity": _host(st.particle_omega),
-            "tool_position": pos, "tool_orientation": rot,
-        }
-        if self.bonds:
-            frame["bonds_broken"] = _bond_counts(st)[0]
-        self.writer.submit(self._write_frame, frame)
-        self.frames += 1
-
-    def _write_frame(self, frame: dict) -> None:
-        self.h5.append_frame(frame)
-        if self.usd is not None:
-            self.usd.write_frame(frame)
-
-    def _flush_steps(self) -> None:
-        k = self._nbuf
-        if k:
-            self.writer.submit(self.h5.append_steps, self._buf_t[:k].copy(), self._buf_f[:k].copy(),
-                               self._buf_q[:k].copy())
-            self._nbuf = 0
-
-    def _sync_files(self) -> None:
-        self.h5.flush()
-        if self.usd is not None:
-            self.usd.save()
-
-    def _checkpoint(self) -> None:
-        self._flush_steps()
-        self.writer.submit(self._sync_files)  # data files first, then the checkpoint that points into them
-        payload = snapshot(
-            self.pass_step, self.state, self.solver,
-            extra={"pass_step": self.pass_step, "frames": self.frames, "time_s": float(self.state.time)},
-        )
-        self.writer.submit(write_snapshot, self._path("checkpoints"), payload, self.keep)
-        self._last_checkpoint = self.pass_step
+    def _close_files(self, status: str) -> None:
+        self.files.close(status, self.pass_step)
 
     def _update_record(self, **kw: Any) -> None:
         self.rec.update(kw)
         self.rec["updated"] = _time.strftime("%Y-%m-%dT%H:%M:%S")
         _write_json(self._path("run_json"), self.rec)
 
-    def _close_files(self, status: str) -> None:
-        """Finish pending writes and close both files (idempotent)."""
-        h5, usd, self.h5, self.usd = self.h5, self.usd, None, None
-        try:
-            self.writer.drain()
-        finally:
-            self.writer.close()
-            try:
-                if h5 is not None:
-                    try:
-                        h5.set_status(status, steps_completed=self.pass_step)
-                    finally:
-                        h5.close()
-            finally:
-                if usd is not None:
-                    usd.close()
-
     # -- loop ----------------------------------------------------------------------------------
     def loop(self, resumed_from: int | None) -> RunResult:
-        st, solver, dt = self.state, self.solver, self.dt
+        st = self.state
         t_start = float(self.rec["start_time_s"])
-        duration = self.total_steps * dt
-        bar = _Progress(self.want_progress, duration, st.time - t_start, self.log)
-        self._last_checkpoint = self.pass_step if resumed_from is not None else -1
+        bar = Progress(self.want_progress, self.total_steps * self.dt, st.time - t_start, t_start, self.log)
+        checkpoints = Checkpointer(
+            self.files, self._path("checkpoints"), self.checkpoint_every, self.total_steps, self.keep,
+            flush=self.steps_out.flush,
+            extra=lambda run: {"pass_step": run.step, "frames": self.frames.frames, "time_s": float(run.state.time)},
+            log=self.log, last=self.pass_step if resumed_from is not None else None)
+        observers = [_StepCount(self), self.steps_out, self.frames, checkpoints, *self.extra_observers, bar]
         wall0 = _time.perf_counter()
-        self.signals.in_loop = True
         status = "failed"
+        run = None
         try:
-            lo, hi = self.model.plane_count, self.model.boundary_count
-            while self.pass_step < self.total_steps:
-                # run up to the next frame, checkpoint or full block of step data in one call
-                chunk = min(self.total_steps - self.pass_step, _STEP_BLOCK - self._nbuf, _MAX_CHUNK,
-                            self.frame_stride - self.pass_step % self.frame_stride)
-                if self.checkpoint_every:
-                    chunk = min(chunk, self.checkpoint_every - self.pass_step % self.checkpoint_every)
-                k = self._nbuf
-                t = st.time
-                for row in range(chunk):  # the time before each step, summed as the device sums it
-                    self._buf_t[k + row] = t
-                    t += dt
-                before = st.step_count
-                solver.advance(st, dt, chunk, self._log)
-                done = st.step_count - before  # a solver may stop early (e.g. a test's interrupt hook)
-                if self.m and done:
-                    force, torque = solver.reaction_log(self._log, done)
-                    self._buf_f[k:k + done] = force[:, lo:hi]
-                    self._buf_q[k:k + done] = torque[:, lo:hi]
-                self.pass_step += done
-                self._nbuf = k + done
-                if self._nbuf == _STEP_BLOCK:
-                    self._flush_steps()
-                if self.pass_step % self.frame_stride == 0:
-                    self._frame()
-                if self.checkpoint_every and self.pass_step % self.checkpoint_every == 0 \
-                        and self.pass_step < self.total_steps:
-                    self._checkpoint()
-                bar.update(st.time - t_start, self.pass_step)
-                if self.signals.pending is not None:
-                    raise _Stop(self.signals.pending)
-            self._flush_steps()
-            self.writer.drain()
+            try:
+                run = run_loop(self.solver, st, self.dt, observers, steps=self.total_steps,
+                               start_step=self.pass_step, max_chunk=MAX_CHUNK, signals=self.signals)
+            finally:
+                if run is not None:
+                    self.pass_step = run.step
+            self.files.writer.drain()
             status = "complete"
         except KeyboardInterrupt as exc:
-            signum = int(exc.args[0]) if exc.args and isinstance(exc.args[0], int) else int(signal.SIGINT)
-            self.signals.in_loop = False
-            bar.close()
-            orderly = isinstance(exc, _Stop)  # else: stopped inside a step, the state is not consistent
+            signum = signal_number(exc)
             try:
-                if orderly and self._last_checkpoint != self.pass_step:
-                    self._checkpoint()  # keep everything done so far
-                self.writer.drain()
+                self.files.writer.drain()
             except BaseException as err:  # noqa: BLE001 - report; the files still get closed
                 self.log(f"warpdem: could not finish writing at the interrupt ({err!r})")
             status = "interrupted"
@@ -607,8 +411,6 @@ class _Run:
                         f"Resume with: warpdem resume {self.out}")
             raise RunInterrupted(msg, self.out, signum, self.pass_step, ckpt is not None) from None
         finally:
-            self.signals.in_loop = False
-            bar.close(st.time - t_start)
             if status == "failed":
                 try:
                     self._close_files("failed")
@@ -626,27 +428,24 @@ class _Run:
 
     # -- end of the run -------------------------------------------------------------------------
     def _finish(self, wall: float, resumed_from: int | None) -> RunResult:
-        from .io.csv import write_forces_csv
-        from .io.hdf5 import block_means
-
         st, model = self.state, self.model
         files = {k: self._path(k) for k in ("run_json", "hdf5")}
-        if self.usd is not None:
+        if self.files.usd is not None:
             files["usd"] = self._path("usd")
-        after = _host(st.particle_q)
-        radii = _host(model.particle_radius)
+        after = host_copy(st.particle_q)
+        radii = host_copy(model.particle_radius)
         tags = model.particle_tag
-        bonds = _bond_counts(st) if self.bonds else None
-        self.h5.write_final(self.pass_step, st.time, {
-            "position": after, "velocity": _host(st.particle_qd), "angular_velocity": _host(st.particle_omega)},
+        bonds = bond_counts(st) if self.bonds else None
+        self.files.h5.write_final(self.pass_step, st.time, {
+            "position": after, "velocity": host_copy(st.particle_qd), "angular_velocity": host_copy(st.particle_omega)},
             **({"bonds_broken": bonds[0], "bonds_total": bonds[1]} if bonds else {}))
-        before = self.h5.frame0_position()
-        t, f, q = block_means(*self.h5.step_series(), self.force_average, self.dt)
-        self.h5.write_means(t, f, q, self.force_average)
+        before = self.files.h5.frame0_position()
+        t, f, q = block_means(*self.files.h5.step_series(), self.force_average, self.dt)
+        self.files.h5.write_means(t, f, q, self.force_average)
         files["forces_csv"] = write_forces_csv(self._path("forces_csv"), self.mesh_names, t, f, q)
 
         metrics, error = self._metrics(before, after, radii, tags, t, f)
-        self.h5.write_metrics(metrics)
+        self.files.h5.write_metrics(metrics)
         _write_json(self._path("metrics_json"), metrics)
         files["metrics_json"] = self._path("metrics_json")
         self._close_files("complete")
@@ -674,18 +473,14 @@ class _Run:
     def _metrics(self, before, after, radii, tags, t, f) -> tuple[dict, str | None]:
         primary = self.rec["primary_tool"]
         return compute_metrics(self._params(), before, after, radii, tags, t, f, self.mesh_names,
-                               primary, _bond_counts(self.state) if self.bonds else None, self.log)
+                               primary, bond_counts(self.state) if self.bonds else None, self.log)
 
     def _plots(self, before, after, radii, t, f) -> dict[str, Path]:
-        from . import plots
-
         out: dict[str, Path] = {}
         try:
             if self.m and len(t):
                 out["plot_forces"] = plots.plot_tool_forces(self._path("plot_forces"), t, f, self.mesh_names,
                                                             self.force_average * self.dt)
-            from .analysis import furrow_profile
-
             params = self._params()
             if "y_edges" in params and "x_range" in params:
                 accepted = inspect.signature(furrow_profile).parameters
@@ -716,8 +511,6 @@ def compute_metrics(
     particles before and after it with the experiment's analysis parameters, the primary tool's
     force statistics, and every other tool's. ``t`` (s) and ``f`` (N, (T, tools, 3)) are the
     block-mean tool forces; ``bonds`` is (broken, total). Returns (metrics, first error)."""
-    from .analysis import compute_all, tool_force_statistics
-
     accepted = inspect.signature(compute_all).parameters
     dropped = sorted(k for k in params if k not in accepted)
     if dropped:
@@ -765,12 +558,10 @@ def metrics_from_results(out_dir: str | os.PathLike, before_frame: int = 0, afte
     and the analysis parameters of the recorded experiment. With the defaults on a complete run
     this gives back ``metrics.json``; other frames give the metrics part-way through the pass
     (for notebooks)."""
-    from .io.hdf5 import _h5py
-
     out = Path(out_dir)
     rec = _read_run_json(out)
-    experiment = _resolve(rec["factory"])(rec["config"])
-    h5py = _h5py()
+    experiment = _experiment_from_record(rec, out / FILES["run_json"])
+    h5py = require_h5py()
     with h5py.File(out / FILES["hdf5"], "r") as h5:
         frames = h5["frames/position"]
         before = np.asarray(frames[before_frame])
@@ -799,13 +590,10 @@ def _say(log: Callable[[str], None] | None) -> Callable[[str], None]:
     return log if log is not None else (lambda msg: print(msg, flush=True))
 
 
-def _check_writers(usd: bool) -> None:
-    from .io.hdf5 import _h5py
-    from .io.usd import _pxr
-
-    _h5py()
-    if usd:
-        _pxr()
+def _check_writers(with_usd: bool) -> None:
+    require_h5py()
+    if with_usd:
+        require_pxr()
 
 
 def _opening(run: _Run, fn: Callable, *args: Any) -> None:
@@ -833,9 +621,10 @@ def run_experiment(
     progress: bool = True,
     overwrite: bool = False,
     cache_dir: str | os.PathLike | None = None,
-    factory: str | None = None,
+    builder: str | None = None,
     keep_checkpoints: int = 2,
     background_writes: bool = True,
+    observers: Sequence[Observer] = (),
     log: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run ``experiment`` on ``device`` and write every output into ``out_dir``.
@@ -849,16 +638,17 @@ def run_experiment(
         usd: write the USD trajectory (needs usd-core); ``usd_color`` "tag" or "speed".
         overwrite: replace an earlier run in ``out_dir`` (otherwise that is an error).
         cache_dir: handed to ``experiment.prepare``.
-        factory: ``"module:callable"`` that rebuilds the experiment from its ``config`` for
-            :func:`resume`; default ``experiment.factory`` or :data:`DEFAULT_FACTORY`.
+        builder: the name in :data:`EXPERIMENT_BUILDERS` that rebuilds the experiment from
+            its ``config`` for :func:`resume`; default ``experiment.builder_name`` (none: resume
+            then needs the experiment passed).
+        observers: more :class:`~warpdem.runner.Observer` s for the loop (they only read).
 
     Raises:
         ConfigError: bad options, device or output directory (before anything runs).
         RunInterrupted: SIGINT/SIGTERM; the files are closed and the message says how to resume.
-        SimulationError: the solver stopped; files are closed with status "failed".
+        SimulationError: the solver stopped; files are closed with status "failed". An
+            observer that raises leaves a checkpoint of the step before (then status "failed").
     """
-    from .io.usd import COLOR_MODES
-
     say = _say(log)
     dt, duration = float(experiment.dt), float(experiment.duration)
     if not (dt > 0 and math.isfinite(dt)):
@@ -899,7 +689,7 @@ def run_experiment(
         "format": RUN_FORMAT,
         "name": str(experiment.name),
         "status": "preparing",
-        "factory": factory or getattr(experiment, "factory", None) or DEFAULT_FACTORY,
+        "builder": builder or getattr(experiment, "builder_name", None),
         "config": experiment.config,
         "options": options,
         "dt_s": dt,
@@ -909,7 +699,7 @@ def run_experiment(
         "created": _time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     _write_json(out / FILES["run_json"], record)
-    with _Signals() as signals:
+    with SignalGuard() as signals:
         try:
             say(f"{experiment.name}: preparing on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=cache_dir, log=say)
@@ -925,12 +715,13 @@ def run_experiment(
             say(f"{experiment.name}: {model.particle_count} particles, {total} steps of {dt:.4g} s "
                 f"({duration:.4g} s), a frame every {options['frame_stride']} steps, "
                 f"a checkpoint every {options['checkpoint_every'] or 'interrupt only'} steps")
-            run = _Run(experiment, model, state, solver, out, record, progress, say, background_writes, signals)
+            run = _Run(experiment, model, state, solver, out, record, progress, say, background_writes, signals,
+                       observers)
             record["status"] = "running"
             _opening(run, run.open_new)
             _write_json(out / FILES["run_json"], record)
         except KeyboardInterrupt as exc:
-            signum = int(exc.args[0]) if exc.args and isinstance(exc.args[0], int) else int(signal.SIGINT)
+            signum = signal_number(exc)
             record["status"] = "interrupted"
             _write_json(out / FILES["run_json"], record)
             raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} before the run started; "
@@ -948,8 +739,9 @@ def resume(
     log: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Continue the run in ``out_dir`` from its newest checkpoint (same options; ``device``
-    overrides the recorded one). ``experiment`` defaults to the recorded factory applied to the
-    recorded configuration. Raises :class:`ConfigError` when there is nothing to resume."""
+    overrides the recorded one). ``experiment`` defaults to the recorded builder applied to the
+    recorded configuration (:data:`EXPERIMENT_BUILDERS`). Raises :class:`ConfigError` when
+    there is nothing to resume."""
     say = _say(log)
     out = Path(out_dir)
     rec = _read_run_json(out)
@@ -967,8 +759,8 @@ def resume(
     dev = check_device(device)
     _check_writers(o["usd"])
     if experiment is None:
-        experiment = _resolve(rec["factory"])(rec["config"])
-    with _Signals() as signals:
+        experiment = _experiment_from_record(rec, out / FILES["run_json"])
+    with SignalGuard() as signals:
         try:
             say(f"{rec['name']}: resuming from step {ckpt.step}/{rec['total_steps']} on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=o.get("cache_dir"), log=say)
@@ -988,7 +780,7 @@ def resume(
                                                   "at": _time.strftime("%Y-%m-%dT%H:%M:%S")})
             _write_json(out / FILES["run_json"], rec)
         except KeyboardInterrupt as exc:
-            signum = int(exc.args[0]) if exc.args and isinstance(exc.args[0], int) else int(signal.SIGINT)
+            signum = signal_number(exc)
             raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} while resuming; nothing changed: "
                                  f"resume again with: warpdem resume {out}", out, signum, ckpt.step, True) from None
         return run.loop(resumed_from=ckpt.step)

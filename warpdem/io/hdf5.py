@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,8 @@ _STEP_CHUNK = 4096
 _MAX_CHUNK_PARTICLES = 65536
 
 
-def _h5py():
+def require_h5py() -> Any:
+    """The h5py module, or :class:`~warpdem.errors.ConfigError` saying how to install it."""
     try:
         import h5py
     except ImportError:
@@ -92,7 +94,7 @@ class ResultsFile:
         particles: dict[str, np.ndarray],
         bonds_total: int | None = None,
     ) -> ResultsFile:
-        h5py = _h5py()
+        h5py = require_h5py()
         f = h5py.File(path, "w", libver=("v108", "latest"))  # v108: attributes above 64 kB allowed
         try:
             f.attrs["format"] = FORMAT
@@ -144,7 +146,7 @@ class ResultsFile:
     def reopen(cls, path: str | os.PathLike, steps: int, frames: int) -> ResultsFile:
         """Open an existing results file to continue a run whose checkpoint holds ``steps``
         steps and ``frames`` frames: anything written after that checkpoint is cut off."""
-        h5py = _h5py()
+        h5py = require_h5py()
         f = h5py.File(path, "r+")
         try:
             t = f["tools"]
@@ -251,6 +253,53 @@ class ResultsFile:
             self._f.flush()
             self._f.close()
         self._f = None
+
+
+@dataclass
+class PassResults:
+    """What a results file holds of a pass, for its metrics: particle positions (N, 3) ``before``
+    and ``after`` (m), ``radii`` (m), ``tags``, the block-mean tool forces ``time`` (T,) s and
+    ``force`` (T, M, 3) N, the ``tool_names``, the ``primary`` tool, and (broken, total)
+    ``bonds`` after the pass when the model has bonds."""
+
+    before: np.ndarray
+    after: np.ndarray
+    radii: np.ndarray
+    tags: np.ndarray
+    time: np.ndarray
+    force: np.ndarray
+    tool_names: list[str]
+    primary: str
+    bonds: tuple[int, int] | None
+
+
+def _text(v: Any) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def read_pass(path: str | os.PathLike, before_frame: int = 0, after_frame: int = -1) -> PassResults:
+    """The :class:`PassResults` of a results file between two saved frames (default the first
+    and the last: the final state when the run completed)."""
+    h5py = require_h5py()
+    with h5py.File(path, "r") as h5:
+        frames = h5["frames/position"]
+        before = np.asarray(frames[before_frame])
+        final = after_frame == -1 and "final" in h5
+        after = np.asarray(h5["final/position"]) if final else np.asarray(frames[after_frame])
+        tools = h5["tools"]
+        names = [_text(n) for n in tools.attrs["names"]]
+        primary = _text(tools.attrs.get("primary", names[0] if names else ""))
+        bonds = None
+        if final and "bonds_broken" in h5["final"].attrs:
+            bonds = (int(h5["final"].attrs["bonds_broken"]), int(h5["final"].attrs["bonds_total"]))
+        elif "bonds_broken" in h5["frames"]:
+            d = h5["frames/bonds_broken"]
+            bonds = (int(d[after_frame]), int(d.attrs.get("bonds_total", 0)))
+        return PassResults(
+            before=before, after=after, radii=np.asarray(h5["particles/radius"]), tags=np.asarray(h5["particles/tag"]),
+            time=np.asarray(tools["time"]) if "time" in tools else np.zeros(0),
+            force=np.asarray(tools["force"]) if "force" in tools else np.zeros((0, len(names), 3)),
+            tool_names=names, primary=primary, bonds=bonds)
 
 
 def block_means(time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int, dt: float):

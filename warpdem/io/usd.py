@@ -51,7 +51,9 @@ _VIRIDIS = np.array(
 COLOR_MODES = ("tag", "speed")
 
 
-def _pxr():
+def require_pxr() -> tuple:
+    """pxr's (Gf, Sdf, Tf, Usd, UsdGeom, Vt), or :class:`~warpdem.errors.ConfigError` saying how
+    to install usd-core."""
     try:
         from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
     except ImportError:
@@ -98,7 +100,7 @@ class UsdTrajectory:
         self.color = color
         self.speed_max = speed_max
         self.frames = frames
-        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr()
         self._points = UsdGeom.Points(stage.GetPrimAtPath("/World/Particles"))
         tools = stage.GetPrimAtPath("/World/Tools")
         self._tools = []
@@ -125,7 +127,7 @@ class UsdTrajectory:
         speed_max: float = 1.0,
         metadata: dict[str, Any] | None = None,
     ) -> UsdTrajectory:
-        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr()
         if color not in COLOR_MODES:
             from ..errors import ConfigError
 
@@ -181,7 +183,7 @@ class UsdTrajectory:
     def reopen(cls, path: str | os.PathLike, frames: int, color: str, speed_max: float) -> UsdTrajectory:
         """Open a trajectory to continue after a checkpoint that holds ``frames`` frames: time
         samples of later frames (written after the checkpoint) are removed."""
-        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr()
         path = Path(path)
         stage = Usd.Stage.Open(str(path))
         if stage is None:
@@ -196,7 +198,7 @@ class UsdTrajectory:
 
     def write_frame(self, frame: dict[str, Any]) -> None:
         """Write the next frame (keys position, velocity, tool_position, tool_orientation xyzw)."""
-        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr()
         k = self.frames
         tc = Usd.TimeCode(float(k))
         q = np.asarray(frame["position"], dtype=np.float32)

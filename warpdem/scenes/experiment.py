@@ -49,6 +49,7 @@ from ..materials import RESTITUTION_MODELS, Interaction, Material
 from ..model import Model, MotionSegment, State, rayleigh_time_step
 from .schema import REQUIRED, flatten, from_dict, join, parse_override, set_dotted, setting, to_dict
 from .opener_shapes import opener_keys_markdown, opener_mesh, resolve_shape
+from ..runner import ForceRecorder, LoopRun, Report, run_loop
 from .soil_bin import NOT_YET, Bonding, Layer, SettledBed, SettleSettings, SoilBin
 
 __all__ = [
@@ -74,9 +75,9 @@ if TYPE_CHECKING:
 Log = Callable[[str], None]
 
 SUPPORTED_LAWS = ("hertz_mindlin", "jkr")
-"""Contact laws scene files may switch on. The schema also accepts "jkr" (with
-``surface_energy_J_per_m2``) and refuses it until the engine's JKR law (issue 3) is released
-here: add it to this tuple then."""
+"""Contact laws scene files may switch on (``interactions.N.law``): Hertz-Mindlin, and JKR
+cohesion with ``surface_energy_J_per_m2`` (docs/physics.md). A law of the engine that is not
+listed here is refused by :meth:`InteractionSpec.check` naming the key."""
 
 OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
 ENTRY_MODES = ("inclined", "vertical", "horizontal")
@@ -122,7 +123,7 @@ class InteractionSpec:
     def check(self, key: str) -> None:
         if self.law not in SUPPORTED_LAWS:
             raise ConfigError(f"{join(key, 'law')} = {self.law!r}: {NOT_YET} (JKR cohesion); scenes use "
-                              f"{', '.join(SUPPORTED_LAWS)} for now")
+                              f"{', '.join(SUPPORTED_LAWS)}")
         if self.law == "jkr" and self.surface_energy_J_per_m2 is None:
             raise ConfigError(f"{join(key, 'surface_energy_J_per_m2')}: law 'jkr' needs it (J/m^2)")
         if self.law != "jkr" and self.surface_energy_J_per_m2 is not None:
@@ -379,6 +380,9 @@ class Experiment:
     ``surface_z`` (m), ``bed`` (the :class:`SettledBed` once prepared).
     """
 
+    builder_name = "scene"
+    """How ``warpdem resume`` rebuilds it: :func:`load_scene_dict` (``warpdem.run.EXPERIMENT_BUILDERS``)."""
+
     def __init__(self, spec: SceneSpec, source: str = "<dict>", base_dir: Path | None = None) -> None:
         self.spec = spec
         self.source = source
@@ -564,30 +568,17 @@ class Experiment:
         log = log or (lambda _m: None)
         every = max(1, int(round((record_interval_s or self.spec.run.record_interval_s) / self.dt)))
         steps = int(math.ceil(((end_time or self.duration) - state.time) / self.dt - 1e-9))
-        from ..solver import BoundaryLog
+        forces = ForceRecorder(model, every)
 
-        times, forces, torques = [], [], []
-        lo, hi = model.plane_count, model.boundary_count
-        reactions = BoundaryLog(model, every)
+        def say(run: LoopRun) -> None:
+            log(f"{self.name}: t = {run.state.time:.3f} s, step {run.step}/{steps}, draught "
+                f"{-forces.force[-1][0][0] if forces.force else 0.0:.3g} N")
+
         t0 = time.perf_counter()
-        done = 0
-        while done < steps:
-            chunk = min(every, steps - done)
-            solver.advance(state, self.dt, chunk, reactions)
-            done += chunk
-            if chunk == every:  # the mean over each whole interval
-                f, m = solver.reaction_log(reactions, chunk)
-                times.append(state.time)
-                forces.append(f[:, lo:hi].astype(np.float64).mean(0))
-                torques.append(m[:, lo:hi].astype(np.float64).mean(0))
-            if done % max(1, steps // 10) < chunk:
-                log(f"{self.name}: t = {state.time:.3f} s, step {done}/{steps}, draught "
-                    f"{-forces[-1][0][0] if forces else 0.0:.3g} N")
+        run_loop(solver, state, self.dt, [forces, Report(steps, say)], steps=steps)
         wall = time.perf_counter() - t0
-        shape = (0, model.mesh_count, 3)
-        return PassRecord(time=np.array(times), force=np.array(forces).reshape(-1, *shape[1:]),
-                          torque=np.array(torques).reshape(-1, *shape[1:]), tool_names=list(self.tool_names),
-                          wall_time_s=wall, steps=steps)
+        t, f, m = forces.arrays()
+        return PassRecord(time=t, force=f, torque=m, tool_names=list(self.tool_names), wall_time_s=wall, steps=steps)
 
     # -- analysis and records ----------------------------------------------------------------
     def analysis_parameters(self) -> dict:

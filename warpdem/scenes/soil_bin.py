@@ -31,8 +31,8 @@ diameter of its nominal depth; ``LayerReport.tag_purity`` says how well). Per de
 5. trim: remove the particles whose centre lies above the deposit's top; top up (repeat 2-5 for
    the missing volume) if the settled deposit did not reach its top.
 
-Multi-sphere templates are accepted by the schema but not yet wired into scene files (the
-engine has them); bonding (:class:`Bonding`) is made by the experiment at the start of the pass.
+Particles are spheres: the schema names a ``template`` but scene files refuse multi-sphere
+templates (the engine has them, through the Python API); bonding (:class:`Bonding`) is made by the experiment at the start of the pass.
 
 A settled bed is saved as ``.npz`` under a cache folder, keyed by a hash of everything that
 affects it (:meth:`SoilBin.cache_key`): building the same bin again loads the file.
@@ -56,6 +56,7 @@ from ..errors import ConfigError, check_range
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
 from ..grid import spatial_order
+from ..runner import KineticEnergyStop, run_loop
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
 
@@ -239,8 +240,8 @@ class Layer:
     ``depth_range_m`` = [top, bottom], m below the nominal bed surface; the layers of a bin tile
     0 .. bin height. ``tag`` is an integer carried by every particle of the layer (colouring and
     layer mixing, e.g. seed 003's P_ti). ``material`` names a material (default: the scene's
-    ``soil_material``). ``template`` is the particle shape: ``"sphere"`` (multi-sphere templates:
-    not available yet, issue 3).
+    ``soil_material``). ``template`` is the particle shape: ``"sphere"`` (scene files refuse multi-sphere
+    templates: the engine has them, through the Python API).
     """
 
     name: str = setting(REQUIRED)
@@ -840,23 +841,13 @@ class SoilBin:
         solver = Solver(model, max_rayleigh_fraction=max(0.4, frac), velocity_damping=s.velocity_damping_per_s)
         state = model.state()
         dt = min(frac * model.rayleigh_time_step, solver.max_time_step)
-        mass = model.particle_mass.astype(np.float64)
-        total_mass = float(mass.sum())
-        every = max(1, round(s.check_interval_s / dt))
-        t_min = max(t_min, s.min_time_s)
+        at_rest = KineticEnergyStop(model, every=max(1, round(s.check_interval_s / dt)),
+                                    threshold=s.kinetic_energy_threshold_J_per_kg,
+                                    min_time=max(t_min, s.min_time_s), max_time=s.max_time_s)
         t0 = time.perf_counter()
-        ke = math.inf
-        converged = False
-        while True:
-            solver.advance(state, dt, every)
-            v = state.particle_qd.numpy().astype(np.float64)
-            ke = 0.5 * float(np.sum(mass * np.einsum("ij,ij->i", v, v))) / total_mass
-            if state.time >= t_min and ke < s.kinetic_energy_threshold_J_per_kg:
-                converged = True
-                break
-            if state.time >= s.max_time_s:
-                break
+        run_loop(solver, state, dt, [at_rest])
         wall = time.perf_counter() - t0
+        ke, converged = at_rest.kinetic_energy, at_rest.converged
         log(f"soil bin: {what}: {model.particle_count} particles, {state.step_count} steps of {dt:.3g} s "
             f"({state.time:.3g} s simulated) in {wall:.1f} s; kinetic energy {ke:.2g} J/kg"
             + ("" if converged else f" -- NOT below {s.kinetic_energy_threshold_J_per_kg:g} J/kg by "

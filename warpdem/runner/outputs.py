@@ -1,0 +1,207 @@
+"""The files a run writes while it goes -- per-step tool forces and frames (HDF5 results, USD
+trajectory) and checkpoints -- as observers of the loop; every write goes through one
+:class:`~warpdem.runner.writer.BackgroundWriter`.
+
+Frames (particles and tool poses) are taken every ``frame_stride`` steps of the run, frame 0
+being the state at its start; the tool force and torque of every step go to the writer in
+blocks of :data:`STEP_BLOCK` steps. A checkpoint flushes both files first, then writes the
+complete state (atomically) with the numbers of steps and frames the files then hold: resuming
+cuts the files back to them.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from ..io.checkpoint import snapshot, write_snapshot
+from ..io.hdf5 import ResultsFile
+from ..io.usd import UsdTrajectory
+from .loop import LoopRun, Observer
+from .writer import BackgroundWriter
+
+__all__ = ["STEP_BLOCK", "Checkpointer", "FrameWriter", "RunFiles", "StepForceWriter", "bond_counts", "host_copy"]
+
+STEP_BLOCK = 1024
+"""Per-step tool data go to the writer in blocks of this many steps."""
+
+
+def host_copy(a: wp.array) -> np.ndarray:
+    """A host copy of a device array (on the CPU ``.numpy()`` is a view of live memory)."""
+    return np.array(a.numpy(), copy=True)
+
+
+def bond_counts(state: Any) -> tuple[int, int] | None:
+    """(broken, formed) bonds when the state has bonds (``State.bonds_broken``,
+    ``State.bond_total``), else None."""
+    total, broken = getattr(state, "bond_total", None), getattr(state, "bonds_broken", None)
+    if total is None or broken is None or int(total) <= 0:
+        return None
+    return int(broken), int(total)
+
+
+class RunFiles:
+    """The results file and the trajectory of one run (either may be None) and their writer."""
+
+    def __init__(self, writer: BackgroundWriter) -> None:
+        self.writer = writer
+        self.h5: ResultsFile | None = None
+        self.usd: UsdTrajectory | None = None
+
+    def create(self, h5_path: os.PathLike, usd_path: os.PathLike | None, h5_args: dict, usd_args: dict) -> None:
+        """New files (``ResultsFile.create(h5_path, **h5_args)``, ``UsdTrajectory.create``)."""
+        self.h5 = ResultsFile.create(h5_path, **h5_args)
+        if usd_path is not None:
+            self.usd = UsdTrajectory.create(usd_path, **usd_args)
+
+    def write_frame(self, frame: dict) -> None:
+        self.h5.append_frame(frame)
+        if self.usd is not None:
+            self.usd.write_frame(frame)
+
+    def sync(self) -> None:
+        """Everything written so far onto the disk."""
+        self.h5.flush()
+        if self.usd is not None:
+            self.usd.save()
+
+    def close(self, status: str, steps_completed: int) -> None:
+        """Finish pending writes and close both files (idempotent); the results file records
+        ``status`` and ``steps_completed``."""
+        try:
+            self.writer.drain()  # the queued writes still use the files
+        finally:
+            h5, usd, self.h5, self.usd = self.h5, self.usd, None, None
+            self.writer.close()
+            try:
+                if h5 is not None:
+                    try:
+                        h5.set_status(status, steps_completed=steps_completed)
+                    finally:
+                        h5.close()
+            finally:
+                if usd is not None:
+                    usd.close()
+
+
+class StepForceWriter(Observer):
+    """The force (N) and torque (N m) on every tool mesh at every step, with the time at the
+    start of each step (s, summed as the device sums it), appended to the results file in
+    blocks of :data:`STEP_BLOCK` steps."""
+
+    wants_reactions = True
+
+    def __init__(self, files: RunFiles, model) -> None:
+        self.files = files
+        self.lo, self.hi = model.plane_count, model.boundary_count
+        m = self.hi - self.lo
+        self._t = np.empty(STEP_BLOCK, dtype=np.float64)
+        self._f = np.empty((STEP_BLOCK, m, 3), dtype=np.float32)
+        self._q = np.empty((STEP_BLOCK, m, 3), dtype=np.float32)
+        self._n = 0
+
+    def steps_to_next(self, step: int) -> int:
+        return STEP_BLOCK - self._n
+
+    def observe(self, run: LoopRun) -> None:
+        k, done = self._n, run.chunk_steps
+        t = run.chunk_start_time
+        for row in range(done):  # the time before each step, summed as the device sums it
+            self._t[k + row] = t
+            t += run.dt
+        if self.hi > self.lo and done:
+            self._f[k:k + done] = run.force[:, self.lo:self.hi]
+            self._q[k:k + done] = run.torque[:, self.lo:self.hi]
+        self._n = k + done
+        if self._n == STEP_BLOCK:
+            self.flush()
+
+    def flush(self) -> None:
+        k = self._n
+        if k:
+            self.files.writer.submit(self.files.h5.append_steps, self._t[:k].copy(), self._f[:k].copy(),
+                                     self._q[:k].copy())
+            self._n = 0
+
+    def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        if error is None:
+            self.flush()
+
+
+class FrameWriter(Observer):
+    """Particles (positions, velocities, angular velocities) and tool poses every ``every``
+    steps, to the results file and the trajectory; ``frames`` counts the frames written."""
+
+    def __init__(self, files: RunFiles, model, solver, every: int, step: int, frames: int,
+                 bonds: bool) -> None:
+        self.files, self.model, self.solver = files, model, solver
+        self.every = int(every)
+        self.step, self.frames, self.bonds = int(step), int(frames), bonds
+        self.m = model.mesh_count
+        if self.m:
+            dev = model.device
+            self._pose = wp.zeros(self.m, dtype=wp.transform, device=dev)
+            self._lin = wp.zeros(self.m, dtype=wp.vec3, device=dev)
+            self._ang = wp.zeros(self.m, dtype=wp.vec3, device=dev)
+
+    def _tool_poses(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        if not self.m:
+            return np.zeros((0, 3)), np.zeros((0, 4))
+        self.solver.boundary_kinematics(t, self._pose, self._lin, self._ang)
+        x = host_copy(self._pose).astype(np.float64)
+        return x[:, :3], x[:, 3:7]
+
+    def write(self, state: Any, step: int) -> None:
+        """The frame of ``state`` after ``step`` steps of the run."""
+        pos, rot = self._tool_poses(state.time)
+        frame = {
+            "step": step, "time": float(state.time), "position": host_copy(state.particle_q),
+            "velocity": host_copy(state.particle_qd), "angular_velocity": host_copy(state.particle_omega),
+            "tool_position": pos, "tool_orientation": rot,
+        }
+        if self.bonds:
+            frame["bonds_broken"] = bond_counts(state)[0]
+        self.files.writer.submit(self.files.write_frame, frame)
+        self.frames += 1
+
+    def observe(self, run: LoopRun) -> None:
+        if self.due(run):
+            self.write(run.state, run.step)
+
+
+class Checkpointer(Observer):
+    """A checkpoint every ``every`` steps of the run (0: none) before its last, and one when the
+    loop ends early with a consistent state (a signal, an observer failing), unless one was just
+    written at that step: first ``flush`` (the step data), then the files synced, then
+    ``checkpoints/step_<step>.npz`` with ``keep`` kept. ``extra()`` gives what the checkpoint
+    records beside the state (the files' step and frame counts)."""
+
+    def __init__(self, files: RunFiles, folder: Path, every: int, steps: int, keep: int,
+                 flush: Callable[[], None], extra: Callable[[LoopRun], dict],
+                 log: Callable[[str], None], last: int | None = None) -> None:
+        self.files, self.folder, self.every, self.steps, self.keep = files, folder, int(every), steps, keep
+        self.flush, self.extra, self.log = flush, extra, log
+        self.last = last  # step of the newest checkpoint
+
+    def write(self, run: LoopRun) -> None:
+        self.flush()
+        self.files.writer.submit(self.files.sync)  # data files first, then the checkpoint that points into them
+        payload = snapshot(run.step, run.state, run.solver, extra=self.extra(run))
+        self.files.writer.submit(write_snapshot, self.folder, payload, self.keep)
+        self.last = run.step
+
+    def observe(self, run: LoopRun) -> None:
+        if self.due(run) and run.step < self.steps:
+            self.write(run)
+
+    def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        if error is None or not consistent or self.last == run.step:
+            return
+        try:
+            self.write(run)  # keep everything done so far
+        except BaseException as err:  # noqa: BLE001 - report; the files still get closed
+            self.log(f"warpdem: could not finish writing at the interrupt ({err!r})")

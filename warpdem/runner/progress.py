@@ -1,0 +1,72 @@
+"""A progress bar of simulated time and steps per second (tqdm, imported when shown)."""
+from __future__ import annotations
+
+import sys
+import time as _time
+from collections.abc import Callable
+
+from .loop import LoopRun, Observer
+
+__all__ = ["Progress"]
+
+
+class Progress(Observer):
+    """tqdm bar over the simulated time ``duration`` (s) of a run of which ``done`` (s) is done,
+    with the steps per second since the first advance call. Without tqdm (or ``enabled``
+    False) it shows nothing; :meth:`write` then goes to ``log``."""
+
+    def __init__(self, enabled: bool, duration: float, done: float, start_time: float,
+                 log: Callable[[str], None]) -> None:
+        self.bar = None
+        self._log = log
+        self._start_time = start_time  # state time (s) of the run's step 0
+        self._t0 = _time.perf_counter()
+        self._steps0: int | None = None
+        self._steps = 0
+        self._last = 0.0
+        self._n = 0.0
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self.bar = tqdm(total=round(duration, 6), initial=round(done, 6), unit="s", file=sys.stderr,
+                            dynamic_ncols=True, mininterval=0.5, desc="simulated",
+                            bar_format="{desc} {n:.4f}/{total:.4f} s |{bar}| {percentage:3.0f}% "
+                                       "[{elapsed}<{remaining}{postfix}]")
+            self._n = round(done, 6)
+
+    def observe(self, run: LoopRun) -> None:
+        self.update(run.state.time - self._start_time, run.step)
+
+    def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        self.close(run.state.time - self._start_time if error is None else None)
+
+    def update(self, sim_done: float, steps: int, force: bool = False) -> None:
+        if self.bar is None:
+            return
+        now = _time.perf_counter()
+        if self._steps0 is None:
+            self._steps0, self._t0 = steps - 1, now - 1e-9  # the first step is the one just done
+        self._steps = steps
+        if now - self._last < 0.25 and not force:
+            return
+        self._last = now
+        rate = (steps - self._steps0) / max(now - self._t0, 1e-9)
+        n = min(round(sim_done, 6), self.bar.total)
+        self.bar.set_postfix_str(f"{rate:.0f} steps/s", refresh=False)
+        self.bar.update(n - self._n)
+        self._n = n
+
+    def write(self, msg: str) -> None:
+        if self.bar is not None:
+            self.bar.write(msg, file=sys.stderr)
+        else:
+            self._log(msg)
+
+    def close(self, sim_done: float | None = None) -> None:
+        if self.bar is not None:
+            if sim_done is not None and self._steps0 is not None:
+                self.update(sim_done, self._steps, force=True)
+            self.bar.close()
+            self.bar = None
