@@ -217,3 +217,13 @@ def test_resume_imports_no_name_read_from_the_run_record(tmp_path, monkeypatch):
     config = load_scene(DEFAULT_SCENE).config
     old = wrun._experiment_from_record({"factory": "warpdem.scenes:load_scene_dict", "config": config}, out)
     assert isinstance(old, Experiment) and old.config == config
+
+
+def test_an_analysis_parameter_compute_all_does_not_take_is_an_error_naming_it(tmp_path):
+    class Misspelt(ToyExperiment):
+        def analysis_parameters(self):
+            return {**super().analysis_parameters(), "opener_widht": 0.012}
+
+    with pytest.raises(ConfigError, match="analysis parameter 'opener_widht': not a keyword of compute_all"):
+        run_experiment(Misspelt(), tmp_path / "run", **OPTS)
+    assert not (tmp_path / "run" / "run.json").exists()  # refused before anything ran

@@ -34,7 +34,6 @@ the CPU the result is bit-identical to an uninterrupted run.
 """
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import os
@@ -49,11 +48,11 @@ import numpy as np
 import warp as wp
 
 from . import __version__, plots
-from .analysis import compute_all, furrow_profile, tool_force_statistics
+from .analysis import check_analysis_parameters, furrow_profile, pass_metrics
 from .errors import ConfigError
 from .io.checkpoint import CheckpointError, latest_checkpoint, restore_checkpoint
 from .io.csv import write_forces_csv
-from .io.hdf5 import ResultsFile, block_means, require_h5py
+from .io.hdf5 import ResultsFile, block_means, read_pass, require_h5py
 from .io.usd import COLOR_MODES, UsdTrajectory, require_pxr
 from .runner import (
     BackgroundWriter,
@@ -472,8 +471,8 @@ class _Run:
 
     def _metrics(self, before, after, radii, tags, t, f) -> tuple[dict, str | None]:
         primary = self.rec["primary_tool"]
-        return compute_metrics(self._params(), before, after, radii, tags, t, f, self.mesh_names,
-                               primary, bond_counts(self.state) if self.bonds else None, self.log)
+        return pass_metrics(self._params(), before, after, radii, tags, t, f, self.mesh_names,
+                            primary, bond_counts(self.state) if self.bonds else None, self.log)
 
     def _plots(self, before, after, radii, t, f) -> dict[str, Path]:
         out: dict[str, Path] = {}
@@ -483,8 +482,8 @@ class _Run:
                                                             self.force_average * self.dt)
             params = self._params()
             if "y_edges" in params and "x_range" in params:
-                accepted = inspect.signature(furrow_profile).parameters
-                kw = {k: v for k, v in params.items() if k in accepted and k not in ("y_edges", "x_range")}
+                kw = {k: params[k] for k in ("displacement_threshold", "slice_length", "slice_statistic")
+                      if k in params}
                 prof = furrow_profile(before, radii, after, radii, params["y_edges"], params["x_range"], **kw)
                 out["plot_profile"] = plots.plot_furrow_profile(self._path("plot_profile"), prof)
         except ConfigError as exc:
@@ -494,64 +493,6 @@ class _Run:
         return out
 
 
-def compute_metrics(
-    params: dict,
-    before: np.ndarray,
-    after: np.ndarray,
-    radii: np.ndarray,
-    tags: np.ndarray,
-    t: np.ndarray,
-    f: np.ndarray,
-    tool_names: list[str],
-    primary: str,
-    bonds: tuple[int, int] | None = None,
-    log: Callable[[str], None] = lambda msg: None,
-) -> tuple[dict, str | None]:
-    """The metrics of a pass (``metrics.json``): :func:`warpdem.analysis.compute_all` of the
-    particles before and after it with the experiment's analysis parameters, the primary tool's
-    force statistics, and every other tool's. ``t`` (s) and ``f`` (N, (T, tools, 3)) are the
-    block-mean tool forces; ``bonds`` is (broken, total). Returns (metrics, first error)."""
-    accepted = inspect.signature(compute_all).parameters
-    dropped = sorted(k for k in params if k not in accepted)
-    if dropped:
-        log(f"warpdem: analysis parameters not used by compute_all: {dropped}")
-    params = {k: v for k, v in params.items() if k in accepted}
-    i = tool_names.index(primary) if primary in tool_names else 0
-    if tool_names and len(t):
-        params.setdefault("time", t)
-        params.setdefault("force", f[:, i])
-    if params.get("seed_zone") is not None:
-        params.setdefault("original_layers", tags)
-    if bonds is not None:
-        params.setdefault("broken_bonds", bonds[0])
-        params.setdefault("total_bonds", bonds[1])
-    window = params.get("force_window")
-    if window is not None and len(t):
-        # the last sample ends up to one block before the end of the pass: keep the window
-        # inside the series (the statistics are over the samples inside it anyway)
-        w0, w1 = max(float(window[0]), float(t[0])), min(float(window[1]), float(t[-1]))
-        if w1 > w0:
-            window = params["force_window"] = (w0, w1)
-    error = None
-    metrics: dict = {}
-    try:
-        metrics = compute_all(before, radii, after, radii, **params)
-    except (ValueError, TypeError) as exc:
-        error = f"compute_all: {exc}"
-    if window is not None and len(t):
-        for j, name in enumerate(tool_names):
-            if j == i:
-                continue
-            try:
-                stats = tool_force_statistics(t, f[:, j], window)
-                metrics.update({f"{name}_{k}": v for k, v in stats.items()})
-            except ValueError as exc:
-                error = error or f"tool_force_statistics({name}): {exc}"
-    if error:
-        log(f"warpdem: warning: metrics incomplete: {error}")
-    return metrics, error
-
-
 def metrics_from_results(out_dir: str | os.PathLike, before_frame: int = 0, after_frame: int = -1) -> dict:
     """Recompute the metrics of a finished (or interrupted) run from its folder: the particles of
     two saved frames of ``results.h5`` (default the first and the last), the saved tool forces,
@@ -559,29 +500,10 @@ def metrics_from_results(out_dir: str | os.PathLike, before_frame: int = 0, afte
     this gives back ``metrics.json``; other frames give the metrics part-way through the pass
     (for notebooks)."""
     out = Path(out_dir)
-    rec = _read_run_json(out)
-    experiment = _experiment_from_record(rec, out / FILES["run_json"])
-    h5py = require_h5py()
-    with h5py.File(out / FILES["hdf5"], "r") as h5:
-        frames = h5["frames/position"]
-        before = np.asarray(frames[before_frame])
-        after = np.asarray(h5["final/position"]) if after_frame == -1 and "final" in h5 else np.asarray(frames[after_frame])
-        radii = np.asarray(h5["particles/radius"])
-        tags = np.asarray(h5["particles/tag"])
-        tools = h5["tools"]
-        names = [str(n.decode() if isinstance(n, bytes) else n) for n in tools.attrs["names"]]
-        primary = tools.attrs.get("primary", names[0] if names else "")
-        primary = primary.decode() if isinstance(primary, bytes) else str(primary)
-        t = np.asarray(tools["time"]) if "time" in tools else np.zeros(0)
-        f = np.asarray(tools["force"]) if "force" in tools else np.zeros((0, len(names), 3))
-        bonds = None
-        if after_frame == -1 and "final" in h5 and "bonds_broken" in h5["final"].attrs:
-            bonds = (int(h5["final"].attrs["bonds_broken"]), int(h5["final"].attrs["bonds_total"]))
-        elif "bonds_broken" in h5["frames"]:
-            d = h5["frames/bonds_broken"]
-            bonds = (int(d[after_frame]), int(d.attrs.get("bonds_total", 0)))
-    metrics, _ = compute_metrics(dict(experiment.analysis_parameters()), before, after, radii, tags, t, f, names,
-                                 primary, bonds)
+    experiment = _experiment_from_record(_read_run_json(out), out / FILES["run_json"])
+    r = read_pass(out / FILES["hdf5"], before_frame, after_frame)
+    metrics, _ = pass_metrics(experiment.analysis_parameters(), r.before, r.after, r.radii, r.tags, r.time, r.force,
+                              r.tool_names, r.primary, r.bonds)
     return metrics
 
 
@@ -594,6 +516,19 @@ def _check_writers(with_usd: bool) -> None:
     require_h5py()
     if with_usd:
         require_pxr()
+
+
+def _check_analysis(experiment: Any) -> None:
+    """A key of the experiment's analysis parameters that compute_all does not take is an error
+    before the run, not a metric missing after it."""
+    try:
+        params = experiment.analysis_parameters()
+    except Exception:  # noqa: BLE001 - reported with the metrics at the end of the run
+        return
+    try:
+        check_analysis_parameters(params)
+    except ConfigError as exc:
+        raise ConfigError(f"{experiment.name}: {exc}") from None
 
 
 def _opening(run: _Run, fn: Callable, *args: Any) -> None:
@@ -664,6 +599,7 @@ def run_experiment(
         raise ConfigError(f"checkpoint_every = {checkpoint_every!r} steps: must be a whole number >= 0")
     dev = check_device(device)
     _check_writers(usd)
+    _check_analysis(experiment)
     out = _prepare_out_dir(out_dir, overwrite)
 
     def counted_in_steps(dt: float) -> tuple[int, dict]:

@@ -29,9 +29,11 @@ from .metrics import (
     tool_force_statistics,
 )
 from .profile import FurrowProfile, SurfaceProfile, displaced_mask, furrow_profile, surface_profile
+from .run_metrics import ANALYSIS_PARAMETERS, check_analysis_parameters, pass_metrics
 from .voidage import LoosenedArea, loosened_area, voidage_grid
 
 __all__ = [
+    "ANALYSIS_PARAMETERS",
     "FurrowMetrics",
     "FurrowProfile",
     "LayerMixing",
@@ -41,6 +43,7 @@ __all__ = [
     "SoilFailure",
     "SurfaceProfile",
     "broken_bond_fraction",
+    "check_analysis_parameters",
     "compute_all",
     "cross_section_area",
     "displaced_mask",
@@ -51,6 +54,7 @@ __all__ = [
     "layer_mixing",
     "loosened_area",
     "mean_velocity_by_layer",
+    "pass_metrics",
     "soil_failure",
     "surface_profile",
     "tool_force_statistics",
