@@ -264,10 +264,10 @@ def test_the_pair_scheme_is_a_run_setting():
 
 
 def test_readme_lists_every_key():
-    from warpdem.scenes.experiment import keys_markdown
+    from warpdem.scenes.config import keys_markdown
 
     text = (SCENES_DIR / "README.md").read_text()
-    # regenerate with: python -c "from warpdem.scenes.experiment import keys_markdown; print(keys_markdown())"
+    # regenerate with: python -c "from warpdem.scenes.config import keys_markdown; print(keys_markdown())"
     assert text.endswith("## Keys\n\n" + keys_markdown()), "scenes/README.md's key table is out of date"
 
 

@@ -1,7 +1,8 @@
 """Ready-made scene pieces: opener geometry, soil bins and scene files (paper experiments).
 
-* :func:`load_scene`, :func:`load_scene_dict`, :class:`Experiment` -- scene files
-  (:mod:`warpdem.scenes.experiment`);
+* :func:`load_scene`, :func:`load_scene_dict`, :class:`Experiment` -- a scene file's experiment
+  (:mod:`warpdem.scenes.experiment`); :class:`SceneSpec` and the rest of a scene file's schema,
+  ``extends``, presets, overrides and sweeps: :mod:`warpdem.scenes.config`;
 * :class:`SoilBin`, :class:`Layer`, :class:`SizeDistribution`, ... -- the particle factory
   (:mod:`warpdem.scenes.soil_bin`);
 * :mod:`warpdem.scenes.openers` -- parametric opener meshes (imports trimesh where installed;
@@ -14,7 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .experiment import Experiment, PassRecord, SceneSpec, load_scene, load_scene_dict
+from .config import SceneSpec
+from .experiment import Experiment, PassRecord, load_scene, load_scene_dict
 from .soil_bin import (
     Bonding,
     Compaction,

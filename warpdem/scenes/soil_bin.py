@@ -89,7 +89,7 @@ def _quiet(_msg: str) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# settings (also the scene-file schema: see warpdem.scenes.experiment)
+# settings (also the scene-file schema: see warpdem.scenes.config)
 # --------------------------------------------------------------------------------------------
 
 

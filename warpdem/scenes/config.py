@@ -1,0 +1,404 @@
+"""Scene configuration: the schema of a scene file and how a file becomes a validated spec.
+
+A scene file (TOML) describes one paper experiment; :class:`SceneSpec` (with the settings of
+:mod:`~warpdem.scenes.soil_bin`) is its schema and :func:`scene_spec` validates a table
+against it. What the experiment builds from a spec is :mod:`warpdem.scenes.experiment`.
+
+Validation: unknown keys, wrong types and out-of-range values raise
+:class:`~warpdem.errors.ConfigError` naming the file, the dotted key (``layers.1.depth_range_m``,
+spelled as an override), the value and the allowed range; ``scenes/README.md`` lists every key
+(:func:`keys_markdown`).
+
+Presets, overrides, sweeps
+--------------------------
+* ``[presets.NAME]`` tables hold dotted-key settings (e.g. the reduced ``cpu`` and ``smoke``
+  sizes); ``preset = "NAME"`` (in the file or as an override) applies one.
+* overrides ``"dotted.key=value"`` (value parsed as TOML) are applied after the preset and before
+  validation; a numeric part indexes a list (``openers.1.lateral_offset_m=0.1``)
+  (:func:`apply_preset_and_overrides`).
+* ``extends = "other.toml"`` takes another scene file as the base (tables merge, arrays and
+  values replace) -- the layouts of one paper share their bin this way (:func:`read_scene_file`).
+* ``[sweep]`` lists values of dotted keys (``mode`` ``one_at_a_time`` around the file's values,
+  or the full ``grid``); :func:`sweep_cases` expands it (the paper's factor levels).
+"""
+from __future__ import annotations
+
+import copy
+import itertools
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError
+from ..materials import RESTITUTION_MODELS, Interaction, Material
+from .opener_shapes import opener_keys_markdown
+from .schema import (
+    REQUIRED,
+    flatten,
+    from_dict,
+    join,
+    parse_override,
+    schema_table,
+    set_dotted,
+    setting,
+    tomllib,
+)
+from .soil_bin import NOT_YET, Bonding, Layer, SettleSettings
+
+__all__ = [
+    "ENTRY_MODES",
+    "OPENER_TYPES",
+    "SUPPORTED_LAWS",
+    "AnalysisSpec",
+    "BinSpec",
+    "InteractionSpec",
+    "MaterialSpec",
+    "OpenerSpec",
+    "OpenerUnitSpec",
+    "RunSpec",
+    "SceneSpec",
+    "SeedZoneSpec",
+    "SweepSpec",
+    "apply_preset_and_overrides",
+    "keys_markdown",
+    "merge_tables",
+    "read_scene_file",
+    "scene_spec",
+    "sweep_cases",
+]
+
+SUPPORTED_LAWS = ("hertz_mindlin", "jkr")
+"""Contact laws scene files may switch on (``interactions.N.law``): Hertz-Mindlin, and JKR
+cohesion with ``surface_energy_J_per_m2`` (docs/physics.md). A law of the engine that is not
+listed here is refused by :meth:`InteractionSpec.check` naming the key."""
+
+OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
+ENTRY_MODES = ("inclined", "vertical", "horizontal")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MaterialSpec:
+    """Bulk material: particle (solid) density, Poisson's ratio and one elastic modulus."""
+
+    density_kg_per_m3: float = setting(REQUIRED, unit="kg/m^3", low=0.0, low_open=True)
+    poisson_ratio: float = setting(REQUIRED, low=-1.0, high=0.5, low_open=True, high_open=True)
+    shear_modulus_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+    youngs_modulus_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+
+    def check(self, key: str) -> None:
+        if (self.shear_modulus_Pa is None) == (self.youngs_modulus_Pa is None):
+            raise ConfigError(f"{key}: give exactly one of shear_modulus_Pa and youngs_modulus_Pa")
+
+    def material(self, name: str) -> Material:
+        return Material(name, density=self.density_kg_per_m3, poisson_ratio=self.poisson_ratio,
+                        shear_modulus=self.shear_modulus_Pa, youngs_modulus=self.youngs_modulus_Pa)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InteractionSpec:
+    """One material pair. ``rolling_friction`` is EDEM's rolling friction coefficient -- what the
+    Chinese EDEM papers (seeds 000-002) call the "dynamic friction" coefficient. ``law``:
+    ``hertz_mindlin`` or ``jkr`` (with ``surface_energy_J_per_m2``, EDEM's surface energy:
+    docs/physics.md)."""
+
+    materials: list[str] = setting(REQUIRED, length=2)
+    restitution: float = setting(REQUIRED, low=0.0, high=1.0, low_open=True)
+    static_friction: float = setting(REQUIRED, low=0.0)
+    rolling_friction: float = setting(0.0, low=0.0)
+    law: str = setting("hertz_mindlin", choices=("hertz_mindlin", "jkr"))
+    surface_energy_J_per_m2: float | None = setting(None, unit="J/m^2", low=0.0)
+
+    def check(self, key: str) -> None:
+        if self.law not in SUPPORTED_LAWS:
+            raise ConfigError(f"{join(key, 'law')} = {self.law!r}: {NOT_YET} (JKR cohesion); scenes use "
+                              f"{', '.join(SUPPORTED_LAWS)}")
+        if self.law == "jkr" and self.surface_energy_J_per_m2 is None:
+            raise ConfigError(f"{join(key, 'surface_energy_J_per_m2')}: law 'jkr' needs it (J/m^2)")
+        if self.law != "jkr" and self.surface_energy_J_per_m2 is not None:
+            raise ConfigError(f"{join(key, 'surface_energy_J_per_m2')} = {self.surface_energy_J_per_m2!r}: only used "
+                              f"by law 'jkr' (law is {self.law!r})")
+
+    def interaction(self) -> Interaction:
+        # engine parameter names: warpdem.materials.LAW_PARAMETERS
+        params = {} if self.surface_energy_J_per_m2 is None else {"surface_energy": self.surface_energy_J_per_m2}
+        return Interaction(self.restitution, self.static_friction, self.rolling_friction, self.law, params)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BinSpec:
+    """The soil bin at paper size (the scene's ``scale`` multiplies length and width)."""
+
+    length_m: float = setting(REQUIRED, unit="m", low=0.0, high=50.0, low_open=True)
+    width_m: float = setting(REQUIRED, unit="m", low=0.0, high=20.0, low_open=True)
+    height_m: float = setting(REQUIRED, unit="m", low=0.0, high=5.0, low_open=True, doc="settled bed depth")
+    wall_material: str = setting("steel", doc="floor and side walls (planes)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OpenerSpec:
+    """The tool carrier: the opener shape shared by every unit and the motion of them all.
+
+    Motion (``entry``): ``inclined`` -- from ``start_clearance_m`` above the surface the tips move
+    down at ``entry_speed_m_per_s`` while travelling at ``speed_m_per_s``, until at ``depth_m``;
+    ``vertical`` -- straight down first, then travel; ``horizontal`` -- the tips start at working
+    depth at ``start_x_m`` (outside the bin, x < 0, EDEM style) and drive in. The pass ends when
+    the front-most tip is ``stop_before_wall_m`` from the far wall. ``shape`` holds the opener
+    parameters of ``type`` (:mod:`warpdem.scenes.openers`; lengths with ``_m``, angles ``_deg``;
+    ``mesh``: ``path``, ``unit_scale``, ``rotation_deg``, ``translation_m``, tip at the origin
+    after that transform).
+    """
+
+    type: str = setting(REQUIRED, choices=OPENER_TYPES)
+    shape: dict[str, Any] = setting({})
+    material: str = setting("steel")
+    depth_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True, doc="working depth of the tip")
+    speed_m_per_s: float = setting(REQUIRED, unit="m/s", low=0.0, high=20.0, low_open=True)
+    entry: str = setting("inclined", choices=ENTRY_MODES)
+    entry_speed_m_per_s: float = setting(0.2, unit="m/s", low=0.0, high=20.0, low_open=True,
+                                         doc="vertical speed while entering (inclined, vertical)")
+    start_x_m: float = setting(0.05, unit="m", doc="x of the reference tip at t = 0 (from the front wall)")
+    start_clearance_m: float = setting(0.005, unit="m", low=0.0, doc="tip above the surface at t = 0")
+    stop_before_wall_m: float = setting(0.05, unit="m", low=0.0, doc="front-most tip's final gap to the far wall")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OpenerUnitSpec:
+    """One opener on the carrier: a name, its offset from the reference tip (lateral from the
+    bin's centreline, or from the y = 0 wall with ``y_reference = "wall"``; longitudinal,
+    negative = behind) and optional ``type``/``shape`` overrides (``shape`` keys are merged over
+    the carrier's when the type is the same)."""
+
+    name: str = setting(REQUIRED)
+    type: str | None = setting(None, choices=OPENER_TYPES)
+    shape: dict[str, Any] = setting({})
+    lateral_offset_m: float = setting(0.0, unit="m")
+    longitudinal_offset_m: float = setting(0.0, unit="m")
+    y_reference: str = setting("center", choices=("center", "wall"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunSpec:
+    """The tool pass: dt = ``time_step_fraction`` x Rayleigh step unless ``time_step_s`` is
+    given (e.g. seed 000's 5e-5 s); tool forces averaged over ``record_interval_s``."""
+
+    time_step_fraction: float = setting(0.3, low=0.0, high=0.4, low_open=True)
+    time_step_s: float | None = setting(None, unit="s", low=0.0, low_open=True)
+    record_interval_s: float = setting(1e-3, unit="s", low=0.0, low_open=True)
+    pair_forces: str = setting("once", choices=("once", "gather"),
+                               doc="once: each pair once, the partner's force by atomics (on a GPU two runs then "
+                                   "agree to rounding only); gather: every pair twice, no atomics (a GPU run "
+                                   "repeats bit for bit, slower)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeedZoneSpec:
+    """Seed zone of seed 003's layer mixing: |y - y_center| <= half_width_m, depth (below the
+    nominal surface) from ``depth_top_m`` to ``depth_bottom_m``."""
+
+    half_width_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True)
+    depth_top_m: float = setting(REQUIRED, unit="m")
+    depth_bottom_m: float = setting(REQUIRED, unit="m")
+
+    def check(self, key: str) -> None:
+        if not self.depth_bottom_m > self.depth_top_m:
+            raise ConfigError(f"{join(key, 'depth_bottom_m')} = {self.depth_bottom_m!r} m: must exceed depth_top_m = "
+                              f"{self.depth_top_m!r} m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AnalysisSpec:
+    """Inputs of :func:`warpdem.analysis.compute_all` the paper fixes (None: derived)."""
+
+    half_width_m: float | None = setting(None, unit="m", low=0.0, low_open=True,
+                                         doc="profile half-width across the first furrow")
+    bin_width_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="lateral profile bin")
+    cell_width_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="voidage grid cell (003)")
+    row_spacing_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="row spacing d (001 Eq. 2)")
+    seed_zone: SeedZoneSpec | None = setting(None)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSpec:
+    """Factor levels: ``values`` maps dotted keys to lists; ``one_at_a_time`` varies one key at a
+    time around the file's values (plus the base case), ``grid`` runs every combination."""
+
+    values: dict[str, list[Any]] = setting(REQUIRED)
+    mode: str = setting("one_at_a_time", choices=("one_at_a_time", "grid"))
+
+    def check(self, key: str) -> None:
+        if not self.values:
+            raise ConfigError(f"{join(key, 'values')}: give at least one dotted key with a list of values")
+        for k, v in self.values.items():
+            if not v:
+                raise ConfigError(f"{join(key, 'values')}.{k}: must list at least one value")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneSpec:
+    """A whole scene file. ``scale`` (0, 1] multiplies the bin's length and width;
+    ``particle_scale`` multiplies every particle diameter (coarse graining)."""
+
+    name: str = setting(REQUIRED)
+    description: str = setting("")
+    reference: str = setting("", doc="paper and table the scene reproduces")
+    seed: int = setting(0, low=0, high=2**63 - 1, doc="random seed of the particle factory")
+    scale: float = setting(1.0, low=0.0, high=1.0, low_open=True)
+    particle_scale: float = setting(1.0, low=0.25, high=10.0)
+    soil_material: str = setting("soil", doc="material of layers that name none")
+    gravity_m_per_s2: list[float] = setting([0.0, 0.0, -9.81], unit="m/s^2", length=3)
+    restitution_model: str = setting("exact", choices=RESTITUTION_MODELS)
+    bin: BinSpec = setting(REQUIRED)
+    layers: list[Layer] = setting(REQUIRED)
+    materials: dict[str, MaterialSpec] = setting(REQUIRED)
+    interactions: list[InteractionSpec] = setting(REQUIRED)
+    bonding: Bonding = setting(Bonding())
+    settle: SettleSettings = setting(SettleSettings())
+    run: RunSpec = setting(RunSpec())
+    opener: OpenerSpec = setting(REQUIRED)
+    openers: list[OpenerUnitSpec] = setting([])
+    analysis: AnalysisSpec = setting(AnalysisSpec())
+    sweep: SweepSpec | None = setting(None)
+    applied_preset: str = setting("", doc="record: the preset that was applied")
+    case: str = setting("", doc="record: the sweep case")
+
+    def check(self, key: str) -> None:
+        for i, it in enumerate(self.interactions):
+            for j, m in enumerate(it.materials):
+                if m not in self.materials:
+                    raise ConfigError(f"interactions.{i}.materials.{j} = {m!r}: unknown material, defined are "
+                                      f"{sorted(self.materials)}")
+        pairs: dict = {}
+        for i, it in enumerate(self.interactions):
+            p = tuple(sorted(it.materials))
+            if p in pairs:
+                raise ConfigError(f"interactions.{i}.materials = {it.materials!r}: already set by "
+                                  f"interactions.{pairs[p]}")
+            pairs[p] = i
+        for k, m in (("soil_material", self.soil_material), ("bin.wall_material", self.bin.wall_material),
+                     ("opener.material", self.opener.material)):
+            if m not in self.materials:
+                raise ConfigError(f"{k} = {m!r}: unknown material, defined are {sorted(self.materials)}")
+        names = [u.name for u in self.openers]
+        for i, n in enumerate(names):
+            if names.index(n) != i:
+                raise ConfigError(f"openers.{i}.name = {n!r}: already used by openers.{names.index(n)}")
+
+
+# --------------------------------------------------------------------------------------------
+# loading
+# --------------------------------------------------------------------------------------------
+
+
+def scene_spec(data: dict, source: str) -> SceneSpec:
+    """``data`` validated as a :class:`SceneSpec`; errors name ``source`` and the key."""
+    try:
+        return from_dict(SceneSpec, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def apply_preset_and_overrides(data: dict, source: str, overrides: Sequence[str]) -> dict:
+    """A copy of the scene table ``data`` with its ``[presets]`` removed, the preset named by
+    ``preset`` (in the table or an override) applied and recorded as ``applied_preset``, and
+    then the ``"dotted.key=value"`` ``overrides``; errors name ``source``."""
+    data = copy.deepcopy(data)
+    try:
+        parsed = [parse_override(o) for o in overrides]
+        presets = data.pop("presets", {}) or {}
+        preset = data.pop("preset", None)
+        for k, v in parsed:
+            if k == "preset":
+                preset = v
+        if not isinstance(presets, dict) or not all(isinstance(p, dict) for p in presets.values()):
+            raise ConfigError("presets: must be tables of settings ([presets.NAME])")
+        if preset is not None:
+            if preset not in presets:
+                raise ConfigError(f"preset = {preset!r}: must be one of {sorted(presets) or 'none (no [presets])'}")
+            for k, v in flatten(presets[preset]):
+                set_dotted(data, k, v)
+            data["applied_preset"] = preset
+        for k, v in parsed:
+            if k != "preset":
+                set_dotted(data, k, v)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return data
+
+
+def merge_tables(base: dict, top: dict) -> dict:
+    """``top`` over ``base``: tables merge key by key, anything else (arrays too) replaces."""
+    out = copy.deepcopy(base)
+    for k, v in top.items():
+        out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def read_scene_file(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """A scene file's table, with ``extends = "other.toml"`` (relative to the file) resolved:
+    the file's keys are merged over the other file's (:func:`merge_tables`)."""
+    if not path.is_file():
+        raise ConfigError(f"scene file {str(path)!r}: not found" + (f" (extended by {chain[-1]})" if chain else ""))
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: extends = {base!r}: must be the path of a scene file (string)")
+    base_path = (path.parent / base).resolve()
+    if base_path in chain or base_path == path.resolve():
+        raise ConfigError(f"{path}: extends = {base!r}: files extend each other in a loop")
+    return merge_tables(read_scene_file(base_path, (*chain, path.resolve())), data)
+
+
+# --------------------------------------------------------------------------------------------
+# sweeps
+# --------------------------------------------------------------------------------------------
+
+
+def sweep_cases(config: dict, sweep: SweepSpec) -> list[tuple[str, dict]]:
+    """The cases of ``sweep`` over the resolved scene ``config``: (label, config) each, the
+    config with the case's values set, ``case`` = label, ``name`` = ``<name>__<label>`` and no
+    sweep; ``one_at_a_time`` cases skip the values the config already has (the ``base`` case)."""
+    keys = list(sweep.values)
+    if sweep.mode == "grid":
+        combos = [list(zip(keys, vals)) for vals in itertools.product(*(sweep.values[k] for k in keys))]
+    else:
+        combos = [[]] + [[(k, v)] for k in keys for v in sweep.values[k] if v != _get_dotted(config, k)]
+    out = []
+    for combo in combos:
+        cfg = copy.deepcopy(config)
+        cfg["sweep"] = None
+        for k, v in combo:
+            set_dotted(cfg, k, v)
+        label = "__".join(f"{k.rsplit('.', 1)[-1]}_{v}" for k, v in combo) or "base"
+        label = re.sub(r"[^A-Za-z0-9._-]+", "_", label)
+        cfg["case"] = label
+        cfg["name"] = f"{config['name']}__{label}"
+        out.append((label, cfg))
+    return out
+
+
+def _get_dotted(config: dict, key: str) -> Any:
+    node: Any = config
+    for part in key.split("."):
+        node = node[int(part)] if isinstance(node, list) else node.get(part) if isinstance(node, dict) else None
+        if node is None:
+            return None
+    return node
+
+
+def keys_markdown() -> str:
+    """The "Keys" section of ``scenes/README.md``: every key with type, unit, range, default,
+    and the ``shape`` keys of each opener type (a test keeps the README in step)."""
+    lines = ["| key | type | unit | allowed | default |", "| --- | --- | --- | --- | --- |"]
+    for key, tp, unit, allowed, default in schema_table(SceneSpec):
+        tp = tp.removeprefix("a ").removeprefix("an ")
+        lines.append(f"| `{key}` | {tp} | {unit} | {allowed.replace(' | ', ' / ')} | {default} |")
+    lines += ["", *opener_keys_markdown()]
+    return "\n".join(lines) + "\n"
