@@ -104,12 +104,13 @@ def _experiment_from_record(rec: dict, path: Path) -> Any:
     """The experiment of a run record, rebuilt by the registered builder it names."""
     name = rec.get("builder")
     if name is None and "factory" in rec:
-        name = _OLD_FACTORIES.get(rec["factory"])
+        factory = rec["factory"]
+        name = _OLD_FACTORIES.get(factory) if isinstance(factory, str) else None
         if name is None:
             raise ConfigError(f"{path}: factory = {rec['factory']!r}: not a known experiment builder (run folders "
                               f"are data: their names are not imported); known are {sorted(EXPERIMENT_BUILDERS)}, "
                               f"or pass the experiment to resume()")
-    if name not in EXPERIMENT_BUILDERS:
+    if not isinstance(name, str) or name not in EXPERIMENT_BUILDERS:
         raise ConfigError(f"{path}: builder = {name!r}: not a known experiment builder; known are "
                           f"{sorted(EXPERIMENT_BUILDERS)} (register_builder adds one), or pass the experiment to "
                           f"resume()")

@@ -15,12 +15,13 @@ from .checkpoint import (
     write_snapshot,
 )
 from .csv import read_forces_csv, write_forces_csv
-from .hdf5 import ResultsFile, block_means
+from .hdf5 import PassResults, ResultsFile, block_means, read_pass
 from .usd import UsdTrajectory, check_compliance
 
 __all__ = [
     "Checkpoint",
     "CheckpointError",
+    "PassResults",
     "ResultsFile",
     "UsdTrajectory",
     "block_means",
@@ -29,6 +30,7 @@ __all__ = [
     "list_checkpoints",
     "read_checkpoint",
     "read_forces_csv",
+    "read_pass",
     "restore_checkpoint",
     "snapshot",
     "write_checkpoint",

@@ -93,11 +93,10 @@ class StepForceWriter(Observer):
     start of each step (s, summed as the device sums it), appended to the results file in
     blocks of :data:`STEP_BLOCK` steps."""
 
-    wants_reactions = True
-
     def __init__(self, files: RunFiles, model) -> None:
         self.files = files
         self.lo, self.hi = model.plane_count, model.boundary_count
+        self.wants_reactions = self.hi > self.lo  # without tool meshes the rows only hold times
         m = self.hi - self.lo
         self._t = np.empty(STEP_BLOCK, dtype=np.float64)
         self._f = np.empty((STEP_BLOCK, m, 3), dtype=np.float32)
