@@ -6,9 +6,16 @@ import signal
 
 import numpy as np
 import pytest
-
 from test_io_toy import ToyExperiment
-from warpdem.runner import ForceRecorder, Interrupted, KineticEnergyStop, Observer, SignalGuard, run_loop
+
+from warpdem.runner import (
+    ForceRecorder,
+    Interrupted,
+    KineticEnergyStop,
+    Observer,
+    SignalGuard,
+    run_loop,
+)
 
 
 class Seen(Observer):
@@ -31,7 +38,7 @@ def _toy(**kw):
 
 
 def test_observers_are_called_at_their_strides_and_results_do_not_depend_on_the_chunks():
-    model, state, solver = _toy()
+    _, state, solver = _toy()
     dt = ToyExperiment().dt
     seven, every_call = Seen(7), Seen()
     run = run_loop(solver, state, dt, [seven, every_call], steps=50, start_step=0)
@@ -40,7 +47,7 @@ def test_observers_are_called_at_their_strides_and_results_do_not_depend_on_the_
     assert run.step == 50 and state.step_count == 50 and run.stop_reason is None
     assert seven.ended == (None, True, 50)
     # the same 50 steps one by one, and with a force record cut into other chunks
-    model1, state1, solver1 = _toy()
+    _, state1, solver1 = _toy()
     for _ in range(50):
         solver1.step(state1, dt)
     assert state1.particle_q.numpy().tobytes() == state.particle_q.numpy().tobytes()
@@ -78,7 +85,7 @@ class Kill(Observer):
 
 
 def test_a_signal_stops_the_loop_between_two_advance_calls():
-    model, state, solver = _toy()
+    _, state, solver = _toy()
     seen = Seen()
     with SignalGuard() as guard:
         with pytest.raises(Interrupted) as info:
@@ -98,7 +105,7 @@ class Fails(Observer):
 
 
 def test_every_observer_ends_when_one_fails():
-    model, state, solver = _toy()
+    _, state, solver = _toy()
     before, after = Seen(), Seen()
     with pytest.raises(RuntimeError, match="observer broke"):
         run_loop(solver, state, ToyExperiment().dt, [before, Fails(), after], steps=100, max_chunk=4)
