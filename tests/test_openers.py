@@ -405,18 +405,16 @@ def test_mesh_vertices_unchanged(name):
 def test_scene_table_gives_the_same_opener_and_mesh():
     """A scene's ``shape`` table is read into the opener once (its keys are the fields), and
     the mesh from it is the Python-built opener's."""
-    from warpdem.scenes.opener_shapes import opener_mesh, resolve_opener, resolve_shape
+    from warpdem.scenes.opener_shapes import opener_mesh, resolve_opener
+    from warpdem.scenes.schema import to_dict
 
     shape = {"width_m": 0.02, "thickness_m": 0.03, "rake_angle_deg": 35, "height_m": 0.15}
     o = resolve_opener("hoe", shape, "opener.shape", None)
     assert o == OPENERS["hoe-35-wide"] and isinstance(o.rake_angle_deg, float)
-    assert resolve_shape("hoe", shape, "opener.shape", None) == {**shape, "rake_angle_deg": 35.0}
+    assert to_dict(o) == {**shape, "rake_angle_deg": 35.0}
     v, idx = opener_mesh(o)
     ref_v, ref_idx = mesh_arrays(OPENERS["hoe-35-wide"].mesh())
     np.testing.assert_array_equal(v, ref_v)
     np.testing.assert_array_equal(idx, ref_idx)
-    v2, idx2 = opener_mesh("hoe", resolve_shape("hoe", shape, "opener.shape", None))
-    np.testing.assert_array_equal(v2, ref_v)
-    np.testing.assert_array_equal(idx2, ref_idx)
     with pytest.raises(ConfigError, match=r"^opener\.shape\.rake_angle_deg = 200\.0 deg: must be in \[10, 170\]$"):
         resolve_opener("hoe", {**shape, "rake_angle_deg": 200}, "opener.shape", None)

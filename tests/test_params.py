@@ -215,7 +215,7 @@ def _scene_gaps(cls, key="") -> dict[str, list[str]]:
 
 
 # Scene settings that lack a unit, a range or a description where they are declared
-# (scenes/experiment.py, scenes/soil_bin.py): fill a gap there and drop it here. A setting
+# (scenes/config.py, scenes/soil_bin.py): fill a gap there and drop it here. A setting
 # with a gap not listed here fails.
 SCENE_SCHEMA_GAPS = {
     "name": ["description"], "description": ["description"], "scale": ["description", "unit"],
@@ -256,7 +256,7 @@ SCENE_SCHEMA_GAPS = {
 
 
 def test_scene_settings_are_declared():
-    from warpdem.scenes.experiment import SceneSpec
+    from warpdem.scenes.config import SceneSpec
 
     gaps = _scene_gaps(SceneSpec)
     new = {k: v for k, v in gaps.items() if not set(v) <= set(SCENE_SCHEMA_GAPS.get(k, []))}
@@ -266,7 +266,7 @@ def test_scene_settings_are_declared():
 
 
 @pytest.mark.parametrize("cls_path, table, key, message", [
-    ("warpdem.scenes.experiment:BinSpec", {"length_m": 1.0, "width_m": -0.12, "height_m": 0.1}, "bin",
+    ("warpdem.scenes.config:BinSpec", {"length_m": 1.0, "width_m": -0.12, "height_m": 0.1}, "bin",
      r"bin\.width_m = -0\.12 m: must be in \(0, 20\]"),
     ("warpdem.scenes.soil_bin:Compaction", {"target_bulk_density_kg_per_m3": 1500.0, "hold_time_s": 6.0},
      "layers.1.compaction", r"layers\.1\.compaction\.hold_time_s = 6\.0 s: must be in \[0, 5\]"),

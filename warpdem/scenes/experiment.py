@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,9 +40,12 @@ from .config import (
     scene_spec,
     sweep_cases,
 )
-from .opener_shapes import opener_mesh, resolve_shape
+from .opener_shapes import opener_mesh, resolve_opener
 from .schema import to_dict
 from .soil_bin import SettledBed, SoilBin
+
+if TYPE_CHECKING:
+    from .openers import Opener
 
 __all__ = [
     "Experiment",
@@ -179,15 +182,15 @@ class Experiment:
         else:
             self.dt = s.run.time_step_fraction * self.rayleigh_time_step
         self.critical_time_step = math.inf  # the model's, once prepared: dt may then be shortened to its limit
-        carrier_shape = resolve_shape(s.opener.type, s.opener.shape, "opener.shape", base_dir)
+        carrier = resolve_opener(s.opener.type, s.opener.shape, "opener.shape", base_dir)
         self.config = to_dict(s)
-        self.config["opener"]["shape"] = carrier_shape
-        self._plan_tools(carrier_shape, base_dir)
+        self.config["opener"]["shape"] = to_dict(carrier)
+        self._plan_tools(carrier, base_dir)
         self.tool_names = [t.name for t in self.tools]
         self.bed: SettledBed | None = None
 
     # -- tools and motion --------------------------------------------------------------------
-    def _plan_tools(self, carrier_shape: dict, base_dir: Path | None) -> None:
+    def _plan_tools(self, carrier: Opener, base_dir: Path | None) -> None:
         s, o = self.spec, self.spec.opener
         length, width, depth = self.soil_bin.length_m, self.soil_bin.width_m, o.depth_m
         floor_gap = self.d_max
@@ -223,10 +226,11 @@ class Experiment:
             kind = u.type or o.type
             if s.openers and (u.shape or u.type):
                 merged = {**(s.opener.shape if kind == o.type else {}), **u.shape}
-                shape = resolve_shape(kind, merged, f"{ukey}.shape", base_dir)
+                opener = resolve_opener(kind, merged, f"{ukey}.shape", base_dir)
             else:
-                shape = carrier_shape
-            verts, idx = opener_mesh(kind, shape)
+                opener = carrier
+            shape = to_dict(opener)
+            verts, idx = opener_mesh(opener)
             y_ref = 0.0 if u.y_reference == "wall" else 0.5 * width
             y = y_ref + u.lateral_offset_m
             y_lo, y_hi = float(verts[:, 1].min()), float(verts[:, 1].max())

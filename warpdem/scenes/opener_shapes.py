@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..params import DIMENSIONLESS
-from .schema import REQUIRED, from_dict, join, setting, to_dict
+from .schema import REQUIRED, from_dict, join, setting
 
 if TYPE_CHECKING:
     from .openers import Opener
@@ -64,19 +64,11 @@ def resolve_opener(kind: str, shape: dict, key: str, base_dir: Path | None) -> O
     return dataclasses.replace(spec, path=str(p.resolve()))
 
 
-def resolve_shape(kind: str, shape: dict, key: str, base_dir: Path | None) -> dict:
-    """Checked, complete ``shape`` table of opener ``kind``: :func:`resolve_opener`'s as a table."""
-    return to_dict(resolve_opener(kind, shape, key, base_dir))
-
-
-def opener_mesh(opener: Opener | MeshShapeSpec | str, shape: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+def opener_mesh(opener: Opener | MeshShapeSpec) -> tuple[np.ndarray, np.ndarray]:
     """Mesh-frame vertices (m, float32) and flat triangle indices of an opener from
-    :func:`resolve_opener`; ``opener_mesh(kind, shape)`` takes a table from :func:`resolve_shape`
-    instead (and builds the opener from it once more)."""
+    :func:`resolve_opener`."""
     from . import openers as op
 
-    if isinstance(opener, str):
-        opener = shape_classes()[opener](**shape)
     if isinstance(opener, MeshShapeSpec):
         mesh = op.load_opener_mesh(opener.path, scale=opener.unit_scale, translation=opener.translation_m,
                                    rotation_deg=opener.rotation_deg)

@@ -53,9 +53,9 @@ import numpy as np
 
 from ..builder import ModelBuilder
 from ..errors import ConfigError, check_range
+from ..grid import spatial_order
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
-from ..grid import spatial_order
 from ..runner import KineticEnergyStop, run_loop
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
