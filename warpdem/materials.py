@@ -66,8 +66,17 @@ RESTITUTION = Parameter(DIMENSIONLESS, low=0.0, high=1.0, low_open=True, doc="co
 STATIC_FRICTION = Parameter(DIMENSIONLESS, low=0.0, doc="Coulomb sliding friction coefficient mu_s")
 ROLLING_FRICTION = Parameter(DIMENSIONLESS, low=0.0,
                              doc="rolling friction coefficient mu_r (constant directional torque, CDT)")
-"""A material pair's contact coefficients, declared once for :class:`Material`'s defaults and
-:class:`Interaction`'s values."""
+"""A material pair's contact coefficients, declared once for :class:`Material`'s defaults,
+:class:`Interaction`'s values and the scene files' interaction tables."""
+
+DENSITY = Parameter("kg/m^3", low=0.0, low_open=True, doc="particle (solid) density rho")
+POISSON_RATIO = Parameter(DIMENSIONLESS, low=-1.0, high=0.5, low_open=True, high_open=True, doc="Poisson's ratio nu")
+SHEAR_MODULUS = Parameter("Pa", low=0.0, low_open=True, default=None,
+                          doc="shear modulus G; give it or the Young's modulus")
+YOUNGS_MODULUS = Parameter("Pa", low=0.0, low_open=True, default=None,
+                           doc="Young's modulus E = 2 G (1 + nu); give it or the shear modulus")
+"""A material's bulk properties, declared once for :class:`Material` and the scene files'
+material tables."""
 
 
 def _check_fields(obj: object, key: str) -> dict[str, object]:
@@ -98,13 +107,10 @@ class Material:
     """
 
     name: str = setting(REQUIRED, doc="unique name used to refer to the material")
-    density: float = setting(REQUIRED, unit="kg/m^3", low=0.0, low_open=True, doc="particle (solid) density rho")
-    poisson_ratio: float = setting(REQUIRED, unit=DIMENSIONLESS, low=-1.0, high=0.5, low_open=True, high_open=True,
-                                   doc="Poisson's ratio nu")
-    shear_modulus: float | None = setting(None, unit="Pa", low=0.0, low_open=True,
-                                          doc="shear modulus G; give it or youngs_modulus")
-    youngs_modulus: float | None = setting(None, unit="Pa", low=0.0, low_open=True,
-                                           doc="Young's modulus E = 2 G (1 + nu); give it or shear_modulus")
+    density: float = DENSITY.field()
+    poisson_ratio: float = POISSON_RATIO.field()
+    shear_modulus: float | None = SHEAR_MODULUS.field()
+    youngs_modulus: float | None = YOUNGS_MODULUS.field()
     restitution: float = RESTITUTION.field(0.5)
     static_friction: float = STATIC_FRICTION.field(0.5)
     rolling_friction: float = ROLLING_FRICTION.field(0.0)

@@ -9,7 +9,13 @@ import warp as wp
 
 from .errors import ConfigError, check_range
 from .kernels.bonds import BondState
-from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, ROW_SLICE, move_rows, slice_widths
+from .kernels.broadphase import (
+    NO_ENTRY,
+    REBUILD_ALL,
+    ROW_SLICE,
+    move_rows,
+    slice_widths,
+)
 from .kernels.contact_laws import ContactHistory
 from .materials import Interaction, Material
 

@@ -17,9 +17,9 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError, SimulationError, check_range
+from .grid import CellGrid, table_dims
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
-from .grid import CellGrid, table_dims
 from .kernels.broadphase import (
     MOVER_FRACTION,
     REBUILD_ALL,
@@ -53,7 +53,6 @@ from .kernels.integration import (
 )
 from .materials import CONTACT_LAWS
 from .model import MAX_CONTACT_HEADROOM, Model, State, lay_out_rows
-
 
 # slots each slice of the contact list's rows gets beyond its longest count when the rows are
 # laid out (State.fit_rows): ROW_SPARE. A slice that overflows at a rebuild gets a spill chunk of

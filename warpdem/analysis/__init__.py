@@ -28,7 +28,13 @@ from .metrics import (
     soil_failure,
     tool_force_statistics,
 )
-from .profile import FurrowProfile, SurfaceProfile, displaced_mask, furrow_profile, surface_profile
+from .profile import (
+    FurrowProfile,
+    SurfaceProfile,
+    displaced_mask,
+    furrow_profile,
+    surface_profile,
+)
 from .run_metrics import ANALYSIS_PARAMETERS, check_analysis_parameters, pass_metrics
 from .voidage import LoosenedArea, loosened_area, voidage_grid
 

@@ -15,7 +15,15 @@ and ``warpdem run`` / ``resume`` (:mod:`warpdem.run`) are this loop with differe
 """
 from .loop import Interrupted, LoopRun, Observer, run_loop
 from .observers import ForceRecorder, KineticEnergyStop, Report
-from .outputs import STEP_BLOCK, Checkpointer, FrameWriter, RunFiles, StepForceWriter, bond_counts, host_copy
+from .outputs import (
+    STEP_BLOCK,
+    Checkpointer,
+    FrameWriter,
+    RunFiles,
+    StepForceWriter,
+    bond_counts,
+    host_copy,
+)
 from .progress import Progress
 from .signals import SignalGuard, signal_number
 from .writer import BackgroundWriter, WriterFailed

@@ -32,7 +32,19 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..materials import RESTITUTION_MODELS, Interaction, Material
+from ..materials import (
+    DENSITY,
+    LAW_PARAMETERS,
+    POISSON_RATIO,
+    RESTITUTION,
+    RESTITUTION_MODELS,
+    ROLLING_FRICTION,
+    SHEAR_MODULUS,
+    STATIC_FRICTION,
+    YOUNGS_MODULUS,
+    Interaction,
+    Material,
+)
 from .opener_shapes import opener_keys_markdown
 from .schema import (
     REQUIRED,
@@ -82,10 +94,10 @@ ENTRY_MODES = ("inclined", "vertical", "horizontal")
 class MaterialSpec:
     """Bulk material: particle (solid) density, Poisson's ratio and one elastic modulus."""
 
-    density_kg_per_m3: float = setting(REQUIRED, unit="kg/m^3", low=0.0, low_open=True)
-    poisson_ratio: float = setting(REQUIRED, low=-1.0, high=0.5, low_open=True, high_open=True)
-    shear_modulus_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
-    youngs_modulus_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+    density_kg_per_m3: float = DENSITY.field()
+    poisson_ratio: float = POISSON_RATIO.field()
+    shear_modulus_Pa: float | None = SHEAR_MODULUS.field()
+    youngs_modulus_Pa: float | None = YOUNGS_MODULUS.field()
 
     def check(self, key: str) -> None:
         if (self.shear_modulus_Pa is None) == (self.youngs_modulus_Pa is None):
@@ -104,11 +116,11 @@ class InteractionSpec:
     docs/physics.md)."""
 
     materials: list[str] = setting(REQUIRED, length=2)
-    restitution: float = setting(REQUIRED, low=0.0, high=1.0, low_open=True)
-    static_friction: float = setting(REQUIRED, low=0.0)
-    rolling_friction: float = setting(0.0, low=0.0)
-    law: str = setting("hertz_mindlin", choices=("hertz_mindlin", "jkr"))
-    surface_energy_J_per_m2: float | None = setting(None, unit="J/m^2", low=0.0)
+    restitution: float = RESTITUTION.field(REQUIRED)
+    static_friction: float = STATIC_FRICTION.field(REQUIRED)
+    rolling_friction: float = ROLLING_FRICTION.field(0.0)
+    law: str = setting("hertz_mindlin", choices=("hertz_mindlin", "jkr"), doc="contact law")
+    surface_energy_J_per_m2: float | None = LAW_PARAMETERS["jkr"]["surface_energy"].field(None)
 
     def check(self, key: str) -> None:
         if self.law not in SUPPORTED_LAWS:
