@@ -20,7 +20,7 @@ import numpy as np
 import warp as wp
 
 import warpdem as wd
-from common import device_bytes, emit, run_header
+from common import device_bytes, emit, list_slots, run_header
 
 
 LAWS = {
@@ -94,7 +94,7 @@ def run(device: str, n: int, steps: int, warmup: int, law: str = "hertz_mindlin"
         "particle_steps_per_s": n * steps / wall,
         "ms_per_step": 1e3 * wall / steps,
         "list_rebuilds": rebuilds,
-        "slots_per_particle": state.contact.shape[0] / n,  # contact-list storage, either layout
+        "slots_per_particle": list_slots(state) / n,  # contact-list storage, either layout
         "row_layouts": getattr(solver, "row_layout_count", None),
         "row_spills": getattr(solver, "row_spill_count", None),  # engines before the spill chunks: None
         **split,

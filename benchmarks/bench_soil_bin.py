@@ -63,7 +63,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import warpdem as wd  # noqa: E402
 from bench_settle import LAWS, law_interaction  # noqa: E402
-from common import device_bytes, emit, run_header  # noqa: E402
+from common import device_bytes, emit, list_slots, run_header  # noqa: E402
 from reference_hertz_mindlin import run_reference_hertz_mindlin  # noqa: E402
 from reference_kernels import run_reference  # noqa: E402
 
@@ -451,7 +451,7 @@ def run_law(bed: dict, law: str, device: str, steps: int, warmup: int | None, sa
         "mesh_relists": relists,
         "skin_m": solver.skin,
         "gather_pairs": not solver._pairs_once,
-        "slots_per_particle": state.contact.shape[0] / n,  # contact-list storage, either layout
+        "slots_per_particle": list_slots(state) / n,  # contact-list storage, either layout
         "row_layouts": getattr(solver, "row_layout_count", None),
         "row_spills": getattr(solver, "row_spill_count", None),  # engines before the spill chunks: None
         "device_bytes_per_particle": (bytes_model + bytes_state + bytes_solver) / n,

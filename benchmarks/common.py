@@ -60,3 +60,22 @@ def device_bytes(*objs) -> list[int]:
     (the first object that holds it wins)."""
     seen: set = set()
     return [sum(a.capacity for a in _arrays(o, seen)) for o in objs]
+
+
+def contact_list(state):
+    """The state's :class:`warpdem.contacts.ContactList`, or, for an engine that kept the list's
+    arrays on the State itself (``reference_q``, ``half_list``, ... there), the state."""
+    held = getattr(state, "contact_list", None)
+    return state if held is None or callable(held) else held
+
+
+def list_entries(state) -> tuple:
+    """``(i, partner, active, history)`` of every listed entry, whichever engine made ``state``."""
+    held = contact_list(state)
+    return state.contact_list() if held is state else held.entries()
+
+
+def list_slots(state) -> int:
+    """Slots of the contact list's storage (laid out, spilled and free), whichever engine made ``state``."""
+    held = contact_list(state)
+    return (state.contact if held is state else held.entry).shape[0]

@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import emit, run_header  # noqa: E402
+from common import contact_list, emit, list_entries, run_header  # noqa: E402
 from bench_soil_bin import add_bed_arguments  # noqa: E402
 from probe_time_step import bonded_bed  # noqa: E402
 from warpdem.model import lists_pair  # noqa: E402
@@ -63,12 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[int, list[int]] = {}
     for a, b in zip(held_by.tolist(), bonded_to.tolist()):
         rows.setdefault(a, []).append(b)
-    i, partner, active, _history = state.contact_list()
+    i, partner, active, _history = list_entries(state)
     n = model.particle_count
     pair = partner < n
     i, partner, active = i[pair], partner[pair], active[pair]
     touching = active | (np.linalg.norm(q[i] - q[partner], axis=1) < radius[i] + radius[partner])
-    listed = lists_pair(i, partner) if state.half_list else np.ones(len(i), bool)
+    listed = lists_pair(i, partner) if contact_list(state).half_list else np.ones(len(i), bool)
     keep = touching & listed
     reads = search_reads(rows, i[keep], partner[keep])
     found = reads > 0

@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import warpdem as wd  # noqa: E402
 from bench_soil_bin import (LEAD_IN, add_bed_arguments, arrival_warmup, bed_from_arguments, bench_device,  # noqa: E402
                             bin_model, log, time_step)
-from common import emit, run_header  # noqa: E402
+from common import emit, list_slots, run_header  # noqa: E402
 
 
 @wp.kernel
@@ -67,9 +67,11 @@ class NoMeshPass(MeshOnMainStream):  # on the main stream: no mesh stream to for
 
 
 class RowSpare(wd.Solver):
-    def _fit_rows(self, state) -> None:
-        state.fit_rows(1)
-        self.row_layout_count += 1
+    """Rows laid out with one spare slot per slice."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.search.row_spare = 1
 
 
 def padded(kind: str, k: int) -> type:
@@ -153,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             wall = time.perf_counter() - t0
             run = {"variant": name, "round": r, "ms_per_step": 1e3 * wall / args.steps,
                    "particle_steps_per_s": n * args.steps / wall, "rebuilds": solver.rebuild_count - r0,
-                   "row_spills": solver.row_spill_count - s0, "slots_per_particle": state.contact.shape[0] / n,
+                   "row_spills": solver.row_spill_count - s0, "slots_per_particle": list_slots(state) / n,
                    "tool_force_x_N": float(state.mesh_force(model)[0][0])}
             runs.append(run)
             log(f"{name:>24} round {r}: {run['ms_per_step']:.4f} ms/step, {run['rebuilds']} rebuilds, "

@@ -28,7 +28,7 @@ import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
 from bench_soil_bin import (LEAD_IN, PAIRS, add_bed_arguments, arrival_warmup, bed_from_arguments,  # noqa: E402
                             bench_device, bin_model, log, time_step)
-from common import device_bytes, emit, run_header  # noqa: E402
+from common import contact_list, device_bytes, emit, list_entries, list_slots, run_header  # noqa: E402
 
 
 def list_statistics(model, state) -> dict:
@@ -36,7 +36,7 @@ def list_statistics(model, state) -> dict:
     particle pair touches when either of its entries says so: with pairs evaluated once only
     the lower index's entry carries the contact bit."""
     n = model.particle_count
-    i, partner, active, _history = state.contact_list()
+    i, partner, active, _history = list_entries(state)
     listed = np.bincount(i, minlength=n)
     pair = active & (partner < n)
     a, b = i[pair].astype(np.int64), partner[pair].astype(np.int64)
@@ -55,7 +55,7 @@ def list_statistics(model, state) -> dict:
     law_lanes = np.bincount(i[law], minlength=n)[: n // 32 * 32].reshape(-1, 32)
     keep = law & (warp_of < n // 32)
     by_position = np.unique(warp_of[keep].astype(np.int64) * (int(position.max(initial=0)) + 1) + position[keep])
-    out = {"slots_per_particle": state.contact.shape[0] / n, "listed_mean": float(listed.mean()),
+    out = {"slots_per_particle": list_slots(state) / n, "listed_mean": float(listed.mean()),
            "listed_max": int(listed.max()),
            "listed_warp_efficiency": float(warps.mean(1).sum() / max(warps.max(1).sum(), 1)),
            "active_mean": float(touching.mean()), "active_max": int(touching.max()),
@@ -63,7 +63,7 @@ def list_statistics(model, state) -> dict:
            "law_warp_efficiency_by_position": float(law_lanes.mean(1).sum() / max(len(by_position), 1)),
            "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
     if hasattr(state, "mesh_candidate_count"):
-        out["mesh_candidates"] = int(state.mesh_candidate_count.numpy()[0])
+        out["mesh_candidates"] = int(contact_list(state).mesh_candidate_count.numpy()[0])
     return out
 
 
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     f0 = getattr(plain, "full_rebuild_count", r0)  # engines before local rebuilds: all are full
     l0 = getattr(plain, "row_layout_count", 0)  # engines of fixed slots lay out no rows
     s0 = getattr(plain, "row_spill_count", 0)  # nor spill (nor did the rows before spill chunks)
-    reference_before = state.reference_q.numpy().copy()  # on the CPU numpy() is a view
+    reference_before = contact_list(state).reference_q.numpy().copy()  # on the CPU numpy() is a view
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
     t0 = time.perf_counter()
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                       for name, (c, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
     stats = list_statistics(model, state)
     # a particle whose reference moved had its own list rebuilt at least once
-    stats["rebuilt_fraction"] = float(np.mean(np.any(state.reference_q.numpy() != reference_before, axis=1)))
+    stats["rebuilt_fraction"] = float(np.mean(np.any(contact_list(state).reference_q.numpy() != reference_before, axis=1)))
 
     graphs = wd.Solver(model, skin=args.skin, **options)
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture
@@ -172,11 +172,14 @@ def main(argv: list[str] | None = None) -> int:
     graph_spills = getattr(graphs, "row_spill_count", 0) - graph_s0
     bytes_model, bytes_state, bytes_solver = device_bytes(model, state, graphs)
     layout_ms = None  # one layout of the contact list's rows, alone (engines of fixed slots have none)
-    if hasattr(graphs, "_fit_rows"):
+    if hasattr(graphs, "_fit_rows") or hasattr(graphs, "search"):
         wp.synchronize_device(device)
         t0 = time.perf_counter()
         for _ in range(5):
-            graphs._fit_rows(state)
+            if hasattr(graphs, "search"):
+                state.contact_list.lay_out(graphs.search)
+            else:  # an engine that kept the list's arrays on the State
+                graphs._fit_rows(state)
         wp.synchronize_device(device)
         layout_ms = 1e3 * (time.perf_counter() - t0) / 5
 

@@ -117,12 +117,12 @@ def test_rows_that_overflow_mid_run_give_the_same_result(monkeypatch, gather):
     and where the chunks' slots run out the run stops and the host lays the rows out anew --
     the same result, bit for bit, as rows with room to spare that never overflow, and the same
     contacts with the same history (read through spill chunks: test_history)."""
-    import warpdem.solver
+    import warpdem.contacts
 
     runs = []
     for spare in (0, 48):
-        monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
-        monkeypatch.setattr(warpdem.solver, "SPILL_SPARE", spare)
+        monkeypatch.setattr(warpdem.contacts, "ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.contacts, "SPILL_SPARE", spare)
         model = _bed_builder()[0].finalize("cpu")
         state, solver = wd.State(model, initial_slots=2), wd.Solver(model, gather_pairs=gather)
         dt = 0.3 * model.rayleigh_time_step
@@ -154,7 +154,7 @@ def _converging_cloud(steps: int, calls: int):
     dt = 0.2 * model.rayleigh_time_step
     for _ in range(calls):
         solver.advance(state, dt, steps // calls)
-    return state.particle_q.numpy().copy(), solver.row_layout_count, state.contact_headroom, state
+    return state.particle_q.numpy().copy(), solver.row_layout_count, state.contact_list.headroom, state
 
 
 def test_contact_headroom_doubles_while_the_spill_chunks_keep_running_out(monkeypatch):
@@ -164,17 +164,16 @@ def test_contact_headroom_doubles_while_the_spill_chunks_keep_running_out(monkey
     the rows out about half as often as with a fixed 5 %, and the run is the same bit for bit
     (layouts move rows, not physics). The step count that decides it is the same whether the
     steps come in one call or in many."""
-    import warpdem.model
-    import warpdem.solver
+    import warpdem.contacts
 
     q, layouts, headroom, state = _converging_cloud(600, 1)
-    assert headroom == warpdem.model.MAX_CONTACT_HEADROOM
+    assert headroom == warpdem.contacts.MAX_CONTACT_HEADROOM
     q_calls, layouts_calls, headroom_calls, _ = _converging_cloud(600, 60)
     assert (layouts_calls, headroom_calls) == (layouts, headroom)
     np.testing.assert_array_equal(q_calls, q)
-    monkeypatch.setattr(warpdem.solver, "HEADROOM_WINDOW_STEPS", 0)  # never widened: a fixed 5 %
+    monkeypatch.setattr(warpdem.contacts, "HEADROOM_WINDOW_STEPS", 0)  # never widened: a fixed 5 %
     q_fixed, layouts_fixed, headroom_fixed, _ = _converging_cloud(600, 1)
-    assert headroom_fixed == warpdem.model.CONTACT_HEADROOM
+    assert headroom_fixed == warpdem.contacts.CONTACT_HEADROOM
     assert layouts < 0.7 * layouts_fixed
     np.testing.assert_array_equal(q_fixed, q)
 
@@ -187,14 +186,14 @@ def test_mesh_candidate_list_grows_mid_run_without_changing_the_result():
         model = _bed_builder()[0].finalize("cpu")
         state, solver = model.state(), wd.Solver(model)
         if room is not None:
-            state.mesh_candidates = wp.zeros(room, dtype=wp.int32, device=model.device)
+            state.contact_list.mesh_candidates = wp.zeros(room, dtype=wp.int32, device=model.device)
         dt = 0.3 * model.rayleigh_time_step
         forces = []
         for _ in range(4):
             solver.advance(state, dt, 100)
             forces.append(state.mesh_force(model).copy())
-        runs.append((np.array(forces), state.particle_q.numpy().copy(), state.mesh_candidates.size,
-                     int(state.mesh_candidate_count.numpy()[0])))
+        runs.append((np.array(forces), state.particle_q.numpy().copy(), state.contact_list.mesh_candidates.size,
+                     int(state.contact_list.mesh_candidate_count.numpy()[0])))
     (f_small, q_small, size_small, count_small), (f_roomy, q_roomy, size_roomy, _) = runs
     assert np.abs(f_roomy[-1]).max() > 0.0  # the tool is in the bed
     assert 1 < count_small <= size_small < size_roomy
@@ -273,11 +272,11 @@ def test_graphs_give_the_plain_launch_results(monkeypatch, spare, device):
     (on a GPU their order varies from run to run), so they agree to rounding only. Rows of no
     spare room overflow often: spill chunks and relists nested in the rebuild's conditional
     node, and host layouts, give the same run."""
-    import warpdem.solver
+    import warpdem.contacts
 
     if spare is not None:
-        monkeypatch.setattr(warpdem.solver, "ROW_SPARE", spare)
-        monkeypatch.setattr(warpdem.solver, "SPILL_SPARE", spare)
+        monkeypatch.setattr(warpdem.contacts, "ROW_SPARE", spare)
+        monkeypatch.setattr(warpdem.contacts, "SPILL_SPARE", spare)
     runs = []
     for use_graph in (True, False):
         model = _bed_builder()[0].finalize(device)
@@ -288,7 +287,7 @@ def test_graphs_give_the_plain_launch_results(monkeypatch, spare, device):
         solver.advance(state, dt, 300, log)
         assert bool(solver._graphs) == use_graph  # the graphs ran (or none was captured)
         runs.append((state.particle_q.numpy(), solver.reaction_log(log, 300)[0], solver.rebuild_count,
-                     state.step_count, state.time, state.contact_slice_start.numpy(),
+                     state.step_count, state.time, state.contact_list.slice_start.numpy(),
                      (solver.row_spill_count, solver.row_layout_count)))
     (qa, fa, ra, na, ta, ka, sa), (qb, fb, rb, nb, tb, kb, sb) = runs
     assert ra == rb > 5 and na == nb == 300 and ta == tb and sa == sb

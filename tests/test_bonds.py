@@ -149,7 +149,7 @@ def _bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
 
 def test_bonds_held_once_are_those_held_by_both():
     """Pairs evaluated once (a half list): each bond is held once, by the particle that lists the
-    pair (warpdem.model.lists_pair); gathering (a full list): by both particles. The same bonds."""
+    pair (warpdem.contacts.lists_pair); gathering (a full list): by both particles. The same bonds."""
     bonds = []
     for gather in (True, False):
         state, solver, _dt = _bonded_cluster(gather, jitter=0.05)
@@ -207,7 +207,7 @@ def test_a_bond_beyond_the_lists_reach_pulls_as_its_spring_says(device, gather):
     for k in range(1, steps + 1):
         solver.step(state, dt)
         pulled.append(-state.particle_f.numpy()[1, 0] / (stiffness * speed * dt * k))
-        _i, partner, _active, _history = state.contact_list()
+        _i, partner, _active, _history = state.contact_list.entries()
         listed.append(np.count_nonzero(partner < model.particle_count))  # the pair's entries
     assert listed[0] == (2 if gather else 1) and listed[-1] < listed[0]  # it left a list (the mover's) on the way
     assert state.bonds_broken == 0

@@ -13,7 +13,7 @@ from warpdem.model import lists_pair
 def listed_pairs(within: np.ndarray, half: bool) -> set:
     """The particle entries a list must hold for the pairs ``within`` (a symmetric boolean
     matrix): both directions of each pair in a full list, in a half list only (i, j) where i
-    lists the pair (:func:`warpdem.model.lists_pair`)."""
+    lists the pair (:func:`warpdem.contacts.lists_pair`)."""
     if half:
         i, j = np.indices(within.shape)
         within = within & lists_pair(i, j)
@@ -42,9 +42,9 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed, gather):
     state = model.state()
     state.particle_q.assign(q.astype(np.float32))
     solver = wd.Solver(model, skin=0.002, gather_pairs=gather)
-    assert solver.grid.dims[0] * solver.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
+    assert solver.search.grid.dims[0] * solver.search.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
     solver.rebuild_neighbor_list(state)
-    i, partner, _active, _history = state.contact_list()
+    i, partner, _active, _history = state.contact_list.entries()
     assert len(set(zip(i.tolist(), partner.tolist()))) == len(i)  # nobody listed twice
 
     # particle pairs: every pair within R_i + R_j + skin (both directions, or by the particle that lists it
@@ -83,7 +83,7 @@ def box_partners(q, radii, lo, hi, skin):
 
 
 def got_mesh_partners(state, n, partner_id):
-    i, partner, _active, _history = state.contact_list()
+    i, partner, _active, _history = state.contact_list.entries()
     return {a for a, p in zip(i.tolist(), partner.tolist()) if p == partner_id}
 
 
@@ -109,7 +109,7 @@ def test_a_moving_tool_is_relisted_alone_and_no_contact_is_missed():
     solver = wd.Solver(model, skin=0.002)
     dt = 1e-4  # the tool moves 0.05 mm per step: a relist every 20 steps
     solver.advance(state, dt, 1)
-    pairs0 = {(a, p) for a, p in zip(*state.contact_list()[:2]) if p < n}
+    pairs0 = {(a, p) for a, p in zip(*state.contact_list.entries()[:2]) if p < n}
     assert len(pairs0) > 2 * n
     for _ in range(8):
         solver.advance(state, dt, 37)
@@ -118,7 +118,7 @@ def test_a_moving_tool_is_relisted_alone_and_no_contact_is_missed():
         assert within <= got_mesh_partners(state, n, n)
     assert solver.rebuild_count == 1 and solver.mesh_relist_count >= 12
     assert np.array_equal(state.particle_q.numpy(), q.astype(np.float32))  # nothing moved or touched
-    assert {(a, p) for a, p in zip(*state.contact_list()[:2]) if p < n} == pairs0
+    assert {(a, p) for a, p in zip(*state.contact_list.entries()[:2]) if p < n} == pairs0
 
 
 def test_table_dims_cover_the_built_extent_within_the_budget():
@@ -149,12 +149,12 @@ def test_rebuild_keeps_contacts_and_lists_each_pair_once(gather):
     state, solver = model.state(), wd.Solver(model, gather_pairs=gather)
     dt = 0.3 * model.rayleigh_time_step
     solver.advance(state, dt, 300)
-    assert state.half_list == (not gather)  # pairs evaluated once are listed once
+    assert state.contact_list.half_list == (not gather)  # pairs evaluated once are listed once
     n = model.particle_count
-    i0, p0, active0, _ = state.contact_list()
+    i0, p0, active0, _ = state.contact_list.entries()
     before = {(a, p) for a, p, act in zip(i0.tolist(), p0.tolist(), active0.tolist()) if act}
     solver.rebuild_neighbor_list(state)
-    i, partner, _active, _history = state.contact_list()
+    i, partner, _active, _history = state.contact_list.entries()
     pairs = list(zip(i.tolist(), partner.tolist()))
     assert len(set(pairs)) == len(pairs)
     assert before <= set(pairs) and len(before) > n // 2  # every contact kept (and there are many)
@@ -186,8 +186,8 @@ def test_local_rebuilds_keep_both_lists_of_every_pair_that_may_touch(gather):
     for _ in range(16):
         solver.advance(state, dt, 20)
         q = state.particle_q.numpy().astype(float)
-        d = np.linalg.norm(q - state.reference_q.numpy(), axis=1)
-        i, partner, active, _history = state.contact_list()
+        d = np.linalg.norm(q - state.contact_list.reference_q.numpy(), axis=1)
+        i, partner, active, _history = state.contact_list.entries()
         pairs = [(a, p) for a, p in zip(i.tolist(), partner.tolist()) if p < n]
         assert len(set(pairs)) == len(pairs)
         listed = set(pairs)
@@ -236,15 +236,15 @@ def test_a_mover_lists_a_resting_partner_within_the_skin_plus_its_displacement(g
     state = model.state()
     solver = wd.Solver(model, skin=0.0005, gather_pairs=gather)
     solver.rebuild_neighbor_list(state)  # both references set, nothing listed
-    assert len(state.contact_list()[0]) == 0
+    assert len(state.contact_list.entries()[0]) == 0
     cutoff = 2 * r + solver.skin
     delta = 0.05e-3  # below the mover threshold (a quarter of half the skin, 62.5 um)
     q_j = np.array([-delta, 0.0, 0.0])
     q_i = q_j + np.array([cutoff + 0.5 * delta, 0.0, 0.0])
     state.particle_q.assign(np.array([q_j, [0.0, 0.05, 0.0], q_i], dtype=np.float32))
-    state.need_rebuild.fill_(1)  # a local rebuild at the next step: i is a mover, j rests
+    state.contact_list.need_rebuild.fill_(1)  # a local rebuild at the next step: i is a mover, j rests
     solver.advance(state, 1e-7, 1)
     assert solver.full_rebuild_count == 1 and solver.rebuild_count == 2
-    i, partner, _active, _history = state.contact_list()
+    i, partner, _active, _history = state.contact_list.entries()
     # mover 2 lists resting 0 and writes itself into 0's list; a half list keeps the latter only
     assert set(zip(i.tolist(), partner.tolist())) == ({(0, 2), (2, 0)} if gather else {(0, 2)})

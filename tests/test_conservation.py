@@ -37,7 +37,7 @@ def test_linear_and_angular_momentum_conserved(device):
     contacts = 0
     for _ in range(1500):
         solver.step(state, dt)
-        i, partner, active, _ = state.contact_list()
+        i, partner, active, _ = state.contact_list.entries()
         pairs = {(min(a, b), max(a, b)) for a, b in zip(i[active], partner[active])}
         contacts = max(contacts, len(pairs))  # particle pairs in contact at once
     p1, L1, _, _, ke1 = momenta()

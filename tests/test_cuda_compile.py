@@ -46,8 +46,8 @@ def test_every_kernel_module_compiles_for_sm90(tmp_path):
 @pytest.mark.skipif(90 not in _nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 def test_rebuild_kernel_is_not_unrolled(tmp_path):
     """Unrolled, the 3 x 3 cell columns put nine copies of the mover's code (each with its
-    atomics) in the rebuild kernel, which then ran 2.8x slower on an H100 (docs/benchmarks.md,
-    "Local rebuilds on the GPU"); the CPU cannot show it. One copy has one atomic (a resting row's count)."""
+    atomics) in the rebuild kernel, which then runs 2.8x slower on an H100 (benchmarks/profile_step.py);
+    the CPU cannot show it. One copy has one atomic (a resting row's count)."""
     (ptx,) = wp.compile_aot_module(broadphase, arch=90, module_dir=tmp_path, use_ptx=True)
     body = _forward_entry(ptx.read_text(), "rebuild_contact_list")
     atomics = len(re.findall(r"^\s*atom\.", body, flags=re.M))
@@ -83,8 +83,8 @@ def test_bonds_held_once_add_wrenches_by_vector_reductions(bond_kernel_ptx):
 def test_bond_state_moves_in_16_byte_accesses(bond_kernel_ptx):
     """The bond kernel reads the two spheres and a bond's state (two halves) with 16-byte vector
     loads and stores the state with two 16-byte stores (kernels.bonds.load_bond_state; on an
-    H100 these and the wrench's vector reductions took the bond kernel from 0.43 to 0.33 ms,
-    docs/benchmarks.md)."""
+    H100 these and the wrench's vector reductions take the bond kernel from 0.43 to 0.33 ms,
+    benchmarks/probe_bond_kernel.py)."""
     entry = bond_kernel_ptx
     assert (entry.count("ld.global.v4.f32"), entry.count("st.global.v4.f32")) == (4, 2)
 
@@ -94,7 +94,7 @@ def test_packed_particle_data_moves_in_16_byte_accesses(tmp_path):
     """The pair kernel reads a particle's sphere and properties, its partner's, and a contact's
     history (pairs and planes) with 16-byte vector loads, and stores the history with 16-byte
     stores; integration moves sphere and properties so too (kernels.packed; on an H200 the pair
-    kernel ran 1.12x faster than with Warp's scalar accesses, docs/benchmarks.md)."""
+    kernel runs 1.12x faster than with Warp's scalar accesses, benchmarks/profile_step.py)."""
     (ptx,) = wp.compile_aot_module(contact.contact_kernel(frozenset({LAW_HERTZ_MINDLIN}), True).module, arch=90,
                                    module_dir=tmp_path / "pairs", use_ptx=True)
     pairs = _forward_entry(ptx.read_text(), "compute_contact_forces")

@@ -12,7 +12,7 @@ R = 0.01
 
 def _pairs(state):
     """{(i, j): tangential displacement} of every active listed contact."""
-    i, partner, active, hist = state.contact_list()
+    i, partner, active, hist = state.contact_list.entries()
     return {(int(a), int(b)): np.array(h["tangential_displacement"])
             for a, b, on, h in zip(i, partner, active, hist) if on}
 
@@ -67,7 +67,7 @@ def test_neighbor_rows_grow_on_overflow(device):
     """More neighbours than a row's slots: the rows are laid out anew and no partner is lost;
     each slice of rows is then as wide as its longest count and the spare, and no wider."""
     from warpdem.kernels.broadphase import ROW_SLICE
-    from warpdem.solver import ROW_SPARE
+    from warpdem.contacts import ROW_SPARE
 
     rng = np.random.default_rng(1)
     q = rng.uniform(0, 0.03, (300, 3))
@@ -76,21 +76,21 @@ def test_neighbor_rows_grow_on_overflow(device):
     b.add_particles(q, 0.004, "soil")
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
-    slots = np.diff(state.contact_slice_start.numpy()).max() // ROW_SLICE
+    slots = np.diff(state.contact_list.slice_start.numpy()).max() // ROW_SLICE
     solver.rebuild_neighbor_list(state)
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
     within = (d < 0.008 + 0.004) & (d > 0)
-    if state.half_list:  # each pair once, by the particle that lists it
+    if state.contact_list.half_list:  # each pair once, by the particle that lists it
         a, b = np.indices(within.shape)
         within = within & lists_pair(a, b)
     expected = within.sum(1)
     assert expected.max() > 2 * slots  # the initial rows overflowed
-    np.testing.assert_array_equal(state.contact_count.numpy(), expected)
+    np.testing.assert_array_equal(state.contact_list.count.numpy(), expected)
     padded = np.zeros(-(-len(q) // ROW_SLICE) * ROW_SLICE, int)
     padded[: len(q)] = expected
     width = padded.reshape(-1, ROW_SLICE).max(1) + ROW_SPARE
-    np.testing.assert_array_equal(np.diff(state.contact_slice_start.numpy()), width * ROW_SLICE)
-    i, partner, _active, _history = state.contact_list()
+    np.testing.assert_array_equal(np.diff(state.contact_list.slice_start.numpy()), width * ROW_SLICE)
+    i, partner, _active, _history = state.contact_list.entries()
     np.testing.assert_array_equal(np.bincount(i, minlength=len(q)), expected)
     listed = set(zip(i.tolist(), partner.tolist()))
     assert listed == {(a, b) for a, b in zip(*np.nonzero(within))}
@@ -110,13 +110,13 @@ def test_layout_keeps_every_entry_and_its_history(device):
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
     solver.rebuild_neighbor_list(state)
-    before = state.contact_list()
-    state.fit_rows(spare=2)
+    before = state.contact_list.entries()
+    state.contact_list.fit_rows(spare=2)
     count = np.zeros(-(-n // ROW_SLICE) * ROW_SLICE, int)
-    count[:n] = state.contact_count.numpy()
+    count[:n] = state.contact_list.count.numpy()
     width = count.reshape(-1, ROW_SLICE).max(1) + 2
-    np.testing.assert_array_equal(np.diff(state.contact_slice_start.numpy()), width * ROW_SLICE)
-    after = state.contact_list()
+    np.testing.assert_array_equal(np.diff(state.contact_list.slice_start.numpy()), width * ROW_SLICE)
+    after = state.contact_list.entries()
     for a, b_ in zip(before[:3], after[:3]):
         np.testing.assert_array_equal(a, b_)
     np.testing.assert_array_equal(before[3].tobytes(), after[3].tobytes())
@@ -129,7 +129,7 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
     kept; if the free slots cannot hold every chunk, no slice gets one and no count changes,
     so that the host lays the rows out from the true counts whichever threads ran first."""
     from warpdem.kernels.broadphase import ROW_SLICE
-    from warpdem.solver import SPILL_SPARE
+    from warpdem.contacts import SPILL_SPARE
 
     rng = np.random.default_rng(3)
     n = 203
@@ -139,10 +139,10 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
     model = b.finalize(device)
     state, solver = model.state(), wd.Solver(model, skin=0.004)
     solver.rebuild_neighbor_list(state)
-    before = state.contact_list()
-    stored = state.contact_count.numpy().copy()  # on the CPU numpy() is a view
-    width = np.diff(state.contact_slice_start.numpy()) // ROW_SLICE
-    free = state.contact.shape[0] - int(state.contact_spill_end.numpy()[0])
+    before = state.contact_list.entries()
+    stored = state.contact_list.count.numpy().copy()  # on the CPU numpy() is a view
+    width = np.diff(state.contact_list.slice_start.numpy()) // ROW_SLICE
+    free = state.contact_list.entry.shape[0] - int(state.contact_list.spill_end.numpy()[0])
     assert free > 0
     # a listing that found more partners than slices 3 and 17 hold (in their fullest rows: a
     # row that overflows has filled its slots)
@@ -152,28 +152,28 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
         i = s_ * ROW_SLICE + int(np.argmax(stored[s_ * ROW_SLICE:(s_ + 1) * ROW_SLICE]))
         assert stored[i] == width[s_]
         count[i] = width[s_] + extra
-    state.contact_count.assign(count)
-    solver._list_overflow.fill_(1)
+    state.contact_list.count.assign(count)
+    state.contact_list.overflow.fill_(1)
     redone = []
-    solver._spill_and_relist(state, lambda: redone.append(True))
-    spill = state.contact_spill.numpy()
+    state.contact_list.spill_and_relist(solver.search, lambda: redone.append(True))
+    spill = state.contact_list.spill.numpy()
     columns = {s_: extra + SPILL_SPARE for s_, extra in overflowed.items()}
     assert (sum(columns.values()) * ROW_SLICE <= free) == (overflow_slots == 6)
     if overflow_slots == 6:
-        assert redone and int(solver._list_overflow.numpy()[0]) == 0
+        assert redone and int(state.contact_list.overflow.numpy()[0]) == 0
         np.testing.assert_array_equal(np.nonzero(spill[:, 1])[0], sorted(columns))
         for s_, c in columns.items():
             assert spill[s_, 1] == c
-        np.testing.assert_array_equal(state.contact_count.numpy(), stored)  # what the rows store
-        after = state.contact_list()
+        np.testing.assert_array_equal(state.contact_list.count.numpy(), stored)  # what the rows store
+        after = state.contact_list.entries()
         for a, b_ in zip(before[:3], after[:3]):
             np.testing.assert_array_equal(a, b_)
         np.testing.assert_array_equal(before[3].tobytes(), after[3].tobytes())
         assert solver.row_spill_count == len(columns)
     else:
-        assert not redone and int(solver._list_overflow.numpy()[0]) == 2
+        assert not redone and int(state.contact_list.overflow.numpy()[0]) == 2
         assert not spill.any() and solver.row_spill_count == 0
-        np.testing.assert_array_equal(state.contact_count.numpy(), count)  # the true counts
+        np.testing.assert_array_equal(state.contact_list.count.numpy(), count)  # the true counts
 
 
 def test_a_slice_spilled_again_moves_its_chunk_with_every_entry(device):
@@ -219,15 +219,15 @@ def test_a_run_goes_on_with_the_other_pair_scheme_keeping_every_contact():
     dt = 0.3 * model.rayleigh_time_step
     wd.Solver(model, gather_pairs=False).advance(state, dt, 200)
     for gather in (True, False):
-        assert state.half_list == gather  # listed the other way: by the scheme of the run so far
+        assert state.contact_list.half_list == gather  # listed the other way: by the scheme of the run so far
         before = {(a, p): h for a, p, h in zip(*state.contacts())}
         solver = wd.Solver(model, gather_pairs=gather)
         solver.rebuild_neighbor_list(state)
-        assert state.half_list == (not gather)
+        assert state.contact_list.half_list == (not gather)
         after = {(a, p): h for a, p, h in zip(*state.contacts())}
         assert after.keys() == before.keys() and len(before) > model.particle_count // 2
         np.testing.assert_array_equal(np.array([after[c] for c in before]), np.array(list(before.values())))
-        i, partner, active, hist = state.contact_list()
+        i, partner, active, hist = state.contact_list.entries()
         n = model.particle_count
         entries = {(a, p): h for a, p, on, h in zip(i, partner, active, hist) if on and p < n}
         if gather:  # both entries, the partner's spring reversed

@@ -32,14 +32,17 @@ def test_every_state_array_and_scalar_round_trips_and_the_run_continues_bit_iden
     ckpt = ck.read_checkpoint(path)
     assert ckpt.step == 60 and ckpt.extra == {"note": "x"}
     ck.restore_checkpoint(ckpt, fresh_state, fresh_solver)
-    for name, value in vars(state).items():
-        if isinstance(value, wp.array):
-            assert _same(value.numpy(), getattr(fresh_state, name).numpy()), name
-        elif isinstance(value, (bool, int, float)):
-            assert getattr(fresh_state, name) == value and type(getattr(fresh_state, name)) is type(value), name
-    assert state.contact_history.numpy().dtype.names  # an array of Warp structs was among them
-    np.testing.assert_array_equal(fresh_state.need_rebuild.numpy(), state.need_rebuild.numpy())
+    saved, restored = state.to_arrays(), fresh_state.to_arrays()
+    assert saved.keys() == restored.keys()
+    for name, value in saved.items():
+        assert _same(value, restored[name]), name
+    for obj, fresh in ((state, fresh_state), (state.contact_list, fresh_state.contact_list)):
+        for name, kind in obj.SCALARS:
+            assert getattr(fresh, name) == getattr(obj, name) and type(getattr(fresh, name)) is kind, name
+    assert state.contact_list.history.numpy().dtype.names  # an array of Warp structs was among them
+    np.testing.assert_array_equal(fresh_state.contact_list.need_rebuild.numpy(), state.contact_list.need_rebuild.numpy())
     assert fresh_solver.rebuild_count == solver.rebuild_count
+    assert fresh_solver.row_layout_count == solver.row_layout_count
     assert fresh_solver._dt_checked == solver._dt_checked
     for _ in range(40):
         solver.step(state, dt)
@@ -48,26 +51,38 @@ def test_every_state_array_and_scalar_round_trips_and_the_run_continues_bit_iden
         assert getattr(state, name).numpy().tobytes() == getattr(fresh_state, name).numpy().tobytes(), name
 
 
-def test_arrays_added_to_the_state_later_are_picked_up(tmp_path):
+# the contact list's work arrays of one update: not content (ContactList's docstring)
+_WORK = {"overflow", "relist", "spill_slots", "row_extended", "relist_mover"}
+
+
+def test_every_device_array_of_a_state_is_in_its_checkpoint():
+    """State.to_arrays names its arrays explicitly: an array added to the State or its contact
+    list must be added there too (or be one of the list's work arrays)."""
+    model, state, _solver, _ = _stepped(5)
+    saved = state.to_arrays()
+    held = {name for name, v in vars(state).items() if isinstance(v, wp.array)}
+    held |= {f"contact_list.{name}" for name, v in vars(state.contact_list).items()
+             if isinstance(v, wp.array) and name not in _WORK}
+    scalars = {name for name, v in saved.items() if v.ndim == 0}
+    assert held == saved.keys() - scalars
+    assert {"time", "step_count", "bonds_once", "contact_list.half_list", "contact_list.headroom",
+            "contact_list.last_overflow_step"} == scalars
+
+
+def test_a_checkpoint_that_lacks_an_array_of_the_state_is_refused(tmp_path):
     model, state, solver, _ = _stepped(5)
-    rng = np.random.default_rng(1)
-    hist = np.zeros(7, dtype=ContactHistory.numpy_dtype())
-    hist["max_overlap"] = rng.uniform(0, 1e-5, 7)
-    hist["tangential_displacement"] = rng.normal(size=(7, 3))
-    state.extra_history = wp.array(hist, dtype=ContactHistory, device="cpu")
-    state.extra_pose = wp.array(rng.normal(size=(3, 7)).astype(np.float32), dtype=wp.transform, device="cpu")
-    state.extra_counter = 4
-    ck.write_checkpoint(tmp_path, 5, state, solver)
-    fresh = model.state()
-    fresh.extra_history = wp.zeros(7, dtype=ContactHistory, device="cpu")
-    fresh.extra_pose = wp.zeros(3, dtype=wp.transform, device="cpu")
-    ck.restore_checkpoint(ck.latest_checkpoint(tmp_path), fresh)
-    assert _same(fresh.extra_history.numpy(), hist)
-    assert _same(fresh.extra_pose.numpy(), state.extra_pose.numpy())
-    assert fresh.extra_counter == 4
-    # a State of an engine without those arrays cannot take this checkpoint
-    with pytest.raises(ck.CheckpointError, match="extra_history"):
+    payload = ck.snapshot(5, state, solver)
+    del payload["state/contact_list.history"]
+    meta = json.loads(str(payload["meta"]))
+    meta["state"]["names"].remove("contact_list.history")
+    payload["meta"] = np.array(json.dumps(meta))
+    ck.write_snapshot(tmp_path, payload)
+    with pytest.raises(ck.CheckpointError, match="contact_list.history"):
         ck.restore_checkpoint(ck.latest_checkpoint(tmp_path), model.state())
+    fresh = model.state()  # the complete checkpoint restores into it
+    ck.write_checkpoint(tmp_path / "whole", 5, state, solver)
+    ck.restore_checkpoint(ck.latest_checkpoint(tmp_path / "whole"), fresh)
+    assert _same(fresh.contact_list.history.numpy(), state.contact_list.history.numpy())
 
 
 def test_keeps_the_newest_two_and_skips_temporary_and_damaged_files(tmp_path):
@@ -103,12 +118,10 @@ def test_solver_configuration_is_not_checkpointed(tmp_path):
     model, state, solver, _ = _stepped(5)
     payload = ck.snapshot(5, state, solver)
     saved = {k.split("/", 1)[1] for k in payload if k.startswith("solver/")}
-    meta = json.loads(str(payload["meta"]))
-    saved |= set(meta["solver"]["scalars"])
-    assert "_rebuilds" in saved and "_dt_checked" in saved
-    assert not saved & set(solver.CONFIGURATION)
+    assert saved == {"rebuilds", "mesh_relists", "row_spills", "row_layouts", "checked_time_step_s"}
+    assert not saved & {"profile", "use_graph", "gather_pairs", "pairs_once", "local_rebuild"}
     # the state says how its list is kept, so that a solver of the other pair scheme relists it
-    assert meta["state"]["scalars"]["half_list"] is True  # the CPU evaluates pairs once
+    assert payload["state/contact_list.half_list"][()] is np.True_  # the CPU evaluates pairs once
 
 
 def test_bonds_round_trip_and_the_run_continues_bit_identically(tmp_path):

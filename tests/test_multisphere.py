@@ -101,7 +101,7 @@ def test_components_of_one_body_never_touch(device):
     state, solver = model.state(), wd.Solver(model)
     for _ in range(50):
         solver.step(state, 0.2 * model.rayleigh_time_step)
-    assert state.contact_count.numpy().sum() == 0
+    assert state.contact_list.count.numpy().sum() == 0
     np.testing.assert_array_equal(state.body_qd.numpy(), 0.0)
 
 

@@ -410,7 +410,6 @@ class ModelBuilder:
         inv_mass = np.where(fixed, 0.0, 1.0 / mass)
         inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
 
-        m.particle_count = n
         m.initial_particle_q = q.astype(np.float32)
         m.initial_particle_qd = np.concatenate(self._qd).astype(np.float32)
         m.initial_particle_omega = np.concatenate(self._omega).astype(np.float32)
@@ -426,7 +425,6 @@ class ModelBuilder:
         m.world_count = self.world_count
         m.particle_world = wp.array(np.concatenate(self._world), dtype=wp.int32, device=dev)
         nb = len(self._bodies)
-        m.body_count = nb
         m.body_templates = sorted({d["template"] for d in self._bodies})
         first = np.searchsorted(body, np.arange(nb)) if nb else np.zeros(0, int)
         m.body_first = wp.array(first.astype(np.int32), dtype=wp.int32, device=dev)
@@ -477,10 +475,8 @@ class ModelBuilder:
                     reach = -jkr_separation_overlap(m.max_radius, p.youngs_modulus_eff, p.surface_energy)
                     m.max_tension_range = max(m.max_tension_range, reach)
         m.pair_params = wp.array(table, dtype=PairParams, device=dev)
-        m.num_materials = nmat
         m.critical_time_step = self._critical_time_step(m, radius, mat, inv_mass, inv_inertia)
 
-        m.plane_count = len(self._planes)
         pts = np.array([p[0] for p in self._planes]).reshape(-1, 3)
         nrm = np.array([p[1] for p in self._planes]).reshape(-1, 3)
         m.plane_point = wp.array(pts, dtype=wp.vec3, device=dev)
@@ -488,7 +484,6 @@ class ModelBuilder:
         m.plane_material = wp.array(np.array([p[2] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
         m.plane_world = wp.array(np.array([p[3] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
 
-        m.mesh_count = len(self._meshes)
         m.meshes = [
             wp.Mesh(
                 points=wp.array(d["vertices"], dtype=wp.vec3, device=dev),

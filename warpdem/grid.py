@@ -73,8 +73,8 @@ class CellGrid:
 
 
 # buckets of the cell table are 8 bytes each (start, count): at most two per particle, where four
-# gave the 4 M-particle bin of benchmarks/bench_soil_bin.py 2.1 (17 of its 306 B/particle, H100,
-# docs/benchmarks.md); its particles fill about one cell in three
+# gave the 4 M-particle bin of benchmarks/bench_soil_bin.py 2.1 (17 of its 306 B/particle on an
+# H100); its particles fill about one cell in three
 MAX_BUCKETS_PER_PARTICLE = 2
 
 

@@ -7,69 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .errors import ConfigError, check_range
+from .contacts import ContactList, lists_pair, row_slots
+from .device_arrays import assign_array, host_copy, lane_view
 from .kernels.bonds import BondState
-from .kernels.broadphase import NO_ENTRY, REBUILD_ALL, ROW_SLICE, move_rows, slice_widths
-from .kernels.contact_laws import ContactHistory
+from .kernels.integration import MeshPaths
 from .materials import Interaction, Material
 
-# the contact list's arrays are allocated State.contact_headroom above the slots a layout of its
-# rows needs (State.fit_rows): the free slots behind the layout are where rows that overflow at a
-# rebuild get spill chunks on the device, and later layouts fit in the same arrays (captured
-# CUDA graphs hold their addresses). A state starts with CONTACT_HEADROOM; the solver doubles it,
-# up to MAX_CONTACT_HEADROOM, when the spill chunks run out soon after the last time they did
-# (Solver._grow_list): on the CPU soil bin a JKR pass laid the rows out 21 times at 5 %, 6 at 15 %,
-# while a Hertz-Mindlin pass lays them out 2-3 times (docs/benchmarks.md, "Session 19")
-CONTACT_HEADROOM = 0.05
-MAX_CONTACT_HEADROOM = 0.2
-
-
-def _row_slots(slice_start: np.ndarray, spill: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Particle and slot of each stored entry, in particle order, of rows holding ``count``
-    entries in the layout ``slice_start`` with the spill chunks ``spill`` (first slot,
-    columns per slice; host, see :func:`warpdem.kernels.broadphase.contact_row`)."""
-    i = np.repeat(np.arange(len(count)), count)
-    k = np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
-    s, lane = i // ROW_SLICE, i % ROW_SLICE
-    width = (slice_start[s + 1] - slice_start[s]) // ROW_SLICE
-    in_slice = slice_start[s] + k * ROW_SLICE + lane
-    in_spill = spill[s, 0] + (k - width) * ROW_SLICE + lane
-    return i, np.where(k < width, in_slice, in_spill)
-
-
-def lay_out_rows(count: wp.array, slices: int, spare: int) -> tuple[wp.array, int]:
-    """The layout of rows holding ``count`` entries (one per particle) in ``slices`` slices of
-    ``ROW_SLICE`` rows, each slice as wide as its longest row and ``spare`` slots
-    (:func:`warpdem.kernels.broadphase.slice_widths`): the first slot of each slice (and the end,
-    ``slices + 1`` entries) on the device, and the slots in all."""
-    dev = count.device
-    slots = wp.empty(slices, dtype=wp.int32, device=dev)
-    wp.launch(slice_widths, dim=slices, device=dev, inputs=[count, int(spare)], outputs=[slots])
-    start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
-    wp.utils.array_scan(slots, start[1:], inclusive=True)
-    total = int(start[slices:].numpy()[0])
-    if total < 0:  # the int32 sum wrapped
-        raise ConfigError(f"rows of more slots than the int32 index range holds ({count.shape[0]} particles)")
-    return start, total
-
-
-def lane_view(packed: wp.array, lane: int, dtype) -> wp.array:
-    """A view of ``packed`` (a whole ``wp.vec4`` array) that reads and writes, from float ``lane``
-    of each 16-byte element on, a ``dtype`` (a scalar, or ``wp.vec3`` from lane 0)."""
-    n = packed.shape[0]
-    if n == 0:
-        return wp.zeros(0, dtype=dtype, device=packed.device)
-    view = wp.array(ptr=packed.ptr + 4 * lane, shape=(n,), strides=(16,), dtype=dtype, device=packed.device)
-    view._ref = packed  # as Warp's own views do: the view keeps its storage alive
-    return view
-
-
-def lists_pair(i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Host twin of :func:`warpdem.kernels.broadphase.lists_pair`, elementwise: whether particle
-    i (rather than j) lists the pair i-j in a half list -- the lower index when i + j is even,
-    the higher when it is odd."""
-    i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
-    return np.where((i + j) % 2 == 0, i < j, i > j)
+__all__ = ["Model", "MotionSegment", "State", "lists_pair", "rayleigh_time_step"]
 
 
 @dataclass
@@ -88,47 +32,190 @@ def rayleigh_time_step(radius: float, density: float, shear_modulus: float, pois
 
 
 class Model:
-    """Everything that does not change during a run, on one device.
-
-    Particle arrays (length ``particle_count``): ``particle_properties`` (radius (m), inverse mass
-    (1/kg, 0 for fixed particles), inverse inertia (1/(kg m^2)) and the material id's bits, one
-    16-byte vector each, see :mod:`warpdem.kernels.packed`), read one by one through the views
-    ``particle_radius``, ``particle_inv_mass``, ``particle_inv_inertia``, ``particle_material``;
-    ``particle_world`` (independent world, see :meth:`ModelBuilder.add_builder`).
-    ``pair_params`` is the num_materials^2 interaction table.
-    Boundaries: planes (``plane_point``, ``plane_normal`` (unit, into the domain),
-    ``plane_material``) and rigid meshes (``meshes``, ``mesh_id``, ``mesh_material`` and their
-    prescribed motion: ``mesh_motion`` as given, ``mesh_paths`` on the device); each boundary
-    touches only the particles of its world (``plane_world``, ``mesh_world``). Boundary ids:
-    planes first, then meshes.
+    """Everything that does not change during a run, on one device; :meth:`ModelBuilder.finalize`
+    fills every field declared here. Each particle touches only the particles and boundaries of
+    its own world (:meth:`ModelBuilder.add_builder`); boundary ids are the planes' first, then the
+    meshes'. Arrays are on ``device`` unless marked host; N particles, B multi-sphere bodies,
+    P planes, M tool meshes, K materials.
     """
 
+    device: wp.context.Device | None
+    """The device of every device array."""
+    gravity: wp.vec3
+    """Gravitational acceleration (m/s^2), world frame."""
+    restitution_model: str
+    """How damping follows from restitution: "exact" or "edem" (:mod:`warpdem.materials`)."""
+    materials: list[Material]
+    """The K materials (host); a material id indexes them."""
+    interactions: dict[tuple[int, int], Interaction]
+    """The interaction of every ordered pair of material ids (host, K^2 entries)."""
+    pair_params: wp.array | None
+    """The interactions as the kernels read them (:class:`~warpdem.kernels.contact_laws.PairParams`,
+    K^2: pair a-b at a * K + b)."""
+    world_count: int
+    """Independent worlds."""
+
+    particle_properties: wp.array | None
+    """Radius (m), inverse mass (1/kg, 0 for fixed particles), inverse moment of inertia
+    (1/(kg m^2)) and the material id's bits, one ``wp.vec4`` per particle (N; read through the
+    views ``particle_radius``, ``particle_inv_mass``, ``particle_inv_inertia``,
+    ``particle_material``; see :mod:`warpdem.kernels.packed`)."""
+    particle_mass: np.ndarray | None
+    """Mass (kg, float32, N; host: analysis and writers read it, no kernel); a component of a
+    multi-sphere body has its body's mass."""
+    particle_tag: np.ndarray | None
+    """Layer or tracer tag (int32, N; host)."""
+    particle_world: wp.array | None
+    """World of each particle (int32, N)."""
+    particle_body: wp.array | None
+    """Body of each particle (int32, N; -1 for a free sphere)."""
+    particle_offset: wp.array | None
+    """Each component's offset (m, vec3, N) in its body's principal frame; one zero entry when
+    there are no bodies."""
+    initial_particle_q: np.ndarray | None
+    """Initial centre of each particle (m, float32, (N, 3); host)."""
+    initial_particle_qd: np.ndarray | None
+    """Initial velocity (m/s, float32, (N, 3); host)."""
+    initial_particle_omega: np.ndarray | None
+    """Initial angular velocity (rad/s, float32, (N, 3); host)."""
+    max_radius: float
+    """The largest particle radius (m)."""
+    min_radius: float
+    """The smallest particle radius (m)."""
+    max_tension_range: float
+    """How far beyond touching a cohesive (JKR) contact reaches in tension (m); 0 if none."""
+    rayleigh_time_step: float
+    """Rayleigh time step (s): the smallest over the materials present, each at its smallest
+    particle (:func:`rayleigh_time_step`)."""
+    critical_time_step: float
+    """2/omega (s) of the stiffest resting contact (cohesive laws, bonds); inf if no pair has a
+    spring at rest."""
+
+    body_templates: list[str]
+    """Names of the multi-sphere templates in use (host, sorted)."""
+    body_first: wp.array | None
+    """First component particle of each body (int32, B)."""
+    body_components: wp.array | None
+    """Component particles of each body (int32, B)."""
+    body_mass: wp.array | None
+    """Mass of each body (kg, float32, B)."""
+    body_inv_mass: wp.array | None
+    """Inverse mass of each body (1/kg, float32, B)."""
+    body_inertia: wp.array | None
+    """Principal moments of inertia of each body (kg m^2, vec3, B)."""
+    body_inv_inertia: wp.array | None
+    """Their inverses (1/(kg m^2), vec3, B)."""
+    initial_body: dict[str, np.ndarray]
+    """Initial state of the bodies (host, float32): ``q`` (centre of mass, m, (B, 3)), ``rot``
+    (principal frame to world, quaternion xyzw, (B, 4)), ``qd`` (m/s, (B, 3)),
+    ``angular_momentum`` (kg m^2/s, world, (B, 3)), ``omega`` (rad/s, (B, 3))."""
+
+    plane_point: wp.array | None
+    """A point of each plane (m, vec3, P)."""
+    plane_normal: wp.array | None
+    """Each plane's unit normal, into the domain (vec3, P)."""
+    plane_material: wp.array | None
+    """Material id of each plane (int32, P)."""
+    plane_world: wp.array | None
+    """World of each plane (int32, P)."""
+
+    meshes: list[wp.Mesh]
+    """The M rigid tool meshes, in their own frames (m)."""
+    mesh_names: list[str]
+    """Name of each mesh (host)."""
+    mesh_vertices: list[np.ndarray]
+    """Vertices of each mesh (m, (V, 3), its own frame; host: writers read them)."""
+    mesh_indices: list[np.ndarray]
+    """Triangle vertex indices of each mesh (host)."""
+    mesh_id: wp.array | None
+    """Warp id of each mesh (uint64, M)."""
+    mesh_material: wp.array | None
+    """Material id of each mesh (int32, M)."""
+    mesh_world: wp.array | None
+    """World of each mesh (int32, M)."""
+    mesh_lower: wp.array | None
+    """Lower corner of each mesh's bounding box in its own frame (m, vec3, M)."""
+    mesh_upper: wp.array | None
+    """Upper corner of each mesh's bounding box in its own frame (m, vec3, M)."""
+    mesh_radius: wp.array | None
+    """How far a vertex of each mesh lies from its origin at most (m, float32, M): bounds the
+    motion of any mesh point under a rotation (the rebuild trigger)."""
+    mesh_motion: list[list[MotionSegment]]
+    """Each mesh's prescribed motion as given (host)."""
+    mesh_paths: MeshPaths | None
+    """The same motion as the kernels read it (:class:`~warpdem.kernels.integration.MeshPaths`)."""
+
     def __init__(self) -> None:
-        self.device: wp.context.Device | None = None
+        self.device = None
         self.gravity = wp.vec3(0.0, 0.0, -9.81)
-        self.materials: list[Material] = []
-        self.interactions: dict[tuple[int, int], Interaction] = {}
         self.restitution_model = "exact"
-        self.particle_count = 0
-        self.particle_properties: wp.array | None = None
-        self.plane_count = 0
-        self.mesh_count = 0
-        self.meshes: list[wp.Mesh] = []
-        self.initial_particle_q: np.ndarray | None = None
-        self.initial_particle_qd: np.ndarray | None = None
-        self.initial_particle_omega: np.ndarray | None = None
-        # on the host, read by analysis and writers only: mass (kg), layer/tracer tag
-        self.particle_mass: np.ndarray | None = None
-        self.particle_tag: np.ndarray | None = None
-        self.rayleigh_time_step = math.inf
-        # s: 2/omega of the stiffest resting contact (cohesive laws, bonds); inf if none has a spring at rest
-        self.critical_time_step = math.inf
+        self.materials = []
+        self.interactions = {}
+        self.pair_params = None
+        self.world_count = 1
+        self.particle_properties = None
+        self.particle_mass = None
+        self.particle_tag = None
+        self.particle_world = None
+        self.particle_body = None
+        self.particle_offset = None
+        self.initial_particle_q = None
+        self.initial_particle_qd = None
+        self.initial_particle_omega = None
         self.max_radius = 0.0
         self.min_radius = 0.0
-        self.max_tension_range = 0.0  # m: how far beyond touching a cohesive contact can reach
-        self.body_count = 0
-        self.body_templates: list[str] = []
-        self.world_count = 1
+        self.max_tension_range = 0.0
+        self.rayleigh_time_step = math.inf
+        self.critical_time_step = math.inf
+        self.body_templates = []
+        self.body_first = None
+        self.body_components = None
+        self.body_mass = None
+        self.body_inv_mass = None
+        self.body_inertia = None
+        self.body_inv_inertia = None
+        self.initial_body = {}
+        self.plane_point = None
+        self.plane_normal = None
+        self.plane_material = None
+        self.plane_world = None
+        self.meshes = []
+        self.mesh_names = []
+        self.mesh_vertices = []
+        self.mesh_indices = []
+        self.mesh_id = None
+        self.mesh_material = None
+        self.mesh_world = None
+        self.mesh_lower = None
+        self.mesh_upper = None
+        self.mesh_radius = None
+        self.mesh_motion = []
+        self.mesh_paths = None
+
+    @property
+    def particle_count(self) -> int:
+        """Particles (N)."""
+        return 0 if self.particle_properties is None else self.particle_properties.shape[0]
+
+    @property
+    def num_materials(self) -> int:
+        """Materials (K)."""
+        return len(self.materials)
+
+    @property
+    def body_count(self) -> int:
+        """Multi-sphere bodies (B)."""
+        return 0 if self.body_first is None else self.body_first.shape[0]
+
+    @property
+    def plane_count(self) -> int:
+        """Planes (P)."""
+        return 0 if self.plane_point is None else self.plane_point.shape[0]
+
+    @property
+    def mesh_count(self) -> int:
+        """Tool meshes (M)."""
+        return len(self.meshes)
 
     @property
     def bonded(self) -> bool:
@@ -137,6 +224,7 @@ class Model:
 
     @property
     def boundary_count(self) -> int:
+        """Boundaries: planes, then meshes."""
         return self.plane_count + self.mesh_count
 
     @property
@@ -211,33 +299,33 @@ class State:
     is made), read and written as positions through its view ``particle_q`` (m);
     ``particle_qd`` (m/s), ``particle_omega`` (rad/s),
     ``particle_wrench`` (force, N, and torque, N m, side by side: particle i's at 2i and 2i + 1;
-    ``particle_f`` and ``particle_torque`` are its even and odd entries). Contacts: the contact
-    list (``contact_count``, ``contact``, ``contact_history``, in rows laid out by
-    ``contact_slice_start``, with the spill chunks ``contact_spill`` of rows that outgrew their
-    slices since, taken from the free slots from ``contact_spill_end[0]`` on, as
-    :mod:`warpdem.kernels.broadphase` describes, as are the entries) holding particle and
-    boundary partners alike, ``reference_q``, each particle's position when its list was last
-    built, ``mesh_reference_transform``, the tool poses at the last build or mesh relist,
-    ``mesh_candidates`` (the first ``mesh_candidate_count[0]`` entries: the particles that listing
-    found near a tool mesh), ``need_rebuild`` (device flag: 1 rebuild the lists of the particles
-    that moved, 2 rebuild every list, as until the list is first built) and ``need_mesh_relist``
-    (device flag: a tool has moved half the skin since its last listing). Bonds: rows laid out
-    as the contact list's (``bond_slice_start``, ``bond_count``, ``bond`` entries of partner and
-    intact bit, ``bond_state``; each bond held once, by the particle that lists the pair, or by
-    both, ``bonds_once``; empty until :meth:`Solver.form_bonds`, see
-    :mod:`warpdem.kernels.bonds`) and ``bond_broken_count`` (bonds broken so far, on the device).
-    Multi-sphere bodies: ``body_q`` (centre of mass, m), ``body_rot`` (principal frame to world),
-    ``body_qd`` (m/s), ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived),
-    ``body_f``, ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose and
-    velocity of each mesh at ``time``, and the force (N) and torque (N m, about the boundary's
+    ``particle_f`` and ``particle_torque`` are its even and odd entries). Contacts:
+    ``contact_list``, a :class:`~warpdem.contacts.ContactList` holding particle and boundary
+    partners alike with their histories. Bonds: rows laid out as the contact list's
+    (``bond_slice_start``, ``bond_count``, ``bond`` entries of partner and intact bit,
+    ``bond_state``; each bond held once, by the particle that lists the pair, or by both,
+    ``bonds_once``; empty until :meth:`Solver.form_bonds`, see :mod:`warpdem.kernels.bonds`) and
+    ``bond_broken_count`` (bonds broken so far, on the device). Multi-sphere bodies: ``body_q``
+    (centre of mass, m), ``body_rot`` (principal frame to world), ``body_qd`` (m/s),
+    ``body_angular_momentum`` (kg m^2/s, world), ``body_omega`` (rad/s, derived), ``body_f``,
+    ``body_torque`` (N, N m about the centre of mass, last step). Boundaries: pose
+    (``mesh_transform``) and velocity (``mesh_linear_velocity``, m/s, ``mesh_angular_velocity``,
+    rad/s) of each mesh at ``time`` (s), and the force (N) and torque (N m, about the boundary's
     origin) the particles exert on each boundary during the last step (``boundary_force``,
-    ``boundary_torque``).
+    ``boundary_torque``). ``step_count``: steps taken.
     """
+
+    #: the device arrays :meth:`to_arrays` returns (with the contact list's)
+    ARRAYS = ("particle_sphere", "particle_qd", "particle_omega", "particle_wrench", "boundary_force",
+              "boundary_torque", "mesh_transform", "mesh_linear_velocity", "mesh_angular_velocity",
+              "bond_slice_start", "bond_count", "bond", "bond_state", "bond_broken_count", "body_q", "body_rot",
+              "body_qd", "body_angular_momentum", "body_omega", "body_f", "body_torque")
+    #: the scalars :meth:`to_arrays` returns, with their types
+    SCALARS = (("time", float), ("step_count", int), ("bonds_once", bool))
 
     def __init__(self, model: Model, initial_slots: int = 4) -> None:
         """``initial_slots``: each particle's row of the contact list until the first build
-        sizes the rows to their counts (:meth:`fit_rows`); fewer than the counts, so that the
-        first layout allocates the arrays for them rather than keep these."""
+        sizes the rows to their counts (:class:`~warpdem.contacts.ContactList`)."""
         dev = model.device
         n = model.particle_count
         self.time = 0.0
@@ -250,33 +338,12 @@ class State:
         self.particle_omega = wp.array(model.initial_particle_omega, dtype=wp.vec3, device=dev)
         # force and torque side by side, so that one atomic adds both (kernels.contact.add_wrench)
         self.particle_wrench = wp.zeros(2 * n, dtype=wp.vec3, device=dev)
-        self.reference_q = wp.zeros(n, dtype=wp.vec3, device=dev)
-        initial_slots = int(check_range("initial_slots", initial_slots, 1, None))
-        slices = -(-n // ROW_SLICE)
-        start = np.arange(slices + 1, dtype=np.int32) * (initial_slots * ROW_SLICE)
-        self.contact_slice_start = wp.array(start, dtype=wp.int32, device=dev)
-        self.contact_spill = wp.zeros(slices, dtype=wp.vec2i, device=dev)
-        self.contact_spill_end = wp.array([start[-1]], dtype=wp.int32, device=dev)
-        self.contact_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        self.contact = wp.full(int(start[-1]), NO_ENTRY, dtype=wp.int32, device=dev)
-        self.contact_history = wp.zeros(int(start[-1]), dtype=ContactHistory, device=dev)
-        self.contact_headroom = CONTACT_HEADROOM  # the free fraction a layout leaves for spill chunks
-        self.last_overflow_step = -(2**31)  # the step at which the spill chunks last ran out
-        self.need_rebuild = wp.full(1, REBUILD_ALL, dtype=wp.int32, device=dev)
-        # each particle pair listed once, by one of its particles (a solver that evaluates pairs
-        # once; see lists_pair), or by both (one that gathers them)
-        self.half_list = False
-        self.need_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
-        # particles the last build found near a tool mesh (the first mesh_candidate_count[0]);
-        # the solver grows the list when a build finds more
-        self.mesh_candidates = wp.zeros(min(n, 1024) if model.mesh_count else 0, dtype=wp.int32, device=dev)
-        self.mesh_candidate_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.contact_list = ContactList(n, model.boundary_count, model.mesh_count, dev, initial_slots)
         nb = max(model.boundary_count, 1)
         self.boundary_force = wp.zeros(nb, dtype=wp.vec3, device=dev)
         self.boundary_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
         nm = max(model.mesh_count, 1)
         self.mesh_transform = wp.array([wp.transform_identity()] * nm, dtype=wp.transform, device=dev)
-        self.mesh_reference_transform = wp.array([wp.transform_identity()] * nm, dtype=wp.transform, device=dev)
         self.mesh_linear_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         self.mesh_angular_velocity = wp.zeros(nm, dtype=wp.vec3, device=dev)
         # bonds: formed by Solver.form_bonds, then only ever broken
@@ -297,48 +364,27 @@ class State:
         self.body_f = wp.zeros(nb, dtype=wp.vec3, device=dev)
         self.body_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
 
-    def contact_list(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The listed partners on the host: ``(i, partner, active, history)``, one row per
-        entry; ``partner >= particle count`` is boundary ``partner - particle count``."""
-        n = self.particle_q.shape[0]
-        start = self.contact_slice_start.numpy().astype(np.int64)
-        spill = self.contact_spill.numpy().astype(np.int64)
-        capacity = (np.diff(start) // ROW_SLICE + spill[:, 1])[np.arange(n) // ROW_SLICE]
-        count = np.minimum(self.contact_count.numpy(), capacity)
-        i, slot = _row_slots(start, spill, count)
-        e = self.contact.numpy()[slot]
-        return i, e >> 1, (e & 1).astype(bool), np.array(self.contact_history.numpy()[slot], copy=True)
+    # -- checkpoints -------------------------------------------------------------------------
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Host copies of everything this state holds (:attr:`ARRAYS`, :attr:`SCALARS` as 0-d
+        arrays, and the contact list's under ``contact_list.``); :meth:`load_arrays` puts them
+        back bit for bit."""
+        out = {name: host_copy(getattr(self, name)) for name in self.ARRAYS}
+        out.update({name: np.array(kind(getattr(self, name))) for name, kind in self.SCALARS})
+        out.update({f"contact_list.{k}": v for k, v in self.contact_list.to_arrays().items()})
+        return out
 
-    def fit_rows(self, spare: int) -> None:
-        """Lay the contact list's rows out anew for the present counts (the true counts where a
-        row overflowed), on the device: each slice as wide as its longest row and ``spare``
-        slots (:func:`warpdem.kernels.broadphase.slice_widths`). The stored entries move with their history,
-        spill chunks folded in; those an overflowed row could not hold are not there, and the
-        rebuild that is redone after an overflow finds them. The arrays stay where they are while
-        the layout fits them with at least half of ``contact_headroom`` free for spill chunks, and
-        so do captured graphs; else they are allocated anew, ``contact_headroom`` larger. While it
-        runs, a layout holds a second copy of the list (the rows cannot move in place in parallel)."""
-        dev = self.particle_q.device
-        n = self.particle_q.shape[0]
-        start, total = lay_out_rows(self.contact_count, self.contact_slice_start.shape[0] - 1, spare)
-        capacity = self.contact.shape[0]
-        headroom = self.contact_headroom
-        in_place = total * (1.0 + 0.5 * headroom) <= capacity <= total * (1.0 + 2.0 * headroom)
-        size = total if in_place else int(total * (1.0 + headroom))
-        contact = wp.full(size, NO_ENTRY, dtype=wp.int32, device=dev)
-        history = wp.zeros(size, dtype=ContactHistory, device=dev)
-        wp.launch(move_rows, dim=n, device=dev,
-                  inputs=[self.contact_slice_start, self.contact_spill, self.contact, self.contact_history, start],
-                  outputs=[self.contact_count, contact, history])
-        self.contact_spill.zero_()
-        self.contact_spill_end.fill_(total)
-        if in_place:
-            wp.copy(self.contact, contact, count=total)
-            wp.copy(self.contact_history, history, count=total)
-            wp.copy(self.contact_slice_start, start)
-        else:
-            self.contact_slice_start, self.contact, self.contact_history = start, contact, history
+    def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`to_arrays` gave (from a state of the same model, on any device).
+        Raises KeyError naming a missing entry, ValueError naming one that does not fit."""
+        for name in self.ARRAYS:
+            setattr(self, name, assign_array(getattr(self, name), arrays[name], name))
+        for name, kind in self.SCALARS:
+            setattr(self, name, kind(arrays[name][()]))
+        prefix = "contact_list."
+        self.contact_list.load_arrays({k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
 
+    # -- contacts ----------------------------------------------------------------------------
     def contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The contacts that exist, each once, on the host: ``(i, partner, history)`` with
         ``i < partner`` for particle pairs (history as particle i sees it: the tangential
@@ -346,21 +392,7 @@ class State:
         boundary ``partner - particle count``. Whichever way the solver evaluates pairs (both
         entries of a pair in contact, or only that of the particle that lists it), this is the
         same set."""
-        n = self.particle_q.shape[0]
-        i, partner, active, hist = self.contact_list()
-        pair = partner < n
-        # the entry of the particle that lists the pair (a full list has both: the lower index's)
-        own = lists_pair(i, partner) if self.half_list else i < partner
-        once = active & (~pair | own)
-        h = np.column_stack([np.asarray(hist["tangential_displacement"], np.float32).reshape(-1, 3),
-                             np.asarray(hist["max_overlap"], np.float32).reshape(-1)]) if len(hist) else \
-            np.zeros((0, 4), np.float32)
-        i, partner, h, pair = i[once].astype(np.int32), partner[once].astype(np.int32), h[once], pair[once]
-        # the lower index first, with the spring as it sees it (the other's reversed)
-        swap = pair & (i > partner)
-        i[swap], partner[swap] = partner[swap], i[swap].copy()
-        h[swap, :3] *= -1.0
-        return i, partner, h
+        return self.contact_list.contacts()
 
     def load_contacts(self, i: np.ndarray, partner: np.ndarray, history: np.ndarray) -> None:
         """Start the contact list from existing contacts, as :meth:`contacts` gives them (each
@@ -369,48 +401,7 @@ class State:
         it. The next step's full rebuild keeps them with their history and lists every other
         partner. A bed settled under friction holds its weight partly by these springs: restarted
         without them it slumps until they have grown again."""
-        n = self.particle_q.shape[0]
-        i = np.asarray(i, np.int64).reshape(-1)
-        partner = np.asarray(partner, np.int64).reshape(-1)
-        history = np.asarray(history, np.float32).reshape(-1, 4)
-        if not len(i) == len(partner) == len(history):
-            raise ConfigError(f"contacts: {len(i)} particles, {len(partner)} partners and {len(history)} histories: "
-                              f"one of each per contact")
-        boundaries = self.boundary_force.shape[0]
-        if len(i) and (i.min() < 0 or i.max() >= n or partner.min() < 0 or partner.max() >= n + boundaries
-                       or np.any((partner < n) & (partner <= i))):
-            raise ConfigError(f"contacts: particle indices must be in [0, {n}) and partners in (i, {n + boundaries}) "
-                              f"(particles, then boundaries; a particle pair once, the lower index first)")
-        pair = partner < n
-        rows = np.concatenate([i, partner[pair]])
-        partners = np.concatenate([partner, i[pair]])
-        mirrored = history[pair].copy()
-        mirrored[:, :3] *= -1.0
-        hist = np.concatenate([history, mirrored])
-        order = np.argsort(rows, kind="stable")
-        rows, partners, hist = rows[order], partners[order], hist[order]
-        count = np.bincount(rows, minlength=n)
-        # slices as wide as their longest rows of these contacts: the solver's first rebuild
-        # lays the rows out with room as it lists the other partners
-        slices = self.contact_slice_start.shape[0] - 1
-        width = np.zeros(slices * ROW_SLICE, np.int64)
-        width[:n] = count
-        start = np.concatenate([[0], np.cumsum(width.reshape(slices, ROW_SLICE).max(1) * ROW_SLICE)])
-        _rows, slot = _row_slots(start, np.zeros((slices, 2), np.int64), count)  # the rows, sorted by particle above
-        entry = np.full(start[-1], int(NO_ENTRY), np.int32)
-        entry[slot] = partners * 2 + 1
-        packed = np.zeros(start[-1], dtype=ContactHistory.numpy_dtype())
-        packed["tangential_displacement"][slot] = hist[:, :3]
-        packed["max_overlap"][slot] = hist[:, 3]
-        dev = self.particle_q.device
-        self.contact_slice_start = wp.array(start.astype(np.int32), dtype=wp.int32, device=dev)
-        self.contact = wp.array(entry, dtype=wp.int32, device=dev)
-        self.contact_history = wp.array(packed, dtype=ContactHistory, device=dev)
-        self.contact_count = wp.array(count.astype(np.int32), dtype=wp.int32, device=dev)
-        self.contact_spill.zero_()
-        self.contact_spill_end.fill_(int(start[-1]))
-        self.half_list = False  # both entries written: a solver that evaluates pairs once halves it
-        self.need_rebuild.fill_(REBUILD_ALL)
+        self.contact_list.load_contacts(i, partner, history)
 
     @property
     def particle_q(self) -> wp.array:
@@ -439,7 +430,7 @@ class State:
         one row per held bond (each bond once, or twice when both particles hold it,
         ``bonds_once``)."""
         start = self.bond_slice_start.numpy().astype(np.int64)
-        i, slot = _row_slots(start, np.zeros((max(len(start) - 1, 0), 2), np.int64), self.bond_count.numpy())
+        i, slot = row_slots(start, np.zeros((max(len(start) - 1, 0), 2), np.int64), self.bond_count.numpy())
         e = self.bond.numpy()[slot]
         return i, e >> 1, (e & 1).astype(bool), np.array(self.bond_state.numpy()[slot], copy=True)
 

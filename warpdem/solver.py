@@ -11,28 +11,15 @@ from __future__ import annotations
 
 import math
 import time as _time
-from collections.abc import Callable
 
 import numpy as np
 import warp as wp
 
+from .contacts import SPARSE_BLOCK, ContactSearch, lay_out_rows
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
-from .grid import CellGrid, table_dims
-from .kernels.broadphase import (
-    MOVER_FRACTION,
-    REBUILD_ALL,
-    REBUILD_MOVERS,
-    finish_local_rebuild,
-    list_mesh_contacts,
-    mark_mesh_candidates,
-    rebuild_contact_list,
-    relist_after_spill,
-    spill_demand,
-    spill_room,
-    spill_rows,
-)
+from .kernels.broadphase import REBUILD_ALL, REBUILD_MOVERS
 from .kernels.contact import (
     CONTACT_KERNEL_BLOCK,
     REACTION_BUCKETS,
@@ -45,35 +32,13 @@ from .kernels.integration import (
     advance_clock,
     boundary_kinematics,
     damp_velocities,
-    finish_list_rebuild,
     integrate_particles,
     list_updates_wanted,
     move_tools,
     zero_wrench,
 )
 from .materials import CONTACT_LAWS
-from .model import MAX_CONTACT_HEADROOM, Model, State, lay_out_rows
-
-
-# slots each slice of the contact list's rows gets beyond its longest count when the rows are
-# laid out (State.fit_rows): ROW_SPARE. A slice that overflows at a rebuild gets a spill chunk of
-# SPILL_SPARE columns beyond its longest count on the device (spill_rows), and the host lays the
-# rows out again only when the free slots for chunks run out. In a tool pass the rows that
-# overflow are those of the soil the tool works. Measured (docs/benchmarks.md): on an H100 at
-# 1 M particles a spare slot at every layout ran no faster than none (0.617 against 0.616 ms
-# per step, 294 against 273 B/particle); giving 3 slots at a layout to the slices of particles
-# moving faster than skin/2 in 500 steps, as until 2026-12-13, took the rows at 10 M particles
-# to 7.9 slots per particle against 6.4 without, 305 against 275 B/particle at the same speed
-# (5.79 against 5.76 ms per step): there a layout in mid-pass found most of the deep bed moving.
-ROW_SPARE = 0
-SPILL_SPARE = 3
-# the spill chunks running out again within this many steps doubles the state's contact
-# headroom (warpdem.model.CONTACT_HEADROOM), up to MAX_CONTACT_HEADROOM
-HEADROOM_WINDOW_STEPS = 200
-
-# threads per block of the kernels in which only the first few threads work (the particles near
-# a tool): small blocks spread those threads over many multiprocessors
-SPARSE_BLOCK = 32
+from .model import Model, State
 
 
 class BoundaryLog:
@@ -123,7 +88,7 @@ class Solver:
             rows; a half list: about half the contact storage) and adds the partner's force and torque
             with atomics (on the CPU, where a launch runs on one thread, plain additions). On a
             GPU that is faster and lighter (1.28x, 273 against 356 B/particle at 1 M particles,
-            soil-bin profile on an H200, docs/benchmarks.md), but its atomic sums vary in order,
+            soil-bin profile on an H200, benchmarks/profile_step.py), but its atomic sums vary in order,
             so two runs agree to rounding only and then drift apart, as granular flows do; pass
             True where a GPU run must repeat exactly. The two agree to rounding; a state listed
             the other way is relisted at the next step, contacts kept.
@@ -140,10 +105,6 @@ class Solver:
     """
 
     PHASES = ("broadphase", "contact", "integration")
-    # attributes that configure this solver on its device (and its streams and events): not
-    # part of a checkpoint
-    CONFIGURATION = ("profile", "use_graph", "_pairs_once", "local_rebuild", "_mesh_stream", "_mesh_fork",
-                     "_mesh_join", "_bond_stream", "_bond_fork", "_bond_join")
     GRAPH_STEPS = 16  # steps per captured graph (remainders replay a one-step graph)
 
     def __init__(
@@ -178,26 +139,14 @@ class Solver:
             use_graph = dev.is_cuda and wp.is_conditional_graph_supported()
         self.use_graph = bool(use_graph)
         self._dt_checked: float | None = None  # the last dt that passed check_time_step
-        # a mover lists a resting partner as much farther as that one may have moved (broadphase)
-        self.grid_cell = 2.0 * model.max_radius + (1.0 + 0.5 * MOVER_FRACTION) * self.skin
-        self.grid = CellGrid(n, table_dims(model.initial_particle_q, self.grid_cell, n), dev)
-        self._row_extended = wp.zeros(n, dtype=wp.uint8, device=dev)  # lists movers appended to
-        self._relist_mover = wp.zeros(n, dtype=wp.uint8, device=dev)  # movers an overflow left entries out of
         # device flags and counters (one int32 each: conditional graph nodes read element 0)
         self._running = wp.ones(1, dtype=wp.int32, device=dev)
         self._do_rebuild = wp.zeros(1, dtype=wp.int32, device=dev)
         self._do_mesh_relist = wp.zeros(1, dtype=wp.int32, device=dev)
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
-        # some row of the list overflowed (1), and the spill chunks could not take it (2)
-        self._list_overflow = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._relist = wp.zeros(1, dtype=wp.int32, device=dev)  # redo the listing: the rows have room now
-        self._row_spills = wp.zeros(1, dtype=wp.int32, device=dev)  # spill chunks given so far
-        self._spill_demand = wp.zeros(1, dtype=wp.int64, device=dev)  # slots the chunks of an overflow need
-        # list-update counters, as finish_list_rebuild counts them: all, full rebuilds
-        self._rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)
-        self._mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.row_layout_count = 0  # layouts of the contact list's rows (State.fit_rows) so far
+        # the cell grid, skin and pair scheme the contact list is updated with, and its counters
+        self.search = ContactSearch(model, self.skin, self._pairs_once, self._running)
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
         nb = max(model.boundary_count, 1)
         self._reaction_force = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
@@ -208,7 +157,7 @@ class Solver:
         laws = frozenset(CONTACT_LAWS[it.law] for it in model.interactions.values())
         self._contact_kernel = contact_kernel(laws, self._pairs_once)
         self._mesh_contact_kernel = mesh_contact_kernel(laws) if model.mesh_count else None
-        # the mesh pass's forces on its candidates (sized as State.mesh_candidates), and on CUDA
+        # the mesh pass's forces on its candidates (sized as ContactList.mesh_candidates), and on CUDA
         # the stream it runs on beside the pair kernel (a fork and a join in captured graphs)
         self._candidate_force = wp.zeros(0, dtype=wp.vec3, device=dev)
         self._candidate_torque = wp.zeros(0, dtype=wp.vec3, device=dev)
@@ -218,7 +167,7 @@ class Solver:
             self._mesh_fork, self._mesh_join = wp.Event(dev), wp.Event(dev)
         # on CUDA the bond kernel runs beside the pair kernel, on a stream of its own, when both add
         # their forces with atomics (pairs evaluated once, each bond held once): 1.02x the bonded
-        # step on an H100 at 1 M particles (docs/benchmarks.md, "Session 24")
+        # step on an H100 at 1 M particles (benchmarks/probe_bond_kernel.py)
         self._bond_stream = wp.Stream(dev) if dev.is_cuda and model.bonded else None
         self._bond_fork = self._bond_join = None
         if self._bond_stream is not None:
@@ -240,22 +189,52 @@ class Solver:
     @property
     def rebuild_count(self) -> int:
         """Contact-list rebuilds so far (reads the device counter)."""
-        return self._flag(self._rebuilds)
+        return self._flag(self.search.rebuilds)
 
     @property
     def full_rebuild_count(self) -> int:
         """Rebuilds of every particle's list so far (the first, after overflows, on request)."""
-        return int(self._rebuilds.numpy()[1])
+        return int(self.search.rebuilds.numpy()[1])
 
     @property
     def row_spill_count(self) -> int:
         """Spill chunks given to slices of rows that overflowed at a rebuild, so far."""
-        return self._flag(self._row_spills)
+        return self._flag(self.search.row_spills)
 
     @property
     def mesh_relist_count(self) -> int:
         """Relists of the tool meshes alone so far (reads the device counter)."""
-        return self._flag(self._mesh_relists)
+        return self._flag(self.search.mesh_relists)
+
+    @property
+    def row_layout_count(self) -> int:
+        """Layouts of the contact list's rows (:meth:`warpdem.contacts.ContactList.fit_rows`) so far."""
+        return self.search.layouts
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def counters(self) -> dict[str, np.ndarray]:
+        """What of this solver a checkpoint holds: its counters of list updates (``rebuilds``
+        [all, full], ``mesh_relists``, ``row_spills``, ``row_layouts``) and the last time step
+        that passed :meth:`check_time_step` (``checked_time_step_s``, NaN if none). How it runs
+        on its device (graphs, pair scheme, streams) belongs to the solver a checkpoint is
+        restored into, and is not here."""
+        search = self.search
+        return {"rebuilds": np.array(search.rebuilds.numpy(), copy=True),
+                "mesh_relists": np.array(search.mesh_relists.numpy(), copy=True),
+                "row_spills": np.array(search.row_spills.numpy(), copy=True),
+                "row_layouts": np.array(search.layouts, dtype=np.int64),
+                "checked_time_step_s": np.array(math.nan if self._dt_checked is None else self._dt_checked,
+                                                dtype=np.float64)}
+
+    def load_counters(self, counters: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`counters` gave. Raises KeyError naming a missing entry."""
+        search = self.search
+        search.rebuilds.assign(np.asarray(counters["rebuilds"], np.int32))
+        search.mesh_relists.assign(np.asarray(counters["mesh_relists"], np.int32))
+        search.row_spills.assign(np.asarray(counters["row_spills"], np.int32))
+        search.layouts = int(counters["row_layouts"][()])
+        dt = float(counters["checked_time_step_s"][()])
+        self._dt_checked = None if math.isnan(dt) else dt
 
     @property
     def max_time_step(self) -> float:
@@ -287,151 +266,32 @@ class Solver:
         return t1
 
     def _rebuild_launches(self, state: State) -> None:
-        """Rebuild the list in place on the device (capturable), of the movers or of every
-        particle as ``state.need_rebuild`` asks: existing contacts keep their history. Rows
-        that overflow get spill chunks and the rebuild is redone on the device; if the chunks'
-        slots run out, or the mesh candidates overflow, the run is stopped for the host to grow
-        the storage (:meth:`_grow_list`)."""
+        """Rebuild the contact list in place on the device (capturable):
+        :meth:`ContactList.rebuild_launches`."""
         t0 = _time.perf_counter()
-        model = self.model
-        self.grid.build(state.particle_sphere, model.particle_world, self.grid_cell)
-        self._list_launches(state, flagged_only=False)
-        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(
-            state, lambda: self._list_launches(state, flagged_only=True)))
-        self._finish_launch(state, self._rebuilds)
+        state.contact_list.rebuild_launches(self.search, state.particle_sphere, state.mesh_transform)
         self._tick("broadphase", t0)
-
-    def _spill_and_relist(self, state: State, relist: Callable[[], None]) -> None:
-        """After a listing that overflowed some rows: spill chunks for them, then ``relist()``
-        on the device, unless the chunks' slots ran out (the host then lays the rows out)."""
-        dev = self.model.device
-        slices = state.contact_spill.shape[0]
-        wp.launch(spill_demand, dim=slices, device=dev,
-                  inputs=[state.contact_slice_start, SPILL_SPARE, state.contact_count, state.contact_spill],
-                  outputs=[self._spill_demand])
-        wp.launch(spill_room, dim=1, device=dev, inputs=[state.contact_spill_end, state.contact.shape[0]],
-                  outputs=[self._spill_demand, self._list_overflow])
-        wp.launch(spill_rows, dim=slices, device=dev,
-                  inputs=[state.contact_slice_start, SPILL_SPARE, self._list_overflow],
-                  outputs=[state.contact_count, state.contact_spill, state.contact_spill_end, state.contact,
-                           state.contact_history, self._row_spills])
-        wp.launch(relist_after_spill, dim=1, device=dev, inputs=[self._list_overflow], outputs=[self._relist])
-        wp.capture_if(self._relist, on_true=relist)
-
-    def _list_launches(self, state: State, flagged_only: bool) -> None:
-        """List every partner of the movers (or of all, as ``state.need_rebuild`` asks) in the
-        grid built for them, then the tool meshes; ``flagged_only``: of the movers that an
-        overflow left with entries missing alone (the listing redone after spill chunks)."""
-        model = self.model
-        grid = self.grid
-        move_limit_sq = (0.5 * MOVER_FRACTION * self.skin) ** 2
-        wp.launch(
-            rebuild_contact_list, dim=model.particle_count, device=model.device,
-            inputs=[grid.sorted_particles, grid.sorted_sphere, grid.bucket_start, grid.bucket_count, grid.dims,
-                    self.grid_cell, state.particle_sphere, state.reference_q, model.particle_inv_mass,
-                    model.particle_body, model.particle_world, model.max_radius, self.skin,
-                    state.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    state.contact_slice_start, state.contact_spill, int(self._pairs_once), int(flagged_only)],
-            outputs=[state.contact_count, state.contact, state.contact_history, self._list_overflow,
-                     self._row_extended, self._relist_mover],
-        )
-        wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
-                  inputs=[state.particle_q, state.need_rebuild, move_limit_sq, state.contact_slice_start,
-                          state.contact_spill, state.contact_count, self._list_overflow],
-                  outputs=[state.reference_q, state.contact, self._row_extended])
-        self._list_mesh_launches(state, mark=not flagged_only)
-
-    def _finish_launch(self, state: State, counter: wp.array) -> None:
-        wp.launch(finish_list_rebuild, dim=1, device=self.model.device,
-                  inputs=[self._list_overflow, state.mesh_candidate_count, state.mesh_candidates.size],
-                  outputs=[state.need_rebuild, state.need_mesh_relist, self._running, counter])
-        wp.copy(state.mesh_reference_transform, state.mesh_transform)
-
-    def _list_mesh_launches(self, state: State, mark: bool) -> None:
-        """List the tool meshes: with ``mark``, mark the particles near each tool (the
-        candidates; a listing redone at the same positions keeps them), then the BVH pass over
-        them appends the meshes within reach."""
-        model = self.model
-        if not model.mesh_count:
-            return  # no candidates: their count stays 0
-        if mark:
-            state.mesh_candidate_count.zero_()
-            wp.launch(
-                mark_mesh_candidates, dim=model.particle_count, device=model.device,
-                inputs=[state.particle_q, model.particle_radius, model.particle_inv_mass, model.particle_world,
-                        self.skin, model.mesh_world, model.mesh_lower, model.mesh_upper, state.mesh_transform],
-                outputs=[state.mesh_candidates, state.mesh_candidate_count],
-            )
-        wp.launch(
-            list_mesh_contacts, dim=state.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
-            inputs=[state.mesh_candidates, state.mesh_candidate_count, state.particle_q, model.particle_radius,
-                    model.particle_world, self.skin, model.plane_count, model.mesh_id, model.mesh_world,
-                    model.mesh_lower, model.mesh_upper, state.mesh_transform, state.contact_slice_start,
-                    state.contact_spill],
-            outputs=[state.contact_count, state.contact, self._list_overflow],
-        )
 
     def _mesh_relist_launches(self, state: State) -> None:
-        """Relist the tool meshes alone in place on the device (capturable), when the tools have
-        moved but no particle has: particle and plane entries, and existing mesh entries with
-        their history, stay. Rows that overflow get spill chunks and the relist is redone, as
-        after a rebuild."""
+        """Relist the tool meshes alone in place on the device (capturable):
+        :meth:`ContactList.mesh_relist_launches`."""
         t0 = _time.perf_counter()
-        self._list_mesh_launches(state, mark=True)
-        wp.capture_if(self._list_overflow, on_true=lambda: self._spill_and_relist(
-            state, lambda: self._list_mesh_launches(state, mark=False)))
-        self._finish_launch(state, self._mesh_relists)
+        state.contact_list.mesh_relist_launches(self.search, state.particle_sphere, state.mesh_transform)
         self._tick("broadphase", t0)
-
-    def _grow_list(self, state: State, step: int) -> bool:
-        """After a rebuild at ``step``: grow what it overflowed -- the rows of the contact list
-        (laid out anew for the counts found, :meth:`State.fit_rows`, with twice the headroom if
-        the spill chunks last ran out fewer than ``HEADROOM_WINDOW_STEPS`` before) or the
-        mesh-candidate list. Returns whether anything grew (the rebuild must then be redone)."""
-        dev = self.model.device
-        n = self.model.particle_count
-        grew = False
-        if self._flag(self._list_overflow):
-            if step - state.last_overflow_step < HEADROOM_WINDOW_STEPS:
-                state.contact_headroom = min(2.0 * state.contact_headroom, MAX_CONTACT_HEADROOM)
-            state.last_overflow_step = step
-            self._fit_rows(state)
-            self._list_overflow.zero_()
-            grew = True
-        candidates = self._flag(state.mesh_candidate_count)
-        if candidates > state.mesh_candidates.size:
-            state.mesh_candidates = wp.zeros(min(n, candidates + candidates // 2), dtype=wp.int32, device=dev)
-            grew = True
-        return grew
-
-    def _match_list_kind(self, state: State) -> None:
-        """Pairs evaluated once list each pair once (by one of its particles), gathered pairs in both
-        lists: a state listed the other way (restored from a checkpoint of the other scheme) is
-        relisted in full, a half list first given both entries of every contact."""
-        if state.half_list == self._pairs_once:
-            return
-        if state.half_list:
-            state.load_contacts(*state.contacts())
-        state.half_list = self._pairs_once
-        state.need_rebuild.fill_(REBUILD_ALL)
 
     def rebuild_neighbor_list(self, state: State) -> None:
         """Rebuild the contact list now (growing its storage as needed), carrying every existing
         contact's history over."""
-        self._match_list_kind(state)
+        contact_list = state.contact_list
+        contact_list.match_scheme(self._pairs_once)
         self._set_mesh_pose(state)
-        state.need_rebuild.fill_(REBUILD_ALL)
+        contact_list.need_rebuild.fill_(REBUILD_ALL)
         while True:
             self._running.fill_(1)
             self._rebuild_launches(state)
-            if not self._grow_list(state, state.step_count):
+            if not contact_list.grow(state.step_count, self.search):
                 break
-        self._fit_rows(state)  # rows of the counts found: storage that follows the mean count
-
-    def _fit_rows(self, state: State) -> None:
-        """Lay the rows out for the present counts."""
-        state.fit_rows(ROW_SPARE)
-        self.row_layout_count += 1
+        contact_list.lay_out(self.search)  # rows of the counts found: storage that follows the mean count
 
     def _set_mesh_pose(self, state: State) -> None:
         if self.model.mesh_count:
@@ -453,7 +313,8 @@ class Solver:
         dev = model.device
         n = model.particle_count
         count = wp.zeros(n, dtype=wp.int32, device=dev)
-        slices = state.contact_slice_start.shape[0] - 1  # the bond rows are laid out as the contacts'
+        contact_list = state.contact_list
+        slices = contact_list.slices  # the bond rows are laid out as the contacts'
         start = wp.zeros(slices + 1, dtype=wp.int32, device=dev)
         bond = wp.zeros(0, dtype=wp.int32, device=dev)
         bond_state = wp.zeros(0, dtype=bond_kernels.BondState, device=dev)
@@ -464,11 +325,10 @@ class Solver:
                 bond_state = wp.zeros(total, dtype=bond_kernels.BondState, device=dev)
             wp.launch(bond_kernels.form_bonds, dim=n, device=dev,
                       inputs=[model.particle_properties, state.particle_sphere, model.pair_params,
-                              model.num_materials, state.contact_slice_start, state.contact_spill,
-                              state.contact_count, state.contact, gap, start],
+                              model.num_materials, *contact_list.launch_arrays()[:4], gap, start],
                       outputs=[count, bond, bond_state])
         state.bond_slice_start, state.bond_count, state.bond, state.bond_state = start, count, bond, bond_state
-        state.bonds_once = state.half_list
+        state.bonds_once = contact_list.half_list
         state.bond_broken_count.zero_()
         return state.bond_total
 
@@ -498,6 +358,7 @@ class Solver:
                       inputs=[self._running], outputs=[state.particle_wrench])
         if model.mesh_count:
             self._mesh_contact_launch(state, dt)
+        contact_list = state.contact_list
         beside = bool(state.bond.shape[0]) and self._bond_stream is not None and self._pairs_once and state.bonds_once
         if beside:
             self._bond_stream.wait_stream(wp.get_stream(dev), event=self._bond_fork)
@@ -506,8 +367,7 @@ class Solver:
             self._contact_kernel, dim=n, device=dev, block_dim=CONTACT_KERNEL_BLOCK,
             inputs=[self._running, model.particle_properties, model.pair_params, model.num_materials,
                     state.particle_sphere, state.particle_qd, state.particle_omega,
-                    state.contact_slice_start, state.contact_spill, state.contact_count, state.contact,
-                    state.contact_history, model.plane_point, model.plane_normal, model.plane_material, dt],
+                    *contact_list.launch_arrays(), model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_wrench, self._reaction_force, self._reaction_torque],
         )
         if beside:  # before the candidates' wrenches, which are added without atomics
@@ -515,8 +375,9 @@ class Solver:
         if model.mesh_count:
             if self._mesh_stream is not None:
                 wp.get_stream(dev).wait_stream(self._mesh_stream, event=self._mesh_join)
-            wp.launch(add_candidate_wrenches, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
-                      inputs=[self._running, state.mesh_candidates, state.mesh_candidate_count,
+            wp.launch(add_candidate_wrenches, dim=contact_list.mesh_candidates.size, device=dev,
+                      block_dim=SPARSE_BLOCK,
+                      inputs=[self._running, contact_list.mesh_candidates, contact_list.mesh_candidate_count,
                               self._candidate_force, self._candidate_torque],
                       outputs=[force, torque])
         if model.boundary_count:
@@ -533,8 +394,8 @@ class Solver:
         wp.launch(
             integrate_particles, dim=n, device=dev,
             inputs=[self._running, model.particle_body, model.particle_properties, model.gravity, dt,
-                    force, torque, state.reference_q, limit_sq, request],
-            outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, state.need_rebuild,
+                    force, torque, contact_list.reference_q, limit_sq, request],
+            outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, contact_list.need_rebuild,
                      self._first_bad],
         )
         if model.body_count:
@@ -549,8 +410,8 @@ class Solver:
                                state.body_omega])
             wp.launch(body_kernels.place_components, dim=n, device=dev,
                       inputs=[self._running, model.particle_body, model.particle_offset, state.body_q, state.body_rot,
-                              state.body_qd, state.body_omega, state.reference_q, limit_sq, request],
-                      outputs=[state.particle_q, state.particle_qd, state.particle_omega, state.need_rebuild,
+                              state.body_qd, state.body_omega, contact_list.reference_q, limit_sq, request],
+                      outputs=[state.particle_q, state.particle_qd, state.particle_omega, contact_list.need_rebuild,
                                self._first_bad])
         if self.velocity_damping > 0.0:
             wp.launch(damp_velocities, dim=n, device=dev,
@@ -578,24 +439,24 @@ class Solver:
         model = self.model
         dev = model.device
         stream = self._mesh_stream
+        contact_list = state.contact_list
         if stream is not None:
             stream.wait_stream(wp.get_stream(dev), event=self._mesh_fork)
         wp.launch(
-            self._mesh_contact_kernel, dim=state.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
+            self._mesh_contact_kernel, dim=contact_list.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
             stream=stream,
-            inputs=[self._running, state.mesh_candidates, state.mesh_candidate_count, model.particle_properties,
-                    model.pair_params, model.num_materials, state.particle_sphere, state.particle_qd,
-                    state.particle_omega, state.contact_slice_start, state.contact_spill, state.contact_count,
-                    state.contact, state.contact_history, model.plane_count, model.mesh_id, model.mesh_material,
+            inputs=[self._running, contact_list.mesh_candidates, contact_list.mesh_candidate_count,
+                    model.particle_properties, model.pair_params, model.num_materials, state.particle_sphere,
+                    state.particle_qd, state.particle_omega, *contact_list.launch_arrays(), model.plane_count, model.mesh_id, model.mesh_material,
                     model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
                     state.mesh_angular_velocity, dt],
             outputs=[self._candidate_force, self._candidate_torque, self._reaction_force, self._reaction_torque],
         )
 
     def _size_candidate_buffers(self, state: State) -> None:
-        """Match the mesh pass's buffers to ``state.mesh_candidates`` (before any launch or
-        capture: graphs capture the buffers' addresses)."""
-        size = state.mesh_candidates.size
+        """Match the mesh pass's buffers to the contact list's ``mesh_candidates`` (before any
+        launch or capture: graphs capture the buffers' addresses)."""
+        size = state.contact_list.mesh_candidates.size
         if self._candidate_force.size != size:
             dev = self.model.device
             self._candidate_force = wp.zeros(size, dtype=wp.vec3, device=dev)
@@ -607,31 +468,33 @@ class Solver:
         sequence of steps stops where the host must act."""
         model = self.model
         dev = model.device
+        contact_list = state.contact_list
         if model.mesh_count:
             wp.launch(move_tools, dim=model.mesh_count, device=dev,
-                      inputs=[self._clock, model.mesh_paths, state.mesh_reference_transform, model.mesh_radius,
-                              0.5 * self.skin],
+                      inputs=[self._clock, model.mesh_paths, contact_list.mesh_reference_transform,
+                              model.mesh_radius, 0.5 * self.skin],
                       outputs=[state.mesh_transform, state.mesh_linear_velocity, state.mesh_angular_velocity,
-                               state.need_mesh_relist])
+                               contact_list.need_mesh_relist])
         wp.launch(list_updates_wanted, dim=1, device=dev,
-                  inputs=[state.need_rebuild, state.need_mesh_relist, self._running],
+                  inputs=[contact_list.need_rebuild, contact_list.need_mesh_relist, self._running],
                   outputs=[self._do_rebuild, self._do_mesh_relist])
         wp.capture_if(self._do_rebuild, on_true=lambda: self._rebuild_launches(state))
         if model.mesh_count:
             wp.capture_if(self._do_mesh_relist, on_true=lambda: self._mesh_relist_launches(state))
         # the physics unconditionally: its kernels return at once when the run has stopped. A
-        # conditional node costs ~10 us on an H100 when its body runs and ~5 us when skipped
-        # (benchmarks/probe_fixed_costs.py); without this one the 100 k bin's step ran 1.06-1.08x faster
-        # and the 1 M one 1.02x (docs/benchmarks.md, "Session 27")
+        # conditional node costs ~10 us on an H100 when its body runs and ~5 us when skipped, so
+        # that without one around the physics the 100 k bin's step runs 1.06-1.08x faster and the
+        # 1 M one 1.02x (benchmarks/probe_fixed_costs.py)
         self._physics_launches(state, dt)
 
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
-        arrays = (state.particle_sphere, state.contact_slice_start, state.contact_spill, state.contact_spill_end,
-                  state.contact, state.contact_history, state.bond_slice_start, state.bond_count, state.bond,
-                  state.bond_state, state.reference_q,
-                  state.need_rebuild, state.need_mesh_relist, state.boundary_force, state.mesh_transform,
-                  state.mesh_candidates, self._candidate_force)
+        cl = state.contact_list
+        arrays = (state.particle_sphere, cl.slice_start, cl.spill, cl.spill_end, cl.count, cl.entry, cl.history,
+                  cl.reference_q, cl.need_rebuild, cl.need_mesh_relist, cl.mesh_reference_transform,
+                  cl.mesh_candidates, cl.mesh_candidate_count, cl.overflow, cl.relist, cl.spill_slots,
+                  cl.row_extended, cl.relist_mover, state.bond_slice_start, state.bond_count, state.bond,
+                  state.bond_state, state.boundary_force, state.mesh_transform, self._candidate_force)
         # sizes too: a graph holds them (a launch's dim, the spill chunks' bound), and an array
         # allocated anew, of another size, can get the address of one freed before
         key = (steps, dt, id(self._log), tuple((a.ptr, a.shape) for a in arrays), state.bonds_once)
@@ -663,8 +526,8 @@ class Solver:
         model = self.model
         n = model.particle_count
         self._log = log
-        self._match_list_kind(state)
-        if self._flag(state.need_rebuild) >= REBUILD_ALL:  # a first list: rows then fitted to its counts
+        state.contact_list.match_scheme(self._pairs_once)
+        if self._flag(state.contact_list.need_rebuild) >= REBUILD_ALL:  # a first list: rows then fitted to its counts
             self.rebuild_neighbor_list(state)
         self._size_candidate_buffers(state)
         self._clock.fill_(state.time)
@@ -693,7 +556,7 @@ class Solver:
                         failed = bad
                         break
                     # the list outgrew its storage at a rebuild: grow it and go on (the rebuild is redone)
-                    self._grow_list(state, state.step_count + done)
+                    state.contact_list.grow(state.step_count + done, self.search)
                     self._size_candidate_buffers(state)
                     self._running.fill_(1)
         finally:  # the host's clock follows the device's, whatever stopped the loop

@@ -1,18 +1,11 @@
-"""Checkpoints: the complete :class:`~warpdem.State` (and the solver's own scalars) on disk.
+"""Checkpoints: the complete :class:`~warpdem.State` (and the solver's counters) on disk.
 
-What is saved is found by inspection, so arrays the engine adds later are picked up without
-changing this module:
-
-- every ``wp.array`` attribute (copied to the host; arrays of Warp structs become structured
-  numpy arrays) with its Warp shape, restored onto the array of the fresh object's dtype and
-  device (in place when the shape is unchanged, replaced when it grew, e.g. the contact list);
-- every ``np.ndarray`` attribute;
-- every scalar attribute (``bool``, ``int``, ``float``, ``str``, ``None``: ``time``,
-  ``step_count``, ``half_list``, the solver's ``_dt_checked``, ...). Floats are stored as
-  float64 and come back bit for bit.
-
-Anything else (the model, the solver's cell grid, captured graphs, dictionaries of timings) is
-not state and is left alone: the grid is rebuilt from the positions whenever the list is.
+What is saved is what the objects say they hold: :meth:`warpdem.State.to_arrays` (with its
+:class:`~warpdem.contacts.ContactList`'s) and :meth:`warpdem.Solver.counters`, host arrays and
+0-d scalars restored bit for bit by :meth:`~warpdem.State.load_arrays` and
+:meth:`~warpdem.Solver.load_counters` onto a fresh state and solver of the same model, on any
+device. How a solver runs on its device (graphs, pair scheme, streams) belongs to the solver a
+checkpoint is restored into; the cell grid is rebuilt from the positions whenever the list is.
 
 A checkpoint is one ``.npz`` file (``allow_pickle=False``), written to a temporary file in the
 same folder, flushed to disk and renamed over, so a process killed while writing never leaves a
@@ -28,88 +21,44 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import warp as wp
 
-# /2: positions are stored with their radii (State.particle_sphere); a half list is owned by
-# parity (warpdem.model.lists_pair), not by the lower index; /3: bonds in rows (State.bond,
-# bond_slice_start), held once where pairs are evaluated once, their state 32 bytes
-FORMAT = "warpdem-checkpoint/3"
+# the version of the arrays' names and meanings: a checkpoint of another is refused
+FORMAT = "warpdem-checkpoint/4"
 _NAME = re.compile(r"^step_(\d{12})\.npz$")
-_SCALARS = (bool, int, float, str, np.bool_, np.integer, np.floating)
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint cannot be read or does not fit the object it is restored into."""
 
 
-def _scalar(v: Any) -> Any:
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.floating):
-        return float(v)
-    return v
-
-
-def _host_copy(a: wp.array) -> np.ndarray:
-    # On the CPU .numpy() is a view of live memory: copy it.
-    return np.array(a.numpy(), copy=True)
-
-
 def capture(obj: Any, skip: tuple[str, ...] = ()) -> tuple[dict[str, np.ndarray], dict]:
-    """Snapshot of ``obj``'s arrays and scalars: ``(arrays, meta)``. Reads ``obj`` only."""
-    arrays: dict[str, np.ndarray] = {}
-    meta: dict = {"arrays": {}, "scalars": {}}
-    for name, value in vars(obj).items():
-        if name in skip:
-            continue
-        if isinstance(value, wp.array):
-            if not value.is_contiguous:
-                raise CheckpointError(f"{type(obj).__name__}.{name}: non-contiguous arrays cannot be saved")
-            arrays[name] = _host_copy(value)
-            meta["arrays"][name] = {"kind": "warp", "shape": list(value.shape)}
-        elif isinstance(value, np.ndarray) and value.dtype != object:
-            arrays[name] = np.array(value, copy=True)
-            meta["arrays"][name] = {"kind": "numpy"}
-        elif value is None or isinstance(value, _SCALARS):
-            meta["scalars"][name] = _scalar(value)
-    return arrays, meta
+    """Snapshot of a state's (``to_arrays``) or a solver's (``counters``) content, less the
+    names in ``skip``: ``(arrays, meta)``. Reads ``obj`` only."""
+    arrays = obj.to_arrays() if hasattr(obj, "to_arrays") else obj.counters()
+    arrays = {k: v for k, v in arrays.items() if k not in skip}
+    return arrays, {"kind": type(obj).__name__, "names": sorted(arrays)}
 
 
 def restore(obj: Any, arrays: dict[str, np.ndarray], meta: dict, strict: bool = True) -> None:
     """Put a :func:`capture` snapshot back into ``obj`` (a fresh object of the same kind, on any
-    device). With ``strict``, an array of ``obj`` absent from the snapshot (or the reverse) is
-    an error: the checkpoint was written by a different version of the engine."""
+    device). With ``strict``, a snapshot that lacks an entry ``obj`` holds, or holds one it
+    lacks, is an error: it was written by a different version of the engine. Without, what
+    ``obj`` holds beyond the snapshot stays as it is."""
     kind = type(obj).__name__
-    saved = meta["arrays"]
-    if strict:
-        present = {n for n, v in vars(obj).items() if isinstance(v, wp.array)}
-        missing = sorted(present - {n for n, i in saved.items() if i["kind"] == "warp"})
-        if missing:
-            raise CheckpointError(f"checkpoint has no {kind} array(s) {missing}: written by another version?")
-    for name, info in saved.items():
-        data = arrays[name]
-        current = getattr(obj, name, None)
-        if info["kind"] == "warp":
-            if not isinstance(current, wp.array):
-                if strict:
-                    raise CheckpointError(f"checkpoint array {kind}.{name} has no counterpart here")
-                continue
-            shape = tuple(info["shape"])
-            try:
-                new = wp.array(data, dtype=current.dtype, shape=shape, device=current.device)
-            except Exception as exc:  # Warp raises RuntimeError/ValueError on a dtype/shape mismatch
-                raise CheckpointError(f"checkpoint array {kind}.{name} (shape {list(data.shape)}) does not fit "
-                                      f"this engine's {wp.types.type_repr(current.dtype)} array ({exc})") from None
-            if tuple(current.shape) == shape:
-                current.assign(new)  # in place: anything holding the array sees the restored data
-            else:
-                setattr(obj, name, new)
+    own = obj.to_arrays() if hasattr(obj, "to_arrays") else obj.counters()
+    missing, extra = sorted(set(own) - set(arrays)), sorted(set(arrays) - set(own))
+    if strict and (missing or extra):
+        raise CheckpointError(f"checkpoint {kind} entries do not match this engine's (missing {missing}, "
+                              f"unknown {extra}): written by another version?")
+    data = {**own, **arrays} if not strict else dict(arrays)
+    data = {k: v for k, v in data.items() if k in own}
+    try:
+        if hasattr(obj, "load_arrays"):
+            obj.load_arrays(data)
         else:
-            setattr(obj, name, np.array(data, copy=True))
-    for name, value in meta["scalars"].items():
-        setattr(obj, name, value)
+            obj.load_counters(data)
+    except (KeyError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {kind}: {exc}") from None
 
 
 @dataclass
@@ -148,11 +97,7 @@ def snapshot(
     """Host copy of everything a checkpoint holds (reads ``state`` and ``solver`` only); write
     it with :func:`write_snapshot`, possibly from another thread while the run goes on."""
     s_arrays, s_meta = capture(state)
-    empty: tuple[dict, dict] = ({}, {"arrays": {}, "scalars": {}})
-    # the solver's configuration belongs to the solver it is restored into (another device may
-    # run other kernels); only its counters and scalars are state
-    skip = ("model", *getattr(solver, "CONFIGURATION", ()))
-    v_arrays, v_meta = capture(solver, skip=skip) if solver is not None else empty
+    v_arrays, v_meta = capture(solver) if solver is not None else ({}, {"kind": None, "names": []})
     payload: dict[str, np.ndarray] = {}
     payload.update({f"state/{k}": v for k, v in s_arrays.items()})
     payload.update({f"solver/{k}": v for k, v in v_arrays.items()})

@@ -148,7 +148,7 @@ def form_bonds(
 # of 128 keep 24, without spills (ptxas, benchmarks/kernel_registers.py --kernel bond). The kernel
 # waits on its partners' data, and more warps in flight hide more of that wait: on an H100 at 1 M
 # particles 0.298 against 0.330 ms per launch, the same as 96 in blocks of 128 or 80 in blocks of 256
-# (benchmarks/probe_bond_kernel.py --configs, docs/benchmarks.md)
+# (benchmarks/probe_bond_kernel.py --configs)
 BOND_KERNEL_REGISTERS = 80
 BOND_KERNEL_BLOCK = 128
 

@@ -5,8 +5,8 @@ Each particle owns a row of slots, laid out in slices of ``ROW_SLICE`` consecuti
 interleaved, slot k of particle i at ``slice_start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE``,
 so that the threads of neighbouring particles read neighbouring memory (two 32-byte sectors
 hold the histories of slot k of a whole slice) while storage follows the counts of each slice
-rather than the largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the
-counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j,
+rather than the largest count of all. :meth:`warpdem.contacts.ContactList.fit_rows` sets the widths
+from the counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j,
 so the force kernel gathers per particle without float atomics. A half list (for a solver that
 evaluates each pair once): the pair is listed by one of its particles only (:func:`lists_pair`),
 which holds its history -- half the entries, half the loop. An entry is ``partner * 2 + active``: ``partner < n`` is a
@@ -17,7 +17,7 @@ count, even above the row's capacity. A slice whose rows a rebuild overflows get
 (:func:`spill_rows`): more columns, interleaved as the slice's, in the free slots behind the
 layout, and the rebuild is redone on the device by the movers it left entries out of
 (:func:`ContactRow` tells where each slot of a row lies). Only when those slots run out does the run stop (see
-:func:`warpdem.kernels.integration.finish_list_rebuild`) for the host to lay every row out anew,
+:func:`finish_list_rebuild`) for the host to lay every row out anew,
 spill chunks folded in.
 
 Tool meshes are listed in a second pass (:func:`list_mesh_contacts`) over only the particles the
@@ -69,7 +69,7 @@ ROW_SLICE = wp.constant(4)
 # what a slot beyond a row's count holds (no partner): a stale copy of a partner there could be
 # taken for a listed one by a mover scanning a list that others are appending to
 NO_ENTRY = wp.constant(-2)  # partner -1, not in contact
-# values of the rebuild request (State.need_rebuild)
+# values of the rebuild request (ContactList.need_rebuild)
 REBUILD_MOVERS = wp.constant(1)
 REBUILD_ALL = wp.constant(2)
 # a local rebuild takes as movers the particles that have moved this fraction of half the skin
@@ -98,10 +98,10 @@ def rebuild_move_limit(need_rebuild: wp.array(dtype=wp.int32), move_limit_sq: fl
 def lists_pair(i: int, j: int) -> bool:
     """In a half list, whether particle i (rather than j) lists the pair i-j and holds its
     history: the lower index when i + j is even, the higher when it is odd (host twin
-    :func:`warpdem.model.lists_pair`). A particle then lists about half its neighbours wherever
+    :func:`warpdem.contacts.lists_pair`). A particle then lists about half its neighbours wherever
     it stands in the order; by the lower index alone, one early in its neighbourhood's order lists
     nearly all and one late nearly none, and a warp loops as long as its longest row (on the
-    100 k soil bin the rows of a warp were 0.515 full so, 0.586 by parity; docs/benchmarks.md)."""
+    100 k soil bin the rows of a warp are 0.515 full so, 0.586 by parity: benchmarks/profile_step.py)."""
     if (i + j) % 2 == 0:
         return i < j
     return i > j
@@ -538,6 +538,35 @@ def finish_local_rebuild(
         row_extended[i] = wp.uint8(0)
         row = contact_row(slice_start, contact_spill, i)
         sort_new_partners(contact, row, listed_count(contact_count, row, i))
+
+
+@wp.kernel
+def finish_list_rebuild(
+    list_overflow: wp.array(dtype=wp.int32),
+    mesh_candidate_count: wp.array(dtype=wp.int32),
+    mesh_candidate_capacity: int,
+    need_rebuild: wp.array(dtype=wp.int32),
+    need_mesh_relist: wp.array(dtype=wp.int32),
+    running: wp.array(dtype=wp.int32),
+    update_count: wp.array(dtype=wp.int32),
+):
+    """After a rebuild or a mesh relist: on an overflow that the spill chunks could not take
+    (:func:`spill_rows`) stop the run, so that no step runs with a
+    truncated list, else clear the requests (a rebuild lists the meshes too) and count them
+    (``update_count[0]`` all, ``[1]`` the full rebuilds).
+
+    The host then grows what overflowed (lays the rows out anew, or lengthens the candidate
+    list) and the update is redone: the movers of an overflowed rebuild keep their references
+    (:func:`warpdem.kernels.broadphase.finish_local_rebuild`), so they are movers again, and
+    whatever entries a row could not hold are found again."""
+    if list_overflow[0] != 0 or mesh_candidate_count[0] > mesh_candidate_capacity:
+        running[0] = 0
+    else:
+        if need_rebuild[0] >= REBUILD_ALL:
+            update_count[1] = update_count[1] + 1
+        update_count[0] = update_count[0] + 1
+        need_rebuild[0] = 0
+        need_mesh_relist[0] = 0
 
 
 @wp.func

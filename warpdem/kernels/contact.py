@@ -30,8 +30,8 @@ REACTION_BUCKETS = wp.constant(64)
 # registers per thread of the pair kernel on CUDA, and its threads per block: 80 registers in
 # blocks of 128 keep 24 warps per multiprocessor in flight (64 in blocks of 256: 32) with 40
 # instead of 156 bytes of spill stores (ptxas, benchmarks/kernel_registers.py); on an H100 at
-# 1 M particles 72 registers were 1.02x the step of 64, and 80 1.01x that of 72
-# (docs/benchmarks.md)
+# 1 M particles 72 registers give 1.02x the step of 64, and 80 1.01x that of 72
+# (benchmarks/profile_step.py)
 CONTACT_KERNEL_REGISTERS = 80
 CONTACT_KERNEL_BLOCK = 128
 
@@ -77,8 +77,8 @@ def keep_contact(
 # Force and torque of a particle side by side (particle_wrench[2i] and [2i + 1], 24 bytes): on
 # sm_90 and later a wrench is added with a 16-byte and an 8-byte vector reduction (which the
 # wrench's 16-byte alignment at even i decides the order of), which Warp's atomic_add of a vec3
-# does not emit, instead of six scalar float atomics. Three 8-byte reductions had already made
-# the pair kernel 1.2x and the step 1.13x faster at 1 M particles on an H200 (docs/benchmarks.md).
+# does not emit, instead of six scalar float atomics: even three 8-byte reductions make the pair
+# kernel 1.2x and the step 1.13x faster at 1 M particles on an H200 (benchmarks/profile_step.py).
 # The array's base must be 16-byte aligned, as whole Warp arrays are.
 _ADD_WRENCH_SNIPPET = """
 #if defined(__CUDA_ARCH__)

@@ -1,7 +1,7 @@
 """Time integration, boundary kinematics, the run monitor and the device-side clock."""
 import warp as wp
 
-from .broadphase import REBUILD_ALL, has_moved
+from .broadphase import has_moved
 from .packed import centre, load_vec4, store_vec4
 
 
@@ -68,35 +68,6 @@ def integrate_particles(
     x = centre(sphere) + v * dt
     store_vec4(particle_sphere, i, wp.vec4(x[0], x[1], x[2], sphere[3]))
     monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, rebuild_request, need_rebuild, first_non_finite)
-
-
-@wp.kernel
-def finish_list_rebuild(
-    list_overflow: wp.array(dtype=wp.int32),
-    mesh_candidate_count: wp.array(dtype=wp.int32),
-    mesh_candidate_capacity: int,
-    need_rebuild: wp.array(dtype=wp.int32),
-    need_mesh_relist: wp.array(dtype=wp.int32),
-    running: wp.array(dtype=wp.int32),
-    update_count: wp.array(dtype=wp.int32),
-):
-    """After a rebuild or a mesh relist: on an overflow that the spill chunks could not take
-    (:func:`warpdem.kernels.broadphase.spill_rows`) stop the run, so that no step runs with a
-    truncated list, else clear the requests (a rebuild lists the meshes too) and count them
-    (``update_count[0]`` all, ``[1]`` the full rebuilds).
-
-    The host then grows what overflowed (lays the rows out anew, or lengthens the candidate
-    list) and the update is redone: the movers of an overflowed rebuild keep their references
-    (:func:`warpdem.kernels.broadphase.finish_local_rebuild`), so they are movers again, and
-    whatever entries a row could not hold are found again."""
-    if list_overflow[0] != 0 or mesh_candidate_count[0] > mesh_candidate_capacity:
-        running[0] = 0
-    else:
-        if need_rebuild[0] >= REBUILD_ALL:
-            update_count[1] = update_count[1] + 1
-        update_count[0] = update_count[0] + 1
-        need_rebuild[0] = 0
-        need_mesh_relist[0] = 0
 
 
 @wp.kernel

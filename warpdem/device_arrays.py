@@ -1,0 +1,42 @@
+"""Helpers for device arrays: views of packed arrays, and host copies that come back bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+
+def lane_view(packed: wp.array, lane: int, dtype) -> wp.array:
+    """A view of ``packed`` (a whole ``wp.vec4`` array) that reads and writes, from float ``lane``
+    of each 16-byte element on, a ``dtype`` (a scalar, or ``wp.vec3`` from lane 0)."""
+    n = packed.shape[0]
+    if n == 0:
+        return wp.zeros(0, dtype=dtype, device=packed.device)
+    view = wp.array(ptr=packed.ptr + 4 * lane, shape=(n,), strides=(16,), dtype=dtype, device=packed.device)
+    view._ref = packed  # as Warp's own views do: the view keeps its storage alive
+    return view
+
+
+def host_copy(a: wp.array) -> np.ndarray:
+    """A host copy of ``a`` (arrays of Warp structs become structured numpy arrays). On the CPU
+    ``.numpy()`` is a view of live memory: this copies it."""
+    if not a.is_contiguous:
+        raise ValueError("non-contiguous arrays have no host copy of their own")
+    return np.array(a.numpy(), copy=True)
+
+
+def assign_array(current: wp.array, data: np.ndarray, name: str = "array") -> wp.array:
+    """``data`` (a :func:`host_copy`) on ``current``'s device and of its dtype: written into
+    ``current`` in place when the shapes agree (whatever holds the array sees it), else a new
+    array. Raises ValueError when ``data`` cannot be an array of that dtype."""
+    data = np.asarray(data)
+    inner = len(getattr(current.dtype, "_shape_", ()))  # a vector's or matrix's own dimensions
+    shape = data.shape[: data.ndim - inner] if inner else data.shape
+    try:
+        new = wp.array(data, dtype=current.dtype, shape=shape, device=current.device)
+    except Exception as exc:  # Warp raises RuntimeError/ValueError on a dtype/shape mismatch
+        raise ValueError(f"{name} (shape {list(data.shape)}) does not fit a "
+                         f"{wp.types.type_repr(current.dtype)} array ({exc})") from None
+    if tuple(current.shape) == tuple(shape):
+        current.assign(new)
+        return current
+    return new
