@@ -378,7 +378,8 @@ class ModelBuilder:
 
     def finalize(self, device: str | None = None) -> Model:
         """Check everything and copy it to ``device`` ("cpu", "cuda:0", ...; None = Warp's
-        default). Raises :class:`ConfigError` before any kernel runs."""
+        default): every field of the returned :class:`Model`. Raises :class:`ConfigError` before
+        any kernel runs."""
         n = self.particle_count
         if n == 0:
             raise ConfigError("model has no particles: add some with add_particles()")
@@ -394,7 +395,21 @@ class ModelBuilder:
         m.gravity = wp.vec3(*self.gravity)
         m.restitution_model = self.restitution_model
         m.materials = list(self.materials)
+        m.world_count = self.world_count
+        radius, mat, inv_mass, inv_inertia = self._finalize_particles(m)
+        self._finalize_bodies(m)
+        self._finalize_interactions(m)
+        m.critical_time_step = self._critical_time_step(m, radius, mat, inv_mass, inv_inertia)
+        self._finalize_planes(m)
+        self._finalize_meshes(m)
+        return m
 
+    def _finalize_particles(self, m: Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The particle fields of ``m``, its radii and the Rayleigh time step; returns the
+        radius (m), material id, inverse mass (1/kg) and inverse inertia (1/(kg m^2)) of each
+        particle (float64 on the host, for the critical time step)."""
+        dev = m.device
+        n = self.particle_count
         q = np.concatenate(self._q)
         radius = np.concatenate(self._radius)
         mat = np.concatenate(self._material)
@@ -416,14 +431,27 @@ class ModelBuilder:
         properties = np.column_stack([radius, inv_mass, inv_inertia, np.zeros(n)]).astype(np.float32)
         properties[:, 3] = np.asarray(mat, np.int32).view(np.float32)  # the id's bits
         m.particle_properties = wp.array(properties.reshape(n, 4), dtype=wp.vec4, device=dev)
-        m.particle_mass = mass.astype(np.float32)  # host: no kernel reads it
-        m.particle_tag = np.concatenate(self._tag).astype(np.int32)  # host: no kernel reads it
+        m.particle_mass = mass.astype(np.float32)
+        m.particle_tag = np.concatenate(self._tag).astype(np.int32)
         m.particle_body = wp.array(body, dtype=wp.int32, device=dev)
         # component offsets are read for components only: no per-particle array without bodies
         offsets = np.concatenate(self._offset) if self._bodies else np.zeros((1, 3))
         m.particle_offset = wp.array(offsets, dtype=wp.vec3, device=dev)
-        m.world_count = self.world_count
         m.particle_world = wp.array(np.concatenate(self._world), dtype=wp.int32, device=dev)
+        m.max_radius = float(radius.max())
+        m.min_radius = float(radius.min())
+        # Rayleigh step: the smallest over the materials present, each at its smallest particle
+        m.rayleigh_time_step = min(
+            rayleigh_time_step(radius[mat == k].min(), self.materials[k].density, self.materials[k].shear_modulus,
+                               self.materials[k].poisson_ratio)
+            for k in np.unique(mat)
+        )
+        return radius, mat, inv_mass, inv_inertia
+
+    def _finalize_bodies(self, m: Model) -> None:
+        """The multi-sphere body fields of ``m``."""
+        dev = m.device
+        body = np.concatenate(self._body)
         nb = len(self._bodies)
         m.body_templates = sorted({d["template"] for d in self._bodies})
         first = np.searchsorted(body, np.arange(nb)) if nb else np.zeros(0, int)
@@ -438,16 +466,10 @@ class ModelBuilder:
         m.body_inv_inertia = wp.array(1.0 / moments, dtype=wp.vec3, device=dev)
         m.initial_body = {key: np.array([d[key] for d in self._bodies]).reshape(nb, width).astype(np.float32)
                           for key, width in (("q", 3), ("rot", 4), ("qd", 3), ("angular_momentum", 3), ("omega", 3))}
-        m.max_radius = float(radius.max())
-        m.min_radius = float(radius.min())
 
-        # Rayleigh step: the smallest over the materials present, each at its smallest particle
-        m.rayleigh_time_step = min(
-            rayleigh_time_step(radius[mat == k].min(), self.materials[k].density, self.materials[k].shear_modulus,
-                               self.materials[k].poisson_ratio)
-            for k in np.unique(mat)
-        )
-
+    def _finalize_interactions(self, m: Model) -> None:
+        """The interaction table of ``m`` (every ordered material pair) and the reach of its
+        cohesive contacts; needs ``m.max_radius``."""
         nmat = len(self.materials)
         table = []
         for a in range(nmat):
@@ -474,9 +496,11 @@ class ModelBuilder:
                     # how far a JKR contact reaches in tension; a wall contact has R* = R_i
                     reach = -jkr_separation_overlap(m.max_radius, p.youngs_modulus_eff, p.surface_energy)
                     m.max_tension_range = max(m.max_tension_range, reach)
-        m.pair_params = wp.array(table, dtype=PairParams, device=dev)
-        m.critical_time_step = self._critical_time_step(m, radius, mat, inv_mass, inv_inertia)
+        m.pair_params = wp.array(table, dtype=PairParams, device=m.device)
 
+    def _finalize_planes(self, m: Model) -> None:
+        """The plane fields of ``m``."""
+        dev = m.device
         pts = np.array([p[0] for p in self._planes]).reshape(-1, 3)
         nrm = np.array([p[1] for p in self._planes]).reshape(-1, 3)
         m.plane_point = wp.array(pts, dtype=wp.vec3, device=dev)
@@ -484,6 +508,9 @@ class ModelBuilder:
         m.plane_material = wp.array(np.array([p[2] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
         m.plane_world = wp.array(np.array([p[3] for p in self._planes], dtype=np.int32), dtype=wp.int32, device=dev)
 
+    def _finalize_meshes(self, m: Model) -> None:
+        """The tool-mesh fields of ``m``: geometry, bounds and prescribed motion."""
+        dev = m.device
         m.meshes = [
             wp.Mesh(
                 points=wp.array(d["vertices"], dtype=wp.vec3, device=dev),
@@ -529,4 +556,3 @@ class ModelBuilder:
         paths.segment_angular_velocity = wp.array(np.array(ang, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d,
                                                   device=dev)
         m.mesh_paths = paths
-        return m
