@@ -103,9 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     solver.advance(state, dt, 100)
     wp.synchronize_device(args.device)
     step_ms = (time.perf_counter() - t0) * 10.0
-    inputs = [solver._running, model.particle_properties, state.particle_sphere, state.particle_qd,
-              state.particle_omega, model.pair_params, model.num_materials, state.bond_slice_start, state.bond_count,
-              state.bond, state.bond_state, int(state.bonds_once), dt]
+    bond_rows = [state.bond_slice_start, state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt]
+    if hasattr(solver, "_particle_arrays"):  # the particle arrays in one struct
+        inputs = [solver._running, solver._particle_arrays(state), *bond_rows]
+    else:
+        inputs = [solver._running, model.particle_properties, state.particle_sphere, state.particle_qd,
+                  state.particle_omega, model.pair_params, model.num_materials, *bond_rows]
     outputs = [state.particle_wrench, state.bond_broken_count]
     configs = [tuple(int(v) for v in c.split(":")) for c in args.configs]
     shipped_block = bond_kernels.BOND_KERNEL_BLOCK

@@ -62,7 +62,7 @@ class MeshOnMainStream(wd.Solver):
 
 
 class NoMeshPass(MeshOnMainStream):  # on the main stream: no mesh stream to fork or join
-    def _mesh_contact_launch(self, state, dt: float) -> None:
+    def _mesh_contact_launch(self, *args) -> None:
         pass
 
 

@@ -32,6 +32,7 @@ from .kernels.broadphase import (
     spill_room,
     spill_rows,
 )
+from .kernels.arrays import ContactListArrays
 from .kernels.contact_laws import ContactHistory
 
 # The list's arrays are allocated ContactList.headroom above the slots a layout of its rows
@@ -220,10 +221,16 @@ class ContactList:
         """Slots of the arrays ``entry`` and ``history`` (laid out, spilled and free)."""
         return self.entry.shape[0]
 
-    def launch_arrays(self) -> tuple[wp.array, ...]:
-        """The arrays a kernel reads a row through, in the order the kernels take them:
-        ``slice_start, spill, count, entry, history``."""
-        return self.slice_start, self.spill, self.count, self.entry, self.history
+    def arrays(self) -> ContactListArrays:
+        """The rows as the kernels take them (:class:`~warpdem.kernels.arrays.ContactListArrays`;
+        made anew for each launch, since a layout may replace the arrays)."""
+        rows = ContactListArrays()
+        rows.slice_start = self.slice_start
+        rows.spill = self.spill
+        rows.count = self.count
+        rows.entry = self.entry
+        rows.history = self.history
+        return rows
 
     # -- checkpoints -------------------------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -441,14 +448,13 @@ class ContactList:
                     search.grid_cell, particle_sphere, self.reference_q, model.particle_inv_mass,
                     model.particle_body, model.particle_world, model.max_radius, search.skin,
                     self.need_rebuild, move_limit_sq, model.plane_point, model.plane_normal, model.plane_world,
-                    self.slice_start, self.spill, int(search.pairs_once), int(flagged_only)],
-            outputs=[self.count, self.entry, self.history, self.overflow, self.row_extended, self.relist_mover],
+                    int(search.pairs_once), int(flagged_only), self.arrays()],
+            outputs=[self.overflow, self.row_extended, self.relist_mover],
         )
         particle_q = _centres(particle_sphere)
         wp.launch(finish_local_rebuild, dim=model.particle_count, device=model.device,
-                  inputs=[particle_q, self.need_rebuild, move_limit_sq, self.slice_start, self.spill, self.count,
-                          self.overflow],
-                  outputs=[self.reference_q, self.entry, self.row_extended])
+                  inputs=[particle_q, self.need_rebuild, move_limit_sq, self.arrays(), self.overflow],
+                  outputs=[self.reference_q, self.row_extended])
         self._list_mesh_launches(search, particle_sphere, mesh_transform, mark=not flagged_only)
 
     def _finish_launch(self, search: ContactSearch, mesh_transform: wp.array, counter: wp.array) -> None:
@@ -478,8 +484,8 @@ class ContactList:
             list_mesh_contacts, dim=self.mesh_candidates.size, device=model.device, block_dim=SPARSE_BLOCK,
             inputs=[self.mesh_candidates, self.mesh_candidate_count, particle_q, model.particle_radius,
                     model.particle_world, search.skin, model.plane_count, model.mesh_id, model.mesh_world,
-                    model.mesh_lower, model.mesh_upper, mesh_transform, self.slice_start, self.spill],
-            outputs=[self.count, self.entry, self.overflow],
+                    model.mesh_lower, model.mesh_upper, mesh_transform, self.arrays()],
+            outputs=[self.overflow],
         )
 
 

@@ -19,6 +19,7 @@ from .contacts import SPARSE_BLOCK, ContactSearch, lay_out_rows
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
+from .kernels.arrays import ContactListArrays, ParticleArrays, particle_arrays
 from .kernels.broadphase import REBUILD_ALL, REBUILD_MOVERS
 from .kernels.contact import (
     CONTACT_KERNEL_BLOCK,
@@ -76,7 +77,8 @@ class Solver:
             ``critical_time_step`` (2/omega of its stiffest resting contact: JKR, hysteretic
             springs, bonds; the Rayleigh step does not see them). Default 0.25: a 20 000-particle
             JKR bed (gamma 5.5 J/m^2) came to rest at 0.33 of it; at 0.41 its spin no longer
-            decayed, and at 0.49 it churned (docs/physics.md, "The critical time step").
+            decayed, and at 0.49 it churned (benchmarks/probe_time_step.py; docs/physics.md,
+            "The critical time step").
         use_graph: replay captured graphs in :meth:`advance` (default: on CUDA devices whose
             driver supports conditional graph nodes). Results are identical either way. On the
             CPU, asked for, Warp records and replays the same graph (with its conditional
@@ -324,8 +326,7 @@ class Solver:
                 bond = wp.zeros(total, dtype=wp.int32, device=dev)
                 bond_state = wp.zeros(total, dtype=bond_kernels.BondState, device=dev)
             wp.launch(bond_kernels.form_bonds, dim=n, device=dev,
-                      inputs=[model.particle_properties, state.particle_sphere, model.pair_params,
-                              model.num_materials, *contact_list.launch_arrays()[:4], gap, start],
+                      inputs=[self._particle_arrays(state), contact_list.arrays(), gap, start],
                       outputs=[count, bond, bond_state])
         state.bond_slice_start, state.bond_count, state.bond, state.bond_state = start, count, bond, bond_state
         state.bonds_once = contact_list.half_list
@@ -353,21 +354,21 @@ class Solver:
         n = model.particle_count
         t0 = _time.perf_counter()
         force, torque = state.particle_f, state.particle_torque  # views of state.particle_wrench
+        contact_list = state.contact_list
+        particles = self._particle_arrays(state)
+        rows = contact_list.arrays()
         if self._pairs_once:
             wp.launch(zero_wrench, dim=state.particle_wrench.shape[0], device=dev,
                       inputs=[self._running], outputs=[state.particle_wrench])
         if model.mesh_count:
-            self._mesh_contact_launch(state, dt)
-        contact_list = state.contact_list
+            self._mesh_contact_launch(state, particles, rows, dt)
         beside = bool(state.bond.shape[0]) and self._bond_stream is not None and self._pairs_once and state.bonds_once
         if beside:
             self._bond_stream.wait_stream(wp.get_stream(dev), event=self._bond_fork)
-            self._bond_launch(state, dt, self._bond_stream)
+            self._bond_launch(state, particles, dt, self._bond_stream)
         wp.launch(
             self._contact_kernel, dim=n, device=dev, block_dim=CONTACT_KERNEL_BLOCK,
-            inputs=[self._running, model.particle_properties, model.pair_params, model.num_materials,
-                    state.particle_sphere, state.particle_qd, state.particle_omega,
-                    *contact_list.launch_arrays(), model.plane_point, model.plane_normal, model.plane_material, dt],
+            inputs=[self._running, particles, rows, model.plane_point, model.plane_normal, model.plane_material, dt],
             outputs=[state.particle_wrench, self._reaction_force, self._reaction_torque],
         )
         if beside:  # before the candidates' wrenches, which are added without atomics
@@ -387,7 +388,7 @@ class Solver:
                             inputs=[self._running, self._reaction_force, self._reaction_torque, self._steps],
                             outputs=[state.boundary_force, state.boundary_torque, *log])
         if state.bond.shape[0] and not beside:
-            self._bond_launch(state, dt, None)
+            self._bond_launch(state, particles, dt, None)
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
         request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
@@ -421,19 +422,25 @@ class Solver:
                   inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
         self._tick("integration", t0)
 
-    def _bond_launch(self, state: State, dt: float, stream: wp.Stream | None) -> None:
+    def _particle_arrays(self, state: State) -> ParticleArrays:
+        """The particles of ``state`` as the force kernels take them."""
+        model = self.model
+        return particle_arrays(model.particle_properties, model.pair_params, model.num_materials,
+                               state.particle_sphere, state.particle_qd, state.particle_omega)
+
+    def _bond_launch(self, state: State, particles: ParticleArrays, dt: float, stream: wp.Stream | None) -> None:
         """The bonds' forces (on ``stream``, or the device's current one)."""
         model = self.model
         wp.launch(
             bond_kernels.compute_bond_forces, dim=model.particle_count, device=model.device,
             block_dim=bond_kernels.BOND_KERNEL_BLOCK, stream=stream,
-            inputs=[self._running, model.particle_properties, state.particle_sphere, state.particle_qd,
-                    state.particle_omega, model.pair_params, model.num_materials, state.bond_slice_start,
-                    state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt],
+            inputs=[self._running, particles, state.bond_slice_start, state.bond_count, state.bond,
+                    state.bond_state, int(state.bonds_once), dt],
             outputs=[state.particle_wrench, state.bond_broken_count],
         )
 
-    def _mesh_contact_launch(self, state: State, dt: float) -> None:
+    def _mesh_contact_launch(self, state: State, particles: ParticleArrays, rows: ContactListArrays,
+                             dt: float) -> None:
         """The tool meshes' forces on their candidates; on CUDA on the mesh stream, forked from
         the main one, so that the pair kernel runs meanwhile (joined in :meth:`_physics_launches`)."""
         model = self.model
@@ -445,9 +452,8 @@ class Solver:
         wp.launch(
             self._mesh_contact_kernel, dim=contact_list.mesh_candidates.size, device=dev, block_dim=SPARSE_BLOCK,
             stream=stream,
-            inputs=[self._running, contact_list.mesh_candidates, contact_list.mesh_candidate_count,
-                    model.particle_properties, model.pair_params, model.num_materials, state.particle_sphere,
-                    state.particle_qd, state.particle_omega, *contact_list.launch_arrays(), model.plane_count, model.mesh_id, model.mesh_material,
+            inputs=[self._running, contact_list.mesh_candidates, contact_list.mesh_candidate_count, particles, rows,
+                    model.plane_count, model.mesh_id, model.mesh_material,
                     model.max_tension_range, state.mesh_transform, state.mesh_linear_velocity,
                     state.mesh_angular_velocity, dt],
             outputs=[self._candidate_force, self._candidate_torque, self._reaction_force, self._reaction_torque],

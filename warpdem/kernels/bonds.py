@@ -23,6 +23,7 @@ evaluations and half the storage. Contact forces act on top.
 """
 import warp as wp
 
+from .arrays import ContactListArrays, ParticleArrays
 from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, first_slot, listed_count, make_entry,
                          row_slot, slice_width)
 from .contact import add_wrench
@@ -109,14 +110,8 @@ def bondable(
 
 @wp.kernel
 def form_bonds(
-    particle_properties: wp.array(dtype=wp.vec4),
-    particle_sphere: wp.array(dtype=wp.vec4),
-    pair_params: wp.array(dtype=PairParams),
-    num_materials: int,
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
-    contact_count: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
+    particles: ParticleArrays,
+    rows: ContactListArrays,
     gap: float,
     bond_slice_start: wp.array(dtype=wp.int32),
     bond_count: wp.array(dtype=wp.int32),
@@ -126,6 +121,14 @@ def form_bonds(
     """Bond particle i with each particle of its contact-list row that is :func:`bondable`: a
     full list gives every particle all its bonds, a half list each bond to one particle. With
     no bond rows yet (``bond`` empty) only count them (``bond_count``), for the layout."""
+    particle_properties = particles.properties
+    pair_params = particles.pair_params
+    num_materials = particles.num_materials
+    particle_sphere = particles.sphere
+    slice_start = rows.slice_start
+    contact_spill = rows.spill
+    contact_count = rows.count
+    contact = rows.entry
     i = wp.tid()
     n = particle_sphere.shape[0]
     row = contact_row(slice_start, contact_spill, i)
@@ -156,12 +159,7 @@ BOND_KERNEL_BLOCK = 128
 @wp.kernel(cuda_max_registers=BOND_KERNEL_REGISTERS)
 def compute_bond_forces(
     running: wp.array(dtype=wp.int32),
-    particle_properties: wp.array(dtype=wp.vec4),
-    particle_sphere: wp.array(dtype=wp.vec4),
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_omega: wp.array(dtype=wp.vec3),
-    pair_params: wp.array(dtype=PairParams),
-    num_materials: int,
+    particles: ParticleArrays,
     bond_slice_start: wp.array(dtype=wp.int32),
     bond_count: wp.array(dtype=wp.int32),
     bond: wp.array(dtype=wp.int32),
@@ -175,6 +173,12 @@ def compute_bond_forces(
     ``bonds_once`` 1: each bond is held by one particle, which adds the partner's share too
     (atomically); 0: by both, each adding its own. Particles are read as the pair kernel reads
     them (:mod:`warpdem.kernels.packed`)."""
+    particle_properties = particles.properties
+    pair_params = particles.pair_params
+    num_materials = particles.num_materials
+    particle_sphere = particles.sphere
+    particle_qd = particles.qd
+    particle_omega = particles.omega
     if running[0] == 0:
         return  # the run has stopped: this step is not taken
     i = wp.tid()

@@ -53,13 +53,14 @@ skin, so 1.5 skins bound the approach of a particle and a tool between two listi
 """
 import warp as wp
 
+from .arrays import ContactListArrays
 from .contact_laws import ContactHistory
 from .grid import bucket, cell_coordinates
 from .packed import centre, load_vec4
 
 # no loop of this module is unrolled: unrolled, the 3 x 3 cell columns of the rebuild put nine
 # copies of the mover's code in the kernel, which ran 2.8x slower on an H100 (4.2 against
-# 1.5 ms per full rebuild at 1 M particles, 96 against 48 registers)
+# 1.5 ms per full rebuild at 1 M particles, 96 against 48 registers: benchmarks/profile_step.py)
 wp.set_module_options({"max_unroll": 1})
 
 # mesh entries are listed within this many skins (see the module docstring)
@@ -306,13 +307,9 @@ def rebuild_contact_list(
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
     half_list: int,
     flagged_only: int,
-    contact_count: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
-    history: wp.array(dtype=ContactHistory),
+    rows: ContactListArrays,
     list_overflow: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
     relist: wp.array(dtype=wp.uint8),
@@ -331,6 +328,11 @@ def rebuild_contact_list(
     says whether some row overflowed, so that the caller gives the rows room, and ``relist[i]``
     whether mover i left out an entry for want of room (in its own row or a resting partner's):
     the rebuild redone with ``flagged_only`` (1) is that of these movers alone."""
+    slice_start = rows.slice_start
+    contact_spill = rows.spill
+    contact_count = rows.count
+    contact = rows.entry
+    history = rows.history
     i = sorted_particles[wp.tid()]
     # the redo after spill chunks is that of the few movers flagged: every other thread leaves
     # on one byte (its list came out whole; its reference is set after the redo, with every mover's)
@@ -452,16 +454,17 @@ def list_mesh_contacts(
     mesh_lower: wp.array(dtype=wp.vec3),
     mesh_upper: wp.array(dtype=wp.vec3),
     mesh_transform: wp.array(dtype=wp.transform),
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
-    contact_count: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
+    rows: ContactListArrays,
     list_overflow: wp.array(dtype=wp.int32),
 ):
     """The second pass of a rebuild or a mesh relist (one thread per entry of
     ``mesh_candidates``; the first ``mesh_candidate_count[0]`` work): append every mesh whose
     surface is within ``MESH_SKIN_FACTOR`` skins of a candidate particle and that its list does
     not hold yet."""
+    slice_start = rows.slice_start
+    contact_spill = rows.spill
+    contact_count = rows.count
+    contact = rows.entry
     t = wp.tid()
     if t >= mesh_candidate_count[0]:
         return
@@ -516,18 +519,19 @@ def finish_local_rebuild(
     particle_q: wp.array(dtype=wp.vec3),
     need_rebuild: wp.array(dtype=wp.int32),
     move_limit_sq: float,
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
-    contact_count: wp.array(dtype=wp.int32),
+    rows: ContactListArrays,
     list_overflow: wp.array(dtype=wp.int32),
     reference_q: wp.array(dtype=wp.vec3),
-    contact: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
 ):
     """After :func:`rebuild_contact_list`: each mover's present position becomes its reference;
     each resting list that movers appended to is put in order (:func:`sort_new_partners`).
     Unless some row overflowed: the rebuild is then redone, by the same movers, once the rows
     that overflowed have room (:func:`spill_rows`, or a layout by the host)."""
+    slice_start = rows.slice_start
+    contact_spill = rows.spill
+    contact_count = rows.count
+    contact = rows.entry
     if list_overflow[0] != 0:
         return
     i = wp.tid()

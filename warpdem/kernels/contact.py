@@ -20,6 +20,7 @@ exactly and angular momentum to rounding.
 """
 import warp as wp
 
+from .arrays import ContactListArrays, ParticleArrays
 from .broadphase import contact_row, entry_active, entry_partner, listed_count, lists_pair, make_entry, row_slot
 from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
                            pair_geometry, pair_parameters)
@@ -182,25 +183,14 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     without atomics, and a GPU run repeats bit for bit."""
     evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
-    # the register cap (CONTACT_KERNEL_REGISTERS; uncapped the kernel takes over 90 and ran 1.25x
-    # slower than with 64 on an H100) keeps more threads in flight to hide the gathers' latency
+    # the register cap (CONTACT_KERNEL_REGISTERS; uncapped the kernel takes over 90 and runs 1.25x
+    # slower than with 64 on an H100: benchmarks/kernel_registers.py, benchmarks/profile_step.py) keeps
+    # more threads in flight to hide the gathers' latency
     @wp.kernel(module="unique", cuda_max_registers=CONTACT_KERNEL_REGISTERS)
     def compute_contact_forces(
         running: wp.array(dtype=wp.int32),
-        # particles (model): radius, 1/m, 1/I, material bits
-        particle_properties: wp.array(dtype=wp.vec4),
-        pair_params: wp.array(dtype=PairParams),
-        num_materials: int,
-        # particles (state): centre and radius
-        particle_sphere: wp.array(dtype=wp.vec4),
-        particle_qd: wp.array(dtype=wp.vec3),
-        particle_omega: wp.array(dtype=wp.vec3),
-        # contact list (state)
-        slice_start: wp.array(dtype=wp.int32),
-        contact_spill: wp.array(dtype=wp.vec2i),
-        contact_count: wp.array(dtype=wp.int32),
-        contact: wp.array(dtype=wp.int32),
-        contact_history: wp.array(dtype=ContactHistory),
+        particles: ParticleArrays,
+        rows: ContactListArrays,
         # planes (model): boundary ids 0 .. num_planes-1
         plane_point: wp.array(dtype=wp.vec3),
         plane_normal: wp.array(dtype=wp.vec3),
@@ -211,6 +201,17 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
+        particle_properties = particles.properties
+        pair_params = particles.pair_params
+        num_materials = particles.num_materials
+        particle_sphere = particles.sphere
+        particle_qd = particles.qd
+        particle_omega = particles.omega
+        slice_start = rows.slice_start
+        contact_spill = rows.spill
+        contact_count = rows.count
+        contact = rows.entry
+        contact_history = rows.history
         if running[0] == 0:
             return  # the run has stopped: this step is not taken
         i = wp.tid()
@@ -301,17 +302,8 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         running: wp.array(dtype=wp.int32),
         mesh_candidates: wp.array(dtype=wp.int32),
         mesh_candidate_count: wp.array(dtype=wp.int32),
-        particle_properties: wp.array(dtype=wp.vec4),
-        pair_params: wp.array(dtype=PairParams),
-        num_materials: int,
-        particle_sphere: wp.array(dtype=wp.vec4),
-        particle_qd: wp.array(dtype=wp.vec3),
-        particle_omega: wp.array(dtype=wp.vec3),
-        slice_start: wp.array(dtype=wp.int32),
-        contact_spill: wp.array(dtype=wp.vec2i),
-        contact_count: wp.array(dtype=wp.int32),
-        contact: wp.array(dtype=wp.int32),
-        contact_history: wp.array(dtype=ContactHistory),
+        particles: ParticleArrays,
+        rows: ContactListArrays,
         num_planes: int,
         # meshes: boundary ids num_planes .. num_planes+num_meshes-1
         mesh_id: wp.array(dtype=wp.uint64),
@@ -326,6 +318,17 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
+        particle_properties = particles.properties
+        pair_params = particles.pair_params
+        num_materials = particles.num_materials
+        particle_sphere = particles.sphere
+        particle_qd = particles.qd
+        particle_omega = particles.omega
+        slice_start = rows.slice_start
+        contact_spill = rows.spill
+        contact_count = rows.count
+        contact = rows.entry
+        contact_history = rows.history
         if running[0] == 0:
             return  # the run has stopped: this step is not taken
         tid = wp.tid()
