@@ -157,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
                       for name, (c, ms) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
     stats = list_statistics(model, state)
     # a particle whose reference moved had its own list rebuilt at least once
-    stats["rebuilt_fraction"] = float(np.mean(np.any(contact_list(state).reference_q.numpy() != reference_before, axis=1)))
+    reference_after = contact_list(state).reference_q.numpy()
+    stats["rebuilt_fraction"] = float(np.mean(np.any(reference_after != reference_before, axis=1)))
 
     graphs = wd.Solver(model, skin=args.skin, **options)
     graphs.advance(state, dt, wd.Solver.GRAPH_STEPS * 2)  # capture

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 import warp as wp
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 from warpdem.model import lists_pair
 
 R = 0.01
@@ -66,8 +66,8 @@ def test_rebuild_every_step_equals_never_rebuilding(device):
 def test_neighbor_rows_grow_on_overflow(device):
     """More neighbours than a row's slots: the rows are laid out anew and no partner is lost;
     each slice of rows is then as wide as its longest count and the spare, and no wider."""
-    from warpdem.kernels.broadphase import ROW_SLICE
     from warpdem.contacts import ROW_SPARE
+    from warpdem.kernels.broadphase import ROW_SLICE
 
     rng = np.random.default_rng(1)
     q = rng.uniform(0, 0.03, (300, 3))
@@ -128,8 +128,8 @@ def test_spill_chunks_for_overflowed_rows_all_or_none(device, overflow_slots):
     in the free slots behind the layout, their counts cut to what they store and every entry
     kept; if the free slots cannot hold every chunk, no slice gets one and no count changes,
     so that the host lays the rows out from the true counts whichever threads ran first."""
-    from warpdem.kernels.broadphase import ROW_SLICE
     from warpdem.contacts import SPILL_SPARE
+    from warpdem.kernels.broadphase import ROW_SLICE
 
     rng = np.random.default_rng(3)
     n = 203

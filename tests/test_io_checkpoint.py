@@ -1,12 +1,12 @@
 """Checkpoints: generic capture of State and Solver, byte-exact restore, atomic writes, rotation."""
 import json
+
 import numpy as np
 import pytest
 import warp as wp
-
 from test_io_toy import ToyExperiment
+
 from warpdem.io import checkpoint as ck
-from warpdem.kernels.contact_laws import ContactHistory
 
 
 def _stepped(steps=60):
@@ -40,7 +40,8 @@ def test_every_state_array_and_scalar_round_trips_and_the_run_continues_bit_iden
         for name, kind in obj.SCALARS:
             assert getattr(fresh, name) == getattr(obj, name) and type(getattr(fresh, name)) is kind, name
     assert state.contact_list.history.numpy().dtype.names  # an array of Warp structs was among them
-    np.testing.assert_array_equal(fresh_state.contact_list.need_rebuild.numpy(), state.contact_list.need_rebuild.numpy())
+    np.testing.assert_array_equal(fresh_state.contact_list.need_rebuild.numpy(),
+                                  state.contact_list.need_rebuild.numpy())
     assert fresh_solver.rebuild_count == solver.rebuild_count
     assert fresh_solver.row_layout_count == solver.row_layout_count
     assert fresh_solver._dt_checked == solver._dt_checked
@@ -58,7 +59,7 @@ _WORK = {"overflow", "relist", "spill_slots", "row_extended", "relist_mover"}
 def test_every_device_array_of_a_state_is_in_its_checkpoint():
     """State.to_arrays names its arrays explicitly: an array added to the State or its contact
     list must be added there too (or be one of the list's work arrays)."""
-    model, state, _solver, _ = _stepped(5)
+    _model, state, _solver, _ = _stepped(5)
     saved = state.to_arrays()
     held = {name for name, v in vars(state).items() if isinstance(v, wp.array)}
     held |= {f"contact_list.{name}" for name, v in vars(state.contact_list).items()

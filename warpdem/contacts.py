@@ -15,6 +15,7 @@ import warp as wp
 from .device_arrays import assign_array, host_copy, lane_view
 from .errors import ConfigError, check_range
 from .grid import CellGrid, table_dims
+from .kernels.arrays import ContactListArrays
 from .kernels.broadphase import (
     MOVER_FRACTION,
     NO_ENTRY,
@@ -32,7 +33,6 @@ from .kernels.broadphase import (
     spill_room,
     spill_rows,
 )
-from .kernels.arrays import ContactListArrays
 from .kernels.contact_laws import ContactHistory
 
 # The list's arrays are allocated ContactList.headroom above the slots a layout of its rows

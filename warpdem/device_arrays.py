@@ -33,7 +33,7 @@ def assign_array(current: wp.array, data: np.ndarray, name: str = "array") -> wp
     shape = data.shape[: data.ndim - inner] if inner else data.shape
     try:
         new = wp.array(data, dtype=current.dtype, shape=shape, device=current.device)
-    except Exception as exc:  # Warp raises RuntimeError/ValueError on a dtype/shape mismatch
+    except Exception as exc:  # noqa: BLE001 -- Warp raises RuntimeError or ValueError on a dtype/shape mismatch
         raise ValueError(f"{name} (shape {list(data.shape)}) does not fit a "
                          f"{wp.types.type_repr(current.dtype)} array ({exc})") from None
     if tuple(current.shape) == tuple(shape):

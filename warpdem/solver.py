@@ -180,7 +180,8 @@ class Solver:
         return {"skin_m": self.skin, "max_rayleigh_fraction": self.max_rayleigh_fraction,
                 "max_critical_fraction": self.max_critical_fraction, "max_time_step_s": self.max_time_step,
                 "gather_pairs": not self._pairs_once, "local_rebuild": self.local_rebuild,
-                "use_graph": self.use_graph, "velocity_damping_per_s": self.velocity_damping, "mesh_pass_on_second_stream": self._mesh_stream is not None,
+                "use_graph": self.use_graph, "velocity_damping_per_s": self.velocity_damping,
+                "mesh_pass_on_second_stream": self._mesh_stream is not None,
                 "bond_pass_on_own_stream": self._bond_stream is not None and self._pairs_once,
                 "device": str(self.model.device)}
 
