@@ -40,6 +40,9 @@ from warpdem.kernels import bonds as bond_kernels  # noqa: E402
 # the shipped kernel is applied), so that the probe follows the kernel as it is rewritten
 VARIANTS = {
     "partner_parameters": [[(
+        "p = pair_parameters(particles.pair_params, particles.num_materials, mat_i,\n"
+        "                            particle_material(particles.properties, j, particles.num_materials))",
+        "p = particles.pair_params[0]")], [(
         "p = pair_parameters(pair_params, num_materials, mat_i, particle_material(particle_properties, j, "
         "num_materials))",
         "p = pair_params[0]")], [(

@@ -121,23 +121,16 @@ def form_bonds(
     """Bond particle i with each particle of its contact-list row that is :func:`bondable`: a
     full list gives every particle all its bonds, a half list each bond to one particle. With
     no bond rows yet (``bond`` empty) only count them (``bond_count``), for the layout."""
-    particle_properties = particles.properties
-    pair_params = particles.pair_params
-    num_materials = particles.num_materials
-    particle_sphere = particles.sphere
-    slice_start = rows.slice_start
-    contact_spill = rows.spill
-    contact_count = rows.count
-    contact = rows.entry
     i = wp.tid()
-    n = particle_sphere.shape[0]
-    row = contact_row(slice_start, contact_spill, i)
+    n = particles.sphere.shape[0]
+    row = contact_row(rows.slice_start, rows.spill, i)
     held = bond_row(bond_slice_start, i)
     c = int(0)
-    for k in range(listed_count(contact_count, row, i)):
-        j = entry_partner(contact[row_slot(row, k)])
+    for k in range(listed_count(rows.count, row, i)):
+        j = entry_partner(rows.entry[row_slot(row, k)])
         if j < n:  # not a boundary
-            if bondable(i, j, particle_properties, particle_sphere, pair_params, num_materials, gap):
+            if bondable(i, j, particles.properties, particles.sphere, particles.pair_params, particles.num_materials,
+                        gap):
                 if bond.shape[0] > 0:
                     slot = row_slot(held, c)
                     bond[slot] = make_entry(j, True)
@@ -173,24 +166,18 @@ def compute_bond_forces(
     ``bonds_once`` 1: each bond is held by one particle, which adds the partner's share too
     (atomically); 0: by both, each adding its own. Particles are read as the pair kernel reads
     them (:mod:`warpdem.kernels.packed`)."""
-    particle_properties = particles.properties
-    pair_params = particles.pair_params
-    num_materials = particles.num_materials
-    particle_sphere = particles.sphere
-    particle_qd = particles.qd
-    particle_omega = particles.omega
     if running[0] == 0:
         return  # the run has stopped: this step is not taken
     i = wp.tid()
     count = bond_count[i]
     if count == 0:
         return
-    sphere_i = load_vec4(particle_sphere, i)
+    sphere_i = load_vec4(particles.sphere, i)
     x_i = centre(sphere_i)
     r_i = sphere_i[3]
-    v_i = particle_qd[i]
-    w_i = particle_omega[i]
-    mat_i = particle_material(particle_properties, i, num_materials)
+    v_i = particles.qd[i]
+    w_i = particles.omega[i]
+    mat_i = particle_material(particles.properties, i, particles.num_materials)
     f = wp.vec3(0.0)
     t = wp.vec3(0.0)
     row = bond_row(bond_slice_start, i)
@@ -201,13 +188,14 @@ def compute_bond_forces(
             continue  # broken
         j = entry_partner(e)
         b = load_bond_state(bond_state, slot)
-        p = pair_parameters(pair_params, num_materials, mat_i, particle_material(particle_properties, j, num_materials))
-        sphere_j = load_vec4(particle_sphere, j)
+        p = pair_parameters(particles.pair_params, particles.num_materials, mat_i,
+                            particle_material(particles.properties, j, particles.num_materials))
+        sphere_j = load_vec4(particles.sphere, j)
         r_j = sphere_j[3]
-        g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particle_qd[j], particle_omega[j], r_j)
+        g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particles.qd[j], particles.omega[j], r_j)
         n = g.normal
         v_rel = g.v_rel
-        w_rel = w_i - particle_omega[j]
+        w_rel = w_i - particles.omega[j]
         v_n = wp.dot(v_rel, n)
         w_n = wp.dot(w_rel, n)
         rb = p.bond_radius

@@ -324,15 +324,10 @@ def rebuild_contact_list(
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
     ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`.
-    ``contact_count[i]`` is the true count even above the row's capacity; ``list_overflow[0]``
+    ``rows.count[i]`` is the true count even above the row's capacity; ``list_overflow[0]``
     says whether some row overflowed, so that the caller gives the rows room, and ``relist[i]``
     whether mover i left out an entry for want of room (in its own row or a resting partner's):
     the rebuild redone with ``flagged_only`` (1) is that of these movers alone."""
-    slice_start = rows.slice_start
-    contact_spill = rows.spill
-    contact_count = rows.count
-    contact = rows.entry
-    history = rows.history
     i = sorted_particles[wp.tid()]
     # the redo after spill chunks is that of the few movers flagged: every other thread leaves
     # on one byte (its list came out whole; its reference is set after the redo, with every mover's)
@@ -353,18 +348,18 @@ def rebuild_contact_list(
     body_i = particle_body[i]
     world_i = particle_world[i]
     num_planes = plane_point.shape[0]
-    row = contact_row(slice_start, contact_spill, i)
+    row = contact_row(rows.slice_start, rows.spill, i)
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
-    listed_before = listed_count(contact_count, row, i)
+    listed_before = listed_count(rows.count, row, i)
     for k in range(listed_before):
-        e = contact[row_slot(row, k)]
+        e = rows.entry[row_slot(row, k)]
         # a half list keeps a contact only where the pair is i's to list (a full list's other entry goes)
         partner = entry_partner(e)
         if entry_active(e) and (half_list == 0 or partner >= n or lists_pair(i, partner)):
             if kept != k:
-                contact[row_slot(row, kept)] = e
-                history[row_slot(row, kept)] = history[row_slot(row, k)]
+                rows.entry[row_slot(row, kept)] = e
+                rows.history[row_slot(row, kept)] = rows.history[row_slot(row, k)]
             kept += 1
     count = kept
     inv_cell = 1.0 / cell
@@ -413,13 +408,13 @@ def rebuild_contact_list(
                         if dist_sq < cutoff * cutoff:
                             theirs = half_list != 0 and not lists_pair(i, j)  # the pair is j's to list
                             listed_here = False
-                            if not theirs and not already_listed(contact, row, kept, j):
-                                count = append_entry(contact, row, count, j)
+                            if not theirs and not already_listed(rows.entry, row, kept, j):
+                                count = append_entry(rows.entry, row, count, j)
                                 listed_here = True
                             # a resting partner holds the pair too (full list) or instead (half list,
                             # the pair j's); a moving one lists it itself. One call: its atomics inline once
                             if resting and ((listed_here and half_list == 0) or theirs):
-                                if list_in_resting_row(contact, contact_count, slice_start, contact_spill, j, i,
+                                if list_in_resting_row(rows.entry, rows.count, rows.slice_start, rows.spill, j, i,
                                                        list_overflow, row_extended):
                                     left_out = True
     # boundaries act on free particles only (kinematic particles ignore them)
@@ -428,11 +423,11 @@ def rebuild_contact_list(
         for w in range(num_planes):
             if boundary_in_world(plane_world[w], world_i):
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
-                    if not already_listed(contact, row, kept, n + w):
-                        count = append_entry(contact, row, count, n + w)
+                    if not already_listed(rows.entry, row, kept, n + w):
+                        count = append_entry(rows.entry, row, count, n + w)
     for k in range(count, listed_before):
-        contact[row_slot(row, k)] = NO_ENTRY
-    contact_count[i] = count
+        rows.entry[row_slot(row, k)] = NO_ENTRY
+    rows.count[i] = count
     note_overflow(list_overflow, count, row.capacity)
     flag = wp.uint8(0)
     if left_out or count > row.capacity:
@@ -461,10 +456,6 @@ def list_mesh_contacts(
     ``mesh_candidates``; the first ``mesh_candidate_count[0]`` work): append every mesh whose
     surface is within ``MESH_SKIN_FACTOR`` skins of a candidate particle and that its list does
     not hold yet."""
-    slice_start = rows.slice_start
-    contact_spill = rows.spill
-    contact_count = rows.count
-    contact = rows.entry
     t = wp.tid()
     if t >= mesh_candidate_count[0]:
         return
@@ -472,9 +463,9 @@ def list_mesh_contacts(
     n = particle_q.shape[0]
     x_i = particle_q[i]
     reach = particle_radius[i] + MESH_SKIN_FACTOR * skin
-    count = contact_count[i]
-    row = contact_row(slice_start, contact_spill, i)
-    listed = listed_count(contact_count, row, i)
+    count = rows.count[i]
+    row = contact_row(rows.slice_start, rows.spill, i)
+    listed = listed_count(rows.count, row, i)
     for m in range(mesh_id.shape[0]):
         if boundary_in_world(mesh_world[m], particle_world[i]):
             x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
@@ -482,9 +473,9 @@ def list_mesh_contacts(
                 q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
                 if q.result:
                     b = n + num_planes + m
-                    if not already_listed(contact, row, listed, b):
-                        count = append_entry(contact, row, count, b)
-    contact_count[i] = count
+                    if not already_listed(rows.entry, row, listed, b):
+                        count = append_entry(rows.entry, row, count, b)
+    rows.count[i] = count
     note_overflow(list_overflow, count, row.capacity)
 
 
@@ -528,10 +519,6 @@ def finish_local_rebuild(
     each resting list that movers appended to is put in order (:func:`sort_new_partners`).
     Unless some row overflowed: the rebuild is then redone, by the same movers, once the rows
     that overflowed have room (:func:`spill_rows`, or a layout by the host)."""
-    slice_start = rows.slice_start
-    contact_spill = rows.spill
-    contact_count = rows.count
-    contact = rows.entry
     if list_overflow[0] != 0:
         return
     i = wp.tid()
@@ -540,8 +527,8 @@ def finish_local_rebuild(
         reference_q[i] = x
     elif row_extended[i] != wp.uint8(0):
         row_extended[i] = wp.uint8(0)
-        row = contact_row(slice_start, contact_spill, i)
-        sort_new_partners(contact, row, listed_count(contact_count, row, i))
+        row = contact_row(rows.slice_start, rows.spill, i)
+        sort_new_partners(rows.entry, row, listed_count(rows.count, row, i))
 
 
 @wp.kernel

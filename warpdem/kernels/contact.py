@@ -201,27 +201,16 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
-        particle_properties = particles.properties
-        pair_params = particles.pair_params
-        num_materials = particles.num_materials
-        particle_sphere = particles.sphere
-        particle_qd = particles.qd
-        particle_omega = particles.omega
-        slice_start = rows.slice_start
-        contact_spill = rows.spill
-        contact_count = rows.count
-        contact = rows.entry
-        contact_history = rows.history
         if running[0] == 0:
             return  # the run has stopped: this step is not taken
         i = wp.tid()
-        n = particle_sphere.shape[0]
-        sphere_i = load_vec4(particle_sphere, i)
+        n = particles.sphere.shape[0]
+        sphere_i = load_vec4(particles.sphere, i)
         x_i = centre(sphere_i)
         r_i = sphere_i[3]
-        v_i = particle_qd[i]
-        w_i = particle_omega[i]
-        properties_i = load_vec4(particle_properties, i)
+        v_i = particles.qd[i]
+        w_i = particles.omega[i]
+        properties_i = load_vec4(particles.properties, i)
         inv_m_i = properties_i[1]
         inv_I_i = properties_i[2]
         mat_i = property_material(properties_i)
@@ -229,10 +218,10 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
 
-        row = contact_row(slice_start, contact_spill, i)
-        for k in range(listed_count(contact_count, row, i)):
+        row = contact_row(rows.slice_start, rows.spill, i)
+        for k in range(listed_count(rows.count, row, i)):
             slot = row_slot(row, k)
-            e = contact[slot]
+            e = rows.entry[slot]
             partner = entry_partner(e)
             was_active = entry_active(e)
             if partner < n:
@@ -240,18 +229,19 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 if wp.static(pairs_once):
                     if not lists_pair(i, j):
                         continue  # evaluated by j (a half list has no such entry; kept against double counts)
-                sphere_j = load_vec4(particle_sphere, j)
+                sphere_j = load_vec4(particles.sphere, j)
                 x_j = centre(sphere_j)
                 r_j = sphere_j[3]
                 dist_sq = wp.length_sq(x_i - x_j)
                 if (dist_sq < (r_i + r_j) * (r_i + r_j) or was_active) and dist_sq > 0.0:
-                    history = load_history(contact_history, slot, was_active)
-                    g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
-                    properties_j = load_vec4(particle_properties, j)
-                    p = pair_parameters(pair_params, num_materials, mat_i, property_material(properties_j))
+                    history = load_history(rows.history, slot, was_active)
+                    g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particles.qd[j], particles.omega[j], r_j)
+                    properties_j = load_vec4(particles.properties, j)
+                    p = pair_parameters(particles.pair_params, particles.num_materials, mat_i,
+                                        property_material(properties_j))
                     # between two kinematic particles m* = 0: no damping, but the force is still reported
                     res = evaluate_contact(
-                        p, g.overlap, g.normal, g.v_rel, w_i - particle_omega[j], r_i * r_j / (r_i + r_j),
+                        p, g.overlap, g.normal, g.v_rel, w_i - particles.omega[j], r_i * r_j / (r_i + r_j),
                         effective(inv_m_i, properties_j[1]), effective(inv_I_i, properties_j[2]),
                         history, dt,
                     )
@@ -260,14 +250,14 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                         add_wrench(particle_wrench, j, -res.force, -(wp.cross(lever_j, res.force) + res.torque))
                     f = f + res.force
                     t = t + wp.cross(g.lever, res.force) + res.torque
-                    keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+                    keep_contact(rows.entry, rows.history, slot, partner, was_active, res.history)
             elif partner < n + num_planes:
                 b = partner - n
                 normal = plane_normal[b]
                 overlap = r_i - wp.dot(x_i - plane_point[b], normal)
                 if overlap > 0.0 or was_active:
-                    history = load_history(contact_history, slot, was_active)
-                    p = pair_parameters(pair_params, num_materials, mat_i, plane_material[b])
+                    history = load_history(rows.history, slot, was_active)
+                    p = pair_parameters(particles.pair_params, particles.num_materials, mat_i, plane_material[b])
                     res = boundary_contact(
                         b, overlap, normal, wp.vec3(0.0), wp.vec3(0.0), plane_point[b], p, x_i, v_i, w_i, r_i,
                         1.0 / inv_m_i, 1.0 / inv_I_i, history, i % REACTION_BUCKETS, reaction_force,
@@ -275,7 +265,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     )
                     f = f + res.force
                     t = t + res.torque
-                    keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+                    keep_contact(rows.entry, rows.history, slot, partner, was_active, res.history)
 
         if wp.static(pairs_once):
             add_wrench(particle_wrench, i, f, t)
@@ -318,35 +308,24 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         reaction_force: wp.array(dtype=wp.vec3),
         reaction_torque: wp.array(dtype=wp.vec3),
     ):
-        particle_properties = particles.properties
-        pair_params = particles.pair_params
-        num_materials = particles.num_materials
-        particle_sphere = particles.sphere
-        particle_qd = particles.qd
-        particle_omega = particles.omega
-        slice_start = rows.slice_start
-        contact_spill = rows.spill
-        contact_count = rows.count
-        contact = rows.entry
-        contact_history = rows.history
         if running[0] == 0:
             return  # the run has stopped: this step is not taken
         tid = wp.tid()
         if tid >= mesh_candidate_count[0]:
             return
         i = mesh_candidates[tid]
-        n = particle_sphere.shape[0]
-        sphere_i = load_vec4(particle_sphere, i)
+        n = particles.sphere.shape[0]
+        sphere_i = load_vec4(particles.sphere, i)
         x_i = centre(sphere_i)
         r_i = sphere_i[3]
-        properties_i = load_vec4(particle_properties, i)
+        properties_i = load_vec4(particles.properties, i)
         first_mesh = n + num_planes
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
-        row = contact_row(slice_start, contact_spill, i)
-        for k in range(listed_count(contact_count, row, i)):
+        row = contact_row(rows.slice_start, rows.spill, i)
+        for k in range(listed_count(rows.count, row, i)):
             slot = row_slot(row, k)
-            e = contact[slot]
+            e = rows.entry[slot]
             partner = entry_partner(e)
             if partner < first_mesh:
                 continue
@@ -370,17 +349,18 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
                         normal = wp.transform_vector(X, gap / dist)
                         overlap = r_i - dist
             if overlap > 0.0 or was_active:
-                history = load_history(contact_history, slot, was_active)
-                p = pair_parameters(pair_params, num_materials, property_material(properties_i), mesh_material[m])
+                history = load_history(rows.history, slot, was_active)
+                p = pair_parameters(particles.pair_params, particles.num_materials, property_material(properties_i),
+                                    mesh_material[m])
                 res = boundary_contact(
                     partner - n, overlap, normal, mesh_linear_velocity[m], mesh_angular_velocity[m],
-                    wp.transform_get_translation(X), p, x_i, particle_qd[i], particle_omega[i], r_i,
+                    wp.transform_get_translation(X), p, x_i, particles.qd[i], particles.omega[i], r_i,
                     1.0 / properties_i[1], 1.0 / properties_i[2], history, i % REACTION_BUCKETS,
                     reaction_force, reaction_torque, dt,
                 )
                 f = f + res.force
                 t = t + res.torque
-                keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+                keep_contact(rows.entry, rows.history, slot, partner, was_active, res.history)
         candidate_force[tid] = f
         candidate_torque[tid] = t
 
