@@ -8,6 +8,7 @@ scheme, and the counters of the updates it made.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import warp as wp
@@ -34,6 +35,9 @@ from .kernels.broadphase import (
     spill_rows,
 )
 from .kernels.contact_laws import ContactHistory
+
+if TYPE_CHECKING:
+    from .model import Model
 
 # The list's arrays are allocated ContactList.headroom above the slots a layout of its rows
 # needs (ContactList.fit_rows): the free slots behind the layout are where rows that overflow at
@@ -114,7 +118,7 @@ class ContactSearch:
         running: the solver's run flag (one int32), cleared where the host must grow the list.
     """
 
-    def __init__(self, model, skin: float, pairs_once: bool, running: wp.array) -> None:
+    def __init__(self, model: Model, skin: float, pairs_once: bool, running: wp.array) -> None:
         dev = model.device
         n = model.particle_count
         self.model = model
