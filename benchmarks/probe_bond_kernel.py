@@ -40,6 +40,9 @@ from warpdem.kernels import bonds as bond_kernels  # noqa: E402
 # the shipped kernel is applied), so that the probe follows the kernel as it is rewritten
 VARIANTS = {
     "partner_parameters": [[(
+        "p = pair_parameters(particles.pair_params, particles.num_materials, mat_i,\n"
+        "                            particle_material(particles.properties, j, particles.num_materials))",
+        "p = particles.pair_params[0]")], [(
         "p = pair_parameters(pair_params, num_materials, mat_i, particle_material(particle_properties, j, "
         "num_materials))",
         "p = pair_params[0]")], [(
@@ -103,9 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     solver.advance(state, dt, 100)
     wp.synchronize_device(args.device)
     step_ms = (time.perf_counter() - t0) * 10.0
-    inputs = [solver._running, model.particle_properties, state.particle_sphere, state.particle_qd,
-              state.particle_omega, model.pair_params, model.num_materials, state.bond_slice_start, state.bond_count,
-              state.bond, state.bond_state, int(state.bonds_once), dt]
+    bond_rows = [state.bond_slice_start, state.bond_count, state.bond, state.bond_state, int(state.bonds_once), dt]
+    if hasattr(solver, "_particle_arrays"):  # the particle arrays in one struct
+        inputs = [solver._running, solver._particle_arrays(state), *bond_rows]
+    else:
+        inputs = [solver._running, model.particle_properties, state.particle_sphere, state.particle_qd,
+                  state.particle_omega, model.pair_params, model.num_materials, *bond_rows]
     outputs = [state.particle_wrench, state.bond_broken_count]
     configs = [tuple(int(v) for v in c.split(":")) for c in args.configs]
     shipped_block = bond_kernels.BOND_KERNEL_BLOCK

@@ -23,24 +23,11 @@ evaluations and half the storage. Contact forces act on top.
 """
 import warp as wp
 
-from .broadphase import (
-    ContactRow,
-    contact_row,
-    entry_active,
-    entry_partner,
-    first_slot,
-    listed_count,
-    make_entry,
-    row_slot,
-    slice_width,
-)
+from .arrays import ContactListArrays, ParticleArrays
+from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, first_slot, listed_count, make_entry,
+                         row_slot, slice_width)
 from .contact import add_wrench
-from .contact_laws import (
-    PairParams,
-    pair_geometry,
-    pair_parameters,
-    rotate_onto_tangent_plane,
-)
+from .contact_laws import PairParams, pair_geometry, pair_parameters, rotate_onto_tangent_plane
 from .packed import centre, load_snippet, load_vec4, particle_material, store_snippet
 
 
@@ -123,14 +110,8 @@ def bondable(
 
 @wp.kernel
 def form_bonds(
-    particle_properties: wp.array(dtype=wp.vec4),
-    particle_sphere: wp.array(dtype=wp.vec4),
-    pair_params: wp.array(dtype=PairParams),
-    num_materials: int,
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
-    contact_count: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
+    particles: ParticleArrays,
+    rows: ContactListArrays,
     gap: float,
     bond_slice_start: wp.array(dtype=wp.int32),
     bond_count: wp.array(dtype=wp.int32),
@@ -141,14 +122,15 @@ def form_bonds(
     full list gives every particle all its bonds, a half list each bond to one particle. With
     no bond rows yet (``bond`` empty) only count them (``bond_count``), for the layout."""
     i = wp.tid()
-    n = particle_sphere.shape[0]
-    row = contact_row(slice_start, contact_spill, i)
+    n = particles.sphere.shape[0]
+    row = contact_row(rows.slice_start, rows.spill, i)
     held = bond_row(bond_slice_start, i)
     c = int(0)
-    for k in range(listed_count(contact_count, row, i)):
-        j = entry_partner(contact[row_slot(row, k)])
+    for k in range(listed_count(rows.count, row, i)):
+        j = entry_partner(rows.entry[row_slot(row, k)])
         if j < n:  # not a boundary
-            if bondable(i, j, particle_properties, particle_sphere, pair_params, num_materials, gap):
+            if bondable(i, j, particles.properties, particles.sphere, particles.pair_params, particles.num_materials,
+                        gap):
                 if bond.shape[0] > 0:
                     slot = row_slot(held, c)
                     bond[slot] = make_entry(j, True)
@@ -162,7 +144,7 @@ def form_bonds(
 # of 128 keep 24, without spills (ptxas, benchmarks/kernel_registers.py --kernel bond). The kernel
 # waits on its partners' data, and more warps in flight hide more of that wait: on an H100 at 1 M
 # particles 0.298 against 0.330 ms per launch, the same as 96 in blocks of 128 or 80 in blocks of 256
-# (benchmarks/probe_bond_kernel.py --configs, docs/benchmarks.md)
+# (benchmarks/probe_bond_kernel.py --configs)
 BOND_KERNEL_REGISTERS = 80
 BOND_KERNEL_BLOCK = 128
 
@@ -170,12 +152,7 @@ BOND_KERNEL_BLOCK = 128
 @wp.kernel(cuda_max_registers=BOND_KERNEL_REGISTERS)
 def compute_bond_forces(
     running: wp.array(dtype=wp.int32),
-    particle_properties: wp.array(dtype=wp.vec4),
-    particle_sphere: wp.array(dtype=wp.vec4),
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_omega: wp.array(dtype=wp.vec3),
-    pair_params: wp.array(dtype=PairParams),
-    num_materials: int,
+    particles: ParticleArrays,
     bond_slice_start: wp.array(dtype=wp.int32),
     bond_count: wp.array(dtype=wp.int32),
     bond: wp.array(dtype=wp.int32),
@@ -195,12 +172,12 @@ def compute_bond_forces(
     count = bond_count[i]
     if count == 0:
         return
-    sphere_i = load_vec4(particle_sphere, i)
+    sphere_i = load_vec4(particles.sphere, i)
     x_i = centre(sphere_i)
     r_i = sphere_i[3]
-    v_i = particle_qd[i]
-    w_i = particle_omega[i]
-    mat_i = particle_material(particle_properties, i, num_materials)
+    v_i = particles.qd[i]
+    w_i = particles.omega[i]
+    mat_i = particle_material(particles.properties, i, particles.num_materials)
     f = wp.vec3(0.0)
     t = wp.vec3(0.0)
     row = bond_row(bond_slice_start, i)
@@ -211,13 +188,14 @@ def compute_bond_forces(
             continue  # broken
         j = entry_partner(e)
         b = load_bond_state(bond_state, slot)
-        p = pair_parameters(pair_params, num_materials, mat_i, particle_material(particle_properties, j, num_materials))
-        sphere_j = load_vec4(particle_sphere, j)
+        p = pair_parameters(particles.pair_params, particles.num_materials, mat_i,
+                            particle_material(particles.properties, j, particles.num_materials))
+        sphere_j = load_vec4(particles.sphere, j)
         r_j = sphere_j[3]
-        g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particle_qd[j], particle_omega[j], r_j)
+        g = pair_geometry(x_i, v_i, w_i, r_i, centre(sphere_j), particles.qd[j], particles.omega[j], r_j)
         n = g.normal
         v_rel = g.v_rel
-        w_rel = w_i - particle_omega[j]
+        w_rel = w_i - particles.omega[j]
         v_n = wp.dot(v_rel, n)
         w_n = wp.dot(w_rel, n)
         rb = p.bond_radius

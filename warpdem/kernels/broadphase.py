@@ -5,8 +5,8 @@ Each particle owns a row of slots, laid out in slices of ``ROW_SLICE`` consecuti
 interleaved, slot k of particle i at ``slice_start[i // ROW_SLICE] + k * ROW_SLICE + i % ROW_SLICE``,
 so that the threads of neighbouring particles read neighbouring memory (two 32-byte sectors
 hold the histories of slot k of a whole slice) while storage follows the counts of each slice
-rather than the largest count of all. :meth:`warpdem.State.fit_rows` sets the widths from the
-counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j,
+rather than the largest count of all. :meth:`warpdem.contacts.ContactList.fit_rows` sets the widths
+from the counts. A full list (for a solver that gathers pairs): the pair i-j is listed by both i and j,
 so the force kernel gathers per particle without float atomics. A half list (for a solver that
 evaluates each pair once): the pair is listed by one of its particles only (:func:`lists_pair`),
 which holds its history -- half the entries, half the loop. An entry is ``partner * 2 + active``: ``partner < n`` is a
@@ -17,7 +17,7 @@ count, even above the row's capacity. A slice whose rows a rebuild overflows get
 (:func:`spill_rows`): more columns, interleaved as the slice's, in the free slots behind the
 layout, and the rebuild is redone on the device by the movers it left entries out of
 (:func:`ContactRow` tells where each slot of a row lies). Only when those slots run out does the run stop (see
-:func:`warpdem.kernels.integration.finish_list_rebuild`) for the host to lay every row out anew,
+:func:`finish_list_rebuild`) for the host to lay every row out anew,
 spill chunks folded in.
 
 Tool meshes are listed in a second pass (:func:`list_mesh_contacts`) over only the particles the
@@ -53,13 +53,14 @@ skin, so 1.5 skins bound the approach of a particle and a tool between two listi
 """
 import warp as wp
 
+from .arrays import ContactListArrays
 from .contact_laws import ContactHistory
 from .grid import bucket, cell_coordinates
 from .packed import centre, load_vec4
 
 # no loop of this module is unrolled: unrolled, the 3 x 3 cell columns of the rebuild put nine
 # copies of the mover's code in the kernel, which ran 2.8x slower on an H100 (4.2 against
-# 1.5 ms per full rebuild at 1 M particles, 96 against 48 registers)
+# 1.5 ms per full rebuild at 1 M particles, 96 against 48 registers: benchmarks/profile_step.py)
 wp.set_module_options({"max_unroll": 1})
 
 # mesh entries are listed within this many skins (see the module docstring)
@@ -69,7 +70,7 @@ ROW_SLICE = wp.constant(4)
 # what a slot beyond a row's count holds (no partner): a stale copy of a partner there could be
 # taken for a listed one by a mover scanning a list that others are appending to
 NO_ENTRY = wp.constant(-2)  # partner -1, not in contact
-# values of the rebuild request (State.need_rebuild)
+# values of the rebuild request (ContactList.need_rebuild)
 REBUILD_MOVERS = wp.constant(1)
 REBUILD_ALL = wp.constant(2)
 # a local rebuild takes as movers the particles that have moved this fraction of half the skin
@@ -98,10 +99,10 @@ def rebuild_move_limit(need_rebuild: wp.array(dtype=wp.int32), move_limit_sq: fl
 def lists_pair(i: int, j: int) -> bool:
     """In a half list, whether particle i (rather than j) lists the pair i-j and holds its
     history: the lower index when i + j is even, the higher when it is odd (host twin
-    :func:`warpdem.model.lists_pair`). A particle then lists about half its neighbours wherever
+    :func:`warpdem.contacts.lists_pair`). A particle then lists about half its neighbours wherever
     it stands in the order; by the lower index alone, one early in its neighbourhood's order lists
     nearly all and one late nearly none, and a warp loops as long as its longest row (on the
-    100 k soil bin the rows of a warp were 0.515 full so, 0.586 by parity; docs/benchmarks.md)."""
+    100 k soil bin the rows of a warp are 0.515 full so, 0.586 by parity: benchmarks/profile_step.py)."""
     if (i + j) % 2 == 0:
         return i < j
     return i > j
@@ -306,13 +307,9 @@ def rebuild_contact_list(
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
     plane_world: wp.array(dtype=wp.int32),
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
     half_list: int,
     flagged_only: int,
-    contact_count: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
-    history: wp.array(dtype=ContactHistory),
+    rows: ContactListArrays,
     list_overflow: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
     relist: wp.array(dtype=wp.uint8),
@@ -327,7 +324,7 @@ def rebuild_contact_list(
     Threads take particles in cell order (``sorted_particles``), so a warp's neighbours are near
     in memory. The grid's cells (edge ``cell`` >= the largest cutoff, R_i + ``max_radius`` +
     ``skin`` + the largest resting displacement) are those of :mod:`warpdem.kernels.grid`.
-    ``contact_count[i]`` is the true count even above the row's capacity; ``list_overflow[0]``
+    ``rows.count[i]`` is the true count even above the row's capacity; ``list_overflow[0]``
     says whether some row overflowed, so that the caller gives the rows room, and ``relist[i]``
     whether mover i left out an entry for want of room (in its own row or a resting partner's):
     the rebuild redone with ``flagged_only`` (1) is that of these movers alone."""
@@ -351,18 +348,18 @@ def rebuild_contact_list(
     body_i = particle_body[i]
     world_i = particle_world[i]
     num_planes = plane_point.shape[0]
-    row = contact_row(slice_start, contact_spill, i)
+    row = contact_row(rows.slice_start, rows.spill, i)
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
     kept = int(0)
-    listed_before = listed_count(contact_count, row, i)
+    listed_before = listed_count(rows.count, row, i)
     for k in range(listed_before):
-        e = contact[row_slot(row, k)]
+        e = rows.entry[row_slot(row, k)]
         # a half list keeps a contact only where the pair is i's to list (a full list's other entry goes)
         partner = entry_partner(e)
         if entry_active(e) and (half_list == 0 or partner >= n or lists_pair(i, partner)):
             if kept != k:
-                contact[row_slot(row, kept)] = e
-                history[row_slot(row, kept)] = history[row_slot(row, k)]
+                rows.entry[row_slot(row, kept)] = e
+                rows.history[row_slot(row, kept)] = rows.history[row_slot(row, k)]
             kept += 1
     count = kept
     inv_cell = 1.0 / cell
@@ -411,13 +408,13 @@ def rebuild_contact_list(
                         if dist_sq < cutoff * cutoff:
                             theirs = half_list != 0 and not lists_pair(i, j)  # the pair is j's to list
                             listed_here = False
-                            if not theirs and not already_listed(contact, row, kept, j):
-                                count = append_entry(contact, row, count, j)
+                            if not theirs and not already_listed(rows.entry, row, kept, j):
+                                count = append_entry(rows.entry, row, count, j)
                                 listed_here = True
                             # a resting partner holds the pair too (full list) or instead (half list,
                             # the pair j's); a moving one lists it itself. One call: its atomics inline once
                             if resting and ((listed_here and half_list == 0) or theirs):
-                                if list_in_resting_row(contact, contact_count, slice_start, contact_spill, j, i,
+                                if list_in_resting_row(rows.entry, rows.count, rows.slice_start, rows.spill, j, i,
                                                        list_overflow, row_extended):
                                     left_out = True
     # boundaries act on free particles only (kinematic particles ignore them)
@@ -426,11 +423,11 @@ def rebuild_contact_list(
         for w in range(num_planes):
             if boundary_in_world(plane_world[w], world_i):
                 if wp.dot(x_i - plane_point[w], plane_normal[w]) < reach_boundary:
-                    if not already_listed(contact, row, kept, n + w):
-                        count = append_entry(contact, row, count, n + w)
+                    if not already_listed(rows.entry, row, kept, n + w):
+                        count = append_entry(rows.entry, row, count, n + w)
     for k in range(count, listed_before):
-        contact[row_slot(row, k)] = NO_ENTRY
-    contact_count[i] = count
+        rows.entry[row_slot(row, k)] = NO_ENTRY
+    rows.count[i] = count
     note_overflow(list_overflow, count, row.capacity)
     flag = wp.uint8(0)
     if left_out or count > row.capacity:
@@ -452,10 +449,7 @@ def list_mesh_contacts(
     mesh_lower: wp.array(dtype=wp.vec3),
     mesh_upper: wp.array(dtype=wp.vec3),
     mesh_transform: wp.array(dtype=wp.transform),
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
-    contact_count: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
+    rows: ContactListArrays,
     list_overflow: wp.array(dtype=wp.int32),
 ):
     """The second pass of a rebuild or a mesh relist (one thread per entry of
@@ -469,9 +463,9 @@ def list_mesh_contacts(
     n = particle_q.shape[0]
     x_i = particle_q[i]
     reach = particle_radius[i] + MESH_SKIN_FACTOR * skin
-    count = contact_count[i]
-    row = contact_row(slice_start, contact_spill, i)
-    listed = listed_count(contact_count, row, i)
+    count = rows.count[i]
+    row = contact_row(rows.slice_start, rows.spill, i)
+    listed = listed_count(rows.count, row, i)
     for m in range(mesh_id.shape[0]):
         if boundary_in_world(mesh_world[m], particle_world[i]):
             x_local = wp.transform_point(wp.transform_inverse(mesh_transform[m]), x_i)
@@ -479,9 +473,9 @@ def list_mesh_contacts(
                 q = wp.mesh_query_point_sign_normal(mesh_id[m], x_local, reach)
                 if q.result:
                     b = n + num_planes + m
-                    if not already_listed(contact, row, listed, b):
-                        count = append_entry(contact, row, count, b)
-    contact_count[i] = count
+                    if not already_listed(rows.entry, row, listed, b):
+                        count = append_entry(rows.entry, row, count, b)
+    rows.count[i] = count
     note_overflow(list_overflow, count, row.capacity)
 
 
@@ -516,12 +510,9 @@ def finish_local_rebuild(
     particle_q: wp.array(dtype=wp.vec3),
     need_rebuild: wp.array(dtype=wp.int32),
     move_limit_sq: float,
-    slice_start: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
-    contact_count: wp.array(dtype=wp.int32),
+    rows: ContactListArrays,
     list_overflow: wp.array(dtype=wp.int32),
     reference_q: wp.array(dtype=wp.vec3),
-    contact: wp.array(dtype=wp.int32),
     row_extended: wp.array(dtype=wp.uint8),
 ):
     """After :func:`rebuild_contact_list`: each mover's present position becomes its reference;
@@ -536,8 +527,37 @@ def finish_local_rebuild(
         reference_q[i] = x
     elif row_extended[i] != wp.uint8(0):
         row_extended[i] = wp.uint8(0)
-        row = contact_row(slice_start, contact_spill, i)
-        sort_new_partners(contact, row, listed_count(contact_count, row, i))
+        row = contact_row(rows.slice_start, rows.spill, i)
+        sort_new_partners(rows.entry, row, listed_count(rows.count, row, i))
+
+
+@wp.kernel
+def finish_list_rebuild(
+    list_overflow: wp.array(dtype=wp.int32),
+    mesh_candidate_count: wp.array(dtype=wp.int32),
+    mesh_candidate_capacity: int,
+    need_rebuild: wp.array(dtype=wp.int32),
+    need_mesh_relist: wp.array(dtype=wp.int32),
+    running: wp.array(dtype=wp.int32),
+    update_count: wp.array(dtype=wp.int32),
+):
+    """After a rebuild or a mesh relist: on an overflow that the spill chunks could not take
+    (:func:`spill_rows`) stop the run, so that no step runs with a
+    truncated list, else clear the requests (a rebuild lists the meshes too) and count them
+    (``update_count[0]`` all, ``[1]`` the full rebuilds).
+
+    The host then grows what overflowed (lays the rows out anew, or lengthens the candidate
+    list) and the update is redone: the movers of an overflowed rebuild keep their references
+    (:func:`warpdem.kernels.broadphase.finish_local_rebuild`), so they are movers again, and
+    whatever entries a row could not hold are found again."""
+    if list_overflow[0] != 0 or mesh_candidate_count[0] > mesh_candidate_capacity:
+        running[0] = 0
+    else:
+        if need_rebuild[0] >= REBUILD_ALL:
+            update_count[1] = update_count[1] + 1
+        update_count[0] = update_count[0] + 1
+        need_rebuild[0] = 0
+        need_mesh_relist[0] = 0
 
 
 @wp.func

@@ -20,39 +20,19 @@ exactly and angular momentum to rounding.
 """
 import warp as wp
 
-from .broadphase import (
-    contact_row,
-    entry_active,
-    entry_partner,
-    listed_count,
-    lists_pair,
-    make_entry,
-    row_slot,
-)
-from .contact_laws import (
-    ContactHistory,
-    ContactResult,
-    PairParams,
-    contact_active,
-    make_evaluate_contact,
-    pair_geometry,
-    pair_parameters,
-)
-from .packed import (
-    centre,
-    load_history_vec4,
-    load_vec4,
-    property_material,
-    store_history_vec4,
-)
+from .arrays import ContactListArrays, ParticleArrays
+from .broadphase import contact_row, entry_active, entry_partner, listed_count, lists_pair, make_entry, row_slot
+from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
+                           pair_geometry, pair_parameters)
+from .packed import centre, load_history_vec4, load_vec4, property_material, store_history_vec4
 
 # partial sums per boundary for its reaction force and torque
 REACTION_BUCKETS = wp.constant(64)
 # registers per thread of the pair kernel on CUDA, and its threads per block: 80 registers in
 # blocks of 128 keep 24 warps per multiprocessor in flight (64 in blocks of 256: 32) with 40
 # instead of 156 bytes of spill stores (ptxas, benchmarks/kernel_registers.py); on an H100 at
-# 1 M particles 72 registers were 1.02x the step of 64, and 80 1.01x that of 72
-# (docs/benchmarks.md)
+# 1 M particles 72 registers give 1.02x the step of 64, and 80 1.01x that of 72
+# (benchmarks/profile_step.py)
 CONTACT_KERNEL_REGISTERS = 80
 CONTACT_KERNEL_BLOCK = 128
 
@@ -98,8 +78,8 @@ def keep_contact(
 # Force and torque of a particle side by side (particle_wrench[2i] and [2i + 1], 24 bytes): on
 # sm_90 and later a wrench is added with a 16-byte and an 8-byte vector reduction (which the
 # wrench's 16-byte alignment at even i decides the order of), which Warp's atomic_add of a vec3
-# does not emit, instead of six scalar float atomics. Three 8-byte reductions had already made
-# the pair kernel 1.2x and the step 1.13x faster at 1 M particles on an H200 (docs/benchmarks.md).
+# does not emit, instead of six scalar float atomics: even three 8-byte reductions make the pair
+# kernel 1.2x and the step 1.13x faster at 1 M particles on an H200 (benchmarks/profile_step.py).
 # The array's base must be 16-byte aligned, as whole Warp arrays are.
 _ADD_WRENCH_SNIPPET = """
 #if defined(__CUDA_ARCH__)
@@ -203,25 +183,14 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
     without atomics, and a GPU run repeats bit for bit."""
     evaluate_contact, boundary_contact = boundary_contact_func(laws)
 
-    # the register cap (CONTACT_KERNEL_REGISTERS; uncapped the kernel takes over 90 and ran 1.25x
-    # slower than with 64 on an H100) keeps more threads in flight to hide the gathers' latency
+    # the register cap (CONTACT_KERNEL_REGISTERS; uncapped the kernel takes over 90 and runs 1.25x
+    # slower than with 64 on an H100: benchmarks/kernel_registers.py, benchmarks/profile_step.py) keeps
+    # more threads in flight to hide the gathers' latency
     @wp.kernel(module="unique", cuda_max_registers=CONTACT_KERNEL_REGISTERS)
     def compute_contact_forces(
         running: wp.array(dtype=wp.int32),
-        # particles (model): radius, 1/m, 1/I, material bits
-        particle_properties: wp.array(dtype=wp.vec4),
-        pair_params: wp.array(dtype=PairParams),
-        num_materials: int,
-        # particles (state): centre and radius
-        particle_sphere: wp.array(dtype=wp.vec4),
-        particle_qd: wp.array(dtype=wp.vec3),
-        particle_omega: wp.array(dtype=wp.vec3),
-        # contact list (state)
-        slice_start: wp.array(dtype=wp.int32),
-        contact_spill: wp.array(dtype=wp.vec2i),
-        contact_count: wp.array(dtype=wp.int32),
-        contact: wp.array(dtype=wp.int32),
-        contact_history: wp.array(dtype=ContactHistory),
+        particles: ParticleArrays,
+        rows: ContactListArrays,
         # planes (model): boundary ids 0 .. num_planes-1
         plane_point: wp.array(dtype=wp.vec3),
         plane_normal: wp.array(dtype=wp.vec3),
@@ -235,13 +204,13 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         if running[0] == 0:
             return  # the run has stopped: this step is not taken
         i = wp.tid()
-        n = particle_sphere.shape[0]
-        sphere_i = load_vec4(particle_sphere, i)
+        n = particles.sphere.shape[0]
+        sphere_i = load_vec4(particles.sphere, i)
         x_i = centre(sphere_i)
         r_i = sphere_i[3]
-        v_i = particle_qd[i]
-        w_i = particle_omega[i]
-        properties_i = load_vec4(particle_properties, i)
+        v_i = particles.qd[i]
+        w_i = particles.omega[i]
+        properties_i = load_vec4(particles.properties, i)
         inv_m_i = properties_i[1]
         inv_I_i = properties_i[2]
         mat_i = property_material(properties_i)
@@ -249,10 +218,10 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
 
-        row = contact_row(slice_start, contact_spill, i)
-        for k in range(listed_count(contact_count, row, i)):
+        row = contact_row(rows.slice_start, rows.spill, i)
+        for k in range(listed_count(rows.count, row, i)):
             slot = row_slot(row, k)
-            e = contact[slot]
+            e = rows.entry[slot]
             partner = entry_partner(e)
             was_active = entry_active(e)
             if partner < n:
@@ -260,18 +229,19 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                 if wp.static(pairs_once):
                     if not lists_pair(i, j):
                         continue  # evaluated by j (a half list has no such entry; kept against double counts)
-                sphere_j = load_vec4(particle_sphere, j)
+                sphere_j = load_vec4(particles.sphere, j)
                 x_j = centre(sphere_j)
                 r_j = sphere_j[3]
                 dist_sq = wp.length_sq(x_i - x_j)
                 if (dist_sq < (r_i + r_j) * (r_i + r_j) or was_active) and dist_sq > 0.0:
-                    history = load_history(contact_history, slot, was_active)
-                    g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particle_qd[j], particle_omega[j], r_j)
-                    properties_j = load_vec4(particle_properties, j)
-                    p = pair_parameters(pair_params, num_materials, mat_i, property_material(properties_j))
+                    history = load_history(rows.history, slot, was_active)
+                    g = pair_geometry(x_i, v_i, w_i, r_i, x_j, particles.qd[j], particles.omega[j], r_j)
+                    properties_j = load_vec4(particles.properties, j)
+                    p = pair_parameters(particles.pair_params, particles.num_materials, mat_i,
+                                        property_material(properties_j))
                     # between two kinematic particles m* = 0: no damping, but the force is still reported
                     res = evaluate_contact(
-                        p, g.overlap, g.normal, g.v_rel, w_i - particle_omega[j], r_i * r_j / (r_i + r_j),
+                        p, g.overlap, g.normal, g.v_rel, w_i - particles.omega[j], r_i * r_j / (r_i + r_j),
                         effective(inv_m_i, properties_j[1]), effective(inv_I_i, properties_j[2]),
                         history, dt,
                     )
@@ -280,14 +250,14 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                         add_wrench(particle_wrench, j, -res.force, -(wp.cross(lever_j, res.force) + res.torque))
                     f = f + res.force
                     t = t + wp.cross(g.lever, res.force) + res.torque
-                    keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+                    keep_contact(rows.entry, rows.history, slot, partner, was_active, res.history)
             elif partner < n + num_planes:
                 b = partner - n
                 normal = plane_normal[b]
                 overlap = r_i - wp.dot(x_i - plane_point[b], normal)
                 if overlap > 0.0 or was_active:
-                    history = load_history(contact_history, slot, was_active)
-                    p = pair_parameters(pair_params, num_materials, mat_i, plane_material[b])
+                    history = load_history(rows.history, slot, was_active)
+                    p = pair_parameters(particles.pair_params, particles.num_materials, mat_i, plane_material[b])
                     res = boundary_contact(
                         b, overlap, normal, wp.vec3(0.0), wp.vec3(0.0), plane_point[b], p, x_i, v_i, w_i, r_i,
                         1.0 / inv_m_i, 1.0 / inv_I_i, history, i % REACTION_BUCKETS, reaction_force,
@@ -295,7 +265,7 @@ def make_contact_kernel(laws: frozenset[int], pairs_once: bool):
                     )
                     f = f + res.force
                     t = t + res.torque
-                    keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+                    keep_contact(rows.entry, rows.history, slot, partner, was_active, res.history)
 
         if wp.static(pairs_once):
             add_wrench(particle_wrench, i, f, t)
@@ -322,17 +292,8 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         running: wp.array(dtype=wp.int32),
         mesh_candidates: wp.array(dtype=wp.int32),
         mesh_candidate_count: wp.array(dtype=wp.int32),
-        particle_properties: wp.array(dtype=wp.vec4),
-        pair_params: wp.array(dtype=PairParams),
-        num_materials: int,
-        particle_sphere: wp.array(dtype=wp.vec4),
-        particle_qd: wp.array(dtype=wp.vec3),
-        particle_omega: wp.array(dtype=wp.vec3),
-        slice_start: wp.array(dtype=wp.int32),
-        contact_spill: wp.array(dtype=wp.vec2i),
-        contact_count: wp.array(dtype=wp.int32),
-        contact: wp.array(dtype=wp.int32),
-        contact_history: wp.array(dtype=ContactHistory),
+        particles: ParticleArrays,
+        rows: ContactListArrays,
         num_planes: int,
         # meshes: boundary ids num_planes .. num_planes+num_meshes-1
         mesh_id: wp.array(dtype=wp.uint64),
@@ -353,18 +314,18 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
         if tid >= mesh_candidate_count[0]:
             return
         i = mesh_candidates[tid]
-        n = particle_sphere.shape[0]
-        sphere_i = load_vec4(particle_sphere, i)
+        n = particles.sphere.shape[0]
+        sphere_i = load_vec4(particles.sphere, i)
         x_i = centre(sphere_i)
         r_i = sphere_i[3]
-        properties_i = load_vec4(particle_properties, i)
+        properties_i = load_vec4(particles.properties, i)
         first_mesh = n + num_planes
         f = wp.vec3(0.0)
         t = wp.vec3(0.0)
-        row = contact_row(slice_start, contact_spill, i)
-        for k in range(listed_count(contact_count, row, i)):
+        row = contact_row(rows.slice_start, rows.spill, i)
+        for k in range(listed_count(rows.count, row, i)):
             slot = row_slot(row, k)
-            e = contact[slot]
+            e = rows.entry[slot]
             partner = entry_partner(e)
             if partner < first_mesh:
                 continue
@@ -388,17 +349,18 @@ def make_mesh_contact_kernel(laws: frozenset[int]):
                         normal = wp.transform_vector(X, gap / dist)
                         overlap = r_i - dist
             if overlap > 0.0 or was_active:
-                history = load_history(contact_history, slot, was_active)
-                p = pair_parameters(pair_params, num_materials, property_material(properties_i), mesh_material[m])
+                history = load_history(rows.history, slot, was_active)
+                p = pair_parameters(particles.pair_params, particles.num_materials, property_material(properties_i),
+                                    mesh_material[m])
                 res = boundary_contact(
                     partner - n, overlap, normal, mesh_linear_velocity[m], mesh_angular_velocity[m],
-                    wp.transform_get_translation(X), p, x_i, particle_qd[i], particle_omega[i], r_i,
+                    wp.transform_get_translation(X), p, x_i, particles.qd[i], particles.omega[i], r_i,
                     1.0 / properties_i[1], 1.0 / properties_i[2], history, i % REACTION_BUCKETS,
                     reaction_force, reaction_torque, dt,
                 )
                 f = f + res.force
                 t = t + res.torque
-                keep_contact(contact, contact_history, slot, partner, was_active, res.history)
+                keep_contact(rows.entry, rows.history, slot, partner, was_active, res.history)
         candidate_force[tid] = f
         candidate_torque[tid] = t
 
