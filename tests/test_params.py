@@ -217,38 +217,7 @@ def _scene_gaps(cls, key="") -> dict[str, list[str]]:
 # Scene settings that lack a unit, a range or a description where they are declared
 # (scenes/config.py, scenes/soil_bin.py): fill a gap there and drop it here. A setting
 # with a gap not listed here fails.
-SCENE_SCHEMA_GAPS = {
-    "name": ["description"], "description": ["description"], "scale": ["description", "unit"],
-    "particle_scale": ["description", "unit"], "seed": ["unit"], "gravity_m_per_s2": ["description", "range"],
-    "restitution_model": ["description"],
-    "bin.length_m": ["description"], "bin.width_m": ["description"],
-    "layers.name": ["description"], "layers.tag": ["description", "unit"], "layers.depth_range_m": ["description"],
-    "layers.size.min_diameter_m": ["description"], "layers.size.max_diameter_m": ["description"],
-    "layers.size.mean_diameter_m": ["description"], "layers.size.std_diameter_m": ["description"],
-    "layers.size.diameters_m": ["description"], "layers.size.fractions": ["description", "unit"],
-    "layers.size.fraction_basis": ["description"], "layers.material": ["description"],
-    "layers.template": ["description"],
-    "layers.compaction.target_bulk_density_kg_per_m3": ["description"],
-    "layers.compaction.plate_speed_m_per_s": ["description"], "layers.compaction.hold_time_s": ["description"],
-    "layers.compaction.max_presses": ["unit"], "layers.compaction.tolerance": ["unit"],
-    "interactions.materials": ["description"],
-    "bonding.enabled": ["description"], "bonding.normal_stiffness_N_per_m3": ["description"],
-    "bonding.shear_stiffness_N_per_m3": ["description"], "bonding.critical_normal_stress_Pa": ["description"],
-    "bonding.critical_shear_stress_Pa": ["description"],
-    "settle.time_step_fraction": ["unit"], "settle.check_interval_s": ["description"],
-    "settle.insertion_packing": ["unit"], "settle.packing_estimate": ["unit"], "settle.overfill": ["unit"],
-    "settle.max_top_ups": ["description", "unit"],
-    "run.time_step_fraction": ["description", "unit"], "run.time_step_s": ["description"],
-    "run.record_interval_s": ["description"],
-    "opener.type": ["description"], "opener.shape": ["description"], "opener.material": ["description"],
-    "opener.speed_m_per_s": ["description"], "opener.entry": ["description"], "opener.start_x_m": ["range"],
-    "openers.name": ["description"], "openers.type": ["description"], "openers.shape": ["description"],
-    "openers.lateral_offset_m": ["description", "range"], "openers.longitudinal_offset_m": ["description", "range"],
-    "openers.y_reference": ["description"],
-    "analysis.seed_zone.half_width_m": ["description"], "analysis.seed_zone.depth_top_m": ["description", "range"],
-    "analysis.seed_zone.depth_bottom_m": ["description", "range"],
-    "sweep.values": ["description"], "sweep.mode": ["description"],
-}
+SCENE_SCHEMA_GAPS: dict[str, list[str]] = {}
 
 
 def test_scene_settings_are_declared():

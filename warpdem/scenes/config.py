@@ -45,6 +45,7 @@ from ..materials import (
     Interaction,
     Material,
 )
+from ..params import DIMENSIONLESS
 from .opener_shapes import opener_keys_markdown
 from .schema import (
     REQUIRED,
@@ -115,7 +116,7 @@ class InteractionSpec:
     ``hertz_mindlin`` or ``jkr`` (with ``surface_energy_J_per_m2``, EDEM's surface energy:
     docs/physics.md)."""
 
-    materials: list[str] = setting(REQUIRED, length=2)
+    materials: list[str] = setting(REQUIRED, length=2, doc="the two materials of the pair (names under [materials])")
     restitution: float = RESTITUTION.field(REQUIRED)
     static_friction: float = STATIC_FRICTION.field(REQUIRED)
     rolling_friction: float = ROLLING_FRICTION.field(0.0)
@@ -142,8 +143,9 @@ class InteractionSpec:
 class BinSpec:
     """The soil bin at paper size (the scene's ``scale`` multiplies length and width)."""
 
-    length_m: float = setting(REQUIRED, unit="m", low=0.0, high=50.0, low_open=True)
-    width_m: float = setting(REQUIRED, unit="m", low=0.0, high=20.0, low_open=True)
+    length_m: float = setting(REQUIRED, unit="m", low=0.0, high=50.0, low_open=True,
+                              doc="inside length along x, the direction of travel")
+    width_m: float = setting(REQUIRED, unit="m", low=0.0, high=20.0, low_open=True, doc="inside width across y")
     height_m: float = setting(REQUIRED, unit="m", low=0.0, high=5.0, low_open=True, doc="settled bed depth")
     wall_material: str = setting("steel", doc="floor and side walls (planes)")
 
@@ -162,15 +164,18 @@ class OpenerSpec:
     after that transform).
     """
 
-    type: str = setting(REQUIRED, choices=OPENER_TYPES)
-    shape: dict[str, Any] = setting({})
-    material: str = setting("steel")
+    type: str = setting(REQUIRED, choices=OPENER_TYPES, doc="opener geometry, the kind of the shape table")
+    shape: dict[str, Any] = setting({}, doc="opener parameters of type (lengths _m, angles _deg; unset: "
+                                           "the type's defaults)")
+    material: str = setting("steel", doc="material of the opener surfaces")
     depth_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True, doc="working depth of the tip")
-    speed_m_per_s: float = setting(REQUIRED, unit="m/s", low=0.0, high=20.0, low_open=True)
-    entry: str = setting("inclined", choices=ENTRY_MODES)
+    speed_m_per_s: float = setting(REQUIRED, unit="m/s", low=0.0, high=20.0, low_open=True,
+                                   doc="forward (travel) speed along x")
+    entry: str = setting("inclined", choices=ENTRY_MODES, doc="how the tips reach working depth")
     entry_speed_m_per_s: float = setting(0.2, unit="m/s", low=0.0, high=20.0, low_open=True,
                                          doc="vertical speed while entering (inclined, vertical)")
-    start_x_m: float = setting(0.05, unit="m", doc="x of the reference tip at t = 0 (from the front wall)")
+    start_x_m: float = setting(0.05, unit="m", low=-10.0, high=10.0,
+                               doc="x of the reference tip at t = 0 (from the front wall)")
     start_clearance_m: float = setting(0.005, unit="m", low=0.0, doc="tip above the surface at t = 0")
     stop_before_wall_m: float = setting(0.05, unit="m", low=0.0, doc="front-most tip's final gap to the far wall")
 
@@ -182,12 +187,17 @@ class OpenerUnitSpec:
     negative = behind) and optional ``type``/``shape`` overrides (``shape`` keys are merged over
     the carrier's when the type is the same)."""
 
-    name: str = setting(REQUIRED)
-    type: str | None = setting(None, choices=OPENER_TYPES)
-    shape: dict[str, Any] = setting({})
-    lateral_offset_m: float = setting(0.0, unit="m")
-    longitudinal_offset_m: float = setting(0.0, unit="m")
-    y_reference: str = setting("center", choices=("center", "wall"))
+    name: str = setting(REQUIRED, doc="label of the unit (its tool in the model and records)")
+    type: str | None = setting(None, choices=OPENER_TYPES, doc="opener geometry of this unit (unset: the "
+                                                                "carrier's opener.type)")
+    shape: dict[str, Any] = setting({}, doc="opener parameters of this unit, merged over opener.shape when "
+                                           "the type is the same")
+    lateral_offset_m: float = setting(0.0, unit="m", low=-10.0, high=10.0,
+                                      doc="y of the tip from the reference line (y_reference)")
+    longitudinal_offset_m: float = setting(0.0, unit="m", low=-10.0, high=10.0,
+                                           doc="x of the tip from the reference tip (negative: behind)")
+    y_reference: str = setting("center", choices=("center", "wall"),
+                               doc="lateral_offset_m from the bin's centreline or from the y = 0 wall")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -195,9 +205,13 @@ class RunSpec:
     """The tool pass: dt = ``time_step_fraction`` x Rayleigh step unless ``time_step_s`` is
     given (e.g. seed 000's 5e-5 s); tool forces averaged over ``record_interval_s``."""
 
-    time_step_fraction: float = setting(0.3, low=0.0, high=0.4, low_open=True)
-    time_step_s: float | None = setting(None, unit="s", low=0.0, low_open=True)
-    record_interval_s: float = setting(1e-3, unit="s", low=0.0, low_open=True)
+    time_step_fraction: float = setting(0.3, unit=DIMENSIONLESS, low=0.0, high=0.4, low_open=True,
+                                        doc="pass dt / Rayleigh time step of the smallest particle")
+    time_step_s: float | None = setting(None, unit="s", low=0.0, low_open=True,
+                                        doc="pass time step dt (overrides time_step_fraction; at most 0.4 "
+                                            "x Rayleigh time step)")
+    record_interval_s: float = setting(1e-3, unit="s", low=0.0, low_open=True,
+                                       doc="interval over which tool forces and torques are averaged")
     pair_forces: str = setting("once", choices=("once", "gather"),
                                doc="once: each pair once, the partner's force by atomics (on a GPU two runs then "
                                    "agree to rounding only); gather: every pair twice, no atomics (a GPU run "
@@ -209,9 +223,12 @@ class SeedZoneSpec:
     """Seed zone of seed 003's layer mixing: |y - y_center| <= half_width_m, depth (below the
     nominal surface) from ``depth_top_m`` to ``depth_bottom_m``."""
 
-    half_width_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True)
-    depth_top_m: float = setting(REQUIRED, unit="m")
-    depth_bottom_m: float = setting(REQUIRED, unit="m")
+    half_width_m: float = setting(REQUIRED, unit="m", low=0.0, low_open=True,
+                                  doc="half-width across y, centred on the first opener's furrow")
+    depth_top_m: float = setting(REQUIRED, unit="m", low=0.0, high=5.0,
+                                 doc="top of the zone, below the nominal bed surface")
+    depth_bottom_m: float = setting(REQUIRED, unit="m", low=0.0, high=5.0,
+                                    doc="bottom of the zone, below the nominal bed surface")
 
     def check(self, key: str) -> None:
         if not self.depth_bottom_m > self.depth_top_m:
@@ -236,8 +253,9 @@ class SweepSpec:
     """Factor levels: ``values`` maps dotted keys to lists; ``one_at_a_time`` varies one key at a
     time around the file's values (plus the base case), ``grid`` runs every combination."""
 
-    values: dict[str, list[Any]] = setting(REQUIRED)
-    mode: str = setting("one_at_a_time", choices=("one_at_a_time", "grid"))
+    values: dict[str, list[Any]] = setting(REQUIRED, doc="dotted key -> its factor levels (values)")
+    mode: str = setting("one_at_a_time", choices=("one_at_a_time", "grid"),
+                        doc="one key at a time around the file's values, or every combination")
 
     def check(self, key: str) -> None:
         if not self.values:
@@ -252,15 +270,20 @@ class SceneSpec:
     """A whole scene file. ``scale`` (0, 1] multiplies the bin's length and width;
     ``particle_scale`` multiplies every particle diameter (coarse graining)."""
 
-    name: str = setting(REQUIRED)
-    description: str = setting("")
+    name: str = setting(REQUIRED, doc="scene name, labels the outputs")
+    description: str = setting("", doc="free text: what the scene models")
     reference: str = setting("", doc="paper and table the scene reproduces")
-    seed: int = setting(0, low=0, high=2**63 - 1, doc="random seed of the particle factory")
-    scale: float = setting(1.0, low=0.0, high=1.0, low_open=True)
-    particle_scale: float = setting(1.0, low=0.25, high=10.0)
+    seed: int = setting(0, unit=DIMENSIONLESS, low=0, high=2**63 - 1, doc="random seed of the particle factory")
+    scale: float = setting(1.0, unit=DIMENSIONLESS, low=0.0, high=1.0, low_open=True,
+                           doc="factor on the bin's length and width (reduced plan; height and particles kept)")
+    particle_scale: float = setting(1.0, unit=DIMENSIONLESS, low=0.25, high=10.0,
+                                    doc="factor on every particle diameter (coarse graining)")
     soil_material: str = setting("soil", doc="material of layers that name none")
-    gravity_m_per_s2: list[float] = setting([0.0, 0.0, -9.81], unit="m/s^2", length=3)
-    restitution_model: str = setting("exact", choices=RESTITUTION_MODELS)
+    gravity_m_per_s2: list[float] = setting([0.0, 0.0, -9.81], unit="m/s^2", low=-100.0, high=100.0, length=3,
+                                            doc="gravitational acceleration (x, y, z)")
+    restitution_model: str = setting("exact", choices=RESTITUTION_MODELS,
+                                     doc="damping from restitution: exact (Hertz impact solved) or edem "
+                                         "(EDEM's spring-dashpot formula, docs/physics.md)")
     bin: BinSpec = setting(REQUIRED)
     layers: list[Layer] = setting(REQUIRED)
     materials: dict[str, MaterialSpec] = setting(REQUIRED)

@@ -56,6 +56,7 @@ from ..errors import ConfigError, check_range
 from ..grid import spatial_order
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
+from ..params import DIMENSIONLESS
 from ..runner import KineticEnergyStop, run_loop
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
@@ -109,13 +110,19 @@ class SizeDistribution:
     """
 
     distribution: str = setting("uniform", choices=("uniform", "discrete", "normal"), doc="size law")
-    min_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True)
-    max_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True)
-    mean_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True)
-    std_diameter_m: float | None = setting(None, unit="m", low=0.0)
-    diameters_m: list[float] | None = setting(None, unit="m", low=0.0, low_open=True)
-    fractions: list[float] | None = setting(None, low=0.0, high=1.0)
-    fraction_basis: str = setting("number", choices=("number", "mass"))
+    min_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True,
+                                           doc="smallest diameter (uniform; normal: truncation)")
+    max_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True,
+                                           doc="largest diameter (uniform; normal: truncation)")
+    mean_diameter_m: float | None = setting(None, unit="m", low=0.0, low_open=True,
+                                            doc="mean diameter (normal)")
+    std_diameter_m: float | None = setting(None, unit="m", low=0.0, doc="standard deviation of the diameter (normal)")
+    diameters_m: list[float] | None = setting(None, unit="m", low=0.0, low_open=True,
+                                              doc="the diameters of the size classes (discrete)")
+    fractions: list[float] | None = setting(None, unit=DIMENSIONLESS, low=0.0, high=1.0,
+                                            doc="fraction of each size class, summing to 1 (discrete)")
+    fraction_basis: str = setting("number", choices=("number", "mass"),
+                                  doc="fractions by particle number or by mass (sieve analysis)")
 
     _KEYS = {
         "uniform": ("min_diameter_m", "max_diameter_m"),
@@ -226,11 +233,15 @@ class Compaction:
     settles again (soil bins are compacted in lifts before tests, e.g. seed 001 Sec. 2.2)."""
 
     target_bulk_density_kg_per_m3: float = setting(REQUIRED, unit="kg/m^3", low=0.0,
-                                                   low_open=True)
-    plate_speed_m_per_s: float = setting(0.1, unit="m/s", low=0.0, high=2.0, low_open=True)
-    hold_time_s: float = setting(0.02, unit="s", low=0.0, high=5.0)
-    max_presses: int = setting(4, low=1, high=20, doc="presses, each deeper, until the target is reached")
-    tolerance: float = setting(0.02, low=0.0, high=0.5, doc="relative shortfall of bulk density accepted")
+                                                   low_open=True,
+                                                   doc="bulk density of the layer after compaction")
+    plate_speed_m_per_s: float = setting(0.1, unit="m/s", low=0.0, high=2.0, low_open=True,
+                                         doc="plate speed, down and up")
+    hold_time_s: float = setting(0.02, unit="s", low=0.0, high=5.0, doc="plate held at the press depth")
+    max_presses: int = setting(4, unit=DIMENSIONLESS, low=1, high=20,
+                               doc="presses, each deeper, until the target is reached")
+    tolerance: float = setting(0.02, unit=DIMENSIONLESS, low=0.0, high=0.5,
+                               doc="relative shortfall of bulk density accepted")
 
 
 @dataclass(frozen=True)
@@ -244,12 +255,14 @@ class Layer:
     templates: the engine has them, through the Python API).
     """
 
-    name: str = setting(REQUIRED)
-    tag: int = setting(REQUIRED, low=0, high=2**31 - 1)
-    depth_range_m: list[float] = setting(REQUIRED, unit="m", low=0.0, length=2)
+    name: str = setting(REQUIRED, doc="layer name in reports")
+    tag: int = setting(REQUIRED, unit=DIMENSIONLESS, low=0, high=2**31 - 1,
+                       doc="integer carried by every particle of the layer")
+    depth_range_m: list[float] = setting(REQUIRED, unit="m", low=0.0, length=2,
+                                         doc="[top, bottom] below the nominal bed surface")
     size: SizeDistribution = setting(REQUIRED)
-    material: str | None = setting(None)
-    template: str = setting("sphere")
+    material: str | None = setting(None, doc="material of the particles (unset: the scene's soil_material)")
+    template: str = setting("sphere", doc="particle shape (scene files: sphere)")
     compaction: Compaction | None = setting(None)
 
     def check(self, key: str) -> None:
@@ -273,13 +286,17 @@ class Bonding:
     docs/physics.md): every soil-soil pair whose surfaces are closer than ``gap_m`` bonds, with
     these parameters for every soil material pair."""
 
-    enabled: bool = setting(False)
+    enabled: bool = setting(False, doc="bond the settled bed at the start of the pass")
     bond_radius_m: float | None = setting(None, unit="m", low=0.0, low_open=True, doc="bonded disc radius")
     gap_m: float = setting(0.0, unit="m", low=0.0, doc="pairs whose surfaces are closer than this bond (0: touching)")
-    normal_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
-    shear_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True)
-    critical_normal_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
-    critical_shear_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True)
+    normal_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True,
+                                                      doc="bond normal stiffness per unit area")
+    shear_stiffness_N_per_m3: float | None = setting(None, unit="N/m^3", low=0.0, low_open=True,
+                                                     doc="bond shear stiffness per unit area")
+    critical_normal_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True,
+                                                      doc="normal stress at which a bond breaks")
+    critical_shear_stress_Pa: float | None = setting(None, unit="Pa", low=0.0, low_open=True,
+                                                     doc="shear stress at which a bond breaks")
 
     def check(self, key: str) -> None:
         if self.enabled:
@@ -301,7 +318,7 @@ class Bonding:
 class SettleSettings:
     """How the particle factory fills and settles the bed (see the module docs)."""
 
-    time_step_fraction: float = setting(0.35, low=0.0, high=0.5, low_open=True,
+    time_step_fraction: float = setting(0.35, unit=DIMENSIONLESS, low=0.0, high=0.5, low_open=True,
                                         doc="settling dt / Rayleigh time step")
     # 5e-5 J/kg = rms speed 1 cm/s: micrometre oscillations in place. Resting beds in the engine
     # keep a residue of 1-3e-5 J/kg with rolling friction or heavy damping, so lower values may
@@ -310,13 +327,17 @@ class SettleSettings:
                                                        doc="settled when kinetic energy / mass is below")
     min_time_s: float = setting(0.05, unit="s", low=0.0, doc="settle at least this long (plus the fall time)")
     max_time_s: float = setting(2.0, unit="s", low=0.0, low_open=True, doc="give up (and say so) after")
-    check_interval_s: float = setting(0.005, unit="s", low=0.0, low_open=True)
+    check_interval_s: float = setting(0.005, unit="s", low=0.0, low_open=True,
+                                      doc="interval between checks of the kinetic energy")
     velocity_damping_per_s: float = setting(0.0, unit="1/s", low=0.0, high=1000.0,
                                             doc="global damping while settling only (v *= exp(-c dt))")
-    insertion_packing: float = setting(0.3, low=0.01, high=0.45, doc="solids fraction of the insertion column")
-    packing_estimate: float = setting(0.55, low=0.2, high=0.74, doc="settled solids fraction, sizes the count")
-    overfill: float = setting(0.08, low=0.0, high=1.0, doc="extra particles per layer, trimmed")
-    max_top_ups: int = setting(3, low=0, high=20)
+    insertion_packing: float = setting(0.3, unit=DIMENSIONLESS, low=0.01, high=0.45,
+                                       doc="solids fraction of the insertion column")
+    packing_estimate: float = setting(0.55, unit=DIMENSIONLESS, low=0.2, high=0.74,
+                                      doc="settled solids fraction, sizes the count")
+    overfill: float = setting(0.08, unit=DIMENSIONLESS, low=0.0, high=1.0, doc="extra particles per layer, trimmed")
+    max_top_ups: int = setting(3, unit=DIMENSIONLESS, low=0, high=20,
+                               doc="further fills of a deposit that settled short of its top")
 
 
 # --------------------------------------------------------------------------------------------
