@@ -15,7 +15,7 @@ import pytest
 h5py = pytest.importorskip("h5py")
 scenes = pytest.importorskip("warpdem.scenes")
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ARGS = ["--set", "preset=smoke", "--frame-stride", "100", "--checkpoint-every", "300", "--no-progress"]
 
 

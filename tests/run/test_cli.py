@@ -9,7 +9,7 @@ import pytest
 import warpdem.cli as cli
 from test_io_toy import ToyExperiment
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ from test_io_toy import ToyExperiment, quiet
 from warpdem.errors import ConfigError
 from warpdem.run import run_experiment
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 OPTIONAL = ("pxr", "h5py", "matplotlib", "tqdm")
 
 

@@ -5,7 +5,7 @@ point cloud and the opener as a moving mesh.
 bpy is a ~370 MB download and pins its own Python and numpy, so it lives in a venv of its own::
 
     python3.11 -m venv /tmp/bpyenv && /tmp/bpyenv/bin/pip install bpy
-    WARPDEM_BLENDER_PYTHON=/tmp/bpyenv/bin/python .venv/bin/python -m pytest -m blender tests/test_io_blender.py
+    WARPDEM_BLENDER_PYTHON=/tmp/bpyenv/bin/python .venv/bin/python -m pytest -m blender tests/io/test_io_blender.py
 
 Without ``WARPDEM_BLENDER_PYTHON`` (and without bpy importable here) the test is skipped.
 """

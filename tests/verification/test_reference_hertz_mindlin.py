@@ -10,7 +10,7 @@ import pytest
 
 import warpdem as wd
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 from reference_hertz_mindlin import HertzMindlinReference, run_reference_hertz_mindlin  # noqa: E402
 
