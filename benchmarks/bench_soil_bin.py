@@ -18,7 +18,7 @@ For each N in ``--particles``:
    tip starts ``--lead-in`` (0.1 m) before the bin's start wall (x = 0), mid-width, at half the
    bed depth, and moves at 1 m/s along +x (it enters the soil after 0.1 s, ~1000 steps: the bed,
    restarted without its contact history, first slumps by ~0.4 mm and comes back to rest -- with
-   a 10 mm lead-in, the default before 2026-12-12 18:00 UTC, the timing saw that). dt = 0.3 x
+   a 10 mm lead-in the timing would see that). dt = 0.3 x
    Rayleigh. ``--warmup`` untimed steps (default: until the tool reaches the bin, + 50), then
    ``--steps`` timed steps with ``solver.advance`` where the
    solver has it (CUDA graphs on CUDA), else a loop of ``solver.step``. The timed steps run in

@@ -100,9 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=None,
                     help="untimed steps first (default: until the tool reaches the bin, + 50)")
     ap.add_argument("--lead-in", type=float, default=LEAD_IN,
-                    help="how far before the bin's start wall the tool starts (m; default 0.1, 0.01 before "
-                         "2026-12-12 18:00 UTC): the bed, restarted without its contact history, comes back to "
-                         "rest before the tool arrives")
+                    help="how far before the bin's start wall the tool starts (m; default 0.1): the bed, "
+                         "restarted without its contact history, comes back to rest before the tool arrives")
     ap.add_argument("--skin", type=float, default=None)
     ap.add_argument("--full-rebuilds", action="store_true",
                     help="rebuild every list each time (Solver(local_rebuild=False))")
