@@ -79,13 +79,15 @@ def speed(particles: list[int], old_max: int, seed: int) -> list[dict]:
     return rows
 
 
-def settle_demo(seeds: list[int], preset: str | None) -> dict:
+def settle_demo(seeds: list[int], preset: str | None, variants: list[str]) -> dict:
     """The demo bed settled on the CPU with each insertion, per seed."""
     from warpdem.scenes import DEFAULT_SCENE, load_scene
 
     original = soil_bin.insert_spheres
     runs = []
     for variant, fn in (("old", original), ("new", insert_spheres_on_lattice)):
+        if variant not in variants:
+            continue
         for seed in seeds:
             overrides = [f"seed={seed}"] + ([f"preset={preset!r}".replace("'", '"')] if preset else [])
             exp = load_scene(DEFAULT_SCENE, overrides)
@@ -110,7 +112,7 @@ def settle_demo(seeds: list[int], preset: str | None) -> dict:
             print(f"# {variant} seed {seed}: {bed.count} particles, {bed.info['steps']} steps, "
                   + ", ".join(f"{lr.name} {lr.bulk_density_kg_per_m3:.1f} kg/m^3" for lr in bed.report), flush=True)
     summary = {}
-    for variant in ("old", "new"):
+    for variant in variants:
         mine = [r for r in runs if r["variant"] == variant]
         dens = np.array([[lr["bulk_density_kg_per_m3"] for lr in r["layers"]] for r in mine])
         summary[variant] = {
@@ -132,6 +134,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the insertion columns")
     ap.add_argument("--settle-demo", action="store_true", help="also settle the demo bed with each insertion")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="scene seeds of --settle-demo")
+    ap.add_argument("--variants", nargs="+", default=["old", "new"], choices=["old", "new"],
+                    help="insertions --settle-demo builds the bed with")
     ap.add_argument("--preset", default=None, help="scene preset of --settle-demo (the demo uses none)")
     ap.add_argument("--out", help="write the JSON here as well as to stdout")
     args = ap.parse_args()
@@ -140,7 +144,7 @@ def main() -> None:
                         "new": "warpdem.scenes.insertion.insert_spheres_on_lattice",
                         "diameters_m": [D_MIN, D_MAX], "rows": speed(args.particles, args.old_max, args.seed)}
     if args.settle_demo:
-        doc["settle_demo"] = settle_demo(args.seeds, args.preset)
+        doc["settle_demo"] = settle_demo(args.seeds, args.preset, args.variants)
     emit(doc, args.out)
 
 

@@ -1,14 +1,18 @@
 """Sphere insertion on a jittered lattice: non-overlapping centres at a cost linear in the count.
 
-The box is cut into a simple cubic lattice of cells, each at least one largest diameter wide
-(stretched per axis so the cells tile the box's x-y extent exactly). Each sphere gets its own
-cell, drawn at random, and its centre is jittered uniformly inside the cell by up to
-``(cell - d)/2`` per axis, so the sphere stays inside its cell: two spheres in different cells
-cannot overlap, by construction, and no pair test is needed. Cells that an obstacle sphere
-reaches into are skipped. The cells are as large as the box allows while there are enough of
-them, so the spheres fill the box at the solids fraction it was sized for (the column of
-:meth:`~warpdem.scenes.soil_bin.SoilBin._fill` at ``settle.insertion_packing``); when the box has
-fewer free cells than spheres, it grows in +z by whole layers of cells.
+The box is cut into horizontal layers of cells, each cell at least one largest diameter wide.
+Within a layer the cells stand in rows along x; each layer is shifted by a random offset in y and
+each row by its own random offset in x (up to one cell), so a layer's cells do not sit straight
+above the cells of the layer below and the spheres do not fall onto each other's tops in
+columns (a simple cubic stack settles looser than a random one). Each sphere gets its own cell,
+drawn at random, and its centre is jittered uniformly inside the cell by up to ``(cell - d)/2``
+per axis, so the sphere stays inside its cell. Layers are disjoint slabs in z, rows disjoint
+slabs in y and the cells of a row disjoint in x, so two spheres cannot overlap, by
+construction, and no pair test is needed. Cells that an obstacle sphere reaches into are
+skipped. The cells are as large as the box allows while there are enough of them, so the
+spheres fill the box at the solids fraction it was sized for (the column of ``SoilBin._fill``
+at ``settle.insertion_packing``); when the box has fewer free cells than spheres, it grows in
++z by whole layers.
 
 Cost: a few passes of vectorised numpy over the spheres, plus one over the obstacles that reach
 above the box's floor (``benchmarks/bench_insertion.py`` measures it against the random
@@ -16,6 +20,7 @@ sequential insertion of :func:`~warpdem.scenes.soil_bin.insert_spheres`).
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -29,50 +34,41 @@ _GAP = 1e-6
 rounding never lets two spheres of neighbouring cells touch."""
 
 
-def _cells_per_axis(extent: np.ndarray, size: float) -> np.ndarray:
-    return np.floor(extent / size).astype(np.int64)
+def _grid(extent: float, size: float) -> tuple[int, float, float]:
+    """Along one horizontal axis of ``extent`` (m), cells of at least ``size`` (m): (cells per
+    row or layer, cell width (m), room (m) a row or layer may be shifted by). The cells tile the
+    extent with one cell to spare, as room for the shift; an extent under two cells holds one."""
+    k = max(1, int(math.floor(extent / size)))
+    width = extent / k
+    return (k - 1, width, width) if k >= 2 else (1, width, 0.0)
+
+
+def _capacity(extent: np.ndarray, size: float) -> int:
+    return _grid(extent[0], size)[0] * _grid(extent[1], size)[0] * max(1, int(math.floor(extent[2] / size)))
 
 
 def _cell_size(extent: np.ndarray, n: int, smallest: float) -> float:
     """The largest cell size (m), at least ``smallest``, for which the box of ``extent`` (m)
-    holds at least ``n`` whole cells; ``smallest`` when even those are too few."""
-    if int(np.prod(_cells_per_axis(extent, smallest))) < n:
-        return smallest
+    holds at least ``n`` cells; ``smallest`` when even those are too few."""
     lo, hi = smallest, float(extent.min())
-    if int(np.prod(_cells_per_axis(extent, hi))) >= n:
+    if _capacity(extent, lo) < n:
+        return lo
+    if _capacity(extent, hi) >= n:
         return hi
     for _ in range(60):  # bisection on a monotone step function; 60 halvings reach rounding
         mid = 0.5 * (lo + hi)
-        if int(np.prod(_cells_per_axis(extent, mid))) >= n:
+        if _capacity(extent, mid) >= n:
             lo = mid
         else:
             hi = mid
     return lo
 
 
-def _blocked_cells(centres: np.ndarray, radii: np.ndarray, lo: np.ndarray, cell: np.ndarray, nx: int,
-                   ny: int) -> np.ndarray:
-    """Flat indices ``(iz * ny + iy) * nx + ix`` of the cells (size ``cell`` m, grid from ``lo``
-    m, ``iz >= 0``) that spheres at ``centres`` (m) of ``radii`` (m) reach into."""
-    if len(radii) == 0:
-        return np.zeros(0, dtype=np.int64)
-    first = np.floor((centres - radii[:, None] - lo) / cell).astype(np.int64)
-    last = np.floor((centres + radii[:, None] - lo) / cell).astype(np.int64)
-    top = np.array([nx - 1, ny - 1, np.iinfo(np.int32).max])
-    first = np.clip(first, 0, top)
-    last = np.clip(last, -1, top)
-    span = np.maximum(last - first + 1, 0)  # cells per axis each obstacle covers
-    count = span.prod(axis=1)
-    owner = np.repeat(np.arange(len(radii)), count)
-    local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    sx, sy = span[owner, 0], span[owner, 1]
-    idx = first[owner] + np.stack([local % sx, (local // sx) % sy, local // (sx * sy)], axis=1)
-    # exact sphere-box test: distance from the obstacle's centre to the cell
-    c = lo + (idx + 0.5) * cell
-    gap = np.maximum(np.abs(centres[owner] - c) - 0.5 * cell, 0.0)
-    hit = np.einsum("ij,ij->i", gap, gap) < radii[owner] ** 2
-    idx = idx[hit]
-    return np.unique((idx[:, 2] * ny + idx[:, 1]) * nx + idx[:, 0])
+def _expand(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each integer range [first[i], last[i]] listed: (i of each entry, its value)."""
+    count = np.maximum(last - first + 1, 0)
+    owner = np.repeat(np.arange(first.size), count)
+    return owner, first[owner] + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
 
 
 def insert_spheres_on_lattice(
@@ -87,8 +83,8 @@ def insert_spheres_on_lattice(
     """Non-overlapping centres (m), shape ``(n, 3)``, for spheres of ``radii`` (m) in the box
     [``lower``, ``upper``] (m): each sphere wholly inside it in x and y and above ``lower`` in z,
     clear of the ``obstacles`` (centres (m), radii (m)), one sphere per cell of a jittered
-    simple cubic lattice (see the module docs). When the box has fewer free cells than spheres,
-    it grows in +z by whole layers of cells (``grow_z``; else :class:`ConfigError`).
+    lattice of shifted rows (see the module docs). When the box has fewer free cells than
+    spheres, it grows in +z by whole layers of cells (``grow_z``; else :class:`ConfigError`).
     ``max_rounds`` is accepted for the signature of
     :func:`~warpdem.scenes.soil_bin.insert_spheres` and unused: the lattice places every sphere
     in one pass. Deterministic for a given ``rng`` state."""
@@ -100,51 +96,71 @@ def insert_spheres_on_lattice(
         if v.shape != (3,):
             raise ConfigError(f"insertion box {name} = {v.tolist()!r} m: must be 3 coordinates (x, y, z)")
         for a in range(3):
-            check_range(f"insertion box {name}[{a}]", v[a], unit="m")
+            check_range(f"insertion box {name}[{a}]", float(v[a]), unit="m")
     n = radii.size
     if n == 0:
         return np.zeros((0, 3))
     bad = ~(np.isfinite(radii) & (radii > 0.0))
     if bad.any():
         i = int(np.argmax(bad))
-        check_range(f"radii[{i}]", radii[i], low=0.0, low_inclusive=False, unit="m")
+        check_range(f"radii[{i}]", float(radii[i]), low=0.0, low_inclusive=False, unit="m")
     d_max = 2.0 * float(radii.max())
     extent = hi - lo
     for a, axis in enumerate("xyz"):
-        check_range(f"insertion box {axis} extent (upper - lower), largest diameter {d_max:g} m", extent[a],
+        check_range(f"insertion box {axis} extent (upper - lower), largest diameter {d_max:g} m", float(extent[a]),
                     low=d_max, unit="m")
 
     size = _cell_size(extent, n, d_max * (1.0 + 4.0 * _GAP))
-    nx, ny, nz = (max(1, int(k)) for k in _cells_per_axis(extent, size))
-    cell = extent / np.array([nx, ny, nz])  # the cells tile the box exactly
-    per_layer = nx * ny
+    mx, wx, room_x = _grid(extent[0], size)
+    my, wy, room_y = _grid(extent[1], size)
+    nz = max(1, int(math.floor(extent[2] / size)))
+    cell = np.array([wx, wy, extent[2] / nz])
+    per_layer = mx * my
 
-    blocked = np.zeros(0, dtype=np.int64)
+    near_q, near_r = np.zeros((0, 3)), np.zeros(0)
     if obstacles is not None and len(obstacles[0]):
         oq = np.asarray(obstacles[0], dtype=np.float64).reshape(-1, 3)
         orad = np.asarray(obstacles[1], dtype=np.float64).ravel()
         near = oq[:, 2] + orad > lo[2]  # only those reaching above the floor can touch a cell
-        blocked = _blocked_cells(oq[near], orad[near], lo, cell, nx, ny)
+        near_q, near_r = oq[near], orad[near]
+    # shifts of every layer that may be needed: those the obstacles reach, then enough for all
+    reach = int(math.floor((float(np.max(near_q[:, 2] + near_r)) - lo[2]) / cell[2])) + 1 if near_r.size else 0
+    max_layers = max(nz, reach + -(-n // per_layer)) + 1
+    shift_y = rng.random(max_layers) * room_y
+    shift_x = rng.random((max_layers, my)) * room_x
+
+    # cells the obstacles reach into: layers, then rows of each layer, then cells of each row
+    o, k = _expand(np.floor((near_q[:, 2] - near_r - lo[2]) / cell[2]).astype(np.int64).clip(0, max_layers - 1),
+                   np.floor((near_q[:, 2] + near_r - lo[2]) / cell[2]).astype(np.int64).clip(-1, max_layers - 1))
+    y0 = lo[1] + shift_y[k]
+    t, j = _expand(np.floor((near_q[o, 1] - near_r[o] - y0) / cell[1]).astype(np.int64).clip(0, my - 1),
+                   np.floor((near_q[o, 1] + near_r[o] - y0) / cell[1]).astype(np.int64).clip(-1, my - 1))
+    o, k = o[t], k[t]
+    x0 = lo[0] + shift_x[k, j]
+    t, i = _expand(np.floor((near_q[o, 0] - near_r[o] - x0) / cell[0]).astype(np.int64).clip(0, mx - 1),
+                   np.floor((near_q[o, 0] + near_r[o] - x0) / cell[0]).astype(np.int64).clip(-1, mx - 1))
+    o, k, j = o[t], k[t], j[t]
+    centre = np.stack([lo[0] + shift_x[k, j] + (i + 0.5) * cell[0], lo[1] + shift_y[k] + (j + 0.5) * cell[1],
+                       lo[2] + (k + 0.5) * cell[2]], axis=1)
+    gap = np.maximum(np.abs(near_q[o] - centre) - 0.5 * cell, 0.0)  # exact sphere-box test
+    hit = np.einsum("ij,ij->i", gap, gap) < near_r[o] ** 2
+    blocked = np.unique((k[hit] * my + j[hit]) * mx + i[hit])
+
     # layers needed: the first whose cells, less the blocked ones, hold every sphere
-    blocked_per_layer = np.bincount(blocked // per_layer) if blocked.size else np.zeros(0, dtype=np.int64)
-    layers = nz
-    short = n - (layers * per_layer - int(blocked_per_layer[:layers].sum()))
-    if short > 0:
-        if not grow_z:
-            raise ConfigError(f"could not insert {short} of {n} particles without overlap in the insertion box "
-                              f"{extent.tolist()} m (a lattice of {nx} x {ny} x {nz} cells of {size:g} m); "
-                              f"lower settle.insertion_packing")
-        free_per_layer = per_layer - np.pad(blocked_per_layer, (0, max(0, nz - blocked_per_layer.size)))
-        free_cum = np.cumsum(free_per_layer)
-        if free_cum[-1] >= n:
-            layers = int(np.searchsorted(free_cum, n)) + 1
-        else:  # every layer above the obstacles is free
-            layers = free_per_layer.size + -(-(n - int(free_cum[-1])) // per_layer)
+    free_cum = np.cumsum(per_layer - np.bincount(blocked // per_layer, minlength=max_layers))
+    layers = int(np.searchsorted(free_cum, n)) + 1
+    if layers > nz and not grow_z:
+        raise ConfigError(f"could not insert {n - int(free_cum[nz - 1])} of {n} particles without overlap in the "
+                          f"insertion box {extent.tolist()} m ({nz} layers of {mx} x {my} cells of {size:g} m); "
+                          f"lower settle.insertion_packing")
+    layers = max(layers, nz)
     free = np.ones(layers * per_layer, dtype=bool)
     free[blocked[blocked < free.size]] = False
     sites = np.flatnonzero(free)
     # a random cell for each sphere (the spare cells, spread at random, are left empty)
     sites = sites[rng.permutation(sites.size)[:n]]
-    ijk = np.stack([sites % nx, (sites // nx) % ny, sites // per_layer], axis=1)
+    i, j, k = sites % mx, (sites // mx) % my, sites // per_layer
+    centre = np.stack([lo[0] + shift_x[k, j] + (i + 0.5) * cell[0], lo[1] + shift_y[k] + (j + 0.5) * cell[1],
+                       lo[2] + (k + 0.5) * cell[2]], axis=1)
     half = np.maximum(0.5 * (cell[None, :] - 2.0 * radii[:, None]) - _GAP * cell[None, :], 0.0)
-    return lo + (ijk + 0.5) * cell + (2.0 * rng.random((n, 3)) - 1.0) * half
+    return centre + (2.0 * rng.random((n, 3)) - 1.0) * half
