@@ -26,8 +26,8 @@ import tempfile
 import time
 
 import numpy as np
-
 from common import emit, run_header
+
 from warpdem.scenes import soil_bin
 from warpdem.scenes.insertion import insert_spheres_on_lattice
 
@@ -106,7 +106,8 @@ def settle_demo(seeds: list[int], preset: str | None, variants: list[str]) -> di
                 "fill_wall_s": bed.info["wall_time_s"], "prepare_wall_s": wall,
                 "insert_wall_s": sum(r["insert_wall_s"] for r in rounds), "rounds": len(rounds),
                 "inserted": sum(r["inserted"] for r in rounds),
-                "column_top_m": [r["column_top_m"] for r in rounds], "converged": bed.info["converged"],
+                "column_top_m": [r["column_top_m"] for r in rounds], "fill_level_m": [r["fill_level_m"] for r in rounds],
+                "trimmed": [r["trimmed"] for r in rounds], "converged": bed.info["converged"],
                 "layers": [dataclasses.asdict(lr) for lr in bed.report],
             })
             print(f"# {variant} seed {seed}: {bed.count} particles, {bed.info['steps']} steps, "

@@ -38,13 +38,13 @@ def _grid(extent: float, size: float) -> tuple[int, float, float]:
     """Along one horizontal axis of ``extent`` (m), cells of at least ``size`` (m): (cells per
     row or layer, cell width (m), room (m) a row or layer may be shifted by). The cells tile the
     extent with one cell to spare, as room for the shift; an extent under two cells holds one."""
-    k = max(1, int(math.floor(extent / size)))
+    k = max(1, math.floor(extent / size))
     width = extent / k
     return (k - 1, width, width) if k >= 2 else (1, width, 0.0)
 
 
 def _capacity(extent: np.ndarray, size: float) -> int:
-    return _grid(extent[0], size)[0] * _grid(extent[1], size)[0] * max(1, int(math.floor(extent[2] / size)))
+    return _grid(extent[0], size)[0] * _grid(extent[1], size)[0] * max(1, math.floor(extent[2] / size))
 
 
 def _cell_size(extent: np.ndarray, n: int, smallest: float) -> float:
@@ -113,7 +113,7 @@ def insert_spheres_on_lattice(
     size = _cell_size(extent, n, d_max * (1.0 + 4.0 * _GAP))
     mx, wx, room_x = _grid(extent[0], size)
     my, wy, room_y = _grid(extent[1], size)
-    nz = max(1, int(math.floor(extent[2] / size)))
+    nz = max(1, math.floor(extent[2] / size))
     cell = np.array([wx, wy, extent[2] / nz])
     per_layer = mx * my
 
@@ -124,7 +124,7 @@ def insert_spheres_on_lattice(
         near = oq[:, 2] + orad > lo[2]  # only those reaching above the floor can touch a cell
         near_q, near_r = oq[near], orad[near]
     # shifts of every layer that may be needed: those the obstacles reach, then enough for all
-    reach = int(math.floor((float(np.max(near_q[:, 2] + near_r)) - lo[2]) / cell[2])) + 1 if near_r.size else 0
+    reach = math.floor((float(np.max(near_q[:, 2] + near_r)) - lo[2]) / cell[2]) + 1 if near_r.size else 0
     max_layers = max(nz, reach + -(-n // per_layer)) + 1
     shift_y = rng.random(max_layers) * room_y
     shift_x = rng.random((max_layers, my)) * room_x
