@@ -79,8 +79,9 @@ def speed(particles: list[int], old_max: int, seed: int) -> list[dict]:
     return rows
 
 
-def settle_demo(seeds: list[int], preset: str | None, variants: list[str]) -> dict:
-    """The demo bed settled on the CPU with each insertion, per seed."""
+def settle_demo(seeds: list[int], preset: str | None, variants: list[str], new_overrides: list[str]) -> dict:
+    """The demo bed settled on the CPU with each insertion, per seed; ``new_overrides`` (scene
+    overrides, ``"dotted.key=value"``) apply to the new insertion's beds only."""
     from warpdem.scenes import DEFAULT_SCENE, load_scene
 
     original = soil_bin.insert_spheres
@@ -89,7 +90,9 @@ def settle_demo(seeds: list[int], preset: str | None, variants: list[str]) -> di
         if variant not in variants:
             continue
         for seed in seeds:
-            overrides = [f"seed={seed}"] + ([f"preset={preset!r}".replace("'", '"')] if preset else [])
+            overrides = [f"seed={seed}"] + ([f'preset="{preset}"'] if preset else [])
+            if variant == "new":
+                overrides += new_overrides
             exp = load_scene(DEFAULT_SCENE, overrides)
             soil_bin.insert_spheres = fn
             try:
@@ -124,8 +127,14 @@ def settle_demo(seeds: list[int], preset: str | None, variants: list[str]) -> di
             "fill_wall_s_mean": float(np.mean([r["fill_wall_s"] for r in mine])),
             "insert_wall_s_mean": float(np.mean([r["insert_wall_s"] for r in mine])),
         }
-    return {"scene": DEFAULT_SCENE, "preset": preset, "device": "cpu", "seeds": seeds, "runs": runs,
-            "summary": summary}
+    if {"old", "new"} <= summary.keys():
+        old, new = summary["old"], summary["new"]
+        diff = np.subtract(new["bulk_density_mean_kg_per_m3"], old["bulk_density_mean_kg_per_m3"])
+        spread = np.maximum(new["bulk_density_seed_spread_kg_per_m3"], old["bulk_density_seed_spread_kg_per_m3"])
+        summary["new_minus_old_kg_per_m3"] = diff.tolist()
+        summary["new_not_lower_within_spread"] = bool(np.all(diff >= -spread))
+    return {"scene": DEFAULT_SCENE, "preset": preset, "device": "cpu", "seeds": seeds, "new_overrides": new_overrides,
+            "runs": runs, "summary": summary}
 
 
 def main() -> None:
@@ -137,6 +146,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="scene seeds of --settle-demo")
     ap.add_argument("--variants", nargs="+", default=["old", "new"], choices=["old", "new"],
                     help="insertions --settle-demo builds the bed with")
+    ap.add_argument("--new-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="scene override for the new insertion's beds only (repeatable)")
     ap.add_argument("--preset", default=None, help="scene preset of --settle-demo (the demo uses none)")
     ap.add_argument("--out", help="write the JSON here as well as to stdout")
     args = ap.parse_args()
@@ -145,7 +156,7 @@ def main() -> None:
                         "new": "warpdem.scenes.insertion.insert_spheres_on_lattice",
                         "diameters_m": [D_MIN, D_MAX], "rows": speed(args.particles, args.old_max, args.seed)}
     if args.settle_demo:
-        doc["settle_demo"] = settle_demo(args.seeds, args.preset, args.variants)
+        doc["settle_demo"] = settle_demo(args.seeds, args.preset, args.variants, args.new_set)
     emit(doc, args.out)
 
 
