@@ -144,19 +144,18 @@ def insert_spheres_on_lattice(
                        lo[2] + (k + 0.5) * cell[2]], axis=1)
     gap = np.maximum(np.abs(near_q[o] - centre) - 0.5 * cell, 0.0)  # exact sphere-box test
     hit = np.einsum("ij,ij->i", gap, gap) < near_r[o] ** 2
-    blocked = np.unique((k[hit] * my + j[hit]) * mx + i[hit])
+    blocked = np.zeros(max_layers * per_layer, dtype=bool)
+    blocked[(k[hit] * my + j[hit]) * mx + i[hit]] = True
 
     # layers needed: the first whose cells, less the blocked ones, hold every sphere
-    free_cum = np.cumsum(per_layer - np.bincount(blocked // per_layer, minlength=max_layers))
+    free_cum = np.cumsum(per_layer - blocked.reshape(max_layers, per_layer).sum(axis=1))
     layers = int(np.searchsorted(free_cum, n)) + 1
     if layers > nz and not grow_z:
         raise ConfigError(f"could not insert {n - int(free_cum[nz - 1])} of {n} particles without overlap in the "
                           f"insertion box {extent.tolist()} m ({nz} layers of {mx} x {my} cells of {size:g} m); "
                           f"lower settle.insertion_packing")
     layers = max(layers, nz)
-    free = np.ones(layers * per_layer, dtype=bool)
-    free[blocked[blocked < free.size]] = False
-    sites = np.flatnonzero(free)
+    sites = np.flatnonzero(~blocked[:layers * per_layer])
     # a random cell for each sphere (the spare cells, spread at random, are left empty)
     sites = sites[rng.permutation(sites.size)[:n]]
     i, j, k = sites % mx, (sites // mx) % my, sites // per_layer
