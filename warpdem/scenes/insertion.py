@@ -129,6 +129,11 @@ def insert_spheres_on_lattice(
     shift_y = rng.random(max_layers) * room_y
     shift_x = rng.random((max_layers, my)) * room_x
 
+    def centres(i: np.ndarray, j: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Centres (m) of the cells of layer k, row j, place i in the row."""
+        return np.stack([lo[0] + shift_x[k, j] + (i + 0.5) * cell[0], lo[1] + shift_y[k] + (j + 0.5) * cell[1],
+                         lo[2] + (k + 0.5) * cell[2]], axis=1)
+
     # cells the obstacles reach into: layers, then rows of each layer, then cells of each row
     o, k = _expand(np.floor((near_q[:, 2] - near_r - lo[2]) / cell[2]).astype(np.int64).clip(0, max_layers - 1),
                    np.floor((near_q[:, 2] + near_r - lo[2]) / cell[2]).astype(np.int64).clip(-1, max_layers - 1))
@@ -140,9 +145,7 @@ def insert_spheres_on_lattice(
     t, i = _expand(np.floor((near_q[o, 0] - near_r[o] - x0) / cell[0]).astype(np.int64).clip(0, mx - 1),
                    np.floor((near_q[o, 0] + near_r[o] - x0) / cell[0]).astype(np.int64).clip(-1, mx - 1))
     o, k, j = o[t], k[t], j[t]
-    centre = np.stack([lo[0] + shift_x[k, j] + (i + 0.5) * cell[0], lo[1] + shift_y[k] + (j + 0.5) * cell[1],
-                       lo[2] + (k + 0.5) * cell[2]], axis=1)
-    gap = np.maximum(np.abs(near_q[o] - centre) - 0.5 * cell, 0.0)  # exact sphere-box test
+    gap = np.maximum(np.abs(near_q[o] - centres(i, j, k)) - 0.5 * cell, 0.0)  # exact sphere-box test
     hit = np.einsum("ij,ij->i", gap, gap) < near_r[o] ** 2
     blocked = np.zeros(max_layers * per_layer, dtype=bool)
     blocked[(k[hit] * my + j[hit]) * mx + i[hit]] = True
@@ -158,8 +161,5 @@ def insert_spheres_on_lattice(
     sites = np.flatnonzero(~blocked[:layers * per_layer])
     # a random cell for each sphere (the spare cells, spread at random, are left empty)
     sites = sites[rng.permutation(sites.size)[:n]]
-    i, j, k = sites % mx, (sites // mx) % my, sites // per_layer
-    centre = np.stack([lo[0] + shift_x[k, j] + (i + 0.5) * cell[0], lo[1] + shift_y[k] + (j + 0.5) * cell[1],
-                       lo[2] + (k + 0.5) * cell[2]], axis=1)
     half = np.maximum(0.5 * (cell[None, :] - 2.0 * radii[:, None]) - _GAP * cell[None, :], 0.0)
-    return centre + (2.0 * rng.random((n, 3)) - 1.0) * half
+    return centres(sites % mx, (sites // mx) % my, sites // per_layer) + (2.0 * rng.random((n, 3)) - 1.0) * half
