@@ -33,10 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
-
-import warpdem as wd
 from bench_soil_bin import bed_for, bin_builder, time_step
 from common import emit, run_header
+
+import warpdem as wd
 
 
 @dataclass

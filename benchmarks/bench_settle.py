@@ -18,10 +18,9 @@ import time
 
 import numpy as np
 import warp as wp
-
-import warpdem as wd
 from common import device_bytes, emit, list_slots, run_header
 
+import warpdem as wd
 
 LAWS = {
     "hertz_mindlin": {},

@@ -61,11 +61,12 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import warpdem as wd  # noqa: E402
 from bench_settle import LAWS, law_interaction  # noqa: E402
 from common import device_bytes, emit, list_slots, run_header  # noqa: E402
 from reference_hertz_mindlin import run_reference_hertz_mindlin  # noqa: E402
 from reference_kernels import run_reference  # noqa: E402
+
+import warpdem as wd  # noqa: E402
 
 BED_RECIPE = "soil_bin_v2"  # bump when the bed recipe changes (invalidates the cache)
 # the bed counts as settled once its mean speed is below this (m/s); a bed still creeping makes

@@ -31,9 +31,10 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import emit, run_header  # noqa: E402
 from bench_soil_bin import add_bed_arguments  # noqa: E402
+from common import emit, run_header  # noqa: E402
 from probe_time_step import bonded_bed  # noqa: E402
+
 from warpdem.kernels import bonds as bond_kernels  # noqa: E402
 
 # each variant: the edits that remove its part, as alternatives (the first whose texts are all in

@@ -24,9 +24,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import contact_list, emit, list_entries, run_header  # noqa: E402
 from bench_soil_bin import add_bed_arguments  # noqa: E402
+from common import contact_list, emit, list_entries, run_header  # noqa: E402
 from probe_time_step import bonded_bed  # noqa: E402
+
 from warpdem.model import lists_pair  # noqa: E402
 
 

@@ -42,10 +42,19 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import warpdem as wd  # noqa: E402
-from bench_soil_bin import (LEAD_IN, add_bed_arguments, arrival_warmup, bed_from_arguments, bench_device,  # noqa: E402
-                            bin_model, log, time_step)
+from bench_soil_bin import (  # noqa: E402
+    LEAD_IN,
+    add_bed_arguments,
+    arrival_warmup,
+    bed_from_arguments,
+    bench_device,
+    bin_model,
+    log,
+    time_step,
+)
 from common import emit, list_slots, run_header  # noqa: E402
+
+import warpdem as wd  # noqa: E402
 
 
 @wp.kernel

@@ -19,10 +19,11 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
 from bench_soil_bin import SOIL_SOIL, add_bed_arguments, bed_from_arguments, soil_builder  # noqa: E402
 from common import emit, run_header  # noqa: E402
+
+import warpdem as wd  # noqa: E402
 
 
 def bed_model(bed: dict, law: str, device: str, soil_soil: dict | None = None, law_params: dict | None = None):

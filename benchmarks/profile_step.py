@@ -24,11 +24,21 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import warpdem as wd  # noqa: E402
 from bench_settle import LAWS  # noqa: E402
-from bench_soil_bin import (LEAD_IN, PAIRS, add_bed_arguments, arrival_warmup, bed_from_arguments,  # noqa: E402
-                            bench_device, bin_model, log, time_step)
+from bench_soil_bin import (  # noqa: E402
+    LEAD_IN,
+    PAIRS,
+    add_bed_arguments,
+    arrival_warmup,
+    bed_from_arguments,
+    bench_device,
+    bin_model,
+    log,
+    time_step,
+)
 from common import contact_list, device_bytes, emit, list_entries, list_slots, run_header  # noqa: E402
+
+import warpdem as wd  # noqa: E402
 
 
 def list_statistics(model, state) -> dict:

@@ -34,7 +34,6 @@ import math
 
 import numpy as np
 import warp as wp
-
 from reference_kernels import grid_dims, lattice_command, speed, time_steps
 
 SLOTS = 16  # contact slots per particle, fixed (unless a row needs more: see run_reference_hertz_mindlin)

@@ -4,9 +4,9 @@ and CUDA graphs."""
 import numpy as np
 import pytest
 import warp as wp
+from helpers import box_mesh, soft_material
 
 import warpdem as wd
-from helpers import box_mesh, soft_material
 from warpdem.io.checkpoint import capture, restore
 
 R = 0.004

@@ -3,10 +3,10 @@
 wrap), sits partly at negative coordinates and touches planes and a tool mesh."""
 import numpy as np
 import pytest
-
-import warpdem as wd
 from helpers import box_mesh, soft_material
 from test_advance import _bed_builder
+
+import warpdem as wd
 from warpdem.model import lists_pair
 
 

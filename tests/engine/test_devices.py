@@ -1,9 +1,9 @@
 """CPU and CUDA give the same results within float32 tolerance."""
 import numpy as np
 import pytest
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 
 
 def _bed(device, steps=60):

@@ -3,9 +3,9 @@ import math
 
 import numpy as np
 import pytest
+from helpers import box_mesh, soft_material
 
 import warpdem as wd
-from helpers import box_mesh, soft_material
 
 R = 0.01
 

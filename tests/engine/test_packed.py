@@ -5,9 +5,9 @@ import math
 
 import numpy as np
 import warp as wp
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 
 
 def test_views_of_the_packed_arrays_hold_what_was_built(device):

@@ -6,8 +6,9 @@ import pytest
 
 h5py = pytest.importorskip("h5py")
 
-import warpdem  # noqa: E402
 from test_io_toy import ToyExperiment, quiet  # noqa: E402
+
+import warpdem  # noqa: E402
 from warpdem.io import block_means, read_forces_csv  # noqa: E402
 from warpdem.run import run_experiment  # noqa: E402
 

@@ -5,8 +5,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from test_io_toy import ToyExperiment, quiet
+
 from warpdem.errors import ConfigError
 from warpdem.run import run_experiment
 

@@ -11,9 +11,9 @@ import os
 import signal
 
 import numpy as np
+from helpers import box_mesh
 
 import warpdem as wd
-from helpers import box_mesh
 from warpdem.run import register_builder
 
 R = 0.0025

@@ -5,9 +5,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_io_toy import ToyExperiment
 
 import warpdem.cli as cli
-from test_io_toy import ToyExperiment
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 
 R = 0.002
 BOND = dict(bond_radius=0.001, bond_normal_stiffness=2.0e10, bond_shear_stiffness=1.0e10,

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 import warp as wp
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 from warpdem.kernels import contact_laws
 from warpdem.materials import effective_youngs_modulus, jkr_separation_overlap
 

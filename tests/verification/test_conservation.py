@@ -1,8 +1,8 @@
 """Momentum conservation in a frictional, rolling-resistant cloud with no boundaries."""
 import numpy as np
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 
 
 def test_linear_and_angular_momentum_conserved(device):

@@ -4,11 +4,15 @@ import math
 
 import numpy as np
 import pytest
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
-from warpdem.materials import (effective_shear_modulus, effective_youngs_modulus, jkr_zero_load_contact_radius,
-                               resting_contact_stiffness)
+from warpdem.materials import (
+    effective_shear_modulus,
+    effective_youngs_modulus,
+    jkr_zero_load_contact_radius,
+    resting_contact_stiffness,
+)
 
 R = 0.002  # m
 GAMMA = 5.5  # J/m^2, seed 002's soil

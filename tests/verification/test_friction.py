@@ -3,9 +3,9 @@ import math
 
 import numpy as np
 import pytest
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 from warpdem.materials import effective_youngs_modulus
 
 R = 0.01

@@ -3,10 +3,10 @@ import math
 
 import numpy as np
 import pytest
+from helpers import hertz_impact, soft_material
 from scipy.integrate import quad
 
 import warpdem as wd
-from helpers import hertz_impact, soft_material
 from warpdem.materials import damping_ratio, edem_damping_ratio, effective_youngs_modulus, hertz_restitution
 
 R = 0.01  # m

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from helpers import soft_material
 from scipy.integrate import quad
 
 import warpdem as wd
-from helpers import soft_material
 from warpdem.materials import effective_youngs_modulus
 from warpdem.shapes import MultiSphereTemplate
 

@@ -1,8 +1,8 @@
 """Cohesion makes the difference: a released column of soil keeps a steeper heap with JKR."""
 import numpy as np
+from helpers import soft_material
 
 import warpdem as wd
-from helpers import soft_material
 
 R = 0.002
 

@@ -12,8 +12,8 @@ All functions only read their inputs (SI units, travel +x, lateral y, z up).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

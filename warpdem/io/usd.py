@@ -52,7 +52,7 @@ COLOR_MODES = ("tag", "speed")
 
 
 def require_pxr() -> tuple:
-    """pxr's (Gf, Sdf, Tf, Usd, UsdGeom, Vt), or :class:`~warpdem.errors.ConfigError` saying how
+    """The pxr modules (Gf, Sdf, Tf, Usd, UsdGeom, Vt), or :class:`~warpdem.errors.ConfigError` saying how
     to install usd-core."""
     try:
         from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
@@ -150,7 +150,7 @@ class UsdTrajectory:
 
         n = len(radii)
         pts = UsdGeom.Points.Define(stage, "/World/Particles")
-        pts.CreateWidthsAttr(Vt.FloatArray.FromNumpy((2.0 * np.asarray(radii, dtype=np.float32))))
+        pts.CreateWidthsAttr(Vt.FloatArray.FromNumpy(2.0 * np.asarray(radii, dtype=np.float32)))
         pts.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
         pts.CreateIdsAttr(Vt.Int64Array.FromNumpy(np.arange(n, dtype=np.int64)))
         pts.CreatePointsAttr()

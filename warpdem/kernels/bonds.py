@@ -24,8 +24,17 @@ evaluations and half the storage. Contact forces act on top.
 import warp as wp
 
 from .arrays import ContactListArrays, ParticleArrays
-from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, first_slot, listed_count, make_entry,
-                         row_slot, slice_width)
+from .broadphase import (
+    ContactRow,
+    contact_row,
+    entry_active,
+    entry_partner,
+    first_slot,
+    listed_count,
+    make_entry,
+    row_slot,
+    slice_width,
+)
 from .contact import add_wrench
 from .contact_laws import PairParams, pair_geometry, pair_parameters, rotate_onto_tangent_plane
 from .packed import centre, load_snippet, load_vec4, particle_material, store_snippet

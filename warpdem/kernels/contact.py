@@ -22,8 +22,15 @@ import warp as wp
 
 from .arrays import ContactListArrays, ParticleArrays
 from .broadphase import contact_row, entry_active, entry_partner, listed_count, lists_pair, make_entry, row_slot
-from .contact_laws import (ContactHistory, ContactResult, PairParams, contact_active, make_evaluate_contact,
-                           pair_geometry, pair_parameters)
+from .contact_laws import (
+    ContactHistory,
+    ContactResult,
+    PairParams,
+    contact_active,
+    make_evaluate_contact,
+    pair_geometry,
+    pair_parameters,
+)
 from .packed import centre, load_history_vec4, load_vec4, property_material, store_history_vec4
 
 # partial sums per boundary for its reaction force and torque

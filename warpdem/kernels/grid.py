@@ -18,7 +18,7 @@ WORLD_SHIFT = wp.constant(7919)  # buckets between worlds (a prime)
 
 @wp.func
 def wrap(a: int, dim: int) -> int:
-    """a mod dim for a power-of-two dim, negative a included (two's complement)."""
+    """The residue a mod dim for a power-of-two dim, negative a included (two's complement)."""
     return a & (dim - 1)
 
 

@@ -87,7 +87,7 @@ def advance_clock(
     particle_count: int,
     running: wp.array(dtype=wp.int32),
 ):
-    """time += dt (float64, as the host would add), count the step; stop on a non-finite state."""
+    """Advance the clock by dt (float64, as the host would add), count the step; stop on a non-finite state."""
     if running[0] == 0:
         return  # the run has stopped: this step is not taken
     time[0] = time[0] + dt

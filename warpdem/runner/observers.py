@@ -46,7 +46,7 @@ class ForceRecorder(Observer):
             self._n = 0
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """time (T,) s, force and torque (T, meshes, 3) N and N m."""
+        """The block means: time (s), shape (T,), force (N) and torque (N m), shape (T, meshes, 3)."""
         m = self.hi - self.lo
         return (np.array(self.time), np.array(self.force).reshape(-1, m, 3),
                 np.array(self.torque).reshape(-1, m, 3))

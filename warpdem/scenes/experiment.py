@@ -63,7 +63,7 @@ Log = Callable[[str], None]
 
 
 def _extent_below(vertices: np.ndarray, indices: np.ndarray, z_cut: float) -> tuple[float, float]:
-    """x range (m) of the part of a mesh at or below ``z_cut``: vertices below it and the points
+    """The x range (m) of the part of a mesh at or below ``z_cut``: vertices below it and the points
     where triangle edges cross it."""
     v = np.asarray(vertices, dtype=np.float64)
     tri = np.asarray(indices).reshape(-1, 3)

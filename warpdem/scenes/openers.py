@@ -377,7 +377,7 @@ class TineOpener(Validated):
                                 f"in ({z_low:g}, {h:g}) m (above the plate's rear bottom, below height_m)", "m")
 
     def _rear_x(self) -> float:
-        """x of the shank's rear face, m (negative)."""
+        """The x of the shank's rear face (m), negative."""
         a = math.radians(self.rake_angle_deg)
         return -self.cutting_edge_height_m / math.tan(a) - self.shank_length_m
 
