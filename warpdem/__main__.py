@@ -1,3 +1,4 @@
+"""``python -m warpdem``: the command line of :mod:`warpdem.cli`."""
 import sys
 
 from .cli import main

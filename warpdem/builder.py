@@ -223,6 +223,7 @@ class ModelBuilder:
 
     @property
     def particle_count(self) -> int:
+        """Particles added so far."""
         return sum(len(x) for x in self._q)
 
     # -- boundaries --------------------------------------------------------------------------

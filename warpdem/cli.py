@@ -110,6 +110,9 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> Non
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``) and return the exit status: 0 on
+    success, 2 for an error a user can cause, 3 for a solver failure, 128 + the signal number for
+    an interrupted run."""
     _quiet_warp()  # before Warp initialises: no banner, no module-load lines
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,

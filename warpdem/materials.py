@@ -179,6 +179,7 @@ class Interaction:
 
     @property
     def bonded(self) -> bool:
+        """Whether pairs of this interaction are bonded (it has bond parameters)."""
         return "bond_radius" in self.params
 
 
@@ -202,9 +203,12 @@ def effective_shear_modulus(a: Material, b: Material) -> float:
 
 
 def jkr_separation_overlap(radius_eff: float, youngs_eff: float, surface_energy: float) -> float:
-    """Overlap d_c < 0 (m) at which a JKR contact separates: the minimum of
-    d(a) = a^2/R* - 2 sqrt(pi gamma a/E*), i.e. -(3/4) (4 pi^2 gamma^2 R*/E*^2)^(1/3).
-    (Host twin of :func:`warpdem.kernels.contact_laws.jkr_scales`.)"""
+    """Overlap d_c < 0 (m) at which a JKR contact separates.
+
+    d_c is the minimum of d(a) = a^2/R* - 2 sqrt(pi gamma a/E*), i.e.
+    -(3/4) (4 pi^2 gamma^2 R*/E*^2)^(1/3); the host twin of
+    :func:`warpdem.kernels.contact_laws.jkr_scales`.
+    """
     s = math.pi * surface_energy / youngs_eff
     return -0.75 * (4.0 * radius_eff * s * s) ** (1.0 / 3.0)
 
@@ -293,4 +297,5 @@ def damping_ratio(restitution: float, model: str = "exact") -> float:
 
 
 def material_record(m: Material) -> dict:
+    """JSON-able record of material ``m``: its fields by name (SI units)."""
     return asdict(m)

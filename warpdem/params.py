@@ -71,6 +71,7 @@ class Parameter:
 
     @property
     def required(self) -> bool:
+        """Whether the parameter has no default and must be given."""
         return self.default is REQUIRED
 
     def check_number(self, key: str, value: Any) -> float:

@@ -148,6 +148,8 @@ class RunResult:
     resumed_from_step: int | None = None
 
     def summary(self) -> str:
+        """A few lines for the terminal: status, steps, simulated and wall time (s), speed, the mean
+        tool forces (N) and the output files."""
         rate = self.steps / self.wall_time if self.wall_time > 0 else float("nan")
         lines = [
             f"{self.name}: {self.status}, {self.steps} steps, {self.sim_time:.4g} s simulated in "
@@ -566,18 +568,32 @@ def run_experiment(
     """Run ``experiment`` on ``device`` and write every output into ``out_dir``.
 
     Args:
+        experiment: the experiment to run, with the ``Experiment`` interface of
+            :mod:`warpdem.scenes` (see the module docstring).
+        out_dir: the output folder; created if missing.
+        device: the Warp device to run on, e.g. "cpu" or "cuda:0".
         frame_stride: steps between frames (USD and HDF5 particle data); default 10 ms of
             simulated time.
         checkpoint_every: steps between checkpoints; default a tenth of the run; 0 = only when
             interrupted.
         force_average: steps per force sample in forces.csv and the force metrics; default 1 ms.
-        usd: write the USD trajectory (needs usd-core); ``usd_color`` "tag" or "speed".
+        usd: write the USD trajectory (needs usd-core).
+        usd_color: what colours the USD particles, one of :data:`~warpdem.io.usd.COLOR_MODES`
+            ("tag" or "speed").
+        progress: show a tqdm bar over the simulated time (nothing without tqdm).
         overwrite: replace an earlier run in ``out_dir`` (otherwise that is an error).
         cache_dir: handed to ``experiment.prepare``.
         builder: the name in :data:`EXPERIMENT_BUILDERS` that rebuilds the experiment from
             its ``config`` for :func:`resume`; default ``experiment.builder_name`` (none: resume
             then needs the experiment passed).
+        keep_checkpoints: how many of the newest checkpoints to keep in ``checkpoints/``.
+        background_writes: write frames and checkpoints on a writer thread while the solver
+            goes on (otherwise each is written at once).
         observers: more :class:`~warpdem.runner.Observer` s for the loop (they only read).
+        log: takes each progress message; default print.
+
+    Returns:
+        The :class:`RunResult` of the finished run.
 
     Raises:
         ConfigError: bad options, device or output directory (before anything runs).

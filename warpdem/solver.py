@@ -187,6 +187,7 @@ class Solver:
 
     @property
     def rayleigh_time_step(self) -> float:
+        """The model's Rayleigh time step (s), see :attr:`Model.rayleigh_time_step`."""
         return self.model.rayleigh_time_step
 
     @property

@@ -275,14 +275,19 @@ def furrow_profile(
     soil-return depth are then 0).
 
     Args:
-        before_positions, after_positions: particle centres [m], (N, 3) / (M, 3).
-        before_radii, after_radii: radii [m], (N,) / (M,) or scalars.
-        y_edges: lateral bin edges [m].
-        x_range: steady section along travel [m].
-        displacement_threshold: displacement marking loose soil [m].
-        disturbed: optional boolean mask over the *after* particles (M,).
-        slice_length, slice_statistic, sample_spacing: see :func:`surface_profile`
-            (the same values are used for all three profiles).
+        before_positions: particle centres before the pass (m), shape (N, 3).
+        before_radii: their radii (m), shape (N,) or a scalar.
+        after_positions: particle centres after the pass (m), shape (M, 3).
+        after_radii: their radii (m), shape (M,) or a scalar.
+        y_edges: lateral bin edges (m).
+        x_range: steady section along travel (m).
+        displacement_threshold: displacement marking loose soil (m).
+        disturbed: optional boolean mask over the *after* particles, shape (M,).
+        slice_length: slice length along x (m), as in :func:`surface_profile`; the same for all
+            three profiles.
+        slice_statistic: "mean" or "median" over slices, as in :func:`surface_profile`.
+        sample_spacing: lateral spacing of envelope samples (m); default a quarter of the
+            smallest particle radius of either state, the same for all three profiles.
 
     Raises:
         ConfigError (a ValueError): on malformed input (argument named in the message).

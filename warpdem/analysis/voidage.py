@@ -116,14 +116,16 @@ def loosened_area(
     with a cell edge at ``surface_z`` and at ``y_center``.
 
     Args:
-        before_positions, after_positions: particle centres [m], (N, 3) / (M, 3).
-        before_radii, after_radii: radii [m], (N,) / (M,) or scalars.
-        cell_width: square cell width W = height [m], > 0.
-        x_range: (x_min, x_max) section along travel [m]; L = x_max - x_min.
-        surface_z: undisturbed surface height [m].
-        y_center: tool centreline [m] (grid anchor).
+        before_positions: particle centres before the pass (m), shape (N, 3).
+        before_radii: their radii (m), shape (N,) or a scalar.
+        after_positions: particle centres after the pass (m), shape (M, 3).
+        after_radii: their radii (m), shape (M,) or a scalar.
+        cell_width: square cell width W = height (m), > 0.
+        x_range: (x_min, x_max) section along travel (m); L = x_max - x_min.
+        surface_z: undisturbed surface height (m).
+        y_center: tool centreline (m), the grid's anchor.
         voidage_ratio_threshold: Delta above which a cell is loosened, > 0.
-        undisturbed_voidage: override for e_0 [-].
+        undisturbed_voidage: override for e_0 (dimensionless).
 
     Raises:
         ConfigError (a ValueError): on malformed input (argument named in the message).

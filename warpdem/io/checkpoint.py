@@ -75,6 +75,7 @@ class Checkpoint:
 
 
 def checkpoint_path(folder: str | os.PathLike, step: int) -> Path:
+    """The path of the checkpoint of step ``step`` in ``folder``."""
     return Path(folder) / f"step_{int(step):012d}.npz"
 
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 
-def force_columns(tool_names: list[str]) -> list[str]:
+def _force_columns(tool_names: list[str]) -> list[str]:
+    """The header of ``forces.csv`` for the tools ``tool_names``."""
     cols = ["time_s"]
     for name in tool_names:
         cols += [f"{name}_force_x_N", f"{name}_force_y_N", f"{name}_force_z_N",
@@ -26,7 +27,7 @@ def write_forces_csv(path: str | os.PathLike, tool_names: list[str], time: np.nd
     q = np.asarray(torque, dtype=np.float64).reshape(len(t), len(tool_names), 3)
     with open(path, "w", newline="") as fh:
         w = _csv.writer(fh)
-        w.writerow(force_columns(tool_names))
+        w.writerow(_force_columns(tool_names))
         for i in range(len(t)):
             row = [repr(float(t[i]))]
             for m in range(len(tool_names)):

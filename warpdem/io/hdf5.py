@@ -94,6 +94,25 @@ class ResultsFile:
         particles: dict[str, np.ndarray],
         bonds_total: int | None = None,
     ) -> ResultsFile:
+        """Create the results file at ``path`` with the layout of the module docstring, empty
+        series and no frames.
+
+        Args:
+            path: the file to create (replaced if it exists).
+            attrs: root attributes, written as they are.
+            json_attrs: root attributes written as JSON, each as ``<key>_json``.
+            tool_names: the M tool mesh names.
+            tool_vertices: each mesh's vertices (m) in its own frame, shape (V, 3).
+            tool_indices: each mesh's triangles as vertex indices, shape (T, 3) or (3 T,).
+            primary_tool: the tool the metrics use.
+            particles: the static particle arrays (radius (m), tag, material, mass (kg)), each
+                of shape (N,).
+            bonds_total: bonds at the start of the pass; a ``bonds_broken`` frame series is
+                kept when non-zero.
+
+        Returns:
+            The open file.
+        """
         h5py = require_h5py()
         f = h5py.File(path, "w", libver=("v108", "latest"))  # v108: attributes above 64 kB allowed
         try:
@@ -199,6 +218,8 @@ class ResultsFile:
             self._append(d, np.asarray(frame[k])[None])
 
     def write_means(self, time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int) -> None:
+        """Write (or replace) the block means: time (s) at the end of each block, shape (T,),
+        force (N) and torque (N m), shape (T, M, 3), over blocks of ``steps`` steps."""
         t = self._f["tools"]
         for k, v in (("time", time), ("force", force), ("torque", torque)):
             if k in t:
@@ -207,6 +228,8 @@ class ResultsFile:
             d.attrs["steps_per_sample"] = int(steps)
 
     def write_final(self, step: int, time: float, arrays: dict[str, np.ndarray], **attrs: int | float) -> None:
+        """Write (or replace) ``/final``: the last state's ``arrays`` (position (m), velocity
+        (m/s), angular_velocity (rad/s)) at pass step ``step`` and time ``time`` (s), and ``attrs``."""
         if "final" in self._f:
             del self._f["final"]
         g = self._f.create_group("final")
@@ -218,6 +241,8 @@ class ResultsFile:
             g.create_dataset(k, data=v, compression="gzip", shuffle=True)
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
+        """Write (or replace) ``/metrics``, one attribute per metric (NaN for None, text for
+        what is not a number), and all of them as the root's ``metrics_json``."""
         if "metrics" in self._f:
             del self._f["metrics"]
         g = self._f.create_group("metrics")
@@ -229,26 +254,33 @@ class ResultsFile:
         self._f.attrs["metrics_json"] = _json(metrics)
 
     def set_status(self, status: str, **attrs: Any) -> None:
+        """Set the root's ``status`` ("running", "interrupted", "failed" or "complete") and
+        ``attrs``."""
         self._f.attrs["status"] = status
         for k, v in attrs.items():
             self._f.attrs[k] = v
 
     # -- reading back (for the end of the run) -----------------------------------------------
     def step_series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The per-step series: time (s), shape (S,), force (N) and torque (N m), shape (S, M, 3)."""
         t = self._f["tools"]
         return t["step_time"][()], t["step_force"][()], t["step_torque"][()]
 
     def frame0_position(self) -> np.ndarray:
+        """Particle positions (m) of frame 0, the start of the pass, shape (N, 3)."""
         return self._f["frames/position"][0]
 
     @property
     def frame_count(self) -> int:
+        """Frames written so far."""
         return int(self._f["frames/step"].shape[0])
 
     def flush(self) -> None:
+        """Write what is buffered to disk."""
         self._f.flush()
 
     def close(self) -> None:
+        """Flush and close the file; closing again does nothing."""
         if self._f is not None and self._f.id.valid:
             self._f.flush()
             self._f.close()

@@ -64,11 +64,14 @@ def require_pxr() -> tuple:
     return Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
 
-def tag_colors(tags: np.ndarray) -> np.ndarray:
+def _tag_colors(tags: np.ndarray) -> np.ndarray:
+    """Linear RGB colour of each particle's layer tag (:data:`TAG_COLORS`), shape (N, 3)."""
     return TAG_COLORS[np.asarray(tags, dtype=np.int64) % len(TAG_COLORS)]
 
 
-def speed_colors(velocities: np.ndarray, speed_max: float) -> np.ndarray:
+def _speed_colors(velocities: np.ndarray, speed_max: float) -> np.ndarray:
+    """Viridis colour (linear RGB) of each particle's speed over 0 .. ``speed_max`` (m/s), the
+    top colour above, shape (N, 3)."""
     s = np.linalg.norm(np.asarray(velocities, dtype=np.float32), axis=1) / np.float32(speed_max)
     x = np.clip(s, 0.0, 1.0) * (len(_VIRIDIS) - 1)
     i = np.minimum(x.astype(np.int64), len(_VIRIDIS) - 2)
@@ -127,6 +130,27 @@ class UsdTrajectory:
         speed_max: float = 1.0,
         metadata: dict[str, Any] | None = None,
     ) -> UsdTrajectory:
+        """Create the trajectory at ``path`` (z up, 1 m per unit) with no frame yet.
+
+        Args:
+            path: the file to create (replaced if it exists).
+            radii: particle radii (m), shape (N,).
+            tags: particle layer tags, shape (N,).
+            tool_names: the tool mesh names (made valid, unique prim names).
+            tool_vertices: each mesh's vertices (m) in its own frame, shape (V, 3).
+            tool_indices: each mesh's triangles as vertex indices, shape (T, 3) or (3 T,).
+            frames_per_second: frames per second of simulated time (1/s).
+            color: what colours the particles, one of :data:`COLOR_MODES`.
+            speed_max: the speed (m/s) at the top of the colour scale when ``color`` is "speed".
+            metadata: stored as the root layer's custom data under "warpdem" (None values left
+                out).
+
+        Returns:
+            The open trajectory.
+
+        Raises:
+            ConfigError: ``color`` is not one of :data:`COLOR_MODES`.
+        """
         Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr()
         if color not in COLOR_MODES:
             from ..errors import ConfigError
@@ -158,7 +182,7 @@ class UsdTrajectory:
         pv_api = UsdGeom.PrimvarsAPI(pts)
         col = pv_api.CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
         if color == "tag":
-            col.Set(Vt.Vec3fArray.FromNumpy(tag_colors(tags)))
+            col.Set(Vt.Vec3fArray.FromNumpy(_tag_colors(tags)))
         tag_pv = pv_api.CreatePrimvar("tag", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex)
         tag_pv.Set(Vt.IntArray.FromNumpy(np.asarray(tags, dtype=np.int32)))
 
@@ -206,7 +230,7 @@ class UsdTrajectory:
         lo, hi = q.min(0) - self._half_width, q.max(0) + self._half_width
         self._points.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), tc)
         if self.color == "speed":
-            self._color_pv.Set(Vt.Vec3fArray.FromNumpy(speed_colors(frame["velocity"], self.speed_max)), tc)
+            self._color_pv.Set(Vt.Vec3fArray.FromNumpy(_speed_colors(frame["velocity"], self.speed_max)), tc)
         pos, rot = frame["tool_position"], frame["tool_orientation"]
         for (t_op, o_op), p, r in zip(self._tools, pos, rot):
             t_op.Set(Gf.Vec3d(*map(float, p)), tc)
@@ -215,9 +239,11 @@ class UsdTrajectory:
         self.frames = k + 1
 
     def save(self) -> None:
+        """Save the stage: the file on disk holds every frame written so far."""
         self._stage.GetRootLayer().Save()
 
     def close(self) -> None:
+        """Save and release the stage; closing again does nothing."""
         if self._stage is not None:
             self.save()
         self._stage = None

@@ -43,7 +43,11 @@ def accumulate_body_wrench(
 
 
 @wp.func
-def rotate_about_body_axis(q: wp.quat, angular_momentum: wp.vec3, inv_inertia: wp.vec3, axis: int, h: float) -> wp.quat:
+def _rotate_about_body_axis(q: wp.quat, angular_momentum: wp.vec3, inv_inertia: wp.vec3, axis: int,
+                            h: float) -> wp.quat:
+    """Rotate q about its body axis ``axis`` (0, 1, 2 = x, y, z) by the angle (L_body / I) h (rad),
+    with L the angular momentum (kg m^2/s, world frame), 1/I the inverse principal inertia
+    (1/(kg m^2)) and h the time (s) of this part of the splitting."""
     lb = wp.quat_rotate_inv(q, angular_momentum)
     e = wp.vec3(0.0)
     e[axis] = 1.0
@@ -65,6 +69,9 @@ def integrate_bodies(
     body_angular_momentum: wp.array(dtype=wp.vec3),
     body_omega: wp.array(dtype=wp.vec3),
 ):
+    """Advance each body by dt (s): velocity (m/s) by force (N) and gravity (m/s^2), position
+    (m), then angular momentum (kg m^2/s) by the torque kick and orientation by the splitting of
+    the module docstring; the angular velocity (rad/s, world frame) follows from both."""
     if running[0] == 0:
         return  # the run has stopped: this step is not taken
     b = wp.tid()
@@ -74,11 +81,11 @@ def integrate_bodies(
     L = body_angular_momentum[b] + body_torque[b] * dt
     inv_i = body_inv_inertia[b]
     q = body_rot[b]
-    q = rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
-    q = rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
-    q = rotate_about_body_axis(q, L, inv_i, 2, dt)
-    q = rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
-    q = rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
+    q = _rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
+    q = _rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
+    q = _rotate_about_body_axis(q, L, inv_i, 2, dt)
+    q = _rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
+    q = _rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
     body_rot[b] = q
     body_angular_momentum[b] = L
     lb = wp.quat_rotate_inv(q, L)

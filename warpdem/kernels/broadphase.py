@@ -116,11 +116,14 @@ def entry_partner(entry: wp.int32) -> wp.int32:
 
 @wp.func
 def entry_active(entry: wp.int32) -> bool:
+    """True where the contact of a contact-list entry exists (its low bit is set)."""
     return (entry & 1) != 0
 
 
 @wp.func
 def make_entry(partner: wp.int32, active: bool) -> wp.int32:
+    """The contact-list entry of ``partner`` (see :func:`entry_partner`), its contact marked as
+    existing where ``active`` (see :func:`entry_active`)."""
     e = partner * 2
     if active:
         e = e + 1

@@ -80,6 +80,8 @@ def contact_active(history: ContactHistory) -> bool:
 
 @wp.struct
 class ContactResult:
+    """What a contact law returns for one body of a contact: its force, torque and new history."""
+
     force: wp.vec3  # on this body, at the contact point (N)
     torque: wp.vec3  # additional torque on this body (N m)
     history: ContactHistory

@@ -24,6 +24,7 @@ def wrap(a: int, dim: int) -> int:
 
 @wp.func
 def cell_coordinates(x: wp.vec3, inv_cell: float) -> wp.vec3i:
+    """Integer coordinates of the cell holding point x (m), for cells of size 1 / inv_cell (m)."""
     return wp.vec3i(int(wp.floor(x[0] * inv_cell)), int(wp.floor(x[1] * inv_cell)), int(wp.floor(x[2] * inv_cell)))
 
 
@@ -43,6 +44,7 @@ def count_cells(
     particle_rank: wp.array(dtype=wp.int32),
     bucket_count: wp.array(dtype=wp.int32),
 ):
+    """Count the particles of each bucket; each particle's rank among those of its bucket."""
     i = wp.tid()
     b = bucket(cell_coordinates(centre(load_vec4(particle_sphere, i)), inv_cell), particle_world[i], dims)
     particle_rank[i] = wp.atomic_add(bucket_count, b, 1)
@@ -60,6 +62,7 @@ def scan_tiles(values: wp.array(dtype=wp.int32), scanned: wp.array(dtype=wp.int3
 
 @wp.kernel
 def add_tile_offsets(scanned: wp.array(dtype=wp.int32), tile_offsets: wp.array(dtype=wp.int32)):
+    """Add to each tile's scanned values the exclusive scan of the tile totals before it."""
     i = wp.tid()
     scanned[i] = scanned[i] + tile_offsets[i // SCAN_TILE]
 

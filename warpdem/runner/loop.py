@@ -38,6 +38,7 @@ class Interrupted(KeyboardInterrupt):
 
     @property
     def signum(self) -> int:
+        """The number of the signal that stopped the loop."""
         return int(self.args[0])
 
 

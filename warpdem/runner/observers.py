@@ -30,9 +30,11 @@ class ForceRecorder(Observer):
         self.torque: list[np.ndarray] = []
 
     def steps_to_next(self, step: int) -> int:
+        """Steps left in the current block."""
         return self.every - self._n  # blocks counted from the first step this recorder saw
 
     def observe(self, run: LoopRun) -> None:
+        """Keep the chunk's mesh forces and torques; at the end of a block, append its means."""
         k, done = self._n, run.chunk_steps
         if not done:
             return
@@ -66,6 +68,8 @@ class KineticEnergyStop(Observer):
         self.converged = False
 
     def observe(self, run: LoopRun) -> None:
+        """At each stride, compute the kinetic energy per unit mass (J/kg) and stop the loop
+        when it is low enough after ``min_time`` (s) or the time is past ``max_time`` (s)."""
         if not self.due(run):
             return
         v = run.state.particle_qd.numpy().astype(np.float64)
@@ -86,5 +90,6 @@ class Report(Observer):
         self.say = say
 
     def observe(self, run: LoopRun) -> None:
+        """Call ``say(run)`` when the last advance call crossed a tenth of the loop."""
         if run.chunk_steps and run.step % self.period < run.chunk_steps:
             self.say(run)

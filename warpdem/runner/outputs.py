@@ -59,6 +59,7 @@ class RunFiles:
             self.usd = UsdTrajectory.create(usd_path, **usd_args)
 
     def write_frame(self, frame: dict) -> None:
+        """Append ``frame`` to the results file and, when there is one, the trajectory."""
         self.h5.append_frame(frame)
         if self.usd is not None:
             self.usd.write_frame(frame)
@@ -104,9 +105,11 @@ class StepForceWriter(Observer):
         self._n = 0
 
     def steps_to_next(self, step: int) -> int:
+        """Steps left until the block is full."""
         return STEP_BLOCK - self._n
 
     def observe(self, run: LoopRun) -> None:
+        """Keep each step of the chunk (time, mesh forces and torques); a full block is flushed."""
         k, done = self._n, run.chunk_steps
         t = run.chunk_start_time
         for row in range(done):  # the time before each step, summed as the device sums it
@@ -120,6 +123,7 @@ class StepForceWriter(Observer):
             self.flush()
 
     def flush(self) -> None:
+        """Hand the steps kept so far to the writer, to append to the results file."""
         k = self._n
         if k:
             self.files.writer.submit(self.files.h5.append_steps, self._t[:k].copy(), self._f[:k].copy(),
@@ -127,6 +131,7 @@ class StepForceWriter(Observer):
             self._n = 0
 
     def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        """Flush the last steps when the loop ended without an error."""
         if error is None:
             self.flush()
 
@@ -168,6 +173,7 @@ class FrameWriter(Observer):
         self.frames += 1
 
     def observe(self, run: LoopRun) -> None:
+        """Write a frame at each stride."""
         if self.due(run):
             self.write(run.state, run.step)
 
@@ -187,6 +193,8 @@ class Checkpointer(Observer):
         self.last = last  # step of the newest checkpoint
 
     def write(self, run: LoopRun) -> None:
+        """Queue the checkpoint of the state after ``run.step`` steps, behind the step data and
+        the files' sync."""
         self.flush()
         self.files.writer.submit(self.files.sync)  # data files first, then the checkpoint that points into them
         payload = snapshot(run.step, run.state, run.solver, extra=self.extra(run))
@@ -194,10 +202,13 @@ class Checkpointer(Observer):
         self.last = run.step
 
     def observe(self, run: LoopRun) -> None:
+        """Write a checkpoint at each stride before the run's last step."""
         if self.due(run) and run.step < self.steps:
             self.write(run)
 
     def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        """Write a checkpoint when the loop ended early with a consistent state, unless one was
+        written at this step; a failure to write it is logged, not raised."""
         if error is None or not consistent or self.last == run.step:
             return
         try:

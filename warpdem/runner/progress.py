@@ -37,12 +37,16 @@ class Progress(Observer):
             self._n = round(done, 6)
 
     def observe(self, run: LoopRun) -> None:
+        """Show the simulated time done (s) and the steps so far."""
         self.update(run.state.time - self._start_time, run.step)
 
     def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        """Close the bar, brought up to date when the loop ended without an error."""
         self.close(run.state.time - self._start_time if error is None else None)
 
     def update(self, sim_done: float, steps: int, force: bool = False) -> None:
+        """Move the bar to ``sim_done`` (s) of simulated time after ``steps`` steps, at most every
+        0.25 s of wall time unless ``force``."""
         if self.bar is None:
             return
         now = _time.perf_counter()
@@ -59,12 +63,14 @@ class Progress(Observer):
         self._n = n
 
     def write(self, msg: str) -> None:
+        """Print ``msg`` above the bar, or hand it to ``log`` when there is no bar."""
         if self.bar is not None:
             self.bar.write(msg, file=sys.stderr)
         else:
             self._log(msg)
 
     def close(self, sim_done: float | None = None) -> None:
+        """Close the bar, first moved to ``sim_done`` (s) when given; closing again does nothing."""
         if self.bar is not None:
             if sim_done is not None and self._steps0 is not None:
                 self.update(sim_done, self._steps, force=True)

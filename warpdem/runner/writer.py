@@ -68,6 +68,7 @@ class BackgroundWriter:
         self._raise()
 
     def close(self) -> None:
+        """Stop the writer thread once the calls already submitted have run."""
         if self.background and self._t.is_alive():
             self._q.put(None)
             self._t.join()

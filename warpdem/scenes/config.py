@@ -101,10 +101,13 @@ class MaterialSpec:
     youngs_modulus_Pa: float | None = YOUNGS_MODULUS.field()
 
     def check(self, key: str) -> None:
+        """Check that exactly one elastic modulus is given, else raise :class:`ConfigError` naming
+        ``key``."""
         if (self.shear_modulus_Pa is None) == (self.youngs_modulus_Pa is None):
             raise ConfigError(f"{key}: give exactly one of shear_modulus_Pa and youngs_modulus_Pa")
 
     def material(self, name: str) -> Material:
+        """The engine's :class:`~warpdem.materials.Material` of this specification, named ``name``."""
         return Material(name, density=self.density_kg_per_m3, poisson_ratio=self.poisson_ratio,
                         shear_modulus=self.shear_modulus_Pa, youngs_modulus=self.youngs_modulus_Pa)
 
@@ -124,6 +127,8 @@ class InteractionSpec:
     surface_energy_J_per_m2: float | None = LAW_PARAMETERS["jkr"]["surface_energy"].field(None)
 
     def check(self, key: str) -> None:
+        """Check that the law is one of :data:`SUPPORTED_LAWS` and that ``surface_energy_J_per_m2``
+        (J/m^2) is given exactly when it is JKR, else raise :class:`ConfigError` naming the key."""
         if self.law not in SUPPORTED_LAWS:
             raise ConfigError(f"{join(key, 'law')} = {self.law!r}: {NOT_YET} (JKR cohesion); scenes use "
                               f"{', '.join(SUPPORTED_LAWS)}")
@@ -134,6 +139,7 @@ class InteractionSpec:
                               f"by law 'jkr' (law is {self.law!r})")
 
     def interaction(self) -> Interaction:
+        """The engine's :class:`~warpdem.materials.Interaction` of this pair."""
         # engine parameter names: warpdem.materials.LAW_PARAMETERS
         params = {} if self.surface_energy_J_per_m2 is None else {"surface_energy": self.surface_energy_J_per_m2}
         return Interaction(self.restitution, self.static_friction, self.rolling_friction, self.law, params)
@@ -231,6 +237,8 @@ class SeedZoneSpec:
                                     doc="bottom of the zone, below the nominal bed surface")
 
     def check(self, key: str) -> None:
+        """Check that the zone's bottom lies below its top, else raise :class:`ConfigError` naming
+        the key."""
         if not self.depth_bottom_m > self.depth_top_m:
             raise ConfigError(f"{join(key, 'depth_bottom_m')} = {self.depth_bottom_m!r} m: must exceed depth_top_m = "
                               f"{self.depth_top_m!r} m")
@@ -258,6 +266,8 @@ class SweepSpec:
                         doc="one key at a time around the file's values, or every combination")
 
     def check(self, key: str) -> None:
+        """Check that the sweep varies at least one key, each through at least one value, else
+        raise :class:`ConfigError` naming the key."""
         if not self.values:
             raise ConfigError(f"{join(key, 'values')}: give at least one dotted key with a list of values")
         for k, v in self.values.items():
@@ -299,6 +309,8 @@ class SceneSpec:
     case: str = setting("", doc="record: the sweep case")
 
     def check(self, key: str) -> None:
+        """Check the cross references -- every material named is defined, no material pair is set
+        twice, no opener name is used twice -- else raise :class:`ConfigError` naming the key."""
         for i, it in enumerate(self.interactions):
             for j, m in enumerate(it.materials):
                 if m not in self.materials:

@@ -98,9 +98,11 @@ class Tool:
 
     @property
     def width_m(self) -> float:
+        """Lateral extent of the tool (m)."""
         return self.y_extent_m[1] - self.y_extent_m[0]
 
     def describe(self) -> dict:
+        """JSON-able record of the placed tool (for run records)."""
         return {"name": self.name, "type": self.type, "material": self.material, "shape": self.shape,
                 "tip_start_m": list(self.start), "y_m": self.y_m, "width_m": self.width_m,
                 "height_m": self.height_m, "submerged_length_m": self.submerged_length_m,

@@ -354,6 +354,9 @@ class TineOpener(Validated):
                                     doc="height of the plates' top above the tip, below height_m")
 
     def check(self, key: str) -> None:
+        """Check the hoe's shape: clearance angle below rake angle (deg), cutting edge below the
+        height (m), the shank's rear bottom below the cutting edge, plates that fit (m); else raise
+        :class:`ConfigError` naming the key."""
         h, w, e = self.height_m, self.width_m, self.cutting_edge_height_m
         a, b = self.rake_angle_deg, self.clearance_angle_deg
         if not b < a:
@@ -469,6 +472,8 @@ class CorePloughshareOpener(Validated):
     half: bool = setting(False, doc="only the y >= 0 half, its cut face on y = 0 (against a glass wall)")
 
     def check(self, key: str) -> None:
+        """Check that the core is narrower than the share, the shank shorter than the share and
+        the height above the ridge (m), else raise :class:`ConfigError` naming the key."""
         ls, w, hr = self.share_length_m, self.share_width_m, self.ridge_height_m
         if not self.core_width_m < w:
             raise bad_value(join(key, "core_width_m"), self.core_width_m, f"< share_width_m ({w:g} m)", "m")
@@ -633,6 +638,8 @@ class SlidingCutOpener(Validated):
     segments: int = setting(48, unit=DIMENSIONLESS, low=2, doc="horizontal sections along the height")
 
     def check(self, key: str) -> None:
+        """Check that the initial slip-cutting angle is below the terminal one (deg), else raise
+        :class:`ConfigError` naming the key."""
         t1, t2 = self.initial_slip_angle_deg, self.terminal_slip_angle_deg
         if not t1 < t2:
             raise bad_value(join(key, "initial_slip_angle_deg"), t1, f"< terminal_slip_angle_deg ({t2:g} deg)", "deg")

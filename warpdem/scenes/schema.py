@@ -83,6 +83,10 @@ def _type_name(tp: Any) -> str:
 
 
 def convert(value: Any, tp: Any, key: str, unit: str = "") -> Any:
+    """A TOML/JSON ``value`` as the field type ``tp``: a number as ``float``, a table of a
+    dataclass through :func:`from_dict`, lists and tables element by element; None only where
+    ``tp`` is optional. A value of the wrong type raises :class:`ConfigError` naming ``key``
+    (and ``unit``)."""
     tp, optional = _strip_optional(tp)
     if value is None:
         if optional:

@@ -132,6 +132,9 @@ class SizeDistribution:
     _OPTIONAL = {"normal": ("min_diameter_m", "max_diameter_m"), "discrete": ("fraction_basis",)}
 
     def check(self, key: str) -> None:
+        """Check that the keys given are exactly those the distribution takes and that their values
+        fit together (fractions summing to 1, diameters (m) in order and > 0), else raise
+        :class:`ConfigError` naming the key."""
         need = self._KEYS[self.distribution]
         allowed = set(need) | set(self._OPTIONAL.get(self.distribution, ()))
         for f in dataclasses.fields(self):
@@ -266,6 +269,8 @@ class Layer:
     compaction: Compaction | None = setting(None)
 
     def check(self, key: str) -> None:
+        """Check that the layer's bottom lies below its top and that its template is a sphere, else
+        raise :class:`ConfigError` naming the key."""
         top, bottom = self.depth_range_m
         if not bottom > top:
             raise ConfigError(f"{join(key, 'depth_range_m')} = {self.depth_range_m!r} m: must be [top, bottom] "
@@ -276,6 +281,7 @@ class Layer:
 
     @property
     def thickness(self) -> float:
+        """Thickness of the layer (m)."""
         return self.depth_range_m[1] - self.depth_range_m[0]
 
 
@@ -299,6 +305,8 @@ class Bonding:
                                                      doc="shear stress at which a bond breaks")
 
     def check(self, key: str) -> None:
+        """Check that enabled bonding has every bond parameter, else raise :class:`ConfigError`
+        naming the first one missing."""
         if self.enabled:
             missing = [f.name for f in dataclasses.fields(self)
                        if f.name not in ("enabled", "gap_m") and getattr(self, f.name) is None]
@@ -493,6 +501,7 @@ class BedContacts:
 
     @classmethod
     def none(cls) -> BedContacts:
+        """No contacts."""
         return cls(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 4), np.float32))
 
     @classmethod
@@ -539,6 +548,7 @@ class SettledBed:
 
     @property
     def count(self) -> int:
+        """Particles in the bed."""
         return int(len(self.radii))
 
     def save(self, path: str | os.PathLike) -> None:
@@ -556,6 +566,7 @@ class SettledBed:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SettledBed:
+        """The bed saved at ``path`` by :meth:`save`."""
         with np.load(path, allow_pickle=False) as f:
             meta = json.loads(str(f["meta"]))
             report = [LayerReport(**{**r, "depth_range_m": tuple(r["depth_range_m"])}) for r in meta["report"]]
@@ -622,6 +633,7 @@ class SoilBin:
     # -- materials ---------------------------------------------------------------------------
     @property
     def soil_materials(self) -> list[str]:
+        """Names of the layers' materials, sorted."""
         return sorted({layer.material for layer in self.layers})
 
     def used_materials(self, extra: Sequence[str] = ()) -> list[str]:
@@ -633,6 +645,8 @@ class SoilBin:
         return out
 
     def interaction(self, a: str, b: str) -> Interaction:
+        """The interaction of materials ``a`` and ``b`` (in either order), else
+        :class:`ConfigError` saying how to add it."""
         it = self.interactions.get(tuple(sorted((a, b))))
         if it is None:
             raise ConfigError(f"interactions: no entry for materials [{a!r}, {b!r}]; add one "
@@ -686,6 +700,8 @@ class SoilBin:
         return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
 
     def cache_path(self, cache_dir: str | os.PathLike | None = None) -> Path:
+        """Where the settled bed is cached: in ``cache_dir`` (default :func:`default_cache_dir`),
+        named by its :meth:`cache_key`."""
         return Path(cache_dir or default_cache_dir()) / f"bed-{self.cache_key()[:24]}.npz"
 
     # -- generation ----------------------------------------------------------------------------
