@@ -261,6 +261,11 @@ def write_liggghts_inputs(work: Path, bed: Bed, tool: Tool, dt: float, skin: flo
 
     e_soil, e_steel = youngs(SOIL), youngs(STEEL)
     ss, st = SOIL_SOIL, SOIL_STEEL
+
+    def per_type_pair(key: str) -> str:
+        # LIGGGHTS' 2 x 2 matrix: soil-soil, soil-steel, steel-soil, steel-steel (the soil-steel values)
+        return " ".join(_f(v) for v in (ss[key], st[key], st[key], st[key]))
+
     # one contact model string for pairs, walls and the mesh; limitForce on = no tension from
     # the damper (warpdem clamps F_n at 0)
     # (LIGGGHTS 3.8 wants the limitForce setting after the wall geometry in fix wall/gran)
@@ -293,9 +298,9 @@ neigh_modify    delay 0 every 1 check yes
 # type 1 soil, type 2 steel (walls, tool)
 fix m1 all property/global youngsModulus peratomtype {_f(e_soil)} {_f(e_steel)}
 fix m2 all property/global poissonsRatio peratomtype {_f(SOIL['poisson_ratio'])} {_f(STEEL['poisson_ratio'])}
-fix m3 all property/global coefficientRestitution peratomtypepair 2 {_f(ss['restitution'])} {_f(st['restitution'])} {_f(st['restitution'])} {_f(st['restitution'])}
-fix m4 all property/global coefficientFriction peratomtypepair 2 {_f(ss['static_friction'])} {_f(st['static_friction'])} {_f(st['static_friction'])} {_f(st['static_friction'])}
-fix m5 all property/global coefficientRollingFriction peratomtypepair 2 {_f(ss['rolling_friction'])} {_f(st['rolling_friction'])} {_f(st['rolling_friction'])} {_f(st['rolling_friction'])}
+fix m3 all property/global coefficientRestitution peratomtypepair 2 {per_type_pair('restitution')}
+fix m4 all property/global coefficientFriction peratomtypepair 2 {per_type_pair('static_friction')}
+fix m5 all property/global coefficientRollingFriction peratomtypepair 2 {per_type_pair('rolling_friction')}
 
 pair_style      gran {model} limitForce on
 pair_coeff      * *

@@ -4,18 +4,29 @@
     OUT=out python benchmarks/bench_paper_scene.py tine_rows_seed001 [dotted.key=value ...]
     (DEVICE=cpu for a CPU run; default cuda:0)
 """
-import json, os, sys, time
+import json
+import os
+import sys
+import time
+
 import numpy as np
 import warp as wp
-wp.config.quiet = True
-from warpdem.scenes import load_scene, SCENES_DIR
+
+from warpdem.scenes import SCENES_DIR, load_scene
+
+wp.config.quiet = True  # Warp initialises on first use, after this
 out_dir = os.environ.get("OUT", "/tmp")
 name = sys.argv[1]
 extra = sys.argv[2:]
 exp = load_scene(SCENES_DIR / f"{name}.toml", extra)
 log_lines = []
+
+
 def log(m):
-    print(m, flush=True); log_lines.append(m)
+    print(m, flush=True)
+    log_lines.append(m)
+
+
 t0 = time.perf_counter()
 DEVICE = os.environ.get("DEVICE", "cuda:0")
 model, state, solver = exp.prepare(DEVICE, cache_dir=os.path.join(out_dir, "beds"), log=log)

@@ -112,9 +112,9 @@ def build_list(
     x_i = x[i]
     r_i = props[i][0]
     old = old_count[i]
-    c = int(0)
+    c = wp.int32(0)
     query = wp.hash_grid_query(grid, x_i, query_radius)
-    point = int(0)
+    point = wp.int32(0)
     while wp.hash_grid_query_next(query, point):
         j = rank[point]
         if j != i:

@@ -60,7 +60,7 @@ def reference_spring_forces(
     ri = radius[i]
     f = wp.vec3(0.0, 0.0, 0.0)
     query = wp.hash_grid_query(grid, xi, query_radius)
-    j = int(0)
+    j = wp.int32(0)
     while wp.hash_grid_query_next(query, j):
         if j != i:
             d = xi - x[j]

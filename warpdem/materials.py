@@ -41,7 +41,8 @@ LAW_PARAMETERS: dict[str, dict[str, Parameter]] = {
         "loading_stiffness": Parameter("N/m", low=0.0, low_open=True,
                                        doc="loading stiffness k1; unloading is k1/e^2 for the pair's restitution e"),
         "cohesion_energy_density": Parameter("J/m^3", low=0.0, default=0.0,
-                                             doc="linear cohesion k_c: k_c pi R* d is subtracted from the normal force"),
+                                             doc="linear cohesion k_c: k_c pi R* d is subtracted from the normal "
+                                                 "force"),
         "tangential_stiffness_ratio": Parameter(DIMENSIONLESS, low=0.0, low_open=True, default=1.0,
                                                 doc="tangential spring stiffness over k1"),
     },

@@ -49,7 +49,8 @@ class Parameter:
     high: float | None = None
     low_open: bool = False
     high_open: bool = False
-    default: Any = dataclasses.field(default_factory=lambda: REQUIRED)  # MISSING as a plain default would make it required
+    # a factory, because MISSING as a plain default would make the field required
+    default: Any = dataclasses.field(default_factory=lambda: REQUIRED)
     doc: str = ""
     choices: tuple[str, ...] | None = None
     length: int | None = None

@@ -42,7 +42,8 @@ def test_list_holds_exactly_the_partners_within_the_skin(seed, gather):
     state = model.state()
     state.particle_q.assign(q.astype(np.float32))
     solver = wd.Solver(model, skin=0.002, gather_pairs=gather)
-    assert solver.search.grid.dims[0] * solver.search.grid_cell < 0.4  # the cloud is longer than the table: buckets wrap
+    # the cloud is longer than the table: buckets wrap
+    assert solver.search.grid.dims[0] * solver.search.grid_cell < 0.4
     solver.rebuild_neighbor_list(state)
     i, partner, _active, _history = state.contact_list.entries()
     assert len(set(zip(i.tolist(), partner.tolist()))) == len(i)  # nobody listed twice

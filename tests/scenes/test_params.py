@@ -154,7 +154,8 @@ def test_material_and_interaction_fields_are_declared():
 @pytest.mark.parametrize("law, name, value, message", [
     ("jkr", "surface_energy", -1.0, r"surface_energy = -1.0 J/m\^2: must be in \[0, inf\)"),
     ("hysteretic_spring", "loading_stiffness", 0.0, r"loading_stiffness = 0.0 N/m: must be in \(0, inf\)"),
-    ("hysteretic_spring", "tangential_stiffness_ratio", 0.0, r"tangential_stiffness_ratio = 0.0: must be in \(0, inf\)"),
+    ("hysteretic_spring", "tangential_stiffness_ratio", 0.0,
+     r"tangential_stiffness_ratio = 0.0: must be in \(0, inf\)"),
     ("hertz_mindlin", "bond_radius", -1e-3, r"bond_radius = -0.001 m: must be in \(0, inf\)"),
 ])
 def test_bad_law_parameter_names_pair_and_key(law, name, value, message):

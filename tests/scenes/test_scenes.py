@@ -126,7 +126,8 @@ BASE = Path(DEFAULT_SCENE).read_text()
 
 
 @pytest.mark.parametrize("edit, key", [
-    (("length_m = 0.35", "length_m = 0.35\nlenght_m = 0.3"), r"bin\.lenght_m: unknown key \(did you mean 'length_m'\?\)"),
+    (("length_m = 0.35", "length_m = 0.35\nlenght_m = 0.3"),
+     r"bin\.lenght_m: unknown key \(did you mean 'length_m'\?\)"),
     (("width_m = 0.12", "width_m = -0.12"), r"bin\.width_m = -0\.12 m: must be in \(0, 20\]"),
     (('depth_range_m = [0.02, 0.04]', 'depth_range_m = [0.02, 0.06]'),
      r"layers\.1\.depth_range_m = \[0\.02, 0\.06\] m: deeper than the bin; depths must be in \[0, 0\.04\] m"),
@@ -136,11 +137,14 @@ BASE = Path(DEFAULT_SCENE).read_text()
     (("thickness_m = 0.008", "thikness_m = 0.008"), r"opener\.shape\.thikness_m: unknown key"),
     (('type = "hoe"', 'type = "plough"'), r"opener\.type = 'plough': must be one of"),
     (("tag = 2", "tag = 1"), r"layers\.1\.tag = 1: already used by layers\.0"),
-    (('max_diameter_m = 0.006 }', 'max_diameter_m = 0.004 }'), r"layers\.0\.size\.max_diameter_m = 0\.004 m: must exceed"),
+    (('max_diameter_m = 0.006 }', 'max_diameter_m = 0.004 }'),
+     r"layers\.0\.size\.max_diameter_m = 0\.004 m: must exceed"),
     (("restitution = 0.6", "restitution = 1.6"), r"interactions\.0\.restitution = 1\.6: must be in \(0, 1\]"),
-    (('materials = ["soil", "steel"]', 'materials = ["soil", "iron"]'), r"interactions\.1\.materials\.1 = 'iron': unknown"),
+    (('materials = ["soil", "steel"]', 'materials = ["soil", "iron"]'),
+     r"interactions\.1\.materials\.1 = 'iron': unknown"),
     (("seed = 0", "seed = 0.5"), r"seed = 0\.5: must be an integer"),
-    (("time_step_fraction = 0.3\n", "time_step_fraction = 0.6\n"), r"run\.time_step_fraction = 0\.6: must be in \(0, 0\.4\]"),
+    (("time_step_fraction = 0.3\n", "time_step_fraction = 0.6\n"),
+     r"run\.time_step_fraction = 0\.6: must be in \(0, 0\.4\]"),
 ])
 def test_bad_scene_file_names_the_key(tmp_path, edit, key):
     old, new = edit
@@ -181,7 +185,8 @@ def test_features_refused_or_incomplete_name_the_key(override, key):
     with pytest.raises(ConfigError, match=key):
         load_scene(DEFAULT_SCENE, [override])
     # the settings themselves are part of the schema
-    exp = load_scene(DEFAULT_SCENE, ["bonding.critical_normal_stress_Pa=55000", "bonding.normal_stiffness_N_per_m3=1.9e4"])
+    exp = load_scene(DEFAULT_SCENE, ["bonding.critical_normal_stress_Pa=55000",
+                                     "bonding.normal_stiffness_N_per_m3=1.9e4"])
     assert exp.config["bonding"]["critical_normal_stress_Pa"] == 55000.0
 
 
@@ -202,7 +207,8 @@ def test_mesh_file_opener(tmp_path):
     mesh = HoeOpener(width_m=0.03, thickness_m=0.008, rake_angle_deg=60.0, height_m=0.1).mesh()
     mesh.apply_scale(1000.0)  # a CAD export in mm
     mesh.export(tmp_path / "hoe.stl")
-    text = BASE.replace('type = "hoe"\nshape = { width_m = 0.03, thickness_m = 0.008, rake_angle_deg = 60.0, height_m = 0.10 }',
+    text = BASE.replace('type = "hoe"\n'
+                        'shape = { width_m = 0.03, thickness_m = 0.008, rake_angle_deg = 60.0, height_m = 0.10 }',
                         'type = "mesh"\nshape = { path = "hoe.stl", unit_scale = 0.001 }')
     assert text != BASE
     exp = load_scene(_write(tmp_path, text))
@@ -282,8 +288,9 @@ def test_bonded_scene_bonds_the_settled_bed(tmp_path):
     exp = load_scene(DEFAULT_SCENE, BONDED)
     model, state, solver = exp.prepare("cpu", cache_dir=tmp_path)
     assert state.bond_total > 0.5 * model.particle_count  # a settled bed: most particles touch
+    soils = exp.soil_bin.soil_materials
     soil = [it for (a, b), it in model.interactions.items()
-            if model.materials[a].name in exp.soil_bin.soil_materials and model.materials[b].name in exp.soil_bin.soil_materials]
+            if model.materials[a].name in soils and model.materials[b].name in soils]
     assert soil and all(it.params["bond_radius"] == 0.001 and it.params["bond_critical_shear_stress"] == 2.5e4
                         for it in soil)
     assert not any(it.bonded for (a, b), it in model.interactions.items()

@@ -33,8 +33,9 @@ def tiny_bin(seed=0, layers=None, settle=FAST, height=0.03):
               size=SizeDistribution("discrete", diameters_m=[0.0045, 0.0055], fractions=[0.5, 0.5],
                                     fraction_basis="mass")),
     ]
-    return SoilBin(length_m=0.08, width_m=0.05, height_m=height, layers=layers, materials={"soil": SOIL, "steel": STEEL},
-                   interactions=PAIRS, wall_material="steel", settle=settle, seed=seed)
+    return SoilBin(length_m=0.08, width_m=0.05, height_m=height, layers=layers,
+                   materials={"soil": SOIL, "steel": STEEL}, interactions=PAIRS, wall_material="steel",
+                   settle=settle, seed=seed)
 
 
 @pytest.fixture(scope="module")
@@ -146,8 +147,9 @@ def test_compaction_reaches_the_target_bulk_density():
 
     def one(compaction):
         layer = Layer(name="only", tag=1, depth_range_m=[0.0, 0.025], material="soil", size=size, compaction=compaction)
-        b = SoilBin(length_m=0.05, width_m=0.04, height_m=0.025, layers=[layer], materials={"soil": SOIL, "steel": STEEL},
-                    interactions=PAIRS, wall_material="steel", settle=FAST)
+        b = SoilBin(length_m=0.05, width_m=0.04, height_m=0.025, layers=[layer],
+                    materials={"soil": SOIL, "steel": STEEL}, interactions=PAIRS, wall_material="steel",
+                    settle=FAST)
         return b.generate("cpu", use_cache=False)
 
     loose = one(None).report[0].bulk_density_kg_per_m3

@@ -30,7 +30,8 @@ def _impact(device, wall: str, restitution: float, restitution_model="exact"):
     dt = 0.01 * model.rayleigh_time_step
     overlap, force, vel = [], [], []
     for _ in range(4000):
-        q = state.particle_q.numpy().copy()  # the force of a step is evaluated at its start (copy: CPU arrays share memory)
+        # the force of a step is evaluated at its start (copy: CPU arrays share memory)
+        q = state.particle_q.numpy().copy()
         solver.step(state, dt)
         f = state.particle_f.numpy()[0]
         ov = (2 * R - np.linalg.norm(q[1] - q[0])) if wall == "sphere" else R - q[0, 2]

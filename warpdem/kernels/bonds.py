@@ -134,7 +134,7 @@ def form_bonds(
     n = particles.sphere.shape[0]
     row = contact_row(rows.slice_start, rows.spill, i)
     held = bond_row(bond_slice_start, i)
-    c = int(0)
+    c = wp.int32(0)
     for k in range(listed_count(rows.count, row, i)):
         j = entry_partner(rows.entry[row_slot(row, k)])
         if j < n:  # not a boundary

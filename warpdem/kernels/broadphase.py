@@ -342,9 +342,9 @@ def rebuild_contact_list(
     limit = rebuild_move_limit(need_rebuild, move_limit_sq)
     if not has_moved(x_i, reference_q[i], limit):
         return
-    left_out = bool(False)
+    left_out = wp.bool(False)
     local = limit >= 0.0
-    margin = float(0.0)  # how far a resting partner may have moved from its reference
+    margin = wp.float32(0.0)  # how far a resting partner may have moved from its reference
     if local:
         margin = wp.sqrt(limit)
     r_i = sphere_i[3]
@@ -353,7 +353,7 @@ def rebuild_contact_list(
     num_planes = plane_point.shape[0]
     row = contact_row(rows.slice_start, rows.spill, i)
     # existing contacts first, in their order (kept <= k: compacting in place is safe)
-    kept = int(0)
+    kept = wp.int32(0)
     listed_before = listed_count(rows.count, row, i)
     for k in range(listed_before):
         e = rows.entry[row_slot(row, k)]
@@ -567,7 +567,7 @@ def finish_list_rebuild(
 def longest_count(contact_count: wp.array(dtype=wp.int32), s: int) -> int:
     """The largest count of the rows of slice s (true counts: those of rows that overflowed too)."""
     n = contact_count.shape[0]
-    longest = int(0)
+    longest = wp.int32(0)
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:

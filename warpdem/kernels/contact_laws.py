@@ -364,7 +364,7 @@ def hysteretic_spring(
     k1 = p.loading_stiffness
     k2 = p.unloading_stiffness
     d_max = wp.max(history.max_overlap, overlap)
-    f_elastic = float(0.0)
+    f_elastic = wp.float32(0.0)
     if overlap >= d_max:
         f_elastic = k1 * overlap
     else:

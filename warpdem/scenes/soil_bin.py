@@ -32,7 +32,8 @@ diameter of its nominal depth; ``LayerReport.tag_purity`` says how well). Per de
    the missing volume) if the settled deposit did not reach its top.
 
 Particles are spheres: the schema names a ``template`` but scene files refuse multi-sphere
-templates (the engine has them, through the Python API); bonding (:class:`Bonding`) is made by the experiment at the start of the pass.
+templates (the engine has them, through the Python API); bonding (:class:`Bonding`) is made by
+the experiment at the start of the pass.
 
 A settled bed is saved as ``.npz`` under a cache folder, keyed by a hash of everything that
 affects it (:meth:`SoilBin.cache_key`): building the same bin again loads the file.
@@ -454,7 +455,7 @@ def layer_report(
     vol = 4.0 / 3.0 * math.pi * np.asarray(radii, dtype=np.float64) ** 3
     mass = vol * densities
     out = []
-    for i, layer in enumerate(layers):
+    for layer in layers:
         top, bottom = layer.depth_range_m
         z_lo, z_hi = height - bottom, height - top
         # each boundary belongs to one layer (the one above it); the top layer also takes
