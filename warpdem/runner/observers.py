@@ -69,7 +69,7 @@ class KineticEnergyStop(Observer):
 
     def observe(self, run: LoopRun) -> None:
         """At each stride, compute the kinetic energy per unit mass (J/kg) and stop the loop
-        when it is low enough after ``min_time`` (s) or the time is past ``max_time`` (s)."""
+        when it is below ``threshold`` from ``min_time`` (s) on, or once the time reaches ``max_time`` (s)."""
         if not self.due(run):
             return
         v = run.state.particle_qd.numpy().astype(np.float64)

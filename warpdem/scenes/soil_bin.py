@@ -134,8 +134,8 @@ class SizeDistribution:
 
     def check(self, key: str) -> None:
         """Check that the keys given are exactly those the distribution takes and that their values
-        fit together (fractions summing to 1, diameters (m) in order and > 0), else raise
-        :class:`ConfigError` naming the key."""
+        fit together (one fraction per diameter, summing to 1; the smallest diameter (m) > 0 and
+        below the largest), else raise :class:`ConfigError` naming the key."""
         need = self._KEYS[self.distribution]
         allowed = set(need) | set(self._OPTIONAL.get(self.distribution, ()))
         for f in dataclasses.fields(self):
