@@ -34,7 +34,6 @@ import math
 
 import numpy as np
 import warp as wp
-
 from reference_kernels import grid_dims, lattice_command, speed, time_steps
 
 SLOTS = 16  # contact slots per particle, fixed (unless a row needs more: see run_reference_hertz_mindlin)
@@ -113,9 +112,9 @@ def build_list(
     x_i = x[i]
     r_i = props[i][0]
     old = old_count[i]
-    c = int(0)
+    c = wp.int32(0)
     query = wp.hash_grid_query(grid, x_i, query_radius)
-    point = int(0)
+    point = wp.int32(0)
     while wp.hash_grid_query_next(query, point):
         j = rank[point]
         if j != i:

@@ -24,8 +24,17 @@ evaluations and half the storage. Contact forces act on top.
 import warp as wp
 
 from .arrays import ContactListArrays, ParticleArrays
-from .broadphase import (ContactRow, contact_row, entry_active, entry_partner, first_slot, listed_count, make_entry,
-                         row_slot, slice_width)
+from .broadphase import (
+    ContactRow,
+    contact_row,
+    entry_active,
+    entry_partner,
+    first_slot,
+    listed_count,
+    make_entry,
+    row_slot,
+    slice_width,
+)
 from .contact import add_wrench
 from .contact_laws import PairParams, pair_geometry, pair_parameters, rotate_onto_tangent_plane
 from .packed import centre, load_snippet, load_vec4, particle_material, store_snippet
@@ -125,7 +134,7 @@ def form_bonds(
     n = particles.sphere.shape[0]
     row = contact_row(rows.slice_start, rows.spill, i)
     held = bond_row(bond_slice_start, i)
-    c = int(0)
+    c = wp.int32(0)
     for k in range(listed_count(rows.count, row, i)):
         j = entry_partner(rows.entry[row_slot(row, k)])
         if j < n:  # not a boundary

@@ -80,6 +80,8 @@ def contact_active(history: ContactHistory) -> bool:
 
 @wp.struct
 class ContactResult:
+    """What a contact law returns for one body of a contact: its force, torque and new history."""
+
     force: wp.vec3  # on this body, at the contact point (N)
     torque: wp.vec3  # additional torque on this body (N m)
     history: ContactHistory
@@ -362,7 +364,7 @@ def hysteretic_spring(
     k1 = p.loading_stiffness
     k2 = p.unloading_stiffness
     d_max = wp.max(history.max_overlap, overlap)
-    f_elastic = float(0.0)
+    f_elastic = wp.float32(0.0)
     if overlap >= d_max:
         f_elastic = k1 * overlap
     else:

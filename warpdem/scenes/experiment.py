@@ -63,7 +63,7 @@ Log = Callable[[str], None]
 
 
 def _extent_below(vertices: np.ndarray, indices: np.ndarray, z_cut: float) -> tuple[float, float]:
-    """x range (m) of the part of a mesh at or below ``z_cut``: vertices below it and the points
+    """The x range (m) of the part of a mesh at or below ``z_cut``: vertices below it and the points
     where triangle edges cross it."""
     v = np.asarray(vertices, dtype=np.float64)
     tri = np.asarray(indices).reshape(-1, 3)
@@ -98,9 +98,11 @@ class Tool:
 
     @property
     def width_m(self) -> float:
+        """Lateral extent of the tool (m)."""
         return self.y_extent_m[1] - self.y_extent_m[0]
 
     def describe(self) -> dict:
+        """JSON-able record of the placed tool (for run records)."""
         return {"name": self.name, "type": self.type, "material": self.material, "shape": self.shape,
                 "tip_start_m": list(self.start), "y_m": self.y_m, "width_m": self.width_m,
                 "height_m": self.height_m, "submerged_length_m": self.submerged_length_m,
