@@ -119,11 +119,13 @@ def settle_demo(seeds: list[int], preset: str | None, overrides: dict[str, list[
             bed = exp.bed
             rounds = [r for dep in bed.info["deposits"] for r in dep["rounds"]]
             runs.append({
-                "variant": variant, "seed": seed, "overrides": overrides[variant], "particles": bed.count, "settle_steps": bed.info["steps"],
+                "variant": variant, "seed": seed, "overrides": overrides[variant], "particles": bed.count,
+                "settle_steps": bed.info["steps"],
                 "fill_wall_s": bed.info["wall_time_s"], "prepare_wall_s": wall,
                 "insert_wall_s": sum(r["insert_wall_s"] for r in rounds), "rounds": len(rounds),
                 "inserted": sum(r["inserted"] for r in rounds),
-                "column_top_m": [r["column_top_m"] for r in rounds], "fill_level_m": [r["fill_level_m"] for r in rounds],
+                "column_top_m": [r["column_top_m"] for r in rounds],
+                "fill_level_m": [r["fill_level_m"] for r in rounds],
                 "trimmed": [r["trimmed"] for r in rounds], "converged": bed.info["converged"],
                 "layers": [dataclasses.asdict(lr) for lr in bed.report],
             })
@@ -171,10 +173,11 @@ def main() -> None:
     doc = run_header()
     doc["insertion"] = {"old": "warpdem.scenes.soil_bin.insert_spheres",
                         "new": "warpdem.scenes.insertion.insert_spheres_on_lattice",
-                        "diameters_m": [D_MIN, D_MAX], "rows": speed(args.particles, args.old_max, args.seed, args.repeats)}
+                        "diameters_m": [D_MIN, D_MAX],
+                        "rows": speed(args.particles, args.old_max, args.seed, args.repeats)}
     if args.settle_demo:
-        doc["settle_demo"] = settle_demo(args.seeds, args.preset, {v: {"old": args.old_set or OLD_SET, "new": args.new_set or NEW_SET}[v]
-                                                          for v in args.variants})
+        sets = {"old": args.old_set or OLD_SET, "new": args.new_set or NEW_SET}
+        doc["settle_demo"] = settle_demo(args.seeds, args.preset, {v: sets[v] for v in args.variants})
     emit(doc, args.out)
 
 

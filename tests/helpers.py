@@ -36,3 +36,26 @@ def box_mesh(lo, hi):
     f = [[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
          [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]]
     return v, np.array(f).reshape(-1)
+
+
+BOND_R = 0.002  # m, radius of the bonded-particle tests' spheres
+BOND = dict(bond_radius=0.001, bond_normal_stiffness=2.0e10, bond_shear_stiffness=1.0e10,
+            bond_critical_normal_stress=5.0e4, bond_critical_shear_stress=2.5e4)
+
+
+def bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
+    """A 6 x 5 x 4 block of particles 1 % of a diameter apart (each moved by up to ``jitter``
+    radii, some then overlapping), in random motion of up to ``speed`` (m/s, and speed / R rad/s),
+    no gravity; its solver, with a time step a tenth of the bonds' axial time sqrt(m / (S_n A))."""
+    rng = np.random.default_rng(3)
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(5), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
+    q = g * 2.0 * BOND_R * 1.01 + rng.uniform(-jitter, jitter, g.shape) * BOND_R
+    b = wd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_material(soft_material())
+    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=BOND))
+    b.add_particles(q, BOND_R, "soil", velocities=rng.uniform(-speed, speed, q.shape),
+                    angular_velocities=rng.uniform(-speed / BOND_R, speed / BOND_R, q.shape))
+    model = b.finalize("cpu")
+    state, solver = model.state(), wd.Solver(model, gather_pairs=gather, max_rayleigh_fraction=1.0)
+    dt = 0.1 * math.sqrt(model.particle_mass[0] / (BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2))
+    return state, solver, dt

@@ -20,7 +20,7 @@ import pytest
 
 pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom  # noqa: E402
-from test_io_toy import ToyExperiment, quiet  # noqa: E402
+from toy import ToyExperiment, quiet  # noqa: E402
 
 from warpdem.run import run_experiment  # noqa: E402
 

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 import warp as wp
-from test_io_toy import ToyExperiment
+from toy import ToyExperiment
 
 from warpdem.io import checkpoint as ck
 
@@ -128,9 +128,10 @@ def test_solver_configuration_is_not_checkpointed(tmp_path):
 def test_bonds_round_trip_and_the_run_continues_bit_identically(tmp_path):
     """A bonded block's bond rows, states and broken bits, and whether each bond is held once,
     come back from a checkpoint; the restored run breaks the same bonds and moves bit for bit."""
-    from test_bonds import R, _bonded_cluster
+    from helpers import BOND_R as R
+    from helpers import bonded_cluster
 
-    state, solver, dt = _bonded_cluster(False, speed=0.05)
+    state, solver, dt = bonded_cluster(False, speed=0.05)
     solver.form_bonds(state, gap=0.05 * R)
     solver.advance(state, dt, 50)
     path = ck.write_checkpoint(tmp_path, 50, state, solver)

@@ -6,7 +6,7 @@ import pytest
 
 h5py = pytest.importorskip("h5py")
 
-from test_io_toy import ToyExperiment, quiet  # noqa: E402
+from toy import ToyExperiment, quiet  # noqa: E402
 
 import warpdem  # noqa: E402
 from warpdem.io import block_means, read_forces_csv  # noqa: E402

@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_io_toy import ToyExperiment, quiet
+from toy import ToyExperiment, quiet
 
 from warpdem.errors import ConfigError
 from warpdem.run import run_experiment

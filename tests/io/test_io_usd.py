@@ -4,7 +4,7 @@ import pytest
 
 pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom  # noqa: E402
-from test_io_toy import R, ToyExperiment, quiet  # noqa: E402
+from toy import R, ToyExperiment, quiet  # noqa: E402
 
 from warpdem.io.usd import check_compliance  # noqa: E402
 from warpdem.run import run_experiment  # noqa: E402

@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_io_toy import ToyExperiment
+from toy import ToyExperiment
 
 import warpdem.cli as cli
 

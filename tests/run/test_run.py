@@ -5,7 +5,7 @@ import signal
 
 import numpy as np
 import pytest
-from test_io_toy import ToyExperiment, quiet
+from toy import ToyExperiment, quiet
 
 from warpdem.errors import ConfigError
 from warpdem.run import RunInterrupted, resume, run_experiment

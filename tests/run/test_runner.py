@@ -6,7 +6,7 @@ import signal
 
 import numpy as np
 import pytest
-from test_io_toy import ToyExperiment
+from toy import ToyExperiment
 
 from warpdem.runner import (
     ForceRecorder,

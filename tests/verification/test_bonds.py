@@ -4,13 +4,11 @@ import math
 
 import numpy as np
 import pytest
-from helpers import soft_material
+from helpers import BOND, BOND_R, bonded_cluster, soft_material
 
 import warpdem as wd
 
-R = 0.002
-BOND = dict(bond_radius=0.001, bond_normal_stiffness=2.0e10, bond_shear_stiffness=1.0e10,
-            bond_critical_normal_stress=5.0e4, bond_critical_shear_stress=2.5e4)
+R = BOND_R
 
 
 def _pulled_pair(device, velocity, steps, gather=False):
@@ -129,30 +127,12 @@ def test_bad_bond_parameters():
         b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params={"bond_radius": 0.001}))
 
 
-def _bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
-    """A 6 x 5 x 4 block of particles 1 % of a diameter apart (each moved by up to ``jitter``
-    radii, some then overlapping), in random motion of up to ``speed`` (m/s, and speed / R rad/s),
-    no gravity; its solver, with a time step a tenth of the bonds' axial time sqrt(m / (S_n A))."""
-    rng = np.random.default_rng(3)
-    g = np.stack(np.meshgrid(np.arange(6), np.arange(5), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
-    q = g * 2.0 * R * 1.01 + rng.uniform(-jitter, jitter, g.shape) * R
-    b = wd.ModelBuilder(gravity=(0, 0, 0))
-    b.add_material(soft_material())
-    b.set_interaction("soil", "soil", wd.Interaction(0.5, 0.5, params=BOND))
-    b.add_particles(q, R, "soil", velocities=rng.uniform(-speed, speed, q.shape),
-                    angular_velocities=rng.uniform(-speed / R, speed / R, q.shape))
-    model = b.finalize("cpu")
-    state, solver = model.state(), wd.Solver(model, gather_pairs=gather, max_rayleigh_fraction=1.0)
-    dt = 0.1 * math.sqrt(model.particle_mass[0] / (BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2))
-    return state, solver, dt
-
-
 def test_bonds_held_once_are_those_held_by_both():
     """Pairs evaluated once (a half list): each bond is held once, by the particle that lists the
     pair (warpdem.contacts.lists_pair); gathering (a full list): by both particles. The same bonds."""
     bonds = []
     for gather in (True, False):
-        state, solver, _dt = _bonded_cluster(gather, jitter=0.05)
+        state, solver, _dt = bonded_cluster(gather, jitter=0.05)
         total = solver.form_bonds(state, gap=0.05 * R)
         assert state.bonds_once == (not gather)
         i, j, intact, _ = state.bond_list()
@@ -174,7 +154,7 @@ def test_bonds_held_once_move_the_block_as_bonds_held_by_both():
     forces to 1e-5 of the largest."""
     runs = []
     for gather in (True, False):
-        state, solver, dt = _bonded_cluster(gather, speed=0.05)
+        state, solver, dt = bonded_cluster(gather, speed=0.05)
         total = solver.form_bonds(state, gap=0.05 * R)
         solver.advance(state, dt, 200)
         runs.append((state.particle_q.numpy().copy(), state.particle_f.numpy().copy(), state.bonds_broken))
@@ -227,7 +207,7 @@ def _changed_scheme(first_gather: bool, steps: int = 100):
     throughout: (positions, forces, bonds broken, ``State.bonds_once``) of both."""
     runs = []
     for switch in (True, False):
-        state, solver, dt = _bonded_cluster(first_gather, speed=0.05)
+        state, solver, dt = bonded_cluster(first_gather, speed=0.05)
         solver.form_bonds(state, gap=0.05 * R)
         solver.advance(state, dt, steps)
         if switch:
