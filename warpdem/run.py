@@ -10,22 +10,26 @@
     results.h5          HDF5 results (layout in :mod:`warpdem.io.hdf5`)
     trajectory.usd      USD trajectory (layout in :mod:`warpdem.io.usd`)
     forces.csv          tool forces, mean over blocks of ``force_average`` steps
-    metrics.json        analysis.compute_all of the state before and after the pass
+    metrics.json        analysis.pass_metrics of the state before and after the pass
     tool_forces.png     draught / vertical / lateral force over time
     furrow_profile.png  surface across the furrow before and after the pass
     checkpoints/        the newest two checkpoints (step_<pass step>.npz)
 
 Tool forces are recorded every step (``/tools/step_force`` in the HDF5 file); ``forces.csv``,
 the plot and the force metrics use their means over blocks of ``force_average`` steps (default
-1 ms), because the force fluctuates strongly from step to step.
+the experiment's ``record_interval_s``, else 1 ms), because the force fluctuates strongly from
+step to step.
 
 Frames (USD and HDF5 particle data) are taken every ``frame_stride`` steps, frame 0 being the
 state at the start of the pass. Frame data are copied to the host and written by one writer
 thread while the solver goes on (at most a few frames queued).
 
-Checkpoints are written every ``checkpoint_every`` steps and when the run is interrupted
-(SIGINT/Ctrl-C, SIGTERM) or an observer fails: the files are flushed first, the checkpoint is
-written atomically, the files are closed and :class:`RunInterrupted` says how to resume.
+Checkpoints are written every ``checkpoint_every`` steps, at the last step, and when the run is
+interrupted (SIGINT/Ctrl-C, SIGTERM) or an observer fails: the files are flushed first, the
+checkpoint is written atomically, the files are closed and :class:`RunInterrupted` says how to
+resume. Once every step is done the record says "simulated" until the last files (means,
+forces.csv, metrics) are written: a run that fails or is killed then resumes from its last
+step straight to them. Signals wait for the end of an advance call, or of the last files.
 :func:`resume` rebuilds the experiment from the scene configuration in ``run.json`` through
 :data:`EXPERIMENT_BUILDERS` (a run folder is data: no name read from it is imported), restores
 the newest checkpoint (the complete State: contact list, contact histories, the rebuild flag,
@@ -34,7 +38,6 @@ the CPU the result is bit-identical to an uninterrupted run.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -50,14 +53,16 @@ import warp as wp
 from . import __version__, plots
 from .analysis import check_analysis_parameters, furrow_profile, pass_metrics
 from .errors import ConfigError
-from .io.checkpoint import CheckpointError, latest_checkpoint, restore_checkpoint
+from .io.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, restore_checkpoint
 from .io.csv import write_forces_csv
 from .io.hdf5 import ResultsFile, block_means, read_pass, require_h5py
+from .io.run_folder import FILES, RUN_FORMAT, json_ready, prepare_out_dir, read_run_json, write_json
 from .io.usd import COLOR_MODES, UsdTrajectory, require_pxr
 from .runner import (
     BackgroundWriter,
     Checkpointer,
     FrameWriter,
+    LoopRun,
     Observer,
     Progress,
     RunFiles,
@@ -67,20 +72,11 @@ from .runner import (
     host_copy,
     run_loop,
     signal_number,
+    steps_for,
+    steps_per_interval,
 )
 from .scenes.experiment import load_scene_dict
 
-RUN_FORMAT = "warpdem-run/1"
-FILES = {
-    "run_json": "run.json",
-    "hdf5": "results.h5",
-    "usd": "trajectory.usd",
-    "forces_csv": "forces.csv",
-    "metrics_json": "metrics.json",
-    "plot_forces": "tool_forces.png",
-    "plot_profile": "furrow_profile.png",
-    "checkpoints": "checkpoints",
-}
 MAX_CHUNK = 256
 """Steps per Solver.advance call at most: signals are answered between calls."""
 
@@ -89,27 +85,32 @@ EXPERIMENT_BUILDERS: dict[str, Callable[[dict], Any]] = {"scene": load_scene_dic
 ``builder`` names one of these. Experiments of the Python API add theirs with
 :func:`register_builder`."""
 
-_OLD_FACTORIES = {"warpdem.scenes:load_scene_dict": "scene"}
-"""Run records written before ``builder`` named their rebuilder as an import path; the default
-one still means a scene file."""
-
 
 def register_builder(name: str, build: Callable[[dict], Any]) -> None:
     """Let :func:`resume` rebuild experiments whose ``builder_name`` is ``name`` with
-    ``build(config)``."""
-    EXPERIMENT_BUILDERS[str(name)] = build
+    ``build(config)``. Registering a name again with another function is a ValueError (a
+    resumed run must be rebuilt by what built it)."""
+    name = str(name)
+    known = EXPERIMENT_BUILDERS.get(name)
+    if known is not None and known != build:
+        raise ValueError(f"experiment builder {name!r} is already registered (as {known!r})")
+    EXPERIMENT_BUILDERS[name] = build
+
+
+def _check_builder(name: str | None) -> None:
+    """A builder a run record will name must be registered, or resume could not rebuild the run."""
+    if name is not None and name not in EXPERIMENT_BUILDERS:
+        raise ConfigError(f"builder = {name!r}: not a registered experiment builder; known are "
+                          f"{sorted(EXPERIMENT_BUILDERS)} (register_builder adds one)")
 
 
 def _experiment_from_record(rec: dict, path: Path) -> Any:
     """The experiment of a run record, rebuilt by the registered builder it names."""
     name = rec.get("builder")
     if name is None and "factory" in rec:
-        factory = rec["factory"]
-        name = _OLD_FACTORIES.get(factory) if isinstance(factory, str) else None
-        if name is None:
-            raise ConfigError(f"{path}: factory = {rec['factory']!r}: not a known experiment builder (run folders "
-                              f"are data: their names are not imported); known are {sorted(EXPERIMENT_BUILDERS)}, "
-                              f"or pass the experiment to resume()")
+        raise ConfigError(f"{path}: names its experiment by factory = {rec['factory']!r}, not by a builder: a "
+                          f"record of an older warpdem, whose checkpoints this one does not read; start the run "
+                          f"again, or pass the experiment to resume()")
     if not isinstance(name, str) or name not in EXPERIMENT_BUILDERS:
         raise ConfigError(f"{path}: builder = {name!r}: not a known experiment builder; known are "
                           f"{sorted(EXPERIMENT_BUILDERS)} (register_builder adds one), or pass the experiment to "
@@ -183,98 +184,19 @@ def check_device(device: str) -> str:
         raise ConfigError(f"device = {device!r}: not available (devices here: {have})") from None
 
 
-def _json_ready(obj: Any) -> Any:
-    """NaN/inf -> None and numpy scalars -> Python, recursively (strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _json_ready(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(_json_ready(obj), indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
-
-
-def _read_run_json(out: Path) -> dict:
-    p = out / FILES["run_json"]
-    if not out.is_dir():
-        raise ConfigError(f"{out}: no such directory")
-    if not p.is_file():
-        raise ConfigError(f"{out}: holds no warpdem run (no {FILES['run_json']})")
-    try:
-        rec = json.loads(p.read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{p}: cannot read ({exc})") from None
-    if rec.get("format") != RUN_FORMAT:
-        raise ConfigError(f"{p}: not a warpdem run record (format {rec.get('format')!r})")
-    return rec
-
-
-def _prepare_out_dir(out_dir: str | os.PathLike, overwrite: bool) -> Path:
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"output directory {str(out)!r}: exists and is not a directory")
-    if (out / FILES["run_json"]).exists() and not overwrite:
-        raise ConfigError(f"output directory {str(out)!r} already holds a run: continue it with "
-                          f"`warpdem resume {out}`, or choose another --out, or pass --overwrite")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".warpdem-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise ConfigError(f"output directory {str(out)!r}: not writable ({exc.strerror or exc})") from None
-    if overwrite:
-        for key, name in FILES.items():
-            p = out / name
-            if key == "checkpoints" and p.is_dir():
-                for c in p.iterdir():
-                    if c.name.startswith(("step_", ".step_")):
-                        c.unlink()
-            elif p.is_file():
-                p.unlink()
-    return out
-
-
-def _default_steps(dt: float, interval: float) -> int:
-    return max(1, int(round(interval / dt)))
-
-
 def _record_interval(experiment: Any) -> float:
-    """The scene's ``run.record_interval_s`` when it has one, else 1 ms."""
-    cfg = getattr(experiment, "config", None)
-    run = cfg.get("run") if isinstance(cfg, dict) else None
-    v = run.get("record_interval_s") if isinstance(run, dict) else None
+    """The experiment's ``record_interval_s`` (s) when it has one, else 1 ms."""
+    v = getattr(experiment, "record_interval_s", None)
     return float(v) if isinstance(v, (int, float)) and v > 0 else 1e-3
 
 
-def _step_count(duration: float, dt: float) -> int:
-    n = duration / dt
-    return max(1, int(round(n)) if abs(n - round(n)) < 1e-6 else int(math.ceil(n)))
+def _newest_checkpoint_step(folder: Path) -> int | None:
+    """The step of the newest checkpoint file in ``folder`` (from its name: nothing is read)."""
+    found = list_checkpoints(folder)
+    return int(found[-1].stem.split("_", 1)[1]) if found else None
 
 
 # -- the run --------------------------------------------------------------------------------
-class _StepCount(Observer):
-    """Keeps the run's step count current, so that whatever ends the loop knows it."""
-
-    def __init__(self, run: _Run) -> None:
-        self.run = run
-
-    def observe(self, run: Any) -> None:
-        self.run.pass_step = run.step
-
-
 class _Run:
     """One run (new or resumed): the record, the files and the observers of the loop."""
 
@@ -310,8 +232,7 @@ class _Run:
         return float(top) if top > 0 else 1.0
 
     def _frame_writer(self, frames: int) -> FrameWriter:
-        return FrameWriter(self.files, self.model, self.solver, self.frame_stride, self.pass_step, frames,
-                           bool(self.bonds))
+        return FrameWriter(self.files, self.model, self.solver, self.frame_stride, frames, bool(self.bonds))
 
     def open_new(self) -> None:
         model, o = self.model, self.rec["options"]
@@ -355,7 +276,7 @@ class _Run:
         if o["usd"]:
             try:
                 self.files.usd = UsdTrajectory.reopen(self._path("usd"), frames, o["usd_color"],
-                                                          self._speed_max())
+                                                      self._speed_max())
             except Exception as exc:  # pxr raises Tf.ErrorException
                 raise ConfigError(f"{self._path('usd')}: cannot continue the trajectory ({exc})") from None
         self.frames = self._frame_writer(frames)
@@ -366,31 +287,53 @@ class _Run:
     def _update_record(self, **kw: Any) -> None:
         self.rec.update(kw)
         self.rec["updated"] = _time.strftime("%Y-%m-%dT%H:%M:%S")
-        _write_json(self._path("run_json"), self.rec)
+        write_json(self._path("run_json"), self.rec)
+
+    def _failed(self) -> None:
+        """Close the files and record the run as failed (the error on its way is the one to report)."""
+        try:
+            self._close_files("failed")
+        finally:
+            self._update_record(status="failed", steps_completed=self.pass_step)
 
     # -- loop ----------------------------------------------------------------------------------
     def loop(self, resumed_from: int | None) -> RunResult:
+        """Run the loop to the last step, then write the last files; signals wait for the end of
+        an advance call or of the last files."""
+        with self.signals.defer():
+            wall = self._simulate(resumed_from)
+            try:
+                result = self._finish(wall, resumed_from)
+            except BaseException:
+                self._failed()
+                raise
+        if self.signals.pending is not None:
+            self.log(f"warpdem: {signal.Signals(self.signals.pending).name} came while the last files were "
+                     f"written: the run is complete")
+        return result
+
+    def _simulate(self, resumed_from: int | None) -> float:
+        """The loop to the last step; returns the run's wall time so far (s), recorded with the
+        status "simulated"."""
         st = self.state
         t_start = float(self.rec["start_time_s"])
         bar = Progress(self.want_progress, self.total_steps * self.dt, st.time - t_start, t_start, self.log)
         checkpoints = Checkpointer(
             self.files, self._path("checkpoints"), self.checkpoint_every, self.total_steps, self.keep,
-            flush=self.steps_out.flush,
-            extra=lambda run: {"pass_step": run.step, "frames": self.frames.frames, "time_s": float(run.state.time)},
-            log=self.log, last=self.pass_step if resumed_from is not None else None)
-        observers = [_StepCount(self), self.steps_out, self.frames, checkpoints, *self.extra_observers, bar]
+            step_forces=self.steps_out, frames=self.frames, log=self.log,
+            last=self.pass_step if resumed_from is not None else None)
+        observers = [self.steps_out, self.frames, checkpoints, *self.extra_observers, bar]
+        run = LoopRun(model=self.model, state=st, solver=self.solver, dt=self.dt, step=self.pass_step,
+                      steps=self.total_steps)
         wall0 = _time.perf_counter()
         status = "failed"
-        run = None
         try:
             try:
-                run = run_loop(self.solver, st, self.dt, observers, steps=self.total_steps,
-                               start_step=self.pass_step, max_chunk=MAX_CHUNK, signals=self.signals)
+                run_loop(self.solver, st, self.dt, observers, max_chunk=MAX_CHUNK, signals=self.signals, run=run)
             finally:
-                if run is not None:
-                    self.pass_step = run.step
+                self.pass_step = run.step
             self.files.writer.drain()
-            status = "complete"
+            status = "simulated"
         except KeyboardInterrupt as exc:
             signum = signal_number(exc)
             try:
@@ -399,37 +342,28 @@ class _Run:
                 self.log(f"warpdem: could not finish writing at the interrupt ({err!r})")
             status = "interrupted"
             self._close_files(status)
-            ckpt = latest_checkpoint(self._path("checkpoints"))
+            ckpt_step = _newest_checkpoint_step(self._path("checkpoints"))
             wall = float(self.rec.get("wall_time_s", 0.0)) + _time.perf_counter() - wall0
             self._update_record(status=status, steps_completed=self.pass_step, wall_time_s=wall,
-                                last_checkpoint_step=None if ckpt is None else ckpt.step)
+                                last_checkpoint_step=ckpt_step)
             name = signal.Signals(signum).name
             msg = (f"interrupted by {name} at step {self.pass_step}/{self.total_steps} "
                    f"(t = {st.time:.6g} s); the files in {self.out} are closed. ")
-            if ckpt is None:
+            if ckpt_step is None:
                 msg += "No checkpoint was written: start the run again."
             else:
-                msg += (f"The newest checkpoint is at step {ckpt.step}. "
+                msg += (f"The newest checkpoint is at step {ckpt_step}. "
                         f"Resume with: warpdem resume {self.out}")
-            raise RunInterrupted(msg, self.out, signum, self.pass_step, ckpt is not None) from None
+            raise RunInterrupted(msg, self.out, signum, self.pass_step, ckpt_step is not None) from None
         finally:
             if status == "failed":
-                try:
-                    self._close_files("failed")
-                finally:
-                    self._update_record(status="failed", steps_completed=self.pass_step)
-        wall = _time.perf_counter() - wall0
-        try:
-            return self._finish(wall, resumed_from)
-        except BaseException:
-            try:
-                self._close_files("failed")
-            finally:
-                self._update_record(status="failed", steps_completed=self.pass_step)
-            raise
+                self._failed()
+        wall = float(self.rec.get("wall_time_s", 0.0)) + _time.perf_counter() - wall0
+        self._update_record(status="simulated", steps_completed=self.pass_step, wall_time_s=wall)
+        return wall
 
     # -- end of the run -------------------------------------------------------------------------
-    def _finish(self, wall: float, resumed_from: int | None) -> RunResult:
+    def _finish(self, wall_total: float, resumed_from: int | None) -> RunResult:
         st, model = self.state, self.model
         files = {k: self._path(k) for k in ("run_json", "hdf5")}
         if self.files.usd is not None:
@@ -446,44 +380,42 @@ class _Run:
         self.files.h5.write_means(t, f, q, self.force_average)
         files["forces_csv"] = write_forces_csv(self._path("forces_csv"), self.mesh_names, t, f, q)
 
-        metrics, error = self._metrics(before, after, radii, tags, t, f)
+        params = self._params()
+        metrics, error = pass_metrics(params, before, after, radii, tags, t, f, self.mesh_names,
+                                      self.rec["primary_tool"], bonds, self.log)
         self.files.h5.write_metrics(metrics)
-        _write_json(self._path("metrics_json"), metrics)
+        write_json(self._path("metrics_json"), metrics)
         files["metrics_json"] = self._path("metrics_json")
         self._close_files("complete")
 
-        files.update(self._plots(before, after, radii, t, f))
-        wall_total = float(self.rec.get("wall_time_s", 0.0)) + wall
-        result = RunResult(
+        summary = {"metrics_error": error, "steps_per_s": self.pass_step / wall_total if wall_total else None}
+        self._update_record(status="complete", steps_completed=self.pass_step, wall_time_s=wall_total,
+                            summary={**summary, "files": {k: str(p) for k, p in files.items()}})
+        plotted = self._plots(params, before, after, radii, t, f)
+        if plotted:
+            files.update(plotted)
+            self._update_record(summary={**summary, "files": {k: str(p) for k, p in files.items()}})
+        return RunResult(
             out_dir=self.out, name=self.rec["name"], status="complete", steps=self.pass_step,
             sim_time=self.pass_step * self.dt, wall_time=wall_total, particle_count=model.particle_count,
             device=str(model.device), files=files, metrics=metrics, metrics_error=error,
             resumed_from_step=resumed_from,
         )
-        self._update_record(status="complete", steps_completed=self.pass_step, wall_time_s=wall_total,
-                            summary={"metrics_error": error, "files": {k: str(p) for k, p in files.items()},
-                                     "steps_per_s": self.pass_step / wall_total if wall_total else None})
-        return result
 
     def _params(self) -> dict:
         try:
             return dict(self.exp.analysis_parameters())
-        except Exception as exc:  # noqa: BLE001 - reported with the metrics
+        except Exception as exc:  # noqa: BLE001 - checked before the run (_check_analysis); reported with the metrics
             self.log(f"warpdem: analysis parameters unavailable ({exc})")
             return {}
 
-    def _metrics(self, before, after, radii, tags, t, f) -> tuple[dict, str | None]:
-        primary = self.rec["primary_tool"]
-        return pass_metrics(self._params(), before, after, radii, tags, t, f, self.mesh_names,
-                            primary, bond_counts(self.state) if self.bonds else None, self.log)
-
-    def _plots(self, before, after, radii, t, f) -> dict[str, Path]:
+    def _plots(self, params: dict, before, after, radii, t, f) -> dict[str, Path]:
+        """The plots; they are optional: a failure is a warning (the run's results are written)."""
         out: dict[str, Path] = {}
         try:
             if self.m and len(t):
                 out["plot_forces"] = plots.plot_tool_forces(self._path("plot_forces"), t, f, self.mesh_names,
                                                             self.force_average * self.dt)
-            params = self._params()
             if "y_edges" in params and "x_range" in params:
                 kw = {k: params[k] for k in ("displacement_threshold", "slice_length", "slice_statistic")
                       if k in params}
@@ -491,8 +423,8 @@ class _Run:
                 out["plot_profile"] = plots.plot_furrow_profile(self._path("plot_profile"), prof)
         except ConfigError as exc:
             self.log(f"warpdem: warning: plots skipped ({exc})")
-        except (ValueError, TypeError) as exc:
-            self.log(f"warpdem: warning: a plot failed ({exc})")
+        except Exception as exc:  # noqa: BLE001 - a plot is optional: the results are written
+            self.log(f"warpdem: warning: a plot failed ({type(exc).__name__}: {exc})")
         return out
 
 
@@ -503,7 +435,7 @@ def metrics_from_results(out_dir: str | os.PathLike, before_frame: int = 0, afte
     this gives back ``metrics.json``; other frames give the metrics part-way through the pass
     (for notebooks)."""
     out = Path(out_dir)
-    experiment = _experiment_from_record(_read_run_json(out), out / FILES["run_json"])
+    experiment = _experiment_from_record(read_run_json(out), out / FILES["run_json"])
     r = read_pass(out / FILES["hdf5"], before_frame, after_frame)
     metrics, _ = pass_metrics(experiment.analysis_parameters(), r.before, r.after, r.radii, r.tags, r.time, r.force,
                               r.tool_names, r.primary, r.bonds)
@@ -522,16 +454,23 @@ def _check_writers(with_usd: bool) -> None:
 
 
 def _check_analysis(experiment: Any) -> None:
-    """A key of the experiment's analysis parameters that compute_all does not take is an error
-    before the run, not a metric missing after it."""
+    """The experiment's analysis parameters must be computable and keywords compute_all takes:
+    an error before the run, not a metric missing after it."""
     try:
         params = experiment.analysis_parameters()
-    except Exception:  # noqa: BLE001 - reported with the metrics at the end of the run
-        return
+    except ConfigError as exc:
+        raise ConfigError(f"{experiment.name}: analysis parameters: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - any failure here is the experiment's to fix, before the run
+        raise ConfigError(f"{experiment.name}: analysis_parameters() failed ({type(exc).__name__}: {exc})") from None
     try:
         check_analysis_parameters(params)
     except ConfigError as exc:
         raise ConfigError(f"{experiment.name}: {exc}") from None
+
+
+def _whole(key: str, v: Any, low: int) -> None:
+    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or v < low):
+        raise ConfigError(f"{key} = {v!r}: must be a whole number >= {low}")
 
 
 def _opening(run: _Run, fn: Callable, *args: Any) -> None:
@@ -574,9 +513,10 @@ def run_experiment(
         device: the Warp device to run on, e.g. "cpu" or "cuda:0".
         frame_stride: steps between frames (USD and HDF5 particle data); default 10 ms of
             simulated time.
-        checkpoint_every: steps between checkpoints; default a tenth of the run; 0 = only when
-            interrupted.
-        force_average: steps per force sample in forces.csv and the force metrics; default 1 ms.
+        checkpoint_every: steps between checkpoints; default a tenth of the run; 0 = only at
+            the last step and when interrupted.
+        force_average: steps per force sample in forces.csv and the force metrics; default the
+            experiment's ``record_interval_s`` (a scene's ``run.record_interval_s``), else 1 ms.
         usd: write the USD trajectory (needs usd-core).
         usd_color: what colours the USD particles, one of :data:`~warpdem.io.usd.COLOR_MODES`
             ("tag" or "speed").
@@ -586,7 +526,8 @@ def run_experiment(
         builder: the name in :data:`EXPERIMENT_BUILDERS` that rebuilds the experiment from
             its ``config`` for :func:`resume`; default ``experiment.builder_name`` (none: resume
             then needs the experiment passed).
-        keep_checkpoints: how many of the newest checkpoints to keep in ``checkpoints/``.
+        keep_checkpoints: how many of the newest checkpoints to keep in ``checkpoints/``
+            (a whole number >= 1).
         background_writes: write frames and checkpoints on a writer thread while the solver
             goes on (otherwise each is written at once).
         observers: more :class:`~warpdem.runner.Observer` s for the loop (they only read).
@@ -596,10 +537,12 @@ def run_experiment(
         The :class:`RunResult` of the finished run.
 
     Raises:
-        ConfigError: bad options, device or output directory (before anything runs).
+        ConfigError: bad options, builder, analysis parameters, device or output directory
+            (before anything runs).
         RunInterrupted: SIGINT/SIGTERM; the files are closed and the message says how to resume.
         SimulationError: the solver stopped; files are closed with status "failed". An
-            observer that raises leaves a checkpoint of the step before (then status "failed").
+            observer that raises leaves a checkpoint of the state after the advance call it
+            observed (then status "failed").
     """
     say = _say(log)
     dt, duration = float(experiment.dt), float(experiment.duration)
@@ -608,60 +551,50 @@ def run_experiment(
     if not (duration > 0 and math.isfinite(duration)):
         raise ConfigError(f"duration = {experiment.duration!r} s: must be > 0")
     if usd_color not in COLOR_MODES:
-        raise ConfigError(f"usd colour = {usd_color!r}: must be one of {COLOR_MODES}")
-    for key, v in (("frame_stride", frame_stride), ("force_average", force_average)):
-        if v is not None and (int(v) != v or v < 1):
-            raise ConfigError(f"{key} = {v!r} steps: must be a whole number >= 1")
-    if checkpoint_every is not None and (int(checkpoint_every) != checkpoint_every or checkpoint_every < 0):
-        raise ConfigError(f"checkpoint_every = {checkpoint_every!r} steps: must be a whole number >= 0")
+        raise ConfigError(f"usd_color = {usd_color!r}: must be one of {COLOR_MODES}")
+    _whole("frame_stride", frame_stride, 1)
+    _whole("force_average", force_average, 1)
+    _whole("checkpoint_every", checkpoint_every, 0)
+    _whole("keep_checkpoints", keep_checkpoints, 1)
+    builder = builder or getattr(experiment, "builder_name", None)
+    _check_builder(builder)
     dev = check_device(device)
     _check_writers(usd)
     _check_analysis(experiment)
-    out = _prepare_out_dir(out_dir, overwrite)
-
-    def counted_in_steps(dt: float) -> tuple[int, dict]:
-        """The run's steps and the options counted in steps, for the step dt (s)."""
-        total = _step_count(duration, dt)
-        return total, {
-            "frame_stride": int(frame_stride or _default_steps(dt, 0.01)),
-            "checkpoint_every": int(max(1, math.ceil(total / 10)) if checkpoint_every is None else checkpoint_every),
-            "force_average": int(force_average or _default_steps(dt, _record_interval(experiment))),
-        }
-
-    total, counted = counted_in_steps(dt)
-    options = {
-        "device": device,
-        **counted,
-        "usd": bool(usd),
-        "usd_color": usd_color,
-        "keep_checkpoints": int(keep_checkpoints),
-        "cache_dir": None if cache_dir is None else str(cache_dir),
-    }
+    out = prepare_out_dir(out_dir, overwrite)
     tool_names = list(getattr(experiment, "tool_names", []) or [])
     record = {
         "format": RUN_FORMAT,
         "name": str(experiment.name),
         "status": "preparing",
-        "builder": builder or getattr(experiment, "builder_name", None),
+        "builder": builder,
         "config": experiment.config,
-        "options": options,
-        "dt_s": dt,
+        "options": {"device": device},
         "duration_s": duration,
-        "total_steps": total,
+        "total_steps": steps_for(duration, dt),
         "primary_tool": tool_names[0] if tool_names else None,
         "created": _time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
-    _write_json(out / FILES["run_json"], record)
+    write_json(out / FILES["run_json"], record)
     with SignalGuard() as signals:
         try:
             say(f"{experiment.name}: preparing on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=cache_dir, log=say)
-            if float(experiment.dt) != dt:  # the model's critical time step asked for a shorter one
-                dt = float(experiment.dt)
-                total, counted = counted_in_steps(dt)
-                options.update(counted)
-                record.update(dt_s=dt, total_steps=total)
-            record.update(model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
+            dt = float(experiment.dt)  # prepare may shorten it to the model's critical time step
+            total = steps_for(duration, dt)
+            options = {
+                "device": device,
+                "frame_stride": int(frame_stride or steps_per_interval(0.01, dt)),
+                "checkpoint_every": int(max(1, math.ceil(total / 10)) if checkpoint_every is None
+                                        else checkpoint_every),
+                "force_average": int(force_average or steps_per_interval(_record_interval(experiment), dt)),
+                "usd": bool(usd),
+                "usd_color": usd_color,
+                "keep_checkpoints": int(keep_checkpoints),
+                "cache_dir": None if cache_dir is None else str(cache_dir),
+            }
+            record.update(options=options, dt_s=dt, total_steps=total,
+                          model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
                           device=str(model.device),
                           start_time_s=float(state.time), start_step_count=int(state.step_count),
                           particle_count=int(model.particle_count))
@@ -672,13 +605,17 @@ def run_experiment(
                        observers)
             record["status"] = "running"
             _opening(run, run.open_new)
-            _write_json(out / FILES["run_json"], record)
+            write_json(out / FILES["run_json"], record)
         except KeyboardInterrupt as exc:
             signum = signal_number(exc)
             record["status"] = "interrupted"
-            _write_json(out / FILES["run_json"], record)
+            write_json(out / FILES["run_json"], record)
             raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} before the run started; "
                                  f"nothing to resume", out, signum, 0, False) from None
+        except BaseException:
+            record["status"] = "failed"
+            write_json(out / FILES["run_json"], record)
+            raise
         return run.loop(resumed_from=None)
 
 
@@ -692,12 +629,13 @@ def resume(
     log: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Continue the run in ``out_dir`` from its newest checkpoint (same options; ``device``
-    overrides the recorded one). ``experiment`` defaults to the recorded builder applied to the
-    recorded configuration (:data:`EXPERIMENT_BUILDERS`). Raises :class:`ConfigError` when
-    there is nothing to resume."""
+    overrides the recorded one); a run whose every step is done ("simulated") goes straight to
+    its last files. ``experiment`` defaults to the recorded builder applied to the recorded
+    configuration (:data:`EXPERIMENT_BUILDERS`). Raises :class:`ConfigError` when there is
+    nothing to resume."""
     say = _say(log)
     out = Path(out_dir)
-    rec = _read_run_json(out)
+    rec = read_run_json(out)
     if rec.get("status") == "complete":
         raise ConfigError(f"the run in {out} is already complete: nothing to resume")
     try:
@@ -705,8 +643,8 @@ def resume(
     except CheckpointError as exc:
         raise ConfigError(f"{out}: no readable checkpoint ({exc})") from None
     if ckpt is None or "model" not in rec:
-        raise ConfigError(f"{out}: the run stopped before its first checkpoint; start it again "
-                          f"(warpdem run ... --out {out} --overwrite)")
+        raise ConfigError(f"{out}: the run stopped before its first checkpoint (status {rec.get('status')!r}); "
+                          f"start it again (warpdem run ... --out {out} --overwrite)")
     o = rec["options"]
     device = device or o["device"]
     dev = check_device(device)
@@ -717,9 +655,9 @@ def resume(
         try:
             say(f"{rec['name']}: resuming from step {ckpt.step}/{rec['total_steps']} on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=o.get("cache_dir"), log=say)
-            if _json_ready(model.describe()) != rec["model"]:
-                raise ConfigError(f"{out}: the scene no longer builds the model this run used (Model.describe() "
-                                  f"differs); cannot resume")
+            if json_ready(model.describe()) != rec["model"]:
+                raise ConfigError(f"{out}: the scene builds a different model from the one this run used "
+                                  f"(Model.describe() differs); cannot resume")
             try:
                 restore_checkpoint(ckpt, state, solver)
             except CheckpointError as exc:
@@ -731,7 +669,7 @@ def resume(
             rec.setdefault("resumes", []).append({"from_step": ckpt.step, "device": str(model.device),
                                                   "solver": solver.describe(),
                                                   "at": _time.strftime("%Y-%m-%dT%H:%M:%S")})
-            _write_json(out / FILES["run_json"], rec)
+            write_json(out / FILES["run_json"], rec)
         except KeyboardInterrupt as exc:
             signum = signal_number(exc)
             raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} while resuming; nothing changed: "

@@ -111,7 +111,7 @@ def test_what_cannot_be_resumed_says_why(tmp_path, reference):
     out = tmp_path / "run"
     with pytest.raises(RunInterrupted):
         run_experiment(ToyExperiment(interrupt_at=50), out, **OPTS)
-    with pytest.raises(ConfigError, match="no longer builds the model"):
+    with pytest.raises(ConfigError, match="builds a different model from the one this run used"):
         resume(out, experiment=ToyExperiment(nx=15), progress=False, log=quiet)
     with pytest.raises(ConfigError, match="already holds a run"):
         run_experiment(ToyExperiment(), out, **OPTS)
@@ -133,7 +133,7 @@ def test_sigterm_sets_exit_code_143_and_checkpoints_without_periodic_checkpoints
 
 def test_bad_options_are_config_errors(tmp_path):
     for kw, match in ((dict(frame_stride=0), "frame_stride"), (dict(checkpoint_every=-1), "checkpoint_every"),
-                      (dict(usd_color="rainbow"), "usd colour"), (dict(device="cuda:9"), "cuda:9")):
+                      (dict(usd_color="rainbow"), "usd_color"), (dict(device="cuda:9"), "cuda:9")):
         with pytest.raises(ConfigError, match=match):
             run_experiment(ToyExperiment(), tmp_path / "x", **{**OPTS, **kw})
     (tmp_path / "file").write_text("")
@@ -188,35 +188,29 @@ def test_a_failing_observer_leaves_a_resumable_checkpoint(tmp_path, reference):
 
 
 def test_resume_imports_no_name_read_from_the_run_record(tmp_path, monkeypatch):
-    """A run folder is data: a ``factory`` in run.json (as older records have) is not imported;
-    only the default one is known, and means a scene file."""
+    """A run folder is data: a ``factory`` in run.json (as records of an older warpdem have) is
+    never imported, and a record naming one and no builder is refused, saying so."""
     import importlib
-
-    import warpdem.run as wrun
-    from warpdem.scenes import DEFAULT_SCENE, Experiment, load_scene
 
     out = tmp_path / "run"
     with pytest.raises(RunInterrupted):
         run_experiment(ToyExperiment(interrupt_at=50), out, **OPTS)
     rec = json.loads((out / "run.json").read_text())
     del rec["builder"]
-    rec["factory"] = "subprocess:run"
-    (out / "run.json").write_text(json.dumps(rec))
 
     def no_import(name, *a, **kw):
         raise AssertionError(f"imported {name}")
 
     monkeypatch.setattr(importlib, "import_module", no_import)
-    with pytest.raises(ConfigError, match="factory = 'subprocess:run': not a known experiment builder"):
-        resume(out, progress=False, log=quiet)
+    for factory in ("subprocess:run", "warpdem.scenes:load_scene_dict"):
+        rec["factory"] = factory
+        (out / "run.json").write_text(json.dumps(rec))
+        with pytest.raises(ConfigError, match=f"factory = '{factory}', not by a builder: a record of an older"):
+            resume(out, progress=False, log=quiet)
     rec["builder"] = "subprocess:run"
     (out / "run.json").write_text(json.dumps(rec))
     with pytest.raises(ConfigError, match="builder = 'subprocess:run': not a known experiment builder"):
         resume(out, progress=False, log=quiet)
-    monkeypatch.undo()
-    config = load_scene(DEFAULT_SCENE).config
-    old = wrun._experiment_from_record({"factory": "warpdem.scenes:load_scene_dict", "config": config}, out)
-    assert isinstance(old, Experiment) and old.config == config
 
 
 def test_an_analysis_parameter_compute_all_does_not_take_is_an_error_naming_it(tmp_path):

@@ -13,7 +13,7 @@ and ``warpdem run`` / ``resume`` (:mod:`warpdem.run`) are this loop with differe
 * :class:`SignalGuard` -- SIGINT/SIGTERM answered between two advance calls
   (:class:`Interrupted`).
 """
-from .loop import Interrupted, LoopRun, Observer, run_loop
+from .loop import Interrupted, LoopRun, Observer, run_loop, steps_for, steps_per_interval
 from .observers import ForceRecorder, KineticEnergyStop, Report
 from .outputs import (
     STEP_BLOCK,
@@ -48,4 +48,6 @@ __all__ = [
     "host_copy",
     "run_loop",
     "signal_number",
+    "steps_for",
+    "steps_per_interval",
 ]

@@ -16,9 +16,10 @@ state is consistent (the error came between two steps): a checkpointer then save
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,7 +30,21 @@ if TYPE_CHECKING:
     from ..solver import Solver
     from .signals import SignalGuard
 
-__all__ = ["Interrupted", "LoopRun", "Observer", "run_loop"]
+__all__ = ["Interrupted", "LoopRun", "Observer", "run_loop", "steps_for", "steps_per_interval"]
+
+
+def steps_for(duration: float, dt: float) -> int:
+    """Steps of ``dt`` (s) that cover ``duration`` (s): the nearest whole number when
+    ``duration / dt`` is within 1e-6 of one (rounding error of the division), else rounded up;
+    at least one."""
+    n = duration / dt
+    return max(1, int(round(n)) if abs(n - round(n)) < 1e-6 else int(math.ceil(n)))
+
+
+def steps_per_interval(interval: float, dt: float) -> int:
+    """Whole steps of ``dt`` (s) nearest to ``interval`` (s), at least one (a record or frame
+    interval counted in steps)."""
+    return max(1, int(round(interval / dt)))
 
 
 class Interrupted(KeyboardInterrupt):
@@ -61,7 +76,6 @@ class LoopRun:
     force: np.ndarray | None = None
     torque: np.ndarray | None = None
     stop_reason: str | None = None
-    info: dict[str, Any] = field(default_factory=dict)
 
     def stop(self, reason: str) -> None:
         """End the loop after this advance call (the first reason given is kept)."""
@@ -105,14 +119,21 @@ def run_loop(
     start_step: int = 0,
     max_chunk: int | None = None,
     signals: SignalGuard | None = None,
+    run: LoopRun | None = None,
 ) -> LoopRun:
     """Advance ``state`` by steps of ``dt`` (s) from ``start_step`` to ``steps`` (None: until an
     observer stops it), calling ``observers`` after every advance call. An advance call ends at
     the nearest observer stride, after at most ``max_chunk`` steps (``signals`` are answered
-    between calls: a pending SIGINT/SIGTERM raises :class:`Interrupted`). Returns the
-    :class:`LoopRun` (``stop_reason`` says why it ended early)."""
-    run = LoopRun(model=solver.model, state=state, solver=solver, dt=float(dt), step=int(start_step),
-                  steps=None if steps is None else int(steps))
+    between calls: a pending SIGINT/SIGTERM raises :class:`Interrupted`; they stay deferred
+    until every observer has ended). Returns the :class:`LoopRun` (``stop_reason`` says why it
+    ended early). ``run``: a :class:`LoopRun` built by the caller, advanced in place of a new
+    one (its ``step`` and ``steps`` are the start and the end: give no ``steps`` or
+    ``start_step`` with it), so that the caller knows how far the loop got when it raises."""
+    if run is None:
+        run = LoopRun(model=solver.model, state=state, solver=solver, dt=float(dt), step=int(start_step),
+                      steps=None if steps is None else int(steps))
+    elif steps is not None or start_step != 0:
+        raise ValueError("give the start and end steps in run, or as steps/start_step, not both")
     capacity = max_chunk
     reactions = None
     if any(o.wants_reactions for o in observers):
@@ -123,6 +144,7 @@ def run_loop(
         reactions = BoundaryLog(solver.model, capacity)
     consistent = True
     error: BaseException | None = None
+    deferred_before = signals.in_loop if signals is not None else False
     if signals is not None:
         signals.in_loop = True
     try:
@@ -154,14 +176,16 @@ def run_loop(
         error = exc
         raise
     finally:
-        if signals is not None:
-            signals.in_loop = False
         failed: BaseException | None = None
-        for o in observers:  # each one ends, whatever another one raises
-            try:
-                o.end(run, error, consistent)
-            except BaseException as exc:  # noqa: BLE001 - raised below unless an error is on its way
-                failed = failed or exc
+        try:
+            for o in observers:  # each one ends, whatever another one raises
+                try:
+                    o.end(run, error, consistent)
+                except BaseException as exc:  # noqa: BLE001 - raised below unless an error is on its way
+                    failed = failed or exc
+        finally:
+            if signals is not None:  # a checkpoint at the end is written whole before a signal is answered
+                signals.in_loop = deferred_before
         if failed is not None and error is None:
             raise failed
     return run

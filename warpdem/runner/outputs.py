@@ -31,7 +31,11 @@ STEP_BLOCK = 1024
 
 
 def host_copy(a: wp.array) -> np.ndarray:
-    """A host copy of a device array (on the CPU ``.numpy()`` is a view of live memory)."""
+    """A host copy of a device array, strided views (lanes of packed arrays) included.
+
+    On the CPU ``.numpy()`` is a view of live memory; :func:`warpdem.device_arrays.host_copy`
+    takes contiguous arrays only.
+    """
     return np.array(a.numpy(), copy=True)
 
 
@@ -140,11 +144,10 @@ class FrameWriter(Observer):
     """Particles (positions, velocities, angular velocities) and tool poses every ``every``
     steps, to the results file and the trajectory; ``frames`` counts the frames written."""
 
-    def __init__(self, files: RunFiles, model, solver, every: int, step: int, frames: int,
-                 bonds: bool) -> None:
+    def __init__(self, files: RunFiles, model, solver, every: int, frames: int, bonds: bool) -> None:
         self.files, self.model, self.solver = files, model, solver
         self.every = int(every)
-        self.step, self.frames, self.bonds = int(step), int(frames), bonds
+        self.frames, self.bonds = int(frames), bonds
         self.m = model.mesh_count
         if self.m:
             dev = model.device
@@ -179,25 +182,28 @@ class FrameWriter(Observer):
 
 
 class Checkpointer(Observer):
-    """A checkpoint every ``every`` steps of the run (0: none) before its last, and one when the
-    loop ends early with a consistent state (a signal, an observer failing), unless one was just
-    written at that step: first ``flush`` (the step data), then the files synced, then
-    ``checkpoints/step_<step>.npz`` with ``keep`` kept. ``extra()`` gives what the checkpoint
-    records beside the state (the files' step and frame counts)."""
+    """A checkpoint every ``every`` steps of the run (0: none) before its last, one at the last
+    step when the loop ends normally (so that a failure while the run's last files are written
+    loses no step), and one when the loop ends early with a consistent state (a signal, an
+    observer failing), unless one was just written at that step. Each is written behind the
+    step data kept by ``step_forces`` (handed to the writer first) and the files' sync, as
+    ``checkpoints/step_<step>.npz`` with ``keep`` kept; it records beside the state the numbers
+    of steps and frames (of ``frames``) the files then hold."""
 
     def __init__(self, files: RunFiles, folder: Path, every: int, steps: int, keep: int,
-                 flush: Callable[[], None], extra: Callable[[LoopRun], dict],
-                 log: Callable[[str], None], last: int | None = None) -> None:
+                 step_forces: StepForceWriter, frames: FrameWriter, log: Callable[[str], None],
+                 last: int | None = None) -> None:
         self.files, self.folder, self.every, self.steps, self.keep = files, folder, int(every), steps, keep
-        self.flush, self.extra, self.log = flush, extra, log
+        self.step_forces, self.frames, self.log = step_forces, frames, log
         self.last = last  # step of the newest checkpoint
 
     def write(self, run: LoopRun) -> None:
         """Queue the checkpoint of the state after ``run.step`` steps, behind the step data and
         the files' sync."""
-        self.flush()
+        self.step_forces.flush()
         self.files.writer.submit(self.files.sync)  # data files first, then the checkpoint that points into them
-        payload = snapshot(run.step, run.state, run.solver, extra=self.extra(run))
+        extra = {"pass_step": run.step, "frames": self.frames.frames, "time_s": float(run.state.time)}
+        payload = snapshot(run.step, run.state, run.solver, extra=extra)
         self.files.writer.submit(write_snapshot, self.folder, payload, self.keep)
         self.last = run.step
 
@@ -207,9 +213,13 @@ class Checkpointer(Observer):
             self.write(run)
 
     def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
-        """Write a checkpoint when the loop ended early with a consistent state, unless one was
-        written at this step; a failure to write it is logged, not raised."""
-        if error is None or not consistent or self.last == run.step:
+        """Write a checkpoint of the last step, or of the state an early end left consistent,
+        unless one was written at this step; at an early end a failure to write it is logged,
+        not raised (the error that ended the loop is the one to report)."""
+        if not consistent or self.last == run.step:
+            return
+        if error is None:
+            self.write(run)
             return
         try:
             self.write(run)  # keep everything done so far

@@ -13,7 +13,7 @@ __all__ = ["Progress"]
 class Progress(Observer):
     """tqdm bar over the simulated time ``duration`` (s) of a run of which ``done`` (s) is done,
     with the steps per second since the first advance call. Without tqdm (or ``enabled``
-    False) it shows nothing; :meth:`write` then goes to ``log``."""
+    False) it shows nothing."""
 
     def __init__(self, enabled: bool, duration: float, done: float, start_time: float,
                  log: Callable[[str], None]) -> None:
@@ -61,13 +61,6 @@ class Progress(Observer):
         self.bar.set_postfix_str(f"{rate:.0f} steps/s", refresh=False)
         self.bar.update(n - self._n)
         self._n = n
-
-    def write(self, msg: str) -> None:
-        """Print ``msg`` above the bar, or hand it to ``log`` when there is no bar."""
-        if self.bar is not None:
-            self.bar.write(msg, file=sys.stderr)
-        else:
-            self._log(msg)
 
     def close(self, sim_done: float | None = None) -> None:
         """Close the bar, first moved to ``sim_done`` (s) when given; closing again does nothing."""

@@ -3,17 +3,20 @@ from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 __all__ = ["SignalGuard", "signal_number"]
 
 
 class SignalGuard:
-    """SIGINT/SIGTERM handlers for the time of a ``with`` block. Outside the loop (preparing,
-    writing the last files) a signal stops at once (KeyboardInterrupt(signum)); inside it
-    (``in_loop``, set by :func:`~warpdem.runner.loop.run_loop`) the first one is only noted in
-    ``pending`` -- the loop then stops after the current advance call -- and a second one stops
-    at once. The old handlers are put back at the end of the block."""
+    """SIGINT/SIGTERM handlers for the time of a ``with`` block. Outside the loop (preparing)
+    a signal stops at once (KeyboardInterrupt(signum)); while signals are deferred (``in_loop``:
+    inside :func:`~warpdem.runner.loop.run_loop`, or within :meth:`defer`, e.g. while a run
+    writes its last files) the first one is only noted in ``pending`` -- the loop then stops
+    after the current advance call -- and a second one stops at once. The old handlers are put
+    back at the end of the block."""
 
     def __init__(self) -> None:
         self.pending: int | None = None
@@ -25,6 +28,15 @@ class SignalGuard:
             self.pending = signum
             return
         raise KeyboardInterrupt(signum)
+
+    @contextmanager
+    def defer(self) -> Iterator[SignalGuard]:
+        """Within the block the first signal is only noted in ``pending`` (as inside the loop)."""
+        was, self.in_loop = self.in_loop, True
+        try:
+            yield self
+        finally:
+            self.in_loop = was
 
     def __enter__(self) -> SignalGuard:
         if threading.current_thread() is threading.main_thread():  # signals reach the main thread only

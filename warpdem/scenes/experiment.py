@@ -30,7 +30,7 @@ import numpy as np
 from ..analysis import SeedZone
 from ..errors import ConfigError, check_range
 from ..model import Model, MotionSegment, State, rayleigh_time_step
-from ..runner import ForceRecorder, LoopRun, Report, run_loop
+from ..runner import ForceRecorder, LoopRun, Report, run_loop, steps_for, steps_per_interval
 from ..solver import Solver, default_skin
 from .config import (
     OpenerUnitSpec,
@@ -139,8 +139,10 @@ class Experiment:
     Attributes: ``name``, ``config`` (the fully resolved config, JSON-able;
     ``load_scene_dict(exp.config)`` rebuilds it), ``spec`` (the dataclass tree), ``soil_bin``
     (:class:`~warpdem.scenes.soil_bin.SoilBin` at the scene's scale), ``tools``
-    (:class:`Tool`), ``tool_names``, ``dt`` (s), ``duration`` (s), ``entry_time`` (s),
-    ``surface_z`` (m), ``bed`` (the :class:`SettledBed` once prepared).
+    (:class:`Tool`), ``tool_names``, ``dt`` (s; :meth:`prepare` may shorten it to the model's
+    critical time step), ``duration`` (s), ``entry_time`` (s), ``record_interval_s`` (s, the
+    interval of a tool-force sample: ``run.record_interval_s``), ``surface_z`` (m), ``bed``
+    (the :class:`SettledBed` once prepared).
     """
 
     builder_name = "scene"
@@ -183,6 +185,7 @@ class Experiment:
             self.dt = s.run.time_step_s
         else:
             self.dt = s.run.time_step_fraction * self.rayleigh_time_step
+        self.record_interval_s = float(s.run.record_interval_s)
         self.critical_time_step = math.inf  # the model's, once prepared: dt may then be shortened to its limit
         carrier = resolve_opener(s.opener.type, s.opener.shape, "opener.shape", base_dir)
         self.config = to_dict(s)
@@ -229,6 +232,8 @@ class Experiment:
             if s.openers and (u.shape or u.type):
                 merged = {**(s.opener.shape if kind == o.type else {}), **u.shape}
                 opener = resolve_opener(kind, merged, f"{ukey}.shape", base_dir)
+                # the resolved shape (paths made absolute): resume rebuilds the same opener wherever it runs
+                self.config["openers"][i]["shape"] = to_dict(opener)
             else:
                 opener = carrier
             shape = to_dict(opener)
@@ -318,16 +323,17 @@ class Experiment:
 
     @property
     def steps(self) -> int:
-        """Steps of the pass."""
-        return int(math.ceil(self.duration / self.dt - 1e-9))
+        """Steps of the pass (:func:`~warpdem.runner.steps_for` its duration)."""
+        return steps_for(self.duration, self.dt)
 
     def run_pass(self, model: Model, state: State, solver: Any, log: Log | None = None,
                  record_interval_s: float | None = None, end_time: float | None = None) -> PassRecord:
         """Run the pass to ``end_time`` (default :attr:`duration`), recording the mean tool
         force and torque over each ``record_interval_s`` (default ``run.record_interval_s``)."""
         log = log or (lambda _m: None)
-        every = max(1, int(round((record_interval_s or self.spec.run.record_interval_s) / self.dt)))
-        steps = int(math.ceil(((end_time or self.duration) - state.time) / self.dt - 1e-9))
+        every = steps_per_interval(record_interval_s or self.record_interval_s, self.dt)
+        remaining = (end_time or self.duration) - state.time
+        steps = steps_for(remaining, self.dt) if remaining > 0 else 0
         forces = ForceRecorder(model, every)
 
         def say(run: LoopRun) -> None:

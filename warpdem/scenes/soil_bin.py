@@ -58,7 +58,7 @@ from ..grid import spatial_order
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
 from ..params import DIMENSIONLESS
-from ..runner import KineticEnergyStop, run_loop
+from ..runner import KineticEnergyStop, run_loop, steps_per_interval
 from ..solver import Solver
 from .schema import REQUIRED, join, setting, validate
 
@@ -879,7 +879,7 @@ class SoilBin:
         solver = Solver(model, max_rayleigh_fraction=max(0.4, frac), velocity_damping=s.velocity_damping_per_s)
         state = model.state()
         dt = min(frac * model.rayleigh_time_step, solver.max_time_step)
-        at_rest = KineticEnergyStop(model, every=max(1, round(s.check_interval_s / dt)),
+        at_rest = KineticEnergyStop(model, every=steps_per_interval(s.check_interval_s, dt),
                                     threshold=s.kinetic_energy_threshold_J_per_kg,
                                     min_time=max(t_min, s.min_time_s), max_time=s.max_time_s)
         t0 = time.perf_counter()
