@@ -317,3 +317,22 @@ def test_a_bonded_scene_runs_at_its_critical_step_limit(tmp_path):
 def test_bond_gap_beyond_the_skin_is_refused_before_settling():
     with pytest.raises(ConfigError, match=r"bonding\.gap_m = 0\.01 m: must be at most the contact skin"):
         load_scene(DEFAULT_SCENE, [*BONDED, "bonding.gap_m=0.01"])
+
+
+def test_each_opener_unit_records_its_resolved_shape(tmp_path, monkeypatch):
+    """A unit's mesh path is recorded absolute in ``config``: resume rebuilds the same opener
+    whatever its working directory."""
+    from warpdem.scenes.openers import HoeOpener
+
+    mesh = HoeOpener(width_m=0.03, thickness_m=0.008, rake_angle_deg=60.0, height_m=0.1).mesh()
+    mesh.apply_scale(1000.0)
+    mesh.export(tmp_path / "hoe.stl")
+    text = BASE + '\n[[openers]]\nname = "unit"\ntype = "mesh"\nshape = { path = "hoe.stl", unit_scale = 0.001 }\n'
+    exp = load_scene(_write(tmp_path, text))
+    assert exp.config["openers"][0]["shape"]["path"] == str((tmp_path / "hoe.stl").resolve())
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    again = load_scene_dict(exp.config)
+    assert again.config == exp.config
+    assert again.tools[0].vertices.tobytes() == exp.tools[0].vertices.tobytes()
