@@ -26,7 +26,8 @@ Layout (SI units; ``S`` steps, ``F`` frames, ``N`` particles, ``M`` tool meshes)
       tool_position (F, M, 3) f8 (m), tool_orientation (F, M, 4) f8 (quaternion x, y, z, w)
       bonds_broken (F,) i8        only when the model has bonds (attr bonds_total)
     /final                    position, velocity, angular_velocity of the last state; attrs time_s, step
-    /metrics                  attrs: every metric of analysis.compute_all (NaN where undefined)
+    /metrics                  attrs: every metric of analysis.pass_metrics (NaN where undefined;
+                              null in metrics_json)
 
 ``time``/``force``/``torque`` and ``/metrics`` are written when the run completes; the per-step
 series and the frames grow as the run goes and are flushed at every checkpoint.
@@ -40,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .run_folder import json_ready
 
 FORMAT = "warpdem-results/1"
 _STEP_CHUNK = 4096
@@ -58,17 +61,8 @@ def require_h5py() -> Any:
 
 
 def _json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, default=_json_default)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+    """Strict JSON (NaN -> null), as ``run.json`` and ``metrics.json``."""
+    return json.dumps(json_ready(obj), sort_keys=True, allow_nan=False)
 
 
 class ResultsFile:

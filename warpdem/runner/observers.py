@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..io.hdf5 import block_means
 from .loop import LoopRun, Observer
 
 __all__ = ["ForceRecorder", "KineticEnergyStop", "Report"]
@@ -14,7 +15,8 @@ __all__ = ["ForceRecorder", "KineticEnergyStop", "Report"]
 
 class ForceRecorder(Observer):
     """The mean force (N) and torque (N m) on each tool mesh over every ``every`` steps, stamped
-    with the state's time at the end of the block (s). A last incomplete block is dropped."""
+    with the time at the end of the block (s): :func:`~warpdem.io.hdf5.block_means`, as a run
+    computes its ``forces.csv``. A last incomplete block is dropped."""
 
     wants_reactions = True
 
@@ -22,6 +24,7 @@ class ForceRecorder(Observer):
         self.every = int(every)
         self.lo, self.hi = model.plane_count, model.boundary_count  # the meshes follow the planes
         m = self.hi - self.lo
+        self._t = np.empty(self.every, dtype=np.float64)
         self._f = np.empty((self.every, m, 3), dtype=np.float32)
         self._q = np.empty((self.every, m, 3), dtype=np.float32)
         self._n = 0
@@ -34,17 +37,23 @@ class ForceRecorder(Observer):
         return self.every - self._n  # blocks counted from the first step this recorder saw
 
     def observe(self, run: LoopRun) -> None:
-        """Keep the chunk's mesh forces and torques; at the end of a block, append its means."""
+        """Keep the chunk's step times and mesh forces and torques; at the end of a block, append
+        its means."""
         k, done = self._n, run.chunk_steps
         if not done:
             return
+        t = run.chunk_start_time
+        for row in range(done):  # the time before each step, summed as the device sums it
+            self._t[k + row] = t
+            t += run.dt
         self._f[k:k + done] = run.force[:, self.lo:self.hi]
         self._q[k:k + done] = run.torque[:, self.lo:self.hi]
         self._n = k + done
-        if self._n == self.every:  # the mean over each whole block
-            self.time.append(run.state.time)
-            self.force.append(self._f.astype(np.float64).mean(0))
-            self.torque.append(self._q.astype(np.float64).mean(0))
+        if self._n == self.every:
+            t, f, q = block_means(self._t, self._f, self._q, self.every, run.dt)
+            self.time.append(float(t[0]))
+            self.force.append(f[0])
+            self.torque.append(q[0])
             self._n = 0
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -25,7 +25,6 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Sequence
 from contextvars import ContextVar
 from functools import cache
 from typing import Any, Union
@@ -40,7 +39,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI (pyproject pins it there only)
     import tomli as tomllib  # type: ignore[no-redef]
 
-__all__ = ["REQUIRED", "Parameter", "Validated", "apply_overrides", "convert", "flatten", "from_dict", "join",
+__all__ = ["REQUIRED", "Parameter", "Validated", "convert", "flatten", "from_dict", "join",
            "parse_override", "schema_table", "set_dotted", "setting", "to_dict", "validate"]
 
 
@@ -296,14 +295,6 @@ def parse_override(text: str) -> tuple[str, Any]:
     except tomllib.TOMLDecodeError:
         value = raw
     return key, value
-
-
-def apply_overrides(config: dict, overrides: Sequence[str]) -> dict:
-    """Copy of ``config`` with each ``"dotted.key=value"`` override applied in order."""
-    out = copy.deepcopy(config)
-    for text in overrides:
-        set_dotted(out, *parse_override(text))
-    return out
 
 
 # --------------------------------------------------------------------------------------------
