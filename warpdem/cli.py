@@ -22,7 +22,9 @@ import warp as wp
 
 from warpdem import __version__
 from warpdem.errors import ConfigError, SimulationError
+from warpdem.io.usd import COLOR_MODES
 from warpdem.run import RunInterrupted, RunResult, check_device, resume, run_experiment
+from warpdem.runner import signal_number
 from warpdem.scenes import DEFAULT_SCENE, Experiment, load_scene
 
 EXIT_CONFIG = 2
@@ -37,7 +39,6 @@ def _quiet_warp() -> None:
 
 
 def _info(_args: argparse.Namespace) -> int:
-    _quiet_warp()
     wp.init()
     print(f"warpdem {__version__}, warp-lang {wp.__version__}")
     for d in wp.get_devices():
@@ -56,7 +57,7 @@ def _run_options(args: argparse.Namespace) -> dict:
 def _load_scene(path: str, overrides: list[str]) -> Experiment:
     for o in overrides:  # the loader checks this too; here the message names the flag
         if "=" not in o or not o.split("=", 1)[0].strip():
-            raise ConfigError(f"--set {o!r}: must be KEY=VALUE (e.g. --set tool.speed_m_per_s=0.8)")
+            raise ConfigError(f"--set {o!r}: must be KEY=VALUE (e.g. --set opener.speed_m_per_s=0.8)")
     return load_scene(path, overrides)
 
 
@@ -65,7 +66,6 @@ def _report(result: RunResult) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    _quiet_warp()
     check_device(args.device)  # before the scene is built: a bad device is reported at once
     exp = _load_scene(args.scene, args.set or [])
     out = args.out or os.path.join("out", str(exp.name))
@@ -74,14 +74,12 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _resume(args: argparse.Namespace) -> int:
-    _quiet_warp()
     _report(resume(args.dir, device=args.device, progress=not args.no_progress))
     return 0
 
 
 def _demo(args: argparse.Namespace) -> int:
     """``run`` on the default scene (``scenes/demo_hoe.toml``), into out/demo by default."""
-    _quiet_warp()
     if not Path(DEFAULT_SCENE).is_file():
         raise ConfigError(f"the default scene {DEFAULT_SCENE!r} is missing (it ships with the source checkout)")
     args.scene = str(DEFAULT_SCENE)
@@ -98,10 +96,12 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> Non
     p.add_argument("--frame-stride", type=int, metavar="STEPS",
                    help="steps between frames of the USD and HDF5 particle data (default: 10 ms simulated)")
     p.add_argument("--checkpoint-every", type=int, metavar="STEPS",
-                   help="steps between checkpoints (default: a tenth of the run; 0: only on interrupt)")
+                   help="steps between checkpoints (default: a tenth of the run; 0: only at the last step "
+                        "and on interrupt)")
     p.add_argument("--force-average", type=int, metavar="STEPS",
-                   help="steps per tool-force sample in forces.csv and the metrics (default: 1 ms)")
-    p.add_argument("--usd-color", choices=("tag", "speed"), default="tag",
+                   help="steps per tool-force sample in forces.csv and the metrics (default: the scene's "
+                        "run.record_interval_s)")
+    p.add_argument("--usd-color", choices=COLOR_MODES, default="tag",
                    help="particle colour in the USD file: layer tag (default) or speed")
     p.add_argument("--no-usd", action="store_true", help="do not write the USD trajectory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -154,6 +154,6 @@ def main(argv: list[str] | None = None) -> int:
         msg = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
         print(f"warpdem: error: {msg}", file=sys.stderr, flush=True)
         return EXIT_SIMULATION if isinstance(exc, SimulationError) else EXIT_CONFIG
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # a signal outside a run's loop (SignalGuard names it)
         print("warpdem: interrupted", file=sys.stderr, flush=True)
-        return 130
+        return 128 + signal_number(exc)

@@ -112,3 +112,14 @@ def test_a_real_process_prints_one_line_and_no_traceback(tmp_path):
     assert p.returncode == 2
     lines = [ln for ln in p.stderr.splitlines() if not ln.startswith("Warp CUDA warning")]
     assert lines == [f"warpdem: error: scene file {str(tmp_path / 'missing.toml')!r}: not found"], p.stderr
+
+
+def test_a_signal_outside_the_loop_exits_with_128_plus_its_number(capsys, toy_scene, tmp_path, monkeypatch):
+    import signal
+
+    def stopped(_args):
+        raise KeyboardInterrupt(int(signal.SIGTERM))  # what SignalGuard raises outside the loop
+
+    monkeypatch.setattr(cli, "_run", stopped)  # main's parser binds cli._run when it is built
+    assert cli.main(["run", toy_scene, "--out", str(tmp_path / "o")]) == 143
+    assert "warpdem: interrupted" in capsys.readouterr().err
