@@ -1,9 +1,11 @@
 """Running an experiment from its settled state to the end of its pass, with every output.
 
 :func:`run_experiment` takes any object with the ``Experiment`` interface of
-:mod:`warpdem.scenes` (``name``, ``config``, ``dt``, ``duration``, ``tool_names``,
+:mod:`warpdem.scenes` (``name``, ``config``, ``dt`` (s; read again after ``prepare``, which may
+shorten it), ``duration`` (s), ``tool_names`` (the first is the tool the metrics use),
 ``prepare(device, cache_dir, log) -> (model, state, solver)``, ``analysis_parameters()``,
-``describe()``), runs it in the loop of :mod:`warpdem.runner` and writes into one output folder::
+``describe()``; optional ``record_interval_s`` (s) and ``builder_name``), runs it in the loop of
+:mod:`warpdem.runner` and writes into one output folder (:mod:`warpdem.io.run_folder`)::
 
     run.json            the run record: scene configuration, options, status, summary;
                         what ``warpdem resume DIR`` reads
@@ -51,13 +53,13 @@ import numpy as np
 import warp as wp
 
 from . import __version__, plots
-from .analysis import check_analysis_parameters, furrow_profile, pass_metrics
+from .analysis import check_analysis_parameters, furrow_profile, pass_metrics, profile_parameters
 from .errors import ConfigError
 from .io.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, restore_checkpoint
 from .io.csv import write_forces_csv
 from .io.hdf5 import ResultsFile, block_means, read_pass, require_h5py
 from .io.run_folder import FILES, RUN_FORMAT, json_ready, prepare_out_dir, read_run_json, write_json
-from .io.usd import COLOR_MODES, UsdTrajectory, require_pxr
+from .io.usd import COLOR_MODES, UsdTrajectory, require_pxr, speed_scale
 from .runner import (
     BackgroundWriter,
     Checkpointer,
@@ -227,9 +229,7 @@ class _Run:
         return self.out / FILES[key]
 
     def _speed_max(self) -> float:
-        speeds = [np.linalg.norm(s.linear_velocity) for segs in getattr(self.model, "mesh_motion", []) for s in segs]
-        top = max(speeds, default=0.0)
-        return float(top) if top > 0 else 1.0
+        return speed_scale(getattr(self.model, "mesh_motion", []))
 
     def _frame_writer(self, frames: int) -> FrameWriter:
         return FrameWriter(self.files, self.model, self.solver, self.frame_stride, frames, bool(self.bonds))
@@ -416,10 +416,9 @@ class _Run:
             if self.m and len(t):
                 out["plot_forces"] = plots.plot_tool_forces(self._path("plot_forces"), t, f, self.mesh_names,
                                                             self.force_average * self.dt)
-            if "y_edges" in params and "x_range" in params:
-                kw = {k: params[k] for k in ("displacement_threshold", "slice_length", "slice_statistic")
-                      if k in params}
-                prof = furrow_profile(before, radii, after, radii, params["y_edges"], params["x_range"], **kw)
+            kw = profile_parameters(params)
+            if kw is not None:
+                prof = furrow_profile(before, radii, after, radii, **kw)
                 out["plot_profile"] = plots.plot_furrow_profile(self._path("plot_profile"), prof)
         except ConfigError as exc:
             self.log(f"warpdem: warning: plots skipped ({exc})")
@@ -572,7 +571,6 @@ def run_experiment(
         "options": {"device": device},
         "duration_s": duration,
         "total_steps": steps_for(duration, dt),
-        "primary_tool": tool_names[0] if tool_names else None,
         "created": _time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     write_json(out / FILES["run_json"], record)
@@ -581,6 +579,11 @@ def run_experiment(
             say(f"{experiment.name}: preparing on {dev} ...")
             model, state, solver = experiment.prepare(device=device, cache_dir=cache_dir, log=say)
             dt = float(experiment.dt)  # prepare may shorten it to the model's critical time step
+            meshes = list(model.mesh_names) if model.mesh_count else []
+            primary = tool_names[0] if tool_names else (meshes[0] if meshes else None)
+            if meshes and primary not in meshes:
+                raise ConfigError(f"{experiment.name}: tool_names[0] = {primary!r} (the tool the metrics use): not a "
+                                  f"tool mesh of the model ({meshes})")
             total = steps_for(duration, dt)
             options = {
                 "device": device,
@@ -593,7 +596,7 @@ def run_experiment(
                 "keep_checkpoints": int(keep_checkpoints),
                 "cache_dir": None if cache_dir is None else str(cache_dir),
             }
-            record.update(options=options, dt_s=dt, total_steps=total,
+            record.update(options=options, dt_s=dt, total_steps=total, primary_tool=primary,
                           model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
                           device=str(model.device),
                           start_time_s=float(state.time), start_step_count=int(state.step_count),

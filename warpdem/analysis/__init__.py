@@ -35,7 +35,7 @@ from .profile import (
     furrow_profile,
     surface_profile,
 )
-from .run_metrics import ANALYSIS_PARAMETERS, check_analysis_parameters, pass_metrics
+from .run_metrics import ANALYSIS_PARAMETERS, check_analysis_parameters, pass_metrics, profile_parameters
 from .voidage import LoosenedArea, loosened_area, voidage_grid
 
 __all__ = [
@@ -61,6 +61,7 @@ __all__ = [
     "loosened_area",
     "mean_velocity_by_layer",
     "pass_metrics",
+    "profile_parameters",
     "soil_failure",
     "surface_profile",
     "tool_force_statistics",

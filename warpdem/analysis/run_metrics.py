@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import ConfigError
 from .metrics import compute_all, tool_force_statistics
 
-__all__ = ["ANALYSIS_PARAMETERS", "check_analysis_parameters", "pass_metrics"]
+__all__ = ["ANALYSIS_PARAMETERS", "check_analysis_parameters", "pass_metrics", "profile_parameters"]
 
 ANALYSIS_PARAMETERS = (
     "y_edges", "x_range", "surface_z", "opener_width", "row_spacing", "height_tol", "displacement_threshold",
@@ -34,6 +34,16 @@ def check_analysis_parameters(params: Mapping[str, Any]) -> dict[str, Any]:
             raise ConfigError(f"analysis parameter {key!r}: not a keyword of compute_all an experiment sets "
                               f"(those are {', '.join(ANALYSIS_PARAMETERS)})")
     return dict(params)
+
+
+def profile_parameters(params: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The keywords of :func:`~warpdem.analysis.furrow_profile` among the analysis parameters
+    ``params`` (``y_edges`` (m), ``x_range`` (m) and those of the optional ones that are set),
+    or None when ``y_edges`` or ``x_range`` is missing (no furrow to profile)."""
+    if "y_edges" not in params or "x_range" not in params:
+        return None
+    return {k: params[k] for k in ("y_edges", "x_range", "displacement_threshold", "slice_length",
+                                   "slice_statistic") if k in params}
 
 
 def pass_metrics(
@@ -54,10 +64,13 @@ def pass_metrics(
     parameters ``params`` (:func:`check_analysis_parameters`), the force statistics of the
     ``primary`` tool and, prefixed ``<name>_``, of every other one. ``time`` (s) and ``force``
     (N, (T, tools, 3)) are the block-mean tool forces; ``bonds`` is (broken, total). Returns
-    (metrics, the first error of a metric that could not be computed)."""
+    (metrics, the first error of a metric that could not be computed). A ``primary`` that is not
+    one of ``tool_names`` is a :class:`ConfigError`."""
     params = check_analysis_parameters(params)
     t, f = time, force
-    i = tool_names.index(primary) if primary in tool_names else 0
+    if tool_names and primary not in tool_names:
+        raise ConfigError(f"primary tool {primary!r}: not one of the tools {tool_names}")
+    i = tool_names.index(primary) if tool_names else 0
     pass_data: dict[str, Any] = {}
     if tool_names and len(t):
         pass_data.update(time=t, force=f[:, i])

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,13 @@ def _speed_colors(velocities: np.ndarray, speed_max: float) -> np.ndarray:
     i = np.minimum(x.astype(np.int64), len(_VIRIDIS) - 2)
     w = (x - i)[:, None]
     return ((1.0 - w) * _VIRIDIS[i] + w * _VIRIDIS[i + 1]).astype(np.float32)
+
+
+def speed_scale(mesh_motion: Sequence[Sequence[Any]]) -> float:
+    """The speed (m/s) at the top of the "speed" colour scale: the highest tool speed of the
+    motion segments (each with a ``linear_velocity``, m/s) of every mesh, 1 m/s when none moves."""
+    top = max((float(np.linalg.norm(s.linear_velocity)) for segs in mesh_motion for s in segs), default=0.0)
+    return top if top > 0 else 1.0
 
 
 def prim_names(names: list[str]) -> list[str]:
