@@ -49,17 +49,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import warp as wp
 
-from . import __version__, plots
+from . import plots
 from .analysis import check_analysis_parameters, furrow_profile, pass_metrics, profile_parameters
 from .errors import ConfigError
 from .io.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, restore_checkpoint
 from .io.csv import write_forces_csv
-from .io.hdf5 import ResultsFile, block_means, read_pass, require_h5py
+from .io.hdf5 import block_means, read_pass, require_h5py
 from .io.run_folder import FILES, RUN_FORMAT, json_ready, prepare_out_dir, read_run_json, write_json
-from .io.usd import COLOR_MODES, UsdTrajectory, require_pxr, speed_scale
+from .io.usd import COLOR_MODES, require_pxr
 from .runner import (
     BackgroundWriter,
     Checkpointer,
@@ -228,40 +227,12 @@ class _Run:
     def _path(self, key: str) -> Path:
         return self.out / FILES[key]
 
-    def _speed_max(self) -> float:
-        return speed_scale(getattr(self.model, "mesh_motion", []))
-
     def _frame_writer(self, frames: int) -> FrameWriter:
         return FrameWriter(self.files, self.model, self.solver, self.frame_stride, frames, bool(self.bonds))
 
     def open_new(self) -> None:
-        model, o = self.model, self.rec["options"]
-        verts, idx = list(model.mesh_vertices), list(model.mesh_indices)
-        particles = {
-            "radius": host_copy(model.particle_radius).astype(np.float32),
-            "tag": model.particle_tag.copy(),
-            "material": host_copy(model.particle_material),
-            "mass": model.particle_mass.copy(),
-        }
-        h5_args = dict(
-            attrs={"warpdem_version": __version__, "warp_version": wp.__version__,
-                   "scene_name": self.rec["name"], "device": str(model.device), "dt_s": self.dt,
-                   "frame_stride": self.frame_stride, "force_average_steps": self.force_average,
-                   "total_steps": self.total_steps},
-            json_attrs={"config": self.rec["config"], "model": self.rec["model"], "solver": self.rec["solver"],
-                        "experiment": self.rec["experiment"], "options": o},
-            tool_names=self.mesh_names, tool_vertices=verts, tool_indices=idx,
-            primary_tool=self.rec["primary_tool"] or "", particles=particles,
-            bonds_total=self.bonds[1] if self.bonds else None,
-        )
-        usd_args = dict(
-            radii=particles["radius"], tags=particles["tag"], tool_names=self.mesh_names,
-            tool_vertices=verts, tool_indices=idx, frames_per_second=1.0 / (self.frame_stride * self.dt),
-            color=o["usd_color"], speed_max=self._speed_max(),
-            metadata={"warpdem_version": __version__, "scene": self.rec["name"], "dt_s": self.dt,
-                      "frame_stride": self.frame_stride, "time_offset_s": self.rec["start_time_s"]},
-        )
-        self.files.create(self._path("hdf5"), self._path("usd") if o["usd"] else None, h5_args, usd_args)
+        usd = self._path("usd") if self.rec["options"]["usd"] else None
+        self.files.create(self._path("hdf5"), usd, self.model, self.rec, self.bonds[1] if self.bonds else None)
         self.frames = self._frame_writer(0)
         self.frames.write(self.state, self.pass_step)  # frame 0: the state at the start of the pass
 
@@ -270,13 +241,12 @@ class _Run:
         self.pass_step = int(ckpt.extra["pass_step"])
         frames = int(ckpt.extra["frames"])
         try:
-            self.files.h5 = ResultsFile.reopen(self._path("hdf5"), steps=self.pass_step, frames=frames)
+            self.files.reopen_results(self._path("hdf5"), self.pass_step, frames)
         except OSError as exc:
             raise ConfigError(f"{self._path('hdf5')}: cannot continue the results file ({exc})") from None
         if o["usd"]:
             try:
-                self.files.usd = UsdTrajectory.reopen(self._path("usd"), frames, o["usd_color"],
-                                                      self._speed_max())
+                self.files.reopen_trajectory(self._path("usd"), self.model, o["usd_color"], frames)
             except Exception as exc:  # pxr raises Tf.ErrorException
                 raise ConfigError(f"{self._path('usd')}: cannot continue the trajectory ({exc})") from None
         self.frames = self._frame_writer(frames)

@@ -20,7 +20,7 @@ import warp as wp
 
 from ..io.checkpoint import snapshot, write_snapshot
 from ..io.hdf5 import ResultsFile
-from ..io.usd import UsdTrajectory
+from ..io.usd import UsdTrajectory, speed_scale
 from .loop import LoopRun, Observer
 from .writer import BackgroundWriter
 
@@ -56,11 +56,51 @@ class RunFiles:
         self.h5: ResultsFile | None = None
         self.usd: UsdTrajectory | None = None
 
-    def create(self, h5_path: os.PathLike, usd_path: os.PathLike | None, h5_args: dict, usd_args: dict) -> None:
-        """New files (``ResultsFile.create(h5_path, **h5_args)``, ``UsdTrajectory.create``)."""
-        self.h5 = ResultsFile.create(h5_path, **h5_args)
+    def create(self, h5_path: os.PathLike, usd_path: os.PathLike | None, model: Any, record: dict,
+               bonds_total: int | None) -> None:
+        """New files for a run of ``model`` (``usd_path`` None: no trajectory) described by its
+        run record ``record`` (``name``, ``options``, ``dt_s``, ``total_steps``, ``config``,
+        ``model``, ``solver``, ``experiment``, ``primary_tool``, ``start_time_s``);
+        ``bonds_total``: bonds at the start (None: no bond series)."""
+        from .. import __version__
+
+        o, dt = record["options"], float(record["dt_s"])
+        names = list(model.mesh_names) if model.mesh_count else []
+        verts, idx = list(model.mesh_vertices), list(model.mesh_indices)
+        particles = {
+            "radius": host_copy(model.particle_radius).astype(np.float32),
+            "tag": model.particle_tag.copy(),
+            "material": host_copy(model.particle_material),
+            "mass": model.particle_mass.copy(),
+        }
+        self.h5 = ResultsFile.create(
+            h5_path,
+            attrs={"warpdem_version": __version__, "warp_version": wp.__version__,
+                   "scene_name": record["name"], "device": str(model.device), "dt_s": dt,
+                   "frame_stride": int(o["frame_stride"]), "force_average_steps": int(o["force_average"]),
+                   "total_steps": int(record["total_steps"])},
+            json_attrs={"config": record["config"], "model": record["model"], "solver": record["solver"],
+                        "experiment": record["experiment"], "options": o},
+            tool_names=names, tool_vertices=verts, tool_indices=idx,
+            primary_tool=record["primary_tool"] or "", particles=particles, bonds_total=bonds_total,
+        )
         if usd_path is not None:
-            self.usd = UsdTrajectory.create(usd_path, **usd_args)
+            self.usd = UsdTrajectory.create(
+                usd_path, radii=particles["radius"], tags=particles["tag"], tool_names=names,
+                tool_vertices=verts, tool_indices=idx, frames_per_second=1.0 / (int(o["frame_stride"]) * dt),
+                color=o["usd_color"], speed_max=speed_scale(getattr(model, "mesh_motion", [])),
+                metadata={"warpdem_version": __version__, "scene": record["name"], "dt_s": dt,
+                          "frame_stride": int(o["frame_stride"]), "time_offset_s": record["start_time_s"]},
+            )
+
+    def reopen_results(self, h5_path: os.PathLike, steps: int, frames: int) -> None:
+        """The results file of a run to continue from a checkpoint that holds ``steps`` steps
+        and ``frames`` frames, cut back to them."""
+        self.h5 = ResultsFile.reopen(h5_path, steps=steps, frames=frames)
+
+    def reopen_trajectory(self, usd_path: os.PathLike, model: Any, color: str, frames: int) -> None:
+        """The trajectory of a run of ``model`` coloured by ``color``, cut back to ``frames``."""
+        self.usd = UsdTrajectory.reopen(usd_path, frames, color, speed_scale(getattr(model, "mesh_motion", [])))
 
     def write_frame(self, frame: dict) -> None:
         """Append ``frame`` to the results file and, when there is one, the trajectory."""
