@@ -126,3 +126,23 @@ def test_a_builder_resume_would_not_know_is_an_error_at_the_start(tmp_path):
     with pytest.raises(ValueError, match="'scene' is already registered"):
         register_builder("scene", ToyExperiment.from_config)
     assert wrun.EXPERIMENT_BUILDERS["scene"] is wrun.load_scene_dict
+
+
+def test_a_damaged_run_record_is_a_config_error_naming_what_is_missing(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted):
+        run_experiment(ToyExperiment(interrupt_at=50), out, **OPTS)
+    rec = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="not a warpdem run record"):
+        resume(out, progress=False, log=quiet)
+    del rec["total_steps"], rec["options"]["usd"]
+    (out / "run.json").write_text(json.dumps(rec))
+    with pytest.raises(ConfigError, match=r"not a complete run record \(no total_steps, options\.usd\)"):
+        resume(out, progress=False, log=quiet)
+
+
+def test_keep_checkpoints_is_a_whole_number_of_at_least_one(tmp_path):
+    for bad in (0, 1.5, True):
+        with pytest.raises(ConfigError, match="keep_checkpoints = .*: must be a whole number >= 1"):
+            run_experiment(ToyExperiment(), tmp_path / "run", **{**OPTS, "keep_checkpoints": bad})

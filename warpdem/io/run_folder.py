@@ -57,6 +57,7 @@ def write_json(path: Path, obj: Any) -> None:
 
 
 _REQUIRED = ("name", "status", "options", "total_steps", "config")
+_OPTIONS = ("device", "frame_stride", "checkpoint_every", "force_average", "usd", "usd_color", "keep_checkpoints")
 
 
 def read_run_json(out: Path) -> dict:
@@ -74,8 +75,13 @@ def read_run_json(out: Path) -> dict:
         found = rec.get("format") if isinstance(rec, dict) else type(rec).__name__
         raise ConfigError(f"{p}: not a warpdem run record (format {found!r})")
     missing = [k for k in _REQUIRED if k not in rec]
+    options = rec.get("options")
+    if isinstance(options, dict) and "model" in rec:  # the run started: every option is on record
+        missing += [f"options.{k}" for k in _OPTIONS if k not in options]
+    elif not isinstance(options, dict):
+        missing.append("options (a table)")
     if missing:
-        raise ConfigError(f"{p}: not a complete run record (no {', '.join(missing)})")
+        raise ConfigError(f"{p}: not a complete run record (no {', '.join(dict.fromkeys(missing))})")
     return rec
 
 
