@@ -336,3 +336,12 @@ def test_each_opener_unit_records_its_resolved_shape(tmp_path, monkeypatch):
     again = load_scene_dict(exp.config)
     assert again.config == exp.config
     assert again.tools[0].vertices.tobytes() == exp.tools[0].vertices.tobytes()
+
+
+def test_opener_types_are_the_shape_classes():
+    """config.OPENER_TYPES is spelled out (importing the opener classes would import trimesh);
+    it must list exactly the kinds opener_shapes reads."""
+    from warpdem.scenes.config import OPENER_TYPES
+    from warpdem.scenes.opener_shapes import shape_classes
+
+    assert OPENER_TYPES == tuple(shape_classes())

@@ -88,6 +88,8 @@ cohesion with ``surface_energy_J_per_m2`` (docs/physics.md). A law of the engine
 listed here is refused by :meth:`InteractionSpec.check` naming the key."""
 
 OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
+"""The kinds of :func:`~warpdem.scenes.opener_shapes.shape_classes`, spelled out: importing the
+opener classes here would import trimesh (a test keeps the two equal)."""
 ENTRY_MODES = ("inclined", "vertical", "horizontal")
 
 
