@@ -32,7 +32,6 @@ from .kernels.contact import (
 from .kernels.integration import (
     advance_clock,
     boundary_kinematics,
-    damp_velocities,
     integrate_particles,
     list_updates_wanted,
     move_tools,
@@ -99,9 +98,10 @@ class Solver:
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
             rebuilds every list each time. Default on: a tool pass moves few of a bed's
             particles. Both keep every touching pair listed.
-        velocity_damping: rate (1/s) at which every velocity and angular velocity decays,
-            by exp(-velocity_damping dt) after each step: a numerical damping that brings a bed
-            to rest sooner while it settles. Default 0 (none): a pass is never damped.
+        velocity_damping: rate (1/s) at which the velocity and angular velocity of every free
+            particle and body decay, by exp(-velocity_damping dt) after each step's position
+            update (fixed particles keep theirs): a numerical damping that brings a bed to rest
+            sooner while it settles. Default 0 (none): a pass is never damped.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
             (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
@@ -394,10 +394,11 @@ class Solver:
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
         request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
+        damping = math.exp(-self.velocity_damping * dt)  # 1.0 exactly without damping
         wp.launch(
             integrate_particles, dim=n, device=dev,
             inputs=[self._running, model.particle_body, model.particle_properties, model.gravity, dt,
-                    force, torque, contact_list.reference_q, limit_sq, request],
+                    force, torque, contact_list.reference_q, limit_sq, request, damping],
             outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, contact_list.need_rebuild,
                      self._first_bad],
         )
@@ -408,7 +409,7 @@ class Solver:
                       outputs=[state.body_f, state.body_torque])
             wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
                       inputs=[self._running, model.body_inv_mass, model.body_inv_inertia, model.gravity, dt,
-                              state.body_f, state.body_torque],
+                              damping, state.body_f, state.body_torque],
                       outputs=[state.body_q, state.body_rot, state.body_qd, state.body_angular_momentum,
                                state.body_omega])
             wp.launch(body_kernels.place_components, dim=n, device=dev,
@@ -416,10 +417,6 @@ class Solver:
                               state.body_qd, state.body_omega, contact_list.reference_q, limit_sq, request],
                       outputs=[state.particle_q, state.particle_qd, state.particle_omega, contact_list.need_rebuild,
                                self._first_bad])
-        if self.velocity_damping > 0.0:
-            wp.launch(damp_velocities, dim=n, device=dev,
-                      inputs=[self._running, self._first_bad, n, math.exp(-self.velocity_damping * dt)],
-                      outputs=[state.particle_qd, state.particle_omega])
         wp.launch(advance_clock, dim=1, device=dev,
                   inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
         self._tick("integration", t0)

@@ -390,6 +390,54 @@ def test_velocity_damping_decays_exponentially(device):
     assert solver.describe()["velocity_damping_per_s"] == c
 
 
+def test_velocity_damping_leaves_fixed_particles_alone(device):
+    """A fixed (kinematic) particle keeps its prescribed velocity under the solver's velocity
+    damping, and moves by it, while a free one beside it is damped."""
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_material(soft_material())
+    v0, w0 = np.array([0.3, -0.1, 0.2]), np.array([1.0, 2.0, -3.0])
+    b.add_particles(np.array([[0.0, 0.0, 0.0]]), np.array([R]), "soil", velocities=v0[None],
+                    angular_velocities=w0[None], fixed=True)
+    b.add_particles(np.array([[0.0, 0.1, 0.0]]), np.array([R]), "soil", velocities=v0[None],
+                    angular_velocities=w0[None])
+    model = b.finalize(device)
+    c, dt, n = 40.0, 1e-4, 250
+    solver, state = wd.Solver(model, velocity_damping=c), model.state()
+    solver.advance(state, dt, n)
+    np.testing.assert_array_equal(state.particle_qd.numpy()[0], v0.astype(np.float32))
+    np.testing.assert_array_equal(state.particle_omega.numpy()[0], w0.astype(np.float32))
+    np.testing.assert_allclose(state.particle_q.numpy()[0], v0 * dt * n, rtol=2e-5)
+    np.testing.assert_allclose(state.particle_qd.numpy()[1], v0 * np.exp(-c * dt * n), rtol=2e-5)
+
+
+def test_velocity_damping_decays_a_body_as_a_sphere(device):
+    """A free multi-sphere body's velocity and angular momentum decay by the law of free spheres
+    (exp(-c dt) each step, after the pose update), and its components move with it."""
+    from warpdem.shapes import MultiSphereTemplate
+
+    template = MultiSphereTemplate("triple", [(0, 0, 0), (0.0025, 0, 0), (0.0, 0.0018, 0.0008)],
+                                   [R, 0.8 * R, 0.6 * R])
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_material(soft_material())
+    v0 = np.array([0.3, -0.1, 0.2])
+    b.add_bodies(template, [(0.0, 0.0, 0.0)], "soil", velocities=[v0], angular_velocities=[(3.0, 30.0, -5.0)])
+    model = b.finalize(device)
+    c, dt, n = 40.0, 1e-4, 250
+    solver, state = wd.Solver(model, velocity_damping=c), model.state()
+    L0 = state.body_angular_momentum.numpy()[0].astype(float)
+    x0 = state.body_q.numpy()[0].astype(float)
+    solver.advance(state, dt, n)
+    decay = np.exp(-c * dt)
+    np.testing.assert_allclose(state.body_qd.numpy()[0], v0 * decay ** n, rtol=2e-5)
+    np.testing.assert_allclose(state.body_angular_momentum.numpy()[0], L0 * decay ** n, rtol=2e-5)
+    np.testing.assert_allclose(state.body_q.numpy()[0] - x0, v0 * dt * np.sum(decay ** np.arange(n)), rtol=2e-5)
+    # the components' velocities are the body's: v_b + w x r
+    r = state.particle_q.numpy().astype(float) - state.body_q.numpy()[0]
+    w = state.body_omega.numpy()[0].astype(float)
+    np.testing.assert_allclose(state.particle_qd.numpy(), state.body_qd.numpy()[0] + np.cross(w, r),
+                               rtol=1e-5, atol=1e-7)
+
+
 def test_velocity_damping_out_of_range_is_refused():
     model = _bed_builder()[0].finalize("cpu")
     with pytest.raises(wd.ConfigError, match=r"velocity_damping = -1.*1/s.*\[0, inf\)"):

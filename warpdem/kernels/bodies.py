@@ -61,6 +61,7 @@ def integrate_bodies(
     body_inv_inertia: wp.array(dtype=wp.vec3),
     gravity: wp.vec3,
     dt: float,
+    velocity_factor: float,
     body_f: wp.array(dtype=wp.vec3),
     body_torque: wp.array(dtype=wp.vec3),
     body_q: wp.array(dtype=wp.vec3),
@@ -71,13 +72,15 @@ def integrate_bodies(
 ):
     """Advance each body by dt (s): velocity (m/s) by force (N) and gravity (m/s^2), position
     (m), then angular momentum (kg m^2/s) by the torque kick and orientation by the splitting of
-    the module docstring; the angular velocity (rad/s, world frame) follows from both."""
+    the module docstring; then velocity and angular momentum are scaled by ``velocity_factor``
+    (the solver's velocity damping, 1 for none: after the pose update, as for free spheres);
+    the angular velocity (rad/s, world frame) follows from both."""
     if running[0] == 0:
         return  # the run has stopped: this step is not taken
     b = wp.tid()
     v = body_qd[b] + (body_f[b] * body_inv_mass[b] + gravity) * dt
-    body_qd[b] = v
     body_q[b] = body_q[b] + v * dt
+    body_qd[b] = v * velocity_factor
     L = body_angular_momentum[b] + body_torque[b] * dt
     inv_i = body_inv_inertia[b]
     q = body_rot[b]
@@ -87,6 +90,7 @@ def integrate_bodies(
     q = _rotate_about_body_axis(q, L, inv_i, 1, 0.5 * dt)
     q = _rotate_about_body_axis(q, L, inv_i, 0, 0.5 * dt)
     body_rot[b] = q
+    L = L * velocity_factor
     body_angular_momentum[b] = L
     lb = wp.quat_rotate_inv(q, L)
     body_omega[b] = wp.quat_rotate(q, wp.cw_mul(lb, inv_i))

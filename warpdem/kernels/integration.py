@@ -39,6 +39,7 @@ def integrate_particles(
     reference_q: wp.array(dtype=wp.vec3),
     rebuild_distance_sq: float,
     rebuild_request: int,
+    velocity_factor: float,
     particle_sphere: wp.array(dtype=wp.vec4),
     particle_qd: wp.array(dtype=wp.vec3),
     particle_omega: wp.array(dtype=wp.vec3),
@@ -46,10 +47,12 @@ def integrate_particles(
     first_non_finite: wp.array(dtype=wp.int32),
 ):
     """Symplectic (semi-implicit) Euler: v += a dt, then x += v dt; spheres spin freely; then
-    :func:`monitor_particle`.
+    the velocity and angular velocity are scaled by ``velocity_factor`` (the solver's velocity
+    damping, 1 for none: after the position update, so x moves by the undamped step velocity);
+    then :func:`monitor_particle`.
 
-    Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces.
-    Components of multi-sphere bodies are moved with their body instead."""
+    Fixed (kinematic) particles, inverse mass 0, keep their velocity whatever the forces and the
+    damping. Components of multi-sphere bodies are moved with their body instead."""
     if running[0] == 0:
         return  # the run has stopped: this step is not taken
     i = wp.tid()
@@ -62,11 +65,12 @@ def integrate_particles(
     if inv_m > 0.0:
         v = v + (particle_f[i] * inv_m + gravity) * dt
         w = w + particle_torque[i] * (properties[2] * dt)
-        particle_qd[i] = v
-        particle_omega[i] = w
     sphere = load_vec4(particle_sphere, i)
     x = centre(sphere) + v * dt
     store_vec4(particle_sphere, i, wp.vec4(x[0], x[1], x[2], sphere[3]))
+    if inv_m > 0.0:
+        particle_qd[i] = v * velocity_factor
+        particle_omega[i] = w * velocity_factor
     monitor_particle(i, x, v, w, reference_q[i], rebuild_distance_sq, rebuild_request, need_rebuild, first_non_finite)
 
 
@@ -219,21 +223,3 @@ def list_updates_wanted(
     one is asked for, else a mesh relist if one is."""
     do_rebuild[0] = need_rebuild[0] * running[0]
     do_mesh_relist[0] = need_mesh_relist[0] * running[0] * (1 - need_rebuild[0])
-
-
-@wp.kernel
-def damp_velocities(
-    running: wp.array(dtype=wp.int32),
-    first_non_finite: wp.array(dtype=wp.int32),
-    particle_count: int,
-    factor: float,
-    qd: wp.array(dtype=wp.vec3),
-    omega: wp.array(dtype=wp.vec3),
-):
-    """Scale every velocity and angular velocity by ``factor`` (the solver's velocity damping,
-    for settling), unless the run has stopped or this step failed."""
-    if running[0] == 0 or first_non_finite[0] < particle_count:
-        return
-    i = wp.tid()
-    qd[i] = qd[i] * factor
-    omega[i] = omega[i] * factor
