@@ -122,6 +122,27 @@ def test_a_moving_tool_is_relisted_alone_and_no_contact_is_missed():
     assert {(a, p) for a, p in zip(*state.contact_list.entries()[:2]) if p < n} == pairs0
 
 
+def test_a_full_rebuild_is_not_followed_by_a_mesh_relist():
+    """A step whose particles ask for a full rebuild while its tool asks for a relist runs the
+    rebuild alone (which lists the tool too): with a tool that moves more than half the skin
+    every step and particles that drift, each step after the first runs exactly one list update."""
+    b = wd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    b.add_material(soft_material())
+    q = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.1, 0.0, 0.0], [0.15, 0.0, 0.0]])
+    b.add_particles(q, 0.003, "soil", velocities=np.tile([0.5, 0.0, 0.0], (len(q), 1)))
+    v, f = box_mesh((-0.01, -0.005, 0.0), (0.01, 0.005, 0.01))
+    b.add_mesh(v, f, "soil", position=(0.0, 0.5, 0.0), name="tool",
+               motion=[wd.MotionSegment(0.0, linear_velocity=(20.0, 0.0, 0.0))])
+    model = b.finalize("cpu")
+    state = model.state()
+    solver = wd.Solver(model, skin=0.002, local_rebuild=False)
+    steps = 100  # the particles move 0.05 mm a step (a rebuild every 20 steps), the tool 2 mm
+    solver.advance(state, 1e-4, steps)
+    in_step_rebuilds = solver.rebuild_count - 1  # the first is the host's, before step 0
+    assert in_step_rebuilds >= 4 and solver.full_rebuild_count == solver.rebuild_count
+    assert in_step_rebuilds + solver.mesh_relist_count == steps - 1  # the tool has not moved at step 0
+
+
 def test_table_dims_cover_the_built_extent_within_the_budget():
     from warpdem.grid import table_dims
 

@@ -219,7 +219,9 @@ def list_updates_wanted(
     do_rebuild: wp.array(dtype=wp.int32),
     do_mesh_relist: wp.array(dtype=wp.int32),
 ):
-    """The conditions of the graph's list-update nodes while the run goes on: a full rebuild if
-    one is asked for, else a mesh relist if one is."""
+    """The conditions of the graph's list-update nodes while the run goes on: a rebuild (of the
+    movers or of all) if one is asked for, else a mesh relist if one is -- a rebuild lists the
+    meshes too. Conditional nodes run on any nonzero value, so the relist's condition is 0 or 1
+    whatever rebuild is asked for."""
     do_rebuild[0] = need_rebuild[0] * running[0]
-    do_mesh_relist[0] = need_mesh_relist[0] * running[0] * (1 - need_rebuild[0])
+    do_mesh_relist[0] = need_mesh_relist[0] * running[0] * wp.where(need_rebuild[0] == 0, 1, 0)
