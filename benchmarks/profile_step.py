@@ -72,7 +72,7 @@ def list_statistics(model, state) -> dict:
            "law_warp_efficiency": float(law_lanes.mean(1).sum() / max(law_lanes.max(1).sum(), 1)),
            "law_warp_efficiency_by_position": float(law_lanes.mean(1).sum() / max(len(by_position), 1)),
            "mesh_entries": int(mesh_entry.sum()), "mesh_contacts": int((mesh_entry & active).sum())}
-    if hasattr(state, "mesh_candidate_count"):
+    if hasattr(contact_list(state), "mesh_candidate_count"):
         out["mesh_candidates"] = int(contact_list(state).mesh_candidate_count.numpy()[0])
     return out
 

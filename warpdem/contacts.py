@@ -145,6 +145,7 @@ class ContactList:
     - ``slice_start`` (int32, slices + 1): the first slot of each slice's rows, and the end;
     - ``spill`` (vec2i, slices): the spill chunk of each slice (first slot, columns; 0 columns
       if none), taken from the free slots from ``spill_end[0]`` on;
+    - ``spill_end`` (int32, 1): the first free slot behind the layout and the spill chunks;
     - ``count`` (int32, particles): each row's entries (the true count even above its capacity);
     - ``entry`` (int32, slots): ``partner * 2 + active``, ``NO_ENTRY`` in free slots;
     - ``history`` (:class:`~warpdem.kernels.contact_laws.ContactHistory`, slots): tangential
@@ -155,7 +156,9 @@ class ContactList:
     - ``need_mesh_relist`` (int32, 1): a tool has moved half the skin since its last listing;
     - ``mesh_reference_transform`` (transform, meshes): the tool poses at the last listing;
     - ``mesh_candidates`` (int32): the particles the last listing found near a tool mesh, the
-      first ``mesh_candidate_count[0]`` (grown by :meth:`grow` when a listing finds more).
+      first ``mesh_candidate_count[0]`` (grown by :meth:`grow` when a listing finds more);
+    - ``mesh_candidate_count`` (int32, 1): the candidates the last listing found (the true
+      count, even above the length of ``mesh_candidates``).
 
     Work arrays of an update, not content (:meth:`to_arrays` leaves them out): ``overflow``
     (int32, 1: some row overflowed, 1, and the spill chunks could not take it, 2), ``relist``

@@ -312,7 +312,7 @@ class Solver:
         gap = check_range("bond gap", gap, 0.0, self.skin, unit="m")
         if not model.bonded:
             raise ConfigError("form_bonds: no material pair has bond parameters "
-                              "(set_interaction(..., bond_radius=...))")
+                              "(set_interaction(a, b, Interaction(..., params={'bond_radius': ...})))")
         self.rebuild_neighbor_list(state)
         dev = model.device
         n = model.particle_count

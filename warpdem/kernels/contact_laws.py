@@ -16,8 +16,10 @@ Every law has the signature::
   body (N m, rolling resistance), and the updated history (an empty history ends the contact).
 
 The pair loop in :mod:`warpdem.kernels.contact` calls the dispatcher made by
-:func:`make_evaluate_contact`, which branches on ``PairParams.law``; a new law is one
-``@wp.func`` here plus one branch there.
+:func:`make_evaluate_contact`, which branches on ``PairParams.law``. A new law is one
+``@wp.func`` here and one branch there, its id in :data:`warpdem.materials.CONTACT_LAWS`, its
+parameters in :data:`warpdem.materials.LAW_PARAMETERS`, a :class:`PairParams` field for each,
+and the builder's fill of them (``ModelBuilder._finalize_interactions``).
 """
 import warp as wp
 
