@@ -123,13 +123,12 @@ class Solver:
     ) -> None:
         self.model = model
         dev = model.device
-        self._pairs_once = not gather_pairs
         # a cohesive contact stays listed while in tension only if the skin covers its reach
         reach = model.max_tension_range
         if skin is None:
-            self.skin = default_skin(model.min_radius, reach)
+            skin = default_skin(model.min_radius, reach)
         else:
-            self.skin = check_range("skin", skin, reach, None, False, unit="m")
+            skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.max_critical_fraction = check_range("max_critical_fraction", max_critical_fraction, 0.0, 1.0, False)
         self.velocity_damping = check_range("velocity_damping", velocity_damping, 0.0, None, unit="1/s")
@@ -148,7 +147,7 @@ class Solver:
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
         # the cell grid, skin and pair scheme the contact list is updated with, and its counters
-        self.search = ContactSearch(model, self.skin, self._pairs_once, self._running)
+        self.search = ContactSearch(model, skin, not gather_pairs, self._running)
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
         nb = max(model.boundary_count, 1)
         self._reaction_force = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
@@ -184,6 +183,17 @@ class Solver:
                 "mesh_pass_on_second_stream": self._mesh_stream is not None,
                 "bond_pass_on_own_stream": self._bond_stream is not None and self._pairs_once,
                 "device": str(self.model.device)}
+
+    @property
+    def skin(self) -> float:
+        """The Verlet skin (m) of the contact search (see the class's Args)."""
+        return self.search.skin
+
+    @property
+    def _pairs_once(self) -> bool:
+        """Whether pairs are evaluated once, each by one of its particles (``not gather_pairs``):
+        the contact search's pair scheme."""
+        return self.search.pairs_once
 
     @property
     def rayleigh_time_step(self) -> float:
