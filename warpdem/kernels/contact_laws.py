@@ -23,10 +23,12 @@ and the builder's fill of them (``ModelBuilder._finalize_interactions``).
 """
 import warp as wp
 
-# Law identifiers: keep in sync with warpdem.materials.CONTACT_LAWS.
-LAW_HERTZ_MINDLIN = wp.constant(0)
-LAW_JKR = wp.constant(1)
-LAW_HYSTERETIC_SPRING = wp.constant(2)
+from ..materials import CONTACT_LAWS
+
+# the law ids as the kernels branch on them, declared once in warpdem.materials.CONTACT_LAWS
+LAW_HERTZ_MINDLIN = wp.constant(CONTACT_LAWS["hertz_mindlin"])
+LAW_JKR = wp.constant(CONTACT_LAWS["jkr"])
+LAW_HYSTERETIC_SPRING = wp.constant(CONTACT_LAWS["hysteretic_spring"])
 
 
 @wp.struct

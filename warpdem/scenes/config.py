@@ -58,7 +58,7 @@ from .schema import (
     setting,
     tomllib,
 )
-from .soil_bin import NOT_YET, Bonding, Layer, SettleSettings
+from .soil_bin import Bonding, Layer, SettleSettings
 
 __all__ = [
     "ENTRY_MODES",
@@ -85,7 +85,7 @@ __all__ = [
 SUPPORTED_LAWS = ("hertz_mindlin", "jkr")
 """Contact laws scene files may switch on (``interactions.N.law``): Hertz-Mindlin, and JKR
 cohesion with ``surface_energy_J_per_m2`` (docs/physics.md). A law of the engine that is not
-listed here is refused by :meth:`InteractionSpec.check` naming the key."""
+listed here is refused by the choices of :attr:`InteractionSpec.law`, naming the key."""
 
 OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
 ENTRY_MODES = ("inclined", "vertical", "horizontal")
@@ -123,15 +123,12 @@ class InteractionSpec:
     restitution: float = RESTITUTION.field(REQUIRED)
     static_friction: float = STATIC_FRICTION.field(REQUIRED)
     rolling_friction: float = ROLLING_FRICTION.field(0.0)
-    law: str = setting("hertz_mindlin", choices=("hertz_mindlin", "jkr"), doc="contact law")
+    law: str = setting("hertz_mindlin", choices=SUPPORTED_LAWS, doc="contact law")
     surface_energy_J_per_m2: float | None = LAW_PARAMETERS["jkr"]["surface_energy"].field(None)
 
     def check(self, key: str) -> None:
-        """Check that the law is one of :data:`SUPPORTED_LAWS` and that ``surface_energy_J_per_m2``
-        (J/m^2) is given exactly when it is JKR, else raise :class:`ConfigError` naming the key."""
-        if self.law not in SUPPORTED_LAWS:
-            raise ConfigError(f"{join(key, 'law')} = {self.law!r}: {NOT_YET} (JKR cohesion); scenes use "
-                              f"{', '.join(SUPPORTED_LAWS)}")
+        """Check that ``surface_energy_J_per_m2`` (J/m^2) is given exactly when the law is JKR,
+        else raise :class:`ConfigError` naming the key."""
         if self.law == "jkr" and self.surface_energy_J_per_m2 is None:
             raise ConfigError(f"{join(key, 'surface_energy_J_per_m2')}: law 'jkr' needs it (J/m^2)")
         if self.law != "jkr" and self.surface_energy_J_per_m2 is not None:
