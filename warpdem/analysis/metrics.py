@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DIMENSIONLESS, ConfigError, bad_value, check_range
+from ..errors import ConfigError, bad_value, check_range
+from ..params import DIMENSIONLESS
 from ._checks import (
     as_edges,
     as_positions,

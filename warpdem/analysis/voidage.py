@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DIMENSIONLESS, ConfigError, bad_value
+from ..errors import ConfigError, bad_value
+from ..params import DIMENSIONLESS
 from ._checks import as_before_after, as_range, finite, positive
 
 __all__ = ["LoosenedArea", "loosened_area", "voidage_grid"]
