@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import warp as wp
 
-from .device_arrays import assign_array, host_copy, lane_view
+from .device_arrays import host_arrays, lane_view, load_host_arrays
 from .errors import ConfigError, check_range
 from .grid import CellGrid, table_dims
 from .kernels.arrays import ContactListArrays
@@ -107,7 +107,7 @@ class ContactSearch:
     """How a solver lists partners: the cell grid its rebuilds sort the particles into, the
     skin, whether pairs are listed once, the run flag its launches stop, and the counters of the
     list updates it made (device arrays: ``rebuilds`` [all, full rebuilds], ``mesh_relists``
-    [all, unused], ``row_spills`` [spill chunks given]; ``layouts``, on the host, the row
+    [all], ``row_spills`` [spill chunks given]; ``layouts``, on the host, the row
     layouts). ``row_spare``: the spare slots of each slice at a layout (``ROW_SPARE``).
 
     Args:
@@ -129,7 +129,7 @@ class ContactSearch:
         self.grid_cell = 2.0 * model.max_radius + (1.0 + 0.5 * MOVER_FRACTION) * self.skin
         self.grid = CellGrid(n, table_dims(model.initial_particle_q, self.grid_cell, n), dev)
         self.rebuilds = wp.zeros(2, dtype=wp.int32, device=dev)
-        self.mesh_relists = wp.zeros(2, dtype=wp.int32, device=dev)
+        self.mesh_relists = wp.zeros(1, dtype=wp.int32, device=dev)
         self.row_spills = wp.zeros(1, dtype=wp.int32, device=dev)
         self.layouts = 0
         self.row_spare = ROW_SPARE
@@ -160,7 +160,8 @@ class ContactList:
     - ``mesh_candidate_count`` (int32, 1): the candidates the last listing found (the true
       count, even above the length of ``mesh_candidates``).
 
-    Work arrays of an update, not content (:meth:`to_arrays` leaves them out): ``overflow``
+    Work arrays of an update, not content (:attr:`WORK_ARRAYS`, which :meth:`to_arrays` leaves
+    out): ``overflow``
     (int32, 1: some row overflowed, 1, and the spill chunks could not take it, 2), ``relist``
     (int32, 1: redo the listing, the rows have room now), ``spill_slots`` (int64, 1: slots the
     chunks of an overflow need), ``row_extended`` (uint8, particles: rows movers appended to),
@@ -184,6 +185,8 @@ class ContactList:
     #: the device arrays :meth:`to_arrays` returns (the list's content)
     ARRAYS = ("slice_start", "spill", "spill_end", "count", "entry", "history", "reference_q", "need_rebuild",
               "need_mesh_relist", "mesh_reference_transform", "mesh_candidates", "mesh_candidate_count")
+    #: the device arrays of an update's work, not content (a checkpoint leaves them out)
+    WORK_ARRAYS = ("overflow", "relist", "spill_slots", "row_extended", "relist_mover")
     #: the scalars :meth:`to_arrays` returns, with their types
     SCALARS = (("half_list", bool), ("headroom", float), ("last_overflow_step", int))
 
@@ -240,20 +243,20 @@ class ContactList:
         return rows
 
     # -- checkpoints -------------------------------------------------------------------------
+    @classmethod
+    def array_names(cls) -> tuple[str, ...]:
+        """The names of the entries :meth:`to_arrays` gives (without copying anything)."""
+        return cls.ARRAYS + tuple(name for name, _kind in cls.SCALARS)
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Host copies of the list's content (:attr:`ARRAYS`, and :attr:`SCALARS` as 0-d
         arrays); :meth:`load_arrays` puts them back bit for bit."""
-        out = {name: host_copy(getattr(self, name)) for name in self.ARRAYS}
-        out.update({name: np.array(kind(getattr(self, name))) for name, kind in self.SCALARS})
-        return out
+        return host_arrays(self, self.ARRAYS, self.SCALARS)
 
     def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`to_arrays` gave, on this list's device (arrays of another size,
         e.g. rows laid out since, are allocated anew). Raises KeyError naming a missing entry."""
-        for name in self.ARRAYS:
-            setattr(self, name, assign_array(getattr(self, name), arrays[name], name))
-        for name, kind in self.SCALARS:
-            setattr(self, name, kind(arrays[name][()]))
+        load_host_arrays(self, arrays, self.ARRAYS, self.SCALARS)
 
     # -- host reading and writing ------------------------------------------------------------
     def entries(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

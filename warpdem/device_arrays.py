@@ -1,6 +1,9 @@
 """Helpers for device arrays: views of packed arrays, and host copies that come back bit for bit."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 import warp as wp
 
@@ -40,3 +43,22 @@ def assign_array(current: wp.array, data: np.ndarray, name: str = "array") -> wp
         current.assign(new)
         return current
     return new
+
+
+def host_arrays(obj: Any, arrays: Sequence[str], scalars: Sequence[tuple[str, type]]) -> dict[str, np.ndarray]:
+    """Host copies of the device arrays of ``obj`` named in ``arrays`` (:func:`host_copy`), and
+    of its ``scalars`` (name, type) as 0-d arrays: what a checkpoint holds of it."""
+    out = {name: host_copy(getattr(obj, name)) for name in arrays}
+    out.update({name: np.array(kind(getattr(obj, name))) for name, kind in scalars})
+    return out
+
+
+def load_host_arrays(obj: Any, data: dict[str, np.ndarray], arrays: Sequence[str],
+                     scalars: Sequence[tuple[str, type]]) -> None:
+    """Put what :func:`host_arrays` gave back into ``obj`` bit for bit, on its device (arrays of
+    another size are allocated anew, :func:`assign_array`). Raises KeyError naming a missing
+    entry, ValueError naming one that does not fit."""
+    for name in arrays:
+        setattr(obj, name, assign_array(getattr(obj, name), data[name], name))
+    for name, kind in scalars:
+        setattr(obj, name, kind(data[name][()]))

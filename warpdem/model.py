@@ -7,13 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .contacts import ContactList, lists_pair, row_slots
-from .device_arrays import assign_array, host_copy, lane_view
+from .contacts import ContactList, row_slots
+from .device_arrays import host_arrays, lane_view, load_host_arrays
 from .kernels.bonds import BondState
 from .kernels.integration import MeshPaths
 from .materials import Interaction, Material
 
-__all__ = ["Model", "MotionSegment", "State", "lists_pair", "rayleigh_time_step"]
+__all__ = ["Model", "MotionSegment", "State", "rayleigh_time_step"]
 
 
 @dataclass
@@ -365,22 +365,24 @@ class State:
         self.body_torque = wp.zeros(nb, dtype=wp.vec3, device=dev)
 
     # -- checkpoints -------------------------------------------------------------------------
+    @classmethod
+    def array_names(cls) -> tuple[str, ...]:
+        """The names of the entries :meth:`to_arrays` gives (without copying anything)."""
+        return (cls.ARRAYS + tuple(name for name, _kind in cls.SCALARS)
+                + tuple(f"contact_list.{name}" for name in ContactList.array_names()))
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Host copies of everything this state holds (:attr:`ARRAYS`, :attr:`SCALARS` as 0-d
         arrays, and the contact list's under ``contact_list.``); :meth:`load_arrays` puts them
         back bit for bit."""
-        out = {name: host_copy(getattr(self, name)) for name in self.ARRAYS}
-        out.update({name: np.array(kind(getattr(self, name))) for name, kind in self.SCALARS})
+        out = host_arrays(self, self.ARRAYS, self.SCALARS)
         out.update({f"contact_list.{k}": v for k, v in self.contact_list.to_arrays().items()})
         return out
 
     def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`to_arrays` gave (from a state of the same model, on any device).
         Raises KeyError naming a missing entry, ValueError naming one that does not fit."""
-        for name in self.ARRAYS:
-            setattr(self, name, assign_array(getattr(self, name), arrays[name], name))
-        for name, kind in self.SCALARS:
-            setattr(self, name, kind(arrays[name][()]))
+        load_host_arrays(self, arrays, self.ARRAYS, self.SCALARS)
         prefix = "contact_list."
         self.contact_list.load_arrays({k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
 

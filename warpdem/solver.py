@@ -16,6 +16,7 @@ import numpy as np
 import warp as wp
 
 from .contacts import SPARSE_BLOCK, ContactSearch, lay_out_rows
+from .device_arrays import host_arrays, load_host_arrays
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
@@ -226,28 +227,34 @@ class Solver:
         return self.search.layouts
 
     # -- checkpoints ---------------------------------------------------------------------------
-    def counters(self) -> dict[str, np.ndarray]:
+    #: the contact search's device counters :meth:`to_arrays` returns
+    ARRAYS = ("rebuilds", "mesh_relists", "row_spills")
+    #: the scalars :meth:`to_arrays` returns, with their types
+    SCALARS = (("row_layouts", int), ("checked_time_step_s", float))
+
+    @classmethod
+    def array_names(cls) -> tuple[str, ...]:
+        """The names of the entries :meth:`to_arrays` gives (without copying anything)."""
+        return cls.ARRAYS + tuple(name for name, _kind in cls.SCALARS)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
         """What of this solver a checkpoint holds: its counters of list updates (``rebuilds``
         [all, full], ``mesh_relists``, ``row_spills``, ``row_layouts``) and the last time step
-        that passed :meth:`check_time_step` (``checked_time_step_s``, NaN if none). How it runs
-        on its device (graphs, pair scheme, streams) belongs to the solver a checkpoint is
-        restored into, and is not here."""
-        search = self.search
-        return {"rebuilds": np.array(search.rebuilds.numpy(), copy=True),
-                "mesh_relists": np.array(search.mesh_relists.numpy(), copy=True),
-                "row_spills": np.array(search.row_spills.numpy(), copy=True),
-                "row_layouts": np.array(search.layouts, dtype=np.int64),
-                "checked_time_step_s": np.array(math.nan if self._dt_checked is None else self._dt_checked,
-                                                dtype=np.float64)}
+        that passed :meth:`check_time_step` (``checked_time_step_s``, NaN if none), as host
+        arrays. How it runs on its device (graphs, pair scheme, streams) belongs to the solver
+        a checkpoint is restored into, and is not here."""
+        out = host_arrays(self.search, self.ARRAYS, ())
+        out["row_layouts"] = np.array(self.search.layouts, dtype=np.int64)
+        out["checked_time_step_s"] = np.array(math.nan if self._dt_checked is None else self._dt_checked,
+                                              dtype=np.float64)
+        return out
 
-    def load_counters(self, counters: dict[str, np.ndarray]) -> None:
-        """Restore what :meth:`counters` gave. Raises KeyError naming a missing entry."""
-        search = self.search
-        search.rebuilds.assign(np.asarray(counters["rebuilds"], np.int32))
-        search.mesh_relists.assign(np.asarray(counters["mesh_relists"], np.int32))
-        search.row_spills.assign(np.asarray(counters["row_spills"], np.int32))
-        search.layouts = int(counters["row_layouts"][()])
-        dt = float(counters["checked_time_step_s"][()])
+    def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`to_arrays` gave. Raises KeyError naming a missing entry,
+        ValueError naming one that does not fit."""
+        load_host_arrays(self.search, arrays, self.ARRAYS, ())
+        self.search.layouts = int(arrays["row_layouts"][()])
+        dt = float(arrays["checked_time_step_s"][()])
         self._dt_checked = None if math.isnan(dt) else dt
 
     @property
@@ -505,11 +512,9 @@ class Solver:
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         cl = state.contact_list
-        arrays = (state.particle_sphere, cl.slice_start, cl.spill, cl.spill_end, cl.count, cl.entry, cl.history,
-                  cl.reference_q, cl.need_rebuild, cl.need_mesh_relist, cl.mesh_reference_transform,
-                  cl.mesh_candidates, cl.mesh_candidate_count, cl.overflow, cl.relist, cl.spill_slots,
-                  cl.row_extended, cl.relist_mover, state.bond_slice_start, state.bond_count, state.bond,
-                  state.bond_state, state.boundary_force, state.mesh_transform, self._candidate_force)
+        arrays = (state.particle_sphere, *(getattr(cl, name) for name in cl.ARRAYS + cl.WORK_ARRAYS),
+                  state.bond_slice_start, state.bond_count, state.bond, state.bond_state, state.boundary_force,
+                  state.mesh_transform, self._candidate_force)
         # sizes too: a graph holds them (a launch's dim, the spill chunks' bound), and an array
         # allocated anew, of another size, can get the address of one freed before
         key = (steps, dt, id(self._log), tuple((a.ptr, a.shape) for a in arrays), state.bonds_once)
@@ -553,12 +558,13 @@ class Solver:
         try:
             done = 0
             while done < steps:
-                if graphs:
+                if graphs:  # the arrays stay where they are within a pass: each graph looked up once
                     left = steps - done
-                    for _ in range(left // self.GRAPH_STEPS):
-                        wp.capture_launch(self._graph(state, dt, self.GRAPH_STEPS))
-                    for _ in range(left % self.GRAPH_STEPS):
-                        wp.capture_launch(self._graph(state, dt, 1))
+                    for size, replays in ((self.GRAPH_STEPS, left // self.GRAPH_STEPS), (1, left % self.GRAPH_STEPS)):
+                        if replays:
+                            graph = self._graph(state, dt, size)
+                            for _ in range(replays):
+                                wp.capture_launch(graph)
                 else:
                     for _ in range(steps - done):
                         self._step_launches(state, dt)

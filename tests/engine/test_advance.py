@@ -70,7 +70,7 @@ def test_boundary_log_holds_every_step():
     solver.advance(state, dt, 150)
     expected = []
     twin = model.state()
-    restore(twin, *capture(state))
+    restore(twin, capture(state)[0])
     twin_solver = wd.Solver(model)
     for _ in range(40):
         twin_solver.step(twin, dt)

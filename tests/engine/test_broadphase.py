@@ -7,7 +7,7 @@ from helpers import box_mesh, soft_material
 from test_advance import _bed_builder
 
 import warpdem as wd
-from warpdem.model import lists_pair
+from warpdem.contacts import lists_pair
 
 
 def listed_pairs(within: np.ndarray, half: bool) -> set:

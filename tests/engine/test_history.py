@@ -5,7 +5,7 @@ import warp as wp
 from helpers import soft_material
 
 import warpdem as wd
-from warpdem.model import lists_pair
+from warpdem.contacts import lists_pair
 
 R = 0.01
 

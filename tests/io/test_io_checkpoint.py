@@ -6,6 +6,7 @@ import pytest
 import warp as wp
 from toy import ToyExperiment
 
+from warpdem.contacts import ContactList
 from warpdem.io import checkpoint as ck
 
 
@@ -52,8 +53,8 @@ def test_every_state_array_and_scalar_round_trips_and_the_run_continues_bit_iden
         assert getattr(state, name).numpy().tobytes() == getattr(fresh_state, name).numpy().tobytes(), name
 
 
-# the contact list's work arrays of one update: not content (ContactList's docstring)
-_WORK = {"overflow", "relist", "spill_slots", "row_extended", "relist_mover"}
+# the contact list's work arrays of one update: not content
+_WORK = set(ContactList.WORK_ARRAYS)
 
 
 def test_every_device_array_of_a_state_is_in_its_checkpoint():

@@ -1,11 +1,11 @@
 """Checkpoints: the complete :class:`~warpdem.State` (and the solver's counters) on disk.
 
 What is saved is what the objects say they hold: :meth:`warpdem.State.to_arrays` (with its
-:class:`~warpdem.contacts.ContactList`'s) and :meth:`warpdem.Solver.counters`, host arrays and
-0-d scalars restored bit for bit by :meth:`~warpdem.State.load_arrays` and
-:meth:`~warpdem.Solver.load_counters` onto a fresh state and solver of the same model, on any
-device. How a solver runs on its device (graphs, pair scheme, streams) belongs to the solver a
-checkpoint is restored into; the cell grid is rebuilt from the positions whenever the list is.
+:class:`~warpdem.contacts.ContactList`'s) and :meth:`warpdem.Solver.to_arrays` (its counters),
+host arrays and 0-d scalars restored bit for bit by their ``load_arrays`` onto a fresh state
+and solver of the same model, on any device. How a solver runs on its device (graphs, pair
+scheme, streams) belongs to the solver a checkpoint is restored into; the cell grid is rebuilt
+from the positions whenever the list is.
 
 A checkpoint is one ``.npz`` file (``allow_pickle=False``), written to a temporary file in the
 same folder, flushed to disk and renamed over, so a process killed while writing never leaves a
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 # the version of the arrays' names and meanings: a checkpoint of another is refused
-FORMAT = "warpdem-checkpoint/4"
+FORMAT = "warpdem-checkpoint/5"
 _NAME = re.compile(r"^step_(\d{12})\.npz$")
 
 
@@ -31,32 +31,30 @@ class CheckpointError(RuntimeError):
     """A checkpoint cannot be read or does not fit the object it is restored into."""
 
 
-def capture(obj: Any, skip: tuple[str, ...] = ()) -> tuple[dict[str, np.ndarray], dict]:
-    """Snapshot of a state's (``to_arrays``) or a solver's (``counters``) content, less the
-    names in ``skip``: ``(arrays, meta)``. Reads ``obj`` only."""
-    arrays = obj.to_arrays() if hasattr(obj, "to_arrays") else obj.counters()
-    arrays = {k: v for k, v in arrays.items() if k not in skip}
+def capture(obj: Any) -> tuple[dict[str, np.ndarray], dict]:
+    """Snapshot of a state's or a solver's content (its ``to_arrays``): ``(arrays, meta)``.
+    Reads ``obj`` only."""
+    arrays = obj.to_arrays()
     return arrays, {"kind": type(obj).__name__, "names": sorted(arrays)}
 
 
-def restore(obj: Any, arrays: dict[str, np.ndarray], meta: dict, strict: bool = True) -> None:
-    """Put a :func:`capture` snapshot back into ``obj`` (a fresh object of the same kind, on any
-    device). With ``strict``, a snapshot that lacks an entry ``obj`` holds, or holds one it
-    lacks, is an error: it was written by a different version of the engine. Without, what
-    ``obj`` holds beyond the snapshot stays as it is."""
+def restore(obj: Any, arrays: dict[str, np.ndarray], strict: bool = True) -> None:
+    """Put the arrays of a :func:`capture` snapshot back into ``obj`` (a fresh object of the same
+    kind, on any device). With ``strict``, a snapshot that lacks an entry ``obj`` holds, or
+    holds one it lacks, is an error: it was written by a different version of the engine.
+    Without, what ``obj`` holds beyond the snapshot stays as it is."""
     kind = type(obj).__name__
-    own = obj.to_arrays() if hasattr(obj, "to_arrays") else obj.counters()
-    missing, extra = sorted(set(own) - set(arrays)), sorted(set(arrays) - set(own))
+    own = set(obj.array_names())
+    missing, extra = sorted(own - set(arrays)), sorted(set(arrays) - own)
     if strict and (missing or extra):
         raise CheckpointError(f"checkpoint {kind} entries do not match this engine's (missing {missing}, "
                               f"unknown {extra}): written by another version?")
-    data = {**own, **arrays} if not strict else dict(arrays)
-    data = {k: v for k, v in data.items() if k in own}
+    data = {k: v for k, v in arrays.items() if k in own}
+    if missing:  # not strict: the entries the snapshot lacks are put back as obj holds them
+        held = obj.to_arrays()
+        data.update({k: held[k] for k in missing})
     try:
-        if hasattr(obj, "load_arrays"):
-            obj.load_arrays(data)
-        else:
-            obj.load_counters(data)
+        obj.load_arrays(data)
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {kind}: {exc}") from None
 
@@ -193,6 +191,6 @@ def latest_checkpoint(folder: str | os.PathLike) -> Checkpoint | None:
 
 def restore_checkpoint(ckpt: Checkpoint, state: Any, solver: Any = None) -> None:
     """Restore ``ckpt`` into a fresh ``state`` (and ``solver``) of the same model."""
-    restore(state, *ckpt.state, strict=True)
+    restore(state, ckpt.state[0], strict=True)
     if solver is not None:
-        restore(solver, *ckpt.solver, strict=False)
+        restore(solver, ckpt.solver[0], strict=False)

@@ -547,7 +547,9 @@ def finish_list_rebuild(
     """After a rebuild or a mesh relist: on an overflow that the spill chunks could not take
     (:func:`spill_rows`) stop the run, so that no step runs with a
     truncated list, else clear the requests (a rebuild lists the meshes too) and count them
-    (``update_count[0]`` all, ``[1]`` the full rebuilds).
+    (``update_count[0]`` all, and, where it has a second entry, ``[1]`` the full rebuilds: the
+    mesh relists' counter has none, since a relist runs only while no rebuild is asked for,
+    :func:`warpdem.kernels.integration.list_updates_wanted`).
 
     The host then grows what overflowed (lays the rows out anew, or lengthens the candidate
     list) and the update is redone: the movers of an overflowed rebuild keep their references
@@ -556,7 +558,7 @@ def finish_list_rebuild(
     if list_overflow[0] != 0 or mesh_candidate_count[0] > mesh_candidate_capacity:
         running[0] = 0
     else:
-        if need_rebuild[0] >= REBUILD_ALL:
+        if need_rebuild[0] >= REBUILD_ALL and update_count.shape[0] > 1:
             update_count[1] = update_count[1] + 1
         update_count[0] = update_count[0] + 1
         need_rebuild[0] = 0
