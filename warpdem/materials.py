@@ -18,7 +18,7 @@ calibration.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 
 from .errors import ConfigError, bad_value
@@ -26,9 +26,6 @@ from .params import DIMENSIONLESS, REQUIRED, Parameter, parameter_of, setting
 
 CONTACT_LAWS = {"hertz_mindlin": 0, "jkr": 1, "hysteretic_spring": 2}
 """Contact law names and their ids in :mod:`warpdem.kernels.contact_laws`."""
-
-ParamSpec = Parameter
-"""A law or bond parameter: a :class:`~warpdem.params.Parameter` (unit, range, default)."""
 
 LAW_PARAMETERS: dict[str, dict[str, Parameter]] = {
     "hertz_mindlin": {},
@@ -295,8 +292,3 @@ def damping_ratio(restitution: float, model: str = "exact") -> float:
     while hertz_restitution(hi) > restitution:
         hi *= 2.0
     return float(brentq(lambda b: hertz_restitution(b) - restitution, 0.0, hi, xtol=1e-9))
-
-
-def material_record(m: Material) -> dict:
-    """JSON-able record of material ``m``: its fields by name (SI units)."""
-    return asdict(m)
