@@ -20,6 +20,7 @@ from .materials import (
     default_interaction,
     effective_shear_modulus,
     effective_youngs_modulus,
+    hysteretic_spring_stiffness,
     jkr_separation_overlap,
     resting_contact_stiffness,
 )
@@ -487,8 +488,7 @@ class ModelBuilder:
                 p.surface_energy = it.param("surface_energy")
                 p.jkr_adhesion_length_cbrt = (math.pi * p.surface_energy / p.youngs_modulus_eff) ** (1.0 / 3.0)
                 p.loading_stiffness = it.param("loading_stiffness")
-                p.unloading_stiffness = p.loading_stiffness / it.restitution**2  # e = sqrt(k1/k2)
-                p.tangential_stiffness = it.param("tangential_stiffness_ratio") * p.loading_stiffness
+                p.unloading_stiffness, p.tangential_stiffness = hysteretic_spring_stiffness(it, p.loading_stiffness)
                 p.cohesion_energy_density = it.param("cohesion_energy_density")
                 for name in BOND_PARAMETERS:
                     setattr(p, name, it.param(name))

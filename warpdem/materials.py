@@ -217,6 +217,13 @@ def jkr_zero_load_contact_radius(radius_eff: float, youngs_eff: float, surface_e
     return (9.0 * math.pi * surface_energy * radius_eff**2 / youngs_eff) ** (1.0 / 3.0)
 
 
+def hysteretic_spring_stiffness(it: Interaction, loading_stiffness: float) -> tuple[float, float]:
+    """The unloading stiffness k2 = k1/e^2 (N/m; e = sqrt(k1/k2)) and the tangential stiffness
+    k_t = ratio k1 (N/m) of the pair's hysteretic spring of loading stiffness
+    ``loading_stiffness`` k1 (N/m), e its restitution (0, 0 for another law)."""
+    return loading_stiffness / it.restitution**2, it.param("tangential_stiffness_ratio") * loading_stiffness
+
+
 def resting_contact_stiffness(it: Interaction, youngs_eff: float, shear_eff: float,
                               radius_eff: float) -> tuple[float, float, float]:
     """The springs of one contact of the pair at rest: normal (N/m), tangential (N/m) and
@@ -234,8 +241,7 @@ def resting_contact_stiffness(it: Interaction, youngs_eff: float, shear_eff: flo
         a0 = jkr_zero_load_contact_radius(radius_eff, youngs_eff, it.param("surface_energy"))
         normal, tangential = 2.0 * youngs_eff * a0, 8.0 * shear_eff * a0
     elif it.law == "hysteretic_spring":
-        k1 = it.param("loading_stiffness")
-        normal, tangential = k1 / it.restitution**2, it.param("tangential_stiffness_ratio") * k1
+        normal, tangential = hysteretic_spring_stiffness(it, it.param("loading_stiffness"))
     if it.bonded:
         rb = it.param("bond_radius")
         area, polar = math.pi * rb**2, 0.5 * math.pi * rb**4
