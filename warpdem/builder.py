@@ -7,15 +7,15 @@ from collections.abc import Sequence
 import numpy as np
 import warp as wp
 
-from .errors import ConfigError, check_range
+from .errors import ConfigError, check_positive, check_range
 from .kernels.contact_laws import PairParams
 from .kernels.integration import MeshPaths
 from .materials import (
     BOND_PARAMETERS,
     CONTACT_LAWS,
-    RESTITUTION_MODELS,
     Interaction,
     Material,
+    check_restitution_model,
     damping_ratio,
     default_interaction,
     effective_shear_modulus,
@@ -48,9 +48,7 @@ class ModelBuilder:
 
     def __init__(self, gravity: Vec3 = (0.0, 0.0, -9.81), restitution_model: str = "exact") -> None:
         self.gravity = _vec3("gravity", gravity)
-        if restitution_model not in RESTITUTION_MODELS:
-            raise ConfigError(f"restitution_model = {restitution_model!r}: must be one of {RESTITUTION_MODELS}")
-        self.restitution_model = restitution_model
+        self.restitution_model = check_restitution_model(restitution_model)
         self.materials: list[Material] = []
         self._material_index: dict[str, int] = {}
         self._interactions: dict[tuple[int, int], Interaction] = {}
@@ -132,9 +130,7 @@ class ModelBuilder:
         if not np.all(np.isfinite(q)):
             raise ConfigError("particle positions: must be finite")
         r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
-        if n and not (np.all(np.isfinite(r)) and r.min() > 0.0):
-            bad = float(r[~(np.isfinite(r) & (r > 0))][0])
-            raise ConfigError(f"particle radius = {bad!r} m: must be > 0")
+        check_positive("particle radius", r, "m")
         mat = self.material_indices(material, n)
 
         def vec_or_zero(key: str, v: np.ndarray | None) -> np.ndarray:

@@ -11,7 +11,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["ConfigError", "SimulationError", "bad_value", "check_range", "range_text", "unit_text"]
+import numpy as np
+
+__all__ = ["ConfigError", "SimulationError", "bad_value", "check_positive", "check_range", "range_text",
+           "unit_text"]
 
 DIMENSIONLESS = "-"
 """The unit of a parameter without dimension (a ratio, a coefficient); shown as no unit in
@@ -67,3 +70,12 @@ def check_range(
     if not ok:
         raise bad_value(key, value, "in " + range_text(low, high, not low_inclusive, not high_inclusive), unit)
     return v
+
+
+def check_positive(key: str, values: np.ndarray, unit: str = "", rule: str = "> 0") -> None:
+    """Raise :func:`bad_value` naming the first of ``values`` (an array: radii, ...) that is not
+    finite and positive, with ``rule`` as the message states it."""
+    values = np.asarray(values, dtype=np.float64)
+    bad = ~(np.isfinite(values) & (values > 0.0))
+    if np.any(bad):
+        raise bad_value(key, float(values[bad][0]), rule, unit)

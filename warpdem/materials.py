@@ -60,6 +60,14 @@ BOND_PARAMETERS: dict[str, Parameter] = {
 
 RESTITUTION_MODELS = ("exact", "edem")
 
+
+def check_restitution_model(model: str) -> str:
+    """``model`` if it is one of :data:`RESTITUTION_MODELS`, else :class:`ConfigError`."""
+    if model not in RESTITUTION_MODELS:
+        raise bad_value("restitution_model", model, f"one of {RESTITUTION_MODELS}")
+    return model
+
+
 RESTITUTION = Parameter(DIMENSIONLESS, low=0.0, high=1.0, low_open=True, doc="coefficient of restitution e")
 STATIC_FRICTION = Parameter(DIMENSIONLESS, low=0.0, doc="Coulomb sliding friction coefficient mu_s")
 ROLLING_FRICTION = Parameter(DIMENSIONLESS, low=0.0,
@@ -286,8 +294,7 @@ def hertz_restitution(damping_ratio: float) -> float:
 @lru_cache(maxsize=256)
 def damping_ratio(restitution: float, model: str = "exact") -> float:
     """Damping ratio beta for a pair of restitution e under ``model`` ("exact" or "edem")."""
-    if model not in RESTITUTION_MODELS:
-        raise bad_value("restitution_model", model, f"one of {RESTITUTION_MODELS}")
+    check_restitution_model(model)
     if restitution >= 1.0:
         return 0.0
     if model == "edem":

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, check_positive
 
 
 @dataclass(frozen=True)
@@ -47,8 +47,7 @@ class MultiSphereTemplate:
             raise ConfigError(f"{key}: has no spheres: give at least one offset and radius")
         if len(r) != len(off):
             raise ConfigError(f"{key}: {len(off)} offsets but {len(r)} radii")
-        if not (np.all(np.isfinite(r)) and r.min() > 0):
-            raise ConfigError(f"{key}: radius = {float(r[~(np.isfinite(r) & (r > 0))][0])!r} m: must be > 0")
+        check_positive(f"{key}: radius", r, "m")
         if not np.all(np.isfinite(off)):
             raise ConfigError(f"{key}: offsets must be finite")
         object.__setattr__(self, "offsets", off)

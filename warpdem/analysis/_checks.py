@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import ConfigError, bad_value, check_range
+from ..errors import ConfigError, bad_value, check_positive, check_range
 
 __all__ = [
     "as_positions",
@@ -52,9 +52,7 @@ def as_radii(name: str, radii: object, n: int, positions_name: str) -> np.ndarra
         raise ConfigError(
             f"{name} must have {n} entries to match {positions_name}, got {_shape(r)}"
         )
-    if not np.all(np.isfinite(r)) or np.any(r <= 0.0):
-        bad = r[~(np.isfinite(r) & (r > 0.0))][0]
-        raise bad_value(name, float(bad), "in (0, inf)", "m")
+    check_positive(name, r, "m", "in (0, inf)")
     return r
 
 
