@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import warp as wp
 
-from .errors import ConfigError, check_positive, check_range
+from .errors import ConfigError, check_positive, check_range, check_vec3
 from .kernels.contact_laws import PairParams
 from .kernels.integration import MeshPaths
 from .materials import (
@@ -30,13 +30,6 @@ from .shapes import MultiSphereTemplate, quat_from_matrix
 Vec3 = Sequence[float]
 
 
-def _vec3(key: str, value: Vec3) -> np.ndarray:
-    v = np.asarray(value, dtype=np.float64)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ConfigError(f"{key} = {value!r}: must be three finite numbers")
-    return v
-
-
 class ModelBuilder:
     """Collects everything a DEM model needs; :meth:`finalize` puts it on a device.
 
@@ -47,7 +40,7 @@ class ModelBuilder:
     """
 
     def __init__(self, gravity: Vec3 = (0.0, 0.0, -9.81), restitution_model: str = "exact") -> None:
-        self.gravity = _vec3("gravity", gravity)
+        self.gravity = check_vec3("gravity", gravity)
         self.restitution_model = check_restitution_model(restitution_model)
         self.materials: list[Material] = []
         self._material_index: dict[str, int] = {}
@@ -166,8 +159,8 @@ class ModelBuilder:
     ) -> int:
         """Add one sphere; returns its index. Units as in :meth:`add_particles`."""
         return self.add_particles(
-            [_vec3("position", position)], radius, material, [_vec3("velocity", velocity)],
-            [_vec3("angular_velocity", angular_velocity)], tag, fixed,
+            [check_vec3("position", position)], radius, material, [check_vec3("velocity", velocity)],
+            [check_vec3("angular_velocity", angular_velocity)], tag, fixed,
         ).start
 
     def add_bodies(
@@ -227,17 +220,17 @@ class ModelBuilder:
     def add_plane(self, point: Vec3, normal: Vec3, material: str | int) -> int:
         """Infinite plane through ``point`` (m) with ``normal`` pointing into the domain.
         Returns its boundary id."""
-        n = _vec3("plane normal", normal)
+        n = check_vec3("plane normal", normal)
         length = np.linalg.norm(n)
         if length == 0.0:
             raise ConfigError(f"plane normal = {normal!r}: must be non-zero")
-        self._planes.append((_vec3("plane point", point), n / length, self.material_index(material),
+        self._planes.append((check_vec3("plane point", point), n / length, self.material_index(material),
                              self._current_world))
         return len(self._planes) - 1
 
     def add_box(self, lower: Vec3, upper: Vec3, material: str | int, top: bool = False) -> list[int]:
         """Floor and four side walls (and optionally a lid) of an axis-aligned box (m)."""
-        lo, hi = _vec3("box lower", lower), _vec3("box upper", upper)
+        lo, hi = check_vec3("box lower", lower), check_vec3("box upper", upper)
         if np.any(hi <= lo):
             raise ConfigError(f"box upper = {upper!r}: must exceed lower = {lower!r} on every axis")
         ids = [self.add_plane(lo, (0, 0, 1), material)]
@@ -278,12 +271,12 @@ class ModelBuilder:
         segments = sorted(motion, key=lambda s: s.start)
         for s in segments:
             check_range(f"{key}: motion start", s.start, 0.0, None, unit="s")
-            _vec3(f"{key}: motion linear_velocity", s.linear_velocity)
-            _vec3(f"{key}: motion angular_velocity", s.angular_velocity)
+            check_vec3(f"{key}: motion linear_velocity", s.linear_velocity)
+            check_vec3(f"{key}: motion angular_velocity", s.angular_velocity)
         self._meshes.append(
             dict(
                 vertices=v, indices=idx.astype(np.int32), material=self.material_index(material),
-                position=_vec3(f"{key}: position", position), rotation=q / np.linalg.norm(q),
+                position=check_vec3(f"{key}: position", position), rotation=q / np.linalg.norm(q),
                 motion=segments or [MotionSegment(0.0)], name=name, world=self._current_world,
             )
         )
@@ -304,7 +297,7 @@ class ModelBuilder:
             raise ConfigError("add_builder: the added builder holds several worlds already; add its worlds one by one")
         if not np.allclose(other.gravity, self.gravity):
             raise ConfigError(f"add_builder: gravity {tuple(other.gravity)} differs from {tuple(self.gravity)}")
-        shift = _vec3("add_builder offset", offset)
+        shift = check_vec3("add_builder offset", offset)
         empty = self.particle_count == 0 and not self._planes and not self._meshes
         world = 0 if empty else self.world_count
         remap = []

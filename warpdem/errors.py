@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ConfigError", "SimulationError", "bad_value", "check_positive", "check_range", "range_text",
-           "unit_text"]
+__all__ = ["ConfigError", "SimulationError", "bad_value", "check_positive", "check_range", "check_vec3",
+           "range_text", "unit_text"]
 
 DIMENSIONLESS = "-"
 """The unit of a parameter without dimension (a ratio, a coefficient); shown as no unit in
@@ -79,3 +79,14 @@ def check_positive(key: str, values: np.ndarray, unit: str = "", rule: str = "> 
     bad = ~(np.isfinite(values) & (values > 0.0))
     if np.any(bad):
         raise bad_value(key, float(values[bad][0]), rule, unit)
+
+
+def check_vec3(key: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array of three finite numbers, else :func:`bad_value` naming ``key``."""
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise bad_value(key, value, "three numbers") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise bad_value(key, value, "three finite numbers")
+    return v

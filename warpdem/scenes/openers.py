@@ -54,7 +54,7 @@ try:
 except ImportError:  # e.g. the GPU machines: the parametric openers build without trimesh
     from . import _mesh as trimesh  # type: ignore[no-redef]
 
-from ..errors import ConfigError, bad_value, check_range
+from ..errors import ConfigError, bad_value, check_range, check_vec3
 from ..params import DIMENSIONLESS, parameters, setting
 from .schema import Validated, join
 
@@ -700,16 +700,6 @@ Opener = HoeOpener | TineOpener | CorePloughshareOpener | SlidingCutOpener
 _MESH_SUFFIXES = (".stl", ".obj", ".ply")
 
 
-def _vec3(name: str, value: Sequence[float]) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise bad_value(f"opener mesh: {name}", value, "three numbers") from None
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise bad_value(f"opener mesh: {name}", value, "three finite numbers")
-    return v
-
-
 def load_opener_mesh(
     path: str | os.PathLike[str],
     scale: float = 1.0,
@@ -734,8 +724,8 @@ def load_opener_mesh(
         raise ConfigError(f"opener mesh: {p!r} has suffix {suffix!r}: must be one of "
                           f"{', '.join(_MESH_SUFFIXES)}")
     s = check_range("opener mesh: scale", scale, 0.0, None, low_inclusive=False)
-    t = _vec3("translation", translation)
-    r = np.radians(_vec3("rotation_deg", rotation_deg))
+    t = check_vec3("opener mesh: translation", translation)
+    r = np.radians(check_vec3("opener mesh: rotation_deg", rotation_deg))
     try:
         loaded = trimesh.load(p, force="mesh")
     except Exception as exc:  # trimesh raises assorted types on unreadable files
