@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
@@ -31,6 +31,7 @@ def rayleigh_time_step(radius: float, density: float, shear_modulus: float, pois
     return math.pi * radius * math.sqrt(density / shear_modulus) / (0.1631 * poisson_ratio + 0.8766)
 
 
+@dataclass(eq=False, repr=False)
 class Model:
     """Everything that does not change during a run, on one device; :meth:`ModelBuilder.finalize`
     fills every field declared here. Each particle touches only the particles and boundaries of
@@ -39,158 +40,111 @@ class Model:
     P planes, M tool meshes, K materials.
     """
 
-    device: wp.context.Device | None
+    device: wp.context.Device | None = None
     """The device of every device array."""
-    gravity: wp.vec3
+    gravity: wp.vec3 = field(default_factory=lambda: wp.vec3(0.0, 0.0, -9.81))
     """Gravitational acceleration (m/s^2), world frame."""
-    restitution_model: str
+    restitution_model: str = "exact"
     """How damping follows from restitution: "exact" or "edem" (:mod:`warpdem.materials`)."""
-    materials: list[Material]
+    materials: list[Material] = field(default_factory=list)
     """The K materials (host); a material id indexes them."""
-    interactions: dict[tuple[int, int], Interaction]
+    interactions: dict[tuple[int, int], Interaction] = field(default_factory=dict)
     """The interaction of every ordered pair of material ids (host, K^2 entries)."""
-    pair_params: wp.array | None
+    pair_params: wp.array | None = None
     """The interactions as the kernels read them (:class:`~warpdem.kernels.contact_laws.PairParams`,
     K^2: pair a-b at a * K + b)."""
-    world_count: int
+    world_count: int = 1
     """Independent worlds."""
 
-    particle_properties: wp.array | None
+    particle_properties: wp.array | None = None
     """Radius (m), inverse mass (1/kg, 0 for fixed particles), inverse moment of inertia
     (1/(kg m^2)) and the material id's bits, one ``wp.vec4`` per particle (N; read through the
     views ``particle_radius``, ``particle_inv_mass``, ``particle_inv_inertia``,
     ``particle_material``; see :mod:`warpdem.kernels.packed`)."""
-    particle_mass: np.ndarray | None
+    particle_mass: np.ndarray | None = None
     """Mass (kg, float32, N; host: analysis and writers read it, no kernel); a component of a
     multi-sphere body has its body's mass."""
-    particle_tag: np.ndarray | None
+    particle_tag: np.ndarray | None = None
     """Layer or tracer tag (int32, N; host)."""
-    particle_world: wp.array | None
+    particle_world: wp.array | None = None
     """World of each particle (int32, N)."""
-    particle_body: wp.array | None
+    particle_body: wp.array | None = None
     """Body of each particle (int32, N; -1 for a free sphere)."""
-    particle_offset: wp.array | None
+    particle_offset: wp.array | None = None
     """Each component's offset (m, vec3, N) in its body's principal frame; one zero entry when
     there are no bodies."""
-    initial_particle_q: np.ndarray | None
+    initial_particle_q: np.ndarray | None = None
     """Initial centre of each particle (m, float32, (N, 3); host)."""
-    initial_particle_qd: np.ndarray | None
+    initial_particle_qd: np.ndarray | None = None
     """Initial velocity (m/s, float32, (N, 3); host)."""
-    initial_particle_omega: np.ndarray | None
+    initial_particle_omega: np.ndarray | None = None
     """Initial angular velocity (rad/s, float32, (N, 3); host)."""
-    max_radius: float
+    max_radius: float = 0.0
     """The largest particle radius (m)."""
-    min_radius: float
+    min_radius: float = 0.0
     """The smallest particle radius (m)."""
-    max_tension_range: float
+    max_tension_range: float = 0.0
     """How far beyond touching a cohesive (JKR) contact reaches in tension (m); 0 if none."""
-    rayleigh_time_step: float
+    rayleigh_time_step: float = math.inf
     """Rayleigh time step (s): the smallest over the materials present, each at its smallest
     particle (:func:`rayleigh_time_step`)."""
-    critical_time_step: float
+    critical_time_step: float = math.inf
     """2/omega (s) of the stiffest resting contact (cohesive laws, bonds); inf if no pair has a
     spring at rest."""
 
-    body_templates: list[str]
+    body_templates: list[str] = field(default_factory=list)
     """Names of the multi-sphere templates in use (host, sorted)."""
-    body_first: wp.array | None
+    body_first: wp.array | None = None
     """First component particle of each body (int32, B)."""
-    body_components: wp.array | None
+    body_components: wp.array | None = None
     """Component particles of each body (int32, B)."""
-    body_mass: wp.array | None
+    body_mass: wp.array | None = None
     """Mass of each body (kg, float32, B)."""
-    body_inv_mass: wp.array | None
+    body_inv_mass: wp.array | None = None
     """Inverse mass of each body (1/kg, float32, B)."""
-    body_inertia: wp.array | None
+    body_inertia: wp.array | None = None
     """Principal moments of inertia of each body (kg m^2, vec3, B)."""
-    body_inv_inertia: wp.array | None
+    body_inv_inertia: wp.array | None = None
     """Their inverses (1/(kg m^2), vec3, B)."""
-    initial_body: dict[str, np.ndarray]
+    initial_body: dict[str, np.ndarray] = field(default_factory=dict)
     """Initial state of the bodies (host, float32): ``q`` (centre of mass, m, (B, 3)), ``rot``
     (principal frame to world, quaternion xyzw, (B, 4)), ``qd`` (m/s, (B, 3)),
     ``angular_momentum`` (kg m^2/s, world, (B, 3)), ``omega`` (rad/s, (B, 3))."""
 
-    plane_point: wp.array | None
+    plane_point: wp.array | None = None
     """A point of each plane (m, vec3, P)."""
-    plane_normal: wp.array | None
+    plane_normal: wp.array | None = None
     """Each plane's unit normal, into the domain (vec3, P)."""
-    plane_material: wp.array | None
+    plane_material: wp.array | None = None
     """Material id of each plane (int32, P)."""
-    plane_world: wp.array | None
+    plane_world: wp.array | None = None
     """World of each plane (int32, P)."""
 
-    meshes: list[wp.Mesh]
+    meshes: list[wp.Mesh] = field(default_factory=list)
     """The M rigid tool meshes, in their own frames (m)."""
-    mesh_names: list[str]
+    mesh_names: list[str] = field(default_factory=list)
     """Name of each mesh (host)."""
-    mesh_vertices: list[np.ndarray]
+    mesh_vertices: list[np.ndarray] = field(default_factory=list)
     """Vertices of each mesh (m, (V, 3), its own frame; host: writers read them)."""
-    mesh_indices: list[np.ndarray]
+    mesh_indices: list[np.ndarray] = field(default_factory=list)
     """Triangle vertex indices of each mesh (host)."""
-    mesh_id: wp.array | None
+    mesh_id: wp.array | None = None
     """Warp id of each mesh (uint64, M)."""
-    mesh_material: wp.array | None
+    mesh_material: wp.array | None = None
     """Material id of each mesh (int32, M)."""
-    mesh_world: wp.array | None
+    mesh_world: wp.array | None = None
     """World of each mesh (int32, M)."""
-    mesh_lower: wp.array | None
+    mesh_lower: wp.array | None = None
     """Lower corner of each mesh's bounding box in its own frame (m, vec3, M)."""
-    mesh_upper: wp.array | None
+    mesh_upper: wp.array | None = None
     """Upper corner of each mesh's bounding box in its own frame (m, vec3, M)."""
-    mesh_radius: wp.array | None
+    mesh_radius: wp.array | None = None
     """How far a vertex of each mesh lies from its origin at most (m, float32, M): bounds the
     motion of any mesh point under a rotation (the rebuild trigger)."""
-    mesh_motion: list[list[MotionSegment]]
+    mesh_motion: list[list[MotionSegment]] = field(default_factory=list)
     """Each mesh's prescribed motion as given (host)."""
-    mesh_paths: MeshPaths | None
+    mesh_paths: MeshPaths | None = None
     """The same motion as the kernels read it (:class:`~warpdem.kernels.integration.MeshPaths`)."""
-
-    def __init__(self) -> None:
-        self.device = None
-        self.gravity = wp.vec3(0.0, 0.0, -9.81)
-        self.restitution_model = "exact"
-        self.materials = []
-        self.interactions = {}
-        self.pair_params = None
-        self.world_count = 1
-        self.particle_properties = None
-        self.particle_mass = None
-        self.particle_tag = None
-        self.particle_world = None
-        self.particle_body = None
-        self.particle_offset = None
-        self.initial_particle_q = None
-        self.initial_particle_qd = None
-        self.initial_particle_omega = None
-        self.max_radius = 0.0
-        self.min_radius = 0.0
-        self.max_tension_range = 0.0
-        self.rayleigh_time_step = math.inf
-        self.critical_time_step = math.inf
-        self.body_templates = []
-        self.body_first = None
-        self.body_components = None
-        self.body_mass = None
-        self.body_inv_mass = None
-        self.body_inertia = None
-        self.body_inv_inertia = None
-        self.initial_body = {}
-        self.plane_point = None
-        self.plane_normal = None
-        self.plane_material = None
-        self.plane_world = None
-        self.meshes = []
-        self.mesh_names = []
-        self.mesh_vertices = []
-        self.mesh_indices = []
-        self.mesh_id = None
-        self.mesh_material = None
-        self.mesh_world = None
-        self.mesh_lower = None
-        self.mesh_upper = None
-        self.mesh_radius = None
-        self.mesh_motion = []
-        self.mesh_paths = None
 
     @property
     def particle_count(self) -> int:
