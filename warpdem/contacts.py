@@ -354,8 +354,7 @@ class ContactList:
         entry = wp.full(size, NO_ENTRY, dtype=wp.int32, device=dev)
         history = wp.zeros(size, dtype=ContactHistory, device=dev)
         wp.launch(move_rows, dim=self.particle_count, device=dev,
-                  inputs=[self.slice_start, self.spill, self.entry, self.history, start],
-                  outputs=[self.count, entry, history])
+                  inputs=[self.arrays(), start], outputs=[entry, history])
         self.spill.zero_()
         self.spill_end.fill_(total)
         if in_place:
@@ -433,14 +432,12 @@ class ContactList:
         on the device, unless the chunks' slots ran out (the host then lays the rows out)."""
         dev = self.count.device
         slices = self.slices
-        wp.launch(spill_demand, dim=slices, device=dev,
-                  inputs=[self.slice_start, SPILL_SPARE, self.count, self.spill],
+        wp.launch(spill_demand, dim=slices, device=dev, inputs=[self.arrays(), SPILL_SPARE],
                   outputs=[self.spill_slots])
         wp.launch(spill_room, dim=1, device=dev, inputs=[self.spill_end, self.capacity],
                   outputs=[self.spill_slots, self.overflow])
-        wp.launch(spill_rows, dim=slices, device=dev,
-                  inputs=[self.slice_start, SPILL_SPARE, self.overflow],
-                  outputs=[self.count, self.spill, self.spill_end, self.entry, self.history, search.row_spills])
+        wp.launch(spill_rows, dim=slices, device=dev, inputs=[self.arrays(), SPILL_SPARE, self.overflow],
+                  outputs=[self.spill_end, search.row_spills])
         wp.launch(relist_after_spill, dim=1, device=dev, inputs=[self.overflow], outputs=[self.relist])
         wp.capture_if(self.relist, on_true=relist)
 

@@ -180,6 +180,7 @@ def test_a_slice_spilled_again_moves_its_chunk_with_every_entry(device):
     """A slice that overflows its spill chunk gets a wider one; the first chunk's entries (and
     their history) move there, the slice's own slots stay, and the rows' counts become what
     they store."""
+    from warpdem.kernels.arrays import ContactListArrays
     from warpdem.kernels.broadphase import NO_ENTRY, ROW_SLICE, spill_rows
     from warpdem.kernels.contact_laws import ContactHistory
 
@@ -193,8 +194,10 @@ def test_a_slice_spilled_again_moves_its_chunk_with_every_entry(device):
     count = wp.array([4, 6, 1, 3], dtype=wp.int32, device=device)  # lane 1 overflowed its 4 slots
     end = wp.array([16], dtype=wp.int32, device=device)
     spills = wp.zeros(1, dtype=wp.int32, device=device)
-    wp.launch(spill_rows, dim=1, device=device, inputs=[slice_start, 1, wp.zeros(1, dtype=wp.int32, device=device)],
-              outputs=[count, spill, end, contact, history, spills])
+    rows = ContactListArrays()
+    rows.slice_start, rows.spill, rows.count, rows.entry, rows.history = slice_start, spill, count, contact, history
+    wp.launch(spill_rows, dim=1, device=device, inputs=[rows, 1, wp.zeros(1, dtype=wp.int32, device=device)],
+              outputs=[end, spills])
     np.testing.assert_array_equal(spill.numpy(), [[16, 5]])  # 6 - 2 columns and the spare
     np.testing.assert_array_equal(count.numpy(), [4, 4, 1, 3])
     assert int(end.numpy()[0]) == 16 + 5 * ROW_SLICE and int(spills.numpy()[0]) == 1

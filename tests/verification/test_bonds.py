@@ -141,7 +141,7 @@ def test_bonds_held_once_are_those_held_by_both():
         if gather:
             assert all((b, a) in ends for a, b in ends)  # both ends
         else:
-            assert np.all(wd.model.lists_pair(i, j))  # the lister holds it, once
+            assert np.all(wd.contacts.lists_pair(i, j))  # the lister holds it, once
         bonds.append({(min(a, b), max(a, b)) for a, b in ends})
     assert bonds[0] == bonds[1] and len(bonds[1]) == total > 0
 

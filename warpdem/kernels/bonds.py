@@ -36,7 +36,7 @@ from .broadphase import (
     slice_width,
 )
 from .contact import add_wrench
-from .contact_laws import PairParams, pair_geometry, pair_parameters, rotate_onto_tangent_plane
+from .contact_laws import pair_geometry, pair_parameters, rotate_onto_tangent_plane
 from .packed import centre, load_snippet, load_vec4, particle_material, store_snippet
 
 
@@ -97,23 +97,16 @@ def bond_row(bond_slice_start: wp.array(dtype=wp.int32), i: int) -> ContactRow:
 
 
 @wp.func
-def bondable(
-    i: int,
-    j: int,
-    particle_properties: wp.array(dtype=wp.vec4),
-    particle_sphere: wp.array(dtype=wp.vec4),
-    pair_params: wp.array(dtype=PairParams),
-    num_materials: int,
-    gap: float,
-) -> bool:
+def bondable(i: int, j: int, particles: ParticleArrays, gap: float) -> bool:
     """Whether particles i and j bond: their material pair has a bond radius and their surfaces
     are at most ``gap`` (m) apart."""
-    p = pair_parameters(pair_params, num_materials, particle_material(particle_properties, i, num_materials),
-                        particle_material(particle_properties, j, num_materials))
+    nm = particles.num_materials
+    p = pair_parameters(particles.pair_params, nm, particle_material(particles.properties, i, nm),
+                        particle_material(particles.properties, j, nm))
     if p.bond_radius <= 0.0:
         return False
-    sphere_i = load_vec4(particle_sphere, i)
-    sphere_j = load_vec4(particle_sphere, j)
+    sphere_i = load_vec4(particles.sphere, i)
+    sphere_j = load_vec4(particles.sphere, j)
     return wp.length(centre(sphere_i) - centre(sphere_j)) <= sphere_i[3] + sphere_j[3] + gap
 
 
@@ -138,8 +131,7 @@ def form_bonds(
     for k in range(listed_count(rows.count, row, i)):
         j = entry_partner(rows.entry[row_slot(row, k)])
         if j < n:  # not a boundary
-            if bondable(i, j, particles.properties, particles.sphere, particles.pair_params, particles.num_materials,
-                        gap):
+            if bondable(i, j, particles, gap):
                 if bond.shape[0] > 0:
                     slot = row_slot(held, c)
                     bond[slot] = make_entry(j, True)

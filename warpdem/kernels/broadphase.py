@@ -592,30 +592,27 @@ def slice_widths(
 
 @wp.kernel
 def move_rows(
-    old_slice_start: wp.array(dtype=wp.int32),
-    old_spill: wp.array(dtype=wp.vec2i),
-    old_contact: wp.array(dtype=wp.int32),
-    old_history: wp.array(dtype=ContactHistory),
+    old_rows: ContactListArrays,
     slice_start: wp.array(dtype=wp.int32),
-    contact_count: wp.array(dtype=wp.int32),
     contact: wp.array(dtype=wp.int32),
     history: wp.array(dtype=ContactHistory),
 ):
     """Copy each particle's stored entries and their history from its old row (spill chunk
     included) into its row of the layout ``slice_start``, which has no spill chunks (what fits;
-    the rest of the row is empty), and make its count the number copied: entries an overflowed
-    row could not hold are found again by the rebuild that is redone."""
+    the rest of the row is empty), and make its count (``old_rows.count``, which the new layout
+    keeps) the number copied: entries an overflowed row could not hold are found again by the
+    rebuild that is redone."""
     i = wp.tid()
-    old = contact_row(old_slice_start, old_spill, i)
+    old = contact_row(old_rows.slice_start, old_rows.spill, i)
     first = first_slot(slice_start, i)
     capacity = slice_width(slice_start, i)
-    kept = wp.min(listed_count(contact_count, old, i), capacity)
+    kept = wp.min(listed_count(old_rows.count, old, i), capacity)
     for k in range(kept):
-        contact[first + k * ROW_SLICE] = old_contact[row_slot(old, k)]
-        history[first + k * ROW_SLICE] = old_history[row_slot(old, k)]
+        contact[first + k * ROW_SLICE] = old_rows.entry[row_slot(old, k)]
+        history[first + k * ROW_SLICE] = old_rows.history[row_slot(old, k)]
     for k in range(kept, capacity):
         contact[first + k * ROW_SLICE] = NO_ENTRY
-    contact_count[i] = kept
+    old_rows.count[i] = kept
 
 
 @wp.func
@@ -638,16 +635,14 @@ def spill_columns(
 
 @wp.kernel
 def spill_demand(
-    slice_start: wp.array(dtype=wp.int32),
+    rows: ContactListArrays,
     spare: int,
-    contact_count: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
     demand: wp.array(dtype=wp.int64),
 ):
     """After a listing that overflowed some rows (one thread per slice): add up the slots of the
     spill chunks the slices need (:func:`spill_columns`) in ``demand[0]``."""
     s = wp.tid()
-    columns = spill_columns(slice_start, spare, contact_count, contact_spill, s)
+    columns = spill_columns(rows.slice_start, spare, rows.count, rows.spill, s)
     if columns > 0:
         wp.atomic_add(demand, 0, wp.int64(columns * ROW_SLICE))
 
@@ -670,14 +665,10 @@ def spill_room(
 
 @wp.kernel
 def spill_rows(
-    slice_start: wp.array(dtype=wp.int32),
+    rows: ContactListArrays,
     spare: int,
     list_overflow: wp.array(dtype=wp.int32),
-    contact_count: wp.array(dtype=wp.int32),
-    contact_spill: wp.array(dtype=wp.vec2i),
     spill_end: wp.array(dtype=wp.int32),
-    contact: wp.array(dtype=wp.int32),
-    history: wp.array(dtype=ContactHistory),
     spill_count: wp.array(dtype=wp.int32),
 ):
     """After :func:`spill_room` found room (one thread per slice): give each slice that needs
@@ -690,26 +681,26 @@ def spill_rows(
     if list_overflow[0] == 2:
         return
     s = wp.tid()
-    n = contact_count.shape[0]
-    columns = spill_columns(slice_start, spare, contact_count, contact_spill, s)
+    n = rows.count.shape[0]
+    columns = spill_columns(rows.slice_start, spare, rows.count, rows.spill, s)
     if columns == 0:
         return
     start = wp.atomic_add(spill_end, 0, columns * ROW_SLICE)
     for lane in range(ROW_SLICE):
         i = s * ROW_SLICE + lane
         if i < n:
-            old = contact_row(slice_start, contact_spill, i)
-            row = contact_row(slice_start, contact_spill, i)  # then moved to the new chunk
+            old = contact_row(rows.slice_start, rows.spill, i)
+            row = contact_row(rows.slice_start, rows.spill, i)  # then moved to the new chunk
             row.spill_first = start + lane
             row.capacity = row.width + columns
-            stored = listed_count(contact_count, old, i)
+            stored = listed_count(rows.count, old, i)
             for k in range(row.width, stored):  # the old chunk's entries (the slice's own stay)
-                contact[row_slot(row, k)] = contact[row_slot(old, k)]
-                history[row_slot(row, k)] = history[row_slot(old, k)]
+                rows.entry[row_slot(row, k)] = rows.entry[row_slot(old, k)]
+                rows.history[row_slot(row, k)] = rows.history[row_slot(old, k)]
             for k in range(wp.max(stored, row.width), row.capacity):
-                contact[row_slot(row, k)] = NO_ENTRY
-            contact_count[i] = stored
-    contact_spill[s] = wp.vec2i(start, columns)
+                rows.entry[row_slot(row, k)] = NO_ENTRY
+            rows.count[i] = stored
+    rows.spill[s] = wp.vec2i(start, columns)
     wp.atomic_add(spill_count, 0, 1)
 
 
