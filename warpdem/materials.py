@@ -18,7 +18,7 @@ calibration.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 
 from .errors import ConfigError, bad_value
@@ -26,9 +26,6 @@ from .params import DIMENSIONLESS, REQUIRED, Parameter, parameter_of, setting
 
 CONTACT_LAWS = {"hertz_mindlin": 0, "jkr": 1, "hysteretic_spring": 2}
 """Contact law names and their ids in :mod:`warpdem.kernels.contact_laws`."""
-
-ParamSpec = Parameter
-"""A law or bond parameter: a :class:`~warpdem.params.Parameter` (unit, range, default)."""
 
 LAW_PARAMETERS: dict[str, dict[str, Parameter]] = {
     "hertz_mindlin": {},
@@ -62,6 +59,14 @@ BOND_PARAMETERS: dict[str, Parameter] = {
 :meth:`warpdem.Solver.form_bonds` is called."""
 
 RESTITUTION_MODELS = ("exact", "edem")
+
+
+def check_restitution_model(model: str) -> str:
+    """``model`` if it is one of :data:`RESTITUTION_MODELS`, else :class:`ConfigError`."""
+    if model not in RESTITUTION_MODELS:
+        raise bad_value("restitution_model", model, f"one of {RESTITUTION_MODELS}")
+    return model
+
 
 RESTITUTION = Parameter(DIMENSIONLESS, low=0.0, high=1.0, low_open=True, doc="coefficient of restitution e")
 STATIC_FRICTION = Parameter(DIMENSIONLESS, low=0.0, doc="Coulomb sliding friction coefficient mu_s")
@@ -220,6 +225,13 @@ def jkr_zero_load_contact_radius(radius_eff: float, youngs_eff: float, surface_e
     return (9.0 * math.pi * surface_energy * radius_eff**2 / youngs_eff) ** (1.0 / 3.0)
 
 
+def hysteretic_spring_stiffness(it: Interaction, loading_stiffness: float) -> tuple[float, float]:
+    """The unloading stiffness k2 = k1/e^2 (N/m; e = sqrt(k1/k2)) and the tangential stiffness
+    k_t = ratio k1 (N/m) of the pair's hysteretic spring of loading stiffness
+    ``loading_stiffness`` k1 (N/m), e its restitution (0, 0 for another law)."""
+    return loading_stiffness / it.restitution**2, it.param("tangential_stiffness_ratio") * loading_stiffness
+
+
 def resting_contact_stiffness(it: Interaction, youngs_eff: float, shear_eff: float,
                               radius_eff: float) -> tuple[float, float, float]:
     """The springs of one contact of the pair at rest: normal (N/m), tangential (N/m) and
@@ -237,8 +249,7 @@ def resting_contact_stiffness(it: Interaction, youngs_eff: float, shear_eff: flo
         a0 = jkr_zero_load_contact_radius(radius_eff, youngs_eff, it.param("surface_energy"))
         normal, tangential = 2.0 * youngs_eff * a0, 8.0 * shear_eff * a0
     elif it.law == "hysteretic_spring":
-        k1 = it.param("loading_stiffness")
-        normal, tangential = k1 / it.restitution**2, it.param("tangential_stiffness_ratio") * k1
+        normal, tangential = hysteretic_spring_stiffness(it, it.param("loading_stiffness"))
     if it.bonded:
         rb = it.param("bond_radius")
         area, polar = math.pi * rb**2, 0.5 * math.pi * rb**4
@@ -283,8 +294,7 @@ def hertz_restitution(damping_ratio: float) -> float:
 @lru_cache(maxsize=256)
 def damping_ratio(restitution: float, model: str = "exact") -> float:
     """Damping ratio beta for a pair of restitution e under ``model`` ("exact" or "edem")."""
-    if model not in RESTITUTION_MODELS:
-        raise bad_value("restitution_model", model, f"one of {RESTITUTION_MODELS}")
+    check_restitution_model(model)
     if restitution >= 1.0:
         return 0.0
     if model == "edem":
@@ -295,8 +305,3 @@ def damping_ratio(restitution: float, model: str = "exact") -> float:
     while hertz_restitution(hi) > restitution:
         hi *= 2.0
     return float(brentq(lambda b: hertz_restitution(b) - restitution, 0.0, hi, xtol=1e-9))
-
-
-def material_record(m: Material) -> dict:
-    """JSON-able record of material ``m``: its fields by name (SI units)."""
-    return asdict(m)

@@ -16,6 +16,7 @@ import numpy as np
 import warp as wp
 
 from .contacts import SPARSE_BLOCK, ContactSearch, lay_out_rows
+from .device_arrays import host_arrays, load_host_arrays
 from .errors import ConfigError, SimulationError, check_range
 from .kernels import bodies as body_kernels
 from .kernels import bonds as bond_kernels
@@ -32,7 +33,6 @@ from .kernels.contact import (
 from .kernels.integration import (
     advance_clock,
     boundary_kinematics,
-    damp_velocities,
     integrate_particles,
     list_updates_wanted,
     move_tools,
@@ -99,9 +99,10 @@ class Solver:
             into their resting partners' lists), see :mod:`warpdem.kernels.broadphase`; False
             rebuilds every list each time. Default on: a tool pass moves few of a bed's
             particles. Both keep every touching pair listed.
-        velocity_damping: rate (1/s) at which every velocity and angular velocity decays,
-            by exp(-velocity_damping dt) after each step: a numerical damping that brings a bed
-            to rest sooner while it settles. Default 0 (none): a pass is never damped.
+        velocity_damping: rate (1/s) at which the velocity and angular velocity of every free
+            particle and body decay, by exp(-velocity_damping dt) after each step's position
+            update (fixed particles keep theirs): a numerical damping that brings a bed to rest
+            sooner while it settles. Default 0 (none): a pass is never damped.
         profile: synchronise after each phase and accumulate wall time per phase in ``timings``
             (s) -- for benchmarks only; it turns graphs off and slows CUDA runs.
     """
@@ -123,13 +124,12 @@ class Solver:
     ) -> None:
         self.model = model
         dev = model.device
-        self._pairs_once = not gather_pairs
         # a cohesive contact stays listed while in tension only if the skin covers its reach
         reach = model.max_tension_range
         if skin is None:
-            self.skin = default_skin(model.min_radius, reach)
+            skin = default_skin(model.min_radius, reach)
         else:
-            self.skin = check_range("skin", skin, reach, None, False, unit="m")
+            skin = check_range("skin", skin, reach, None, False, unit="m")
         self.max_rayleigh_fraction = check_range("max_rayleigh_fraction", max_rayleigh_fraction, 0.0, 1.0, False)
         self.max_critical_fraction = check_range("max_critical_fraction", max_critical_fraction, 0.0, 1.0, False)
         self.velocity_damping = check_range("velocity_damping", velocity_damping, 0.0, None, unit="1/s")
@@ -148,7 +148,7 @@ class Solver:
         self._first_bad = wp.full(1, n, dtype=wp.int32, device=dev)
         self._steps = wp.zeros(1, dtype=wp.int32, device=dev)
         # the cell grid, skin and pair scheme the contact list is updated with, and its counters
-        self.search = ContactSearch(model, self.skin, self._pairs_once, self._running)
+        self.search = ContactSearch(model, skin, not gather_pairs, self._running)
         self._clock = wp.zeros(1, dtype=wp.float64, device=dev)
         nb = max(model.boundary_count, 1)
         self._reaction_force = wp.zeros(nb * REACTION_BUCKETS, dtype=wp.vec3, device=dev)
@@ -186,6 +186,17 @@ class Solver:
                 "device": str(self.model.device)}
 
     @property
+    def skin(self) -> float:
+        """The Verlet skin (m) of the contact search (see the class's Args)."""
+        return self.search.skin
+
+    @property
+    def _pairs_once(self) -> bool:
+        """Whether pairs are evaluated once, each by one of its particles (``not gather_pairs``):
+        the contact search's pair scheme."""
+        return self.search.pairs_once
+
+    @property
     def rayleigh_time_step(self) -> float:
         """The model's Rayleigh time step (s), see :attr:`Model.rayleigh_time_step`."""
         return self.model.rayleigh_time_step
@@ -216,28 +227,34 @@ class Solver:
         return self.search.layouts
 
     # -- checkpoints ---------------------------------------------------------------------------
-    def counters(self) -> dict[str, np.ndarray]:
+    #: the contact search's device counters :meth:`to_arrays` returns
+    ARRAYS = ("rebuilds", "mesh_relists", "row_spills")
+    #: the scalars :meth:`to_arrays` returns, with their types
+    SCALARS = (("row_layouts", int), ("checked_time_step_s", float))
+
+    @classmethod
+    def array_names(cls) -> tuple[str, ...]:
+        """The names of the entries :meth:`to_arrays` gives (without copying anything)."""
+        return cls.ARRAYS + tuple(name for name, _kind in cls.SCALARS)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
         """What of this solver a checkpoint holds: its counters of list updates (``rebuilds``
         [all, full], ``mesh_relists``, ``row_spills``, ``row_layouts``) and the last time step
-        that passed :meth:`check_time_step` (``checked_time_step_s``, NaN if none). How it runs
-        on its device (graphs, pair scheme, streams) belongs to the solver a checkpoint is
-        restored into, and is not here."""
-        search = self.search
-        return {"rebuilds": np.array(search.rebuilds.numpy(), copy=True),
-                "mesh_relists": np.array(search.mesh_relists.numpy(), copy=True),
-                "row_spills": np.array(search.row_spills.numpy(), copy=True),
-                "row_layouts": np.array(search.layouts, dtype=np.int64),
-                "checked_time_step_s": np.array(math.nan if self._dt_checked is None else self._dt_checked,
-                                                dtype=np.float64)}
+        that passed :meth:`check_time_step` (``checked_time_step_s``, NaN if none), as host
+        arrays. How it runs on its device (graphs, pair scheme, streams) belongs to the solver
+        a checkpoint is restored into, and is not here."""
+        out = host_arrays(self.search, self.ARRAYS, ())
+        out["row_layouts"] = np.array(self.search.layouts, dtype=np.int64)
+        out["checked_time_step_s"] = np.array(math.nan if self._dt_checked is None else self._dt_checked,
+                                              dtype=np.float64)
+        return out
 
-    def load_counters(self, counters: dict[str, np.ndarray]) -> None:
-        """Restore what :meth:`counters` gave. Raises KeyError naming a missing entry."""
-        search = self.search
-        search.rebuilds.assign(np.asarray(counters["rebuilds"], np.int32))
-        search.mesh_relists.assign(np.asarray(counters["mesh_relists"], np.int32))
-        search.row_spills.assign(np.asarray(counters["row_spills"], np.int32))
-        search.layouts = int(counters["row_layouts"][()])
-        dt = float(counters["checked_time_step_s"][()])
+    def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`to_arrays` gave. Raises KeyError naming a missing entry,
+        ValueError naming one that does not fit."""
+        load_host_arrays(self.search, arrays, self.ARRAYS, ())
+        self.search.layouts = int(arrays["row_layouts"][()])
+        dt = float(arrays["checked_time_step_s"][()])
         self._dt_checked = None if math.isnan(dt) else dt
 
     @property
@@ -312,7 +329,7 @@ class Solver:
         gap = check_range("bond gap", gap, 0.0, self.skin, unit="m")
         if not model.bonded:
             raise ConfigError("form_bonds: no material pair has bond parameters "
-                              "(set_interaction(..., bond_radius=...))")
+                              "(set_interaction(a, b, Interaction(..., params={'bond_radius': ...})))")
         self.rebuild_neighbor_list(state)
         dev = model.device
         n = model.particle_count
@@ -394,10 +411,11 @@ class Solver:
         t0 = self._tick("contact", t0)
         limit_sq = (0.5 * self.skin) ** 2
         request = REBUILD_MOVERS if self.local_rebuild else REBUILD_ALL
+        damping = math.exp(-self.velocity_damping * dt)  # 1.0 exactly without damping
         wp.launch(
             integrate_particles, dim=n, device=dev,
             inputs=[self._running, model.particle_body, model.particle_properties, model.gravity, dt,
-                    force, torque, contact_list.reference_q, limit_sq, request],
+                    force, torque, contact_list.reference_q, limit_sq, request, damping],
             outputs=[state.particle_sphere, state.particle_qd, state.particle_omega, contact_list.need_rebuild,
                      self._first_bad],
         )
@@ -408,7 +426,7 @@ class Solver:
                       outputs=[state.body_f, state.body_torque])
             wp.launch(body_kernels.integrate_bodies, dim=model.body_count, device=dev,
                       inputs=[self._running, model.body_inv_mass, model.body_inv_inertia, model.gravity, dt,
-                              state.body_f, state.body_torque],
+                              damping, state.body_f, state.body_torque],
                       outputs=[state.body_q, state.body_rot, state.body_qd, state.body_angular_momentum,
                                state.body_omega])
             wp.launch(body_kernels.place_components, dim=n, device=dev,
@@ -416,10 +434,6 @@ class Solver:
                               state.body_qd, state.body_omega, contact_list.reference_q, limit_sq, request],
                       outputs=[state.particle_q, state.particle_qd, state.particle_omega, contact_list.need_rebuild,
                                self._first_bad])
-        if self.velocity_damping > 0.0:
-            wp.launch(damp_velocities, dim=n, device=dev,
-                      inputs=[self._running, self._first_bad, n, math.exp(-self.velocity_damping * dt)],
-                      outputs=[state.particle_qd, state.particle_omega])
         wp.launch(advance_clock, dim=1, device=dev,
                   inputs=[wp.float64(dt), self._clock, self._steps, self._first_bad, n], outputs=[self._running])
         self._tick("integration", t0)
@@ -498,11 +512,9 @@ class Solver:
     def _graph(self, state: State, dt: float, steps: int) -> wp.Graph:
         """The captured graph of ``steps`` steps for this state's current arrays."""
         cl = state.contact_list
-        arrays = (state.particle_sphere, cl.slice_start, cl.spill, cl.spill_end, cl.count, cl.entry, cl.history,
-                  cl.reference_q, cl.need_rebuild, cl.need_mesh_relist, cl.mesh_reference_transform,
-                  cl.mesh_candidates, cl.mesh_candidate_count, cl.overflow, cl.relist, cl.spill_slots,
-                  cl.row_extended, cl.relist_mover, state.bond_slice_start, state.bond_count, state.bond,
-                  state.bond_state, state.boundary_force, state.mesh_transform, self._candidate_force)
+        arrays = (state.particle_sphere, *(getattr(cl, name) for name in cl.ARRAYS + cl.WORK_ARRAYS),
+                  state.bond_slice_start, state.bond_count, state.bond, state.bond_state, state.boundary_force,
+                  state.mesh_transform, self._candidate_force)
         # sizes too: a graph holds them (a launch's dim, the spill chunks' bound), and an array
         # allocated anew, of another size, can get the address of one freed before
         key = (steps, dt, id(self._log), tuple((a.ptr, a.shape) for a in arrays), state.bonds_once)
@@ -546,12 +558,13 @@ class Solver:
         try:
             done = 0
             while done < steps:
-                if graphs:
+                if graphs:  # the arrays stay where they are within a pass: each graph looked up once
                     left = steps - done
-                    for _ in range(left // self.GRAPH_STEPS):
-                        wp.capture_launch(self._graph(state, dt, self.GRAPH_STEPS))
-                    for _ in range(left % self.GRAPH_STEPS):
-                        wp.capture_launch(self._graph(state, dt, 1))
+                    for size, replays in ((self.GRAPH_STEPS, left // self.GRAPH_STEPS), (1, left % self.GRAPH_STEPS)):
+                        if replays:
+                            graph = self._graph(state, dt, size)
+                            for _ in range(replays):
+                                wp.capture_launch(graph)
                 else:
                     for _ in range(steps - done):
                         self._step_launches(state, dt)
