@@ -28,7 +28,7 @@ from bench_soil_bin import add_bed_arguments  # noqa: E402
 from common import contact_list, emit, list_entries, run_header  # noqa: E402
 from probe_time_step import bonded_bed  # noqa: E402
 
-from warpdem.model import lists_pair  # noqa: E402
+from warpdem.contacts import lists_pair  # noqa: E402
 
 
 def search_reads(rows: dict[int, list[int]], lister: np.ndarray, partner: np.ndarray) -> np.ndarray:

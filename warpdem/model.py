@@ -8,7 +8,6 @@ import numpy as np
 import warp as wp
 
 from .contacts import ContactList, row_slots
-from .contacts import lists_pair as lists_pair  # benchmarks/probe_bond_pairs.py still imports it from here
 from .device_arrays import host_arrays, lane_view, load_host_arrays
 from .kernels.bonds import BondState
 from .kernels.integration import MeshPaths
