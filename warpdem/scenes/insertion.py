@@ -17,6 +17,13 @@ at ``settle.insertion_packing``); when the box has fewer free cells than spheres
 Cost: a few passes of vectorised numpy over the spheres, plus one over the obstacles that reach
 above the box's floor (``benchmarks/bench_insertion.py`` measures it against the random
 sequential insertion of :func:`~warpdem.scenes.soil_bin.insert_spheres`).
+
+:class:`~warpdem.scenes.soil_bin.SoilBin` inserts with :func:`~warpdem.scenes.soil_bin.insert_spheres`:
+a bed from this function settles as densely only at ``settle.insertion_packing = 0.2`` (the
+random insertion's column grows to about that fraction anyway), and in the smallest two-soil bin
+of the tests a fine particle of the top layer then settles slightly deeper into the coarse layer
+below than that test allows; the soil bin takes this function once its stratification is
+checked over many seeds.
 """
 from __future__ import annotations
 
