@@ -111,3 +111,20 @@ def test_every_observer_ends_when_one_fails():
         run_loop(solver, state, ToyExperiment().dt, [before, Fails(), after], steps=100, max_chunk=4)
     assert before.steps == [4, 8] and after.steps == [4]
     assert before.ended == after.ended == ("RuntimeError", True, 8)
+
+
+def test_the_progress_rate_is_measured_from_its_first_update(monkeypatch):
+    """The steps per second shown are the steps since the loop started over the wall time since
+    then, already at the first update after the first advance call (not one step over nothing)."""
+    pytest.importorskip("tqdm")
+    from types import SimpleNamespace
+
+    from warpdem.runner import progress as progress_module
+
+    clock = iter([10.0, 12.0])  # the loop starts at 10 s; the first update comes 2 s later
+    monkeypatch.setattr(progress_module, "_time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    bar = progress_module.Progress(True, duration=1.0, done=0.0, start_time=0.0, log=lambda msg: None)
+    bar.start(SimpleNamespace(step=100))
+    bar.update(0.05, 600)  # 500 steps in 2 s
+    assert bar.bar.postfix == "250 steps/s"
+    bar.close()

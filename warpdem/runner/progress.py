@@ -12,15 +12,15 @@ __all__ = ["Progress"]
 
 class Progress(Observer):
     """tqdm bar over the simulated time ``duration`` (s) of a run of which ``done`` (s) is done,
-    with the steps per second since the first advance call. Without tqdm (or ``enabled``
-    False) it shows nothing."""
+    with the steps per second of wall time since the loop started (:meth:`start`), so that its
+    first rate is measured too. Without tqdm (or ``enabled`` False) it shows nothing."""
 
     def __init__(self, enabled: bool, duration: float, done: float, start_time: float,
                  log: Callable[[str], None]) -> None:
         self.bar = None
         self._log = log
         self._start_time = start_time  # state time (s) of the run's step 0
-        self._t0 = _time.perf_counter()
+        self._t0 = 0.0  # wall time (s) of the loop's start, set by start()
         self._steps0: int | None = None
         self._steps = 0
         self._last = 0.0
@@ -36,6 +36,10 @@ class Progress(Observer):
                                        "[{elapsed}<{remaining}{postfix}]")
             self._n = round(done, 6)
 
+    def start(self, run: LoopRun) -> None:
+        """Start the rate's clock at the loop's first step."""
+        self._steps0, self._t0 = run.step, _time.perf_counter()
+
     def observe(self, run: LoopRun) -> None:
         """Show the simulated time done (s) and the steps so far."""
         self.update(run.state.time - self._start_time, run.step)
@@ -50,15 +54,16 @@ class Progress(Observer):
         if self.bar is None:
             return
         now = _time.perf_counter()
-        if self._steps0 is None:
-            self._steps0, self._t0 = steps - 1, now - 1e-9  # the first step is the one just done
+        if self._steps0 is None:  # updated without start(): the rate counts from here
+            self._steps0, self._t0 = steps, now
         self._steps = steps
         if now - self._last < 0.25 and not force:
             return
         self._last = now
-        rate = (steps - self._steps0) / max(now - self._t0, 1e-9)
+        if steps > self._steps0 and now > self._t0:
+            rate = (steps - self._steps0) / (now - self._t0)
+            self.bar.set_postfix_str(f"{rate:.0f} steps/s", refresh=False)
         n = min(round(sim_done, 6), self.bar.total)
-        self.bar.set_postfix_str(f"{rate:.0f} steps/s", refresh=False)
         self.bar.update(n - self._n)
         self._n = n
 
