@@ -22,6 +22,7 @@ import warp as wp
 
 from warpdem import __version__
 from warpdem.errors import ConfigError, SimulationError
+from warpdem.io.hdf5 import FRAME_COMPRESSION
 from warpdem.io.usd import COLOR_MODES
 from warpdem.run import RunInterrupted, RunResult, check_device, resume, run_experiment
 from warpdem.runner import signal_number
@@ -50,6 +51,7 @@ def _run_options(args: argparse.Namespace) -> dict:
     return dict(
         device=args.device, frame_stride=args.frame_stride, checkpoint_every=args.checkpoint_every,
         force_average=args.force_average, usd=not args.no_usd, usd_color=args.usd_color,
+        frame_compression=args.frame_compression,
         progress=not args.no_progress, overwrite=args.overwrite, cache_dir=args.cache_dir,
     )
 
@@ -103,6 +105,9 @@ def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> Non
                         "run.record_interval_s)")
     p.add_argument("--usd-color", choices=COLOR_MODES, default="tag",
                    help="particle colour in the USD file: layer tag (default) or speed")
+    p.add_argument("--frame-compression", choices=FRAME_COMPRESSION.choices, default=FRAME_COMPRESSION.default,
+                   help=f"HDF5 filter of the frames' particle arrays (default: {FRAME_COMPRESSION.default}; "
+                        f"blosc2-lz4 and zstd need hdf5plugin)")
     p.add_argument("--no-usd", action="store_true", help="do not write the USD trajectory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")

@@ -56,7 +56,7 @@ from .analysis import check_analysis_parameters, furrow_profile, pass_metrics, p
 from .errors import ConfigError
 from .io.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, restore_checkpoint
 from .io.csv import write_forces_csv
-from .io.hdf5 import block_means, read_pass, require_h5py
+from .io.hdf5 import FRAME_COMPRESSION, block_means, check_frame_compression, read_pass, require_h5py
 from .io.run_folder import FILES, RUN_FORMAT, json_ready, prepare_out_dir, read_run_json, write_json
 from .io.usd import COLOR_MODES, require_pxr
 from .runner import (
@@ -416,6 +416,9 @@ def _say(log: Callable[[str], None] | None) -> Callable[[str], None]:
     return log if log is not None else (lambda msg: print(msg, flush=True))
 
 
+_FRAMES_BEFORE_THE_OPTION = "gzip"  # the filter of run records made before frame_compression was an option
+
+
 def _check_writers(with_usd: bool) -> None:
     require_h5py()
     if with_usd:
@@ -464,6 +467,7 @@ def run_experiment(
     force_average: int | None = None,
     usd: bool = True,
     usd_color: str = "tag",
+    frame_compression: str = FRAME_COMPRESSION.default,
     progress: bool = True,
     overwrite: bool = False,
     cache_dir: str | os.PathLike | None = None,
@@ -489,6 +493,9 @@ def run_experiment(
         usd: write the USD trajectory (needs usd-core).
         usd_color: what colours the USD particles, one of :data:`~warpdem.io.usd.COLOR_MODES`
             ("tag" or "speed").
+        frame_compression: the HDF5 filter of the frames' particle arrays, one of
+            :data:`~warpdem.io.hdf5.FRAME_COMPRESSION`'s choices ("none", "lzf", "gzip"; with
+            hdf5plugin installed "blosc2-lz4", "zstd"); kept in the run record for a resume.
         progress: show a tqdm bar over the simulated time (nothing without tqdm).
         overwrite: replace an earlier run in ``out_dir`` (otherwise that is an error).
         cache_dir: handed to ``experiment.prepare``.
@@ -529,6 +536,7 @@ def run_experiment(
     _check_builder(builder)
     dev = check_device(device)
     _check_writers(usd)
+    check_frame_compression(frame_compression)
     _check_analysis(experiment)
     out = prepare_out_dir(out_dir, overwrite)
     tool_names = list(getattr(experiment, "tool_names", []) or [])
@@ -563,6 +571,7 @@ def run_experiment(
                 "force_average": int(force_average or steps_per_interval(_record_interval(experiment), dt)),
                 "usd": bool(usd),
                 "usd_color": usd_color,
+                "frame_compression": frame_compression,
                 "keep_checkpoints": int(keep_checkpoints),
                 "cache_dir": None if cache_dir is None else str(cache_dir),
             }
@@ -622,6 +631,7 @@ def resume(
     device = device or o["device"]
     dev = check_device(device)
     _check_writers(o["usd"])
+    check_frame_compression(o.get("frame_compression", _FRAMES_BEFORE_THE_OPTION), "options.frame_compression")
     if experiment is None:
         experiment = _experiment_from_record(rec, out / FILES["run_json"])
     with SignalGuard() as signals:

@@ -67,7 +67,7 @@ def test_tool_series_every_step_and_block_means(toy_run):
         np.testing.assert_allclose(rows[:, 8:11], fm[:, 1], rtol=1e-8, atol=1e-12)
 
 
-def test_frames_are_chunked_compressed_and_equal_the_solver_state(toy_run):
+def test_frames_are_chunked_uncompressed_by_default_and_equal_the_solver_state(toy_run):
     exp, record, result = toy_run
     frames = result.steps // STRIDE + 1
     with h5py.File(result.files["hdf5"], "r") as f:
@@ -77,7 +77,8 @@ def test_frames_are_chunked_compressed_and_equal_the_solver_state(toy_run):
         for key in ("position", "velocity", "angular_velocity"):
             d = fr[key]
             assert d.shape == (frames, n, 3)
-            assert d.chunks == (1, n, 3) and d.compression == "gzip" and d.shuffle
+            assert d.chunks == (1, n, 3) and d.compression is None and not d.shuffle  # default "none"
+        assert fr.attrs["frame_compression"] == "none"
         for k in range(frames):
             np.testing.assert_array_equal(fr["position"][k], record[k * STRIDE][0])
             np.testing.assert_array_equal(fr["velocity"][k], record[k * STRIDE][1])

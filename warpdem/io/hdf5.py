@@ -22,7 +22,9 @@ Layout (SI units; ``S`` steps, ``F`` frames, ``N`` particles, ``M`` tool meshes)
     /frames                   one row per frame (every frame_stride steps, frame 0 = start of the pass)
       step (F,) i8, time (F,) f8 (s)
       position (F, N, 3) f4 (m), velocity (F, N, 3) f4 (m/s), angular_velocity (F, N, 3) f4 (rad/s)
-                                  chunked one frame (up to 65536 particles) per chunk, gzip + shuffle
+                                  chunked one frame (up to 65536 particles) per chunk, compressed
+                                  by the filter that /frames's attr frame_compression names
+                                  (:data:`FRAME_COMPRESSION`)
       tool_position (F, M, 3) f8 (m), tool_orientation (F, M, 4) f8 (quaternion x, y, z, w)
       bonds_broken (F,) i8        only when the model has bonds (attr bonds_total)
     /final                    position, velocity, angular_velocity of the last state; attrs time_s, step
@@ -42,11 +44,85 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ConfigError
+from ..params import Parameter
 from .run_folder import json_ready
 
 FORMAT = "warpdem-results/1"
 _STEP_CHUNK = 4096
 _MAX_CHUNK_PARTICLES = 65536
+
+PLUGIN_FILTERS = ("blosc2-lz4", "zstd")
+"""Frame filters that come from hdf5plugin (``pip install warpdem[fast-io]``)."""
+
+FRAME_COMPRESSION = Parameter(
+    default="none",
+    choices=("none", "lzf", "gzip", *PLUGIN_FILTERS),
+    doc="HDF5 filter of the frames' position, velocity and angular_velocity: none, lzf (+ shuffle), gzip "
+        "(level 4 + shuffle), or through hdf5plugin blosc2-lz4 (Blosc2's own shuffle) and zstd (level 3 + "
+        "shuffle). Default none: the only filter of the required dependencies fast enough for the writer "
+        "thread to keep up with a GPU pass, which at paper size saves a frame every 20-60 ms; lzf and gzip "
+        "take 2-10 times longer than that per frame (benchmarks/bench_frames.py). The cost is size: 12 "
+        "bytes per particle and array, about 1.2 times gzip's and 1.1 times lzf's on a bed's frames. zstd "
+        "keeps up as well at gzip's size, where hdf5plugin is installed.",
+)
+"""The frame filter: declared once, checked by :func:`check_frame_compression`."""
+
+
+def check_frame_compression(value: Any, key: str = "frame_compression") -> str:
+    """``value`` if it is one of :data:`FRAME_COMPRESSION`'s choices whose library is installed
+    (hdf5plugin for :data:`PLUGIN_FILTERS`, imported here), else :class:`ConfigError` naming
+    ``key``, the value and the allowed values."""
+    if not isinstance(value, str):
+        raise ConfigError(f"{key} = {value!r}: must be one of "
+                          + ", ".join(repr(c) for c in FRAME_COMPRESSION.choices))
+    FRAME_COMPRESSION.check(key, value)
+    if value in PLUGIN_FILTERS and _hdf5plugin() is None:
+        usable = [c for c in FRAME_COMPRESSION.choices if c not in PLUGIN_FILTERS]
+        raise ConfigError(f"{key} = {value!r}: needs hdf5plugin, which is not installed (pip install hdf5plugin, "
+                          f"or warpdem[fast-io]); allowed without it: " + ", ".join(repr(c) for c in usable))
+    return value
+
+
+def available_frame_compressions() -> tuple[str, ...]:
+    """The frame filters usable here: the h5py built-ins, and hdf5plugin's when it is installed."""
+    have = _hdf5plugin() is not None
+    return tuple(c for c in FRAME_COMPRESSION.choices if have or c not in PLUGIN_FILTERS)
+
+
+def _hdf5plugin() -> Any:
+    """hdf5plugin (importing it registers its filters with HDF5 for every h5py file), or None."""
+    try:
+        import hdf5plugin
+    except ImportError:
+        return None
+    return hdf5plugin
+
+
+def _frame_filter(name: str) -> dict[str, Any]:
+    """``create_dataset`` keywords of the frame filter ``name`` (checked)."""
+    check_frame_compression(name)
+    if name == "none":
+        return {}
+    if name == "lzf":
+        return {"compression": "lzf", "shuffle": True}
+    if name == "gzip":
+        return {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+    plugin = _hdf5plugin()
+    if name == "blosc2-lz4":
+        return dict(plugin.Blosc2(cname="lz4", clevel=5, filters=plugin.Blosc2.SHUFFLE))
+    return {"shuffle": True, **plugin.Zstd(clevel=3)}
+
+
+def _load_frame_filter(h5: Any, path: str | os.PathLike) -> None:
+    """Import hdf5plugin when the open file ``h5``'s frames need it (HDF5 looks a filter up when
+    a chunk is read or written, so after opening is soon enough)."""
+    if "frames" not in h5:
+        return
+    name = _text(h5["frames"].attrs.get("frame_compression", "gzip"))
+    if name in PLUGIN_FILTERS and _hdf5plugin() is None:
+        raise ConfigError(f"{path}: its frames use the hdf5plugin filter {name!r}: pip install hdf5plugin "
+                          f"(or warpdem[fast-io]) to read them")
 
 
 def require_h5py() -> Any:
@@ -87,6 +163,7 @@ class ResultsFile:
         primary_tool: str,
         particles: dict[str, np.ndarray],
         bonds_total: int | None = None,
+        frame_compression: str = FRAME_COMPRESSION.default,
     ) -> ResultsFile:
         """Create the results file at ``path`` with the layout of the module docstring, empty
         series and no frames.
@@ -103,11 +180,14 @@ class ResultsFile:
                 of shape (N,).
             bonds_total: bonds at the start of the pass; a ``bonds_broken`` frame series is
                 kept when non-zero.
+            frame_compression: the frames' filter, one of :data:`FRAME_COMPRESSION`'s choices;
+                written as /frames's attr ``frame_compression``.
 
         Returns:
             The open file.
         """
         h5py = require_h5py()
+        frame_filter = _frame_filter(frame_compression)
         f = h5py.File(path, "w", libver=("v108", "latest"))  # v108: attributes above 64 kB allowed
         try:
             f.attrs["format"] = FORMAT
@@ -136,12 +216,16 @@ class ResultsFile:
                 t.create_dataset(k, shape=(0, m, 3), maxshape=(None, m, 3), dtype="f4",
                                  chunks=(_STEP_CHUNK, max(m, 1), 3), compression="gzip", shuffle=True)
             fr = f.create_group("frames")
+            fr.attrs["frame_compression"] = frame_compression
             fr.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
             fr.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
-            chunk = (1, max(1, min(n, _MAX_CHUNK_PARTICLES)), 3)
+            # equal chunks of at most _MAX_CHUNK_PARTICLES: HDF5 stores an edge chunk whole, which
+            # an unfiltered frame would pay for in bytes
+            pieces = max(1, -(-n // _MAX_CHUNK_PARTICLES))
+            chunk = (1, max(1, -(-n // pieces)), 3)
             for k in ("position", "velocity", "angular_velocity"):
                 fr.create_dataset(k, shape=(0, n, 3), maxshape=(None, n, 3), dtype="f4", chunks=chunk,
-                                  compression="gzip", compression_opts=4, shuffle=True)
+                                  **frame_filter)
             fr.create_dataset("tool_position", shape=(0, m, 3), maxshape=(None, m, 3), dtype="f8",
                               chunks=(256, max(m, 1), 3))
             fr.create_dataset("tool_orientation", shape=(0, m, 4), maxshape=(None, m, 4), dtype="f8",
@@ -162,6 +246,7 @@ class ResultsFile:
         h5py = require_h5py()
         f = h5py.File(path, "r+")
         try:
+            _load_frame_filter(f, path)
             t = f["tools"]
             for k in ("step_time", "step_force", "step_torque"):
                 if t[k].shape[0] < steps:
@@ -308,6 +393,7 @@ def read_pass(path: str | os.PathLike, before_frame: int = 0, after_frame: int =
     and the last: the final state when the run completed)."""
     h5py = require_h5py()
     with h5py.File(path, "r") as h5:
+        _load_frame_filter(h5, path)
         frames = h5["frames/position"]
         before = np.asarray(frames[before_frame])
         final = after_frame == -1 and "final" in h5

@@ -83,6 +83,7 @@ class RunFiles:
                         "experiment": record["experiment"], "options": o},
             tool_names=names, tool_vertices=verts, tool_indices=idx,
             primary_tool=record["primary_tool"] or "", particles=particles, bonds_total=bonds_total,
+            frame_compression=o["frame_compression"],
         )
         if usd_path is not None:
             self.usd = UsdTrajectory.create(
