@@ -62,7 +62,7 @@ FRAME_COMPRESSION = Parameter(
         "(level 4 + shuffle), or through hdf5plugin blosc2-lz4 (Blosc2's own shuffle) and zstd (level 3 + "
         "shuffle). Default none: the only filter of the required dependencies fast enough for the writer "
         "thread to keep up with a GPU pass, which at paper size saves a frame every 20-60 ms; lzf and gzip "
-        "take 2-10 times longer than that per frame (benchmarks/bench_frames.py). The cost is size: 12 "
+        "take about 120 and 260 ms per frame there (benchmarks/bench_frames.py). The cost is size: 12 "
         "bytes per particle and array, about 1.2 times gzip's and 1.1 times lzf's on a bed's frames. zstd "
         "keeps up as well at gzip's size, where hdf5plugin is installed.",
 )
