@@ -416,9 +416,6 @@ def _say(log: Callable[[str], None] | None) -> Callable[[str], None]:
     return log if log is not None else (lambda msg: print(msg, flush=True))
 
 
-_FRAMES_BEFORE_THE_OPTION = "gzip"  # the filter of run records made before frame_compression was an option
-
-
 def _check_writers(with_usd: bool) -> None:
     require_h5py()
     if with_usd:
@@ -631,7 +628,7 @@ def resume(
     device = device or o["device"]
     dev = check_device(device)
     _check_writers(o["usd"])
-    check_frame_compression(o.get("frame_compression", _FRAMES_BEFORE_THE_OPTION), "options.frame_compression")
+    check_frame_compression(o["frame_compression"], "options.frame_compression")
     if experiment is None:
         experiment = _experiment_from_record(rec, out / FILES["run_json"])
     with SignalGuard() as signals:

@@ -57,7 +57,8 @@ def write_json(path: Path, obj: Any) -> None:
 
 
 _REQUIRED = ("name", "status", "options", "total_steps", "config")
-_OPTIONS = ("device", "frame_stride", "checkpoint_every", "force_average", "usd", "usd_color", "keep_checkpoints")
+_OPTIONS = ("device", "frame_stride", "checkpoint_every", "force_average", "usd", "usd_color", "keep_checkpoints",
+            "frame_compression")
 
 
 def read_run_json(out: Path) -> dict:
