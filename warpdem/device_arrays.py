@@ -20,10 +20,9 @@ def lane_view(packed: wp.array, lane: int, dtype) -> wp.array:
 
 
 def host_copy(a: wp.array) -> np.ndarray:
-    """A host copy of ``a`` (arrays of Warp structs become structured numpy arrays). On the CPU
-    ``.numpy()`` is a view of live memory: this copies it."""
-    if not a.is_contiguous:
-        raise ValueError("non-contiguous arrays have no host copy of their own")
+    """A host copy of ``a``, strided views (lanes of packed arrays) included; arrays of Warp
+    structs become structured numpy arrays. On the CPU ``.numpy()`` is a view of live memory:
+    this copies it."""
     return np.array(a.numpy(), copy=True)
 
 
@@ -47,7 +46,11 @@ def assign_array(current: wp.array, data: np.ndarray, name: str = "array") -> wp
 
 def host_arrays(obj: Any, arrays: Sequence[str], scalars: Sequence[tuple[str, type]]) -> dict[str, np.ndarray]:
     """Host copies of the device arrays of ``obj`` named in ``arrays`` (:func:`host_copy`), and
-    of its ``scalars`` (name, type) as 0-d arrays: what a checkpoint holds of it."""
+    of its ``scalars`` (name, type) as 0-d arrays: what a checkpoint holds of it. A strided view
+    is refused: a checkpoint holds storage, not views of it."""
+    for name in arrays:
+        if not getattr(obj, name).is_contiguous:
+            raise ValueError(f"{name}: a non-contiguous view, not storage a checkpoint can hold")
     out = {name: host_copy(getattr(obj, name)) for name in arrays}
     out.update({name: np.array(kind(getattr(obj, name))) for name, kind in scalars})
     return out

@@ -53,6 +53,7 @@ import warp as wp
 
 from . import plots
 from .analysis import check_analysis_parameters, furrow_profile, pass_metrics, profile_parameters
+from .device_arrays import host_copy
 from .errors import ConfigError
 from .io.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, restore_checkpoint
 from .io.csv import write_forces_csv
@@ -70,7 +71,6 @@ from .runner import (
     SignalGuard,
     StepForceWriter,
     bond_counts,
-    host_copy,
     run_loop,
     signal_number,
     steps_for,

@@ -144,3 +144,17 @@ def test_bonds_round_trip_and_the_run_continues_bit_identically(tmp_path):
     fresh_solver.advance(fresh_state, dt, 50)
     assert fresh_state.bonds_broken == state.bonds_broken
     assert fresh_state.particle_q.numpy().tobytes() == state.particle_q.numpy().tobytes()
+
+
+def test_a_checkpoint_refuses_a_strided_view():
+    """A checkpoint holds storage: a lane view of a packed array (what ``Model.particle_radius``
+    is) is refused by name, while a host copy of it is the lane's values."""
+    from types import SimpleNamespace
+
+    from warpdem.device_arrays import host_arrays, host_copy, lane_view
+
+    packed = wp.array(np.arange(12, dtype=np.float32).reshape(3, 4), dtype=wp.vec4, device="cpu")
+    view = lane_view(packed, 3, float)
+    np.testing.assert_array_equal(host_copy(view), [3.0, 7.0, 11.0])
+    with pytest.raises(ValueError, match="radius: a non-contiguous view"):
+        host_arrays(SimpleNamespace(radius=view), ["radius"], [])

@@ -22,7 +22,6 @@ from .outputs import (
     RunFiles,
     StepForceWriter,
     bond_counts,
-    host_copy,
 )
 from .progress import Progress
 from .signals import SignalGuard, signal_number
@@ -45,7 +44,6 @@ __all__ = [
     "StepForceWriter",
     "WriterFailed",
     "bond_counts",
-    "host_copy",
     "run_loop",
     "signal_number",
     "steps_for",

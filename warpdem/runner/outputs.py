@@ -18,25 +18,17 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from ..device_arrays import host_copy
 from ..io.checkpoint import snapshot, write_snapshot
 from ..io.hdf5 import ResultsFile
 from ..io.usd import UsdTrajectory, speed_scale
 from .loop import LoopRun, Observer
 from .writer import BackgroundWriter
 
-__all__ = ["STEP_BLOCK", "Checkpointer", "FrameWriter", "RunFiles", "StepForceWriter", "bond_counts", "host_copy"]
+__all__ = ["STEP_BLOCK", "Checkpointer", "FrameWriter", "RunFiles", "StepForceWriter", "bond_counts"]
 
 STEP_BLOCK = 1024
 """Per-step tool data go to the writer in blocks of this many steps."""
-
-
-def host_copy(a: wp.array) -> np.ndarray:
-    """A host copy of a device array, strided views (lanes of packed arrays) included.
-
-    On the CPU ``.numpy()`` is a view of live memory; :func:`warpdem.device_arrays.host_copy`
-    takes contiguous arrays only.
-    """
-    return np.array(a.numpy(), copy=True)
 
 
 def bond_counts(state: Any) -> tuple[int, int] | None:
