@@ -339,8 +339,8 @@ def test_each_opener_unit_records_its_resolved_shape(tmp_path, monkeypatch):
 
 
 def test_opener_types_are_the_shape_classes():
-    """config.OPENER_TYPES is spelled out (importing the opener classes would import trimesh);
-    it must list exactly the kinds opener_shapes reads."""
+    """The scene schema's opener types (named without importing the opener classes, which import
+    trimesh) are exactly the kinds opener_shapes reads."""
     from warpdem.scenes.config import OPENER_TYPES
     from warpdem.scenes.opener_shapes import shape_classes
 

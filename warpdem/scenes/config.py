@@ -46,7 +46,7 @@ from ..materials import (
     Material,
 )
 from ..params import DIMENSIONLESS
-from .opener_shapes import opener_keys_markdown
+from .opener_shapes import OPENER_TYPES, opener_keys_markdown
 from .schema import (
     REQUIRED,
     flatten,
@@ -87,9 +87,6 @@ SUPPORTED_LAWS = ("hertz_mindlin", "jkr")
 cohesion with ``surface_energy_J_per_m2`` (docs/physics.md). A law of the engine that is not
 listed here is refused by the choices of :attr:`InteractionSpec.law`, naming the key."""
 
-OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
-"""The kinds of :func:`~warpdem.scenes.opener_shapes.shape_classes`, spelled out: importing the
-opener classes here would import trimesh (a test keeps the two equal)."""
 ENTRY_MODES = ("inclined", "vertical", "horizontal")
 
 

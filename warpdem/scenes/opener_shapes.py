@@ -38,11 +38,16 @@ class MeshShapeSpec:
                                          doc="translation after the rotation")
 
 
+OPENER_TYPES = ("hoe", "tine", "core_ploughshare", "sliding_cut", "mesh")
+"""The opener types of a scene file: the parametric openers' names, then ``mesh`` (a mesh file),
+named here without importing the opener classes (which import trimesh)."""
+
+
 def _opener_classes() -> dict[str, type]:
     from . import openers as op
 
-    return {"hoe": op.HoeOpener, "tine": op.TineOpener, "core_ploughshare": op.CorePloughshareOpener,
-            "sliding_cut": op.SlidingCutOpener}
+    classes = (op.HoeOpener, op.TineOpener, op.CorePloughshareOpener, op.SlidingCutOpener)
+    return dict(zip(OPENER_TYPES[:-1], classes, strict=True))
 
 
 def shape_classes() -> dict[str, type]:
