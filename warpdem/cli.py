@@ -149,7 +149,10 @@ noise floor per row (the measurement's uncertainty, the simulation's seed-to-see
 switched on), a weighted least-squares fit of the residual on each signature (explained
 fraction, F-test and chi-square p-values, AIC/BIC), then the best candidate calibrated on the
 training conditions (every --holdout-every-th condition held out) and the error on the held-out
-ones before and after. Runs go into OUT/runs and are reused; the report is OUT/loop.md, .json,
+ones before and after. Where the best acts only beyond its physical range, it is calibrated
+within it; where the calibration leaves more than noise, the trace runs again from the
+calibrated model (--stages) and everything found is calibrated together. Runs go into
+OUT/runs and are reused; the report is OUT/loop.md, .json,
 .png. Candidates: """
 
 
@@ -169,7 +172,8 @@ def _loop(args: argparse.Namespace) -> int:
                       noise_seeds=args.noise_seeds, signature_seeds=args.signature_seeds,
                       min_relative_uncertainty=args.min_relative_uncertainty,
                       alpha=args.alpha, holdout_every=args.holdout_every, design_points=args.design_points,
-                      calibrate_best=not args.no_calibrate, cache_dir=args.cache_dir, fresh=args.fresh,
+                      calibrate_best=not args.no_calibrate, stages=args.stages, cache_dir=args.cache_dir,
+                      fresh=args.fresh,
                       **({} if args.frame_stride is None else {"frame_stride": args.frame_stride}))
     print(result.summary(), flush=True)
     return 0
@@ -357,6 +361,9 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--design-points", type=int, metavar="N",
                     help="quasi-random calibration points (default: twice the response surface's terms)")
     lp.add_argument("--no-calibrate", action="store_true", help="trace and rank only")
+    lp.add_argument("--stages", type=int, default=2, metavar="N",
+                    help="at most N traces: after each calibration that leaves more than noise, trace again from "
+                         "the calibrated model and calibrate everything found together (default 2; 1: one effect)")
     lp.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the scenes')")
     lp.add_argument("--fresh", action="store_true", help="run every condition again")
     lp.add_argument("--frame-stride", type=int, metavar="STEPS",

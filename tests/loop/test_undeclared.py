@@ -52,6 +52,9 @@ CASES = {
 """Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
 
 OPTIONS = dict(scene_set="paper", noise_seeds=(1, 2), design_points=4, log=lambda m: None)
+STAGES = {"two": 2}
+"""Stages per case (default 1): a second stage runs every signature again from the calibrated
+model (about 45 min of one core here), so only the case of two effects pays for it."""
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +74,7 @@ def looped(root):
     def get(name):
         if name not in out:
             path = make_data(root / "data", CASES[name], name=f"{name}.csv", **opts)
-            out[name] = close_loop(path, out_dir=root / "loop", **OPTIONS, **opts)
+            out[name] = close_loop(path, out_dir=root / "loop", stages=STAGES.get(name, 1), **OPTIONS, **opts)
         return out[name]
     return get
 
@@ -119,16 +122,12 @@ def test_with_nothing_hidden_no_candidate_explains_the_residual_beyond_noise(loo
     assert res.calibration is None
 
 
-@pytest.mark.xfail(reason="together the two act more than either can alone: no candidate, and no pair, explains the "
-                          "residual within its range (docs/loop.md)", strict=True)
 def test_two_hidden_effects_are_both_found(looped):
-    tr = looped("two").trace
-    pair = {"soil_tool_friction", "jkr_cohesion"}
-    top = {f.candidate for f in tr.ranking[:2] if f.explains}
-    second = tr.second.candidate if tr.second is not None else None
-    found = top == pair or (tr.best is not None and {tr.best.candidate, second} == pair) or (
-        tr.best_pair is not None and set(tr.best_pair.candidate.split(" + ")) == pair)
-    assert found, tr.markdown()
+    """Together the two act more than either alone: the first stage picks the tool friction (at
+    a value beyond its range), the second, traced from it calibrated, the cohesion."""
+    res = looped("two")
+    assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"] or set(res.switched_on) == {
+        "soil_tool_friction", "jkr_cohesion"}, res.markdown()
 
 
 def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(looped):
@@ -143,6 +142,6 @@ def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(loope
 def test_a_second_call_runs_nothing(looped, root):
     first = looped("control")
     opts = dict(cache_dir=root / "beds", frame_stride=100_000)
-    again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", **OPTIONS, **opts)
+    again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", stages=1, **OPTIONS, **opts)
     assert all(r.status == "reused" for r in again.trace.baseline.runs)
     assert [f.candidate for f in again.trace.ranking] == [f.candidate for f in first.trace.ranking]

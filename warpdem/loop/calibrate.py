@@ -28,7 +28,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,6 +125,9 @@ class Calibration:
     labels: list[str]
     runs: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    after: ValidationResult | None = None
+    """The runs at the calibrated values (every condition, the baseline's seeds): the model the
+    loop's next stage starts from."""
 
     def held_out(self) -> dict[str, dict[str, Any]]:
         """Error on the held-out rows before and after: :func:`error_summary` of each."""
@@ -187,13 +190,15 @@ class Calibration:
 def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, noise: NoiseFloor, *,
               signature: Signature | None = None, train: Sequence[int] | None = None,
               test: Sequence[int] | None = None, holdout_every: int = 3, design_points: int | None = None,
-              seed: int = 0, noise_seeds: Sequence[int] | None = None, scene_set: str = "cpu", device: str = "cpu",
+              extra_points: Sequence[Mapping[str, float]] = (), seed: int = 0,
+              noise_seeds: Sequence[int] | None = None, scene_set: str = "cpu", device: str = "cpu",
               out_dir: str | os.PathLike = "out/loop", log: Callable[[str], None] | None = None,
               **validate_options: Any) -> Calibration:
     """Calibrate ``cand``'s parameters on the training rows (default :func:`split_conditions`)
     and run every condition at the calibrated values (the module docstring says how).
     ``design_points``: quasi-random points beyond those already run (default twice the
-    surface's terms); ``signature``: the trace's, whose levels join the design;
+    surface's terms); ``signature``: the trace's, whose levels join the design; ``extra_points``:
+    more design points (parameter name -> value; e.g. settings an earlier stage ran);
     ``noise_seeds``: the seeds beside the scene's that the run at the calibrated values is
     repeated with (default the baseline's), so that the error after is a mean over the same
     seeds as the error before."""
@@ -218,6 +223,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
                 p = points[0].copy()
                 p[j] = lv
                 points.append(p)
+    points += [np.array([float(pt[n]) for n in names]) for pt in extra_points]
     if n_new > 0:
         sample = stats.qmc.Halton(d=k, scramble=True, seed=seed).random(n_new)
         points += list(stats.qmc.scale(sample, lo, hi))
@@ -301,4 +307,4 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         at_bound=at_bound, design=[{n: float(v) for n, v in zip(names, p)} for p in points], reduced_chi2=red,
         residual_before=before, residual_after=after, sigma=sigma, measured=measured,
         metrics=[rr.row.metric for rr in baseline.rows], labels=[rr.row.label for rr in baseline.rows],
-        runs=list(dict.fromkeys(runs)), notes=notes)
+        runs=list(dict.fromkeys(runs)), notes=notes, after=res)

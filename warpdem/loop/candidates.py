@@ -39,6 +39,7 @@ __all__ = [
     "Candidate",
     "NotApplicable",
     "candidate",
+    "combined",
     "interaction_index",
     "register_candidate",
     "role_material",
@@ -158,6 +159,25 @@ def candidate(name: str) -> Candidate:
     if name not in CANDIDATES:
         raise ConfigError(f"candidate {name!r}: unknown; known are {', '.join(CANDIDATES)}")
     return CANDIDATES[name]
+
+
+def combined(*cands: Candidate) -> Candidate:
+    """Several candidates switched on together, as one candidate whose parameters are named
+    ``"<candidate>.<parameter>"`` (their ranges, levels and the scene's values each its own):
+    what the loop calibrates when it has found more than one effect."""
+    if len(cands) < 2:
+        raise ConfigError(f"combined: needs at least two candidates, got {len(cands)}")
+    params = {f"{c.name}.{k}": p for c in cands for k, p in c.parameters.items()}
+    levels = {f"{c.name}.{k}": tuple(c.signature_levels(k)) for c in cands for k in c.parameters}
+
+    def overrides(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
+        return [o for c in cands for o in c.overrides(table, {k: values[f"{c.name}.{k}"] for k in c.parameters})]
+
+    def baseline(table: Mapping[str, Any]) -> dict[str, float]:
+        return {f"{c.name}.{k}": v for c in cands for k, v in c.baseline_values(table).items()}
+
+    return Candidate(name=" + ".join(c.name for c in cands), represents="; ".join(c.represents for c in cands),
+                     parameters=params, overrides=overrides, levels=levels, baseline=baseline)
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ conditions before and after (:func:`warpdem.loop.calibrate.calibrate`), and the 
 """
 from __future__ import annotations
 
+import math
 import os
 import shlex
 import time as _time
@@ -17,15 +18,36 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..validation.measured import MeasuredData, load_measured
 from .calibrate import Calibration, calibrate, split_conditions
-from .candidates import CANDIDATES, Candidate
-from .trace import Trace, trace
+from .candidates import CANDIDATES, Candidate, combined
+from .trace import Trace, fitted_rows, noise_floor, residual_pvalue, trace, with_candidate
 
-__all__ = ["REPORT_FILES", "LoopResult", "plot_loop", "close_loop"]
+__all__ = ["REPORT_FILES", "LoopResult", "Stage", "plot_loop", "close_loop"]
 
 REPORT_FILES = {"markdown": "loop.md", "json": "loop.json", "plot": "loop.png"}
 """The loop report's files in the output folder, by key."""
+
+
+@dataclass
+class Stage:
+    """One stage of the loop: the trace of what the model before it leaves and, where it
+    switched a candidate on, that candidate's name, the calibration of everything switched on
+    so far (together) and the chi-square p-value of what that calibration leaves."""
+
+    trace: Trace
+    switched_on: str | None = None
+    calibration: Calibration | None = None
+    left_pvalue: float = math.nan
+
+    def describe(self) -> dict:
+        """JSON-able record (the first stage's trace is the result's own ``trace``)."""
+        return {"switched_on": self.switched_on,
+                "calibrated": None if self.calibration is None else {
+                    "candidate": self.calibration.candidate.name, "values": self.calibration.values,
+                    "std": self.calibration.std},
+                "left_pvalue": self.left_pvalue if math.isfinite(self.left_pvalue) else None}
 
 
 @dataclass
@@ -44,6 +66,15 @@ class LoopResult:
     created: str = field(default_factory=lambda: _time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     files: dict[str, Path] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    stages: list[Stage] = field(default_factory=list)
+    """Every stage run (the first one's trace is :attr:`trace`; :attr:`calibration` is the last
+    stage's, of every candidate switched on)."""
+    max_stages: int = 2
+
+    @property
+    def switched_on(self) -> list[str]:
+        """The candidates the loop switched on, in the order the stages found them."""
+        return [s.switched_on for s in self.stages if s.switched_on is not None]
 
     @property
     def command(self) -> str:
@@ -54,6 +85,8 @@ class LoopResult:
             parts += ["--noise-seeds", *map(str, self.noise_seeds)]
         if self.signature_seeds is not None:
             parts += ["--signature-seeds", *map(str, self.signature_seeds)]
+        if self.max_stages != 2:
+            parts += ["--stages", str(self.max_stages)]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -64,6 +97,9 @@ class LoopResult:
                 "devices_run": devices, "particle_counts": particles, "data_files": [str(p) for p in self.data_files],
                 "trace": self.trace.describe(),
                 "calibration": None if self.calibration is None else self.calibration.describe(),
+                "switched_on": self.switched_on,
+                "stages": [{**s.describe(), **({} if i == 0 else {"trace": s.trace.describe()})}
+                           for i, s in enumerate(self.stages)],
                 "baseline_runs": [r.describe() for r in self.trace.baseline.runs], "notes": self.notes}
 
     def markdown(self) -> str:
@@ -77,6 +113,13 @@ class LoopResult:
                  f"{self.trace.noise.signature_seeds} seed(s), the calibration's design runs the scene's seed and "
                  f"its runs after every baseline seed; {self.created}.", "", f"Command: `{self.command}`", "",
                  self.trace.markdown()]
+        for i, st in enumerate(self.stages[1:], start=2):
+            prev = self.stages[i - 2].calibration
+            assert prev is not None
+            vals = ", ".join(f"{k} = {v:.4g}" for k, v in prev.values.items())
+            lines.append(st.trace.markdown(f"Stage {i}: the trace again, from {prev.candidate.name} calibrated "
+                                           f"({vals}; what it left: chi-square p = "
+                                           f"{self.stages[i - 2].left_pvalue:.3g})"))
         if self.calibration is not None:
             lines.append(self.calibration.markdown())
         lines += [f"Note: {n}" for n in self.notes]
@@ -105,6 +148,7 @@ class LoopResult:
     def summary(self) -> str:
         """A few lines for the terminal."""
         lines = [f"loop ({self.scene_set}): {self.trace.verdict}"]
+        lines += [f"  stage {i}: {st.trace.verdict}" for i, st in enumerate(self.stages[1:], start=2)]
         for f in self.trace.ranking[:5]:
             lines.append(f"  {f.rank}. {f.candidate}: explained {100 * f.explained_fraction:.1f} %, F p "
                          f"{f.f_pvalue:.3g}, ΔBIC {f.delta_bic:+.2f}{'' if f.explains else ' (not beyond noise)'}")
@@ -167,39 +211,85 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
 
 
 def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLike],
-             candidates: Sequence[str | Candidate] | None = None, *, scene_set: str = "cpu", device: str = "cpu",
-             out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
-             signature_seeds: Sequence[int] | None = None,
-             min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
-             design_points: int | None = None, calibrate_best: bool = True, write_report: bool = True,
-             log: Callable[[str], None] | None = None, **validate_options: Any) -> LoopResult:
+               candidates: Sequence[str | Candidate] | None = None, *, scene_set: str = "cpu", device: str = "cpu",
+               out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
+               signature_seeds: Sequence[int] | None = None,
+               min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
+               design_points: int | None = None, calibrate_best: bool = True, stages: int = 2,
+               write_report: bool = True, log: Callable[[str], None] | None = None,
+               **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
-    (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), calibrate the best
-    on the training split (every ``holdout_every``-th condition held out) and report.
-    ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
-    ``frame_stride``, ``fresh``)."""
+    (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
+    the trace picks (:attr:`Trace.pick`), calibrate it on the training split (every
+    ``holdout_every``-th condition held out) and, while more than noise is left and fewer than
+    ``stages`` stages ran, trace again from the calibrated model and calibrate everything
+    switched on so far together; then report. ``validate_options`` go to
+    :func:`warpdem.validation.validate` (``cache_dir``, ``frame_stride``, ``fresh``)."""
     if not isinstance(data, MeasuredData):
         data = load_measured(data)
+    if isinstance(stages, bool) or not isinstance(stages, int) or stages < 1:
+        raise ConfigError(f"stages = {stages!r}: must be an integer >= 1")
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     notes: list[str] = []
     train = test = None
     if calibrate_best:  # the split is checked before anything runs
         train, test = split_conditions(data, holdout_every)
-    tr = trace(data, candidates if candidates is not None else list(CANDIDATES), scene_set=scene_set,
-               device=device, out_dir=out_dir, noise_seeds=noise_seeds, signature_seeds=signature_seeds,
-               min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, log=say, **validate_options)
-    cal = None
-    if calibrate_best and tr.best is not None:
-        best = tr.best.candidate
-        cand = next(s.candidate for k, s in tr.signatures.items() if k == best)
-        cal = calibrate(data, cand, tr.baseline, tr.noise, signature=tr.signatures[best], train=train, test=test,
-                        design_points=design_points, scene_set=scene_set, device=device, out_dir=out_dir, log=say,
-                        **validate_options)
-    elif calibrate_best:
-        notes.append(f"nothing calibrated: {tr.verdict}")
-    result = LoopResult(trace=tr, calibration=cal, scene_set=scene_set, device=device, out_dir=Path(out_dir),
-                        data_files=list(data.files), noise_seeds=list(noise_seeds),
-                        signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes)
+    cands = candidates if candidates is not None else list(CANDIDATES)
+    run = dict(scene_set=scene_set, device=device, out_dir=out_dir, log=say, **validate_options)
+    done: list[Stage] = []
+    switched: list[Candidate] = []
+    state: dict[str, float] = {}  # every switched candidate's parameters, "<candidate>.<parameter>" -> value
+    current, start, cal = data, None, None
+    rows = fitted_rows(data.rows)
+    for k in range(stages):
+        tr = trace(current, cands, noise_seeds=noise_seeds, signature_seeds=signature_seeds, baseline=start,
+                   min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, **run)
+        stage = Stage(trace=tr)
+        done.append(stage)
+        pick = tr.pick
+        if not calibrate_best or pick is None:
+            if calibrate_best and k == 0:
+                notes.append(f"nothing calibrated: {tr.verdict}")
+            break
+        if pick.candidate in {c.name for c in switched}:
+            notes.append(f"stage {k + 1} picks {pick.candidate} again, already switched on: the loop stops there")
+            break
+        sig = tr.signatures[pick.candidate]
+        cand = sig.candidate
+        switched.append(cand)
+        if len(switched) == 1:
+            cal = calibrate(data, cand, tr.baseline, tr.noise, signature=sig, train=train, test=test,
+                            design_points=design_points, **run)
+            state = {f"{cand.name}.{n}": v for n, v in cal.values.items()}
+        else:
+            joint = combined(*switched)
+            own = {f"{cand.name}.{n}": v for n, v in sig.base.items()}
+            wanted = {f"{cand.name}.{n}": float(np.clip(v, lo, hi))
+                      for n, v, (lo, hi) in zip(cand.names, pick.implied, cand.bounds())}
+            levels = [{**state, **own, f"{cand.name}.{n}": lv} for n in cand.names for lv in sig.levels[n]]
+            first = done[0].trace
+            cal = calibrate(data, joint, first.baseline, first.noise, train=train, test=test,
+                            design_points=design_points, extra_points=[{**state, **own}, *levels, {**state, **wanted}],
+                            **run)
+            state = dict(cal.values)
+        stage.switched_on = cand.name
+        stage.calibration = cal
+        assert cal.after is not None
+        start = cal.after
+        stage.left_pvalue = residual_pvalue(start, noise_floor(start, min_relative_uncertainty), rows)
+        if not stage.left_pvalue < alpha:
+            notes.append(f"what is left with {cal.candidate.name} calibrated is noise (chi-square p = "
+                         f"{stage.left_pvalue:.3g}): the loop stops there")
+            break
+        if k + 1 == stages:
+            notes.append(f"more than noise is left with {cal.candidate.name} calibrated (chi-square p = "
+                         f"{stage.left_pvalue:.3g}); more stages (--stages) would trace it further")
+            break
+        current = with_candidate(data, cal.candidate, cal.values, scene_set)
+    result = LoopResult(trace=done[0].trace, calibration=cal, scene_set=scene_set, device=device,
+                        out_dir=Path(out_dir), data_files=list(data.files), noise_seeds=list(noise_seeds),
+                        signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
+                        stages=done, max_stages=stages)
     if write_report:
         result.write()
     return result

@@ -65,6 +65,7 @@ __all__ = [
     "fitted_rows",
     "noise_floor",
     "rank",
+    "residual_pvalue",
     "scene_table",
     "signature",
     "trace",
@@ -595,11 +596,35 @@ class Trace:
         return self.ranking[0] if self.ranking and self.ranking[0].explains else None
 
     @property
+    def beyond_range(self) -> CandidateFit | None:
+        """Where no candidate explains the residual beyond noise: the first by the fall in BIC
+        whose p-values both pass but whose implied value lies outside its physical range -- an
+        effect that acts, but not by as much as the residual asks at this point of the model
+        (two effects that act on each other, or one that saturates); None otherwise."""
+        if self.best is not None:
+            return None
+        cut = self.alpha / max(1, len(self.ranking))
+        for f in sorted(self.ranking, key=lambda f: -(f.delta_bic if math.isfinite(f.delta_bic) else -math.inf)):
+            if f.f_pvalue < cut and f.chi2_pvalue < cut and not f.in_range:
+                return f
+        return None
+
+    @property
+    def pick(self) -> CandidateFit | None:
+        """The candidate the loop switches on next: :attr:`best`, else :attr:`beyond_range`."""
+        return self.best if self.best is not None else self.beyond_range
+
+    @property
     def verdict(self) -> str:
         """One line: the best candidate and its explained fraction, or :data:`NONE_BEYOND_NOISE`."""
         b = self.best
         if b is None:
             p = self.best_pair
+            far = self.beyond_range
+            if p is None and far is not None:
+                return (f"{NONE_BEYOND_NOISE} within the physical ranges: {far.candidate} explains "
+                        f"{100 * far.explained_fraction:.1f} % of it, but only at {_values(far.implied)}, outside "
+                        f"its range (an effect acting with another, or one that saturates)")
             if p is None:
                 return NONE_BEYOND_NOISE
             return (f"no single candidate explains the residual beyond noise; together, {p.candidate} explain "
@@ -636,9 +661,9 @@ class Trace:
             "pairs": [f.describe() for f in self.pairs],
         }
 
-    def markdown(self) -> str:
-        """The ranking table and the verdict."""
-        lines = ["## Trace: which candidate explains the residual", "",
+    def markdown(self, title: str = "Trace: which candidate explains the residual") -> str:
+        """The ranking table and the verdict, under the heading ``title``."""
+        lines = [f"## {title}", "",
                  f"**{self.verdict}.** Fitted rows: {len(self.rows)}; seeds of the baseline: "
                  f"{', '.join('scene' if s is None else str(s) for s in self.baseline.seeds)}; a candidate explains "
                  f"the residual beyond noise when the F-test and the chi-square p-values are below "
@@ -648,7 +673,7 @@ class Trace:
                  "| ---: | --- | --- | ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
         for f in self.ranking:
             change = ", ".join(f"{c:+.3g} ± {s:.2g}" for c, s in zip(f.change, f.change_std))
-            implied = ", ".join(f"{v:.3g}" for v in f.implied)
+            implied = _values(f.implied)
             lines.append(f"| {f.rank} | {f.candidate} | {'yes' if f.explains else 'no'} | "
                          f"{100 * f.explained_fraction:.1f} % | {change} | {implied} | {f.f_pvalue:.3g} | "
                          f"{f.chi2_pvalue:.3g} | {f.delta_aic:+.2f} | {f.delta_bic:+.2f} | {f.reduced_chi2:.3g} | "
@@ -673,11 +698,26 @@ class Trace:
                       "why not |",
                       "| ---: | --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
             for f in self.pairs[:5]:
-                implied = ", ".join(f"{v:.3g}" for v in f.implied)
+                implied = _values(f.implied)
                 lines.append(f"| {f.rank} | {f.candidate} | {'yes' if f.explains else 'no'} | "
                              f"{100 * f.explained_fraction:.1f} % | {implied} | {f.f_pvalue:.3g} | "
                              f"{f.chi2_pvalue:.3g} | {f.delta_bic:+.2f} | {f.reduced_chi2:.3g} | {f.why or ''} |")
         return "\n".join(lines) + "\n"
+
+
+def _values(vals: Sequence[float]) -> str:
+    return ", ".join(f"{v:.3g}" for v in vals)
+
+
+def residual_pvalue(baseline: ValidationResult, noise: NoiseFloor, rows: Sequence[int]) -> float:
+    """Chi-square p-value of the baseline's residual over ``rows`` with the noise floor's sigma
+    taken as known: small when more than noise is left."""
+    from scipy import stats
+
+    r = np.array([np.nan if baseline.rows[i].residual is None else baseline.rows[i].residual for i in rows])
+    z = r / noise.total[list(rows)]
+    z = z[np.isfinite(z)]
+    return float(stats.chi2.sf(float(z @ z), z.size)) if z.size else math.nan
 
 
 def baseline_with_seeds(data: MeasuredData, noise_seeds: Sequence[int], *, scene_set: str, device: str,
