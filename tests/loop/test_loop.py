@@ -7,6 +7,7 @@ import csv
 import importlib
 import json
 import math
+import sys
 import zlib
 from pathlib import Path
 
@@ -30,6 +31,9 @@ BASE = {"opener.depth_m": 0.012, "opener.speed_m_per_s": 0.5, "interactions.2.st
 CONDITIONS = ("", "opener.depth_m=0.008", "opener.speed_m_per_s=0.3", "opener.speed_m_per_s=0.8",
               "opener.depth_m=0.010", "opener.speed_m_per_s=0.6")
 NOISE = 0.004
+INTERACTION = 0.0
+"""Draught term INTERACTION * tool friction * surface energy * depth (N per J/m^2 per cm): two
+effects that act on each other, as the tool friction does on the soil a cohesion drags along."""
 
 
 def response(overrides, seed) -> dict[str, float]:
@@ -46,6 +50,7 @@ def response(overrides, seed) -> dict[str, float]:
         k["interactions.2.surface_energy_J_per_m2"]
     rng = np.random.default_rng(zlib.crc32(repr((sorted(overrides), seed)).encode()))
     draught = d * (1 + 1.5 * mu_t + 0.4 * mu_s * d + 0.8 * rr * v * v) + 0.05 * g_s * d + 0.02 * g_t + (1 - e) * v
+    draught += INTERACTION * mu_t * g_s * d
     vertical = d * (0.4 - 1.2 * mu_t * v + 0.2 * mu_s) - 0.6 * rr * d + 0.03 * g_t * v - 0.5 * (1 - e) * v * v
     return {"draught_mean_N": draught + rng.normal(scale=NOISE), "vertical_force_mean_N": vertical
             + rng.normal(scale=NOISE)}
@@ -117,6 +122,62 @@ def test_two_hidden_effects_rank_both_above_the_rest(fake, tmp_path):
     tr = trace_module.trace(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
     top = {f.candidate for f in tr.ranking[:2]}
     assert top == {"soil_tool_friction", "rolling_resistance"}, tr.markdown()
+
+
+TWO = ["interactions.2.static_friction={mu}", 'interactions.0.law="jkr"', "interactions.0.surface_energy_J_per_m2={g}"]
+
+
+def _two(folder: Path, mu: float, g: float):
+    return load_measured(_data(folder, [o.format(mu=mu, g=g) for o in TWO]))
+
+
+def test_two_interacting_effects_are_found_beside_each_other_and_calibrated_together(fake, tmp_path, monkeypatch):
+    monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 1.0)
+    res = loop_module.close_loop(_two(tmp_path / "d", 0.75, 3.0), scene_set="paper", out_dir=tmp_path / "out",
+                                 log=lambda m: None)
+    tr = res.trace
+    assert tr.best.candidate == "soil_tool_friction" and tr.second.candidate == "jkr_cohesion", tr.markdown()
+    assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"] and len(res.stages) == 1
+    cal = res.calibration
+    assert cal.candidate.name == "soil_tool_friction + jkr_cohesion"
+    assert cal.values["soil_tool_friction.static_friction"] == pytest.approx(0.75, abs=0.02)
+    assert cal.values["jkr_cohesion.surface_energy"] == pytest.approx(3.0, abs=0.15)
+    assert cal.held_out_ratio < 0.05
+    assert "what is left with soil_tool_friction + jkr_cohesion calibrated is noise" in res.notes[-1]
+
+
+def test_a_second_stage_traces_what_the_first_effect_leaves(fake, tmp_path, monkeypatch):
+    """A strong interaction: the tool friction alone explains the residual beyond noise and
+    nothing beside it does at the scene's values; traced again from the tool friction
+    calibrated, the cohesion is found, and the two are calibrated together."""
+    monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 2.0)
+    data = _two(tmp_path / "d", 1.1, 6.0)
+    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    first, second = (s.trace for s in res.stages)
+    assert first.best.candidate == "soil_tool_friction" and first.second is None, first.markdown()
+    assert second.best.candidate == "jkr_cohesion", second.markdown()
+    assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"]
+    cal = res.calibration
+    assert cal.values["soil_tool_friction.static_friction"] == pytest.approx(1.1, abs=0.03)
+    assert cal.values["jkr_cohesion.surface_energy"] == pytest.approx(6.0, abs=0.3)
+    assert cal.held_out_ratio < 0.05
+    md = res.files["markdown"].read_text()
+    assert "## Stage 2: the trace again, from soil_tool_friction calibrated" in md
+    js = json.loads(res.files["json"].read_text())
+    assert js["switched_on"] == res.switched_on and len(js["stages"]) == 2 and "trace" in js["stages"][1]
+    # one stage only: the tool friction alone, and the report says more than noise is left
+    one = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", stages=1, log=lambda m: None)
+    assert one.switched_on == ["soil_tool_friction"] and len(one.stages) == 1
+    assert "more stages (--stages) would trace it further" in one.notes[-1]
+
+
+@pytest.mark.parametrize("stages", [0, -1, 1.5, True])
+def test_bad_stages_are_refused_before_anything_runs(tmp_path, stages):
+    from warpdem.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="stages"):
+        loop_module.close_loop(_data(tmp_path / "d", []), scene_set="paper", out_dir=tmp_path / "out",
+                               stages=stages, log=lambda m: None)
 
 
 def test_the_noise_floor_pools_the_seed_spread_per_metric(fake, tmp_path):

@@ -33,11 +33,12 @@ REPORT_FILES = {"markdown": "loop.md", "json": "loop.json", "plot": "loop.png"}
 @dataclass
 class Stage:
     """One stage of the loop: the trace of what the model before it leaves and, where it
-    switched a candidate on, that candidate's name, the calibration of everything switched on
+    switched candidates on (the trace's pick, and a second effect found beside it), their
+    names, the calibration of everything switched on
     so far (together) and the chi-square p-value of what that calibration leaves."""
 
     trace: Trace
-    switched_on: str | None = None
+    switched_on: list[str] = field(default_factory=list)
     calibration: Calibration | None = None
     left_pvalue: float = math.nan
 
@@ -74,7 +75,7 @@ class LoopResult:
     @property
     def switched_on(self) -> list[str]:
         """The candidates the loop switched on, in the order the stages found them."""
-        return [s.switched_on for s in self.stages if s.switched_on is not None]
+        return [name for s in self.stages for name in s.switched_on]
 
     @property
     def command(self) -> str:
@@ -246,33 +247,37 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                    min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, **run)
         stage = Stage(trace=tr)
         done.append(stage)
-        pick = tr.pick
-        if not calibrate_best or pick is None:
+        # the trace's pick, and the second effect it found beside the best (a joint fit of the two)
+        picked = [f for f in (tr.pick, tr.second) if f is not None]
+        again = [f.candidate for f in picked if f.candidate in {c.name for c in switched}]
+        picked = [f for f in picked if f.candidate not in again]
+        if not calibrate_best or not picked:
             if calibrate_best and k == 0:
                 notes.append(f"nothing calibrated: {tr.verdict}")
+            elif again:
+                notes.append(f"stage {k + 1} picks {', '.join(again)} again, already switched on: the loop stops "
+                             f"there")
             break
-        if pick.candidate in {c.name for c in switched}:
-            notes.append(f"stage {k + 1} picks {pick.candidate} again, already switched on: the loop stops there")
-            break
-        sig = tr.signatures[pick.candidate]
-        cand = sig.candidate
-        switched.append(cand)
+        new = [tr.signatures[f.candidate].candidate for f in picked]
+        switched += new
         if len(switched) == 1:
-            cal = calibrate(data, cand, tr.baseline, tr.noise, signature=sig, train=train, test=test,
-                            design_points=design_points, **run)
+            cand = new[0]
+            cal = calibrate(data, cand, tr.baseline, tr.noise, signature=tr.signatures[cand.name], train=train,
+                            test=test, design_points=design_points, **run)
             state = {f"{cand.name}.{n}": v for n, v in cal.values.items()}
         else:
-            joint = combined(*switched)
-            own = {f"{cand.name}.{n}": v for n, v in sig.base.items()}
-            wanted = {f"{cand.name}.{n}": float(np.clip(v, lo, hi))
-                      for n, v, (lo, hi) in zip(cand.names, pick.implied, cand.bounds())}
-            levels = [{**state, **own, f"{cand.name}.{n}": lv} for n in cand.names for lv in sig.levels[n]]
+            # design points beside the quasi-random ones: the model this stage traced, the new
+            # candidates' signature levels from it (their runs exist) and the values the trace implies
+            here = {**state, **{f"{c.name}.{n}": v for c in new for n, v in tr.signatures[c.name].base.items()}}
+            levels = [{**here, f"{c.name}.{n}": lv} for c in new for n in c.names
+                      for lv in tr.signatures[c.name].levels[n]]
+            wanted = {**here, **{f"{c.name}.{n}": float(np.clip(v, lo, hi)) for f, c in zip(picked, new)
+                                 for n, v, (lo, hi) in zip(c.names, f.implied, c.bounds())}}
             first = done[0].trace
-            cal = calibrate(data, joint, first.baseline, first.noise, train=train, test=test,
-                            design_points=design_points, extra_points=[{**state, **own}, *levels, {**state, **wanted}],
-                            **run)
+            cal = calibrate(data, combined(*switched), first.baseline, first.noise, train=train, test=test,
+                            design_points=design_points, extra_points=[here, *levels, wanted], **run)
             state = dict(cal.values)
-        stage.switched_on = cand.name
+        stage.switched_on = [c.name for c in new]
         stage.calibration = cal
         assert cal.after is not None
         start = cal.after
