@@ -93,3 +93,52 @@ def test_bonds_and_dual_spheres_switch_on_from_the_scenes_grains():
     for name in ("bond_strength", "particle_shape"):
         with pytest.raises(NotApplicable):
             CANDIDATES[name].baseline_values(seed000)
+
+
+def _two_layer_table(own_material: bool):
+    """The tiny bin with a second, bottom layer (of its own material ``subsoil`` or of the soil's)."""
+    import copy
+
+    table = _resolved(Path(__file__).with_name("tiny_bin.toml"))
+    table = copy.deepcopy(table)
+    layer = dict(table["layers"][0])
+    if own_material:
+        table["materials"]["subsoil"] = dict(table["materials"]["soil"])
+        layer["material"] = "subsoil"
+    table["layers"] = [*table["layers"], layer]
+    return table
+
+
+def test_depth_dependent_density_and_stiffness_scale_the_bottom_layers_own_material():
+    table = _two_layer_table(own_material=True)
+    mat = table["materials"]["subsoil"]
+    key = "shear_modulus_Pa" if mat.get("shear_modulus_Pa") is not None else "youngs_modulus_Pa"
+    assert CANDIDATES["subsoil_density"].scene_overrides(table, {"density_factor": 1.5}) == [
+        f"materials.subsoil.density_kg_per_m3={1.5 * mat['density_kg_per_m3']!r}"]
+    assert CANDIDATES["subsoil_stiffness"].scene_overrides(table, {"stiffness_factor": 2.0}) == [
+        f"materials.subsoil.{key}={2.0 * mat[key]!r}"]
+    assert CANDIDATES["subsoil_stiffness"].baseline_values(table) == {"stiffness_factor": 1.0}
+    shared = _two_layer_table(own_material=False)
+    for name, param in (("subsoil_density", "density_factor"), ("subsoil_stiffness", "stiffness_factor")):
+        with pytest.raises(NotApplicable, match="shares its material"):
+            CANDIDATES[name].scene_overrides(shared, {param: 1.5})
+
+
+def test_candidates_combined_switch_on_together_under_their_own_names():
+    from warpdem.loop.candidates import combined
+
+    table = _resolved(Path(__file__).with_name("tiny_bin.toml"))
+    both = combined(CANDIDATES["soil_tool_friction"], CANDIDATES["jkr_cohesion"])
+    assert both.name == "soil_tool_friction + jkr_cohesion"
+    assert both.names == ["soil_tool_friction.static_friction", "jkr_cohesion.surface_energy"]
+    assert both.bounds() == [(0.0, 1.2), (0.0, 20.0)]
+    assert both.baseline_values(table) == {"soil_tool_friction.static_friction": 0.3,
+                                           "jkr_cohesion.surface_energy": 0.0}
+    over = both.scene_overrides(table, {"soil_tool_friction.static_friction": 0.75,
+                                        "jkr_cohesion.surface_energy": 3.0})
+    assert over == ["interactions.2.static_friction=0.75", 'interactions.0.law="jkr"',
+                    "interactions.0.surface_energy_J_per_m2=3.0"]
+    with pytest.raises(ConfigError, match="jkr_cohesion.surface_energy"):
+        both.scene_overrides(table, {"soil_tool_friction.static_friction": 0.75, "jkr_cohesion.surface_energy": -1.0})
+    with pytest.raises(ConfigError, match="at least two"):
+        combined(CANDIDATES["soil_tool_friction"])

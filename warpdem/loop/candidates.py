@@ -220,19 +220,26 @@ def _jkr_base(first: str, second: str) -> Callable[[Mapping[str, Any]], dict[str
     return base
 
 
-def _density_scale(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
-    """Particle density of the bottom layer's material times a factor: the overrides set a
-    density per material, so this applies where the bottom layer has a material of its own."""
-    layers = table.get("layers") or []
-    if len(layers) < 2:
-        raise NotApplicable("depth-dependent density needs at least two layers")
-    soil = role_material(table, "soil")
-    bottom = layers[-1].get("material") or soil
-    top = {(lay.get("material") or soil) for lay in layers[:-1]}
-    if bottom in top:
-        raise NotApplicable("the bottom layer shares its material with a layer above: no key sets its density alone")
-    rho = float(table["materials"][bottom]["density_kg_per_m3"])
-    return [f"materials.{bottom}.density_kg_per_m3={toml_value(rho * float(values['density_factor']))}"]
+def _bottom_material_scale(keys: Sequence[str], what: str
+                           ) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
+    """The first of ``keys`` the bottom layer's material sets, times the candidate's one factor:
+    the overrides set a property per material, so this applies where the bottom layer has a
+    material of its own."""
+    def make(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
+        layers = table.get("layers") or []
+        if len(layers) < 2:
+            raise NotApplicable(f"depth-dependent {what} needs at least two layers")
+        soil = role_material(table, "soil")
+        bottom = layers[-1].get("material") or soil
+        top = {(lay.get("material") or soil) for lay in layers[:-1]}
+        if bottom in top:
+            raise NotApplicable(f"the bottom layer shares its material with a layer above: no key sets its {what} "
+                                f"alone")
+        (factor,) = values.values()
+        mat = table["materials"][bottom]
+        key = next(k for k in keys if mat.get(k) is not None)
+        return [f"materials.{bottom}.{key}={toml_value(float(mat[key]) * factor)}"]
+    return make
 
 
 register_candidate(Candidate(
@@ -305,8 +312,19 @@ register_candidate(Candidate(
     parameters={"density_factor": Parameter(DIMENSIONLESS, low=0.5, high=2.0, default=1.0,
                                             doc="factor on the bottom layer's particle density")},
     levels={"density_factor": (0.75, 1.5)},
-    overrides=_density_scale,
-    baseline=lambda table: {"density_factor": 1.0},
+    overrides=_bottom_material_scale(("density_kg_per_m3",), "density"),
+))
+
+register_candidate(Candidate(
+    name="subsoil_stiffness",
+    represents="a stiffer (compacted) or softer bottom layer: shear modulus of the bottom layer's own material "
+               "(or Young's modulus) times a factor (depth-dependent stiffness; the time step follows it through "
+               "the Rayleigh step; "
+               "needs a material of its own for that layer)",
+    parameters={"stiffness_factor": Parameter(DIMENSIONLESS, low=0.25, high=4.0, default=1.0,
+                                              doc="factor on the bottom layer's shear modulus")},
+    levels={"stiffness_factor": (0.5, 2.0)},
+    overrides=_bottom_material_scale(("shear_modulus_Pa", "youngs_modulus_Pa"), "stiffness"),
 ))
 
 
