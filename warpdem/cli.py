@@ -173,7 +173,7 @@ def _loop(args: argparse.Namespace) -> int:
                       min_relative_uncertainty=args.min_relative_uncertainty,
                       alpha=args.alpha, holdout_every=args.holdout_every, design_points=args.design_points,
                       calibrate_best=not args.no_calibrate, stages=args.stages, cache_dir=args.cache_dir,
-                      fresh=args.fresh,
+                      fresh=args.fresh, workers=args.workers, scheduler=args.scheduler,
                       **({} if args.frame_stride is None else {"frame_stride": args.frame_stride}))
     print(result.summary(), flush=True)
     return 0
@@ -366,6 +366,12 @@ def main(argv: list[str] | None = None) -> int:
                          "the calibrated model and calibrate everything found together (default 2; 1: one effect)")
     lp.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the scenes')")
     lp.add_argument("--fresh", action="store_true", help="run every condition again")
+    lp.add_argument("--workers", type=int, metavar="N",
+                    help="worker processes here for the candidates' signatures, one candidate each (Dask; "
+                         "default 1: one after another in this process)")
+    lp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a running Dask cluster for the candidates' signatures: scheduler address "
+                         "(tcp://host:8786) or scheduler file")
     lp.add_argument("--frame-stride", type=int, metavar="STEPS",
                     help="steps between the saved frames of each run (default: the runner's)")
     lp.set_defaults(func=_loop)

@@ -217,13 +217,15 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
                design_points: int | None = None, calibrate_best: bool = True, stages: int = 2,
                write_report: bool = True, log: Callable[[str], None] | None = None,
-               **validate_options: Any) -> LoopResult:
+               workers: int | None = None, scheduler: str | None = None, **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
     the trace picks (:attr:`Trace.pick`), calibrate it on the training split (every
     ``holdout_every``-th condition held out) and, while more than noise is left and fewer than
     ``stages`` stages ran, trace again from the calibrated model and calibrate everything
-    switched on so far together; then report. ``validate_options`` go to
+    switched on so far together; then report. ``workers`` and ``scheduler``: each trace's
+    signatures on Dask, one task per candidate (:func:`~warpdem.loop.trace.trace`); the baseline
+    and the calibration run here. ``validate_options`` go to
     :func:`warpdem.validation.validate` (``cache_dir``, ``frame_stride``, ``fresh``)."""
     if not isinstance(data, MeasuredData):
         data = load_measured(data)
@@ -243,7 +245,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     rows = fitted_rows(data.rows)
     for k in range(stages):
         tr = trace(current, cands, noise_seeds=noise_seeds, signature_seeds=signature_seeds, baseline=start,
-                   min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, **run)
+                   min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, workers=workers,
+                   scheduler=scheduler, **run)
         stage = Stage(trace=tr)
         done.append(stage)
         pick = tr.pick

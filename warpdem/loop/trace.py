@@ -747,14 +747,21 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
           device: str = "cpu", out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
           min_relative_uncertainty: float = 0.01, alpha: float = 0.05, baseline: ValidationResult | None = None,
           signature_seeds: Sequence[int] | None = None, log: Callable[[str], None] | None = None,
-          **validate_options: Any) -> Trace:
+          workers: int | None = None, scheduler: str | None = None, **validate_options: Any) -> Trace:
     """Baseline, noise floor, signatures and ranking (the module docstring says how) of
     ``candidates`` (names in :data:`~warpdem.loop.candidates.CANDIDATES` or :class:`Candidate`
     objects; default every registered one) on ``data``. Every run goes into ``out_dir/runs``
     (reused by a later call). ``baseline``: a validation with several seeds already made.
     ``signature_seeds``: the seeds besides the scene's that each signature is averaged over
     (default the noise seeds; ``()``: the scene's seed only, a third of the runs with two noise
-    seeds, and signatures as noisy as one run)."""
+    seeds, and signatures as noisy as one run). ``workers``: the candidates' signatures in that
+    many worker processes of a Dask cluster of this machine, one task per candidate
+    (:func:`warpdem.loop.parallel.map_signatures`; None or 1: one after another here);
+    ``scheduler``: on the Dask cluster at that address or scheduler file instead. Either way the
+    signatures and the ranking are those of one after another; the baseline runs here first."""
+    from .parallel import check_workers, map_signatures
+
+    parallel = check_workers(workers, scheduler)
     if baseline is None:
         baseline = baseline_with_seeds(data, noise_seeds, scene_set=scene_set, device=device, out_dir=out_dir,
                                        log=log, **validate_options)
@@ -771,17 +778,29 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     sigs: dict[str, Signature] = {}
     fits: list[CandidateFit] = []
     skipped: dict[str, str] = {}
-    for c in cands:
+    got: list[Signature | str] | None = None
+    if parallel:  # one task per candidate; what each gives, in this order
+        got = map_signatures(data, [c for c in cands if c is not None], baseline, scene_set=scene_set, device=device,
+                             out_dir=out_dir, seeds=sig_seeds, workers=workers, scheduler=scheduler, log=log,
+                             **validate_options)
+    for k, c in enumerate(cands):
         assert c is not None
-        try:
-            sig = signature(data, c, baseline, scene_set=scene_set, device=device, out_dir=out_dir, seeds=sig_seeds,
-                            log=log, **validate_options)
-        except NotApplicable as exc:
-            skipped[c.name] = f"not applicable: {exc}"
-            continue
-        except ConfigError as exc:  # a scene that refuses the setting (e.g. a law that needs other keys)
-            skipped[c.name] = f"the scene refuses it: {exc}"
-            continue
+        if got is not None:
+            given = got[k]
+            if isinstance(given, str):
+                skipped[c.name] = given
+                continue
+            sig = given
+        else:
+            try:
+                sig = signature(data, c, baseline, scene_set=scene_set, device=device, out_dir=out_dir,
+                                seeds=sig_seeds, log=log, **validate_options)
+            except NotApplicable as exc:
+                skipped[c.name] = f"not applicable: {exc}"
+                continue
+            except ConfigError as exc:  # a scene that refuses the setting (e.g. a law that needs other keys)
+                skipped[c.name] = f"the scene refuses it: {exc}"
+                continue
         sigs[c.name] = sig
         fits.append(fit_signature(sig, residual, noise.fit, rows))
     ranking = rank(fits, alpha)

@@ -1,0 +1,152 @@
+"""The trace's signatures on a Dask cluster: one task per candidate.
+
+Each candidate's signature (:func:`warpdem.loop.trace.signature`: every condition run at each
+of its levels and seeds) is one task, run in a worker process of a Dask cluster -- one of this
+machine (:func:`warpdem.sweep.execute.local_cluster`: ``workers`` processes of one thread on
+the CPU, or ``workers`` of them dealt round the GPUs, each pinned to its GPU and declaring the
+worker resource ``GPU = 1``), or an existing one (a scheduler address or scheduler file). The
+runs go into the same run folders as one after another (``out_dir/runs``, keyed by the scene's
+values, reused by a later call) and the bed cache is shared (beds are written atomically), so
+the signatures, and the ranking from them, are the same as the sequential trace's. The
+baseline the signatures read runs before, in this process.
+
+A candidate the scene refuses in a worker is tried again here after the others: two candidates
+whose settings run the same scene at the same time cannot write one run folder at once (the
+second finds it locked), and the try here -- its finished runs reused -- gives what one after
+another gives.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+from ..errors import ConfigError
+from ..validation.measured import MeasuredData
+from ..validation.validate import ValidationResult
+from .candidates import Candidate, NotApplicable
+
+if TYPE_CHECKING:
+    from .trace import Signature
+
+__all__ = ["check_workers", "map_signatures"]
+
+_OK, _NOT_APPLICABLE, _REFUSED = "signature", "not applicable", "the scene refuses it"
+
+
+def check_workers(workers: int | None, scheduler: str | None) -> bool:
+    """Whether the signatures run on Dask: ``workers`` (worker processes of a cluster of this
+    machine; None or 1: one after another in this process) or ``scheduler`` (an existing
+    cluster's address or scheduler file) given. Raises :class:`ConfigError` for a bad value, or
+    where dask.distributed is not installed -- checked before anything runs."""
+    from ..sweep import execute
+
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"workers = {workers!r}: must be a whole number >= 1 (None or 1: one after another)")
+    if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
+        raise ConfigError(f"scheduler = {scheduler!r}: must be a Dask scheduler address or scheduler file")
+    parallel = scheduler is not None or (workers is not None and workers > 1)
+    if parallel and not execute._has_dask():
+        what = f"scheduler = {scheduler!r}" if scheduler is not None else f"workers = {workers}"
+        raise ConfigError(f"{what}: the signatures in parallel need dask.distributed "
+                          f"(pip install 'warpdem[sweep]'); without it, leave workers at None or 1")
+    return parallel
+
+
+def _signature_in_worker(data: MeasuredData, cand: Candidate, baseline: ValidationResult,
+                         options: dict[str, Any]) -> tuple[str, Any, list[str]]:
+    """One candidate's signature in a worker process: (``signature``, the Signature) or the
+    reason it was skipped, and the messages of its runs (given to the caller's log there)."""
+    import warp as wp
+
+    from .trace import signature
+
+    # every worker would print Warp's banner and module-load lines into the caller's terminal
+    wp.config.quiet = True
+    if hasattr(wp, "LOG_WARNING") and hasattr(wp.config, "log_level"):
+        wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+    messages: list[str] = []
+    try:
+        sig = signature(data, cand, baseline, log=messages.append, **options)
+    except NotApplicable as exc:
+        return _NOT_APPLICABLE, str(exc), messages
+    except ConfigError as exc:
+        return _REFUSED, str(exc), messages
+    return _OK, sig, messages
+
+
+def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline: ValidationResult, *,
+                   scene_set: str, device: str, out_dir: str | os.PathLike, seeds: Sequence[int] = (),
+                   workers: int | None = None, scheduler: str | None = None,
+                   log: Callable[[str], None] | None = None, **validate_options: Any) -> list[Signature | str]:
+    """The signature of each of ``candidates`` (:func:`~warpdem.loop.trace.signature` with
+    these arguments), one Dask task each, on the cluster at ``scheduler`` (an address such as
+    ``tcp://host:8786``, or a scheduler file) or else on a cluster of this machine of
+    ``workers`` worker processes (at most one per candidate). Returns, in the order of
+    ``candidates``, the :class:`~warpdem.loop.trace.Signature` or the reason it was skipped:
+    ``"not applicable: ..."`` or ``"the scene refuses it: ..."``. The messages of each
+    candidate's runs go to ``log`` (default print) when it finishes. An error other than those
+    (a run interrupted, a worker lost too often) stops every task and is raised here."""
+    from distributed import Client, as_completed
+
+    from ..sweep.execute import _connect, _workers_info, local_cluster
+    from .trace import signature
+
+    check_workers(workers, scheduler)
+    say = log if log is not None else (lambda msg: print(msg, flush=True))
+    if not candidates:
+        return []
+    cluster = client = None
+    futures: dict[Any, int] = {}
+    pending: set[Any] = set()
+    try:
+        if scheduler is not None:
+            client = _connect(scheduler)
+        else:
+            cluster = local_cluster(device, min(workers or 1, len(candidates)))
+            client = Client(cluster)
+        gpu = device.startswith("cuda")
+        resources = None
+        if gpu and any("GPU" in (w.get("resources") or {}) for w in _workers_info(client).values()):
+            resources = {"GPU": 1}
+        where = "cuda:0" if gpu and cluster is not None else device  # a worker of ours sees its own GPU only
+        say(f"trace: the signatures of {len(candidates)} candidates on Dask (dashboard {client.dashboard_link})")
+        options = dict(scene_set=scene_set, device=where, out_dir=out_dir, seeds=list(seeds), **validate_options)
+        for i, cand in enumerate(candidates):
+            fut = client.submit(_signature_in_worker, data, cand, baseline, options, pure=False,
+                                resources=resources, key=f"warpdem-signature-{i}-{cand.name}-{os.urandom(4).hex()}")
+            futures[fut] = i
+        pending = set(futures)
+        out: list[Any] = [None] * len(candidates)
+        refused: list[int] = []
+        for done, fut in enumerate(as_completed(list(futures)), start=1):
+            pending.discard(fut)
+            i = futures[fut]
+            kind, value, messages = fut.result()
+            for m in messages:
+                say(f"{candidates[i].name}: {m}")
+            if kind == _OK:
+                value.candidate = candidates[i]  # the caller's object, not the worker's copy
+                out[i] = value
+            elif kind == _REFUSED:
+                refused.append(i)
+            else:
+                out[i] = f"{kind}: {value}"
+            say(f"trace: signature of {candidates[i].name}: {'done' if kind == _OK else kind} "
+                f"({done}/{len(candidates)})")
+    finally:  # an error or an interrupt: the other tasks stop
+        for fut in pending:
+            fut.cancel()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    for i in sorted(refused):  # see the module docstring: a folder another task held, or a real refusal
+        try:
+            out[i] = signature(data, candidates[i], baseline, scene_set=scene_set, device=device, out_dir=out_dir,
+                               seeds=seeds, log=log, **validate_options)
+        except NotApplicable as exc:
+            out[i] = f"{_NOT_APPLICABLE}: {exc}"
+        except ConfigError as exc:
+            out[i] = f"{_REFUSED}: {exc}"
+    return out
