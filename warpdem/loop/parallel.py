@@ -24,14 +24,12 @@ from typing import TYPE_CHECKING, Any
 from ..errors import ConfigError
 from ..validation.measured import MeasuredData
 from ..validation.validate import ValidationResult
-from .candidates import Candidate, NotApplicable
+from .candidates import Candidate
 
 if TYPE_CHECKING:
     from .trace import Signature
 
 __all__ = ["check_workers", "map_signatures"]
-
-_OK, _NOT_APPLICABLE, _REFUSED = "signature", "not applicable", "the scene refuses it"
 
 
 def check_workers(workers: int | None, scheduler: str | None) -> bool:
@@ -54,25 +52,20 @@ def check_workers(workers: int | None, scheduler: str | None) -> bool:
 
 
 def _signature_in_worker(data: MeasuredData, cand: Candidate, baseline: ValidationResult,
-                         options: dict[str, Any]) -> tuple[str, Any, list[str]]:
-    """One candidate's signature in a worker process: (``signature``, the Signature) or the
-    reason it was skipped, and the messages of its runs (given to the caller's log there)."""
+                         options: dict[str, Any]) -> tuple[Signature | str, list[str]]:
+    """One candidate's signature in a worker process (or why it is skipped:
+    :func:`~warpdem.loop.trace.signature_or_skip`) and the messages of its runs (given to the
+    caller's log there)."""
     import warp as wp
 
-    from .trace import signature
+    from .trace import signature_or_skip
 
     # every worker would print Warp's banner and module-load lines into the caller's terminal
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING") and hasattr(wp.config, "log_level"):
         wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
     messages: list[str] = []
-    try:
-        sig = signature(data, cand, baseline, log=messages.append, **options)
-    except NotApplicable as exc:
-        return _NOT_APPLICABLE, str(exc), messages
-    except ConfigError as exc:
-        return _REFUSED, str(exc), messages
-    return _OK, sig, messages
+    return signature_or_skip(data, cand, baseline, log=messages.append, **options), messages
 
 
 def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline: ValidationResult, *,
@@ -90,7 +83,7 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
     from distributed import Client, as_completed
 
     from ..sweep.execute import _connect, _workers_info, local_cluster
-    from .trace import signature
+    from .trace import REFUSED, signature_or_skip
 
     check_workers(workers, scheduler)
     say = log if log is not None else (lambda msg: print(msg, flush=True))
@@ -122,18 +115,16 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
         for done, fut in enumerate(as_completed(list(futures)), start=1):
             pending.discard(fut)
             i = futures[fut]
-            kind, value, messages = fut.result()
+            value, messages = fut.result()
             for m in messages:
                 say(f"{candidates[i].name}: {m}")
-            if kind == _OK:
-                value.candidate = candidates[i]  # the caller's object, not the worker's copy
-                out[i] = value
-            elif kind == _REFUSED:
+            if isinstance(value, str) and value.startswith(REFUSED):
                 refused.append(i)
-            else:
-                out[i] = f"{kind}: {value}"
-            say(f"trace: signature of {candidates[i].name}: {'done' if kind == _OK else kind} "
-                f"({done}/{len(candidates)})")
+            elif not isinstance(value, str):
+                value.candidate = candidates[i]  # the caller's object, not the worker's copy
+            out[i] = value
+            say(f"trace: signature of {candidates[i].name}: "
+                f"{value.split(':', 1)[0] if isinstance(value, str) else 'done'} ({done}/{len(candidates)})")
     finally:  # an error or an interrupt: the other tasks stop
         for fut in pending:
             fut.cancel()
@@ -142,11 +133,6 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
         if cluster is not None:
             cluster.close()
     for i in sorted(refused):  # see the module docstring: a folder another task held, or a real refusal
-        try:
-            out[i] = signature(data, candidates[i], baseline, scene_set=scene_set, device=device, out_dir=out_dir,
-                               seeds=seeds, log=log, **validate_options)
-        except NotApplicable as exc:
-            out[i] = f"{_NOT_APPLICABLE}: {exc}"
-        except ConfigError as exc:
-            out[i] = f"{_REFUSED}: {exc}"
+        out[i] = signature_or_skip(data, candidates[i], baseline, scene_set=scene_set, device=device,
+                                   out_dir=out_dir, seeds=seeds, log=log, **validate_options)
     return out

@@ -68,6 +68,7 @@ __all__ = [
     "residual_pvalue",
     "scene_table",
     "signature",
+    "signature_or_skip",
     "trace",
     "with_candidate",
 ]
@@ -298,6 +299,23 @@ def signature(data: MeasuredData, cand: Candidate, baseline: ValidationResult, *
                 slopes[i, j] = float(np.dot(xs, ys) / np.dot(xs, xs))
     return Signature(cand, base_vals, levels, slopes, list(dict.fromkeys(runs)), deltas,
                      [{k: float(v) for k, v in rb.items()} for rb in row_base])
+
+
+NOT_APPLICABLE, REFUSED = "not applicable", "the scene refuses it"
+"""How a skipped candidate's reason starts (:func:`signature_or_skip`)."""
+
+
+def signature_or_skip(data: MeasuredData, cand: Candidate, baseline: ValidationResult,
+                      **options: Any) -> Signature | str:
+    """:func:`signature` with ``options``, or why the candidate is skipped:
+    ``"not applicable: ..."`` (:class:`NotApplicable`) or ``"the scene refuses it: ..."`` (a
+    scene that refuses the setting, e.g. a law that needs other keys)."""
+    try:
+        return signature(data, cand, baseline, **options)
+    except NotApplicable as exc:
+        return f"{NOT_APPLICABLE}: {exc}"
+    except ConfigError as exc:
+        return f"{REFUSED}: {exc}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -787,20 +805,13 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
         assert c is not None
         if got is not None:
             given = got[k]
-            if isinstance(given, str):
-                skipped[c.name] = given
-                continue
-            sig = given
         else:
-            try:
-                sig = signature(data, c, baseline, scene_set=scene_set, device=device, out_dir=out_dir,
-                                seeds=sig_seeds, log=log, **validate_options)
-            except NotApplicable as exc:
-                skipped[c.name] = f"not applicable: {exc}"
-                continue
-            except ConfigError as exc:  # a scene that refuses the setting (e.g. a law that needs other keys)
-                skipped[c.name] = f"the scene refuses it: {exc}"
-                continue
+            given = signature_or_skip(data, c, baseline, scene_set=scene_set, device=device, out_dir=out_dir,
+                                      seeds=sig_seeds, log=log, **validate_options)
+        if isinstance(given, str):
+            skipped[c.name] = given
+            continue
+        sig = given
         sigs[c.name] = sig
         fits.append(fit_signature(sig, residual, noise.fit, rows))
     ranking = rank(fits, alpha)
