@@ -172,7 +172,8 @@ def _loop(args: argparse.Namespace) -> int:
                       noise_seeds=args.noise_seeds, signature_seeds=args.signature_seeds,
                       min_relative_uncertainty=args.min_relative_uncertainty,
                       alpha=args.alpha, holdout_every=args.holdout_every, design_points=args.design_points,
-                      calibrate_best=not args.no_calibrate, stages=args.stages, cache_dir=args.cache_dir,
+                      calibrate_best=not args.no_calibrate, stages=args.stages, refine=args.refine,
+                      cache_dir=args.cache_dir,
                       fresh=args.fresh, workers=args.workers, scheduler=args.scheduler,
                       **({} if args.frame_stride is None else {"frame_stride": args.frame_stride}))
     print(result.summary(), flush=True)
@@ -359,7 +360,11 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--holdout-every", type=int, default=3, metavar="N",
                     help="hold out every N-th condition from calibration (default 3)")
     lp.add_argument("--design-points", type=int, metavar="N",
-                    help="quasi-random calibration points (default: twice the response surface's terms)")
+                    help="quasi-random calibration points per parameter (default: twice the response "
+                         "surface's terms in all)")
+    lp.add_argument("--refine", type=int, default=0, metavar="N",
+                    help="times the last calibration lays a new design in a box about its optimum (a quarter of "
+                         "the range each side, halved each time) and fits again inside it (default 0)")
     lp.add_argument("--no-calibrate", action="store_true", help="trace and rank only")
     lp.add_argument("--stages", type=int, default=2, metavar="N",
                     help="at most N traces: after each calibration that leaves more than noise, trace again from "

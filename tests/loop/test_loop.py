@@ -171,13 +171,31 @@ def test_a_second_stage_traces_what_the_first_effect_leaves(fake, tmp_path, monk
     assert "more stages (--stages) would trace it further" in one.notes[-1]
 
 
-@pytest.mark.parametrize("stages", [0, -1, 1.5, True])
-def test_bad_stages_are_refused_before_anything_runs(tmp_path, stages):
+@pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),
+                                      ("refine", -1), ("refine", 0.5)])
+def test_bad_stages_and_refinements_are_refused_before_anything_runs(tmp_path, key, bad):
     from warpdem.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="stages"):
+    with pytest.raises(ConfigError, match=key):
         loop_module.close_loop(_data(tmp_path / "d", []), scene_set="paper", out_dir=tmp_path / "out",
-                               stages=stages, log=lambda m: None)
+                               log=lambda m: None, **{key: bad})
+
+
+def test_the_refined_calibration_lays_its_design_about_the_first_optimum(fake, tmp_path, monkeypatch):
+    """The refinement runs a new design in a box about the first optimum (a quarter of each
+    range to either side) and fits the surfaces inside it; both values stay recovered."""
+    monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 2.0)
+    data = _two(tmp_path / "d", 1.1, 6.0)
+    got = {r: loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", refine=r,
+                                     log=lambda m: None).calibration for r in (0, 1)}
+    assert len(got[1].design) > len(got[0].design)
+    mu0, g0 = got[0].values["soil_tool_friction.static_friction"], got[0].values["jkr_cohesion.surface_energy"]
+    for d in got[1].design[len(got[0].design):]:
+        assert abs(d["soil_tool_friction.static_friction"] - mu0) <= 0.25 * 1.2 + 1e-9
+        assert abs(d["jkr_cohesion.surface_energy"] - g0) <= 0.25 * 20.0 + 1e-9
+    for c in got.values():
+        assert c.values["soil_tool_friction.static_friction"] == pytest.approx(1.1, abs=0.03)
+        assert c.values["jkr_cohesion.surface_energy"] == pytest.approx(6.0, abs=0.3)
 
 
 def test_the_noise_floor_pools_the_seed_spread_per_metric(fake, tmp_path):

@@ -12,13 +12,13 @@ The cases, and what the loop is to find:
   first, recovered within the stated tolerance, the held-out RMS residual/sigma at most half of
   what it was;
 - a control with nothing hidden: no candidate beyond noise;
-- tool friction and cohesion at once: both above the rest (or the second found beside the
-  first, or the two found as a pair);
+- tool friction and cohesion at once (two stages): both switched on, one stage's pick each or
+  the best and the second effect beside it;
 - cohesion under EDEM's conventions (``conventions = "edem"``: its JKR cut-off and type-A
   rolling), another model form than the candidates': still named, with a worse fit.
 
 Each case lists the outcome recorded in docs/loop.md; the cases this bin cannot decide are
-marked xfail with the reason. About 700 short runs (an hour of one CPU core, most of them
+marked xfail with the reason. About 960 short runs (two and a half hours of one CPU core, most of them
 shared by the cases), so the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py
 covers the same machinery with a stand-in response in seconds. WARPDEM_LOOP_E2E_DIR=DIR keeps the
 runs in DIR, so a second call runs nothing.
@@ -36,7 +36,7 @@ pytest.importorskip("h5py")
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(os.environ.get("WARPDEM_LOOP_E2E", "") in ("", "0"),
-                                 reason="an hour of CPU: set WARPDEM_LOOP_E2E=1")]
+                                 reason="hours of CPU: set WARPDEM_LOOP_E2E=1")]
 
 CASES = {
     "tool_friction": ["interactions.2.static_friction=0.75"],

@@ -190,15 +190,18 @@ class Calibration:
 def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, noise: NoiseFloor, *,
               signature: Signature | None = None, train: Sequence[int] | None = None,
               test: Sequence[int] | None = None, holdout_every: int = 3, design_points: int | None = None,
-              extra_points: Sequence[Mapping[str, float]] = (), seed: int = 0,
+              extra_points: Sequence[Mapping[str, float]] = (), refine: int = 0, seed: int = 0,
               noise_seeds: Sequence[int] | None = None, scene_set: str = "cpu", device: str = "cpu",
               out_dir: str | os.PathLike = "out/loop", log: Callable[[str], None] | None = None,
               **validate_options: Any) -> Calibration:
     """Calibrate ``cand``'s parameters on the training rows (default :func:`split_conditions`)
     and run every condition at the calibrated values (the module docstring says how).
-    ``design_points``: quasi-random points beyond those already run (default twice the
-    surface's terms); ``signature``: the trace's, whose levels join the design; ``extra_points``:
+    ``design_points``: quasi-random points per parameter beyond those already run (default
+    twice the surface's terms in all); ``signature``: the trace's, whose levels join the design; ``extra_points``:
     more design points (parameter name -> value; e.g. settings an earlier stage ran);
+    ``refine``: how many times a new design is laid in a box about the optimum (a quarter of
+    the range each side, halved each time) and the optimum found again on the surfaces from the
+    points inside it;
     ``noise_seeds``: the seeds beside the scene's that the run at the calibrated values is
     repeated with (default the baseline's), so that the error after is a mean over the same
     seeds as the error before."""
@@ -213,7 +216,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     k = len(names)
     lo, hi = bounds[:, 0], bounds[:, 1]
     n_terms = 1 + k + k * (k + 1) // 2
-    n_new = design_points if design_points is not None else 2 * n_terms
+    n_new = design_points * k if design_points is not None else 2 * n_terms
     base = (signature.base if signature is not None
             else cand.baseline_values(scene_table(data, data.rows[0].condition, scene_set)))
     points = [np.array([base[n] for n in names])]
@@ -230,62 +233,90 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     rows = list(train)
     measured = np.array([rr.row.value for rr in baseline.rows])
     sigma = noise.total
-    sims = np.full((len(points), len(data.rows)), np.nan)
     runs: list[str] = []
+    notes: list[str] = []
     base_sim = np.array([np.nan if not rr.per_seed or rr.per_seed[0] is None else rr.per_seed[0]
                          for rr in baseline.rows])
-    for p_i, p in enumerate(points):
-        vals = {n: float(v) for n, v in zip(names, p)}
-        if p_i == 0 and signature is not None:  # the baseline point is the scene's: its runs exist
-            sims[0] = base_sim
-            continue
-        res = validate(with_candidate(data, cand, vals, scene_set, rows), scene_set=scene_set, device=device,
-                       out_dir=out_dir, seeds=None, write_report=False, log=log, **validate_options)
-        runs += [str(r.out_dir) for r in res.runs]
-        for i, rr in zip(rows, res.rows):
-            sims[p_i, i] = np.nan if rr.simulated is None else rr.simulated
-    theta = np.array(points)
     # scale each parameter to [0, 1] so the quadratic is well conditioned
     span = np.where(hi > lo, hi - lo, 1.0)
 
     def unit(t: np.ndarray) -> np.ndarray:
         return (t - lo) / span
 
-    coef: dict[int, np.ndarray] = {}
-    notes: list[str] = []
-    for i in rows:
-        ok = np.isfinite(sims[:, i])
-        if ok.sum() < n_terms:
-            notes.append(f"{baseline.rows[i].row.label}: {int(ok.sum())} design values, fewer than the surface's "
-                         f"{n_terms} terms; left out of the fit")
-            continue
-        coef[i], *_ = np.linalg.lstsq(_terms(unit(theta[ok])), sims[ok, i], rcond=None)
-    used = sorted(coef)
+    def simulate(pts: Sequence[np.ndarray], first: int) -> np.ndarray:
+        out = np.full((len(pts), len(data.rows)), np.nan)
+        for p_i, p in enumerate(pts):
+            if first + p_i == 0 and signature is not None:  # the baseline point is the scene's: its runs exist
+                out[p_i] = base_sim
+                continue
+            vals = {n: float(v) for n, v in zip(names, p)}
+            res = validate(with_candidate(data, cand, vals, scene_set, rows), scene_set=scene_set, device=device,
+                           out_dir=out_dir, seeds=None, write_report=False, log=log, **validate_options)
+            runs.extend(str(r.out_dir) for r in res.runs)
+            for i, rr in zip(rows, res.rows):
+                out[p_i, i] = np.nan if rr.simulated is None else rr.simulated
+        return out
+
+    def surfaces_on(inside: np.ndarray, say: bool) -> tuple[np.ndarray, list[int]]:
+        """Per training row the quadratic's coefficients over the design points ``inside``."""
+        coef: dict[int, np.ndarray] = {}
+        for i in rows:
+            ok = inside & np.isfinite(sims[:, i])
+            if ok.sum() < n_terms:
+                if say:
+                    notes.append(f"{baseline.rows[i].row.label}: {int(ok.sum())} design values, fewer than the "
+                                 f"surface's {n_terms} terms; left out of the fit")
+                continue
+            coef[i], *_ = np.linalg.lstsq(_terms(unit(theta[ok])), sims[ok, i], rcond=None)
+        used = sorted(coef)
+        return (np.stack([coef[i] for i in used]) if used else np.zeros((0, n_terms))), used
+
+    def optimum(C: np.ndarray, used: list[int], box: np.ndarray) -> tuple[np.ndarray, float]:
+        m, w = measured[used], 1.0 / sigma[used] ** 2
+
+        def objective(u: np.ndarray) -> float:
+            r = C @ _terms(u[None, :])[0] - m
+            return float(np.sum(w * r * r))
+
+        def gradient(u: np.ndarray) -> np.ndarray:
+            r = C @ _terms(u[None, :])[0] - m
+            return 2.0 * ((C @ _grad_terms(u).T).T @ (w * r))
+
+        inside = np.all((unit(theta) >= box[:, 0] - 1e-12) & (unit(theta) <= box[:, 1] + 1e-12), axis=1)
+        starts = unit(theta[inside]) if inside.any() else np.mean(box, axis=1)[None, :]
+        u0 = np.clip(starts[int(np.argmin([objective(u) for u in starts]))], box[:, 0], box[:, 1])
+        opt = optimize.minimize(objective, u0, jac=gradient, method="L-BFGS-B", bounds=[tuple(b) for b in box])
+        u = np.clip(opt.x, box[:, 0], box[:, 1])
+        return u, objective(u)
+
+    sims = simulate(points, 0)
+    theta = np.array(points)
+    box = np.array([[0.0, 1.0]] * k)
+    C, used = surfaces_on(np.ones(len(points), dtype=bool), True)
     if not used:
         raise ConfigError(f"calibrate {cand.name}: no training row has enough design values for a response surface")
-    C = np.stack([coef[i] for i in used])
-    m = measured[used]
+    u_star, chi2 = optimum(C, used, box)
+    for r in range(refine):
+        # a quadratic over the whole range stands in poorly for a response that bends: a new
+        # design in a box about the optimum, and the surfaces from the points inside it
+        half = 0.25 * 0.5**r
+        local = np.stack([np.clip(u_star - half, 0.0, 1.0), np.clip(u_star + half, 0.0, 1.0)], axis=1)
+        sample = stats.qmc.Halton(d=k, scramble=True, seed=seed + 1 + r).random(max(n_new, n_terms))
+        more = [lo + (local[:, 0] + q * (local[:, 1] - local[:, 0])) * span for q in sample]
+        sims = np.vstack([sims, simulate(more, len(points))])
+        points += more
+        theta = np.array(points)
+        inside = np.all((unit(theta) >= local[:, 0] - 1e-12) & (unit(theta) <= local[:, 1] + 1e-12), axis=1)
+        C_local, used_local = surfaces_on(inside, False)
+        if len(used_local) < len(used):  # too few points inside for some row: keep the whole range's fit
+            notes.append(f"refinement {r + 1}: too few design values inside its box for every row; kept the "
+                         f"surfaces over the whole range")
+            break
+        box, C, used = local, C_local, used_local
+        u_star, chi2 = optimum(C, used, box)
     w = 1.0 / sigma[used] ** 2
-
-    def surfaces(u: np.ndarray) -> np.ndarray:
-        return C @ _terms(u[None, :])[0]
-
-    def objective(u: np.ndarray) -> float:
-        r = surfaces(u) - m
-        return float(np.sum(w * r * r))
-
-    def gradient(u: np.ndarray) -> np.ndarray:
-        r = surfaces(u) - m
-        J = C @ _grad_terms(u).T  # (rows, k)
-        return 2.0 * (J.T @ (w * r))
-
-    start_scores = [objective(unit(t)) for t in theta]
-    u0 = unit(theta[int(np.argmin(start_scores))])
-    opt = optimize.minimize(objective, u0, jac=gradient, method="L-BFGS-B", bounds=[(0.0, 1.0)] * k)
-    u_star = np.clip(opt.x, 0.0, 1.0)
     J = (C @ _grad_terms(u_star).T) / span[None, :]  # per parameter unit
     dof = max(1, len(used) - k)
-    chi2 = objective(u_star)
     red = chi2 / dof
     try:
         cov = np.linalg.inv(J.T @ (w[:, None] * J)) * max(1.0, red)

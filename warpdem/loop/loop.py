@@ -7,6 +7,7 @@ conditions before and after (:func:`warpdem.loop.calibrate.calibrate`), and the 
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 import shlex
@@ -216,7 +217,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
                signature_seeds: Sequence[int] | None = None,
                min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
-               design_points: int | None = None, calibrate_best: bool = True, stages: int = 2,
+               design_points: int | None = None, calibrate_best: bool = True, stages: int = 2, refine: int = 0,
                write_report: bool = True, log: Callable[[str], None] | None = None,
                workers: int | None = None, scheduler: str | None = None, **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
@@ -224,14 +225,18 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     the trace picks (:attr:`Trace.pick`), calibrate it on the training split (every
     ``holdout_every``-th condition held out) and, while more than noise is left and fewer than
     ``stages`` stages ran, trace again from the calibrated model and calibrate everything
-    switched on so far together; then report. ``workers`` and ``scheduler``: each trace's
-    signatures on Dask, one task per candidate (:func:`~warpdem.loop.trace.trace`); the baseline
+    switched on so far together; the last calibration refined ``refine`` times
+    (:func:`~warpdem.loop.calibrate.calibrate`); then report.
+    ``workers`` and ``scheduler``: each trace's signatures on Dask, one task per candidate
+    (:func:`~warpdem.loop.trace.trace`); the baseline
     and the calibration run here. ``validate_options`` go to
     :func:`warpdem.validation.validate` (``cache_dir``, ``frame_stride``, ``fresh``)."""
     if not isinstance(data, MeasuredData):
         data = load_measured(data)
     if isinstance(stages, bool) or not isinstance(stages, int) or stages < 1:
         raise ConfigError(f"stages = {stages!r}: must be an integer >= 1")
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise ConfigError(f"refine = {refine!r}: must be an integer >= 0")
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     notes: list[str] = []
     train = test = None
@@ -242,7 +247,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     done: list[Stage] = []
     switched: list[Candidate] = []
     state: dict[str, float] = {}  # every switched candidate's parameters, "<candidate>.<parameter>" -> value
-    current, start, cal = data, None, None
+    current, start, cal, step = data, None, None, None
     rows = fitted_rows(data.rows)
     for k in range(stages):
         tr = trace(current, cands, noise_seeds=noise_seeds, signature_seeds=signature_seeds, baseline=start,
@@ -265,9 +270,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
         switched += new
         if len(switched) == 1:
             cand = new[0]
-            cal = calibrate(data, cand, tr.baseline, tr.noise, signature=tr.signatures[cand.name], train=train,
-                            test=test, design_points=design_points, **run)
-            state = {f"{cand.name}.{n}": v for n, v in cal.values.items()}
+            step = functools.partial(calibrate, data, cand, tr.baseline, tr.noise, signature=tr.signatures[cand.name],
+                                     train=train, test=test, design_points=design_points, **run)
         else:
             # design points beside the quasi-random ones: the model this stage traced, the new
             # candidates' signature levels from it (their runs exist) and the values the trace implies
@@ -277,23 +281,32 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             wanted = {**here, **{f"{c.name}.{n}": float(np.clip(v, lo, hi)) for f, c in zip(picked, new)
                                  for n, v, (lo, hi) in zip(c.names, f.implied, c.bounds())}}
             first = done[0].trace
-            cal = calibrate(data, combined(*switched), first.baseline, first.noise, train=train, test=test,
-                            design_points=design_points, extra_points=[here, *levels, wanted], **run)
-            state = dict(cal.values)
+            step = functools.partial(calibrate, data, combined(*switched), first.baseline, first.noise, train=train,
+                                     test=test, design_points=design_points, extra_points=[here, *levels, wanted],
+                                     **run)
+        # a stage's calibration only sets the model the next trace starts from: the last one is refined
+        cal = step(refine=0)
+        state = {f"{cal.candidate.name}.{n}" if len(switched) == 1 else n: v for n, v in cal.values.items()}
         stage.switched_on = [c.name for c in new]
         stage.calibration = cal
         assert cal.after is not None
         start = cal.after
         stage.left_pvalue = residual_pvalue(start, noise_floor(start, min_relative_uncertainty), rows)
-        if not stage.left_pvalue < alpha:
-            notes.append(f"what is left with {cal.candidate.name} calibrated is noise (chi-square p = "
-                         f"{stage.left_pvalue:.3g}): the loop stops there")
-            break
-        if k + 1 == stages:
-            notes.append(f"more than noise is left with {cal.candidate.name} calibrated (chi-square p = "
-                         f"{stage.left_pvalue:.3g}); more stages (--stages) would trace it further")
+        if not stage.left_pvalue < alpha or k + 1 == stages:
             break
         current = with_candidate(data, cal.candidate, cal.values, scene_set)
+    last = next((st for st in reversed(done) if st.calibration is not None), None)
+    if last is not None:
+        if refine and step is not None:
+            cal = last.calibration = step(refine=refine)
+            assert cal.after is not None
+            last.left_pvalue = residual_pvalue(cal.after, noise_floor(cal.after, min_relative_uncertainty), rows)
+        if not last.left_pvalue < alpha:
+            notes.append(f"what is left with {cal.candidate.name} calibrated is noise (chi-square p = "
+                         f"{last.left_pvalue:.3g}): the loop stops there")
+        elif last is done[-1] and len(done) == stages:
+            notes.append(f"more than noise is left with {cal.candidate.name} calibrated (chi-square p = "
+                         f"{last.left_pvalue:.3g}); more stages (--stages) would trace it further")
     result = LoopResult(trace=done[0].trace, calibration=cal, scene_set=scene_set, device=device,
                         out_dir=Path(out_dir), data_files=list(data.files), noise_seeds=list(noise_seeds),
                         signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
