@@ -152,8 +152,7 @@ training conditions (every --holdout-every-th condition held out) and the error 
 ones before and after. Where the best acts only beyond its physical range, it is calibrated
 within it; where the calibration leaves more than noise, the trace runs again from the
 calibrated model (--stages) and everything found is calibrated together. Runs go into
-OUT/runs and are reused; the report is OUT/loop.md, .json,
-.png. Candidates: """
+OUT/runs and are reused; the report is OUT/loop.md, .json and .png. Candidates: """
 
 
 def _loop(args: argparse.Namespace) -> int:

@@ -7,7 +7,8 @@ levels, whose run folders are reused), every training condition run at each poin
 :func:`warpdem.validation.validate`; per row a quadratic response surface in the parameters,
 least squares over the design; the weighted sum of squares (weights 1/sigma^2 of the noise
 floor, :func:`warpdem.loop.trace.noise_floor`) minimised on the surfaces by
-:func:`scipy.optimize.minimize` (L-BFGS-B within the range), started from the best design point.
+:func:`scipy.optimize.minimize` (L-BFGS-B within the range), started from the best design point;
+optionally (``refine``) again on surfaces from a new design in a box about that optimum.
 The uncertainty is the Gauss-Newton covariance at the optimum, (J^T W J)^-1 with J the
 surfaces' gradients, scaled by the reduced chi-square where that exceeds 1 (the fit is worse
 than the noise says). Then every condition is run once more at the calibrated values: the
@@ -257,6 +258,11 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
                 out[p_i, i] = np.nan if rr.simulated is None else rr.simulated
         return out
 
+    def in_box(box: np.ndarray) -> np.ndarray:
+        """Which design points lie in ``box`` ((k, 2) in unit coordinates)."""
+        u = unit(theta)
+        return np.all((u >= box[:, 0] - 1e-12) & (u <= box[:, 1] + 1e-12), axis=1)
+
     def surfaces_on(inside: np.ndarray, say: bool) -> tuple[np.ndarray, list[int]]:
         """Per training row the quadratic's coefficients over the design points ``inside``."""
         coef: dict[int, np.ndarray] = {}
@@ -282,7 +288,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
             r = C @ _terms(u[None, :])[0] - m
             return 2.0 * ((C @ _grad_terms(u).T).T @ (w * r))
 
-        inside = np.all((unit(theta) >= box[:, 0] - 1e-12) & (unit(theta) <= box[:, 1] + 1e-12), axis=1)
+        inside = in_box(box)
         starts = unit(theta[inside]) if inside.any() else np.mean(box, axis=1)[None, :]
         u0 = np.clip(starts[int(np.argmin([objective(u) for u in starts]))], box[:, 0], box[:, 1])
         opt = optimize.minimize(objective, u0, jac=gradient, method="L-BFGS-B", bounds=[tuple(b) for b in box])
@@ -306,8 +312,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         sims = np.vstack([sims, simulate(more, len(points))])
         points += more
         theta = np.array(points)
-        inside = np.all((unit(theta) >= local[:, 0] - 1e-12) & (unit(theta) <= local[:, 1] + 1e-12), axis=1)
-        C_local, used_local = surfaces_on(inside, False)
+        C_local, used_local = surfaces_on(in_box(local), False)
         if len(used_local) < len(used):  # too few points inside for some row: keep the whole range's fit
             notes.append(f"refinement {r + 1}: too few design values inside its box for every row; kept the "
                          f"surfaces over the whole range")

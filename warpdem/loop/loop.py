@@ -1,7 +1,9 @@
 """The loop end to end (``warpdem loop DATA.csv ...`` and :func:`close_loop`): baseline and
 residual, noise floor, signatures and ranking (:func:`warpdem.loop.trace.trace`), then the
-best candidate switched on and calibrated on a training split with the error on the held-out
-conditions before and after (:func:`warpdem.loop.calibrate.calibrate`), and the report:
+trace's pick switched on and calibrated on a training split, in stages (:class:`Stage`: while
+more than noise is left, the trace again from the calibrated model, and everything found
+calibrated together), with the error on the held-out conditions before and after
+(:func:`warpdem.loop.calibrate.calibrate`), and the report:
 ``loop.md``, ``loop.json`` and (with matplotlib) ``loop.png``. Every run goes into
 ``<out>/runs/`` (validate's reusable run folders), so a second call reruns nothing.
 """
@@ -35,8 +37,8 @@ REPORT_FILES = {"markdown": "loop.md", "json": "loop.json", "plot": "loop.png"}
 class Stage:
     """One stage of the loop: the trace of what the model before it leaves and, where it
     switched candidates on (the trace's pick, and a second effect found beside it), their
-    names, the calibration of everything switched on
-    so far (together) and the chi-square p-value of what that calibration leaves."""
+    names, the calibration of everything switched on so far (together) and the chi-square
+    p-value of what that calibration leaves."""
 
     trace: Trace
     switched_on: list[str] = field(default_factory=list)
@@ -72,6 +74,7 @@ class LoopResult:
     """Every stage run (the first one's trace is :attr:`trace`; :attr:`calibration` is the last
     stage's, of every candidate switched on)."""
     max_stages: int = 2
+    refine: int = 0
 
     @property
     def switched_on(self) -> list[str]:
@@ -89,6 +92,8 @@ class LoopResult:
             parts += ["--signature-seeds", *map(str, self.signature_seeds)]
         if self.max_stages != 2:
             parts += ["--stages", str(self.max_stages)]
+        if self.refine:
+            parts += ["--refine", str(self.refine)]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -228,9 +233,9 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     switched on so far together; the last calibration refined ``refine`` times
     (:func:`~warpdem.loop.calibrate.calibrate`); then report.
     ``workers`` and ``scheduler``: each trace's signatures on Dask, one task per candidate
-    (:func:`~warpdem.loop.trace.trace`); the baseline
-    and the calibration run here. ``validate_options`` go to
-    :func:`warpdem.validation.validate` (``cache_dir``, ``frame_stride``, ``fresh``)."""
+    (:func:`~warpdem.loop.trace.trace`); the baseline and the calibration run here.
+    ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
+    ``frame_stride``, ``fresh``)."""
     if not isinstance(data, MeasuredData):
         data = load_measured(data)
     if isinstance(stages, bool) or not isinstance(stages, int) or stages < 1:
@@ -284,7 +289,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             step = functools.partial(calibrate, data, combined(*switched), first.baseline, first.noise, train=train,
                                      test=test, design_points=design_points, extra_points=[here, *levels, wanted],
                                      **run)
-        # a stage's calibration only sets the model the next trace starts from: the last one is refined
+        # a stage's calibration only sets the model the next trace starts from: only the last is refined
         cal = step(refine=0)
         state = {f"{cal.candidate.name}.{n}" if len(switched) == 1 else n: v for n, v in cal.values.items()}
         stage.switched_on = [c.name for c in new]
@@ -310,7 +315,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     result = LoopResult(trace=done[0].trace, calibration=cal, scene_set=scene_set, device=device,
                         out_dir=Path(out_dir), data_files=list(data.files), noise_seeds=list(noise_seeds),
                         signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
-                        stages=done, max_stages=stages)
+                        stages=done, max_stages=stages, refine=refine)
     if write_report:
         result.write()
     return result
