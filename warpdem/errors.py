@@ -9,6 +9,8 @@ its unit and what was allowed. :func:`check_range` and every declared
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +25,17 @@ messages."""
 
 class ConfigError(ValueError):
     """Bad input: names the key, the value given and the allowed range."""
+
+
+def read_text(path: str | os.PathLike, error: type[ConfigError] = ConfigError) -> str:
+    """The UTF-8 text of the file ``path`` (a byte-order mark dropped), else ``error`` naming
+    the file: not UTF-8 (the first bad byte), or not readable (a folder, no permission)."""
+    try:
+        return Path(path).read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not a text file: byte {exc.start} is not UTF-8") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot be read: {exc.strerror or exc}") from None
 
 
 class SimulationError(RuntimeError):

@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, read_text
 
 __all__ = ["BED_FORMATS", "CSV_COLUMNS", "EXPORT_FORMATS", "EXTENSIONS", "BedFileError", "BedParticles",
            "ParticleFile", "bed_format", "file_sha256", "read_bed_file", "read_exportable", "type_table",
@@ -157,12 +157,7 @@ def read_bed_file(path: str | os.PathLike, fmt: str | None = None, *, units: str
         raise BedFileError(f"{path}: bed file not found")
     if fmt == "results-h5":
         return _read_results_frame(path, frame)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise BedFileError(f"{path}: not a text file: byte {exc.start} is not UTF-8") from None
-    except OSError as exc:
-        raise BedFileError(f"{path}: cannot be read: {exc.strerror}") from None
+    text = read_text(path, BedFileError)
     if fmt == "csv":
         return _read_csv(path, text)
     if fmt == "liggghts":

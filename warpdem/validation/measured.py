@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from ..analysis.metric_names import METRIC_UNITS, metric_unit, unit_of_key
-from ..errors import ConfigError
+from ..errors import ConfigError, read_text
 from ..scenes.config import apply_preset_and_overrides, read_scene_file, scene_spec
 from ..scenes.schema import parse_override, tomllib
 
@@ -537,12 +537,7 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
 
 
 def _read_file(path: Path, checker: _Checker) -> list[MeasuredRow]:
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text ({exc})") from None
+    text = read_text(path)
     reader = csv.reader(text.splitlines(keepends=True))
     header: list[str] | None = None
     rows: list[MeasuredRow] = []
