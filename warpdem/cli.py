@@ -172,9 +172,8 @@ def _loop(args: argparse.Namespace) -> int:
                       min_relative_uncertainty=args.min_relative_uncertainty,
                       alpha=args.alpha, holdout_every=args.holdout_every, design_points=args.design_points,
                       calibrate_best=not args.no_calibrate, stages=args.stages, refine=args.refine,
-                      cache_dir=args.cache_dir,
-                      fresh=args.fresh, workers=args.workers, scheduler=args.scheduler,
-                      **({} if args.frame_stride is None else {"frame_stride": args.frame_stride}))
+                      cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
+                      workers=args.workers, scheduler=args.scheduler)
     print(result.summary(), flush=True)
     return 0
 
@@ -247,6 +246,21 @@ def _sweep(args: argparse.Namespace) -> int:
     return EXIT_SIMULATION if result.counts()["failed"] else 0
 
 
+def _add_measured_run_options(p: argparse.ArgumentParser, command: str) -> None:
+    """The options of a command that runs the conditions of measured data (validate, loop)."""
+    p.add_argument("--scene-set", choices=tuple(SCENE_SETS), default="cpu",
+                   help="paper: the scene files' own values; cpu (default) or smoke: that preset of each")
+    p.add_argument("--device", default="cpu", help="Warp device: cpu (default), cuda:0, ...")
+    p.add_argument("--out", metavar="DIR", help=f"report and runs (default: out/{command}-<scene set>)")
+    p.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the scenes')")
+    p.add_argument("--frame-stride", type=int, metavar="STEPS",
+                   help="steps between the saved frames of each run (default: the runner's; the metrics come from "
+                        "the first and last states and the forces, so a large value saves the frames' time)")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every condition again (default: reuse the complete runs in OUT/runs, resume "
+                        "interrupted ones)")
+
+
 def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> None:
     p.add_argument("--device", default="cpu", help="Warp device: cpu (default), cuda:0, ...")
     p.add_argument("--out", default=out_default, metavar="DIR",
@@ -316,20 +330,10 @@ def main(argv: list[str] | None = None) -> int:
                                      "error beside it, residual / uncertainty.")
     val.add_argument("data", nargs="*", metavar="DATA.csv",
                      help="measured-data files (default: the repository's data/measured/*.csv)")
-    val.add_argument("--scene-set", choices=tuple(SCENE_SETS), default="cpu",
-                     help="paper: the scene files' own values; cpu (default) or smoke: that preset of each")
-    val.add_argument("--device", default="cpu", help="Warp device: cpu (default), cuda:0, ...")
-    val.add_argument("--out", metavar="DIR", help="report and runs (default: out/validate-<scene set>)")
+    _add_measured_run_options(val, "validate")
     val.add_argument("--seed", type=int, action="append", metavar="N",
                      help="particle-factory seed of every run, may be repeated (metrics averaged over the "
                           "seeds; default: each scene file's own)")
-    val.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the scenes')")
-    val.add_argument("--frame-stride", type=int, metavar="STEPS",
-                     help="steps between the saved frames of each run (default: the runner's; the metrics come from "
-                          "the first and last states and the forces, so a large value saves the frames' time)")
-    val.add_argument("--fresh", action="store_true",
-                     help="run every condition again (default: reuse the complete runs in OUT/runs, resume "
-                          "interrupted ones)")
     val.set_defaults(func=_validate)
 
     from warpdem.loop import CANDIDATES
@@ -342,10 +346,7 @@ def main(argv: list[str] | None = None) -> int:
                                     "much of the measured residual their simulated signature explains, switch on "
                                     "the best, calibrate it and report the error on held-out conditions.")
     lp.add_argument("data", nargs="+", metavar="DATA.csv", help="measured-data files (any folder)")
-    lp.add_argument("--scene-set", choices=tuple(SCENE_SETS), default="cpu",
-                    help="paper: the scene files' own values; cpu (default) or smoke: that preset of each")
-    lp.add_argument("--device", default="cpu", help="Warp device: cpu (default), cuda:0, ...")
-    lp.add_argument("--out", metavar="DIR", help="report and runs (default: out/loop-<scene set>)")
+    _add_measured_run_options(lp, "loop")
     lp.add_argument("--candidates", metavar="A,B", help="comma-separated candidate names (default: all)")
     lp.add_argument("--noise-seeds", type=int, nargs="*", default=[1, 2], metavar="N",
                     help="particle seeds of the repeat baseline runs beside the scene's own (default: 1 2)")
@@ -368,16 +369,12 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--stages", type=int, default=2, metavar="N",
                     help="at most N traces: after each calibration that leaves more than noise, trace again from "
                          "the calibrated model and calibrate everything found together (default 2; 1: one effect)")
-    lp.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the scenes')")
-    lp.add_argument("--fresh", action="store_true", help="run every condition again")
     lp.add_argument("--workers", type=int, metavar="N",
                     help="worker processes here for the candidates' signatures, one candidate each (Dask; "
                          "default 1: one after another in this process)")
     lp.add_argument("--scheduler", metavar="ADDRESS",
                     help="a running Dask cluster for the candidates' signatures: scheduler address "
                          "(tcp://host:8786) or scheduler file")
-    lp.add_argument("--frame-stride", type=int, metavar="STEPS",
-                    help="steps between the saved frames of each run (default: the runner's)")
     lp.set_defaults(func=_loop)
 
     from warpdem.io.beds import EXPORT_FORMATS
