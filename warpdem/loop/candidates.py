@@ -319,8 +319,7 @@ register_candidate(Candidate(
     name="subsoil_stiffness",
     represents="a stiffer (compacted) or softer bottom layer: shear modulus of the bottom layer's own material "
                "(or Young's modulus) times a factor (depth-dependent stiffness; the time step follows it through "
-               "the Rayleigh step; "
-               "needs a material of its own for that layer)",
+               "the Rayleigh step; needs a material of its own for that layer)",
     parameters={"stiffness_factor": Parameter(DIMENSIONLESS, low=0.25, high=4.0, default=1.0,
                                               doc="factor on the bottom layer's shear modulus")},
     levels={"stiffness_factor": (0.5, 2.0)},

@@ -346,6 +346,8 @@ class CandidateFit:
     bic: float
     bic0: float
     explains: bool = False
+    significant: bool = False
+    """Both p-values below the bound (:func:`rank`), in range or not."""
     rank: int = 0
     why: str | None = None
     backend: str = "numpy"
@@ -539,13 +541,14 @@ def rank(fits: Sequence[CandidateFit], alpha: float = 0.05) -> list[CandidateFit
     cut = alpha / m
     for fit in fits:
         if fit.why is not None and not math.isfinite(fit.f_pvalue):
-            fit.explains = False
+            fit.explains = fit.significant = False
             continue
         reasons = []
         if not (fit.f_pvalue < cut):
             reasons.append(f"F-test p = {fit.f_pvalue:.3g} >= {cut:.3g}")
         if not (fit.chi2_pvalue < cut):
             reasons.append(f"chi-square p = {fit.chi2_pvalue:.3g} >= {cut:.3g} (the fall is within the noise)")
+        fit.significant = not reasons
         if not fit.in_range:
             reasons.append("the implied value lies outside the physical range")
         fit.explains = not reasons
@@ -619,13 +622,9 @@ class Trace:
         whose p-values both pass but whose implied value lies outside its physical range -- an
         effect that acts, but not by as much as the residual asks at this point of the model
         (two effects that act on each other, or one that saturates); None otherwise."""
-        if self.best is not None:
+        if self.best is not None:  # else the ranking is by the fall in BIC alone
             return None
-        cut = self.alpha / max(1, len(self.ranking))
-        for f in sorted(self.ranking, key=lambda f: -(f.delta_bic if math.isfinite(f.delta_bic) else -math.inf)):
-            if f.f_pvalue < cut and f.chi2_pvalue < cut and not f.in_range:
-                return f
-        return None
+        return next((f for f in self.ranking if f.significant and not f.in_range), None)
 
     @property
     def pick(self) -> CandidateFit | None:
