@@ -173,7 +173,8 @@ def _loop(args: argparse.Namespace) -> int:
                       alpha=args.alpha, holdout_every=args.holdout_every, design_points=args.design_points,
                       calibrate_best=not args.no_calibrate, stages=args.stages, refine=args.refine,
                       cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
-                      workers=args.workers, scheduler=args.scheduler)
+                      workers=args.workers, scheduler=args.scheduler,
+                      sensitivity_trajectories=args.sensitivity_trajectories)
     print(result.summary(), flush=True)
     return 0
 
@@ -337,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     val.set_defaults(func=_validate)
 
     from warpdem.loop import CANDIDATES
+    from warpdem.loop.trace import SENSITIVITY_TRAJECTORIES
 
     lp = sub.add_parser("loop", help="trace the residual to the effect the model lacks, calibrate it, report "
                                      "the held-out error before and after", parents=[common],
@@ -375,6 +377,12 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--scheduler", metavar="ADDRESS",
                     help="a running Dask cluster for the candidates' signatures: scheduler address "
                          "(tcp://host:8786) or scheduler file")
+    lp.add_argument("--sensitivity-trajectories", type=int, default=SENSITIVITY_TRAJECTORIES, metavar="R",
+                    help="Morris trajectories (SALib) of a candidate of two or more parameters: its signature is "
+                         "the mean elementary effect over the box from the scene's values to each parameter's "
+                         "farthest level, R (k + 1) settings of its k parameters, each run at every condition and "
+                         f"signature seed (default {SENSITIVITY_TRAJECTORIES}, at least 2; a candidate of one "
+                         f"parameter runs one at a time, at its levels)")
     lp.set_defaults(func=_loop)
 
     from warpdem.io.beds import EXPORT_FORMATS

@@ -25,7 +25,16 @@ from ..errors import ConfigError
 from ..validation.measured import MeasuredData, load_measured
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
-from .trace import Trace, fitted_rows, noise_floor, residual_pvalue, trace, with_candidate
+from .trace import (
+    SENSITIVITY_TRAJECTORIES,
+    Trace,
+    check_sensitivity_trajectories,
+    fitted_rows,
+    noise_floor,
+    residual_pvalue,
+    trace,
+    with_candidate,
+)
 
 __all__ = ["REPORT_FILES", "LoopResult", "Stage", "plot_loop", "close_loop"]
 
@@ -75,6 +84,7 @@ class LoopResult:
     stage's, of every candidate switched on)."""
     max_stages: int = 2
     refine: int = 0
+    sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES
 
     @property
     def switched_on(self) -> list[str]:
@@ -94,6 +104,8 @@ class LoopResult:
             parts += ["--stages", str(self.max_stages)]
         if self.refine:
             parts += ["--refine", str(self.refine)]
+        if self.sensitivity_trajectories != SENSITIVITY_TRAJECTORIES:
+            parts += ["--sensitivity-trajectories", str(self.sensitivity_trajectories)]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -224,7 +236,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
                design_points: int | None = None, calibrate_best: bool = True, stages: int = 2, refine: int = 0,
                write_report: bool = True, log: Callable[[str], None] | None = None,
-               workers: int | None = None, scheduler: str | None = None, **validate_options: Any) -> LoopResult:
+               workers: int | None = None, scheduler: str | None = None,
+               sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
     the trace picks (:attr:`Trace.pick`), calibrate it on the training split (every
@@ -234,6 +247,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     (:func:`~warpdem.loop.calibrate.calibrate`); then report.
     ``workers`` and ``scheduler``: each trace's signatures on Dask, one task per candidate
     (:func:`~warpdem.loop.trace.trace`); the baseline and the calibration run here.
+    ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
+    parameters in each trace (:func:`~warpdem.loop.trace.signature`).
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
     ``frame_stride``, ``fresh``)."""
     if not isinstance(data, MeasuredData):
@@ -242,6 +257,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
         raise ConfigError(f"stages = {stages!r}: must be an integer >= 1")
     if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
         raise ConfigError(f"refine = {refine!r}: must be an integer >= 0")
+    check_sensitivity_trajectories(sensitivity_trajectories)
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     notes: list[str] = []
     train = test = None
@@ -257,7 +273,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     for k in range(stages):
         tr = trace(current, cands, noise_seeds=noise_seeds, signature_seeds=signature_seeds, baseline=start,
                    min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, workers=workers,
-                   scheduler=scheduler, **run)
+                   scheduler=scheduler, sensitivity_trajectories=sensitivity_trajectories, **run)
         stage = Stage(trace=tr)
         done.append(stage)
         # the trace's pick, and the second effect it found beside the best (a joint fit of the two)
@@ -315,7 +331,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     result = LoopResult(trace=done[0].trace, calibration=cal, scene_set=scene_set, device=device,
                         out_dir=Path(out_dir), data_files=list(data.files), noise_seeds=list(noise_seeds),
                         signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
-                        stages=done, max_stages=stages, refine=refine)
+                        stages=done, max_stages=stages, refine=refine,
+                        sensitivity_trajectories=sensitivity_trajectories)
     if write_report:
         result.write()
     return result

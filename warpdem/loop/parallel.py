@@ -1,7 +1,8 @@
 """The trace's signatures on a Dask cluster: one task per candidate.
 
 Each candidate's signature (:func:`warpdem.loop.trace.signature`: every condition run at each
-of its levels and seeds) is one task, run in a worker process of a Dask cluster -- one of this
+of its levels and seeds, or at each point of its Morris design for a candidate of several
+parameters) is one task, run in a worker process of a Dask cluster -- one of this
 machine (:func:`warpdem.sweep.execute.local_cluster`: ``workers`` processes of one thread on
 the CPU, or ``workers`` of them dealt round the GPUs, each pinned to its GPU and declaring the
 worker resource ``GPU = 1``), or an existing one (a scheduler address or scheduler file). The
@@ -71,7 +72,8 @@ def _signature_in_worker(data: MeasuredData, cand: Candidate, baseline: Validati
 def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline: ValidationResult, *,
                    scene_set: str, device: str, out_dir: str | os.PathLike, seeds: Sequence[int] = (),
                    workers: int | None = None, scheduler: str | None = None,
-                   log: Callable[[str], None] | None = None, **validate_options: Any) -> list[Signature | str]:
+                   log: Callable[[str], None] | None = None, sensitivity_trajectories: int | None = None,
+                   **validate_options: Any) -> list[Signature | str]:
     """The signature of each of ``candidates`` (:func:`~warpdem.loop.trace.signature` with
     these arguments), one Dask task each, on the cluster at ``scheduler`` (an address such as
     ``tcp://host:8786``, or a scheduler file) or else on a cluster of this machine of
@@ -79,13 +81,17 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
     ``candidates``, the :class:`~warpdem.loop.trace.Signature` or the reason it was skipped:
     ``"not applicable: ..."`` or ``"the scene refuses it: ..."``. The messages of each
     candidate's runs go to ``log`` (default print) when it finishes. An error other than those
-    (a run interrupted, a worker lost too often) stops every task and is raised here."""
+    (a run interrupted, a worker lost too often) stops every task and is raised here.
+    ``sensitivity_trajectories``: the Morris trajectories of a candidate of two or more parameters
+    (default :data:`~warpdem.loop.trace.SENSITIVITY_TRAJECTORIES`), checked before anything runs."""
     from distributed import Client, as_completed
 
     from ..sweep.execute import _connect, _workers_info, local_cluster
-    from .trace import REFUSED, signature_or_skip
+    from .trace import REFUSED, SENSITIVITY_TRAJECTORIES, check_sensitivity_trajectories, signature_or_skip
 
     check_workers(workers, scheduler)
+    trajectories = check_sensitivity_trajectories(SENSITIVITY_TRAJECTORIES if sensitivity_trajectories is None
+                                                  else sensitivity_trajectories)
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     if not candidates:
         return []
@@ -104,7 +110,8 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
             resources = {"GPU": 1}
         where = "cuda:0" if gpu and cluster is not None else device  # a worker of ours sees its own GPU only
         say(f"trace: the signatures of {len(candidates)} candidates on Dask (dashboard {client.dashboard_link})")
-        options = dict(scene_set=scene_set, device=where, out_dir=out_dir, seeds=list(seeds), **validate_options)
+        options = dict(scene_set=scene_set, device=where, out_dir=out_dir, seeds=list(seeds),
+                       sensitivity_trajectories=trajectories, **validate_options)
         for i, cand in enumerate(candidates):
             fut = client.submit(_signature_in_worker, data, cand, baseline, options, pure=False,
                                 resources=resources, key=f"warpdem-signature-{i}-{cand.name}-{os.urandom(4).hex()}")
@@ -134,5 +141,6 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
             cluster.close()
     for i in sorted(refused):  # see the module docstring: a folder another task held, or a real refusal
         out[i] = signature_or_skip(data, candidates[i], baseline, scene_set=scene_set, device=device,
-                                   out_dir=out_dir, seeds=seeds, log=log, **validate_options)
+                                   out_dir=out_dir, seeds=seeds, log=log, sensitivity_trajectories=trajectories,
+                                   **validate_options)
     return out

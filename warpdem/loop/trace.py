@@ -184,11 +184,49 @@ def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.
 # --------------------------------------------------------------------------------------------
 
 
+ONE_AT_A_TIME, MORRIS = "one-at-a-time", "morris"
+"""How a signature was made (:attr:`Signature.method`): each parameter at its levels, the others
+at the scene's values (a candidate of one parameter), or Morris elementary effects over a box (a
+candidate of two or more)."""
+
+SENSITIVITY_TRAJECTORIES = 2
+"""Default number of Morris trajectories r of a candidate of two or more parameters (at least 2:
+sigma needs two elementary effects of each parameter)."""
+MORRIS_LEVELS = 4
+"""Grid levels per parameter of the Morris design: the box's ends and two between; a step is
+MORRIS_LEVELS / (2 (MORRIS_LEVELS - 1)) = 2/3 of the box."""
+MORRIS_SEED = 0
+"""Seed of the Morris sampler: the same design, so the same run folders, on every call."""
+MORRIS_CURVED = 0.5
+"""sigma / mu* at or above which a parameter's elementary effects on a row change across the box
+more than a monotonic, nearly linear effect's do: the parameter acts with the others or
+non-linearly (Morris cannot tell which)."""
+
+
+def check_sensitivity_trajectories(value: Any) -> int:
+    """``value`` as the number of Morris trajectories; :class:`ConfigError` naming the key, the
+    value and the range where it is not a whole number >= 2."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 2:
+        raise ConfigError(f"sensitivity_trajectories = {value!r}: must be a whole number >= 2 (two elementary "
+                          f"effects of each parameter at the least, for sigma)")
+    return value
+
+
 @dataclass
 class Signature:
     """How ``candidate`` moves every row: ``slopes[i, j]`` = d simulated(row i) / d parameter j
     (SI per parameter unit; NaN where a run gave no value), from ``base`` (the scene's values)
-    through ``levels`` (parameter -> the values run). ``runs``: the run folders."""
+    through ``levels`` (parameter -> the values run). ``runs``: the run folders.
+
+    ``method`` :data:`ONE_AT_A_TIME`: ``deltas`` holds each row's change at each level and
+    ``origins`` each row's own value (a condition may set the key itself), from which
+    :meth:`response` draws a curve. ``method`` :data:`MORRIS` (a candidate of two or more
+    parameters): the slopes are Morris's mu, the mean elementary effect over the box from
+    ``base`` to ``levels[name][0]`` (the farthest level) of each parameter, converted from
+    SALib's fraction of the box to SI per parameter unit; ``mu_star`` (mean absolute effect) and
+    ``sigma`` (their standard deviation) beside them, in the same units; ``design`` the points
+    run (r (k + 1) of them for r ``trajectories`` of k parameters) and ``design_values`` each
+    row's value there (rows x points, mean over the seeds; None where a run gave none)."""
 
     candidate: Candidate
     base: dict[str, float]
@@ -197,13 +235,23 @@ class Signature:
     runs: list[str] = field(default_factory=list)
     deltas: dict[str, list[list[float | None]]] = field(default_factory=dict)
     origins: list[dict[str, float]] = field(default_factory=list)
+    method: str = ONE_AT_A_TIME
+    mu_star: np.ndarray | None = None
+    sigma: np.ndarray | None = None
+    design: list[dict[str, float]] = field(default_factory=list)
+    design_values: list[list[float | None]] = field(default_factory=list)
+    trajectories: int = 0
 
     def response(self, i: int, name: str, value: float) -> float:
         """Row ``i``'s simulated change when parameter ``name`` is at ``value`` (the others at
         the scene's values): through (the row's own value, 0) and the levels run -- a quadratic
         through three points within the range they span, a line through the two nearest points
         beyond it (an effect is not extrapolated by its curvature); NaN where no level gave a
-        value."""
+        value. A Morris signature has no such curve (nothing was run one parameter at a time):
+        :class:`ValueError`."""
+        if self.method == MORRIS:
+            raise ValueError(f"{self.candidate.name}: a Morris signature has no one-at-a-time response curve; its "
+                             f"secant is its slopes")
         own = self.origins[i][name] if self.origins else self.base[name]
         pts = sorted({(0.0, 0.0), *((lv - own, d[i]) for lv, d in zip(self.levels[name], self.deltas[name])
                                     if d[i] is not None and lv != own)})
@@ -220,8 +268,12 @@ class Signature:
     def secant(self, change: Sequence[float]) -> np.ndarray:
         """Per row and parameter, the change of the simulated value over the parameter change
         ``change`` (from the scene's value, along the :meth:`response` curve): the signature
-        that a linear fit at this change would see. At a zero change, the slopes."""
+        that a linear fit at this change would see. At a zero change, the slopes. A Morris
+        signature's secant is its slopes at any change: the mean elementary effect is already a
+        secant, averaged over the box and over the other parameters' values in it."""
         out = np.array(self.slopes, dtype=float, copy=True)
+        if self.method == MORRIS:
+            return out
         for j, name in enumerate(self.candidate.names):
             c = float(change[j])
             if not math.isfinite(c) or abs(c) < 1e-12:
@@ -231,11 +283,61 @@ class Signature:
                 out[i, j] = r / c if math.isfinite(r) else math.nan
         return out
 
+    def morris_step(self) -> np.ndarray:
+        """A Morris signature's step per parameter (SI, its unit): 2/3 of the box (with
+        :data:`MORRIS_LEVELS` = 4), the parameter change of each elementary effect."""
+        frac = MORRIS_LEVELS / (2.0 * (MORRIS_LEVELS - 1))
+        return np.array([frac * abs(self.levels[n][0] - self.base[n]) for n in self.candidate.names])
+
+    def interplay(self, noise: NoiseFloor, rows: Sequence[int]) -> dict[str, dict[str, Any]]:
+        """What Morris says of each parameter of a Morris signature over ``rows``, against the
+        seed noise of one elementary effect (sqrt(2 / m) s / step: two points of m seeds each,
+        ``noise.simulation`` s, taken as independent, an upper bound since the seeds are paired):
+        ``moves``, the rows where mu* exceeds twice that noise; ``curved``, those of them where
+        sigma / mu* >= :data:`MORRIS_CURVED` and sigma too exceeds twice the noise (the effect
+        changes across the box: the parameter acts with the others or non-linearly);
+        ``median_ratio``, the median sigma / mu* over the rows it moves (None where none)."""
+        if self.method != MORRIS or self.mu_star is None or self.sigma is None:
+            return {}
+        step = self.morris_step()
+        m = max(1, noise.signature_seeds)
+        out: dict[str, dict[str, Any]] = {}
+        for j, name in enumerate(self.candidate.names):
+            moves, curved, ratios = [], [], []
+            for i in rows:
+                ms, sg = float(self.mu_star[i, j]), float(self.sigma[i, j])
+                ee_noise = math.sqrt(2.0 / m) * float(noise.simulation[i]) / step[j]
+                if not (math.isfinite(ms) and math.isfinite(sg)) or not ms > 2.0 * ee_noise:
+                    continue
+                moves.append(i)
+                ratios.append(sg / ms)
+                if sg >= MORRIS_CURVED * ms and sg > 2.0 * ee_noise:
+                    curved.append(i)
+            out[name] = {"moves": len(moves), "curved": len(curved),
+                         "median_ratio": float(np.median(ratios)) if ratios else None}
+        return out
+
+    @staticmethod
+    def acts_together(interplay: Mapping[str, Mapping[str, Any]]) -> list[str]:
+        """The parameters of an :meth:`interplay` whose effect changes across the box on at
+        least half of the rows they move: where the candidate's parameters act on each other or
+        non-linearly, and its slopes are a mean over the box, not a constant."""
+        return [n for n, v in interplay.items() if v["curved"] and 2 * v["curved"] >= v["moves"]]
+
     def describe(self) -> dict:
         """JSON-able record."""
-        return {"candidate": self.candidate.name, "base": self.base, "levels": self.levels,
-                "slopes": [[None if not math.isfinite(v) else float(v) for v in row] for row in self.slopes],
-                "deltas": self.deltas, "runs": self.runs}
+        def table(a: np.ndarray) -> list[list[float | None]]:
+            return [[None if not math.isfinite(v) else float(v) for v in row] for row in a]
+
+        out = {"candidate": self.candidate.name, "method": self.method, "base": self.base, "levels": self.levels,
+               "slopes": table(self.slopes), "deltas": self.deltas, "runs": self.runs}
+        if self.method == MORRIS:
+            assert self.mu_star is not None and self.sigma is not None
+            out.update(mu=out["slopes"], mu_star=table(self.mu_star), sigma=table(self.sigma),
+                       trajectories=self.trajectories, levels_per_parameter=MORRIS_LEVELS,
+                       box={n: sorted((self.base[n], self.levels[n][0])) for n in self.candidate.names},
+                       design=self.design, design_values=self.design_values)
+        return out
 
 
 def _mean_change(switched: RowResult, base: RowResult, picked: Sequence[int]) -> float | None:
@@ -252,41 +354,72 @@ def _mean_change(switched: RowResult, base: RowResult, picked: Sequence[int]) ->
     return float(np.mean(changes))
 
 
+def _used_levels(cand: Candidate, name: str, base_vals: Mapping[str, float]) -> list[float]:
+    """The levels of parameter ``name`` a signature runs: the candidate's, with one the scene
+    already has replaced by the farther end of the range."""
+    lo, hi = cand.bounds()[cand.names.index(name)]
+    used = []
+    for lv in cand.signature_levels(name):
+        if abs(lv - base_vals[name]) <= 1e-9 * (hi - lo):  # the scene already has it: the far end instead
+            lv = hi if hi - base_vals[name] >= base_vals[name] - lo else lo
+        used.append(lv)
+    return used
+
+
+def _run_setting(data: MeasuredData, cand: Candidate, values: Mapping[str, float], seeds: Sequence[int],
+                 runs: list[str], *, scene_set: str, device: str, out_dir: str | os.PathLike,
+                 log: Callable[[str], None] | None, **validate_options: Any) -> ValidationResult:
+    """Every condition with ``cand`` switched on at ``values``, run with the scene's seed and each
+    of ``seeds`` (:func:`baseline_with_seeds`); its run folders appended to ``runs``."""
+    switched = with_candidate(data, cand, values, scene_set)
+    res = baseline_with_seeds(switched, list(seeds), scene_set=scene_set, device=device, out_dir=out_dir,
+                              log=log, **validate_options)
+    runs += [str(r.out_dir) for r in res.runs]
+    return res
+
+
 def signature(data: MeasuredData, cand: Candidate, baseline: ValidationResult, *, scene_set: str, device: str,
               out_dir: str | os.PathLike, seeds: Sequence[int] = (), log: Callable[[str], None] | None = None,
-              **validate_options: Any) -> Signature:
-    """Switch ``cand`` on at each of its levels (one parameter at a time) and run every condition
-    (through :func:`validate`, runs in ``out_dir/runs``) with the scene's seed and each of
-    ``seeds`` (each one of the baseline's); per row the change from the baseline run of the same
-    seed, averaged over the seeds (the same bed and insertion in both runs of a pair, so most of
-    the seed's noise cancels). :class:`NotApplicable` where a scene cannot take the candidate."""
+              sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, **validate_options: Any) -> Signature:
+    """Switch ``cand`` on and run every condition (through :func:`validate`, runs in
+    ``out_dir/runs``) with the scene's seed and each of ``seeds`` (each one of the baseline's).
+
+    A candidate of one parameter: at each of its levels; per row the change from the baseline
+    run of the same seed, averaged over the seeds (the same bed and insertion in both runs of a
+    pair, so most of the seed's noise cancels), and the slope through them (method
+    :data:`ONE_AT_A_TIME`). A candidate of two or more: SALib's Morris method (method
+    :data:`MORRIS`) with ``sensitivity_trajectories`` trajectories over the box from the scene's
+    values to each parameter's farthest level (:func:`_morris`). :class:`NotApplicable` where a
+    scene cannot take the candidate."""
+    check_sensitivity_trajectories(sensitivity_trajectories)
     base_vals = cand.baseline_values(scene_table(data, data.rows[0].condition, scene_set))
     order = list(baseline.seeds)
     missing = [s for s in seeds if s not in order]
     if missing:
         raise ConfigError(f"signature seeds {missing}: not among the baseline's seeds {order}")
-    picked = [0, *(order.index(s) for s in seeds)]
     row_base = [cand.baseline_values(scene_table(data, r.condition, scene_set)) for r in data.rows]
+    origins = [{k: float(v) for k, v in rb.items()} for rb in row_base]
+    runs: list[str] = []
+
+    def run(values: Mapping[str, float]) -> ValidationResult:
+        return _run_setting(data, cand, values, seeds, runs, scene_set=scene_set, device=device, out_dir=out_dir,
+                            log=log, **validate_options)
+
+    if len(cand.names) > 1:
+        sig = _morris(cand, base_vals, len(data.rows), sensitivity_trajectories, run)
+        sig.runs, sig.origins = list(dict.fromkeys(runs)), origins
+        return sig
+    picked = [0, *(order.index(s) for s in seeds)]
     n = len(data.rows)
     slopes = np.full((n, len(cand.names)), np.nan)
     levels: dict[str, list[float]] = {}
     deltas: dict[str, list[list[float | None]]] = {}
-    runs: list[str] = []
     for j, name in enumerate(cand.names):
-        lo, hi = cand.bounds()[j]
-        used = []
-        for lv in cand.signature_levels(name):
-            if abs(lv - base_vals[name]) <= 1e-9 * (hi - lo):  # the scene already has it: the far end instead
-                lv = hi if hi - base_vals[name] >= base_vals[name] - lo else lo
-            used.append(lv)
+        used = _used_levels(cand, name, base_vals)
         levels[name] = used
         dy = []
         for lv in used:
-            values = {**base_vals, name: lv}
-            switched = with_candidate(data, cand, values, scene_set)
-            res = baseline_with_seeds(switched, list(seeds), scene_set=scene_set, device=device, out_dir=out_dir,
-                                      log=log, **validate_options)
-            runs += [str(r.out_dir) for r in res.runs]
+            res = run({**base_vals, name: lv})
             dy.append([_mean_change(rr, b, picked) for rr, b in zip(res.rows, baseline.rows)])
         deltas[name] = dy
         for i in range(n):
@@ -297,8 +430,58 @@ def signature(data: MeasuredData, cand: Candidate, baseline: ValidationResult, *
                 xs = np.array([p[0] for p in pts])
                 ys = np.array([p[1] for p in pts])
                 slopes[i, j] = float(np.dot(xs, ys) / np.dot(xs, xs))
-    return Signature(cand, base_vals, levels, slopes, list(dict.fromkeys(runs)), deltas,
-                     [{k: float(v) for k, v in rb.items()} for rb in row_base])
+    return Signature(cand, base_vals, levels, slopes, list(dict.fromkeys(runs)), deltas, origins)
+
+
+def _morris(cand: Candidate, base_vals: Mapping[str, float], n: int, trajectories: int,
+            run: Callable[[Mapping[str, float]], ValidationResult]) -> Signature:
+    """The Morris signature of a candidate of k >= 2 parameters: the box of each parameter from
+    the scene's value to its farthest level (:func:`_used_levels`), ``trajectories`` r
+    trajectories of SALib's sampler on a grid of :data:`MORRIS_LEVELS` levels (seed
+    :data:`MORRIS_SEED`), r (k + 1) points each ``run`` once (a point met twice is run once).
+    Per row the point's value is the mean over the seeds (the points share their seeds, so an
+    elementary effect, a difference of two points, loses most of the seed's noise as a pair of
+    one-at-a-time runs does); SALib's mu, mu* and sigma, which it gives per fraction of the box,
+    divided by the box's width: SI per parameter unit. A row without a value at any point has
+    NaN."""
+    from SALib.analyze import morris as morris_analyze
+    from SALib.sample import morris as morris_sample
+
+    names = cand.names
+    far = {name: max(_used_levels(cand, name, base_vals), key=lambda lv, b=base_vals[name]: abs(lv - b))
+           for name in names}
+    lo = np.array([min(base_vals[k], far[k]) for k in names])
+    hi = np.array([max(base_vals[k], far[k]) for k in names])
+    width = hi - lo
+    # the unit box: the grid's ends are then the box's ends exactly, inside the parameters' ranges
+    unit = {"num_vars": len(names), "names": list(names), "bounds": [[0.0, 1.0]] * len(names)}
+    X = morris_sample.sample(unit, trajectories, num_levels=MORRIS_LEVELS, seed=MORRIS_SEED)
+    design: list[dict[str, float]] = []
+    values = np.full((n, len(X)), np.nan)
+    done: dict[tuple[float, ...], ValidationResult] = {}
+    for p, u in enumerate(X):
+        point = {k: float(lo[j] if u[j] <= 0.0 else hi[j] if u[j] >= 1.0 else lo[j] + u[j] * width[j])
+                 for j, k in enumerate(names)}
+        design.append(point)
+        key = tuple(point[k] for k in names)
+        if key not in done:
+            done[key] = run({**base_vals, **point})
+        for i, rr in enumerate(done[key].rows):
+            if rr.simulated is not None:
+                values[i, p] = rr.simulated
+    k = len(names)
+    mu, mu_star, sigma = (np.full((n, k), np.nan) for _ in range(3))
+    for i in range(n):
+        if not np.all(np.isfinite(values[i])):
+            continue
+        si = morris_analyze.analyze(unit, X, values[i], num_levels=MORRIS_LEVELS, seed=MORRIS_SEED)
+        mu[i] = np.asarray(si["mu"], dtype=float) / width
+        mu_star[i] = np.asarray(si["mu_star"], dtype=float) / width
+        sigma[i] = np.asarray(si["sigma"], dtype=float) / width
+    return Signature(cand, dict(base_vals), {k: [far[k]] for k in names}, mu, method=MORRIS, mu_star=mu_star,
+                     sigma=sigma, design=design,
+                     design_values=[[None if not math.isfinite(v) else float(v) for v in row] for row in values],
+                     trajectories=trajectories)
 
 
 NOT_APPLICABLE, REFUSED = "not applicable", "the scene refuses it"
@@ -309,7 +492,9 @@ def signature_or_skip(data: MeasuredData, cand: Candidate, baseline: ValidationR
                       **options: Any) -> Signature | str:
     """:func:`signature` with ``options``, or why the candidate is skipped:
     ``"not applicable: ..."`` (:class:`NotApplicable`) or ``"the scene refuses it: ..."`` (a
-    scene that refuses the setting, e.g. a law that needs other keys)."""
+    scene that refuses the setting, e.g. a law that needs other keys). A bad
+    ``sensitivity_trajectories`` is raised, not taken for a scene's refusal."""
+    check_sensitivity_trajectories(options.get("sensitivity_trajectories", SENSITIVITY_TRAJECTORIES))
     try:
         return signature(data, cand, baseline, **options)
     except NotApplicable as exc:
@@ -676,6 +861,10 @@ class Trace:
             "skipped": self.skipped, "seeds": self.baseline.seeds,
             "indistinct": self.indistinct, "with_best": [f.describe() for f in self.with_best],
             "pairs": [f.describe() for f in self.pairs],
+            "methods": {k: s.method for k, s in self.signatures.items()},
+            "morris": {k: {"parameters": (ip := s.interplay(self.noise, self.rows)),
+                           "act_together_or_non_linearly": Signature.acts_together(ip)}
+                       for k, s in self.signatures.items() if s.method == MORRIS},
         }
 
     def markdown(self, title: str = "Trace: which candidate explains the residual") -> str:
@@ -719,7 +908,45 @@ class Trace:
                 lines.append(f"| {f.rank} | {f.candidate} | {'yes' if f.explains else 'no'} | "
                              f"{100 * f.explained_fraction:.1f} % | {implied} | {f.f_pvalue:.3g} | "
                              f"{f.chi2_pvalue:.3g} | {f.delta_bic:+.2f} | {f.reduced_chi2:.3g} | {f.why or ''} |")
+        lines += self._signature_lines()
         return "\n".join(lines) + "\n"
+
+    def _signature_lines(self) -> list[str]:
+        """Which method gave the signatures and, per candidate of several parameters, what its
+        Morris elementary effects say: whether its parameters act on each other or non-linearly."""
+        by = {m: [k for k, s in self.signatures.items() if s.method == m] for m in (ONE_AT_A_TIME, MORRIS)}
+        lines = ["", "Signatures: " + "; ".join(f"{_METHOD_WORDS[m]} for {', '.join(ks)}"
+                                                for m, ks in by.items() if ks) + "."]
+        if not by[MORRIS]:
+            return lines
+        lines += ["", f"| candidate | parameter | box | trajectories | rows it moves | of them σ/μ* ≥ "
+                  f"{MORRIS_CURVED:g} | median σ/μ* |", "| --- | --- | --- | ---: | ---: | ---: | ---: |"]
+        readings = []
+        for k in by[MORRIS]:
+            s = self.signatures[k]
+            ip = s.interplay(self.noise, self.rows)
+            for name, v in ip.items():
+                box = sorted((s.base[name], s.levels[name][0]))
+                ratio = "–" if v["median_ratio"] is None else f"{v['median_ratio']:.2g}"
+                lines.append(f"| {k} | {name} | {box[0]:.4g} – {box[1]:.4g} | {s.trajectories} | {v['moves']} | "
+                             f"{v['curved']} | {ratio} |")
+            together = Signature.acts_together(ip)
+            if together:
+                readings.append(f"{k}: its parameters act on each other or non-linearly (the elementary effects of "
+                                f"{', '.join(together)} change across the box on at least half the rows they move; "
+                                f"Morris cannot tell an interaction from a curvature): its slopes are means over the "
+                                f"box, and a fit on them is a linear stand-in there")
+            else:
+                readings.append(f"{k}: its parameters act about linearly and each on its own within the box (σ/μ* "
+                                f"below {MORRIS_CURVED:g} on most rows they move): its slopes hold across the box")
+        lines += ["", "Rows it moves: μ* above twice the seed noise of one elementary effect (√(2/m)·s over the "
+                  "step, 2/3 of the box); σ counts where it too is above it.", "",
+                  *(f"- {r}." for r in readings)]
+        return lines
+
+
+_METHOD_WORDS = {ONE_AT_A_TIME: "one at a time (each parameter at its levels, the others at the scene's values)",
+                 MORRIS: "Morris elementary effects (SALib; the slope is mu, the mean effect over the box)"}
 
 
 def _values(vals: Sequence[float]) -> str:
@@ -764,7 +991,8 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
           device: str = "cpu", out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
           min_relative_uncertainty: float = 0.01, alpha: float = 0.05, baseline: ValidationResult | None = None,
           signature_seeds: Sequence[int] | None = None, log: Callable[[str], None] | None = None,
-          workers: int | None = None, scheduler: str | None = None, **validate_options: Any) -> Trace:
+          workers: int | None = None, scheduler: str | None = None,
+          sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, **validate_options: Any) -> Trace:
     """Baseline, noise floor, signatures and ranking (the module docstring says how) of
     ``candidates`` (names in :data:`~warpdem.loop.candidates.CANDIDATES` or :class:`Candidate`
     objects; default every registered one) on ``data``. Every run goes into ``out_dir/runs``
@@ -775,9 +1003,12 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     many worker processes of a Dask cluster of this machine, one task per candidate
     (:func:`warpdem.loop.parallel.map_signatures`; None or 1: one after another here);
     ``scheduler``: on the Dask cluster at that address or scheduler file instead. Either way the
-    signatures and the ranking are those of one after another; the baseline runs here first."""
+    signatures and the ranking are those of one after another; the baseline runs here first.
+    ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
+    parameters (:func:`signature`); checked, as ``workers`` is, before anything runs."""
     from .parallel import check_workers, map_signatures
 
+    check_sensitivity_trajectories(sensitivity_trajectories)
     parallel = check_workers(workers, scheduler)
     if baseline is None:
         baseline = baseline_with_seeds(data, noise_seeds, scene_set=scene_set, device=device, out_dir=out_dir,
@@ -799,14 +1030,15 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     if parallel:  # one task per candidate; what each gives, in this order
         got = map_signatures(data, [c for c in cands if c is not None], baseline, scene_set=scene_set, device=device,
                              out_dir=out_dir, seeds=sig_seeds, workers=workers, scheduler=scheduler, log=log,
-                             **validate_options)
+                             sensitivity_trajectories=sensitivity_trajectories, **validate_options)
     for k, c in enumerate(cands):
         assert c is not None
         if got is not None:
             given = got[k]
         else:
             given = signature_or_skip(data, c, baseline, scene_set=scene_set, device=device, out_dir=out_dir,
-                                      seeds=sig_seeds, log=log, **validate_options)
+                                      seeds=sig_seeds, log=log, sensitivity_trajectories=sensitivity_trajectories,
+                                      **validate_options)
         if isinstance(given, str):
             skipped[c.name] = given
             continue
