@@ -18,6 +18,18 @@
    from the scene's value (through the scene-seed baseline run, so that the seed's noise
    largely cancels), least squares over the levels; with two levels the response is a curve
    (:meth:`Signature.response`: a quadratic through the scene's value and the two levels).
+   A candidate of k >= 2 parameters instead gets SALib's Morris method (:func:`_morris`): a box
+   per parameter from the scene's value to its farthest level (the same levels, the same rule
+   where the scene already has one), ``sensitivity_trajectories`` r trajectories on a grid of
+   four levels from a fixed seed (the same r (k + 1) points, so the same run folders, on every
+   call), each point every condition run with the same seeds; per row the point's value is the
+   mean over them, an elementary effect the difference of two points of the same seeds (the
+   seed's noise largely cancels, as in a pair above). The slope is Morris's mu, the mean
+   elementary effect, in SI per parameter unit (SALib gives it per fraction of the box); mu*
+   and sigma are kept, and the trace's report says per candidate whether its parameters act on
+   each other or non-linearly (sigma large against mu*, beyond the seed noise). Such a
+   signature has no one-at-a-time curve: its secant is its slopes. Runs: r (k + 1) settings x
+   seeds x conditions, against k x levels settings one at a time.
 4. Ranking: per candidate a weighted least-squares fit of -residual (what the model must move
    by) on its signature columns, weights 1/sigma^2, no intercept, repeated on the secant of
    the response curve at the change found until that change settles (:func:`fit_signature`) (statsmodels WLS where it is
