@@ -6,6 +6,7 @@ parameters act on each other, and the report says so; a hidden two-parameter eff
 first and both values recovered; a one-parameter candidate keeps the one-at-a-time signature bit
 for bit; a bad number of trajectories is refused before anything runs."""
 import importlib
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -269,6 +270,15 @@ def test_a_bad_number_of_trajectories_is_refused_before_anything_runs(nothing_ru
     with pytest.raises(ConfigError, match=msg):  # raised, not taken for a scene's refusal
         trace_module.signature_or_skip(data, TWO, None, scene_set="paper", device="cpu", out_dir=tmp_path,
                                        sensitivity_trajectories=bad)
+
+
+def test_without_salib_a_candidate_of_two_parameters_is_refused_before_anything_runs(nothing_runs, tmp_path,
+                                                                                    monkeypatch):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "SALib" else real(name, *a))
+    data = load_measured(stand_in._data(tmp_path / "d", []))
+    with pytest.raises(ConfigError, match=rf"candidates \['{NAME}'\]: .* need SALib"):
+        trace_module.trace(data, [TWO, "soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out")
 
 
 def test_the_command_line_option(nothing_runs, tmp_path, capsys, monkeypatch):

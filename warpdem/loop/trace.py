@@ -47,6 +47,7 @@ Rows of kind ``trend`` (a sign, not a quantity that moves linearly) are not fitt
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -456,8 +457,12 @@ def _morris(cand: Candidate, base_vals: Mapping[str, float], n: int, trajectorie
     one-at-a-time runs does); SALib's mu, mu* and sigma, which it gives per fraction of the box,
     divided by the box's width: SI per parameter unit. A row without a value at any point has
     NaN."""
-    from SALib.analyze import morris as morris_analyze
-    from SALib.sample import morris as morris_sample
+    try:
+        from SALib.analyze import morris as morris_analyze
+        from SALib.sample import morris as morris_sample
+    except ImportError:
+        raise ImportError(f"{cand.name}: a candidate of two or more parameters needs SALib for its Morris signature "
+                          f"(pip install 'warpdem[loop]')") from None
 
     names = cand.names
     far = {name: max(_used_levels(cand, name, base_vals), key=lambda lv, b=base_vals[name]: abs(lv - b))
@@ -1022,6 +1027,15 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
 
     check_sensitivity_trajectories(sensitivity_trajectories)
     parallel = check_workers(workers, scheduler)
+    cands = [c if isinstance(c, Candidate) else CANDIDATES[c] if c in CANDIDATES else None
+             for c in (candidates if candidates is not None else list(CANDIDATES))]
+    if any(c is None for c in cands):
+        unknown = [c for c, k in zip(candidates or [], cands) if k is None]
+        raise ConfigError(f"candidates {unknown}: unknown; known are {', '.join(CANDIDATES)}")
+    several = [c.name for c in cands if c is not None and len(c.names) > 1]
+    if several and importlib.util.find_spec("SALib") is None:
+        raise ConfigError(f"candidates {several}: of two or more parameters, their signatures need SALib's Morris "
+                          f"method (pip install 'warpdem[loop]')")
     if baseline is None:
         baseline = baseline_with_seeds(data, noise_seeds, scene_set=scene_set, device=device, out_dir=out_dir,
                                        log=log, **validate_options)
@@ -1030,11 +1044,6 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     noise.signature_seeds = 1 + len(sig_seeds)
     rows = fitted_rows(data.rows)
     residual = np.array([np.nan if rr.residual is None else rr.residual for rr in baseline.rows])
-    cands = [c if isinstance(c, Candidate) else CANDIDATES[c] if c in CANDIDATES else None
-             for c in (candidates if candidates is not None else list(CANDIDATES))]
-    if any(c is None for c in cands):
-        unknown = [c for c, k in zip(candidates or [], cands) if k is None]
-        raise ConfigError(f"candidates {unknown}: unknown; known are {', '.join(CANDIDATES)}")
     sigs: dict[str, Signature] = {}
     fits: list[CandidateFit] = []
     skipped: dict[str, str] = {}
