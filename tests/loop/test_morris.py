@@ -110,6 +110,20 @@ def test_morris_mu_is_the_analytic_slope_in_si_units_of_a_linear_two_parameter_r
     assert tr.describe()["morris"][NAME]["act_together_or_non_linearly"] == []
 
 
+def test_two_catalogue_candidates_combined_get_the_same_morris_signature(fake, tmp_path, monkeypatch):
+    """``candidates.combined`` of the tool friction and the cohesion: the same keys, levels and
+    box as the user's candidate above, so the same analytic slopes."""
+    from warpdem.loop.candidates import combined
+
+    monkeypatch.setattr(stand_in, "NOISE", 0.0)
+    both = combined(CANDIDATES["soil_tool_friction"], CANDIDATES["jkr_cohesion"])
+    data, tr = _trace(tmp_path, candidates=[both])
+    sig = tr.signatures[both.name]
+    assert sig.method == "morris" and sig.candidate.names == ["soil_tool_friction.static_friction",
+                                                               "jkr_cohesion.surface_energy"]
+    np.testing.assert_allclose(sig.slopes, _analytic_effects(data.rows, 0.0, 0.0), rtol=1e-9, atol=1e-12)
+
+
 def test_two_parameters_that_act_on_each_other_give_the_spread_of_their_elementary_effects(fake, tmp_path,
                                                                                             monkeypatch):
     """With the draught term friction x surface energy x depth, each parameter's elementary

@@ -482,7 +482,7 @@ def _morris(cand: Candidate, base_vals: Mapping[str, float], n: int, trajectorie
         design.append(point)
         key = tuple(point[k] for k in names)
         if key not in done:
-            done[key] = run({**base_vals, **point})
+            done[key] = run(point)
         for i, rr in enumerate(done[key].rows):
             if rr.simulated is not None:
                 values[i, p] = rr.simulated
@@ -931,6 +931,8 @@ class Trace:
     def _signature_lines(self) -> list[str]:
         """Which method gave the signatures and, per candidate of several parameters, what its
         Morris elementary effects say: whether its parameters act on each other or non-linearly."""
+        if not self.signatures:
+            return []
         by = {m: [k for k, s in self.signatures.items() if s.method == m] for m in (ONE_AT_A_TIME, MORRIS)}
         lines = ["", "Signatures: " + "; ".join(f"{_METHOD_WORDS[m]} for {', '.join(ks)}"
                                                 for m, ks in by.items() if ks) + "."]
@@ -956,6 +958,9 @@ class Trace:
             else:
                 readings.append(f"{k}: its parameters act about linearly and each on its own within the box (σ/μ* "
                                 f"below {MORRIS_CURVED:g} on most rows they move): its slopes hold across the box")
+            idle = [n for n, v in ip.items() if not v["moves"]]
+            if idle:
+                readings[-1] += f"; {', '.join(idle)} moves no row beyond the seed noise"
         lines += ["", "Rows it moves: μ* above twice the seed noise of one elementary effect (√(2/m)·s over the "
                   "step, 2/3 of the box); σ counts where it too is above it.", "",
                   *(f"- {r}." for r in readings)]
