@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import warp as wp
@@ -28,11 +29,29 @@ from .materials import (
     resting_contact_stiffness,
 )
 from .model import Model, MotionSegment, rayleigh_time_step
-from .shapes import MultiSphereTemplate, quat_from_matrix
+from .shapes import MultiSphereTemplate, contact_inverse_masses, quat_from_matrix
 
 Vec3 = Sequence[float]
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+class _ContactInertia(NamedTuple):
+    """What one contact on each particle moves, for the time steps (host, float64, N each)."""
+
+    radius: np.ndarray
+    """Radius (m)."""
+    material: np.ndarray
+    """Material id."""
+    normal: np.ndarray
+    """Largest inverse effective mass along a contact normal (1/kg): 1/m of a free sphere, its
+    body's for a component (:func:`~warpdem.shapes.contact_inverse_masses`); 0 if fixed."""
+    tangential: np.ndarray
+    """The same along a tangent, the turn included (1/kg): 1/m + R^2/I of a free sphere."""
+    inverse_inertia: np.ndarray
+    """1/I (1/(kg m^2)); of the body's smallest principal moment for a component; 0 if fixed."""
+    components: np.ndarray
+    """Component spheres of the particle's body (1 for a free sphere)."""
 
 
 class ModelBuilder:
@@ -198,6 +217,7 @@ class ModelBuilder:
         spheres are appended to the particles (tags per body). Returns the body indices."""
         mat = self.material_index(material)
         props = template.mass_properties(self.materials[mat].density)
+        inverse_normal, inverse_tangential = contact_inverse_masses(props, template.radii)
         x = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         n = len(x)
         if not np.all(np.isfinite(x)):
@@ -227,6 +247,7 @@ class ModelBuilder:
                 template=template.name, q=x[b], rot=body_rot.as_quat(), qd=v[b], omega=w[b],
                 angular_momentum=inertia_world @ w[b],
                 mass=props.mass, moments=props.principal_moments, components=k,
+                normal_inverse_mass=inverse_normal, tangential_inverse_mass=inverse_tangential,
             ))
         return range(first, first + n)
 
@@ -363,31 +384,71 @@ class ModelBuilder:
         it = self._interactions.get((a, b))
         return it if it is not None else default_interaction(self.materials[a], self.materials[b])
 
-    def _critical_time_step(self, m: Model, radius: np.ndarray, mat: np.ndarray, inv_mass: np.ndarray,
-                            inv_inertia: np.ndarray) -> float:
+    def _critical_time_step(self, m: Model, contact: _ContactInertia) -> float:
         """2 / omega_max (s): the step beyond which symplectic Euler amplifies the fastest
-        oscillation of one resting contact (:func:`resting_contact_stiffness`), inf if no pair has
-        a spring at rest. For each pair of materials in contact, the smallest particles of each
-        (the largest inverse mass, inverse inertia and 1/m + R^2/I) at R* of the smallest radii;
-        a boundary is immovable, R* = R_i. omega^2 is the largest of S_n (1/m_i + 1/m_j), S_t
-        (1/m_i + R_i^2/I_i + 1/m_j + R_j^2/I_j) (the tangential spring turns the spheres too:
-        3.5/m for a solid sphere) and the rotational spring's k (1/I_i + 1/I_j)."""
-        side = {}  # material -> (smallest radius, inverse mass, inverse inertia, 1/m + R^2/I)
-        for k in np.unique(mat):
-            sel = mat == k
-            side[int(k)] = (float(radius[sel].min()), float(inv_mass[sel].max()), float(inv_inertia[sel].max()),
-                            float((inv_mass[sel] + radius[sel] ** 2 * inv_inertia[sel]).max()))
+        oscillation of one pair in contact at rest (:func:`resting_contact_stiffness`), inf if no
+        pair has a spring at rest. For each pair of materials in contact, the smallest particles
+        of each (the largest inverse effective masses and inverse inertia, see
+        :class:`_ContactInertia`) at R* of the smallest radii; a boundary is immovable, R* = R_i.
+        omega^2 is the largest of N S_n (w_n,i + w_n,j), N S_t (w_t,i + w_t,j) (the tangential
+        spring turns the particles too: 3.5/m for a solid sphere) and N k_rot (1/I_i + 1/I_j),
+        with w_n = 1/m and w_t = 1/m + R^2/I for a free sphere. N is the number of contacts the
+        two can share: 1 for spheres, k_i k_j for bodies of k_i and k_j component spheres (every
+        pair of their components can touch at once: two dual spheres crossed at their waists
+        touch by four nearly parallel contacts) and k_i against a boundary."""
+        side = {}  # material -> (smallest radius, w_n, 1/I, w_t, components)
+        for k in np.unique(contact.material):
+            sel = contact.material == k
+            side[int(k)] = (float(contact.radius[sel].min()), float(contact.normal[sel].max()),
+                            float(contact.inverse_inertia[sel].max()), float(contact.tangential[sel].max()),
+                            int(contact.components[sel].max()))
         wall = {p[2] for p in self._planes} | {d["material"] for d in self._meshes}
         omega_sq = 0.0
-        for a, (r_a, im_a, ii_a, it_a) in side.items():
-            partners = [(b, side[b]) for b in side if b >= a] + [(w, (math.inf, 0.0, 0.0, 0.0)) for w in wall]
-            for b, (r_b, im_b, ii_b, it_b) in partners:
+        for a, (r_a, im_a, ii_a, it_a, k_a) in side.items():
+            partners = [(b, side[b]) for b in side if b >= a] + [(w, (math.inf, 0.0, 0.0, 0.0, 1)) for w in wall]
+            for b, (r_b, im_b, ii_b, it_b, k_b) in partners:
                 r_eff = r_a if math.isinf(r_b) else r_a * r_b / (r_a + r_b)
                 kn, kt, kr = resting_contact_stiffness(m.interactions[(a, b)], effective_youngs_modulus(
                     self.materials[a], self.materials[b]), effective_shear_modulus(self.materials[a],
                                                                                    self.materials[b]), r_eff)
-                omega_sq = max(omega_sq, kn * (im_a + im_b), kt * (it_a + it_b), kr * (ii_a + ii_b))
+                pairs = k_a * k_b
+                omega_sq = max(omega_sq, pairs * kn * (im_a + im_b), pairs * kt * (it_a + it_b),
+                               pairs * kr * (ii_a + ii_b))
         return 2.0 / math.sqrt(omega_sq) if omega_sq > 0.0 else math.inf
+
+    def _body_rayleigh_time_step(self, contact: _ContactInertia) -> float:
+        """The Rayleigh step where multi-sphere bodies touch (s), inf without bodies. A body's
+        components have Hertz contacts as stiff as free spheres' of their radius at the same
+        overlap, but two bodies share up to k_i k_j of them (a body and a boundary k_i) and each
+        moves the body's mass and turns it about its centre of mass (the inverse effective
+        masses w_n, w_t of :class:`_ContactInertia`). For each pair of materials of which one
+        holds bodies, the factor f = N max((w_n,i + w_n,j) / (1/m_i + 1/m_j), (w_t,i + w_t,j) /
+        (3.5/m_i + 3.5/m_j)), m the mass of a free solid sphere of the material's smallest radius
+        (of a boundary: 1/m = 0), says how much larger omega^2 of the pair's stiffest mode is than
+        between free spheres of those radii; where f > 1 the pair's Rayleigh step, the shorter of
+        its two materials', is shortened by sqrt(f), so that a fraction of the Rayleigh step keeps
+        omega dt where it stands between spheres."""
+        if (contact.components == 1).all():
+            return math.inf
+        side = {}  # material -> (w_n, w_t, components, 1/m of a free sphere, its Rayleigh step)
+        for k in np.unique(contact.material):
+            sel = contact.material == k
+            r = float(contact.radius[sel].min())
+            mat = self.materials[int(k)]
+            side[int(k)] = (float(contact.normal[sel].max()), float(contact.tangential[sel].max()),
+                            int(contact.components[sel].max()), 1.0 / (4.0 / 3.0 * math.pi * r**3 * mat.density),
+                            rayleigh_time_step(r, mat.density, mat.shear_modulus, mat.poisson_ratio))
+        wall = (0.0, 0.0, 1, 0.0, math.inf)
+        walls = [wall] if self._planes or self._meshes else []
+        step = math.inf
+        for a, (wn_a, wt_a, k_a, s_a, t_a) in side.items():
+            for wn_b, wt_b, k_b, s_b, t_b in [side[b] for b in side if b >= a] + walls:
+                if k_a * k_b == 1:
+                    continue  # free spheres: the Rayleigh step as it is
+                f = k_a * k_b * max((wn_a + wn_b) / (s_a + s_b), (wt_a + wt_b) / (3.5 * (s_a + s_b)))
+                if f > 1.0:
+                    step = min(step, min(t_a, t_b) / math.sqrt(f))
+        return step
 
     def finalize(self, device: str | None = None) -> Model:
         """Check everything and copy it to ``device`` ("cpu", "cuda:0", ...; None = Warp's
@@ -410,18 +471,17 @@ class ModelBuilder:
         m.default_conventions = self.conventions
         m.materials = list(self.materials)
         m.world_count = self.world_count
-        radius, mat, inv_mass, inv_inertia = self._finalize_particles(m)
+        contact = self._finalize_particles(m)
         self._finalize_bodies(m)
         self._finalize_interactions(m)
-        m.critical_time_step = self._critical_time_step(m, radius, mat, inv_mass, inv_inertia)
+        m.critical_time_step = self._critical_time_step(m, contact)
         self._finalize_planes(m)
         self._finalize_meshes(m)
         return m
 
-    def _finalize_particles(self, m: Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The particle fields of ``m``, its radii and the Rayleigh time step; returns the
-        radius (m), material id, inverse mass (1/kg) and inverse inertia (1/(kg m^2)) of each
-        particle (float64 on the host, for the critical time step)."""
+    def _finalize_particles(self, m: Model) -> _ContactInertia:
+        """The particle fields of ``m``, its radii and the Rayleigh time step; returns what one
+        contact on each particle moves, for the critical time step."""
         dev = m.device
         n = self.particle_count
         q = np.concatenate(self._q)
@@ -438,6 +498,16 @@ class ModelBuilder:
             inertia[comp] = np.array([d["moments"].min() for d in self._bodies])[body[comp]]
         inv_mass = np.where(fixed, 0.0, 1.0 / mass)
         inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
+        normal, tangential = inv_mass, inv_mass + radius**2 * inv_inertia
+        components = np.ones(n, dtype=np.int64)
+        if self._bodies:  # a component's contact moves and turns its body about the centre of mass
+            comp = body >= 0
+            normal, tangential = normal.copy(), tangential.copy()
+            for key, values in (("normal_inverse_mass", normal), ("tangential_inverse_mass", tangential),
+                               ("components", components)):
+                values[comp] = np.array([d[key] for d in self._bodies])[body[comp]]
+            normal[comp & fixed] = tangential[comp & fixed] = 0.0
+        contact = _ContactInertia(radius, mat, normal, tangential, inv_inertia, components)
 
         m.initial_particle_q = q.astype(np.float32)
         m.initial_particle_qd = np.concatenate(self._qd).astype(np.float32)
@@ -454,13 +524,15 @@ class ModelBuilder:
         m.particle_world = wp.array(np.concatenate(self._world), dtype=wp.int32, device=dev)
         m.max_radius = float(radius.max())
         m.min_radius = float(radius.min())
-        # Rayleigh step: the smallest over the materials present, each at its smallest particle
+        # Rayleigh step: the smallest over the materials present, each at its smallest particle,
+        # shorter where bodies touch
         m.rayleigh_time_step = min(
-            rayleigh_time_step(radius[mat == k].min(), self.materials[k].density, self.materials[k].shear_modulus,
-                               self.materials[k].poisson_ratio)
-            for k in np.unique(mat)
+            min(rayleigh_time_step(radius[mat == k].min(), self.materials[k].density,
+                                   self.materials[k].shear_modulus, self.materials[k].poisson_ratio)
+                for k in np.unique(mat)),
+            self._body_rayleigh_time_step(contact),
         )
-        return radius, mat, inv_mass, inv_inertia
+        return contact
 
     def _finalize_bodies(self, m: Model) -> None:
         """The multi-sphere body fields of ``m``."""

@@ -92,10 +92,13 @@ class Model:
     """How far beyond touching a cohesive (JKR) contact reaches in tension (m); 0 if none."""
     rayleigh_time_step: float = math.inf
     """Rayleigh time step (s): the smallest over the materials present, each at its smallest
-    particle (:func:`rayleigh_time_step`)."""
+    particle (:func:`rayleigh_time_step`); where multi-sphere bodies touch, shortened by the
+    square root of how much faster their stiffest contact mode oscillates than free spheres' of
+    the components' radii (several contacts a pair, the body's mass and lever arms: docs/physics.md,
+    "Time step and failure")."""
     critical_time_step: float = math.inf
-    """2/omega (s) of the stiffest resting contact (cohesive laws, bonds); inf if no pair has a
-    spring at rest."""
+    """2/omega (s) of the stiffest pair in contact at rest (cohesive laws, bonds; bodies with all
+    pairs of their components touching); inf if no pair has a spring at rest."""
 
     body_templates: list[str] = field(default_factory=list)
     """Names of the multi-sphere templates in use (host, sorted)."""

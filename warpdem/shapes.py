@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -80,6 +81,83 @@ class MultiSphereTemplate:
         if np.linalg.det(axes) < 0:
             axes[:, 2] *= -1.0
         return MassProperties(vol, mass, com, tensor, moments, axes, (off - com) @ axes)
+
+
+def contact_inverse_masses(props: MassProperties, radii: np.ndarray) -> tuple[float, float]:
+    """The largest inverse effective masses (1/kg) that a contact on a rigid body's component
+    spheres (``radii``, m; ``props`` the body's mass properties) meets: ``(normal, tangential)``.
+
+    A force along a unit vector d at p (m, from the centre of mass) accelerates p along d by
+    1/m + (p x d)^T I^-1 (p x d) per newton. A component's normal force acts along the contact
+    normal n through the component's centre c, so its lever is c x n; its tangential force acts
+    at the contact point p = c + R n along any t perpendicular to n. ``normal`` is the largest
+    of 1/m + (c x n)^T I^-1 (c x n), ``tangential`` of 1/m + (p x t)^T I^-1 (p x t), over the
+    components and every n and t, buried directions too (a bound). A lone sphere gives 1/m and
+    1/m + R^2/I = 3.5/m; the lever arm of a component off the centre of mass reaches |c| + R.
+    Both scale as 1/m at a fixed shape: the shape's factors are computed once (scaled to the
+    largest radius, rounded to 12 digits) and cached."""
+    r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    scale = float(r.max())
+    unit_inverse_inertia = props.mass * scale * scale / np.asarray(props.principal_moments, dtype=np.float64)
+    key = (tuple(np.round(np.asarray(props.principal_offsets, dtype=np.float64) / scale, 12).ravel()),
+           tuple(np.round(r / scale, 12)), tuple(np.round(unit_inverse_inertia, 12)))
+    normal, tangential = _unit_contact_inverse_masses(*key)
+    return normal / props.mass, tangential / props.mass
+
+
+def _skew(p: np.ndarray) -> np.ndarray:
+    """The cross-product matrices [p]x (p x t = [p]x t) of vectors p (..., 3)."""
+    z = np.zeros(p.shape[:-1])
+    return np.stack([np.stack([z, -p[..., 2], p[..., 1]], -1), np.stack([p[..., 2], z, -p[..., 0]], -1),
+                     np.stack([-p[..., 1], p[..., 0], z], -1)], -2)
+
+
+def _tangential_lever_factor(centre: np.ndarray, radius: float, inverse_inertia: np.ndarray,
+                             normal: np.ndarray) -> np.ndarray:
+    """The largest, over unit t perpendicular to n, of (p x t)^T diag(inverse_inertia) (p x t),
+    p = centre + radius n, for unit normals n (..., 3): the form's larger eigenvalue on the
+    tangent plane."""
+    p = centre + radius * normal
+    s = _skew(p)
+    q = np.einsum("...ji,j,...jk->...ik", s, inverse_inertia, s)  # [p]x^T I^-1 [p]x
+    helper = np.where(np.abs(normal[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    e2 = np.cross(normal, e1)
+    a = np.einsum("...i,...ij,...j->...", e1, q, e1)
+    b = np.einsum("...i,...ij,...j->...", e1, q, e2)
+    c = np.einsum("...i,...ij,...j->...", e2, q, e2)
+    return 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)
+
+
+@lru_cache(maxsize=256)
+def _unit_contact_inverse_masses(offsets: tuple, radii: tuple, inverse_inertia: tuple) -> tuple[float, float]:
+    """:func:`contact_inverse_masses` times the mass, for offsets and radii in units of the
+    largest radius and inverse principal moments in units of 1/(m R_max^2): the normal factor
+    from the largest eigenvalue of [c]x^T I^-1 [c]x, the tangential one by a search over the
+    normals (a Fibonacci sphere of 4096, then the best three refined by Nelder-Mead)."""
+    from scipy.optimize import minimize
+
+    c_all = np.asarray(offsets, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(inverse_inertia, dtype=np.float64)
+    k = np.arange(4096) + 0.5
+    polar, azimuth = np.arccos(1.0 - 2.0 * k / len(k)), math.pi * (1.0 + math.sqrt(5.0)) * k
+
+    def unit(polar, azimuth):
+        return np.stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], -1)
+
+    normal = tangential = 0.0
+    for c, rad in zip(c_all, radii):
+        s = _skew(c)
+        normal = max(normal, float(np.linalg.eigvalsh(s.T @ np.diag(d) @ s).max()))
+        values = _tangential_lever_factor(c, rad, d, unit(polar, azimuth))
+        tangential = max(tangential, float(values.max()))
+        for i in np.argsort(values)[-3:]:
+            res = minimize(lambda x, c=c, rad=rad: -float(_tangential_lever_factor(c, rad, d, unit(x[0], x[1]))),
+                           [polar[i], azimuth[i]], method="Nelder-Mead",
+                           options={"xatol": 1e-10, "fatol": 1e-13, "maxiter": 2000})
+            tangential = max(tangential, -float(res.fun))
+    return 1.0 + normal, 1.0 + tangential
 
 
 def quat_from_matrix(m: np.ndarray) -> np.ndarray:
