@@ -384,29 +384,36 @@ class ModelBuilder:
         it = self._interactions.get((a, b))
         return it if it is not None else default_interaction(self.materials[a], self.materials[b])
 
+    @staticmethod
+    def _kinds(contact: _ContactInertia) -> list[tuple[int, int, float, float, float, float]]:
+        """The kinds of particle present, a kind being a material and a number of component
+        spheres (1: free spheres), in that order: (material id, components, smallest radius (m),
+        largest w_n, 1/I and w_t over the kind, see :class:`_ContactInertia`)."""
+        kinds = []
+        for k, c in np.unique(np.stack([contact.material, contact.components], axis=1), axis=0):
+            sel = (contact.material == k) & (contact.components == c)
+            kinds.append((int(k), int(c), float(contact.radius[sel].min()), float(contact.normal[sel].max()),
+                          float(contact.inverse_inertia[sel].max()), float(contact.tangential[sel].max())))
+        return kinds
+
     def _critical_time_step(self, m: Model, contact: _ContactInertia) -> float:
         """2 / omega_max (s): the step beyond which symplectic Euler amplifies the fastest
         oscillation of one pair in contact at rest (:func:`resting_contact_stiffness`), inf if no
-        pair has a spring at rest. For each pair of materials in contact, the smallest particles
-        of each (the largest inverse effective masses and inverse inertia, see
-        :class:`_ContactInertia`) at R* of the smallest radii; a boundary is immovable, R* = R_i.
-        omega^2 is the largest of N S_n (w_n,i + w_n,j), N S_t (w_t,i + w_t,j) (the tangential
-        spring turns the particles too: 3.5/m for a solid sphere) and N k_rot (1/I_i + 1/I_j),
-        with w_n = 1/m and w_t = 1/m + R^2/I for a free sphere. N is the number of contacts the
-        two can share: 1 for spheres, k_i k_j for bodies of k_i and k_j component spheres (every
-        pair of their components can touch at once: two dual spheres crossed at their waists
-        touch by four nearly parallel contacts) and k_i against a boundary."""
-        side = {}  # material -> (smallest radius, w_n, 1/I, w_t, components)
-        for k in np.unique(contact.material):
-            sel = contact.material == k
-            side[int(k)] = (float(contact.radius[sel].min()), float(contact.normal[sel].max()),
-                            float(contact.inverse_inertia[sel].max()), float(contact.tangential[sel].max()),
-                            int(contact.components[sel].max()))
+        pair has a spring at rest. For each pair of kinds of particle (:meth:`_kinds`) in contact,
+        the smallest particles of each (the largest inverse effective masses and inverse inertia)
+        at R* of the smallest radii; a boundary is immovable, R* = R_i. omega^2 is the largest of
+        N S_n (w_n,i + w_n,j), N S_t (w_t,i + w_t,j) (the tangential spring turns the particles
+        too: 3.5/m for a solid sphere) and N k_rot (1/I_i + 1/I_j), with w_n = 1/m and w_t = 1/m +
+        R^2/I for a free sphere. N is the number of contacts the two can share: 1 for spheres,
+        k_i k_j for bodies of k_i and k_j component spheres (every pair of their components can
+        touch at once: two dual spheres crossed at their waists touch by four nearly parallel
+        contacts) and k_i against a boundary."""
+        kinds = self._kinds(contact)
         wall = {p[2] for p in self._planes} | {d["material"] for d in self._meshes}
         omega_sq = 0.0
-        for a, (r_a, im_a, ii_a, it_a, k_a) in side.items():
-            partners = [(b, side[b]) for b in side if b >= a] + [(w, (math.inf, 0.0, 0.0, 0.0, 1)) for w in wall]
-            for b, (r_b, im_b, ii_b, it_b, k_b) in partners:
+        for i, (a, k_a, r_a, im_a, ii_a, it_a) in enumerate(kinds):
+            partners = kinds[i:] + [(w, 1, math.inf, 0.0, 0.0, 0.0) for w in wall]
+            for b, k_b, r_b, im_b, ii_b, it_b in partners:
                 r_eff = r_a if math.isinf(r_b) else r_a * r_b / (r_a + r_b)
                 kn, kt, kr = resting_contact_stiffness(m.interactions[(a, b)], effective_youngs_modulus(
                     self.materials[a], self.materials[b]), effective_shear_modulus(self.materials[a],
@@ -421,28 +428,24 @@ class ModelBuilder:
         components have Hertz contacts as stiff as free spheres' of their radius at the same
         overlap, but two bodies share up to k_i k_j of them (a body and a boundary k_i) and each
         moves the body's mass and turns it about its centre of mass (the inverse effective
-        masses w_n, w_t of :class:`_ContactInertia`). For each pair of materials of which one
-        holds bodies, the factor f = N max((w_n,i + w_n,j) / (1/m_i + 1/m_j), (w_t,i + w_t,j) /
-        (3.5/m_i + 3.5/m_j)), m the mass of a free solid sphere of the material's smallest radius
-        (of a boundary: 1/m = 0), says how much larger omega^2 of the pair's stiffest mode is than
-        between free spheres of those radii; where f > 1 the pair's Rayleigh step, the shorter of
-        its two materials', is shortened by sqrt(f), so that a fraction of the Rayleigh step keeps
-        omega dt where it stands between spheres."""
+        masses w_n, w_t of :class:`_ContactInertia`). For each pair of kinds of particle
+        (:meth:`_kinds`) of which one is a body, the factor f = N max((w_n,i + w_n,j) / (1/m_i +
+        1/m_j), (w_t,i + w_t,j) / (3.5/m_i + 3.5/m_j)), m the mass of a free solid sphere of the
+        kind's smallest radius (of a boundary: 1/m = 0), says how much larger omega^2 of the
+        pair's stiffest mode is than between free spheres of those radii; where f > 1 the pair's
+        Rayleigh step, the shorter of its two kinds', is shortened by sqrt(f), so that a fraction
+        of the Rayleigh step keeps omega dt where it stands between spheres."""
         if (contact.components == 1).all():
             return math.inf
-        side = {}  # material -> (w_n, w_t, components, 1/m of a free sphere, its Rayleigh step)
-        for k in np.unique(contact.material):
-            sel = contact.material == k
-            r = float(contact.radius[sel].min())
-            mat = self.materials[int(k)]
-            side[int(k)] = (float(contact.normal[sel].max()), float(contact.tangential[sel].max()),
-                            int(contact.components[sel].max()), 1.0 / (4.0 / 3.0 * math.pi * r**3 * mat.density),
-                            rayleigh_time_step(r, mat.density, mat.shear_modulus, mat.poisson_ratio))
-        wall = (0.0, 0.0, 1, 0.0, math.inf)
-        walls = [wall] if self._planes or self._meshes else []
+        kinds = []  # (w_n, w_t, components, 1/m of a free sphere, its Rayleigh step)
+        for k, c, r, w_n, _, w_t in self._kinds(contact):
+            mat = self.materials[k]
+            kinds.append((w_n, w_t, c, 1.0 / (4.0 / 3.0 * math.pi * r**3 * mat.density),
+                          rayleigh_time_step(r, mat.density, mat.shear_modulus, mat.poisson_ratio)))
+        walls = [(0.0, 0.0, 1, 0.0, math.inf)] if self._planes or self._meshes else []
         step = math.inf
-        for a, (wn_a, wt_a, k_a, s_a, t_a) in side.items():
-            for wn_b, wt_b, k_b, s_b, t_b in [side[b] for b in side if b >= a] + walls:
+        for i, (wn_a, wt_a, k_a, s_a, t_a) in enumerate(kinds):
+            for wn_b, wt_b, k_b, s_b, t_b in kinds[i:] + walls:
                 if k_a * k_b == 1:
                     continue  # free spheres: the Rayleigh step as it is
                 f = k_a * k_b * max((wn_a + wn_b) / (s_a + s_b), (wt_a + wt_b) / (3.5 * (s_a + s_b)))

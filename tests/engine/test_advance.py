@@ -422,7 +422,7 @@ def test_velocity_damping_decays_a_body_as_a_sphere(device):
     v0 = np.array([0.3, -0.1, 0.2])
     b.add_bodies(template, [(0.0, 0.0, 0.0)], "soil", velocities=[v0], angular_velocities=[(3.0, 30.0, -5.0)])
     model = b.finalize(device)
-    c, dt, n = 40.0, 1e-4, 250
+    c, dt, n = 40.0, 5e-5, 500  # within 0.4 of the body's Rayleigh step (2.5e-4 s)
     solver, state = wd.Solver(model, velocity_damping=c), model.state()
     L0 = state.body_angular_momentum.numpy()[0].astype(float)
     x0 = state.body_q.numpy()[0].astype(float)

@@ -204,6 +204,10 @@ def test_the_rayleigh_step_of_dual_spheres_counts_their_contacts():
     assert math.isinf(model.critical_time_step)
     assert model.rayleigh_time_step == pytest.approx(rayleigh_time_step(R, RHO, G, NU) / math.sqrt(f), rel=1e-9)
     assert 3.3 < f < 3.4  # 1.83 x the spheres' omega
+    # a free sphere of the same material shares one contact with each component of a body
+    # (f = 2 max(...) = 1.84 < 3.35): it leaves the step as the two bodies set it
+    b.add_particle((0.0, 0.0, 0.06), R, "soil")
+    assert b.finalize("cpu").rayleigh_time_step == model.rayleigh_time_step
 
 
 def _impact_model(kind):
