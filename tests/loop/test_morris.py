@@ -176,7 +176,8 @@ def test_a_hidden_two_parameter_candidate_is_ranked_first_and_both_values_are_re
 
 def test_the_loop_calibrates_a_two_parameter_candidate_traced_by_morris(fake, tmp_path, registered):
     """The loop switches the candidate on and calibrates both parameters on the training split
-    (the calibration's design takes the Morris signature's levels, the box's far ends): each
+    (the calibration's design starts with the scene's point and the Morris signature's points, whose runs
+    exist): each
     value within 3 of its stated standard errors, as above, and those below 0.01 and 0.5 J/m^2;
     the held-out error falls to less than a tenth (the stand-in is linear in both, which the quadratic
     surface holds exactly)."""
@@ -189,6 +190,8 @@ def test_the_loop_calibrates_a_two_parameter_candidate_traced_by_morris(fake, tm
         assert abs(cal.values[name] - true) < 3 * cal.std[name] and cal.std[name] < bound, (name, cal.values)
     assert cal.held_out_ratio < 0.1
     assert '"method": "morris"' in res.files["json"].read_text()
+    sig = res.trace.signatures[NAME]
+    assert cal.design[1:1 + len(sig.design)] == sig.design
 
 
 def test_a_one_parameter_candidate_keeps_the_one_at_a_time_signature_bit_for_bit(fake, tmp_path):

@@ -198,7 +198,8 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     """Calibrate ``cand``'s parameters on the training rows (default :func:`split_conditions`)
     and run every condition at the calibrated values (the module docstring says how).
     ``design_points``: quasi-random points per parameter beyond those already run (default
-    twice the surface's terms in all); ``signature``: the trace's, whose levels join the design; ``extra_points``:
+    twice the surface's terms in all); ``signature``: the trace's, whose levels (of a Morris signature: its
+    design points) join the design; ``extra_points``:
     more design points (parameter name -> value; e.g. settings an earlier stage ran);
     ``refine``: how many times a new design is laid in a box about the optimum (a quarter of
     the range each side, halved each time) and the optimum found again on the surfaces from the
@@ -221,7 +222,9 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     base = (signature.base if signature is not None
             else cand.baseline_values(scene_table(data, data.rows[0].condition, scene_set)))
     points = [np.array([base[n] for n in names])]
-    if signature is not None:
+    if signature is not None and signature.design:  # a Morris signature's points: their runs exist
+        points += [np.array([float(pt[n]) for n in names]) for pt in signature.design]
+    elif signature is not None:
         for j, n in enumerate(names):
             for lv in signature.levels[n]:
                 p = points[0].copy()
