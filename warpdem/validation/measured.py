@@ -29,16 +29,25 @@ One row per source, table, opener, condition and metric; the columns, in this or
   empty); ``paper_dem_value``: the paper's own EDEM result (or empty); ``note``: free text
   (with the kind's fields above).
 
-Lines that are empty or whose first cell starts with ``#`` are comments. :func:`load_measured`
-checks every row -- columns, metric, unit, kind, numbers, scene file and overrides (validated by
-the scene schema without building particles) -- and a malformed row raises
-:class:`~warpdem.errors.ConfigError` naming the file, the line and the column.
+The file is UTF-8 text (a byte-order mark is dropped), CSV as a spreadsheet writes it: cells
+quoted or not, blanks around a cell dropped, lines ended by LF, CRLF or CR; a cell holds no line
+break. Lines that are empty or whose first cell starts with ``#`` are comments (a quote in a
+comment opens no cell). A number is written in decimal digits, with a point and an exponent
+where wanted (``-2.5``, ``.5``, ``1e-3``; not ``2,5`` or ``1_000``), and is finite in SI too.
+:func:`load_measured` checks every row -- columns, metric, unit, kind, numbers, scene file and
+overrides (validated by the scene schema without building particles), the note's fields (each
+once; levels numbers, each once) -- and a malformed row raises
+:class:`~warpdem.errors.ConfigError` naming the file, the line and the column; so does a row
+that repeats another or gives the same measurement (source, table, experiment, metric, kind,
+conditions) with other numbers.
 """
 from __future__ import annotations
 
+import codecs
 import copy
 import csv
 import hashlib
+import io
 import json
 import math
 import os
@@ -265,12 +274,17 @@ _NOTE_FIELD = r"(?:^|[\s,;(])%s=(\"[^\"]*\"|\[[^\]]*\]|\S*)"
 
 def _note_field(note: str, name: str) -> str | None:
     """The ``name=...`` field of a note (a quoted text, a ``[...]`` list or the text up to the
-    next blank), or None."""
-    m = re.search(_NOTE_FIELD % re.escape(name), note)
-    if m is None:
+    next blank), or None; :class:`ConfigError` for a field given twice or a quote not closed
+    (the text up to the next blank is no reference condition either)."""
+    found = list(re.finditer(_NOTE_FIELD % re.escape(name), note))
+    if not found:
         return None
-    v = m.group(1)
+    if len(found) > 1:
+        raise ConfigError(f"{name}= given {len(found)} times; give it once")
+    v = found[0].group(1)
     if v.startswith('"'):
+        if len(v) < 2 or not v.endswith('"'):
+            raise ConfigError(f"{name}={v}: the quote is not closed")
         return v[1:-1]
     return v.rstrip(",;")
 
@@ -307,6 +321,14 @@ class _Checker:
         if path not in self.tables:
             self.tables[path] = read_scene_file(path)
         return self.tables[path]
+
+    def valid(self, path: Path) -> bool:
+        """Whether the scene file is a valid scene as it is (no overrides)."""
+        try:
+            self.check(path, ())
+        except ConfigError:
+            return False
+        return True
 
     def key(self, path: Path, overrides: Sequence[str]) -> str:
         """:func:`condition_key` of the condition (the file read once, each key made once)."""
@@ -395,30 +417,45 @@ def _get_dotted(data: Any, key: str) -> Any:
 
 
 def _resolve_scene(name: str, csv_file: Path) -> Path:
-    p = Path(name).expanduser()
-    if p.is_absolute():
-        candidates = [p]
-    else:
-        candidates = [csv_file.parent / p, repository_scenes_dir() / p]
+    try:
+        p = Path(name).expanduser()
+    except RuntimeError:  # ~user of no such user
+        p = Path(name)
+    candidates = [p] if p.is_absolute() else [csv_file.parent / p, repository_scenes_dir() / p]
     for c in candidates:
-        if c.is_file():
-            return c.resolve()
-    raise ConfigError(f"scene file {name!r} not found (looked in {', '.join(str(c.parent) for c in candidates)})")
+        try:
+            if c.is_file():
+                return c.resolve()
+        except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+            continue
+    raise ConfigError(f"scene file {name!r} not found (looked for {', '.join(str(c) for c in candidates)})")
 
 
-def _number(text: str, what: str, *, optional: bool) -> float | None:
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+"""A number as a CSV cell may write it: decimal digits, a point, an exponent (``-2.5``,
+``.5``, ``3.``, ``1e-3``, ``+2E4``); not ``1_000``, ``2,5``, ``0x10`` or digits of other scripts,
+which :func:`float` would read otherwise than meant or a spreadsheet would not."""
+
+
+def _number(text: str, what: str, *, optional: bool, factor: float = 1.0) -> float | None:
+    """The number in ``text`` times ``factor`` (the unit's), or None for an empty optional cell;
+    :class:`ConfigError` naming ``what`` for text that is no decimal number (:data:`_DECIMAL`)
+    or a number that is not finite, also after the conversion."""
     t = text.strip()
     if not t:
         if optional:
             return None
         raise ConfigError(f"{what}: empty; must be a number")
-    try:
-        v = float(t)
-    except ValueError:
-        raise ConfigError(f"{what} = {t!r}: not a number") from None
+    if t.lower().lstrip("+-") in ("nan", "inf", "infinity"):
+        raise ConfigError(f"{what} = {t!r}: must be finite")
+    if not _DECIMAL.fullmatch(t):
+        raise ConfigError(f"{what} = {t!r}: not a number (decimal digits, a point, an exponent: -2.5, 1e-3)")
+    v = float(t)
     if not math.isfinite(v):
         raise ConfigError(f"{what} = {t!r}: must be finite")
-    return v
+    if not math.isfinite(v * factor):
+        raise ConfigError(f"{what} = {t!r}: beyond the floating-point range in SI ({v!r} x {factor!r})")
+    return v * factor
 
 
 class _RowError(Exception):
@@ -439,13 +476,18 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
         raise fail("kind", f"{kind!r}: unknown kind; must be one of {', '.join(KINDS)}")
     try:
         scene_path = _resolve_scene(cells["scene"].strip(), csv_file)
+        checker.table(scene_path)
     except ConfigError as exc:
         raise fail("scene", str(exc)) from None
     try:
         overrides = parse_overrides(cells["overrides"])
-        openers = checker.check(scene_path, overrides)
     except ConfigError as exc:
         raise fail("overrides", str(exc)) from None
+    try:
+        openers = checker.check(scene_path, overrides)
+    except ConfigError as exc:
+        # a scene file that is no valid scene by itself is the scene's fault, not the overrides'
+        raise fail("overrides" if overrides and checker.valid(scene_path) else "scene", str(exc)) from None
     metric = cells["metric"].strip()
     unit = metric_unit(metric, openers)
     if unit is None:
@@ -455,8 +497,12 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
     note = cells["note"]
     relative_to = swept = None
     levels: tuple[Any, ...] = ()
-    ref = _note_field(note, "relative_to")
-    if ref is not None and kind != "value":
+    try:  # a value's note is free text
+        ref, swept, given = ((None, None, None) if kind == "value" else
+                             tuple(_note_field(note, f) for f in ("relative_to", "swept", "values")))
+    except ConfigError as exc:
+        raise fail("note", str(exc)) from None
+    if ref is not None:
         try:
             relative_to = parse_overrides(ref)
             checker.check(scene_path, relative_to)
@@ -465,10 +511,8 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
     if kind == "ratio" and relative_to is None:
         raise fail("note", "kind 'ratio' needs relative_to=<overrides> (the reference condition) in the note")
     if kind in ("sign_change_at", "trend"):
-        swept = _note_field(note, "swept")
         if not swept:
             raise fail("note", f"kind {kind!r} needs swept=<dotted.key> (the key swept) in the note")
-        given = _note_field(note, "values")
         if relative_to is not None:  # two conditions: the reference and this one
             if given is not None:
                 raise fail("note", "give the swept levels by relative_to= (the reference condition) or by "
@@ -497,6 +541,10 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
         if relative_to is not None and found[0] == found[1]:
             raise fail("note", f"swept={swept}: the reference condition (relative_to={ref}) and this one both set it "
                                f"to {found[0]!r}")
+        twice = sorted({v for v in found if found.count(v) > 1})
+        if twice:
+            raise fail("note", f"swept={swept}: levels {found!r}: {', '.join(map(repr, twice))} given twice; each "
+                               f"level once")
         levels = tuple(found)
         if relative_to is None:
             try:
@@ -512,17 +560,16 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
     num = {}
     for col in ("value", "uncertainty", "paper_dem_value"):
         try:
-            v = _number(cells[col], col, optional=col != "value")
+            num[col] = _number(cells[col], col, optional=col != "value", factor=factor)
         except ConfigError as exc:
             raise fail(col, str(exc)) from None
-        num[col] = None if v is None else v * factor
     if num["uncertainty"] is not None and num["uncertainty"] < 0:
         raise fail("uncertainty", f"{cells['uncertainty'].strip()!r}: must be >= 0 (one standard deviation)")
     reps = []
     for part in cells["replicates"].split(";"):
         if part.strip():
             try:
-                reps.append(_number(part, "replicate", optional=False) * factor)
+                reps.append(_number(part, "replicate", optional=False, factor=factor))
             except ConfigError as exc:
                 raise fail("replicates", str(exc)) from None
     if kind == "trend" and num["value"] not in (1.0, -1.0):
@@ -536,16 +583,71 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
     )
 
 
+_WIDE_BOMS = ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"), (codecs.BOM_UTF16_LE, "UTF-16"),
+              (codecs.BOM_UTF16_BE, "UTF-16"))
+
+
+def _text(path: Path) -> str:
+    """The UTF-8 text of a measured-data file (a byte-order mark dropped); :class:`ConfigError`
+    naming the file and line for a byte that is not UTF-8, for UTF-16 or UTF-32 text (a
+    spreadsheet's "Unicode text") and for a NUL character (binary, or UTF-16 without a byte-order
+    mark, whose bytes can pass for UTF-8)."""
+    try:
+        raw = path.read_bytes()
+    except OSError:
+        return read_text(path)  # names the file and the error
+    for bom, name in _WIDE_BOMS:
+        if raw.startswith(bom):
+            raise ConfigError(f"{path}: {name} text; save it as UTF-8 (CSV UTF-8)")
+
+    def line_of(at: int) -> int:
+        return raw.count(b"\n", 0, at) + raw.count(b"\r", 0, at) - raw.count(b"\r\n", 0, at) + 1
+
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}:{line_of(exc.start)}: not a text file: byte {exc.start} "
+                          f"({raw[exc.start]:#04x}) is not UTF-8; save it as UTF-8 (CSV UTF-8)") from None
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ConfigError(f"{path}:{line_of(nul)}: a NUL character: not a text file, or UTF-16 text "
+                          f"without a byte-order mark; save it as UTF-8 (CSV UTF-8)")
+    return text
+
+
 def _read_file(path: Path, checker: _Checker) -> list[MeasuredRow]:
-    text = read_text(path)
-    reader = csv.reader(text.splitlines(keepends=True))
+    lines = io.StringIO(_text(path), newline="")  # the csv module's own line ends: \n, \r\n, \r
+    at = {"start": True, "read": 0, "line": 0}  # at a record's start; physical lines read; the record's first
+
+    def physical() -> Iterable[str]:
+        for text in lines:
+            at["read"] += 1
+            if at["start"]:
+                if text.lstrip().startswith("#"):
+                    continue  # a comment whatever it holds: a quote in it opens no cell
+                at["start"], at["line"] = False, at["read"]
+            yield text
+
+    reader = csv.reader(physical(), skipinitialspace=True)  # a blank before a quote: still a quoted cell
     header: list[str] | None = None
     rows: list[MeasuredRow] = []
-    start = 1
-    for cells in reader:
-        line, start = start, reader.line_num + 1
+    while True:
+        at["start"] = True
+        try:
+            cells = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise ConfigError(f"{path}:{at['line']}: {exc}") from None
+        line = at["line"]
         if not cells or all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
             continue
+        broken = next((i for i, c in enumerate(cells) if "\n" in c or "\r" in c), None)
+        if broken is not None:
+            name = f" {header[broken]!r}" if header is not None and broken < len(header) else ""
+            more = f" (the cell runs on to line {at['read']})" if at["read"] > line else ""
+            raise ConfigError(f"{path}:{line}: column {broken + 1}{name}: the quote that opens the cell is not closed "
+                              f"on its line{more}; a cell holds no line break")
         if header is None:
             header = [c.strip() for c in cells]
             for i, name in enumerate(header):
@@ -571,10 +673,32 @@ def _read_file(path: Path, checker: _Checker) -> list[MeasuredRow]:
     return rows
 
 
+def _same_measurement(data: MeasuredData) -> None:
+    """:class:`ConfigError` naming both rows where two rows give the same measurement (source,
+    table, experiment, metric, kind and conditions; two spellings of the same values are one
+    condition) with other numbers -- they contradict each other -- or as the same text, a row
+    given twice (fitted twice, it would count twice)."""
+    first: dict[tuple, MeasuredRow] = {}
+    for row in data.rows:
+        ident = (row.source, row.table, row.experiment, row.metric, row.kind,
+                 tuple(data.key(c) for c in row.conditions()))
+        other = first.setdefault(ident, row)
+        if other is row:
+            continue
+        numbers = [(r.value, r.uncertainty, r.replicates, r.paper_dem_value) for r in (row, other)]
+        if numbers[0] != numbers[1]:
+            raise ConfigError(f"{row.where}: the same measurement as {other.where} ({row.label}, experiment "
+                              f"{row.experiment!r}) with other numbers; give it once (repeats go into the "
+                              f"replicates column)")
+        if (row.scene, row.overrides, row.unit, row.note) == (other.scene, other.overrides, other.unit, other.note):
+            raise ConfigError(f"{row.where}: the row of {other.where} again ({row.label}, experiment "
+                              f"{row.experiment!r}); give it once")
+
+
 def load_measured(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> MeasuredData:
     """Read and check measured-data CSV files (the module docstring gives the format); any
     file, in the repository or not. Raises :class:`ConfigError` naming file, line and column of
-    the first malformed row."""
+    the first malformed row, or the two rows that give the same measurement."""
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     data = MeasuredData()
@@ -585,4 +709,5 @@ def load_measured(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> Mea
             raise ConfigError(f"measured data file {str(p)!r}: not found")
         data.rows.extend(_read_file(path, checker))
         data.files.append(path)
+    _same_measurement(data)
     return data
