@@ -107,11 +107,11 @@ def convert_unit(unit: str, si_unit: str) -> float:
     unit is unknown or measures something else."""
     u = unit.strip()
     if u not in UNITS:
-        raise ConfigError(f"unit {unit!r}: unknown; known units are {', '.join(repr(k) for k in UNITS if k)}")
+        raise ConfigError(f"unit {u!r}: unknown; known units are {', '.join(repr(k) for k in UNITS if k)}")
     to, factor = UNITS[u]
     if to != si_unit:
         fits = [k for k, (s, _) in UNITS.items() if s == si_unit and k]
-        raise ConfigError(f"unit {unit!r}: not convertible to {si_unit!r} (the unit here); use one of "
+        raise ConfigError(f"unit {u!r}: not convertible to {si_unit!r} (the unit here); use one of "
                           f"{', '.join(repr(k) for k in fits) or 'a dimensionless unit'}")
     return factor
 
@@ -603,11 +603,13 @@ def _text(path: Path) -> str:
     def line_of(at: int) -> int:
         return raw.count(b"\n", 0, at) + raw.count(b"\r", 0, at) - raw.count(b"\r\n", 0, at) + 1
 
+    bom = len(codecs.BOM_UTF8) if raw.startswith(codecs.BOM_UTF8) else 0
     try:
-        text = raw.decode("utf-8-sig")
+        text = raw[bom:].decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}:{line_of(exc.start)}: not a text file: byte {exc.start} "
-                          f"({raw[exc.start]:#04x}) is not UTF-8; save it as UTF-8 (CSV UTF-8)") from None
+        at = bom + exc.start  # in the file, the mark counted
+        raise ConfigError(f"{path}:{line_of(at)}: not a text file: byte {at} ({raw[at]:#04x}) is not UTF-8; save "
+                          f"it as UTF-8 (CSV UTF-8)") from None
     nul = raw.find(b"\0")
     if nul >= 0:
         raise ConfigError(f"{path}:{line_of(nul)}: a NUL character: not a text file, or UTF-16 text "
@@ -616,7 +618,10 @@ def _text(path: Path) -> str:
 
 
 def _read_file(path: Path, checker: _Checker) -> list[MeasuredRow]:
-    lines = io.StringIO(_text(path), newline="")  # the csv module's own line ends: \n, \r\n, \r
+    text = _text(path)
+    if not text.endswith(("\n", "\r")):
+        text += "\n"  # a quote not closed in the last line then holds a line break, as elsewhere
+    lines = io.StringIO(text, newline="")  # the csv module's own line ends: \n, \r\n, \r
     at = {"start": True, "read": 0, "line": 0}  # at a record's start; physical lines read; the record's first
 
     def physical() -> Iterable[str]:
