@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 import os
 import shlex
 import time as _time
@@ -21,13 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, bad_value, range_text
 from ..validation.measured import MeasuredData, load_measured
+from ..validation.validate import SCENE_SETS, check_run_options, check_seeds
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import Trace, fitted_rows, noise_floor, residual_pvalue, trace, with_candidate
 
-__all__ = ["REPORT_FILES", "LoopResult", "Stage", "plot_loop", "close_loop"]
+__all__ = ["REPORT_FILES", "LoopResult", "Stage", "check_trace_options", "plot_loop", "close_loop"]
 
 REPORT_FILES = {"markdown": "loop.md", "json": "loop.json", "plot": "loop.png"}
 """The loop report's files in the output folder, by key."""
@@ -217,6 +219,77 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
     return path
 
 
+def _number(key: str, value: Any, low: float, high: float, low_open: bool = False, high_open: bool = False) -> float:
+    """``value`` as a float, else :func:`~warpdem.errors.bad_value` naming ``key`` and the range."""
+    inside = (isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+              and (value > low if low_open else value >= low) and (value < high if high_open else value <= high))
+    if not inside:
+        raise bad_value(key, value, "a number in " + range_text(low, high, low_open, high_open))
+    return float(value)
+
+
+def _whole(key: str, value: Any, low: int, none: str | None = None) -> None:
+    """:class:`ConfigError` naming ``key`` unless ``value`` is a whole number >= ``low`` (or None,
+    where ``none`` says what None means)."""
+    if value is None and none is not None:
+        return
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise ConfigError(f"{key} = {value!r}: must be a whole number >= {low}" + (f" ({none})" if none else ""))
+
+
+def check_trace_options(candidates: Any = None, noise_seeds: Any = (1, 2), signature_seeds: Any = None,
+                        min_relative_uncertainty: Any = 0.01, alpha: Any = 0.05) -> None:
+    """The trace's options (:func:`~warpdem.loop.trace.trace`, :func:`close_loop`), checked
+    before anything runs, else :class:`ConfigError` naming the key and what is allowed:
+    ``candidates`` None (all) or a list of names of :data:`CANDIDATES` or :class:`Candidate`
+    objects, each once; ``noise_seeds`` whole numbers in the scene's seed range, each once;
+    ``signature_seeds`` None or some of the noise seeds; ``min_relative_uncertainty`` in [0, 1];
+    ``alpha`` in (0, 1)."""
+    if candidates is not None:
+        known = ", ".join(CANDIDATES)
+        if isinstance(candidates, (str, bytes, Candidate)) or not isinstance(candidates, Sequence):
+            raise ConfigError(f"candidates = {candidates!r}: must be a list of candidate names ({known}; None: all)")
+        if not candidates:
+            raise ConfigError(f"candidates = {list(candidates)!r}: none to trace; name one or more of {known} "
+                              f"(None: all)")
+        names = [c.name if isinstance(c, Candidate) else c for c in candidates]
+        unknown = [c for c in candidates if not isinstance(c, Candidate) and (not isinstance(c, str)
+                                                                               or c not in CANDIDATES)]
+        if unknown:
+            raise ConfigError(f"candidates {unknown}: unknown; known are {known}")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ConfigError(f"candidates {twice}: given twice; each candidate once")
+    noise = check_seeds("noise_seeds", noise_seeds)
+    if signature_seeds is not None:
+        missing = [s for s in check_seeds("signature_seeds", signature_seeds) if s not in noise]
+        if missing:
+            raise ConfigError(f"signature_seeds {missing}: not among the noise seeds {noise}; each signature seed "
+                              f"must be one the baseline runs")
+    _number("min_relative_uncertainty", min_relative_uncertainty, 0.0, 1.0)
+    _number("alpha", alpha, 0.0, 1.0, low_open=True, high_open=True)
+
+
+_RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh")
+"""The options of :func:`close_loop` that go on to :func:`~warpdem.validation.validate`."""
+
+
+def _check_data(data: MeasuredData, noise_seeds: Sequence[int]) -> None:
+    """Data the loop can fit, with noise seeds other than each scene's own, before anything runs."""
+    if not data.rows:
+        raise ConfigError(f"measured data ({', '.join(map(str, data.files)) or 'none given'}): no rows, nothing to "
+                          f"fit")
+    if not fitted_rows(data.rows):
+        raise ConfigError(f"measured data ({', '.join(map(str, data.files))}): every row is of kind trend, which the "
+                          f"loop reports but does not fit; give a value, ratio or sign_change_at row")
+    for c in data.conditions():
+        own = data._checker.value_of(c.scene_path, c.overrides, "seed")
+        if own in noise_seeds:
+            raise ConfigError(f"noise_seeds = {list(noise_seeds)!r}: {own} is the own seed of {c.scene_path.name} "
+                              f"({'; '.join(c.overrides) or 'base'}), which the baseline runs already: the repeat "
+                              f"would be the same run and show no seed-to-seed spread; give other seeds")
+
+
 def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLike],
                candidates: Sequence[str | Candidate] | None = None, *, scene_set: str = "cpu", device: str = "cpu",
                out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
@@ -235,13 +308,35 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     ``workers`` and ``scheduler``: each trace's signatures on Dask, one task per candidate
     (:func:`~warpdem.loop.trace.trace`); the baseline and the calibration run here.
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
-    ``frame_stride``, ``fresh``)."""
+    ``frame_stride``, ``fresh``). Every option is checked before anything runs
+    (:func:`check_trace_options` and the ranges of the others: ``stages`` >= 1, ``refine`` >= 0,
+    ``holdout_every`` >= 2, ``design_points`` >= 1 or None; noise seeds other than each
+    scene's own), and so is the data (rows the loop fits): :class:`ConfigError` naming the key
+    and what is allowed."""
+    from .parallel import check_workers
+
+    # every option before anything runs (the loading of the data included)
+    unknown = sorted(set(validate_options) - set(_RUN_OPTIONS))
+    if unknown:
+        raise TypeError(f"close_loop() got unexpected keyword argument(s) {', '.join(unknown)}; the options that go "
+                        f"to validate are {', '.join(_RUN_OPTIONS)}")
+    if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
+        raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+    check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
+    _whole("stages", stages, 1)
+    _whole("refine", refine, 0)
+    _whole("holdout_every", holdout_every, 2)
+    _whole("design_points", design_points, 1, "None: twice the response surface's terms")
+    for key, value in (("calibrate_best", calibrate_best), ("write_report", write_report)):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: must be True or False")
+    if log is not None and not callable(log):
+        raise ConfigError(f"log = {log!r}: must be a function taking each message (None: print)")
+    check_run_options(out_dir, **validate_options)
+    check_workers(workers, scheduler)
     if not isinstance(data, MeasuredData):
         data = load_measured(data)
-    if isinstance(stages, bool) or not isinstance(stages, int) or stages < 1:
-        raise ConfigError(f"stages = {stages!r}: must be an integer >= 1")
-    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
-        raise ConfigError(f"refine = {refine!r}: must be an integer >= 0")
+    _check_data(data, check_seeds("noise_seeds", noise_seeds))
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     notes: list[str] = []
     train = test = None

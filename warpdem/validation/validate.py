@@ -37,10 +37,13 @@ import numpy as np
 
 from ..analysis.metric_names import clipped_flag
 from ..errors import ConfigError, SimulationError
+from ..params import parameters
 from .measured import Condition, MeasuredData, MeasuredRow, convert_unit, with_level
 
 __all__ = [
     "SCENE_SETS",
+    "check_run_options",
+    "check_seeds",
     "ConditionRun",
     "RowResult",
     "ValidationResult",
@@ -454,6 +457,64 @@ def _run_condition(experiment: Any, condition: Condition, seed: int | None, fold
                         error=done.metrics_error or (rec.get("summary") or {}).get("metrics_error"))
 
 
+def check_seeds(key: str, seeds: Any) -> list[int]:
+    """``seeds`` (a sequence of particle-factory seeds) as a list of ints, else
+    :class:`ConfigError` naming ``key``: each a whole number in the scene's ``seed`` range, each
+    once (a seed given twice would be one run counted twice: no seed-to-seed spread)."""
+    import numbers
+
+    from ..scenes.config import SceneSpec
+
+    if isinstance(seeds, (str, bytes)) or not isinstance(seeds, (Sequence, np.ndarray)):
+        raise ConfigError(f"{key} = {seeds!r}: must be a list of whole numbers (particle-factory seeds)")
+    declared = parameters(SceneSpec)["seed"]
+    out = []
+    for i, s in enumerate(seeds):
+        if isinstance(s, bool) or not isinstance(s, numbers.Integral):
+            raise ConfigError(f"{key}[{i}] = {s!r}: must be a whole number (a particle-factory seed)")
+        declared.check_number(f"{key}[{i}]", int(s))
+        out.append(int(s))
+    twice = sorted({s for s in out if out.count(s) > 1})
+    if twice:
+        raise ConfigError(f"{key} = {list(seeds)!r}: {', '.join(map(str, twice))} given twice; each seed once")
+    return out
+
+
+def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride: Any = None,
+                      fresh: Any = False) -> None:
+    """The options of the runs (:func:`validate`'s, the loop's), else :class:`ConfigError`
+    naming the key: ``out_dir`` and ``cache_dir`` folders (or not there yet), not files;
+    ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` True or False."""
+    for key, value in (("out_dir", out_dir), ("cache_dir", cache_dir)):
+        if value is None and key == "cache_dir":
+            continue
+        if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
+            raise ConfigError(f"{key} = {value!r}: must be a folder")
+        if Path(value).exists() and not Path(value).is_dir():
+            raise ConfigError(f"{key} = {str(value)!r}: a file, not a folder")
+    if frame_stride is not None and (isinstance(frame_stride, bool) or not isinstance(frame_stride, int)
+                                     or frame_stride < 1):
+        raise ConfigError(f"frame_stride = {frame_stride!r}: must be a whole number of steps >= 1 (None: the "
+                          f"runner's)")
+    if not isinstance(fresh, bool):
+        raise ConfigError(f"fresh = {fresh!r}: must be True or False")
+
+
+def _check_options(data: Any, seeds: Any, write_report: Any, log: Any) -> None:
+    """:func:`validate`'s arguments besides the runs' options, before anything runs."""
+    if not isinstance(data, MeasuredData):
+        raise ConfigError(f"data = {type(data).__name__}: must be measured data (warpdem.validation.load_measured)")
+    if not data.rows:
+        files = ", ".join(map(str, data.files)) or "none given"
+        raise ConfigError(f"measured data ({files}): no rows, nothing to compare with")
+    if seeds is not None:
+        check_seeds("seeds", seeds)
+    if not isinstance(write_report, bool):
+        raise ConfigError(f"write_report = {write_report!r}: must be True or False")
+    if log is not None and not callable(log):
+        raise ConfigError(f"log = {log!r}: must be a function taking each message (None: print)")
+
+
 def validate(
     data: MeasuredData,
     scene_set: str = "cpu",
@@ -486,16 +547,20 @@ def validate(
         log: takes each progress message; default print.
 
     Raises:
-        ConfigError: an unknown scene set, a condition whose scene does not build (checked for
-            every condition before anything runs), a bad device.
+        ConfigError: an unknown scene set, data without rows, a bad seed (not a whole number
+            in the scene's ``seed`` range, or given twice), frame stride (a whole number >= 1) or
+            folder (a file), a condition whose scene does not build (checked for every condition
+            before anything runs), a bad device.
         RunInterrupted: a run was interrupted (the finished runs are kept and reused next time).
     """
     from ..run import check_device
     from ..scenes.calibration import load_any_scene as load_scene
 
-    say = log if log is not None else (lambda msg: print(msg, flush=True))
-    if scene_set not in SCENE_SETS:
+    if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
         raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+    _check_options(data, seeds, write_report, log)
+    check_run_options(out_dir, cache_dir, frame_stride, fresh)
+    say = log if log is not None else (lambda msg: print(msg, flush=True))
     check_device(device)
     out = Path(out_dir)
     seed_list: list[int | None] = [None] if seeds is None or len(seeds) == 0 else [int(s) for s in seeds]
