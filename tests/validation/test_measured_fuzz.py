@@ -553,3 +553,20 @@ def test_a_scene_file_that_is_no_scene_is_blamed_on_the_scene_column(tmp_path):
                      + "\n")
         with pytest.raises(ConfigError, match=rf"m\.csv:2: column 4 'scene': .*{name}"):  # was column 5 'overrides'
             load_measured(p)
+
+
+@pytest.mark.parametrize("column, cell, says", [
+    ("kind", "Value", "'Value': unknown kind (did you mean 'value'?)"),
+    ("metric", "draught_mean_n", "'draught_mean_n': unknown metric (did you mean 'draught_mean_N'?)"),
+    ("metric", "hoe_draugth_mean_N", "(did you mean 'hoe_draught_mean_N'?)"),
+    ("unit", "CM", "unit 'CM': unknown (did you mean 'cm'?)"),
+])
+def test_a_misspelt_name_is_answered_with_the_name_meant(tmp_path, column, cell, says):
+    p = tmp_path / "m.csv"
+    p.write_text(HEAD + "\n" + ",".join(cell if c == column else v for c, v in zip(COLUMNS, ROW.split(","))) + "\n")
+    with pytest.raises(ConfigError, match=re.escape(f"m.csv:2: column {COLUMNS.index(column) + 1} '{column}': ")) as e:
+        load_measured(p)
+    assert says in str(e.value), str(e.value)
+    p.write_text(HEAD.replace("source", "Source") + "\n" + ROW + "\n")
+    with pytest.raises(ConfigError, match=re.escape("column 1 'Source': unknown column (did you mean 'source'?)")):
+        load_measured(p)

@@ -59,6 +59,7 @@ from typing import Any, NamedTuple
 
 from ..analysis.metric_names import METRIC_UNITS, metric_unit, unit_of_key
 from ..errors import ConfigError, read_text
+from ..params import suggest
 from ..scenes.config import apply_preset_and_overrides, read_scene_file, scene_spec
 from ..scenes.schema import parse_override, tomllib
 
@@ -107,7 +108,9 @@ def convert_unit(unit: str, si_unit: str) -> float:
     unit is unknown or measures something else."""
     u = unit.strip()
     if u not in UNITS:
-        raise ConfigError(f"unit {u!r}: unknown; known units are {', '.join(repr(k) for k in UNITS if k)}")
+        same_letters = [k for k in UNITS if k and k.lower() == u.lower()]  # CM, KN: the case is all that is wrong
+        hint = f" (did you mean '{same_letters[0]}'?)" if same_letters else suggest(u, [k for k in UNITS if k])
+        raise ConfigError(f"unit {u!r}: unknown{hint}; known units are {', '.join(repr(k) for k in UNITS if k)}")
     to, factor = UNITS[u]
     if to != si_unit:
         fits = [k for k, (s, _) in UNITS.items() if s == si_unit and k]
@@ -473,7 +476,7 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
             raise fail(col, "empty; required")
     kind = cells["kind"].strip()
     if kind not in KINDS:
-        raise fail("kind", f"{kind!r}: unknown kind; must be one of {', '.join(KINDS)}")
+        raise fail("kind", f"{kind!r}: unknown kind{suggest(kind, KINDS)}; must be one of {', '.join(KINDS)}")
     try:
         scene_path = _resolve_scene(cells["scene"].strip(), csv_file)
         checker.table(scene_path)
@@ -491,7 +494,8 @@ def _parse_row(cells: dict[str, str], csv_file: Path, line: int, checker: _Check
     metric = cells["metric"].strip()
     unit = metric_unit(metric, openers)
     if unit is None:
-        raise fail("metric", f"{metric!r}: unknown metric; known are the metrics.json keys "
+        named = [*METRIC_UNITS, *(f"{o}_{k}" for o in openers for k in METRIC_UNITS)]
+        raise fail("metric", f"{metric!r}: unknown metric{suggest(metric, named)}; known are the metrics.json keys "
                              f"({', '.join(sorted(METRIC_UNITS))}, the per-layer keys"
                              + (f", each prefixed by an opener name: {', '.join(openers)}" if openers else "") + ")")
     note = cells["note"]
@@ -657,8 +661,8 @@ def _read_file(path: Path, checker: _Checker) -> list[MeasuredRow]:
             header = [c.strip() for c in cells]
             for i, name in enumerate(header):
                 if name not in COLUMNS:
-                    raise ConfigError(f"{path}:{line}: column {i + 1} {name!r}: unknown column; the columns are "
-                                      f"{', '.join(COLUMNS)}")
+                    raise ConfigError(f"{path}:{line}: column {i + 1} {name!r}: unknown column"
+                                      f"{suggest(name, COLUMNS)}; the columns are {', '.join(COLUMNS)}")
                 if header.index(name) != i:
                     raise ConfigError(f"{path}:{line}: column {i + 1} {name!r}: given twice")
             missing = [c for c in COLUMNS if c not in header]
