@@ -237,6 +237,7 @@ BAD_VALIDATE = [
     ("frame_stride", 2.5, "frame_stride = 2.5"),
     ("fresh", "yes", "fresh = 'yes': must be True or False"),
     ("write_report", None, "write_report = None: must be True or False"),
+    ("device", None, "device = None: must be a Warp device name"),  # was: the default device, a GPU where one is
 ]
 
 

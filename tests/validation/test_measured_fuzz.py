@@ -375,7 +375,8 @@ def broken(draw, doc: Doc):
         bad = draw(st.sampled_from(["opener.depth_m", "=0.02", "opener.depth_m 0.02", "opener..depth_m=1",
                                     "opener.depth_m=[", "opener.no_such_key_m=1", "opener.depth_m=-0.01",
                                     "opener.depth_m=nan", "opener.depth_m=inf", "opener.depth_m=1e400",
-                                    'opener.depth_m="deep"', "opener.depth_m=0.02=3"]))
+                                    'opener.depth_m="deep"', "opener.depth_m=0.02=3",
+                                    "opener.depth_m=0.01;opener.depth_m=0.02"]))
         set_cell("overrides", bad)
         key = bad.split("=")[0].strip()
         must = [key.rsplit(".", 1)[-1] or "empty key"]
@@ -569,4 +570,17 @@ def test_a_misspelt_name_is_answered_with_the_name_meant(tmp_path, column, cell,
     assert says in str(e.value), str(e.value)
     p.write_text(HEAD.replace("source", "Source") + "\n" + ROW + "\n")
     with pytest.raises(ConfigError, match=re.escape("column 1 'Source': unknown column (did you mean 'source'?)")):
+        load_measured(p)
+
+
+def test_a_key_set_twice_in_a_condition_is_refused(tmp_path):
+    """The last setting won silently: which depth did the paper mean?"""
+    p = tmp_path / "m.csv"
+    p.write_text(HEAD + "\n" + ROW.replace(",,soil", ",opener.depth_m=0.01; opener.depth_m = 0.02,soil") + "\n")
+    with pytest.raises(ConfigError, match=re.escape("m.csv:2: column 5 'overrides': opener.depth_m: set twice "
+                                                    "(opener.depth_m=0.01; opener.depth_m = 0.02)")):
+        load_measured(p)
+    p.write_text(HEAD + "\n" + RATIO + '"relative_to=opener.speed_m_per_s=0.3;opener.speed_m_per_s=0.4"\n')
+    with pytest.raises(ConfigError, match=re.escape("m.csv:2: column 13 'note': relative_to=opener.speed_m_per_s=0.3;"
+                                                    "opener.speed_m_per_s=0.4: opener.speed_m_per_s: set twice")):
         load_measured(p)

@@ -121,13 +121,17 @@ def convert_unit(unit: str, si_unit: str) -> float:
 
 def parse_overrides(text: str) -> tuple[str, ...]:
     """``"a.b=1; c=2"`` -> ``("a.b=1", "c=2")``: ``;``-separated ``dotted.key=value``, each
-    stripped, empty parts dropped; :class:`ConfigError` for a part that is not ``key=value``."""
-    out = []
+    stripped, empty parts dropped; :class:`ConfigError` for a part that is not ``key=value`` or
+    a key set twice (which value was meant?)."""
+    out, keys = [], []
     for part in text.split(";"):
         part = part.strip()
         if not part:
             continue
         key, _ = parse_override(part)
+        if key in keys:
+            raise ConfigError(f"{key}: set twice ({out[keys.index(key)]}; {part}); set each key once")
+        keys.append(key)
         out.append(f"{key}={part.split('=', 1)[1].strip()}")
     return tuple(out)
 

@@ -558,6 +558,8 @@ def validate(
 
     if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
         raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+    if not isinstance(device, str):
+        raise ConfigError(f"device = {device!r}: must be a Warp device name (cpu, cuda:0, ...)")
     _check_options(data, seeds, write_report, log)
     check_run_options(out_dir, cache_dir, frame_stride, fresh)
     say = log if log is not None else (lambda msg: print(msg, flush=True))
