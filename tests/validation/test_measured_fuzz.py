@@ -224,6 +224,9 @@ def document(draw, scene_cell: str, scene_path: Path, min_rows: int = 1) -> Doc:
         ends = [ends[0]] * len(lines)
     if draw(st.booleans()):
         ends[-1] = ""  # no line end after the last line
+    for i in range(len(lines) - 1):  # CR, then an empty line ended by LF: that is one CRLF
+        if ends[i] == "\r" and lines[i + 1] == ("other", "") and ends[i + 1].startswith("\n"):
+            ends[i] = "\r\n"
     quote, pad = {}, {}
     for i, (what, _) in enumerate(lines):
         if what == "other":
@@ -432,8 +435,8 @@ def broken(draw, doc: Doc):
         name = draw(st.sampled_from(list(COLUMNS)))
         hypothesis.assume(not any(c in target.cells[name] for c in ',"'))
         set_cell(name, '"' + target.cells[name], verbatim=True)
-        # the quote pairs with the next one of the line (cells run together) or runs on over the line end
-        col, must = None, ["cells, the header has|the quote that opens the cell is not closed"]
+        # not closed on its line, or closed by the opening quote of a later cell with text after it
+        col, must = None, ["the quote that opens the cell is not closed|after the quote that closes the cell"]
     else:  # empty
         text = draw(st.sampled_from(["", "\ufeff", "\n\n", "  \r\n", "# only a comment\n", ",,,\n"]))
         return text.encode(), None, None, ["no header line"]
@@ -498,7 +501,10 @@ REFUSED = [
      ":2: column 4 'scene'", "not found"),  # was RuntimeError: Could not determine home directory
     ((HEAD + "\n" + ROW.replace("demo_hoe.toml", "a" * 300 + ".toml") + "\n").encode(), ":2: column 4 'scene'",
      "not found"),  # was OSError: File name too long
-    ((HEAD + "\n" + ROW + "x" * 200_000 + "\n").encode(), ":2: ", "field larger than field limit"),  # was _csv.Error
+    ((HEAD + "\n" + ROW.replace("T1,furrow", '"T1,furrow') + '"a note"\n').encode(), ":2: column 2 'table'",
+     "text 'a note\"' after the quote that closes the cell"),  # a stray quote: was cells run together
+    ((HEAD + "\n" + ROW.replace("furrow", '"furrow" pass') + "\n").encode(), ":2: column 3 'experiment'",
+     "text ' pass' after the quote that closes the cell \"furrow\""),
     ((HEAD + "\n" + ROW + "\n" + ROW + "\n").encode(), ":3: ", "the row of"),  # was read twice
     ((HEAD + "\n" + ROW + "\n" + ROW.replace(",2.5,", ",2.7,") + "\n").encode(), ":3: ",
      "the same measurement as"),  # was read: two values of one measurement
@@ -520,6 +526,13 @@ def test_what_the_fuzzing_found_is_refused_naming_where(tmp_path, raw, where, sa
         load_measured(p)
     assert str(info.value).startswith(f"{p.resolve()}{where}"), str(info.value)
     assert says in str(info.value), str(info.value)
+
+
+def test_a_long_cell_reads(tmp_path):
+    """A note of 200 000 characters: the csv module's field size limit raised _csv.Error."""
+    p = tmp_path / "m.csv"
+    p.write_text(HEAD + "\n" + ROW + "x" * 200_000 + "\n")
+    assert load_measured(p).rows[0].note == "x" * 200_000
 
 
 def test_a_quote_in_a_comment_opens_no_cell(tmp_path):

@@ -29,11 +29,13 @@ One row per source, table, opener, condition and metric; the columns, in this or
   empty); ``paper_dem_value``: the paper's own EDEM result (or empty); ``note``: free text
   (with the kind's fields above).
 
-The file is UTF-8 text (a byte-order mark is dropped), CSV as a spreadsheet writes it: cells
-quoted or not, blanks around a cell dropped, lines ended by LF, CRLF or CR; a cell holds no line
-break. Lines that are empty or whose first cell starts with ``#`` are comments (a quote in a
-comment opens no cell). A number is written in decimal digits, with a point and an exponent
-where wanted (``-2.5``, ``.5``, ``1e-3``; not ``2,5`` or ``1_000``), and is finite in SI too.
+The file is UTF-8 text (a byte-order mark is dropped), CSV as a spreadsheet writes it: lines
+ended by LF, CRLF or CR, cells separated by ``,``, blanks around a cell dropped; a cell that
+starts with ``"`` is quoted up to its closing ``"`` (a quote inside written ``""``), which only
+blanks may follow; a cell holds no line break. Lines that are empty or whose first cell starts
+with ``#`` are comments (a quote in a comment opens no cell). A number is written in decimal
+digits, with a point and an exponent where wanted (``-2.5``, ``.5``, ``1e-3``; not ``2,5`` or
+``1_000``), and is finite in SI too.
 :func:`load_measured` checks every row -- columns, metric, unit, kind, numbers, scene file and
 overrides (validated by the scene schema without building particles), the note's fields (each
 once; levels numbers, each once) -- and a malformed row raises
@@ -45,7 +47,6 @@ from __future__ import annotations
 
 import codecs
 import copy
-import csv
 import hashlib
 import io
 import json
@@ -625,42 +626,71 @@ def _text(path: Path) -> str:
     return text
 
 
+class _CellError(Exception):
+    def __init__(self, index: int, message: str) -> None:
+        super().__init__(message)
+        self.index = index
+
+
+_BLANKS = " \t"
+
+
+def _split_line(line: str) -> list[str]:
+    """The cells of one line of CSV (its line end dropped): ``,``-separated; a cell whose first
+    non-blank is ``"`` is quoted up to the next lone ``"`` (``""`` is one quote inside), and only
+    blanks may follow before the next ``,``. :class:`_CellError` (the cell's index) for a quote
+    not closed on the line and for text after a closing quote -- a stray quote of a typo, which
+    would otherwise run cells together or shift them into the next columns."""
+    cells: list[str] = []
+    i, n = 0, len(line)
+    while True:
+        j = i
+        while j < n and line[j] in _BLANKS:
+            j += 1
+        if j < n and line[j] == '"':
+            parts, k = [], j + 1
+            while True:
+                q = line.find('"', k)
+                if q < 0:
+                    raise _CellError(len(cells), "the quote that opens the cell is not closed on its line; a cell "
+                                                 "holds no line break")
+                parts.append(line[k:q])
+                if line.startswith('"', q + 1):  # "" inside a quoted cell: one quote
+                    parts.append('"')
+                    k = q + 2
+                    continue
+                break
+            end = line.find(",", q + 1)
+            end = n if end < 0 else end
+            if line[q + 1:end].strip(_BLANKS):
+                quoted = '"' + "".join(parts) + '"'
+                raise _CellError(len(cells), f"text {line[q + 1:end]!r} after the quote that closes the cell {quoted}; "
+                                             'a quote inside a quoted cell is written twice ("")')
+            cells.append("".join(parts))
+        else:
+            end = line.find(",", i)
+            end = n if end < 0 else end
+            cells.append(line[i:end])
+        if end >= n:
+            return cells
+        i = end + 1
+
+
 def _read_file(path: Path, checker: _Checker) -> list[MeasuredRow]:
-    text = _text(path)
-    if not text.endswith(("\n", "\r")):
-        text += "\n"  # a quote not closed in the last line then holds a line break, as elsewhere
-    lines = io.StringIO(text, newline="")  # the csv module's own line ends: \n, \r\n, \r
-    at = {"start": True, "read": 0, "line": 0}  # at a record's start; physical lines read; the record's first
-
-    def physical() -> Iterable[str]:
-        for text in lines:
-            at["read"] += 1
-            if at["start"]:
-                if text.lstrip().startswith("#"):
-                    continue  # a comment whatever it holds: a quote in it opens no cell
-                at["start"], at["line"] = False, at["read"]
-            yield text
-
-    reader = csv.reader(physical(), skipinitialspace=True)  # a blank before a quote: still a quoted cell
     header: list[str] | None = None
     rows: list[MeasuredRow] = []
-    while True:
-        at["start"] = True
+    # the line ends of CSV: \n, \r\n, \r (not the others str.splitlines knows, text in a cell here)
+    for line, text in enumerate(io.StringIO(_text(path), newline=""), start=1):
+        text = text[:-2] if text.endswith("\r\n") else text.rstrip("\r\n") if text[-1:] in "\r\n" else text
+        if text.lstrip().startswith("#"):
+            continue  # a comment whatever it holds: a quote in it opens no cell
         try:
-            cells = next(reader)
-        except StopIteration:
-            break
-        except csv.Error as exc:
-            raise ConfigError(f"{path}:{at['line']}: {exc}") from None
-        line = at["line"]
-        if not cells or all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
+            cells = _split_line(text)
+        except _CellError as exc:
+            name = f" {header[exc.index]!r}" if header is not None and exc.index < len(header) else ""
+            raise ConfigError(f"{path}:{line}: column {exc.index + 1}{name}: {exc}") from None
+        if all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
             continue
-        broken = next((i for i, c in enumerate(cells) if "\n" in c or "\r" in c), None)
-        if broken is not None:
-            name = f" {header[broken]!r}" if header is not None and broken < len(header) else ""
-            more = f" (the cell runs on to line {at['read']})" if at["read"] > line else ""
-            raise ConfigError(f"{path}:{line}: column {broken + 1}{name}: the quote that opens the cell is not closed "
-                              f"on its line{more}; a cell holds no line break")
         if header is None:
             header = [c.strip() for c in cells]
             for i, name in enumerate(header):
