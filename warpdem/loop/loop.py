@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 import os
 import shlex
 import time as _time
@@ -23,12 +24,14 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..validation.measured import MeasuredData, load_measured
+from ..validation.validate import SCENE_SETS, check_run_options, check_seeds
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
     SENSITIVITY_TRAJECTORIES,
     Trace,
     check_sensitivity_trajectories,
+    check_trace_options,
     fitted_rows,
     noise_floor,
     residual_pvalue,
@@ -229,6 +232,35 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
     return path
 
 
+def _whole(key: str, value: Any, low: int, none: str | None = None) -> None:
+    """:class:`ConfigError` naming ``key`` unless ``value`` is a whole number >= ``low`` (or None,
+    where ``none`` says what None means)."""
+    if value is None and none is not None:
+        return
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise ConfigError(f"{key} = {value!r}: must be a whole number >= {low}" + (f" ({none})" if none else ""))
+
+
+_RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh")
+"""The options of :func:`close_loop` that go on to :func:`~warpdem.validation.validate`."""
+
+
+def _check_data(data: MeasuredData, noise_seeds: Sequence[int]) -> None:
+    """Data the loop can fit, with noise seeds other than each scene's own, before anything runs."""
+    if not data.rows:
+        raise ConfigError(f"measured data ({', '.join(map(str, data.files)) or 'none given'}): no rows, nothing to "
+                          f"fit")
+    if not fitted_rows(data.rows):
+        raise ConfigError(f"measured data ({', '.join(map(str, data.files))}): every row is of kind trend, which the "
+                          f"loop reports but does not fit; give a value, ratio or sign_change_at row")
+    for c in data.conditions():
+        own = data._checker.value_of(c.scene_path, c.overrides, "seed")
+        if own in noise_seeds:
+            raise ConfigError(f"noise_seeds = {list(noise_seeds)!r}: {own} is the own seed of {c.scene_path.name} "
+                              f"({'; '.join(c.overrides) or 'base'}), which the baseline runs already: the repeat "
+                              f"would be the same run and show no seed-to-seed spread; give other seeds")
+
+
 def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLike],
                candidates: Sequence[str | Candidate] | None = None, *, scene_set: str = "cpu", device: str = "cpu",
                out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
@@ -250,14 +282,36 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
     parameters in each trace (:func:`~warpdem.loop.trace.signature`).
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
-    ``frame_stride``, ``fresh``)."""
+    ``frame_stride``, ``fresh``). Every option is checked before anything runs
+    (:func:`~warpdem.loop.trace.check_trace_options` and the ranges of the others: ``stages`` >= 1, ``refine`` >= 0,
+    ``holdout_every`` >= 2, ``design_points`` >= 1 or None; noise seeds other than each
+    scene's own), and so is the data (rows the loop fits): :class:`ConfigError` naming the key
+    and what is allowed."""
+    from .parallel import check_workers
+
+    # every option before anything runs (the loading of the data included)
+    unknown = sorted(set(validate_options) - set(_RUN_OPTIONS))
+    if unknown:
+        raise TypeError(f"close_loop() got unexpected keyword argument(s) {', '.join(unknown)}; the options that go "
+                        f"to validate are {', '.join(_RUN_OPTIONS)}")
+    if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
+        raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+    check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
+    _whole("stages", stages, 1)
+    _whole("refine", refine, 0)
+    _whole("holdout_every", holdout_every, 2)
+    _whole("design_points", design_points, 1, "None: twice the response surface's terms")
+    check_sensitivity_trajectories(sensitivity_trajectories)
+    for key, value in (("calibrate_best", calibrate_best), ("write_report", write_report)):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: must be True or False")
+    if log is not None and not callable(log):
+        raise ConfigError(f"log = {log!r}: must be a function taking each message (None: print)")
+    check_run_options(out_dir, **validate_options)
+    check_workers(workers, scheduler)
     if not isinstance(data, MeasuredData):
         data = load_measured(data)
-    if isinstance(stages, bool) or not isinstance(stages, int) or stages < 1:
-        raise ConfigError(f"stages = {stages!r}: must be an integer >= 1")
-    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
-        raise ConfigError(f"refine = {refine!r}: must be an integer >= 0")
-    check_sensitivity_trajectories(sensitivity_trajectories)
+    _check_data(data, check_seeds("noise_seeds", noise_seeds))
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     notes: list[str] = []
     train = test = None

@@ -49,6 +49,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import math
+import numbers
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -57,11 +58,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, bad_value, range_text
 from ..scenes.config import apply_preset_and_overrides
 from ..scenes.schema import parse_override
 from ..validation.measured import Condition, MeasuredData, MeasuredRow
-from ..validation.validate import SCENE_SETS, RowResult, ValidationResult, validate
+from ..validation.validate import SCENE_SETS, RowResult, ValidationResult, check_seeds, validate
 from .candidates import CANDIDATES, Candidate, NotApplicable
 
 __all__ = [
@@ -71,6 +72,8 @@ __all__ = [
     "Signature",
     "Trace",
     "baseline_with_seeds",
+    "check_sensitivity_trajectories",
+    "check_trace_options",
     "fit_candidate",
     "fit_added",
     "fit_pair",
@@ -986,6 +989,50 @@ def residual_pvalue(baseline: ValidationResult, noise: NoiseFloor, rows: Sequenc
     return float(stats.chi2.sf(float(z @ z), z.size)) if z.size else math.nan
 
 
+def _number(key: str, value: Any, low: float, high: float, low_open: bool = False, high_open: bool = False) -> float:
+    """``value`` as a float, else :func:`~warpdem.errors.bad_value` naming ``key`` and the range."""
+    inside = (isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+              and (value > low if low_open else value >= low) and (value < high if high_open else value <= high))
+    if not inside:
+        raise bad_value(key, value, "a number in " + range_text(low, high, low_open, high_open))
+    return float(value)
+
+
+
+
+def check_trace_options(candidates: Any = None, noise_seeds: Any = (1, 2), signature_seeds: Any = None,
+                        min_relative_uncertainty: Any = 0.01, alpha: Any = 0.05) -> None:
+    """The trace's options (:func:`trace`, :func:`~warpdem.loop.loop.close_loop`), checked
+    before anything runs, else :class:`ConfigError` naming the key and what is allowed:
+    ``candidates`` None (all) or a list of names of :data:`CANDIDATES` or :class:`Candidate`
+    objects, each once; ``noise_seeds`` whole numbers in the scene's seed range, each once;
+    ``signature_seeds`` None or some of the noise seeds; ``min_relative_uncertainty`` in [0, 1];
+    ``alpha`` in (0, 1)."""
+    if candidates is not None:
+        known = ", ".join(CANDIDATES)
+        if isinstance(candidates, (str, bytes, Candidate)) or not isinstance(candidates, Sequence):
+            raise ConfigError(f"candidates = {candidates!r}: must be a list of candidate names ({known}; None: all)")
+        if not candidates:
+            raise ConfigError(f"candidates = {list(candidates)!r}: none to trace; name one or more of {known} "
+                              f"(None: all)")
+        names = [c.name if isinstance(c, Candidate) else c for c in candidates]
+        unknown = [c for c in candidates if not isinstance(c, Candidate) and (not isinstance(c, str)
+                                                                               or c not in CANDIDATES)]
+        if unknown:
+            raise ConfigError(f"candidates {unknown}: unknown; known are {known}")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ConfigError(f"candidates {twice}: given twice; each candidate once")
+    noise = check_seeds("noise_seeds", noise_seeds)
+    if signature_seeds is not None:
+        missing = [s for s in check_seeds("signature_seeds", signature_seeds) if s not in noise]
+        if missing:
+            raise ConfigError(f"signature_seeds {missing}: not among the noise seeds {noise}; each signature seed "
+                              f"must be one the baseline runs")
+    _number("min_relative_uncertainty", min_relative_uncertainty, 0.0, 1.0)
+    _number("alpha", alpha, 0.0, 1.0, low_open=True, high_open=True)
+
+
 def baseline_with_seeds(data: MeasuredData, noise_seeds: Sequence[int], *, scene_set: str, device: str,
                         out_dir: str | os.PathLike, log: Callable[[str], None] | None = None,
                         **validate_options: Any) -> ValidationResult:
@@ -1030,14 +1077,12 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     parameters (:func:`signature`); checked, as ``workers`` is, before anything runs."""
     from .parallel import check_workers, map_signatures
 
+    check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
     check_sensitivity_trajectories(sensitivity_trajectories)
     parallel = check_workers(workers, scheduler)
-    cands = [c if isinstance(c, Candidate) else CANDIDATES[c] if c in CANDIDATES else None
+    cands = [c if isinstance(c, Candidate) else CANDIDATES[c]
              for c in (candidates if candidates is not None else list(CANDIDATES))]
-    if any(c is None for c in cands):
-        unknown = [c for c, k in zip(candidates or [], cands) if k is None]
-        raise ConfigError(f"candidates {unknown}: unknown; known are {', '.join(CANDIDATES)}")
-    several = [c.name for c in cands if c is not None and len(c.names) > 1]
+    several = [c.name for c in cands if len(c.names) > 1]
     if several and importlib.util.find_spec("SALib") is None:
         raise ConfigError(f"candidates {several}: of two or more parameters, their signatures need SALib's Morris "
                           f"method (pip install 'warpdem[loop]')")
