@@ -156,16 +156,10 @@ OUT/runs and are reused; the report is OUT/loop.md, .json and .png. Candidates: 
 
 
 def _loop(args: argparse.Namespace) -> int:
-    from warpdem.loop import CANDIDATES
     from warpdem.loop.loop import close_loop
 
     check_device(args.device)
-    names = None
-    if args.candidates:
-        names = [n.strip() for n in args.candidates.split(",") if n.strip()]
-        unknown = [n for n in names if n not in CANDIDATES]
-        if unknown:
-            raise ConfigError(f"--candidates {', '.join(unknown)}: unknown; known are {', '.join(CANDIDATES)}")
+    names = [n.strip() for n in args.candidates.split(",") if n.strip()] if args.candidates else None
     out = args.out or os.path.join("out", f"loop-{args.scene_set}")
     result = close_loop(load_measured(args.data), names, scene_set=args.scene_set, device=args.device, out_dir=out,
                       noise_seeds=args.noise_seeds, signature_seeds=args.signature_seeds,

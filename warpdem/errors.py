@@ -9,6 +9,7 @@ its unit and what was allowed. :func:`check_range` and every declared
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from pathlib import Path
 from typing import Any
@@ -76,10 +77,11 @@ def check_range(
     except (TypeError, ValueError):
         raise bad_value(key, value, "a number") from None
     ok = math.isfinite(v)  # NaN and inf fail every range
+    exact = value if isinstance(value, numbers.Integral) else v  # 2**63 - 1 is not float(2**63 - 1)
     if low is not None:
-        ok = ok and (v >= low if low_inclusive else v > low)
+        ok = ok and (exact >= low if low_inclusive else exact > low)
     if high is not None:
-        ok = ok and (v <= high if high_inclusive else v < high)
+        ok = ok and (exact <= high if high_inclusive else exact < high)
     if not ok:
         raise bad_value(key, value, "in " + range_text(low, high, not low_inclusive, not high_inclusive), unit)
     return v

@@ -220,7 +220,7 @@ def test_the_command_line(fake, tmp_path, capsys, monkeypatch):
     assert "soil_tool_friction explains" in text and "calibrated soil_tool_friction" in text
     assert (out / "loop.md").is_file() and (out / "loop.json").is_file()
     assert main(["loop", str(path), "--candidates", "bogus"]) == 2
-    assert "--candidates bogus: unknown" in capsys.readouterr().err
+    assert "candidates ['bogus']: unknown" in capsys.readouterr().err
 
 
 def test_help_documents_the_data_format_and_the_candidates(capsys):

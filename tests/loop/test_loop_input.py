@@ -29,8 +29,8 @@ SCENE = Path(__file__).with_name("tiny_bin.toml")
 SCENE_SEED = 0
 """The seed tiny_bin.toml sets: the baseline's own run."""
 MAX_SEED = 2**63 - 1
-"""The scene's declared range of ``seed`` ends here; the fuzzing keeps to whole numbers a float
-holds exactly (the range check compares as floats: 2**63 - 1 reads as 2**63 there)."""
+"""The scene's declared range of ``seed`` ends here (the range check compares whole numbers
+exactly: 2**63 - 1 is in it, 2**63 is not, though both read as the same float)."""
 SETTINGS = dict(deadline=None, derandomize=True, database=None,
                 suppress_health_check=[hypothesis.HealthCheck.function_scoped_fixture])
 CONDITIONS = ("", "opener.depth_m=0.008", "opener.speed_m_per_s=0.3", "opener.speed_m_per_s=0.8")
@@ -115,7 +115,7 @@ ALLOWED = {
 ANY = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.sampled_from([2**53, 2**63, 2**64, 10**30]),
                 st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(["", "2", "cpu", "0.05"]),
                 st.lists(st.integers(-3, 4), max_size=3))
-SEEDS = st.lists(st.one_of(st.integers(-2, 4), st.sampled_from([2**53, MAX_SEED + 1, 1.0, 1.5, True, "1"])),
+SEEDS = st.lists(st.one_of(st.integers(-2, 4), st.sampled_from([2**53, MAX_SEED, MAX_SEED + 1, 1.0, 1.5, True, "1"])),
                  max_size=4)
 VALUES = {
     "stages": ANY, "refine": ANY, "holdout_every": ANY, "design_points": ANY,
@@ -326,7 +326,7 @@ CLI_LOOP = [
     (["--noise-seeds", "0", "3"], "0 is the own seed of tiny_bin.toml"),
     (["--noise-seeds", "-4"], "noise_seeds[0] = -4"),
     (["--signature-seeds", "3"], "signature_seeds [3]: not among the noise seeds [1, 2]"),
-    (["--candidates", "nope,soil_tool_friction"], "--candidates nope: unknown"),
+    (["--candidates", "nope,soil_tool_friction"], "candidates ['nope']: unknown"),
     (["--candidates", ","], "candidates = []: none to trace"),  # was: a trace of no candidate
     (["--frame-stride", "0"], "frame_stride = 0"),
     (["--workers", "0"], "workers = 0"),
