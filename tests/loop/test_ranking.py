@@ -168,6 +168,25 @@ def test_what_a_second_candidate_adds_beside_the_best_is_found_and_noise_adds_no
     assert fits[0].candidate == "c1" and not any(f.explains for f in added)
 
 
+def test_what_a_candidate_adds_is_measured_against_the_first_on_the_same_columns():
+    """The columns of the first candidate handed in need not be those its own fit ended on (a
+    secant at a change that did not settle): the reference is the first refitted on them over the
+    same rows, so the fits are nested and the fall in the weighted residual is never negative."""
+    rng = np.random.default_rng(9)
+    cols = {f"c{i}": rng.normal(size=N) for i in range(4)}
+    sigs = {k: _signature(k, np.stack([0.15 * s, 0.4 * s], axis=1)) for k, s in cols.items()}
+    sigma = np.full(N, 0.05)
+    residual = -(0.5 * cols["c1"] + 0.3 * cols["c2"]) + rng.normal(scale=0.05, size=N)
+    rows = list(range(N))
+    best = trace_module.fit_signature(sigs["c1"], residual, sigma, rows)
+    other_columns = rng.normal(size=(N, 1))  # not the columns ``best`` was fitted on
+    for k in ("c0", "c2", "c3"):
+        added = trace_module.fit_added(best, other_columns, sigs[k], residual, sigma, rows)
+        alone = trace_module.fit_candidate("ref", residual, sigma, other_columns)
+        assert added.ssr0 == pytest.approx(alone.ssr, rel=1e-9) and added.ssr <= added.ssr0
+        assert 0.0 <= added.explained_fraction <= 1.0
+
+
 def test_two_candidates_fitted_together_recover_both_changes():
     rng = np.random.default_rng(8)
     s1, s2 = rng.normal(size=N), rng.normal(size=N)

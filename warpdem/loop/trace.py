@@ -708,7 +708,8 @@ def fit_added(first: CandidateFit, first_columns: np.ndarray, other: Signature, 
     ``first_columns``, rows x parameters): the joint weighted fit of -residual on both
     signatures (``other``'s secant at ``change``, default its slopes) against ``first`` alone --
     the partial F-test of the added columns, the chi-square p-value of the fall in the weighted
-    residual, and AIC/BIC of the joint fit beside ``first``'s. The returned fit's
+    residual, and AIC/BIC of the joint fit beside ``first``'s (``first`` refitted on
+    ``first_columns`` over the same rows, so that the two fits are nested). The returned fit's
     ``explained_fraction`` is of what ``first`` leaves; ``change``/``implied`` are ``other``'s."""
     from scipy import stats
 
@@ -724,8 +725,12 @@ def fit_added(first: CandidateFit, first_columns: np.ndarray, other: Signature, 
     if n <= k1 + k2 or not np.any(X[ok][:, k1:]):
         return CandidateFit(c.name, n, k2, [nan] * k2, [nan] * k2, [nan] * k2, False, first.ssr, first.ssr, 0.0, nan,
                             nan, nan, first.aic, nan, first.bic, why="too few rows, or its signature is zero")
-    f = _wls(-residual[ok], X[ok], 1.0 / sigma[ok] ** 2)
-    ssr1, ssr = first.ssr, f["ssr"]
+    w = 1.0 / sigma[ok] ** 2
+    f = _wls(-residual[ok], X[ok], w)
+    # the reference is ``first`` on these same columns and rows: nested, so the joint fit's SSR is
+    # never above it (``first``'s own SSR is of the iterate before its last secant)
+    f1 = _wls(-residual[ok], X[ok][:, :k1], w)
+    ssr1, ssr = f1["ssr"], f["ssr"]
     dof = n - k1 - k2
     fval = ((ssr1 - ssr) / k2) / (ssr / dof) if ssr > 0 else math.inf
     change2 = [float(v) for v in f["params"][k1:]]
@@ -734,8 +739,8 @@ def fit_added(first: CandidateFit, first_columns: np.ndarray, other: Signature, 
         candidate=c.name, n=n, k=k2, change=change2, change_std=[float(v) for v in f["bse"][k1:]], implied=implied,
         in_range=all(lo <= v <= hi for v, (lo, hi) in zip(implied, c.bounds())), ssr0=ssr1, ssr=ssr,
         explained_fraction=1.0 - ssr / ssr1 if ssr1 > 0 else 0.0, f_pvalue=float(stats.f.sf(fval, k2, dof)),
-        chi2_pvalue=float(stats.chi2.sf(max(ssr1 - ssr, 0.0), k2)), aic=f["aic"], aic0=first.aic, bic=f["bic"],
-        bic0=first.bic, backend=f["backend"])
+        chi2_pvalue=float(stats.chi2.sf(max(ssr1 - ssr, 0.0), k2)), aic=f["aic"], aic0=f1["aic"], bic=f["bic"],
+        bic0=f1["bic"], backend=f["backend"])
 
 
 def rank(fits: Sequence[CandidateFit], alpha: float = 0.05) -> list[CandidateFit]:
