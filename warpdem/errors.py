@@ -53,6 +53,18 @@ def bad_value(key: str, value: Any, rule: str, unit: str = "") -> ConfigError:
     return ConfigError(f"{key} = {value!r}{unit_text(unit)}: must be {rule}")
 
 
+def check_whole(key: str, value: Any, low: int, none: str | None = None, why: str = "") -> Any:
+    """``value`` unless it is not a whole number (an integer, not a bool) >= ``low``: then a
+    :class:`ConfigError` naming ``key``, the value and the range (and ``why``). None passes
+    where ``none`` says what None means."""
+    if value is None and none is not None:
+        return value
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        said = f" ({none})" if none else f" ({why})" if why else ""
+        raise ConfigError(f"{key} = {value!r}: must be a whole number >= {low}{said}")
+    return value
+
+
 def range_text(low: float | None, high: float | None, low_open: bool = False, high_open: bool = False) -> str:
     """``[low, high)`` as written in messages and docs; a missing bound is infinite (and open)."""
     lo = "(-inf" if low is None else ("(" if low_open else "[") + f"{low:g}"

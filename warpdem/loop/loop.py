@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import math
-import numbers
 import os
 import shlex
 import time as _time
@@ -22,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_whole
 from ..validation.measured import MeasuredData, load_measured
 from ..validation.validate import SCENE_SETS, check_run_options, check_seeds
 from .calibrate import Calibration, calibrate, split_conditions
@@ -232,15 +231,6 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
     return path
 
 
-def _whole(key: str, value: Any, low: int, none: str | None = None) -> None:
-    """:class:`ConfigError` naming ``key`` unless ``value`` is a whole number >= ``low`` (or None,
-    where ``none`` says what None means)."""
-    if value is None and none is not None:
-        return
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
-        raise ConfigError(f"{key} = {value!r}: must be a whole number >= {low}" + (f" ({none})" if none else ""))
-
-
 _RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh")
 """The options of :func:`close_loop` that go on to :func:`~warpdem.validation.validate`."""
 
@@ -297,10 +287,10 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
         raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
     check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
-    _whole("stages", stages, 1)
-    _whole("refine", refine, 0)
-    _whole("holdout_every", holdout_every, 2)
-    _whole("design_points", design_points, 1, "None: twice the response surface's terms")
+    check_whole("stages", stages, 1)
+    check_whole("refine", refine, 0)
+    check_whole("holdout_every", holdout_every, 2)
+    check_whole("design_points", design_points, 1, "None: twice the response surface's terms")
     check_sensitivity_trajectories(sensitivity_trajectories)
     for key, value in (("calibrate_best", calibrate_best), ("write_report", write_report)):
         if not isinstance(value, bool):

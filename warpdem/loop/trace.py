@@ -58,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, bad_value, range_text
+from ..errors import ConfigError, bad_value, check_whole, range_text
 from ..scenes.config import apply_preset_and_overrides
 from ..scenes.schema import parse_override
 from ..validation.measured import Condition, MeasuredData, MeasuredRow
@@ -222,10 +222,8 @@ non-linearly (Morris cannot tell which)."""
 def check_sensitivity_trajectories(value: Any) -> int:
     """``value`` as the number of Morris trajectories; :class:`ConfigError` naming the key, the
     value and the range where it is not a whole number >= 2."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 2:
-        raise ConfigError(f"sensitivity_trajectories = {value!r}: must be a whole number >= 2 (two elementary "
-                          f"effects of each parameter at the least, for sigma)")
-    return value
+    return check_whole("sensitivity_trajectories", value, 2,
+                       why="two elementary effects of each parameter at the least, for sigma")
 
 
 @dataclass
