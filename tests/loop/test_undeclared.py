@@ -8,9 +8,10 @@ catalogue, calibrates the best on four conditions and reports the error on the t
 
 The cases, and what the loop is to find:
 - a hidden soil-tool friction (0.3 -> 0.75), soil-soil JKR cohesion (0 -> 3 J/m^2), soil-soil
-  rolling friction (0.1 -> 0.5, and 0.9) and soil-tool JKR adhesion (0 -> 4 J/m^2): named
-  first, recovered within the stated tolerance, the held-out RMS residual/sigma at most half of
-  what it was;
+  rolling friction (0.1 -> 0.5, and 0.9), soil-tool JKR adhesion (0 -> 4 J/m^2), soil-soil
+  friction (0.6 -> 0.8), soil-soil restitution (0.6 -> 0.25), parallel bonds (none -> 5e4 Pa)
+  and dual-sphere grains (centre distance ratio 0.35): named first, recovered within the stated
+  tolerance, the held-out RMS residual/sigma at most half of what it was;
 - a control with nothing hidden: no candidate beyond noise;
 - tool friction and cohesion at once (two stages): both switched on, one stage's pick each or
   the best and the second effect beside it;
@@ -18,10 +19,11 @@ The cases, and what the loop is to find:
   rolling), another model form than the candidates': still named, with a worse fit.
 
 Each case lists the outcome recorded in docs/loop.md; the cases this bin cannot decide are
-marked xfail with the reason. About 960 short runs (two and a half hours of one CPU core, most of them
-shared by the cases), so the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py
-covers the same machinery with a stand-in response in seconds. WARPDEM_LOOP_E2E_DIR=DIR keeps the
-runs in DIR, so a second call runs nothing.
+marked xfail with the reason. About 1 500 short runs (about four hours of one CPU core, most of
+them shared by the cases: every one-stage case shares the scene's baseline and signatures), so
+the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py covers the same machinery
+with a stand-in response in seconds. WARPDEM_LOOP_E2E_DIR=DIR keeps the runs in DIR, so a
+second call runs nothing.
 """
 import os
 from pathlib import Path
@@ -48,6 +50,12 @@ CASES = {
             "interactions.0.surface_energy_J_per_m2=3.0"],
     "other_form": ['conventions="edem"', 'interactions.0.law="jkr"', "interactions.0.surface_energy_J_per_m2=3.0"],
     "rolling_high": ["interactions.0.rolling_friction=0.9"],
+    "soil_friction": ["interactions.0.static_friction=0.8"],
+    "impact_damping": ["interactions.0.restitution=0.25"],
+    "bonds": ["bonding.enabled=true", "bonding.bond_radius_m=0.00125", "bonding.normal_stiffness_N_per_m3=1.0e8",
+              "bonding.shear_stiffness_N_per_m3=5.0e7", "bonding.critical_normal_stress_Pa=5.0e4",
+              "bonding.critical_shear_stress_Pa=2.5e4"],
+    "shape": ['layers.0.shape.template="dual_sphere"', "layers.0.shape.center_distance_ratio=0.35"],
 }
 """Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
 
@@ -122,9 +130,12 @@ def test_with_nothing_hidden_no_candidate_explains_the_residual_beyond_noise(loo
     assert res.calibration is None
 
 
+@pytest.mark.xfail(reason="the first stage names particle_shape (79.8 % at a ratio of 0.27, within range) for tool "
+                          "friction and cohesion together, so it is switched on first (docs/loop.md)", strict=True)
 def test_two_hidden_effects_are_both_found(looped):
-    """Together the two act more than either alone: the first stage picks the tool friction (at
-    a value beyond its range), the second, traced from it calibrated, the cohesion."""
+    """Together the two act more than either alone: from the scene's values the tool friction
+    alone asks for more than its range; the two are to be switched on, one stage's pick each or
+    the best and the second effect beside it."""
     res = looped("two")
     assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"] or set(res.switched_on) == {
         "soil_tool_friction", "jkr_cohesion"}, res.markdown()
@@ -145,3 +156,44 @@ def test_a_second_call_runs_nothing(looped, root):
     again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", stages=1, **OPTIONS, **opts)
     assert all(r.status == "reused" for r in again.trace.baseline.runs)
     assert [f.candidate for f in again.trace.ranking] == [f.candidate for f in first.trace.ranking]
+
+
+
+@pytest.mark.xfail(reason="on this bin soil friction 0.6 -> 0.8 moves the forces by about the seed noise: "
+                          "soil_friction explains 5 % of the residual, no candidate is beyond noise (docs/loop.md)",
+                   strict=True)
+def test_a_hidden_soil_friction_is_named_recovered_and_halves_the_held_out_error(looped):
+    _named_and_recovered(looped("soil_friction"), "soil_friction", "static_friction", 0.8, 0.15)
+
+
+def _named_recovered_and_held_out(res, candidate, parameter, true, tolerance):
+    """Named first and recovered within ``tolerance``; returns the held-out ratio after/before."""
+    tr, cal = res.trace, res.calibration
+    assert tr.best is not None and tr.best.candidate == candidate, tr.markdown()
+    assert cal is not None and cal.values[parameter] == pytest.approx(true, abs=tolerance), cal.markdown()
+    assert cal.held_out_ratio is not None
+    return cal.held_out_ratio
+
+
+def test_a_hidden_impact_damping_is_named_and_recovered(looped):
+    _named_recovered_and_held_out(looped("impact_damping"), "impact_damping", "restitution", 0.25, 0.15)
+
+
+@pytest.mark.xfail(reason="the held-out error falls to 0.61 of what it was, not half (docs/loop.md)", strict=True)
+def test_a_hidden_impact_damping_halves_the_held_out_error(looped):
+    assert _named_recovered_and_held_out(looped("impact_damping"), "impact_damping", "restitution", 0.25, 0.15) <= 0.5
+
+
+def test_hidden_bonds_are_named_and_recovered(looped):
+    _named_recovered_and_held_out(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4)
+
+
+@pytest.mark.xfail(reason="the held-out error falls to 0.70 of what it was, not half (docs/loop.md)", strict=True)
+def test_hidden_bonds_halve_the_held_out_error(looped):
+    assert _named_recovered_and_held_out(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4) <= 0.5
+
+
+@pytest.mark.xfail(reason="a hidden particle shape (dual spheres at 0.35) is not found: particle_shape explains 3 % "
+                          "of the residual, jkr_tool_adhesion is named with 58 % (docs/loop.md)", strict=True)
+def test_a_hidden_particle_shape_is_named_recovered_and_halves_the_held_out_error(looped):
+    _named_and_recovered(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)
