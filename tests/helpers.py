@@ -59,3 +59,14 @@ def bonded_cluster(gather: bool, jitter: float = 0.0, speed: float = 0.0):
     state, solver = model.state(), wd.Solver(model, gather_pairs=gather, max_rayleigh_fraction=1.0)
     dt = 0.1 * math.sqrt(model.particle_mass[0] / (BOND["bond_normal_stiffness"] * math.pi * BOND["bond_radius"] ** 2))
     return state, solver, dt
+
+
+def one_line_error(capsys, rc: int, code: int = 2) -> str:
+    """The one line a refused command wrote to stderr (``warpdem: error: ...``, no traceback),
+    after checking that it exited with ``code``."""
+    out, err = capsys.readouterr()
+    assert rc == code, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warpdem: error: "), err
+    assert "Traceback" not in err
+    return lines[0]

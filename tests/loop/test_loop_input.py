@@ -6,12 +6,13 @@ what is allowed before anything runs: the run function fails the test if called 
 folder is made. Good values reach the runs."""
 from __future__ import annotations
 
-import csv
 import importlib
 import math
 from pathlib import Path
 
 import pytest
+from helpers import one_line_error
+from undeclared import measured_csv
 
 from warpdem.cli import main
 from warpdem.errors import ConfigError
@@ -25,7 +26,6 @@ trace_module = importlib.import_module("warpdem.loop.trace")
 loop_module = importlib.import_module("warpdem.loop.loop")
 validate_module = importlib.import_module("warpdem.validation.validate")
 
-SCENE = Path(__file__).with_name("tiny_bin.toml")
 SCENE_SEED = 0
 """The seed tiny_bin.toml sets: the baseline's own run."""
 MAX_SEED = 2**63 - 1
@@ -37,18 +37,7 @@ CONDITIONS = ("", "opener.depth_m=0.008", "opener.speed_m_per_s=0.3", "opener.sp
 
 
 def _csv(folder: Path, kinds: tuple[str, ...] | None = None) -> Path:
-    kinds = kinds or ("value",) * len(CONDITIONS)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / SCENE.name).write_text(SCENE.read_text())
-    path = folder / "measured.csv"
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(COLUMNS)
-        for c, kind in zip(CONDITIONS, kinds):
-            note = "swept=opener.depth_m values=[0.008, 0.012]" if kind == "trend" else ""
-            w.writerow(["synthetic", "", "", SCENE.name, c, "draught_mean_N", kind, "1.0", "N" if kind == "value"
-                        else "-", "0.03", "", "", note])
-    return path
+    return measured_csv(folder, CONDITIONS, kinds)
 
 
 class Reached(Exception):
@@ -303,14 +292,6 @@ def test_check_trace_options_takes_the_defaults_and_refuses_bad_values():
 # the command line
 # --------------------------------------------------------------------------------------------
 
-def _one_line_error(capsys, rc: int) -> str:
-    out, err = capsys.readouterr()
-    assert rc == 2, (out, err)
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("warpdem: error: "), err
-    return lines[0]
-
-
 PAPER = ["--scene-set", "paper"]
 """The scene files' own values (tiny_bin.toml has no cpu preset)."""
 
@@ -336,7 +317,7 @@ CLI_LOOP = [
 
 @pytest.mark.parametrize("args, says", CLI_LOOP, ids=[a[0] + str(i) for i, (a, _) in enumerate(CLI_LOOP)])
 def test_the_loop_command_refuses_a_bad_option_in_one_line(nothing_runs, capsys, tmp_path, data_file, args, says):
-    line = _one_line_error(capsys, main(["loop", str(data_file), *PAPER, "--out", str(tmp_path / "out"), *args]))
+    line = one_line_error(capsys, main(["loop", str(data_file), *PAPER, "--out", str(tmp_path / "out"), *args]))
     assert says in line, line
     assert not (tmp_path / "out").exists()
 
@@ -356,7 +337,7 @@ def test_a_value_of_the_wrong_type_is_argparses_error(nothing_runs, capsys, tmp_
     (["--frame-stride", "-1"], "frame_stride = -1"),
 ])
 def test_the_validate_command_refuses_a_bad_option_in_one_line(nothing_runs, capsys, tmp_path, data_file, args, says):
-    line = _one_line_error(capsys, main(["validate", str(data_file), *PAPER, "--out", str(tmp_path / "out"), *args]))
+    line = one_line_error(capsys, main(["validate", str(data_file), *PAPER, "--out", str(tmp_path / "out"), *args]))
     assert says in line, line
     assert not (tmp_path / "out").exists()
 
@@ -365,6 +346,6 @@ def test_the_commands_refuse_data_without_rows(nothing_runs, capsys, tmp_path):
     empty = tmp_path / "empty.csv"
     empty.write_text(",".join(COLUMNS) + "\n")
     for command in ("validate", "loop"):
-        line = _one_line_error(capsys, main([command, str(empty), *PAPER, "--out", str(tmp_path / "out")]))
+        line = one_line_error(capsys, main([command, str(empty), *PAPER, "--out", str(tmp_path / "out")]))
         assert "no rows" in line and "empty.csv" in line, line
     assert not (tmp_path / "out").exists()

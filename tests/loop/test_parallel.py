@@ -4,7 +4,6 @@ options, and the real simulation of the small quasi-2D bin (tests/loop/tiny_bin.
 particles): two workers give the signatures and the ranking of one after another, bit for bit.
 tests/loop/test_loop.py's stand-in response is patched into this process only and cannot reach
 a worker, so the parallel path runs real runs here."""
-import csv
 import dataclasses
 import importlib
 import json
@@ -13,34 +12,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from undeclared import CONDITIONS, make_data
+from undeclared import CONDITIONS, make_data, measured_csv
 
 from warpdem.cli import main
 from warpdem.errors import ConfigError
 from warpdem.loop import CANDIDATES, Candidate
 from warpdem.loop.parallel import check_workers
 from warpdem.params import DIMENSIONLESS, Parameter
-from warpdem.validation import COLUMNS, load_measured
+from warpdem.validation import load_measured
 from warpdem.validation.validate import ValidationResult
 
 trace_module = importlib.import_module("warpdem.loop.trace")
 loop_module = importlib.import_module("warpdem.loop.loop")
 execute_module = importlib.import_module("warpdem.sweep.execute")
 
-SCENE = Path(__file__).with_name("tiny_bin.toml")
-
 
 def _csv(folder: Path) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / SCENE.name).write_text(SCENE.read_text())
-    path = folder / "measured.csv"
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(COLUMNS)
-        for c in CONDITIONS[:2]:
-            w.writerow(["synthetic", "", "", SCENE.name, c, "draught_mean_N", "value", "1.0", "N", "0.03", "", "",
-                        ""])
-    return path
+    return measured_csv(folder, CONDITIONS[:2])
 
 
 @pytest.fixture

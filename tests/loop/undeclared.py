@@ -33,6 +33,31 @@ def _row_metrics(i: int) -> tuple[str, ...]:
     return FORCE_METRICS + (BED_METRICS if i == 0 else ())
 
 
+def _scene_beside(folder: Path) -> Path:
+    """A copy of the tiny bin's scene file in ``folder`` (rewritten only where it differs)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    scene = folder / TINY_SCENE.name
+    if not scene.is_file() or scene.read_text() != TINY_SCENE.read_text():
+        scene.write_text(TINY_SCENE.read_text())
+    return scene
+
+
+def measured_csv(folder: Path, conditions: Sequence[str], kinds: Sequence[str] | None = None) -> Path:
+    """``folder/measured.csv``: one draught row per condition of the tiny bin (1.0 N, uncertainty
+    0.03 N; of kind ``kinds[i]``, default ``value``, a ``trend`` row swept over the depth), beside
+    a copy of the scene -- input for the loop's checks and machinery, not a measurement."""
+    scene = _scene_beside(folder)
+    path = folder / "measured.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for c, kind in zip(conditions, kinds or ("value",) * len(conditions)):
+            note = "swept=opener.depth_m values=[0.008, 0.012]" if kind == "trend" else ""
+            w.writerow(["synthetic", "", "", scene.name, c, "draught_mean_N", kind, "1.0",
+                        "N" if kind == "value" else "-", "0.03", "", "", note])
+    return path
+
+
 def make_data(folder: Path, hidden: Sequence[str], *, relative_noise: float = 0.03, voidage_noise: float = 0.003,
               seed: int = 7, noise_seed: int = 0, name: str = "measured.csv",
               conditions: Sequence[str] = CONDITIONS, **validate_options) -> Path:
@@ -40,10 +65,7 @@ def make_data(folder: Path, hidden: Sequence[str], *, relative_noise: float = 0.
     ``seed``, not the scene's), add Gaussian noise (module docstring; stated as the uncertainty)
     and write the CSV ``name`` beside a copy of the scene file (data sets of one folder share
     their runs); returns the CSV's path."""
-    folder.mkdir(parents=True, exist_ok=True)
-    scene = folder / TINY_SCENE.name
-    if not scene.is_file() or scene.read_text() != TINY_SCENE.read_text():
-        scene.write_text(TINY_SCENE.read_text())
+    scene = _scene_beside(folder)
     probe = folder / f"probe-{name}"
     wanted = [(cond, m) for i, cond in enumerate(conditions) for m in _row_metrics(i)]
     with probe.open("w", newline="") as fh:

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import one_line_error
 from toy import ToyExperiment
 
 import warpdem.cli as cli
@@ -21,15 +22,6 @@ def toy_scene(tmp_path, monkeypatch):
     return str(scene)
 
 
-def _one_line_error(capsys, code, rc):
-    out, err = capsys.readouterr()
-    assert rc == code, (out, err)
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("warpdem: error: "), err
-    assert "Traceback" not in err
-    return lines[0]
-
-
 def test_info_prints_warp_version_and_devices(capsys):
     assert cli.main(["info"]) == 0
     out = capsys.readouterr().out
@@ -39,44 +31,44 @@ def test_info_prints_warp_version_and_devices(capsys):
 
 
 def test_missing_scene_file(capsys, tmp_path):
-    line = _one_line_error(capsys, 2, cli.main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]))
+    line = one_line_error(capsys, cli.main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]))
     assert "nope.toml" in line and "not found" in line
 
 
 @pytest.mark.parametrize("device", ["cuda:7", "GPU0", "cpu:1"], ids=["cuda7", "unknown-name", "cpu1"])
 def test_device_that_does_not_exist(capsys, toy_scene, tmp_path, device):
-    line = _one_line_error(capsys, 2, cli.main(["run", toy_scene, "--device", device, "--out", str(tmp_path / "o")]))
+    line = one_line_error(capsys, cli.main(["run", toy_scene, "--device", device, "--out", str(tmp_path / "o")]))
     assert repr(device) in line and "not available" in line and "cpu" in line
 
 
 def test_output_directory_not_writable(capsys, toy_scene, tmp_path):
     (tmp_path / "a_file").write_text("")
-    line = _one_line_error(capsys, 2, cli.main(["run", toy_scene, "--out", str(tmp_path / "a_file" / "out")]))
+    line = one_line_error(capsys, cli.main(["run", toy_scene, "--out", str(tmp_path / "a_file" / "out")]))
     assert "output directory" in line and "not writable" in line
 
 
 def test_output_directory_that_is_a_file(capsys, toy_scene, tmp_path):
     (tmp_path / "a_file").write_text("")
-    line = _one_line_error(capsys, 2, cli.main(["run", toy_scene, "--out", str(tmp_path / "a_file")]))
+    line = one_line_error(capsys, cli.main(["run", toy_scene, "--out", str(tmp_path / "a_file")]))
     assert "not a directory" in line
 
 
 def test_malformed_override(capsys, tmp_path):
     scene = tmp_path / "s.toml"
     scene.write_text("")
-    line = _one_line_error(capsys, 2, cli.main(["run", str(scene), "--set", "speed", "--out", str(tmp_path / "o")]))
+    line = one_line_error(capsys, cli.main(["run", str(scene), "--set", "speed", "--out", str(tmp_path / "o")]))
     assert "--set 'speed'" in line and "KEY=VALUE" in line
 
 
 def test_bad_key_in_a_real_scene(capsys, tmp_path):
     scenes = pytest.importorskip("warpdem.scenes")
     rc = cli.main(["run", scenes.DEFAULT_SCENE, "--set", "opener.no_such_key=1", "--out", str(tmp_path / "o")])
-    line = _one_line_error(capsys, 2, rc)
+    line = one_line_error(capsys, rc)
     assert "opener.no_such_key" in line
 
 
 def test_bad_option_value(capsys, toy_scene, tmp_path):
-    line = _one_line_error(capsys, 2, cli.main(["run", toy_scene, "--frame-stride", "0", "--out", str(tmp_path / "o")]))
+    line = one_line_error(capsys, cli.main(["run", toy_scene, "--frame-stride", "0", "--out", str(tmp_path / "o")]))
     assert "frame_stride" in line
 
 
@@ -87,14 +79,14 @@ def test_run_then_rerun_and_resume_messages(capsys, toy_scene, tmp_path):
     for name in ("results.h5", "trajectory.usd", "forces.csv", "metrics.json", "tool_forces.png", "run.json"):
         assert str(out / name) in text and (out / name).is_file()
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
-    line = _one_line_error(capsys, 2, cli.main(["run", toy_scene, "--out", str(out)]))
+    line = one_line_error(capsys, cli.main(["run", toy_scene, "--out", str(out)]))
     assert "already holds a run" in line and "--overwrite" in line and "warpdem resume" in line
     assert cli.main(["run", toy_scene, "--out", str(out), "--overwrite", "--no-progress", "--no-usd"]) == 0
     assert not (out / "trajectory.usd").exists()
     capsys.readouterr()
-    assert "already complete" in _one_line_error(capsys, 2, cli.main(["resume", str(out)]))
-    assert "no such directory" in _one_line_error(capsys, 2, cli.main(["resume", str(tmp_path / "none")]))
-    assert "holds no warpdem run" in _one_line_error(capsys, 2, cli.main(["resume", str(tmp_path)]))
+    assert "already complete" in one_line_error(capsys, cli.main(["resume", str(out)]))
+    assert "no such directory" in one_line_error(capsys, cli.main(["resume", str(tmp_path / "none")]))
+    assert "holds no warpdem run" in one_line_error(capsys, cli.main(["resume", str(tmp_path)]))
 
 
 def test_traceback_on_request(toy_scene, tmp_path):

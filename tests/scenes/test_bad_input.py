@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from helpers import one_line_error
 
 from warpdem import cli
 
@@ -19,19 +20,11 @@ BAD_FILES = {
 }
 
 
-def _one_line_error(capsys, rc: int) -> str:
-    out, err = capsys.readouterr()
-    assert rc == 2, (out, err)
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("warpdem: error: "), err
-    return lines[0]
-
-
 @pytest.mark.parametrize("kind", list(BAD_FILES))
 def test_bad_scene_file_is_one_error_naming_the_file(capsys, tmp_path, kind):
     scene = tmp_path / f"{kind}.toml"
     scene.write_bytes(BAD_FILES[kind])
-    line = _one_line_error(capsys, cli.main(["run", str(scene), "--out", str(tmp_path / "o")]))
+    line = one_line_error(capsys, cli.main(["run", str(scene), "--out", str(tmp_path / "o")]))
     assert str(scene) in line
 
 
@@ -39,7 +32,7 @@ def test_deeply_nested_override_is_one_error(capsys, tmp_path):
     scene = tmp_path / "s.toml"
     scene.write_text('name = "s"\n')
     value = "[" * 5_000 + "]" * 5_000
-    line = _one_line_error(capsys, cli.main(["run", str(scene), "--set", f"x={value}", "--out", str(tmp_path / "o")]))
+    line = one_line_error(capsys, cli.main(["run", str(scene), "--set", f"x={value}", "--out", str(tmp_path / "o")]))
     assert "'x'" in line and "nest" in line
 
 
@@ -77,7 +70,7 @@ def _sized(d_min: float, d_max: float) -> list[str]:
 def test_a_bed_far_beyond_memory_is_refused_before_inserting(capsys, tmp_path):
     args = ["run", str(SCENES / "demo_hoe.toml"), *[a for o in _sized(1e-5, 1.2e-5) for a in ("--set", o)],
             "--out", str(tmp_path / "o")]
-    line = _one_line_error(capsys, cli.main(args))
+    line = one_line_error(capsys, cli.main(args))
     assert "particles" in line and "GB" in line and "this machine has" in line
 
 
