@@ -146,30 +146,30 @@ BAD_LOOP = [
     ("refine", -1, "refine = -1: must be a whole number >= 0"),
     ("refine", 1.0, "refine = 1.0: must be a whole number"),
     ("holdout_every", 1, "holdout_every = 1: must be a whole number >= 2"),
-    ("holdout_every", 2.5, "holdout_every = 2.5: must be a whole number >= 2"),  # was: a split of i % 2.5
-    ("design_points", 0, "design_points = 0: must be a whole number >= 1"),  # was: no quasi-random point
-    ("design_points", -3, "design_points = -3: must be a whole number >= 1"),  # was: silently none
+    ("holdout_every", 2.5, "holdout_every = 2.5: must be a whole number >= 2"),  # else: a split of i % 2.5
+    ("design_points", 0, "design_points = 0: must be a whole number >= 1"),  # else: no quasi-random point
+    ("design_points", -3, "design_points = -3: must be a whole number >= 1"),  # else: silently none
     ("alpha", 1.5, "alpha = 1.5: must be a number in (0, 1)"),
-    ("alpha", math.nan, "alpha = nan: must be a number in (0, 1)"),  # was: nothing beyond noise, silently
+    ("alpha", math.nan, "alpha = nan: must be a number in (0, 1)"),  # else: nothing beyond noise, silently
     ("alpha", "0.05", "alpha = '0.05': must be a number"),
     ("min_relative_uncertainty", -0.1, "min_relative_uncertainty = -0.1: must be a number in [0, 1]"),
-    ("min_relative_uncertainty", math.inf, "min_relative_uncertainty = inf"),  # was: every sigma inf
-    ("noise_seeds", [1, 1], "noise_seeds = [1, 1]: 1 given twice"),  # was: no spread, a noise floor too low
-    ("noise_seeds", [0, 1], "0 is the own seed of tiny_bin.toml"),  # was: the baseline run twice as one
+    ("min_relative_uncertainty", math.inf, "min_relative_uncertainty = inf"),  # else: every sigma inf
+    ("noise_seeds", [1, 1], "noise_seeds = [1, 1]: 1 given twice"),  # else: no spread, a noise floor too low
+    ("noise_seeds", [0, 1], "0 is the own seed of tiny_bin.toml"),  # else: the baseline run twice as one
     ("noise_seeds", [-1], "noise_seeds[0] = -1"),
-    ("noise_seeds", [1.5], "noise_seeds[0] = 1.5: must be a whole number"),  # was: seed 1, silently
+    ("noise_seeds", [1.5], "noise_seeds[0] = 1.5: must be a whole number"),  # else: seed 1, silently
     ("noise_seeds", [2**63], "noise_seeds[0] = 9223372036854775808"),
-    ("noise_seeds", 3, "noise_seeds = 3: must be a list of whole numbers"),  # was: TypeError
-    ("noise_seeds", "12", "noise_seeds = '12': must be a list"),  # was: seeds 1 and 2
-    ("signature_seeds", [5], "signature_seeds [5]: not among the noise seeds [1, 2]"),  # was: every candidate skipped
+    ("noise_seeds", 3, "noise_seeds = 3: must be a list of whole numbers"),  # else: TypeError
+    ("noise_seeds", "12", "noise_seeds = '12': must be a list"),  # else: seeds 1 and 2
+    ("signature_seeds", [5], "signature_seeds [5]: not among the noise seeds [1, 2]"),  # else: every candidate skipped
     ("signature_seeds", [1, 1], "signature_seeds = [1, 1]: 1 given twice"),
-    ("candidates", [], "candidates = []: none to trace"),  # was: a trace of nothing
-    ("candidates", "soil_tool_friction", "must be a list of candidate names"),  # was: 'candidates ['s', 'o', ...]'
-    ("candidates", ["nope"], "candidates ['nope']: unknown; known are"),  # was: refused after the baseline ran
+    ("candidates", [], "candidates = []: none to trace"),  # else: a trace of nothing
+    ("candidates", "soil_tool_friction", "must be a list of candidate names"),  # else: 'candidates ['s', 'o', ...]'
+    ("candidates", ["nope"], "candidates ['nope']: unknown; known are"),  # else: refused after the baseline ran
     ("candidates", ["soil_tool_friction"] * 2, "candidates ['soil_tool_friction']: given twice"),
-    ("candidates", [["soil_tool_friction"]], "unknown"),  # was: TypeError: unhashable type
+    ("candidates", [["soil_tool_friction"]], "unknown"),  # else: TypeError: unhashable type
     ("scene_set", "gpu", "scene set 'gpu': must be one of paper, cpu, smoke"),
-    ("scene_set", ["cpu"], "scene set ['cpu']: must be one of"),  # was: TypeError: unhashable type
+    ("scene_set", ["cpu"], "scene set ['cpu']: must be one of"),  # else: TypeError: unhashable type
     ("calibrate_best", "no", "calibrate_best = 'no': must be True or False"),
     ("frame_stride", 0, "frame_stride = 0: must be a whole number of steps >= 1"),
     ("log", "print", "log = 'print': must be a function"),
@@ -201,7 +201,7 @@ def test_an_output_folder_that_is_a_file_is_refused(nothing_runs, tmp_path, data
 def test_data_the_loop_cannot_fit_is_refused(nothing_runs, tmp_path):
     header_only = tmp_path / "empty.csv"
     header_only.write_text(",".join(COLUMNS) + "\n")
-    with pytest.raises(ConfigError, match="empty.csv\\): no rows, nothing to fit"):  # was: IndexError
+    with pytest.raises(ConfigError, match="empty.csv\\): no rows, nothing to fit"):  # else: IndexError
         loop_module.close_loop(header_only, scene_set="paper", out_dir=tmp_path / "out")
     trends = _csv(tmp_path / "t", kinds=("trend",) * len(CONDITIONS))
     with pytest.raises(ConfigError, match="every row is of kind trend"):
@@ -216,17 +216,17 @@ def test_data_the_loop_cannot_fit_is_refused(nothing_runs, tmp_path):
 # --------------------------------------------------------------------------------------------
 
 BAD_VALIDATE = [
-    ("seeds", [1, 1], "seeds = [1, 1]: 1 given twice"),  # was: one run averaged with itself
-    ("seeds", [1.7], "seeds[0] = 1.7: must be a whole number"),  # was: seed 1
+    ("seeds", [1, 1], "seeds = [1, 1]: 1 given twice"),  # else: one run averaged with itself
+    ("seeds", [1.7], "seeds[0] = 1.7: must be a whole number"),  # else: seed 1
     ("seeds", [-1], "seeds[0] = -1: must be in [0, 9.22337e+18]"),
-    ("seeds", ["3"], "seeds[0] = '3': must be a whole number"),  # was: seed 3 from a string
-    ("seeds", 7, "seeds = 7: must be a list"),  # was: TypeError
+    ("seeds", ["3"], "seeds[0] = '3': must be a whole number"),  # else: seed 3 from a string
+    ("seeds", 7, "seeds = 7: must be a list"),  # else: TypeError
     ("scene_set", "GPU", "scene set 'GPU': must be one of"),
-    ("frame_stride", -5, "frame_stride = -5: must be a whole number of steps >= 1"),  # was: refused by the run
+    ("frame_stride", -5, "frame_stride = -5: must be a whole number of steps >= 1"),  # else: refused by the run
     ("frame_stride", 2.5, "frame_stride = 2.5"),
     ("fresh", "yes", "fresh = 'yes': must be True or False"),
     ("write_report", None, "write_report = None: must be True or False"),
-    ("device", None, "device = None: must be a Warp device name"),  # was: the default device, a GPU where one is
+    ("device", None, "device = None: must be a Warp device name"),  # else: the default device, a GPU where one is
 ]
 
 
@@ -308,7 +308,7 @@ CLI_LOOP = [
     (["--noise-seeds", "-4"], "noise_seeds[0] = -4"),
     (["--signature-seeds", "3"], "signature_seeds [3]: not among the noise seeds [1, 2]"),
     (["--candidates", "nope,soil_tool_friction"], "candidates ['nope']: unknown"),
-    (["--candidates", ","], "candidates = []: none to trace"),  # was: a trace of no candidate
+    (["--candidates", ","], "candidates = []: none to trace"),  # else: a trace of no candidate
     (["--frame-stride", "0"], "frame_stride = 0"),
     (["--workers", "0"], "workers = 0"),
     (["--device", "tpu:7"], "device = 'tpu:7'"),

@@ -482,39 +482,40 @@ RATIO = "demo,T1,furrow,demo_hoe.toml,,draught_mean_N,ratio,2,-,,,,"
 
 REFUSED = [
     # (the file's bytes, where the message points, what it says)
-    ((HEAD + "\n" + ROW + '"note\n').encode(), ":2: column 13 'note'", "not closed"),  # was read, the quote dropped
+    ((HEAD + "\n" + ROW + '"note\n').encode(), ":2: column 13 'note'", "not closed"),  # else: read, the quote dropped
     ((HEAD + "\n" + ROW + '"note').encode(), ":2: column 13 'note'", "not closed"),  # the same at the end of the file
     ((HEAD + "\n" + RATIO + '"relative_to=""opener.depth_m=0.015"\n').encode(), ":2: column 13 'note'",
-     "not closed"),  # was relative_to=opener.depth_m=0.01: the last digit cut off
+     "not closed"),  # else: relative_to=opener.depth_m=0.01: the last digit cut off
     ((HEAD + "\n" + RATIO + "relative_to=opener.depth_m=0.01 relative_to=opener.depth_m=0.03\n").encode(),
-     ":2: column 13 'note'", "relative_to= given 2 times"),  # was the first, silently
+     ":2: column 13 'note'", "relative_to= given 2 times"),  # else: the first, silently
     ((HEAD + "\n" + TREND + '"swept=opener.depth_m values=[0.01, 0.01]"\n').encode(), ":2: column 13 'note'",
-     "0.01 given twice"),  # was a trend between two equal levels
+     "0.01 given twice"),  # else: a trend between two equal levels
     ((HEAD + "\n" + ROW.replace(",2.5,", ",1_000,") + "\n").encode(), ":2: column 8 'value'", "'1_000': not a number"),
-    ((HEAD + "\n" + ROW.replace(",2.5,", ",\u0662,") + "\n").encode(), ":2: column 8 'value'", "not a number"),  # was 2
+    # else: 2
+    ((HEAD + "\n" + ROW.replace(",2.5,", ",\u0662,") + "\n").encode(), ":2: column 8 'value'", "not a number"),
     ((HEAD + "\n" + ROW.replace(",2.5,", ",\uff12,") + "\n").encode(), ":2: column 8 'value'", "not a number"),
     ((HEAD + "\n" + ROW.replace("soil_cutting_width_m,value,2.5,cm", "draught_mean_N,value,1e308,kN") + "\n").encode(),
-     ":2: column 8 'value'", "beyond the floating-point range"),  # was inf
+     ":2: column 8 'value'", "beyond the floating-point range"),  # else: inf
     ((HEAD + "\n" + ROW.replace("soil_cutting_width_m,value,2.5,cm,,", "draught_mean_N,value,1,kN,,1;1e306")
-      + "\n").encode(), ":2: column 11 'replicates'", "replicate = '1e306': beyond"),  # was inf
+      + "\n").encode(), ":2: column 11 'replicates'", "replicate = '1e306': beyond"),  # else: inf
     ((HEAD + "\n" + ROW.replace("demo_hoe.toml", "~no_such_user_here/x.toml") + "\n").encode(),
-     ":2: column 4 'scene'", "not found"),  # was RuntimeError: Could not determine home directory
+     ":2: column 4 'scene'", "not found"),  # else: RuntimeError: Could not determine home directory
     ((HEAD + "\n" + ROW.replace("demo_hoe.toml", "a" * 300 + ".toml") + "\n").encode(), ":2: column 4 'scene'",
-     "not found"),  # was OSError: File name too long
+     "not found"),  # else: OSError: File name too long
     ((HEAD + "\n" + ROW.replace("T1,furrow", '"T1,furrow') + '"a note"\n').encode(), ":2: column 2 'table'",
      "text 'a note\"' after the quote that closes the cell"),  # a stray quote: was cells run together
     ((HEAD + "\n" + ROW.replace("furrow", '"furrow" pass') + "\n").encode(), ":2: column 3 'experiment'",
      "text ' pass' after the quote that closes the cell \"furrow\""),
-    ((HEAD + "\n" + ROW + "\n" + ROW + "\n").encode(), ":3: ", "the row of"),  # was read twice
+    ((HEAD + "\n" + ROW + "\n" + ROW + "\n").encode(), ":3: ", "the row of"),  # else: read twice
     ((HEAD + "\n" + ROW + "\n" + ROW.replace(",2.5,", ",2.7,") + "\n").encode(), ":3: ",
-     "the same measurement as"),  # was read: two values of one measurement
+     "the same measurement as"),  # else: read: two values of one measurement
     ((HEAD + "\n" + ROW.replace("cm", "furlong ") + "\n").encode(), ":2: column 9 'unit'", "unit 'furlong': unknown"),
     ((HEAD + "\n" + ROW + "\n").encode().replace(b"furrow", b"caf\xe9"), ":2: ",
-     f"byte {len(HEAD) + 1 + ROW.index('furrow') + 3} (0xe9)"),  # was: the byte, no line
+     f"byte {len(HEAD) + 1 + ROW.index('furrow') + 3} (0xe9)"),  # else: the byte, no line
     ("\ufeff".encode() + (HEAD + "\n" + ROW + "\n").encode().replace(b"furrow", b"caf\xe9"), ":2: ",
      f"byte {3 + len(HEAD) + 1 + ROW.index('furrow') + 3} (0xe9)"),  # the mark counted: was 3 bytes short
-    ((HEAD + "\n" + ROW + "\n").encode("utf-16"), "", "UTF-16 text; save it as UTF-8"),  # was: byte 0 is not UTF-8
-    ((HEAD + "\n" + ROW + "\n").encode("utf-16-le"), ":1: ", "a NUL character"),  # was: unknown column 's\x00o\x00...'
+    ((HEAD + "\n" + ROW + "\n").encode("utf-16"), "", "UTF-16 text; save it as UTF-8"),  # else: byte 0 is not UTF-8
+    ((HEAD + "\n" + ROW + "\n").encode("utf-16-le"), ":1: ", "a NUL character"),  # else: unknown column 's\x00o\x00...'
 ]
 
 
@@ -565,7 +566,7 @@ def test_a_scene_file_that_is_no_scene_is_blamed_on_the_scene_column(tmp_path):
         p = tmp_path / "m.csv"
         p.write_text(HEAD + "\n" + ROW.replace("demo_hoe.toml", name).replace(",,soil", ",opener.depth_m=0.02,soil")
                      + "\n")
-        with pytest.raises(ConfigError, match=rf"m\.csv:2: column 4 'scene': .*{name}"):  # was column 5 'overrides'
+        with pytest.raises(ConfigError, match=rf"m\.csv:2: column 4 'scene': .*{name}"):  # else: column 5 'overrides'
             load_measured(p)
 
 
