@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import ConfigError, check_whole
 from ..validation.measured import MeasuredData, load_measured
-from ..validation.validate import SCENE_SETS, check_run_options, check_seeds
+from ..validation.validate import SCENE_SETS, check_report_options, check_run_options, check_seeds
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
@@ -292,11 +292,9 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     check_whole("holdout_every", holdout_every, 2)
     check_whole("design_points", design_points, 1, "None: twice the response surface's terms")
     check_sensitivity_trajectories(sensitivity_trajectories)
-    for key, value in (("calibrate_best", calibrate_best), ("write_report", write_report)):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} = {value!r}: must be True or False")
-    if log is not None and not callable(log):
-        raise ConfigError(f"log = {log!r}: must be a function taking each message (None: print)")
+    if not isinstance(calibrate_best, bool):
+        raise ConfigError(f"calibrate_best = {calibrate_best!r}: must be True or False")
+    check_report_options(write_report, log)
     check_run_options(out_dir, **validate_options)
     check_workers(workers, scheduler)
     if not isinstance(data, MeasuredData):

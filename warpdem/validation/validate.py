@@ -42,6 +42,7 @@ from .measured import Condition, MeasuredData, MeasuredRow, convert_unit, with_l
 
 __all__ = [
     "SCENE_SETS",
+    "check_report_options",
     "check_run_options",
     "check_seeds",
     "ConditionRun",
@@ -509,6 +510,12 @@ def _check_options(data: Any, seeds: Any, write_report: Any, log: Any) -> None:
         raise ConfigError(f"measured data ({files}): no rows, nothing to compare with")
     if seeds is not None:
         check_seeds("seeds", seeds)
+    check_report_options(write_report, log)
+
+
+def check_report_options(write_report: Any, log: Any) -> None:
+    """``write_report`` True or False and ``log`` None (print) or a function taking each
+    message (:func:`validate`'s, the loop's), else :class:`ConfigError` naming the key."""
     if not isinstance(write_report, bool):
         raise ConfigError(f"write_report = {write_report!r}: must be True or False")
     if log is not None and not callable(log):
