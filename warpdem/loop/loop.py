@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import ConfigError, check_whole
 from ..validation.measured import MeasuredData, load_measured
-from ..validation.validate import SCENE_SETS, check_report_options, check_run_options, check_seeds
+from ..validation.validate import check_report_options, check_run_options, check_scene_set, check_seeds
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
@@ -284,8 +284,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     if unknown:
         raise TypeError(f"close_loop() got unexpected keyword argument(s) {', '.join(unknown)}; the options that go "
                         f"to validate are {', '.join(_RUN_OPTIONS)}")
-    if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
-        raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+    check_scene_set(scene_set)
     check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
     check_whole("stages", stages, 1)
     check_whole("refine", refine, 0)

@@ -44,6 +44,7 @@ __all__ = [
     "SCENE_SETS",
     "check_report_options",
     "check_run_options",
+    "check_scene_set",
     "check_seeds",
     "ConditionRun",
     "RowResult",
@@ -481,6 +482,12 @@ def check_seeds(key: str, seeds: Any) -> list[int]:
     return out
 
 
+def check_scene_set(scene_set: Any) -> None:
+    """:class:`ConfigError` naming the scene sets unless ``scene_set`` is one of :data:`SCENE_SETS`."""
+    if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
+        raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+
+
 def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride: Any = None,
                       fresh: Any = False) -> None:
     """The options of the runs (:func:`validate`'s, the loop's), else :class:`ConfigError`
@@ -563,8 +570,7 @@ def validate(
     from ..run import check_device
     from ..scenes.calibration import load_any_scene as load_scene
 
-    if not isinstance(scene_set, str) or scene_set not in SCENE_SETS:
-        raise ConfigError(f"scene set {scene_set!r}: must be one of {', '.join(SCENE_SETS)}")
+    check_scene_set(scene_set)
     if not isinstance(device, str):
         raise ConfigError(f"device = {device!r}: must be a Warp device name (cpu, cuda:0, ...)")
     _check_options(data, seeds, write_report, log)
