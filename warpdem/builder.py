@@ -519,6 +519,8 @@ class ModelBuilder:
         properties[:, 3] = np.asarray(mat, np.int32).view(np.float32)  # the id's bits
         m.particle_properties = wp.array(properties.reshape(n, 4), dtype=wp.vec4, device=dev)
         m.particle_mass = mass.astype(np.float32)
+        # a body's components split its union volume: a sum over particles counts a body once
+        m.particle_volume = mass / (density * components)
         m.particle_tag = np.concatenate(self._tag).astype(np.int32)
         m.particle_body = wp.array(body, dtype=wp.int32, device=dev)
         # component offsets are read for components only: no per-particle array without bodies

@@ -168,7 +168,8 @@ def _loop(args: argparse.Namespace) -> int:
                       calibrate_best=not args.no_calibrate, stages=args.stages, refine=args.refine,
                       cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
                       workers=args.workers, scheduler=args.scheduler,
-                      sensitivity_trajectories=args.sensitivity_trajectories)
+                      sensitivity_trajectories=args.sensitivity_trajectories,
+                      pair_candidates=args.pair_candidates)
     print(result.summary(), flush=True)
     return 0
 
@@ -332,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     val.set_defaults(func=_validate)
 
     from warpdem.loop import CANDIDATES
-    from warpdem.loop.trace import SENSITIVITY_TRAJECTORIES
+    from warpdem.loop.trace import PAIR_CANDIDATES, SENSITIVITY_TRAJECTORIES
 
     lp = sub.add_parser("loop", help="trace the residual to the effect the model lacks, calibrate it, report "
                                      "the held-out error before and after", parents=[common],
@@ -377,6 +378,11 @@ def main(argv: list[str] | None = None) -> int:
                          "farthest level, R (k + 1) settings of its k parameters, each run at every condition and "
                          f"signature seed (default {SENSITIVITY_TRAJECTORIES}, at least 2; a candidate of one "
                          f"parameter runs one at a time, at its levels)")
+    lp.add_argument("--pair-candidates", type=int, default=PAIR_CANDIDATES, metavar="N",
+                    help="the N one-parameter candidates that explain most of the residual on their own are run "
+                         "two at a time, both at their farthest level, at every condition and signature seed, and "
+                         "each pair fitted with its interaction: two effects that act on each other are found "
+                         f"together (N (N - 1) / 2 settings more; default {PAIR_CANDIDATES}; 0: none)")
     lp.set_defaults(func=_loop)
 
     from warpdem.io.beds import EXPORT_FORMATS

@@ -69,6 +69,10 @@ class Model:
     particle_mass: np.ndarray | None = None
     """Mass (kg, float32, N; host: analysis and writers read it, no kernel); a component of a
     multi-sphere body has its body's mass."""
+    particle_volume: np.ndarray | None = None
+    """Solid volume (m^3, float64, N; host: the analysis reads it): a free sphere's own; each
+    component of a multi-sphere body an equal share of its body's union volume, so that a sum over
+    particles (voidage, bulk density) counts a body once and its overlap not at all."""
     particle_tag: np.ndarray | None = None
     """Layer or tracer tag (int32, N; host)."""
     particle_world: wp.array | None = None

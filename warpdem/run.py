@@ -89,6 +89,7 @@ from .io.run_folder import (
 )
 from .io.usd import COLOR_MODES, require_pxr
 from .io.vtk import VTK_DIR, require_meshio, write_vtk_series
+from .provenance import run_sources
 from .runner import (
     BackgroundWriter,
     Checkpointer,
@@ -552,7 +553,7 @@ class _Run:
         params = self._params()
         measure = getattr(self.exp, "pass_metrics", pass_metrics)  # an experiment may measure its own metrics
         metrics, error = measure(params, before, after, radii, tags, t, f, self.mesh_names,
-                                 self.rec["primary_tool"], bonds, self.log)
+                                 self.rec["primary_tool"], bonds, self.log, volumes=model.particle_volume)
         self.files.h5.write_metrics(metrics)
         write_json(self._path("metrics_json"), metrics)
         files["metrics_json"] = self._path("metrics_json")
@@ -622,7 +623,7 @@ def metrics_from_results(out_dir: str | os.PathLike, before_frame: int = 0, afte
     r = read_pass(out / FILES["hdf5"], before_frame, after_frame)
     measure = getattr(experiment, "pass_metrics", pass_metrics)
     metrics, _ = measure(experiment.analysis_parameters(), r.before, r.after, r.radii, r.tags, r.time, r.force,
-                         r.tool_names, r.primary, r.bonds)
+                         r.tool_names, r.primary, r.bonds, volumes=r.volumes)
     return metrics
 
 
@@ -791,6 +792,7 @@ def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str
         "duration_s": duration,
         "total_steps": steps_for(duration, dt),
         "created": _time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "sources": run_sources(),
     }
     write_json(out / FILES["run_json"], record)
     with SignalGuard() as signals:

@@ -239,6 +239,24 @@ def test_loosened_area_by_voidage_grid():
     assert la.loosened.shape == (la.y_edges.size - 1, la.z_edges.size - 1)
 
 
+def test_loosened_area_with_volumes_counts_those_volumes():
+    """Solid volumes given per particle replace the spheres': at the same positions, halving every
+    volume halves the solids fraction, 1 - e, of the undisturbed bed; volumes that are not one per
+    particle, or not positive, are refused naming the key."""
+    before = bed()
+    n = before.shape[0]
+    sphere = 4.0 / 3.0 * np.pi * R**3
+    la = loosened_area(before, R, before, R, 0.01, X_RANGE, 0.0, volumes=np.full(n, 0.5 * sphere))
+    assert 1.0 - la.undisturbed_voidage == pytest.approx(0.5 * np.pi / 6, abs=1e-9)
+    assert la.area_m2 == 0.0
+    with pytest.raises(ConfigError, match="volumes: 3 values"):
+        loosened_area(before, R, before, R, 0.01, X_RANGE, 0.0, volumes=np.ones(3))
+    bad = np.full(n, sphere)
+    bad[7] = 0.0
+    with pytest.raises(ConfigError, match=r"volumes\[7\] = 0.0 m\^3: must be a positive finite volume"):
+        loosened_area(before, R, before, R, 0.01, X_RANGE, 0.0, volumes=bad)
+
+
 # ------------------------------------------------------ particle-level metrics
 
 

@@ -147,12 +147,14 @@ def test_two_interacting_effects_are_found_beside_each_other_and_calibrated_toge
 
 
 def test_a_second_stage_traces_what_the_first_effect_leaves(fake, tmp_path, monkeypatch):
-    """A strong interaction: the tool friction alone explains the residual beyond noise and
-    nothing beside it does at the scene's values; traced again from the tool friction
-    calibrated, the cohesion is found, and the two are calibrated together."""
+    """A strong interaction, with no pair run together (``pair_candidates=0``): the tool friction
+    alone explains the residual beyond noise and nothing beside it does at the scene's values;
+    traced again from the tool friction calibrated, the cohesion is found, and the two are
+    calibrated together."""
     monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 2.0)
     data = _two(tmp_path / "d", 1.1, 6.0)
-    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None,
+                                 pair_candidates=0)
     first, second = (s.trace for s in res.stages)
     assert first.best.candidate == "soil_tool_friction" and first.second is None, first.markdown()
     assert second.best.candidate == "jkr_cohesion", second.markdown()
@@ -166,13 +168,43 @@ def test_a_second_stage_traces_what_the_first_effect_leaves(fake, tmp_path, monk
     js = json.loads(res.files["json"].read_text())
     assert js["switched_on"] == res.switched_on and len(js["stages"]) == 2 and "trace" in js["stages"][1]
     # one stage only: the tool friction alone, and the report says more than noise is left
-    one = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", stages=1, log=lambda m: None)
+    one = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", stages=1, log=lambda m: None,
+                                 pair_candidates=0)
     assert one.switched_on == ["soil_tool_friction"] and len(one.stages) == 1
     assert "more stages (--stages) would trace it further" in one.notes[-1]
 
 
+def test_two_interacting_effects_run_together_are_found_at_once(fake, tmp_path, monkeypatch):
+    """The same strong interaction with the candidates that explain most run two at a time: the
+    pair of tool friction and cohesion, fitted with its interaction, beats each alone and the best
+    single candidate in BIC; both are switched on in the first stage and calibrated together."""
+    monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 2.0)
+    data = _two(tmp_path / "d", 1.1, 6.0)
+    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    tr = res.trace
+    assert tr.joint is not None and tr.joint.candidate == "soil_tool_friction + jkr_cohesion", tr.markdown()
+    assert min(tr.joint_against.values()) > 2.0 and set(tr.joint_against) >= {"soil_tool_friction", "jkr_cohesion"}
+    # the bilinear interaction of a 2^2 factorial is exact here: the fit finds both values
+    assert tr.joint.implied == pytest.approx([1.1, 6.0], rel=0.05)
+    assert [f.candidate for f in tr.picks] == ["soil_tool_friction", "jkr_cohesion"]
+    assert "acting on each other" in tr.verdict
+    assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"] and len(res.stages) == 1
+    cal = res.calibration
+    assert cal.values["soil_tool_friction.static_friction"] == pytest.approx(1.1, abs=0.03)
+    assert cal.values["jkr_cohesion.surface_energy"] == pytest.approx(6.0, abs=0.3)
+    assert cal.held_out_ratio < 0.05
+    js = json.loads(res.files["json"].read_text())
+    assert js["trace"]["joint"] == tr.joint.candidate and js["trace"]["interacting"]
+    assert "run together at the corner of their levels" in res.files["markdown"].read_text()
+    # nothing hidden: no pair explains the residual either
+    none = trace_module.trace(load_measured(_data(tmp_path / "n", [])), scene_set="paper", out_dir=tmp_path / "o",
+                              log=lambda m: None)
+    assert none.joint is None and not any(f.explains for f in none.interacting)
+
+
 @pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),
-                                      ("refine", -1), ("refine", 0.5)])
+                                      ("refine", -1), ("refine", 0.5), ("pair_candidates", -1),
+                                      ("pair_candidates", 2.5), ("pair_candidates", None)])
 def test_bad_stages_and_refinements_are_refused_before_anything_runs(tmp_path, key, bad):
     from warpdem.errors import ConfigError
 

@@ -219,11 +219,11 @@ def test_a_one_parameter_candidate_keeps_the_one_at_a_time_signature_bit_for_bit
     assert sig.describe()["method"] == "one-at-a-time" and "mu_star" not in sig.describe()
 
 
-def test_a_morris_signature_has_no_response_curve_and_its_secant_is_its_slopes(fake, tmp_path):
+def test_a_morris_signature_has_no_response_curve_and_its_change_is_linear(fake, tmp_path):
     _, tr = _trace(tmp_path)
     sig = tr.signatures[NAME]
-    np.testing.assert_array_equal(sig.secant([0.2, 1.5]), sig.slopes)
-    np.testing.assert_array_equal(sig.secant([0.0, 0.0]), sig.slopes)
+    np.testing.assert_allclose(sig.change_at([0.2, 1.5]), sig.slopes @ [0.2, 1.5], rtol=1e-15)
+    np.testing.assert_array_equal(sig.change_at([0.0, 0.0]), np.zeros(sig.slopes.shape[0]))
     with pytest.raises(ValueError, match="no one-at-a-time response curve"):
         sig.response(0, "friction", 0.5)
 

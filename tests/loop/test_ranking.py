@@ -139,11 +139,18 @@ def test_a_curved_response_is_fitted_where_it_acts_not_at_its_first_slope():
     assert curved.implied[0] == pytest.approx(0.4, abs=1e-3) and curved.explained_fraction > 0.999
 
 
-def test_beyond_the_levels_the_response_continues_as_a_line():
+def test_beyond_the_levels_the_response_continues_along_its_tangent():
     sig = _signature("c", np.array([[1.0, 3.0]]))  # through (0.1, 0), (0.25, 1), (0.5, 3)
-    slope = (3.0 - 1.0) / 0.25
-    assert sig.response(0, "p", 0.9) == pytest.approx(3.0 + slope * 0.4)
-    assert sig.response(0, "p", 0.0) == pytest.approx(-1.0 / 0.15 * 0.1)
+    q = np.polyfit([0.0, 0.15, 0.4], [0.0, 1.0, 3.0], 2)  # in the change from 0.1
+    tangent = np.polyder(q)
+    assert sig.response(0, "p", 0.9) == pytest.approx(3.0 + np.polyval(tangent, 0.4) * 0.4, rel=1e-12)
+    assert sig.response(0, "p", 0.0) == pytest.approx(np.polyval(tangent, 0.0) * -0.1, rel=1e-12)
+    # value and slope continuous at the outer level
+    h = 1e-7
+    assert (sig.response(0, "p", 0.5 + h) - sig.response(0, "p", 0.5 - h)) / (2 * h) == pytest.approx(
+        np.polyval(tangent, 0.4), rel=1e-5)
+    one = _signature("one", np.array([[1.0]]), levels=(0.25,))  # one level: the line through it
+    assert one.response(0, "p", 0.9) == pytest.approx(0.8 / 0.15, rel=1e-12)
 
 
 def test_what_a_second_candidate_adds_beside_the_best_is_found_and_noise_adds_nothing():
@@ -156,35 +163,57 @@ def test_what_a_second_candidate_adds_beside_the_best_is_found_and_noise_adds_no
     fits = rank([trace_module.fit_signature(s, residual, sigma, rows) for s in sigs.values()])
     best = fits[0]
     assert best.candidate == "c1" and best.explains
-    added = rank([trace_module.fit_added(best, sigs["c1"].secant(best.change), sigs[f.candidate], residual, sigma,
-                                         rows, f.change) for f in fits[1:]])
+    added = rank([trace_module.fit_added(sigs["c1"], sigs[f.candidate], residual, sigma, rows) for f in fits[1:]])
     assert added[0].candidate == "c3" and added[0].explains
     assert added[0].change[0] == pytest.approx(0.3, abs=0.05)
     assert not any(f.explains for f in added[1:])
     only_one = -(0.5 * cols["c1"]) + rng.normal(scale=0.05, size=N)
     fits = rank([trace_module.fit_signature(s, only_one, sigma, rows) for s in sigs.values()])
-    added = rank([trace_module.fit_added(fits[0], sigs["c1"].secant(fits[0].change), sigs[f.candidate], only_one,
-                                         sigma, rows, f.change) for f in fits[1:]])
+    added = rank([trace_module.fit_added(sigs["c1"], sigs[f.candidate], only_one, sigma, rows) for f in fits[1:]])
     assert fits[0].candidate == "c1" and not any(f.explains for f in added)
 
 
-def test_what_a_candidate_adds_is_measured_against_the_first_on_the_same_columns():
-    """The columns of the first candidate handed in need not be those its own fit ended on (a
-    secant at a change that did not settle): the reference is the first refitted on them over the
-    same rows, so the fits are nested and the fall in the weighted residual is never negative."""
+def test_what_a_candidate_adds_is_measured_against_the_first_over_the_same_rows():
+    """Where the other candidate has no signature on some rows, the reference is the first fitted
+    alone over the rows both have: the fits are nested, so the fall in the weighted residual is
+    never negative and the explained fraction lies in [0, 1]."""
     rng = np.random.default_rng(9)
     cols = {f"c{i}": rng.normal(size=N) for i in range(4)}
     sigs = {k: _signature(k, np.stack([0.15 * s, 0.4 * s], axis=1)) for k, s in cols.items()}
     sigma = np.full(N, 0.05)
     residual = -(0.5 * cols["c1"] + 0.3 * cols["c2"]) + rng.normal(scale=0.05, size=N)
     rows = list(range(N))
-    best = trace_module.fit_signature(sigs["c1"], residual, sigma, rows)
-    other_columns = rng.normal(size=(N, 1))  # not the columns ``best`` was fitted on
     for k in ("c0", "c2", "c3"):
-        added = trace_module.fit_added(best, other_columns, sigs[k], residual, sigma, rows)
-        alone = trace_module.fit_candidate("ref", residual, sigma, other_columns)
+        sigs[k].slopes[:5] = np.nan  # no signature on the first five rows
+        added = trace_module.fit_added(sigs["c1"], sigs[k], residual, sigma, rows)
+        alone = trace_module.fit_signature(sigs["c1"], residual, sigma, rows[5:])
+        assert added.n == N - 5
         assert added.ssr0 == pytest.approx(alone.ssr, rel=1e-9) and added.ssr <= added.ssr0
         assert 0.0 <= added.explained_fraction <= 1.0
+    found = trace_module.fit_added(sigs["c1"], sigs["c2"], residual, sigma, rows)
+    assert found.change[0] == pytest.approx(0.3, abs=0.05)
+
+
+def test_a_response_that_turns_is_fitted_at_its_best_setting_and_its_numbers_are_of_that_setting():
+    """A response that rises and falls back within the range (a row moved one way at the first
+    level and less at the second, as a grain shape's voidage may be): the fit takes the setting
+    of least weighted residual over the whole range -- checked on a fine grid of the response curve
+    itself -- and its SSR is the SSR at the value it reports, not that of a linear stand-in."""
+    rng = np.random.default_rng(12)
+    a = rng.uniform(0.5, 1.5, N)
+    curve = np.stack([a, a * rng.uniform(0.0, 0.8, N)], axis=1)  # up at the first level, back down at the second
+    sig = _signature("turns", curve)
+    # where it falls back: the rising side matches no row's value at every row at once
+    residual = -sig.change_at([0.42 - 0.1]) + rng.normal(scale=0.01, size=N)
+    sigma = np.full(N, 0.01)
+    fit = trace_module.fit_signature(sig, residual, sigma, list(range(N)))
+    grid = np.linspace(0.0, 1.0, 4001)
+    ssr = [np.sum((-residual - sig.change_at([g - 0.1])) ** 2 / sigma**2) for g in grid]
+    assert fit.implied[0] == pytest.approx(grid[int(np.argmin(ssr))], abs=1e-3)
+    assert fit.implied[0] == pytest.approx(0.42, abs=0.01)
+    at = sig.change_at([fit.implied[0] - 0.1])
+    assert fit.ssr == pytest.approx(np.sum((-residual - at) ** 2 / sigma**2), rel=1e-6)
+    assert fit.in_range and fit.explained_fraction > 0.99
 
 
 def test_two_candidates_fitted_together_recover_both_changes():

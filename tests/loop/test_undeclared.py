@@ -13,8 +13,8 @@ The cases, and what the loop is to find:
   and dual-sphere grains (centre distance ratio 0.35): named first, recovered within the stated
   tolerance, the held-out RMS residual/sigma at most half of what it was;
 - a control with nothing hidden: no candidate beyond noise;
-- tool friction and cohesion at once (two stages): both switched on, one stage's pick each or
-  the best and the second effect beside it;
+- tool friction and cohesion at once: found together, as a pair run with its interaction
+  measured (:attr:`warpdem.loop.trace.Trace.joint`), and both switched on;
 - cohesion under EDEM's conventions (``conventions = "edem"``: its JKR cut-off and type-A
   rolling), another model form than the candidates': still named, with a worse fit.
 
@@ -59,10 +59,9 @@ CASES = {
 }
 """Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
 
-OPTIONS = dict(scene_set="paper", noise_seeds=(1, 2), design_points=4, log=lambda m: None)
-STAGES = {"two": 2}
-"""Stages per case (default 1): a second stage runs every signature again from the calibrated
-model (about 45 min of one core here), so only the case of two effects pays for it."""
+OPTIONS = dict(scene_set="paper", noise_seeds=(1, 2), design_points=4, stages=1, log=lambda m: None)
+"""One stage each: a second runs every signature again from the calibrated model (about 45 min of
+one core here)."""
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +81,7 @@ def looped(root):
     def get(name):
         if name not in out:
             path = make_data(root / "data", CASES[name], name=f"{name}.csv", **opts)
-            out[name] = close_loop(path, out_dir=root / "loop", stages=STAGES.get(name, 1), **OPTIONS, **opts)
+            out[name] = close_loop(path, out_dir=root / "loop", **OPTIONS, **opts)
         return out[name]
     return get
 
@@ -130,15 +129,15 @@ def test_with_nothing_hidden_no_candidate_explains_the_residual_beyond_noise(loo
     assert res.calibration is None
 
 
-@pytest.mark.xfail(reason="the first stage names particle_shape (79.8 % at a ratio of 0.27, within range) for tool "
-                          "friction and cohesion together, so it is switched on first (docs/loop.md)", strict=True)
 def test_two_hidden_effects_are_both_found(looped):
-    """Together the two act more than either alone: from the scene's values the tool friction
-    alone asks for more than its range; the two are to be switched on, one stage's pick each or
-    the best and the second effect beside it."""
+    """Together the two act more than either alone (the tool friction drags the soil the cohesion
+    holds together): no sum of signatures fits them, and a grain shape alone comes closest. Run
+    together with their interaction measured, the pair beats each alone and the shape; both are
+    ranked above the rest and switched on at once."""
     res = looped("two")
-    assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"] or set(res.switched_on) == {
-        "soil_tool_friction", "jkr_cohesion"}, res.markdown()
+    tr = res.trace
+    assert tr.joint is not None and tr.joint.candidate == "soil_tool_friction + jkr_cohesion", tr.markdown()
+    assert set(res.switched_on) == {"soil_tool_friction", "jkr_cohesion"}, res.markdown()
 
 
 def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(looped):
@@ -153,7 +152,7 @@ def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(loope
 def test_a_second_call_runs_nothing(looped, root):
     first = looped("control")
     opts = dict(cache_dir=root / "beds", frame_stride=100_000)
-    again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", stages=1, **OPTIONS, **opts)
+    again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", **OPTIONS, **opts)
     assert all(r.status == "reused" for r in again.trace.baseline.runs)
     assert [f.candidate for f in again.trace.ranking] == [f.candidate for f in first.trace.ranking]
 

@@ -195,6 +195,42 @@ def test_metrics_can_be_recomputed_from_the_saved_results(reference):
     assert midway.keys() == saved.keys()
 
 
+def test_a_folder_made_by_other_source_is_measured_again_or_run_again(tmp_path):
+    """A complete run folder records the source that made it (run.json ``sources``). Reused as it
+    is under the same source; its metrics measured again from its results, without simulating,
+    where only the analysis source differs; run again where the engine source differs."""
+    from warpdem.provenance import run_sources
+    from warpdem.sweep import run_in_folder
+
+    folder = tmp_path / "run"
+    opts = {k: v for k, v in OPTS.items() if k not in ("progress", "log")}
+    said = []
+
+    def again():
+        return run_in_folder(lambda: ToyExperiment(bonds=True), folder, "cpu", opts, log=said.append)
+
+    first = again()
+    rec = json.loads((folder / "run.json").read_text())
+    assert first.action == "ran" and rec["sources"] == run_sources()
+    assert again().action == "reused"
+    # metrics of another analysis: measured again from the results, the simulation untouched
+    saved = json.loads((folder / "metrics.json").read_text())
+    (folder / "metrics.json").write_text(json.dumps({**saved, "draught_mean_N": -1.0}))
+    rec["sources"] = {**rec["sources"], "analysis": "other"}
+    (folder / "run.json").write_text(json.dumps(rec))
+    h5 = (folder / "results.h5").stat().st_mtime_ns
+    got = again()
+    assert got.action == "reused" and got.metrics["draught_mean_N"] == pytest.approx(saved["draught_mean_N"])
+    assert (folder / "results.h5").stat().st_mtime_ns == h5
+    assert json.loads((folder / "run.json").read_text())["sources"] == run_sources()
+    assert any("measured again" in m for m in said)
+    # made by another engine: run again
+    rec = json.loads((folder / "run.json").read_text())
+    rec["sources"] = {**rec["sources"], "engine": "other"}
+    (folder / "run.json").write_text(json.dumps(rec))
+    assert again().action == "ran" and (folder / "results.h5").stat().st_mtime_ns != h5
+
+
 class _FailsAt(Observer):
     """An observer that breaks once the run reaches ``at`` steps."""
 

@@ -113,6 +113,32 @@ def test_settled_bed_holds_rigid_bodies_with_the_template_mass_and_inertia(bed, 
     assert dual.solids_fraction < 0.74 and volume > 0
 
 
+def test_the_model_and_the_voidage_count_a_body_volume_once(bed):
+    """Each body's components carry half its union volume: two spheres less their lens,
+    pi (4R + d) (2R - d)^2 / 12 for centres d apart (the closed form, independent of the
+    template's integration); the voidage grid sums those, not the spheres' (which count the lens
+    twice: +54 % of solid at a centre distance ratio of 0.2)."""
+    from warpdem.analysis import voidage_grid
+
+    model = dual_bin().builder(bed).finalize("cpu")
+    q, r, body = bed.positions.astype(float), bed.radii.astype(float), bed.body
+    comp = np.flatnonzero(body >= 0).reshape(-1, 2)
+    R = r[comp[:, 0]]
+    d = RATIO * 2.0 * R
+    union = 2.0 * 4.0 / 3.0 * math.pi * R**3 - math.pi * (4.0 * R + d) * (2.0 * R - d) ** 2 / 12.0
+    v = model.particle_volume
+    np.testing.assert_allclose(v[comp[:, 0]] + v[comp[:, 1]], union, rtol=1e-6)
+    free = body < 0
+    np.testing.assert_allclose(v[free], 4.0 / 3.0 * math.pi * r[free] ** 3, rtol=1e-6)
+    # one cell holding every centre
+    args = ((0, 0), (0, 0), float(q[:, 1].min()) - 1e-6, float(q[:, 2].min()) - 1e-6, 1.0, (-1.0, 1.0))
+    _, once = voidage_grid(q, r, *args, volumes=v)
+    _, spheres = voidage_grid(q, r, *args)
+    assert once[0, 0] == pytest.approx(union.sum() + (4.0 / 3.0 * math.pi * r[free] ** 3).sum(), rel=1e-9)
+    assert spheres[0, 0] == pytest.approx((4.0 / 3.0 * math.pi * r**3).sum(), rel=1e-9)
+    assert spheres[0, 0] > once[0, 0]
+
+
 def test_bodies_are_deterministic_per_seed():
     a, b, c = (dual_bin(seed).generate("cpu", settle=False) for seed in (3, 3, 4))
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.body_rotations, b.body_rotations)

@@ -459,6 +459,7 @@ def compute_all(
     force_window: tuple[float, float] | None = None,
     broken_bonds: int | np.ndarray | None = None,
     total_bonds: int | None = None,
+    volumes: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Every available metric as a flat, JSON-serialisable ``{name_with_unit: float}``.
 
@@ -475,7 +476,9 @@ def compute_all(
 
     - ``cell_width`` -> ``loosened_area_m2`` (cells in the final window only) and
       ``loosened_area_m2_clipped`` (1.0 when the loosened zone reaches the window's edge),
-      ``undisturbed_voidage``;
+      ``undisturbed_voidage`` (``volumes``: each particle's solid volume, m^3, the same
+      particles before and after; default the spheres' -- a multi-sphere body's components
+      share its volume, :attr:`warpdem.model.Model.particle_volume`);
     - ``original_layers`` (per after particle) + ``seed_zone`` ->
       ``layer_mixing_P_layer{i}_frac`` and ``seed_zone_tracers``;
     - ``velocities`` (after state, (N, 3)) + ``original_layers`` ->
@@ -513,6 +516,7 @@ def compute_all(
             before_positions, before_radii, after_positions, after_radii,
             cell_width, x_range, zs, y_center=y_center,
             voidage_ratio_threshold=voidage_ratio_threshold, y_range=(float(edges[0]), float(edges[-1])),
+            volumes=volumes,
         )
         out["loosened_area_m2"] = la.area_m2
         out["loosened_area_m2_clipped"] = float(la.clipped)

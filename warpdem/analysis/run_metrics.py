@@ -73,12 +73,15 @@ def pass_metrics(
     primary: str,
     bonds: tuple[int, int] | None = None,
     log: Callable[[str], None] = lambda msg: None,
+    volumes: np.ndarray | None = None,
 ) -> tuple[dict, str | None]:
     """The metrics of a pass: :func:`compute_all` of the particles ``before`` and ``after`` it
     (positions (N, 3) m, ``radii`` m, ``tags`` the original layer of each) with the analysis
     parameters ``params`` (:func:`check_analysis_parameters`), the force statistics of the
     ``primary`` tool and, prefixed ``<name>_``, of every other one. ``time`` (s) and ``force``
-    (N, (T, tools, 3)) are the block-mean tool forces; ``bonds`` is (broken, total). With
+    (N, (T, tools, 3)) are the block-mean tool forces; ``bonds`` is (broken, total); ``volumes``
+    each particle's solid volume (m^3; default the spheres'; a multi-sphere body's components
+    share its volume, :attr:`warpdem.model.Model.particle_volume`). With
     ``params["openers"]`` every opener named there gets its own furrow metrics and force
     statistics, prefixed (module docstring). Returns (metrics, the first error of a metric that
     could not be computed). A ``primary`` that is not one of ``tool_names``, or an opener that
@@ -109,6 +112,8 @@ def pass_metrics(
             out["original_layers"] = tags
         if with_bonds and bonds is not None:
             out.update(broken_bonds=bonds[0], total_bonds=bonds[1])
+        if volumes is not None:
+            out["volumes"] = volumes
         return out
 
     if "force_window" in params:

@@ -70,13 +70,16 @@ def voidage_grid(
     surface_z: float,
     cell_width: float,
     x_range: tuple[float, float],
+    volumes: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Voidage e = 1 - V_P / (W^2 L) [-] and particle volume V_P [m^3] per cell.
 
     Cells are indexed ``iy`` in ``iy_range`` and ``iz`` in ``iz_range``
     (inclusive), edges at ``y_center + iy W`` and ``surface_z + iz W``.
     Particles are assigned by centroid (003); those outside the grid or
-    ``x_range`` are ignored.
+    ``x_range`` are ignored. ``volumes``: each particle's solid volume (m^3),
+    default the sphere's of its radius (a multi-sphere body's components share
+    its volume: :attr:`warpdem.model.Model.particle_volume`).
     """
     x0, x1 = x_range
     (iy0, iy1), (iz0, iz1) = iy_range, iz_range
@@ -87,7 +90,7 @@ def voidage_grid(
         (positions[:, 0] >= x0) & (positions[:, 0] < x1)
         & (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
     )
-    vol = (4.0 / 3.0) * np.pi * radii[ok] ** 3
+    vol = (4.0 / 3.0) * np.pi * radii[ok] ** 3 if volumes is None else np.asarray(volumes, dtype=np.float64)[ok]
     vp = np.bincount(iy[ok] * nz + iz[ok], weights=vol, minlength=ny * nz).reshape(ny, nz)
     return 1.0 - vp / (cell_width * cell_width * (x1 - x0)), vp
 
@@ -105,6 +108,7 @@ def loosened_area(
     voidage_ratio_threshold: float = 1.10,
     undisturbed_voidage: float | None = None,
     y_range: tuple[float, float] | None = None,
+    volumes: np.ndarray | None = None,
 ) -> LoosenedArea:
     """Loosened cross-section area [m^2] by voidage grid binning (003).
 
@@ -138,6 +142,11 @@ def loosened_area(
         undisturbed_voidage: override for e_0 (dimensionless).
         y_range: (y_min, y_max) lateral window (m): only cells whose centre lies in it are
             counted (an opener's own furrow, not its neighbours'); default every cell.
+        volumes: each particle's solid volume (m^3), shape (N,), for the same particles
+            before and after the pass (N = M); default each sphere's of its radius. A
+            multi-sphere body's components share its union volume
+            (:attr:`warpdem.model.Model.particle_volume`): their spheres' volumes would count
+            the overlap twice.
 
     Raises:
         ConfigError (a ValueError): on malformed input (argument named in the message).
@@ -157,7 +166,16 @@ def loosened_area(
     iz_all = _cell_index(both[:, 2], zs, w)
     iy_rng = (int(iy_all.min()), int(iy_all.max()))
     iz_rng = (int(min(iz_all.min(), -1)), int(max(iz_all.max(), 0)))
-    args = (iy_rng, iz_rng, yc, zs, w, xr)
+    vols = None
+    if volumes is not None:
+        vols = np.asarray(volumes, dtype=np.float64).reshape(-1)
+        if not (vols.shape[0] == b_pos.shape[0] == a_pos.shape[0]):
+            raise ConfigError(f"volumes: {vols.shape[0]} values; must be one per particle (m^3), the same "
+                              f"particles before ({b_pos.shape[0]}) and after ({a_pos.shape[0]}) the pass")
+        bad = np.flatnonzero(~(np.isfinite(vols) & (vols > 0.0)))
+        if bad.size:
+            raise bad_value(f"volumes[{int(bad[0])}]", float(vols[bad[0]]), "a positive finite volume", "m^3")
+    args = (iy_rng, iz_rng, yc, zs, w, xr, vols)
     e_b, vp_b = voidage_grid(b_pos, b_r, *args)
     e_a, vp_a = voidage_grid(a_pos, a_r, *args)
 

@@ -179,7 +179,8 @@ class ResultsFile:
             tool_vertices: each mesh's vertices (m) in its own frame, shape (V, 3).
             tool_indices: each mesh's triangles as vertex indices, shape (T, 3) or (3 T,).
             primary_tool: the tool the metrics use.
-            particles: the static particle arrays (radius (m), tag, material, mass (kg)), each
+            particles: the static particle arrays (radius (m), tag, material, mass (kg), volume
+                (m^3, where the model gives it: :attr:`warpdem.model.Model.particle_volume`)), each
                 of shape (N,).
             bonds_total: bonds at the start of the pass; a ``bonds_broken`` frame series is
                 kept when non-zero.
@@ -378,7 +379,8 @@ class PassResults:
     """What a results file holds of a pass, for its metrics: particle positions (N, 3) ``before``
     and ``after`` (m), ``radii`` (m), ``tags``, the block-mean tool forces ``time`` (T,) s and
     ``force`` (T, M, 3) N, the ``tool_names``, the ``primary`` tool, and (broken, total)
-    ``bonds`` after the pass when the model has bonds."""
+    ``bonds`` after the pass when the model has bonds, and each particle's solid ``volumes`` (m^3;
+    None in a file written before they were recorded: the spheres' then)."""
 
     before: np.ndarray
     after: np.ndarray
@@ -389,6 +391,7 @@ class PassResults:
     tool_names: list[str]
     primary: str
     bonds: tuple[int, int] | None
+    volumes: np.ndarray | None = None
 
 
 def _text(v: Any) -> str:
@@ -418,7 +421,8 @@ def read_pass(path: str | os.PathLike, before_frame: int = 0, after_frame: int =
             before=before, after=after, radii=np.asarray(h5["particles/radius"]), tags=np.asarray(h5["particles/tag"]),
             time=np.asarray(tools["time"]) if "time" in tools else np.zeros(0),
             force=np.asarray(tools["force"]) if "force" in tools else np.zeros((0, len(names), 3)),
-            tool_names=names, primary=primary, bonds=bonds)
+            tool_names=names, primary=primary, bonds=bonds,
+            volumes=np.asarray(h5["particles/volume"]) if "volume" in h5["particles"] else None)
 
 
 def block_means(time: np.ndarray, force: np.ndarray, torque: np.ndarray, steps: int, dt: float):

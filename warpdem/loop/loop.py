@@ -27,8 +27,10 @@ from ..validation.validate import check_report_options, check_run_options, check
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
+    PAIR_CANDIDATES,
     SENSITIVITY_TRAJECTORIES,
     Trace,
+    check_pair_candidates,
     check_sensitivity_trajectories,
     check_trace_options,
     fitted_rows,
@@ -87,6 +89,7 @@ class LoopResult:
     max_stages: int = 2
     refine: int = 0
     sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES
+    pair_candidates: int = PAIR_CANDIDATES
 
     @property
     def switched_on(self) -> list[str]:
@@ -108,6 +111,8 @@ class LoopResult:
             parts += ["--refine", str(self.refine)]
         if self.sensitivity_trajectories != SENSITIVITY_TRAJECTORIES:
             parts += ["--sensitivity-trajectories", str(self.sensitivity_trajectories)]
+        if self.pair_candidates != PAIR_CANDIDATES:
+            parts += ["--pair-candidates", str(self.pair_candidates)]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -259,7 +264,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                design_points: int | None = None, calibrate_best: bool = True, stages: int = 2, refine: int = 0,
                write_report: bool = True, log: Callable[[str], None] | None = None,
                workers: int | None = None, scheduler: str | None = None,
-               sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, **validate_options: Any) -> LoopResult:
+               sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, pair_candidates: int = PAIR_CANDIDATES,
+               **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
     the trace picks (:attr:`Trace.pick`), calibrate it on the training split (every
@@ -270,7 +276,9 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     ``workers`` and ``scheduler``: each trace's signatures on Dask, one task per candidate
     (:func:`~warpdem.loop.trace.trace`); the baseline and the calibration run here.
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
-    parameters in each trace (:func:`~warpdem.loop.trace.signature`).
+    parameters in each trace (:func:`~warpdem.loop.trace.signature`); ``pair_candidates``: the
+    candidates of each trace whose pairs are run together (:func:`~warpdem.loop.trace.trace`): a
+    pair that beats each of its candidates alone is switched on at once (:attr:`Trace.picks`).
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
     ``frame_stride``, ``fresh``). Every option is checked before anything runs
     (:func:`~warpdem.loop.trace.check_trace_options` and the ranges of the others: ``stages`` >= 1, ``refine`` >= 0,
@@ -291,6 +299,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     check_whole("holdout_every", holdout_every, 2)
     check_whole("design_points", design_points, 1, "None: twice the response surface's terms")
     check_sensitivity_trajectories(sensitivity_trajectories)
+    check_pair_candidates(pair_candidates)
     if not isinstance(calibrate_best, bool):
         raise ConfigError(f"calibrate_best = {calibrate_best!r}: must be True or False")
     check_report_options(write_report, log)
@@ -314,11 +323,12 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     for k in range(stages):
         tr = trace(current, cands, noise_seeds=noise_seeds, signature_seeds=signature_seeds, baseline=start,
                    min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, workers=workers,
-                   scheduler=scheduler, sensitivity_trajectories=sensitivity_trajectories, **run)
+                   scheduler=scheduler, sensitivity_trajectories=sensitivity_trajectories,
+                   pair_candidates=pair_candidates, **run)
         stage = Stage(trace=tr)
         done.append(stage)
-        # the trace's pick, and the second effect it found beside the best (a joint fit of the two)
-        picked = [f for f in (tr.pick, tr.second) if f is not None]
+        # the pair found together, else the trace's pick and the second effect it found beside it
+        picked = tr.picks
         again = [f.candidate for f in picked if f.candidate in {c.name for c in switched}]
         picked = [f for f in picked if f.candidate not in again]
         if not calibrate_best or not picked:
@@ -340,6 +350,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             here = {**state, **{f"{c.name}.{n}": v for c in new for n, v in tr.signatures[c.name].base.items()}}
             levels = [{**here, f"{c.name}.{n}": lv} for c in new for n in c.names
                       for lv in tr.signatures[c.name].levels[n]]
+            if tr.joint is not None:  # the pair's corner: its runs exist
+                levels.append({**here, **tr.pair_signatures[tr.joint.candidate].corner})
             wanted = {**here, **{f"{c.name}.{n}": float(np.clip(v, lo, hi)) for f, c in zip(picked, new)
                                  for n, v, (lo, hi) in zip(c.names, f.implied, c.bounds())}}
             first = done[0].trace
@@ -373,7 +385,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                         out_dir=Path(out_dir), data_files=list(data.files), noise_seeds=list(noise_seeds),
                         signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
                         stages=done, max_stages=stages, refine=refine,
-                        sensitivity_trajectories=sensitivity_trajectories)
+                        sensitivity_trajectories=sensitivity_trajectories, pair_candidates=pair_candidates)
     if write_report:
         result.write()
     return result

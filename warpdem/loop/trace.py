@@ -17,7 +17,8 @@
    next call); per row and parameter the signature is the slope d simulated / d parameter
    from the scene's value (through the scene-seed baseline run, so that the seed's noise
    largely cancels), least squares over the levels; with two levels the response is a curve
-   (:meth:`Signature.response`: a quadratic through the scene's value and the two levels).
+   (:meth:`Signature.response`: a quadratic through the scene's value and the two levels, its
+   tangent beyond them).
    A candidate of k >= 2 parameters instead gets SALib's Morris method (:func:`_morris`): a box
    per parameter from the scene's value to its farthest level (the same levels, the same rule
    where the scene already has one), ``sensitivity_trajectories`` r trajectories on a grid of
@@ -28,12 +29,13 @@
    elementary effect, in SI per parameter unit (SALib gives it per fraction of the box); mu*
    and sigma are kept, and the trace's report says per candidate whether its parameters act on
    each other or non-linearly (sigma large against mu*, beyond the seed noise). Such a
-   signature has no one-at-a-time curve: its secant is its slopes. Runs: r (k + 1) settings x
-   seeds x conditions, against k x levels settings one at a time.
-4. Ranking: per candidate a weighted least-squares fit of -residual (what the model must move
-   by) on its signature columns, weights 1/sigma^2, no intercept, repeated on the secant of
-   the response curve at the change found until that change settles (:func:`fit_signature`) (statsmodels WLS where it is
-   installed, else the same in numpy). Its evidence: the explained fraction of the weighted
+   signature has no one-at-a-time curve: its change is its slopes times the parameter change.
+   Runs: r (k + 1) settings x seeds x conditions, against k x levels settings one at a time.
+4. Ranking: per candidate a weighted nonlinear least-squares fit of -residual (what the model
+   must move by) on its response curve (:meth:`Signature.change_at`) over the physical range,
+   weights 1/sigma^2, no intercept (:func:`fit_signature`: a grid over the range, then scipy's
+   bounded least squares; :func:`fit_candidate` fits given columns linearly, by statsmodels WLS
+   where it is installed, else the same in numpy). Its evidence: the explained fraction of the weighted
    residual (1 - SSR/SSR0), the parameter change and the implied value (within the physical
    range?), the F-test p-value against the null (nothing switched on), the chi-square p-value
    of the fall in the weighted residual when sigma is taken as known, and AIC/BIC beside the
@@ -72,6 +74,9 @@ __all__ = [
     "Signature",
     "Trace",
     "baseline_with_seeds",
+    "PAIR_CANDIDATES",
+    "PairSignature",
+    "check_pair_candidates",
     "check_sensitivity_trajectories",
     "check_trace_options",
     "fit_candidate",
@@ -79,6 +84,7 @@ __all__ = [
     "fit_pair",
     "fit_signature",
     "fitted_rows",
+    "interacting_pair",
     "noise_floor",
     "rank",
     "residual_pvalue",
@@ -259,42 +265,66 @@ class Signature:
     def response(self, i: int, name: str, value: float) -> float:
         """Row ``i``'s simulated change when parameter ``name`` is at ``value`` (the others at
         the scene's values): through (the row's own value, 0) and the levels run -- a quadratic
-        through three points within the range they span, a line through the two nearest points
-        beyond it (an effect is not extrapolated by its curvature); NaN where no level gave a
-        value. A Morris signature has no such curve (nothing was run one parameter at a time):
-        :class:`ValueError`."""
+        through three points within the range they span; beyond it a line, the tangent of the
+        outermost quadratic at the outermost point (an effect is not extrapolated by its
+        curvature; the tangent and not the chord, so that the curve's slope is continuous and a
+        fit along it finds no false optimum at a level); a line through both points where only
+        one level gave a value; NaN where none did. A Morris signature has no such curve
+        (nothing was run one parameter at a time): :class:`ValueError`."""
+        return float(self._responses(i, name, np.array([float(value)]))[0])
+
+    def _responses(self, i: int, name: str, values: np.ndarray) -> np.ndarray:
+        """:meth:`response` of row ``i`` at each of ``values``."""
         if self.method == MORRIS:
             raise ValueError(f"{self.candidate.name}: a Morris signature has no one-at-a-time response curve; its "
-                             f"secant is its slopes")
+                             f"change is its slopes times the parameter change (change_at)")
         own = self.origins[i][name] if self.origins else self.base[name]
         pts = sorted({(0.0, 0.0), *((lv - own, d[i]) for lv, d in zip(self.levels[name], self.deltas[name])
                                     if d[i] is not None and lv != own)})
+        x = np.asarray(values, dtype=float) - own
         if len(pts) < 2:
-            return math.nan
+            return np.full(x.shape, np.nan)
         xs, ys = np.array([p[0] for p in pts]), np.array([p[1] for p in pts])
-        x = value - own
-        if len(xs) == 2 or x <= xs[0] or x >= xs[-1]:
-            a = 0 if len(xs) == 2 or x <= xs[0] else len(xs) - 2
-            return float(ys[a] + (ys[a + 1] - ys[a]) * (x - xs[a]) / (xs[a + 1] - xs[a]))
-        j = int(np.clip(np.searchsorted(xs, x) - 1, 0, len(xs) - 3))
-        return float(np.polyval(np.polyfit(xs[j:j + 3], ys[j:j + 3], 2), x))
+        if len(xs) == 2:
+            return ys[0] + (ys[1] - ys[0]) * (x - xs[0]) / (xs[1] - xs[0])
+        quads = [np.polyfit(xs[j:j + 3], ys[j:j + 3], 2) for j in range(len(xs) - 2)]
+        j = np.clip(np.searchsorted(xs, x) - 1, 0, len(xs) - 3)
+        out = np.choose(j, [np.polyval(q, x) for q in quads])
+        for end, q, side in ((xs[0], quads[0], x <= xs[0]), (xs[-1], quads[-1], x >= xs[-1])):
+            out = np.where(side, np.polyval(q, end) + np.polyval(np.polyder(q), end) * (x - end), out)
+        return out
 
-    def secant(self, change: Sequence[float]) -> np.ndarray:
-        """Per row and parameter, the change of the simulated value over the parameter change
-        ``change`` (from the scene's value, along the :meth:`response` curve): the signature
-        that a linear fit at this change would see. At a zero change, the slopes. A Morris
-        signature's secant is its slopes at any change: the mean elementary effect is already a
-        secant, averaged over the box and over the other parameters' values in it."""
-        out = np.array(self.slopes, dtype=float, copy=True)
+    def curve(self, name: str, changes: np.ndarray) -> np.ndarray:
+        """Every row's simulated change (SI) when parameter ``name`` alone changes by each of
+        ``changes`` (its unit) from the scene's value: shape (changes, rows), from the
+        :meth:`response` curves; NaN where a row has no signature."""
+        b = self.base[name]
+        c = np.asarray(changes, dtype=float).reshape(-1)
+        out = np.empty((len(c), self.slopes.shape[0]))
+        for i in range(out.shape[1]):
+            at = self._responses(i, name, np.concatenate([[b], b + c]))
+            out[:, i] = at[1:] - at[0]
+        return out
+
+    def change_at(self, change: Sequence[float]) -> np.ndarray:
+        """Per row, the change of the simulated value (SI) when the parameters change by ``change``
+        (per parameter, its unit) from the scene's values: one at a time, the sum over the
+        parameters of each one's :meth:`curve` (a candidate of one parameter: its curve); a
+        Morris signature, its slopes (mean elementary effects over the box) times the change.
+        NaN where a row has no signature."""
+        c = np.asarray(change, dtype=float).reshape(-1)
+        return self.grid(c[None, :])[0]
+
+    def grid(self, changes: np.ndarray) -> np.ndarray:
+        """:meth:`change_at` at each row of ``changes`` (settings x parameters): shape
+        (settings, rows)."""
+        c = np.asarray(changes, dtype=float).reshape(-1, len(self.candidate.names))
         if self.method == MORRIS:
-            return out
+            return c @ np.asarray(self.slopes, dtype=float).T
+        out = np.zeros((len(c), self.slopes.shape[0]))
         for j, name in enumerate(self.candidate.names):
-            c = float(change[j])
-            if not math.isfinite(c) or abs(c) < 1e-12:
-                continue
-            for i in range(out.shape[0]):
-                r = self.response(i, name, self.base[name] + c) - self.response(i, name, self.base[name])
-                out[i, j] = r / c if math.isfinite(r) else math.nan
+            values, where = np.unique(c[:, j], return_inverse=True)
+            out += self.curve(name, values)[where.reshape(-1)]
         return out
 
     def morris_step(self) -> np.ndarray:
@@ -521,6 +551,92 @@ def signature_or_skip(data: MeasuredData, cand: Candidate, baseline: ValidationR
         return f"{REFUSED}: {exc}"
 
 
+PAIR_CANDIDATES = 5
+"""Default number of candidates, those that explain most of the residual on their own, whose
+pairs are run together (:func:`interacting_pair`): how two effects act on each other is measured,
+not assumed additive."""
+
+
+def check_pair_candidates(value: Any) -> int:
+    """``value`` as the number of candidates whose pairs are run together; :class:`ConfigError`
+    naming the key, the value and the range where it is not a whole number >= 0."""
+    return check_whole("pair_candidates", value, 0, why="0: no pair is run together")
+
+
+@dataclass
+class PairSignature:
+    """Two one-parameter candidates switched on together, how they act on each other measured:
+    their signatures, the ``corner`` setting run (each at its farthest level; names
+    ``"<candidate>.<parameter>"``) and per row the ``interaction``, the corner's change from the
+    baseline less the two signatures' changes there (SI; NaN where a run gave no value).
+
+    Between the scene's values and the corner the pair's change is the two response curves plus
+    the interaction scaled bilinearly, ``interaction * (c_a / L_a) (c_b / L_b)`` for changes c
+    and corner changes L (the two-factor interaction term of a 2^2 factorial): one setting more
+    per pair, exact where the effects act additively or their interaction is bilinear."""
+
+    first: Signature
+    second: Signature
+    corner: dict[str, float]
+    interaction: np.ndarray
+    runs: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        from .candidates import combined
+
+        self.candidate = combined(self.first.candidate, self.second.candidate)
+        self.base = {f"{g.candidate.name}.{k}": v for g in (self.first, self.second) for k, v in g.base.items()}
+        self.slopes = np.concatenate([self.first.slopes, self.second.slopes], axis=1)
+        self.slopes[~np.isfinite(self.interaction)] = np.nan
+        self.method = "pair"
+
+    @property
+    def corner_change(self) -> np.ndarray:
+        """The corner's change from the scene's values, per parameter (first's, then second's)."""
+        return np.array([self.corner[k] - self.base[k] for k in self.candidate.names])
+
+    def grid(self, changes: np.ndarray) -> np.ndarray:
+        """The pair's change of every row at each row of ``changes`` (settings x 2): shape
+        (settings, rows)."""
+        c = np.asarray(changes, dtype=float).reshape(-1, 2)
+        u = c / self.corner_change
+        return (self.first.grid(c[:, :1]) + self.second.grid(c[:, 1:])
+                + (u[:, 0] * u[:, 1])[:, None] * self.interaction[None, :])
+
+    def change_at(self, change: Sequence[float]) -> np.ndarray:
+        """The pair's change of every row at ``change`` (first's parameter, then second's)."""
+        return self.grid(np.asarray(change, dtype=float)[None, :])[0]
+
+    def describe(self) -> dict:
+        """JSON-able record."""
+        return {"candidate": self.candidate.name, "method": self.method, "corner": self.corner,
+                "interaction": [None if not math.isfinite(v) else float(v) for v in self.interaction],
+                "runs": self.runs}
+
+
+def interacting_pair(data: MeasuredData, first: Signature, second: Signature, baseline: ValidationResult, *,
+                     scene_set: str, device: str, out_dir: str | os.PathLike, seeds: Sequence[int] = (),
+                     log: Callable[[str], None] | None = None, **validate_options: Any) -> PairSignature:
+    """Run ``first`` and ``second`` (one-parameter signatures) switched on together at the corner
+    of their farthest levels, every condition with the scene's seed and each of ``seeds`` (as a
+    signature's level is run); the :class:`PairSignature` of the change measured there."""
+    from .candidates import combined
+
+    cand = combined(first.candidate, second.candidate)
+    corner = {f"{g.candidate.name}.{k}": max(lvs, key=lambda lv, b=g.base[k]: abs(lv - b))
+              for g in (first, second) for k, lvs in g.levels.items()}
+    runs: list[str] = []
+    res = _run_setting(data, cand, corner, seeds, runs, scene_set=scene_set, device=device, out_dir=out_dir,
+                       log=log, **validate_options)
+    order = list(baseline.seeds)
+    picked = [0, *(order.index(s) for s in seeds)]
+    measured = np.array([np.nan if (d := _mean_change(rr, b, picked)) is None else d
+                         for rr, b in zip(res.rows, baseline.rows)])
+    at = [corner[f"{g.candidate.name}.{k}"] - g.base[k] for g in (first, second) for k in g.candidate.names]
+    interaction = measured - first.change_at(at[:1]) - second.change_at(at[1:])
+    return PairSignature(first, second, corner, interaction, list(dict.fromkeys(runs)))
+
+
 # --------------------------------------------------------------------------------------------
 # the fit and the ranking
 # --------------------------------------------------------------------------------------------
@@ -587,6 +703,12 @@ class CandidateFit:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
+def _llf(ssr: float, n: int, w: np.ndarray) -> float:
+    """Gaussian log-likelihood of a weighted fit with residual sum of squares ``ssr`` over ``n``
+    rows of weights ``w``, the scale estimated (statsmodels' WLS definition)."""
+    return float(-n / 2 * (math.log(2 * math.pi * ssr / n) + 1) + 0.5 * np.sum(np.log(w)))
+
+
 def _wls(y: np.ndarray, X: np.ndarray, w: np.ndarray) -> dict[str, Any]:
     """WLS without intercept: params, bse, ssr, F p-value (all params 0), llf, aic, bic and the
     null's llf (statsmodels where installed, else numpy with the same definitions)."""
@@ -614,24 +736,48 @@ def _wls(y: np.ndarray, X: np.ndarray, w: np.ndarray) -> dict[str, Any]:
     scale = ssr / dof if dof > 0 else float("nan")
     cov = scale * np.linalg.pinv(Xw.T @ Xw)
     bse = np.sqrt(np.diag(cov))
-
-    def llf_of(s: float) -> float:
-        return float(-n / 2 * (math.log(2 * math.pi * s / n) + 1) + 0.5 * np.sum(np.log(w)))
-
     fval = ((ssr0 - ssr) / k) / scale if dof > 0 and scale > 0 else float("nan")
     fp = float(stats.f.sf(fval, k, dof)) if math.isfinite(fval) else float("nan")
-    llf = llf_of(ssr)
+    llf = _llf(ssr, n, w)
     return {"params": params, "bse": bse, "ssr": ssr, "f_pvalue": fp, "llf": llf, "aic": -2 * llf + 2 * k,
-            "bic": -2 * llf + math.log(n) * k, "llf0": llf_of(ssr0), "backend": "numpy"}
+            "bic": -2 * llf + math.log(n) * k, "llf0": _llf(ssr0, n, w), "backend": "numpy"}
+
+
+def _unfitted(name: str, n: int, k: int, ssr0: float, why: str) -> CandidateFit:
+    nan = float("nan")
+    return CandidateFit(name, n, k, [nan] * k, [nan] * k, [nan] * k, False, ssr0, ssr0, 0.0, nan, nan, nan, nan,
+                        nan, nan, why=why)
+
+
+def _candidate_fit(name: str, y: np.ndarray, w: np.ndarray, f: Mapping[str, Any], base: Sequence[float],
+                   bounds: Sequence[tuple[float, float]]) -> CandidateFit:
+    """The :class:`CandidateFit` of a weighted fit ``f`` (:func:`_wls`: its ``params`` the
+    changes, ``bse``, ``ssr``, ``backend``) of ``y`` with weights ``w`` against the null
+    (nothing switched on: the weighted sum of ``y`` squared), whether or not ``f`` was fitted on
+    ``y`` itself (a fit linearised about an optimum is fitted on its working response)."""
+    from scipy import stats
+
+    n, k = len(y), len(f["params"])
+    ssr0, ssr = float(np.sum(w * y * y)), float(f["ssr"])
+    dof = n - k
+    fval = ((ssr0 - ssr) / k) / (ssr / dof) if ssr > 0 else math.inf
+    llf, llf0 = _llf(max(ssr, 1e-300), n, w), _llf(ssr0, n, w)
+    change = [float(v) for v in f["params"]]
+    implied = [b + c for b, c in zip(base, change)]
+    return CandidateFit(
+        candidate=name, n=n, k=k, change=change, change_std=[float(v) for v in f["bse"]], implied=implied,
+        in_range=all(lo <= v <= hi for v, (lo, hi) in zip(implied, bounds)) if bounds else True, ssr0=ssr0,
+        ssr=ssr, explained_fraction=1.0 - ssr / ssr0 if ssr0 > 0 else 0.0,
+        f_pvalue=float(stats.f.sf(fval, k, dof)), chi2_pvalue=float(stats.chi2.sf(max(ssr0 - ssr, 0.0), k)),
+        aic=-2 * llf + 2 * k, aic0=-2 * llf0, bic=-2 * llf + math.log(n) * k, bic0=-2 * llf0, backend=f["backend"])
 
 
 def fit_candidate(name: str, residual: np.ndarray, sigma: np.ndarray, slopes: np.ndarray,
                   base: Sequence[float] = (), bounds: Sequence[tuple[float, float]] = ()) -> CandidateFit:
     """Fit -``residual`` on the columns of ``slopes`` (rows where any is NaN, or the residual is,
-    dropped) with weights 1/``sigma``^2; ``base`` and ``bounds`` give the implied values and
-    whether they lie in the physical range (default: base 0, unbounded)."""
-    from scipy import stats
-
+    dropped) with weights 1/``sigma``^2: a candidate whose effect is linear in its parameters;
+    ``base`` and ``bounds`` give the implied values and whether they lie in the physical range
+    (default: base 0, unbounded)."""
     slopes = np.asarray(slopes, dtype=float).reshape(len(residual), -1)
     k = slopes.shape[1]
     ok = np.isfinite(residual) & np.all(np.isfinite(slopes), axis=1) & np.isfinite(sigma) & (sigma > 0)
@@ -639,106 +785,143 @@ def fit_candidate(name: str, residual: np.ndarray, sigma: np.ndarray, slopes: np
     X = slopes[ok]
     w = 1.0 / np.asarray(sigma, dtype=float)[ok] ** 2
     n = int(ok.sum())
-    base = list(base) or [0.0] * k
-    nan = float("nan")
-    ssr0 = float(np.sum(w * y * y))
     if n <= k or not np.any(X):
-        return CandidateFit(name, n, k, [nan] * k, [nan] * k, [nan] * k, False, ssr0, ssr0, 0.0, nan, nan, nan, nan,
-                            nan, nan, why="too few rows with a signature" if n <= k else "its signature is zero")
-    f = _wls(y, X, w)
-    ssr = f["ssr"]
-    change = [float(v) for v in f["params"]]
-    implied = [b + c for b, c in zip(base, change)]
-    in_range = all(lo <= v <= hi for v, (lo, hi) in zip(implied, bounds)) if bounds else True
-    return CandidateFit(
-        candidate=name, n=n, k=k, change=change, change_std=[float(v) for v in f["bse"]], implied=implied,
-        in_range=in_range, ssr0=ssr0, ssr=ssr, explained_fraction=1.0 - ssr / ssr0 if ssr0 > 0 else 0.0,
-        f_pvalue=f["f_pvalue"], chi2_pvalue=float(stats.chi2.sf(max(ssr0 - ssr, 0.0), k)),
-        aic=f["aic"], aic0=-2 * f["llf0"], bic=f["bic"], bic0=-2 * f["llf0"], backend=f["backend"])
+        return _unfitted(name, n, k, float(np.sum(w * y * y)),
+                         "too few rows with a signature" if n <= k else "its signature is zero")
+    return _candidate_fit(name, y, w, _wls(y, X, w), list(base) or [0.0] * k, bounds)
 
 
-def fit_signature(sig: Signature, residual: np.ndarray, sigma: np.ndarray, rows: Sequence[int],
-                  iterations: int = 12) -> CandidateFit:
-    """:func:`fit_candidate` along the signature's response curve: fit on the slopes, then on
-    the secant signature (:meth:`Signature.secant`) at the change found, until the change
-    settles (an effect that saturates or grows faster than linearly is fitted where it acts,
-    not at its first level). The change is kept within the physical range while iterating; the
-    statistics are the last linear fit's."""
-    return _fit_along([sig], residual, sigma, rows, iterations)
+def fit_signature(sig: Signature, residual: np.ndarray, sigma: np.ndarray, rows: Sequence[int]) -> CandidateFit:
+    """The candidate of ``sig`` fitted along its response curve (:meth:`Signature.change_at`),
+    not along its slopes: an effect that saturates, turns or grows faster than linearly is fitted
+    where it acts (:func:`_fit_along`)."""
+    return _fit_along([sig], residual, sigma, rows)
 
 
-def fit_pair(a: Signature, b: Signature, residual: np.ndarray, sigma: np.ndarray, rows: Sequence[int],
-             iterations: int = 12) -> CandidateFit:
-    """Two candidates switched on together: their signatures side by side, followed along both
-    response curves as :func:`fit_signature` follows one. Named ``"a + b"``; ``change``,
-    ``implied`` and the ranges are a's parameters, then b's."""
-    return _fit_along([a, b], residual, sigma, rows, iterations)
+def fit_pair(a: Signature, b: Signature, residual: np.ndarray, sigma: np.ndarray, rows: Sequence[int]) -> CandidateFit:
+    """Two candidates switched on together: the sum of their response curves, fitted as
+    :func:`fit_signature` fits one. Named ``"a + b"``; ``change``, ``implied`` and the ranges are
+    a's parameters, then b's."""
+    return _fit_along([a, b], residual, sigma, rows)
+
+
+GRID_POINTS = 20_000
+"""Settings of the parameters over their physical ranges at which a fit's weighted residual is
+evaluated before the local search (per candidate fitted together, the k-th root of it per
+parameter; at most 201 per parameter)."""
+
+
+def _fit_rows(sigs: Sequence[Signature], residual: np.ndarray, sigma: np.ndarray, rows: Sequence[int]) -> np.ndarray:
+    """The rows of ``rows`` a fit of ``sigs`` uses: a residual, a positive sigma and every
+    signature's slopes finite."""
+    r = np.asarray(list(rows), dtype=int)
+    ok = np.isfinite(residual[r]) & np.isfinite(sigma[r]) & (sigma[r] > 0)
+    for g in sigs:
+        ok &= np.all(np.isfinite(g.slopes[r]), axis=1)
+    return r[ok]
 
 
 def _fit_along(sigs: Sequence[Signature], residual: np.ndarray, sigma: np.ndarray, rows: Sequence[int],
-               iterations: int) -> CandidateFit:
+               starts: Sequence[Sequence[float]] = ()) -> CandidateFit:
+    """Weighted nonlinear least squares of -residual on the sum of the signatures' response
+    curves (:meth:`Signature.change_at`) over the parameters' physical ranges: the weighted
+    residual on a grid over the ranges (:data:`GRID_POINTS`), then scipy's bounded least squares
+    from the best grid point and from each of ``starts`` (changes from the scene's values), the
+    best kept: its changes and its SSR are the optimum's own. Where the optimum lies on a bound
+    that the residual pushes against, the fit linearised there (Gauss-Newton) steps beyond it:
+    ``implied`` is then what the residual asks for, ``in_range`` False, and the SSR is of that
+    step along the local slopes. Standard errors: Gauss-Newton's, s^2 (J^T W J)^-1 with s^2 = SSR / (n - k)
+    (infinite for a parameter that moves no row at the optimum)."""
+    import itertools
+
+    from scipy import optimize
+
     label = " + ".join(g.candidate.name for g in sigs)
-    base = [g.base[k] for g in sigs for k in g.candidate.names]
+    base = np.array([g.base[k] for g in sigs for k in g.candidate.names], dtype=float)
     bounds = [bd for g in sigs for bd in g.candidate.bounds()]
-    lo, hi = np.array(bounds).T
+    lo, hi = (np.array(v, dtype=float) - base for v in zip(*bounds))
     cuts = np.cumsum([0, *(len(g.candidate.names) for g in sigs)])
+    use = _fit_rows(sigs, residual, sigma, rows)
+    y = -residual[use]
+    w = 1.0 / sigma[use] ** 2
+    K = int(cuts[-1])
+    if len(use) <= K:
+        return _unfitted(label, len(use), K, float(np.sum(w * y * y)), "too few rows with a signature")
+    if not all(np.any(g.slopes[use]) for g in sigs):
+        return _unfitted(label, len(use), K, float(np.sum(w * y * y)), "its signature is zero")
 
-    def columns(change: np.ndarray | None) -> np.ndarray:
-        return np.concatenate([g.slopes if change is None else g.secant(change[cuts[i]:cuts[i + 1]])
-                               for i, g in enumerate(sigs)], axis=1)[rows]
+    def model(c: np.ndarray) -> np.ndarray:
+        return sum(g.change_at(c[cuts[i]:cuts[i + 1]])[use] for i, g in enumerate(sigs))
 
-    fit = fit_candidate(label, residual[rows], sigma[rows], columns(None), base, bounds)
-    for _ in range(iterations):
-        if not all(math.isfinite(v) for v in fit.change):
-            break
-        change = np.clip(np.array(base) + np.array(fit.change), lo, hi) - np.array(base)
-        nxt = fit_candidate(label, residual[rows], sigma[rows], columns(change), base, bounds)
-        done = np.allclose(nxt.change, fit.change, rtol=1e-3, atol=1e-6 * (hi - lo))
-        fit = nxt
-        if done:
-            break
-    return fit
+    # the grid: each signature on its own grid, combined by broadcasting
+    per_sig = max(5, int(round(GRID_POINTS ** (1.0 / len(sigs)))))
+    changes, preds = np.zeros((1, 0)), np.zeros((1, len(use)))
+    for i, g in enumerate(sigs):
+        k = cuts[i + 1] - cuts[i]
+        m = min(201, max(3, int(round(per_sig ** (1.0 / k)))))
+        axes = [np.linspace(lo[j], hi[j], m) for j in range(cuts[i], cuts[i + 1])]
+        grid = np.array(list(itertools.product(*axes)))
+        pg = g.grid(grid)[:, use]
+        changes = np.concatenate([np.repeat(changes, len(grid), axis=0), np.tile(grid, (len(changes), 1))], axis=1)
+        preds = (preds[:, None, :] + pg[None, :, :]).reshape(-1, len(use))
+    ssr_grid = np.sum(w * (y - preds) ** 2, axis=1)
+    x0s = [changes[int(np.argmin(ssr_grid))], *(np.clip(np.asarray(s, dtype=float), lo, hi) for s in starts)]
+    sw = np.sqrt(w)
+    width = np.where(hi > lo, hi - lo, 1.0)
+    best = None
+    for x0 in x0s:
+        got = optimize.least_squares(lambda c: sw * (y - model(c)), x0, bounds=(lo, hi), x_scale=width,
+                                     diff_step=1e-6, method="trf")
+        if best is None or got.cost < best.cost:
+            best = got
+    assert best is not None
+    c = best.x
+    left = y - model(c)
+    jac = -best.jac / sw[:, None]  # d model / d change per row, at c
+    # a bound the residual pushes against: the gradient of the weighted SSR points out of the range
+    grad = -2.0 * jac.T @ (w * left)
+    pushed = ((c <= lo + 1e-6 * width) & (grad > 0)) | ((c >= hi - 1e-6 * width) & (grad < 0))
+    jw = jac * sw[:, None]
+    info = np.linalg.pinv(jw.T @ jw)  # Gauss-Newton: (J^T W J)^-1, pseudo-inverse where a column is flat
+    step = c + info @ (jac.T @ (w * left)) if np.any(pushed) else c
+    ssr = float(np.sum(w * (left - jac @ (step - c)) ** 2))
+    dof = len(use) - K
+    var = np.diag(info) * ssr / dof
+    flat = ~np.any(jw != 0.0, axis=0)
+    bse = np.where(flat, math.inf, np.sqrt(np.maximum(var, 0.0)))
+    return _candidate_fit(label, y, w, {"params": step, "bse": bse, "ssr": ssr, "backend": "scipy"}, list(base),
+                          bounds)
 
 
-def fit_added(first: CandidateFit, first_columns: np.ndarray, other: Signature, residual: np.ndarray,
-              sigma: np.ndarray, rows: Sequence[int], change: Sequence[float] | None = None) -> CandidateFit:
-    """What candidate ``other`` adds to a model that has ``first`` (fitted on the columns
-    ``first_columns``, rows x parameters): the joint weighted fit of -residual on both
-    signatures (``other``'s secant at ``change``, default its slopes) against ``first`` alone --
-    the partial F-test of the added columns, the chi-square p-value of the fall in the weighted
-    residual, and AIC/BIC of the joint fit beside ``first``'s (``first`` refitted on
-    ``first_columns`` over the same rows, so that the two fits are nested). The returned fit's
-    ``explained_fraction`` is of what ``first`` leaves; ``change``/``implied`` are ``other``'s."""
+def fit_added(first: Signature, other: Signature, residual: np.ndarray, sigma: np.ndarray,
+              rows: Sequence[int]) -> CandidateFit:
+    """What candidate ``other`` adds to a model that has ``first``: the joint fit of both
+    (:func:`_fit_along`, started also from ``first``'s own optimum with ``other`` off) against
+    ``first`` alone over the same rows (nested fits) -- the partial F-test of ``other``'s
+    parameters, the chi-square p-value of the fall in the weighted residual, and AIC/BIC of the
+    joint fit beside ``first``'s. The returned fit's ``explained_fraction`` is of what ``first``
+    leaves; ``change``/``implied`` are ``other``'s."""
     from scipy import stats
 
     c = other.candidate
-    cols = other.slopes if change is None else other.secant(change)
-    X = np.concatenate([np.asarray(first_columns, float).reshape(len(residual), -1), cols], axis=1)
-    k1, k2 = first.k, len(c.names)
-    ok = np.isfinite(residual) & np.all(np.isfinite(X), axis=1) & np.isfinite(sigma) & (sigma > 0)
-    ok &= np.isin(np.arange(len(residual)), rows)
-    n = int(ok.sum())
-    base = [other.base[k] for k in c.names]
-    nan = float("nan")
-    if n <= k1 + k2 or not np.any(X[ok][:, k1:]):
-        return CandidateFit(c.name, n, k2, [nan] * k2, [nan] * k2, [nan] * k2, False, first.ssr, first.ssr, 0.0, nan,
-                            nan, nan, first.aic, nan, first.bic, why="too few rows, or its signature is zero")
-    w = 1.0 / sigma[ok] ** 2
-    f = _wls(-residual[ok], X[ok], w)
-    # the reference is ``first`` on these same columns and rows: nested, so the joint fit's SSR is
-    # never above it (``first``'s own SSR is of the iterate before its last secant)
-    f1 = _wls(-residual[ok], X[ok][:, :k1], w)
-    ssr1, ssr = f1["ssr"], f["ssr"]
+    k1, k2 = len(first.candidate.names), len(c.names)
+    both = _fit_rows([first, other], residual, sigma, rows)
+    alone = _fit_along([first], residual, sigma, both)
+    if alone.why is not None or len(both) <= k1 + k2 or not np.any(other.slopes[both]):
+        return _unfitted(c.name, len(both), k2, alone.ssr, "too few rows, or its signature is zero")
+    base1 = [first.base[k] for k in first.candidate.names]
+    start = [*(np.array(alone.implied) - np.array(base1)), *([0.0] * k2)]
+    joint = _fit_along([first, other], residual, sigma, both, starts=[start])
+    ssr1, ssr = alone.ssr, joint.ssr
+    n = len(both)
     dof = n - k1 - k2
     fval = ((ssr1 - ssr) / k2) / (ssr / dof) if ssr > 0 else math.inf
-    change2 = [float(v) for v in f["params"][k1:]]
-    implied = [b + d for b, d in zip(base, change2)]
     return CandidateFit(
-        candidate=c.name, n=n, k=k2, change=change2, change_std=[float(v) for v in f["bse"][k1:]], implied=implied,
-        in_range=all(lo <= v <= hi for v, (lo, hi) in zip(implied, c.bounds())), ssr0=ssr1, ssr=ssr,
-        explained_fraction=1.0 - ssr / ssr1 if ssr1 > 0 else 0.0, f_pvalue=float(stats.f.sf(fval, k2, dof)),
-        chi2_pvalue=float(stats.chi2.sf(max(ssr1 - ssr, 0.0), k2)), aic=f["aic"], aic0=f1["aic"], bic=f["bic"],
-        bic0=f1["bic"], backend=f["backend"])
+        candidate=c.name, n=n, k=k2, change=joint.change[k1:], change_std=joint.change_std[k1:],
+        implied=joint.implied[k1:], in_range=all(lo <= v <= hi for v, (lo, hi) in zip(joint.implied[k1:], c.bounds())),
+        ssr0=ssr1, ssr=ssr, explained_fraction=1.0 - ssr / ssr1 if ssr1 > 0 else 0.0,
+        f_pvalue=float(stats.f.sf(max(fval, 0.0), k2, dof)), chi2_pvalue=float(stats.chi2.sf(max(ssr1 - ssr, 0.0), k2)),
+        aic=joint.aic, aic0=alone.aic, bic=joint.bic, bic0=alone.bic, backend=joint.backend)
 
 
 def rank(fits: Sequence[CandidateFit], alpha: float = 0.05) -> list[CandidateFit]:
@@ -794,6 +977,42 @@ class Trace:
     pairs: list[CandidateFit] = field(default_factory=list)
     """Where no single candidate explains the residual: every two switched on together
     (:func:`fit_pair`), ranked (their own Bonferroni bound, over the pairs)."""
+    interacting: list[CandidateFit] = field(default_factory=list)
+    """The pairs of the candidates that explain most on their own, run together
+    (:func:`interacting_pair`) and fitted with their interaction, ranked (their own Bonferroni
+    bound, over these pairs)."""
+    pair_signatures: dict[str, PairSignature] = field(default_factory=dict)
+    """The :class:`PairSignature` of each of :attr:`interacting`, by its name ``"a + b"``."""
+    joint_against: dict[str, float] = field(default_factory=dict)
+    """For the first of :attr:`interacting` that explains the residual beyond noise: the fall in
+    BIC from each of its two candidates alone, and from the best single candidate, to the pair
+    (over the pair's rows); positive: the pair is worth its parameters."""
+
+    @property
+    def joint(self) -> CandidateFit | None:
+        """The first pair run together that explains the residual beyond noise and is better than
+        each of its candidates alone and the best single candidate by more than 2 in BIC
+        (positive evidence): two effects missing at once, found together; else None."""
+        f = next((f for f in self.interacting if f.explains), None)
+        if f is None or not self.joint_against or min(self.joint_against.values()) <= 2.0:
+            return None
+        return f
+
+    @property
+    def picks(self) -> list[CandidateFit]:
+        """What the loop switches on next: the two candidates of :attr:`joint` (each its own fit,
+        its part of the pair's), else :attr:`pick` and :attr:`second` where there are."""
+        j = self.joint
+        if j is None:
+            return [f for f in (self.pick, self.second) if f is not None]
+        ps = self.pair_signatures[j.candidate]
+        out = []
+        for i, g in enumerate((ps.first, ps.second)):
+            lo, hi = g.candidate.bounds()[0]
+            out.append(dataclasses.replace(j, candidate=g.candidate.name, k=1, change=[j.change[i]],
+                                           change_std=[j.change_std[i]], implied=[j.implied[i]],
+                                           in_range=bool(lo <= j.implied[i] <= hi)))
+        return out
 
     @property
     def best_pair(self) -> CandidateFit | None:
@@ -842,6 +1061,16 @@ class Trace:
     @property
     def verdict(self) -> str:
         """One line: the best candidate and its explained fraction, or :data:`NONE_BEYOND_NOISE`."""
+        j = self.joint
+        if j is not None:
+            a, c = j.candidate.split(" + ")
+            text = (f"{a} and {c} together, acting on each other, explain {100 * j.explained_fraction:.1f} % of the "
+                    f"weighted residual (at {_values(j.implied)}), more than either alone or the best single "
+                    f"candidate (BIC lower by at least {min(self.joint_against.values()):.3g}): two effects are "
+                    f"missing at once; what is left has a reduced chi-square of {j.reduced_chi2:.3g}")
+            if j.left_pvalue < self.alpha:
+                text += f", more than noise (p = {j.left_pvalue:.2g})"
+            return text
         b = self.best
         if b is None:
             p = self.best_pair
@@ -884,6 +1113,9 @@ class Trace:
             "skipped": self.skipped, "seeds": self.baseline.seeds,
             "indistinct": self.indistinct, "with_best": [f.describe() for f in self.with_best],
             "pairs": [f.describe() for f in self.pairs],
+            "interacting": [f.describe() for f in self.interacting],
+            "pair_signatures": {k: ps.describe() for k, ps in self.pair_signatures.items()},
+            "joint": None if self.joint is None else self.joint.candidate, "joint_against": self.joint_against,
             "methods": {k: s.method for k, s in self.signatures.items()},
             "morris": {k: {"parameters": (ip := s.interplay(self.noise, self.rows)),
                            "act_together_or_non_linearly": Signature.acts_together(ip)}
@@ -931,6 +1163,20 @@ class Trace:
                 lines.append(f"| {f.rank} | {f.candidate} | {'yes' if f.explains else 'no'} | "
                              f"{100 * f.explained_fraction:.1f} % | {implied} | {f.f_pvalue:.3g} | "
                              f"{f.chi2_pvalue:.3g} | {f.delta_bic:+.2f} | {f.reduced_chi2:.3g} | {f.why or ''} |")
+        if self.interacting:
+            lines += ["", "Pairs of the candidates that explain most on their own, run together at the corner of "
+                      "their levels and fitted with their interaction (the first five; both p-values below the bound "
+                      "over these pairs and both values in range to explain it):", "",
+                      "| rank | candidates | explains | explained | implied | F p | chi2 p | ΔBIC | reduced chi2 | "
+                      "why not |",
+                      "| ---: | --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
+            for f in self.interacting[:5]:
+                lines.append(f"| {f.rank} | {f.candidate} | {'yes' if f.explains else 'no'} | "
+                             f"{100 * f.explained_fraction:.1f} % | {_values(f.implied)} | {f.f_pvalue:.3g} | "
+                             f"{f.chi2_pvalue:.3g} | {f.delta_bic:+.2f} | {f.reduced_chi2:.3g} | {f.why or ''} |")
+            if self.joint_against:
+                lines += ["", "The first of them against " + ", ".join(
+                    f"{k} alone: ΔBIC {v:+.2f}" for k, v in self.joint_against.items()) + "."]
         lines += self._signature_lines()
         return "\n".join(lines) + "\n"
 
@@ -1064,7 +1310,8 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
           min_relative_uncertainty: float = 0.01, alpha: float = 0.05, baseline: ValidationResult | None = None,
           signature_seeds: Sequence[int] | None = None, log: Callable[[str], None] | None = None,
           workers: int | None = None, scheduler: str | None = None,
-          sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, **validate_options: Any) -> Trace:
+          sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, pair_candidates: int = PAIR_CANDIDATES,
+          **validate_options: Any) -> Trace:
     """Baseline, noise floor, signatures and ranking (the module docstring says how) of
     ``candidates`` (names in :data:`~warpdem.loop.candidates.CANDIDATES` or :class:`Candidate`
     objects; default every registered one) on ``data``. Every run goes into ``out_dir/runs``
@@ -1077,11 +1324,17 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     ``scheduler``: on the Dask cluster at that address or scheduler file instead. Either way the
     signatures and the ranking are those of one after another; the baseline runs here first.
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
-    parameters (:func:`signature`); checked, as ``workers`` is, before anything runs."""
+    parameters (:func:`signature`); checked, as ``workers`` is, before anything runs.
+    ``pair_candidates``: where no candidate explains the residual beyond noise, or the best leaves
+    more than noise, the number of one-parameter candidates, those that explain most of the
+    residual on their own, whose every pair is run together at the corner of their levels
+    (:func:`interacting_pair`; one setting per pair, here) and fitted with its interaction
+    (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none."""
     from .parallel import check_workers, map_signatures
 
     check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
     check_sensitivity_trajectories(sensitivity_trajectories)
+    check_pair_candidates(pair_candidates)
     parallel = check_workers(workers, scheduler)
     cands = [c if isinstance(c, Candidate) else CANDIDATES[c]
              for c in (candidates if candidates is not None else list(CANDIDATES))]
@@ -1123,12 +1376,35 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     with_best: list[CandidateFit] = []
     if ranking and ranking[0].explains:
         b = ranking[0]
-        first_cols = sigs[b.candidate].secant(b.change)
-        with_best = rank([fit_added(b, first_cols, sigs[f.candidate], residual, noise.fit, rows, f.change)
+        with_best = rank([fit_added(sigs[b.candidate], sigs[f.candidate], residual, noise.fit, rows)
                           for f in ranking[1:]], alpha)
     pairs: list[CandidateFit] = []
     if ranking and not ranking[0].explains:
         names = [f.candidate for f in ranking]
         pairs = rank([fit_pair(sigs[x], sigs[y], residual, noise.fit, rows)
                       for i, x in enumerate(names) for y in names[i + 1:]], alpha)
-    return Trace(baseline, noise, rows, sigs, ranking, skipped, alpha, with_best, pairs)
+    # where one candidate does not account for the residual (none explains it, or the best leaves
+    # more than noise), the candidates that explain most on their own, two at a time, run together
+    one_does = bool(ranking) and ranking[0].explains and not ranking[0].left_pvalue < alpha
+    alone = [] if one_does else [
+        f.candidate for f in sorted(fits, key=lambda f: -f.explained_fraction)
+        if math.isfinite(f.f_pvalue) and sigs[f.candidate].method == ONE_AT_A_TIME
+        and len(sigs[f.candidate].candidate.names) == 1][:pair_candidates]
+    pair_sigs: dict[str, PairSignature] = {}
+    for i, x in enumerate(alone):
+        for y in alone[i + 1:]:
+            ps = interacting_pair(data, sigs[x], sigs[y], baseline, scene_set=scene_set, device=device,
+                                  out_dir=out_dir, seeds=sig_seeds, log=log, **validate_options)
+            pair_sigs[ps.candidate.name] = ps
+    interacting = rank([_fit_along([ps], residual, noise.fit, rows) for ps in pair_sigs.values()], alpha)
+    against: dict[str, float] = {}
+    first = next((f for f in interacting if f.explains), None)
+    if first is not None:
+        ps = pair_sigs[first.candidate]
+        use = _fit_rows([ps], residual, noise.fit, rows)
+        best_single = ranking[0].candidate if ranking else None
+        for name in dict.fromkeys([ps.first.candidate.name, ps.second.candidate.name, best_single]):
+            if name is not None:
+                against[name] = _fit_along([sigs[name]], residual, noise.fit, use).bic - first.bic
+    return Trace(baseline, noise, rows, sigs, ranking, skipped, alpha, with_best, pairs, interacting, pair_sigs,
+                 against)

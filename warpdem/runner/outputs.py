@@ -81,6 +81,8 @@ class RunFiles:
             "material": host_copy(model.particle_material),
             "mass": model.particle_mass.copy(),
         }
+        if model.particle_volume is not None:
+            particles["volume"] = np.asarray(model.particle_volume, dtype=np.float64)
         self.h5 = ResultsFile.create(
             h5_path,
             attrs={"warpdem_version": __version__, "warp_version": wp.__version__,

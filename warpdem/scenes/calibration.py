@@ -442,10 +442,11 @@ class CalibrationExperiment:
     def pass_metrics(self, params: dict, before: np.ndarray, after: np.ndarray, radii: np.ndarray,
                      tags: np.ndarray, time: np.ndarray, force: np.ndarray, tool_names: list[str], primary: str,
                      bonds: tuple[int, int] | None = None,
-                     log: Log = lambda msg: None) -> tuple[dict, str | None]:
+                     log: Log = lambda msg: None, volumes: np.ndarray | None = None) -> tuple[dict, str | None]:
         """The metrics of the run (what :func:`warpdem.run.run_experiment` writes to metrics.json,
         in place of :func:`warpdem.analysis.pass_metrics`): the angle of repose of the particles
-        below the container at the end (``after``, m; ``radii``, m), ``heap_particle_fraction``.
+        below the container at the end (``after``, m; ``radii``, m), ``heap_particle_fraction``
+        (the heap is measured by its surface: ``volumes`` is not used).
         Returns (metrics, the error that stopped the fit or None)."""
         a = self.spec.analysis
         after = np.asarray(after, dtype=np.float64)

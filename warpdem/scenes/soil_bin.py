@@ -47,7 +47,6 @@ fails that check is named in the log, and the bed is settled again and the file 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
 import math
@@ -68,6 +67,7 @@ from ..grid import spatial_order
 from ..materials import Interaction, Material
 from ..model import Model, MotionSegment
 from ..params import DIMENSIONLESS
+from ..provenance import BED_ENGINE_SOURCES, source_sha256
 from ..runner import KineticEnergyStop, run_loop, steps_per_interval
 from ..shapes import MultiSphereTemplate, dual_sphere, dual_sphere_mass_properties
 from ..solver import Solver
@@ -98,30 +98,14 @@ __all__ = [
 BED_ALGORITHM_VERSION = 4
 """Part of every cache key: bump it when the particle factory changes, so old beds are not reused."""
 
-_PACKAGE = Path(__file__).resolve().parents[1]
-
-BED_ENGINE_SOURCES = ("kernels/*.py", "solver.py", "contacts.py", "builder.py", "model.py", "materials.py",
-                      "shapes.py", "grid.py", "runner/loop.py", "runner/observers.py",
-                      "scenes/soil_bin.py", "scenes/insertion.py")
-"""The modules (glob patterns under the ``warpdem`` package) whose source makes a settled bed;
-their bytes are hashed into every cache key (:func:`engine_source_hash`)."""
-
-
-@functools.cache
 def engine_source_hash() -> str:
-    """SHA-256 over the path and bytes of every file in :data:`BED_ENGINE_SOURCES`, computed once
-    per process.
+    """SHA-256 of the source of every module in :data:`BED_ENGINE_SOURCES`
+    (:func:`warpdem.provenance.source_sha256`).
 
     The key holds the engine's source, not a version number alone, because a version is bumped
     by hand and a physics change made without a bump reused a stale bed (0.988 N draught against
     0.862 N from a fresh bed); the source changes whenever the physics does."""
-    h = hashlib.sha256()
-    files = sorted({f for pattern in BED_ENGINE_SOURCES for f in _PACKAGE.glob(pattern) if f.is_file()})
-    for f in files:
-        rel = f.relative_to(_PACKAGE).as_posix().encode()
-        data = f.read_bytes()
-        h.update(len(rel).to_bytes(8, "little") + rel + len(data).to_bytes(8, "little") + data)
-    return h.hexdigest()
+    return source_sha256(BED_ENGINE_SOURCES)
 
 
 def _engine_record() -> dict[str, str]:

@@ -1,8 +1,10 @@
 """One run in a folder of its own, reused when complete and resumed when interrupted.
 
 :func:`run_in_folder` is what a sweep's point and a validation's condition both need: a folder
-that holds a complete run (``run.json`` status ``complete`` and ``metrics.json``) is read, not
-run again; one that holds an interrupted or failed run is resumed from its newest checkpoint
+that holds a complete run (``run.json`` status ``complete`` and ``metrics.json``) made by this
+engine's source is read, not run again (its metrics measured again from its results where
+another analysis source made them); one made by another engine's source is run again; one that
+holds an interrupted or failed run is resumed from its newest checkpoint
 (:func:`warpdem.run.resume`); anything else (no run, a run that cannot be resumed) is run from
 the start. A folder in use by a live process is refused by the run folder's lock
 (:class:`warpdem.io.run_folder.RunLock`).
@@ -40,9 +42,15 @@ def read_metrics(folder: Path) -> dict[str, Any]:
     return json.loads((Path(folder) / FILES["metrics_json"]).read_text())
 
 
-def folder_is_complete(folder: Path) -> dict | None:
-    """The run record of ``folder`` when it holds a complete run with its metrics, else None."""
-    from ..io.run_folder import FILES, read_run_json
+def folder_is_complete(folder: Path, log: Callable[[str], None] | None = None) -> dict | None:
+    """The run record of ``folder`` when it holds a complete run with its metrics, made by this
+    engine's source (``run.json`` ``sources``, :func:`warpdem.provenance.run_sources`), else
+    None. A run whose metrics another analysis source made is measured again from its results
+    file first (:func:`warpdem.run.metrics_from_results`), without simulating again; ``log``
+    says so."""
+    from ..io.run_folder import FILES, read_run_json, write_json
+    from ..provenance import run_sources
+    from ..run import metrics_from_results
 
     folder = Path(folder)
     if not (folder / FILES["run_json"]).is_file() or not (folder / FILES["metrics_json"]).is_file():
@@ -51,7 +59,18 @@ def folder_is_complete(folder: Path) -> dict | None:
         rec = read_run_json(folder)
     except ConfigError:
         return None
-    return rec if rec.get("status") == "complete" else None
+    if rec.get("status") != "complete":
+        return None
+    now, made = run_sources(), rec.get("sources") or {}
+    if made.get("engine") != now["engine"]:
+        return None
+    if made.get("analysis") != now["analysis"]:
+        write_json(folder / FILES["metrics_json"], metrics_from_results(folder))
+        rec["sources"] = now
+        write_json(folder / FILES["run_json"], rec)
+        if log is not None:
+            log(f"{folder}: metrics measured again from its results (another analysis source made them)")
+    return rec
 
 
 def run_in_folder(experiment_of: Callable[[], Any], folder: str | Path, device: str,
@@ -76,12 +95,13 @@ def run_in_folder(experiment_of: Callable[[], Any], folder: str | Path, device: 
         SimulationError, RunInterrupted, RunWriteFailed, ConfigError: as the run raises them.
     """
     from ..io.run_folder import read_run_json
+    from ..provenance import run_sources
     from ..run import resume, run_experiment
 
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     folder = Path(folder)
     if not fresh:
-        rec = folder_is_complete(folder)
+        rec = folder_is_complete(folder, say)
         if rec is not None:
             return FolderRun(folder, "reused", read_metrics(folder), rec,
                              (rec.get("summary") or {}).get("metrics_error"))
@@ -92,6 +112,9 @@ def run_in_folder(experiment_of: Callable[[], Any], folder: str | Path, device: 
             rec = read_run_json(folder)
         except ConfigError as exc:
             say(f"{folder}: {exc}; running it again")
+            rec = None
+        if rec is not None and (rec.get("sources") or {}).get("engine") != run_sources()["engine"]:
+            say(f"{folder}: made by another engine source; running it again")
             rec = None
         if rec is not None and "model" in rec:  # the loop started: there may be a checkpoint to go on from
             try:

@@ -433,7 +433,8 @@ def _scene_overrides(condition: Condition, scene_set: str, seed: int | None) -> 
 def _run_folder(out_dir: Path, data: MeasuredData, condition: Condition, scene_set: str, seed: int | None) -> Path:
     from .. import __version__
 
-    # the version too: another warpdem may simulate differently (fresh=True runs again within one)
+    # the version too: another warpdem keeps its own folders (a folder made by other engine source
+    # within one version is run again: warpdem.sweep.folder_is_complete)
     key = json.dumps([data.key(condition), scene_set, seed, __version__])
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
     return out_dir / "runs" / f"{condition.scene_path.stem}-{digest}"
