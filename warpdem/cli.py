@@ -379,8 +379,9 @@ def main(argv: list[str] | None = None) -> int:
                          f"signature seed (default {SENSITIVITY_TRAJECTORIES}, at least 2; a candidate of one "
                          f"parameter runs one at a time, at its levels)")
     lp.add_argument("--pair-candidates", type=int, default=PAIR_CANDIDATES, metavar="N",
-                    help="the N one-parameter candidates that explain most of the residual on their own are run "
-                         "two at a time, both at their farthest level, at every condition and signature seed, and "
+                    help="where the first-ranked candidate leaves more than noise, the N one-parameter candidates "
+                         "that explain most of the residual on their own are run two at a time, both at their "
+                         "farthest level, at every condition and signature seed, and "
                          "each pair fitted with its interaction: two effects that act on each other are found "
                          f"together (N (N - 1) / 2 settings more; default {PAIR_CANDIDATES}; 0: none)")
     lp.set_defaults(func=_loop)

@@ -196,10 +196,10 @@ def test_two_interacting_effects_run_together_are_found_at_once(fake, tmp_path, 
     js = json.loads(res.files["json"].read_text())
     assert js["trace"]["joint"] == tr.joint.candidate and js["trace"]["interacting"]
     assert "run together at the corner of their levels" in res.files["markdown"].read_text()
-    # nothing hidden: no pair explains the residual either
+    # nothing hidden: what the first-ranked candidate leaves is noise, so no pair is run
     none = trace_module.trace(load_measured(_data(tmp_path / "n", [])), scene_set="paper", out_dir=tmp_path / "o",
                               log=lambda m: None)
-    assert none.joint is None and not any(f.explains for f in none.interacting)
+    assert none.ranking[0].left_pvalue >= 0.05 and none.interacting == [] and none.joint is None
 
 
 @pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),

@@ -71,12 +71,24 @@ def test_the_key_covers_the_engine_source_and_warp(monkeypatch):
     assert tiny_bin().cache_key() == key
 
 
-def test_the_source_hash_reads_the_kernels_and_the_solver():
-    files = {f.relative_to(soil_bin._PACKAGE).as_posix()
-             for pattern in soil_bin.BED_ENGINE_SOURCES for f in soil_bin._PACKAGE.glob(pattern)}
-    assert {"solver.py", "contacts.py", "scenes/soil_bin.py", "scenes/insertion.py"} <= files
-    assert any(f.startswith("kernels/") for f in files)
-    assert soil_bin.engine_source_hash() == soil_bin.engine_source_hash()
+def test_the_source_hashes_read_the_engine_and_the_analysis():
+    from warpdem import provenance
+
+    def files(patterns):
+        return {f.relative_to(provenance._PACKAGE).as_posix() for pattern in patterns
+                for f in provenance._PACKAGE.glob(pattern)}
+
+    bed = files(soil_bin.BED_ENGINE_SOURCES)
+    assert {"solver.py", "contacts.py", "scenes/soil_bin.py", "scenes/insertion.py"} <= bed
+    assert any(f.startswith("kernels/") for f in bed)
+    run = files(provenance.RUN_ENGINE_SOURCES)
+    assert bed <= run and {"run.py", "scenes/openers.py", "runner/writer.py"} <= run
+    analysis = files(provenance.ANALYSIS_SOURCES)
+    assert {"analysis/voidage.py", "analysis/metrics.py"} <= analysis and not analysis & run
+    assert soil_bin.engine_source_hash() == soil_bin.engine_source_hash() == provenance.source_sha256(
+        soil_bin.BED_ENGINE_SOURCES)
+    sources = provenance.run_sources()
+    assert set(sources) == {"engine", "analysis"} and sources["engine"] != soil_bin.engine_source_hash()
 
 
 def test_an_intact_bed_is_checksummed_and_loads_without_settling(saved, cache, monkeypatch):

@@ -1325,9 +1325,10 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     signatures and the ranking are those of one after another; the baseline runs here first.
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
     parameters (:func:`signature`); checked, as ``workers`` is, before anything runs.
-    ``pair_candidates``: where no candidate explains the residual beyond noise, or the best leaves
-    more than noise, the number of one-parameter candidates, those that explain most of the
-    residual on their own, whose every pair is run together at the corner of their levels
+    ``pair_candidates``: where what the first-ranked candidate leaves of the residual is more than
+    noise (its chi-square p-value below ``alpha``), the number of one-parameter candidates, those
+    that explain most of the residual on their own, whose every pair is run together at the corner
+    of their levels
     (:func:`interacting_pair`; one setting per pair, here) and fitted with its interaction
     (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none."""
     from .parallel import check_workers, map_signatures
@@ -1383,10 +1384,10 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
         names = [f.candidate for f in ranking]
         pairs = rank([fit_pair(sigs[x], sigs[y], residual, noise.fit, rows)
                       for i, x in enumerate(names) for y in names[i + 1:]], alpha)
-    # where one candidate does not account for the residual (none explains it, or the best leaves
-    # more than noise), the candidates that explain most on their own, two at a time, run together
-    one_does = bool(ranking) and ranking[0].explains and not ranking[0].left_pvalue < alpha
-    alone = [] if one_does else [
+    # where what the best single candidate leaves is more than noise, the candidates that explain
+    # most on their own, two at a time, run together
+    enough = not ranking or not ranking[0].left_pvalue < alpha
+    alone = [] if enough else [
         f.candidate for f in sorted(fits, key=lambda f: -f.explained_fraction)
         if math.isfinite(f.f_pvalue) and sigs[f.candidate].method == ONE_AT_A_TIME
         and len(sigs[f.candidate].candidate.names) == 1][:pair_candidates]
