@@ -19,8 +19,9 @@ The cases, and what the loop is to find:
   rolling), another model form than the candidates': still named, with a worse fit.
 
 Each case lists the outcome recorded in docs/loop.md; the cases this bin cannot decide are
-marked xfail with the reason. About 1 500 short runs (about four hours of one CPU core, most of
-them shared by the cases: every one-stage case shares the scene's baseline and signatures), so
+marked xfail with the reason. About 3 000 short runs (about eight hours of one CPU core; the
+scene's baseline and signatures are shared by every case, the pairs run together where what the
+first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
 the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py covers the same machinery
 with a stand-in response in seconds. WARPDEM_LOOP_E2E_DIR=DIR keeps the runs in DIR, so a
 second call runs nothing.
@@ -192,7 +193,7 @@ def test_hidden_bonds_halve_the_held_out_error(looped):
     assert _named_recovered_and_held_out(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4) <= 0.5
 
 
-@pytest.mark.xfail(reason="a hidden particle shape (dual spheres at 0.35) is not found: particle_shape explains 3 % "
-                          "of the residual, jkr_tool_adhesion is named with 58 % (docs/loop.md)", strict=True)
+@pytest.mark.xfail(reason="particle_shape is named first (94.1 %), but calibrated to 0.097 +- 0.009 for 0.35, "
+                          "held-out 0.69 (docs/loop.md)", strict=True)
 def test_a_hidden_particle_shape_is_named_recovered_and_halves_the_held_out_error(looped):
     _named_and_recovered(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)

@@ -893,6 +893,16 @@ def _fit_along(sigs: Sequence[Signature], residual: np.ndarray, sigma: np.ndarra
                           bounds)
 
 
+def _partial_f(ssr_small: float, ssr_large: float, n: int, k_small: int, k_large: int) -> float:
+    """p-value of the partial F-test of a fit of ``k_large`` parameters (SSR ``ssr_large``)
+    against one nested in it of ``k_small`` (``ssr_small``), over ``n`` rows."""
+    from scipy import stats
+
+    dof = n - k_large
+    fval = ((ssr_small - ssr_large) / (k_large - k_small)) / (ssr_large / dof) if ssr_large > 0 else math.inf
+    return float(stats.f.sf(max(fval, 0.0), k_large - k_small, dof))
+
+
 def fit_added(first: Signature, other: Signature, residual: np.ndarray, sigma: np.ndarray,
               rows: Sequence[int]) -> CandidateFit:
     """What candidate ``other`` adds to a model that has ``first``: the joint fit of both
@@ -914,13 +924,11 @@ def fit_added(first: Signature, other: Signature, residual: np.ndarray, sigma: n
     joint = _fit_along([first, other], residual, sigma, both, starts=[start])
     ssr1, ssr = alone.ssr, joint.ssr
     n = len(both)
-    dof = n - k1 - k2
-    fval = ((ssr1 - ssr) / k2) / (ssr / dof) if ssr > 0 else math.inf
     return CandidateFit(
         candidate=c.name, n=n, k=k2, change=joint.change[k1:], change_std=joint.change_std[k1:],
         implied=joint.implied[k1:], in_range=all(lo <= v <= hi for v, (lo, hi) in zip(joint.implied[k1:], c.bounds())),
         ssr0=ssr1, ssr=ssr, explained_fraction=1.0 - ssr / ssr1 if ssr1 > 0 else 0.0,
-        f_pvalue=float(stats.f.sf(max(fval, 0.0), k2, dof)), chi2_pvalue=float(stats.chi2.sf(max(ssr1 - ssr, 0.0), k2)),
+        f_pvalue=_partial_f(ssr1, ssr, n, k1, k1 + k2), chi2_pvalue=float(stats.chi2.sf(max(ssr1 - ssr, 0.0), k2)),
         aic=joint.aic, aic0=alone.aic, bic=joint.bic, bic0=alone.bic, backend=joint.backend)
 
 
@@ -987,14 +995,22 @@ class Trace:
     """For the first of :attr:`interacting` that explains the residual beyond noise: the fall in
     BIC from each of its two candidates alone, and from the best single candidate, to the pair
     (over the pair's rows); positive: the pair is worth its parameters."""
+    joint_partial: dict[str, float] = field(default_factory=dict)
+    """For the same pair: the partial F-test p-value of the pair against each of its two
+    candidates alone (nested: the pair with one candidate at the scene's value is the other
+    alone), what the second candidate and the interaction add."""
 
     @property
     def joint(self) -> CandidateFit | None:
-        """The first pair run together that explains the residual beyond noise and is better than
-        each of its candidates alone and the best single candidate by more than 2 in BIC
-        (positive evidence): two effects missing at once, found together; else None."""
+        """The first pair run together that explains the residual beyond noise, adds to each of
+        its candidates alone beyond noise (partial F-test p-values below ``alpha`` / the number
+        of pairs) and is better than the best single candidate by more than 2 in BIC (positive
+        evidence; that one need not be of the pair): two effects missing at once, found
+        together; else None."""
         f = next((f for f in self.interacting if f.explains), None)
         if f is None or not self.joint_against or min(self.joint_against.values()) <= 2.0:
+            return None
+        if not self.joint_partial or not max(self.joint_partial.values()) < self.alpha / len(self.interacting):
             return None
         return f
 
@@ -1116,6 +1132,7 @@ class Trace:
             "interacting": [f.describe() for f in self.interacting],
             "pair_signatures": {k: ps.describe() for k, ps in self.pair_signatures.items()},
             "joint": None if self.joint is None else self.joint.candidate, "joint_against": self.joint_against,
+            "joint_partial_f_pvalue": self.joint_partial,
             "methods": {k: s.method for k, s in self.signatures.items()},
             "morris": {k: {"parameters": (ip := s.interplay(self.noise, self.rows)),
                            "act_together_or_non_linearly": Signature.acts_together(ip)}
@@ -1175,8 +1192,13 @@ class Trace:
                              f"{100 * f.explained_fraction:.1f} % | {_values(f.implied)} | {f.f_pvalue:.3g} | "
                              f"{f.chi2_pvalue:.3g} | {f.delta_bic:+.2f} | {f.reduced_chi2:.3g} | {f.why or ''} |")
             if self.joint_against:
-                lines += ["", "The first of them against " + ", ".join(
-                    f"{k} alone: ΔBIC {v:+.2f}" for k, v in self.joint_against.items()) + "."]
+                lines += ["", "The first of them that explains the residual against " + ", ".join(
+                    f"{k} alone: ΔBIC {v:+.2f}" + (f", partial F p {self.joint_partial[k]:.3g}"
+                                                   if k in self.joint_partial else "")
+                    for k, v in self.joint_against.items())
+                    + f" (switched on together where both partial p-values are below {self.alpha:g} / "
+                      f"{len(self.interacting)} and every ΔBIC above 2: "
+                      f"{'yes' if self.joint is not None else 'no'})."]
         lines += self._signature_lines()
         return "\n".join(lines) + "\n"
 
@@ -1399,13 +1421,19 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
             pair_sigs[ps.candidate.name] = ps
     interacting = rank([_fit_along([ps], residual, noise.fit, rows) for ps in pair_sigs.values()], alpha)
     against: dict[str, float] = {}
+    partial: dict[str, float] = {}
     first = next((f for f in interacting if f.explains), None)
     if first is not None:
         ps = pair_sigs[first.candidate]
         use = _fit_rows([ps], residual, noise.fit, rows)
         best_single = ranking[0].candidate if ranking else None
-        for name in dict.fromkeys([ps.first.candidate.name, ps.second.candidate.name, best_single]):
-            if name is not None:
-                against[name] = _fit_along([sigs[name]], residual, noise.fit, use).bic - first.bic
+        members = (ps.first.candidate.name, ps.second.candidate.name)
+        for name in dict.fromkeys([*members, best_single]):
+            if name is None:
+                continue
+            alone_fit = _fit_along([sigs[name]], residual, noise.fit, use)
+            against[name] = alone_fit.bic - first.bic
+            if name in members:
+                partial[name] = _partial_f(alone_fit.ssr, first.ssr, len(use), 1, first.k)
     return Trace(baseline, noise, rows, sigs, ranking, skipped, alpha, with_best, pairs, interacting, pair_sigs,
-                 against)
+                 against, partial)
