@@ -35,8 +35,8 @@
    must move by) on its response curve (:meth:`Signature.change_at`) over the physical range,
    weights 1/sigma^2, no intercept (:func:`fit_signature`: a grid over the range, then scipy's
    bounded least squares; :func:`fit_candidate` fits given columns linearly, by statsmodels WLS
-   where it is installed, else the same in numpy). Its evidence: the explained fraction of the weighted
-   residual (1 - SSR/SSR0), the parameter change and the implied value (within the physical
+   where it is installed, else the same in numpy). Its evidence: the explained fraction of the
+   weighted residual (1 - SSR/SSR0), the parameter change and the implied value (within the physical
    range?), the F-test p-value against the null (nothing switched on), the chi-square p-value
    of the fall in the weighted residual when sigma is taken as known, and AIC/BIC beside the
    null's. A candidate explains the residual beyond noise when both p-values lie below
@@ -567,8 +567,9 @@ def check_pair_candidates(value: Any) -> int:
 class PairSignature:
     """Two one-parameter candidates switched on together, how they act on each other measured:
     their signatures, the ``corner`` setting run (each at its farthest level; names
-    ``"<candidate>.<parameter>"``) and per row the ``interaction``, the corner's change from the
-    baseline less the two signatures' changes there (SI; NaN where a run gave no value).
+    ``"<candidate>.<parameter>"``) and per row ``corner_delta``, the change measured there from
+    the baseline (SI; NaN where a run gave no value). Derived: per row the ``interaction``, that
+    change less the two signatures' changes at the corner.
 
     Between the scene's values and the corner the pair's change is the two response curves plus
     the interaction scaled bilinearly, ``interaction * (c_a / L_a) (c_b / L_b)`` for changes c
@@ -578,7 +579,7 @@ class PairSignature:
     first: Signature
     second: Signature
     corner: dict[str, float]
-    interaction: np.ndarray
+    corner_delta: np.ndarray
     runs: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -586,6 +587,8 @@ class PairSignature:
 
         self.candidate = combined(self.first.candidate, self.second.candidate)
         self.base = {f"{g.candidate.name}.{k}": v for g in (self.first, self.second) for k, v in g.base.items()}
+        at = self.corner_change
+        self.interaction = self.corner_delta - self.first.change_at(at[:1]) - self.second.change_at(at[1:])
         self.slopes = np.concatenate([self.first.slopes, self.second.slopes], axis=1)
         self.slopes[~np.isfinite(self.interaction)] = np.nan
         self.method = "pair"
@@ -609,9 +612,11 @@ class PairSignature:
 
     def describe(self) -> dict:
         """JSON-able record."""
+        def values(a: np.ndarray) -> list[float | None]:
+            return [None if not math.isfinite(v) else float(v) for v in a]
+
         return {"candidate": self.candidate.name, "method": self.method, "corner": self.corner,
-                "interaction": [None if not math.isfinite(v) else float(v) for v in self.interaction],
-                "runs": self.runs}
+                "corner_delta": values(self.corner_delta), "interaction": values(self.interaction), "runs": self.runs}
 
 
 def interacting_pair(data: MeasuredData, first: Signature, second: Signature, baseline: ValidationResult, *,
@@ -632,9 +637,7 @@ def interacting_pair(data: MeasuredData, first: Signature, second: Signature, ba
     picked = [0, *(order.index(s) for s in seeds)]
     measured = np.array([np.nan if (d := _mean_change(rr, b, picked)) is None else d
                          for rr, b in zip(res.rows, baseline.rows)])
-    at = [corner[f"{g.candidate.name}.{k}"] - g.base[k] for g in (first, second) for k in g.candidate.names]
-    interaction = measured - first.change_at(at[:1]) - second.change_at(at[1:])
-    return PairSignature(first, second, corner, interaction, list(dict.fromkeys(runs)))
+    return PairSignature(first, second, corner, measured, list(dict.fromkeys(runs)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -743,6 +746,16 @@ def _wls(y: np.ndarray, X: np.ndarray, w: np.ndarray) -> dict[str, Any]:
             "bic": -2 * llf + math.log(n) * k, "llf0": _llf(ssr0, n, w), "backend": "numpy"}
 
 
+def _partial_f(ssr_small: float, ssr_large: float, n: int, k_small: int, k_large: int) -> float:
+    """p-value of the partial F-test of a fit of ``k_large`` parameters (SSR ``ssr_large``)
+    against one nested in it of ``k_small`` (``ssr_small``), over ``n`` rows."""
+    from scipy import stats
+
+    dof = n - k_large
+    fval = ((ssr_small - ssr_large) / (k_large - k_small)) / (ssr_large / dof) if ssr_large > 0 else math.inf
+    return float(stats.f.sf(max(fval, 0.0), k_large - k_small, dof))
+
+
 def _unfitted(name: str, n: int, k: int, ssr0: float, why: str) -> CandidateFit:
     nan = float("nan")
     return CandidateFit(name, n, k, [nan] * k, [nan] * k, [nan] * k, False, ssr0, ssr0, 0.0, nan, nan, nan, nan,
@@ -759,8 +772,6 @@ def _candidate_fit(name: str, y: np.ndarray, w: np.ndarray, f: Mapping[str, Any]
 
     n, k = len(y), len(f["params"])
     ssr0, ssr = float(np.sum(w * y * y)), float(f["ssr"])
-    dof = n - k
-    fval = ((ssr0 - ssr) / k) / (ssr / dof) if ssr > 0 else math.inf
     llf, llf0 = _llf(max(ssr, 1e-300), n, w), _llf(ssr0, n, w)
     change = [float(v) for v in f["params"]]
     implied = [b + c for b, c in zip(base, change)]
@@ -768,7 +779,7 @@ def _candidate_fit(name: str, y: np.ndarray, w: np.ndarray, f: Mapping[str, Any]
         candidate=name, n=n, k=k, change=change, change_std=[float(v) for v in f["bse"]], implied=implied,
         in_range=all(lo <= v <= hi for v, (lo, hi) in zip(implied, bounds)) if bounds else True, ssr0=ssr0,
         ssr=ssr, explained_fraction=1.0 - ssr / ssr0 if ssr0 > 0 else 0.0,
-        f_pvalue=float(stats.f.sf(fval, k, dof)), chi2_pvalue=float(stats.chi2.sf(max(ssr0 - ssr, 0.0), k)),
+        f_pvalue=_partial_f(ssr0, ssr, n, 0, k), chi2_pvalue=float(stats.chi2.sf(max(ssr0 - ssr, 0.0), k)),
         aic=-2 * llf + 2 * k, aic0=-2 * llf0, bic=-2 * llf + math.log(n) * k, bic0=-2 * llf0, backend=f["backend"])
 
 
@@ -830,8 +841,8 @@ def _fit_along(sigs: Sequence[Signature], residual: np.ndarray, sigma: np.ndarra
     best kept: its changes and its SSR are the optimum's own. Where the optimum lies on a bound
     that the residual pushes against, the fit linearised there (Gauss-Newton) steps beyond it:
     ``implied`` is then what the residual asks for, ``in_range`` False, and the SSR is of that
-    step along the local slopes. Standard errors: Gauss-Newton's, s^2 (J^T W J)^-1 with s^2 = SSR / (n - k)
-    (infinite for a parameter that moves no row at the optimum)."""
+    step along the local slopes. Standard errors: Gauss-Newton's, s^2 (J^T W J)^-1 with
+    s^2 = SSR / (n - k) (infinite for a parameter that moves no row at the optimum)."""
     import itertools
 
     from scipy import optimize
@@ -878,12 +889,13 @@ def _fit_along(sigs: Sequence[Signature], residual: np.ndarray, sigma: np.ndarra
     c = best.x
     left = y - model(c)
     jac = -best.jac / sw[:, None]  # d model / d change per row, at c
-    # a bound the residual pushes against: the gradient of the weighted SSR points out of the range
-    grad = -2.0 * jac.T @ (w * left)
-    pushed = ((c <= lo + 1e-6 * width) & (grad > 0)) | ((c >= hi - 1e-6 * width) & (grad < 0))
+    # a bound the residual pushes against: the gradient of the weighted SSR, -2 J^T W left, points out
+    # of the range
+    descent = jac.T @ (w * left)
+    pushed = ((c <= lo + 1e-6 * width) & (descent < 0)) | ((c >= hi - 1e-6 * width) & (descent > 0))
     jw = jac * sw[:, None]
     info = np.linalg.pinv(jw.T @ jw)  # Gauss-Newton: (J^T W J)^-1, pseudo-inverse where a column is flat
-    step = c + info @ (jac.T @ (w * left)) if np.any(pushed) else c
+    step = c + info @ descent if np.any(pushed) else c
     ssr = float(np.sum(w * (left - jac @ (step - c)) ** 2))
     dof = len(use) - K
     var = np.diag(info) * ssr / dof
@@ -891,16 +903,6 @@ def _fit_along(sigs: Sequence[Signature], residual: np.ndarray, sigma: np.ndarra
     bse = np.where(flat, math.inf, np.sqrt(np.maximum(var, 0.0)))
     return _candidate_fit(label, y, w, {"params": step, "bse": bse, "ssr": ssr, "backend": "scipy"}, list(base),
                           bounds)
-
-
-def _partial_f(ssr_small: float, ssr_large: float, n: int, k_small: int, k_large: int) -> float:
-    """p-value of the partial F-test of a fit of ``k_large`` parameters (SSR ``ssr_large``)
-    against one nested in it of ``k_small`` (``ssr_small``), over ``n`` rows."""
-    from scipy import stats
-
-    dof = n - k_large
-    fval = ((ssr_small - ssr_large) / (k_large - k_small)) / (ssr_large / dof) if ssr_large > 0 else math.inf
-    return float(stats.f.sf(max(fval, 0.0), k_large - k_small, dof))
 
 
 def fit_added(first: Signature, other: Signature, residual: np.ndarray, sigma: np.ndarray,
@@ -1350,9 +1352,8 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     ``pair_candidates``: where what the first-ranked candidate leaves of the residual is more than
     noise (its chi-square p-value below ``alpha``), the number of one-parameter candidates, those
     that explain most of the residual on their own, whose every pair is run together at the corner
-    of their levels
-    (:func:`interacting_pair`; one setting per pair, here) and fitted with its interaction
-    (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none."""
+    of their levels (:func:`interacting_pair`; one setting per pair, here) and fitted with its
+    interaction (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none."""
     from .parallel import check_workers, map_signatures
 
     check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)

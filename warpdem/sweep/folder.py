@@ -42,6 +42,14 @@ def read_metrics(folder: Path) -> dict[str, Any]:
     return json.loads((Path(folder) / FILES["metrics_json"]).read_text())
 
 
+def made_by_this_engine(record: Mapping[str, Any]) -> bool:
+    """Whether the run record ``record`` (``run.json``) was made by this engine's source: its
+    ``sources`` ``engine`` digest is :func:`warpdem.provenance.run_sources`'s."""
+    from ..provenance import run_sources
+
+    return (record.get("sources") or {}).get("engine") == run_sources()["engine"]
+
+
 def folder_is_complete(folder: Path, log: Callable[[str], None] | None = None) -> dict | None:
     """The run record of ``folder`` when it holds a complete run with its metrics, made by this
     engine's source (``run.json`` ``sources``, :func:`warpdem.provenance.run_sources`), else
@@ -62,7 +70,7 @@ def folder_is_complete(folder: Path, log: Callable[[str], None] | None = None) -
     if rec.get("status") != "complete":
         return None
     now, made = run_sources(), rec.get("sources") or {}
-    if made.get("engine") != now["engine"]:
+    if not made_by_this_engine(rec):
         return None
     if made.get("analysis") != now["analysis"]:
         write_json(folder / FILES["metrics_json"], metrics_from_results(folder))
@@ -95,7 +103,6 @@ def run_in_folder(experiment_of: Callable[[], Any], folder: str | Path, device: 
         SimulationError, RunInterrupted, RunWriteFailed, ConfigError: as the run raises them.
     """
     from ..io.run_folder import read_run_json
-    from ..provenance import run_sources
     from ..run import resume, run_experiment
 
     say = log if log is not None else (lambda msg: print(msg, flush=True))
@@ -113,7 +120,7 @@ def run_in_folder(experiment_of: Callable[[], Any], folder: str | Path, device: 
         except ConfigError as exc:
             say(f"{folder}: {exc}; running it again")
             rec = None
-        if rec is not None and (rec.get("sources") or {}).get("engine") != run_sources()["engine"]:
+        if rec is not None and not made_by_this_engine(rec):
             say(f"{folder}: made by another engine source; running it again")
             rec = None
         if rec is not None and "model" in rec:  # the loop started: there may be a checkpoint to go on from
