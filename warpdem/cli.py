@@ -367,11 +367,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="at most N traces: after each calibration that leaves more than noise, trace again from "
                          "the calibrated model and calibrate everything found together (default 2; 1: one effect)")
     lp.add_argument("--workers", type=int, metavar="N",
-                    help="worker processes here for the candidates' signatures, one candidate each (Dask; "
-                         "default 1: one after another in this process)")
+                    help="worker processes here for the candidates' signatures and the pairs run together, "
+                         "one candidate or pair each (Dask; default 1: one after another in this process)")
     lp.add_argument("--scheduler", metavar="ADDRESS",
-                    help="a running Dask cluster for the candidates' signatures: scheduler address "
-                         "(tcp://host:8786) or scheduler file")
+                    help="a running Dask cluster for the candidates' signatures and the pairs run together: "
+                         "scheduler address (tcp://host:8786) or scheduler file")
     lp.add_argument("--sensitivity-trajectories", type=int, default=SENSITIVITY_TRAJECTORIES, metavar="R",
                     help="Morris trajectories (SALib) of a candidate of two or more parameters: its signature is "
                          "the mean elementary effect over the box from the scene's values to each parameter's "

@@ -202,6 +202,35 @@ def test_two_interacting_effects_run_together_are_found_at_once(fake, tmp_path, 
     assert none.ranking[0].left_pvalue >= 0.05 and none.interacting == [] and none.joint is None
 
 
+def test_with_workers_every_pair_goes_to_the_cluster_and_gives_what_one_after_another_gives(fake, tmp_path,
+                                                                                             monkeypatch):
+    """``workers`` sends the pairs to the cluster in one call, one task each
+    (:func:`warpdem.loop.parallel.map_pairs`; here stand-ins that run each task in this process,
+    where the stand-in response lives): the ten pairs of the five candidates that explain most,
+    and the joint pick of one after another. tests/loop/test_parallel.py runs a pair in a real
+    worker."""
+    pytest.importorskip("distributed")
+    parallel = importlib.import_module("warpdem.loop.parallel")
+    sent = []
+
+    def signatures_here(data, cands, baseline, *, workers, scheduler, **kw):
+        return [trace_module.signature_or_skip(data, c, baseline, **kw) for c in cands]
+
+    def pairs_here(data, pairs, baseline, *, workers, scheduler, **kw):
+        sent.append([(a.candidate.name, b.candidate.name) for a, b in pairs])
+        return [trace_module.interacting_pair(data, a, b, baseline, **kw) for a, b in pairs]
+
+    monkeypatch.setattr(parallel, "map_signatures", signatures_here)
+    monkeypatch.setattr(parallel, "map_pairs", pairs_here)
+    monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 2.0)
+    data = _two(tmp_path / "d", 1.1, 6.0)
+    par = trace_module.trace(data, scene_set="paper", out_dir=tmp_path / "par", workers=2, log=lambda m: None)
+    seq = trace_module.trace(data, scene_set="paper", out_dir=tmp_path / "seq", log=lambda m: None)
+    assert len(sent) == 1 and len(sent[0]) == math.comb(trace_module.PAIR_CANDIDATES, 2)
+    assert list(par.pair_signatures) == list(seq.pair_signatures)
+    assert par.joint is not None and par.joint.describe() == seq.joint.describe()
+
+
 @pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),
                                       ("refine", -1), ("refine", 0.5), ("pair_candidates", -1),
                                       ("pair_candidates", 2.5), ("pair_candidates", None)])

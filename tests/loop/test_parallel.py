@@ -17,7 +17,7 @@ from undeclared import CONDITIONS, make_data, measured_csv
 from warpdem.cli import main
 from warpdem.errors import ConfigError
 from warpdem.loop import CANDIDATES, Candidate
-from warpdem.loop.parallel import check_workers
+from warpdem.loop.parallel import check_workers, map_pairs
 from warpdem.params import DIMENSIONLESS, Parameter
 from warpdem.validation import load_measured
 from warpdem.validation.validate import ValidationResult
@@ -149,3 +149,17 @@ def test_two_workers_give_the_signatures_of_one_after_another(tmp_path):
     assert [s.candidate for s in par.signatures.values()] == cands  # the caller's objects
     assert par.signatures["soil_tool_friction"].candidate is cands[0]
     _same(par, seq, tmp_path / "par", tmp_path / "seq")
+    # the two run together at the corner of their levels: in a worker, as here
+    names = ("soil_tool_friction", "rolling_resistance")
+    (in_worker,) = map_pairs(data, [tuple(par.signatures[n] for n in names)], baseline, workers=2,
+                             out_dir=tmp_path / "par", **quiet)
+    here = trace_module.interacting_pair(data, *(seq.signatures[n] for n in names), baseline,
+                                         out_dir=tmp_path / "seq", **quiet)
+    assert in_worker.first is par.signatures[names[0]] and in_worker.second is par.signatures[names[1]]
+    assert in_worker.corner == here.corner == {"soil_tool_friction.static_friction": 0.9,
+                                               "rolling_resistance.rolling_friction": 0.5}
+    assert np.isfinite(in_worker.corner_delta).all()
+    assert np.array_equal(in_worker.corner_delta, here.corner_delta)
+    assert np.array_equal(in_worker.interaction, here.interaction)
+    assert [Path(r).name for r in in_worker.runs] == [Path(r).name for r in here.runs]
+    assert all(Path(r).is_relative_to(tmp_path / "par") for r in in_worker.runs)

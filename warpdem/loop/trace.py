@@ -1352,9 +1352,10 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     ``pair_candidates``: where what the first-ranked candidate leaves of the residual is more than
     noise (its chi-square p-value below ``alpha``), the number of one-parameter candidates, those
     that explain most of the residual on their own, whose every pair is run together at the corner
-    of their levels (:func:`interacting_pair`; one setting per pair, here) and fitted with its
+    of their levels (:func:`interacting_pair`; one setting per pair, one task per pair on the
+    Dask cluster of ``workers`` or ``scheduler``) and fitted with its
     interaction (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none."""
-    from .parallel import check_workers, map_signatures
+    from .parallel import check_workers, map_pairs, map_signatures
 
     check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
     check_sensitivity_trajectories(sensitivity_trajectories)
@@ -1414,12 +1415,14 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
         f.candidate for f in sorted(fits, key=lambda f: -f.explained_fraction)
         if math.isfinite(f.f_pvalue) and sigs[f.candidate].method == ONE_AT_A_TIME
         and len(sigs[f.candidate].candidate.names) == 1][:pair_candidates]
-    pair_sigs: dict[str, PairSignature] = {}
-    for i, x in enumerate(alone):
-        for y in alone[i + 1:]:
-            ps = interacting_pair(data, sigs[x], sigs[y], baseline, scene_set=scene_set, device=device,
-                                  out_dir=out_dir, seeds=sig_seeds, log=log, **validate_options)
-            pair_sigs[ps.candidate.name] = ps
+    to_run = [(sigs[x], sigs[y]) for i, x in enumerate(alone) for y in alone[i + 1:]]
+    run_options = dict(scene_set=scene_set, device=device, out_dir=out_dir, seeds=sig_seeds, log=log,
+                       **validate_options)
+    if parallel and to_run:  # one task per pair
+        got_pairs = map_pairs(data, to_run, baseline, workers=workers, scheduler=scheduler, **run_options)
+    else:
+        got_pairs = [interacting_pair(data, a, b, baseline, **run_options) for a, b in to_run]
+    pair_sigs = {ps.candidate.name: ps for ps in got_pairs}
     interacting = rank([_fit_along([ps], residual, noise.fit, rows) for ps in pair_sigs.values()], alpha)
     against: dict[str, float] = {}
     partial: dict[str, float] = {}
