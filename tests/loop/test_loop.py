@@ -4,6 +4,7 @@ the baseline and noise seeds, the signatures, the ranking, the calibration on a 
 and the held-out error, the report files and the command line. The real simulation is
 tests/loop/test_undeclared.py's."""
 import csv
+import dataclasses
 import importlib
 import json
 import math
@@ -31,6 +32,9 @@ BASE = {"opener.depth_m": 0.012, "opener.speed_m_per_s": 0.5, "interactions.2.st
 CONDITIONS = ("", "opener.depth_m=0.008", "opener.speed_m_per_s=0.3", "opener.speed_m_per_s=0.8",
               "opener.depth_m=0.010", "opener.speed_m_per_s=0.6")
 NOISE = 0.004
+CHAOS = 0.0
+"""Seed noise of the vertical force per J/m^2 of soil surface energy (N): a switched-on effect
+that makes the runs scatter between seeds, as a cohesive soil breaking off in clods does."""
 INTERACTION = 0.0
 """Draught term INTERACTION * tool friction * surface energy * depth (N per J/m^2 per cm): two
 effects that act on each other, as the tool friction does on the soil a cohesion drags along."""
@@ -53,7 +57,7 @@ def response(overrides, seed) -> dict[str, float]:
     draught += INTERACTION * mu_t * g_s * d
     vertical = d * (0.4 - 1.2 * mu_t * v + 0.2 * mu_s) - 0.6 * rr * d + 0.03 * g_t * v - 0.5 * (1 - e) * v * v
     return {"draught_mean_N": draught + rng.normal(scale=NOISE), "vertical_force_mean_N": vertical
-            + rng.normal(scale=NOISE)}
+            + rng.normal(scale=NOISE + CHAOS * g_s)}
 
 
 def fake_validate(data, scene_set="cpu", device="cpu", out_dir="out", seeds=None, **kw):
@@ -229,6 +233,63 @@ def test_with_workers_every_pair_goes_to_the_cluster_and_gives_what_one_after_an
     assert len(sent) == 1 and len(sent[0]) == math.comb(trace_module.PAIR_CANDIDATES, 2)
     assert list(par.pair_signatures) == list(seq.pair_signatures)
     assert par.joint is not None and par.joint.describe() == seq.joint.describe()
+
+
+def test_the_seed_spread_of_the_switched_on_model_is_measured_from_its_signature_runs(fake, tmp_path, monkeypatch):
+    """With cohesion the vertical force scatters between seeds by NOISE + CHAOS * surface energy:
+    the spread is the sample spread over the three seeds of each signature level (2 and 5
+    J/m^2), its variance averaged over the levels and pooled over the rows of each metric, which
+    is recomputed here from the stand-in's own values; it is many times the baseline's for the
+    vertical force and the baseline's NOISE for the draught; a setting of one seed has no spread,
+    and the baseline's own stands in."""
+    monkeypatch.setattr(sys.modules[__name__], "CHAOS", 0.05)
+    data = load_measured(_data(tmp_path / "d", ['interactions.0.law="jkr"',
+                                                "interactions.0.surface_energy_J_per_m2=3.0"]))
+    tr = trace_module.trace(data, ["jkr_cohesion"], scene_set="paper", out_dir=tmp_path / "out",
+                            log=lambda m: None, pair_candidates=0)
+    sig = tr.signatures["jkr_cohesion"]
+    assert sig.levels == {"surface_energy": [2.0, 5.0]}
+    spread = trace_module.switched_spread(tr.baseline, [sig])
+    for metric in ("vertical_force_mean_N", "draught_mean_N"):
+        rows = [i for i, rr in enumerate(tr.baseline.rows) if rr.row.metric == metric]
+        var = [np.var([response(with_row.overrides, s)[metric] for s in (None, 1, 2)], ddof=1)
+               for lv in (2.0, 5.0)
+               for with_row in [trace_module.with_candidate(data, sig.candidate, {"surface_energy": lv},
+                                                            "paper").rows[i] for i in rows]]
+        assert spread[rows] == pytest.approx(math.sqrt(np.mean(var)), rel=1e-9)
+    vertical = [i for i, rr in enumerate(tr.baseline.rows) if rr.row.metric == "vertical_force_mean_N"]
+    assert spread[vertical[0]] > 10 * tr.noise.simulation[vertical[0]]
+    one_seed = dataclasses.replace(sig, spread=None)
+    own = trace_module.switched_spread(tr.baseline, [one_seed])
+    assert np.allclose(own, trace_module.noise_floor(tr.baseline).simulation)
+
+
+def test_the_calibration_weighs_a_row_by_the_scatter_of_its_switched_on_runs(fake, tmp_path):
+    """The vertical force of every training condition 0.3 N off (noise 0.004 N) pulls the
+    calibrated tool friction away from 0.75; stated as the scatter of those rows' switched-on
+    runs (seed_spread), they weigh next to nothing, and the draught alone brings the value back."""
+    path = _data(tmp_path / "d", ["interactions.2.static_friction=0.75"])
+    data = load_measured(path)
+    train, _ = calibrate_module.split_conditions(data)
+    off = [i for i in train if data.rows[i].metric == "vertical_force_mean_N"]
+    table = list(csv.reader(path.open()))
+    for i in off:
+        table[1 + i][7] = repr(float(table[1 + i][7]) + 0.3)
+    with path.open("w", newline="") as fh:
+        csv.writer(fh).writerows(table)
+    data = load_measured(path)
+    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
+                            log=lambda m: None, pair_candidates=0)
+    sig = tr.signatures["soil_tool_friction"]
+    common = dict(signature=sig, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    plain = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, **common)
+    spread = np.zeros(len(data.rows))
+    spread[off] = 100.0
+    weighed = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, seed_spread=spread, **common)
+    assert abs(plain.values["static_friction"] - 0.75) > 0.05
+    assert weighed.values["static_friction"] == pytest.approx(0.75, abs=0.02)
+    # the errors before and after stay in units of the noise floor's sigma
+    assert np.array_equal(weighed.sigma, plain.sigma) and np.array_equal(weighed.sigma, tr.noise.total)
 
 
 @pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),

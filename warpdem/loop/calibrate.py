@@ -6,7 +6,9 @@ from :mod:`scipy.stats.qmc`, plus the points already run -- the baseline and the
 levels, whose run folders are reused), every training condition run at each point through
 :func:`warpdem.validation.validate`; per row a quadratic response surface in the parameters,
 least squares over the design; the weighted sum of squares (weights 1/sigma^2 of the noise
-floor, :func:`warpdem.loop.trace.noise_floor`) minimised on the surfaces by
+floor, :func:`warpdem.loop.trace.noise_floor`, with sigma^2 increased by the seed scatter of one
+run of the switched-on model where the loop measured it, :func:`warpdem.loop.trace.switched_spread`:
+each design point is one run) minimised on the surfaces by
 :func:`scipy.optimize.minimize` (L-BFGS-B within the range), started from the best design point;
 optionally (``refine``) again on surfaces from a new design in a box about that optimum.
 The uncertainty is the Gauss-Newton covariance at the optimum, (J^T W J)^-1 with J the
@@ -124,6 +126,9 @@ class Calibration:
     measured: np.ndarray
     metrics: list[str]
     labels: list[str]
+    fit_sigma: np.ndarray | None = None
+    """Per row, the sigma the fit weighed it by (SI): ``sigma`` and the switched-on runs' seed
+    scatter (:func:`calibrate`'s ``seed_spread``); None: ``sigma``."""
     runs: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     after: ValidationResult | None = None
@@ -157,6 +162,7 @@ class Calibration:
                 "held_out_ratio": self.held_out_ratio,
                 "rows": [{"label": self.labels[i], "split": "held-out" if i in self.test else "train",
                           "measured": f(self.measured[i]), "sigma": f(self.sigma[i]),
+                          "fit_sigma": f((self.sigma if self.fit_sigma is None else self.fit_sigma)[i]),
                           "residual_before": f(self.residual_before[i]), "residual_after": f(self.residual_after[i])}
                          for i in sorted((*self.train, *self.test))],
                 "runs": self.runs, "notes": self.notes}
@@ -168,6 +174,10 @@ class Calibration:
                          for k in c.names)
         lines = [f"## Calibration of {c.name}", "", f"{vals} (training rows {len(self.train)}, design points "
                  f"{len(self.design)}, reduced chi-square {self.reduced_chi2:.3g}).", ""]
+        if self.fit_sigma is not None:
+            grew = [i for i in self.train if self.fit_sigma[i] > 2.0 * self.sigma[i]]
+            lines += [f"The fit weighs each row by 1/(σ² + s²), s the seed scatter of one switched-on run; on "
+                      f"{len(grew)} of {len(self.train)} training rows s is more than √3 σ.", ""]
         if self.at_bound:
             lines += [f"At the end of its range: {', '.join(self.at_bound)} (the data want it further).", ""]
         lines += ["| split | metric | rows | RMS residual/σ before | after | mean abs error before | after |",
@@ -192,9 +202,9 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
               signature: Signature | None = None, train: Sequence[int] | None = None,
               test: Sequence[int] | None = None, holdout_every: int = 3, design_points: int | None = None,
               extra_points: Sequence[Mapping[str, float]] = (), refine: int = 0, seed: int = 0,
-              noise_seeds: Sequence[int] | None = None, scene_set: str = "cpu", device: str = "cpu",
-              out_dir: str | os.PathLike = "out/loop", log: Callable[[str], None] | None = None,
-              **validate_options: Any) -> Calibration:
+              noise_seeds: Sequence[int] | None = None, seed_spread: np.ndarray | None = None,
+              scene_set: str = "cpu", device: str = "cpu", out_dir: str | os.PathLike = "out/loop",
+              log: Callable[[str], None] | None = None, **validate_options: Any) -> Calibration:
     """Calibrate ``cand``'s parameters on the training rows (default :func:`split_conditions`)
     and run every condition at the calibrated values (the module docstring says how).
     ``design_points``: quasi-random points per parameter beyond those already run (default
@@ -206,7 +216,11 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     points inside it;
     ``noise_seeds``: the seeds beside the scene's that the run at the calibrated values is
     repeated with (default the baseline's), so that the error after is a mean over the same
-    seeds as the error before."""
+    seeds as the error before. ``seed_spread``: per row, one run's seed-to-seed spread (SI) of
+    the model with ``cand`` switched on (:func:`~warpdem.loop.trace.switched_spread`); each design
+    run is one such run, so the fit weighs each row by 1 / (sigma^2 + seed_spread^2), sigma the
+    noise floor's (default: sigma alone). The errors before and after are both in units of
+    sigma."""
     from scipy import optimize, stats
 
     if train is None or test is None:
@@ -237,6 +251,9 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     rows = list(train)
     measured = np.array([rr.row.value for rr in baseline.rows])
     sigma = noise.total
+    # the weights of the fit: a row whose switched-on runs scatter between seeds can be matched
+    # no closer than that scatter
+    fit_sigma = sigma if seed_spread is None else np.sqrt(sigma**2 + np.nan_to_num(seed_spread) ** 2)
     runs: list[str] = []
     notes: list[str] = []
     base_sim = np.array([np.nan if not rr.per_seed or rr.per_seed[0] is None else rr.per_seed[0]
@@ -281,7 +298,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         return (np.stack([coef[i] for i in used]) if used else np.zeros((0, n_terms))), used
 
     def optimum(C: np.ndarray, used: list[int], box: np.ndarray) -> tuple[np.ndarray, float]:
-        m, w = measured[used], 1.0 / sigma[used] ** 2
+        m, w = measured[used], 1.0 / fit_sigma[used] ** 2
 
         def objective(u: np.ndarray) -> float:
             r = C @ _terms(u[None, :])[0] - m
@@ -322,7 +339,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
             break
         box, C, used = local, C_local, used_local
         u_star, chi2 = optimum(C, used, box)
-    w = 1.0 / sigma[used] ** 2
+    w = 1.0 / fit_sigma[used] ** 2
     J = (C @ _grad_terms(u_star).T) / span[None, :]  # per parameter unit
     dof = max(1, len(used) - k)
     red = chi2 / dof
@@ -346,4 +363,4 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         at_bound=at_bound, design=[{n: float(v) for n, v in zip(names, p)} for p in points], reduced_chi2=red,
         residual_before=before, residual_after=after, sigma=sigma, measured=measured,
         metrics=[rr.row.metric for rr in baseline.rows], labels=[rr.row.label for rr in baseline.rows],
-        runs=list(dict.fromkeys(runs)), notes=notes, after=res)
+        fit_sigma=None if seed_spread is None else fit_sigma, runs=list(dict.fromkeys(runs)), notes=notes, after=res)

@@ -29,6 +29,8 @@ from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
     PAIR_CANDIDATES,
     SENSITIVITY_TRAJECTORIES,
+    PairSignature,
+    Signature,
     Trace,
     check_pair_candidates,
     check_sensitivity_trajectories,
@@ -36,6 +38,7 @@ from .trace import (
     fitted_rows,
     noise_floor,
     residual_pvalue,
+    switched_spread,
     trace,
     with_candidate,
 )
@@ -317,6 +320,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     run = dict(scene_set=scene_set, device=device, out_dir=out_dir, log=say, **validate_options)
     done: list[Stage] = []
     switched: list[Candidate] = []
+    measured_on: list[Signature | PairSignature] = []
     state: dict[str, float] = {}  # every switched candidate's parameters, "<candidate>.<parameter>" -> value
     current, start, cal, step = data, None, None, None
     rows = fitted_rows(data.rows)
@@ -340,10 +344,15 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             break
         new = [tr.signatures[f.candidate].candidate for f in picked]
         switched += new
+        # the settings run with several seeds with what is switched on: how much its runs scatter
+        measured_on += [tr.signatures[c.name] for c in new]
+        if tr.joint is not None:
+            measured_on.append(tr.pair_signatures[tr.joint.candidate])
         if len(switched) == 1:
             cand = new[0]
             step = functools.partial(calibrate, data, cand, tr.baseline, tr.noise, signature=tr.signatures[cand.name],
-                                     train=train, test=test, design_points=design_points, **run)
+                                     train=train, test=test, design_points=design_points,
+                                     seed_spread=switched_spread(tr.baseline, measured_on), **run)
         else:
             # design points beside the quasi-random ones: the model this stage traced, the new
             # candidates' signature levels from it (their runs exist) and the values the trace implies
@@ -357,7 +366,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             first = done[0].trace
             step = functools.partial(calibrate, data, combined(*switched), first.baseline, first.noise, train=train,
                                      test=test, design_points=design_points, extra_points=[here, *levels, wanted],
-                                     **run)
+                                     seed_spread=switched_spread(first.baseline, measured_on), **run)
         # a stage's calibration only sets the model the next trace starts from: only the last is refined
         cal = step(refine=0)
         state = {f"{cal.candidate.name}.{n}" if len(switched) == 1 else n: v for n, v in cal.values.items()}

@@ -175,4 +175,4 @@ def map_pairs(data: MeasuredData, pairs: Sequence[tuple[Signature, Signature]], 
     out = _on_dask(interacting_pair, tasks, "pairs run together", device=device, workers=workers,
                    scheduler=scheduler, say=say, options=options)
     # made again from what was measured, around the caller's signatures, not the worker's copies
-    return [PairSignature(a, b, ps.corner, ps.corner_delta, ps.runs) for ps, (a, b) in zip(out, pairs)]
+    return [PairSignature(a, b, ps.corner, ps.corner_delta, ps.runs, ps.spread) for ps, (a, b) in zip(out, pairs)]

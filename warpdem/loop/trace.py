@@ -88,6 +88,7 @@ __all__ = [
     "noise_floor",
     "rank",
     "residual_pvalue",
+    "switched_spread",
     "scene_table",
     "signature",
     "signature_or_skip",
@@ -181,18 +182,39 @@ class NoiseFloor:
                 "min_relative_uncertainty": self.min_relative_uncertainty}
 
 
+def _pooled_by_metric(rows: Sequence[RowResult], stds: Sequence[float | None]) -> np.ndarray:
+    """Per row, the root mean square of ``stds`` over the rows of its metric and kind (the
+    rows' seed-to-seed spreads pooled); NaN where no row of that metric and kind has one."""
+    pooled: dict[tuple[str, str], list[float]] = {}
+    for rr, s in zip(rows, stds):
+        if s is not None and math.isfinite(s):
+            pooled.setdefault((rr.row.metric, rr.row.kind), []).append(s * s)
+    return np.array([math.sqrt(float(np.mean(pooled[(rr.row.metric, rr.row.kind)])))
+                     if (rr.row.metric, rr.row.kind) in pooled else math.nan for rr in rows])
+
+
+def switched_spread(baseline: ValidationResult, measured: Sequence[Signature | PairSignature]) -> np.ndarray:
+    """Per row, one run's seed-to-seed spread (SI) of the model with the candidates of
+    ``measured`` switched on: each setting's :attr:`Signature.spread` (of the runs of several
+    seeds it made), their variances averaged per row, then pooled over the rows of each metric
+    and kind as :func:`noise_floor` pools the baseline's. Where none of them ran several seeds of
+    a metric: the baseline's own spread (``baseline``, a validation of several seeds), else NaN.
+    A switched-on effect can be far more chaotic than the baseline (a cohesive soil breaks off in
+    clods), and a design run of the calibration is one such run."""
+    per_row = _spread([np.asarray(m.spread, dtype=float) ** 2 for m in measured if m.spread is not None])
+    if per_row is None:
+        per_row = np.full(len(baseline.rows), np.nan)
+    out = _pooled_by_metric(baseline.rows, list(per_row))
+    own = _pooled_by_metric(baseline.rows, [rr.simulated_std for rr in baseline.rows])
+    return np.where(np.isfinite(out), out, own)
+
+
 def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.01) -> NoiseFloor:
     """The noise floor of each row of ``baseline`` (a validation run with several seeds; the
     module docstring gives the formula). A row without a per-seed spread takes the pooled one
     of its metric and kind (0 when no row of that metric has one)."""
     rows = baseline.rows
-    per_row = [rr.simulated_std for rr in rows]
-    pooled: dict[tuple[str, str], list[float]] = {}
-    for rr, s in zip(rows, per_row):
-        if s is not None and math.isfinite(s):
-            pooled.setdefault((rr.row.metric, rr.row.kind), []).append(s * s)
-    sim = np.array([math.sqrt(float(np.mean(pooled[(rr.row.metric, rr.row.kind)])))
-                    if (rr.row.metric, rr.row.kind) in pooled else 0.0 for rr in rows])
+    sim = np.nan_to_num(_pooled_by_metric(rows, [rr.simulated_std for rr in rows]), nan=0.0)
     meas = np.array([_measurement_sigma(rr.row) for rr in rows])
     n = max(1, len(baseline.seeds))
     floor = np.array([min_relative_uncertainty * abs(rr.row.value) for rr in rows])
@@ -261,6 +283,10 @@ class Signature:
     design: list[dict[str, float]] = field(default_factory=list)
     design_values: list[list[float | None]] = field(default_factory=list)
     trajectories: int = 0
+    spread: np.ndarray | None = None
+    """Per row, one run's seed-to-seed spread (SI) with the candidate switched on: the root mean
+    square over the settings run of their spread over the seeds (NaN where no setting gave a
+    row two seeds' values)."""
 
     def response(self, i: int, name: str, value: float) -> float:
         """Row ``i``'s simulated change when parameter ``name`` is at ``value`` (the others at
@@ -374,7 +400,8 @@ class Signature:
             return [[None if not math.isfinite(v) else float(v) for v in row] for row in a]
 
         out = {"candidate": self.candidate.name, "method": self.method, "base": self.base, "levels": self.levels,
-               "slopes": table(self.slopes), "deltas": self.deltas, "runs": self.runs}
+               "slopes": table(self.slopes), "deltas": self.deltas, "runs": self.runs,
+               "seed_spread": None if self.spread is None else table(self.spread[None, :])[0]}
         if self.method == MORRIS:
             assert self.mu_star is not None and self.sigma is not None
             out.update(mu=out["slopes"], mu_star=table(self.mu_star), sigma=table(self.sigma),
@@ -412,14 +439,28 @@ def _used_levels(cand: Candidate, name: str, base_vals: Mapping[str, float]) -> 
 
 def _run_setting(data: MeasuredData, cand: Candidate, values: Mapping[str, float], seeds: Sequence[int],
                  runs: list[str], *, scene_set: str, device: str, out_dir: str | os.PathLike,
-                 log: Callable[[str], None] | None, **validate_options: Any) -> ValidationResult:
+                 log: Callable[[str], None] | None, variances: list[np.ndarray] | None = None,
+                 **validate_options: Any) -> ValidationResult:
     """Every condition with ``cand`` switched on at ``values``, run with the scene's seed and each
-    of ``seeds`` (:func:`baseline_with_seeds`); its run folders appended to ``runs``."""
+    of ``seeds`` (:func:`baseline_with_seeds`); its run folders appended to ``runs``, each row's
+    seed-to-seed variance (NaN without two seeds' values) to ``variances``."""
     switched = with_candidate(data, cand, values, scene_set)
     res = baseline_with_seeds(switched, list(seeds), scene_set=scene_set, device=device, out_dir=out_dir,
                               log=log, **validate_options)
     runs += [str(r.out_dir) for r in res.runs]
+    if variances is not None:
+        variances.append(np.array([np.nan if rr.simulated_std is None else rr.simulated_std**2 for rr in res.rows]))
     return res
+
+
+def _spread(variances: Sequence[np.ndarray]) -> np.ndarray | None:
+    """Per row, the root mean square over the settings of their seed-to-seed spread; None
+    without a setting."""
+    if not variances:
+        return None
+    v = np.stack(variances)
+    counted = np.isfinite(v).sum(axis=0)
+    return np.sqrt(np.where(counted > 0, np.nansum(v, axis=0) / np.maximum(counted, 1), np.nan))
 
 
 def signature(data: MeasuredData, cand: Candidate, baseline: ValidationResult, *, scene_set: str, device: str,
@@ -444,14 +485,15 @@ def signature(data: MeasuredData, cand: Candidate, baseline: ValidationResult, *
     row_base = [cand.baseline_values(scene_table(data, r.condition, scene_set)) for r in data.rows]
     origins = [{k: float(v) for k, v in rb.items()} for rb in row_base]
     runs: list[str] = []
+    variances: list[np.ndarray] = []
 
     def run(values: Mapping[str, float]) -> ValidationResult:
         return _run_setting(data, cand, values, seeds, runs, scene_set=scene_set, device=device, out_dir=out_dir,
-                            log=log, **validate_options)
+                            log=log, variances=variances, **validate_options)
 
     if len(cand.names) > 1:
         sig = _morris(cand, base_vals, len(data.rows), sensitivity_trajectories, run)
-        sig.runs, sig.origins = list(dict.fromkeys(runs)), origins
+        sig.runs, sig.origins, sig.spread = list(dict.fromkeys(runs)), origins, _spread(variances)
         return sig
     picked = [0, *(order.index(s) for s in seeds)]
     n = len(data.rows)
@@ -474,7 +516,8 @@ def signature(data: MeasuredData, cand: Candidate, baseline: ValidationResult, *
                 xs = np.array([p[0] for p in pts])
                 ys = np.array([p[1] for p in pts])
                 slopes[i, j] = float(np.dot(xs, ys) / np.dot(xs, xs))
-    return Signature(cand, base_vals, levels, slopes, list(dict.fromkeys(runs)), deltas, origins)
+    return Signature(cand, base_vals, levels, slopes, list(dict.fromkeys(runs)), deltas, origins,
+                     spread=_spread(variances))
 
 
 def _morris(cand: Candidate, base_vals: Mapping[str, float], n: int, trajectories: int,
@@ -581,6 +624,8 @@ class PairSignature:
     corner: dict[str, float]
     corner_delta: np.ndarray
     runs: list[str] = field(default_factory=list)
+    spread: np.ndarray | None = None
+    """Per row, one run's seed-to-seed spread (SI) at the corner (NaN without two seeds' values)."""
 
     def __post_init__(self) -> None:
         from .candidates import combined
@@ -616,7 +661,8 @@ class PairSignature:
             return [None if not math.isfinite(v) else float(v) for v in a]
 
         return {"candidate": self.candidate.name, "method": self.method, "corner": self.corner,
-                "corner_delta": values(self.corner_delta), "interaction": values(self.interaction), "runs": self.runs}
+                "corner_delta": values(self.corner_delta), "interaction": values(self.interaction), "runs": self.runs,
+                "seed_spread": None if self.spread is None else values(self.spread)}
 
 
 def interacting_pair(data: MeasuredData, first: Signature, second: Signature, baseline: ValidationResult, *,
@@ -631,13 +677,14 @@ def interacting_pair(data: MeasuredData, first: Signature, second: Signature, ba
     corner = {f"{g.candidate.name}.{k}": max(lvs, key=lambda lv, b=g.base[k]: abs(lv - b))
               for g in (first, second) for k, lvs in g.levels.items()}
     runs: list[str] = []
+    variances: list[np.ndarray] = []
     res = _run_setting(data, cand, corner, seeds, runs, scene_set=scene_set, device=device, out_dir=out_dir,
-                       log=log, **validate_options)
+                       log=log, variances=variances, **validate_options)
     order = list(baseline.seeds)
     picked = [0, *(order.index(s) for s in seeds)]
     measured = np.array([np.nan if (d := _mean_change(rr, b, picked)) is None else d
                          for rr, b in zip(res.rows, baseline.rows)])
-    return PairSignature(first, second, corner, measured, list(dict.fromkeys(runs)))
+    return PairSignature(first, second, corner, measured, list(dict.fromkeys(runs)), _spread(variances))
 
 
 # --------------------------------------------------------------------------------------------
