@@ -69,19 +69,20 @@ def _in_worker(fn: Callable[..., Any], args: tuple, options: dict[str, Any]) -> 
 
 
 def _on_dask(fn: Callable[..., Any], tasks: Sequence[tuple[str, tuple]], what: str, *, device: str,
-             workers: int | None, scheduler: str | None, say: Callable[[str], None],
+             workers: int | None, scheduler: str | None, log: Callable[[str], None] | None,
              options: dict[str, Any]) -> list[Any]:
     """``fn(*args, device=..., **options)`` for each ``(name, args)`` of ``tasks``, one Dask task
     each, on the cluster at ``scheduler`` or else on a cluster of this machine of ``workers``
     worker processes (at most one per task); what each returns, in the order of ``tasks``. The
-    messages of each task's runs go to ``say`` when it finishes. An error in a task stops every
-    other and is raised here."""
+    messages of each task's runs go to ``log`` (default print) when it finishes. An error in a
+    task stops every other and is raised here."""
     from distributed import Client, as_completed
 
     from ..sweep.execute import _connect, _workers_info, local_cluster
 
     if not tasks:
         return []
+    say = log if log is not None else (lambda msg: print(msg, flush=True))
     cluster = client = None
     futures: dict[Any, int] = {}
     pending: set[Any] = set()
@@ -96,7 +97,7 @@ def _on_dask(fn: Callable[..., Any], tasks: Sequence[tuple[str, tuple]], what: s
         if gpu and any("GPU" in (w.get("resources") or {}) for w in _workers_info(client).values()):
             resources = {"GPU": 1}
         where = "cuda:0" if gpu and cluster is not None else device  # a worker of ours sees its own GPU only
-        say(f"trace: the {what} of {len(tasks)} on Dask (dashboard {client.dashboard_link})")
+        say(f"trace: {len(tasks)} {what} on Dask (dashboard {client.dashboard_link})")
         for i, (name, args) in enumerate(tasks):
             fut = client.submit(_in_worker, fn, args, {**options, "device": where}, pure=False, resources=resources,
                                 key=f"warpdem-{fn.__name__}-{i}-{name}-{os.urandom(4).hex()}")
@@ -110,7 +111,7 @@ def _on_dask(fn: Callable[..., Any], tasks: Sequence[tuple[str, tuple]], what: s
             for m in messages:
                 say(f"{tasks[i][0]}: {m}")
             done_word = out[i].split(":", 1)[0] if isinstance(out[i], str) else "done"
-            say(f"trace: {what} of {tasks[i][0]}: {done_word} ({done}/{len(tasks)})")
+            say(f"trace: {tasks[i][0]}: {done_word} ({done}/{len(tasks)})")
     finally:  # an error or an interrupt: the other tasks stop
         for fut in pending:
             fut.cancel()
@@ -141,11 +142,10 @@ def map_signatures(data: MeasuredData, candidates: Sequence[Candidate], baseline
     check_workers(workers, scheduler)
     trajectories = check_sensitivity_trajectories(SENSITIVITY_TRAJECTORIES if sensitivity_trajectories is None
                                                   else sensitivity_trajectories)
-    say = log if log is not None else (lambda msg: print(msg, flush=True))
     options = dict(scene_set=scene_set, out_dir=out_dir, seeds=list(seeds), sensitivity_trajectories=trajectories,
                    **validate_options)
     out = _on_dask(signature_or_skip, [(c.name, (data, c, baseline)) for c in candidates], "signatures",
-                   device=device, workers=workers, scheduler=scheduler, say=say, options=options)
+                   device=device, workers=workers, scheduler=scheduler, log=log, options=options)
     refused = []
     for i, value in enumerate(out):
         if isinstance(value, str) and value.startswith(REFUSED):
@@ -169,10 +169,9 @@ def map_pairs(data: MeasuredData, pairs: Sequence[tuple[Signature, Signature]], 
     from .trace import PairSignature, interacting_pair
 
     check_workers(workers, scheduler)
-    say = log if log is not None else (lambda msg: print(msg, flush=True))
     options = dict(scene_set=scene_set, out_dir=out_dir, seeds=list(seeds), **validate_options)
     tasks = [(f"{a.candidate.name} + {b.candidate.name}", (data, a, b, baseline)) for a, b in pairs]
     out = _on_dask(interacting_pair, tasks, "pairs run together", device=device, workers=workers,
-                   scheduler=scheduler, say=say, options=options)
+                   scheduler=scheduler, log=log, options=options)
     # made again from what was measured, around the caller's signatures, not the worker's copies
     return [PairSignature(a, b, ps.corner, ps.corner_delta, ps.runs, ps.spread) for ps, (a, b) in zip(out, pairs)]
