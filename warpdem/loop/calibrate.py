@@ -20,10 +20,12 @@ and the noise seeds), so that the seed noise in each is the same and the one the
 states.
 
 Why this and not GrainLearning: GrainLearning (iterative Bayesian filtering over quasi-random
-samples, made for DEM) is the right tool for several parameters over many iterations, but it
-is not installed here and a candidate has one or two parameters; a response surface over a
-quasi-random design needs a handful of runs per training condition, all of them kept in the
-reusable run folders, and gives a point value with a covariance. The design is the same kind
+samples, made for DEM) is the right tool for several parameters over many iterations, but its
+release (2.0.5) requires numpy < 2, where warpdem runs on numpy 2, each iteration runs every
+training condition at a new ensemble of samples (its examples: 14 for two parameters), and a
+candidate has one or two parameters; a response surface over a quasi-random design needs a
+handful of runs per training condition, all of them kept in the reusable run folders, and
+gives a point value with a covariance. The design is the same kind
 GrainLearning starts from, so a later switch changes the optimiser, not the runs.
 """
 from __future__ import annotations
