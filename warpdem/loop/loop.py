@@ -276,8 +276,9 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     ``stages`` stages ran, trace again from the calibrated model and calibrate everything
     switched on so far together; the last calibration refined ``refine`` times
     (:func:`~warpdem.loop.calibrate.calibrate`); then report.
-    ``workers`` and ``scheduler``: each trace's signatures on Dask, one task per candidate
-    (:func:`~warpdem.loop.trace.trace`); the baseline and the calibration run here.
+    ``workers`` and ``scheduler``: each trace's signatures and pairs run together on Dask, one
+    task per candidate or pair (:func:`~warpdem.loop.trace.trace`); the baseline and the
+    calibration run here.
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
     parameters in each trace (:func:`~warpdem.loop.trace.signature`); ``pair_candidates``: the
     candidates of each trace whose pairs are run together (:func:`~warpdem.loop.trace.trace`): a

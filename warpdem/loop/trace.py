@@ -1389,9 +1389,10 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     (reused by a later call). ``baseline``: a validation with several seeds already made.
     ``signature_seeds``: the seeds besides the scene's that each signature is averaged over
     (default the noise seeds; ``()``: the scene's seed only, a third of the runs with two noise
-    seeds, and signatures as noisy as one run). ``workers``: the candidates' signatures in that
-    many worker processes of a Dask cluster of this machine, one task per candidate
-    (:func:`warpdem.loop.parallel.map_signatures`; None or 1: one after another here);
+    seeds, and signatures as noisy as one run). ``workers``: the candidates' signatures, then the
+    pairs run together, in that many worker processes of a Dask cluster of this machine, one
+    task per candidate or pair (:func:`warpdem.loop.parallel.map_signatures`,
+    :func:`~warpdem.loop.parallel.map_pairs`; None or 1: one after another here);
     ``scheduler``: on the Dask cluster at that address or scheduler file instead. Either way the
     signatures and the ranking are those of one after another; the baseline runs here first.
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
