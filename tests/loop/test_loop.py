@@ -345,6 +345,23 @@ def test_the_command_line(fake, tmp_path, capsys, monkeypatch):
     assert "candidates ['bogus']: unknown" in capsys.readouterr().err
 
 
+def test_the_report_says_when_the_held_out_error_rose(fake, tmp_path):
+    """The same calibration with its held-out residuals after doubled, and then halved: the
+    report says the error rose only where the ratio is above one."""
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
+    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
+                            log=lambda m: None, pair_candidates=0)
+    sig = tr.signatures["soil_tool_friction"]
+    cal = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
+                                     out_dir=tmp_path / "out", log=lambda m: None)
+    for factor, rose in ((2.0, True), (0.5, False)):
+        after = cal.residual_before.copy()
+        after[cal.test] *= factor
+        worse = dataclasses.replace(cal, residual_after=after)
+        assert worse.held_out_ratio == pytest.approx(factor)
+        assert ("The held-out error rose" in worse.markdown()) is rose
+
+
 def test_help_documents_the_data_format_and_the_candidates(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["loop", "--help"])

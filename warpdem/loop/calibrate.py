@@ -196,6 +196,10 @@ class Calibration:
         ratio = self.held_out_ratio
         if ratio is not None:
             lines += ["", f"Held-out RMS residual/σ after / before: {ratio:.3g}."]
+            if ratio > 1.0:
+                lines += ["", "**The held-out error rose**: what was calibrated on the training conditions does not "
+                              "carry over to those it did not see (the effect's form may not be the data's, or the "
+                              "calibration fits what is left of another effect)."]
         lines += [*(f"Note: {n}" for n in self.notes)]
         return "\n".join(lines) + "\n"
 
