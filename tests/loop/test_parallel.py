@@ -161,6 +161,6 @@ def test_two_workers_give_the_signatures_of_one_after_another(tmp_path):
     assert np.isfinite(in_worker.corner_delta).all()
     assert np.array_equal(in_worker.corner_delta, here.corner_delta)
     assert np.array_equal(in_worker.interaction, here.interaction)
-    assert in_worker.spread is None or np.array_equal(in_worker.spread, here.spread, equal_nan=True)
+    assert np.array_equal(in_worker.spread, here.spread, equal_nan=True)  # one seed each: NaN rows
     assert [Path(r).name for r in in_worker.runs] == [Path(r).name for r in here.runs]
     assert all(Path(r).is_relative_to(tmp_path / "par") for r in in_worker.runs)
