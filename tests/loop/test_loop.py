@@ -362,6 +362,24 @@ def test_the_report_says_when_the_held_out_error_rose(fake, tmp_path):
         assert ("The held-out error rose" in worse.markdown()) is rose
 
 
+def test_a_training_split_of_one_condition_is_noted(fake, tmp_path):
+    """Training on the rows of one condition (as the papers' data split: every other row a trend
+    over held-out conditions) is said in the report; the default split of six conditions is not."""
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
+    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
+                            log=lambda m: None, pair_candidates=0)
+    sig = tr.signatures["soil_tool_friction"]
+    common = dict(signature=sig, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    first = data.key(data.rows[0].condition)
+    one = [i for i, r in enumerate(data.rows) if data.key(r.condition) == first]
+    rest = [i for i in range(len(data.rows)) if i not in one]
+    alone = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, train=one, test=rest, **common)
+    split = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, **common)
+    assert any("every training row is of one condition" in n for n in alone.notes)
+    assert "every training row is of one condition" in alone.markdown()
+    assert not any("one condition" in n for n in split.notes)
+
+
 def test_help_documents_the_data_format_and_the_candidates(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["loop", "--help"])

@@ -234,6 +234,12 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     fitted = set(fitted_rows(data.rows))
     train = [i for i in train if i in fitted]
     test = [i for i in test if i in fitted]
+    notes: list[str] = []
+    seen = {data.key(c) for i in train for c in data.rows[i].conditions()}
+    if len(seen) == 1:
+        notes.append("every training row is of one condition: effects that move its metrics alike cannot be told "
+                     "apart there, and the calibrated value may rest on little (give conditions of several depths, "
+                     "speeds or angles, or another --holdout-every)")
     names, bounds = cand.names, np.array(cand.bounds())
     k = len(names)
     lo, hi = bounds[:, 0], bounds[:, 1]
@@ -261,7 +267,6 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     # no closer than that scatter
     fit_sigma = sigma if seed_spread is None else np.sqrt(sigma**2 + np.nan_to_num(seed_spread) ** 2)
     runs: list[str] = []
-    notes: list[str] = []
     base_sim = np.array([np.nan if not rr.per_seed or rr.per_seed[0] is None else rr.per_seed[0]
                          for rr in baseline.rows])
     # scale each parameter to [0, 1] so the quadratic is well conditioned
