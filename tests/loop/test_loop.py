@@ -378,6 +378,22 @@ def test_a_training_split_of_one_condition_is_noted(fake, tmp_path):
     assert any("every training row is of one condition" in n for n in alone.notes)
     assert "every training row is of one condition" in alone.markdown()
     assert not any("one condition" in n for n in split.notes)
+    assert not any("do not determine it" in n for n in split.notes)  # 0.75 within a few hundredths
+
+
+def test_a_value_the_training_rows_do_not_determine_is_noted(fake, tmp_path):
+    """A candidate the stand-in's forces do not feel (bond strength: only its seed noise changes
+    with it): the calibration's standard error is no narrower than a uniform spread over its range
+    (range / sqrt(12)), and the report says the training rows do not determine it."""
+    data = load_measured(_data(tmp_path / "d", []))
+    tr = trace_module.trace(data, ["bond_strength"], scene_set="paper", out_dir=tmp_path / "out",
+                            log=lambda m: None, pair_candidates=0)
+    sig = tr.signatures["bond_strength"]
+    cal = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
+                                     out_dir=tmp_path / "out", log=lambda m: None)
+    (lo, hi), = sig.candidate.bounds()
+    assert cal.std["bond_strength"] >= (hi - lo) / math.sqrt(12.0)
+    assert "bond_strength: its uncertainty" in cal.markdown() and "do not determine it" in cal.markdown()
 
 
 def test_help_documents_the_data_format_and_the_candidates(capsys):

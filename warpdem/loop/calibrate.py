@@ -362,6 +362,11 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         notes.append("the surfaces' gradient is singular at the optimum: no uncertainty")
     values = {n: float(lo[j] + u_star[j] * span[j]) for j, n in enumerate(names)}
     at_bound = [n for j, n in enumerate(names) if u_star[j] <= 1e-6 or u_star[j] >= 1 - 1e-6]
+    # a standard error no narrower than that of a uniform over the range (span / sqrt(12)): the
+    # training rows add nothing to what the range alone says
+    notes += [f"{n}: its uncertainty (± {std[j]:.3g}) is no narrower than a uniform spread over its range "
+              f"({lo[j]:.3g} to {hi[j]:.3g}, ± {span[j] / math.sqrt(12.0):.3g}): the training rows do not determine it"
+              for j, n in enumerate(names) if std[j] >= span[j] / math.sqrt(12.0)]
     if noise_seeds is None:
         noise_seeds = [int(s) for s in baseline.seeds if s is not None]
     res = baseline_with_seeds(with_candidate(data, cand, values, scene_set), noise_seeds, scene_set=scene_set,
