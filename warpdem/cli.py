@@ -148,11 +148,12 @@ noise floor per row (the measurement's uncertainty, the simulation's seed-to-see
 --min-relative-uncertainty), each candidate's signature (every condition run again with it
 switched on), a weighted least-squares fit of the residual on each signature (explained
 fraction, F-test and chi-square p-values, AIC/BIC), then the best candidate calibrated on the
-training conditions (every --holdout-every-th condition held out) and the error on the held-out
-ones before and after. Where the best acts only beyond its physical range, it is calibrated
-within it; where the calibration leaves more than noise, the trace runs again from the
-calibrated model (--stages) and everything found is calibrated together. Runs go into
-OUT/runs and are reused; the report is OUT/loop.md, .json and .png. Candidates: """
+training conditions (one in --holdout-every held out: those most inside the range of the
+others, whatever the file's order) and the error on the held-out ones before and after. Where
+the best acts only beyond its physical range, it is calibrated within it; where the calibration
+leaves more than noise, the trace runs again from the calibrated model (--stages) and
+everything found is calibrated together. Runs go into OUT/runs and are reused; the report is
+OUT/loop.md, .json and .png. Candidates: """
 
 
 def _loop(args: argparse.Namespace) -> int:
@@ -355,7 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--alpha", type=float, default=0.05,
                     help="significance level, divided by the number of candidates (default 0.05)")
     lp.add_argument("--holdout-every", type=int, default=3, metavar="N",
-                    help="hold out every N-th condition from calibration (default 3)")
+                    help="hold out one condition in N from calibration, those most inside the range "
+                         "the others span (default 3)")
     lp.add_argument("--design-points", type=int, metavar="N",
                     help="quasi-random calibration points per parameter (default: twice the response "
                          "surface's terms in all)")

@@ -362,6 +362,27 @@ def test_the_report_says_when_the_held_out_error_rose(fake, tmp_path):
         assert ("The held-out error rose" in worse.markdown()) is rose
 
 
+def test_the_report_says_when_the_held_out_rows_showed_only_noise_before(fake, tmp_path):
+    """Held-out rows half a sigma off before the calibration: their chi-square p-value is the
+    closed form for four degrees of freedom, exp(-x/2) (1 + x/2), above alpha, and the report says
+    their ratio says little; the hidden tool friction's own held-out rows, far beyond noise, are
+    not noted."""
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
+    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
+                            log=lambda m: None, pair_candidates=0)
+    sig = tr.signatures["soil_tool_friction"]
+    cal = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
+                                     out_dir=tmp_path / "out", log=lambda m: None)
+    assert cal.held_out_before_pvalue < 1e-6 and "show no more than noise" not in cal.markdown()
+    before = cal.residual_before.copy()
+    before[cal.test] = 0.5 * cal.sigma[cal.test]
+    quiet = dataclasses.replace(cal, residual_before=before)
+    assert len(cal.test) == 4
+    x = 4 * 0.25
+    assert quiet.held_out_before_pvalue == pytest.approx(math.exp(-x / 2) * (1 + x / 2), rel=1e-12)
+    assert "show no more than noise" in quiet.markdown()
+
+
 def test_a_training_split_of_one_condition_is_noted(fake, tmp_path):
     """Training on the rows of one condition (as the papers' data split: every other row a trend
     over held-out conditions) is said in the report; the default split of six conditions is not."""
@@ -381,11 +402,13 @@ def test_a_training_split_of_one_condition_is_noted(fake, tmp_path):
     assert not any("do not determine it" in n for n in split.notes)  # 0.75 within a few hundredths
 
 
-def test_a_value_the_training_rows_do_not_determine_is_noted(fake, tmp_path):
-    """A candidate the stand-in's forces do not feel (bond strength: only its seed noise changes
-    with it): the calibration's standard error is no narrower than a uniform spread over its range
-    (range / sqrt(12)), and the report says the training rows do not determine it."""
+def test_a_value_the_training_rows_do_not_determine_is_noted(fake, tmp_path, monkeypatch):
+    """A candidate the stand-in's forces do not feel (bond strength; the simulation without seed
+    noise, so its response is flat): the surfaces' gradient vanishes, the calibration's standard
+    error is no narrower than a uniform spread over its range (range / sqrt(12)), and the report
+    says the training rows do not determine it."""
     data = load_measured(_data(tmp_path / "d", []))
+    monkeypatch.setattr(sys.modules[__name__], "NOISE", 0.0)
     tr = trace_module.trace(data, ["bond_strength"], scene_set="paper", out_dir=tmp_path / "out",
                             log=lambda m: None, pair_candidates=0)
     sig = tr.signatures["bond_strength"]

@@ -35,33 +35,82 @@ import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import DIMENSIONLESS, ConfigError
+from ..scenes.schema import parse_override
 from ..validation.measured import MeasuredData
 from ..validation.validate import ValidationResult, validate
 from .candidates import Candidate
-from .trace import NoiseFloor, Signature, baseline_with_seeds, fitted_rows, scene_table, with_candidate
+from .trace import (
+    NoiseFloor,
+    Signature,
+    baseline_with_seeds,
+    fitted_rows,
+    noise_pvalue,
+    scene_table,
+    with_candidate,
+)
 
 __all__ = ["Calibration", "calibrate", "error_summary", "split_conditions"]
 
 
 def split_conditions(data: MeasuredData, holdout_every: int = 3) -> tuple[list[int], list[int]]:
-    """(training rows, held-out rows): every ``holdout_every``-th condition (the 3rd, 6th, ...
-    in the order of :meth:`MeasuredData.conditions`) is held out, with every row that needs
-    it. :class:`ConfigError` when that leaves either side empty."""
+    """(training rows, held-out rows): one condition in ``holdout_every`` (rounded down) is held
+    out, with every row that needs it. Which ones follows from the conditions' own values, not
+    the order of the file: the held-out conditions are those most inside the range the others
+    span, so that the calibration sees each varied key's end values and the held-out error
+    measures the calibrated model where it is meant to predict, between conditions it saw
+    (extrapolating past them mixes in how the effect's form carries there). A condition's
+    distance from inside is the number of its scene's varied numeric keys of three or more values
+    at whose smallest or largest value it sits; the only condition of its scene is held out
+    last. Ties go to conditions spread evenly over the file's order. :class:`ConfigError` when
+    that leaves either side empty."""
     if holdout_every < 2:
         raise ConfigError(f"holdout_every = {holdout_every!r}: must be >= 2")
     conds = data.conditions()
-    held = {data.key(c) for i, c in enumerate(conds) if i % holdout_every == holdout_every - 1}
-    test = [i for i, r in enumerate(data.rows) if any(data.key(c) in held for c in r.conditions())]
-    train = [i for i in range(len(data.rows)) if i not in set(test)]
-    if not held or not train:
-        raise ConfigError(f"{len(conds)} condition(s): holding out every {holdout_every}th leaves "
-                          f"{'no held-out' if not held else 'no training'} condition; give more conditions or "
+    n_held = len(conds) // holdout_every
+    if n_held == 0 or n_held == len(conds):
+        raise ConfigError(f"{len(conds)} condition(s): holding out one in {holdout_every} leaves "
+                          f"{'no held-out' if n_held == 0 else 'no training'} condition; give more conditions or "
                           f"a different holdout_every")
+    by_scene: dict[Path, list[int]] = {}
+    for j, c in enumerate(conds):
+        by_scene.setdefault(c.scene_path, []).append(j)
+    outside = [0.0] * len(conds)
+    for idx in by_scene.values():
+        if len(idx) == 1:
+            outside[idx[0]] = math.inf
+            continue
+        keys = sorted({parse_override(o)[0] for j in idx for o in conds[j].overrides})
+        for key in keys:
+            values = [data.value_of(conds[j], key) for j in idx]
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+                continue
+            if len(set(values)) < 3:
+                continue
+            lo, hi = min(values), max(values)
+            for j, v in zip(idx, values):
+                outside[j] += v in (lo, hi)
+    held: list[int] = []
+    for level in sorted(set(outside)):
+        tied = [j for j in range(len(conds)) if outside[j] == level]
+        want = n_held - len(held)
+        if len(tied) > want:  # spread evenly over the file's order
+            tied = [tied[int((q + 0.5) * len(tied) / want)] for q in range(want)]
+        held += tied
+        if len(held) == n_held:
+            break
+    keys = {data.key(conds[j]) for j in held}
+    test = [i for i, r in enumerate(data.rows) if any(data.key(c) in keys for c in r.conditions())]
+    train = [i for i in range(len(data.rows)) if i not in set(test)]
+    if not train:
+        raise ConfigError(f"{len(conds)} condition(s): holding out one in {holdout_every} leaves no training row "
+                          f"(every row needs a held-out condition); give more conditions or a different "
+                          f"holdout_every")
     return train, test
 
 
@@ -136,6 +185,8 @@ class Calibration:
     after: ValidationResult | None = None
     """The runs at the calibrated values (every condition, the baseline's seeds): the model the
     loop's next stage starts from."""
+    alpha: float = 0.05
+    """Significance level of :attr:`held_out_before_pvalue`'s note in the report."""
 
     def held_out(self) -> dict[str, dict[str, Any]]:
         """Error on the held-out rows before and after: :func:`error_summary` of each."""
@@ -146,6 +197,13 @@ class Calibration:
         """Error on the training rows before and after."""
         return {"before": error_summary(self.train, self.residual_before, self.sigma, self.measured, self.metrics),
                 "after": error_summary(self.train, self.residual_after, self.sigma, self.measured, self.metrics)}
+
+    @property
+    def held_out_before_pvalue(self) -> float:
+        """Chi-square p-value of the held-out rows' residual before calibration, sigma taken as
+        known: at or above :attr:`alpha` the held-out conditions show no more than noise before,
+        so their ratio after / before says little about the calibration. NaN without held-out rows."""
+        return noise_pvalue(np.array([self.residual_before[i] / self.sigma[i] for i in self.test], dtype=float))
 
     @property
     def held_out_ratio(self) -> float | None:
@@ -162,6 +220,7 @@ class Calibration:
                 "design": self.design, "reduced_chi2": f(self.reduced_chi2), "train_rows": self.train,
                 "test_rows": self.test, "held_out": self.held_out(), "training": self.training(),
                 "held_out_ratio": self.held_out_ratio,
+                "held_out_before_pvalue": f(self.held_out_before_pvalue),
                 "rows": [{"label": self.labels[i], "split": "held-out" if i in self.test else "train",
                           "measured": f(self.measured[i]), "sigma": f(self.sigma[i]),
                           "fit_sigma": f((self.sigma if self.fit_sigma is None else self.fit_sigma)[i]),
@@ -196,6 +255,11 @@ class Calibration:
         ratio = self.held_out_ratio
         if ratio is not None:
             lines += ["", f"Held-out RMS residual/σ after / before: {ratio:.3g}."]
+            p = self.held_out_before_pvalue
+            if p >= self.alpha:
+                lines += ["", f"Before the calibration the held-out rows show no more than noise (chi-square p = "
+                              f"{p:.3g}): the held-out conditions barely feel what was missing, so their ratio "
+                              f"says little about the calibration."]
             if ratio > 1.0:
                 lines += ["", "**The held-out error rose**: what was calibrated on the training conditions does not "
                               "carry over to those it did not see (the effect's form may not be the data's, or the "
@@ -208,7 +272,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
               signature: Signature | None = None, train: Sequence[int] | None = None,
               test: Sequence[int] | None = None, holdout_every: int = 3, design_points: int | None = None,
               extra_points: Sequence[Mapping[str, float]] = (), refine: int = 0, seed: int = 0,
-              noise_seeds: Sequence[int] | None = None, seed_spread: np.ndarray | None = None,
+              noise_seeds: Sequence[int] | None = None, seed_spread: np.ndarray | None = None, alpha: float = 0.05,
               scene_set: str = "cpu", device: str = "cpu", out_dir: str | os.PathLike = "out/loop",
               log: Callable[[str], None] | None = None, **validate_options: Any) -> Calibration:
     """Calibrate ``cand``'s parameters on the training rows (default :func:`split_conditions`)
@@ -226,7 +290,8 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     the model with ``cand`` switched on (:func:`~warpdem.loop.trace.switched_spread`); each design
     run is one such run, so the fit weighs each row by 1 / (sigma^2 + seed_spread^2), sigma the
     noise floor's (default: sigma alone). The errors before and after are both in units of
-    sigma."""
+    sigma. ``alpha``: the report notes held-out rows whose error before is within noise at this
+    level (:attr:`Calibration.held_out_before_pvalue`)."""
     from scipy import optimize, stats
 
     if train is None or test is None:
@@ -379,4 +444,5 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         at_bound=at_bound, design=[{n: float(v) for n, v in zip(names, p)} for p in points], reduced_chi2=red,
         residual_before=before, residual_after=after, sigma=sigma, measured=measured,
         metrics=[rr.row.metric for rr in baseline.rows], labels=[rr.row.label for rr in baseline.rows],
-        fit_sigma=None if seed_spread is None else fit_sigma, runs=list(dict.fromkeys(runs)), notes=notes, after=res)
+        fit_sigma=None if seed_spread is None else fit_sigma, runs=list(dict.fromkeys(runs)), notes=notes, after=res,
+        alpha=alpha)

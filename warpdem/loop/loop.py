@@ -252,7 +252,7 @@ def _check_data(data: MeasuredData, noise_seeds: Sequence[int]) -> None:
         raise ConfigError(f"measured data ({', '.join(map(str, data.files))}): every row is of kind trend, which the "
                           f"loop reports but does not fit; give a value, ratio or sign_change_at row")
     for c in data.conditions():
-        own = data._checker.value_of(c.scene_path, c.overrides, "seed")
+        own = data.value_of(c, "seed")
         if own in noise_seeds:
             raise ConfigError(f"noise_seeds = {list(noise_seeds)!r}: {own} is the own seed of {c.scene_path.name} "
                               f"({'; '.join(c.overrides) or 'base'}), which the baseline runs already: the repeat "
@@ -271,10 +271,10 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
-    the trace picks (:attr:`Trace.pick`), calibrate it on the training split (every
-    ``holdout_every``-th condition held out) and, while more than noise is left and fewer than
-    ``stages`` stages ran, trace again from the calibrated model and calibrate everything
-    switched on so far together; the last calibration refined ``refine`` times
+    the trace picks (:attr:`Trace.pick`), calibrate it on the training split (one condition in
+    ``holdout_every`` held out, :func:`~warpdem.loop.calibrate.split_conditions`) and, while
+    more than noise is left and fewer than ``stages`` stages ran, trace again from the
+    calibrated model and calibrate everything switched on so far together; the last calibration refined ``refine`` times
     (:func:`~warpdem.loop.calibrate.calibrate`); then report.
     ``workers`` and ``scheduler``: each trace's signatures and pairs run together on Dask, one
     task per candidate or pair (:func:`~warpdem.loop.trace.trace`); the baseline and the
@@ -353,7 +353,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             cand = new[0]
             step = functools.partial(calibrate, data, cand, tr.baseline, tr.noise, signature=tr.signatures[cand.name],
                                      train=train, test=test, design_points=design_points,
-                                     seed_spread=switched_spread(tr.baseline, measured_on), **run)
+                                     seed_spread=switched_spread(tr.baseline, measured_on), alpha=alpha, **run)
         else:
             # design points beside the quasi-random ones: the model this stage traced, the new
             # candidates' signature levels from it (their runs exist) and the values the trace implies
@@ -367,7 +367,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             first = done[0].trace
             step = functools.partial(calibrate, data, combined(*switched), first.baseline, first.noise, train=train,
                                      test=test, design_points=design_points, extra_points=[here, *levels, wanted],
-                                     seed_spread=switched_spread(first.baseline, measured_on), **run)
+                                     seed_spread=switched_spread(first.baseline, measured_on), alpha=alpha,
+                                     **run)
         # a stage's calibration only sets the model the next trace starts from: only the last is refined
         cal = step(refine=0)
         state = {f"{cal.candidate.name}.{n}" if len(switched) == 1 else n: v for n, v in cal.values.items()}

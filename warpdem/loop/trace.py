@@ -1298,15 +1298,22 @@ def _values(vals: Sequence[float]) -> str:
     return ", ".join(f"{v:.3g}" for v in vals)
 
 
-def residual_pvalue(baseline: ValidationResult, noise: NoiseFloor, rows: Sequence[int]) -> float:
-    """Chi-square p-value of the baseline's residual over ``rows`` with the noise floor's sigma
-    taken as known: small when more than noise is left."""
+def noise_pvalue(z: np.ndarray) -> float:
+    """Chi-square p-value of normalised residuals ``z`` (residual / sigma, sigma taken as known;
+    the finite ones, each a degree of freedom): small when more than noise is left. NaN when
+    none is finite."""
     from scipy import stats
 
-    r = np.array([np.nan if baseline.rows[i].residual is None else baseline.rows[i].residual for i in rows])
-    z = r / noise.total[list(rows)]
+    z = np.asarray(z, dtype=float)
     z = z[np.isfinite(z)]
     return float(stats.chi2.sf(float(z @ z), z.size)) if z.size else math.nan
+
+
+def residual_pvalue(baseline: ValidationResult, noise: NoiseFloor, rows: Sequence[int]) -> float:
+    """Chi-square p-value of the baseline's residual over ``rows`` with the noise floor's sigma
+    taken as known (:func:`noise_pvalue`): small when more than noise is left."""
+    r = np.array([np.nan if baseline.rows[i].residual is None else baseline.rows[i].residual for i in rows])
+    return noise_pvalue(r / noise.total[list(rows)])
 
 
 def _number(key: str, value: Any, low: float, high: float, low_open: bool = False, high_open: bool = False) -> float:

@@ -272,6 +272,12 @@ class MeasuredData:
         """The :func:`condition_key` of ``condition`` (each scene file read once)."""
         return self._checker.key(*condition)
 
+    def value_of(self, condition: Condition, key: str) -> Any:
+        """The value of the dotted ``key`` in ``condition``'s scene with its overrides (the
+        file's, else the schema's or the opener type's default; each scene file read once);
+        :class:`ConfigError` when it has none."""
+        return self._checker.value_of(condition.scene_path, condition.overrides, key)
+
 
 # --------------------------------------------------------------------------------------------
 # loading
