@@ -332,6 +332,40 @@ def test_the_noise_floor_pools_the_seed_spread_per_metric(fake, tmp_path):
     assert noise.total[0] == pytest.approx(expected)
 
 
+def test_the_noise_floor_pools_the_replicates_spread_per_metric(fake, tmp_path):
+    """Rows that give three replicates and no uncertainty: each row's measurement sigma is the
+    standard error of the replicates with their variance pooled over the rows of its metric,
+    computed here by hand; a row whose replicates happen to agree takes the pooled spread, not
+    its own; a row with a stated uncertainty keeps it and stays out of the pool."""
+    path = _data(tmp_path / "d", [])
+    table = list(csv.reader(path.open()))
+    header = table[0]
+    col_u, col_rep, col_m = header.index("uncertainty"), header.index("replicates"), header.index("metric")
+    rng = np.random.default_rng(3)
+    replicates: dict[int, np.ndarray] = {}
+    for k, line in enumerate(table[1:]):
+        if k == 1:  # stated: kept
+            continue
+        reps = float(line[header.index("value")]) + rng.normal(scale=0.05, size=3)
+        if k == 2:
+            reps = np.full(3, reps[0]) + np.array([0.0, 1e-6, -1e-6])  # three replicates that agree
+        replicates[k] = reps
+        line[col_u], line[col_rep] = "", ";".join(repr(float(v)) for v in reps)
+    with path.open("w", newline="") as fh:
+        csv.writer(fh).writerows(table)
+    data = load_measured(path)
+    base = trace_module.baseline_with_seeds(data, (1, 2), scene_set="paper", device="cpu", out_dir=tmp_path)
+    noise = trace_module.noise_floor(base, 0.0)
+    for k, line in enumerate(table[1:]):
+        if k == 1:
+            assert noise.measurement[k] == pytest.approx(float(line[col_u]))
+            continue
+        same = [j for j in replicates if table[1 + j][col_m] == line[col_m]]
+        pooled = np.mean([np.var(replicates[j], ddof=1) for j in same])
+        assert noise.measurement[k] == pytest.approx(math.sqrt(pooled / 3), rel=1e-9)
+    assert noise.measurement[2] > 100 * np.std(replicates[2], ddof=1)
+
+
 def test_the_command_line(fake, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(loop_module, "trace", trace_module.trace)
     path = _data(tmp_path / "d", ["interactions.2.static_friction=0.75"])

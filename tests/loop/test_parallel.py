@@ -129,7 +129,7 @@ def test_two_workers_give_the_signatures_of_one_after_another(tmp_path):
     pytest.importorskip("distributed")
     opts = dict(cache_dir=tmp_path / "beds", frame_stride=100_000)
     data = load_measured(make_data(tmp_path / "data", ["interactions.2.static_friction=0.75"],
-                                   conditions=CONDITIONS[:2], **opts))
+                                   conditions=CONDITIONS[:2], seeds=(7,), **opts))
     assert len(data.conditions()) == 2
     quiet = dict(scene_set="paper", device="cpu", log=lambda m: None, **opts)
     baseline = trace_module.baseline_with_seeds(data, (), out_dir=tmp_path / "base", **quiet)

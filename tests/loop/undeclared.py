@@ -6,7 +6,9 @@ The conditions are what a soil-bin study varies: the rake angle (30, 60, 90 deg)
 mean draught and vertical force of the pass; the first also gives the bed's voidage, as a
 soil-bin study reports the bed's bulk density once per bin. Noise: Gaussian, a stated fraction of
 each force (``relative_noise``) and a stated absolute voidage noise (``voidage_noise``), both
-written as the rows' uncertainty, from a particle seed the loop does not run.
+written as the rows' uncertainty, on a run of a particle seed the loop does not run. With
+several seeds each condition is replicated, as a soil bin replicates it: each row the mean of
+the noisy replicates, the replicates in its ``replicates`` column.
 """
 from __future__ import annotations
 
@@ -27,6 +29,10 @@ CONDITIONS = tuple(f"opener.shape.rake_angle_deg={a!r};opener.depth_m={d!r}"
 FORCE_METRICS = ("draught_mean_N", "vertical_force_mean_N")
 BED_METRICS = ("undisturbed_voidage",)
 """Measured once, in the first condition: a property of the bed, not of the pass."""
+
+MEASURED_SEEDS = (7,)
+"""The particle seed of each measured condition's run (not the scene's own, 0, nor the loop's
+noise seeds, 1 and 2); more seeds make replicates."""
 
 
 def _row_metrics(i: int) -> tuple[str, ...]:
@@ -59,12 +65,14 @@ def measured_csv(folder: Path, conditions: Sequence[str], kinds: Sequence[str] |
 
 
 def make_data(folder: Path, hidden: Sequence[str], *, relative_noise: float = 0.03, voidage_noise: float = 0.003,
-              seed: int = 7, noise_seed: int = 0, name: str = "measured.csv",
+              seeds: Sequence[int] = MEASURED_SEEDS, noise_seed: int = 0, name: str = "measured.csv",
               conditions: Sequence[str] = CONDITIONS, **validate_options) -> Path:
-    """Run every condition of the tiny bin with the ``hidden`` overrides (and particle seed
-    ``seed``, not the scene's), add Gaussian noise (module docstring; stated as the uncertainty)
-    and write the CSV ``name`` beside a copy of the scene file (data sets of one folder share
-    their runs); returns the CSV's path."""
+    """Run every condition of the tiny bin with the ``hidden`` overrides, once per particle seed
+    of ``seeds`` (none the scene's), add Gaussian noise to each (module docstring) and write the
+    CSV ``name`` beside a copy of the scene file (data sets of one folder share their runs);
+    returns the CSV's path. One seed: each row that run, its noise's sigma stated as the
+    uncertainty; several: replicates, each row their mean with the replicates themselves (the
+    loop takes their pooled standard error as the uncertainty)."""
     scene = _scene_beside(folder)
     probe = folder / f"probe-{name}"
     wanted = [(cond, m) for i, cond in enumerate(conditions) for m in _row_metrics(i)]
@@ -75,17 +83,20 @@ def make_data(folder: Path, hidden: Sequence[str], *, relative_noise: float = 0.
             over = ";".join(o for o in (cond, *hidden) if o)
             w.writerow(["probe", "", "", scene.name, over, m, "value", "1", "N" if m.endswith("_N") else "-",
                         "", "", "", ""])
-    res = validate(load_measured(probe), scene_set="paper", out_dir=folder / "hidden", seeds=[seed],
+    res = validate(load_measured(probe), scene_set="paper", out_dir=folder / "hidden", seeds=list(seeds),
                    write_report=False, log=lambda m: None, **validate_options)
     probe.unlink()
     rng = np.random.default_rng(noise_seed)
     rows = [list(COLUMNS)]
     for rr, (cond, m) in zip(res.rows, wanted):
-        assert rr.simulated is not None, rr.why
-        sigma = relative_noise * abs(rr.simulated) if m.endswith("_N") else voidage_noise
-        value = float(rr.simulated + rng.normal(scale=sigma))
-        rows.append(["synthetic", "", "tiny bin pass", scene.name, cond, m, "value", repr(value),
-                     "N" if m.endswith("_N") else "-", repr(sigma), "", "",
+        assert rr.simulated is not None and None not in rr.per_seed, rr.why
+        runs = np.array(rr.per_seed, dtype=float)
+        sigma = relative_noise * np.abs(runs) if m.endswith("_N") else np.full(runs.size, voidage_noise)
+        replicates = runs + rng.normal(scale=sigma)
+        stated, listed = ((repr(float(sigma[0])), "") if runs.size == 1
+                          else ("", ";".join(map(repr, replicates.tolist()))))
+        rows.append(["synthetic", "", "tiny bin pass", scene.name, cond, m, "value", repr(float(replicates.mean())),
+                     "N" if m.endswith("_N") else "-", stated, listed, "",
                      "made with " + ("; ".join(hidden) or "nothing hidden")])
     out = folder / name
     with out.open("w", newline="") as fh:

@@ -5,9 +5,9 @@
    each row is simulated (mean over the seeds) - measured.
 2. Noise floor: per row, sigma^2 = u^2 + s^2 / n + (f |measured|)^2 -- ``u`` the measurement's
    standard deviation (the ``uncertainty`` column, else the standard error of the
-   ``replicates``), ``s`` the simulation's seed-to-seed standard deviation of that metric
-   (pooled over the rows of the same metric and kind: DEM results are chaotic, three seeds
-   give a poor spread per row), ``n`` the number of seeds and ``f`` a relative floor
+   ``replicates``, their spread pooled over the rows of the same metric and kind), ``s`` the
+   simulation's seed-to-seed standard deviation of that metric (pooled likewise: DEM results
+   are chaotic, three seeds give a poor spread per row), ``n`` the number of seeds and ``f`` a relative floor
    (``min_relative_uncertainty``) so that a row nobody gave an uncertainty for cannot weigh
    without bound. A candidate's fit is weighted by sigma^2 + s^2 (:attr:`NoiseFloor.fit`):
    its signature comes from one run per setting, which carries a run's seed noise.
@@ -146,12 +146,17 @@ def fitted_rows(rows: Sequence[MeasuredRow]) -> list[int]:
     return [i for i, r in enumerate(rows) if r.kind != "trend"]
 
 
-def _measurement_sigma(row: MeasuredRow) -> float:
-    if row.uncertainty:
-        return float(row.uncertainty)
-    if len(row.replicates) > 1:
-        return float(np.std(row.replicates, ddof=1) / math.sqrt(len(row.replicates)))
-    return 0.0
+def _measurement_sigma(rows: Sequence[RowResult]) -> np.ndarray:
+    """Per row, the measurement's sigma (SI): its stated uncertainty, else the standard error of
+    its replicates, their standard deviation pooled over the rows of its metric and kind that
+    give replicates (three replicates give as poor a spread per row as three seeds do, and a row
+    whose few replicates happen to agree would weigh without measure), else 0."""
+    spread = [float(np.std(rr.row.replicates, ddof=1)) if not rr.row.uncertainty and len(rr.row.replicates) > 1
+              else None for rr in rows]
+    pooled = _pooled_by_metric(rows, spread)
+    return np.array([float(rr.row.uncertainty) if rr.row.uncertainty
+                     else p / math.sqrt(len(rr.row.replicates)) if s is not None else 0.0
+                     for rr, s, p in zip(rows, spread, pooled)])
 
 
 @dataclass
@@ -215,7 +220,7 @@ def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.
     of its metric and kind (0 when no row of that metric has one)."""
     rows = baseline.rows
     sim = np.nan_to_num(_pooled_by_metric(rows, [rr.simulated_std for rr in rows]), nan=0.0)
-    meas = np.array([_measurement_sigma(rr.row) for rr in rows])
+    meas = _measurement_sigma(rows)
     n = max(1, len(baseline.seeds))
     floor = np.array([min_relative_uncertainty * abs(rr.row.value) for rr in rows])
     total = np.sqrt(meas**2 + sim**2 / n + floor**2)
