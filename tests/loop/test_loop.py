@@ -91,6 +91,19 @@ def _data(folder: Path, hidden: list[str], noise: float = NOISE) -> Path:
     return folder / "measured.csv"
 
 
+def _traced(data, candidate: str, tmp_path: Path):
+    """The stand-in's trace of ``candidate`` alone (no pairs) and its signature."""
+    tr = trace_module.trace(data, [candidate], scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None,
+                            pair_candidates=0)
+    return tr, tr.signatures[candidate]
+
+
+def _calibrated(data, tr, sig, tmp_path: Path, **options):
+    """The stand-in's calibration of ``sig``'s candidate from the trace ``tr``; ``options`` go to calibrate."""
+    return calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
+                                      out_dir=tmp_path / "out", log=lambda m: None, **options)
+
+
 def test_a_hidden_soil_tool_friction_is_named_recovered_and_cuts_the_held_out_error(fake, tmp_path):
     data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
     res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
@@ -245,9 +258,7 @@ def test_the_seed_spread_of_the_switched_on_model_is_measured_from_its_signature
     monkeypatch.setattr(sys.modules[__name__], "CHAOS", 0.05)
     data = load_measured(_data(tmp_path / "d", ['interactions.0.law="jkr"',
                                                 "interactions.0.surface_energy_J_per_m2=3.0"]))
-    tr = trace_module.trace(data, ["jkr_cohesion"], scene_set="paper", out_dir=tmp_path / "out",
-                            log=lambda m: None, pair_candidates=0)
-    sig = tr.signatures["jkr_cohesion"]
+    tr, sig = _traced(data, "jkr_cohesion", tmp_path)
     assert sig.levels == {"surface_energy": [2.0, 5.0]}
     spread = trace_module.switched_spread(tr.baseline, [sig])
     for metric in ("vertical_force_mean_N", "draught_mean_N"):
@@ -278,14 +289,11 @@ def test_the_calibration_weighs_a_row_by_the_scatter_of_its_switched_on_runs(fak
     with path.open("w", newline="") as fh:
         csv.writer(fh).writerows(table)
     data = load_measured(path)
-    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
-                            log=lambda m: None, pair_candidates=0)
-    sig = tr.signatures["soil_tool_friction"]
-    common = dict(signature=sig, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
-    plain = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, **common)
+    tr, sig = _traced(data, "soil_tool_friction", tmp_path)
+    plain = _calibrated(data, tr, sig, tmp_path)
     spread = np.zeros(len(data.rows))
     spread[off] = 100.0
-    weighed = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, seed_spread=spread, **common)
+    weighed = _calibrated(data, tr, sig, tmp_path, seed_spread=spread)
     assert abs(plain.values["static_friction"] - 0.75) > 0.05
     assert weighed.values["static_friction"] == pytest.approx(0.75, abs=0.02)
     # the errors before and after stay in units of the noise floor's sigma
@@ -383,11 +391,8 @@ def test_the_report_says_when_the_held_out_error_rose(fake, tmp_path):
     """The same calibration with its held-out residuals after doubled, and then halved: the
     report says the error rose only where the ratio is above one."""
     data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
-    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
-                            log=lambda m: None, pair_candidates=0)
-    sig = tr.signatures["soil_tool_friction"]
-    cal = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
-                                     out_dir=tmp_path / "out", log=lambda m: None)
+    tr, sig = _traced(data, "soil_tool_friction", tmp_path)
+    cal = _calibrated(data, tr, sig, tmp_path)
     for factor, rose in ((2.0, True), (0.5, False)):
         after = cal.residual_before.copy()
         after[cal.test] *= factor
@@ -402,11 +407,8 @@ def test_the_report_says_when_the_held_out_rows_showed_only_noise_before(fake, t
     their ratio says little; the hidden tool friction's own held-out rows, far beyond noise, are
     not noted."""
     data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
-    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
-                            log=lambda m: None, pair_candidates=0)
-    sig = tr.signatures["soil_tool_friction"]
-    cal = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
-                                     out_dir=tmp_path / "out", log=lambda m: None)
+    tr, sig = _traced(data, "soil_tool_friction", tmp_path)
+    cal = _calibrated(data, tr, sig, tmp_path)
     assert cal.held_out_before_pvalue < 1e-6 and "show no more than noise" not in cal.markdown()
     before = cal.residual_before.copy()
     before[cal.test] = 0.5 * cal.sigma[cal.test]
@@ -421,15 +423,12 @@ def test_a_training_split_of_one_condition_is_noted(fake, tmp_path):
     """Training on the rows of one condition (as the papers' data split: every other row a trend
     over held-out conditions) is said in the report; the default split of six conditions is not."""
     data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
-    tr = trace_module.trace(data, ["soil_tool_friction"], scene_set="paper", out_dir=tmp_path / "out",
-                            log=lambda m: None, pair_candidates=0)
-    sig = tr.signatures["soil_tool_friction"]
-    common = dict(signature=sig, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    tr, sig = _traced(data, "soil_tool_friction", tmp_path)
     first = data.key(data.rows[0].condition)
     one = [i for i, r in enumerate(data.rows) if data.key(r.condition) == first]
     rest = [i for i in range(len(data.rows)) if i not in one]
-    alone = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, train=one, test=rest, **common)
-    split = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, **common)
+    alone = _calibrated(data, tr, sig, tmp_path, train=one, test=rest)
+    split = _calibrated(data, tr, sig, tmp_path)
     assert any("every training row is of one condition" in n for n in alone.notes)
     assert "every training row is of one condition" in alone.markdown()
     assert not any("one condition" in n for n in split.notes)
@@ -443,11 +442,8 @@ def test_a_value_the_training_rows_do_not_determine_is_noted(fake, tmp_path, mon
     says the training rows do not determine it."""
     data = load_measured(_data(tmp_path / "d", []))
     monkeypatch.setattr(sys.modules[__name__], "NOISE", 0.0)
-    tr = trace_module.trace(data, ["bond_strength"], scene_set="paper", out_dir=tmp_path / "out",
-                            log=lambda m: None, pair_candidates=0)
-    sig = tr.signatures["bond_strength"]
-    cal = calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
-                                     out_dir=tmp_path / "out", log=lambda m: None)
+    tr, sig = _traced(data, "bond_strength", tmp_path)
+    cal = _calibrated(data, tr, sig, tmp_path)
     (lo, hi), = sig.candidate.bounds()
     assert cal.std["bond_strength"] >= (hi - lo) / math.sqrt(12.0)
     assert "bond_strength: its uncertainty" in cal.markdown() and "do not determine it" in cal.markdown()
