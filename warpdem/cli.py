@@ -144,6 +144,7 @@ LOOP_EPILOG = VALIDATE_EPILOG.split("Lines starting")[0] + """\
 Lines starting with '#' are comments. Rows of kind trend are reported, not fitted.
 
 The loop: the baseline (every condition with the scene's seed and each --noise-seeds), the
+residual (the mean over the noise seeds no signature runs, less the measured value), the
 noise floor per row (the measurement's uncertainty, the simulation's seed-to-seed spread and
 --min-relative-uncertainty), each candidate's signature (every condition run again with it
 switched on), a weighted least-squares fit of the residual on each signature (explained
@@ -334,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
     val.set_defaults(func=_validate)
 
     from warpdem.loop import CANDIDATES
-    from warpdem.loop.trace import PAIR_CANDIDATES, SENSITIVITY_TRAJECTORIES
+    from warpdem.loop.trace import NOISE_SEEDS, PAIR_CANDIDATES, SENSITIVITY_TRAJECTORIES
 
     lp = sub.add_parser("loop", help="trace the residual to the effect the model lacks, calibrate it, report "
                                      "the held-out error before and after", parents=[common],
@@ -346,11 +347,13 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("data", nargs="+", metavar="DATA.csv", help="measured-data files (any folder)")
     _add_measured_run_options(lp, "loop")
     lp.add_argument("--candidates", metavar="A,B", help="comma-separated candidate names (default: all)")
-    lp.add_argument("--noise-seeds", type=int, nargs="*", default=[1, 2], metavar="N",
-                    help="particle seeds of the repeat baseline runs beside the scene's own (default: 1 2)")
+    lp.add_argument("--noise-seeds", type=int, nargs="*", default=list(NOISE_SEEDS), metavar="N",
+                    help="particle seeds of the repeat baseline runs beside the scene's own (default: "
+                         f"{' '.join(map(str, NOISE_SEEDS))})")
     lp.add_argument("--signature-seeds", type=int, nargs="*", metavar="N",
-                    help="seeds besides the scene's that each signature is averaged over, each one of the noise "
-                         "seeds (default: all of them; none given: the scene's only, a third of the runs)")
+                    help="noise seeds besides the scene's that each signature is averaged over; the residual is "
+                         "the mean over the other noise seeds, so that its seed noise is not the signatures' "
+                         "(default: the first half of the noise seeds; none given: the scene's only)")
     lp.add_argument("--min-relative-uncertainty", type=float, default=0.01, metavar="F",
                     help="relative floor of each row's sigma (default 0.01)")
     lp.add_argument("--alpha", type=float, default=0.05,

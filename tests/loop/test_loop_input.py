@@ -90,8 +90,8 @@ ALLOWED = {
     "design_points": lambda v: v is None or _whole(v, 1),
     "alpha": lambda v: _real_in(v, 0, 1, True, True),
     "min_relative_uncertainty": lambda v: _real_in(v, 0, 1, False, False),
-    "noise_seeds": lambda v: _seeds_ok(v) and SCENE_SEED not in v,
-    "signature_seeds": lambda v: v is None or (_seeds_ok(v) and set(v) <= {1, 2}),
+    "noise_seeds": lambda v: _seeds_ok(v) and SCENE_SEED not in v and len(v) >= 1,  # one left for the residual
+    "signature_seeds": lambda v: v is None or (_seeds_ok(v) and set(v) < {1, 2, 3, 4}),
     "candidates": lambda v: v is None or (isinstance(v, list) and bool(v) and all(c in CANDIDATES for c in v)
                                           and len(set(v)) == len(v)),
     "scene_set": lambda v: v in ("paper", "cpu", "smoke"),
@@ -99,7 +99,7 @@ ALLOWED = {
     "frame_stride": lambda v: v is None or _whole(v, 1),
     "workers": lambda v: v is None or _whole(v, 1),
 }
-"""Option -> whether a value is allowed (the other options at their defaults: noise seeds 1 and 2)."""
+"""Option -> whether a value is allowed (the other options at their defaults: noise seeds 1 to 4)."""
 
 ANY = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.sampled_from([2**53, 2**63, 2**64, 10**30]),
                 st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(["", "2", "cpu", "0.05"]),
@@ -161,7 +161,10 @@ BAD_LOOP = [
     ("noise_seeds", [2**63], "noise_seeds[0] = 9223372036854775808"),
     ("noise_seeds", 3, "noise_seeds = 3: must be a list of whole numbers"),  # else: TypeError
     ("noise_seeds", "12", "noise_seeds = '12': must be a list"),  # else: seeds 1 and 2
-    ("signature_seeds", [5], "signature_seeds [5]: not among the noise seeds [1, 2]"),  # else: every candidate skipped
+    ("signature_seeds", [5], "signature_seeds [5]: not among the noise seeds [1, 2, 3, 4]"),  # else: all skipped
+    # else: a candidate that does nothing fits the seed noise its signature shares with the residual
+    ("signature_seeds", [1, 2, 3, 4], "no noise seed is left for the residual"),
+    ("noise_seeds", [], "noise_seeds = [], signature_seeds = []: no noise seed is left for the residual"),
     ("signature_seeds", [1, 1], "signature_seeds = [1, 1]: 1 given twice"),
     ("candidates", [], "candidates = []: none to trace"),  # else: a trace of nothing
     ("candidates", "soil_tool_friction", "must be a list of candidate names"),  # else: 'candidates ['s', 'o', ...]'
@@ -282,6 +285,7 @@ def test_a_bad_option_of_trace_is_refused_before_anything_runs(nothing_runs, tmp
 def test_check_trace_options_takes_the_defaults_and_refuses_bad_values():
     trace_module.check_trace_options()
     trace_module.check_trace_options(list(CANDIDATES), [3, 4], [4], 0.0, 0.999)
+    trace_module.check_trace_options(noise_seeds=[7], signature_seeds=[])
     for kw in ({"candidates": ["nope"]}, {"noise_seeds": [1, 1]}, {"signature_seeds": [5]}, {"alpha": 1.0},
                {"min_relative_uncertainty": -1e-9}):
         with pytest.raises(ConfigError, match=next(iter(kw)).split("_")[0]):
@@ -306,7 +310,8 @@ CLI_LOOP = [
     (["--noise-seeds", "1", "1"], "noise_seeds = [1, 1]: 1 given twice"),
     (["--noise-seeds", "0", "3"], "0 is the own seed of tiny_bin.toml"),
     (["--noise-seeds", "-4"], "noise_seeds[0] = -4"),
-    (["--signature-seeds", "3"], "signature_seeds [3]: not among the noise seeds [1, 2]"),
+    (["--signature-seeds", "5"], "signature_seeds [5]: not among the noise seeds [1, 2, 3, 4]"),
+    (["--noise-seeds", "3", "--signature-seeds", "3"], "no noise seed is left for the residual"),
     (["--candidates", "nope,soil_tool_friction"], "candidates ['nope']: unknown"),
     (["--candidates", ","], "candidates = []: none to trace"),  # else: a trace of no candidate
     (["--frame-stride", "0"], "frame_stride = 0"),

@@ -98,8 +98,8 @@ def test_skipped_candidates_give_the_reasons_of_one_after_another(tmp_path):
                         parameters={"x": Parameter(DIMENSIONLESS, low=0.0, high=1.0, default=0.0)},
                         overrides=lambda table, values: [f"interactions.0.no_such_key={values['x']!r}"])
     cands = ["subsoil_density", refused]  # the tiny bin has one layer: no subsoil
-    nothing = ValidationResult(rows=[], runs=[], scene_set="paper", device="cpu", out_dir=tmp_path, seeds=[None])
-    common = dict(scene_set="paper", baseline=nothing, noise_seeds=(), signature_seeds=(), log=lambda m: None)
+    nothing = ValidationResult(rows=[], runs=[], scene_set="paper", device="cpu", out_dir=tmp_path, seeds=[None, 1])
+    common = dict(scene_set="paper", baseline=nothing, noise_seeds=(1,), signature_seeds=(), log=lambda m: None)
     par = trace_module.trace(data, cands, out_dir=tmp_path / "par", workers=2, **common)
     seq = trace_module.trace(data, cands, out_dir=tmp_path / "seq", **common)
     assert par.skipped == seq.skipped and not par.signatures and not (tmp_path / "par" / "runs").exists()
@@ -132,10 +132,11 @@ def test_two_workers_give_the_signatures_of_one_after_another(tmp_path):
                                    conditions=CONDITIONS[:2], seeds=(7,), **opts))
     assert len(data.conditions()) == 2
     quiet = dict(scene_set="paper", device="cpu", log=lambda m: None, **opts)
-    baseline = trace_module.baseline_with_seeds(data, (), out_dir=tmp_path / "base", **quiet)
+    # seed 1 for the residual, the scene's for the signatures
+    baseline = trace_module.baseline_with_seeds(data, (1,), out_dir=tmp_path / "base", **quiet)
     cands = [dataclasses.replace(CANDIDATES["soil_tool_friction"], levels={"static_friction": (0.9,)}),
              dataclasses.replace(CANDIDATES["rolling_resistance"], levels={"rolling_friction": (0.5,)})]
-    common = dict(noise_seeds=(), signature_seeds=(), baseline=baseline, **quiet)
+    common = dict(noise_seeds=(1,), signature_seeds=(), baseline=baseline, **quiet)
     t0 = time.perf_counter()
     par = trace_module.trace(data, cands, out_dir=tmp_path / "par", workers=2, **common)
     t1 = time.perf_counter()

@@ -27,6 +27,7 @@ from ..validation.validate import check_report_options, check_run_options, check
 from .calibrate import Calibration, calibrate, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
+    NOISE_SEEDS,
     PAIR_CANDIDATES,
     SENSITIVITY_TRAJECTORIES,
     PairSignature,
@@ -205,10 +206,11 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
 
     tr, cal = result.trace, result.calibration
     rows = tr.rows
-    sigma = tr.noise.total
+    # the calibration's before and after are means over every baseline seed, the trace's over the residual's
+    sigma, residual = (tr.noise.total, tr.residual) if cal is None else (cal.sigma, cal.residual_before)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     x = np.arange(len(rows))
-    before = np.array([tr.residual[i] / sigma[i] for i in rows])
+    before = np.array([residual[i] / sigma[i] for i in rows])
     ax1.bar(x - 0.2, before, 0.4, label="before", color="C0")
     if cal is not None:
         after = np.array([cal.residual_after[i] / sigma[i] for i in rows])
@@ -261,7 +263,7 @@ def _check_data(data: MeasuredData, noise_seeds: Sequence[int]) -> None:
 
 def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLike],
                candidates: Sequence[str | Candidate] | None = None, *, scene_set: str = "cpu", device: str = "cpu",
-               out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
+               out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = NOISE_SEEDS,
                signature_seeds: Sequence[int] | None = None,
                min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
                design_points: int | None = None, calibrate_best: bool = True, stages: int = 2, refine: int = 0,
@@ -351,7 +353,9 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             measured_on.append(tr.pair_signatures[tr.joint.candidate])
         if len(switched) == 1:
             cand = new[0]
-            step = functools.partial(calibrate, data, cand, tr.baseline, tr.noise, signature=tr.signatures[cand.name],
+            step = functools.partial(calibrate, data, cand, tr.baseline,
+                                     noise_floor(tr.baseline, min_relative_uncertainty),
+                                     signature=tr.signatures[cand.name],
                                      train=train, test=test, design_points=design_points,
                                      seed_spread=switched_spread(tr.baseline, measured_on), alpha=alpha, **run)
         else:
@@ -365,7 +369,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             wanted = {**here, **{f"{c.name}.{n}": float(np.clip(v, lo, hi)) for f, c in zip(picked, new)
                                  for n, v, (lo, hi) in zip(c.names, f.implied, c.bounds())}}
             first = done[0].trace
-            step = functools.partial(calibrate, data, combined(*switched), first.baseline, first.noise, train=train,
+            step = functools.partial(calibrate, data, combined(*switched), first.baseline,
+                                     noise_floor(first.baseline, min_relative_uncertainty), train=train,
                                      test=test, design_points=design_points, extra_points=[here, *levels, wanted],
                                      seed_spread=switched_spread(first.baseline, measured_on), alpha=alpha,
                                      **run)

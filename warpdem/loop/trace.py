@@ -1,13 +1,20 @@
 """Tracing the residual to the effect the model lacks.
 
 1. Baseline: every measured condition run through :func:`warpdem.validation.validate` with the
-   scene files as given, with the scene's own seed and ``noise_seeds`` more; the residual of
-   each row is simulated (mean over the seeds) - measured.
+   scene files as given, with the scene's own seed and ``noise_seeds`` more. The signatures
+   (3.) are changes from the baseline runs of the scene's seed and ``signature_seeds``; the
+   residual of each row is simulated - measured, the simulated value the mean over the other
+   noise seeds (:func:`split_seeds`), so that its seed noise is not the signatures' (a
+   signature and a residual from the same baseline run share that run's noise, and a candidate
+   that does nothing then fits part of the residual: measured on replicated data where nothing
+   was missing, the cohesion's signature explained 51.8 % of it with the seeds shared, 16.8-30.1 %
+   with them apart).
 2. Noise floor: per row, sigma^2 = u^2 + s^2 / n + (f |measured|)^2 -- ``u`` the measurement's
    standard deviation (the ``uncertainty`` column, else the standard error of the
    ``replicates``, their spread pooled over the rows of the same metric and kind), ``s`` the
    simulation's seed-to-seed standard deviation of that metric (pooled likewise: DEM results
-   are chaotic, three seeds give a poor spread per row), ``n`` the number of seeds and ``f`` a relative floor
+   are chaotic, a few seeds give a poor spread per row; from every seed of the baseline), ``n``
+   the number of seeds the residual averages and ``f`` a relative floor
    (``min_relative_uncertainty``) so that a row nobody gave an uncertainty for cannot weigh
    without bound. A candidate's fit is weighted by sigma^2 + s^2 (:attr:`NoiseFloor.fit`):
    its signature comes from one run per setting, which carries a run's seed noise.
@@ -88,6 +95,8 @@ __all__ = [
     "noise_floor",
     "rank",
     "residual_pvalue",
+    "seed_residual",
+    "split_seeds",
     "switched_spread",
     "scene_table",
     "signature",
@@ -162,7 +171,7 @@ def _measurement_sigma(rows: Sequence[RowResult]) -> np.ndarray:
 @dataclass
 class NoiseFloor:
     """Per row: the measurement's sigma, the simulation's pooled seed-to-seed sigma (one run),
-    the number of seeds the baseline averages and the combined sigma of the residual (SI)."""
+    the number of seeds the residual averages and the combined sigma of the residual (SI)."""
 
     measurement: np.ndarray
     simulation: np.ndarray
@@ -214,14 +223,17 @@ def switched_spread(baseline: ValidationResult, measured: Sequence[Signature | P
     return np.where(np.isfinite(out), out, own)
 
 
-def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.01) -> NoiseFloor:
+def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.01,
+                averaged: int | None = None) -> NoiseFloor:
     """The noise floor of each row of ``baseline`` (a validation run with several seeds; the
-    module docstring gives the formula). A row without a per-seed spread takes the pooled one
-    of its metric and kind (0 when no row of that metric has one)."""
+    module docstring gives the formula) for a residual that is a mean over ``averaged`` of its
+    seeds (default all of them); the seed-to-seed spread is from all of them. A row without a
+    per-seed spread takes the pooled one of its metric and kind (0 when no row of that metric
+    has one)."""
     rows = baseline.rows
     sim = np.nan_to_num(_pooled_by_metric(rows, [rr.simulated_std for rr in rows]), nan=0.0)
     meas = _measurement_sigma(rows)
-    n = max(1, len(baseline.seeds))
+    n = max(1, len(baseline.seeds) if averaged is None else int(averaged))
     floor = np.array([min_relative_uncertainty * abs(rr.row.value) for rr in rows])
     total = np.sqrt(meas**2 + sim**2 / n + floor**2)
     total[total == 0] = 1e-300  # a measured 0 with no uncertainty anywhere: weighs without bound
@@ -1053,6 +1065,8 @@ class Trace:
     """For the same pair: the partial F-test p-value of the pair against each of its two
     candidates alone (nested: the pair with one candidate at the scene's value is the other
     alone), what the second candidate and the interaction add."""
+    residual_seeds: list[int] = field(default_factory=list)
+    """The baseline's seeds the residual averages: those no signature runs (:func:`split_seeds`)."""
 
     @property
     def joint(self) -> CandidateFit | None:
@@ -1105,8 +1119,9 @@ class Trace:
 
     @property
     def residual(self) -> np.ndarray:
-        """Residual (simulated - measured, SI, mean over seeds) of every row; NaN where none."""
-        return np.array([np.nan if rr.residual is None else rr.residual for rr in self.baseline.rows])
+        """The residual the candidates are fitted to: simulated (mean over
+        :attr:`residual_seeds`) - measured of every row (SI); NaN where none."""
+        return seed_residual(self.baseline, self.residual_seeds)
 
     @property
     def best(self) -> CandidateFit | None:
@@ -1171,16 +1186,15 @@ class Trace:
 
     def describe(self) -> dict:
         """JSON-able record."""
-        rows = self.baseline.rows
+        rows, r = self.baseline.rows, self.residual
         return {
             "verdict": self.verdict, "alpha": self.alpha,
-            "rows": [{"label": rows[i].row.label, "residual": rows[i].residual, "sigma": float(self.noise.total[i]),
-                      "normalised": None if rows[i].residual is None else rows[i].residual / float(self.noise.total[i])}
-                     for i in self.rows],
+            "rows": [{"label": rows[i].row.label, "residual": _finite(r[i]), "sigma": float(self.noise.total[i]),
+                      "normalised": _finite(r[i] / float(self.noise.total[i]))} for i in self.rows],
             "noise": self.noise.describe(), "ranking": [f.describe() for f in self.ranking],
             "candidates": {k: {**CANDIDATES[k].describe(), "signature": s.describe()} if k in CANDIDATES
                            else s.describe() for k, s in self.signatures.items()},
-            "skipped": self.skipped, "seeds": self.baseline.seeds,
+            "skipped": self.skipped, "seeds": self.baseline.seeds, "residual_seeds": self.residual_seeds,
             "indistinct": self.indistinct, "with_best": [f.describe() for f in self.with_best],
             "pairs": [f.describe() for f in self.pairs],
             "interacting": [f.describe() for f in self.interacting],
@@ -1195,9 +1209,15 @@ class Trace:
 
     def markdown(self, title: str = "Trace: which candidate explains the residual") -> str:
         """The ranking table and the verdict, under the heading ``title``."""
+        def seeds(ss: Sequence[int | None]) -> str:
+            return ", ".join("scene" if s is None else str(s) for s in ss)
+
         lines = [f"## {title}", "",
                  f"**{self.verdict}.** Fitted rows: {len(self.rows)}; seeds of the baseline: "
-                 f"{', '.join('scene' if s is None else str(s) for s in self.baseline.seeds)}; a candidate explains "
+                 f"{seeds(self.baseline.seeds)}, the signatures' "
+                 f"{seeds([s for s in self.baseline.seeds if s not in self.residual_seeds])}, the residual the mean "
+                 f"over the others ({seeds(self.residual_seeds)}), so that its seed noise is not the signatures'; "
+                 f"a candidate explains "
                  f"the residual beyond noise when the F-test and the chi-square p-values are below "
                  f"{self.alpha:g} / {max(1, len(self.ranking))} and its implied value is in range.", "",
                  "| rank | candidate | explains | explained | change (± s.e.) | implied | F p | chi2 p | ΔAIC | "
@@ -1314,6 +1334,22 @@ def noise_pvalue(z: np.ndarray) -> float:
     return float(stats.chi2.sf(float(z @ z), z.size)) if z.size else math.nan
 
 
+def seed_residual(baseline: ValidationResult, seeds: Sequence[int | None]) -> np.ndarray:
+    """Per row of ``baseline``, the mean of its values at ``seeds`` (of ``baseline.seeds``) less
+    the measured value (SI); NaN where a run gave none."""
+    at = [list(baseline.seeds).index(s) for s in seeds]
+    out = np.full(len(baseline.rows), np.nan)
+    for i, rr in enumerate(baseline.rows):
+        vals = [rr.per_seed[j] for j in at] if rr.per_seed else [rr.simulated]
+        if vals and all(v is not None for v in vals):
+            out[i] = float(np.mean(vals)) - rr.row.value
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
 def residual_pvalue(baseline: ValidationResult, noise: NoiseFloor, rows: Sequence[int]) -> float:
     """Chi-square p-value of the baseline's residual over ``rows`` with the noise floor's sigma
     taken as known (:func:`noise_pvalue`): small when more than noise is left."""
@@ -1332,14 +1368,36 @@ def _number(key: str, value: Any, low: float, high: float, low_open: bool = Fals
 
 
 
-def check_trace_options(candidates: Any = None, noise_seeds: Any = (1, 2), signature_seeds: Any = None,
+NOISE_SEEDS = (1, 2, 3, 4)
+"""Default particle seeds of the repeat baseline runs beside the scene's own."""
+
+
+def split_seeds(noise_seeds: Sequence[int],
+                signature_seeds: Sequence[int] | None = None) -> tuple[list[int], list[int]]:
+    """The noise seeds (beside the scene's own) that each signature is averaged over, and those
+    the residual averages: ``signature_seeds`` and the other noise seeds; None: the first half
+    of ``noise_seeds`` (rounded down) and the rest. The scene's own seed is always the
+    signatures'. :class:`ConfigError` where no noise seed is left for the residual."""
+    noise = [int(s) for s in noise_seeds]
+    sig = noise[:len(noise) // 2] if signature_seeds is None else [int(s) for s in signature_seeds]
+    rest = [s for s in noise if s not in sig]
+    if not rest:
+        raise ConfigError(f"noise_seeds = {noise!r}, signature_seeds = {sig!r}: no noise seed is left for the "
+                          f"residual; it needs one that no signature runs (nor the scene's own seed, the "
+                          f"signatures' too), so that its seed noise is not the signatures' (give more noise_seeds, "
+                          f"or fewer signature_seeds)")
+    return sig, rest
+
+
+def check_trace_options(candidates: Any = None, noise_seeds: Any = NOISE_SEEDS, signature_seeds: Any = None,
                         min_relative_uncertainty: Any = 0.01, alpha: Any = 0.05) -> None:
     """The trace's options (:func:`trace`, :func:`~warpdem.loop.loop.close_loop`), checked
     before anything runs, else :class:`ConfigError` naming the key and what is allowed:
     ``candidates`` None (all) or a list of names of :data:`CANDIDATES` or :class:`Candidate`
     objects, each once; ``noise_seeds`` whole numbers in the scene's seed range, each once;
-    ``signature_seeds`` None or some of the noise seeds; ``min_relative_uncertainty`` in [0, 1];
-    ``alpha`` in (0, 1)."""
+    ``signature_seeds`` None or some of the noise seeds, at least one noise seed left for the
+    residual (:func:`split_seeds`);
+    ``min_relative_uncertainty`` in [0, 1]; ``alpha`` in (0, 1)."""
     if candidates is not None:
         known = ", ".join(CANDIDATES)
         if isinstance(candidates, (str, bytes, Candidate)) or not isinstance(candidates, Sequence):
@@ -1361,6 +1419,7 @@ def check_trace_options(candidates: Any = None, noise_seeds: Any = (1, 2), signa
         if missing:
             raise ConfigError(f"signature_seeds {missing}: not among the noise seeds {noise}; each signature seed "
                               f"must be one the baseline runs")
+    split_seeds(noise, signature_seeds)
     _number("min_relative_uncertainty", min_relative_uncertainty, 0.0, 1.0)
     _number("alpha", alpha, 0.0, 1.0, low_open=True, high_open=True)
 
@@ -1389,7 +1448,7 @@ def baseline_with_seeds(data: MeasuredData, noise_seeds: Sequence[int], *, scene
 
 
 def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = None, *, scene_set: str = "cpu",
-          device: str = "cpu", out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = (1, 2),
+          device: str = "cpu", out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = NOISE_SEEDS,
           min_relative_uncertainty: float = 0.01, alpha: float = 0.05, baseline: ValidationResult | None = None,
           signature_seeds: Sequence[int] | None = None, log: Callable[[str], None] | None = None,
           workers: int | None = None, scheduler: str | None = None,
@@ -1398,13 +1457,16 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     """Baseline, noise floor, signatures and ranking (the module docstring says how) of
     ``candidates`` (names in :data:`~warpdem.loop.candidates.CANDIDATES` or :class:`Candidate`
     objects; default every registered one) on ``data``. Every run goes into ``out_dir/runs``
-    (reused by a later call). ``baseline``: a validation with several seeds already made.
-    ``signature_seeds``: the seeds besides the scene's that each signature is averaged over
-    (default the noise seeds; ``()``: the scene's seed only, a third of the runs with two noise
-    seeds, and signatures as noisy as one run). ``workers``: the candidates' signatures, then the
-    pairs run together, in that many worker processes of a Dask cluster of this machine, one
-    task per candidate or pair (:func:`warpdem.loop.parallel.map_signatures`,
-    :func:`~warpdem.loop.parallel.map_pairs`; None or 1: one after another here);
+    (reused by a later call). ``baseline``: a validation with several seeds already made (its
+    seeds in place of the scene's and ``noise_seeds``).
+    ``signature_seeds``: the noise seeds besides the scene's that each signature is averaged
+    over (default the first half of the baseline's; ``()``: the scene's seed only, signatures as
+    noisy as one run); the residual is the mean over the baseline's other seeds
+    (:func:`split_seeds`; at least one).
+    ``workers``: the candidates' signatures, then the pairs run together, in that many worker
+    processes of a Dask cluster of this machine, one task per candidate or pair
+    (:func:`warpdem.loop.parallel.map_signatures`, :func:`~warpdem.loop.parallel.map_pairs`;
+    None or 1: one after another here);
     ``scheduler``: on the Dask cluster at that address or scheduler file instead. Either way the
     signatures and the ranking are those of one after another; the baseline runs here first.
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
@@ -1430,11 +1492,11 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     if baseline is None:
         baseline = baseline_with_seeds(data, noise_seeds, scene_set=scene_set, device=device, out_dir=out_dir,
                                        log=log, **validate_options)
-    sig_seeds = [int(x) for x in (noise_seeds if signature_seeds is None else signature_seeds)]
-    noise = noise_floor(baseline, min_relative_uncertainty)
+    sig_seeds, apart = split_seeds([s for s in baseline.seeds if s is not None], signature_seeds)
+    noise = noise_floor(baseline, min_relative_uncertainty, averaged=len(apart))
     noise.signature_seeds = 1 + len(sig_seeds)
     rows = fitted_rows(data.rows)
-    residual = np.array([np.nan if rr.residual is None else rr.residual for rr in baseline.rows])
+    residual = seed_residual(baseline, apart)
     sigs: dict[str, Signature] = {}
     fits: list[CandidateFit] = []
     skipped: dict[str, str] = {}
@@ -1500,4 +1562,4 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
             if name in members:
                 partial[name] = _partial_f(alone_fit.ssr, first.ssr, len(use), 1, first.k)
     return Trace(baseline, noise, rows, sigs, ranking, skipped, alpha, with_best, pairs, interacting, pair_sigs,
-                 against, partial)
+                 against, partial, residual_seeds=apart)
