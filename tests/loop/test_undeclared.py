@@ -60,9 +60,10 @@ CASES = {
 }
 """Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
 
-OPTIONS = dict(scene_set="paper", noise_seeds=(1, 2), design_points=4, stages=1, log=lambda m: None)
-"""One stage each: a second runs every signature again from the calibrated model (about 45 min of
-one core here)."""
+OPTIONS = dict(scene_set="paper", design_points=4, stages=1, log=lambda m: None)
+"""The loop's own seeds (the baseline's five, the signatures' three, the residual's two); one
+stage each: a second runs every signature again from the calibrated model (about 45 min of one
+core here)."""
 
 
 @pytest.fixture(scope="module")
