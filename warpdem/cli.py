@@ -150,7 +150,8 @@ noise floor per row (the measurement's uncertainty, the simulation's seed-to-see
 switched on), a weighted least-squares fit of the residual on each signature (explained
 fraction, F-test and chi-square p-values, AIC/BIC), then the best candidate calibrated on the
 training conditions (one in --holdout-every held out: those most inside the range of the
-others, whatever the file's order) and the error on the held-out ones before and after. Where
+others, whatever the file's order; or those named by --hold-out) and the error on the held-out
+ones before and after. Where
 the best acts only beyond its physical range, it is calibrated within it; where the calibration
 leaves more than noise, the trace runs again from the calibrated model (--stages) and
 everything found is calibrated together. Runs go into OUT/runs and are reused; the report is
@@ -166,7 +167,8 @@ def _loop(args: argparse.Namespace) -> int:
     result = close_loop(load_measured(args.data), names, scene_set=args.scene_set, device=args.device, out_dir=out,
                       noise_seeds=args.noise_seeds, signature_seeds=args.signature_seeds,
                       min_relative_uncertainty=args.min_relative_uncertainty,
-                      alpha=args.alpha, holdout_every=args.holdout_every, design_points=args.design_points,
+                      alpha=args.alpha, holdout_every=args.holdout_every, held_out=args.hold_out,
+                      design_points=args.design_points,
                       calibrate_best=not args.no_calibrate, stages=args.stages, refine=args.refine,
                       cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
                       workers=args.workers, scheduler=args.scheduler,
@@ -361,6 +363,10 @@ def main(argv: list[str] | None = None) -> int:
     lp.add_argument("--holdout-every", type=int, default=3, metavar="N",
                     help="hold out one condition in N from calibration, those most inside the range "
                          "the others span (default 3)")
+    lp.add_argument("--hold-out", action="append", metavar="SCENE.toml:OVERRIDES",
+                    help="hold out this condition instead (repeatable): the scene file's name and its "
+                         "';'-separated overrides as in the data (the overrides alone where the data have one "
+                         "scene file; 'SCENE.toml:' the scene as it is), with every row that needs it")
     lp.add_argument("--design-points", type=int, metavar="N",
                     help="quasi-random calibration points per parameter (default: twice the response "
                          "surface's terms in all)")

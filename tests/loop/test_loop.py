@@ -383,8 +383,18 @@ def test_the_command_line(fake, tmp_path, capsys, monkeypatch):
     text = capsys.readouterr().out
     assert "soil_tool_friction explains" in text and "calibrated soil_tool_friction" in text
     assert (out / "loop.md").is_file() and (out / "loop.json").is_file()
+    # the held-out conditions named instead of chosen
+    named = ["opener.depth_m=0.008", "tiny_bin.toml:opener.speed_m_per_s=0.8"]
+    assert main(["loop", str(path), "--scene-set", "paper", "--out", str(out), "--candidates", "soil_tool_friction",
+                 *(a for c in named for a in ("--hold-out", c))]) == 0
+    js = json.loads((out / "loop.json").read_text())
+    held = [r["label"] for r in js["calibration"]["rows"] if r["split"] == "held-out"]
+    assert len(held) == 4 and all("opener.depth_m=0.008" in x or "opener.speed_m_per_s=0.8" in x for x in held)
+    assert "--hold-out opener.depth_m=0.008 --hold-out tiny_bin.toml:opener.speed_m_per_s=0.8" in js["command"]
     assert main(["loop", str(path), "--candidates", "bogus"]) == 2
     assert "candidates ['bogus']: unknown" in capsys.readouterr().err
+    assert main(["loop", str(path), "--scene-set", "paper", "--hold-out", "opener.depth_m=0.5"]) == 2
+    assert "held_out condition 'opener.depth_m=0.5': none of the data's conditions" in capsys.readouterr().err
 
 
 def test_the_report_says_when_the_held_out_error_rose(fake, tmp_path):

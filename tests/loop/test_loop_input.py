@@ -147,6 +147,8 @@ BAD_LOOP = [
     ("refine", 1.0, "refine = 1.0: must be a whole number"),
     ("holdout_every", 1, "holdout_every = 1: must be a whole number >= 2"),
     ("holdout_every", 2.5, "holdout_every = 2.5: must be a whole number >= 2"),  # else: a split of i % 2.5
+    ("held_out", ["opener.depth_m=0.5"], "held_out condition 'opener.depth_m=0.5': none of the data's conditions"),
+    ("held_out", "opener.depth_m=0.01", "held_out = 'opener.depth_m=0.01': must be a list"),  # else: per character
     ("design_points", 0, "design_points = 0: must be a whole number >= 1"),  # else: no quasi-random point
     ("design_points", -3, "design_points = -3: must be a whole number >= 1"),  # else: silently none
     ("alpha", 1.5, "alpha = 1.5: must be a number in (0, 1)"),

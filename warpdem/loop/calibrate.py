@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import DIMENSIONLESS, ConfigError
 from ..scenes.schema import parse_override
-from ..validation.measured import MeasuredData
+from ..validation.measured import Condition, MeasuredData, parse_overrides
 from ..validation.validate import ValidationResult, validate
 from .candidates import Candidate
 from .trace import (
@@ -55,7 +55,7 @@ from .trace import (
     with_candidate,
 )
 
-__all__ = ["Calibration", "calibrate", "error_summary", "split_conditions"]
+__all__ = ["Calibration", "calibrate", "error_summary", "held_out_split", "split_conditions"]
 
 
 def split_conditions(data: MeasuredData, holdout_every: int = 3) -> tuple[list[int], list[int]]:
@@ -104,14 +104,58 @@ def split_conditions(data: MeasuredData, holdout_every: int = 3) -> tuple[list[i
         held += tied
         if len(held) == n_held:
             break
-    keys = {data.key(conds[j]) for j in held}
-    test = [i for i, r in enumerate(data.rows) if any(data.key(c) in keys for c in r.conditions())]
+    return _rows_apart(data, {data.key(conds[j]) for j in held},
+                       f"{len(conds)} condition(s): holding out one in {holdout_every}", "a different holdout_every")
+
+
+def _rows_apart(data: MeasuredData, held: set[str], what: str, instead: str) -> tuple[list[int], list[int]]:
+    """(training rows, held-out rows): every row that needs a condition of key in ``held`` is
+    held out; :class:`ConfigError` (``what`` leaves ..., give ``instead``) when none is left to train on."""
+    test = [i for i, r in enumerate(data.rows) if any(data.key(c) in held for c in r.conditions())]
     train = [i for i in range(len(data.rows)) if i not in set(test)]
     if not train:
-        raise ConfigError(f"{len(conds)} condition(s): holding out one in {holdout_every} leaves no training row "
-                          f"(every row needs a held-out condition); give more conditions or a different "
-                          f"holdout_every")
+        raise ConfigError(f"{what} leaves no training row (every row needs a held-out condition); give more "
+                          f"conditions or {instead}")
     return train, test
+
+
+def held_out_split(data: MeasuredData, named: Sequence[str]) -> tuple[list[int], list[int]]:
+    """(training rows, held-out rows) with the conditions ``named`` held out, each with every
+    row that needs it. A condition is named ``SCENE.toml:OVERRIDES`` -- the scene file's name and
+    its ``;``-separated overrides as the data's columns give them (``SCENE.toml:`` alone: the
+    scene as it is) -- or ``OVERRIDES`` alone where the data have one scene file; two spellings
+    of the same values are one condition. :class:`ConfigError` naming the value and the data's
+    conditions where one names none of them, and where nothing is left to train on."""
+    if isinstance(named, (str, bytes)) or not isinstance(named, Sequence) or not named:
+        raise ConfigError(f"held_out = {named!r}: must be a list of one or more conditions, each "
+                          f"'SCENE.toml:OVERRIDES' or 'OVERRIDES'")
+    conds = data.conditions()
+    scenes: dict[str, list[Path]] = {}
+    for c in conds:
+        if c.scene_path not in scenes.setdefault(c.scene_path.name, []):
+            scenes[c.scene_path.name].append(c.scene_path)
+    have = {data.key(c): c for c in conds}
+    listed = "; ".join(f"'{c.scene_path.name}:{';'.join(c.overrides)}'" for c in conds)
+    held: set[str] = set()
+    for text in named:
+        if not isinstance(text, str):
+            raise ConfigError(f"held_out condition {text!r}: must be a string 'SCENE.toml:OVERRIDES' or 'OVERRIDES'")
+        head, sep, tail = text.partition(":")
+        if sep and head.strip().endswith(".toml"):
+            name, overrides = head.strip(), tail
+        elif len(scenes) == 1:
+            name, overrides = next(iter(scenes)), text
+        else:
+            raise ConfigError(f"held_out condition {text!r}: the data have scene files {', '.join(sorted(scenes))}; "
+                              f"name one as 'SCENE.toml:OVERRIDES'")
+        if len(scenes.get(name, [])) != 1:
+            why = "not a scene file of the data" if name not in scenes else "the name of scene files in two folders"
+            raise ConfigError(f"held_out condition {text!r}: {name} is {why}; the data's conditions are {listed}")
+        key = data.key(Condition(scenes[name][0], parse_overrides(overrides)))
+        if key not in have:
+            raise ConfigError(f"held_out condition {text!r}: none of the data's conditions; they are {listed}")
+        held.add(key)
+    return _rows_apart(data, held, f"held_out = {list(named)!r}", "fewer held-out conditions")
 
 
 def _terms(theta: np.ndarray) -> np.ndarray:

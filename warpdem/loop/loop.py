@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import ConfigError, check_whole
 from ..validation.measured import MeasuredData, load_measured
 from ..validation.validate import check_report_options, check_run_options, check_scene_set, check_seeds
-from .calibrate import Calibration, calibrate, split_conditions
+from .calibrate import Calibration, calibrate, held_out_split, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
     NOISE_SEEDS,
@@ -94,6 +94,8 @@ class LoopResult:
     refine: int = 0
     sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES
     pair_candidates: int = PAIR_CANDIDATES
+    holdout_every: int = 3
+    held_out: list[str] | None = None
 
     @property
     def switched_on(self) -> list[str]:
@@ -117,6 +119,10 @@ class LoopResult:
             parts += ["--sensitivity-trajectories", str(self.sensitivity_trajectories)]
         if self.pair_candidates != PAIR_CANDIDATES:
             parts += ["--pair-candidates", str(self.pair_candidates)]
+        if self.held_out:
+            parts += [f"--hold-out {shlex.quote(c)}" for c in self.held_out]
+        elif self.holdout_every != 3:
+            parts += ["--holdout-every", str(self.holdout_every)]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -266,6 +272,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                out_dir: str | os.PathLike = "out/loop", noise_seeds: Sequence[int] = NOISE_SEEDS,
                signature_seeds: Sequence[int] | None = None,
                min_relative_uncertainty: float = 0.01, alpha: float = 0.05, holdout_every: int = 3,
+               held_out: Sequence[str] | None = None,
                design_points: int | None = None, calibrate_best: bool = True, stages: int = 2, refine: int = 0,
                write_report: bool = True, log: Callable[[str], None] | None = None,
                workers: int | None = None, scheduler: str | None = None,
@@ -274,7 +281,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
     the trace picks (:attr:`Trace.pick`), calibrate it on the training split (one condition in
-    ``holdout_every`` held out, :func:`~warpdem.loop.calibrate.split_conditions`) and, while
+    ``holdout_every`` held out, :func:`~warpdem.loop.calibrate.split_conditions`; ``held_out``:
+    the conditions named instead, :func:`~warpdem.loop.calibrate.held_out_split`) and, while
     more than noise is left and fewer than ``stages`` stages ran, trace again from the
     calibrated model and calibrate everything switched on so far together; the last calibration refined ``refine`` times
     (:func:`~warpdem.loop.calibrate.calibrate`); then report.
@@ -318,7 +326,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     notes: list[str] = []
     train = test = None
     if calibrate_best:  # the split is checked before anything runs
-        train, test = split_conditions(data, holdout_every)
+        train, test = (split_conditions(data, holdout_every) if held_out is None
+                       else held_out_split(data, held_out))
     cands = candidates if candidates is not None else list(CANDIDATES)
     run = dict(scene_set=scene_set, device=device, out_dir=out_dir, log=say, **validate_options)
     done: list[Stage] = []
@@ -401,7 +410,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                         out_dir=Path(out_dir), data_files=list(data.files), noise_seeds=list(noise_seeds),
                         signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
                         stages=done, max_stages=stages, refine=refine,
-                        sensitivity_trajectories=sensitivity_trajectories, pair_candidates=pair_candidates)
+                        sensitivity_trajectories=sensitivity_trajectories, pair_candidates=pair_candidates,
+                        holdout_every=holdout_every, held_out=None if held_out is None else list(held_out))
     if write_report:
         result.write()
     return result
