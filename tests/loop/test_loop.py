@@ -99,9 +99,12 @@ def _traced(data, candidate: str, tmp_path: Path):
 
 
 def _calibrated(data, tr, sig, tmp_path: Path, **options):
-    """The stand-in's calibration of ``sig``'s candidate from the trace ``tr``; ``options`` go to calibrate."""
-    return calibrate_module.calibrate(data, sig.candidate, tr.baseline, tr.noise, signature=sig, scene_set="paper",
-                                      out_dir=tmp_path / "out", log=lambda m: None, **options)
+    """The stand-in's calibration of ``sig``'s candidate from the trace ``tr``, weighed as the
+    loop weighs it (the noise floor of the baseline's mean over all its seeds); ``options`` go to
+    calibrate."""
+    return calibrate_module.calibrate(data, sig.candidate, tr.baseline, trace_module.noise_floor(tr.baseline),
+                                      signature=sig, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None,
+                                      **options)
 
 
 def test_a_hidden_soil_tool_friction_is_named_recovered_and_cuts_the_held_out_error(fake, tmp_path):
@@ -297,7 +300,8 @@ def test_the_calibration_weighs_a_row_by_the_scatter_of_its_switched_on_runs(fak
     assert abs(plain.values["static_friction"] - 0.75) > 0.05
     assert weighed.values["static_friction"] == pytest.approx(0.75, abs=0.02)
     # the errors before and after stay in units of the noise floor's sigma
-    assert np.array_equal(weighed.sigma, plain.sigma) and np.array_equal(weighed.sigma, tr.noise.total)
+    assert np.array_equal(weighed.sigma, plain.sigma)
+    assert np.array_equal(weighed.sigma, trace_module.noise_floor(tr.baseline).total)
 
 
 @pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),
@@ -427,6 +431,37 @@ def test_the_report_says_when_the_held_out_rows_showed_only_noise_before(fake, t
     x = 4 * 0.25
     assert quiet.held_out_before_pvalue == pytest.approx(math.exp(-x / 2) * (1 + x / 2), rel=1e-12)
     assert "show no more than noise" in quiet.markdown()
+
+
+def test_the_noise_the_runs_after_leave_is_the_yardstick_of_a_model_that_scatters(fake, tmp_path, monkeypatch):
+    """A cohesion whose vertical force scatters between seeds by NOISE + CHAOS * surface energy:
+    the sigma that noise alone leaves after is the measurement's, the runs after's own seed
+    scatter over their five seeds (pooled per metric) and the relative floor, recomputed here from
+    the stand-in's values; on the held-out rows it is many times the baseline's noise floor, and
+    the report gives the RMS residual/σ it alone would leave and whether the error after is
+    within it."""
+    monkeypatch.setattr(sys.modules[__name__], "CHAOS", 0.05)
+    data = load_measured(_data(tmp_path / "d", ['interactions.0.law="jkr"',
+                                                "interactions.0.surface_energy_J_per_m2=3.0"]))
+    tr, sig = _traced(data, "jkr_cohesion", tmp_path)
+    cal = _calibrated(data, tr, sig, tmp_path)
+    seeds = (None, 1, 2, 3, 4)
+    assert cal.after.seeds == list(seeds)
+    switched = trace_module.with_candidate(data, sig.candidate, cal.values, "paper")
+    for metric in ("vertical_force_mean_N", "draught_mean_N"):
+        rows = [i for i, r in enumerate(data.rows) if r.metric == metric]
+        var = np.mean([np.var([response(switched.rows[i].overrides, s)[metric] for s in seeds], ddof=1)
+                       for i in rows])
+        for i in rows:
+            want = math.sqrt(NOISE**2 + var / len(seeds) + (0.01 * data.rows[i].value) ** 2)
+            assert cal.after_sigma[i] == pytest.approx(want, rel=1e-9)
+    rms = math.sqrt(np.mean([(cal.after_sigma[i] / cal.sigma[i]) ** 2 for i in cal.test]))
+    assert cal.held_out_noise_rms == pytest.approx(rms, rel=1e-12) and rms > 3
+    z = np.array([cal.residual_after[i] / cal.after_sigma[i] for i in cal.test])
+    assert cal.held_out_after_pvalue == pytest.approx(trace_module.noise_pvalue(z), rel=1e-12)
+    said = "within that noise" if cal.held_out_after_pvalue >= cal.alpha else "more than that noise"
+    assert f"RMS residual/σ {rms:.3g}; against it, the held-out residual after is {said}" in cal.markdown()
+    assert cal.describe()["held_out_noise_rms"] == pytest.approx(rms)
 
 
 def test_a_training_split_of_one_condition_is_noted(fake, tmp_path):

@@ -50,6 +50,7 @@ from .trace import (
     Signature,
     baseline_with_seeds,
     fitted_rows,
+    noise_floor,
     noise_pvalue,
     scene_table,
     with_candidate,
@@ -231,6 +232,11 @@ class Calibration:
     loop's next stage starts from."""
     alpha: float = 0.05
     """Significance level of :attr:`held_out_before_pvalue`'s note in the report."""
+    after_sigma: np.ndarray | None = None
+    """Per row, the sigma of the residual after that noise alone leaves (SI): the noise floor of
+    the runs at the calibrated values (:func:`~warpdem.loop.trace.noise_floor` of :attr:`after`:
+    the measurement's sigma and their own seed scatter over their seeds). A switched-on model
+    that scatters more than the baseline cannot come closer to the measurements than this."""
 
     def held_out(self) -> dict[str, dict[str, Any]]:
         """Error on the held-out rows before and after: :func:`error_summary` of each."""
@@ -250,6 +256,25 @@ class Calibration:
         return noise_pvalue(np.array([self.residual_before[i] / self.sigma[i] for i in self.test], dtype=float))
 
     @property
+    def held_out_noise_rms(self) -> float | None:
+        """The RMS residual/σ of the held-out rows that noise alone would leave after, were the
+        calibrated model the truth: sqrt(mean((after_sigma / sigma)^2)) over them. Above 1 where
+        the runs after scatter more between seeds than the baseline's: the yardstick for the
+        error after of a model that scatters. None without :attr:`after_sigma` or held-out rows."""
+        if self.after_sigma is None or not self.test:
+            return None
+        return float(np.sqrt(np.mean([(self.after_sigma[i] / self.sigma[i]) ** 2 for i in self.test])))
+
+    @property
+    def held_out_after_pvalue(self) -> float:
+        """Chi-square p-value of the held-out residual after over :attr:`after_sigma`: at or above
+        :attr:`alpha` what the calibrated model leaves on the held-out rows is within its own
+        noise. NaN without :attr:`after_sigma` or held-out rows."""
+        if self.after_sigma is None:
+            return math.nan
+        return noise_pvalue(np.array([self.residual_after[i] / self.after_sigma[i] for i in self.test], dtype=float))
+
+    @property
     def held_out_ratio(self) -> float | None:
         """RMS normalised held-out residual after / before (below 0.5: the error fell by half)."""
         h = self.held_out()
@@ -265,10 +290,12 @@ class Calibration:
                 "test_rows": self.test, "held_out": self.held_out(), "training": self.training(),
                 "held_out_ratio": self.held_out_ratio,
                 "held_out_before_pvalue": f(self.held_out_before_pvalue),
+                "held_out_noise_rms": self.held_out_noise_rms, "held_out_after_pvalue": f(self.held_out_after_pvalue),
                 "rows": [{"label": self.labels[i], "split": "held-out" if i in self.test else "train",
                           "measured": f(self.measured[i]), "sigma": f(self.sigma[i]),
                           "fit_sigma": f((self.sigma if self.fit_sigma is None else self.fit_sigma)[i]),
-                          "residual_before": f(self.residual_before[i]), "residual_after": f(self.residual_after[i])}
+                          "residual_before": f(self.residual_before[i]), "residual_after": f(self.residual_after[i]),
+                          "after_sigma": None if self.after_sigma is None else f(self.after_sigma[i])}
                          for i in sorted((*self.train, *self.test))],
                 "runs": self.runs, "notes": self.notes}
 
@@ -299,6 +326,13 @@ class Calibration:
         ratio = self.held_out_ratio
         if ratio is not None:
             lines += ["", f"Held-out RMS residual/σ after / before: {ratio:.3g}."]
+            floor, pa = self.held_out_noise_rms, self.held_out_after_pvalue
+            if floor is not None:
+                lines += ["", f"What noise alone leaves after on the held-out rows, were the calibrated model the "
+                              f"truth (the measurement's σ and the seed scatter of the runs after): RMS residual/σ "
+                              f"{floor:.3g}; against it, the held-out residual after is "
+                              + (f"within that noise (chi-square p = {pa:.3g})." if pa >= self.alpha
+                                 else f"more than that noise (chi-square p = {pa:.2g}).")]
             p = self.held_out_before_pvalue
             if p >= self.alpha:
                 lines += ["", f"Before the calibration the held-out rows show no more than noise (chi-square p = "
@@ -482,6 +516,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
                               device=device, out_dir=out_dir, log=log, **validate_options)
     runs += [str(r.out_dir) for r in res.runs]
     after = np.array([np.nan if rr.residual is None else rr.residual for rr in res.rows])
+    after_sigma = noise_floor(res, noise.min_relative_uncertainty).total
     before = np.array([np.nan if rr.residual is None else rr.residual for rr in baseline.rows])
     return Calibration(
         candidate=cand, train=train, test=test, values=values, std={n: float(s) for n, s in zip(names, std)},
@@ -489,4 +524,4 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         residual_before=before, residual_after=after, sigma=sigma, measured=measured,
         metrics=[rr.row.metric for rr in baseline.rows], labels=[rr.row.label for rr in baseline.rows],
         fit_sigma=None if seed_spread is None else fit_sigma, runs=list(dict.fromkeys(runs)), notes=notes, after=res,
-        alpha=alpha)
+        alpha=alpha, after_sigma=after_sigma)
