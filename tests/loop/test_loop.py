@@ -501,3 +501,63 @@ def test_help_documents_the_data_format_and_the_candidates(capsys):
     text = capsys.readouterr().out
     assert "source, table, experiment, scene, overrides, metric, kind" in text
     assert "soil_tool_friction" in text and "jkr_cohesion" in text
+
+
+def test_candidates_the_trace_cannot_tell_apart_are_each_calibrated_and_the_training_rows_decide(fake, tmp_path,
+                                                                                               monkeypatch):
+    """Data of a hidden tool friction, the trace told (as for the small bin's data, where the two
+    move the forces almost alike) that the tool adhesion is as good: each is calibrated on the
+    training rows, the friction's runs after fit them far better, and it is switched on; the
+    report says so with the two scores. The scores recomputed from the calibrations' own
+    residuals: chi-square over the training rows plus k ln n."""
+    monkeypatch.setattr(trace_module.Trace, "indistinct", property(lambda self: ["jkr_tool_adhesion"]))
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
+    res = loop_module.close_loop(data, ["jkr_tool_adhesion", "soil_tool_friction"], scene_set="paper",
+                                 out_dir=tmp_path / "out", log=lambda m: None, pair_candidates=0)
+    assert res.switched_on == ["soil_tool_friction"] and res.calibration.candidate.name == "soil_tool_friction"
+    assert res.calibration.values["static_friction"] == pytest.approx(0.75, abs=0.05)
+    said = next(n for n in res.notes if n.startswith("the trace cannot tell"))
+    tr = res.trace
+    scores = {}
+    for name in ("soil_tool_friction", "jkr_tool_adhesion"):
+        cal = _calibrated(data, tr, tr.signatures[name], tmp_path,
+                          seed_spread=trace_module.switched_spread(tr.baseline, [tr.signatures[name]]))
+        rows = cal.train
+        scores[name] = sum((cal.residual_after[i] / cal.sigma[i]) ** 2 for i in rows) + math.log(len(rows))
+        assert f"{scores[name]:.3g} with {name}" in said
+    assert scores["soil_tool_friction"] < scores["jkr_tool_adhesion"]
+    assert said.endswith(": soil_tool_friction is switched on")
+
+
+def test_the_training_rows_decide_between_calibrations_over_the_rows_every_one_has():
+    """A row one calibration's runs gave no value on is left out of every score; a parameter more
+    costs ln n."""
+    def fake_cal(after, values):
+        n = len(after)
+        return calibrate_module.Calibration(
+            candidate=None, train=list(range(n)), test=[], values=values, std={}, at_bound=[], design=[],
+            reduced_chi2=1.0, residual_before=np.zeros(n), residual_after=np.array(after, dtype=float),
+            sigma=np.ones(n), measured=np.ones(n), metrics=["m"] * n, labels=["r"] * n)
+    cals = {"a": fake_cal([1.0, 1.0, np.nan, 1.0], {"x": 1.0}),
+            "b": fake_cal([0.9, 0.9, 9.0, 0.9], {"x": 1.0, "y": 2.0}),
+            "c": fake_cal([1.2, 1.2, 0.0, 1.2], {"x": 1.0})}
+    keep, cal, said = loop_module._decided_by_training(list(cals), lambda n: (lambda refine: cals[n]))
+    # over rows 0, 1, 3: a 3 + ln 3 = 4.10, b 2.43 + 2 ln 3 = 4.63 (the closest fit, one parameter more), c 5.42
+    assert keep == "a" and cal is cals["a"]
+    assert f"{3 + math.log(3):.3g} with a" in said and f"{2.43 + 2 * math.log(3):.3g} with b" in said
+    assert "over 3 rows: a is switched on" in said
+
+
+def test_before_and_after_are_of_the_rows_that_have_both():
+    """A held-out row whose runs after gave no value (a failed run) leaves both errors, and so
+    their ratio, to the rows that have a value after; with none, the ratio is not stated."""
+    n = 4
+    cal = calibrate_module.Calibration(
+        candidate=None, train=[0], test=[1, 2, 3], values={}, std={}, at_bound=[], design=[], reduced_chi2=1.0,
+        residual_before=np.array([1.0, 2.0, 4.0, 8.0]), residual_after=np.array([0.5, 1.0, np.nan, 2.0]),
+        sigma=np.ones(n), measured=np.ones(n), metrics=["m"] * n, labels=["r"] * n)
+    h = cal.held_out()
+    assert h["before"]["all"]["n"] == h["after"]["all"]["n"] == 2
+    assert cal.held_out_ratio == pytest.approx(math.sqrt((1 + 4) / 2) / math.sqrt((4 + 64) / 2))
+    none = dataclasses.replace(cal, residual_after=np.full(n, np.nan))
+    assert none.held_out_ratio is None and none.held_out()["after"]["all"]["rms_normalised"] is None

@@ -238,15 +238,20 @@ class Calibration:
     the measurement's sigma and their own seed scatter over their seeds). A switched-on model
     that scatters more than the baseline cannot come closer to the measurements than this."""
 
+    def _before_after(self, rows: Sequence[int]) -> dict[str, dict[str, Any]]:
+        """:func:`error_summary` before and after over the rows of ``rows`` that have both (a
+        failed run leaves a row without a value after: before and after are of the same rows)."""
+        both = [i for i in rows if math.isfinite(self.residual_before[i]) and math.isfinite(self.residual_after[i])]
+        return {"before": error_summary(both, self.residual_before, self.sigma, self.measured, self.metrics),
+                "after": error_summary(both, self.residual_after, self.sigma, self.measured, self.metrics)}
+
     def held_out(self) -> dict[str, dict[str, Any]]:
-        """Error on the held-out rows before and after: :func:`error_summary` of each."""
-        return {"before": error_summary(self.test, self.residual_before, self.sigma, self.measured, self.metrics),
-                "after": error_summary(self.test, self.residual_after, self.sigma, self.measured, self.metrics)}
+        """Error on the held-out rows before and after (:meth:`_before_after`)."""
+        return self._before_after(self.test)
 
     def training(self) -> dict[str, dict[str, Any]]:
-        """Error on the training rows before and after."""
-        return {"before": error_summary(self.train, self.residual_before, self.sigma, self.measured, self.metrics),
-                "after": error_summary(self.train, self.residual_after, self.sigma, self.measured, self.metrics)}
+        """Error on the training rows before and after (:meth:`_before_after`)."""
+        return self._before_after(self.train)
 
     @property
     def held_out_before_pvalue(self) -> float:
@@ -517,6 +522,10 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     runs += [str(r.out_dir) for r in res.runs]
     after = np.array([np.nan if rr.residual is None else rr.residual for rr in res.rows])
     after_sigma = noise_floor(res, noise.min_relative_uncertainty).total
+    lost = [rr for i, rr in enumerate(res.rows) if i in fitted and rr.simulated is None]
+    if lost:  # a seed's run failed (its why says how): the row has no mean over the seeds
+        notes.append(f"the runs at the calibrated values gave no value on {len(lost)} of {len(fitted)} fitted rows "
+                     f"({lost[0].why}): the error after is of the rows that have one")
     before = np.array([np.nan if rr.residual is None else rr.residual for rr in baseline.rows])
     return Calibration(
         candidate=cand, train=train, test=test, values=values, std={n: float(s) for n, s in zip(names, std)},

@@ -191,9 +191,9 @@ class LoopResult:
         cal = self.calibration
         if cal is not None:
             vals = ", ".join(f"{k} = {v:.4g} ± {cal.std[k]:.2g}" for k, v in cal.values.items())
-            h = cal.held_out()
+            h = {k: v["all"]["rms_normalised"] for k, v in cal.held_out().items()}
             lines.append(f"  calibrated {cal.candidate.name}: {vals}; held-out RMS residual/σ "
-                         f"{h['before']['all']['rms_normalised']:.3g} -> {h['after']['all']['rms_normalised']:.3g}")
+                         + " -> ".join("–" if h[k] is None else f"{h[k]:.3g}" for k in ("before", "after")))
         for key, p in self.files.items():
             lines.append(f"  {key:9s} {p}")
         lines += [f"  note: {n}" for n in self.notes]
@@ -265,6 +265,27 @@ def _check_data(data: MeasuredData, noise_seeds: Sequence[int]) -> None:
             raise ConfigError(f"noise_seeds = {list(noise_seeds)!r}: {own} is the own seed of {c.scene_path.name} "
                               f"({'; '.join(c.overrides) or 'base'}), which the baseline runs already: the repeat "
                               f"would be the same run and show no seed-to-seed spread; give other seeds")
+
+
+def _decided_by_training(names: Sequence[str], alone: Callable[[str], Callable[..., Calibration]]
+                         ) -> tuple[str, Calibration, str]:
+    """Calibrate each candidate of ``names`` (``alone(name)(refine=0)``) and keep the one whose runs
+    at its calibrated values fit the training rows best: the lowest chi-square over the training
+    rows every one of them has a value on, plus k ln n for its k parameters over those n rows
+    (BIC with sigma known). The trace's signatures are changes from the scene's values at two
+    levels; a calibration runs each candidate over its range, where effects that start alike part.
+    Returns the name kept, its calibration and a sentence for the report."""
+    cals = {n: alone(n)(refine=0) for n in names}
+    first = cals[names[0]]
+    rows = [i for i in first.train if all(math.isfinite(c.residual_after[i]) for c in cals.values())]
+    score = {n: float(sum((c.residual_after[i] / c.sigma[i]) ** 2 for i in rows)) + len(c.values) * math.log(
+        max(1, len(rows))) for n, c in cals.items()}
+    keep = min(names, key=lambda n: score[n])
+    said = (f"the trace cannot tell {names[0]} from {', '.join(names[1:])} (BIC within 2): each was calibrated, and "
+            f"the training rows' chi-square after, plus k ln n, is " + ", ".join(
+                f"{score[n]:.3g} with {n} ({', '.join(f'{k} = {v:.4g}' for k, v in cals[n].values.items())})"
+                for n in names) + f" over {len(rows)} rows: {keep} is switched on")
+    return keep, cals[keep], said
 
 
 def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLike],
@@ -355,19 +376,29 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                              f"there")
             break
         new = [tr.signatures[f.candidate].candidate for f in picked]
+        cal = None
+        if not switched and len(new) == 1:
+
+            def alone(name: str, tr: Trace = tr) -> functools.partial:
+                """The calibration of candidate ``name`` alone, from this trace."""
+                sig = tr.signatures[name]
+                return functools.partial(calibrate, data, sig.candidate, tr.baseline,
+                                         noise_floor(tr.baseline, min_relative_uncertainty), signature=sig,
+                                         train=train, test=test, design_points=design_points,
+                                         seed_spread=switched_spread(tr.baseline, [sig]), alpha=alpha, **run)
+
+            step = alone(new[0].name)
+            if tr.indistinct:  # the trace cannot tell them apart: each calibrated, the training rows decide
+                name, cal, said = _decided_by_training([new[0].name, *tr.indistinct], alone)
+                notes.append(said)
+                new = [tr.signatures[name].candidate]
+                step = alone(name)
         switched += new
         # the settings run with several seeds with what is switched on: how much its runs scatter
         measured_on += [tr.signatures[c.name] for c in new]
         if tr.joint is not None:
             measured_on.append(tr.pair_signatures[tr.joint.candidate])
-        if len(switched) == 1:
-            cand = new[0]
-            step = functools.partial(calibrate, data, cand, tr.baseline,
-                                     noise_floor(tr.baseline, min_relative_uncertainty),
-                                     signature=tr.signatures[cand.name],
-                                     train=train, test=test, design_points=design_points,
-                                     seed_spread=switched_spread(tr.baseline, measured_on), alpha=alpha, **run)
-        else:
+        if len(switched) > 1:
             # design points beside the quasi-random ones: the model this stage traced, the new
             # candidates' signature levels from it (their runs exist) and the values the trace implies
             here = {**state, **{f"{c.name}.{n}": v for c in new for n, v in tr.signatures[c.name].base.items()}}
@@ -384,7 +415,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                                      seed_spread=switched_spread(first.baseline, measured_on), alpha=alpha,
                                      **run)
         # a stage's calibration only sets the model the next trace starts from: only the last is refined
-        cal = step(refine=0)
+        if cal is None:
+            cal = step(refine=0)
         state = {f"{cal.candidate.name}.{n}" if len(switched) == 1 else n: v for n, v in cal.values.items()}
         stage.switched_on = [c.name for c in new]
         stage.calibration = cal
@@ -400,7 +432,10 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             cal = last.calibration = step(refine=refine)
             assert cal.after is not None
             last.left_pvalue = residual_pvalue(cal.after, noise_floor(cal.after, min_relative_uncertainty), rows)
-        if not last.left_pvalue < alpha:
+        if math.isnan(last.left_pvalue):
+            notes.append(f"the runs with {cal.candidate.name} calibrated gave no value on any fitted row: what is "
+                         f"left is not known, and the loop stops there")
+        elif not last.left_pvalue < alpha:
             notes.append(f"what is left with {cal.candidate.name} calibrated is noise (chi-square p = "
                          f"{last.left_pvalue:.3g}): the loop stops there")
         elif last is done[-1] and len(done) == stages:

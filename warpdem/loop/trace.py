@@ -1105,8 +1105,13 @@ class Trace:
 
     @property
     def second(self) -> CandidateFit | None:
-        """The first candidate that explains what the best one leaves beyond noise, or None."""
-        return self.with_best[0] if self.with_best and self.with_best[0].explains else None
+        """The first candidate that explains what the best one leaves beyond noise, where that
+        is more than noise (the best's chi-square p-value of what it leaves below ``alpha``, as
+        for the pairs run together); else None: what is left within noise asks for no effect
+        more, however much of it another signature can follow."""
+        if not (self.with_best and self.with_best[0].explains and self.ranking[0].left_pvalue < self.alpha):
+            return None
+        return self.with_best[0]
 
     @property
     def indistinct(self) -> list[str]:
