@@ -10,8 +10,9 @@ The cases, and what the loop is to find:
 - a hidden soil-tool friction (0.3 -> 0.75), soil-soil JKR cohesion (0 -> 3 J/m^2), soil-soil
   rolling friction (0.1 -> 0.5, and 0.9), soil-tool JKR adhesion (0 -> 4 J/m^2), soil-soil
   friction (0.6 -> 0.8), soil-soil restitution (0.6 -> 0.25), parallel bonds (none -> 5e4 Pa)
-  and dual-sphere grains (centre distance ratio 0.35): named first, recovered within the stated
-  tolerance, the held-out RMS residual/sigma at most half of what it was;
+  and dual-sphere grains (centre distance ratio 0.35): named (first, or as good as the first
+  and kept by the calibration of each), recovered within the stated tolerance, the held-out RMS
+  residual/sigma at most half of what it was;
 - a control with nothing hidden: no candidate beyond noise;
 - tool friction and cohesion at once: found together, as a pair run with its interaction
   measured (:attr:`warpdem.loop.trace.Trace.joint`), and both switched on;
@@ -89,17 +90,14 @@ def looped(root):
 
 
 def _named_and_recovered(res, candidate, parameter, true, tolerance):
-    tr, cal = res.trace, res.calibration
-    assert tr.best is not None and tr.best.candidate == candidate, tr.markdown()
-    assert cal is not None and cal.values[parameter] == pytest.approx(true, abs=tolerance), cal.markdown()
-    assert cal.held_out_ratio is not None and cal.held_out_ratio <= 0.5, cal.markdown()
+    assert _named_recovered_and_held_out(res, candidate, parameter, true, tolerance) <= 0.5, res.calibration.markdown()
 
 
 def test_a_hidden_cohesion_is_named_and_recovered(looped):
     _named_recovered_and_held_out(looped("cohesion"), "jkr_cohesion", "surface_energy", 3.0, 1.0)
 
 
-@pytest.mark.xfail(reason="the held-out error falls to 0.54 of what it was: cohesive runs scatter between seeds "
+@pytest.mark.xfail(reason="the held-out error falls to 0.61 of what it was: cohesive runs scatter between seeds "
                           "many times more than the baseline's (docs/loop.md)", strict=True)
 def test_a_hidden_cohesion_halves_the_held_out_error(looped):
     assert _named_recovered_and_held_out(looped("cohesion"), "jkr_cohesion", "surface_energy", 3.0, 1.0) <= 0.5
@@ -118,17 +116,18 @@ def test_a_hidden_rolling_friction_is_named_recovered_and_halves_the_held_out_er
 def test_a_strong_hidden_rolling_friction_is_named(looped):
     res = looped("rolling_high")
     assert res.trace.best is not None and res.trace.best.candidate == "rolling_resistance", res.trace.markdown()
+    assert res.switched_on == ["rolling_resistance"]
     assert res.calibration is not None and res.calibration.held_out_ratio is not None
 
 
 @pytest.mark.xfail(reason="the held-out 60 deg conditions barely feel the rolling friction (before the "
-                          "calibration they are within noise, chi-square p 0.18), and their error rises to 1.46 "
-                          "of what it was (docs/loop.md)", strict=True)
+                          "calibration they are barely beyond noise, chi-square p 0.0084), and their error rises "
+                          "to 1.44 of what it was (docs/loop.md)", strict=True)
 def test_a_strong_hidden_rolling_friction_halves_the_held_out_error(looped):
     assert looped("rolling_high").calibration.held_out_ratio <= 0.5
 
 
-@pytest.mark.xfail(reason="0.685 +- 0.11 is found (docs/loop.md)", strict=True)
+@pytest.mark.xfail(reason="0.686 +- 0.11 is found (docs/loop.md)", strict=True)
 def test_a_strong_hidden_rolling_friction_is_recovered(looped):
     assert looped("rolling_high").calibration.values["rolling_friction"] == pytest.approx(0.9, abs=0.2)
 
@@ -154,15 +153,13 @@ def test_two_hidden_effects_are_both_found(looped):
     assert set(res.switched_on) == {"soil_tool_friction", "jkr_cohesion"}, res.markdown()
 
 
-@pytest.mark.xfail(reason="the joint calibration finds cohesion 1.85 +- 0.40 J/m^2 beside a tool friction of 1.16, "
-                          "and the held-out error falls to 0.51 of what it was (docs/loop.md)", strict=True)
 def test_two_hidden_effects_calibrated_together_halve_the_held_out_error(looped):
     cal = looped("two").calibration
     assert cal is not None and cal.values["jkr_cohesion.surface_energy"] == pytest.approx(3.0, abs=1.0)
     assert cal.held_out_ratio is not None and cal.held_out_ratio <= 0.5, cal.markdown()
 
 
-@pytest.mark.xfail(reason="the joint calibration finds a tool friction of 1.16 +- 0.04 for 0.75 (docs/loop.md)",
+@pytest.mark.xfail(reason="the joint calibration finds a tool friction of 1.14 +- 0.04 for 0.75 (docs/loop.md)",
                    strict=True)
 def test_two_hidden_effects_calibrated_together_recover_the_tool_friction(looped):
     cal = looped("two").calibration
@@ -187,17 +184,19 @@ def test_a_second_call_runs_nothing(looped, root):
 
 
 
-@pytest.mark.xfail(reason="on this bin soil friction 0.6 -> 0.8 moves the forces by about the seed noise: "
-                          "soil_friction explains 5 % of the residual, no candidate is beyond noise (docs/loop.md)",
-                   strict=True)
+@pytest.mark.xfail(reason="on this bin soil friction 0.6 -> 0.8 moves the forces by about the seed noise: no "
+                          "candidate is beyond noise (docs/loop.md)", strict=True)
 def test_a_hidden_soil_friction_is_named_recovered_and_halves_the_held_out_error(looped):
     _named_and_recovered(looped("soil_friction"), "soil_friction", "static_friction", 0.8, 0.15)
 
 
 def _named_recovered_and_held_out(res, candidate, parameter, true, tolerance):
-    """Named first and recovered within ``tolerance``; returns the held-out ratio after/before."""
+    """Named -- the one effect the loop switches on, beyond noise in the trace (first, or as good
+    as the first and kept by the calibrations, :func:`warpdem.loop.loop._decided_by_training`) --
+    and recovered within ``tolerance``; returns the held-out ratio after/before."""
     tr, cal = res.trace, res.calibration
-    assert tr.best is not None and tr.best.candidate == candidate, tr.markdown()
+    assert res.switched_on == [candidate], tr.markdown()
+    assert tr.best is not None and candidate in [tr.best.candidate, *tr.indistinct], tr.markdown()
     assert cal is not None and cal.values[parameter] == pytest.approx(true, abs=tolerance), cal.markdown()
     assert cal.held_out_ratio is not None
     return cal.held_out_ratio
@@ -211,7 +210,7 @@ def test_hidden_bonds_are_named_recovered_and_halve_the_held_out_error(looped):
     _named_and_recovered(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4)
 
 
-@pytest.mark.xfail(reason="particle_shape is named first (94.1 %), but calibrated to 0.023 +- 0.019 for 0.35, "
-                          "held-out 1.01 (docs/loop.md)", strict=True)
+@pytest.mark.xfail(reason="particle_shape is named first (93.2 %), but calibrated to 0.023 +- 0.019 for 0.35, "
+                          "held-out 1.05 (docs/loop.md)", strict=True)
 def test_a_hidden_particle_shape_is_named_recovered_and_halves_the_held_out_error(looped):
     _named_and_recovered(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)
