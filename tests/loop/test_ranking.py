@@ -155,6 +155,9 @@ def test_beyond_the_levels_the_response_continues_along_its_tangent():
 
 
 def test_what_a_second_candidate_adds_beside_the_best_is_found_and_noise_adds_nothing():
+    """The second effect is found beside the best, and it is the trace's second pick while what
+    the best leaves is more than noise (its chi-square p-value below alpha); judged at a level
+    that p-value does not pass, no second effect is switched on, as no pair would be run."""
     rng = np.random.default_rng(7)
     cols = {f"c{i}": rng.normal(size=N) for i in range(5)}
     sigs = {k: _signature(k, np.stack([0.15 * s, 0.4 * s], axis=1)) for k, s in cols.items()}  # linear, slope s
@@ -168,31 +171,16 @@ def test_what_a_second_candidate_adds_beside_the_best_is_found_and_noise_adds_no
     assert added[0].candidate == "c3" and added[0].explains
     assert added[0].change[0] == pytest.approx(0.3, abs=0.05)
     assert not any(f.explains for f in added[1:])
+    t = trace_module.Trace(baseline=None, noise=None, rows=rows, signatures=sigs, ranking=fits,  # type: ignore[arg-type]
+                           with_best=added)
+    assert best.left_pvalue < t.alpha and t.second is added[0] and [f.candidate for f in t.picks] == ["c1", "c3"]
+    quiet = dataclasses.replace(t, alpha=best.left_pvalue)  # the best's remainder judged within noise
+    assert quiet.second is None and [f.candidate for f in quiet.picks] == ["c1"]
+    assert "a second effect" not in quiet.verdict and "a second effect" in t.verdict
     only_one = -(0.5 * cols["c1"]) + rng.normal(scale=0.05, size=N)
     fits = rank([trace_module.fit_signature(s, only_one, sigma, rows) for s in sigs.values()])
     added = rank([trace_module.fit_added(sigs["c1"], sigs[f.candidate], only_one, sigma, rows) for f in fits[1:]])
     assert fits[0].candidate == "c1" and not any(f.explains for f in added)
-
-
-def test_a_second_candidate_is_switched_on_only_where_the_best_leaves_more_than_noise():
-    """The second effect of the test above is the trace's second pick while what the best leaves
-    is more than noise (its chi-square p-value below alpha); judged at a level the remainder's
-    p-value does not pass, no second effect is switched on, as no pair would be run."""
-    rng = np.random.default_rng(7)
-    cols = {f"c{i}": rng.normal(size=N) for i in range(5)}
-    sigs = {k: _signature(k, np.stack([0.15 * s, 0.4 * s], axis=1)) for k, s in cols.items()}
-    sigma = np.full(N, 0.05)
-    residual = -(0.5 * cols["c1"] + 0.3 * cols["c3"]) + rng.normal(scale=0.05, size=N)
-    rows = list(range(N))
-    fits = rank([trace_module.fit_signature(s, residual, sigma, rows) for s in sigs.values()])
-    added = rank([trace_module.fit_added(sigs["c1"], sigs[f.candidate], residual, sigma, rows) for f in fits[1:]])
-    t = trace_module.Trace(baseline=None, noise=None, rows=rows, signatures=sigs, ranking=fits,  # type: ignore[arg-type]
-                           with_best=added)
-    assert fits[0].left_pvalue < t.alpha and t.second is added[0] and [f.candidate for f in t.picks] == ["c1", "c3"]
-    # the same fits judged at a level the best's remainder does not reach: within noise there
-    quiet = dataclasses.replace(t, alpha=fits[0].left_pvalue)
-    assert quiet.second is None and [f.candidate for f in quiet.picks] == ["c1"]
-    assert "a second effect" not in quiet.verdict and "a second effect" in t.verdict
 
 
 def test_what_a_candidate_adds_is_measured_against_the_first_over_the_same_rows():
