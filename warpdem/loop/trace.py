@@ -5,10 +5,9 @@
    (3.) are changes from the baseline runs of the scene's seed and ``signature_seeds``; the
    residual of each row is simulated - measured, the simulated value the mean over the other
    noise seeds (:func:`split_seeds`), so that its seed noise is not the signatures' (a
-   signature and a residual from the same baseline run share that run's noise, and a candidate
-   that does nothing then fits part of the residual: measured on replicated data where nothing
-   was missing, the cohesion's signature explained 51.8 % of it with the seeds shared, 16.8-30.1 %
-   with them apart).
+   signature and a residual from the same baseline run share that run's noise with the same
+   sign, and a candidate that does nothing then fits part of the residual; measured in
+   tests/loop/test_seed_independence.py).
 2. Noise floor: per row, sigma^2 = u^2 + s^2 / n + (f |measured|)^2 -- ``u`` the measurement's
    standard deviation (the ``uncertainty`` column, else the standard error of the
    ``replicates``, their spread pooled over the rows of the same metric and kind), ``s`` the
