@@ -1174,7 +1174,7 @@ class Trace:
                     f"{100 * p.explained_fraction:.1f} % of it, both within their ranges (what is left has a "
                     f"reduced chi-square of {p.reduced_chi2:.3g}): two effects are missing at once")
         text = (f"{b.candidate} explains {100 * b.explained_fraction:.1f} % of the weighted residual; what is left "
-                f"has a reduced chi-square of {b.reduced_chi2:.3g} (about 1: noise)")
+                f"has a reduced chi-square of {b.reduced_chi2:.3g} (1 is noise)")
         if b.left_pvalue < self.alpha:
             text += (f", more than noise (p = {b.left_pvalue:.2g}): another effect is missing too, the noise floor is "
                      f"too low, or the candidates' signatures are too noisy to tell them apart -- read the ranking "
