@@ -151,11 +151,10 @@ switched on), a weighted least-squares fit of the residual on each signature (ex
 fraction, F-test and chi-square p-values, AIC/BIC), then the best candidate calibrated on the
 training conditions (one in --holdout-every held out: those most inside the range of the
 others, whatever the file's order; or those named by --hold-out) and the error on the held-out
-ones before and after. Where
-the best acts only beyond its physical range, it is calibrated within it; where the calibration
-leaves more than noise, the trace runs again from the calibrated model (--stages) and
-everything found is calibrated together. Runs go into OUT/runs and are reused; the report is
-OUT/loop.md, .json and .png. Candidates: """
+ones before and after. Where the best acts only beyond its physical range, it is calibrated
+within it; where the calibration leaves more than noise, the trace runs again from the
+calibrated model (--stages) and everything found is calibrated together. Runs go into OUT/runs
+and are reused; the report is OUT/loop.md, .json and .png. Candidates: """
 
 
 def _loop(args: argparse.Namespace) -> int:

@@ -270,14 +270,19 @@ class Calibration:
             return None
         return float(np.sqrt(np.mean([(self.after_sigma[i] / self.sigma[i]) ** 2 for i in self.test])))
 
-    @property
-    def held_out_after_pvalue(self) -> float:
-        """Chi-square p-value of the held-out residual after over :attr:`after_sigma`: at or above
-        :attr:`alpha` what the calibrated model leaves on the held-out rows is within its own
-        noise. NaN without :attr:`after_sigma` or held-out rows."""
+    def left_pvalue(self, rows: Sequence[int]) -> float:
+        """Chi-square p-value of the residual after over ``rows`` against :attr:`after_sigma`
+        (:func:`~warpdem.loop.trace.noise_pvalue`): small where the calibrated model leaves more
+        than its own noise. NaN without :attr:`after_sigma`, or where no row has a value after."""
         if self.after_sigma is None:
             return math.nan
-        return noise_pvalue(np.array([self.residual_after[i] / self.after_sigma[i] for i in self.test], dtype=float))
+        return noise_pvalue(np.array([self.residual_after[i] / self.after_sigma[i] for i in rows], dtype=float))
+
+    @property
+    def held_out_after_pvalue(self) -> float:
+        """:meth:`left_pvalue` of the held-out rows: at or above :attr:`alpha` what the calibrated
+        model leaves there is within its own noise."""
+        return self.left_pvalue(self.test)
 
     @property
     def held_out_ratio(self) -> float | None:

@@ -38,7 +38,6 @@ from .trace import (
     check_trace_options,
     fitted_rows,
     noise_floor,
-    residual_pvalue,
     switched_spread,
     trace,
     with_candidate,
@@ -422,7 +421,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
         stage.calibration = cal
         assert cal.after is not None
         start = cal.after
-        stage.left_pvalue = residual_pvalue(start, noise_floor(start, min_relative_uncertainty), rows)
+        stage.left_pvalue = cal.left_pvalue(rows)
         if not stage.left_pvalue < alpha or k + 1 == stages:
             break
         current = with_candidate(data, cal.candidate, cal.values, scene_set)
@@ -431,7 +430,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
         if refine and step is not None:
             cal = last.calibration = step(refine=refine)
             assert cal.after is not None
-            last.left_pvalue = residual_pvalue(cal.after, noise_floor(cal.after, min_relative_uncertainty), rows)
+            last.left_pvalue = cal.left_pvalue(rows)
         if math.isnan(last.left_pvalue):
             notes.append(f"the runs with {cal.candidate.name} calibrated gave no value on any fitted row: what is "
                          f"left is not known, and the loop stops there")

@@ -93,7 +93,6 @@ __all__ = [
     "interacting_pair",
     "noise_floor",
     "rank",
-    "residual_pvalue",
     "seed_residual",
     "split_seeds",
     "switched_spread",
@@ -1352,13 +1351,6 @@ def seed_residual(baseline: ValidationResult, seeds: Sequence[int | None]) -> np
 
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
-
-
-def residual_pvalue(baseline: ValidationResult, noise: NoiseFloor, rows: Sequence[int]) -> float:
-    """Chi-square p-value of the baseline's residual over ``rows`` with the noise floor's sigma
-    taken as known (:func:`noise_pvalue`): small when more than noise is left."""
-    r = np.array([np.nan if baseline.rows[i].residual is None else baseline.rows[i].residual for i in rows])
-    return noise_pvalue(r / noise.total[list(rows)])
 
 
 def _number(key: str, value: Any, low: float, high: float, low_open: bool = False, high_open: bool = False) -> float:
