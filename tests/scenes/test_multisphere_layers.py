@@ -235,3 +235,33 @@ def test_bonding_from_a_scene_file_forms_bonds_between_bodies(tmp_path):
     assert soil.params["bond_normal_stiffness"] == 2e9 and soil.params["bond_critical_shear_stress"] == 3e4
     solver.advance(state, exp.dt, 10)
     assert state.bonds_broken < state.bond_total
+
+
+TINY_BIN = SCENES_DIR.parent / "tests" / "loop" / "tiny_bin.toml"
+NEAR_SPHERES = ['layers.0.shape.template="dual_sphere"', "layers.0.shape.center_distance_ratio=0.056",
+                "interactions.0.restitution=0.29", "seed=1"]
+"""Dual spheres whose components nearly coincide, with a strongly damped soil: the pass at 0.4 of
+the bodies' shortened Rayleigh step (the solver's limit) turns non-finite within 61 steps of this
+seed's settled bed."""
+
+
+def test_the_pass_step_is_the_scenes_fraction_of_the_bodies_step(tmp_path):
+    """run.time_step_fraction means the same omega dt for bodies as for spheres: of the model's
+    Rayleigh step, which bodies that touch shorten (docs/physics.md), not of the sphere's alone.
+    Free spheres keep their step to the bit."""
+    spheres = load_scene(TINY_BIN)
+    model, _, solver = spheres.prepare("cpu", settle=False)
+    assert spheres.dt == 0.3 * spheres.rayleigh_time_step
+    assert spheres.dt <= 0.3 * model.rayleigh_time_step
+    duals = load_scene(TINY_BIN, NEAR_SPHERES)
+    model, state, solver = duals.prepare("cpu", cache_dir=tmp_path)
+    assert model.rayleigh_time_step < 0.75 * duals.rayleigh_time_step  # four contacts share a pair of bodies
+    assert duals.dt == pytest.approx(0.3 * model.rayleigh_time_step, rel=1e-12)
+    start = [a.numpy().copy() for a in (state.particle_q, state.particle_qd)]
+    solver.advance(state, duals.dt, 150)
+    assert all(np.all(np.isfinite(a.numpy())) for a in (state.particle_q, state.particle_qd, state.particle_omega))
+    # the same bed at the solver's limit, 0.4 of the bodies' step, is the run that failed
+    model, state, solver = load_scene(TINY_BIN, NEAR_SPHERES).prepare("cpu", cache_dir=tmp_path)
+    assert np.array_equal(state.particle_q.numpy(), start[0]) and np.array_equal(state.particle_qd.numpy(), start[1])
+    with pytest.raises(wd.SimulationError, match="non-finite"):
+        solver.advance(state, solver.max_time_step, 150)

@@ -56,7 +56,7 @@ from .config import (
     check_interactions,
     read_scene_file,
 )
-from .experiment import Experiment, load_scene
+from .experiment import Experiment, load_scene, model_time_step
 from .schema import REQUIRED, from_dict, join, schema_table, setting, to_dict
 from .soil_bin import SizeDistribution, _box_mesh
 
@@ -417,13 +417,7 @@ class CalibrationExperiment:
         model = b.finalize(device)
         state, solver = model.state(), Solver(model, gather_pairs=s.run.pair_forces == "gather")
         self.critical_time_step = model.critical_time_step
-        if s.run.time_step_s is None:
-            self.dt = min(self.dt, solver.max_time_step)
-        else:
-            try:
-                solver.check_time_step(self.dt)
-            except ConfigError as exc:
-                raise ConfigError(f"run.time_step_s = {self.dt!r} s: {exc}") from None
+        self.dt = model_time_step(s.run, self.dt, solver)
         log(f"{self.name}: {model.particle_count} particles, dt {self.dt:.3g} s, {self.steps} steps for "
             f"{self.duration:.3g} s (the test starts at {self.start_time:.3g} s)")
         return model, state, solver

@@ -344,7 +344,8 @@ class RunSpec:
     given (e.g. seed 000's 5e-5 s); tool forces averaged over ``record_interval_s``."""
 
     time_step_fraction: float = setting(0.3, unit=DIMENSIONLESS, low=0.0, high=0.4, low_open=True,
-                                        doc="pass dt / Rayleigh time step of the smallest particle")
+                                        doc="pass dt / Rayleigh time step of the smallest particle (shortened where "
+                                            "multi-sphere bodies touch)")
     time_step_s: float | None = setting(None, unit="s", low=0.0, low_open=True,
                                         doc="pass time step dt (overrides time_step_fraction; at most 0.4 "
                                             "x Rayleigh time step)")

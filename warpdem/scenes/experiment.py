@@ -55,6 +55,7 @@ __all__ = [
     "Tool",
     "load_scene",
     "load_scene_dict",
+    "model_time_step",
 ]
 
 Log = Callable[[str], None]
@@ -100,6 +101,24 @@ def _gb(n_bytes: float) -> str:
 
 def _duration(seconds: float) -> str:
     return f"{seconds / 60:.3g} min" if seconds < 7200 else f"{seconds / 3600:.3g} h"
+
+def model_time_step(run: Any, dt: float, solver: Solver) -> float:
+    """The pass's time step (s) once its model is built: the scene's ``run.time_step_s``,
+    checked against the solver's limits (:class:`ConfigError` naming the key), or else
+    ``run.time_step_fraction`` of the model's Rayleigh step, which is shortened where
+    multi-sphere bodies touch (:attr:`Model.rayleigh_time_step`), within the solver's limit.
+    ``dt`` is the step the scene's nominal Rayleigh step gives (its smallest sphere): for free
+    spheres the model's is no shorter, so their step is ``dt`` to the bit."""
+    if run.time_step_s is not None:
+        try:
+            solver.check_time_step(dt)
+        except ConfigError as exc:
+            raise ConfigError(f"run.time_step_s = {dt!r} s: {exc}") from None
+        return dt
+    # the fraction means the same omega dt for bodies as for spheres; the solver's limit
+    # (max_rayleigh_fraction) alone would let bodies run at 0.4 of their step whatever the fraction
+    return min(dt, run.time_step_fraction * solver.model.rayleigh_time_step, solver.max_time_step)
+
 
 # --------------------------------------------------------------------------------------------
 # placed openers and the record of a pass
@@ -431,13 +450,7 @@ class Experiment:
         model = b.finalize(device)
         state, solver = model.state(), Solver(model, gather_pairs=self.spec.run.pair_forces == "gather")
         self.critical_time_step = model.critical_time_step
-        if self.spec.run.time_step_s is None:  # a fraction of the Rayleigh step, within the critical step's limit
-            self.dt = min(self.dt, solver.max_time_step)
-        else:
-            try:
-                solver.check_time_step(self.dt)
-            except ConfigError as exc:
-                raise ConfigError(f"run.time_step_s = {self.dt!r} s: {exc}") from None
+        self.dt = model_time_step(self.spec.run, self.dt, solver)
         state.load_contacts(*self.bed.contacts.for_model(self.bed.count))  # at rest as settled, springs and all
         if bonding.enabled:
             bonds = solver.form_bonds(state, gap=bonding.gap_m)
