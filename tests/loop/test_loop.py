@@ -529,6 +529,34 @@ def test_candidates_the_trace_cannot_tell_apart_are_each_calibrated_and_the_trai
     assert said.endswith(": soil_tool_friction is switched on")
 
 
+def test_at_a_second_stage_indistinct_candidates_are_each_calibrated_beside_the_first(fake, tmp_path, monkeypatch):
+    """The second stage of the strong interaction (the cohesion found from the tool friction
+    calibrated), the trace told that the tool adhesion, and the tool friction already switched
+    on, are as good as the cohesion: the adhesion and the cohesion are each calibrated together
+    with the friction, and the training rows keep the cohesion. The scores recomputed from the
+    two joint calibrations: chi-square over the training rows plus 2 ln n."""
+    monkeypatch.setattr(sys.modules[__name__], "INTERACTION", 2.0)
+
+    def rivals(self):
+        return ["soil_tool_friction", "jkr_tool_adhesion"] if self.best.candidate == "jkr_cohesion" else []
+    monkeypatch.setattr(trace_module.Trace, "indistinct", property(rivals))
+    data = _two(tmp_path / "d", 1.1, 6.0)
+    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None,
+                                 pair_candidates=0)
+    assert res.switched_on == ["soil_tool_friction", "jkr_cohesion"]
+    said = next(n for n in res.notes if n.startswith("stage 2: the trace cannot tell"))
+    assert "tell jkr_cohesion from jkr_tool_adhesion (BIC" in said  # what is on already is no rival
+    scores = {name: float(said.split(f" with {name} (")[0].rsplit(" ", 1)[-1])
+              for name in ("jkr_cohesion", "jkr_tool_adhesion")}
+    assert scores["jkr_cohesion"] < scores["jkr_tool_adhesion"]
+    assert said.endswith(": jkr_cohesion is switched on")
+    cal = res.calibration
+    assert cal.candidate.name == "soil_tool_friction + jkr_cohesion"
+    assert cal.values["jkr_cohesion.surface_energy"] == pytest.approx(6.0, abs=0.3)
+    assert scores["jkr_cohesion"] == pytest.approx(
+        sum((cal.residual_after[i] / cal.sigma[i]) ** 2 for i in cal.train) + 2 * math.log(len(cal.train)), rel=5e-3)
+
+
 def test_the_training_rows_decide_between_calibrations_over_the_rows_every_one_has():
     """A row one calibration's runs gave no value on is left out of every score; a parameter more
     costs ln n."""

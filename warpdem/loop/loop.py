@@ -300,11 +300,13 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
-    the trace picks (:attr:`Trace.pick`), calibrate it on the training split (one condition in
-    ``holdout_every`` held out, :func:`~warpdem.loop.calibrate.split_conditions`; ``held_out``:
-    the conditions named instead, :func:`~warpdem.loop.calibrate.held_out_split`) and, while
-    more than noise is left and fewer than ``stages`` stages ran, trace again from the
-    calibrated model and calibrate everything switched on so far together; the last calibration refined ``refine`` times
+    the trace picks (:attr:`Trace.pick`; where the trace cannot tell it from others, each is
+    calibrated and the training rows decide, :func:`_decided_by_training`), calibrate it on the
+    training split (one condition in ``holdout_every`` held out,
+    :func:`~warpdem.loop.calibrate.split_conditions`; ``held_out``: the conditions named
+    instead, :func:`~warpdem.loop.calibrate.held_out_split`) and, while more than noise is left
+    and fewer than ``stages`` stages ran, trace again from the calibrated model and calibrate
+    everything switched on so far together; the last calibration refined ``refine`` times
     (:func:`~warpdem.loop.calibrate.calibrate`); then report.
     ``workers`` and ``scheduler``: each trace's signatures and pairs run together on Dask, one
     task per candidate or pair (:func:`~warpdem.loop.trace.trace`); the baseline and the
@@ -375,44 +377,52 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                              f"there")
             break
         new = [tr.signatures[f.candidate].candidate for f in picked]
-        cal = None
-        if not switched and len(new) == 1:
+        fits = {**{f.candidate: f for f in tr.ranking}, **{f.candidate: f for f in picked}}
 
-            def alone(name: str, tr: Trace = tr) -> functools.partial:
-                """The calibration of candidate ``name`` alone, from this trace."""
-                sig = tr.signatures[name]
-                return functools.partial(calibrate, data, sig.candidate, tr.baseline,
-                                         noise_floor(tr.baseline, min_relative_uncertainty), signature=sig,
+        def stage_step(names: Sequence[str], tr: Trace = tr, fits: dict = fits,
+                       on: tuple[Candidate, ...] = tuple(switched), measured: tuple = tuple(measured_on),
+                       state: tuple[tuple[str, float], ...] = tuple(state.items())) -> functools.partial:
+            """The calibration that switches on the candidates ``names`` of this trace beside
+            those ``on`` already: alone, from this trace's baseline, or all together from the
+            first's, with design points where runs exist."""
+            cands = [tr.signatures[n].candidate for n in names]
+            sigs = [tr.signatures[n] for n in names]
+            if not on and len(cands) == 1:
+                return functools.partial(calibrate, data, cands[0], tr.baseline,
+                                         noise_floor(tr.baseline, min_relative_uncertainty), signature=sigs[0],
                                          train=train, test=test, design_points=design_points,
-                                         seed_spread=switched_spread(tr.baseline, [sig]), alpha=alpha, **run)
-
-            step = alone(new[0].name)
-            if tr.indistinct:  # the trace cannot tell them apart: each calibrated, the training rows decide
-                name, cal, said = _decided_by_training([new[0].name, *tr.indistinct], alone)
-                notes.append(said)
-                new = [tr.signatures[name].candidate]
-                step = alone(name)
-        switched += new
-        # the settings run with several seeds with what is switched on: how much its runs scatter
-        measured_on += [tr.signatures[c.name] for c in new]
-        if tr.joint is not None:
-            measured_on.append(tr.pair_signatures[tr.joint.candidate])
-        if len(switched) > 1:
+                                         seed_spread=switched_spread(tr.baseline, sigs), alpha=alpha, **run)
+            # the settings run with several seeds with what is switched on: how much its runs scatter
+            measured = (*measured, *sigs, *([tr.pair_signatures[tr.joint.candidate]] if tr.joint is not None else []))
             # design points beside the quasi-random ones: the model this stage traced, the new
             # candidates' signature levels from it (their runs exist) and the values the trace implies
-            here = {**state, **{f"{c.name}.{n}": v for c in new for n, v in tr.signatures[c.name].base.items()}}
-            levels = [{**here, f"{c.name}.{n}": lv} for c in new for n in c.names
+            here = {**dict(state), **{f"{c.name}.{n}": v for c in cands for n, v in tr.signatures[c.name].base.items()}}
+            levels = [{**here, f"{c.name}.{n}": lv} for c in cands for n in c.names
                       for lv in tr.signatures[c.name].levels[n]]
             if tr.joint is not None:  # the pair's corner: its runs exist
                 levels.append({**here, **tr.pair_signatures[tr.joint.candidate].corner})
-            wanted = {**here, **{f"{c.name}.{n}": float(np.clip(v, lo, hi)) for f, c in zip(picked, new)
-                                 for n, v, (lo, hi) in zip(c.names, f.implied, c.bounds())}}
+            wanted = {**here, **{f"{c.name}.{n}": float(np.clip(v, lo, hi)) for c in cands
+                                 for n, v, (lo, hi) in zip(c.names, fits[c.name].implied, c.bounds())}}
             first = done[0].trace
-            step = functools.partial(calibrate, data, combined(*switched), first.baseline,
+            return functools.partial(calibrate, data, combined(*on, *cands), first.baseline,
                                      noise_floor(first.baseline, min_relative_uncertainty), train=train,
                                      test=test, design_points=design_points, extra_points=[here, *levels, wanted],
-                                     seed_spread=switched_spread(first.baseline, measured_on), alpha=alpha,
+                                     seed_spread=switched_spread(first.baseline, list(measured)), alpha=alpha,
                                      **run)
+
+        step = stage_step([c.name for c in new])
+        cal = None
+        on_names = {c.name for c in switched}
+        rivals = [n for n in tr.indistinct if n not in on_names]
+        if len(new) == 1 and rivals:  # the trace cannot tell them apart: each calibrated, the training rows decide
+            name, cal, said = _decided_by_training([new[0].name, *rivals], lambda n: stage_step([n]))
+            notes.append(f"stage {k + 1}: {said}" if switched else said)
+            new = [tr.signatures[name].candidate]
+            step = stage_step([name])
+        switched += new
+        measured_on += [tr.signatures[c.name] for c in new]
+        if tr.joint is not None:
+            measured_on.append(tr.pair_signatures[tr.joint.candidate])
         # a stage's calibration only sets the model the next trace starts from: only the last is refined
         if cal is None:
             cal = step(refine=0)
