@@ -11,9 +11,13 @@ run of the switched-on model where the loop measured it, :func:`warpdem.loop.tra
 each design point is one run) minimised on the surfaces by
 :func:`scipy.optimize.minimize` (L-BFGS-B within the range), started from the best design point;
 optionally (``refine``) again on surfaces from a new design in a box about that optimum.
-The uncertainty is the Gauss-Newton covariance at the optimum, (J^T W J)^-1 with J the
-surfaces' gradients, scaled by the reduced chi-square where that exceeds 1 (the fit is worse
-than the noise says). Then every condition is run once more at the calibrated values: the
+The uncertainty has two parts, added in quadrature: the Gauss-Newton covariance at the
+optimum, (J^T W J)^-1 with J the surfaces' gradients, scaled by the reduced chi-square where
+that exceeds 1 (the fit is worse than the noise says), and the spread of the optimum over
+:data:`DESIGN_BOOTSTRAP` resamples of the design's residuals about its surfaces (each design
+point one run, whole points resampled so that the rows of one run stay together): the
+surfaces stand in for single runs that scatter, and a quadratic misses part of a response
+that bends. Then every condition is run once more at the calibrated values: the
 training rows say how well the surface stood in for the simulation, the held-out rows give the
 error after, beside the error before; both are means over the baseline's seeds (the scene's
 and the noise seeds), so that the seed noise in each is the same and the one the noise floor
@@ -56,7 +60,11 @@ from .trace import (
     with_candidate,
 )
 
-__all__ = ["Calibration", "calibrate", "error_summary", "held_out_split", "split_conditions"]
+__all__ = ["DESIGN_BOOTSTRAP", "Calibration", "calibrate", "error_summary", "held_out_split", "split_conditions"]
+
+DESIGN_BOOTSTRAP = 200
+"""Resamples of the design's residuals behind the design part of a calibrated value's
+uncertainty (:attr:`Calibration.std_parts`)."""
 
 
 def split_conditions(data: MeasuredData, holdout_every: int = 3) -> tuple[list[int], list[int]]:
@@ -232,6 +240,12 @@ class Calibration:
     loop's next stage starts from."""
     alpha: float = 0.05
     """Significance level of :attr:`held_out_before_pvalue`'s note in the report."""
+    std_parts: dict[str, dict[str, float | None]] | None = None
+    """The two parts of :attr:`std`, which is their root sum of squares: ``measurement``, the
+    Gauss-Newton standard deviation from the rows' sigma (scaled by the reduced chi-square where
+    that exceeds 1), and ``design``, the spread of the optimum over resamples of the design's
+    residuals about its surfaces (the scatter of single runs and what a quadratic misses; None
+    where the design has no more points than the surface has terms)."""
     after_sigma: np.ndarray | None = None
     """Per row, the sigma of the residual after that noise alone leaves (SI): the noise floor of
     the runs at the calibrated values (:func:`~warpdem.loop.trace.noise_floor` of :attr:`after`:
@@ -295,7 +309,8 @@ class Calibration:
         """JSON-able record."""
         def f(v: float) -> float | None:
             return float(v) if math.isfinite(v) else None
-        return {"candidate": self.candidate.name, "values": self.values, "std": self.std, "at_bound": self.at_bound,
+        return {"candidate": self.candidate.name, "values": self.values, "std": self.std,
+                "std_parts": self.std_parts, "at_bound": self.at_bound,
                 "design": self.design, "reduced_chi2": f(self.reduced_chi2), "train_rows": self.train,
                 "test_rows": self.test, "held_out": self.held_out(), "training": self.training(),
                 "held_out_ratio": self.held_out_ratio,
@@ -316,6 +331,13 @@ class Calibration:
                          for k in c.names)
         lines = [f"## Calibration of {c.name}", "", f"{vals} (training rows {len(self.train)}, design points "
                  f"{len(self.design)}, reduced chi-square {self.reduced_chi2:.3g}).", ""]
+        if self.std_parts is not None:
+            def part(v: float | None) -> str:
+                return "–" if v is None else f"{v:.2g}"
+            lines += ["Of each ±: " + "; ".join(
+                f"{k} {part(self.std_parts['measurement'][k])} from the rows' σ and "
+                f"{part(self.std_parts['design'][k])} from the design's own scatter" for k in c.names)
+                + " (root sum of squares).", ""]
         if self.fit_sigma is not None:
             grew = [i for i in self.train if self.fit_sigma[i] > 2.0 * self.sigma[i]]
             lines += [f"The fit weighs each row by 1/(σ² + s²), s the seed scatter of one switched-on run; on "
@@ -509,10 +531,31 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     red = chi2 / dof
     try:
         cov = np.linalg.inv(J.T @ (w[:, None] * J)) * max(1.0, red)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        measured_std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
-        std = np.full(k, np.inf)
+        measured_std = np.full(k, np.inf)
         notes.append("the surfaces' gradient is singular at the optimum: no uncertainty")
+    # the surfaces are fitted to single runs: the scatter of those runs, and what a quadratic
+    # misses, move the optimum as well (a residual bootstrap of the design)
+    inside = in_box(box)
+    common = inside & np.all(np.isfinite(sims[:, used]), axis=1)
+    X = _terms(unit(theta[common]))
+    n_pts = int(common.sum())
+    design_std = np.full(k, np.nan)
+    if n_pts > n_terms:
+        fit = X @ C.T
+        resid = (sims[common][:, used] - fit) * math.sqrt(n_pts / (n_pts - n_terms))
+        rng = np.random.default_rng(seed)
+        draws = []
+        for _ in range(DESIGN_BOOTSTRAP):
+            y = fit + resid[rng.integers(0, n_pts, n_pts)]
+            Cb, *_ = np.linalg.lstsq(X, y, rcond=None)
+            draws.append(optimum(Cb.T, used, box)[0])
+        design_std = np.std(np.array(draws), axis=0, ddof=1) * span
+    else:
+        notes.append(f"{n_pts} design points for a surface of {n_terms} terms: the design's own scatter is not "
+                     f"in the uncertainty")
+    std = np.sqrt(measured_std**2 + np.nan_to_num(design_std) ** 2)
     values = {n: float(lo[j] + u_star[j] * span[j]) for j, n in enumerate(names)}
     at_bound = [n for j, n in enumerate(names) if u_star[j] <= 1e-6 or u_star[j] >= 1 - 1e-6]
     # a standard error no narrower than that of a uniform over the range (span / sqrt(12)): the
@@ -535,6 +578,8 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     return Calibration(
         candidate=cand, train=train, test=test, values=values, std={n: float(s) for n, s in zip(names, std)},
         at_bound=at_bound, design=[{n: float(v) for n, v in zip(names, p)} for p in points], reduced_chi2=red,
+        std_parts={"measurement": {n: float(v) for n, v in zip(names, measured_std)},
+                   "design": {n: None if not math.isfinite(v) else float(v) for n, v in zip(names, design_std)}},
         residual_before=before, residual_after=after, sigma=sigma, measured=measured,
         metrics=[rr.row.metric for rr in baseline.rows], labels=[rr.row.label for rr in baseline.rows],
         fit_sigma=None if seed_spread is None else fit_sigma, runs=list(dict.fromkeys(runs)), notes=notes, after=res,
