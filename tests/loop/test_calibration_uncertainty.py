@@ -5,73 +5,35 @@ noise and of the runs' seed noise. The Gauss-Newton part alone (the rows' sigma)
 there; with the design's own scatter added (a residual bootstrap of the design,
 :data:`warpdem.loop.calibrate.DESIGN_BOOTSTRAP`) the truth lies within two standard deviations
 about as often as a normal law says."""
-import csv
 import importlib
 import math
-import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
+from depth_stand_in import stand_in, write_data
 from scipy import stats
 
 from warpdem.loop.candidates import CANDIDATES
-from warpdem.validation import COLUMNS, load_measured
-from warpdem.validation.validate import RowResult, ValidationResult
+from warpdem.validation import load_measured
 
 trace_module = importlib.import_module("warpdem.loop.trace")
 calibrate_module = importlib.import_module("warpdem.loop.calibrate")
 
-SCENE = Path(__file__).with_name("tiny_bin.toml")
-DEPTHS = (0.006, 0.008, 0.010, 0.012, 0.014, 0.016)
-"""The conditions' working depths (m), two metrics each: twelve rows, eight of them training."""
 SEED_NOISE = 0.05
 """One run's seed-to-seed standard deviation of each metric (N)."""
 MEASUREMENT = 0.02
 """The measurement's stated standard deviation (N)."""
-TRUE = 0.75
+FRICTION = "interactions.2.static_friction"
+HIDDEN = {FRICTION: "0.75"}
 """The hidden soil-tool friction (the scene's is 0.3)."""
 REALISATIONS = 40
 
 
-def _truth(depth: float, friction: float) -> dict[str, float]:
+def _truth(values) -> dict[str, float]:
     """Draught and vertical force (N) that saturate in the tool friction."""
-    bend = 0.6 * math.tanh(friction / 0.4)
+    depth, bend = float(values["opener.depth_m"]), 0.6 * math.tanh(float(values.get(FRICTION, 0.3)) / 0.4)
     return {"draught_mean_N": 100 * depth * (1.0 + 1.5 * bend),
             "vertical_force_mean_N": 100 * depth * (0.4 - 0.8 * bend)}
-
-
-def _stand_in(salt: int):
-    """A validate whose runs are the truth plus seed noise drawn per (realisation, setting, seed)."""
-    def validate(data, scene_set="cpu", device="cpu", out_dir="out", seeds=None, **kw):
-        seed_list = [None] if not seeds else list(seeds)
-        rows = []
-        for r in data.rows:
-            values = dict(o.split("=", 1) for o in r.overrides)
-            depth, friction = float(values["opener.depth_m"]), float(values.get("interactions.2.static_friction", 0.3))
-            per = []
-            for s in seed_list:
-                rng = np.random.default_rng(zlib.crc32(repr((salt, sorted(r.overrides), r.metric, s)).encode()))
-                per.append(_truth(depth, friction)[r.metric] + rng.normal(scale=SEED_NOISE))
-            rows.append(RowResult(row=r, simulated=float(np.mean(per)), per_seed=per))
-        return ValidationResult(rows=rows, runs=[], scene_set=scene_set, device=device, out_dir=Path(out_dir),
-                                seeds=seed_list)
-    return validate
-
-
-def _data(folder: Path, salt: int):
-    """Measured rows: the truth at the hidden friction plus the measurement's noise."""
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / SCENE.name).write_text(SCENE.read_text())
-    rng = np.random.default_rng(10_000 + salt)
-    rows = [COLUMNS]
-    for d in DEPTHS:
-        for m, v in _truth(d, TRUE).items():
-            rows.append(["synthetic", "", "", SCENE.name, f"opener.depth_m={d!r}", m, "value",
-                         repr(v + rng.normal(scale=MEASUREMENT)), "N", repr(MEASUREMENT), "", "", ""])
-    with (folder / "measured.csv").open("w", newline="") as fh:
-        csv.writer(fh).writerows(rows)
-    return load_measured(folder / "measured.csv")
 
 
 @pytest.fixture(scope="module")
@@ -84,8 +46,8 @@ def calibrations(tmp_path_factory):
     try:
         for salt in range(REALISATIONS):
             for mod in (trace_module, calibrate_module):
-                mp.setattr(mod, "validate", _stand_in(salt))
-            data = _data(root / f"d{salt}", salt)
+                mp.setattr(mod, "validate", stand_in(_truth, SEED_NOISE, salt))
+            data = load_measured(write_data(root / f"d{salt}", _truth, MEASUREMENT, salt, HIDDEN))
             base = trace_module.baseline_with_seeds(data, [1, 2, 3, 4], scene_set="paper", device="cpu",
                                                     out_dir=root / "out", log=lambda m: None)
             out.append(calibrate_module.calibrate(
@@ -110,9 +72,9 @@ def test_the_truth_lies_within_two_standard_deviations_as_often_as_a_normal_law_
     reaches with probability 0.99 (here 35 of 40). The measurement's part alone reaches far
     fewer: the surfaces' misfit of the bending response moves the optimum by more than the rows'
     sigma says."""
-    z = np.array([abs(c.values["static_friction"] - TRUE) / c.std["static_friction"] for c in calibrations])
-    z_measurement = np.array([abs(c.values["static_friction"] - TRUE) / c.std_parts["measurement"]["static_friction"]
-                              for c in calibrations])
+    off = np.array([abs(c.values["static_friction"] - float(HIDDEN[FRICTION])) for c in calibrations])
+    z = off / np.array([c.std["static_friction"] for c in calibrations])
+    z_measurement = off / np.array([c.std_parts["measurement"]["static_friction"] for c in calibrations])
     least = stats.binom.ppf(0.01, REALISATIONS, 2 * stats.norm.cdf(2) - 1)
     assert np.sum(z < 2) >= least, np.round(z, 2)
     assert np.sum(z_measurement < 2) < least, np.round(z_measurement, 2)

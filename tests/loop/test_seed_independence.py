@@ -9,26 +9,20 @@ settles its own bed draws it) over many independent realisations: with the resid
 no signature runs, a candidate that does nothing explains the residual beyond noise at about the
 test's nominal rate and explains on average what one column fits of pure noise, 1/n of it; with
 the residual from the signatures' own seeds, far more often."""
-import csv
 import importlib
-import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
+from depth_stand_in import stand_in, write_data
 from scipy import stats
 
 from warpdem.errors import ConfigError
 from warpdem.loop import Candidate
 from warpdem.params import DIMENSIONLESS, Parameter
-from warpdem.validation import COLUMNS, load_measured
-from warpdem.validation.validate import RowResult, ValidationResult
+from warpdem.validation import load_measured
 
 trace_module = importlib.import_module("warpdem.loop.trace")
 
-SCENE = Path(__file__).with_name("tiny_bin.toml")
-DEPTHS = (0.006, 0.008, 0.010, 0.012, 0.014, 0.016)
-"""The conditions' working depths (m), two metrics each: twelve fitted rows."""
 SEED_NOISE = 0.05
 """One run's seed-to-seed standard deviation of each metric (N)."""
 MEASUREMENT = 0.02
@@ -43,40 +37,10 @@ NOTHING = Candidate(name="does_nothing", represents="a soil-wall friction the st
                     baseline=lambda table: {"static_friction": float(table["interactions"][1]["static_friction"])})
 
 
-def _truth(depth: float) -> dict[str, float]:
+def _truth(values) -> dict[str, float]:
+    """Draught and vertical force (N) of the working depth alone."""
+    depth = float(values["opener.depth_m"])
     return {"draught_mean_N": 100 * depth * (1.0 + 30 * depth), "vertical_force_mean_N": 100 * depth * 0.4}
-
-
-def _stand_in(salt: int):
-    """A validate whose runs are the truth plus seed noise drawn per (realisation, setting, seed)."""
-    def validate(data, scene_set="cpu", device="cpu", out_dir="out", seeds=None, **kw):
-        seed_list = [None] if not seeds else list(seeds)
-        rows = []
-        for r in data.rows:
-            depth = next(float(o.split("=")[1]) for o in r.overrides if o.startswith("opener.depth_m="))
-            per = []
-            for s in seed_list:
-                rng = np.random.default_rng(zlib.crc32(repr((salt, sorted(r.overrides), r.metric, s)).encode()))
-                per.append(_truth(depth)[r.metric] + rng.normal(scale=SEED_NOISE))
-            rows.append(RowResult(row=r, simulated=float(np.mean(per)), per_seed=per))
-        return ValidationResult(rows=rows, runs=[], scene_set=scene_set, device=device, out_dir=Path(out_dir),
-                                seeds=seed_list)
-    return validate
-
-
-def _data(folder: Path, salt: int) -> Path:
-    """Measured rows: the truth plus the measurement's noise, nothing missing from the model."""
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / SCENE.name).write_text(SCENE.read_text())
-    rng = np.random.default_rng(10_000 + salt)
-    rows = [COLUMNS]
-    for d in DEPTHS:
-        for m, v in _truth(d).items():
-            rows.append(["synthetic", "", "", SCENE.name, f"opener.depth_m={d!r}", m, "value",
-                         repr(v + rng.normal(scale=MEASUREMENT)), "N", repr(MEASUREMENT), "", "", ""])
-    with (folder / "measured.csv").open("w", newline="") as fh:
-        csv.writer(fh).writerows(rows)
-    return folder / "measured.csv"
 
 
 def _binomial_upper(n: int, p: float, level: float = 1e-3) -> int:
@@ -92,9 +56,9 @@ def realisations(tmp_path_factory):
     out = []
     try:
         for salt in range(REALISATIONS):
-            mp.setattr(trace_module, "validate", _stand_in(salt))
+            mp.setattr(trace_module, "validate", stand_in(_truth, SEED_NOISE, salt))
             folder = tmp_path_factory.mktemp(f"r{salt}")
-            data = load_measured(_data(folder, salt))
+            data = load_measured(write_data(folder, _truth, MEASUREMENT, salt))
             tr = trace_module.trace(data, [NOTHING], scene_set="paper", out_dir=folder / "out", log=lambda m: None,
                                     pair_candidates=0)
             sig = tr.signatures[NOTHING.name]
