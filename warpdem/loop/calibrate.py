@@ -210,6 +210,10 @@ def _unit(unit: str) -> str:
     return "" if unit == DIMENSIONLESS else unit
 
 
+def _values_text(values: Mapping[str, float]) -> str:
+    return ", ".join(f"{n} = {v:.4g}" for n, v in values.items())
+
+
 @dataclass
 class Calibration:
     """What :func:`calibrate` found: the calibrated values and their standard deviations (per
@@ -525,50 +529,99 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
             break
         box, C, used = local, C_local, used_local
         u_star, chi2 = optimum(C, used, box)
-    w = 1.0 / fit_sigma[used] ** 2
-    J = (C @ _grad_terms(u_star).T) / span[None, :]  # per parameter unit
-    dof = max(1, len(used) - k)
-    red = chi2 / dof
-    try:
-        cov = np.linalg.inv(J.T @ (w[:, None] * J)) * max(1.0, red)
-        measured_std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    except np.linalg.LinAlgError:
-        measured_std = np.full(k, np.inf)
-        notes.append("the surfaces' gradient is singular at the optimum: no uncertainty")
-    # the surfaces are fitted to single runs: the scatter of those runs, and what a quadratic
-    # misses, move the optimum as well (a residual bootstrap of the design)
-    inside = in_box(box)
-    common = inside & np.all(np.isfinite(sims[:, used]), axis=1)
-    X = _terms(unit(theta[common]))
-    n_pts = int(common.sum())
-    design_std = np.full(k, np.nan)
-    if n_pts > n_terms:
-        fit = X @ C.T
-        resid = (sims[common][:, used] - fit) * math.sqrt(n_pts / (n_pts - n_terms))
-        rng = np.random.default_rng(seed)
-        draws = []
-        for _ in range(DESIGN_BOOTSTRAP):
-            y = fit + resid[rng.integers(0, n_pts, n_pts)]
-            Cb, *_ = np.linalg.lstsq(X, y, rcond=None)
-            draws.append(optimum(Cb.T, used, box)[0])
-        design_std = np.std(np.array(draws), axis=0, ddof=1) * span
-    else:
-        notes.append(f"{n_pts} design points for a surface of {n_terms} terms: the design's own scatter is not "
-                     f"in the uncertainty")
+    def uncertainty(C: np.ndarray, used: list[int], box: np.ndarray, u_star: np.ndarray,
+                    chi2: float) -> tuple[np.ndarray, np.ndarray, float, list[str]]:
+        """(measurement part, design part, reduced chi-square, notes) of the uncertainty at
+        ``u_star`` on the surfaces ``C`` over the design points in ``box`` (per parameter unit)."""
+        said = []
+        w = 1.0 / fit_sigma[used] ** 2
+        J = (C @ _grad_terms(u_star).T) / span[None, :]  # per parameter unit
+        red = chi2 / max(1, len(used) - k)
+        try:
+            cov = np.linalg.inv(J.T @ (w[:, None] * J)) * max(1.0, red)
+            measured_std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        except np.linalg.LinAlgError:
+            measured_std = np.full(k, np.inf)
+            said.append("the surfaces' gradient is singular at the optimum: no uncertainty")
+        # the surfaces are fitted to single runs: the scatter of those runs, and what a quadratic
+        # misses, move the optimum as well (a residual bootstrap of the design)
+        common = in_box(box) & np.all(np.isfinite(sims[:, used]), axis=1)
+        X = _terms(unit(theta[common]))
+        n_pts = int(common.sum())
+        design_std = np.full(k, np.nan)
+        if n_pts > n_terms:
+            fit = X @ C.T
+            resid = (sims[common][:, used] - fit) * math.sqrt(n_pts / (n_pts - n_terms))
+            rng = np.random.default_rng(seed)
+            draws = []
+            for _ in range(DESIGN_BOOTSTRAP):
+                y = fit + resid[rng.integers(0, n_pts, n_pts)]
+                Cb, *_ = np.linalg.lstsq(X, y, rcond=None)
+                draws.append(optimum(Cb.T, used, box)[0])
+            design_std = np.std(np.array(draws), axis=0, ddof=1) * span
+        else:
+            said.append(f"{n_pts} design points for a surface of {n_terms} terms: the design's own scatter is not "
+                        f"in the uncertainty")
+        return measured_std, design_std, red, said
+
+    if noise_seeds is None:
+        noise_seeds = [int(s) for s in baseline.seeds if s is not None]
+
+    def run_after(u: np.ndarray) -> tuple[dict[str, float], ValidationResult, np.ndarray, float]:
+        """Every condition at the unit point ``u``, over the baseline's seeds: (values, runs,
+        residuals, chi-square over the fitted training rows weighed as the fit weighs them)."""
+        vals = {n: float(lo[j] + u[j] * span[j]) for j, n in enumerate(names)}
+        got = baseline_with_seeds(with_candidate(data, cand, vals, scene_set), noise_seeds, scene_set=scene_set,
+                                  device=device, out_dir=out_dir, log=log, **validate_options)
+        runs.extend(str(r.out_dir) for r in got.runs)
+        resid = np.array([np.nan if rr.residual is None else rr.residual for rr in got.rows])
+        return vals, got, resid, float(np.nansum((resid[used] / fit_sigma[used]) ** 2))
+
+    parts = uncertainty(C, used, box, u_star, chi2)
+    values, res, after, after_chi2 = run_after(u_star)
+    # the surfaces stand in for the simulation: where the runs at their optimum fit the training
+    # rows worse than the single run of a design point did (a quadratic over the whole range
+    # following a far point of a response that bends), the surfaces of the points about that
+    # design point are fitted and their optimum run; the runs that fit the training rows best
+    # are kept, so the choice rests on runs, not on a surface
+    ok = np.all(np.isfinite(sims[:, used]), axis=1)
+    design_chi2 = np.where(ok, np.nansum((sims[:, used] - measured[used]) ** 2 / fit_sigma[used] ** 2, axis=1), np.inf)
+    best = int(np.argmin(design_chi2))
+    if design_chi2[best] < after_chi2:
+        at = {n: float(v) for n, v in zip(names, theta[best])}
+        said = (f"the runs at the surfaces' optimum, {_values_text(values)}, fit the training rows worse "
+                f"(chi-square {after_chi2:.3g}) than the single run of the design point {_values_text(at)} "
+                f"({design_chi2[best]:.3g})")
+        ub = unit(theta[best])
+        local = np.stack([np.clip(ub - 0.25, 0.0, 1.0), np.clip(ub + 0.25, 0.0, 1.0)], axis=1)
+        inside = in_box(local)
+        C_l, used_l = surfaces_on(inside, False)
+        if inside.sum() > n_terms and used_l == used:
+            u_l, chi2_l = optimum(C_l, used_l, local)
+            values_l, res_l, after_l, after_chi2_l = run_after(u_l)
+            if after_chi2_l < after_chi2:
+                notes.append(f"{said}: the surfaces of the {int(inside.sum())} design points within a quarter of "
+                             f"the range of it give {_values_text(values_l)}, whose runs fit them better "
+                             f"({after_chi2_l:.3g}), and are kept")
+                C, box, u_star, chi2 = C_l, local, u_l, chi2_l
+                parts = uncertainty(C, used, box, u_star, chi2)
+                values, res, after = values_l, res_l, after_l
+            else:
+                notes.append(f"{said}; the surfaces about it give {_values_text(values_l)}, whose runs fit them no "
+                             f"better ({after_chi2_l:.3g}): the surfaces' optimum is kept, and may rest on a poor "
+                             f"surface (--design-points, --refine)")
+        else:
+            notes.append(f"{said}, and too few design points lie about it for surfaces of their own: the calibrated "
+                         f"values may rest on a poor surface (--design-points, --refine)")
+    measured_std, design_std, red, said = parts
+    notes += said
     std = np.sqrt(measured_std**2 + np.nan_to_num(design_std) ** 2)
-    values = {n: float(lo[j] + u_star[j] * span[j]) for j, n in enumerate(names)}
     at_bound = [n for j, n in enumerate(names) if u_star[j] <= 1e-6 or u_star[j] >= 1 - 1e-6]
     # a standard error no narrower than that of a uniform over the range (span / sqrt(12)): the
     # training rows add nothing to what the range alone says
     notes += [f"{n}: its uncertainty (± {std[j]:.3g}) is no narrower than a uniform spread over its range "
               f"({lo[j]:.3g} to {hi[j]:.3g}, ± {span[j] / math.sqrt(12.0):.3g}): the training rows do not determine it"
               for j, n in enumerate(names) if std[j] >= span[j] / math.sqrt(12.0)]
-    if noise_seeds is None:
-        noise_seeds = [int(s) for s in baseline.seeds if s is not None]
-    res = baseline_with_seeds(with_candidate(data, cand, values, scene_set), noise_seeds, scene_set=scene_set,
-                              device=device, out_dir=out_dir, log=log, **validate_options)
-    runs += [str(r.out_dir) for r in res.runs]
-    after = np.array([np.nan if rr.residual is None else rr.residual for rr in res.rows])
     after_sigma = noise_floor(res, noise.min_relative_uncertainty).total
     lost = [rr for i, rr in enumerate(res.rows) if i in fitted and rr.simulated is None]
     if lost:  # a seed's run failed (its why says how): the row has no mean over the seeds
