@@ -19,7 +19,12 @@ point one run, whole points resampled so that the rows of one run stay together)
 surfaces stand in for single runs that scatter, and a quadratic misses part of a response
 that bends. Then every condition is run once more at the calibrated values: the
 training rows say how well the surface stood in for the simulation, the held-out rows give the
-error after, beside the error before; both are means over the baseline's seeds (the scene's
+error after, beside the error before. Where those runs fit the training rows worse than the
+single run of a design point did (a quadratic over the whole range follows the far points of a
+response that bends, as a bed that jams against the tool makes one), the surfaces of the design
+points within a quarter of the range of that point are fitted, their optimum is run, and the
+runs that fit the training rows better are kept: the calibrated value rests on runs, not on a
+surface. Before and after are both means over the baseline's seeds (the scene's
 and the noise seeds), so that the seed noise in each is the same and the one the noise floor
 states.
 
