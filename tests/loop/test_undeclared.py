@@ -210,7 +210,8 @@ def test_hidden_bonds_are_named_recovered_and_halve_the_held_out_error(looped):
     _named_and_recovered(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4)
 
 
-@pytest.mark.xfail(reason="particle_shape is named first (93.2 %), but calibrated to 0.023 +- 0.019 for 0.35, "
-                          "held-out 1.05 (docs/loop.md)", strict=True)
+@pytest.mark.xfail(reason="particle_shape is named first (87.6 %) and calibrated to 0.274 +- 0.060 for 0.35, but "
+                          "the held-out error falls to 0.59, within the dual spheres' seed scatter (docs/loop.md)",
+                   strict=True)
 def test_a_hidden_particle_shape_is_named_recovered_and_halves_the_held_out_error(looped):
     _named_and_recovered(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)
