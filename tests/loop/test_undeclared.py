@@ -210,8 +210,11 @@ def test_hidden_bonds_are_named_recovered_and_halve_the_held_out_error(looped):
     _named_and_recovered(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4)
 
 
-@pytest.mark.xfail(reason="particle_shape is named first (87.6 %) and calibrated to 0.274 +- 0.060 for 0.35, but "
-                          "the held-out error falls to 0.59, within the dual spheres' seed scatter (docs/loop.md)",
-                   strict=True)
-def test_a_hidden_particle_shape_is_named_recovered_and_halves_the_held_out_error(looped):
+def test_a_hidden_particle_shape_is_named_and_recovered(looped):
+    _named_recovered_and_held_out(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)
+
+
+@pytest.mark.xfail(reason="the held-out error falls to 0.59 of what it was, within what the dual spheres' seed "
+                          "scatter leaves there (docs/loop.md)", strict=True)
+def test_a_hidden_particle_shape_halves_the_held_out_error(looped):
     _named_and_recovered(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)

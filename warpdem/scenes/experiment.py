@@ -102,15 +102,13 @@ def _gb(n_bytes: float) -> str:
 def _duration(seconds: float) -> str:
     return f"{seconds / 60:.3g} min" if seconds < 7200 else f"{seconds / 3600:.3g} h"
 
-
 def model_time_step(run: Any, dt: float, solver: Solver) -> float:
     """The pass's time step (s) once its model is built: the scene's ``run.time_step_s``,
     checked against the solver's limits (:class:`ConfigError` naming the key), or else
     ``run.time_step_fraction`` of the model's Rayleigh step, which is shortened where
     multi-sphere bodies touch (:attr:`Model.rayleigh_time_step`), within the solver's limit.
-    ``dt`` is the step the scene's nominal Rayleigh step gives (its layers' smallest sphere):
-    free spheres of the layers' sizes keep it to the bit; bodies, and loaded particles smaller
-    than the layers', shorten it."""
+    ``dt`` is the step the scene's nominal Rayleigh step gives (its smallest sphere): for free
+    spheres the model's is no shorter, so their step is ``dt`` to the bit."""
     if run.time_step_s is not None:
         try:
             solver.check_time_step(dt)
