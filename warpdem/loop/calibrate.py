@@ -219,6 +219,11 @@ def _values_text(values: Mapping[str, float]) -> str:
     return ", ".join(f"{n} = {v:.4g}" for n, v in values.items())
 
 
+def _box_about(u: np.ndarray, half: float) -> np.ndarray:
+    """The (k, 2) box of unit coordinates within ``half`` of ``u``, clipped to the range."""
+    return np.stack([np.clip(u - half, 0.0, 1.0), np.clip(u + half, 0.0, 1.0)], axis=1)
+
+
 @dataclass
 class Calibration:
     """What :func:`calibrate` found: the calibrated values and their standard deviations (per
@@ -520,8 +525,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     for r in range(refine):
         # a quadratic over the whole range stands in poorly for a response that bends: a new
         # design in a box about the optimum, and the surfaces from the points inside it
-        half = 0.25 * 0.5**r
-        local = np.stack([np.clip(u_star - half, 0.0, 1.0), np.clip(u_star + half, 0.0, 1.0)], axis=1)
+        local = _box_about(u_star, 0.25 * 0.5**r)
         sample = stats.qmc.Halton(d=k, scramble=True, seed=seed + 1 + r).random(max(n_new, n_terms))
         more = [lo + (local[:, 0] + q * (local[:, 1] - local[:, 0])) * span for q in sample]
         sims = np.vstack([sims, simulate(more, len(points))])
@@ -582,7 +586,6 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         resid = np.array([np.nan if rr.residual is None else rr.residual for rr in got.rows])
         return vals, got, resid, float(np.nansum((resid[used] / fit_sigma[used]) ** 2))
 
-    parts = uncertainty(C, used, box, u_star, chi2)
     values, res, after, after_chi2 = run_after(u_star)
     # the surfaces stand in for the simulation: where the runs at their optimum fit the training
     # rows worse than the single run of a design point did (a quadratic over the whole range
@@ -597,8 +600,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         said = (f"the runs at the surfaces' optimum, {_values_text(values)}, fit the training rows worse "
                 f"(chi-square {after_chi2:.3g}) than the single run of the design point {_values_text(at)} "
                 f"({design_chi2[best]:.3g})")
-        ub = unit(theta[best])
-        local = np.stack([np.clip(ub - 0.25, 0.0, 1.0), np.clip(ub + 0.25, 0.0, 1.0)], axis=1)
+        local = _box_about(unit(theta[best]), 0.25)
         inside = in_box(local)
         C_l, used_l = surfaces_on(inside, False)
         if inside.sum() > n_terms and used_l == used:
@@ -609,7 +611,6 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
                              f"the range of it give {_values_text(values_l)}, whose runs fit them better "
                              f"({after_chi2_l:.3g}), and are kept")
                 C, box, u_star, chi2 = C_l, local, u_l, chi2_l
-                parts = uncertainty(C, used, box, u_star, chi2)
                 values, res, after = values_l, res_l, after_l
             else:
                 notes.append(f"{said}; the surfaces about it give {_values_text(values_l)}, whose runs fit them no "
@@ -618,7 +619,8 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
         else:
             notes.append(f"{said}, and too few design points lie about it for surfaces of their own: the calibrated "
                          f"values may rest on a poor surface (--design-points, --refine)")
-    measured_std, design_std, red, said = parts
+    # the uncertainty of the surfaces whose optimum is kept
+    measured_std, design_std, red, said = uncertainty(C, used, box, u_star, chi2)
     notes += said
     std = np.sqrt(measured_std**2 + np.nan_to_num(design_std) ** 2)
     at_bound = [n for j, n in enumerate(names) if u_star[j] <= 1e-6 or u_star[j] >= 1 - 1e-6]

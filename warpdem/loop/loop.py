@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import ConfigError, check_whole
 from ..validation.measured import MeasuredData, load_measured
 from ..validation.validate import check_report_options, check_run_options, check_scene_set, check_seeds
-from .calibrate import Calibration, calibrate, held_out_split, split_conditions
+from .calibrate import Calibration, _values_text, calibrate, held_out_split, split_conditions
 from .candidates import CANDIDATES, Candidate, combined
 from .trace import (
     NOISE_SEEDS,
@@ -282,7 +282,7 @@ def _decided_by_training(names: Sequence[str], alone: Callable[[str], Callable[.
     keep = min(names, key=lambda n: score[n])
     said = (f"the trace cannot tell {names[0]} from {', '.join(names[1:])} (BIC within 2): each was calibrated, and "
             f"the training rows' chi-square after, plus k ln n, is " + ", ".join(
-                f"{score[n]:.3g} with {n} ({', '.join(f'{k} = {v:.4g}' for k, v in cals[n].values.items())})"
+                f"{score[n]:.3g} with {n} ({_values_text(cals[n].values)})"
                 for n in names) + f" over {len(rows)} rows: {keep} is switched on")
     return keep, cals[keep], said
 
