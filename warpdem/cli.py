@@ -135,7 +135,8 @@ def _validate(args: argparse.Namespace) -> int:
     data = load_measured(paths)
     out = args.out or os.path.join("out", f"validate-{args.scene_set}")
     result = validate(data, scene_set=args.scene_set, device=args.device, out_dir=out, seeds=args.seed,
-                      cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride)
+                      cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
+                      worlds=args.worlds)
     print(result.summary(), flush=True)
     return 0
 
@@ -170,7 +171,7 @@ def _loop(args: argparse.Namespace) -> int:
                       design_points=args.design_points,
                       calibrate_best=not args.no_calibrate, stages=args.stages, refine=args.refine,
                       cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
-                      workers=args.workers, scheduler=args.scheduler,
+                      worlds=args.worlds, workers=args.workers, scheduler=args.scheduler,
                       sensitivity_trajectories=args.sensitivity_trajectories,
                       pair_candidates=args.pair_candidates)
     print(result.summary(), flush=True)
@@ -258,6 +259,10 @@ def _add_measured_run_options(p: argparse.ArgumentParser, command: str) -> None:
     p.add_argument("--fresh", action="store_true",
                    help="run every condition again (default: reuse the complete runs in OUT/runs, resume "
                         "interrupted ones)")
+    p.add_argument("--worlds", type=int, default=1, metavar="N",
+                   help="run up to N runs as worlds of one model, advanced together (tool passes without bonds "
+                        "that share materials, time step and pass: the conditions of a scene and their seeds; "
+                        "each keeps its own folder, none keeps checkpoints; default 1: one at a time)")
 
 
 def _add_run_options(p: argparse.ArgumentParser, out_default: str | None) -> None:

@@ -52,6 +52,7 @@ checkpoint. docs/outputs.md ("What a run folder guarantees") says what survives 
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -61,11 +62,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import warp as wp
 
 from . import plots
 from .analysis import check_analysis_parameters, furrow_profile, pass_metrics, profile_parameters
-from .device_arrays import host_copy
+from .device_arrays import host_copy, lane_view
 from .errors import ConfigError, check_positive
 from .io.checkpoint import (
     CheckpointError,
@@ -273,6 +275,8 @@ def _preparation_timings(described: dict, prepare_s: float) -> dict[str, float |
 
 def _checkpoint_rule(options: dict) -> str:
     """When the run's checkpoints are written, in words (for the log)."""
+    if options.get("checkpoints") is False:
+        return "never (a world of a packed model)"
     if options["checkpoint_interval_s"] is not None:
         return f"every {options['checkpoint_interval_s']:g} s of wall-clock time and at the end"
     return f"every {options['checkpoint_every']} steps" if options["checkpoint_every"] else "at the end only"
@@ -334,6 +338,7 @@ class _Run:
         self.bonds = bond_counts(state)
         self.steps_out = StepForceWriter(self.files, model)
         self.frames: FrameWriter | None = None
+        self.checkpoints = True  # False: a world of a packed model (run_worlds), which keeps none
 
     # -- files -------------------------------------------------------------------------------
     def _path(self, key: str) -> Path:
@@ -435,30 +440,39 @@ class _Run:
         """Run the loop to the last step, then write the last files; signals wait for the end of
         an advance call or of the last files."""
         with self.signals.defer():
-            wall = self._simulate(resumed_from)
-            try:
-                result = self._finish(wall, resumed_from)
-            except KeyboardInterrupt as exc:  # a second signal: the first waits for the last files
-                signum = signal_number(exc)
-                try:
-                    self._close_files("interrupted")
-                finally:
-                    self._update_record(status="interrupted", steps_completed=self.pass_step)
-                raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} while the last files were "
-                                     f"written; every step is done and checkpointed: write them with: "
-                                     f"warpdem resume {self.out}", self.out, signum, self.pass_step, True) from None
-            except Exception as exc:
-                err = WriteError.of(exc, self._path("hdf5")) if not isinstance(exc, OSError) else exc
-                if isinstance(exc, RunWriteFailed) or not isinstance(err, OSError):
-                    self._failed()
-                    raise
-                raise self._write_failed(err, "failed", "writing the last files") from exc
-            except BaseException:
-                self._failed()
-                raise
+            result = self.finish(self._simulate(resumed_from), resumed_from)
         if self.signals.pending is not None:
             self.log(f"warpdem: {signal.Signals(self.signals.pending).name} came while the last files were "
                      f"written: the run is complete")
+        return result
+
+    def finish(self, wall: float, resumed_from: int | None) -> RunResult:
+        """The last files of a run whose every step is done (status "simulated"), with signals
+        deferred; a signal or an error on the way records the run as interrupted or failed."""
+        try:
+            result = self._finish(wall, resumed_from)
+        except KeyboardInterrupt as exc:  # a second signal: the first waits for the last files
+            signum = signal_number(exc)
+            try:
+                self._close_files("interrupted")
+            finally:
+                self._update_record(status="interrupted", steps_completed=self.pass_step)
+            if not self.checkpoints:
+                raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} while the last files were "
+                                     f"written; the run keeps no checkpoints: start it again", self.out, signum,
+                                     self.pass_step, False) from None
+            raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} while the last files were "
+                                 f"written; every step is done and checkpointed: write them with: "
+                                 f"warpdem resume {self.out}", self.out, signum, self.pass_step, True) from None
+        except Exception as exc:
+            err = WriteError.of(exc, self._path("hdf5")) if not isinstance(exc, OSError) else exc
+            if isinstance(exc, RunWriteFailed) or not isinstance(err, OSError):
+                self._failed()
+                raise
+            raise self._write_failed(err, "failed", "writing the last files") from exc
+        except BaseException:
+            self._failed()
+            raise
         return result
 
     def _simulate(self, resumed_from: int | None) -> float:
@@ -774,15 +788,9 @@ def run_experiment(
                         cache_dir, keep_checkpoints, background_writes, observers, bool(vtk))
 
 
-def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str, dev: str, duration: float,
-             builder: str | None, frame_stride: int | None, checkpoint_every: int | None,
-             checkpoint_interval_s: float, force_average: int | None, usd: bool, usd_color: str,
-             frame_compression: str, progress: bool, cache_dir: str | os.PathLike | None, keep_checkpoints: int,
-             background_writes: bool, observers: Sequence[Observer], vtk: bool = False) -> RunResult:
-    """:func:`run_experiment` once its folder is locked."""
-    dt = float(experiment.dt)
-    tool_names = list(getattr(experiment, "tool_names", []) or [])
-    record = {
+def _new_record(experiment: Any, builder: str | None, device: str, duration: float) -> dict:
+    """The record of a run before its model is prepared (status "preparing")."""
+    return {
         "format": RUN_FORMAT,
         "name": str(experiment.name),
         "status": "preparing",
@@ -790,54 +798,82 @@ def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str
         "config": experiment.config,
         "options": {"device": device},
         "duration_s": duration,
-        "total_steps": steps_for(duration, dt),
+        "total_steps": steps_for(duration, float(experiment.dt)),
         "created": _time.strftime("%Y-%m-%dT%H:%M:%S"),
         "sources": run_sources(),
     }
+
+
+def _prepared_record(record: dict, experiment: Any, model: Any, state: Any, solver: Any, prepare_s: float,
+                     say: Callable[[str], None], *, device: str, frame_stride: int | None,
+                     checkpoint_every: int | None, checkpoint_interval_s: float | None, force_average: int | None,
+                     usd: bool, usd_color: str, frame_compression: str, vtk: bool, keep_checkpoints: int,
+                     cache_dir: str | os.PathLike | None) -> None:
+    """Complete ``record`` once ``experiment`` is prepared: the options as the run applies
+    them, its time step and steps, the model, solver and experiment described. Raises
+    :class:`ConfigError` for a primary tool that is not a mesh of the model or a
+    ``force_average`` longer than the run. Neither ``checkpoint_every`` nor
+    ``checkpoint_interval_s``: a run without checkpoints (option ``checkpoints`` False)."""
+    dt, duration = float(experiment.dt), float(record["duration_s"])  # prepare may shorten the step
+    tool_names = list(getattr(experiment, "tool_names", []) or [])
+    meshes = list(model.mesh_names) if model.mesh_count else []
+    primary = tool_names[0] if tool_names else (meshes[0] if meshes else None)
+    if meshes and primary not in meshes:
+        raise ConfigError(f"{experiment.name}: tool_names[0] = {primary!r} (the tool the metrics use): not a "
+                          f"tool mesh of the model ({meshes})")
+    total = steps_for(duration, dt)
+    options = {
+        "device": device,
+        "frame_stride": int(frame_stride or steps_per_interval(0.01, dt)),
+        "checkpoint_every": int(checkpoint_every or 0),
+        "checkpoint_interval_s": (float(checkpoint_interval_s) if checkpoint_every is None and checkpoint_interval_s
+                                  is not None else None),
+        **({"checkpoints": False} if checkpoint_every is None and checkpoint_interval_s is None else {}),
+        "force_average": int(force_average or steps_per_interval(_record_interval(experiment), dt)),
+        "usd": bool(usd),
+        "usd_color": usd_color,
+        "frame_compression": frame_compression,
+        **({"vtk": True} if vtk else {}),  # absent: no VTK (the records of runs without it as before)
+        "keep_checkpoints": int(keep_checkpoints),
+        "cache_dir": None if cache_dir is None else str(cache_dir),
+    }
+    if options["force_average"] > total:
+        if force_average is not None:
+            raise ConfigError(f"force_average = {force_average} steps: longer than the run ({total} steps of "
+                              f"{dt:.4g} s): forces.csv and the force metrics would have no sample; give at "
+                              f"most {total} (--force-average)")
+        say(f"warpdem: warning: the record interval ({options['force_average']} steps) is longer than the "
+            f"run ({total} steps): one force sample of the whole run")
+        options["force_average"] = total
+    record.update(options=options, dt_s=dt, total_steps=total, primary_tool=primary,
+                  model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
+                  device=str(model.device),
+                  start_time_s=float(state.time), start_step_count=int(state.step_count),
+                  particle_count=int(model.particle_count))
+    _add_timings(record, _preparation_timings(record["experiment"], prepare_s))
+    say(f"{experiment.name}: {model.particle_count} particles, {total} steps of {dt:.4g} s "
+        f"({duration:.4g} s), a frame every {options['frame_stride']} steps, "
+        f"a checkpoint {_checkpoint_rule(options)}")
+
+
+def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str, dev: str, duration: float,
+             builder: str | None, frame_stride: int | None, checkpoint_every: int | None,
+             checkpoint_interval_s: float, force_average: int | None, usd: bool, usd_color: str,
+             frame_compression: str, progress: bool, cache_dir: str | os.PathLike | None, keep_checkpoints: int,
+             background_writes: bool, observers: Sequence[Observer], vtk: bool = False) -> RunResult:
+    """:func:`run_experiment` once its folder is locked."""
+    record = _new_record(experiment, builder, device, duration)
     write_json(out / FILES["run_json"], record)
     with SignalGuard() as signals:
         try:
             say(f"{experiment.name}: preparing on {dev} ...")
             t_prepare = _time.perf_counter()
             model, state, solver = experiment.prepare(device=device, cache_dir=cache_dir, log=say)
-            prepare_s = _time.perf_counter() - t_prepare
-            dt = float(experiment.dt)  # prepare may shorten it to the model's critical time step
-            meshes = list(model.mesh_names) if model.mesh_count else []
-            primary = tool_names[0] if tool_names else (meshes[0] if meshes else None)
-            if meshes and primary not in meshes:
-                raise ConfigError(f"{experiment.name}: tool_names[0] = {primary!r} (the tool the metrics use): not a "
-                                  f"tool mesh of the model ({meshes})")
-            total = steps_for(duration, dt)
-            options = {
-                "device": device,
-                "frame_stride": int(frame_stride or steps_per_interval(0.01, dt)),
-                "checkpoint_every": int(checkpoint_every or 0),
-                "checkpoint_interval_s": float(checkpoint_interval_s) if checkpoint_every is None else None,
-                "force_average": int(force_average or steps_per_interval(_record_interval(experiment), dt)),
-                "usd": bool(usd),
-                "usd_color": usd_color,
-                "frame_compression": frame_compression,
-                **({"vtk": True} if vtk else {}),  # absent: no VTK (the records of runs without it as before)
-                "keep_checkpoints": int(keep_checkpoints),
-                "cache_dir": None if cache_dir is None else str(cache_dir),
-            }
-            if options["force_average"] > total:
-                if force_average is not None:
-                    raise ConfigError(f"force_average = {force_average} steps: longer than the run ({total} steps of "
-                                      f"{dt:.4g} s): forces.csv and the force metrics would have no sample; give at "
-                                      f"most {total} (--force-average)")
-                say(f"warpdem: warning: the record interval ({options['force_average']} steps) is longer than the "
-                    f"run ({total} steps): one force sample of the whole run")
-                options["force_average"] = total
-            record.update(options=options, dt_s=dt, total_steps=total, primary_tool=primary,
-                          model=model.describe(), solver=solver.describe(), experiment=experiment.describe(),
-                          device=str(model.device),
-                          start_time_s=float(state.time), start_step_count=int(state.step_count),
-                          particle_count=int(model.particle_count))
-            _add_timings(record, _preparation_timings(record["experiment"], prepare_s))
-            say(f"{experiment.name}: {model.particle_count} particles, {total} steps of {dt:.4g} s "
-                f"({duration:.4g} s), a frame every {options['frame_stride']} steps, "
-                f"a checkpoint {_checkpoint_rule(options)}")
+            _prepared_record(record, experiment, model, state, solver, _time.perf_counter() - t_prepare, say,
+                             device=device, frame_stride=frame_stride, checkpoint_every=checkpoint_every,
+                             checkpoint_interval_s=checkpoint_interval_s, force_average=force_average, usd=usd,
+                             usd_color=usd_color, frame_compression=frame_compression, vtk=vtk,
+                             keep_checkpoints=keep_checkpoints, cache_dir=cache_dir)
             run = _Run(experiment, model, state, solver, out, record, progress, say, background_writes, signals,
                        observers)
             record["status"] = "running"
@@ -854,6 +890,312 @@ def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str
             write_json(out / FILES["run_json"], record)
             raise
         return run.loop(resumed_from=None)
+
+
+class _WorldState:
+    """The particles of one world of a packed state (:func:`run_worlds`): views of its rows of
+    the state's particle arrays, what the writers and the analysis read, and the state's time
+    and step count as the loop last left them. It holds no contacts, bonds or bodies of its own:
+    the packed state does."""
+
+    def __init__(self, state: Any, start: int, stop: int) -> None:
+        self.particle_sphere = state.particle_sphere[start:stop]
+        self.particle_qd = state.particle_qd[start:stop]
+        self.particle_omega = state.particle_omega[start:stop]
+        self.particle_wrench = state.particle_wrench[2 * start:2 * stop]
+        self.time, self.step_count = float(state.time), int(state.step_count)
+
+    @property
+    def particle_q(self) -> wp.array:
+        """Position of each particle's centre (m)."""
+        return lane_view(self.particle_sphere, 0, wp.vec3)
+
+    @property
+    def particle_f(self) -> wp.array:
+        """Force on each particle in the last step (N)."""
+        return self.particle_wrench[0::2]
+
+
+class _Worlds(Observer):
+    """The observers of every world of a packed model, fed as if each world ran alone: each
+    sees its own :class:`LoopRun` (its model, state view and solver) with the forces on its own
+    boundaries only (``boundaries[w]``: their indices in the packed model)."""
+
+    wants_reactions = True
+
+    def __init__(self, runs: Sequence[_Run], boundaries: Sequence[np.ndarray]) -> None:
+        self.runs, self.boundaries = list(runs), list(boundaries)
+        self.views = [LoopRun(model=r.model, state=r.state, solver=r.solver, dt=r.dt, step=0, steps=r.total_steps)
+                      for r in self.runs]
+
+    def _observers(self, w: int) -> list[Observer]:
+        return [self.runs[w].steps_out, self.runs[w].frames]
+
+    def _sync(self, run: LoopRun) -> None:
+        for view, r, idx in zip(self.views, self.runs, self.boundaries):
+            view.step, view.chunk_steps, view.chunk_start_time = run.step, run.chunk_steps, run.chunk_start_time
+            view.force = None if run.force is None else run.force[:, idx]
+            view.torque = None if run.torque is None else run.torque[:, idx]
+            r.state.time, r.state.step_count = float(run.state.time), int(run.state.step_count)
+            r.pass_step = run.step
+
+    def steps_to_next(self, step: int) -> int | None:
+        limits = [n for w in range(len(self.runs)) for o in self._observers(w)
+                  if (n := o.steps_to_next(step)) is not None]
+        return min(limits) if limits else None
+
+    def start(self, run: LoopRun) -> None:
+        self._sync(run)
+        for w, view in enumerate(self.views):
+            for o in self._observers(w):
+                o.start(view)
+
+    def observe(self, run: LoopRun) -> None:
+        self._sync(run)
+        for w, view in enumerate(self.views):
+            for o in self._observers(w):
+                o.observe(view)
+
+    def observe_failed(self, run: LoopRun) -> None:
+        self._sync(run)
+        for w, view in enumerate(self.views):
+            for o in self._observers(w):
+                o.observe_failed(view)
+
+    def end(self, run: LoopRun, error: BaseException | None, consistent: bool) -> None:
+        self._sync(run)
+        failed: BaseException | None = None
+        for w, view in enumerate(self.views):
+            for o in self._observers(w):
+                try:
+                    o.end(view, error, consistent)
+                except BaseException as exc:  # noqa: BLE001 - every world's observers end; the first error is raised
+                    failed = failed or exc
+        if failed is not None:
+            raise failed
+
+
+def _packable(experiment: Any) -> str | None:
+    """Why ``experiment`` cannot be a world of a packed model (None: it can)."""
+    if not all(hasattr(experiment, a) for a in ("pass_builder", "pass_solver", "spec")):
+        return "not a tool pass of a soil bin (no pass_builder)"
+    if experiment.spec.bonding.enabled:
+        return "a bonded bed (its bonds are formed per model)"
+    return None
+
+
+def pack_key(experiment: Any) -> str | None:
+    """What experiments must share to run as worlds of one model (:func:`run_worlds`), as a
+    string, before anything is built: the materials and their interactions, the contact
+    conventions and pair forces, gravity, the run's time step and record interval, the opener's
+    travel (its speed, entry and the bin's length set the pass's duration) and the particle
+    sizes (with the materials, they set the time step). None where it cannot be packed
+    (:func:`_packable`). Experiments of one key have the same time step and steps, as
+    :func:`run_worlds` checks once they are built."""
+    if _packable(experiment) is not None:
+        return None
+    import json
+
+    cfg = experiment.config
+    opener = {k: v for k, v in cfg.get("opener", {}).items() if k not in ("shape", "depth_m", "y_m")}
+    layers = [{k: v for k, v in layer.items() if k in ("size", "shape", "material")} for layer in cfg.get("layers", [])]
+    keep = {k: cfg.get(k) for k in ("conventions", "restitution_model", "materials", "interactions", "bonding",
+                                    "gravity_m_per_s2", "run", "bin", "particle_scale", "scale", "soil_material",
+                                    "openers")}
+    return json.dumps({**keep, "opener": opener, "layers": layers}, sort_keys=True, default=str)
+
+
+def _world_contacts(experiment: Any, world: int, start: int, total: int, planes: np.ndarray,
+                    meshes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The settled contacts of ``experiment``'s bed as the packed model numbers them: its
+    particles from ``start``, its boundaries (``planes``, ``meshes``: their packed indices) after
+    the ``total`` particles."""
+    n = experiment.bed.count
+    i, partner, history = experiment.bed.contacts.for_model(n)
+    own = np.concatenate([planes, meshes])
+    packed = np.where(partner < n, partner + start, total + own[np.maximum(partner - n, 0)])
+    return np.asarray(i) + start, packed, history
+
+
+def run_worlds(
+    experiments: Sequence[Any],
+    out_dirs: Sequence[str | os.PathLike],
+    *,
+    device: str = "cpu",
+    frame_stride: int | None = None,
+    force_average: int | None = None,
+    frame_compression: str = FRAME_COMPRESSION.default,
+    overwrite: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    builder: str | None = None,
+    background_writes: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> list[RunResult]:
+    """Run ``experiments`` as worlds of one model, advanced together, each writing into its
+    folder of ``out_dirs`` what :func:`run_experiment` writes there (``run.json`` says which
+    world of how many under ``worlds``), less a trajectory, a VTK series and checkpoints.
+
+    Many small runs (the conditions and seeds of a validation, the loop's signatures) cost
+    about as much per step as one: on the CPU much of a small model's step is fixed cost, and
+    on a GPU one small model leaves most of it idle (``benchmarks/bench_sweep.py``,
+    ``packed_worlds``). Particles of different worlds never touch, and a world's walls and
+    tool touch only its own particles (:meth:`ModelBuilder.add_builder`).
+
+    The experiments are tool passes of soil beds without bonds that share materials,
+    interactions, time step and pass (:func:`pack_key` groups them before they are built).
+    The packed state keeps the contacts of every world's settled bed, as :meth:`Experiment.prepare`
+    does for one. Worlds keep no checkpoints (a world's contacts are the packed model's): an
+    interrupted batch is recorded as interrupted in every folder and runs again from the start.
+
+    Returns each world's :class:`RunResult`, in the order of ``experiments``.
+
+    Raises:
+        ConfigError: before anything runs, for bad options, a folder given twice, or an
+            experiment that cannot be packed; once the worlds are built, for worlds whose time
+            steps or steps differ or whose materials do not match (the folders then say failed).
+        RunInterrupted: SIGINT/SIGTERM (nothing to resume: run them again).
+        SimulationError: the solver stopped: every world's folder says failed (which world
+            went wrong is not known: run them one by one to find out).
+    """
+    from .builder import ModelBuilder
+    from .solver import Solver
+
+    say = _say(log)
+    experiments, outs = list(experiments), [Path(d) for d in out_dirs]
+    if not experiments or len(experiments) != len(outs):
+        raise ConfigError(f"run_worlds: {len(experiments)} experiments and {len(outs)} folders: one folder each, "
+                          f"at least one")
+    if len({o.resolve() for o in outs}) != len(outs):
+        raise ConfigError("run_worlds: out_dirs name a folder twice: one folder per world")
+    for e in experiments:
+        check_run_name(e.name)
+        why = _packable(e)
+        if why is not None:
+            raise ConfigError(f"run_worlds: {e.name}: {why}; run it with run_experiment")
+        for key, v in (("dt", e.dt), ("duration", e.duration)):
+            if not (float(v) > 0 and math.isfinite(float(v))):
+                raise ConfigError(f"{e.name}: {key} = {v!r} s: must be > 0")
+        _check_analysis(e)
+    _whole("frame_stride", frame_stride, 1)
+    _whole("force_average", force_average, 1)
+    check_frame_compression(frame_compression)
+    builder = builder or getattr(experiments[0], "builder_name", None)
+    _check_builder(builder)
+    dev = check_device(device)
+    with contextlib.ExitStack() as stack:
+        folders = []
+        for d in outs:
+            out, lock = prepare_out_dir(d, overwrite, say)
+            stack.enter_context(lock)
+            remove_temporaries(out / FILES["checkpoints"])
+            folders.append(out)
+        records = [_new_record(e, builder, device, float(e.duration)) for e in experiments]
+        for out, rec in zip(folders, records):
+            write_json(out / FILES["run_json"], rec)
+        with SignalGuard() as signals:
+            try:
+                say(f"run_worlds: preparing {len(experiments)} worlds on {dev} ...")
+                t_prepare = _time.perf_counter()
+                builders = [e.pass_builder(device, cache_dir, say) for e in experiments]
+                models = [b.finalize(device) for b in builders]
+                solvers = [e.pass_solver(m) for e, m in zip(experiments, models)]
+                steps = {(float(e.dt), steps_for(float(e.duration), float(e.dt))) for e in experiments}
+                if len(steps) > 1:
+                    raise ConfigError(f"run_worlds: the passes differ in time step or steps ({sorted(steps)}): "
+                                      f"worlds of one model advance together; run them apart")
+                (dt, total), = steps
+                many = ModelBuilder(gravity=builders[0].gravity)
+                many.conventions = builders[0].conventions
+                for b in builders:
+                    many.add_builder(b)
+                model = many.finalize(device)
+                state = model.state()
+                solver = Solver(model, gather_pairs=experiments[0].spec.run.pair_forces == "gather")
+                solver.check_time_step(dt)
+                counts = [m.particle_count for m in models]
+                starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+                planes = np.cumsum([0] + [m.plane_count for m in models])
+                meshes = model.plane_count + np.cumsum([0] + [m.mesh_count for m in models])
+                boundaries, contacts = [], []
+                for w, e in enumerate(experiments):
+                    own_planes = np.arange(planes[w], planes[w + 1])
+                    own_meshes = np.arange(meshes[w], meshes[w + 1])
+                    boundaries.append(np.concatenate([own_planes, own_meshes]).astype(int))
+                    contacts.append(_world_contacts(e, w, int(starts[w]), model.particle_count, own_planes,
+                                                    own_meshes))
+                state.load_contacts(*(np.concatenate(parts) for parts in zip(*contacts)))
+                prepare_s = (_time.perf_counter() - t_prepare) / len(experiments)
+                runs = []
+                for w, (e, out, rec) in enumerate(zip(experiments, folders, records)):
+                    view = _WorldState(state, int(starts[w]), int(starts[w + 1]))
+                    _prepared_record(rec, e, models[w], view, solvers[w], prepare_s, say, device=device,
+                                     frame_stride=frame_stride, checkpoint_every=None, checkpoint_interval_s=None,
+                                     force_average=force_average, usd=False, usd_color=COLOR_MODES[0],
+                                     frame_compression=frame_compression, vtk=False, keep_checkpoints=1,
+                                     cache_dir=cache_dir)
+                    rec["worlds"] = {"count": len(experiments), "world": w, "particle_count": model.particle_count,
+                                     "folders": [str(f) for f in folders]}
+                    run = _Run(e, models[w], view, solvers[w], out, rec, False, say, background_writes, signals)
+                    run.checkpoints = False
+                    rec["status"] = "running"
+                    _opening(run, run.open_new)
+                    write_json(out / FILES["run_json"], rec)
+                    runs.append(run)
+            except KeyboardInterrupt as exc:
+                signum = signal_number(exc)
+                for out, rec in zip(folders, records):
+                    write_json(out / FILES["run_json"], {**rec, "status": "interrupted"})
+                raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} before the worlds started; "
+                                     f"nothing to resume", folders[0], signum, 0, False) from None
+            except BaseException:
+                for out, rec in zip(folders, records):
+                    write_json(out / FILES["run_json"], {**rec, "status": "failed"})
+                raise
+            return _advance_worlds(runs, boundaries, model, state, solver, dt, total, signals, say)
+
+
+def _advance_worlds(runs: list[_Run], boundaries: list[np.ndarray], model: Any, state: Any, solver: Any, dt: float,
+                    total: int, signals: SignalGuard, say: Callable[[str], None]) -> list[RunResult]:
+    """:func:`run_worlds` once every world's files are open: the packed loop, then each
+    world's last files."""
+    worlds = _Worlds(runs, boundaries)
+    loop = LoopRun(model=model, state=state, solver=solver, dt=dt, step=0, steps=total)
+    with signals.defer():
+        wall0 = _time.perf_counter()
+        try:
+            try:
+                run_loop(solver, state, dt, [worlds], max_chunk=MAX_CHUNK, signals=signals, run=loop)
+            finally:
+                loop_s = _time.perf_counter() - wall0
+            for r in runs:
+                r.files.writer.drain()
+        except KeyboardInterrupt as exc:
+            signum = signal_number(exc)
+            for r in runs:
+                try:
+                    r.files.writer.drain()
+                finally:
+                    r._close_files("interrupted")
+                    r._update_record(status="interrupted", steps_completed=loop.step)
+            raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} at step {loop.step}/{total} of "
+                                 f"{len(runs)} worlds; they keep no checkpoints: run them again",
+                                 runs[0].out, signum, loop.step, False) from None
+        except BaseException:
+            for r in runs:
+                r._failed()
+            raise
+        share = (_time.perf_counter() - wall0) / len(runs)  # each world's part of the packed loop
+        solver_s = max(0.0, loop_s - sum(r.frames.write_time_s for r in runs)) / len(runs)
+        results = []
+        for r in runs:
+            _add_timings(r.rec, {"pass": solver_s, "frames": r.frames.write_time_s, "checkpoints": 0.0,
+                                 "writer_drain": share - loop_s / len(runs)})
+            r._update_record(status="simulated", steps_completed=loop.step, wall_time_s=share)
+            results.append(r.finish(share, None))
+    if signals.pending is not None:
+        say(f"warpdem: {signal.Signals(signals.pending).name} came while the last files were written: the runs "
+            f"are complete")
+    return results
 
 
 def resume(

@@ -246,7 +246,7 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
     return path
 
 
-_RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh")
+_RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh", "worlds")
 """The options of :func:`close_loop` that go on to :func:`~warpdem.validation.validate`."""
 
 
@@ -316,7 +316,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     candidates of each trace whose pairs are run together (:func:`~warpdem.loop.trace.trace`): a
     pair that beats each of its candidates alone is switched on at once (:attr:`Trace.picks`).
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
-    ``frame_stride``, ``fresh``). Every option is checked before anything runs
+    ``frame_stride``, ``fresh``, ``worlds``: the runs of each validation packed as worlds of one
+    model). Every option is checked before anything runs
     (:func:`~warpdem.loop.trace.check_trace_options` and the ranges of the others: ``stages`` >= 1, ``refine`` >= 0,
     ``holdout_every`` >= 2, ``design_points`` >= 1 or None; noise seeds other than each
     scene's own), and so is the data (rows the loop fits): :class:`ConfigError` naming the key

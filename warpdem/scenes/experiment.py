@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..analysis import SeedZone
+from ..builder import ModelBuilder
 from ..errors import ConfigError, check_range
 from ..model import Model, MotionSegment, State, rayleigh_time_step
 from ..runner import ForceRecorder, LoopRun, Report, run_loop, steps_for, steps_per_interval
@@ -420,16 +421,14 @@ class Experiment:
                     f"run faster")
         return n
 
-    def prepare(self, device: str = "cpu", cache_dir: str | os.PathLike | None = None, log: Log | None = None,
-                *, settle: bool = True) -> tuple[Model, State, Solver]:
-        """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`), then return
-        the pass model (settled particles at rest, walls, openers with motion from t = 0), a
-        fresh state at t = 0 that starts from the contacts the bed settled with (their
-        tangential springs hold it at rest; bonded where ``bonding.enabled``) and a solver. ``settle=False``
-        skips settling (loose columns; for checking that a scene builds). Deterministic for a
-        given config."""
+    def pass_builder(self, device: str = "cpu", cache_dir: str | os.PathLike | None = None, log: Log | None = None,
+                     *, settle: bool = True) -> ModelBuilder:
+        """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`; kept as
+        :attr:`bed`) and return the builder of the pass model: the settled particles at rest,
+        walls, openers with motion from t = 0 and, where ``bonding.enabled``, the bonds'
+        parameters. :meth:`prepare` finalizes it; :func:`warpdem.run.run_worlds` packs several
+        as worlds of one model."""
         log = log or (lambda _m: None)
-        t0 = time.perf_counter()
         self.check_resources(device, log)
         self.bed = self.soil_bin.generate(device, cache_dir=cache_dir, log=log, settle=settle)
         b = self.soil_bin.builder(self.bed, extra_materials=[self.spec.opener.material])
@@ -447,18 +446,36 @@ class Experiment:
                     it = self.soil_bin.interaction(a, c)
                     bond = bonding.parameters(own.get(tuple(sorted((a, c)))))
                     b.set_interaction(a, c, dataclasses.replace(it, params={**it.params, **bond}))
-        model = b.finalize(device)
-        state, solver = model.state(), Solver(model, gather_pairs=self.spec.run.pair_forces == "gather")
-        self.critical_time_step = model.critical_time_step
-        self.dt = model_time_step(self.spec.run, self.dt, solver)
-        state.load_contacts(*self.bed.contacts.for_model(self.bed.count))  # at rest as settled, springs and all
-        if bonding.enabled:
-            bonds = solver.form_bonds(state, gap=bonding.gap_m)
-            log(f"{self.name}: {bonds} bonds between soil particles closer than {bonding.gap_m:g} m")
         for r in self.bed.report:
             log(f"{self.name}: layer '{r.name}' (tag {r.tag}, {r.depth_range_m[0]:g}-{r.depth_range_m[1]:g} m): "
                 f"{r.particle_count} particles, bulk density {r.bulk_density_kg_per_m3:.4g} kg/m^3, "
                 f"porosity {r.porosity:.3f}")
+        return b
+
+    def pass_solver(self, model: Model) -> Solver:
+        """The pass's solver of ``model`` (the finalized :meth:`pass_builder`); sets :attr:`dt`
+        to the model's time step (:func:`model_time_step`)."""
+        solver = Solver(model, gather_pairs=self.spec.run.pair_forces == "gather")
+        self.critical_time_step = model.critical_time_step
+        self.dt = model_time_step(self.spec.run, self.dt, solver)
+        return solver
+
+    def prepare(self, device: str = "cpu", cache_dir: str | os.PathLike | None = None, log: Log | None = None,
+                *, settle: bool = True) -> tuple[Model, State, Solver]:
+        """Settle the bed (or load it from the cache, see :meth:`SoilBin.generate`), then return
+        the pass model (settled particles at rest, walls, openers with motion from t = 0), a
+        fresh state at t = 0 that starts from the contacts the bed settled with (their
+        tangential springs hold it at rest; bonded where ``bonding.enabled``) and a solver. ``settle=False``
+        skips settling (loose columns; for checking that a scene builds). Deterministic for a
+        given config."""
+        log = log or (lambda _m: None)
+        t0 = time.perf_counter()
+        model = self.pass_builder(device, cache_dir, log, settle=settle).finalize(device)
+        state, solver = model.state(), self.pass_solver(model)
+        state.load_contacts(*self.bed.contacts.for_model(self.bed.count))  # at rest as settled, springs and all
+        if self.spec.bonding.enabled:
+            bonds = solver.form_bonds(state, gap=self.spec.bonding.gap_m)
+            log(f"{self.name}: {bonds} bonds between soil particles closer than {self.spec.bonding.gap_m:g} m")
         log(f"{self.name}: {model.particle_count} particles, {len(self.tools)} opener(s), dt {self.dt:.3g} s, "
             f"{self.steps} steps for {self.duration:.3g} s (prepared in {time.perf_counter() - t0:.1f} s)")
         return model, state, solver

@@ -440,24 +440,76 @@ def _run_folder(out_dir: Path, data: MeasuredData, condition: Condition, scene_s
     return out_dir / "runs" / f"{condition.scene_path.stem}-{digest}"
 
 
+def _note_condition(folder: Path, condition: Condition, seed: int | None) -> None:
+    """``folder/condition.json``: the condition and seed its run is of."""
+    from ..io.run_folder import write_json
+
+    write_json(folder / "condition.json", {"scene": str(condition.scene_path), "overrides": list(condition.overrides),
+                                           "seed": seed})
+
+
 def _run_condition(experiment: Any, condition: Condition, seed: int | None, folder: Path, device: str,
-                   run_options: Mapping[str, Any], fresh: bool, log: Callable[[str], None]) -> ConditionRun:
+                   run_options: Mapping[str, Any], fresh: bool, log: Callable[[str], None],
+                   ran_as_world: bool = False) -> ConditionRun:
     """Run ``experiment`` into ``folder``, or read the complete run there, or resume the
     interrupted one (``fresh``: run it again in any case): :func:`warpdem.sweep.run_in_folder`,
-    the same a sweep's point runs through."""
-    from ..io.run_folder import write_json
+    the same a sweep's point runs through. ``ran_as_world``: the folder's run was just made as
+    a world of a packed model (:func:`_run_as_worlds`): it is read, and counted as run."""
     from ..sweep.folder import run_in_folder
 
-    def note(f: Path) -> None:
-        write_json(f / "condition.json", {"scene": str(condition.scene_path), "overrides": list(condition.overrides),
-                                          "seed": seed})
-
-    done = run_in_folder(lambda: experiment, folder, device, {"usd": False, **run_options}, fresh=fresh,
-                         before_run=note, log=log)
+    done = run_in_folder(lambda: experiment, folder, device, {"usd": False, **run_options},
+                         fresh=fresh and not ran_as_world,
+                         before_run=lambda f: _note_condition(f, condition, seed), log=log)
     rec = done.record
-    return ConditionRun(condition, seed, folder, done.action, metrics=dict(done.metrics), device=rec.get("device"),
+    action = "ran" if ran_as_world and done.action == "reused" else done.action
+    return ConditionRun(condition, seed, folder, action, metrics=dict(done.metrics), device=rec.get("device"),
                         particle_count=rec.get("particle_count"), wall_time_s=rec.get("wall_time_s"),
                         error=done.metrics_error or (rec.get("summary") or {}).get("metrics_error"))
+
+
+def _run_as_worlds(todo: Sequence[tuple[Any, Condition, int | None, Path]], device: str,
+                   run_options: Mapping[str, Any], worlds: int, fresh: bool, log: Callable[[str], None]) -> set[Path]:
+    """Run the runs of ``todo`` (experiment, condition, seed, folder) whose folder holds no
+    complete run (``fresh``: every one) as worlds of one model, at most ``worlds`` to a model,
+    those of one :func:`~warpdem.run.pack_key` together (:func:`~warpdem.run.run_worlds`).
+    Returns the folders so made. A model whose worlds cannot run together (a scene the key
+    does not tell apart, a solver failure) is reported and left to run one by one."""
+    from ..run import pack_key, run_worlds
+    from ..sweep.folder import folder_is_complete
+
+    groups: dict[str, list[tuple[Any, Condition, int | None, Path]]] = {}
+    for item in todo:
+        key = pack_key(item[0])
+        if key is not None and (fresh or folder_is_complete(item[3], lambda _m: None) is None):
+            groups.setdefault(key, []).append(item)
+    made: set[Path] = set()
+    for members in groups.values():
+        for k in range(0, len(members), worlds):
+            batch = members[k:k + worlds]
+            if len(batch) < 2:
+                continue
+            for _e, c, s, folder in batch:
+                folder.mkdir(parents=True, exist_ok=True)
+                _note_condition(folder, c, s)
+            log(f"validate: {len(batch)} runs as worlds of one model: {', '.join(str(b[3].name) for b in batch)}")
+            try:
+                run_worlds([b[0] for b in batch], [b[3] for b in batch], device=device, overwrite=True,
+                           cache_dir=run_options.get("cache_dir"), frame_stride=run_options.get("frame_stride"),
+                           log=log)
+            except (ConfigError, SimulationError) as exc:
+                log(f"validate: the {len(batch)} worlds did not run together ({exc}); they run one by one")
+                continue
+            made.update(b[3] for b in batch)
+    return made
+
+
+def check_worlds(worlds: Any) -> int:
+    """``worlds`` (runs packed as worlds of one model at most, :func:`validate`) as an int, else
+    :class:`ConfigError`: a whole number >= 1 (1: one run at a time)."""
+    if isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1:
+        raise ConfigError(f"worlds = {worlds!r}: must be a whole number >= 1 (runs packed as worlds of one model "
+                          f"at most; 1: one at a time)")
+    return worlds
 
 
 def check_seeds(key: str, seeds: Any) -> list[int]:
@@ -490,10 +542,11 @@ def check_scene_set(scene_set: Any) -> None:
 
 
 def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride: Any = None,
-                      fresh: Any = False) -> None:
+                      fresh: Any = False, worlds: Any = 1) -> None:
     """The options of the runs (:func:`validate`'s, the loop's), else :class:`ConfigError`
     naming the key: ``out_dir`` and ``cache_dir`` folders (or not there yet), not files;
-    ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` True or False."""
+    ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` True or False; ``worlds``
+    (:func:`check_worlds`)."""
     for key, value in (("out_dir", out_dir), ("cache_dir", cache_dir)):
         if value is None and key == "cache_dir":
             continue
@@ -507,6 +560,7 @@ def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride:
                           f"runner's)")
     if not isinstance(fresh, bool):
         raise ConfigError(f"fresh = {fresh!r}: must be True or False")
+    check_worlds(worlds)
 
 
 def _check_options(data: Any, seeds: Any, write_report: Any, log: Any) -> None:
@@ -540,6 +594,7 @@ def validate(
     cache_dir: str | os.PathLike | None = None,
     frame_stride: int | None = None,
     fresh: bool = False,
+    worlds: int = 1,
     write_report: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> ValidationResult:
@@ -558,14 +613,18 @@ def validate(
         frame_stride: steps between saved frames of each run (default the runner's).
         fresh: run every condition again, replacing the runs in ``out_dir/runs`` (by default a
             complete run there is reused and an interrupted one resumed).
+        worlds: the runs not done yet go, at most this many at a time, into one model as its
+            worlds (:func:`warpdem.run.run_worlds`): tool passes of soil beds without bonds that
+            share materials, time step and pass (the conditions of one scene, their seeds). Each
+            still gets its own folder; worlds keep no checkpoints. 1: one run at a time.
         write_report: write ``validation.md``, ``validation.json`` and ``validation.png``.
         log: takes each progress message; default print.
 
     Raises:
         ConfigError: an unknown scene set, data without rows, a bad seed (not a whole number
             in the scene's ``seed`` range, or given twice), frame stride (a whole number >= 1) or
-            folder (a file), a condition whose scene does not build (checked for every condition
-            before anything runs), a bad device.
+            folder (a file), ``worlds`` (a whole number >= 1), a condition whose scene does not
+            build (checked for every condition before anything runs), a bad device.
         RunInterrupted: a run was interrupted (the finished runs are kept and reused next time).
     """
     from ..run import check_device
@@ -575,7 +634,7 @@ def validate(
     if not isinstance(device, str):
         raise ConfigError(f"device = {device!r}: must be a Warp device name (cpu, cuda:0, ...)")
     _check_options(data, seeds, write_report, log)
-    check_run_options(out_dir, cache_dir, frame_stride, fresh)
+    check_run_options(out_dir, cache_dir, frame_stride, fresh, worlds)
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     check_device(device)
     out = Path(out_dir)
@@ -592,6 +651,10 @@ def validate(
     run_options: dict[str, Any] = {"cache_dir": cache_dir}
     if frame_stride is not None:
         run_options["frame_stride"] = frame_stride
+    packed: set[Path] = set()
+    if worlds > 1:
+        packed = _run_as_worlds([(experiments[(data.key(c), s)], c, s, _run_folder(out, data, c, scene_set, s))
+                                 for c in conditions for s in seed_list], device, run_options, worlds, fresh, say)
     runs: dict[tuple[str, int | None], ConditionRun] = {}
     for i, c in enumerate(conditions):
         for s in seed_list:
@@ -601,7 +664,7 @@ def validate(
                 f"{'; '.join(c.overrides) or '(base)'} -> {folder}")
             try:
                 runs[(data.key(c), s)] = _run_condition(experiments[(data.key(c), s)], c, s, folder, device,
-                                                        run_options, fresh, say)
+                                                        run_options, fresh, say, folder in packed)
             except SimulationError as exc:  # the other conditions still run; the report says which failed
                 say(f"validate: {folder}: the run failed: {exc}")
                 runs[(data.key(c), s)] = ConditionRun(c, s, folder, "failed", error=f"the run failed: {exc}")
