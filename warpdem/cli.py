@@ -241,7 +241,7 @@ def _sweep(args: argparse.Namespace) -> int:
         sweep.run_options["cache_dir"] = args.cache_dir
     out = args.out or os.path.join("out", f"sweep-{sweep.name}")
     result = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers, device=args.device,
-                       retries=args.retries, progress=not args.no_progress, fresh=args.fresh)
+                       retries=args.retries, progress=not args.no_progress, fresh=args.fresh, worlds=args.worlds)
     print(result.summary(), flush=True)
     return EXIT_SIMULATION if result.counts()["failed"] else 0
 
@@ -436,6 +436,10 @@ def main(argv: list[str] | None = None) -> int:
                                                              "(default: the sweep file's retries, else 1)")
     sw.add_argument("--cache-dir", metavar="DIR", help="cache of settled beds (default: the sweep's or the scene's)")
     sw.add_argument("--fresh", action="store_true", help="run every point again")
+    sw.add_argument("--worlds", type=int, default=1, metavar="N",
+                    help="first run up to N points at a time as worlds of one model here, on the first device (tool "
+                         "passes without bonds that share materials, time step and pass; each keeps its folder, none "
+                         "keeps checkpoints); the rest as above (default 1: none)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(func=_sweep)
 

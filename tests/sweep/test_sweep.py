@@ -222,3 +222,22 @@ def test_gpu_workers_are_pinned_one_per_gpu_and_declare_the_gpu_resource(monkeyp
         assert all(w["nthreads"] == 1 for w in info.values())
         pinned = client.run(lambda: os.environ.get("CUDA_VISIBLE_DEVICES"))
         assert sorted(pinned.values()) == ["0", "0", "1"]  # dealt round the GPUs
+
+
+def test_points_packed_as_worlds_of_one_model_are_complete_points_and_reused(write_sweep, tmp_path):
+    sweep = write_sweep(_rakes(45, 60, 90))
+    out = tmp_path / "out"
+    said = []
+    first = run_sweep(sweep, out, workers=0, worlds=2, progress=False, log=said.append)
+    df = _check_table(first, out, 3)
+    assert list(df["action"]) == ["ran", "ran", "ran"]
+    assert sum("as worlds of one model" in m for m in said) == 1  # two packed, the third alone
+    worlds = [json.loads(Path(f, "run.json").read_text()).get("worlds", {}).get("count") for f in df["out_dir"]]
+    assert worlds == [2, 2, None]
+    points = [json.loads(Path(f, POINT_FILE).read_text()) for f in df["out_dir"]]
+    assert [p["status"] for p in points] == ["complete"] * 3 and [p["action"] for p in points] == ["ran"] * 3
+    before = _mtimes(out)
+    again = run_sweep(sweep, out, workers=0, worlds=2, progress=False, log=_quiet)
+    assert list(again.frame()["action"]) == ["reused"] * 3 and _mtimes(out) == before
+    with pytest.raises(ConfigError, match="worlds = 0"):
+        run_sweep(sweep, out, workers=0, worlds=0, progress=False, log=_quiet)

@@ -326,6 +326,7 @@ def run_sweep(
     progress: bool = True,
     fresh: bool = False,
     client: Any = None,
+    worlds: int = 1,
     log: Callable[[str], None] | None = None,
 ) -> SweepResult:
     """Run every point of ``sweep`` not yet complete in ``out_dir`` and gather the table.
@@ -343,10 +344,17 @@ def run_sweep(
         progress: show the points done, failed and running and the time left.
         fresh: run every point again (a complete point's folder is run from the start).
         client: a ``distributed.Client`` to run on (instead of ``scheduler``).
+        worlds: first run the points, up to this many at a time, as worlds of one model in
+            this process on the first device (:func:`warpdem.run.run_worlds`: tool passes
+            without bonds that share materials, time step and pass, as the points of a sweep
+            over rake angle or depth do; each keeps its folder, none keeps checkpoints); the
+            points that do not pack, and those of a pack that fails, then run as above. 1: none.
         log: takes each message; default print.
 
     Raises:
-        ConfigError: a bad sweep, device or folder, a folder another sweep is writing.
+        ConfigError: a bad sweep, device or folder, a folder another sweep is writing,
+            ``worlds`` (a whole number >= 1) beside run options worlds do not write (a USD
+            trajectory, checkpoints).
     """
     from ..io.run_folder import RunLock, write_json
 
@@ -355,6 +363,14 @@ def run_sweep(
         sweep = load_sweep(sweep)
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 0):
         raise ConfigError(f"workers = {workers!r}: must be a whole number >= 0")
+    if isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1:
+        raise ConfigError(f"worlds = {worlds!r}: must be a whole number >= 1 (points packed as worlds of one model "
+                          f"at most; 1: none)")
+    unpackable = (["usd"] if sweep.run_options.get("usd") else []) + sorted(
+        k for k in ("checkpoint_every", "checkpoint_interval_s", "keep_checkpoints") if k in sweep.run_options)
+    if worlds > 1 and unpackable:
+        raise ConfigError(f"worlds = {worlds}: the sweep's run options ask for {', '.join(unpackable)}, which worlds "
+                          f"of one model do not write; set them off or run with worlds = 1")
     tries_after = sweep.retries if retries is None else retries
     if not isinstance(tries_after, int) or isinstance(tries_after, bool) or tries_after < 0:
         raise ConfigError(f"retries = {tries_after!r}: must be a whole number >= 0")
@@ -381,6 +397,9 @@ def run_sweep(
             if fresh:
                 for p in todo:
                     _clear(folders[p.index])
+            if worlds > 1:
+                todo = _run_as_worlds(result, rows, todo, folders, (devices or [task_device(device)])[0], options,
+                                      worlds, say)
             use_dask = client is not None or scheduler is not None or workers != 0
             if use_dask and not _has_dask():
                 if scheduler is not None or client is not None:
@@ -391,8 +410,9 @@ def run_sweep(
             runner = _run_dask if use_dask else _run_here
             result.executor = "dask" if use_dask else "local"
             try:
-                runner(result, rows, todo, folders, devices, device, options, tries_after, progress, scheduler,
-                       client, workers, say)
+                if todo:
+                    runner(result, rows, todo, folders, devices, device, options, tries_after, progress, scheduler,
+                           client, workers, say)
             finally:  # interrupted too: the table holds every point finished so far
                 result.rows = [rows[p.index] for p in sweep.points]
                 write_table(result)
@@ -447,6 +467,49 @@ class _Table:
             self.result.rows = [self.rows[p.index] for p in self.result.sweep.points]
             write_table(self.result)
             self.last = now
+
+
+def _run_as_worlds(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point], folders: Mapping[int, Path],
+                   device: str, options: Mapping[str, Any], worlds: int, say: Callable[[str], None]) -> list[Point]:
+    """Run the points of ``todo`` that pack (:func:`warpdem.run.pack_key`), at most ``worlds``
+    to a model, as worlds of one model here on ``device``; returns the points still to run
+    (those that do not pack, or whose pack could not run together: they run one by one)."""
+    from ..errors import SimulationError
+    from ..run import EXPERIMENT_BUILDERS, pack_key, run_worlds
+    from .point import point_finished, point_started
+
+    groups: dict[str, list[tuple[Point, Any]]] = {}
+    for p in todo:
+        exp = EXPERIMENT_BUILDERS[p.builder](p.config)
+        key = pack_key(exp)
+        if key is not None:
+            groups.setdefault(key, []).append((p, exp))
+    table = _Table(result, rows, 0.0)
+    packed: set[int] = set()
+    for members in groups.values():
+        for k in range(0, len(members), worlds):
+            batch = members[k:k + worlds]
+            if len(batch) < 2:
+                continue
+            bases = [point_started(p, folders[p.index]) for p, _ in batch]
+            say(f"sweep: points {', '.join(str(p.index) for p, _ in batch)} as worlds of one model")
+            try:
+                done = run_worlds([e for _, e in batch], [folders[p.index] for p, _ in batch], device=device,
+                                  overwrite=True, cache_dir=options.get("cache_dir"),
+                                  frame_stride=options.get("frame_stride"), force_average=options.get("force_average"),
+                                  **({"frame_compression": options["frame_compression"]}
+                                     if "frame_compression" in options else {}), log=say)
+            except (ConfigError, SimulationError) as exc:
+                say(f"sweep: the {len(batch)} worlds did not run together ({exc}); they run one by one")
+                continue
+            for (p, _), base, r in zip(batch, bases, done):
+                point_finished(folders[p.index], base, "ran")
+                _done(rows, p, folders[p.index], {"action": "ran", "metrics": r.metrics, "device": r.device,
+                                                  "particle_count": r.particle_count, "wall_time_s": r.wall_time,
+                                                  "attempts": base["attempts"], "metrics_error": r.metrics_error})
+                packed.add(p.index)
+            table.write()
+    return [p for p in todo if p.index not in packed]
 
 
 def _run_here(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point], folders: Mapping[int, Path],

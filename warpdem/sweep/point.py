@@ -18,7 +18,8 @@ from typing import Any
 
 from .spec import Point, engine_record
 
-__all__ = ["POINT_FILE", "PointFailed", "read_point_file", "run_point", "run_point_in_worker", "task_device"]
+__all__ = ["POINT_FILE", "PointFailed", "point_finished", "point_started", "read_point_file", "run_point",
+           "run_point_in_worker", "task_device"]
 
 POINT_FILE = "point.json"
 """The point's own record in its folder, beside the run's files."""
@@ -50,6 +51,24 @@ def task_device(device: str) -> str:
     return "cuda:0" if device == "cuda" else device
 
 
+def point_started(point: Point, folder: Path) -> dict[str, Any]:
+    """Record in ``folder``'s ``point.json`` that ``point`` starts a try here (status
+    ``running``); returns the record's fields for :func:`point_finished`."""
+    rec = read_point_file(folder)
+    attempts = int(rec.get("attempts", 0)) + 1 if rec.get("key") == point.key else 1
+    base = {"index": point.index, "label": point.label, "values": point.values, "overrides": list(point.overrides),
+            "key": point.key, "engine": engine_record(), "attempts": attempts,
+            "worker": f"{socket.gethostname()}:{os.getpid()}", "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    _write_point_file(folder, {**base, "status": "running", "error": None})
+    return base
+
+
+def point_finished(folder: Path, base: dict[str, Any], action: str) -> None:
+    """Record in ``point.json`` that the try :func:`point_started` began is complete."""
+    _write_point_file(folder, {**base, "status": "complete", "error": None, "action": action,
+                               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+
+
 def run_point(point: Point, folder: str | os.PathLike, device: str, run_options: dict[str, Any]) -> dict[str, Any]:
     """Run ``point`` into ``folder`` on ``device`` (or reuse or resume the run there,
     :func:`~warpdem.sweep.folder.run_in_folder`) and return what the table needs: ``action``
@@ -60,13 +79,8 @@ def run_point(point: Point, folder: str | os.PathLike, device: str, run_options:
     from .folder import run_in_folder
 
     folder = Path(folder)
-    rec = read_point_file(folder)
-    attempts = int(rec.get("attempts", 0)) + 1 if rec.get("key") == point.key else 1
-    worker = f"{socket.gethostname()}:{os.getpid()}"
-    base = {"index": point.index, "label": point.label, "values": point.values, "overrides": list(point.overrides),
-            "key": point.key, "engine": engine_record(), "attempts": attempts, "worker": worker,
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    _write_point_file(folder, {**base, "status": "running", "error": None})
+    base = point_started(point, folder)
+    attempts, worker = base["attempts"], base["worker"]
     messages: list[str] = []
     try:
         done = run_in_folder(lambda: EXPERIMENT_BUILDERS[point.builder](point.config), folder, task_device(device),
@@ -81,8 +95,7 @@ def run_point(point: Point, folder: str | os.PathLike, device: str, run_options:
             raise
         raise PointFailed(error) from None
     rec = done.record
-    _write_point_file(folder, {**base, "status": "complete", "error": None, "action": done.action,
-                               "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+    point_finished(folder, base, done.action)
     return {"action": done.action, "metrics": done.metrics, "device": rec.get("device"),
             "particle_count": rec.get("particle_count"), "wall_time_s": rec.get("wall_time_s"),
             "metrics_error": done.metrics_error, "attempts": attempts, "worker": worker}
