@@ -186,3 +186,16 @@ def test_an_interrupted_pack_is_recorded_in_every_folder_and_runs_again(tmp_path
     result = validate(data, "paper", out_dir=tmp_path / "out", seeds=[1], worlds=1, cache_dir=beds,
                       write_report=False, log=quiet)
     assert [r.status for r in result.runs] == ["ran"] * 3
+
+
+def test_worlds_run_on_every_device(tmp_path, beds, device):
+    """A pack of two copies on each device: complete folders, the same start, and tool forces
+    that agree over the first steps (on CUDA the sums of atomic adds differ in their last bits
+    from run to run, so the copies drift apart later)."""
+    results = run_worlds([_scene(CONDITIONS[1], "seed=1"), _scene(CONDITIONS[1], "seed=1")],
+                         [tmp_path / "w0", tmp_path / "w1"], device=device, cache_dir=beds, log=quiet)
+    assert [r.status for r in results] == ["complete", "complete"] and results[0].device == device
+    w0, w1 = _h5(tmp_path / "w0"), _h5(tmp_path / "w1")
+    assert np.array_equal(w0["frame0"], w1["frame0"])
+    scale = np.abs(w0["step_force"]).max()
+    assert np.abs(w1["step_force"][:FIRST_STEPS] - w0["step_force"][:FIRST_STEPS]).max() < 1e-4 * scale
