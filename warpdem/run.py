@@ -1005,7 +1005,7 @@ def pack_key(experiment: Any) -> str | None:
     return json.dumps({**keep, "opener": opener, "layers": layers}, sort_keys=True, default=str)
 
 
-def _world_contacts(experiment: Any, world: int, start: int, total: int, planes: np.ndarray,
+def _world_contacts(experiment: Any, start: int, total: int, planes: np.ndarray,
                     meshes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The settled contacts of ``experiment``'s bed as the packed model numbers them: its
     particles from ``start``, its boundaries (``planes``, ``meshes``: their packed indices) after
@@ -1035,11 +1035,11 @@ def run_worlds(
     folder of ``out_dirs`` what :func:`run_experiment` writes there (``run.json`` says which
     world of how many under ``worlds``), less a trajectory, a VTK series and checkpoints.
 
-    Many small runs (the conditions and seeds of a validation, the loop's signatures) cost
-    about as much per step as one: on the CPU much of a small model's step is fixed cost, and
-    on a GPU one small model leaves most of it idle (``benchmarks/bench_sweep.py``,
-    ``packed_worlds``). Particles of different worlds never touch, and a world's walls and
-    tool touch only its own particles (:meth:`ModelBuilder.add_builder`).
+    Many small runs (the conditions and seeds of a validation, the loop's signatures) share
+    what a step costs whatever its size: on the CPU the launches' fixed costs, on a GPU the
+    device that one small model leaves mostly idle (``benchmarks/bench_worlds.py``). Particles
+    of different worlds never touch, and a world's walls and tool touch only its own particles
+    (:meth:`ModelBuilder.add_builder`).
 
     The experiments are tool passes of soil beds without bonds that share materials,
     interactions, time step and pass (:func:`pack_key` groups them before they are built).
@@ -1121,8 +1121,7 @@ def run_worlds(
                     own_planes = np.arange(planes[w], planes[w + 1])
                     own_meshes = np.arange(meshes[w], meshes[w + 1])
                     boundaries.append(np.concatenate([own_planes, own_meshes]).astype(int))
-                    contacts.append(_world_contacts(e, w, int(starts[w]), model.particle_count, own_planes,
-                                                    own_meshes))
+                    contacts.append(_world_contacts(e, int(starts[w]), model.particle_count, own_planes, own_meshes))
                 state.load_contacts(*(np.concatenate(parts) for parts in zip(*contacts)))
                 prepare_s = (_time.perf_counter() - t_prepare) / len(experiments)
                 runs = []

@@ -199,3 +199,17 @@ def test_worlds_run_on_every_device(tmp_path, beds, device):
     assert np.array_equal(w0["frame0"], w1["frame0"])
     scale = np.abs(w0["step_force"]).max()
     assert np.abs(w1["step_force"][:FIRST_STEPS] - w0["step_force"][:FIRST_STEPS]).max() < 1e-4 * scale
+
+
+def test_multi_sphere_bodies_pack_like_spheres(tmp_path, beds):
+    """Dual spheres (bodies of two spheres, each world's bodies after the last world's): two
+    copies packed are the run alone to the bit, bodies and all."""
+    shape = ('layers.0.shape.template="dual_sphere"', "layers.0.shape.center_distance_ratio=0.35")
+    alone = run_experiment(_scene(CONDITIONS[1], "seed=1", *shape), tmp_path / "alone", usd=False, progress=False,
+                           cache_dir=beds, log=quiet)
+    packed = run_worlds([_scene(CONDITIONS[1], "seed=1", *shape) for _ in range(2)], [tmp_path / "w0", tmp_path / "w1"],
+                        cache_dir=beds, log=quiet)
+    a, w0, w1 = _h5(tmp_path / "alone"), _h5(tmp_path / "w0"), _h5(tmp_path / "w1")
+    assert np.array_equal(a["step_force"], w0["step_force"]) and np.array_equal(a["final"], w0["final"])
+    assert np.array_equal(w0["final"], w1["final"])
+    assert packed[0].metrics == alone.metrics
