@@ -1042,24 +1042,24 @@ def run_worlds(
     (:meth:`ModelBuilder.add_builder`).
 
     The experiments are tool passes of soil beds without bonds that share materials,
-    interactions, time step and pass (:func:`pack_key` groups them before they are built).
-    The packed state keeps the contacts of every world's settled bed, as :meth:`Experiment.prepare`
+    interactions and pass (:func:`pack_key` groups them before they are built). Once built,
+    those of one time step and number of steps go into one model, advanced together; a bed
+    whose own bodies shorten its step (multi-sphere bodies) may give a model of its own. The
+    packed state keeps the contacts of every world's settled bed, as :meth:`Experiment.prepare`
     does for one. Worlds keep no checkpoints (a world's contacts are the packed model's): an
-    interrupted batch is recorded as interrupted in every folder and runs again from the start.
+    interrupted model is recorded as interrupted in every folder not complete yet and runs again
+    from the start.
 
     Returns each world's :class:`RunResult`, in the order of ``experiments``.
 
     Raises:
         ConfigError: before anything runs, for bad options, a folder given twice, or an
-            experiment that cannot be packed; once the worlds are built, for worlds whose time
-            steps or steps differ or whose materials do not match (the folders then say failed).
+            experiment that cannot be packed; once the worlds are built, for worlds whose
+            materials or interactions do not match (the folders then say failed).
         RunInterrupted: SIGINT/SIGTERM (nothing to resume: run them again).
-        SimulationError: the solver stopped: every world's folder says failed (which world
-            went wrong is not known: run them one by one to find out).
+        SimulationError: the solver stopped: every world's folder not complete says failed
+            (which world of the model went wrong is not known: run them one by one to find out).
     """
-    from .builder import ModelBuilder
-    from .solver import Solver
-
     say = _say(log)
     experiments, outs = list(experiments), [Path(d) for d in out_dirs]
     if not experiments or len(experiments) != len(outs):
@@ -1093,64 +1093,89 @@ def run_worlds(
         for out, rec in zip(folders, records):
             write_json(out / FILES["run_json"], rec)
         with SignalGuard() as signals:
+            results: list[RunResult] = [None] * len(experiments)  # type: ignore[list-item]
+            pending = set(range(len(experiments)))
             try:
                 say(f"run_worlds: preparing {len(experiments)} worlds on {dev} ...")
                 t_prepare = _time.perf_counter()
                 builders = [e.pass_builder(device, cache_dir, say) for e in experiments]
                 models = [b.finalize(device) for b in builders]
                 solvers = [e.pass_solver(m) for e, m in zip(experiments, models)]
-                steps = {(float(e.dt), steps_for(float(e.duration), float(e.dt))) for e in experiments}
-                if len(steps) > 1:
-                    raise ConfigError(f"run_worlds: the passes differ in time step or steps ({sorted(steps)}): "
-                                      f"worlds of one model advance together; run them apart")
-                (dt, total), = steps
-                many = ModelBuilder(gravity=builders[0].gravity)
-                many.conventions = builders[0].conventions
-                for b in builders:
-                    many.add_builder(b)
-                model = many.finalize(device)
-                state = model.state()
-                solver = Solver(model, gather_pairs=experiments[0].spec.run.pair_forces == "gather")
-                solver.check_time_step(dt)
-                counts = [m.particle_count for m in models]
-                starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
-                planes = np.cumsum([0] + [m.plane_count for m in models])
-                meshes = model.plane_count + np.cumsum([0] + [m.mesh_count for m in models])
-                boundaries, contacts = [], []
-                for w, e in enumerate(experiments):
-                    own_planes = np.arange(planes[w], planes[w + 1])
-                    own_meshes = np.arange(meshes[w], meshes[w + 1])
-                    boundaries.append(np.concatenate([own_planes, own_meshes]).astype(int))
-                    contacts.append(_world_contacts(e, int(starts[w]), model.particle_count, own_planes, own_meshes))
-                state.load_contacts(*(np.concatenate(parts) for parts in zip(*contacts)))
                 prepare_s = (_time.perf_counter() - t_prepare) / len(experiments)
-                runs = []
-                for w, (e, out, rec) in enumerate(zip(experiments, folders, records)):
-                    view = _WorldState(state, int(starts[w]), int(starts[w + 1]))
-                    _prepared_record(rec, e, models[w], view, solvers[w], prepare_s, say, device=device,
-                                     frame_stride=frame_stride, checkpoint_every=None, checkpoint_interval_s=None,
-                                     force_average=force_average, usd=False, usd_color=COLOR_MODES[0],
-                                     frame_compression=frame_compression, vtk=False, keep_checkpoints=1,
-                                     cache_dir=cache_dir)
-                    rec["worlds"] = {"count": len(experiments), "world": w, "particle_count": model.particle_count,
-                                     "folders": [str(f) for f in folders]}
-                    run = _Run(e, models[w], view, solvers[w], out, rec, False, say, background_writes, signals)
-                    run.checkpoints = False
-                    rec["status"] = "running"
-                    _opening(run, run.open_new)
-                    write_json(out / FILES["run_json"], rec)
-                    runs.append(run)
-            except KeyboardInterrupt as exc:
+                groups: dict[tuple[float, int], list[int]] = {}
+                for k, e in enumerate(experiments):  # a time step of the bed's own (bodies) packs apart
+                    groups.setdefault((float(e.dt), steps_for(float(e.duration), float(e.dt))), []).append(k)
+                for (dt, total), members in groups.items():
+                    packed = _open_worlds([experiments[k] for k in members], [builders[k] for k in members],
+                                          [models[k] for k in members], [solvers[k] for k in members],
+                                          [folders[k] for k in members], [records[k] for k in members], dt,
+                                          prepare_s, signals, say, device=device, frame_stride=frame_stride,
+                                          force_average=force_average, frame_compression=frame_compression,
+                                          cache_dir=cache_dir, background_writes=background_writes)
+                    for k, r in zip(members, _advance_worlds(*packed, dt, total, signals, say)):
+                        results[k] = r
+                        pending.discard(k)
+            except (KeyboardInterrupt, RunInterrupted) as exc:
+                for k in pending:
+                    if records[k].get("status") != "interrupted":
+                        records[k]["status"] = "interrupted"
+                        write_json(folders[k] / FILES["run_json"], records[k])
+                if isinstance(exc, RunInterrupted):
+                    raise
                 signum = signal_number(exc)
-                for out, rec in zip(folders, records):
-                    write_json(out / FILES["run_json"], {**rec, "status": "interrupted"})
                 raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} before the worlds started; "
                                      f"nothing to resume", folders[0], signum, 0, False) from None
             except BaseException:
-                for out, rec in zip(folders, records):
-                    write_json(out / FILES["run_json"], {**rec, "status": "failed"})
+                for k in pending:
+                    records[k]["status"] = "failed"
+                    write_json(folders[k] / FILES["run_json"], records[k])
                 raise
-            return _advance_worlds(runs, boundaries, model, state, solver, dt, total, signals, say)
+            return results
+
+
+def _open_worlds(experiments: list[Any], builders: list[Any], models: list[Any], solvers: list[Any],
+                 folders: list[Path], records: list[dict], dt: float, prepare_s: float, signals: SignalGuard,
+                 say: Callable[[str], None], *, device: str, frame_stride: int | None, force_average: int | None,
+                 frame_compression: str, cache_dir: str | os.PathLike | None,
+                 background_writes: bool) -> tuple[list[_Run], list[np.ndarray], Any, Any, Any]:
+    """One packed model of worlds of one time step: the model, its state (every bed's settled
+    contacts) and solver, and each world's run with its files open; for :func:`_advance_worlds`."""
+    from .builder import ModelBuilder
+    from .solver import Solver
+
+    many = ModelBuilder(gravity=builders[0].gravity)
+    many.conventions = builders[0].conventions
+    for b in builders:
+        many.add_builder(b)
+    model = many.finalize(device)
+    state = model.state()
+    solver = Solver(model, gather_pairs=experiments[0].spec.run.pair_forces == "gather")
+    solver.check_time_step(dt)
+    starts = np.concatenate([[0], np.cumsum([m.particle_count for m in models])]).astype(int)
+    planes = np.cumsum([0] + [m.plane_count for m in models])
+    meshes = model.plane_count + np.cumsum([0] + [m.mesh_count for m in models])
+    boundaries, contacts = [], []
+    for w, e in enumerate(experiments):
+        own_planes, own_meshes = np.arange(planes[w], planes[w + 1]), np.arange(meshes[w], meshes[w + 1])
+        boundaries.append(np.concatenate([own_planes, own_meshes]).astype(int))
+        contacts.append(_world_contacts(e, int(starts[w]), model.particle_count, own_planes, own_meshes))
+    state.load_contacts(*(np.concatenate(parts) for parts in zip(*contacts)))
+    runs = []
+    for w, (e, out, rec) in enumerate(zip(experiments, folders, records)):
+        view = _WorldState(state, int(starts[w]), int(starts[w + 1]))
+        _prepared_record(rec, e, models[w], view, solvers[w], prepare_s, say, device=device,
+                         frame_stride=frame_stride, checkpoint_every=None, checkpoint_interval_s=None,
+                         force_average=force_average, usd=False, usd_color=COLOR_MODES[0],
+                         frame_compression=frame_compression, vtk=False, keep_checkpoints=1, cache_dir=cache_dir)
+        rec["worlds"] = {"count": len(experiments), "world": w, "particle_count": model.particle_count,
+                         "folders": [str(f) for f in folders]}
+        run = _Run(e, models[w], view, solvers[w], out, rec, False, say, background_writes, signals)
+        run.checkpoints = False
+        rec["status"] = "running"
+        _opening(run, run.open_new)
+        write_json(out / FILES["run_json"], rec)
+        runs.append(run)
+    return runs, boundaries, model, state, solver
 
 
 def _advance_worlds(runs: list[_Run], boundaries: list[np.ndarray], model: Any, state: Any, solver: Any, dt: float,

@@ -128,10 +128,20 @@ def test_worlds_that_cannot_run_together_are_refused(tmp_path, beds):
         run_worlds([_scene(CONDITIONS[0]), _scene(CONDITIONS[1])], [tmp_path / "a", tmp_path / "a"], log=quiet)
     with pytest.raises(ConfigError, match="one folder each"):
         run_worlds([_scene(CONDITIONS[0])], [], log=quiet)
-    with pytest.raises(ConfigError, match="differ in time step"):
-        run_worlds([_scene(CONDITIONS[0]), _scene(CONDITIONS[0], "run.time_step_fraction=0.2")],
+    with pytest.raises(ConfigError, match="defined differently|set differently"):
+        run_worlds([_scene(CONDITIONS[0]), _scene(CONDITIONS[0], "interactions.2.static_friction=0.4")],
                    [tmp_path / "b", tmp_path / "c"], cache_dir=beds, log=quiet)
     assert json.loads((tmp_path / "b" / "run.json").read_text())["status"] == "failed"
+
+
+def test_worlds_of_other_time_steps_run_as_models_of_their_own(tmp_path, beds):
+    steps = (None, "run.time_step_fraction=0.2", None)
+    results = run_worlds([_scene(CONDITIONS[k], *([s] if s else [])) for k, s in enumerate(steps)],
+                         [tmp_path / f"w{k}" for k in range(3)], cache_dir=beds, log=quiet)
+    worlds = [json.loads((tmp_path / f"w{k}" / "run.json").read_text())["worlds"] for k in range(3)]
+    assert [(w["count"], w["world"]) for w in worlds] == [(2, 0), (1, 0), (2, 1)]
+    assert [r.status for r in results] == ["complete"] * 3
+    assert results[1].steps > results[0].steps == results[2].steps
 
 
 def _measured(folder: Path) -> Path:
