@@ -1005,6 +1005,19 @@ def pack_key(experiment: Any) -> str | None:
     return json.dumps({**keep, "opener": opener, "layers": layers}, sort_keys=True, default=str)
 
 
+def world_batches(experiments: Sequence[Any], worlds: int) -> list[list[int]]:
+    """The indices of ``experiments`` to run together as worlds of one model
+    (:func:`run_worlds`): those of one :func:`pack_key`, in order, at most ``worlds`` at a
+    time. An experiment that does not pack, or would be alone, is in no batch."""
+    groups: dict[str, list[int]] = {}
+    for k, e in enumerate(experiments):
+        key = pack_key(e)
+        if key is not None:
+            groups.setdefault(key, []).append(k)
+    return [members[i:i + worlds] for members in groups.values() for i in range(0, len(members), worlds)
+            if len(members[i:i + worlds]) > 1]
+
+
 def _world_contacts(experiment: Any, start: int, total: int, planes: np.ndarray,
                     meshes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The settled contacts of ``experiment``'s bed as the packed model numbers them: its

@@ -475,40 +475,32 @@ def _run_as_worlds(result: SweepResult, rows: dict[int, dict], todo: Sequence[Po
     to a model, as worlds of one model here on ``device``; returns the points still to run
     (those that do not pack, or whose pack could not run together: they run one by one)."""
     from ..errors import SimulationError
-    from ..run import EXPERIMENT_BUILDERS, pack_key, run_worlds
+    from ..run import EXPERIMENT_BUILDERS, run_worlds, world_batches
     from .point import point_finished, point_started
 
-    groups: dict[str, list[tuple[Point, Any]]] = {}
-    for p in todo:
-        exp = EXPERIMENT_BUILDERS[p.builder](p.config)
-        key = pack_key(exp)
-        if key is not None:
-            groups.setdefault(key, []).append((p, exp))
+    built = [(p, EXPERIMENT_BUILDERS[p.builder](p.config)) for p in todo]
     table = _Table(result, rows, 0.0)
     packed: set[int] = set()
-    for members in groups.values():
-        for k in range(0, len(members), worlds):
-            batch = members[k:k + worlds]
-            if len(batch) < 2:
-                continue
-            bases = [point_started(p, folders[p.index]) for p, _ in batch]
-            say(f"sweep: points {', '.join(str(p.index) for p, _ in batch)} as worlds of one model")
-            try:
-                done = run_worlds([e for _, e in batch], [folders[p.index] for p, _ in batch], device=device,
-                                  overwrite=True, cache_dir=options.get("cache_dir"),
-                                  frame_stride=options.get("frame_stride"), force_average=options.get("force_average"),
-                                  **({"frame_compression": options["frame_compression"]}
-                                     if "frame_compression" in options else {}), log=say)
-            except (ConfigError, SimulationError) as exc:
-                say(f"sweep: the {len(batch)} worlds did not run together ({exc}); they run one by one")
-                continue
-            for (p, _), base, r in zip(batch, bases, done):
-                point_finished(folders[p.index], base, "ran")
-                _done(rows, p, folders[p.index], {"action": "ran", "metrics": r.metrics, "device": r.device,
-                                                  "particle_count": r.particle_count, "wall_time_s": r.wall_time,
-                                                  "attempts": base["attempts"], "metrics_error": r.metrics_error})
-                packed.add(p.index)
-            table.write()
+    for indices in world_batches([e for _, e in built], worlds):
+        batch = [built[k] for k in indices]
+        bases = [point_started(p, folders[p.index]) for p, _ in batch]
+        say(f"sweep: points {', '.join(str(p.index) for p, _ in batch)} as worlds of one model")
+        try:
+            done = run_worlds([e for _, e in batch], [folders[p.index] for p, _ in batch], device=device,
+                              overwrite=True, cache_dir=options.get("cache_dir"),
+                              frame_stride=options.get("frame_stride"), force_average=options.get("force_average"),
+                              **({"frame_compression": options["frame_compression"]}
+                                 if "frame_compression" in options else {}), log=say)
+        except (ConfigError, SimulationError) as exc:
+            say(f"sweep: the {len(batch)} worlds did not run together ({exc}); they run one by one")
+            continue
+        for (p, _), base, r in zip(batch, bases, done):
+            point_finished(folders[p.index], base, "ran")
+            _done(rows, p, folders[p.index], {"action": "ran", "metrics": r.metrics, "device": r.device,
+                                              "particle_count": r.particle_count, "wall_time_s": r.wall_time,
+                                              "attempts": base["attempts"], "metrics_error": r.metrics_error})
+            packed.add(p.index)
+        table.write()
     return [p for p in todo if p.index not in packed]
 
 

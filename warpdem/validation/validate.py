@@ -472,34 +472,27 @@ def _run_as_worlds(todo: Sequence[tuple[Any, Condition, int | None, Path]], devi
     """Run the runs of ``todo`` (experiment, condition, seed, folder) whose folder holds no
     complete run (``fresh``: every one) as worlds of one model, at most ``worlds`` to a model,
     those of one :func:`~warpdem.run.pack_key` together (:func:`~warpdem.run.run_worlds`).
-    Returns the folders so made. A model whose worlds cannot run together (a scene the key
+    Returns the folders so made. A model whose worlds cannot run together (materials the key
     does not tell apart, a solver failure) is reported and left to run one by one."""
-    from ..run import pack_key, run_worlds
+    from ..run import run_worlds, world_batches
     from ..sweep.folder import folder_is_complete
 
-    groups: dict[str, list[tuple[Any, Condition, int | None, Path]]] = {}
-    for item in todo:
-        key = pack_key(item[0])
-        if key is not None and (fresh or folder_is_complete(item[3], lambda _m: None) is None):
-            groups.setdefault(key, []).append(item)
+    todo = [item for item in todo if fresh or folder_is_complete(item[3], lambda _m: None) is None]
     made: set[Path] = set()
-    for members in groups.values():
-        for k in range(0, len(members), worlds):
-            batch = members[k:k + worlds]
-            if len(batch) < 2:
-                continue
-            for _e, c, s, folder in batch:
-                folder.mkdir(parents=True, exist_ok=True)
-                _note_condition(folder, c, s)
-            log(f"validate: {len(batch)} runs as worlds of one model: {', '.join(str(b[3].name) for b in batch)}")
-            try:
-                run_worlds([b[0] for b in batch], [b[3] for b in batch], device=device, overwrite=True,
-                           cache_dir=run_options.get("cache_dir"), frame_stride=run_options.get("frame_stride"),
-                           log=log)
-            except (ConfigError, SimulationError) as exc:
-                log(f"validate: the {len(batch)} worlds did not run together ({exc}); they run one by one")
-                continue
-            made.update(b[3] for b in batch)
+    for indices in world_batches([item[0] for item in todo], worlds):
+        batch = [todo[k] for k in indices]
+        for _e, c, s, folder in batch:
+            folder.mkdir(parents=True, exist_ok=True)
+            _note_condition(folder, c, s)
+        log(f"validate: {len(batch)} runs as worlds of one model: {', '.join(str(b[3].name) for b in batch)}")
+        try:
+            run_worlds([b[0] for b in batch], [b[3] for b in batch], device=device, overwrite=True,
+                       cache_dir=run_options.get("cache_dir"), frame_stride=run_options.get("frame_stride"),
+                       log=log)
+        except (ConfigError, SimulationError) as exc:
+            log(f"validate: the {len(batch)} worlds did not run together ({exc}); they run one by one")
+        # a model of another time step may have run before the one that failed
+        made.update(b[3] for b in batch if folder_is_complete(b[3], lambda _m: None) is not None)
     return made
 
 
