@@ -579,11 +579,11 @@ class _Run:
         _add_timings(self.rec, {"analysis": _time.perf_counter() - t_analysis})
         self._update_record(status="complete", steps_completed=self.pass_step, wall_time_s=wall_total,
                             summary={**summary, "files": {k: str(p) for k, p in files.items()}})
-        t_plots = _time.perf_counter()
-        plotted = self._plots(params, before, after, radii, t, f)
-        files.update(plotted)
-        _add_timings(self.rec, {"plots": _time.perf_counter() - t_plots})
-        self._update_record(summary={**summary, "files": {k: str(p) for k, p in files.items()}})
+        if self.rec["options"].get("plots", True):
+            t_plots = _time.perf_counter()
+            files.update(self._plots(params, before, after, radii, t, f))
+            _add_timings(self.rec, {"plots": _time.perf_counter() - t_plots})
+            self._update_record(summary={**summary, "files": {k: str(p) for k, p in files.items()}})
         return RunResult(
             out_dir=self.out, name=self.rec["name"], status="complete", steps=self.pass_step,
             sim_time=self.pass_step * self.dt, wall_time=wall_total, particle_count=model.particle_count,
@@ -654,6 +654,11 @@ def _check_writers(with_usd: bool, with_vtk: bool = False) -> None:
         require_meshio()
 
 
+def _check_plots(plots: Any) -> None:
+    if not isinstance(plots, bool):
+        raise ConfigError(f"plots = {plots!r}: must be True or False")
+
+
 def _check_analysis(experiment: Any) -> None:
     """The experiment's analysis parameters must be computable and keywords compute_all takes:
     an error before the run, not a metric missing after it."""
@@ -699,6 +704,7 @@ def run_experiment(
     usd_color: str = "tag",
     frame_compression: str = FRAME_COMPRESSION.default,
     vtk: bool | None = None,
+    plots: bool = True,
     progress: bool = True,
     overwrite: bool = False,
     cache_dir: str | os.PathLike | None = None,
@@ -731,6 +737,8 @@ def run_experiment(
         vtk: write the VTK series for ParaView (``vtk/series.pvd``, needs meshio) from the
             results file at the end; None: the scene's ``[output] vtk`` (the experiment's
             ``config["output"]["vtk"]``), else no.
+        plots: draw ``tool_forces.png`` and ``furrow_profile.png`` at the end (many runs made
+            only for their metrics, as the loop's, leave them out: about a tenth of a small run).
         frame_compression: the HDF5 filter of the frames' particle arrays, one of
             :data:`~warpdem.io.hdf5.FRAME_COMPRESSION`'s choices ("none", "lzf", "gzip"; with
             hdf5plugin installed "blosc2-lz4", "zstd"); kept in the run record for a resume.
@@ -778,6 +786,7 @@ def run_experiment(
     if vtk is None:
         vtk = bool(((getattr(experiment, "config", None) or {}).get("output") or {}).get("vtk", False))
     _check_writers(usd, vtk)
+    _check_plots(plots)
     check_frame_compression(frame_compression)
     _check_analysis(experiment)
     out, lock = prepare_out_dir(out_dir, overwrite, say)
@@ -785,7 +794,7 @@ def run_experiment(
         remove_temporaries(out / FILES["checkpoints"])
         return _run_new(experiment, out, say, device, dev, duration, builder, frame_stride, checkpoint_every,
                         checkpoint_interval_s, force_average, usd, usd_color, frame_compression, progress,
-                        cache_dir, keep_checkpoints, background_writes, observers, bool(vtk))
+                        cache_dir, keep_checkpoints, background_writes, observers, bool(vtk), plots)
 
 
 def _new_record(experiment: Any, builder: str | None, device: str, duration: float) -> dict:
@@ -808,7 +817,7 @@ def _prepared_record(record: dict, experiment: Any, model: Any, state: Any, solv
                      say: Callable[[str], None], *, device: str, frame_stride: int | None,
                      checkpoint_every: int | None, checkpoint_interval_s: float | None, force_average: int | None,
                      usd: bool, usd_color: str, frame_compression: str, vtk: bool, keep_checkpoints: int,
-                     cache_dir: str | os.PathLike | None) -> None:
+                     cache_dir: str | os.PathLike | None, plots: bool = True) -> None:
     """Complete ``record`` once ``experiment`` is prepared: the options as the run applies
     them, its time step and steps, the model, solver and experiment described. Raises
     :class:`ConfigError` for a primary tool that is not a mesh of the model or a
@@ -834,6 +843,7 @@ def _prepared_record(record: dict, experiment: Any, model: Any, state: Any, solv
         "usd_color": usd_color,
         "frame_compression": frame_compression,
         **({"vtk": True} if vtk else {}),  # absent: no VTK (the records of runs without it as before)
+        **({} if plots else {"plots": False}),  # absent: the plots
         "keep_checkpoints": int(keep_checkpoints),
         "cache_dir": None if cache_dir is None else str(cache_dir),
     }
@@ -860,7 +870,8 @@ def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str
              builder: str | None, frame_stride: int | None, checkpoint_every: int | None,
              checkpoint_interval_s: float, force_average: int | None, usd: bool, usd_color: str,
              frame_compression: str, progress: bool, cache_dir: str | os.PathLike | None, keep_checkpoints: int,
-             background_writes: bool, observers: Sequence[Observer], vtk: bool = False) -> RunResult:
+             background_writes: bool, observers: Sequence[Observer], vtk: bool = False,
+             plots: bool = True) -> RunResult:
     """:func:`run_experiment` once its folder is locked."""
     record = _new_record(experiment, builder, device, duration)
     write_json(out / FILES["run_json"], record)
@@ -873,7 +884,7 @@ def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str
                              device=device, frame_stride=frame_stride, checkpoint_every=checkpoint_every,
                              checkpoint_interval_s=checkpoint_interval_s, force_average=force_average, usd=usd,
                              usd_color=usd_color, frame_compression=frame_compression, vtk=vtk,
-                             keep_checkpoints=keep_checkpoints, cache_dir=cache_dir)
+                             keep_checkpoints=keep_checkpoints, cache_dir=cache_dir, plots=plots)
             run = _Run(experiment, model, state, solver, out, record, progress, say, background_writes, signals,
                        observers)
             record["status"] = "running"
@@ -1042,6 +1053,7 @@ def run_worlds(
     cache_dir: str | os.PathLike | None = None,
     builder: str | None = None,
     background_writes: bool = True,
+    plots: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> list[RunResult]:
     """Run ``experiments`` as worlds of one model, advanced together, each writing into its
@@ -1091,6 +1103,7 @@ def run_worlds(
         _check_analysis(e)
     _whole("frame_stride", frame_stride, 1)
     _whole("force_average", force_average, 1)
+    _check_plots(plots)
     check_frame_compression(frame_compression)
     builder = builder or getattr(experiments[0], "builder_name", None)
     _check_builder(builder)
@@ -1124,7 +1137,7 @@ def run_worlds(
                                           [folders[k] for k in members], [records[k] for k in members], dt,
                                           prepare_s, signals, say, device=device, frame_stride=frame_stride,
                                           force_average=force_average, frame_compression=frame_compression,
-                                          cache_dir=cache_dir, background_writes=background_writes)
+                                          cache_dir=cache_dir, background_writes=background_writes, plots=plots)
                     for k, r in zip(members, _advance_worlds(*packed, dt, total, signals, say)):
                         results[k] = r
                         pending.discard(k)
@@ -1149,8 +1162,8 @@ def run_worlds(
 def _open_worlds(experiments: list[Any], builders: list[Any], models: list[Any], solvers: list[Any],
                  folders: list[Path], records: list[dict], dt: float, prepare_s: float, signals: SignalGuard,
                  say: Callable[[str], None], *, device: str, frame_stride: int | None, force_average: int | None,
-                 frame_compression: str, cache_dir: str | os.PathLike | None,
-                 background_writes: bool) -> tuple[list[_Run], list[np.ndarray], Any, Any, Any]:
+                 frame_compression: str, cache_dir: str | os.PathLike | None, background_writes: bool,
+                 plots: bool) -> tuple[list[_Run], list[np.ndarray], Any, Any, Any]:
     """One packed model of worlds of one time step: the model, its state (every bed's settled
     contacts) and solver, and each world's run with its files open; for :func:`_advance_worlds`."""
     from .builder import ModelBuilder
@@ -1179,7 +1192,8 @@ def _open_worlds(experiments: list[Any], builders: list[Any], models: list[Any],
         _prepared_record(rec, e, models[w], view, solvers[w], prepare_s, say, device=device,
                          frame_stride=frame_stride, checkpoint_every=None, checkpoint_interval_s=None,
                          force_average=force_average, usd=False, usd_color=COLOR_MODES[0],
-                         frame_compression=frame_compression, vtk=False, keep_checkpoints=1, cache_dir=cache_dir)
+                         frame_compression=frame_compression, vtk=False, keep_checkpoints=1, cache_dir=cache_dir,
+                         plots=plots)
         rec["worlds"] = {"count": len(experiments), "world": w, "particle_count": model.particle_count,
                          "folders": [str(f) for f in folders]}
         run = _Run(e, models[w], view, solvers[w], out, rec, False, say, background_writes, signals)

@@ -159,9 +159,11 @@ def _measured(folder: Path) -> Path:
 def test_validate_packs_the_runs_it_has_not_made_and_reads_them_as_its_own(tmp_path, beds):
     data = load_measured(_measured(tmp_path))
     said: list[str] = []
-    packed = validate(data, "paper", out_dir=tmp_path / "packed", seeds=[1, 2], worlds=4, cache_dir=beds,
-                      write_report=False, log=said.append)
+    packed = validate(data, "paper", out_dir=tmp_path / "packed", seeds=[1, 2], worlds=4, plots=False,
+                      cache_dir=beds, write_report=False, log=said.append)
     assert [r.status for r in packed.runs] == ["ran"] * 6
+    assert not [p for r in packed.runs for p in r.out_dir.glob("*.png")]  # plots=False: the runs draw none
+    assert json.loads((packed.runs[0].out_dir / "run.json").read_text())["options"]["plots"] is False
     assert sum("4 runs as worlds of one model" in m for m in said) == 1
     assert sum("2 runs as worlds of one model" in m for m in said) == 1
     counts = sorted(json.loads((r.out_dir / "run.json").read_text())["worlds"]["count"] for r in packed.runs)

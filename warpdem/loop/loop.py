@@ -246,7 +246,7 @@ def plot_loop(path: Path, result: LoopResult) -> Path:
     return path
 
 
-_RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh", "worlds")
+_RUN_OPTIONS = ("cache_dir", "frame_stride", "fresh", "worlds", "plots")
 """The options of :func:`close_loop` that go on to :func:`~warpdem.validation.validate`."""
 
 
@@ -317,11 +317,11 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     pair that beats each of its candidates alone is switched on at once (:attr:`Trace.picks`).
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
     ``frame_stride``, ``fresh``, ``worlds``: the runs of each validation packed as worlds of one
-    model). Every option is checked before anything runs
-    (:func:`~warpdem.loop.trace.check_trace_options` and the ranges of the others: ``stages`` >= 1, ``refine`` >= 0,
-    ``holdout_every`` >= 2, ``design_points`` >= 1 or None; noise seeds other than each
-    scene's own), and so is the data (rows the loop fits): :class:`ConfigError` naming the key
-    and what is allowed."""
+    model; ``plots``: the runs' own plots, default off: the report has the loop's). Every option
+    is checked before anything runs (:func:`~warpdem.loop.trace.check_trace_options` and the
+    ranges of the others: ``stages`` >= 1, ``refine`` >= 0, ``holdout_every`` >= 2,
+    ``design_points`` >= 1 or None; noise seeds other than each scene's own), and so is the data
+    (rows the loop fits): :class:`ConfigError` naming the key and what is allowed."""
     from .parallel import check_workers
 
     # every option before anything runs (the loading of the data included)
@@ -340,6 +340,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     if not isinstance(calibrate_best, bool):
         raise ConfigError(f"calibrate_best = {calibrate_best!r}: must be True or False")
     check_report_options(write_report, log)
+    validate_options.setdefault("plots", False)  # hundreds of runs: the report draws the loop's own
     check_run_options(out_dir, **validate_options)
     check_workers(workers, scheduler)
     if not isinstance(data, MeasuredData):

@@ -535,11 +535,11 @@ def check_scene_set(scene_set: Any) -> None:
 
 
 def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride: Any = None,
-                      fresh: Any = False, worlds: Any = 1) -> None:
+                      fresh: Any = False, worlds: Any = 1, plots: Any = True) -> None:
     """The options of the runs (:func:`validate`'s, the loop's), else :class:`ConfigError`
     naming the key: ``out_dir`` and ``cache_dir`` folders (or not there yet), not files;
-    ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` True or False; ``worlds``
-    (:func:`check_worlds`)."""
+    ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` and ``plots`` True or
+    False; ``worlds`` (:func:`check_worlds`)."""
     for key, value in (("out_dir", out_dir), ("cache_dir", cache_dir)):
         if value is None and key == "cache_dir":
             continue
@@ -554,6 +554,8 @@ def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride:
     if not isinstance(fresh, bool):
         raise ConfigError(f"fresh = {fresh!r}: must be True or False")
     check_worlds(worlds)
+    if not isinstance(plots, bool):
+        raise ConfigError(f"plots = {plots!r}: must be True or False")
 
 
 def _check_options(data: Any, seeds: Any, write_report: Any, log: Any) -> None:
@@ -588,6 +590,7 @@ def validate(
     frame_stride: int | None = None,
     fresh: bool = False,
     worlds: int = 1,
+    plots: bool = True,
     write_report: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> ValidationResult:
@@ -610,6 +613,7 @@ def validate(
             worlds (:func:`warpdem.run.run_worlds`): tool passes of soil beds without bonds that
             share materials, time step and pass (the conditions of one scene, their seeds). Each
             still gets its own folder; worlds keep no checkpoints. 1: one run at a time.
+        plots: each run draws its plots (``tool_forces.png``, ``furrow_profile.png``).
         write_report: write ``validation.md``, ``validation.json`` and ``validation.png``.
         log: takes each progress message; default print.
 
@@ -627,7 +631,7 @@ def validate(
     if not isinstance(device, str):
         raise ConfigError(f"device = {device!r}: must be a Warp device name (cpu, cuda:0, ...)")
     _check_options(data, seeds, write_report, log)
-    check_run_options(out_dir, cache_dir, frame_stride, fresh, worlds)
+    check_run_options(out_dir, cache_dir, frame_stride, fresh, worlds, plots)
     say = log if log is not None else (lambda msg: print(msg, flush=True))
     check_device(device)
     out = Path(out_dir)
@@ -641,7 +645,7 @@ def validate(
             except ConfigError as exc:
                 raise ConfigError(f"condition {'; '.join(c.overrides) or 'base'} of {c.scene_path.name} "
                                   f"(scene set {scene_set}): {exc}") from None
-    run_options: dict[str, Any] = {"cache_dir": cache_dir}
+    run_options: dict[str, Any] = {"cache_dir": cache_dir, "plots": plots}
     if frame_stride is not None:
         run_options["frame_stride"] = frame_stride
     packed: set[Path] = set()
