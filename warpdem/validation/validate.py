@@ -488,7 +488,7 @@ def _run_as_worlds(todo: Sequence[tuple[Any, Condition, int | None, Path]], devi
         try:
             run_worlds([b[0] for b in batch], [b[3] for b in batch], device=device, overwrite=True,
                        cache_dir=run_options.get("cache_dir"), frame_stride=run_options.get("frame_stride"),
-                       log=log)
+                       plots=run_options.get("plots", True), log=log)
         except (ConfigError, SimulationError) as exc:
             log(f"validate: the {len(batch)} worlds did not run together ({exc}); they run one by one")
         # a model of another time step may have run before the one that failed
