@@ -489,6 +489,7 @@ def _run_as_worlds(result: SweepResult, rows: dict[int, dict], todo: Sequence[Po
             done = run_worlds([e for _, e in batch], [folders[p.index] for p, _ in batch], device=device,
                               overwrite=True, cache_dir=options.get("cache_dir"),
                               frame_stride=options.get("frame_stride"), force_average=options.get("force_average"),
+                              plots=options.get("plots", True),
                               **({"frame_compression": options["frame_compression"]}
                                  if "frame_compression" in options else {}), log=say)
         except (ConfigError, SimulationError) as exc:

@@ -75,7 +75,8 @@ RECORD_ONLY_KEYS = ("name", "case", "description")
 """Keys of a scene configuration that change no result: left out of a point's hash."""
 
 RUN_OPTIONS = {"frame_stride": int, "checkpoint_every": int, "checkpoint_interval_s": float, "force_average": int,
-               "usd": bool, "usd_color": str, "frame_compression": str, "keep_checkpoints": int, "cache_dir": str}
+               "usd": bool, "usd_color": str, "frame_compression": str, "keep_checkpoints": int, "cache_dir": str,
+               "plots": bool}
 """The ``[run]`` options of a sweep file (:func:`warpdem.run.run_experiment`'s keywords) and their types."""
 
 _TOP_KEYS = ("scene", "name", "set", "seeds", "retries", "grid", "list", "design", "run")
