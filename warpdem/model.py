@@ -13,7 +13,7 @@ from .kernels.bonds import BondState
 from .kernels.integration import MeshPaths
 from .materials import CONVENTION_CHOICES, CONVENTIONS, Conventions, Interaction, Material
 
-__all__ = ["Model", "MotionSegment", "State", "rayleigh_time_step"]
+__all__ = ["Model", "MotionSegment", "ParticleRows", "ParticleViews", "State", "rayleigh_time_step"]
 
 
 @dataclass
@@ -268,7 +268,32 @@ class Model:
         }
 
 
-class State:
+class ParticleViews:
+    """The views of a holder of ``particle_sphere`` (centre, m, and radius, m) and
+    ``particle_wrench`` (force, N, and torque, N m, side by side): :class:`State`, and
+    :class:`ParticleRows` of one."""
+
+    particle_sphere: wp.array
+    particle_wrench: wp.array
+
+    @property
+    def particle_q(self) -> wp.array:
+        """Position of each particle's centre (m): a view of ``particle_sphere``."""
+        return lane_view(self.particle_sphere, 0, wp.vec3)
+
+    @property
+    def particle_f(self) -> wp.array:
+        """Force on each particle in the last step (N): a view of ``particle_wrench``."""
+        return self.particle_wrench[0::2]
+
+    @property
+    def particle_torque(self) -> wp.array:
+        """Torque on each particle about its centre in the last step (N m): a view of
+        ``particle_wrench``."""
+        return self.particle_wrench[1::2]
+
+
+class State(ParticleViews):
     """What changes during a run.
 
     Particles: ``particle_sphere`` (centre, m, and radius, m, in one 16-byte vector, so that the
@@ -383,22 +408,6 @@ class State:
         self.contact_list.load_contacts(i, partner, history)
 
     @property
-    def particle_q(self) -> wp.array:
-        """Position of each particle's centre (m): a view of ``particle_sphere``."""
-        return lane_view(self.particle_sphere, 0, wp.vec3)
-
-    @property
-    def particle_f(self) -> wp.array:
-        """Force on each particle in the last step (N): a view of ``particle_wrench``."""
-        return self.particle_wrench[0::2]
-
-    @property
-    def particle_torque(self) -> wp.array:
-        """Torque on each particle about its centre in the last step (N m): a view of
-        ``particle_wrench``."""
-        return self.particle_wrench[1::2]
-
-    @property
     def bond_total(self) -> int:
         """Bonds formed (intact or broken)."""
         held = int(self.bond_count.numpy().sum())
@@ -425,3 +434,18 @@ class State:
     def mesh_torque(self, model: Model) -> np.ndarray:
         """Torque (N m) on each mesh about its origin during the last step, shape (meshes, 3)."""
         return self.boundary_torque.numpy()[model.plane_count : model.boundary_count]
+
+
+class ParticleRows(ParticleViews):
+    """Particles ``start`` to ``stop`` of a :class:`State` (one world of a packed model, say):
+    views of its rows of the particle arrays (``particle_sphere``, ``particle_qd``,
+    ``particle_omega``, ``particle_wrench``), which read and write the state's, and its ``time``
+    (s) and ``step_count`` as they were when made (whoever advances the state sets them
+    again). It holds no contacts, bonds or bodies: the state does."""
+
+    def __init__(self, state: State, start: int, stop: int) -> None:
+        self.particle_sphere = state.particle_sphere[start:stop]
+        self.particle_qd = state.particle_qd[start:stop]
+        self.particle_omega = state.particle_omega[start:stop]
+        self.particle_wrench = state.particle_wrench[2 * start:2 * stop]
+        self.time, self.step_count = float(state.time), int(state.step_count)

@@ -67,7 +67,7 @@ import warp as wp
 
 from . import plots
 from .analysis import check_analysis_parameters, furrow_profile, pass_metrics, profile_parameters
-from .device_arrays import host_copy, lane_view
+from .device_arrays import host_copy
 from .errors import ConfigError, check_positive
 from .io.checkpoint import (
     CheckpointError,
@@ -91,6 +91,7 @@ from .io.run_folder import (
 )
 from .io.usd import COLOR_MODES, require_pxr
 from .io.vtk import VTK_DIR, require_meshio, write_vtk_series
+from .model import ParticleRows
 from .provenance import run_sources
 from .runner import (
     BackgroundWriter,
@@ -903,30 +904,6 @@ def _run_new(experiment: Any, out: Path, say: Callable[[str], None], device: str
         return run.loop(resumed_from=None)
 
 
-class _WorldState:
-    """The particles of one world of a packed state (:func:`run_worlds`): views of its rows of
-    the state's particle arrays, what the writers and the analysis read, and the state's time
-    and step count as the loop last left them. It holds no contacts, bonds or bodies of its own:
-    the packed state does."""
-
-    def __init__(self, state: Any, start: int, stop: int) -> None:
-        self.particle_sphere = state.particle_sphere[start:stop]
-        self.particle_qd = state.particle_qd[start:stop]
-        self.particle_omega = state.particle_omega[start:stop]
-        self.particle_wrench = state.particle_wrench[2 * start:2 * stop]
-        self.time, self.step_count = float(state.time), int(state.step_count)
-
-    @property
-    def particle_q(self) -> wp.array:
-        """Position of each particle's centre (m)."""
-        return lane_view(self.particle_sphere, 0, wp.vec3)
-
-    @property
-    def particle_f(self) -> wp.array:
-        """Force on each particle in the last step (N)."""
-        return self.particle_wrench[0::2]
-
-
 class _Worlds(Observer):
     """The observers of every world of a packed model, fed as if each world ran alone: each
     sees its own :class:`LoopRun` (its model, state view and solver) with the forces on its own
@@ -1188,7 +1165,7 @@ def _open_worlds(experiments: list[Any], builders: list[Any], models: list[Any],
     state.load_contacts(*(np.concatenate(parts) for parts in zip(*contacts)))
     runs = []
     for w, (e, out, rec) in enumerate(zip(experiments, folders, records)):
-        view = _WorldState(state, int(starts[w]), int(starts[w + 1]))
+        view = ParticleRows(state, int(starts[w]), int(starts[w + 1]))
         _prepared_record(rec, e, models[w], view, solvers[w], prepare_s, say, device=device,
                          frame_stride=frame_stride, checkpoint_every=None, checkpoint_interval_s=None,
                          force_average=force_average, usd=False, usd_color=COLOR_MODES[0],
