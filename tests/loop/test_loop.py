@@ -128,6 +128,27 @@ def test_a_hidden_soil_tool_friction_is_named_recovered_and_cuts_the_held_out_er
     assert js["calibration"]["held_out_ratio"] == pytest.approx(cal.held_out_ratio)
 
 
+def test_every_validation_of_the_loop_packs_its_runs_and_draws_no_run_plots(fake, tmp_path, monkeypatch):
+    """``worlds`` reaches every validation the loop runs (baseline, signatures, calibration
+    points, the runs after), and the loop's runs draw no plots of their own unless asked."""
+    seen = []
+
+    def recording(*args, **kw):
+        seen.append((kw.get("worlds"), kw.get("plots")))
+        return fake_validate(*args, **kw)
+
+    for mod in (trace_module, calibrate_module):
+        monkeypatch.setattr(mod, "validate", recording)
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
+    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", worlds=12, log=lambda m: None)
+    assert res.calibration is not None and len(seen) > 20
+    assert set(seen) == {(12, False)}
+    seen.clear()
+    loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", plots=True, calibrate_best=False,
+                           log=lambda m: None)
+    assert seen and set(seen) == {(None, True)}
+
+
 def test_nothing_hidden_reports_no_candidate_beyond_noise_and_calibrates_nothing(fake, tmp_path):
     data = load_measured(_data(tmp_path / "d", []))
     res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
