@@ -143,6 +143,7 @@ def test_every_validation_of_the_loop_packs_its_runs_and_draws_no_run_plots(fake
     res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", worlds=12, log=lambda m: None)
     assert res.calibration is not None and len(seen) > 20
     assert set(seen) == {(12, False)}
+    assert res.command.endswith("--worlds 12")
     seen.clear()
     loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", plots=True, calibrate_best=False,
                            log=lambda m: None)

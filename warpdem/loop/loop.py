@@ -95,6 +95,8 @@ class LoopResult:
     pair_candidates: int = PAIR_CANDIDATES
     holdout_every: int = 3
     held_out: list[str] | None = None
+    worlds: int = 1
+    """Runs of a validation packed as worlds of one model at most (1: one at a time)."""
 
     @property
     def switched_on(self) -> list[str]:
@@ -122,6 +124,8 @@ class LoopResult:
             parts += [f"--hold-out {shlex.quote(c)}" for c in self.held_out]
         elif self.holdout_every != 3:
             parts += ["--holdout-every", str(self.holdout_every)]
+        if self.worlds != 1:
+            parts += ["--worlds", str(self.worlds)]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -457,7 +461,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                         signature_seeds=None if signature_seeds is None else list(signature_seeds), notes=notes,
                         stages=done, max_stages=stages, refine=refine,
                         sensitivity_trajectories=sensitivity_trajectories, pair_candidates=pair_candidates,
-                        holdout_every=holdout_every, held_out=None if held_out is None else list(held_out))
+                        holdout_every=holdout_every, held_out=None if held_out is None else list(held_out),
+                        worlds=validate_options.get("worlds", 1))
     if write_report:
         result.write()
     return result
