@@ -260,8 +260,8 @@ def _add_measured_run_options(p: argparse.ArgumentParser, command: str) -> None:
                    help="run every condition again (default: reuse the complete runs in OUT/runs, resume "
                         "interrupted ones)")
     p.add_argument("--worlds", type=int, default=1, metavar="N",
-                   help="run up to N runs as worlds of one model, advanced together (tool passes without bonds "
-                        "that share materials, time step and pass: the conditions of a scene and their seeds; "
+                   help="run up to N runs as worlds of one model, advanced together (tool passes that share "
+                        "materials, time step and pass: the conditions of a scene and their seeds; "
                         "each keeps its own folder, none keeps checkpoints; default 1: one at a time)")
 
 
@@ -438,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     sw.add_argument("--fresh", action="store_true", help="run every point again")
     sw.add_argument("--worlds", type=int, default=1, metavar="N",
                     help="first run up to N points at a time as worlds of one model here, on the first device (tool "
-                         "passes without bonds that share materials, time step and pass; each keeps its folder, none "
+                         "passes that share materials, time step and pass; each keeps its folder, none "
                          "keeps checkpoints); the rest as above (default 1: none)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(func=_sweep)

@@ -441,7 +441,8 @@ class ParticleRows(ParticleViews):
     views of its rows of the particle arrays (``particle_sphere``, ``particle_qd``,
     ``particle_omega``, ``particle_wrench``), which read and write the state's, and its ``time``
     (s) and ``step_count`` as they were when made (whoever advances the state sets them
-    again). It holds no contacts, bonds or bodies: the state does."""
+    again). It holds no contacts, bonds or bodies: the state does; its bond counts are those of
+    the state's bond rows of these particles."""
 
     def __init__(self, state: State, start: int, stop: int) -> None:
         self.particle_sphere = state.particle_sphere[start:stop]
@@ -449,3 +450,29 @@ class ParticleRows(ParticleViews):
         self.particle_omega = state.particle_omega[start:stop]
         self.particle_wrench = state.particle_wrench[2 * start:2 * stop]
         self.time, self.step_count = float(state.time), int(state.step_count)
+        self._state, self._start, self._stop = state, int(start), int(stop)
+
+    def _bonds(self) -> tuple[int, int]:
+        """(formed, broken) bonds held by these particles' rows, each bond once."""
+        if self._state.bond_count.shape[0] == 0:
+            return 0, 0
+        i, _partner, intact, _ = self._state.bond_list()
+        own = (i >= self._start) & (i < self._stop)
+        per = 1 if self._state.bonds_once else 2
+        return int(own.sum()) // per, int((own & ~intact).sum()) // per
+
+    @property
+    def bond_total(self) -> int:
+        """Bonds these particles formed (intact or broken), each once: bonds never join particles
+        of two worlds, whose particles never touch."""
+        return self._bonds()[0]
+
+    @property
+    def bonds_broken(self) -> int:
+        """Bonds of these particles broken so far."""
+        return self._bonds()[1]
+
+    @property
+    def bond_broken_count(self) -> wp.array:
+        """:attr:`bonds_broken` as the one-element device array a state keeps it in."""
+        return wp.array([self.bonds_broken], dtype=wp.int32, device=self.particle_sphere.device)

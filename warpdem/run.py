@@ -967,8 +967,6 @@ def _packable(experiment: Any) -> str | None:
     """Why ``experiment`` cannot be a world of a packed model (None: it can)."""
     if not all(hasattr(experiment, a) for a in ("pass_builder", "pass_solver", "spec")):
         return "not a tool pass of a soil bin (no pass_builder)"
-    if experiment.spec.bonding.enabled:
-        return "a bonded bed (its bonds are formed per model)"
     return None
 
 
@@ -1043,7 +1041,7 @@ def run_worlds(
     of different worlds never touch, and a world's walls and tool touch only its own particles
     (:meth:`ModelBuilder.add_builder`).
 
-    The experiments are tool passes of soil beds without bonds that share materials,
+    The experiments are tool passes of soil beds (bonded or not) that share materials,
     interactions and pass (:func:`pack_key` groups them before they are built). Once built,
     those of one time step and number of steps go into one model, advanced together; a bed
     whose own bodies shorten its step (multi-sphere bodies) may give a model of its own. The
@@ -1163,6 +1161,9 @@ def _open_worlds(experiments: list[Any], builders: list[Any], models: list[Any],
         boundaries.append(np.concatenate([own_planes, own_meshes]).astype(int))
         contacts.append(_world_contacts(e, int(starts[w]), model.particle_count, own_planes, own_meshes))
     state.load_contacts(*(np.concatenate(parts) for parts in zip(*contacts)))
+    bonding = experiments[0].spec.bonding  # the pack key holds it: the same for every world
+    if bonding.enabled:  # formed along the contact list, which never pairs particles of two worlds
+        solver.form_bonds(state, gap=bonding.gap_m)
     runs = []
     for w, (e, out, rec) in enumerate(zip(experiments, folders, records)):
         view = ParticleRows(state, int(starts[w]), int(starts[w + 1]))

@@ -118,12 +118,35 @@ def test_the_pack_key_groups_the_conditions_of_a_scene_and_their_seeds():
     keys = {pack_key(_scene(c, f"seed={s}")) for c in CONDITIONS for s in (1, 2)}
     assert len(keys) == 1 and None not in keys
     assert pack_key(_scene(CONDITIONS[0], "interactions.0.rolling_friction=0.3")) not in keys
-    assert pack_key(_scene(CONDITIONS[0], *BONDED)) is None
+    assert pack_key(_scene(CONDITIONS[0], *BONDED)) not in keys | {None}
+
+
+def test_bonded_beds_pack_with_the_bonds_of_each_world_its_own(tmp_path, beds):
+    """Bonds form along the packed model's contact list, which never pairs particles of two
+    worlds: each world holds the bonds its run alone forms, breaks them as it does (two copies
+    are the run alone to the bit) and counts its own."""
+    alone = run_experiment(_scene(CONDITIONS[1], "seed=1", *BONDED), tmp_path / "alone", usd=False, progress=False,
+                           cache_dir=beds, log=quiet)
+    other = _scene(CONDITIONS[0], "seed=2", *BONDED)
+    packed = run_worlds([_scene(CONDITIONS[1], "seed=1", *BONDED), _scene(CONDITIONS[1], "seed=1", *BONDED)],
+                        [tmp_path / "w0", tmp_path / "w1"], cache_dir=beds, log=quiet)
+    a, w0, w1 = _h5(tmp_path / "alone"), _h5(tmp_path / "w0"), _h5(tmp_path / "w1")
+    assert np.array_equal(a["step_force"], w0["step_force"]) and np.array_equal(a["final"], w0["final"])
+    assert np.array_equal(w0["final"], w1["final"])
+    assert packed[0].metrics == alone.metrics
+    assert packed[1].metrics["broken_bond_fraction"] == alone.metrics["broken_bond_fraction"] > 0  # the tool breaks
+
+    def bonds(folder):
+        with h5py.File(folder / "results.h5", "r") as f:
+            return int(f["final"].attrs["bonds_total"]), int(f["final"].attrs["bonds_broken"])
+
+    pair = run_worlds([_scene(CONDITIONS[1], "seed=1", *BONDED), other], [tmp_path / "t0", tmp_path / "t1"],
+                      cache_dir=beds, log=quiet)
+    assert bonds(tmp_path / "t0")[0] == bonds(tmp_path / "alone")[0] > 0  # beside another bed: its own bonds
+    assert bonds(tmp_path / "t1")[0] > 0 and pair[1].metrics["broken_bond_fraction"] > 0
 
 
 def test_worlds_that_cannot_run_together_are_refused(tmp_path, beds):
-    with pytest.raises(ConfigError, match="a bonded bed"):
-        run_worlds([_scene(CONDITIONS[0], *BONDED)], [tmp_path / "a"], cache_dir=beds, log=quiet)
     with pytest.raises(ConfigError, match="a folder twice"):
         run_worlds([_scene(CONDITIONS[0]), _scene(CONDITIONS[1])], [tmp_path / "a", tmp_path / "a"], log=quiet)
     with pytest.raises(ConfigError, match="one folder each"):

@@ -346,7 +346,7 @@ def run_sweep(
         client: a ``distributed.Client`` to run on (instead of ``scheduler``).
         worlds: first run the points, up to this many at a time, as worlds of one model in
             this process on the first device (:func:`warpdem.run.run_worlds`: tool passes
-            without bonds that share materials, time step and pass, as the points of a sweep
+            that share materials, time step and pass, as the points of a sweep
             over rake angle or depth do; each keeps its folder, none keeps checkpoints); the
             points that do not pack, and those of a pack that fails, then run as above. 1: none.
         log: takes each message; default print.

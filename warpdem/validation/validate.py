@@ -610,7 +610,7 @@ def validate(
         fresh: run every condition again, replacing the runs in ``out_dir/runs`` (by default a
             complete run there is reused and an interrupted one resumed).
         worlds: the runs not done yet go, at most this many at a time, into one model as its
-            worlds (:func:`warpdem.run.run_worlds`): tool passes of soil beds without bonds that
+            worlds (:func:`warpdem.run.run_worlds`): tool passes of soil beds that
             share materials, time step and pass (the conditions of one scene, their seeds). Each
             still gets its own folder; worlds keep no checkpoints. 1: one run at a time.
         plots: each run draws its plots (``tool_forces.png``, ``furrow_profile.png``).
