@@ -339,7 +339,6 @@ class _Run:
         self.bonds = bond_counts(state)
         self.steps_out = StepForceWriter(self.files, model)
         self.frames: FrameWriter | None = None
-        self.checkpoints = True  # False: a world of a packed model (run_worlds), which keeps none
 
     # -- files -------------------------------------------------------------------------------
     def _path(self, key: str) -> Path:
@@ -458,7 +457,7 @@ class _Run:
                 self._close_files("interrupted")
             finally:
                 self._update_record(status="interrupted", steps_completed=self.pass_step)
-            if not self.checkpoints:
+            if self.rec["options"].get("checkpoints") is False:  # a world of a packed model
                 raise RunInterrupted(f"interrupted by {signal.Signals(signum).name} while the last files were "
                                      f"written; the run keeps no checkpoints: start it again", self.out, signum,
                                      self.pass_step, False) from None
@@ -991,6 +990,15 @@ def pack_key(experiment: Any) -> str | None:
     return json.dumps({**keep, "opener": opener, "layers": layers}, sort_keys=True, default=str)
 
 
+def check_worlds(worlds: Any) -> int:
+    """``worlds`` (runs packed as worlds of one model at most) as an int, else
+    :class:`ConfigError`: a whole number >= 1 (1: one run at a time)."""
+    if isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1:
+        raise ConfigError(f"worlds = {worlds!r}: must be a whole number >= 1 (runs packed as worlds of one model "
+                          f"at most; 1: one at a time)")
+    return worlds
+
+
 def world_batches(experiments: Sequence[Any], worlds: int) -> list[list[int]]:
     """The indices of ``experiments`` to run together as worlds of one model
     (:func:`run_worlds`): those of one :func:`pack_key`, in order, at most ``worlds`` at a
@@ -1175,7 +1183,6 @@ def _open_worlds(experiments: list[Any], builders: list[Any], models: list[Any],
         rec["worlds"] = {"count": len(experiments), "world": w, "particle_count": model.particle_count,
                          "folders": [str(f) for f in folders]}
         run = _Run(e, models[w], view, solvers[w], out, rec, False, say, background_writes, signals)
-        run.checkpoints = False
         rec["status"] = "running"
         _opening(run, run.open_new)
         write_json(out / FILES["run_json"], rec)

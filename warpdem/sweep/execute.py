@@ -363,9 +363,9 @@ def run_sweep(
         sweep = load_sweep(sweep)
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 0):
         raise ConfigError(f"workers = {workers!r}: must be a whole number >= 0")
-    if isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1:
-        raise ConfigError(f"worlds = {worlds!r}: must be a whole number >= 1 (points packed as worlds of one model "
-                          f"at most; 1: none)")
+    from ..run import check_worlds
+
+    check_worlds(worlds)
     unpackable = (["usd"] if sweep.run_options.get("usd") else []) + sorted(
         k for k in ("checkpoint_every", "checkpoint_interval_s", "keep_checkpoints") if k in sweep.run_options)
     if worlds > 1 and unpackable:

@@ -496,15 +496,6 @@ def _run_as_worlds(todo: Sequence[tuple[Any, Condition, int | None, Path]], devi
     return made
 
 
-def check_worlds(worlds: Any) -> int:
-    """``worlds`` (runs packed as worlds of one model at most, :func:`validate`) as an int, else
-    :class:`ConfigError`: a whole number >= 1 (1: one run at a time)."""
-    if isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1:
-        raise ConfigError(f"worlds = {worlds!r}: must be a whole number >= 1 (runs packed as worlds of one model "
-                          f"at most; 1: one at a time)")
-    return worlds
-
-
 def check_seeds(key: str, seeds: Any) -> list[int]:
     """``seeds`` (a sequence of particle-factory seeds) as a list of ints, else
     :class:`ConfigError` naming ``key``: each a whole number in the scene's ``seed`` range, each
@@ -539,7 +530,9 @@ def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride:
     """The options of the runs (:func:`validate`'s, the loop's), else :class:`ConfigError`
     naming the key: ``out_dir`` and ``cache_dir`` folders (or not there yet), not files;
     ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` and ``plots`` True or
-    False; ``worlds`` (:func:`check_worlds`)."""
+    False; ``worlds`` (:func:`warpdem.run.check_worlds`)."""
+    from ..run import check_worlds
+
     for key, value in (("out_dir", out_dir), ("cache_dir", cache_dir)):
         if value is None and key == "cache_dir":
             continue
