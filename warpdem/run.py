@@ -654,7 +654,8 @@ def _check_writers(with_usd: bool, with_vtk: bool = False) -> None:
         require_meshio()
 
 
-def _check_plots(plots: Any) -> None:
+def check_plots(plots: Any) -> None:
+    """:class:`ConfigError` unless ``plots`` (a run draws its plots) is True or False."""
     if not isinstance(plots, bool):
         raise ConfigError(f"plots = {plots!r}: must be True or False")
 
@@ -786,7 +787,7 @@ def run_experiment(
     if vtk is None:
         vtk = bool(((getattr(experiment, "config", None) or {}).get("output") or {}).get("vtk", False))
     _check_writers(usd, vtk)
-    _check_plots(plots)
+    check_plots(plots)
     check_frame_compression(frame_compression)
     _check_analysis(experiment)
     out, lock = prepare_out_dir(out_dir, overwrite, say)
@@ -1086,7 +1087,7 @@ def run_worlds(
         _check_analysis(e)
     _whole("frame_stride", frame_stride, 1)
     _whole("force_average", force_average, 1)
-    _check_plots(plots)
+    check_plots(plots)
     check_frame_compression(frame_compression)
     builder = builder or getattr(experiments[0], "builder_name", None)
     _check_builder(builder)

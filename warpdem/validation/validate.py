@@ -531,7 +531,7 @@ def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride:
     naming the key: ``out_dir`` and ``cache_dir`` folders (or not there yet), not files;
     ``frame_stride`` a whole number of steps >= 1 or None; ``fresh`` and ``plots`` True or
     False; ``worlds`` (:func:`warpdem.run.check_worlds`)."""
-    from ..run import check_worlds
+    from ..run import check_plots, check_worlds
 
     for key, value in (("out_dir", out_dir), ("cache_dir", cache_dir)):
         if value is None and key == "cache_dir":
@@ -547,8 +547,7 @@ def check_run_options(out_dir: Any = "out", cache_dir: Any = None, frame_stride:
     if not isinstance(fresh, bool):
         raise ConfigError(f"fresh = {fresh!r}: must be True or False")
     check_worlds(worlds)
-    if not isinstance(plots, bool):
-        raise ConfigError(f"plots = {plots!r}: must be True or False")
+    check_plots(plots)
 
 
 def _check_options(data: Any, seeds: Any, write_report: Any, log: Any) -> None:
