@@ -15,12 +15,17 @@ the same runs, drifting from one at a time by rounding: ``tests/run/test_worlds.
 
     python benchmarks/bench_worlds.py --device cpu --worlds 1 6 18
     python benchmarks/bench_worlds.py --device cuda:0 --worlds 1 6 18 36 --seeds 1 2 3 4 5 6
+    python benchmarks/bench_worlds.py --device cuda:0 --scene scenes/hoe_rake_sweep_seed003.toml \
+        --scene-set cpu --conditions opener.shape.rake_angle_deg=35.0 opener.shape.rake_angle_deg=90.0 \
+        --seeds 1 2 3 4 5 --worlds 1 10
 """
 from __future__ import annotations
 
 import argparse
+import cProfile
 import csv
 import json
+import pstats
 import shutil
 import sys
 import tempfile
@@ -33,6 +38,7 @@ from common import emit, run_header
 from warpdem.run import check_device
 from warpdem.scenes.calibration import load_any_scene
 from warpdem.validation import COLUMNS, load_measured, validate
+from warpdem.validation.validate import SCENE_SETS
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "loop" / "tiny_bin.toml"
@@ -53,14 +59,27 @@ def _data(folder: Path, scene: Path, conditions: list[str]) -> Path:
     return path
 
 
+def _top(profile: cProfile.Profile, n: int) -> list[dict]:
+    """The ``n`` functions of most cumulative time (s) of a profile, with their calls and own time."""
+    stats = pstats.Stats(profile).stats  # {(file, line, name): (calls, primitive, own, cumulative, callers)}
+    rows = sorted(stats.items(), key=lambda kv: -kv[1][3])[:n]
+    return [{"function": f"{Path(f).name}:{line}({name})", "calls": c[1], "own_s": c[2], "cumulative_s": c[3]}
+            for (f, line, name), c in rows]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--scene", type=Path, default=TINY)
+    ap.add_argument("--scene-set", default="paper", choices=sorted(SCENE_SETS),
+                    help="the preset the runs take (default paper: the scene file's own values)")
     ap.add_argument("--conditions", nargs="+", default=CONDITIONS, metavar="OVERRIDES",
                     help="';'-separated overrides of each condition (default: the loop tests' six)")
     ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     ap.add_argument("--worlds", nargs="+", type=int, default=[1, 6, 18])
+    ap.add_argument("--no-plots", action="store_true", help="runs without their plots, as the loop makes them")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="also profile each packing (cProfile): its N functions of most cumulative time")
     ap.add_argument("--cache-dir", type=Path, help="settled beds (default: a temporary folder)")
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args()
@@ -75,19 +94,26 @@ def main() -> int:
 
     t0 = time.perf_counter()
     for s in args.seeds:  # settle (or load) every bed, and compile, before any timing
-        exp = load_any_scene(work / args.scene.name, [*args.conditions[0].split(";"), f"seed={s}"])
+        preset = [] if SCENE_SETS[args.scene_set] is None else [f"preset={SCENE_SETS[args.scene_set]}"]
+        exp = load_any_scene(work / args.scene.name, [*preset, *args.conditions[0].split(";"), f"seed={s}"])
         exp.prepare(device, cache_dir=cache, log=quiet)
-    warm = validate(load_measured([_data(work, args.scene, args.conditions[:1])]), "paper", device=device,
+    warm = validate(load_measured([_data(work, args.scene, args.conditions[:1])]), args.scene_set, device=device,
                     out_dir=work / "warm", seeds=args.seeds[:1], cache_dir=cache, write_report=False, log=quiet)
-    doc = {**run_header(), "device": str(wp.get_device(device)), "scene": str(args.scene),
+    doc = {**run_header(), "device": str(wp.get_device(device)), "scene": str(args.scene), "scene_set": args.scene_set,
+           "plots": not args.no_plots,
            "conditions": args.conditions, "seeds": args.seeds, "runs": len(args.conditions) * len(args.seeds),
            "particles_per_run": warm.runs[0].particle_count, "warm_up_s": time.perf_counter() - t0, "packings": []}
     base = None
     for n in args.worlds:
+        profile = cProfile.Profile() if args.profile else None
         t = time.perf_counter()
-        res = validate(data, "paper", device=device, out_dir=work / f"worlds{n}", seeds=args.seeds, worlds=n,
-                       cache_dir=cache, write_report=False, log=quiet)
+        if profile:
+            profile.enable()
+        res = validate(data, args.scene_set, device=device, out_dir=work / f"worlds{n}", seeds=args.seeds, worlds=n,
+                       cache_dir=cache, write_report=False, plots=not args.no_plots, log=quiet)
         wall = time.perf_counter() - t
+        if profile:
+            profile.disable()
         passes = [json.loads((r.out_dir / "run.json").read_text())["timings_s"]["pass"] for r in res.runs]
         base = wall if base is None and n == 1 else base
         doc["packings"].append({
@@ -96,6 +122,8 @@ def main() -> int:
             "speedup_over_one_at_a_time": None if base is None else base / wall,
             "statuses": sorted({r.status for r in res.runs}),
             "simulated": [r.simulated for r in res.rows]})
+        if profile:
+            doc["packings"][-1]["profile"] = _top(profile, args.profile)
     shutil.rmtree(work, ignore_errors=True)
     emit(doc, args.out)
     return 0

@@ -241,3 +241,32 @@ def test_points_packed_as_worlds_of_one_model_are_complete_points_and_reused(wri
     assert list(again.frame()["action"]) == ["reused"] * 3 and _mtimes(out) == before
     with pytest.raises(ConfigError, match="worlds = 0"):
         run_sweep(sweep, out, workers=0, worlds=0, progress=False, log=_quiet)
+
+
+def test_a_pack_is_one_task_of_a_dask_cluster(cluster, write_sweep, tmp_path):
+    out = tmp_path / "out"
+    result = run_sweep(write_sweep(_rakes(45, 60, 90)), out, scheduler=cluster.scheduler_address, worlds=2,
+                       progress=False, log=_quiet)
+    df = _check_table(result, out, 3)
+    assert result.executor == "dask" and list(df["action"]) == ["ran"] * 3
+    records = [json.loads(Path(f, "run.json").read_text()) for f in df["out_dir"]]
+    assert [r.get("worlds", {}).get("count") for r in records] == [2, 2, None]
+    workers = [json.loads(Path(f, POINT_FILE).read_text())["worker"] for f in df["out_dir"]]
+    assert workers[0] == workers[1]  # the pack's two worlds ran in one task
+    assert all(w.split(":")[-1] != str(os.getpid()) for w in workers)
+
+
+def test_the_points_of_a_pack_that_cannot_run_together_run_one_by_one(write_sweep, tmp_path, monkeypatch):
+    import warpdem.run
+    from warpdem.errors import SimulationError
+
+    def fails(*_args, **_kwargs):
+        raise SimulationError("a world went wrong")
+
+    monkeypatch.setattr(warpdem.run, "run_worlds", fails)
+    out = tmp_path / "out"
+    said = []
+    result = run_sweep(write_sweep(_rakes(45, 60)), out, workers=0, worlds=2, progress=False, log=said.append)
+    df = _check_table(result, out, 2)
+    assert any("did not run together as worlds (a world went wrong)" in m for m in said)
+    assert all("worlds" not in json.loads(Path(f, "run.json").read_text()) for f in df["out_dir"])

@@ -33,7 +33,15 @@ from typing import Any
 
 from ..errors import ConfigError
 from .folder import folder_is_complete, read_metrics
-from .point import PointFailed, read_point_file, run_point, run_point_in_worker, task_device
+from .point import (
+    PointFailed,
+    read_point_file,
+    run_pack,
+    run_pack_in_worker,
+    run_point,
+    run_point_in_worker,
+    task_device,
+)
 from .spec import Point, Sweep, load_sweep
 
 __all__ = ["SWEEP_FILES", "TABLE_COLUMNS", "SweepResult", "local_cluster", "run_sweep", "sweep_devices"]
@@ -344,11 +352,12 @@ def run_sweep(
         progress: show the points done, failed and running and the time left.
         fresh: run every point again (a complete point's folder is run from the start).
         client: a ``distributed.Client`` to run on (instead of ``scheduler``).
-        worlds: first run the points, up to this many at a time, as worlds of one model in
-            this process on the first device (:func:`warpdem.run.run_worlds`: tool passes
-            that share materials, time step and pass, as the points of a sweep
-            over rake angle or depth do; each keeps its folder, none keeps checkpoints); the
-            points that do not pack, and those of a pack that fails, then run as above. 1: none.
+        worlds: run the points up to this many at a time as worlds of one model
+            (:func:`warpdem.run.run_worlds`: tool passes that share materials, time step and
+            pass, as the points of a sweep over rake angle or depth do; each keeps its folder,
+            none keeps checkpoints), each pack one task of the executor, on one device; the
+            points of a pack that cannot run together run one by one in its task
+            (:func:`~warpdem.sweep.point.run_pack`). 1: every point its own task.
         log: takes each message; default print.
 
     Raises:
@@ -397,9 +406,6 @@ def run_sweep(
             if fresh:
                 for p in todo:
                     _clear(folders[p.index])
-            if worlds > 1:
-                todo = _run_as_worlds(result, rows, todo, folders, (devices or [task_device(device)])[0], options,
-                                      worlds, say)
             use_dask = client is not None or scheduler is not None or workers != 0
             if use_dask and not _has_dask():
                 if scheduler is not None or client is not None:
@@ -410,9 +416,8 @@ def run_sweep(
             runner = _run_dask if use_dask else _run_here
             result.executor = "dask" if use_dask else "local"
             try:
-                if todo:
-                    runner(result, rows, todo, folders, devices, device, options, tries_after, progress, scheduler,
-                           client, workers, say)
+                runner(result, rows, _tasks(todo, worlds), folders, devices, device, options, tries_after, progress,
+                       scheduler, client, workers, say)
             finally:  # interrupted too: the table holds every point finished so far
                 result.rows = [rows[p.index] for p in sweep.points]
                 write_table(result)
@@ -469,75 +474,78 @@ class _Table:
             self.last = now
 
 
-def _run_as_worlds(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point], folders: Mapping[int, Path],
-                   device: str, options: Mapping[str, Any], worlds: int, say: Callable[[str], None]) -> list[Point]:
-    """Run the points of ``todo`` that pack (:func:`warpdem.run.pack_key`), at most ``worlds``
-    to a model, as worlds of one model here on ``device``; returns the points still to run
-    (those that do not pack, or whose pack could not run together: they run one by one)."""
-    from ..errors import SimulationError
-    from ..run import EXPERIMENT_BUILDERS, run_worlds, world_batches
-    from .point import point_finished, point_started
+def _tasks(todo: Sequence[Point], worlds: int) -> list[list[Point]]:
+    """The points of ``todo`` as the executor's tasks: packs of at most ``worlds`` points that
+    run as worlds of one model (:func:`warpdem.run.world_batches`: tool passes of one pack
+    key), then every other point alone."""
+    if worlds <= 1:
+        return [[p] for p in todo]
+    from ..run import EXPERIMENT_BUILDERS, world_batches
 
-    built = [(p, EXPERIMENT_BUILDERS[p.builder](p.config)) for p in todo]
-    table = _Table(result, rows, 0.0)
-    packed: set[int] = set()
-    for indices in world_batches([e for _, e in built], worlds):
-        batch = [built[k] for k in indices]
-        bases = [point_started(p, folders[p.index]) for p, _ in batch]
-        say(f"sweep: points {', '.join(str(p.index) for p, _ in batch)} as worlds of one model")
-        try:
-            done = run_worlds([e for _, e in batch], [folders[p.index] for p, _ in batch], device=device,
-                              overwrite=True, cache_dir=options.get("cache_dir"),
-                              frame_stride=options.get("frame_stride"), force_average=options.get("force_average"),
-                              plots=options.get("plots", True),
-                              **({"frame_compression": options["frame_compression"]}
-                                 if "frame_compression" in options else {}), log=say)
-        except (ConfigError, SimulationError) as exc:
-            say(f"sweep: the {len(batch)} worlds did not run together ({exc}); they run one by one")
-            continue
-        for (p, _), base, r in zip(batch, bases, done):
-            point_finished(folders[p.index], base, "ran")
-            _done(rows, p, folders[p.index], {"action": "ran", "metrics": r.metrics, "device": r.device,
-                                              "particle_count": r.particle_count, "wall_time_s": r.wall_time,
-                                              "attempts": base["attempts"], "metrics_error": r.metrics_error})
-            packed.add(p.index)
-        table.write()
-    return [p for p in todo if p.index not in packed]
+    packs = world_batches([EXPERIMENT_BUILDERS[p.builder](p.config) for p in todo], worlds)
+    packed = {k for indices in packs for k in indices}
+    return [[todo[k] for k in indices] for indices in packs] + [[p] for k, p in enumerate(todo) if k not in packed]
 
 
-def _run_here(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point], folders: Mapping[int, Path],
-              devices: Sequence[str] | None, device: str, options: dict, tries_after: int, progress: bool,
-              _scheduler: Any, _client: Any, _workers: Any, say: Callable[[str], None]) -> None:
-    """Every point of ``todo`` in this process, one after another, on the first device."""
+def _outcome(rows: dict[int, dict], point: Point, folder: Path, got: Mapping[str, Any],
+             say: Callable[[str], None]) -> None:
+    """A pack's outcome for one of its points (:func:`~warpdem.sweep.point.run_pack`) into the table."""
+    if "error" in got:
+        _failed(rows, point, folder, got["error"])
+        say(f"sweep: point {point.index} ({point.label}) failed: {got['error']}")
+    else:
+        _done(rows, point, folder, got)
+
+
+def _pack_said(task: Sequence[Point]) -> str:
+    return f"sweep: points {', '.join(str(p.index) for p in task)} as worlds of one model"
+
+
+def _run_here(result: SweepResult, rows: dict[int, dict], tasks: Sequence[Sequence[Point]],
+              folders: Mapping[int, Path], devices: Sequence[str] | None, device: str, options: dict, tries_after: int,
+              progress: bool, _scheduler: Any, _client: Any, _workers: Any, say: Callable[[str], None]) -> None:
+    """Every task (a point, or a pack of points as worlds of one model) in this process, one
+    after another, on the first device."""
     here = (devices or [task_device(device)])[0]
     table = _Table(result, rows, 0.0)
     done, failed = _counts(rows)
+    todo = [p for task in tasks for p in task]
     bar = _Progress(len(rows), done + failed - sum(rows[p.index]["status"] == "failed" for p in todo), progress, say)
     try:
-        for p in todo:
-            if rows[p.index]["status"] == "failed":  # tried again now: no longer counted as failed
-                rows[p.index]["status"] = "pending"
+        for task in tasks:
+            for p in task:
+                if rows[p.index]["status"] == "failed":  # tried again now: no longer counted as failed
+                    rows[p.index]["status"] = "pending"
             done, failed = _counts(rows)
-            bar.update(done, failed, 1)
-            for attempt in range(tries_after + 1):
-                try:
-                    _done(rows, p, folders[p.index], run_point(p, folders[p.index], here, options))
-                    break
-                except PointFailed as exc:
-                    say(f"sweep: point {p.index} ({p.label}) failed (try {attempt + 1} of {tries_after + 1}): {exc}")
-                    _failed(rows, p, folders[p.index], str(exc))
+            bar.update(done, failed, len(task))
+            if len(task) > 1:
+                say(_pack_said(task))
+                for p, got in zip(task, run_pack(list(task), [folders[p.index] for p in task], here, options,
+                                                 tries_after, log=say)):
+                    _outcome(rows, p, folders[p.index], got, say)
+            else:
+                p = task[0]
+                for attempt in range(tries_after + 1):
+                    try:
+                        _done(rows, p, folders[p.index], run_point(p, folders[p.index], here, options))
+                        break
+                    except PointFailed as exc:
+                        say(f"sweep: point {p.index} ({p.label}) failed (try {attempt + 1} of {tries_after + 1}): "
+                            f"{exc}")
+                        _failed(rows, p, folders[p.index], str(exc))
             done, failed = _counts(rows)
-            bar.update(done, failed, 0, finished=1)
+            bar.update(done, failed, 0, finished=len(task))
             table.write()
     finally:
         bar.close()
 
 
-def _run_dask(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point], folders: Mapping[int, Path],
-              devices: Sequence[str] | None, device: str, options: dict, tries_after: int, progress: bool,
-              scheduler: str | None, client: Any, workers: int | None, say: Callable[[str], None]) -> None:
-    """Every point of ``todo`` as a Dask task (with ``retries``), on ``client``, the cluster at
-    ``scheduler`` or a cluster of this machine."""
+def _run_dask(result: SweepResult, rows: dict[int, dict], tasks: Sequence[Sequence[Point]],
+              folders: Mapping[int, Path], devices: Sequence[str] | None, device: str, options: dict, tries_after: int,
+              progress: bool, scheduler: str | None, client: Any, workers: int | None,
+              say: Callable[[str], None]) -> None:
+    """Every task (a point, or a pack of points as worlds of one model) as a Dask task (with
+    ``retries``), on ``client``, the cluster at ``scheduler`` or a cluster of this machine."""
     from distributed import Client, wait
     from distributed.client import FutureCancelledError
 
@@ -558,13 +566,20 @@ def _run_dask(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point],
         where = "cuda:0" if gpu and cluster is not None else device  # a worker of ours sees its own GPU only
         tag = uuid.uuid4().hex[:8]
         futures = {}
-        for p in todo:
-            if rows[p.index]["status"] == "failed":
-                rows[p.index]["status"] = "pending"
-            fut = client.submit(run_point_in_worker, p, str(folders[p.index]), where, options,
-                                key=f"warpdem-point-{p.key}-{tag}", pure=False, retries=tries_after,
-                                resources=resources)
-            futures[fut] = p
+        for task in tasks:
+            for p in task:
+                if rows[p.index]["status"] == "failed":
+                    rows[p.index]["status"] = "pending"
+            if len(task) > 1:
+                say(_pack_said(task))
+                fut = client.submit(run_pack_in_worker, list(task), [str(folders[p.index]) for p in task], where,
+                                    options, tries_after, key=f"warpdem-pack-{task[0].key}-{len(task)}-{tag}",
+                                    pure=False, retries=tries_after, resources=resources)
+            else:
+                fut = client.submit(run_point_in_worker, task[0], str(folders[task[0].index]), where, options,
+                                    key=f"warpdem-point-{task[0].key}-{tag}", pure=False, retries=tries_after,
+                                    resources=resources)
+            futures[fut] = task
         table = _Table(result, rows)
         done, failed = _counts(rows)
         bar = _Progress(len(rows), done + failed, progress, say)
@@ -576,19 +591,19 @@ def _run_dask(result: SweepResult, rows: dict[int, dict], todo: Sequence[Point],
                 except TimeoutError:
                     finished = set()
                 for fut in finished:
-                    p = futures[fut]
+                    task = futures[fut]
                     try:
-                        _done(rows, p, folders[p.index], fut.result())
+                        got = fut.result()
+                        outcomes = got if len(task) > 1 else [got]  # a pack's list, a point's own
                     except (PointFailed, FutureCancelledError) as exc:
-                        _failed(rows, p, folders[p.index], str(exc))
-                        say(f"sweep: point {p.index} ({p.label}) failed: {exc}")
+                        outcomes = [{"error": str(exc)}] * len(task)
                     except Exception as exc:  # a worker that died too often (KilledWorker), a lost task
-                        error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-                        _failed(rows, p, folders[p.index], error)
-                        say(f"sweep: point {p.index} ({p.label}) failed: {error}")
+                        outcomes = [{"error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}] * len(task)
+                    for p, one in zip(task, outcomes):
+                        _outcome(rows, p, folders[p.index], one, say)
                 done, failed = _counts(rows)
                 running = _running(client, {fut.key for fut in pending})
-                bar.update(done, failed, running, finished=len(finished))
+                bar.update(done, failed, running, finished=sum(len(futures[f]) for f in finished))
                 if finished:
                     table.write()
         finally:

@@ -18,8 +18,8 @@ from typing import Any
 
 from .spec import Point, engine_record
 
-__all__ = ["POINT_FILE", "PointFailed", "point_finished", "point_started", "read_point_file", "run_point",
-           "run_point_in_worker", "task_device"]
+__all__ = ["POINT_FILE", "PointFailed", "point_finished", "point_started", "read_point_file", "run_pack",
+           "run_pack_in_worker", "run_point", "run_point_in_worker", "task_device"]
 
 POINT_FILE = "point.json"
 """The point's own record in its folder, beside the run's files."""
@@ -101,13 +101,70 @@ def run_point(point: Point, folder: str | os.PathLike, device: str, run_options:
             "metrics_error": done.metrics_error, "attempts": attempts, "worker": worker}
 
 
-def run_point_in_worker(point: Point, folder: str | os.PathLike, device: str,
-                        run_options: dict[str, Any]) -> dict[str, Any]:
-    """:func:`run_point` in a worker process of a cluster: Warp's banner and module-load lines
-    are silenced first (every worker would print them into the driver's terminal)."""
+def run_pack(points: list[Point], folders: list[str | os.PathLike], device: str, run_options: dict[str, Any],
+             tries_after: int = 0, log: Any = None) -> list[dict[str, Any]]:
+    """Run ``points`` as worlds of one model on ``device``, each into its folder
+    (:func:`warpdem.run.run_worlds`; the points pack: :func:`warpdem.run.world_batches` grouped
+    them). Where the worlds cannot run together (materials the pack key does not tell apart, a
+    solver failure: which world went wrong is not known), each point runs alone
+    (:func:`run_point`, ``tries_after`` more tries when it fails). Returns each point's outcome,
+    in order: what :func:`run_point` returns, or ``{"error": ...}`` for a point that failed."""
+    from ..errors import ConfigError, SimulationError
+    from ..run import EXPERIMENT_BUILDERS, run_worlds
+
+    say = log if log is not None else (lambda _msg: None)
+    folders = [Path(f) for f in folders]
+    bases = [point_started(p, f) for p, f in zip(points, folders)]
+    o = run_options
+    try:
+        done = run_worlds([EXPERIMENT_BUILDERS[p.builder](p.config) for p in points], folders,
+                          device=task_device(device), overwrite=True, cache_dir=o.get("cache_dir"),
+                          frame_stride=o.get("frame_stride"), force_average=o.get("force_average"),
+                          plots=o.get("plots", True),
+                          **({"frame_compression": o["frame_compression"]} if "frame_compression" in o else {}),
+                          log=say)
+    except (ConfigError, SimulationError) as exc:
+        say(f"sweep: points {', '.join(str(p.index) for p in points)} did not run together as worlds ({exc}); "
+            f"they run one by one")
+        return [_alone(p, f, device, run_options, tries_after) for p, f in zip(points, folders)]
+    out = []
+    for folder, base, r in zip(folders, bases, done):
+        point_finished(folder, base, "ran")
+        out.append({"action": "ran", "metrics": r.metrics, "device": r.device, "particle_count": r.particle_count,
+                    "wall_time_s": r.wall_time, "metrics_error": r.metrics_error, "attempts": base["attempts"],
+                    "worker": base["worker"]})
+    return out
+
+
+def _alone(point: Point, folder: Path, device: str, run_options: dict[str, Any], tries_after: int) -> dict[str, Any]:
+    """:func:`run_point` with ``tries_after`` more tries; ``{"error": ...}`` when every try failed."""
+    for _ in range(tries_after + 1):
+        try:
+            return run_point(point, folder, device, run_options)
+        except PointFailed as exc:
+            error = str(exc)
+    return {"error": error}
+
+
+def _quiet_warp() -> None:
+    """Silence Warp's banner and module-load lines in a worker process of a cluster (every
+    worker would print them into the driver's terminal)."""
     import warp as wp
 
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING") and hasattr(wp.config, "log_level"):
         wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+
+
+def run_point_in_worker(point: Point, folder: str | os.PathLike, device: str,
+                        run_options: dict[str, Any]) -> dict[str, Any]:
+    """:func:`run_point` in a worker process of a cluster."""
+    _quiet_warp()
     return run_point(point, folder, device, run_options)
+
+
+def run_pack_in_worker(points: list[Point], folders: list[str], device: str, run_options: dict[str, Any],
+                       tries_after: int) -> list[dict[str, Any]]:
+    """:func:`run_pack` in a worker process of a cluster."""
+    _quiet_warp()
+    return run_pack(points, folders, device, run_options, tries_after)
