@@ -370,15 +370,20 @@ def test_the_noise_floor_pools_the_replicates_spread_per_metric(fake, tmp_path):
     """Rows that give three replicates and no uncertainty: each row's measurement sigma is the
     standard error of the replicates with their variance pooled over the rows of its metric,
     computed here by hand; a row whose replicates happen to agree takes the pooled spread, not
-    its own; a row with a stated uncertainty keeps it and stays out of the pool."""
+    its own; rows with a stated uncertainty keep it and stay out of the pool. As the yardstick
+    after a calibration (``one_bed``), a row measured once is one bed: its u is at least one
+    run's seed spread (the row stated far below it takes the spread, the row stated far above it
+    keeps its own), and rows of replicates keep their standard error."""
     path = _data(tmp_path / "d", [])
     table = list(csv.reader(path.open()))
     header = table[0]
     col_u, col_rep, col_m = header.index("uncertainty"), header.index("replicates"), header.index("metric")
     rng = np.random.default_rng(3)
     replicates: dict[int, np.ndarray] = {}
+    stated = {1: "1e-6", 3: "1.0"}  # below and above one run's seed spread
     for k, line in enumerate(table[1:]):
-        if k == 1:  # stated: kept
+        if k in stated:  # stated: kept
+            line[col_u] = stated[k]
             continue
         reps = float(line[header.index("value")]) + rng.normal(scale=0.05, size=3)
         if k == 2:
@@ -391,13 +396,22 @@ def test_the_noise_floor_pools_the_replicates_spread_per_metric(fake, tmp_path):
     base = trace_module.baseline_with_seeds(data, (1, 2), scene_set="paper", device="cpu", out_dir=tmp_path)
     noise = trace_module.noise_floor(base, 0.0)
     for k, line in enumerate(table[1:]):
-        if k == 1:
+        if k in stated:
             assert noise.measurement[k] == pytest.approx(float(line[col_u]))
             continue
         same = [j for j in replicates if table[1 + j][col_m] == line[col_m]]
         pooled = np.mean([np.var(replicates[j], ddof=1) for j in same])
         assert noise.measurement[k] == pytest.approx(math.sqrt(pooled / 3), rel=1e-9)
     assert noise.measurement[2] > 100 * np.std(replicates[2], ddof=1)
+    one_bed = trace_module.noise_floor(base, 0.0, one_bed=True)
+    n, s = len(base.seeds), noise.simulation
+    assert s[1] > 1e-4 and s[3] < 0.1  # the stated values lie on either side of one run's spread
+    for k in range(len(table) - 1):
+        u = max(noise.measurement[k], s[k]) if k in stated else noise.measurement[k]
+        assert one_bed.total[k] == pytest.approx(math.sqrt(u**2 + s[k] ** 2 / n), rel=1e-12)
+    # the bed's own spread beside the mean's: sqrt(s^2 + s^2 / n) = sqrt(n + 1) times the mean's alone
+    assert one_bed.total[1] == pytest.approx(math.sqrt(n + 1) * noise.total[1], rel=1e-6)
+    assert one_bed.total[3] == noise.total[3]
 
 
 def test_the_command_line(fake, tmp_path, capsys, monkeypatch):
@@ -474,8 +488,9 @@ def test_the_noise_the_runs_after_leave_is_the_yardstick_of_a_model_that_scatter
         rows = [i for i, r in enumerate(data.rows) if r.metric == metric]
         var = np.mean([np.var([response(switched.rows[i].overrides, s)[metric] for s in seeds], ddof=1)
                        for i in rows])
-        for i in rows:
-            want = math.sqrt(NOISE**2 + var / len(seeds) + (0.01 * data.rows[i].value) ** 2)
+        for i in rows:  # each row measured once: one bed, which scatters as one run of the model does
+            assert not data.rows[i].replicates
+            want = math.sqrt(max(NOISE**2, var) + var / len(seeds) + (0.01 * data.rows[i].value) ** 2)
             assert cal.after_sigma[i] == pytest.approx(want, rel=1e-9)
     rms = math.sqrt(np.mean([(cal.after_sigma[i] / cal.sigma[i]) ** 2 for i in cal.test]))
     assert cal.held_out_noise_rms == pytest.approx(rms, rel=1e-12) and rms > 3

@@ -261,9 +261,11 @@ class Calibration:
     residuals about its surfaces (the scatter of single runs and what a quadratic misses; None
     where the design has no more points than the surface has terms)."""
     after_sigma: np.ndarray | None = None
-    """Per row, the sigma of the residual after that noise alone leaves (SI): the noise floor of
-    the runs at the calibrated values (:func:`~warpdem.loop.trace.noise_floor` of :attr:`after`:
-    the measurement's sigma and their own seed scatter over their seeds). A switched-on model
+    """Per row, the sigma of the residual after that noise alone leaves (SI), were the calibrated
+    model the truth: the noise floor of the runs at the calibrated values
+    (:func:`~warpdem.loop.trace.noise_floor` of :attr:`after`, ``one_bed``: the measurement's
+    sigma -- for a row measured once, at least one run's seed scatter, the scatter of the one
+    bed it was measured on -- and the mean's seed scatter over their seeds). A switched-on model
     that scatters more than the baseline cannot come closer to the measurements than this."""
 
     def _before_after(self, rows: Sequence[int]) -> dict[str, dict[str, Any]]:
@@ -375,8 +377,9 @@ class Calibration:
             floor, pa = self.held_out_noise_rms, self.held_out_after_pvalue
             if floor is not None:
                 lines += ["", f"What noise alone leaves after on the held-out rows, were the calibrated model the "
-                              f"truth (the measurement's σ and the seed scatter of the runs after): RMS residual/σ "
-                              f"{floor:.3g}; against it, the held-out residual after is "
+                              f"truth (the measurement's σ, at least one run's seed scatter where a row was "
+                              f"measured once: the bed it was measured on; and the seed scatter of the runs' mean): "
+                              f"RMS residual/σ {floor:.3g}; against it, the held-out residual after is "
                               + (f"within that noise (chi-square p = {pa:.3g})." if pa >= self.alpha
                                  else f"more than that noise (chi-square p = {pa:.2g}).")]
             p = self.held_out_before_pvalue
@@ -629,7 +632,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     notes += [f"{n}: its uncertainty (± {std[j]:.3g}) is no narrower than a uniform spread over its range "
               f"({lo[j]:.3g} to {hi[j]:.3g}, ± {span[j] / math.sqrt(12.0):.3g}): the training rows do not determine it"
               for j, n in enumerate(names) if std[j] >= span[j] / math.sqrt(12.0)]
-    after_sigma = noise_floor(res, noise.min_relative_uncertainty).total
+    after_sigma = noise_floor(res, noise.min_relative_uncertainty, one_bed=True).total
     lost = [rr for i, rr in enumerate(res.rows) if i in fitted and rr.simulated is None]
     if lost:  # a seed's run failed (its why says how): the row has no mean over the seeds
         notes.append(f"the runs at the calibrated values gave no value on {len(lost)} of {len(fitted)} fitted rows "

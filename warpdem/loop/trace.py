@@ -16,7 +16,9 @@
    the number of seeds the residual averages and ``f`` a relative floor
    (``min_relative_uncertainty``) so that a row nobody gave an uncertainty for cannot weigh
    without bound. A candidate's fit is weighted by sigma^2 + s^2 (:attr:`NoiseFloor.fit`):
-   its signature comes from one run per setting, which carries a run's seed noise.
+   its signature comes from one run per setting, which carries a run's seed noise. The
+   yardstick of the runs after a calibration also counts the bed a row was measured on
+   (``one_bed``: a row measured once has u^2 at least s^2 of the calibrated model).
 3. Signature: each candidate (:mod:`warpdem.loop.candidates`) switched on at each of its levels
    (one parameter at a time, the others at the scene's values), every condition run again
    through the same run machinery (one run folder per condition and setting, reused on the
@@ -222,18 +224,28 @@ def switched_spread(baseline: ValidationResult, measured: Sequence[Signature | P
 
 
 def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.01,
-                averaged: int | None = None) -> NoiseFloor:
+                averaged: int | None = None, one_bed: bool = False) -> NoiseFloor:
     """The noise floor of each row of ``baseline`` (a validation run with several seeds; the
     module docstring gives the formula) for a residual that is a mean over ``averaged`` of its
     seeds (default all of them); the seed-to-seed spread is from all of them. A row without a
     per-seed spread takes the pooled one of its metric and kind (0 when no row of that metric
-    has one)."""
+    has one).
+
+    ``one_bed``: take each row measured once (no replicates) as one bed of the model
+    ``baseline`` ran, whose value scatters about the model's mean as one of its runs does:
+    u^2 becomes max(u^2, s^2) -- a stated uncertainty below one run's spread is taken as the
+    instrument's alone, one at or above it as covering the bed's own scatter too. (Replicates'
+    standard error already holds their beds' scatter.) The yardstick of the runs after a
+    calibration (:attr:`~warpdem.loop.calibrate.Calibration.after_sigma`), where the calibrated
+    model stands for the truth."""
     rows = baseline.rows
     sim = np.nan_to_num(_pooled_by_metric(rows, [rr.simulated_std for rr in rows]), nan=0.0)
     meas = _measurement_sigma(rows)
     n = max(1, len(baseline.seeds) if averaged is None else int(averaged))
     floor = np.array([min_relative_uncertainty * abs(rr.row.value) for rr in rows])
-    total = np.sqrt(meas**2 + sim**2 / n + floor**2)
+    once = np.array([one_bed and not rr.row.replicates for rr in rows], dtype=bool)
+    u = np.where(once, np.maximum(meas, sim), meas)
+    total = np.sqrt(u**2 + sim**2 / n + floor**2)
     total[total == 0] = 1e-300  # a measured 0 with no uncertainty anywhere: weighs without bound
     return NoiseFloor(meas, sim, n, total, min_relative_uncertainty)
 
