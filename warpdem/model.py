@@ -451,22 +451,15 @@ class ParticleRows(ParticleViews):
         self.particle_wrench = state.particle_wrench[2 * start:2 * stop]
         self.time, self.step_count = float(state.time), int(state.step_count)
         self._state, self._start, self._stop = state, int(start), int(stop)
-        self._counted: tuple[int, tuple[int, int]] | None = None
 
     def _bonds(self) -> tuple[int, int]:
-        """(formed, broken) bonds held by these particles' rows, each bond once; one read of the
-        state's bond rows a step of the state (a frame asks for both counts)."""
-        state = self._state
-        if self._counted is not None and self._counted[0] == state.step_count:
-            return self._counted[1]
-        counts = (0, 0)
-        if state.bond_count.shape[0]:
-            i, _partner, intact, _ = state.bond_list()
-            own = (i >= self._start) & (i < self._stop)
-            per = 1 if state.bonds_once else 2
-            counts = (int(own.sum()) // per, int((own & ~intact).sum()) // per)
-        self._counted = (int(state.step_count), counts)
-        return counts
+        """(formed, broken) bonds held by these particles' rows, each bond once."""
+        if self._state.bond_count.shape[0] == 0:
+            return 0, 0
+        i, _partner, intact, _ = self._state.bond_list()
+        own = (i >= self._start) & (i < self._stop)
+        per = 1 if self._state.bonds_once else 2
+        return int(own.sum()) // per, int((own & ~intact).sum()) // per
 
     @property
     def bond_total(self) -> int:
