@@ -13,6 +13,10 @@ runs made and how many of them as worlds, the solver's share, the verdict, the c
 values with their uncertainty, and the held-out error before and after.
 
     python benchmarks/bench_loop.py --device cpu --worlds 20
+    python benchmarks/bench_loop.py --device cpu --worlds 20 --bed-scatter --keep DIR
+
+With ``--keep DIR`` a second call reuses every run the first made (its loop time is then that
+of reading them and of the runs the options add).
 """
 from __future__ import annotations
 
@@ -45,6 +49,8 @@ def main() -> int:
     ap.add_argument("--rakes", nargs="+", type=float, default=[30.0, 45.0, 60.0, 75.0, 90.0])
     ap.add_argument("--depths", nargs="+", type=float, default=[0.007, 0.013])
     ap.add_argument("--worlds", type=int, default=20)
+    ap.add_argument("--bed-scatter", action="store_true",
+                    help="the loop's bed_scatter: a row measured once counts its one bed's scatter throughout")
     ap.add_argument("--keep", type=Path, help="keep the runs in this folder (default: a temporary one)")
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args()
@@ -63,13 +69,14 @@ def main() -> int:
                      **options)
     t1 = time.perf_counter()
     res = close_loop(data, scene_set="paper", device=device, out_dir=root / "loop", design_points=4, stages=1,
-                     worlds=args.worlds, log=quiet, **options)
+                     worlds=args.worlds, bed_scatter=args.bed_scatter, log=quiet, **options)
     t2 = time.perf_counter()
     records = [json.loads(p.read_text()) for p in (root / "loop" / "runs").glob("*/run.json")]
     records = [r for r in records if r.get("status") == "complete"]
     cal = res.calibration
     doc = {**run_header(), "device": str(wp.get_device(device)), "hidden": args.hidden, "conditions": list(conditions),
-           "worlds": args.worlds, "data_s": t1 - t0, "loop_s": t2 - t1, "runs": len(records),
+           "worlds": args.worlds, "bed_scatter": args.bed_scatter, "data_s": t1 - t0, "loop_s": t2 - t1,
+           "runs": len(records),
            "runs_as_worlds": sum("worlds" in r for r in records),
            "solver_s": sum((r.get("timings_s") or {}).get("pass") or 0.0 for r in records),
            "verdict": res.trace.verdict, "ranking": [

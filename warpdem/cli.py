@@ -173,7 +173,7 @@ def _loop(args: argparse.Namespace) -> int:
                       cache_dir=args.cache_dir, fresh=args.fresh, frame_stride=args.frame_stride,
                       worlds=args.worlds, workers=args.workers, scheduler=args.scheduler,
                       sensitivity_trajectories=args.sensitivity_trajectories,
-                      pair_candidates=args.pair_candidates)
+                      pair_candidates=args.pair_candidates, bed_scatter=args.bed_scatter)
     print(result.summary(), flush=True)
     return 0
 
@@ -362,6 +362,10 @@ def main(argv: list[str] | None = None) -> int:
                          "(default: the first half of the noise seeds; none given: the scene's only)")
     lp.add_argument("--min-relative-uncertainty", type=float, default=0.01, metavar="F",
                     help="relative floor of each row's sigma (default 0.01)")
+    lp.add_argument("--bed-scatter", action="store_true",
+                    help="a row measured once (no replicates) is one bed: its sigma counts at least one run's "
+                         "seed-to-seed spread, in the trace and the calibration's weights too (the yardstick "
+                         "after a calibration always counts it)")
     lp.add_argument("--alpha", type=float, default=0.05,
                     help="significance level, divided by the number of candidates (default 0.05)")
     lp.add_argument("--holdout-every", type=int, default=3, metavar="N",

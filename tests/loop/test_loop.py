@@ -328,13 +328,38 @@ def test_the_calibration_weighs_a_row_by_the_scatter_of_its_switched_on_runs(fak
 
 @pytest.mark.parametrize("key, bad", [("stages", 0), ("stages", -1), ("stages", 1.5), ("stages", True),
                                       ("refine", -1), ("refine", 0.5), ("pair_candidates", -1),
-                                      ("pair_candidates", 2.5), ("pair_candidates", None)])
+                                      ("pair_candidates", 2.5), ("pair_candidates", None), ("bed_scatter", "yes"),
+                                      ("bed_scatter", 1)])
 def test_bad_stages_and_refinements_are_refused_before_anything_runs(tmp_path, key, bad):
     from warpdem.errors import ConfigError
 
     with pytest.raises(ConfigError, match=key):
         loop_module.close_loop(_data(tmp_path / "d", []), scene_set="paper", out_dir=tmp_path / "out",
                                log=lambda m: None, **{key: bad})
+
+
+def test_with_bed_scatter_the_trace_and_the_calibration_count_each_once_measured_bed(fake, tmp_path):
+    """Rows stated far below the runs' seed spread (0.0005 N against the stand-in's 0.004 N):
+    with ``bed_scatter`` the trace's noise floor and the calibration's sigma are
+    :func:`noise_floor` with the bed term of the rows measured once (all of them here), wider
+    than without it (no relative floor here); the hidden tool friction is still named and recovered, and the
+    report's command says so."""
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"], noise=0.0005))
+    runs = dict(scene_set="paper", log=lambda m: None, pair_candidates=0, stages=1, min_relative_uncertainty=0.0)
+    plain = loop_module.close_loop(data, out_dir=tmp_path / "plain", **runs)
+    bed = loop_module.close_loop(data, out_dir=tmp_path / "bed", bed_scatter=True, **runs)
+    _, apart = trace_module.split_seeds([s for s in bed.trace.baseline.seeds if s is not None], None)
+    want = trace_module.noise_floor(bed.trace.baseline, 0.0, averaged=len(apart), bed_scatter=True)
+    assert np.array_equal(bed.trace.noise.total, want.total) and bed.trace.noise.bed_scatter
+    assert not plain.trace.noise.bed_scatter
+    assert np.array_equal(bed.calibration.sigma,
+                          trace_module.noise_floor(bed.trace.baseline, 0.0, bed_scatter=True).total)
+    forces = [i for i, r in enumerate(data.rows) if r.metric.endswith("_N")]
+    assert all(bed.trace.noise.total[i] > 1.5 * plain.trace.noise.total[i] for i in forces)
+    for res in (plain, bed):
+        assert res.trace.pick.candidate == "soil_tool_friction", res.trace.markdown()
+        assert res.calibration.values["static_friction"] == pytest.approx(0.75, abs=0.05)
+    assert "--bed-scatter" in bed.command and "--bed-scatter" not in plain.command
 
 
 def test_the_refined_calibration_lays_its_design_about_the_first_optimum(fake, tmp_path, monkeypatch):
@@ -371,7 +396,7 @@ def test_the_noise_floor_pools_the_replicates_spread_per_metric(fake, tmp_path):
     standard error of the replicates with their variance pooled over the rows of its metric,
     computed here by hand; a row whose replicates happen to agree takes the pooled spread, not
     its own; rows with a stated uncertainty keep it and stay out of the pool. As the yardstick
-    after a calibration (``one_bed``), a row measured once is one bed: its u is at least one
+    after a calibration (``bed_scatter``), a row measured once is one bed: its u is at least one
     run's seed spread (the row stated far below it takes the spread, the row stated far above it
     keeps its own), and rows of replicates keep their standard error."""
     path = _data(tmp_path / "d", [])
@@ -403,15 +428,15 @@ def test_the_noise_floor_pools_the_replicates_spread_per_metric(fake, tmp_path):
         pooled = np.mean([np.var(replicates[j], ddof=1) for j in same])
         assert noise.measurement[k] == pytest.approx(math.sqrt(pooled / 3), rel=1e-9)
     assert noise.measurement[2] > 100 * np.std(replicates[2], ddof=1)
-    one_bed = trace_module.noise_floor(base, 0.0, one_bed=True)
+    bed = trace_module.noise_floor(base, 0.0, bed_scatter=True)
     n, s = len(base.seeds), noise.simulation
     assert s[1] > 1e-4 and s[3] < 0.1  # the stated values lie on either side of one run's spread
     for k in range(len(table) - 1):
         u = max(noise.measurement[k], s[k]) if k in stated else noise.measurement[k]
-        assert one_bed.total[k] == pytest.approx(math.sqrt(u**2 + s[k] ** 2 / n), rel=1e-12)
+        assert bed.total[k] == pytest.approx(math.sqrt(u**2 + s[k] ** 2 / n), rel=1e-12)
     # the bed's own spread beside the mean's: sqrt(s^2 + s^2 / n) = sqrt(n + 1) times the mean's alone
-    assert one_bed.total[1] == pytest.approx(math.sqrt(n + 1) * noise.total[1], rel=1e-6)
-    assert one_bed.total[3] == noise.total[3]
+    assert bed.total[1] == pytest.approx(math.sqrt(n + 1) * noise.total[1], rel=1e-6)
+    assert bed.total[3] == noise.total[3]
 
 
 def test_the_command_line(fake, tmp_path, capsys, monkeypatch):

@@ -263,7 +263,7 @@ class Calibration:
     after_sigma: np.ndarray | None = None
     """Per row, the sigma of the residual after that noise alone leaves (SI), were the calibrated
     model the truth: the noise floor of the runs at the calibrated values
-    (:func:`~warpdem.loop.trace.noise_floor` of :attr:`after`, ``one_bed``: the measurement's
+    (:func:`~warpdem.loop.trace.noise_floor` of :attr:`after`, ``bed_scatter``: the measurement's
     sigma -- for a row measured once, at least one run's seed scatter, the scatter of the one
     bed it was measured on -- and the mean's seed scatter over their seeds). A switched-on model
     that scatters more than the baseline cannot come closer to the measurements than this."""
@@ -632,7 +632,7 @@ def calibrate(data: MeasuredData, cand: Candidate, baseline: ValidationResult, n
     notes += [f"{n}: its uncertainty (± {std[j]:.3g}) is no narrower than a uniform spread over its range "
               f"({lo[j]:.3g} to {hi[j]:.3g}, ± {span[j] / math.sqrt(12.0):.3g}): the training rows do not determine it"
               for j, n in enumerate(names) if std[j] >= span[j] / math.sqrt(12.0)]
-    after_sigma = noise_floor(res, noise.min_relative_uncertainty, one_bed=True).total
+    after_sigma = noise_floor(res, noise.min_relative_uncertainty, bed_scatter=True).total
     lost = [rr for i, rr in enumerate(res.rows) if i in fitted and rr.simulated is None]
     if lost:  # a seed's run failed (its why says how): the row has no mean over the seeds
         notes.append(f"the runs at the calibrated values gave no value on {len(lost)} of {len(fitted)} fitted rows "

@@ -33,6 +33,7 @@ from .trace import (
     PairSignature,
     Signature,
     Trace,
+    check_bed_scatter,
     check_pair_candidates,
     check_sensitivity_trajectories,
     check_trace_options,
@@ -97,6 +98,8 @@ class LoopResult:
     held_out: list[str] | None = None
     worlds: int = 1
     """Runs of a validation packed as worlds of one model at most (1: one at a time)."""
+    bed_scatter: bool = False
+    """Whether the traces and calibrations counted a once-measured bed's scatter (:func:`close_loop`)."""
 
     @property
     def switched_on(self) -> list[str]:
@@ -126,6 +129,8 @@ class LoopResult:
             parts += ["--holdout-every", str(self.holdout_every)]
         if self.worlds != 1:
             parts += ["--worlds", str(self.worlds)]
+        if self.bed_scatter:
+            parts += ["--bed-scatter"]
         return " ".join(parts)
 
     def describe(self) -> dict:
@@ -301,7 +306,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                write_report: bool = True, log: Callable[[str], None] | None = None,
                workers: int | None = None, scheduler: str | None = None,
                sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, pair_candidates: int = PAIR_CANDIDATES,
-               **validate_options: Any) -> LoopResult:
+               bed_scatter: bool = False, **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
     (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
     the trace picks (:attr:`Trace.pick`; where the trace cannot tell it from others, each is
@@ -319,6 +324,10 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     parameters in each trace (:func:`~warpdem.loop.trace.signature`); ``pair_candidates``: the
     candidates of each trace whose pairs are run together (:func:`~warpdem.loop.trace.trace`): a
     pair that beats each of its candidates alone is switched on at once (:attr:`Trace.picks`).
+    ``bed_scatter``: each trace's noise floor and each calibration's weights count the scatter
+    of the one bed a row measured once was measured on (at least one run's seed spread of the
+    model traced, :func:`~warpdem.loop.trace.noise_floor`); the yardstick after a calibration
+    always does.
     ``validate_options`` go to :func:`warpdem.validation.validate` (``cache_dir``,
     ``frame_stride``, ``fresh``, ``worlds``: the runs of each validation packed as worlds of one
     model; ``plots``: the runs' own plots, default off: the report has the loop's). Every option
@@ -341,6 +350,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     check_whole("design_points", design_points, 1, "None: twice the response surface's terms")
     check_sensitivity_trajectories(sensitivity_trajectories)
     check_pair_candidates(pair_candidates)
+    check_bed_scatter(bed_scatter)
     if not isinstance(calibrate_best, bool):
         raise ConfigError(f"calibrate_best = {calibrate_best!r}: must be True or False")
     check_report_options(write_report, log)
@@ -368,7 +378,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
         tr = trace(current, cands, noise_seeds=noise_seeds, signature_seeds=signature_seeds, baseline=start,
                    min_relative_uncertainty=min_relative_uncertainty, alpha=alpha, workers=workers,
                    scheduler=scheduler, sensitivity_trajectories=sensitivity_trajectories,
-                   pair_candidates=pair_candidates, **run)
+                   pair_candidates=pair_candidates, bed_scatter=bed_scatter, **run)
         stage = Stage(trace=tr)
         done.append(stage)
         # the pair found together, else the trace's pick and the second effect it found beside it
@@ -395,7 +405,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             sigs = [tr.signatures[n] for n in names]
             if not on and len(cands) == 1:
                 return functools.partial(calibrate, data, cands[0], tr.baseline,
-                                         noise_floor(tr.baseline, min_relative_uncertainty), signature=sigs[0],
+                                         noise_floor(tr.baseline, min_relative_uncertainty, bed_scatter=bed_scatter),
+                                         signature=sigs[0],
                                          train=train, test=test, design_points=design_points,
                                          seed_spread=switched_spread(tr.baseline, sigs), alpha=alpha, **run)
             # the settings run with several seeds with what is switched on: how much its runs scatter
@@ -411,7 +422,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                                  for n, v, (lo, hi) in zip(c.names, fits[c.name].implied, c.bounds())}}
             first = done[0].trace
             return functools.partial(calibrate, data, combined(*on, *cands), first.baseline,
-                                     noise_floor(first.baseline, min_relative_uncertainty), train=train,
+                                     noise_floor(first.baseline, min_relative_uncertainty, bed_scatter=bed_scatter),
+                                     train=train,
                                      test=test, design_points=design_points, extra_points=[here, *levels, wanted],
                                      seed_spread=switched_spread(first.baseline, list(measured)), alpha=alpha,
                                      **run)
@@ -462,7 +474,7 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                         stages=done, max_stages=stages, refine=refine,
                         sensitivity_trajectories=sensitivity_trajectories, pair_candidates=pair_candidates,
                         holdout_every=holdout_every, held_out=None if held_out is None else list(held_out),
-                        worlds=validate_options.get("worlds", 1))
+                        worlds=validate_options.get("worlds", 1), bed_scatter=bool(bed_scatter))
     if write_report:
         result.write()
     return result

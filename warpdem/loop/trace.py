@@ -18,7 +18,8 @@
    without bound. A candidate's fit is weighted by sigma^2 + s^2 (:attr:`NoiseFloor.fit`):
    its signature comes from one run per setting, which carries a run's seed noise. The
    yardstick of the runs after a calibration also counts the bed a row was measured on
-   (``one_bed``: a row measured once has u^2 at least s^2 of the calibrated model).
+   (``bed_scatter``: a row measured once has u^2 at least s^2 of the calibrated model), and
+   so may the trace's own (:func:`noise_floor`).
 3. Signature: each candidate (:mod:`warpdem.loop.candidates`) switched on at each of its levels
    (one parameter at a time, the others at the scene's values), every condition run again
    through the same run machinery (one run folder per condition and setting, reused on the
@@ -179,6 +180,8 @@ class NoiseFloor:
     total: np.ndarray
     min_relative_uncertainty: float
     signature_seeds: int = 1
+    bed_scatter: bool = False
+    """Whether a row measured once counts the scatter of its one bed (:func:`noise_floor`)."""
 
     @property
     def fit(self) -> np.ndarray:
@@ -193,7 +196,7 @@ class NoiseFloor:
         return {"measurement_sigma": self.measurement.tolist(), "simulation_sigma": self.simulation.tolist(),
                 "seeds": self.seeds, "signature_seeds": self.signature_seeds, "sigma": self.total.tolist(),
                 "fit_sigma": self.fit.tolist(),
-                "min_relative_uncertainty": self.min_relative_uncertainty}
+                "min_relative_uncertainty": self.min_relative_uncertainty, "bed_scatter": self.bed_scatter}
 
 
 def _pooled_by_metric(rows: Sequence[RowResult], stds: Sequence[float | None]) -> np.ndarray:
@@ -224,30 +227,31 @@ def switched_spread(baseline: ValidationResult, measured: Sequence[Signature | P
 
 
 def noise_floor(baseline: ValidationResult, min_relative_uncertainty: float = 0.01,
-                averaged: int | None = None, one_bed: bool = False) -> NoiseFloor:
+                averaged: int | None = None, bed_scatter: bool = False) -> NoiseFloor:
     """The noise floor of each row of ``baseline`` (a validation run with several seeds; the
     module docstring gives the formula) for a residual that is a mean over ``averaged`` of its
     seeds (default all of them); the seed-to-seed spread is from all of them. A row without a
     per-seed spread takes the pooled one of its metric and kind (0 when no row of that metric
     has one).
 
-    ``one_bed``: take each row measured once (no replicates) as one bed of the model
+    ``bed_scatter``: take each row measured once (no replicates) as one bed of the model
     ``baseline`` ran, whose value scatters about the model's mean as one of its runs does:
     u^2 becomes max(u^2, s^2) -- a stated uncertainty below one run's spread is taken as the
     instrument's alone, one at or above it as covering the bed's own scatter too. (Replicates'
-    standard error already holds their beds' scatter.) The yardstick of the runs after a
-    calibration (:attr:`~warpdem.loop.calibrate.Calibration.after_sigma`), where the calibrated
-    model stands for the truth."""
+    standard error already holds their beds' scatter.) Always so for the yardstick of the runs
+    after a calibration (:attr:`~warpdem.loop.calibrate.Calibration.after_sigma`), where the
+    calibrated model stands for the truth; for the trace and the calibration's weights where
+    :func:`~warpdem.loop.loop.close_loop` is given ``bed_scatter``."""
     rows = baseline.rows
     sim = np.nan_to_num(_pooled_by_metric(rows, [rr.simulated_std for rr in rows]), nan=0.0)
     meas = _measurement_sigma(rows)
     n = max(1, len(baseline.seeds) if averaged is None else int(averaged))
     floor = np.array([min_relative_uncertainty * abs(rr.row.value) for rr in rows])
-    once = np.array([one_bed and not rr.row.replicates for rr in rows], dtype=bool)
+    once = np.array([bed_scatter and not rr.row.replicates for rr in rows], dtype=bool)
     u = np.where(once, np.maximum(meas, sim), meas)
     total = np.sqrt(u**2 + sim**2 / n + floor**2)
     total[total == 0] = 1e-300  # a measured 0 with no uncertainty anywhere: weighs without bound
-    return NoiseFloor(meas, sim, n, total, min_relative_uncertainty)
+    return NoiseFloor(meas, sim, n, total, min_relative_uncertainty, bed_scatter=bool(bed_scatter))
 
 
 # --------------------------------------------------------------------------------------------
@@ -631,6 +635,15 @@ def check_pair_candidates(value: Any) -> int:
     """``value`` as the number of candidates whose pairs are run together; :class:`ConfigError`
     naming the key, the value and the range where it is not a whole number >= 0."""
     return check_whole("pair_candidates", value, 0, why="0: no pair is run together")
+
+
+def check_bed_scatter(value: Any) -> bool:
+    """``value`` as the ``bed_scatter`` switch; :class:`ConfigError` naming the key and the
+    value where it is not true or false."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError(f"bed_scatter = {value!r}: must be true or false (whether a row measured once counts "
+                          f"the scatter of the one bed it was measured on)")
+    return bool(value)
 
 
 @dataclass
@@ -1461,7 +1474,7 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
           signature_seeds: Sequence[int] | None = None, log: Callable[[str], None] | None = None,
           workers: int | None = None, scheduler: str | None = None,
           sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, pair_candidates: int = PAIR_CANDIDATES,
-          **validate_options: Any) -> Trace:
+          bed_scatter: bool = False, **validate_options: Any) -> Trace:
     """Baseline, noise floor, signatures and ranking (the module docstring says how) of
     ``candidates`` (names in :data:`~warpdem.loop.candidates.CANDIDATES` or :class:`Candidate`
     objects; default every registered one) on ``data``. Every run goes into ``out_dir/runs``
@@ -1484,12 +1497,15 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
     that explain most of the residual on their own, whose every pair is run together at the corner
     of their levels (:func:`interacting_pair`; one setting per pair, one task per pair on the
     Dask cluster of ``workers`` or ``scheduler``) and fitted with its
-    interaction (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none."""
+    interaction (:attr:`Trace.interacting`, :attr:`Trace.joint`); 0: none.
+    ``bed_scatter``: the noise floor counts the scatter of the one bed a row measured once was
+    measured on (:func:`noise_floor`)."""
     from .parallel import check_workers, map_pairs, map_signatures
 
     check_trace_options(candidates, noise_seeds, signature_seeds, min_relative_uncertainty, alpha)
     check_sensitivity_trajectories(sensitivity_trajectories)
     check_pair_candidates(pair_candidates)
+    check_bed_scatter(bed_scatter)
     parallel = check_workers(workers, scheduler)
     cands = [c if isinstance(c, Candidate) else CANDIDATES[c]
              for c in (candidates if candidates is not None else list(CANDIDATES))]
@@ -1501,7 +1517,7 @@ def trace(data: MeasuredData, candidates: Sequence[str | Candidate] | None = Non
         baseline = baseline_with_seeds(data, noise_seeds, scene_set=scene_set, device=device, out_dir=out_dir,
                                        log=log, **validate_options)
     sig_seeds, apart = split_seeds([s for s in baseline.seeds if s is not None], signature_seeds)
-    noise = noise_floor(baseline, min_relative_uncertainty, averaged=len(apart))
+    noise = noise_floor(baseline, min_relative_uncertainty, averaged=len(apart), bed_scatter=bed_scatter)
     noise.signature_seeds = 1 + len(sig_seeds)
     rows = fitted_rows(data.rows)
     residual = seed_residual(baseline, apart)
