@@ -294,8 +294,10 @@ class Calibration:
     def held_out_noise_rms(self) -> float | None:
         """The RMS residual/σ of the held-out rows that noise alone would leave after, were the
         calibrated model the truth: sqrt(mean((after_sigma / sigma)^2)) over them. Above 1 where
-        the runs after scatter more between seeds than the baseline's: the yardstick for the
-        error after of a model that scatters. None without :attr:`after_sigma` or held-out rows."""
+        the runs after scatter more between seeds than the baseline's, or where ``sigma`` leaves
+        out the scatter of the one bed a row was measured on (without ``bed_scatter``): the
+        yardstick for the error after of a model that scatters. None without
+        :attr:`after_sigma` or held-out rows."""
         if self.after_sigma is None or not self.test:
             return None
         return float(np.sqrt(np.mean([(self.after_sigma[i] / self.sigma[i]) ** 2 for i in self.test])))
