@@ -36,9 +36,9 @@ from .folder import folder_is_complete, read_metrics
 from .point import (
     PointFailed,
     read_point_file,
+    run_alone,
     run_pack,
     run_pack_in_worker,
-    run_point,
     run_point_in_worker,
     task_device,
 )
@@ -488,11 +488,14 @@ def _tasks(todo: Sequence[Point], worlds: int) -> list[list[Point]]:
 
 
 def _outcome(rows: dict[int, dict], point: Point, folder: Path, got: Mapping[str, Any],
-             say: Callable[[str], None]) -> None:
-    """A pack's outcome for one of its points (:func:`~warpdem.sweep.point.run_pack`) into the table."""
+             say: Callable[[str], None] | None) -> None:
+    """A point's outcome (what :func:`~warpdem.sweep.point.run_alone` or
+    :func:`~warpdem.sweep.point.run_pack` returns) into the table; a failure said to ``say``
+    (None: said where it ran)."""
     if "error" in got:
         _failed(rows, point, folder, got["error"])
-        say(f"sweep: point {point.index} ({point.label}) failed: {got['error']}")
+        if say is not None:
+            say(f"sweep: point {point.index} ({point.label}) failed: {got['error']}")
     else:
         _done(rows, point, folder, got)
 
@@ -520,19 +523,12 @@ def _run_here(result: SweepResult, rows: dict[int, dict], tasks: Sequence[Sequen
             bar.update(done, failed, len(task))
             if len(task) > 1:
                 say(_pack_said(task))
-                for p, got in zip(task, run_pack(list(task), [folders[p.index] for p in task], here, options,
-                                                 tries_after, log=say)):
-                    _outcome(rows, p, folders[p.index], got, say)
+                outcomes = run_pack(list(task), [folders[p.index] for p in task], here, options, tries_after,
+                                    log=say)
             else:
-                p = task[0]
-                for attempt in range(tries_after + 1):
-                    try:
-                        _done(rows, p, folders[p.index], run_point(p, folders[p.index], here, options))
-                        break
-                    except PointFailed as exc:
-                        say(f"sweep: point {p.index} ({p.label}) failed (try {attempt + 1} of {tries_after + 1}): "
-                            f"{exc}")
-                        _failed(rows, p, folders[p.index], str(exc))
+                outcomes = [run_alone(task[0], folders[task[0].index], here, options, tries_after, say)]
+            for p, got in zip(task, outcomes):  # each failed try was said as it ran
+                _outcome(rows, p, folders[p.index], got, None)
             done, failed = _counts(rows)
             bar.update(done, failed, 0, finished=len(task))
             table.write()

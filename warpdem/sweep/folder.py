@@ -19,7 +19,16 @@ from typing import Any
 
 from ..errors import ConfigError
 
-__all__ = ["FolderRun", "folder_is_complete", "read_metrics", "run_in_folder"]
+__all__ = ["WORLD_OPTIONS", "FolderRun", "folder_is_complete", "read_metrics", "run_in_folder", "world_options"]
+
+WORLD_OPTIONS = ("cache_dir", "frame_stride", "force_average", "frame_compression", "plots")
+"""The run options (keywords of :func:`warpdem.run.run_experiment`) that runs as worlds of one
+model take too (:func:`warpdem.run.run_worlds`); worlds write no trajectory and keep no checkpoints."""
+
+
+def world_options(run_options: Mapping[str, Any]) -> dict[str, Any]:
+    """The keywords of :func:`warpdem.run.run_worlds` among ``run_options`` (:data:`WORLD_OPTIONS`)."""
+    return {k: v for k, v in run_options.items() if k in WORLD_OPTIONS}
 
 
 @dataclass

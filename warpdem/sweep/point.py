@@ -18,8 +18,8 @@ from typing import Any
 
 from .spec import Point, engine_record
 
-__all__ = ["POINT_FILE", "PointFailed", "point_finished", "point_started", "read_point_file", "run_pack",
-           "run_pack_in_worker", "run_point", "run_point_in_worker", "task_device"]
+__all__ = ["POINT_FILE", "PointFailed", "point_finished", "point_started", "read_point_file", "run_alone",
+           "run_pack", "run_pack_in_worker", "run_point", "run_point_in_worker", "task_device"]
 
 POINT_FILE = "point.json"
 """The point's own record in its folder, beside the run's files."""
@@ -111,22 +111,18 @@ def run_pack(points: list[Point], folders: list[str | os.PathLike], device: str,
     in order: what :func:`run_point` returns, or ``{"error": ...}`` for a point that failed."""
     from ..errors import ConfigError, SimulationError
     from ..run import EXPERIMENT_BUILDERS, run_worlds
+    from .folder import world_options
 
     say = log if log is not None else (lambda _msg: None)
     folders = [Path(f) for f in folders]
     bases = [point_started(p, f) for p, f in zip(points, folders)]
-    o = run_options
     try:
         done = run_worlds([EXPERIMENT_BUILDERS[p.builder](p.config) for p in points], folders,
-                          device=task_device(device), overwrite=True, cache_dir=o.get("cache_dir"),
-                          frame_stride=o.get("frame_stride"), force_average=o.get("force_average"),
-                          plots=o.get("plots", True),
-                          **({"frame_compression": o["frame_compression"]} if "frame_compression" in o else {}),
-                          log=say)
+                          device=task_device(device), overwrite=True, log=say, **world_options(run_options))
     except (ConfigError, SimulationError) as exc:
         say(f"sweep: points {', '.join(str(p.index) for p in points)} did not run together as worlds ({exc}); "
             f"they run one by one")
-        return [_alone(p, f, device, run_options, tries_after) for p, f in zip(points, folders)]
+        return [run_alone(p, f, device, run_options, tries_after, say) for p, f in zip(points, folders)]
     out = []
     for folder, base, r in zip(folders, bases, done):
         point_finished(folder, base, "ran")
@@ -136,13 +132,18 @@ def run_pack(points: list[Point], folders: list[str | os.PathLike], device: str,
     return out
 
 
-def _alone(point: Point, folder: Path, device: str, run_options: dict[str, Any], tries_after: int) -> dict[str, Any]:
-    """:func:`run_point` with ``tries_after`` more tries; ``{"error": ...}`` when every try failed."""
-    for _ in range(tries_after + 1):
+def run_alone(point: Point, folder: str | os.PathLike, device: str, run_options: dict[str, Any], tries_after: int,
+              log: Any = None) -> dict[str, Any]:
+    """:func:`run_point` with ``tries_after`` more tries, each failed try said to ``log``;
+    ``{"error": ...}`` (the last try's) when every try failed."""
+    for attempt in range(tries_after + 1):
         try:
             return run_point(point, folder, device, run_options)
         except PointFailed as exc:
             error = str(exc)
+            if log is not None:
+                log(f"sweep: point {point.index} ({point.label}) failed (try {attempt + 1} of {tries_after + 1}): "
+                    f"{exc}")
     return {"error": error}
 
 

@@ -475,7 +475,7 @@ def _run_as_worlds(todo: Sequence[tuple[Any, Condition, int | None, Path]], devi
     Returns the folders so made. A model whose worlds cannot run together (materials the key
     does not tell apart, a solver failure) is reported and left to run one by one."""
     from ..run import run_worlds, world_batches
-    from ..sweep.folder import folder_is_complete
+    from ..sweep.folder import folder_is_complete, world_options
 
     todo = [item for item in todo if fresh or folder_is_complete(item[3], lambda _m: None) is None]
     made: set[Path] = set()
@@ -486,9 +486,8 @@ def _run_as_worlds(todo: Sequence[tuple[Any, Condition, int | None, Path]], devi
             _note_condition(folder, c, s)
         log(f"validate: {len(batch)} runs as worlds of one model: {', '.join(str(b[3].name) for b in batch)}")
         try:
-            run_worlds([b[0] for b in batch], [b[3] for b in batch], device=device, overwrite=True,
-                       cache_dir=run_options.get("cache_dir"), frame_stride=run_options.get("frame_stride"),
-                       plots=run_options.get("plots", True), log=log)
+            run_worlds([b[0] for b in batch], [b[3] for b in batch], device=device, overwrite=True, log=log,
+                       **world_options(run_options))
         except (ConfigError, SimulationError) as exc:
             log(f"validate: the {len(batch)} worlds did not run together ({exc}); they run one by one")
         # a model of another time step may have run before the one that failed
