@@ -619,6 +619,35 @@ def test_at_a_second_stage_indistinct_candidates_are_each_calibrated_beside_the_
         sum((cal.residual_after[i] / cal.sigma[i]) ** 2 for i in cal.train) + 2 * math.log(len(cal.train)), rel=5e-3)
 
 
+def test_a_second_effect_the_trace_picks_beside_one_hidden_is_left_off_where_the_training_rows_say_so(
+        fake, tmp_path, monkeypatch):
+    """Only the tool friction hidden; the trace made to pick the rolling resistance beside it (as
+    a pair's fit to the noise of two levels can): the two together and each alone are calibrated,
+    and the training rows keep the tool friction alone. The scores recomputed from the kept
+    calibration: chi-square over the training rows plus ln n."""
+    real = trace_module.Trace.picks
+
+    def with_rolling(self):
+        picked = real.fget(self)
+        extra = next(f for f in self.ranking if f.candidate == "rolling_resistance")
+        return picked if len(picked) > 1 else [*picked, extra]
+    monkeypatch.setattr(trace_module.Trace, "picks", property(with_rolling))
+    data = load_measured(_data(tmp_path / "d", ["interactions.2.static_friction=0.75"]))
+    res = loop_module.close_loop(data, scene_set="paper", out_dir=tmp_path / "out", log=lambda m: None)
+    said = next(n for n in res.notes if n.startswith("the trace picks soil_tool_friction and rolling_resistance"))
+    scores = {name: float(said.split(f" with {name} (")[0].rsplit(" ", 1)[-1])
+              for name in ("soil_tool_friction + rolling_resistance", "soil_tool_friction", "rolling_resistance")}
+    assert scores["soil_tool_friction"] < scores["soil_tool_friction + rolling_resistance"] < scores[
+        "rolling_resistance"], said
+    assert said.endswith(": soil_tool_friction is switched on")
+    assert res.switched_on == ["soil_tool_friction"]
+    cal = res.calibration
+    assert cal.candidate.name == "soil_tool_friction"
+    assert cal.values["static_friction"] == pytest.approx(0.75, abs=0.05) and cal.held_out_ratio < 0.5
+    assert scores["soil_tool_friction"] == pytest.approx(
+        sum((cal.residual_after[i] / cal.sigma[i]) ** 2 for i in cal.train) + math.log(len(cal.train)), rel=5e-3)
+
+
 def test_the_training_rows_decide_between_calibrations_over_the_rows_every_one_has():
     """A row one calibration's runs gave no value on is left out of every score; a parameter more
     costs ln n."""
@@ -631,9 +660,10 @@ def test_the_training_rows_decide_between_calibrations_over_the_rows_every_one_h
     cals = {"a": fake_cal([1.0, 1.0, np.nan, 1.0], {"x": 1.0}),
             "b": fake_cal([0.9, 0.9, 9.0, 0.9], {"x": 1.0, "y": 2.0}),
             "c": fake_cal([1.2, 1.2, 0.0, 1.2], {"x": 1.0})}
-    keep, cal, said = loop_module._decided_by_training(list(cals), lambda n: (lambda refine: cals[n]))
+    keep, cal, said = loop_module._decided_by_training([[n] for n in cals], lambda ns: (lambda refine: cals[ns[0]]),
+                                                       "the trace cannot tell a from b, c (BIC within 2)")
     # over rows 0, 1, 3: a 3 + ln 3 = 4.10, b 2.43 + 2 ln 3 = 4.63 (the closest fit, one parameter more), c 5.42
-    assert keep == "a" and cal is cals["a"]
+    assert keep == ["a"] and cal is cals["a"]
     assert f"{3 + math.log(3):.3g} with a" in said and f"{2.43 + 2 * math.log(3):.3g} with b" in said
     assert "over 3 rows: a is switched on" in said
 

@@ -19,19 +19,24 @@ The cases, and what the loop is to find:
 - cohesion under EDEM's conventions (``conventions = "edem"``: its JKR cut-off and type-A
   rolling), another model form than the candidates': still named, with a worse fit.
 
-Each case lists the outcome recorded in docs/loop.md; the cases this bin cannot decide are
-marked xfail with the reason. About 3 000 short runs (about eight hours of one CPU core; the
+Each case lists the outcome recorded in docs/loop.md for the CPU's runs; the cases this bin
+cannot decide are marked xfail with the reason. With one bed a condition those outcomes are of
+one realization of the data: a GPU, which sums the contact forces in another order, makes
+another from the same seeds, and on one H100's several of these tests fail (docs/loop.md, "The
+same cases on another realization"). About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
 the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py covers the same machinery
 with a stand-in response in seconds. WARPDEM_LOOP_E2E_DIR=DIR keeps the runs in DIR, so a
-second call runs nothing.
+second call runs nothing, and WARPDEM_LOOP_E2E_DEVICE (default cpu) is the Warp device of the
+runs. ``benchmarks/bench_undeclared.py`` makes the same runs with the cases in parallel processes
+(its folder then serves as WARPDEM_LOOP_E2E_DIR) and writes the table as JSON.
 """
 import os
 from pathlib import Path
 
 import pytest
-from undeclared import make_data
+from undeclared import CASES, OPTIONS, make_data
 
 from warpdem.loop import NONE_BEYOND_NOISE
 from warpdem.loop.loop import close_loop
@@ -42,30 +47,8 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(os.environ.get("WARPDEM_LOOP_E2E", "") in ("", "0"),
                                  reason="hours of CPU: set WARPDEM_LOOP_E2E=1")]
 
-CASES = {
-    "tool_friction": ["interactions.2.static_friction=0.75"],
-    "cohesion": ['interactions.0.law="jkr"', "interactions.0.surface_energy_J_per_m2=3.0"],
-    "rolling": ["interactions.0.rolling_friction=0.5"],
-    "tool_adhesion": ['interactions.2.law="jkr"', "interactions.2.surface_energy_J_per_m2=4.0"],
-    "control": [],
-    "two": ["interactions.2.static_friction=0.75", 'interactions.0.law="jkr"',
-            "interactions.0.surface_energy_J_per_m2=3.0"],
-    "other_form": ['conventions="edem"', 'interactions.0.law="jkr"', "interactions.0.surface_energy_J_per_m2=3.0"],
-    "rolling_high": ["interactions.0.rolling_friction=0.9"],
-    "soil_friction": ["interactions.0.static_friction=0.8"],
-    "impact_damping": ["interactions.0.restitution=0.25"],
-    "bonds": ["bonding.enabled=true", "bonding.bond_radius_m=0.00125", "bonding.normal_stiffness_N_per_m3=1.0e8",
-              "bonding.shear_stiffness_N_per_m3=5.0e7", "bonding.critical_normal_stress_Pa=5.0e4",
-              "bonding.critical_shear_stress_Pa=2.5e4"],
-    "shape": ['layers.0.shape.template="dual_sphere"', "layers.0.shape.center_distance_ratio=0.35"],
-}
-"""Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
-
-OPTIONS = dict(scene_set="paper", design_points=4, stages=1, log=lambda m: None)
-"""The loop's own seeds (the baseline's five, the signatures' three, the residual's two); one
-stage each: a second runs every signature again from the calibrated model (about 45 min of one
-core here)."""
-
+DEVICE = os.environ.get("WARPDEM_LOOP_E2E_DEVICE", "cpu")
+"""The Warp device of the runs."""
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
@@ -78,7 +61,7 @@ def root(tmp_path_factory):
 @pytest.fixture(scope="module")
 def looped(root):
     """Case name -> its LoopResult (the runs shared through one run folder)."""
-    opts = dict(cache_dir=root / "beds", frame_stride=100_000)
+    opts = dict(cache_dir=root / "beds", frame_stride=100_000, device=DEVICE)
     out = {}
 
     def get(name):
@@ -177,7 +160,7 @@ def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(loope
 
 def test_a_second_call_runs_nothing(looped, root):
     first = looped("control")
-    opts = dict(cache_dir=root / "beds", frame_stride=100_000)
+    opts = dict(cache_dir=root / "beds", frame_stride=100_000, device=DEVICE)
     again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", **OPTIONS, **opts)
     assert all(r.status == "reused" for r in again.trace.baseline.runs)
     assert [f.candidate for f in again.trace.ranking] == [f.candidate for f in first.trace.ranking]

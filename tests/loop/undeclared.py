@@ -102,3 +102,28 @@ def make_data(folder: Path, hidden: Sequence[str], *, relative_noise: float = 0.
     with out.open("w", newline="") as fh:
         csv.writer(fh).writerows(rows)
     return out
+
+
+CASES = {
+    "tool_friction": ["interactions.2.static_friction=0.75"],
+    "cohesion": ['interactions.0.law="jkr"', "interactions.0.surface_energy_J_per_m2=3.0"],
+    "rolling": ["interactions.0.rolling_friction=0.5"],
+    "tool_adhesion": ['interactions.2.law="jkr"', "interactions.2.surface_energy_J_per_m2=4.0"],
+    "control": [],
+    "two": ["interactions.2.static_friction=0.75", 'interactions.0.law="jkr"',
+            "interactions.0.surface_energy_J_per_m2=3.0"],
+    "other_form": ['conventions="edem"', 'interactions.0.law="jkr"', "interactions.0.surface_energy_J_per_m2=3.0"],
+    "rolling_high": ["interactions.0.rolling_friction=0.9"],
+    "soil_friction": ["interactions.0.static_friction=0.8"],
+    "impact_damping": ["interactions.0.restitution=0.25"],
+    "bonds": ["bonding.enabled=true", "bonding.bond_radius_m=0.00125", "bonding.normal_stiffness_N_per_m3=1.0e8",
+              "bonding.shear_stiffness_N_per_m3=5.0e7", "bonding.critical_normal_stress_Pa=5.0e4",
+              "bonding.critical_shear_stress_Pa=2.5e4"],
+    "shape": ['layers.0.shape.template="dual_sphere"', "layers.0.shape.center_distance_ratio=0.35"],
+}
+"""Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
+
+OPTIONS = dict(scene_set="paper", design_points=4, stages=1, log=lambda m: None)
+"""The loop's own seeds (the baseline's five, the signatures' three, the residual's two); one
+stage each: a second runs every signature again from the calibrated model (about 45 min of one
+core here)."""

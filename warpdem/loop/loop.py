@@ -275,25 +275,29 @@ def _check_data(data: MeasuredData, noise_seeds: Sequence[int]) -> None:
                               f"would be the same run and show no seed-to-seed spread; give other seeds")
 
 
-def _decided_by_training(names: Sequence[str], alone: Callable[[str], Callable[..., Calibration]]
-                         ) -> tuple[str, Calibration, str]:
-    """Calibrate each candidate of ``names`` (``alone(name)(refine=0)``) and keep the one whose runs
-    at its calibrated values fit the training rows best: the lowest chi-square over the training
-    rows every one of them has a value on, plus k ln n for its k parameters over those n rows
-    (BIC with sigma known). The trace's signatures are changes from the scene's values at two
-    levels; a calibration runs each candidate over its range, where effects that start alike part.
-    Returns the name kept, its calibration and a sentence for the report."""
-    cals = {n: alone(n)(refine=0) for n in names}
-    first = cals[names[0]]
+def _decided_by_training(options: Sequence[Sequence[str]],
+                         calibration_of: Callable[[Sequence[str]], Callable[..., Calibration]], why: str
+                         ) -> tuple[list[str], Calibration, str]:
+    """Calibrate each option of ``options`` (candidates switched on together,
+    ``calibration_of(names)(refine=0)``) and keep the one whose runs at its calibrated values fit
+    the training rows best: the lowest chi-square over the training rows every one of them has a
+    value on, plus k ln n for its k parameters over those n rows (BIC with sigma known). The
+    trace's signatures are changes from the scene's values at two levels, fitted as straight
+    lines (and, for a pair, its corner); a calibration runs each option over its range, where
+    effects that start alike part and a second effect that only fitted the noise of two levels
+    calibrates to nothing. ``why``: the report's reason the options were compared.
+    Returns the names kept, their calibration and a sentence for the report."""
+    opts = [tuple(o) for o in options]
+    cals = {o: calibration_of(list(o))(refine=0) for o in opts}
+    first = cals[opts[0]]
     rows = [i for i in first.train if all(math.isfinite(c.residual_after[i]) for c in cals.values())]
-    score = {n: float(sum((c.residual_after[i] / c.sigma[i]) ** 2 for i in rows)) + len(c.values) * math.log(
-        max(1, len(rows))) for n, c in cals.items()}
-    keep = min(names, key=lambda n: score[n])
-    said = (f"the trace cannot tell {names[0]} from {', '.join(names[1:])} (BIC within 2): each was calibrated, and "
-            f"the training rows' chi-square after, plus k ln n, is " + ", ".join(
-                f"{score[n]:.3g} with {n} ({_values_text(cals[n].values)})"
-                for n in names) + f" over {len(rows)} rows: {keep} is switched on")
-    return keep, cals[keep], said
+    score = {o: float(sum((c.residual_after[i] / c.sigma[i]) ** 2 for i in rows)) + len(c.values) * math.log(
+        max(1, len(rows))) for o, c in cals.items()}
+    keep = min(opts, key=lambda o: score[o])
+    said = (f"{why}: each was calibrated, and the training rows' chi-square after, plus k ln n, is " + ", ".join(
+                f"{score[o]:.3g} with {' + '.join(o)} ({_values_text(cals[o].values)})" for o in opts)
+            + f" over {len(rows)} rows: {' + '.join(keep)} is switched on")
+    return list(keep), cals[keep], said
 
 
 def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLike],
@@ -308,9 +312,10 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                sensitivity_trajectories: int = SENSITIVITY_TRAJECTORIES, pair_candidates: int = PAIR_CANDIDATES,
                bed_scatter: bool = False, **validate_options: Any) -> LoopResult:
     """The loop on ``data`` (a :class:`MeasuredData` or CSV paths): trace every candidate
-    (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on the one
-    the trace picks (:attr:`Trace.pick`; where the trace cannot tell it from others, each is
-    calibrated and the training rows decide, :func:`_decided_by_training`), calibrate it on the
+    (default all registered, :data:`~warpdem.loop.candidates.CANDIDATES`), switch on what the
+    trace picks (:attr:`Trace.picks`; where the trace cannot tell its one pick from others, each
+    is calibrated, and where it picks two at once, the two together and each alone are: the
+    training rows decide, :func:`_decided_by_training`), calibrate it on the
     training split (one condition in ``holdout_every`` held out,
     :func:`~warpdem.loop.calibrate.split_conditions`; ``held_out``: the conditions named
     instead, :func:`~warpdem.loop.calibrate.held_out_split`) and, while more than noise is left
@@ -323,7 +328,8 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
     ``sensitivity_trajectories``: the Morris trajectories of each candidate of two or more
     parameters in each trace (:func:`~warpdem.loop.trace.signature`); ``pair_candidates``: the
     candidates of each trace whose pairs are run together (:func:`~warpdem.loop.trace.trace`): a
-    pair that beats each of its candidates alone is switched on at once (:attr:`Trace.picks`).
+    pair that beats each of its candidates alone is picked at once (:attr:`Trace.picks`), and kept
+    where its calibration fits the training rows better than each alone's.
     ``bed_scatter``: each trace's noise floor and each calibration's weights count the scatter
     of the one bed a row measured once was measured on (at least one run's seed spread of the
     model traced, :func:`~warpdem.loop.trace.noise_floor`); the yardstick after a calibration
@@ -432,14 +438,23 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
         cal = None
         on_names = {c.name for c in switched}
         rivals = [n for n in tr.indistinct if n not in on_names]
+        names = [c.name for c in new]
+        options: list[list[str]] = []
         if len(new) == 1 and rivals:  # the trace cannot tell them apart: each calibrated, the training rows decide
-            name, cal, said = _decided_by_training([new[0].name, *rivals], lambda n: stage_step([n]))
+            options = [names, *([r] for r in rivals)]
+            why = f"the trace cannot tell {names[0]} from {', '.join(rivals)} (BIC within 2)"
+        elif len(new) > 1:  # two at once: together and each alone calibrated, the training rows decide
+            options = [names, *([n] for n in names)]
+            why = (f"the trace picks {' and '.join(names)} "
+                   + ("run together" if tr.joint is not None else "(the second beside the first)"))
+        if options:
+            kept, cal, said = _decided_by_training(options, stage_step, why)
             notes.append(f"stage {k + 1}: {said}" if switched else said)
-            new = [tr.signatures[name].candidate]
-            step = stage_step([name])
+            new = [tr.signatures[n].candidate for n in kept]
+            step = stage_step(kept)
         switched += new
         measured_on += [tr.signatures[c.name] for c in new]
-        if tr.joint is not None:
+        if tr.joint is not None and len(new) > 1:  # the pair's corner is a setting of the model switched on
             measured_on.append(tr.pair_signatures[tr.joint.candidate])
         # a stage's calibration only sets the model the next trace starts from: only the last is refined
         if cal is None:

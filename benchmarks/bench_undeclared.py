@@ -1,0 +1,222 @@
+#!/usr/bin/env python
+"""The undeclared-effect table: the loop on every case of the end-to-end tests, the cases in
+parallel processes on one device; JSON out.
+
+The cases, their data and the loop's options are those of ``tests/loop/test_undeclared.py``
+(``tests/loop/undeclared.py``: ``CASES``, ``OPTIONS``, ``make_data``), in the same folder layout,
+so that the folder ``--keep DIR`` then serves the test module as ``WARPDEM_LOOP_E2E_DIR`` and it
+runs nothing::
+
+    python benchmarks/bench_undeclared.py --device cuda:0 --worlds 20 --processes 12 --keep out/e2e
+    WARPDEM_LOOP_E2E=1 WARPDEM_LOOP_E2E_DIR=out/e2e WARPDEM_LOOP_E2E_DEVICE=cuda:0 \
+        pytest tests/loop/test_undeclared.py
+
+How the work is shared out: each case's data in its own process; then the baseline and every
+candidate's signature, which depend on the data's conditions only, not on what is hidden (the
+control's baseline and first signature, then each other signature in its own process); then the
+control's loop on them; then every other case in its own process, in a folder of its own holding hard
+links to the control's runs (a run folder is written by one process at a time: its lock), each
+case's loop once per ``--bed-scatter`` setting asked for, these sharing the case's runs; last,
+every case's runs linked into the shared folder ``DIR/loop``. A run already complete in a folder
+is read, not run again, so a call cut short goes on where it stopped.
+
+Reported per case and setting: the trace's verdict and first five candidates, what was switched
+on, the calibrated values with their uncertainty, the held-out RMS residual/sigma before and
+after and their ratio, what noise alone would leave after (and the chi-square p of the error
+after against it), and the seconds; each loop's whole record (``LoopResult.describe``) goes to
+``DIR/tables/CASE-bed_scatter-on|off.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "loop"))
+
+CONTROL = "control"
+"""The case whose loop runs first and alone: nothing hidden, so it calibrates nothing and its
+runs are the baseline and the signatures every case shares."""
+
+
+def _options(root: Path, device: str) -> dict:
+    """The run options the test module gives ``make_data`` and ``close_loop``."""
+    return dict(cache_dir=root / "beds", frame_stride=100_000, device=device)
+
+
+def _quiet() -> None:
+    import warp as wp
+
+    wp.config.quiet = True
+
+
+def make_case_data(case: str, root: str, device: str, worlds: int) -> float:
+    """Make the case's measured CSV (``DIR/data/CASE.csv``); returns the seconds."""
+    from undeclared import CASES, make_data
+
+    _quiet()
+    t0 = time.perf_counter()
+    make_data(Path(root) / "data", CASES[case], name=f"{case}.csv", worlds=worlds, **_options(Path(root), device))
+    return time.perf_counter() - t0
+
+
+def loop_case(case: str, root: str, out_dir: str, device: str, worlds: int, settings: list[bool],
+              candidates: list[str] | None) -> list[dict]:
+    """The loop on the case's data into ``out_dir`` once per ``bed_scatter`` setting of
+    ``settings``, one after another (the later reuse the earlier's runs); each record to
+    ``DIR/tables``; returns the table's rows."""
+    return [_loop_once(case, Path(root), out_dir, device, worlds, s, candidates) for s in settings]
+
+
+def _loop_once(case: str, root_p: Path, out_dir: str, device: str, worlds: int, bed_scatter: bool,
+               candidates: list[str] | None) -> dict:
+    from undeclared import CASES, OPTIONS
+
+    from warpdem.io.run_folder import json_ready, write_json
+    from warpdem.loop.loop import close_loop
+
+    _quiet()
+    t0 = time.perf_counter()
+    res = close_loop(root_p / "data" / f"{case}.csv", candidates, out_dir=out_dir, worlds=worlds,
+                     bed_scatter=bed_scatter, write_report=False, **OPTIONS, **_options(root_p, device))
+    seconds = time.perf_counter() - t0
+    tables = root_p / "tables"
+    tables.mkdir(parents=True, exist_ok=True)
+    write_json(tables / f"{case}-bed_scatter-{'on' if bed_scatter else 'off'}.json", res.describe())
+    tr, cal = res.trace, res.calibration
+    row = {"case": case, "hidden": CASES[case], "bed_scatter": bed_scatter, "seconds": seconds,
+           "verdict": tr.verdict, "best": None if tr.best is None else tr.best.candidate,
+           "indistinct": list(tr.indistinct), "joint": None if tr.joint is None else tr.joint.candidate,
+           "ranking": [{"candidate": f.candidate, "explained_fraction": f.explained_fraction,
+                        "f_pvalue": f.f_pvalue} for f in tr.ranking[:5]],
+           "switched_on": res.switched_on, "notes": res.notes}
+    if cal is not None:
+        held = cal.held_out()
+        row.update(calibrated={k: {"value": v, "std": cal.std[k]} for k, v in cal.values.items()},
+                   held_out_before=held["before"]["all"]["rms_normalised"],
+                   held_out_after=held["after"]["all"]["rms_normalised"], held_out_ratio=cal.held_out_ratio,
+                   held_out_noise_rms=cal.held_out_noise_rms, held_out_after_pvalue=cal.held_out_after_pvalue)
+    return json_ready(row)
+
+
+def signature_runs(case: str, root: str, out_dir: str, device: str, worlds: int, candidate: str) -> float:
+    """The baseline and the one ``candidate``'s signature of the case's loop, into ``out_dir``
+    (``close_loop`` tracing that candidate alone, calibrating nothing); returns the seconds."""
+    from undeclared import OPTIONS
+
+    from warpdem.loop.loop import close_loop
+
+    _quiet()
+    t0 = time.perf_counter()
+    close_loop(Path(root) / "data" / f"{case}.csv", [candidate], out_dir=out_dir, worlds=worlds,
+               calibrate_best=False, write_report=False, **OPTIONS, **_options(Path(root), device))
+    return time.perf_counter() - t0
+
+
+def complete_runs(runs: Path) -> list[Path]:
+    """The run folders under ``runs`` that hold a complete run (their metrics written)."""
+    return sorted(p.parent for p in runs.glob("*/metrics.json")) if runs.is_dir() else []
+
+
+def link_runs(src: Path, dst: Path) -> int:
+    """Hard-link every complete run folder of ``src`` (a loop's ``runs`` folder) that ``dst``
+    lacks into ``dst``; returns how many. A reused run is read, never written, so the two
+    folders may share its files."""
+    dst.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for folder in complete_runs(src):
+        target = dst / folder.name
+        if not target.exists():
+            shutil.copytree(folder, target, copy_function=os.link, ignore=shutil.ignore_patterns(".lock"))
+            n += 1
+    return n
+
+
+def main() -> int:
+    from common import emit, run_header
+    from undeclared import CASES, _scene_beside
+
+    from warpdem.io.run_folder import json_ready
+    from warpdem.run import check_device, check_worlds
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--worlds", type=int, default=20, help="runs of a validation packed as worlds of one model")
+    ap.add_argument("--processes", type=int, default=os.cpu_count() or 1, help="cases at a time")
+    ap.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES))
+    ap.add_argument("--candidates", nargs="+", help="the catalogue's candidates to trace (default all)")
+    ap.add_argument("--bed-scatter", choices=("off", "on", "both"), default="both",
+                    help="the loop's bed_scatter setting(s) run on each case")
+    ap.add_argument("--keep", type=Path, required=True, help="the folder of the runs (WARPDEM_LOOP_E2E_DIR)")
+    ap.add_argument("--out", help="also write the JSON here")
+    args = ap.parse_args()
+    device = check_device(args.device)
+    check_worlds(args.worlds)
+    if args.processes < 1:
+        ap.error(f"--processes = {args.processes}: must be a whole number >= 1")
+    settings = {"off": [False], "on": [True], "both": [False, True]}[args.bed_scatter]
+    root = args.keep.resolve()
+    _scene_beside(root / "data")  # written once here, not by processes at once
+    cases = list(dict.fromkeys([CONTROL, *args.cases])) if CONTROL in args.cases else list(args.cases)
+    others = [c for c in cases if c != CONTROL]
+    ctx = multiprocessing.get_context("spawn")  # no process inherits a CUDA context
+    t0 = time.perf_counter()
+    data_s: dict[str, float] = {}
+    rows: list[dict] = []
+    with ProcessPoolExecutor(max_workers=args.processes, mp_context=ctx) as pool:
+        # the first case's data alone: every process after it finds the kernels compiled
+        data_s[cases[0]] = pool.submit(make_case_data, cases[0], str(root), device, args.worlds).result()
+        futures = {c: pool.submit(make_case_data, c, str(root), device, args.worlds) for c in cases[1:]}
+        data_s.update({c: f.result() for c, f in futures.items()})
+        t1 = time.perf_counter()
+        shared = root / "loop"
+        if CONTROL in cases:
+            # the baseline and the first signature, then the other signatures side by side, each
+            # in a folder of its own holding links to the baseline's runs
+            from warpdem.loop.candidates import CANDIDATES
+
+            names = list(args.candidates or CANDIDATES)
+            pool.submit(signature_runs, CONTROL, str(root), str(shared), device, args.worlds, names[0]).result()
+            parts = []
+            for name in names[1:]:
+                own = root / "signatures" / name
+                link_runs(shared / "runs", own / "runs")
+                parts.append(pool.submit(signature_runs, CONTROL, str(root), str(own), device, args.worlds, name))
+            for name, f in zip(names[1:], parts):
+                try:
+                    f.result()
+                except Exception as exc:  # the control's loop runs that signature again, and says why it fails
+                    rows.append({"case": CONTROL, "signature": name, "error": f"{type(exc).__name__}: {exc}"})
+            for name in names[1:]:
+                link_runs(root / "signatures" / name / "runs", shared / "runs")
+            rows += pool.submit(loop_case, CONTROL, str(root), str(shared), device, args.worlds, settings,
+                                args.candidates).result()
+        t2 = time.perf_counter()
+        pending = []
+        for case in others:  # each case in a folder of its own, holding links to the shared runs
+            own = root / "cases" / case
+            link_runs(shared / "runs", own / "runs")
+            pending.append(pool.submit(loop_case, case, str(root), str(own), device, args.worlds, settings,
+                                       args.candidates))
+        for case, f in zip(others, pending):
+            try:
+                rows += f.result()
+            except Exception as exc:  # one case's failure costs its rows only
+                rows.append({"case": case, "error": f"{type(exc).__name__}: {exc}"})
+    t3 = time.perf_counter()
+    linked = sum(link_runs(root / "cases" / c / "runs", shared / "runs") for c in others)
+    doc = {**run_header(), "device": device, "worlds": args.worlds, "processes": args.processes, "cases": cases,
+           "bed_scatter": args.bed_scatter, "data_s": t1 - t0, "control_s": t2 - t1, "cases_s": t3 - t2,
+           "data_s_per_case": data_s, "runs": len(complete_runs(shared / "runs")), "linked": linked, "rows": rows}
+    emit(json_ready(doc), args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
