@@ -34,7 +34,7 @@ from common import emit, run_header
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "loop"))
 
-from undeclared import make_data  # noqa: E402
+from undeclared import make_data, run_options  # noqa: E402
 
 from warpdem.io.run_folder import json_ready  # noqa: E402
 from warpdem.loop.loop import close_loop  # noqa: E402
@@ -59,16 +59,15 @@ def main() -> int:
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench_loop_"))
     conditions = tuple(f"opener.shape.rake_angle_deg={a!r};opener.depth_m={d!r}" for d in args.depths
                        for a in args.rakes)
-    options = dict(cache_dir=root / "beds", frame_stride=100_000)
+    options = run_options(root, device)
 
     def quiet(_msg: str) -> None:
         pass
 
     t0 = time.perf_counter()
-    data = make_data(root / "data", args.hidden, name="measured.csv", conditions=conditions, device=device,
-                     **options)
+    data = make_data(root / "data", args.hidden, name="measured.csv", conditions=conditions, **options)
     t1 = time.perf_counter()
-    res = close_loop(data, scene_set="paper", device=device, out_dir=root / "loop", design_points=4, stages=1,
+    res = close_loop(data, scene_set="paper", out_dir=root / "loop", design_points=4, stages=1,
                      worlds=args.worlds, bed_scatter=args.bed_scatter, log=quiet, **options)
     t2 = time.perf_counter()
     records = [json.loads(p.read_text()) for p in (root / "loop" / "runs").glob("*/run.json")]

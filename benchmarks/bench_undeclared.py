@@ -45,11 +45,6 @@ CONTROL = "control"
 runs are the baseline and the signatures every case shares."""
 
 
-def _options(root: Path, device: str) -> dict:
-    """The run options the test module gives ``make_data`` and ``close_loop``."""
-    return dict(cache_dir=root / "beds", frame_stride=100_000, device=device)
-
-
 def _quiet() -> None:
     import warp as wp
 
@@ -58,11 +53,11 @@ def _quiet() -> None:
 
 def make_case_data(case: str, root: str, device: str, worlds: int) -> float:
     """Make the case's measured CSV (``DIR/data/CASE.csv``); returns the seconds."""
-    from undeclared import CASES, make_data
+    from undeclared import CASES, make_data, run_options
 
     _quiet()
     t0 = time.perf_counter()
-    make_data(Path(root) / "data", CASES[case], name=f"{case}.csv", worlds=worlds, **_options(Path(root), device))
+    make_data(Path(root) / "data", CASES[case], name=f"{case}.csv", worlds=worlds, **run_options(Path(root), device))
     return time.perf_counter() - t0
 
 
@@ -76,7 +71,7 @@ def loop_case(case: str, root: str, out_dir: str, device: str, worlds: int, sett
 
 def _loop_once(case: str, root_p: Path, out_dir: str, device: str, worlds: int, bed_scatter: bool,
                candidates: list[str] | None) -> dict:
-    from undeclared import CASES, OPTIONS
+    from undeclared import CASES, OPTIONS, run_options
 
     from warpdem.io.run_folder import json_ready, write_json
     from warpdem.loop.loop import close_loop
@@ -84,7 +79,7 @@ def _loop_once(case: str, root_p: Path, out_dir: str, device: str, worlds: int, 
     _quiet()
     t0 = time.perf_counter()
     res = close_loop(root_p / "data" / f"{case}.csv", candidates, out_dir=out_dir, worlds=worlds,
-                     bed_scatter=bed_scatter, write_report=False, **OPTIONS, **_options(root_p, device))
+                     bed_scatter=bed_scatter, write_report=False, **OPTIONS, **run_options(root_p, device))
     seconds = time.perf_counter() - t0
     tables = root_p / "tables"
     tables.mkdir(parents=True, exist_ok=True)
@@ -108,14 +103,14 @@ def _loop_once(case: str, root_p: Path, out_dir: str, device: str, worlds: int, 
 def signature_runs(case: str, root: str, out_dir: str, device: str, worlds: int, candidate: str) -> float:
     """The baseline and the one ``candidate``'s signature of the case's loop, into ``out_dir``
     (``close_loop`` tracing that candidate alone, calibrating nothing); returns the seconds."""
-    from undeclared import OPTIONS
+    from undeclared import OPTIONS, run_options
 
     from warpdem.loop.loop import close_loop
 
     _quiet()
     t0 = time.perf_counter()
     close_loop(Path(root) / "data" / f"{case}.csv", [candidate], out_dir=out_dir, worlds=worlds,
-               calibrate_best=False, write_report=False, **OPTIONS, **_options(Path(root), device))
+               calibrate_best=False, write_report=False, **OPTIONS, **run_options(Path(root), device))
     return time.perf_counter() - t0
 
 

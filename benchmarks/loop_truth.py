@@ -25,9 +25,13 @@ import numpy as np
 import warp as wp
 from common import emit, run_header
 
-from warpdem.loop.calibrate import error_summary
-from warpdem.run import check_device
-from warpdem.validation import load_measured, validate
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "loop"))
+
+from undeclared import run_options  # noqa: E402
+
+from warpdem.loop.calibrate import error_summary  # noqa: E402
+from warpdem.run import check_device  # noqa: E402
+from warpdem.validation import load_measured, validate  # noqa: E402
 
 
 def main() -> int:
@@ -58,8 +62,8 @@ def main() -> int:
             w.writerow(line)
     data = load_measured([truth])
     seeds = report["trace"]["seeds"]
-    options = dict(device=device, cache_dir=args.keep / "beds", frame_stride=100_000, worlds=args.worlds,
-                   plots=False, write_report=False, log=lambda _m: None)
+    options = dict(run_options(args.keep, device), worlds=args.worlds, plots=False, write_report=False,
+                   log=lambda _m: None)
     runs = []  # the scene's own seed (None) and the noise seeds: two validations, one list of seeds each
     for part in ([None] if None in seeds else []), [s for s in seeds if s is not None]:
         if part:

@@ -36,7 +36,7 @@ import os
 from pathlib import Path
 
 import pytest
-from undeclared import CASES, OPTIONS, make_data
+from undeclared import CASES, OPTIONS, make_data, run_options
 
 from warpdem.loop import NONE_BEYOND_NOISE
 from warpdem.loop.loop import close_loop
@@ -61,7 +61,7 @@ def root(tmp_path_factory):
 @pytest.fixture(scope="module")
 def looped(root):
     """Case name -> its LoopResult (the runs shared through one run folder)."""
-    opts = dict(cache_dir=root / "beds", frame_stride=100_000, device=DEVICE)
+    opts = run_options(root, DEVICE)
     out = {}
 
     def get(name):
@@ -160,7 +160,7 @@ def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(loope
 
 def test_a_second_call_runs_nothing(looped, root):
     first = looped("control")
-    opts = dict(cache_dir=root / "beds", frame_stride=100_000, device=DEVICE)
+    opts = run_options(root, DEVICE)
     again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", **OPTIONS, **opts)
     assert all(r.status == "reused" for r in again.trace.baseline.runs)
     assert [f.candidate for f in again.trace.ranking] == [f.candidate for f in first.trace.ranking]

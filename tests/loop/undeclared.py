@@ -48,6 +48,14 @@ def _scene_beside(folder: Path) -> Path:
     return scene
 
 
+def run_options(root: Path, device: str = "cpu") -> dict:
+    """The run options of the end-to-end runs kept under ``root``, for :func:`make_data` and
+    ``close_loop`` alike: the settled beds in ``root/beds``, no frame but the pass's first (the
+    loop reads the force means, not the trajectory), on ``device``. Every call with the same
+    options and folder reuses the runs made before."""
+    return dict(cache_dir=Path(root) / "beds", frame_stride=100_000, device=device)
+
+
 def measured_csv(folder: Path, conditions: Sequence[str], kinds: Sequence[str] | None = None) -> Path:
     """``folder/measured.csv``: one draught row per condition of the tiny bin (1.0 N, uncertainty
     0.03 N; of kind ``kinds[i]``, default ``value``, a ``trend`` row swept over the depth), beside

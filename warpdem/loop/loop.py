@@ -434,7 +434,6 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
                                      seed_spread=switched_spread(first.baseline, list(measured)), alpha=alpha,
                                      **run)
 
-        step = stage_step([c.name for c in new])
         cal = None
         on_names = {c.name for c in switched}
         rivals = [n for n in tr.indistinct if n not in on_names]
@@ -448,10 +447,10 @@ def close_loop(data: MeasuredData | str | os.PathLike | Sequence[str | os.PathLi
             why = (f"the trace picks {' and '.join(names)} "
                    + ("run together" if tr.joint is not None else "(the second beside the first)"))
         if options:
-            kept, cal, said = _decided_by_training(options, stage_step, why)
+            names, cal, said = _decided_by_training(options, stage_step, why)
             notes.append(f"stage {k + 1}: {said}" if switched else said)
-            new = [tr.signatures[n].candidate for n in kept]
-            step = stage_step(kept)
+            new = [tr.signatures[n].candidate for n in names]
+        step = stage_step(names)
         switched += new
         measured_on += [tr.signatures[c.name] for c in new]
         if tr.joint is not None and len(new) > 1:  # the pair's corner is a setting of the model switched on
