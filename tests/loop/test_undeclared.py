@@ -23,7 +23,10 @@ Each case lists the outcome recorded in docs/loop.md for the CPU's runs; the cas
 cannot decide are marked xfail with the reason. With one bed a condition those outcomes are of
 one realization of the data: a GPU, which sums the contact forces in another order, makes
 another from the same seeds, and on one H100's several of these tests fail (docs/loop.md, "The
-same cases on another realization"). About 3 000 short runs (about eight hours of one CPU core; the
+same cases on another realization"); with three replicates a condition
+(``bench_undeclared.py --seeds 7 8 9``) the H100's verdicts of the strong effects hold over four
+data sets (docs/loop.md, "Replicated data"). The criteria are ``undeclared.judge``'s, which the
+benchmark reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
 the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py covers the same machinery
@@ -36,7 +39,7 @@ import os
 from pathlib import Path
 
 import pytest
-from undeclared import CASES, OPTIONS, make_data, run_options
+from undeclared import CASES, HALF, OPTIONS, TARGETS, judge, make_data, run_options
 
 from warpdem.loop import NONE_BEYOND_NOISE
 from warpdem.loop.loop import close_loop
@@ -72,28 +75,41 @@ def looped(root):
     return get
 
 
-def _named_and_recovered(res, candidate, parameter, true, tolerance):
-    assert _named_recovered_and_held_out(res, candidate, parameter, true, tolerance) <= 0.5, res.calibration.markdown()
+def _named_recovered_and_held_out(looped, case):
+    """The case's loop (:func:`undeclared.judge`): the effect of ``TARGETS[case]`` named --
+    the one effect the loop switches on, beyond noise in the trace (first, or as good as the
+    first and kept by the calibrations, :func:`warpdem.loop.loop._decided_by_training`) -- and
+    recovered within its tolerance; returns the held-out ratio after/before."""
+    res = looped(case)
+    got, t = judge(case, res), TARGETS[case]
+    assert got["named"], res.trace.markdown()
+    assert got["recovered"], f"{t}: " + res.calibration.markdown()
+    assert res.calibration.held_out_ratio is not None
+    return res.calibration.held_out_ratio
+
+
+def _named_and_recovered(looped, case):
+    assert _named_recovered_and_held_out(looped, case) <= HALF, looped(case).calibration.markdown()
 
 
 def test_a_hidden_cohesion_is_named_and_recovered(looped):
-    _named_recovered_and_held_out(looped("cohesion"), "jkr_cohesion", "surface_energy", 3.0, 1.0)
+    _named_recovered_and_held_out(looped, "cohesion")
 
 
 @pytest.mark.xfail(reason="the held-out error falls to 0.61 of what it was: cohesive runs scatter between seeds "
                           "many times more than the baseline's (docs/loop.md)", strict=True)
 def test_a_hidden_cohesion_halves_the_held_out_error(looped):
-    assert _named_recovered_and_held_out(looped("cohesion"), "jkr_cohesion", "surface_energy", 3.0, 1.0) <= 0.5
+    assert _named_recovered_and_held_out(looped, "cohesion") <= HALF
 
 
 def test_a_hidden_soil_tool_friction_is_named_recovered_and_halves_the_held_out_error(looped):
-    _named_and_recovered(looped("tool_friction"), "soil_tool_friction", "static_friction", 0.75, 0.15)
+    _named_and_recovered(looped, "tool_friction")
 
 
 @pytest.mark.xfail(reason="on this bin rolling friction 0.5 moves the forces by about the seed noise (docs/loop.md)",
                    strict=True)
 def test_a_hidden_rolling_friction_is_named_recovered_and_halves_the_held_out_error(looped):
-    _named_and_recovered(looped("rolling"), "rolling_resistance", "rolling_friction", 0.5, 0.15)
+    _named_and_recovered(looped, "rolling")
 
 
 def test_a_strong_hidden_rolling_friction_is_named(looped):
@@ -107,22 +123,21 @@ def test_a_strong_hidden_rolling_friction_is_named(looped):
                           "calibration they are barely beyond noise, chi-square p 0.0084), and their error rises "
                           "to 1.44 of what it was (docs/loop.md)", strict=True)
 def test_a_strong_hidden_rolling_friction_halves_the_held_out_error(looped):
-    assert looped("rolling_high").calibration.held_out_ratio <= 0.5
+    assert looped("rolling_high").calibration.held_out_ratio <= HALF
 
 
 @pytest.mark.xfail(reason="0.686 +- 0.11 is found (docs/loop.md)", strict=True)
 def test_a_strong_hidden_rolling_friction_is_recovered(looped):
-    assert looped("rolling_high").calibration.values["rolling_friction"] == pytest.approx(0.9, abs=0.2)
+    assert judge("rolling_high", looped("rolling_high"))["recovered"]
 
 
 def test_a_hidden_tool_adhesion_is_named_recovered_and_halves_the_held_out_error(looped):
-    _named_and_recovered(looped("tool_adhesion"), "jkr_tool_adhesion", "surface_energy", 4.0, 1.5)
+    _named_and_recovered(looped, "tool_adhesion")
 
 
 def test_with_nothing_hidden_no_candidate_explains_the_residual_beyond_noise(looped):
     res = looped("control")
-    assert res.trace.best is None and res.trace.verdict == NONE_BEYOND_NOISE, res.trace.markdown()
-    assert res.calibration is None
+    assert judge("control", res)["quiet"] and res.trace.verdict == NONE_BEYOND_NOISE, res.trace.markdown()
 
 
 def test_two_hidden_effects_are_both_found(looped):
@@ -131,15 +146,15 @@ def test_two_hidden_effects_are_both_found(looped):
     together with their interaction measured, the pair beats each alone and the shape; both are
     ranked above the rest and switched on at once."""
     res = looped("two")
-    tr = res.trace
-    assert tr.joint is not None and tr.joint.candidate == "soil_tool_friction + jkr_cohesion", tr.markdown()
-    assert set(res.switched_on) == {"soil_tool_friction", "jkr_cohesion"}, res.markdown()
+    got = judge("two", res)
+    assert got["together"], res.trace.markdown()
+    assert got["both_on"], res.markdown()
 
 
 def test_two_hidden_effects_calibrated_together_halve_the_held_out_error(looped):
     cal = looped("two").calibration
     assert cal is not None and cal.values["jkr_cohesion.surface_energy"] == pytest.approx(3.0, abs=1.0)
-    assert cal.held_out_ratio is not None and cal.held_out_ratio <= 0.5, cal.markdown()
+    assert cal.held_out_ratio is not None and cal.held_out_ratio <= HALF, cal.markdown()
 
 
 @pytest.mark.xfail(reason="the joint calibration finds a tool friction of 1.14 +- 0.04 for 0.75 (docs/loop.md)",
@@ -170,34 +185,22 @@ def test_a_second_call_runs_nothing(looped, root):
 @pytest.mark.xfail(reason="on this bin soil friction 0.6 -> 0.8 moves the forces by about the seed noise: no "
                           "candidate is beyond noise (docs/loop.md)", strict=True)
 def test_a_hidden_soil_friction_is_named_recovered_and_halves_the_held_out_error(looped):
-    _named_and_recovered(looped("soil_friction"), "soil_friction", "static_friction", 0.8, 0.15)
-
-
-def _named_recovered_and_held_out(res, candidate, parameter, true, tolerance):
-    """Named -- the one effect the loop switches on, beyond noise in the trace (first, or as good
-    as the first and kept by the calibrations, :func:`warpdem.loop.loop._decided_by_training`) --
-    and recovered within ``tolerance``; returns the held-out ratio after/before."""
-    tr, cal = res.trace, res.calibration
-    assert res.switched_on == [candidate], tr.markdown()
-    assert tr.best is not None and candidate in [tr.best.candidate, *tr.indistinct], tr.markdown()
-    assert cal is not None and cal.values[parameter] == pytest.approx(true, abs=tolerance), cal.markdown()
-    assert cal.held_out_ratio is not None
-    return cal.held_out_ratio
+    _named_and_recovered(looped, "soil_friction")
 
 
 def test_a_hidden_impact_damping_is_named_recovered_and_halves_the_held_out_error(looped):
-    _named_and_recovered(looped("impact_damping"), "impact_damping", "restitution", 0.25, 0.15)
+    _named_and_recovered(looped, "impact_damping")
 
 
 def test_hidden_bonds_are_named_recovered_and_halve_the_held_out_error(looped):
-    _named_and_recovered(looped("bonds"), "bond_strength", "bond_strength", 5.0e4, 2.0e4)
+    _named_and_recovered(looped, "bonds")
 
 
 def test_a_hidden_particle_shape_is_named_and_recovered(looped):
-    _named_recovered_and_held_out(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)
+    _named_recovered_and_held_out(looped, "shape")
 
 
 @pytest.mark.xfail(reason="the held-out error falls to 0.59 of what it was, within what the dual spheres' seed "
                           "scatter leaves there (docs/loop.md)", strict=True)
 def test_a_hidden_particle_shape_halves_the_held_out_error(looped):
-    _named_and_recovered(looped("shape"), "particle_shape", "center_distance_ratio", 0.35, 0.15)
+    _named_and_recovered(looped, "shape")

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import csv
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -135,3 +137,65 @@ OPTIONS = dict(scene_set="paper", design_points=4, stages=1, log=lambda m: None)
 """The loop's own seeds (the baseline's five, the signatures' three, the residual's two); one
 stage each: a second runs every signature again from the calibrated model (about 45 min of one
 core here)."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the loop is to find where one effect is hidden: the candidate that represents it, its
+    parameter (as the calibration names it), the hidden value and the tolerance within which the
+    calibrated value counts as recovered (both in the parameter's unit)."""
+
+    candidate: str
+    parameter: str
+    value: float
+    tolerance: float
+
+
+TARGETS = {
+    "tool_friction": Target("soil_tool_friction", "static_friction", 0.75, 0.15),
+    "cohesion": Target("jkr_cohesion", "surface_energy", 3.0, 1.0),
+    "rolling": Target("rolling_resistance", "rolling_friction", 0.5, 0.15),
+    "rolling_high": Target("rolling_resistance", "rolling_friction", 0.9, 0.2),
+    "tool_adhesion": Target("jkr_tool_adhesion", "surface_energy", 4.0, 1.5),
+    "soil_friction": Target("soil_friction", "static_friction", 0.8, 0.15),
+    "impact_damping": Target("impact_damping", "restitution", 0.25, 0.15),
+    "bonds": Target("bond_strength", "bond_strength", 5.0e4, 2.0e4),
+    "shape": Target("particle_shape", "center_distance_ratio", 0.35, 0.15),
+    "other_form": Target("jkr_cohesion", "surface_energy", 3.0, 1.0),
+}
+"""Case of one hidden effect -> what the loop is to find (``other_form``: the same cohesion made
+under EDEM's conventions, the candidate's form being warpdem's)."""
+
+PAIRS = {"two": frozenset({"soil_tool_friction", "jkr_cohesion"})}
+"""Case of two hidden effects -> the two candidates to be found together."""
+
+HALF = 0.5
+"""The held-out error after / before at which the loop has cut it by at least half."""
+
+
+def judge(case: str, res: Any) -> dict[str, bool | None]:
+    """The issue's criteria on a case's ``LoopResult``: for one hidden effect (:data:`TARGETS`),
+    ``named`` (the one effect switched on, beyond noise in the trace: first, or as good as the
+    first and kept by the calibrations of each), ``recovered`` (named, its calibrated value
+    within the tolerance), ``halved`` (the held-out error after at most :data:`HALF` of before);
+    for two (:data:`PAIRS`), ``together`` (the trace's pair run together is the two) and
+    ``both_on`` (both switched on), ``halved`` as above; for the control, ``quiet`` (no
+    candidate beyond noise). ``passes``: all of them, for two all but ``halved`` (the issue asks
+    that both be found, not how far their joint calibration cuts the error)."""
+    tr, cal = res.trace, res.calibration
+    ratio = None if cal is None else cal.held_out_ratio
+    halved = ratio is not None and ratio <= HALF
+    if case in TARGETS:
+        t = TARGETS[case]
+        named = (res.switched_on == [t.candidate] and tr.best is not None
+                 and t.candidate in [tr.best.candidate, *tr.indistinct])
+        recovered = named and cal is not None and abs(cal.values[t.parameter] - t.value) <= t.tolerance
+        out = {"named": named, "recovered": recovered, "halved": halved}
+    elif case in PAIRS:
+        pair = PAIRS[case]
+        together = tr.joint is not None and frozenset(tr.joint.candidate.split(" + ")) == pair
+        both_on = frozenset(res.switched_on) == pair
+        return {"together": together, "both_on": both_on, "halved": halved, "passes": together and both_on}
+    else:
+        out = {"quiet": tr.best is None and cal is None}
+    return {**out, "passes": all(out.values())}
