@@ -61,18 +61,10 @@ def _quiet() -> None:
     wp.config.quiet = True
 
 
-def data_stem(case: str, seeds: tuple[int, ...]) -> str:
-    """The name (less ``.csv``) of the case's measured data made from the particle ``seeds``:
-    the case's own for the test module's seeds, else with the seeds named (replicates)."""
-    from undeclared import MEASURED_SEEDS
-
-    return case if tuple(seeds) == tuple(MEASURED_SEEDS) else f"{case}-seeds-{'-'.join(map(str, seeds))}"
-
-
 def make_case_data(case: str, root: str, device: str, worlds: int, seeds: tuple[int, ...]) -> float:
-    """Make the case's measured CSV (``DIR/data/STEM.csv``, :func:`data_stem`) from one run per
-    particle seed of ``seeds`` and condition; returns the seconds."""
-    from undeclared import CASES, make_data, run_options
+    """Make the case's measured CSV (``DIR/data/STEM.csv``, ``undeclared.data_stem``) from one
+    run per particle seed of ``seeds`` and condition; returns the seconds."""
+    from undeclared import CASES, data_stem, make_data, run_options
 
     _quiet()
     t0 = time.perf_counter()
@@ -91,7 +83,7 @@ def loop_case(case: str, root: str, out_dir: str, device: str, worlds: int, sett
 
 def _loop_once(case: str, root_p: Path, out_dir: str, device: str, worlds: int, bed_scatter: bool,
                candidates: list[str] | None, seeds: tuple[int, ...]) -> dict:
-    from undeclared import CASES, OPTIONS, judge, run_options
+    from undeclared import CASES, OPTIONS, data_stem, judge, run_options
 
     from warpdem.io.run_folder import json_ready, write_json
     from warpdem.loop.loop import close_loop
@@ -125,7 +117,7 @@ def signature_runs(case: str, root: str, out_dir: str, device: str, worlds: int,
                    seeds: tuple[int, ...]) -> float:
     """The baseline and the one ``candidate``'s signature of the case's loop, into ``out_dir``
     (``close_loop`` tracing that candidate alone, calibrating nothing); returns the seconds."""
-    from undeclared import OPTIONS, run_options
+    from undeclared import OPTIONS, data_stem, run_options
 
     from warpdem.loop.loop import close_loop
 

@@ -23,10 +23,12 @@ Each case lists the outcome recorded in docs/loop.md for the CPU's runs; the cas
 cannot decide are marked xfail with the reason. With one bed a condition those outcomes are of
 one realization of the data: a GPU, which sums the contact forces in another order, makes
 another from the same seeds, and on one H100's several of these tests fail (docs/loop.md, "The
-same cases on another realization"); with three replicates a condition
-(``bench_undeclared.py --seeds 7 8 9``) the H100's verdicts of the strong effects hold over four
-data sets (docs/loop.md, "Replicated data"). The criteria are ``undeclared.judge``'s, which the
-benchmark reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
+same cases on another realization"). The tests ``test_with_replicates_*`` take three beds a
+condition instead (``undeclared.REPLICATE_SEEDS``, each row their mean), as a soil bin
+replicates it: the cohesion, the tool adhesion, the bonds and the control, which pass so on the
+CPU's realization and on each of four replicated data sets of the H100's (docs/loop.md,
+"Replicated data"). The criteria are ``undeclared.judge``'s, which ``bench_undeclared.py``
+reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
 the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py covers the same machinery
@@ -39,7 +41,18 @@ import os
 from pathlib import Path
 
 import pytest
-from undeclared import CASES, HALF, OPTIONS, TARGETS, judge, make_data, run_options
+from undeclared import (
+    CASES,
+    HALF,
+    MEASURED_SEEDS,
+    OPTIONS,
+    REPLICATE_SEEDS,
+    TARGETS,
+    data_stem,
+    judge,
+    make_data,
+    run_options,
+)
 
 from warpdem.loop import NONE_BEYOND_NOISE
 from warpdem.loop.loop import close_loop
@@ -61,18 +74,30 @@ def root(tmp_path_factory):
     return Path(given) if given else tmp_path_factory.mktemp("undeclared")
 
 
-@pytest.fixture(scope="module")
-def looped(root):
-    """Case name -> its LoopResult (the runs shared through one run folder)."""
+def _loops(root, seeds):
+    """Case name -> its LoopResult on data of the particle ``seeds`` (the runs shared through
+    one run folder)."""
     opts = run_options(root, DEVICE)
     out = {}
 
     def get(name):
         if name not in out:
-            path = make_data(root / "data", CASES[name], name=f"{name}.csv", **opts)
+            path = make_data(root / "data", CASES[name], seeds=seeds, name=f"{data_stem(name, seeds)}.csv", **opts)
             out[name] = close_loop(path, out_dir=root / "loop", **OPTIONS, **opts)
         return out[name]
     return get
+
+
+@pytest.fixture(scope="module")
+def looped(root):
+    """Case name -> its LoopResult, one bed a condition."""
+    return _loops(root, MEASURED_SEEDS)
+
+
+@pytest.fixture(scope="module")
+def replicated(root):
+    """Case name -> its LoopResult, three beds a condition (:data:`undeclared.REPLICATE_SEEDS`)."""
+    return _loops(root, REPLICATE_SEEDS)
 
 
 def _named_recovered_and_held_out(looped, case):
@@ -204,3 +229,19 @@ def test_a_hidden_particle_shape_is_named_and_recovered(looped):
                           "scatter leaves there (docs/loop.md)", strict=True)
 def test_a_hidden_particle_shape_halves_the_held_out_error(looped):
     _named_and_recovered(looped, "shape")
+
+
+@pytest.mark.parametrize("case", ["cohesion", "tool_adhesion", "bonds"])
+def test_with_replicates_a_hidden_effect_is_named_recovered_and_halves_the_held_out_error(replicated, case):
+    """Three replicates a condition, each row their mean: the verdict rests on three beds, not
+    one (these three pass on each of four replicated data sets of the H100's realization too,
+    docs/loop.md, "Replicated data")."""
+    res = replicated(case)
+    got = judge(case, res)
+    assert got["named"], res.trace.markdown()
+    assert got["recovered"] and got["halved"], f"{TARGETS[case]}: " + res.calibration.markdown()
+
+
+def test_with_replicates_nothing_hidden_is_found(replicated):
+    res = replicated("control")
+    assert judge("control", res)["quiet"] and res.trace.verdict == NONE_BEYOND_NOISE, res.trace.markdown()

@@ -36,6 +36,15 @@ MEASURED_SEEDS = (7,)
 """The particle seed of each measured condition's run (not the scene's own, 0, nor the loop's
 noise seeds, 1 and 2); more seeds make replicates."""
 
+REPLICATE_SEEDS = (7, 8, 9)
+"""Three replicates a condition, as a soil bin replicates it: each row their mean."""
+
+
+def data_stem(case: str, seeds: Sequence[int] = MEASURED_SEEDS) -> str:
+    """The name (less ``.csv``) of the case's measured data made from the particle ``seeds``:
+    the case's own for :data:`MEASURED_SEEDS`, else with the seeds named."""
+    return case if tuple(seeds) == tuple(MEASURED_SEEDS) else f"{case}-seeds-{'-'.join(map(str, seeds))}"
+
 
 def _row_metrics(i: int) -> tuple[str, ...]:
     return FORCE_METRICS + (BED_METRICS if i == 0 else ())

@@ -282,10 +282,10 @@ def _decided_by_training(options: Sequence[Sequence[str]],
     ``calibration_of(names)(refine=0)``) and keep the one whose runs at its calibrated values fit
     the training rows best: the lowest chi-square over the training rows every one of them has a
     value on, plus k ln n for its k parameters over those n rows (BIC with sigma known). The
-    trace's signatures are changes from the scene's values at two levels, fitted as straight
-    lines (and, for a pair, its corner); a calibration runs each option over its range, where
-    effects that start alike part and a second effect that only fitted the noise of two levels
-    calibrates to nothing. ``why``: the report's reason the options were compared.
+    trace's signatures are changes from the scene's values at two levels, a curve through them
+    and the scene's value (and, for a pair, its corner); a calibration runs each option over its
+    range, where effects that start alike part and a second effect that only fitted the noise of
+    two levels calibrates to nothing. ``why``: the report's reason the options were compared.
     Returns the names kept, their calibration and a sentence for the report."""
     opts = [tuple(o) for o in options]
     cals = {o: calibration_of(list(o))(refine=0) for o in opts}
