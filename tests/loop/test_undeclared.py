@@ -25,9 +25,9 @@ one realization of the data: a GPU, which sums the contact forces in another ord
 another from the same seeds, and on one H100's several of these tests fail (docs/loop.md, "The
 same cases on another realization"). The tests ``test_with_replicates_*`` take three beds a
 condition instead (``undeclared.REPLICATE_SEEDS``, each row their mean), as a soil bin
-replicates it: the cohesion, the tool adhesion, the bonds and the control, which pass so on the
-CPU's realization and on each of four replicated data sets of the H100's (docs/loop.md,
-"Replicated data"). The criteria are ``undeclared.judge``'s, which ``bench_undeclared.py``
+replicates it: the cohesion, the tool adhesion, the bonds and the control (over six replicated
+data sets of the CPU's and the H100's realizations the last three pass on all six, the cohesion
+on five: docs/loop.md, "Replicated data"). The criteria are ``undeclared.judge``'s, which ``bench_undeclared.py``
 reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
@@ -234,8 +234,8 @@ def test_a_hidden_particle_shape_halves_the_held_out_error(looped):
 @pytest.mark.parametrize("case", ["cohesion", "tool_adhesion", "bonds"])
 def test_with_replicates_a_hidden_effect_is_named_recovered_and_halves_the_held_out_error(replicated, case):
     """Three replicates a condition, each row their mean: the verdict rests on three beds, not
-    one (these three pass on each of four replicated data sets of the H100's realization too,
-    docs/loop.md, "Replicated data")."""
+    one (on six replicated data sets of two realizations the tool adhesion and the bonds pass on
+    all six, the cohesion on five, docs/loop.md, "Replicated data")."""
     res = replicated(case)
     got = judge(case, res)
     assert got["named"], res.trace.markdown()
