@@ -62,14 +62,14 @@ def _quiet() -> None:
 
 
 def make_case_data(case: str, root: str, device: str, worlds: int, seeds: tuple[int, ...]) -> float:
-    """Make the case's measured CSV (``DIR/data/STEM.csv``, ``undeclared.data_stem``) from one
-    run per particle seed of ``seeds`` and condition; returns the seconds."""
-    from undeclared import CASES, data_stem, make_data, run_options
+    """Make the case's measured CSV (``undeclared.data_csv``) from one run per particle seed of
+    ``seeds`` and condition; returns the seconds."""
+    from undeclared import CASES, data_csv, make_data, run_options
 
     _quiet()
     t0 = time.perf_counter()
-    make_data(Path(root) / "data", CASES[case], seeds=seeds, name=f"{data_stem(case, seeds)}.csv", worlds=worlds,
-              **run_options(Path(root), device))
+    path = data_csv(Path(root), case, seeds)
+    make_data(path.parent, CASES[case], seeds=seeds, name=path.name, worlds=worlds, **run_options(Path(root), device))
     return time.perf_counter() - t0
 
 
@@ -83,20 +83,20 @@ def loop_case(case: str, root: str, out_dir: str, device: str, worlds: int, sett
 
 def _loop_once(case: str, root_p: Path, out_dir: str, device: str, worlds: int, bed_scatter: bool,
                candidates: list[str] | None, seeds: tuple[int, ...]) -> dict:
-    from undeclared import CASES, OPTIONS, data_stem, judge, run_options
+    from undeclared import CASES, OPTIONS, data_csv, judge, run_options
 
     from warpdem.io.run_folder import json_ready, write_json
     from warpdem.loop.loop import close_loop
 
     _quiet()
     t0 = time.perf_counter()
-    stem = data_stem(case, seeds)
-    res = close_loop(root_p / "data" / f"{stem}.csv", candidates, out_dir=out_dir, worlds=worlds,
+    data = data_csv(root_p, case, seeds)
+    res = close_loop(data, candidates, out_dir=out_dir, worlds=worlds,
                      bed_scatter=bed_scatter, write_report=False, **OPTIONS, **run_options(root_p, device))
     seconds = time.perf_counter() - t0
     tables = root_p / "tables"
     tables.mkdir(parents=True, exist_ok=True)
-    write_json(tables / f"{stem}-bed_scatter-{'on' if bed_scatter else 'off'}.json", res.describe())
+    write_json(tables / f"{data.stem}-bed_scatter-{'on' if bed_scatter else 'off'}.json", res.describe())
     tr, cal = res.trace, res.calibration
     row = {"case": case, "hidden": CASES[case], "seeds": list(seeds), "bed_scatter": bed_scatter, "seconds": seconds,
            "verdict": tr.verdict, "best": None if tr.best is None else tr.best.candidate,
@@ -117,13 +117,13 @@ def signature_runs(case: str, root: str, out_dir: str, device: str, worlds: int,
                    seeds: tuple[int, ...]) -> float:
     """The baseline and the one ``candidate``'s signature of the case's loop, into ``out_dir``
     (``close_loop`` tracing that candidate alone, calibrating nothing); returns the seconds."""
-    from undeclared import OPTIONS, data_stem, run_options
+    from undeclared import OPTIONS, data_csv, run_options
 
     from warpdem.loop.loop import close_loop
 
     _quiet()
     t0 = time.perf_counter()
-    close_loop(Path(root) / "data" / f"{data_stem(case, seeds)}.csv", [candidate], out_dir=out_dir, worlds=worlds,
+    close_loop(data_csv(Path(root), case, seeds), [candidate], out_dir=out_dir, worlds=worlds,
                calibrate_best=False, write_report=False, **OPTIONS, **run_options(Path(root), device))
     return time.perf_counter() - t0
 

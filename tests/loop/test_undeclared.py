@@ -48,7 +48,7 @@ from undeclared import (
     OPTIONS,
     REPLICATE_SEEDS,
     TARGETS,
-    data_stem,
+    data_csv,
     judge,
     make_data,
     run_options,
@@ -82,7 +82,8 @@ def _loops(root, seeds):
 
     def get(name):
         if name not in out:
-            path = make_data(root / "data", CASES[name], seeds=seeds, name=f"{data_stem(name, seeds)}.csv", **opts)
+            path = data_csv(root, name, seeds)
+            make_data(path.parent, CASES[name], seeds=seeds, name=path.name, **opts)
             out[name] = close_loop(path, out_dir=root / "loop", **OPTIONS, **opts)
         return out[name]
     return get
@@ -201,7 +202,7 @@ def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(loope
 def test_a_second_call_runs_nothing(looped, root):
     first = looped("control")
     opts = run_options(root, DEVICE)
-    again = close_loop(root / "data" / "control.csv", out_dir=root / "loop", **OPTIONS, **opts)
+    again = close_loop(data_csv(root, "control"), out_dir=root / "loop", **OPTIONS, **opts)
     assert all(r.status == "reused" for r in again.trace.baseline.runs)
     assert [f.candidate for f in again.trace.ranking] == [f.candidate for f in first.trace.ranking]
 

@@ -40,10 +40,13 @@ REPLICATE_SEEDS = (7, 8, 9)
 """Three replicates a condition, as a soil bin replicates it: each row their mean."""
 
 
-def data_stem(case: str, seeds: Sequence[int] = MEASURED_SEEDS) -> str:
-    """The name (less ``.csv``) of the case's measured data made from the particle ``seeds``:
-    the case's own for :data:`MEASURED_SEEDS`, else with the seeds named."""
-    return case if tuple(seeds) == tuple(MEASURED_SEEDS) else f"{case}-seeds-{'-'.join(map(str, seeds))}"
+def data_csv(root: Path, case: str, seeds: Sequence[int] = MEASURED_SEEDS) -> Path:
+    """Where the end-to-end runs kept under ``root`` keep the case's measured data made from the
+    particle ``seeds`` (:func:`make_data`): ``root/data/CASE.csv`` for :data:`MEASURED_SEEDS`,
+    else with the seeds named, ``root/data/CASE-seeds-7-8-9.csv``. The test module and
+    ``benchmarks/bench_undeclared.py`` share the layout, so the benchmark's folder serves the tests."""
+    stem = case if tuple(seeds) == tuple(MEASURED_SEEDS) else f"{case}-seeds-{'-'.join(map(str, seeds))}"
+    return Path(root) / "data" / f"{stem}.csv"
 
 
 def _row_metrics(i: int) -> tuple[str, ...]:
