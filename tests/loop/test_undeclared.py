@@ -27,8 +27,8 @@ same cases on another realization"). The tests ``test_with_replicates_*`` take t
 condition instead (``undeclared.REPLICATE_SEEDS``, each row their mean), as a soil bin
 replicates it: the cohesion, the tool adhesion, the bonds and the control (over six replicated
 data sets of the CPU's and the H100's realizations the last three pass on all six, the cohesion
-on five: docs/loop.md, "Replicated data"). The criteria are ``undeclared.judge``'s, which ``bench_undeclared.py``
-reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
+on five: docs/loop.md, "Replicated data"). The criteria are ``undeclared.judge``'s, which
+``bench_undeclared.py`` reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
 the module runs only with WARPDEM_LOOP_E2E=1; tests/loop/test_loop.py covers the same machinery
@@ -114,6 +114,12 @@ def _named_recovered_and_held_out(looped, case):
     return res.calibration.held_out_ratio
 
 
+def _within(cal, t):
+    """A joint calibration's value of ``t``'s parameter (named ``candidate.parameter`` there)
+    within ``t``'s tolerance of its hidden value."""
+    return abs(cal.values[f"{t.candidate}.{t.parameter}"] - t.value) <= t.tolerance
+
+
 def _named_and_recovered(looped, case):
     assert _named_recovered_and_held_out(looped, case) <= HALF, looped(case).calibration.markdown()
 
@@ -179,15 +185,14 @@ def test_two_hidden_effects_are_both_found(looped):
 
 def test_two_hidden_effects_calibrated_together_halve_the_held_out_error(looped):
     cal = looped("two").calibration
-    assert cal is not None and cal.values["jkr_cohesion.surface_energy"] == pytest.approx(3.0, abs=1.0)
+    assert cal is not None and _within(cal, TARGETS["cohesion"]), cal.markdown()
     assert cal.held_out_ratio is not None and cal.held_out_ratio <= HALF, cal.markdown()
 
 
 @pytest.mark.xfail(reason="the joint calibration finds a tool friction of 1.14 +- 0.04 for 0.75 (docs/loop.md)",
                    strict=True)
 def test_two_hidden_effects_calibrated_together_recover_the_tool_friction(looped):
-    cal = looped("two").calibration
-    assert cal.values["soil_tool_friction.static_friction"] == pytest.approx(0.75, abs=0.15)
+    assert _within(looped("two").calibration, TARGETS["tool_friction"])
 
 
 def test_data_of_edems_model_form_still_name_the_cohesion_with_a_worse_fit(looped):
