@@ -61,15 +61,14 @@ def _quiet() -> None:
     wp.config.quiet = True
 
 
-def make_case_data(case: str, root: str, device: str, worlds: int, seeds: tuple[int, ...]) -> float:
+def case_data(case: str, root: str, device: str, worlds: int, seeds: tuple[int, ...]) -> float:
     """Make the case's measured CSV (``undeclared.data_csv``) from one run per particle seed of
     ``seeds`` and condition; returns the seconds."""
-    from undeclared import CASES, data_csv, make_data, run_options
+    from undeclared import make_case_data, run_options
 
     _quiet()
     t0 = time.perf_counter()
-    path = data_csv(Path(root), case, seeds)
-    make_data(path.parent, CASES[case], seeds=seeds, name=path.name, worlds=worlds, **run_options(Path(root), device))
+    make_case_data(case, Path(root), seeds, worlds=worlds, **run_options(Path(root), device))
     return time.perf_counter() - t0
 
 
@@ -156,8 +155,8 @@ def table(pool: ProcessPoolExecutor, root: Path, device: str, worlds: int, cases
     data_s: dict[str, float] = {}
     rows: list[dict] = []
     # the first case's data alone: every process after it finds the kernels compiled
-    data_s[cases[0]] = pool.submit(make_case_data, cases[0], str(root), device, worlds, seeds).result()
-    futures = {c: pool.submit(make_case_data, c, str(root), device, worlds, seeds) for c in cases[1:]}
+    data_s[cases[0]] = pool.submit(case_data, cases[0], str(root), device, worlds, seeds).result()
+    futures = {c: pool.submit(case_data, c, str(root), device, worlds, seeds) for c in cases[1:]}
     data_s.update({c: f.result() for c, f in futures.items()})
     t1 = time.perf_counter()
     shared = root / "loop"
@@ -217,7 +216,7 @@ def passes(rows: list[dict]) -> dict[str, dict[str, dict]]:
 
 def main() -> int:
     from common import emit, run_header
-    from undeclared import CASES, MEASURED_SEEDS, _scene_beside
+    from undeclared import CASE_SCENES, CASES, MEASURED_SEEDS, _scene_beside
 
     from warpdem.io.run_folder import json_ready
     from warpdem.run import check_device, check_worlds
@@ -249,7 +248,8 @@ def main() -> int:
         ap.error("--seeds: a seed set is given twice")
     settings = {"off": [False], "on": [True], "both": [False, True]}[args.bed_scatter]
     root = args.keep.resolve()
-    _scene_beside(root / "data")  # written once here, not by processes at once
+    for scene in CASE_SCENES.values():  # written once here, not by processes at once
+        _scene_beside(root / "data", scene)
     cases = list(dict.fromkeys([CONTROL, *args.cases])) if CONTROL in args.cases else list(args.cases)
     ctx = multiprocessing.get_context("spawn")  # no process inherits a CUDA context
     sets = []

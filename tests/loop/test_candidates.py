@@ -96,16 +96,18 @@ def test_bonds_and_dual_spheres_switch_on_from_the_scenes_grains():
 
 
 def _two_layer_table(own_material: bool):
-    """The tiny bin with a second, bottom layer (of its own material ``subsoil`` or of the soil's)."""
+    """The tiny bin in two layers, the top 10 mm and the 10 mm below (of its own material
+    ``subsoil`` or of the soil's)."""
     import copy
 
     table = _resolved(Path(__file__).with_name("tiny_bin.toml"))
     table = copy.deepcopy(table)
-    layer = dict(table["layers"][0])
+    top = {**table["layers"][0], "depth_range_m": [0.0, 0.01]}
+    layer = {**top, "name": "subsoil", "tag": 2, "depth_range_m": [0.01, 0.02]}
     if own_material:
         table["materials"]["subsoil"] = dict(table["materials"]["soil"])
         layer["material"] = "subsoil"
-    table["layers"] = [*table["layers"], layer]
+    table["layers"] = [top, layer]
     return table
 
 
@@ -118,10 +120,76 @@ def test_depth_dependent_density_and_stiffness_scale_the_bottom_layers_own_mater
     assert CANDIDATES["subsoil_stiffness"].scene_overrides(table, {"stiffness_factor": 2.0}) == [
         f"materials.subsoil.{key}={2.0 * mat[key]!r}"]
     assert CANDIDATES["subsoil_stiffness"].baseline_values(table) == {"stiffness_factor": 1.0}
-    shared = _two_layer_table(own_material=False)
-    for name, param in (("subsoil_density", "density_factor"), ("subsoil_stiffness", "stiffness_factor")):
-        with pytest.raises(NotApplicable, match="shares its material"):
-            CANDIDATES[name].scene_overrides(shared, {param: 1.5})
+    assert CANDIDATES["subsoil_density"].scene_overrides(table, {"density_factor": 1.0}) == []
+
+
+def _applied(table, overrides):
+    import copy
+
+    from warpdem.scenes.schema import parse_override, set_dotted
+
+    out = copy.deepcopy(table)
+    for o in overrides:
+        set_dotted(out, *parse_override(o))
+    return out
+
+
+def _pairs(table):
+    """(sorted material pair) -> the interaction row's other keys."""
+    return {tuple(sorted(it["materials"])): {k: v for k, v in it.items() if k != "materials"}
+            for it in table["interactions"]}
+
+
+def test_a_layer_sharing_its_material_gets_a_copy_of_its_own_with_every_contact_of_the_soil():
+    table = _two_layer_table(own_material=False)
+    over = CANDIDATES["subsoil_density"].scene_overrides(table, {"density_factor": 1.5})
+    got = _applied(table, over)
+    copy_name = got["layers"][1]["material"]
+    assert copy_name not in table["materials"] and got["layers"][0].get("material", "soil") == "soil"
+    soil = table["materials"]["soil"]
+    assert got["materials"][copy_name] == {**soil, "density_kg_per_m3": 1.5 * soil["density_kg_per_m3"]}
+    pairs, before = _pairs(got), _pairs(table)
+    # the copy touches the soil, itself, the walls and the tool as the soil does
+    for other in ("soil", copy_name, "steel", "tool"):
+        src = "soil" if other == copy_name else other
+        assert pairs[tuple(sorted((copy_name, other)))] == before[tuple(sorted(("soil", src)))]
+    assert len(pairs) == len(got["interactions"]) == len(before) + 4
+    path = Path(__file__).with_name("tiny_bin.toml")
+    layered = {**read_scene_file(path), "layers": table["layers"]}
+    spec = scene_spec(apply_preset_and_overrides(layered, str(path), over), str(path))  # the schema takes it
+    assert spec.name
+
+
+def test_depth_dependent_density_grows_linearly_with_the_layers_mid_depth():
+    table = _two_layer_table(own_material=False)
+    table["layers"] = [table["layers"][0], {**table["layers"][1], "name": "middle"},
+                       {**table["layers"][1], "name": "deep", "tag": 3, "depth_range_m": [0.02, 0.04]}]
+    got = _applied(table, CANDIDATES["subsoil_density"].scene_overrides(table, {"density_factor": 2.0}))
+    rho = table["materials"]["soil"]["density_kg_per_m3"]
+    mids = (0.005, 0.015, 0.03)
+    for lay, mid in zip(got["layers"], mids):
+        want = rho * (1.0 + (mid - mids[0]) / (mids[-1] - mids[0]))
+        assert got["materials"][lay.get("material", "soil")]["density_kg_per_m3"] == pytest.approx(want)
+    # the two copies touch each other as the soil touches itself
+    a, b = (lay["material"] for lay in got["layers"][1:])
+    assert _pairs(got)[tuple(sorted((a, b)))] == _pairs(table)[("soil", "soil")]
+
+
+def test_a_soil_effect_reaches_every_layer_material_in_either_order_of_combination():
+    from warpdem.loop.candidates import combined, soil_pair_indices
+
+    table = _two_layer_table(own_material=False)
+    values = {"soil_friction.static_friction": 0.9, "subsoil_density.density_factor": 1.5}
+    first = combined(CANDIDATES["soil_friction"], CANDIDATES["subsoil_density"])
+    second = combined(CANDIDATES["subsoil_density"], CANDIDATES["soil_friction"])
+    one = _applied(table, first.scene_overrides(table, values))
+    other = _applied(table, second.scene_overrides(table, {k: values[k] for k in second.names}))
+    assert _pairs(one) == _pairs(other) and one["materials"] == other["materials"]
+    soils = {"soil", one["layers"][1]["material"]}
+    for pair, keys in _pairs(one).items():
+        if set(pair) <= soils:
+            assert keys["static_friction"] == 0.9
+    assert len(soil_pair_indices(one, "soil")) == 3 and len(soil_pair_indices(one, "tool")) == 2
 
 
 def test_candidates_combined_switch_on_together_under_their_own_names():

@@ -42,7 +42,6 @@ from pathlib import Path
 
 import pytest
 from undeclared import (
-    CASES,
     HALF,
     MEASURED_SEEDS,
     OPTIONS,
@@ -50,7 +49,7 @@ from undeclared import (
     TARGETS,
     data_csv,
     judge,
-    make_data,
+    make_case_data,
     run_options,
 )
 
@@ -82,8 +81,7 @@ def _loops(root, seeds):
 
     def get(name):
         if name not in out:
-            path = data_csv(root, name, seeds)
-            make_data(path.parent, CASES[name], seeds=seeds, name=path.name, **opts)
+            path = make_case_data(name, root, seeds, **opts)
             out[name] = close_loop(path, out_dir=root / "loop", **OPTIONS, **opts)
         return out[name]
     return get

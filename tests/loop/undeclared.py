@@ -23,6 +23,8 @@ import numpy as np
 from warpdem.validation import COLUMNS, load_measured, validate
 
 TINY_SCENE = Path(__file__).with_name("tiny_bin.toml")
+LAYERED_SCENE = Path(__file__).with_name("tiny_bin_layered.toml")
+"""The tiny bin in two layers of its one soil material (top 8 mm, then 12 mm); extends TINY_SCENE."""
 
 CONDITIONS = tuple(f"opener.shape.rake_angle_deg={a!r};opener.depth_m={d!r}"
                    for d in (0.007, 0.013) for a in (30.0, 60.0, 90.0))
@@ -53,13 +55,15 @@ def _row_metrics(i: int) -> tuple[str, ...]:
     return FORCE_METRICS + (BED_METRICS if i == 0 else ())
 
 
-def _scene_beside(folder: Path) -> Path:
-    """A copy of the tiny bin's scene file in ``folder`` (rewritten only where it differs)."""
+def _scene_beside(folder: Path, source: Path = TINY_SCENE) -> Path:
+    """A copy of the scene file ``source`` (the tiny bin or one that extends it) in ``folder``,
+    beside a copy of the tiny bin (each rewritten only where it differs); returns the copy's path."""
     folder.mkdir(parents=True, exist_ok=True)
-    scene = folder / TINY_SCENE.name
-    if not scene.is_file() or scene.read_text() != TINY_SCENE.read_text():
-        scene.write_text(TINY_SCENE.read_text())
-    return scene
+    for path in dict.fromkeys((TINY_SCENE, source)):
+        copy = folder / path.name
+        if not copy.is_file() or copy.read_text() != path.read_text():
+            copy.write_text(path.read_text())
+    return folder / source.name
 
 
 def run_options(root: Path, device: str = "cpu") -> dict:
@@ -88,14 +92,14 @@ def measured_csv(folder: Path, conditions: Sequence[str], kinds: Sequence[str] |
 
 def make_data(folder: Path, hidden: Sequence[str], *, relative_noise: float = 0.03, voidage_noise: float = 0.003,
               seeds: Sequence[int] = MEASURED_SEEDS, noise_seed: int = 0, name: str = "measured.csv",
-              conditions: Sequence[str] = CONDITIONS, **validate_options) -> Path:
-    """Run every condition of the tiny bin with the ``hidden`` overrides, once per particle seed
+              conditions: Sequence[str] = CONDITIONS, scene: Path = TINY_SCENE, **validate_options) -> Path:
+    """Run every condition of ``scene`` (default the tiny bin) with the ``hidden`` overrides, once per particle seed
     of ``seeds`` (none the scene's), add Gaussian noise to each (module docstring) and write the
     CSV ``name`` beside a copy of the scene file (data sets of one folder share their runs);
     returns the CSV's path. One seed: each row that run, its noise's sigma stated as the
     uncertainty; several: replicates, each row their mean with the replicates themselves (the
     loop takes their pooled standard error as the uncertainty)."""
-    scene = _scene_beside(folder)
+    scene = _scene_beside(folder, scene)
     probe = folder / f"probe-{name}"
     wanted = [(cond, m) for i, cond in enumerate(conditions) for m in _row_metrics(i)]
     with probe.open("w", newline="") as fh:
@@ -142,8 +146,28 @@ CASES = {
               "bonding.shear_stiffness_N_per_m3=5.0e7", "bonding.critical_normal_stress_Pa=5.0e4",
               "bonding.critical_shear_stress_Pa=2.5e4"],
     "shape": ['layers.0.shape.template="dual_sphere"', "layers.0.shape.center_distance_ratio=0.35"],
+    # the bottom layer of the layered bin in a soil 1.8 times as dense, as a material of its own
+    # ("pan") with the soil's contacts
+    "subsoil_density": ["materials.pan.density_kg_per_m3=4590.0", "materials.pan.poisson_ratio=0.38",
+                        "materials.pan.shear_modulus_Pa=1000000.0", 'layers.1.material="pan"',
+                        *(f"interactions.{3 + i}.{k}={v}" for i, (pair, friction, rolling) in enumerate(
+                            (('["pan", "soil"]', 0.6, 0.1), ('["pan", "pan"]', 0.6, 0.1),
+                             ('["pan", "steel"]', 0.5, 0.05), ('["pan", "tool"]', 0.3, 0.05)))
+                          for k, v in (("materials", pair), ("restitution", 0.6), ("static_friction", friction),
+                                       ("rolling_friction", rolling)))],
 }
 """Case -> the hidden overrides (interactions 0: soil-soil, 2: soil-tool of tiny_bin.toml)."""
+
+CASE_SCENES = {"subsoil_density": LAYERED_SCENE}
+"""Case -> its scene file where that is not the tiny bin (:func:`make_case_data`)."""
+
+
+def make_case_data(case: str, root: Path, seeds: Sequence[int] = MEASURED_SEEDS, **validate_options) -> Path:
+    """The measured data of ``case`` (its hidden overrides, on its scene) from the particle
+    ``seeds``, at :func:`data_csv` under ``root``; returns the CSV's path."""
+    path = data_csv(root, case, seeds)
+    return make_data(path.parent, CASES[case], seeds=seeds, name=path.name,
+                     scene=CASE_SCENES.get(case, TINY_SCENE), **validate_options)
 
 OPTIONS = dict(scene_set="paper", design_points=4, stages=1, log=lambda m: None)
 """The loop's own seeds (the baseline's five, the signatures' three, the residual's two); one
@@ -174,6 +198,7 @@ TARGETS = {
     "bonds": Target("bond_strength", "bond_strength", 5.0e4, 2.0e4),
     "shape": Target("particle_shape", "center_distance_ratio", 0.35, 0.15),
     "other_form": Target("jkr_cohesion", "surface_energy", 3.0, 1.0),
+    "subsoil_density": Target("subsoil_density", "density_factor", 1.8, 0.3),
 }
 """Case of one hidden effect -> what the loop is to find (``other_form``: the same cohesion made
 under EDEM's conventions, the candidate's form being warpdem's)."""

@@ -26,12 +26,15 @@ every registered candidate by simulation alone.
 """
 from __future__ import annotations
 
+import copy
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import ConfigError
 from ..params import DIMENSIONLESS, Parameter
+from ..scenes.schema import parse_override, set_dotted
 from ..validation.measured import toml_value
 
 __all__ = [
@@ -43,6 +46,8 @@ __all__ = [
     "interaction_index",
     "register_candidate",
     "role_material",
+    "soil_materials",
+    "soil_pair_indices",
 ]
 
 
@@ -171,7 +176,18 @@ def combined(*cands: Candidate) -> Candidate:
     levels = {f"{c.name}.{k}": tuple(c.signature_levels(k)) for c in cands for k in c.parameters}
 
     def overrides(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
-        return [o for c in cands for o in c.overrides(table, {k: values[f"{c.name}.{k}"] for k in c.parameters})]
+        # each candidate's overrides on the table the ones before it made: a soil-soil effect
+        # then reaches a layer material another candidate copied, in either order
+        out: list[str] = []
+        current: Mapping[str, Any] = table
+        for c in cands:
+            got = [str(o) for o in c.overrides(current, {k: values[f"{c.name}.{k}"] for k in c.parameters})]
+            out += got
+            if got and c is not cands[-1]:
+                current = copy.deepcopy(dict(current))
+                for o in got:
+                    set_dotted(current, *parse_override(o))
+        return out
 
     def baseline(table: Mapping[str, Any]) -> dict[str, float]:
         return {f"{c.name}.{k}": v for c in cands for k, v in c.baseline_values(table).items()}
@@ -185,10 +201,40 @@ def combined(*cands: Candidate) -> Candidate:
 # --------------------------------------------------------------------------------------------
 
 
-def _pair_key(first: str, second: str, key: str) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
+def soil_materials(table: Mapping[str, Any]) -> list[str]:
+    """The materials of the scene's soil grains, each once: the ``soil_material`` role's first,
+    then each layer's own (:func:`role_material`)."""
+    soil = role_material(table, "soil")
+    out = [soil]
+    for lay in table.get("layers") or []:
+        mat = str(lay.get("material") or soil)
+        if mat not in out:
+            out.append(mat)
+    return out
+
+
+def soil_pair_indices(table: Mapping[str, Any], other: str) -> list[int]:
+    """Indices in ``interactions`` of every pair of a soil material (:func:`soil_materials`) with
+    ``other`` -- ``"soil"``: with a soil material, else a role or material name -- the
+    ``soil_material`` role's own pair first (:class:`NotApplicable` when the scene does not set
+    it): a soil-soil or soil-tool effect acts on every layer's grains, also where layers have
+    materials of their own."""
+    first = interaction_index(table, "soil", other)
+    soils = set(soil_materials(table))
+    partners = soils if other == "soil" else {role_material(table, other)}
+    out = [first]
+    for i, it in enumerate(table.get("interactions") or []):
+        mats = list(it.get("materials") or [])
+        if i != first and len(mats) == 2 and any(
+                a in soils and b in partners for a, b in (mats, mats[::-1])):
+            out.append(i)
+    return out
+
+
+def _soil_pair_key(other: str, key: str) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
     def make(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
-        i = interaction_index(table, first, second)
-        return [f"interactions.{i}.{key}={toml_value(float(v))}" for v in values.values()]
+        (value,) = values.values()
+        return [f"interactions.{i}.{key}={toml_value(float(value))}" for i in soil_pair_indices(table, other)]
     return make
 
 
@@ -200,16 +246,17 @@ def _pair_value(first: str, second: str, key: str, name: str, default: float
     return base
 
 
-def _jkr(first: str, second: str) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
+def _jkr(other: str) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
     def make(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
-        i = interaction_index(table, first, second)
-        it = table["interactions"][i]
-        law = it.get("law", "hertz_mindlin")
-        if law not in ("hertz_mindlin", "jkr"):
-            # overrides cannot remove the other law's keys: switching law here would be refused
-            raise NotApplicable(f"interactions.{i} runs law {law!r}; JKR cohesion replaces only hertz_mindlin")
-        return [f'interactions.{i}.law="jkr"',
-                f"interactions.{i}.surface_energy_J_per_m2={toml_value(float(values['surface_energy']))}"]
+        out = []
+        for i in soil_pair_indices(table, other):
+            law = table["interactions"][i].get("law", "hertz_mindlin")
+            if law not in ("hertz_mindlin", "jkr"):
+                # overrides cannot remove the other law's keys: switching law here would be refused
+                raise NotApplicable(f"interactions.{i} runs law {law!r}; JKR cohesion replaces only hertz_mindlin")
+            out += [f'interactions.{i}.law="jkr"',
+                    f"interactions.{i}.surface_energy_J_per_m2={toml_value(float(values['surface_energy']))}"]
+        return out
     return make
 
 
@@ -220,25 +267,77 @@ def _jkr_base(first: str, second: str) -> Callable[[Mapping[str, Any]], dict[str
     return base
 
 
-def _bottom_material_scale(keys: Sequence[str], what: str
-                           ) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
-    """The first of ``keys`` the bottom layer's material sets, times the candidate's one factor:
-    the overrides set a property per material, so this applies where the bottom layer has a
-    material of its own."""
+def _free_name(table: Mapping[str, Any], wanted: str, taken: set[str]) -> str:
+    """``wanted`` as a material name (letters, digits, ``_``) that the scene and ``taken`` do not use."""
+    base = re.sub(r"[^A-Za-z0-9_]", "_", wanted)
+    name, n = base, 1
+    while name in (table.get("materials") or {}) or name in taken:
+        n += 1
+        name = f"{base}_{n}"
+    return name
+
+
+def _copied_interactions(table: Mapping[str, Any], copies: Mapping[str, str]) -> list[str]:
+    """Overrides appending, for materials ``copies`` (copy -> the material it copies), every
+    interaction the copies need: each row of the scene once more for each pair of its materials
+    or their copies that has a copy in it (``soil``-``soil`` gives copy-``soil`` and
+    copy-copy)."""
+    rows = list(table.get("interactions") or [])
+    of: dict[str, list[str]] = {}
+    for c, src in copies.items():
+        of.setdefault(src, []).append(c)
+    out, done, n = [], set(), len(rows)
+    for row in rows:
+        a, b = row["materials"]
+        for first in (a, *of.get(a, [])):
+            for second in (b, *of.get(b, [])):
+                pair = tuple(sorted((first, second)))
+                if (first not in copies and second not in copies) or pair in done:
+                    continue
+                done.add(pair)
+                for key, value in row.items():
+                    if isinstance(value, dict):
+                        raise NotApplicable(f"interactions: the key {key!r} is a table, which an override cannot copy")
+                    out.append(f"interactions.{n}.{key}={toml_value(list(pair) if key == 'materials' else value)}")
+                n += 1
+    return out
+
+
+def _depth_scale(keys: Sequence[str], what: str) -> Callable[[Mapping[str, Any], Mapping[str, float]], list[str]]:
+    """The first of ``keys`` that a layer's material sets times a factor that grows linearly with
+    the layer's mid-depth, from 1 at the top layer to the candidate's one factor at the bottom
+    layer. A layer whose material another layer shares gets a copy of its own (its interactions
+    those of the material it copies, :func:`_copied_interactions`); one whose material is its own
+    is scaled where it is."""
     def make(table: Mapping[str, Any], values: Mapping[str, float]) -> list[str]:
         layers = table.get("layers") or []
         if len(layers) < 2:
             raise NotApplicable(f"depth-dependent {what} needs at least two layers")
-        soil = role_material(table, "soil")
-        bottom = layers[-1].get("material") or soil
-        top = {(lay.get("material") or soil) for lay in layers[:-1]}
-        if bottom in top:
-            raise NotApplicable(f"the bottom layer shares its material with a layer above: no key sets its {what} "
-                                f"alone")
         (factor,) = values.values()
-        mat = table["materials"][bottom]
-        key = next(k for k in keys if mat.get(k) is not None)
-        return [f"materials.{bottom}.{key}={toml_value(float(mat[key]) * factor)}"]
+        if factor == 1.0:
+            return []
+        soil = role_material(table, "soil")
+        mats = [str(lay.get("material") or soil) for lay in layers]
+        mids = [0.5 * (float(lay["depth_range_m"][0]) + float(lay["depth_range_m"][1])) for lay in layers]
+        top, bottom = min(mids), max(mids)
+        out: list[str] = []
+        copies: dict[str, str] = {}
+        for i, (lay, src, mid) in enumerate(zip(layers, mats, mids)):
+            if mid == top:
+                continue
+            scale = 1.0 + (factor - 1.0) * (mid - top) / (bottom - top)
+            mat = table["materials"][src]
+            key = next((k for k in keys if mat.get(k) is not None), None)
+            if key is None:
+                raise NotApplicable(f"materials.{src} sets none of {', '.join(keys)}")
+            if mats.count(src) == 1:
+                out.append(f"materials.{src}.{key}={toml_value(float(mat[key]) * scale)}")
+                continue
+            name = _free_name(table, f"{src}_{lay.get('name') or i}", set(copies))
+            copies[name] = src
+            out += [f"materials.{name}.{k}={toml_value(float(v) * scale if k == key else v)}" for k, v in mat.items()]
+            out.append(f"layers.{i}.material={toml_value(name)}")
+        return out + _copied_interactions(table, copies)
     return make
 
 
@@ -249,7 +348,7 @@ register_candidate(Candidate(
     parameters={"rolling_friction": Parameter(DIMENSIONLESS, low=0.0, high=1.0, default=0.0,
                                               doc="soil-soil rolling friction coefficient")},
     levels={"rolling_friction": (0.25, 0.5)},
-    overrides=_pair_key("soil", "soil", "rolling_friction"),
+    overrides=_soil_pair_key("soil", "rolling_friction"),
     baseline=_pair_value("soil", "soil", "rolling_friction", "rolling_friction", 0.0),
 ))
 
@@ -259,7 +358,7 @@ register_candidate(Candidate(
     parameters={"surface_energy": Parameter("J/m^2", low=0.0, high=20.0, default=0.0,
                                             doc="soil-soil JKR surface energy")},
     levels={"surface_energy": (2.0, 5.0)},
-    overrides=_jkr("soil", "soil"),
+    overrides=_jkr("soil"),
     baseline=_jkr_base("soil", "soil"),
 ))
 
@@ -269,7 +368,7 @@ register_candidate(Candidate(
     parameters={"surface_energy": Parameter("J/m^2", low=0.0, high=20.0, default=0.0,
                                             doc="soil-tool JKR surface energy")},
     levels={"surface_energy": (2.0, 5.0)},
-    overrides=_jkr("soil", "tool"),
+    overrides=_jkr("tool"),
     baseline=_jkr_base("soil", "tool"),
 ))
 
@@ -279,7 +378,7 @@ register_candidate(Candidate(
     parameters={"static_friction": Parameter(DIMENSIONLESS, low=0.0, high=1.2, default=0.5,
                                              doc="soil-tool static friction coefficient")},
     levels={"static_friction": (0.6, 0.9)},
-    overrides=_pair_key("soil", "tool", "static_friction"),
+    overrides=_soil_pair_key("tool", "static_friction"),
     baseline=_pair_value("soil", "tool", "static_friction", "static_friction", 0.5),
 ))
 
@@ -290,7 +389,7 @@ register_candidate(Candidate(
     parameters={"static_friction": Parameter(DIMENSIONLESS, low=0.0, high=1.2, default=0.5,
                                              doc="soil-soil static friction coefficient")},
     levels={"static_friction": (0.3, 0.9)},
-    overrides=_pair_key("soil", "soil", "static_friction"),
+    overrides=_soil_pair_key("soil", "static_friction"),
     baseline=_pair_value("soil", "soil", "static_friction", "static_friction", 0.5),
 ))
 
@@ -301,29 +400,31 @@ register_candidate(Candidate(
     parameters={"restitution": Parameter(DIMENSIONLESS, low=0.05, high=0.95, default=0.5,
                                          doc="soil-soil coefficient of restitution")},
     levels={"restitution": (0.2, 0.4)},
-    overrides=_pair_key("soil", "soil", "restitution"),
+    overrides=_soil_pair_key("soil", "restitution"),
     baseline=_pair_value("soil", "soil", "restitution", "restitution", 0.5),
 ))
 
 register_candidate(Candidate(
     name="subsoil_density",
-    represents="a denser (compacted) bottom layer: particle density of the bottom layer's own material "
-               "times a factor (depth-dependent density; needs a material of its own for that layer)",
+    represents="soil denser with depth (compaction, a plough pan): each layer's particle density times a factor "
+               "growing linearly with its mid-depth, from 1 at the top layer to density_factor at the bottom one "
+               "(a layer whose material another shares gets a copy of its own)",
     parameters={"density_factor": Parameter(DIMENSIONLESS, low=0.5, high=2.0, default=1.0,
                                             doc="factor on the bottom layer's particle density")},
     levels={"density_factor": (0.75, 1.5)},
-    overrides=_bottom_material_scale(("density_kg_per_m3",), "density"),
+    overrides=_depth_scale(("density_kg_per_m3",), "density"),
 ))
 
 register_candidate(Candidate(
     name="subsoil_stiffness",
-    represents="a stiffer (compacted) or softer bottom layer: shear modulus of the bottom layer's own material "
-               "(or Young's modulus) times a factor (depth-dependent stiffness; the time step follows it through "
-               "the Rayleigh step; needs a material of its own for that layer)",
+    represents="soil stiffer (compacted) or softer with depth: each layer's shear modulus (or Young's modulus) "
+               "times a factor growing linearly with its mid-depth, from 1 at the top layer to stiffness_factor at "
+               "the bottom one (the time step follows it through the Rayleigh step; a layer whose material another "
+               "shares gets a copy of its own)",
     parameters={"stiffness_factor": Parameter(DIMENSIONLESS, low=0.25, high=4.0, default=1.0,
                                               doc="factor on the bottom layer's shear modulus")},
     levels={"stiffness_factor": (0.5, 2.0)},
-    overrides=_bottom_material_scale(("shear_modulus_Pa", "youngs_modulus_Pa"), "stiffness"),
+    overrides=_depth_scale(("shear_modulus_Pa", "youngs_modulus_Pa"), "stiffness"),
 ))
 
 
