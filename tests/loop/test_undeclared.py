@@ -17,7 +17,12 @@ The cases, and what the loop is to find:
 - tool friction and cohesion at once: found together, as a pair run with its interaction
   measured (:attr:`warpdem.loop.trace.Trace.joint`), and both switched on;
 - cohesion under EDEM's conventions (``conventions = "edem"``: its JKR cut-off and type-A
-  rolling), another model form than the candidates': still named, with a worse fit.
+  rolling), another model form than the candidates': still named, with a worse fit;
+- a denser subsoil: the same bin in two layers of one soil (tests/loop/tiny_bin_layered.toml)
+  with the bottom layer's grains 1.8 times as dense, written as a material of its own; the
+  candidate (``subsoil_density``) gives that layer a copy of the soil instead. The layered bin's
+  baseline and signatures are its own (about 800 runs more, 53 min of one core with its
+  replicated set).
 
 Each case lists the outcome recorded in docs/loop.md for the CPU's runs; the cases this bin
 cannot decide are marked xfail with the reason. With one bed a condition those outcomes are of
@@ -25,9 +30,10 @@ one realization of the data: a GPU, which sums the contact forces in another ord
 another from the same seeds, and on one H100's several of these tests fail (docs/loop.md, "The
 same cases on another realization"). The tests ``test_with_replicates_*`` take three beds a
 condition instead (``undeclared.REPLICATE_SEEDS``, each row their mean), as a soil bin
-replicates it: the cohesion, the tool adhesion, the bonds and the control (over six replicated
-data sets of the CPU's and the H100's realizations the last three pass on all six, the cohesion
-on five: docs/loop.md, "Replicated data"). The criteria are ``undeclared.judge``'s, which
+replicates it: the cohesion, the tool adhesion, the bonds, the denser subsoil and the control
+(over six replicated data sets of the CPU's and the H100's realizations the tool adhesion, the
+bonds and the control pass on all six, the cohesion on five: docs/loop.md, "Replicated data";
+the subsoil has run on the CPU's first set only). The criteria are ``undeclared.judge``'s, which
 ``bench_undeclared.py`` reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
@@ -235,11 +241,19 @@ def test_a_hidden_particle_shape_halves_the_held_out_error(looped):
     _named_and_recovered(looped, "shape")
 
 
-@pytest.mark.parametrize("case", ["cohesion", "tool_adhesion", "bonds"])
+@pytest.mark.xfail(reason="on one bed a condition bond strength and grain shape run together, acting on each "
+                          "other, explain 91.4 % and are picked at once over the subsoil density (74.4 %); with "
+                          "three replicates it passes (docs/loop.md)", strict=True)
+def test_a_hidden_denser_subsoil_is_named_recovered_and_halves_the_held_out_error(looped):
+    _named_and_recovered(looped, "subsoil_density")
+
+
+@pytest.mark.parametrize("case", ["cohesion", "tool_adhesion", "bonds", "subsoil_density"])
 def test_with_replicates_a_hidden_effect_is_named_recovered_and_halves_the_held_out_error(replicated, case):
     """Three replicates a condition, each row their mean: the verdict rests on three beds, not
     one (on six replicated data sets of two realizations the tool adhesion and the bonds pass on
-    all six, the cohesion on five, docs/loop.md, "Replicated data")."""
+    all six, the cohesion on five, docs/loop.md, "Replicated data"; the denser subsoil on the
+    CPU's set 7-9)."""
     res = replicated(case)
     got = judge(case, res)
     assert got["named"], res.trace.markdown()

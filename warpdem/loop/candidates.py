@@ -410,7 +410,8 @@ register_candidate(Candidate(
                "growing linearly with its mid-depth, from 1 at the top layer to density_factor at the bottom one "
                "(a layer whose material another shares gets a copy of its own)",
     parameters={"density_factor": Parameter(DIMENSIONLESS, low=0.5, high=2.0, default=1.0,
-                                            doc="factor on the bottom layer's particle density")},
+                                            doc="factor on the bottom layer's particle density (the layers "
+                                                "between: linear in depth)")},
     levels={"density_factor": (0.75, 1.5)},
     overrides=_depth_scale(("density_kg_per_m3",), "density"),
 ))
@@ -422,7 +423,8 @@ register_candidate(Candidate(
                "the bottom one (the time step follows it through the Rayleigh step; a layer whose material another "
                "shares gets a copy of its own)",
     parameters={"stiffness_factor": Parameter(DIMENSIONLESS, low=0.25, high=4.0, default=1.0,
-                                              doc="factor on the bottom layer's shear modulus")},
+                                              doc="factor on the bottom layer's shear modulus (the layers "
+                                                  "between: linear in depth)")},
     levels={"stiffness_factor": (0.5, 2.0)},
     overrides=_depth_scale(("shear_modulus_Pa", "youngs_modulus_Pa"), "stiffness"),
 ))
