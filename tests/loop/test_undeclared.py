@@ -33,7 +33,8 @@ condition instead (``undeclared.REPLICATE_SEEDS``, each row their mean), as a so
 replicates it: the cohesion, the tool adhesion, the bonds, the denser subsoil and the control
 (over six replicated data sets of the CPU's and the H100's realizations the tool adhesion, the
 bonds and the control pass on all six, the cohesion on five: docs/loop.md, "Replicated data";
-the subsoil has run on the CPU's first set only). The criteria are ``undeclared.judge``'s, which
+the subsoil passes on the first of four CPU sets, is named on two and ranks behind the bonds
+or the tool adhesion on the others). The criteria are ``undeclared.judge``'s, which
 ``bench_undeclared.py`` reports per row too. About 3 000 short runs (about eight hours of one CPU core; the
 scene's baseline and signatures are shared by every case, the pairs run together where what the
 first-ranked candidate leaves is more than noise, 180 runs, are each case's own), so
@@ -253,7 +254,7 @@ def test_with_replicates_a_hidden_effect_is_named_recovered_and_halves_the_held_
     """Three replicates a condition, each row their mean: the verdict rests on three beds, not
     one (on six replicated data sets of two realizations the tool adhesion and the bonds pass on
     all six, the cohesion on five, docs/loop.md, "Replicated data"; the denser subsoil on the
-    CPU's set 7-9)."""
+    first of four CPU sets)."""
     res = replicated(case)
     got = judge(case, res)
     assert got["named"], res.trace.markdown()
