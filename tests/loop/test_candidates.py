@@ -124,14 +124,7 @@ def test_depth_dependent_density_and_stiffness_scale_the_bottom_layers_own_mater
 
 
 def _applied(table, overrides):
-    import copy
-
-    from warpdem.scenes.schema import parse_override, set_dotted
-
-    out = copy.deepcopy(table)
-    for o in overrides:
-        set_dotted(out, *parse_override(o))
-    return out
+    return apply_preset_and_overrides(table, "the two-layer tiny bin", overrides)
 
 
 def _pairs(table):

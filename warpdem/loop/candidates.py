@@ -26,7 +26,6 @@ every registered candidate by simulation alone.
 """
 from __future__ import annotations
 
-import copy
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,7 +33,7 @@ from typing import Any
 
 from ..errors import ConfigError
 from ..params import DIMENSIONLESS, Parameter
-from ..scenes.schema import parse_override, set_dotted
+from ..scenes.config import apply_preset_and_overrides
 from ..validation.measured import toml_value
 
 __all__ = [
@@ -184,9 +183,7 @@ def combined(*cands: Candidate) -> Candidate:
             got = [str(o) for o in c.overrides(current, {k: values[f"{c.name}.{k}"] for k in c.parameters})]
             out += got
             if got and c is not cands[-1]:
-                current = copy.deepcopy(dict(current))
-                for o in got:
-                    set_dotted(current, *parse_override(o))
+                current = apply_preset_and_overrides(dict(current), f"candidate {c.name}", got)
         return out
 
     def baseline(table: Mapping[str, Any]) -> dict[str, float]:
